@@ -1,0 +1,340 @@
+//! [`Animation`]: named channels × frames of weights at a frame rate, read and written as Live
+//! Link Face CSV or JSON.
+
+use crate::error::{AnimationError, Location};
+use crate::fsutil::write_atomic;
+use crate::names::ChannelMap;
+use crate::rig::{Rig, WeightPolicy};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Frames of channel values. Values are stored frame-major: `values[f * channels + c]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Animation {
+    channels: Vec<String>,
+    frame_rate: f32,
+    values: Vec<f32>,
+    timecodes: Option<Vec<String>>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct AnimationJson {
+    frame_rate: f32,
+    channels: Vec<String>,
+    frames: Vec<Vec<f32>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    timecodes: Option<Vec<String>>,
+}
+
+impl Animation {
+    /// Builds an animation; `values` is `frames × channels.len()`, all finite, names unique.
+    pub fn new(channels: Vec<String>, frame_rate: f32, values: Vec<f32>) -> Result<Self, AnimationError> {
+        if !(frame_rate.is_finite() && frame_rate > 0.0) {
+            return Err(AnimationError::Invalid(format!("frame rate must be positive, got {frame_rate}")));
+        }
+        if channels.is_empty() {
+            return Err(AnimationError::Invalid("an animation needs at least one channel".into()));
+        }
+        if values.len() % channels.len() != 0 {
+            return Err(AnimationError::Invalid(format!(
+                "{} values is not a whole number of frames of {} channels",
+                values.len(),
+                channels.len()
+            )));
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(dup) = channels.iter().find(|c| !seen.insert(c.as_str())) {
+            return Err(AnimationError::Invalid(format!("duplicate channel `{dup}`")));
+        }
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(AnimationError::Invalid(format!(
+                "frame {}, channel `{}`: value is not finite ({})",
+                i / channels.len(),
+                channels[i % channels.len()],
+                values[i]
+            )));
+        }
+        Ok(Self { channels, frame_rate, values, timecodes: None })
+    }
+
+    /// Channel names.
+    pub fn channels(&self) -> &[String] {
+        &self.channels
+    }
+    /// Frames per second.
+    pub fn frame_rate(&self) -> f32 {
+        self.frame_rate
+    }
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.values.len() / self.channels.len()
+    }
+    /// The values of frame `f`, one per channel.
+    pub fn frame(&self, f: usize) -> &[f32] {
+        let c = self.channels.len();
+        &self.values[f * c..(f + 1) * c]
+    }
+    /// All values, frame-major.
+    pub fn values(&self) -> &[f32] {
+        &self.values
+    }
+    /// Timecodes read from a capture, if any.
+    pub fn timecodes(&self) -> Option<&[String]> {
+        self.timecodes.as_deref()
+    }
+    /// Index of the channel called exactly `name`.
+    pub fn channel_index(&self, name: &str) -> Option<usize> {
+        self.channels.iter().position(|c| c == name)
+    }
+
+    /// Reads the Live Link Face CSV layout: `Timecode,BlendShapeCount,<channels…>` then one row
+    /// per frame. The `Timecode` and `BlendShapeCount` columns are optional; the file carries no
+    /// frame rate, so it is given.
+    pub fn read_csv(path: &Path, frame_rate: f32) -> Result<Self, AnimationError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| AnimationError::Io { at: Location::file(path), source })?;
+        Self::parse_csv(&text, path, frame_rate)
+    }
+
+    /// Parses CSV text; `path` names the source in errors.
+    pub fn parse_csv(text: &str, path: &Path, frame_rate: f32) -> Result<Self, AnimationError> {
+        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let (_, header) = lines.next().ok_or_else(|| AnimationError::Parse {
+            at: Location::file(path),
+            message: "empty file: expected a header line".into(),
+        })?;
+        let header: Vec<&str> = header.split(',').map(str::trim).collect();
+        let has_timecode = header.first().is_some_and(|h| h.eq_ignore_ascii_case("timecode"));
+        let first_channel = has_timecode as usize
+            + header.get(has_timecode as usize).is_some_and(|h| h.eq_ignore_ascii_case("blendshapecount"))
+                as usize;
+        let channels: Vec<String> = header[first_channel..].iter().map(|s| s.to_string()).collect();
+        if channels.is_empty() || channels.iter().any(|c| c.is_empty()) {
+            return Err(AnimationError::Parse {
+                at: Location::line(path, 1),
+                message: "header names no channel (or has an empty column name)".into(),
+            });
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(dup) = channels.iter().find(|c| !seen.insert(c.as_str())) {
+            return Err(AnimationError::DuplicateChannel {
+                at: Location::line(path, 1),
+                channel: dup.clone(),
+            });
+        }
+        let mut values = Vec::new();
+        let mut timecodes = Vec::new();
+        for (index, line) in lines {
+            let at = || Location::line(path, index + 1);
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            if fields.len() != header.len() {
+                return Err(AnimationError::RowWidth {
+                    at: at(),
+                    found: fields.len(),
+                    expected: header.len(),
+                });
+            }
+            if has_timecode {
+                timecodes.push(fields[0].to_string());
+            }
+            for (text, channel) in fields[first_channel..].iter().zip(&channels) {
+                let value: f32 = text.parse().map_err(|_| AnimationError::BadNumber {
+                    at: at(),
+                    channel: channel.clone(),
+                    text: text.to_string(),
+                })?;
+                if !value.is_finite() {
+                    return Err(AnimationError::NonFinite { at: at(), channel: channel.clone(), value });
+                }
+                values.push(value);
+            }
+        }
+        let mut animation = Self::new(channels, frame_rate, values)?;
+        animation.timecodes = has_timecode.then_some(timecodes);
+        Ok(animation)
+    }
+
+    /// Live Link Face CSV text. Values are written in the shortest form that reads back to the
+    /// same `f32`, so write → read is exact. Missing timecodes are made from the frame rate.
+    pub fn to_csv(&self) -> String {
+        let mut out = String::from("Timecode,BlendShapeCount");
+        for c in &self.channels {
+            out.push(',');
+            out.push_str(c);
+        }
+        out.push('\n');
+        for f in 0..self.frame_count() {
+            match &self.timecodes {
+                Some(t) => out.push_str(&t[f]),
+                None => out.push_str(&timecode(f, self.frame_rate)),
+            }
+            out.push_str(&format!(",{}", self.channels.len()));
+            for v in self.frame(f) {
+                out.push_str(&format!(",{v}"));
+            }
+            out.push('\n');
+        }
+        out
+    }
+
+    /// Writes [`Animation::to_csv`] atomically.
+    pub fn write_csv(&self, path: &Path) -> Result<(), AnimationError> {
+        write_atomic(path, self.to_csv().as_bytes())
+            .map_err(|source| AnimationError::Io { at: Location::file(path), source })
+    }
+
+    /// JSON text: `{"frame_rate", "channels", "frames": [[…], …], "timecodes"?}`.
+    pub fn to_json(&self) -> String {
+        let json = AnimationJson {
+            frame_rate: self.frame_rate,
+            channels: self.channels.clone(),
+            frames: (0..self.frame_count()).map(|f| self.frame(f).to_vec()).collect(),
+            timecodes: self.timecodes.clone(),
+        };
+        serde_json::to_string_pretty(&json).expect("animation JSON serialises")
+    }
+
+    /// Writes [`Animation::to_json`] atomically.
+    pub fn write_json(&self, path: &Path) -> Result<(), AnimationError> {
+        write_atomic(path, self.to_json().as_bytes())
+            .map_err(|source| AnimationError::Io { at: Location::file(path), source })
+    }
+
+    /// Parses JSON text; `path` names the source in errors.
+    pub fn parse_json(text: &str, path: &Path) -> Result<Self, AnimationError> {
+        let json: AnimationJson = serde_json::from_str(text).map_err(|e| AnimationError::Parse {
+            at: Location::line(path, e.line()),
+            message: e.to_string(),
+        })?;
+        let width = json.channels.len();
+        let mut values = Vec::with_capacity(json.frames.len() * width);
+        for (f, frame) in json.frames.iter().enumerate() {
+            if frame.len() != width {
+                return Err(AnimationError::Invalid(format!(
+                    "{}: frame {f} has {} values for {width} channels",
+                    path.display(),
+                    frame.len()
+                )));
+            }
+            values.extend_from_slice(frame);
+        }
+        let mut animation = Self::new(json.channels, json.frame_rate, values)
+            .map_err(|e| AnimationError::Invalid(format!("{}: {e}", path.display())))?;
+        if let Some(t) = json.timecodes {
+            if t.len() != animation.frame_count() {
+                return Err(AnimationError::Invalid(format!(
+                    "{}: timecodes and frames differ in count",
+                    path.display()
+                )));
+            }
+            animation.timecodes = Some(t);
+        }
+        Ok(animation)
+    }
+
+    /// Reads an animation as JSON.
+    pub fn read_json(path: &Path) -> Result<Self, AnimationError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| AnimationError::Io { at: Location::file(path), source })?;
+        Self::parse_json(&text, path)
+    }
+
+    /// Reads CSV or JSON by extension (`.json` is JSON, anything else the Live Link CSV layout).
+    pub fn read(path: &Path, csv_frame_rate: f32) -> Result<Self, AnimationError> {
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+            Self::read_json(path)
+        } else {
+            Self::read_csv(path, csv_frame_rate)
+        }
+    }
+
+    /// Writes CSV or JSON by extension.
+    pub fn write(&self, path: &Path) -> Result<(), AnimationError> {
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+            self.write_json(path)
+        } else {
+            self.write_csv(path)
+        }
+    }
+
+    /// Maps every frame through `map` onto `rig`'s shapes, checking each mapped weight against
+    /// `range` under `policy`. Errors name the frame and the shape.
+    pub fn map_to_rig(
+        &self,
+        map: &ChannelMap,
+        rig: &Rig,
+        range: (f32, f32),
+        policy: WeightPolicy,
+    ) -> Result<Animation, AnimationError> {
+        if map.source_count() != self.channels.len() || map.target_count() != rig.shape_count() {
+            return Err(AnimationError::Invalid(format!(
+                "channel map is {}→{} but the animation has {} channels and the rig {} shapes",
+                map.source_count(),
+                map.target_count(),
+                self.channels.len(),
+                rig.shape_count()
+            )));
+        }
+        let k = rig.shape_count();
+        let mut values = vec![0.0; self.frame_count() * k];
+        for (f, out) in values.chunks_mut(k.max(1)).enumerate().take(self.frame_count()) {
+            map.apply(self.frame(f), out);
+            let checked = rig
+                .check_weights(out, range, policy)
+                .map_err(|e| AnimationError::Invalid(format!("frame {f}: {e}")))?;
+            out.copy_from_slice(&checked);
+        }
+        let mut animation =
+            Animation::new(rig.shape_names().map(str::to_string).collect(), self.frame_rate, values)?;
+        animation.timecodes = self.timecodes.clone();
+        Ok(animation)
+    }
+}
+
+/// `HH:MM:SS:FF.mmm` for frame `f` at `rate` frames per second.
+pub fn timecode(f: usize, rate: f32) -> String {
+    let seconds = f as f64 / rate as f64;
+    let whole = seconds.floor() as u64;
+    let frame = ((seconds - whole as f64) * rate as f64).round() as u64;
+    format!("{:02}:{:02}:{:02}:{:02}.000", whole / 3600, (whole / 60) % 60, whole % 60, frame)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_errors_name_line_and_channel() {
+        let p = Path::new("take.csv");
+        let head = "Timecode,BlendShapeCount,EyeBlinkLeft,JawOpen\n";
+        let err = Animation::parse_csv(&format!("{head}00:00:00:00.000,2,0.1\n"), p, 60.0).unwrap_err();
+        assert!(matches!(err, AnimationError::RowWidth { found: 3, expected: 4, .. }), "{err}");
+        assert!(err.to_string().starts_with("take.csv:2"));
+        let err = Animation::parse_csv(&format!("{head}t,2,0.1,0.2\nt,2,0.1,abc\n"), p, 60.0).unwrap_err();
+        assert!(err.to_string().contains("take.csv:3") && err.to_string().contains("JawOpen"), "{err}");
+        let err = Animation::parse_csv(&format!("{head}t,2,NaN,0.2\n"), p, 60.0).unwrap_err();
+        assert!(matches!(err, AnimationError::NonFinite { .. }), "{err}");
+        let err = Animation::parse_csv("Timecode,A,A\nt,1,2\n", p, 60.0).unwrap_err();
+        assert!(matches!(err, AnimationError::DuplicateChannel { .. }));
+        assert!(Animation::parse_csv("", p, 60.0).is_err());
+    }
+
+    #[test]
+    fn json_round_trip_and_errors() {
+        let a = Animation::new(vec!["a".into(), "b".into()], 30.0, vec![0.1, 0.2, 1.0 / 3.0, -0.0]).unwrap();
+        let back = Animation::parse_json(&a.to_json(), Path::new("a.json")).unwrap();
+        assert_eq!(a, back);
+        let err = Animation::parse_json(
+            r#"{"frame_rate":30,"channels":["a"],"frames":[[1,2]]}"#,
+            Path::new("x.json"),
+        );
+        assert!(err.unwrap_err().to_string().contains("frame 0 has 2 values"));
+    }
+
+    #[test]
+    fn timecodes() {
+        assert_eq!(timecode(0, 60.0), "00:00:00:00.000");
+        assert_eq!(timecode(61, 60.0), "00:00:01:01.000");
+        assert_eq!(timecode(3600 * 30 + 5, 30.0), "01:00:00:05.000");
+    }
+}

@@ -1,0 +1,156 @@
+//! Tests on the real rigs and capture in `../shared/data`. They skip with a printed reason when
+//! the folder is missing (a user's fresh clone) and fail when `CI=true` and it is missing.
+
+use blendshape::{Animation, ChannelMap, Manifest, Rig, WeightPolicy};
+use std::path::{Path, PathBuf};
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = repo_root().join("../shared/data");
+    if dir.is_dir() {
+        return Some(dir);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("CI=true but {} is missing", dir.display());
+    }
+    eprintln!("skipping: {} not found (the shared face data is not beside this checkout)", dir.display());
+    None
+}
+
+fn load(manifest: &str) -> Rig {
+    Manifest::load(&repo_root().join("rigs").join(manifest)).unwrap_or_else(|e| panic!("{manifest}: {e}"))
+}
+
+#[test]
+fn ict_face_region() {
+    if data_dir().is_none() {
+        return;
+    }
+    let rig = load("ict-face.toml");
+    assert_eq!(rig.vertex_count(), 9409);
+    assert!(rig.shape_count() >= 53, "{} shapes", rig.shape_count());
+    assert!(rig.shape_index("eyeBlink_L").is_some() && rig.shape_index("jawOpen").is_some());
+    assert!(
+        rig.shape_index("eyeLookUp_L").is_none()
+            || rig.shapes()[rig.shape_index("eyeLookUp_L").unwrap()].delta.moved_vertices() > 0
+    );
+    // 9230 polygons, mostly quads: between one and two triangles each.
+    let t = rig.triangles().len();
+    assert!((9230..=2 * 9230).contains(&t), "{t} triangles");
+    assert!(rig.uvs().is_some());
+    assert_eq!(rig.source_vertices().unwrap().iter().max(), Some(&9408));
+    let (lo, hi) = rig.bounds();
+    let width = hi[0] - lo[0];
+    assert!((12.0..25.0).contains(&width), "face is {width} cm wide");
+    eprintln!(
+        "ict-face: {} vertices, {} triangles, {} shapes ({} dense)",
+        rig.vertex_count(),
+        t,
+        rig.shape_count(),
+        rig.dense_shape_count()
+    );
+}
+
+#[test]
+fn makehuman_head_units() {
+    if data_dir().is_none() {
+        return;
+    }
+    let arkit = load("makehuman-arkit.toml");
+    assert_eq!(arkit.shape_count(), 52);
+    assert!(arkit.shape_index("tongueOut").is_some());
+    let expressions = load("makehuman-expressions.toml");
+    assert_eq!(expressions.shape_count(), 34);
+    assert!(expressions.shape_index("mouth-open").is_some());
+    for rig in [&arkit, &expressions] {
+        assert_eq!(rig.vertex_count(), arkit.vertex_count());
+        assert!(rig.vertex_count() > 1000 && rig.vertex_count() < 13380, "{}", rig.vertex_count());
+        assert!(rig.neutral().iter().all(|p| p[1] >= 6.2));
+        eprintln!(
+            "{}: {} vertices, {} triangles, {} shapes ({} dense)",
+            rig.name(),
+            rig.vertex_count(),
+            rig.triangles().len(),
+            rig.shape_count(),
+            rig.dense_shape_count()
+        );
+    }
+}
+
+#[test]
+fn live_link_capture_maps_onto_both_rigs() {
+    let Some(data) = data_dir() else { return };
+    let take = Animation::read_csv(&data.join("livelink/dao.csv"), 60.0).unwrap();
+    assert_eq!(take.frame_count(), 180);
+    assert_eq!(take.channels().len(), 61);
+    let angles = [
+        "HeadYaw",
+        "HeadPitch",
+        "HeadRoll",
+        "LeftEyeYaw",
+        "LeftEyePitch",
+        "LeftEyeRoll",
+        "RightEyeYaw",
+        "RightEyePitch",
+        "RightEyeRoll",
+    ];
+
+    let mh = load("makehuman-arkit.toml");
+    let names: Vec<&str> = mh.shape_names().collect();
+    let map = ChannelMap::by_name(take.channels(), &names);
+    assert!(map.report.unmatched_target.is_empty(), "{}", map.report);
+    assert_eq!(map.report.unmatched_source, angles);
+    let on_mh = take.map_to_rig(&map, &mh, (0.0, 1.0), WeightPolicy::Clamp).unwrap();
+    let jaw = take.channel_index("JawOpen").unwrap();
+    assert_eq!(on_mh.frame(90)[mh.shape_index("jawOpen").unwrap()], take.frame(90)[jaw].clamp(0.0, 1.0));
+
+    let ict = load("ict-face.toml");
+    let names: Vec<&str> = ict.shape_names().collect();
+    let map = ChannelMap::by_name(take.channels(), &names);
+    // TongueOut has no ICT shape; BrowInnerUp and CheekPuff split into _L/_R.
+    let mut expected: Vec<&str> = angles.to_vec();
+    expected.insert(0, "TongueOut");
+    let mut unmatched = map.report.unmatched_source.clone();
+    unmatched.sort();
+    expected.sort();
+    assert_eq!(unmatched, expected, "{}", map.report);
+    let split = map.report.matched.iter().filter(|m| m.2 == blendshape::MatchKind::Split).count();
+    assert_eq!(split, 4, "{}", map.report);
+    let on_ict = take.map_to_rig(&map, &ict, (0.0, 1.0), WeightPolicy::Clamp).unwrap();
+    assert_eq!(on_ict.frame_count(), 180);
+    for f in [0, 179] {
+        let v = ict.evaluate(on_ict.frame(f)).unwrap();
+        assert!(v.iter().flatten().all(|c| c.is_finite()));
+    }
+}
+
+#[test]
+fn obj_reader_agrees_with_tobj() {
+    let Some(data) = data_dir() else { return };
+    let path = data.join("ict-facekit/FaceXModel/generic_neutral_mesh.obj");
+    let ours = blendshape::obj::read_obj(&path).unwrap();
+    let options = tobj::LoadOptions { triangulate: true, single_index: false, ..Default::default() };
+    let (models, _) = tobj::load_obj(&path, &options).unwrap();
+    let mut ours_tris = Vec::new();
+    for f in 0..ours.face_count() {
+        blendshape::obj::fan(ours.face(f), |t| ours_tris.push(t.map(|v| ours.positions[v as usize])));
+    }
+    let mut theirs = Vec::new();
+    for m in &models {
+        let p = &m.mesh.positions;
+        for t in m.mesh.indices.chunks(3) {
+            theirs.push([0, 1, 2].map(|c| {
+                let v = t[c] as usize * 3;
+                [p[v], p[v + 1], p[v + 2]]
+            }));
+        }
+    }
+    assert_eq!(ours.positions.len(), 26719);
+    assert_eq!(ours.face_count(), 26384);
+    assert_eq!(ours_tris.len(), theirs.len());
+    // Same triangles with the same corner positions, in the same order.
+    assert!(ours_tris == theirs, "triangulations differ");
+}

@@ -1,0 +1,255 @@
+//! Pipeline glue behind the `faceretarget` binary, callable from other programs.
+//!
+//! - [`RigSpec`]: `builtin:NAME` or a rig manifest path, loaded into a [`blendshape::Rig`].
+//! - [`demo`]: the README's main job on built-in rigs. Today it samples a held-out source
+//!   animation, retargets it by channel-name matching (the baseline the learned pipeline is
+//!   measured against) and scores it against the exact ground truth the built-in rigs carry.
+//!   Rendering, ReenactNet and BPNet join it as their crates land.
+
+use anyhow::{bail, Context, Result};
+use blendshape::procedural::{self, BuiltinRig};
+use blendshape::{Animation, AnimationStyle, ChannelMap, Manifest, Rig, WeightPolicy};
+use std::path::PathBuf;
+
+/// Where a rig comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RigSpec {
+    /// One of [`procedural::BUILTIN_NAMES`].
+    Builtin(String),
+    /// A rig manifest (TOML).
+    Manifest(PathBuf),
+}
+
+impl std::str::FromStr for RigSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.strip_prefix("builtin:") {
+            Some(name) if procedural::BUILTIN_NAMES.contains(&name) => Ok(RigSpec::Builtin(name.into())),
+            Some(name) => {
+                Err(format!("no built-in rig `{name}` (there are: {})", procedural::BUILTIN_NAMES.join(", ")))
+            }
+            None => Ok(RigSpec::Manifest(PathBuf::from(s))),
+        }
+    }
+}
+
+impl RigSpec {
+    /// Loads the rig.
+    pub fn load(&self) -> Result<Rig> {
+        match self {
+            RigSpec::Builtin(name) => Ok(builtin(name)?.rig),
+            RigSpec::Manifest(path) => {
+                Manifest::load(path).with_context(|| format!("loading rig {}", path.display()))
+            }
+        }
+    }
+}
+
+fn builtin(name: &str) -> Result<BuiltinRig> {
+    match procedural::builtin(name) {
+        Some(rig) => Ok(rig),
+        None => bail!("no built-in rig `{name}`"),
+    }
+}
+
+/// A one-paragraph description of a rig.
+pub fn describe(rig: &Rig) -> String {
+    let (lo, hi) = rig.bounds();
+    let units = match rig.units() {
+        blendshape::Units::Unknown => "units".to_string(),
+        u => format!("{u:?}").to_lowercase(),
+    };
+    let names: Vec<&str> = rig.shape_names().collect();
+    format!(
+        "{}: {} vertices, {} triangles, {} shapes ({} stored dense), uvs: {}\n  size {:.2} × {:.2} × {:.2} {}\n  shapes: {}",
+        rig.name(),
+        rig.vertex_count(),
+        rig.triangles().len(),
+        rig.shape_count(),
+        rig.dense_shape_count(),
+        if rig.uvs().is_some() { "yes" } else { "no" },
+        hi[0] - lo[0],
+        hi[1] - lo[1],
+        hi[2] - lo[2],
+        units,
+        names.join(", ")
+    )
+}
+
+/// Options of [`demo`].
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// Built-in source rig.
+    pub source: String,
+    /// Built-in target rig.
+    pub target: String,
+    /// Frames of the held-out source animation.
+    pub frames: usize,
+    /// Frames per second of that animation.
+    pub frame_rate: f32,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Output folder.
+    pub out: PathBuf,
+}
+
+impl Default for DemoOptions {
+    fn default() -> Self {
+        Self {
+            source: "ada".into(),
+            target: "ben".into(),
+            frames: 240,
+            frame_rate: 30.0,
+            seed: 7,
+            out: "out/demo".into(),
+        }
+    }
+}
+
+/// Figures of one retargeting method against the ground truth.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Score {
+    /// Method name.
+    pub method: String,
+    /// Mean absolute error of target weights over frames and shapes.
+    pub weight_mae: f32,
+    /// Mean distance between target vertices and the ground-truth target vertices (rig units).
+    pub mean_vertex_error: f32,
+    /// Worst frame's mean vertex error.
+    pub worst_frame_vertex_error: f32,
+}
+
+/// What [`demo`] produced.
+#[derive(Debug, Clone)]
+pub struct DemoReport {
+    pub scores: Vec<Score>,
+    pub match_report: blendshape::MatchReport,
+    pub files: Vec<PathBuf>,
+}
+
+/// Scores target animation `predicted` against `truth` (same rig, same frames).
+pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {
+    if predicted.frame_count() != truth.frame_count() || predicted.channels() != truth.channels() {
+        bail!("{method}: predicted and ground-truth animations differ in frames or channels");
+    }
+    let weight_mae = predicted.values().iter().zip(truth.values()).map(|(a, b)| (a - b).abs()).sum::<f32>()
+        / predicted.values().len().max(1) as f32;
+    let mut total = 0.0f64;
+    let mut worst = 0.0f32;
+    for f in 0..truth.frame_count() {
+        let (a, b) = (rig.evaluate(predicted.frame(f))?, rig.evaluate(truth.frame(f))?);
+        let frame_error = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+            .sum::<f32>()
+            / a.len() as f32;
+        total += frame_error as f64;
+        worst = worst.max(frame_error);
+    }
+    Ok(Score {
+        method: method.into(),
+        weight_mae,
+        mean_vertex_error: (total / truth.frame_count().max(1) as f64) as f32,
+        worst_frame_vertex_error: worst,
+    })
+}
+
+/// The main job on built-in rigs; writes its artefacts under `options.out`.
+pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
+    let source = builtin(&options.source)?;
+    let target = builtin(&options.target)?;
+    if options.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let out = &options.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+
+    // A held-out source performance from the source rig's expression space.
+    let space = source.expression_space();
+    let animation =
+        space.sample_animation(options.frames, options.frame_rate, AnimationStyle::default(), options.seed);
+
+    // Ground truth: the target weights that reproduce the same facial components.
+    let truth_map = procedural::ground_truth_map(&source, &target);
+    let truth = animation.map_to_rig(&truth_map, &target.rig, (0.0, 1.0), WeightPolicy::Clamp)?;
+
+    // Baseline: channel-name matching.
+    let target_names: Vec<&str> = target.rig.shape_names().collect();
+    let by_name = ChannelMap::by_name(animation.channels(), &target_names);
+    let named = animation.map_to_rig(&by_name, &target.rig, (0.0, 1.0), WeightPolicy::Clamp)?;
+
+    let zero = Animation::new(
+        target.rig.shape_names().map(str::to_string).collect(),
+        options.frame_rate,
+        vec![0.0; truth.values().len()],
+    )?;
+    let scores = vec![
+        score("name matching", &target.rig, &named, &truth)?,
+        score("neutral (all weights 0)", &target.rig, &zero, &truth)?,
+    ];
+
+    let mut files = Vec::new();
+    let mut keep = |path: PathBuf| -> PathBuf {
+        files.push(path.clone());
+        path
+    };
+    animation.write_csv(&keep(out.join("source.csv")))?;
+    named.write_csv(&keep(out.join("target-name-matching.csv")))?;
+    truth.write_json(&keep(out.join("target-ground-truth.json")))?;
+    let mesh_dir = out.join("meshes");
+    std::fs::create_dir_all(&mesh_dir)?;
+    let busiest = (0..animation.frame_count())
+        .max_by(|&a, &b| {
+            let energy = |f: usize| animation.frame(f).iter().sum::<f32>();
+            energy(a).total_cmp(&energy(b))
+        })
+        .unwrap_or(0);
+    for (label, rig, weights) in [
+        ("source", &source.rig, animation.frame(busiest)),
+        ("target-name-matching", &target.rig, named.frame(busiest)),
+        ("target-ground-truth", &target.rig, truth.frame(busiest)),
+    ] {
+        let path = keep(mesh_dir.join(format!("{label}-frame{busiest:04}.obj")));
+        blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
+    }
+    let report_path = keep(out.join("report.md"));
+    blendshape::write_atomic(
+        &report_path,
+        report_markdown(options, &source.rig, &target.rig, &scores, &by_name.report, busiest).as_bytes(),
+    )?;
+    Ok(DemoReport { scores, match_report: by_name.report, files })
+}
+
+fn report_markdown(
+    options: &DemoOptions,
+    source: &Rig,
+    target: &Rig,
+    scores: &[Score],
+    report: &blendshape::MatchReport,
+    busiest: usize,
+) -> String {
+    let mut md = format!(
+        "# Retargeting demo: `{}` → `{}`\n\n{} frames at {} fps, seed {}. Source: {} vertices, {} shapes. Target: {} vertices, {} shapes.\n\n",
+        options.source,
+        options.target,
+        options.frames,
+        options.frame_rate,
+        options.seed,
+        source.vertex_count(),
+        source.shape_count(),
+        target.vertex_count(),
+        target.shape_count()
+    );
+    md.push_str("| method | weight MAE | mean vertex error (cm) | worst frame (cm) |\n|---|---|---|---|\n");
+    for s in scores {
+        md.push_str(&format!(
+            "| {} | {:.4} | {:.4} | {:.4} |\n",
+            s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error
+        ));
+    }
+    md.push_str(&format!(
+        "\n## Name matching\n\n```\n{report}```\n\nMeshes of frame {busiest} are in `meshes/`.\n"
+    ));
+    md
+}

@@ -1,0 +1,160 @@
+//! `faceretarget`: the command-line front end. Argument parsing only; the work is in the lib.
+
+use anyhow::{Context, Result};
+use blendshape::{Animation, AnimationStyle, ChannelMap, WeightPolicy};
+use clap::{Parser, Subcommand, ValueEnum};
+use cli::{demo, describe, DemoOptions, RigSpec};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "faceretarget", version, about = "Unsupervised facial blendshape retargeting")]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Policy {
+    Clamp,
+    Reject,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the end-to-end demo on built-in rigs and write a report.
+    Demo {
+        #[arg(long, default_value = "ada")]
+        source: String,
+        #[arg(long, default_value = "ben")]
+        target: String,
+        #[arg(long, default_value_t = 240)]
+        frames: usize,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+    },
+    /// Describe a rig: `builtin:ada|ben|cleo` or a manifest path.
+    Inspect { rig: RigSpec },
+    /// Sample a smooth random animation from a rig's expression space.
+    Sample {
+        #[arg(long)]
+        rig: RigSpec,
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+        #[arg(long, default_value_t = 30.0)]
+        fps: f32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output `.csv` (Live Link layout) or `.json`.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Map an animation's channels onto a rig's shapes by name and report what did not match.
+    Map {
+        /// Live Link Face CSV or JSON animation.
+        #[arg(long)]
+        animation: PathBuf,
+        #[arg(long)]
+        rig: RigSpec,
+        /// Frame rate of a CSV input (CSV files carry none).
+        #[arg(long, default_value_t = 60.0)]
+        fps: f32,
+        /// What to do with mapped weights outside [0, 1].
+        #[arg(long, value_enum, default_value_t = Policy::Clamp)]
+        policy: Policy,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write one OBJ per frame of an animation played on a rig.
+    Export {
+        #[arg(long)]
+        rig: RigSpec,
+        #[arg(long)]
+        animation: PathBuf,
+        #[arg(long, default_value_t = 60.0)]
+        fps: f32,
+        /// Write every N-th frame.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> Result<()> {
+    match Args::parse().command {
+        Command::Demo { source, target, frames, seed, out } => {
+            let options = DemoOptions { source, target, frames, seed, out, ..DemoOptions::default() };
+            let started = std::time::Instant::now();
+            let report = demo(&options)?;
+            print!("{}", report.match_report);
+            println!(
+                "{:<26} {:>10} {:>18} {:>12}",
+                "method", "weight MAE", "vertex error (cm)", "worst (cm)"
+            );
+            for s in &report.scores {
+                println!(
+                    "{:<26} {:>10.4} {:>18.4} {:>12.4}",
+                    s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error
+                );
+            }
+            println!(
+                "wrote {} files to {} in {:.2} s",
+                report.files.len(),
+                options.out.display(),
+                started.elapsed().as_secs_f32()
+            );
+        }
+        Command::Inspect { rig } => println!("{}", describe(&rig.load()?)),
+        Command::Sample { rig, frames, fps, seed, out } => {
+            let rig = rig.load()?;
+            let names: Vec<&str> = rig.shape_names().collect();
+            let animation = blendshape::ExpressionSpace::for_names(&names).sample_animation(
+                frames,
+                fps,
+                AnimationStyle::default(),
+                seed,
+            );
+            animation.write(&out)?;
+            println!("wrote {} frames of {} channels to {}", frames, names.len(), out.display());
+        }
+        Command::Map { animation, rig, fps, policy, out } => {
+            let rig = rig.load()?;
+            let take = Animation::read(&animation, fps)?;
+            let names: Vec<&str> = rig.shape_names().collect();
+            let map = ChannelMap::by_name(take.channels(), &names);
+            print!("{}", map.report);
+            let policy = match policy {
+                Policy::Clamp => WeightPolicy::Clamp,
+                Policy::Reject => WeightPolicy::Reject,
+            };
+            let mapped = take
+                .map_to_rig(&map, &rig, (0.0, 1.0), policy)
+                .with_context(|| format!("mapping {}", animation.display()))?;
+            mapped.write(&out)?;
+            println!("wrote {} frames to {}", mapped.frame_count(), out.display());
+        }
+        Command::Export { rig, animation, fps, every, out } => {
+            let rig = rig.load()?;
+            let take = Animation::read(&animation, fps)?;
+            let names: Vec<&str> = rig.shape_names().collect();
+            let map = ChannelMap::by_name(take.channels(), &names);
+            let mapped = take.map_to_rig(&map, &rig, (0.0, 1.0), WeightPolicy::Clamp)?;
+            std::fs::create_dir_all(&out)?;
+            let mut written = 0;
+            for f in (0..mapped.frame_count()).step_by(every.max(1)) {
+                let path = out.join(format!("frame{f:05}.obj"));
+                blendshape::obj::write_obj(
+                    &path,
+                    &rig.evaluate(mapped.frame(f))?,
+                    rig.triangles(),
+                    rig.uvs(),
+                )?;
+                written += 1;
+            }
+            println!("wrote {written} OBJ files to {}", out.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,65 @@
+//! The demo and the commands' library paths, end to end on built-in rigs.
+
+use blendshape::{Animation, Manifest};
+use cli::{demo, DemoOptions, RigSpec};
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("faceretarget-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn demo_writes_every_artefact_and_they_parse() {
+    let out = temp_dir("demo");
+    let options = DemoOptions { frames: 60, out: out.clone(), ..DemoOptions::default() };
+    let report = demo(&options).unwrap();
+    assert_eq!(report.files.len(), 7);
+    for file in &report.files {
+        assert!(file.is_file(), "{} missing", file.display());
+        let text = std::fs::read_to_string(file).unwrap();
+        match file.extension().and_then(|e| e.to_str()) {
+            Some("csv") => assert_eq!(Animation::parse_csv(&text, file, 30.0).unwrap().frame_count(), 60),
+            Some("json") => assert_eq!(Animation::parse_json(&text, file).unwrap().frame_count(), 60),
+            Some("obj") => {
+                let mesh = blendshape::obj::read_obj(file).unwrap();
+                assert!(mesh.face_count() > 1000 && mesh.texcoords.len() == mesh.positions.len());
+            }
+            Some("md") => assert!(text.contains("| name matching |")),
+            other => panic!("unexpected artefact {other:?}"),
+        }
+    }
+    let by_name = &report.scores[0];
+    let neutral = &report.scores[1];
+    assert!(by_name.mean_vertex_error < 0.5 * neutral.mean_vertex_error, "{:?}", report.scores);
+    // Same seed, same numbers.
+    let again = demo(&options).unwrap();
+    assert_eq!(again.scores, report.scores);
+}
+
+#[test]
+fn demo_on_disjoint_names_reports_what_did_not_match() {
+    let out = temp_dir("cleo");
+    let options = DemoOptions { target: "cleo".into(), frames: 30, out, ..DemoOptions::default() };
+    let report = demo(&options).unwrap();
+    // cleo's MakeHuman-style names share a key with ARKit names only for the jaw.
+    let matched: Vec<&str> = report.match_report.matched.iter().map(|m| m.0.as_str()).collect();
+    assert_eq!(matched, ["jaw-left", "jaw-right"]);
+    assert_eq!(report.match_report.unmatched_target.len(), 29);
+}
+
+#[test]
+fn rig_specs_and_their_errors() {
+    assert_eq!("builtin:ada".parse::<RigSpec>().unwrap(), RigSpec::Builtin("ada".into()));
+    assert!("builtin:zed".parse::<RigSpec>().unwrap_err().contains("ada, ben, cleo"));
+    let missing: RigSpec = "/nonexistent/rig.toml".parse().unwrap();
+    let err = format!("{:#}", missing.load().unwrap_err());
+    assert!(err.contains("/nonexistent/rig.toml"), "{err}");
+    // A manifest naming a missing mesh points at the mesh.
+    let dir = temp_dir("manifest");
+    std::fs::create_dir_all(&dir).unwrap();
+    let manifest = dir.join("r.toml");
+    std::fs::write(&manifest, "[mesh]\nobj = \"missing.obj\"\n").unwrap();
+    let err = Manifest::load(&manifest).unwrap_err().to_string();
+    assert!(err.contains("missing.obj"), "{err}");
+}
