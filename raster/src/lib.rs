@@ -1,0 +1,97 @@
+//! A tile-based differentiable CPU rasterizer: the renderer `I = R(V, M, p)` of the paper and its
+//! backward pass `dL/dI → dL/dV`, with no knowledge of blendshapes.
+//!
+//! The main types:
+//! - [`Scene`]: [`Camera`] (look-at or a 3×4 world→camera matrix, horizontal or vertical fov),
+//!   [`ModelTransform`], [`PointLight`], [`Material`], optional [`Texture`], background; with
+//!   [`RenderParams`], the paper's 19-value parameter vector, and its seeded jitter.
+//! - [`Mesh`]: borrowed positions, counter-clockwise triangles and optional per-vertex or
+//!   per-corner UVs.
+//! - [`Renderer`]: reusable buffers and BVH. [`Renderer::render`] projects, culls back faces,
+//!   bins triangles into 16×16 tiles, rasterizes tiles in parallel (edge functions, top-left
+//!   rule, depth test) into a visibility buffer, shades (interpolated normals, Phong or
+//!   physically based diffuse, texture) and casts shadow rays through an obvhs BVH.
+//!   [`Renderer::backward`] returns [`Gradients`] with visibility and shadows held fixed
+//!   (PyTorch3D's hard rasterizer with blur 0), bit-identical for any thread count.
+//! - [`Frame`]: linear RGB + coverage, written as PNG ([`write_png`]) or EXR ([`write_exr`]).
+//!
+//! ```
+//! use glam::Vec3;
+//! use raster::{Camera, FovAxis, Mesh, RenderSettings, Renderer, Scene};
+//!
+//! let positions = [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]];
+//! let triangles = [[0, 1, 2]];
+//! let mesh = Mesh::new(&positions, &triangles);
+//! let scene = Scene::new(Camera::look_at(Vec3::new(0.0, 0.0, 5.0), Vec3::ZERO, Vec3::Y, 0.6, FovAxis::Y));
+//! let mut renderer = Renderer::new();
+//! let settings = RenderSettings::new(32, 32);
+//! let frame = renderer.render(&mesh, &scene, &settings).unwrap();
+//! assert!(frame.alpha[16 * 32 + 16] == 1.0 && frame.alpha[0] == 0.0);
+//! // dL/dV for L = Σ I (every pixel's gradient is (1, 1, 1)).
+//! let grad = renderer.backward(&mesh, &scene, &settings, &vec![Vec3::ONE; 32 * 32]).unwrap();
+//! assert_eq!(grad.positions.len(), 3);
+//! ```
+//!
+//! Conventions: camera space looks down +z with +y up and image row 0 at the top (Mitsuba's);
+//! vertex normals are area-weighted (`vertex_normals`) and differentiated in the backward pass.
+
+mod image_io;
+mod render;
+mod scene;
+pub mod visibility;
+
+pub use image_io::{write_exr, write_png, ColorEncoding};
+pub use render::{
+    naive_visibility, ray_visibility, vertex_normals, vertex_normals_backward, Frame, Gradients, Renderer,
+};
+pub use scene::{
+    Camera, FovAxis, Jitter, Material, Mesh, ModelTransform, PointLight, RenderParams, RenderSettings, Scene,
+    Shading, Texture, UvLayout, UvOrigin,
+};
+
+/// Errors from bad render inputs. Degenerate triangles, meshes behind the camera and empty
+/// meshes are not errors: they draw nothing.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RenderError {
+    #[error("image size {width}×{height} (supersample {supersample}) has no pixel")]
+    EmptyImage { width: usize, height: usize, supersample: usize },
+    #[error("vertex {0} is not finite")]
+    NonFiniteVertex(usize),
+    #[error("triangle {triangle} refers to vertex {index}, but the mesh has {count} vertices")]
+    TriangleIndex { triangle: usize, index: u32, count: usize },
+    #[error("camera: {0}")]
+    Camera(String),
+    #[error("scene: {0}")]
+    Scene(String),
+    #[error("texture: {0}")]
+    Texture(String),
+    #[error("texture coordinates: {0}")]
+    Uv(String),
+    #[error("backward needs a forward render of the same mesh at the same size first")]
+    NoForward,
+    #[error("image gradient has {found} pixels, the image {expected}")]
+    GradientSize { expected: usize, found: usize },
+    #[error("{path}: {message}")]
+    Write { path: std::path::PathBuf, message: String },
+}
+
+impl Scene {
+    /// A scene with `camera`, the model at the origin, a white light above and behind the
+    /// camera, PyTorch3D's default Phong material, no texture and a black background.
+    pub fn new(camera: Camera) -> Self {
+        let eye = camera.position();
+        Self {
+            camera,
+            model: ModelTransform::default(),
+            light: PointLight {
+                position: eye + glam::Vec3::new(0.3, 0.6, 0.2) * eye.length().max(1.0),
+                intensity: glam::Vec3::ONE,
+                falloff: false,
+            },
+            material: Material::default(),
+            shading: Shading::Phong,
+            texture: None,
+            background: glam::Vec3::ZERO,
+        }
+    }
+}

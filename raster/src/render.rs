@@ -1,0 +1,640 @@
+//! The renderer: vertex normals, the forward pass (visibility → shading → shadows →
+//! downsampling) and the backward pass `dL/dI → dL/dV` with visibility held fixed.
+
+use crate::scene::{Mesh, RenderSettings, Scene, Shading, UvLayout, UvOrigin};
+use crate::visibility::{self, Bins, Fragment, Projected, TriangleBvh, NO_TRIANGLE, TILE};
+use crate::RenderError;
+use glam::{Vec2, Vec3, Vec3A};
+use rayon::prelude::*;
+
+/// A rendered image: linear RGB and coverage, row-major, row 0 at the top.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Linear RGB.
+    pub color: Vec<Vec3>,
+    /// Fraction of the pixel covered by the mesh.
+    pub alpha: Vec<f32>,
+}
+
+impl Frame {
+    /// Interleaved RGB floats (for metrics and networks).
+    pub fn rgb(&self) -> Vec<f32> {
+        self.color.iter().flat_map(|c| c.to_array()).collect()
+    }
+}
+
+/// Gradients of a scalar loss with respect to the inputs of [`Renderer::render`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gradients {
+    /// `dL/dV` for each model-space vertex.
+    pub positions: Vec<[f32; 3]>,
+    /// `dL/d(light position)`.
+    pub light_position: Vec3,
+    /// `dL/d(model position)`.
+    pub model_position: Vec3,
+    /// `dL/d(model scale)`.
+    pub model_scale: f32,
+    /// `dL/d(texel)` when the scene has a texture.
+    pub texture: Option<Vec<Vec3>>,
+}
+
+/// Area-weighted unit vertex normals of counter-clockwise triangles (zero where a vertex
+/// touches only degenerate triangles). Also returns the unnormalised sums.
+pub fn vertex_normals(world: &[Vec3A], triangles: &[[u32; 3]]) -> (Vec<Vec3A>, Vec<Vec3A>) {
+    let mut sums = vec![Vec3A::ZERO; world.len()];
+    for t in triangles {
+        let [a, b, c] = t.map(|i| world[i as usize]);
+        let n = (b - a).cross(c - a);
+        for &i in t {
+            sums[i as usize] += n;
+        }
+    }
+    let unit = sums.iter().map(|s| s.normalize_or_zero()).collect();
+    (unit, sums)
+}
+
+/// Backward of [`vertex_normals`]: adds `dL/dV` to `grad_world` given `dL/d(unit normal)`.
+pub fn vertex_normals_backward(
+    world: &[Vec3A],
+    triangles: &[[u32; 3]],
+    sums: &[Vec3A],
+    grad_unit: &[Vec3A],
+    grad_world: &mut [Vec3A],
+) {
+    // d(s/|s|) = (I − n nᵀ) / |s|.
+    let grad_sum: Vec<Vec3A> = sums
+        .iter()
+        .zip(grad_unit)
+        .map(|(s, g)| {
+            let len = s.length();
+            if len == 0.0 {
+                return Vec3A::ZERO;
+            }
+            let n = *s / len;
+            (*g - n * n.dot(*g)) / len
+        })
+        .collect();
+    for t in triangles {
+        let [a, b, c] = t.map(|i| world[i as usize]);
+        let g = grad_sum[t[0] as usize] + grad_sum[t[1] as usize] + grad_sum[t[2] as usize];
+        let (e1, e2) = (b - a, c - a);
+        // n = e1 × e2: dL/de1 = e2 × g, dL/de2 = g × e1.
+        let (g1, g2) = (e2.cross(g), g.cross(e1));
+        grad_world[t[1] as usize] += g1;
+        grad_world[t[2] as usize] += g2;
+        grad_world[t[0] as usize] -= g1 + g2;
+    }
+}
+
+/// Reusable state: buffers, the BVH and what the backward pass needs from the last forward.
+#[derive(Default)]
+pub struct Renderer {
+    bvh: TriangleBvh,
+    frags: Vec<Fragment>,
+    lit: Vec<bool>,
+    last: Option<ForwardState>,
+}
+
+/// What [`Renderer::backward`] reuses from the forward pass.
+struct ForwardState {
+    world: Vec<Vec3A>,
+    normals: Vec<Vec3A>,
+    normal_sums: Vec<Vec3A>,
+    bins: Bins,
+    width: usize,
+    height: usize,
+    vertex_count: usize,
+    triangle_count: usize,
+}
+
+/// Per-pixel shading inputs shared by the forward and backward passes.
+struct PixelGeometry {
+    v: [Vec3A; 3],
+    n: [Vec3A; 3],
+    uv: [Vec2; 3],
+    origin: Vec3A,
+    direction: Vec3A,
+}
+
+/// Forward intermediates of one pixel.
+struct PixelForward {
+    u: f32,
+    v: f32,
+    det: f32,
+    point: Vec3A,
+    normal_sum: Vec3A,
+    uv: Vec2,
+    color: Vec3,
+}
+
+fn check_inputs(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> Result<(), RenderError> {
+    if settings.width == 0 || settings.height == 0 || settings.supersample == 0 {
+        return Err(RenderError::EmptyImage {
+            width: settings.width,
+            height: settings.height,
+            supersample: settings.supersample,
+        });
+    }
+    scene.camera.validate()?;
+    if let Some(v) = mesh.positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+        return Err(RenderError::NonFiniteVertex(v));
+    }
+    let n = mesh.positions.len();
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        if let Some(&index) = tri.iter().find(|&&i| i as usize >= n) {
+            return Err(RenderError::TriangleIndex { triangle: t, index, count: n });
+        }
+    }
+    let m = &scene.model;
+    let l = &scene.light;
+    if !(m.position.is_finite() && m.scale.is_finite() && l.position.is_finite() && l.intensity.is_finite()) {
+        return Err(RenderError::Scene("non-finite model transform or light".into()));
+    }
+    if scene.texture.is_some() && mesh.uvs.is_none() {
+        return Err(RenderError::Uv(
+            "the scene has a texture but the mesh has no texture coordinates".into(),
+        ));
+    }
+    match mesh.uvs {
+        Some(UvLayout::PerVertex(uv)) if uv.len() != n => {
+            return Err(RenderError::Uv(format!("{} per-vertex uvs for {n} vertices", uv.len())))
+        }
+        Some(UvLayout::PerCorner { coords, triangles }) => {
+            if triangles.len() != mesh.triangles.len() {
+                return Err(RenderError::Uv(format!(
+                    "{} uv triangles for {} triangles",
+                    triangles.len(),
+                    mesh.triangles.len()
+                )));
+            }
+            if triangles.iter().flatten().any(|&i| i as usize >= coords.len()) {
+                return Err(RenderError::Uv("uv index out of range".into()));
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+fn corner_uvs(mesh: &Mesh, t: usize) -> [Vec2; 3] {
+    let flip = |uv: [f32; 2]| match mesh.uv_origin {
+        UvOrigin::Top => Vec2::from(uv),
+        UvOrigin::Bottom => Vec2::new(uv[0], 1.0 - uv[1]),
+    };
+    match mesh.uvs {
+        Some(UvLayout::PerVertex(uv)) => mesh.triangles[t].map(|i| flip(uv[i as usize])),
+        Some(UvLayout::PerCorner { coords, triangles }) => triangles[t].map(|i| flip(coords[i as usize])),
+        None => [Vec2::ZERO; 3],
+    }
+}
+
+/// Forward shading of one pixel (barycentrics from the exact ray–triangle intersection, which
+/// are the perspective-correct ones) under a given shadow decision.
+fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
+    let [v0, v1, v2] = g.v;
+    let (e1, e2, tv) = (v1 - v0, v2 - v0, g.origin - v0);
+    let pvec = g.direction.cross(e2);
+    let det = e1.dot(pvec);
+    let u = tv.dot(pvec) / det;
+    let v = g.direction.dot(tv.cross(e1)) / det;
+    let b0 = 1.0 - u - v;
+    let point = v0 * b0 + v1 * u + v2 * v;
+    let normal_sum = g.n[0] * b0 + g.n[1] * u + g.n[2] * v;
+    let uv = g.uv[0] * b0 + g.uv[1] * u + g.uv[2] * v;
+    let n = normal_sum.normalize_or_zero();
+    let albedo = match &scene.texture {
+        Some(t) => t.sample(uv.x, uv.y),
+        None => scene.material.albedo,
+    };
+    let to_light = Vec3A::from(scene.light.position) - point;
+    let r = to_light.length();
+    let l = to_light / r;
+    let ndl = n.dot(l);
+    let lit = lit as i32 as f32;
+    let intensity = scene.light.intensity;
+    let color = match scene.shading {
+        Shading::Phong => {
+            let att = if scene.light.falloff { 1.0 / (r * r) } else { 1.0 };
+            let m = &scene.material;
+            let to_eye = (Vec3A::from(scene.camera.position()) - point).normalize();
+            let reflect = n * (2.0 * ndl) - l;
+            let spec = if ndl > 0.0 { reflect.dot(to_eye).max(0.0).powf(m.shininess) } else { 0.0 };
+            albedo * (m.ambient + m.diffuse * intensity * (ndl.max(0.0) * att * lit))
+                + m.specular * intensity * (spec * att * lit)
+        }
+        Shading::Diffuse => albedo * intensity * (ndl.max(0.0) / (r * r) * lit / std::f32::consts::PI),
+    };
+    PixelForward { u, v, det, point, normal_sum, uv, color }
+}
+
+/// One tile's gradients: per binned triangle (corner positions, then corner normals), the
+/// light's, and `(texel, gradient)` pairs in pixel order.
+type TileGradients = (Vec<[Vec3A; 6]>, Vec3A, Vec<(usize, Vec3)>);
+
+/// Gradient contributions of one pixel.
+struct PixelBackward {
+    grad_v: [Vec3A; 3],
+    grad_n: [Vec3A; 3],
+    grad_light: Vec3A,
+    /// `(texel, dL/dtexel)` for the four bilinear taps.
+    grad_texels: Option<[(usize, Vec3); 4]>,
+}
+
+fn shade_backward(g: &PixelGeometry, scene: &Scene, lit: bool, grad: Vec3) -> PixelBackward {
+    let f = shade(g, scene, lit);
+    let [v0, v1, v2] = g.v;
+    let (u, v, det) = (f.u, f.v, f.det);
+    let b0 = 1.0 - u - v;
+    let len = f.normal_sum.length();
+    let n = if len > 0.0 { f.normal_sum / len } else { Vec3A::ZERO };
+    let (albedo, taps) = match &scene.texture {
+        Some(t) => (t.sample(f.uv.x, f.uv.y), Some(t.taps(f.uv.x, f.uv.y))),
+        None => (scene.material.albedo, None),
+    };
+    let to_light = Vec3A::from(scene.light.position) - f.point;
+    let r = to_light.length();
+    let l = to_light / r;
+    let ndl = n.dot(l);
+    let litf = lit as i32 as f32;
+    let intensity = scene.light.intensity;
+    let g_albedo;
+    let (mut g_ndl, mut g_att, mut g_to_eye, mut g_n) = (0.0f32, 0.0f32, Vec3A::ZERO, Vec3A::ZERO);
+    let mut g_l = Vec3A::ZERO;
+    let mut att_is_inverse_square = true;
+    let mut to_eye_info = None;
+    match scene.shading {
+        Shading::Phong => {
+            let m = &scene.material;
+            att_is_inverse_square = scene.light.falloff;
+            let att = if scene.light.falloff { 1.0 / (r * r) } else { 1.0 };
+            let to_eye_raw = Vec3A::from(scene.camera.position()) - f.point;
+            let eye_len = to_eye_raw.length();
+            let to_eye = to_eye_raw / eye_len;
+            let reflect = n * (2.0 * ndl) - l;
+            let rdv = reflect.dot(to_eye);
+            let front = ndl > 0.0;
+            let spec = if front { rdv.max(0.0).powf(m.shininess) } else { 0.0 };
+            let kd = m.diffuse * intensity;
+            g_albedo = grad * (m.ambient + kd * (ndl.max(0.0) * att * litf));
+            if ndl > 0.0 {
+                g_ndl += (grad * albedo).dot(kd) * att * litf;
+            }
+            g_att += (grad * albedo).dot(kd) * ndl.max(0.0) * litf
+                + grad.dot(m.specular * intensity) * spec * litf;
+            if front && rdv > 0.0 {
+                let g_spec = grad.dot(m.specular * intensity) * att * litf;
+                let g_rdv = g_spec * m.shininess * rdv.powf(m.shininess - 1.0);
+                let g_reflect = to_eye * g_rdv;
+                g_to_eye += reflect * g_rdv;
+                g_ndl += 2.0 * g_reflect.dot(n);
+                g_n += g_reflect * (2.0 * ndl);
+                g_l -= g_reflect;
+            }
+            to_eye_info = Some((to_eye, eye_len));
+        }
+        Shading::Diffuse => {
+            let k = litf / std::f32::consts::PI;
+            let att = 1.0 / (r * r);
+            g_albedo = grad * intensity * (ndl.max(0.0) * att * k);
+            if ndl > 0.0 {
+                g_ndl += (grad * albedo).dot(intensity) * att * k;
+            }
+            g_att += (grad * albedo).dot(intensity) * ndl.max(0.0) * k;
+        }
+    }
+    g_n += l * g_ndl;
+    g_l += n * g_ndl;
+    // att = 1 / r² → d att / dr = −2 / r³.
+    let g_r = if att_is_inverse_square { -2.0 * g_att / (r * r * r) } else { 0.0 };
+    let g_to_light = (g_l - l * l.dot(g_l)) / r + l * g_r;
+    let grad_light = g_to_light;
+    let mut g_point = -g_to_light;
+    if let Some((to_eye, eye_len)) = to_eye_info {
+        g_point -= (g_to_eye - to_eye * to_eye.dot(g_to_eye)) / eye_len;
+    }
+    let g_normal_sum = if len > 0.0 { (g_n - n * n.dot(g_n)) / len } else { Vec3A::ZERO };
+    let mut g_uv = Vec2::ZERO;
+    let grad_texels = match (&scene.texture, taps) {
+        (Some(t), Some(taps)) => {
+            let mut out = [(0usize, Vec3::ZERO); 4];
+            for (k, slot) in out.iter_mut().enumerate() {
+                *slot = (taps.index[k], g_albedo * taps.weight[k]);
+                let texel = t.texels[taps.index[k]];
+                g_uv.x += taps.dweight[0][k] * texel.dot(g_albedo);
+                g_uv.y += taps.dweight[1][k] * texel.dot(g_albedo);
+            }
+            Some(out)
+        }
+        _ => None,
+    };
+    // P, N and uv are b0 X0 + u X1 + v X2.
+    let g_u = g_point.dot(v1 - v0) + g_normal_sum.dot(g.n[1] - g.n[0]) + g_uv.dot(g.uv[1] - g.uv[0]);
+    let g_v = g_point.dot(v2 - v0) + g_normal_sum.dot(g.n[2] - g.n[0]) + g_uv.dot(g.uv[2] - g.uv[0]);
+    let mut grad_v = [g_point * b0, g_point * u, g_point * v];
+    let grad_n = [g_normal_sum * b0, g_normal_sum * u, g_normal_sum * v];
+    // u = [tv, d, e2] / det, v = [d, tv, e1] / det, det = [e1, d, e2] (triple products).
+    let (e1, e2, tv, d) = (v1 - v0, v2 - v0, g.origin - v0, g.direction);
+    let (g_unum, g_vnum, g_det) = (g_u / det, g_v / det, -(g_u * u + g_v * v) / det);
+    let d_x_e2 = d.cross(e2);
+    let g_e1 = d_x_e2 * g_det + d.cross(tv) * g_vnum;
+    let g_e2 = e1.cross(d) * g_det + tv.cross(d) * g_unum;
+    let g_tv = d_x_e2 * g_unum + e1.cross(d) * g_vnum;
+    grad_v[1] += g_e1;
+    grad_v[2] += g_e2;
+    grad_v[0] -= g_e1 + g_e2 + g_tv;
+    PixelBackward { grad_v, grad_n, grad_light, grad_texels }
+}
+
+impl Renderer {
+    /// A renderer with empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn geometry(
+        &self,
+        state: &ForwardState,
+        mesh: &Mesh,
+        scene: &Scene,
+        frag: &Fragment,
+        x: usize,
+        y: usize,
+    ) -> PixelGeometry {
+        let t = frag.triangle as usize;
+        let corners = mesh.triangles[t];
+        let (origin, direction) =
+            visibility::pixel_ray(&scene.camera, state.width, state.height, x as f32 + 0.5, y as f32 + 0.5);
+        PixelGeometry {
+            v: corners.map(|i| state.world[i as usize]),
+            n: corners.map(|i| state.normals[i as usize]),
+            uv: corner_uvs(mesh, t),
+            origin: origin.into(),
+            direction: direction.into(),
+        }
+    }
+
+    /// Renders `mesh` in `scene`. Triangles crossing the near plane are not drawn; an empty mesh
+    /// gives the background. Keeps what [`Renderer::backward`] needs.
+    pub fn render(
+        &mut self,
+        mesh: &Mesh,
+        scene: &Scene,
+        settings: &RenderSettings,
+    ) -> Result<Frame, RenderError> {
+        check_inputs(mesh, scene, settings)?;
+        let s = settings.supersample;
+        let (w, h) = (settings.width * s, settings.height * s);
+        let world = world_positions(mesh, scene);
+        let (normals, normal_sums) = vertex_normals(&world, mesh.triangles);
+        let projected: Projected =
+            visibility::project(&world, mesh.triangles, &scene.camera, w, h, settings.cull_backfaces);
+        let bins = visibility::bin(&projected, mesh.triangles);
+        let mut frags = std::mem::take(&mut self.frags);
+        visibility::rasterize_tiled(&projected, mesh.triangles, &bins, &mut frags);
+        if settings.shadows {
+            self.bvh.update(&world, mesh.triangles);
+        }
+        let state = ForwardState {
+            world,
+            normals,
+            normal_sums,
+            bins,
+            width: w,
+            height: h,
+            vertex_count: mesh.positions.len(),
+            triangle_count: mesh.triangles.len(),
+        };
+        let light = Vec3A::from(scene.light.position);
+        let mut lit = std::mem::take(&mut self.lit);
+        lit.clear();
+        lit.resize(w * h, false);
+        let mut color = vec![scene.background; w * h];
+        let this = &*self;
+        color.par_chunks_mut(w).zip(lit.par_chunks_mut(w)).enumerate().for_each(|(y, (row, lit_row))| {
+            for x in 0..w {
+                let frag = &frags[y * w + x];
+                if frag.triangle == NO_TRIANGLE {
+                    continue;
+                }
+                let g = this.geometry(&state, mesh, scene, frag, x, y);
+                let mut f = shade(&g, scene, true);
+                let visible = !settings.shadows || {
+                    let n = f.normal_sum.normalize_or_zero();
+                    let origin = f.point + n * settings.shadow_bias;
+                    let to_light = light - origin;
+                    this.bvh.unoccluded(origin, to_light, 1.0)
+                };
+                if !visible {
+                    f = shade(&g, scene, false);
+                }
+                lit_row[x] = visible;
+                row[x] = f.color;
+            }
+        });
+        let coverage: Vec<f32> = frags.iter().map(|f| (f.triangle != NO_TRIANGLE) as i32 as f32).collect();
+        let frame = downsample(&color, &coverage, settings.width, settings.height, s);
+        self.frags = frags;
+        self.lit = lit;
+        self.last = Some(state);
+        Ok(frame)
+    }
+
+    /// Which covered pixels of the last render saw the light (at the supersampled resolution).
+    pub fn shadow_mask(&self) -> &[bool] {
+        &self.lit
+    }
+
+    /// The visibility buffer of the last render (at the supersampled resolution).
+    pub fn visibility(&self) -> &[Fragment] {
+        &self.frags
+    }
+
+    /// `dL/d(inputs)` given `dL/dI` (`grad_color`, one RGB per output pixel) for the last
+    /// [`Renderer::render`] of the same mesh and scene, with visibility and shadows held fixed.
+    /// Bit-identical for any thread count: pixels accumulate per tile in a fixed order, then
+    /// tiles are reduced in tile order.
+    pub fn backward(
+        &self,
+        mesh: &Mesh,
+        scene: &Scene,
+        settings: &RenderSettings,
+        grad_color: &[Vec3],
+    ) -> Result<Gradients, RenderError> {
+        let state = self.last.as_ref().ok_or(RenderError::NoForward)?;
+        let s = settings.supersample;
+        if state.width != settings.width * s
+            || state.height != settings.height * s
+            || state.vertex_count != mesh.positions.len()
+            || state.triangle_count != mesh.triangles.len()
+        {
+            return Err(RenderError::NoForward);
+        }
+        if grad_color.len() != settings.width * settings.height {
+            return Err(RenderError::GradientSize {
+                expected: settings.width * settings.height,
+                found: grad_color.len(),
+            });
+        }
+        if grad_color.iter().any(|g| !g.is_finite()) {
+            return Err(RenderError::Scene("non-finite image gradient".into()));
+        }
+        let (w, h) = (state.width, state.height);
+        let sub = 1.0 / (s * s) as f32;
+        let bins = &state.bins;
+        // Per tile: gradients per binned triangle (corner positions and normals), light, texels.
+        let tiles: Vec<TileGradients> = (0..bins.tiles.len())
+            .into_par_iter()
+            .map(|tile| {
+                let list = &bins.tiles[tile];
+                let mut per_triangle = vec![[Vec3A::ZERO; 6]; list.len()];
+                let mut light = Vec3A::ZERO;
+                let mut texels = Vec::new();
+                let (tx, ty) = (tile % bins.tiles_x, tile / bins.tiles_x);
+                for y in ty * TILE..((ty + 1) * TILE).min(h) {
+                    for x in tx * TILE..((tx + 1) * TILE).min(w) {
+                        let frag = &self.frags[y * w + x];
+                        if frag.triangle == NO_TRIANGLE {
+                            continue;
+                        }
+                        let grad = grad_color[(y / s) * settings.width + x / s] * sub;
+                        if grad == Vec3::ZERO {
+                            continue;
+                        }
+                        let g = self.geometry(state, mesh, scene, frag, x, y);
+                        let b = shade_backward(&g, scene, self.lit[y * w + x], grad);
+                        let slot = list
+                            .binary_search(&frag.triangle)
+                            .expect("a drawn triangle is binned to its tile");
+                        let acc = &mut per_triangle[slot];
+                        for k in 0..3 {
+                            acc[k] += b.grad_v[k];
+                            acc[k + 3] += b.grad_n[k];
+                        }
+                        light += b.grad_light;
+                        if let Some(t) = b.grad_texels {
+                            texels.extend_from_slice(&t);
+                        }
+                    }
+                }
+                (per_triangle, light, texels)
+            })
+            .collect();
+        let n = mesh.positions.len();
+        let mut grad_world = vec![Vec3A::ZERO; n];
+        let mut grad_normals = vec![Vec3A::ZERO; n];
+        let mut grad_light = Vec3A::ZERO;
+        let mut grad_texture = scene.texture.as_ref().map(|t| vec![Vec3::ZERO; t.texels.len()]);
+        for (tile, (per_triangle, light, texels)) in tiles.iter().enumerate() {
+            for (&t, acc) in bins.tiles[tile].iter().zip(per_triangle) {
+                let corners = mesh.triangles[t as usize];
+                for k in 0..3 {
+                    grad_world[corners[k] as usize] += acc[k];
+                    grad_normals[corners[k] as usize] += acc[k + 3];
+                }
+            }
+            grad_light += *light;
+            if let Some(gt) = grad_texture.as_mut() {
+                for &(i, g) in texels {
+                    gt[i] += g;
+                }
+            }
+        }
+        vertex_normals_backward(
+            &state.world,
+            mesh.triangles,
+            &state.normal_sums,
+            &grad_normals,
+            &mut grad_world,
+        );
+        let m = &scene.model;
+        let positions = grad_world.iter().map(|g| (*g * m.scale).to_array()).collect();
+        let model_position = grad_world.iter().fold(Vec3A::ZERO, |a, g| a + *g);
+        let model_scale = grad_world.iter().zip(mesh.positions).map(|(g, p)| g.dot(Vec3A::from(*p))).sum();
+        Ok(Gradients {
+            positions,
+            light_position: grad_light.into(),
+            model_position: model_position.into(),
+            model_scale,
+            texture: grad_texture,
+        })
+    }
+}
+
+fn world_positions(mesh: &Mesh, scene: &Scene) -> Vec<Vec3A> {
+    let m = &scene.model;
+    mesh.positions.iter().map(|p| Vec3A::from(m.position) + Vec3A::from(*p) * m.scale).collect()
+}
+
+/// Reference visibility for tests: every drawable triangle scanned over every pixel, no tiles.
+pub fn naive_visibility(
+    mesh: &Mesh,
+    scene: &Scene,
+    settings: &RenderSettings,
+) -> Result<Vec<Fragment>, RenderError> {
+    check_inputs(mesh, scene, settings)?;
+    let s = settings.supersample;
+    let world = world_positions(mesh, scene);
+    let p = visibility::project(
+        &world,
+        mesh.triangles,
+        &scene.camera,
+        settings.width * s,
+        settings.height * s,
+        settings.cull_backfaces,
+    );
+    Ok(visibility::rasterize_naive(&p, mesh.triangles))
+}
+
+/// Reference visibility for tests: the nearest triangle along each pixel-centre ray, by obvhs
+/// ray traversal (two-sided; `None` where the ray misses), with the hit's camera-space depth.
+pub fn ray_visibility(
+    mesh: &Mesh,
+    scene: &Scene,
+    settings: &RenderSettings,
+) -> Result<Vec<Option<(u32, f32)>>, RenderError> {
+    check_inputs(mesh, scene, settings)?;
+    let s = settings.supersample;
+    let (w, h) = (settings.width * s, settings.height * s);
+    let world = world_positions(mesh, scene);
+    let mut bvh = TriangleBvh::default();
+    bvh.update(&world, mesh.triangles);
+    Ok((0..w * h)
+        .into_par_iter()
+        .map(|p| {
+            let (origin, direction) =
+                visibility::pixel_ray(&scene.camera, w, h, (p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
+            // The direction has unit camera-space z, so the ray parameter is the depth.
+            bvh.closest(origin.into(), direction.into())
+        })
+        .collect())
+}
+
+/// Box-filters `s × s` blocks.
+fn downsample(color: &[Vec3], coverage: &[f32], width: usize, height: usize, s: usize) -> Frame {
+    if s == 1 {
+        return Frame { width, height, color: color.to_vec(), alpha: coverage.to_vec() };
+    }
+    let w = width * s;
+    let k = 1.0 / (s * s) as f32;
+    let mut out =
+        Frame { width, height, color: vec![Vec3::ZERO; width * height], alpha: vec![0.0; width * height] };
+    for y in 0..height {
+        for x in 0..width {
+            let (mut c, mut a) = (Vec3::ZERO, 0.0);
+            for j in 0..s {
+                for i in 0..s {
+                    let p = (y * s + j) * w + x * s + i;
+                    c += color[p];
+                    a += coverage[p];
+                }
+            }
+            out.color[y * width + x] = c * k;
+            out.alpha[y * width + x] = a * k;
+        }
+    }
+    out
+}

@@ -1,0 +1,403 @@
+//! What is rendered: camera, model transform, light, material, texture, settings, and the
+//! paper's 19-value rendering parameter vector.
+
+use crate::RenderError;
+use glam::{Mat3, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Which image axis the field of view spans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FovAxis {
+    /// Horizontal: `tx = tan(fov / 2)`, `ty = tx · H / W`.
+    X,
+    /// Vertical: `ty = tan(fov / 2)`, `tx = ty · W / H`.
+    #[default]
+    Y,
+}
+
+/// A pinhole camera: a world→camera rotation + translation (`c = R p + t`, rows of `R` the
+/// camera's right, up and forward axes) and a field of view. Camera space looks down +z with
+/// +y up; image row 0 is at the top (Mitsuba's convention).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// Rows `right`, `up`, `forward` of the world→camera rotation.
+    pub rotation: Mat3,
+    /// Translation `t` of `c = R p + t`.
+    pub translation: Vec3,
+    /// Full field of view along `fov_axis`, radians.
+    pub fov: f32,
+    /// Axis the field of view spans.
+    pub fov_axis: FovAxis,
+    /// Triangles with a vertex nearer than this (camera-space z) are not drawn.
+    pub near: f32,
+}
+
+impl Camera {
+    /// Looks from `origin` at `target`: `f = normalize(target − origin)`,
+    /// `right = normalize(f × up)`, `up' = right × f` (Mitsuba's `look_at`).
+    pub fn look_at(origin: Vec3, target: Vec3, up: Vec3, fov: f32, fov_axis: FovAxis) -> Self {
+        let f = (target - origin).normalize();
+        let right = f.cross(up).normalize();
+        let up = right.cross(f);
+        let rotation = Mat3::from_cols(right, up, f).transpose();
+        Self { rotation, translation: -(rotation * origin), fov, fov_axis, near: 1e-3 }
+    }
+
+    /// From a row-major 3×4 world→camera matrix `[R | t]`.
+    pub fn from_matrix(m: [f32; 12], fov: f32, fov_axis: FovAxis) -> Self {
+        let rotation = Mat3::from_cols_array(&[m[0], m[4], m[8], m[1], m[5], m[9], m[2], m[6], m[10]]);
+        Self { rotation, translation: Vec3::new(m[3], m[7], m[11]), fov, fov_axis, near: 1e-3 }
+    }
+
+    /// The row-major 3×4 world→camera matrix `[R | t]`.
+    pub fn matrix(&self) -> [f32; 12] {
+        let r = self.rotation;
+        let t = self.translation;
+        [
+            r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x, r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y, r.x_axis.z,
+            r.y_axis.z, r.z_axis.z, t.z,
+        ]
+    }
+
+    /// The camera's position in world space, `−R⁻¹ t`.
+    pub fn position(&self) -> Vec3 {
+        -(self.rotation.inverse() * self.translation)
+    }
+
+    /// `(tx, ty)`: the half extents of the image plane at distance 1.
+    pub fn tan_half(&self, width: usize, height: usize) -> (f32, f32) {
+        let t = (self.fov * 0.5).tan();
+        let aspect = width as f32 / height as f32;
+        match self.fov_axis {
+            FovAxis::X => (t, t / aspect),
+            FovAxis::Y => (t * aspect, t),
+        }
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), RenderError> {
+        let finite =
+            self.matrix().iter().all(|v| v.is_finite()) && self.fov.is_finite() && self.near.is_finite();
+        if !finite || self.rotation.determinant().abs() < 1e-12 || !(self.fov > 0.0 && self.fov < 3.1) {
+            return Err(RenderError::Camera(format!(
+                "camera needs a finite invertible rotation and 0 < fov < π (fov = {})",
+                self.fov
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Where the mesh sits in the world: `world = position + scale · model`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelTransform {
+    /// Translation, world units.
+    pub position: Vec3,
+    /// Uniform scale.
+    pub scale: f32,
+}
+
+impl Default for ModelTransform {
+    fn default() -> Self {
+        Self { position: Vec3::ZERO, scale: 1.0 }
+    }
+}
+
+/// One point light.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointLight {
+    /// World position.
+    pub position: Vec3,
+    /// RGB intensity.
+    pub intensity: Vec3,
+    /// Divide by the squared distance (physically based); PyTorch3D's Phong, which the paper
+    /// used, does not.
+    pub falloff: bool,
+}
+
+/// How a surface point is lit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shading {
+    /// PyTorch3D's Phong: `albedo · (ambient + diffuse · I · relu(n·l)) + specular · I ·
+    /// relu(v·r)^shininess` (specular only where `n·l > 0`), times `1/r²` when the light falls off.
+    Phong,
+    /// Physically based diffuse: `albedo / π · I · max(0, n·l) / r²`, no ambient (Mitsuba's
+    /// `diffuse` BSDF under a `point` emitter).
+    Diffuse,
+}
+
+/// A Phong material in PyTorch3D's terms: `albedo · (ambient + diffuse · I · relu(n·l)) +
+/// specular · I · relu(v·r)^shininess`, where the albedo is the texture's (or `albedo`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    /// Surface colour where there is no texture (PyTorch3D's white texels); the reflectance of
+    /// [`Shading::Diffuse`].
+    pub albedo: Vec3,
+    /// Ambient factor (RGB).
+    pub ambient: Vec3,
+    /// Diffuse factor (RGB).
+    pub diffuse: Vec3,
+    /// Specular reflectance (RGB).
+    pub specular: Vec3,
+    /// Phong exponent.
+    pub shininess: f32,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        // PyTorch3D's defaults.
+        Self {
+            albedo: Vec3::ONE,
+            ambient: Vec3::splat(0.5),
+            diffuse: Vec3::splat(0.3),
+            specular: Vec3::splat(0.2),
+            shininess: 64.0,
+        }
+    }
+}
+
+/// A linear RGB texture. `sample(u, v)` has `v = 0` at the top row, texel centres at
+/// `(c + 0.5) / W`, bilinear filtering and repeat wrapping (Mitsuba's bitmap defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Texture {
+    /// Width in texels.
+    pub width: usize,
+    /// Height in texels.
+    pub height: usize,
+    /// Row-major texels, row 0 at the top.
+    pub texels: Vec<Vec3>,
+}
+
+/// The four texels and weights a bilinear lookup blends.
+pub(crate) struct Taps {
+    pub index: [usize; 4],
+    pub weight: [f32; 4],
+    /// d(weights)/du and d(weights)/dv.
+    pub dweight: [[f32; 4]; 2],
+}
+
+impl Texture {
+    /// Checks the texel count and values.
+    pub fn new(width: usize, height: usize, texels: Vec<Vec3>) -> Result<Self, RenderError> {
+        if width == 0 || height == 0 || texels.len() != width * height {
+            return Err(RenderError::Texture(format!("{} texels for {width}×{height}", texels.len())));
+        }
+        if texels.iter().any(|t| !t.is_finite()) {
+            return Err(RenderError::Texture("non-finite texel".into()));
+        }
+        Ok(Self { width, height, texels })
+    }
+
+    pub(crate) fn taps(&self, u: f32, v: f32) -> Taps {
+        let (w, h) = (self.width as f32, self.height as f32);
+        let x = u * w - 0.5;
+        let y = v * h - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let wrap = |i: f32, n: usize| (i as i64).rem_euclid(n as i64) as usize;
+        let (x0i, x1i) = (wrap(x0, self.width), wrap(x0 + 1.0, self.width));
+        let (y0i, y1i) = (wrap(y0, self.height), wrap(y0 + 1.0, self.height));
+        Taps {
+            index: [
+                y0i * self.width + x0i,
+                y0i * self.width + x1i,
+                y1i * self.width + x0i,
+                y1i * self.width + x1i,
+            ],
+            weight: [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy],
+            dweight: [
+                [-(1.0 - fy) * w, (1.0 - fy) * w, -fy * w, fy * w],
+                [-(1.0 - fx) * h, -fx * h, (1.0 - fx) * h, fx * h],
+            ],
+        }
+    }
+
+    /// Bilinear lookup at `(u, v)`.
+    pub fn sample(&self, u: f32, v: f32) -> Vec3 {
+        let taps = self.taps(u, v);
+        (0..4).map(|k| self.texels[taps.index[k]] * taps.weight[k]).sum()
+    }
+}
+
+/// Texture coordinates of a mesh.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UvLayout<'a> {
+    /// One coordinate per vertex.
+    PerVertex(&'a [[f32; 2]]),
+    /// Per triangle corner: `coords[triangles[t][k]]` for corner `k` of triangle `t`.
+    PerCorner { coords: &'a [[f32; 2]], triangles: &'a [[u32; 3]] },
+}
+
+/// Whether `v = 0` is the top or the bottom row of the texture in the mesh's coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum UvOrigin {
+    /// `v = 0` at the top row (PLY as Mitsuba reads it).
+    Top,
+    /// `v = 0` at the bottom row (OBJ files); flipped on lookup.
+    #[default]
+    Bottom,
+}
+
+/// A triangle mesh to draw, borrowed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mesh<'a> {
+    /// Model-space positions.
+    pub positions: &'a [[f32; 3]],
+    /// Counter-clockwise triangles (front faces).
+    pub triangles: &'a [[u32; 3]],
+    /// Optional texture coordinates (used when the scene has a texture).
+    pub uvs: Option<UvLayout<'a>>,
+    /// Convention of `uvs`.
+    pub uv_origin: UvOrigin,
+}
+
+impl<'a> Mesh<'a> {
+    /// A mesh without texture coordinates.
+    pub fn new(positions: &'a [[f32; 3]], triangles: &'a [[u32; 3]]) -> Self {
+        Self { positions, triangles, uvs: None, uv_origin: UvOrigin::Bottom }
+    }
+}
+
+/// Everything but the mesh.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    /// The camera.
+    pub camera: Camera,
+    /// Model placement.
+    pub model: ModelTransform,
+    /// The light.
+    pub light: PointLight,
+    /// Surface reflectance.
+    pub material: Material,
+    /// Lighting model.
+    pub shading: Shading,
+    /// Optional albedo texture (needs mesh UVs).
+    pub texture: Option<Texture>,
+    /// Colour where nothing is drawn.
+    pub background: Vec3,
+}
+
+/// One render's size and switches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderSettings {
+    /// Output width.
+    pub width: usize,
+    /// Output height.
+    pub height: usize,
+    /// Cast shadow rays to the light (through an obvhs BVH).
+    pub shadows: bool,
+    /// Render at `supersample²` samples per pixel and box-filter down.
+    pub supersample: usize,
+    /// Skip triangles facing away from the camera.
+    pub cull_backfaces: bool,
+    /// Shadow-ray origin offset along the normal, in world units.
+    pub shadow_bias: f32,
+}
+
+impl RenderSettings {
+    /// `width × height`, shadows on, no supersampling, back faces culled.
+    pub fn new(width: usize, height: usize) -> Self {
+        Self { width, height, shadows: true, supersample: 1, cull_backfaces: true, shadow_bias: 1e-3 }
+    }
+}
+
+/// The paper's rendering parameters `p ∈ R^19`: camera 3×4 (12), model position (3), scale (1),
+/// light position (3). Source and target renders share camera and light.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderParams {
+    /// Row-major world→camera `[R | t]`.
+    pub camera: [f32; 12],
+    /// Model position.
+    pub model_position: [f32; 3],
+    /// Model scale.
+    pub model_scale: f32,
+    /// Light position.
+    pub light_position: [f32; 3],
+}
+
+/// How far [`RenderParams::jittered`] may move each part.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jitter {
+    /// Camera rotation about the look-at target, radians (yaw and pitch).
+    pub camera_angle: f32,
+    /// Model position offset, world units per axis.
+    pub model_offset: f32,
+    /// Relative scale change (`scale · (1 ± s)`).
+    pub model_scale: f32,
+    /// Light position offset, world units per axis.
+    pub light_offset: f32,
+}
+
+impl Default for Jitter {
+    fn default() -> Self {
+        Self { camera_angle: 0.08, model_offset: 0.3, model_scale: 0.05, light_offset: 5.0 }
+    }
+}
+
+impl RenderParams {
+    /// The parameters of a scene.
+    pub fn from_scene(scene: &Scene) -> Self {
+        Self {
+            camera: scene.camera.matrix(),
+            model_position: scene.model.position.into(),
+            model_scale: scene.model.scale,
+            light_position: scene.light.position.into(),
+        }
+    }
+
+    /// Writes these parameters into `scene` (fov, light intensity and material are kept).
+    pub fn apply(&self, scene: &mut Scene) {
+        let camera = Camera::from_matrix(self.camera, scene.camera.fov, scene.camera.fov_axis);
+        scene.camera = Camera { near: scene.camera.near, ..camera };
+        scene.model = ModelTransform { position: self.model_position.into(), scale: self.model_scale };
+        scene.light.position = self.light_position.into();
+    }
+
+    /// The 19 values in the paper's order.
+    pub fn to_array(&self) -> [f32; 19] {
+        let mut out = [0.0; 19];
+        out[..12].copy_from_slice(&self.camera);
+        out[12..15].copy_from_slice(&self.model_position);
+        out[15] = self.model_scale;
+        out[16..].copy_from_slice(&self.light_position);
+        out
+    }
+
+    /// From the 19 values in the paper's order.
+    pub fn from_array(p: [f32; 19]) -> Self {
+        let mut camera = [0.0; 12];
+        camera.copy_from_slice(&p[..12]);
+        Self {
+            camera,
+            model_position: [p[12], p[13], p[14]],
+            model_scale: p[15],
+            light_position: [p[16], p[17], p[18]],
+        }
+    }
+
+    /// A seeded random variation for frame `index` of a dataset: the camera orbits its
+    /// look-at point at `target` (yaw, pitch), the model moves and scales, the light moves.
+    /// The same `(seed, index)` gives the same parameters, so source and target datasets
+    /// rendered with one seed share camera and light per frame.
+    pub fn jittered(&self, target: Vec3, jitter: &Jitter, seed: u64, index: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut sym = |amount: f32| (rng.random::<f32>() * 2.0 - 1.0) * amount;
+        let (yaw, pitch) = (sym(jitter.camera_angle), sym(jitter.camera_angle));
+        let dm = Vec3::new(sym(jitter.model_offset), sym(jitter.model_offset), sym(jitter.model_offset));
+        let ds = sym(jitter.model_scale);
+        let dl = Vec3::new(sym(jitter.light_offset), sym(jitter.light_offset), sym(jitter.light_offset));
+        let camera = Camera::from_matrix(self.camera, 1.0, FovAxis::Y);
+        let origin = camera.position();
+        let up = camera.rotation.row(1);
+        let orbit =
+            glam::Quat::from_axis_angle(up, yaw) * glam::Quat::from_axis_angle(camera.rotation.row(0), pitch);
+        let new_origin = target + orbit * (origin - target);
+        let moved = Camera::look_at(new_origin, target, orbit * up, 1.0, FovAxis::Y);
+        Self {
+            camera: moved.matrix(),
+            model_position: (Vec3::from(self.model_position) + dm).into(),
+            model_scale: self.model_scale * (1.0 + ds),
+            light_position: (Vec3::from(self.light_position) + dl).into(),
+        }
+    }
+}

@@ -1,0 +1,364 @@
+//! Visibility: projection, back-face culling, tile binning and the tiled rasterizer that writes
+//! the visibility buffer, plus the two references tests hold it to (a naive full scan and obvhs
+//! primary rays).
+
+use glam::{Vec2, Vec3, Vec3A};
+use obvhs::ray::Ray;
+use rayon::prelude::*;
+
+/// Tile side in pixels.
+pub const TILE: usize = 16;
+
+/// Marks a pixel that no triangle covers.
+pub const NO_TRIANGLE: u32 = u32::MAX;
+
+/// One pixel of the visibility buffer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fragment {
+    /// Triangle index, or [`NO_TRIANGLE`].
+    pub triangle: u32,
+    /// Perspective-correct barycentrics of corners 1 and 2 (corner 0 is `1 − b1 − b2`).
+    pub barycentric: [f32; 2],
+    /// Camera-space depth.
+    pub depth: f32,
+}
+
+impl Fragment {
+    /// An empty pixel.
+    pub const EMPTY: Fragment =
+        Fragment { triangle: NO_TRIANGLE, barycentric: [0.0; 2], depth: f32::INFINITY };
+}
+
+/// Parameters of one rasterization: the projected triangles and the image size.
+pub(crate) struct Projected {
+    /// Screen position (pixels, row 0 at the top) and camera-space depth per world vertex.
+    pub screen: Vec<Vec3>,
+    /// Per triangle: drawable (in front of the near plane, not culled, not degenerate).
+    pub drawable: Vec<bool>,
+    pub width: usize,
+    pub height: usize,
+}
+
+/// Projects world-space vertices: `c = R p + t`, `x = W (c.x / (c.z tx) + 1) / 2`,
+/// `y = H (1 − c.y / (c.z ty)) / 2`.
+pub(crate) fn project(
+    world: &[Vec3A],
+    triangles: &[[u32; 3]],
+    camera: &crate::Camera,
+    width: usize,
+    height: usize,
+    cull_backfaces: bool,
+) -> Projected {
+    let (tx, ty) = camera.tan_half(width, height);
+    let (w, h) = (width as f32, height as f32);
+    let screen: Vec<Vec3> = world
+        .iter()
+        .map(|p| {
+            let c = camera.rotation * Vec3::from(*p) + camera.translation;
+            Vec3::new(w * (c.x / (c.z * tx) + 1.0) * 0.5, h * (1.0 - c.y / (c.z * ty)) * 0.5, c.z)
+        })
+        .collect();
+    let drawable = triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| screen[i as usize]);
+            if a.z < camera.near || b.z < camera.near || c.z < camera.near {
+                return false;
+            }
+            let area = edge(a.truncate(), b.truncate(), c.truncate());
+            // Counter-clockwise in the world, seen from the front, is clockwise on screen
+            // (y points down), i.e. negative area.
+            area.is_finite() && area != 0.0 && (!cull_backfaces || area < 0.0)
+        })
+        .collect();
+    Projected { screen, drawable, width, height }
+}
+
+/// Twice the signed area of `(a, b, p)`; positive when `p` is left of `a → b` on screen.
+#[inline(always)]
+fn edge(a: Vec2, b: Vec2, p: Vec2) -> f32 {
+    (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)
+}
+
+/// Top-left rule for an edge of a triangle with positive area (after orientation fix-up):
+/// pixels exactly on the edge belong to it only if it is a top or a left edge, so shared edges
+/// are drawn once.
+#[inline(always)]
+fn owns_boundary(a: Vec2, b: Vec2) -> bool {
+    let d = b - a;
+    (d.y == 0.0 && d.x < 0.0) || d.y > 0.0
+}
+
+/// Rasterizes one triangle over the pixels of `[x0, x1) × [y0, y1)`, writing into `frags`
+/// (row stride `stride`, origin `(ox, oy)`) where it is nearer.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn raster_triangle(
+    t: u32,
+    corners: [Vec3; 3],
+    (x0, y0, x1, y1): (usize, usize, usize, usize),
+    (ox, oy, stride): (usize, usize, usize),
+    frags: &mut [Fragment],
+) {
+    let [a, mut b, mut c] = corners;
+    // Orient so the area is positive; remember whether corners 1 and 2 swapped.
+    let mut swapped = false;
+    if edge(a.truncate(), b.truncate(), c.truncate()) < 0.0 {
+        std::mem::swap(&mut b, &mut c);
+        swapped = true;
+    }
+    let (a2, b2, c2) = (a.truncate(), b.truncate(), c.truncate());
+    let area = edge(a2, b2, c2);
+    let lo = a2.min(b2).min(c2);
+    let hi = a2.max(b2).max(c2);
+    // Pixel centres (x + 0.5) inside the bounding box, clipped to the region.
+    let px0 = ((lo.x - 0.5).ceil().max(x0 as f32)) as usize;
+    let py0 = ((lo.y - 0.5).ceil().max(y0 as f32)) as usize;
+    let px1 = (((hi.x - 0.5).floor() + 1.0).min(x1 as f32)).max(0.0) as usize;
+    let py1 = (((hi.y - 0.5).floor() + 1.0).min(y1 as f32)).max(0.0) as usize;
+    let (own_a, own_b, own_c) = (owns_boundary(b2, c2), owns_boundary(c2, a2), owns_boundary(a2, b2));
+    let inv = [1.0 / a.z, 1.0 / b.z, 1.0 / c.z];
+    for y in py0..py1 {
+        for x in px0..px1 {
+            let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+            let (wa, wb, wc) = (edge(b2, c2, p), edge(c2, a2, p), edge(a2, b2, p));
+            let inside = (wa > 0.0 || (wa == 0.0 && own_a))
+                && (wb > 0.0 || (wb == 0.0 && own_b))
+                && (wc > 0.0 || (wc == 0.0 && own_c));
+            if !inside {
+                continue;
+            }
+            let (la, lb, lc) = (wa / area, wb / area, wc / area);
+            // 1/z is affine on screen: perspective-correct weights are λ_i / z_i, normalised.
+            let (qa, qb, qc) = (la * inv[0], lb * inv[1], lc * inv[2]);
+            let sum = qa + qb + qc;
+            let depth = 1.0 / sum;
+            let frag = &mut frags[(y - oy) * stride + (x - ox)];
+            if depth < frag.depth {
+                let (b1, b2) = if swapped { (qc / sum, qb / sum) } else { (qb / sum, qc / sum) };
+                *frag = Fragment { triangle: t, barycentric: [b1, b2], depth };
+            }
+        }
+    }
+}
+
+/// The tiled rasterizer: bins drawable triangles into `TILE × TILE` tiles, then rasterizes the
+/// tiles in parallel (each tile's triangles in index order, so ties go to the lower index).
+pub(crate) struct Bins {
+    /// Per tile, the indices of the triangles whose bounding box overlaps it, increasing.
+    pub tiles: Vec<Vec<u32>>,
+    pub tiles_x: usize,
+}
+
+pub(crate) fn bin(p: &Projected, triangles: &[[u32; 3]]) -> Bins {
+    let tiles_x = p.width.div_ceil(TILE);
+    let tiles_y = p.height.div_ceil(TILE);
+    let mut tiles = vec![Vec::new(); tiles_x * tiles_y];
+    for (t, tri) in triangles.iter().enumerate() {
+        if !p.drawable[t] {
+            continue;
+        }
+        let [a, b, c] = tri.map(|i| p.screen[i as usize]);
+        let lo = a.min(b).min(c);
+        let hi = a.max(b).max(c);
+        if hi.x < 0.0 || hi.y < 0.0 || lo.x >= p.width as f32 || lo.y >= p.height as f32 {
+            continue;
+        }
+        let tx0 = ((lo.x.max(0.0) as usize) / TILE).min(tiles_x - 1);
+        let ty0 = ((lo.y.max(0.0) as usize) / TILE).min(tiles_y - 1);
+        let tx1 = ((hi.x.min(p.width as f32 - 1.0) as usize) / TILE).min(tiles_x - 1);
+        let ty1 = ((hi.y.min(p.height as f32 - 1.0) as usize) / TILE).min(tiles_y - 1);
+        for ty in ty0..=ty1 {
+            for tx in tx0..=tx1 {
+                tiles[ty * tiles_x + tx].push(t as u32);
+            }
+        }
+    }
+    Bins { tiles, tiles_x }
+}
+
+/// Rasterizes every tile into `frags` (row-major, `width × height`).
+pub(crate) fn rasterize_tiled(p: &Projected, triangles: &[[u32; 3]], bins: &Bins, frags: &mut Vec<Fragment>) {
+    let (w, h) = (p.width, p.height);
+    frags.clear();
+    frags.resize(w * h, Fragment::EMPTY);
+    // Rasterize tiles into tile-local buffers in parallel, then copy rows out in order.
+    let tiles: Vec<(usize, Vec<Fragment>)> = (0..bins.tiles.len())
+        .into_par_iter()
+        .map(|tile| {
+            let (tx, ty) = (tile % bins.tiles_x, tile / bins.tiles_x);
+            let (x0, y0) = (tx * TILE, ty * TILE);
+            let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
+            let mut local = vec![Fragment::EMPTY; TILE * TILE];
+            for &t in &bins.tiles[tile] {
+                let corners = triangles[t as usize].map(|i| p.screen[i as usize]);
+                raster_triangle(t, corners, (x0, y0, x1, y1), (x0, y0, TILE), &mut local);
+            }
+            (tile, local)
+        })
+        .collect();
+    for (tile, local) in tiles {
+        let (tx, ty) = (tile % bins.tiles_x, tile / bins.tiles_x);
+        let (x0, y0) = (tx * TILE, ty * TILE);
+        let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
+        for y in y0..y1 {
+            frags[y * w + x0..y * w + x1]
+                .copy_from_slice(&local[(y - y0) * TILE..(y - y0) * TILE + (x1 - x0)]);
+        }
+    }
+}
+
+/// Reference: every drawable triangle over the whole image, in index order.
+pub(crate) fn rasterize_naive(p: &Projected, triangles: &[[u32; 3]]) -> Vec<Fragment> {
+    let (w, h) = (p.width, p.height);
+    let mut frags = vec![Fragment::EMPTY; w * h];
+    for (t, tri) in triangles.iter().enumerate() {
+        if p.drawable[t] {
+            let corners = tri.map(|i| p.screen[i as usize]);
+            raster_triangle(t as u32, corners, (0, 0, w, h), (0, 0, w), &mut frags);
+        }
+    }
+    frags
+}
+
+/// The world-space ray through the centre of pixel `(x, y)`: origin at the camera, direction
+/// `R⁻¹ ((2sx − 1) tx, (1 − 2sy) ty, 1)` (not normalised: `t` is camera-space depth).
+pub fn pixel_ray(camera: &crate::Camera, width: usize, height: usize, x: f32, y: f32) -> (Vec3, Vec3) {
+    let (tx, ty) = camera.tan_half(width, height);
+    let sx = x / width as f32;
+    let sy = y / height as f32;
+    let local = Vec3::new((2.0 * sx - 1.0) * tx, (1.0 - 2.0 * sy) * ty, 1.0);
+    let inv = camera.rotation.inverse();
+    (camera.position(), inv * local)
+}
+
+/// A BVH over world-space triangles, refitted when vertices move and rebuilt (with a reused
+/// PLOC builder) when the triangle count changes.
+#[derive(Default)]
+pub struct TriangleBvh {
+    builder: obvhs::ploc::PlocBuilder,
+    pub(crate) bvh: obvhs::bvh2::Bvh2,
+    pub(crate) triangles: Vec<obvhs::triangle::Triangle>,
+    built_for: Option<usize>,
+}
+
+impl TriangleBvh {
+    /// Updates the BVH to `world` positions of `triangles`.
+    pub fn update(&mut self, world: &[Vec3A], triangles: &[[u32; 3]]) {
+        self.triangles.clear();
+        self.triangles.extend(triangles.iter().map(|t| {
+            let [v0, v1, v2] = t.map(|i| world[i as usize]);
+            obvhs::triangle::Triangle { v0, v1, v2 }
+        }));
+        if self.built_for == Some(triangles.len()) && !triangles.is_empty() {
+            // Refit: each leaf's box is the union of its primitives', then the inner nodes.
+            for node in self.bvh.nodes.iter_mut() {
+                if node.is_leaf() {
+                    let first = node.first_index as usize;
+                    let mut aabb = obvhs::aabb::Aabb::INVALID;
+                    for k in first..first + node.prim_count as usize {
+                        aabb = aabb.union(&self.triangles[self.bvh.primitive_indices[k] as usize].aabb());
+                    }
+                    node.set_aabb(aabb);
+                }
+            }
+            self.bvh.refit_all();
+        } else {
+            let aabbs: Vec<obvhs::aabb::Aabb> = self.triangles.iter().map(|t| t.aabb()).collect();
+            self.builder.build_with_bvh(
+                &mut self.bvh,
+                obvhs::ploc::PlocSearchDistance::Low,
+                &aabbs,
+                (0..aabbs.len() as u32).collect(),
+                obvhs::ploc::SortPrecision::U64,
+                2,
+            );
+            self.built_for = Some(triangles.len());
+        }
+    }
+
+    /// Whether the segment from `origin` along `direction` for `t ∈ (0, max_t)` hits nothing.
+    pub fn unoccluded(&self, origin: Vec3A, direction: Vec3A, max_t: f32) -> bool {
+        if self.triangles.is_empty() {
+            return true;
+        }
+        let ray = Ray::new(origin, direction, 0.0, max_t);
+        self.bvh.ray_traverse_miss(ray, |ray, id| {
+            self.triangles[self.bvh.primitive_indices[id] as usize].intersect(ray)
+        })
+    }
+
+    /// The nearest triangle along a ray and its distance.
+    pub fn closest(&self, origin: Vec3A, direction: Vec3A) -> Option<(u32, f32)> {
+        if self.triangles.is_empty() {
+            return None;
+        }
+        let mut hit = obvhs::ray::RayHit::none();
+        let ray = Ray::new_inf(origin, direction);
+        self.bvh
+            .ray_traverse(ray, &mut hit, |ray, id| {
+                self.triangles[self.bvh.primitive_indices[id] as usize].intersect(ray)
+            })
+            .then(|| (self.bvh.primitive_indices[hit.primitive_id as usize], hit.t))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn projected(screen: Vec<Vec3>, w: usize, h: usize, n: usize) -> Projected {
+        Projected { screen, drawable: vec![true; n], width: w, height: h }
+    }
+
+    #[test]
+    fn shared_edges_are_drawn_once() {
+        // A square through pixel centres split along its diagonal, both orientations.
+        let (w, h) = (8, 8);
+        let s = |x: f32, y: f32| Vec3::new(x, y, 1.0);
+        let screen = vec![s(0.5, 0.5), s(6.5, 0.5), s(6.5, 6.5), s(0.5, 6.5)];
+        for tris in [vec![[0, 2, 1], [0, 3, 2]], vec![[0, 1, 2], [0, 2, 3]]] {
+            let p = projected(screen.clone(), w, h, 2);
+            let mut count = vec![0; w * h];
+            for (t, tri) in tris.iter().enumerate() {
+                let mut frags = vec![Fragment::EMPTY; w * h];
+                raster_triangle(t as u32, tri.map(|i| p.screen[i]), (0, 0, w, h), (0, 0, w), &mut frags);
+                for (c, f) in count.iter_mut().zip(&frags) {
+                    *c += (f.triangle != NO_TRIANGLE) as i32;
+                }
+            }
+            assert!(count.iter().all(|&c| c <= 1), "a pixel was drawn twice: {count:?}");
+            // The square's interior and exactly two of its four sides are covered: 6×6 of 7×7.
+            assert_eq!(count.iter().sum::<i32>(), 36, "{count:?}");
+        }
+    }
+
+    #[test]
+    fn barycentrics_are_perspective_correct() {
+        // One triangle whose corners sit at different depths: the fragment's barycentrics
+        // must reproduce the screen position when used on the projected (x/z) quantities.
+        let (w, h) = (32, 32);
+        let screen = vec![Vec3::new(2.0, 2.0, 1.0), Vec3::new(30.0, 4.0, 4.0), Vec3::new(6.0, 29.0, 2.0)];
+        let p = projected(screen.clone(), w, h, 1);
+        let frags = rasterize_naive(&p, &[[0, 2, 1]]);
+        let mut checked = 0;
+        for y in 0..h {
+            for x in 0..w {
+                let f = frags[y * w + x];
+                if f.triangle == NO_TRIANGLE {
+                    continue;
+                }
+                let b = [1.0 - f.barycentric[0] - f.barycentric[1], f.barycentric[0], f.barycentric[1]];
+                let corners = [screen[0], screen[2], screen[1]];
+                // Screen position = Σ b_i z_i s_i / Σ b_i z_i for perspective-correct b.
+                let zs: f32 = (0..3).map(|i| b[i] * corners[i].z).sum();
+                let sx: f32 = (0..3).map(|i| b[i] * corners[i].z * corners[i].x).sum::<f32>() / zs;
+                let sy: f32 = (0..3).map(|i| b[i] * corners[i].z * corners[i].y).sum::<f32>() / zs;
+                assert!((sx - (x as f32 + 0.5)).abs() < 1e-3 && (sy - (y as f32 + 0.5)).abs() < 1e-3);
+                assert!((f.depth - zs).abs() < 1e-4 * zs);
+                checked += 1;
+            }
+        }
+        assert!(checked > 100);
+    }
+}

@@ -1,0 +1,159 @@
+//! Determinism across thread counts and behaviour on bad input.
+
+use glam::Vec3;
+use raster::{Camera, FovAxis, Mesh, RenderError, RenderSettings, Renderer, Scene};
+
+fn ada() -> blendshape::Rig {
+    blendshape::procedural::builtin("ada").unwrap().rig
+}
+
+fn scene_for(rig: &blendshape::Rig) -> Scene {
+    let (lo, hi) = rig.bounds();
+    let centre = (Vec3::from(lo) + Vec3::from(hi)) * 0.5;
+    let mut scene =
+        Scene::new(Camera::look_at(centre + Vec3::new(0.0, 0.0, 45.0), centre, Vec3::Y, 0.5, FovAxis::Y));
+    scene.light.position = centre + Vec3::new(-20.0, 25.0, 30.0);
+    scene
+}
+
+#[test]
+fn backward_is_bit_identical_for_one_and_two_threads() {
+    let rig = ada();
+    let scene = scene_for(&rig);
+    let mesh = Mesh::new(rig.neutral(), rig.triangles());
+    let settings = RenderSettings { supersample: 2, ..RenderSettings::new(48, 48) };
+    let grad: Vec<Vec3> =
+        (0..48 * 48).map(|i| Vec3::new((i % 7) as f32 - 3.0, 0.5, ((i * 13) % 11) as f32 * 0.1)).collect();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut r = Renderer::new();
+            let frame = r.render(&mesh, &scene, &settings).unwrap();
+            (frame, r.backward(&mesh, &scene, &settings, &grad).unwrap())
+        })
+    };
+    let (frame1, grad1) = run(1);
+    let (frame2, grad2) = run(2);
+    assert_eq!(frame1, frame2);
+    let bits = |g: &raster::Gradients| g.positions.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&grad1), bits(&grad2));
+    assert_eq!(
+        grad1.light_position.to_array().map(f32::to_bits),
+        grad2.light_position.to_array().map(f32::to_bits)
+    );
+    assert!(grad1.positions.iter().flatten().any(|&v| v != 0.0));
+}
+
+#[test]
+fn shadows_darken_and_supersampling_antialiases() {
+    let rig = ada();
+    let mut scene = scene_for(&rig);
+    // Light from the side: the nose shadows the cheek.
+    let (lo, hi) = rig.bounds();
+    let centre = (Vec3::from(lo) + Vec3::from(hi)) * 0.5;
+    scene.light.position = centre + Vec3::new(40.0, 5.0, 12.0);
+    let mesh = Mesh::new(rig.neutral(), rig.triangles());
+    let mut r = Renderer::new();
+    let lit =
+        r.render(&mesh, &scene, &RenderSettings { shadows: false, ..RenderSettings::new(64, 64) }).unwrap();
+    let shadowed = r.render(&mesh, &scene, &RenderSettings::new(64, 64)).unwrap();
+    let darker = lit.color.iter().zip(&shadowed.color).filter(|(a, b)| b.x < a.x - 1e-3).count();
+    let brighter = lit.color.iter().zip(&shadowed.color).filter(|(a, b)| b.x > a.x + 1e-6).count();
+    assert!(darker > 20, "{darker} shadowed pixels");
+    assert_eq!(brighter, 0);
+    let smooth =
+        r.render(&mesh, &scene, &RenderSettings { supersample: 3, ..RenderSettings::new(64, 64) }).unwrap();
+    let partial = smooth.alpha.iter().filter(|&&a| a > 0.0 && a < 1.0).count();
+    assert!(partial > 50, "{partial} edge pixels");
+    assert!(shadowed.alpha.iter().all(|&a| a == 0.0 || a == 1.0));
+}
+
+#[test]
+fn bad_input_is_an_error_or_a_defined_image() {
+    let rig = ada();
+    let scene = scene_for(&rig);
+    let mut r = Renderer::new();
+    let settings = RenderSettings::new(32, 32);
+    // NaN vertex.
+    let mut bad = rig.neutral().to_vec();
+    bad[7][1] = f32::NAN;
+    assert_eq!(
+        r.render(&Mesh::new(&bad, rig.triangles()), &scene, &settings),
+        Err(RenderError::NonFiniteVertex(7))
+    );
+    // Out-of-range index.
+    let tris = [[0, 1, 99_999]];
+    assert!(matches!(
+        r.render(&Mesh::new(rig.neutral(), &tris), &scene, &settings),
+        Err(RenderError::TriangleIndex { .. })
+    ));
+    // Zero-size image.
+    let zero = RenderSettings::new(0, 32);
+    assert!(matches!(
+        r.render(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &zero),
+        Err(RenderError::EmptyImage { .. })
+    ));
+    // Empty mesh: the background.
+    let empty = r.render(&Mesh::new(&[], &[]), &scene, &settings).unwrap();
+    assert!(empty.color.iter().all(|c| *c == scene.background) && empty.alpha.iter().all(|&a| a == 0.0));
+    // Degenerate triangles draw nothing.
+    let flat = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0]];
+    let one = [[0, 1, 2]];
+    let frame = r.render(&Mesh::new(&flat, &one), &scene, &settings).unwrap();
+    assert!(frame.alpha.iter().all(|&a| a == 0.0));
+    // Camera inside the mesh: triangles behind or crossing the near plane are dropped.
+    let (lo, hi) = rig.bounds();
+    let inside = (Vec3::from(lo) + Vec3::from(hi)) * 0.5;
+    let mut scene_inside = scene.clone();
+    scene_inside.camera = Camera::look_at(inside, inside + Vec3::Z, Vec3::Y, 1.2, FovAxis::Y);
+    let frame = r.render(&Mesh::new(rig.neutral(), rig.triangles()), &scene_inside, &settings).unwrap();
+    assert!(frame.color.iter().all(|c| c.is_finite()));
+    // A NaN camera.
+    let mut broken = scene.clone();
+    broken.camera.fov = f32::NAN;
+    assert!(matches!(
+        r.render(&Mesh::new(rig.neutral(), rig.triangles()), &broken, &settings),
+        Err(RenderError::Camera(_))
+    ));
+    // Backward before a forward of the same size, and with a wrong gradient size.
+    let fresh = Renderer::new();
+    assert_eq!(
+        fresh.backward(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &settings, &[]),
+        Err(RenderError::NoForward)
+    );
+    r.render(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &settings).unwrap();
+    assert!(matches!(
+        r.backward(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &settings, &[Vec3::ONE; 3]),
+        Err(RenderError::GradientSize { .. })
+    ));
+    // A texture without UVs.
+    let mut textured = scene.clone();
+    textured.texture = Some(raster::Texture::new(1, 1, vec![Vec3::ONE]).unwrap());
+    assert!(matches!(
+        r.render(&Mesh::new(rig.neutral(), rig.triangles()), &textured, &settings),
+        Err(RenderError::Uv(_))
+    ));
+}
+
+#[test]
+fn params_round_trip_and_jitter_is_seeded() {
+    let rig = ada();
+    let mut scene = scene_for(&rig);
+    let p = raster::RenderParams::from_scene(&scene);
+    assert_eq!(raster::RenderParams::from_array(p.to_array()), p);
+    let target = Vec3::ZERO;
+    let a = p.jittered(target, &raster::Jitter::default(), 9, 3);
+    assert_eq!(a, p.jittered(target, &raster::Jitter::default(), 9, 3));
+    assert_ne!(a, p.jittered(target, &raster::Jitter::default(), 9, 4));
+    a.apply(&mut scene);
+    assert_eq!(
+        raster::RenderParams::from_scene(&scene).to_array().map(|v| (v * 1e4).round()),
+        a.to_array().map(|v| (v * 1e4).round())
+    );
+    // The jittered camera still looks at the target, from the same distance.
+    let cam = Camera::from_matrix(a.camera, 0.5, FovAxis::Y);
+    let original = Camera::from_matrix(p.camera, 0.5, FovAxis::Y);
+    assert!((cam.position().length() - original.position().length()).abs() < 1e-3);
+    let forward = cam.rotation.row(2);
+    assert!(forward.dot(-cam.position().normalize()) > 0.9999);
+}

@@ -1,0 +1,85 @@
+//! The tiled rasterizer against its references: a naive full scan (every pixel identical) and
+//! obvhs primary rays (same triangle on covered pixels, ties aside).
+
+use glam::Vec3;
+use proptest::prelude::*;
+use raster::visibility::NO_TRIANGLE;
+use raster::{naive_visibility, ray_visibility, Camera, FovAxis, Mesh, RenderSettings, Renderer, Scene};
+
+fn face_scene(rig: &blendshape::Rig) -> Scene {
+    let (lo, hi) = rig.bounds();
+    let centre = (Vec3::from(lo) + Vec3::from(hi)) * 0.5;
+    Scene::new(Camera::look_at(centre + Vec3::new(2.0, 1.0, 45.0), centre, Vec3::Y, 0.5, FovAxis::Y))
+}
+
+fn compare(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> (usize, usize) {
+    let mut renderer = Renderer::new();
+    renderer.render(mesh, scene, settings).unwrap();
+    let tiled = renderer.visibility().to_vec();
+    let naive = naive_visibility(mesh, scene, settings).unwrap();
+    assert_eq!(tiled.len(), naive.len());
+    for (p, (a, b)) in tiled.iter().zip(&naive).enumerate() {
+        assert!(a == b || (a.depth.is_nan() && b.depth.is_nan()), "pixel {p}: tiled {a:?} naive {b:?}");
+    }
+    let rays = ray_visibility(mesh, scene, settings).unwrap();
+    let (mut covered, mut ties) = (0, 0);
+    for (a, hit) in tiled.iter().zip(&rays) {
+        if a.triangle == NO_TRIANGLE {
+            continue;
+        }
+        covered += 1;
+        let (t, depth) = hit.expect("a rasterized pixel's ray hits the mesh");
+        if t != a.triangle {
+            // Ties: both triangles are at the same depth (a shared edge or vertex).
+            assert!(
+                (depth - a.depth).abs() <= 1e-4 * depth,
+                "triangle {} vs ray {t}: {} vs {depth}",
+                a.triangle,
+                a.depth
+            );
+            ties += 1;
+        }
+    }
+    (covered, ties)
+}
+
+#[test]
+fn built_in_faces_tiled_equals_naive_and_rays() {
+    for name in blendshape::procedural::BUILTIN_NAMES {
+        let rig = blendshape::procedural::builtin(name).unwrap().rig;
+        let scene = face_scene(&rig);
+        let mesh = Mesh::new(rig.neutral(), rig.triangles());
+        for size in [37, 64, 128] {
+            let (covered, ties) = compare(&mesh, &scene, &RenderSettings::new(size, size));
+            assert!(covered > size * size / 5, "{name} at {size}: only {covered} pixels covered");
+            assert!(ties * 50 < covered, "{name} at {size}: {ties} ties of {covered}");
+        }
+    }
+}
+
+fn random_mesh() -> impl Strategy<Value = (Vec<[f32; 3]>, Vec<[u32; 3]>)> {
+    (4usize..30).prop_flat_map(|n| {
+        (
+            proptest::collection::vec([-1.5f32..1.5, -1.5f32..1.5, -1.5f32..1.5], n),
+            proptest::collection::vec([0..n as u32, 0..n as u32, 0..n as u32], 1..40),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(40))]
+
+    /// Random triangle soups (overlapping, intersecting, degenerate) from random viewpoints,
+    /// with and without back-face culling.
+    #[test]
+    fn random_soups_tiled_equals_naive((positions, triangles) in random_mesh(), yaw in -3.0f32..3.0, pitch in -1.2f32..1.2, cull in any::<bool>(), size in 8usize..48) {
+        let eye = Vec3::new(yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos()) * 6.0;
+        let scene = Scene::new(Camera::look_at(eye, Vec3::ZERO, Vec3::Y, 0.8, FovAxis::X));
+        let mesh = Mesh::new(&positions, &triangles);
+        let settings = RenderSettings { cull_backfaces: cull, shadows: false, ..RenderSettings::new(size, size + 5) };
+        let mut renderer = Renderer::new();
+        renderer.render(&mesh, &scene, &settings).unwrap();
+        let naive = naive_visibility(&mesh, &scene, &settings).unwrap();
+        prop_assert_eq!(renderer.visibility(), naive.as_slice());
+    }
+}
