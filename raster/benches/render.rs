@@ -1,1 +1,94 @@
-fn main() {}
+//! Forward (with and without shadows) and backward at 64², 128² and 256² on the ICT face region
+//! and the MakeHuman head (when `../shared/data` is present) and the built-in `ada`, on one
+//! thread, each iteration on the next of 16 animation frames so the BVH refit is real work.
+//!
+//! `cargo bench -p raster --bench render`
+
+use blendshape::{ExpressionSpace, Manifest, Rig};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use glam::Vec3;
+use raster::{Camera, FovAxis, Mesh, RenderSettings, Renderer, Scene};
+use std::path::Path;
+
+fn rigs() -> Vec<Rig> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let mut rigs = vec![blendshape::procedural::builtin("ada").unwrap().rig];
+    for manifest in ["ict-face.toml", "makehuman-arkit.toml"] {
+        match Manifest::load(&root.join("rigs").join(manifest)) {
+            Ok(rig) => rigs.push(rig),
+            Err(e) => eprintln!("skipping {manifest}: {e}"),
+        }
+    }
+    rigs
+}
+
+fn framed_scene(rig: &Rig) -> Scene {
+    let (lo, hi) = rig.bounds();
+    let (lo, hi) = (Vec3::from(lo), Vec3::from(hi));
+    let centre = (lo + hi) * 0.5;
+    let size = (hi - lo).max_element();
+    let distance = 0.62 * size / 0.25f32.tan() + (hi.z - lo.z) * 0.5;
+    let mut scene =
+        Scene::new(Camera::look_at(centre + Vec3::new(0.0, 0.0, distance), centre, Vec3::Y, 0.5, FovAxis::Y));
+    scene.light.position = centre + Vec3::new(-0.6, 0.8, 1.0) * distance;
+    scene
+}
+
+fn bench(c: &mut Criterion) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    for rig in rigs() {
+        let names: Vec<&str> = rig.shape_names().collect();
+        let animation =
+            ExpressionSpace::for_names(&names).sample_animation(16 * 8, 30.0, Default::default(), 5);
+        let frames: Vec<Vec<[f32; 3]>> =
+            (0..16).map(|f| rig.evaluate(animation.frame(f * 8)).unwrap()).collect();
+        let scene = framed_scene(&rig);
+        let mut group = c.benchmark_group(format!(
+            "{} ({} v, {} tris)",
+            rig.name(),
+            rig.vertex_count(),
+            rig.triangles().len()
+        ));
+        group.throughput(Throughput::Elements(1));
+        for size in [64usize, 128, 256] {
+            for shadows in [true, false] {
+                let settings = RenderSettings { shadows, ..RenderSettings::new(size, size) };
+                let mut renderer = Renderer::new();
+                let mut f = 0;
+                let label = format!("forward {size}² {}", if shadows { "shadows" } else { "no shadows" });
+                group.bench_function(label, |b| {
+                    b.iter(|| {
+                        f = (f + 1) % frames.len();
+                        pool.install(|| {
+                            renderer
+                                .render(&Mesh::new(&frames[f], rig.triangles()), &scene, &settings)
+                                .unwrap()
+                        })
+                    })
+                });
+            }
+            let settings = RenderSettings::new(size, size);
+            let grad = vec![Vec3::new(0.3, -0.2, 0.1); size * size];
+            let mut renderer = Renderer::new();
+            let mut f = 0;
+            group.bench_function(format!("forward+backward {size}² shadows"), |b| {
+                b.iter(|| {
+                    f = (f + 1) % frames.len();
+                    let mesh = Mesh::new(&frames[f], rig.triangles());
+                    pool.install(|| {
+                        renderer.render(&mesh, &scene, &settings).unwrap();
+                        renderer.backward(&mesh, &scene, &settings, &grad).unwrap()
+                    })
+                })
+            });
+        }
+        group.finish();
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30).warm_up_time(std::time::Duration::from_millis(400)).measurement_time(std::time::Duration::from_secs(2));
+    targets = bench
+}
+criterion_main!(benches);

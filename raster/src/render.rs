@@ -105,6 +105,7 @@ struct ForwardState {
     normals: Vec<Vec3A>,
     normal_sums: Vec<Vec3A>,
     bins: Bins,
+    rays: visibility::RayGenerator,
     width: usize,
     height: usize,
     vertex_count: usize,
@@ -220,7 +221,7 @@ fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
         Shading::Phong => {
             let att = if scene.light.falloff { 1.0 / (r * r) } else { 1.0 };
             let m = &scene.material;
-            let to_eye = (Vec3A::from(scene.camera.position()) - point).normalize();
+            let to_eye = (g.origin - point).normalize();
             let reflect = n * (2.0 * ndl) - l;
             let spec = if ndl > 0.0 { reflect.dot(to_eye).max(0.0).powf(m.shininess) } else { 0.0 };
             albedo * (m.ambient + m.diffuse * intensity * (ndl.max(0.0) * att * lit))
@@ -271,7 +272,7 @@ fn shade_backward(g: &PixelGeometry, scene: &Scene, lit: bool, grad: Vec3) -> Pi
             let m = &scene.material;
             att_is_inverse_square = scene.light.falloff;
             let att = if scene.light.falloff { 1.0 / (r * r) } else { 1.0 };
-            let to_eye_raw = Vec3A::from(scene.camera.position()) - f.point;
+            let to_eye_raw = g.origin - f.point;
             let eye_len = to_eye_raw.length();
             let to_eye = to_eye_raw / eye_len;
             let reflect = n * (2.0 * ndl) - l;
@@ -366,14 +367,13 @@ impl Renderer {
     ) -> PixelGeometry {
         let t = frag.triangle as usize;
         let corners = mesh.triangles[t];
-        let (origin, direction) =
-            visibility::pixel_ray(&scene.camera, state.width, state.height, x as f32 + 0.5, y as f32 + 0.5);
+        let (origin, direction) = state.rays.ray(x as f32 + 0.5, y as f32 + 0.5);
         PixelGeometry {
             v: corners.map(|i| state.world[i as usize]),
             n: corners.map(|i| state.normals[i as usize]),
             uv: corner_uvs(mesh, t),
-            origin: origin.into(),
-            direction: direction.into(),
+            origin,
+            direction,
         }
     }
 
@@ -403,6 +403,7 @@ impl Renderer {
             normals,
             normal_sums,
             bins,
+            rays: visibility::RayGenerator::new(&scene.camera, w, h),
             width: w,
             height: h,
             vertex_count: mesh.positions.len(),
@@ -422,12 +423,16 @@ impl Renderer {
                 }
                 let g = this.geometry(&state, mesh, scene, frag, x, y);
                 let mut f = shade(&g, scene, true);
-                let visible = !settings.shadows || {
-                    let n = f.normal_sum.normalize_or_zero();
-                    let origin = f.point + n * settings.shadow_bias;
-                    let to_light = light - origin;
-                    this.bvh.unoccluded(origin, to_light, 1.0)
-                };
+                // Direct light reaches the point if it faces the light and, with shadows on,
+                // nothing is in the way. (Facing away, the lit terms are zero either way; the
+                // mask records it so it marks every shading edge: shadows and the terminator,
+                // where PyTorch3D's Phong switches its specular term off.)
+                let n = f.normal_sum.normalize_or_zero();
+                let visible = n.dot(light - f.point) > 0.0
+                    && (!settings.shadows || {
+                        let origin = f.point + n * settings.shadow_bias;
+                        this.bvh.unoccluded(origin, light - origin, 1.0)
+                    });
                 if !visible {
                     f = shade(&g, scene, false);
                 }
@@ -443,7 +448,9 @@ impl Renderer {
         Ok(frame)
     }
 
-    /// Which covered pixels of the last render saw the light (at the supersampled resolution).
+    /// Which covered pixels of the last render receive direct light: they face the light and,
+    /// with shadows on, see it (at the supersampled resolution). The backward pass holds this
+    /// fixed, as it holds visibility fixed.
     pub fn shadow_mask(&self) -> &[bool] {
         &self.lit
     }
@@ -602,13 +609,13 @@ pub fn ray_visibility(
     let world = world_positions(mesh, scene);
     let mut bvh = TriangleBvh::default();
     bvh.update(&world, mesh.triangles);
+    let rays = visibility::RayGenerator::new(&scene.camera, w, h);
     Ok((0..w * h)
         .into_par_iter()
         .map(|p| {
-            let (origin, direction) =
-                visibility::pixel_ray(&scene.camera, w, h, (p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
+            let (origin, direction) = rays.ray((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
             // The direction has unit camera-space z, so the ray parameter is the depth.
-            bvh.closest(origin.into(), direction.into())
+            bvh.closest(origin, direction)
         })
         .collect())
 }

@@ -164,6 +164,10 @@ pub(crate) fn bin(p: &Projected, triangles: &[[u32; 3]]) -> Bins {
         if hi.x < 0.0 || hi.y < 0.0 || lo.x >= p.width as f32 || lo.y >= p.height as f32 {
             continue;
         }
+        // Small triangles often contain no pixel centre at all: they would draw nothing.
+        if (lo.x - 0.5).ceil() > (hi.x - 0.5).floor() || (lo.y - 0.5).ceil() > (hi.y - 0.5).floor() {
+            continue;
+        }
         let tx0 = ((lo.x.max(0.0) as usize) / TILE).min(tiles_x - 1);
         let ty0 = ((lo.y.max(0.0) as usize) / TILE).min(tiles_y - 1);
         let tx1 = ((hi.x.min(p.width as f32 - 1.0) as usize) / TILE).min(tiles_x - 1);
@@ -221,15 +225,41 @@ pub(crate) fn rasterize_naive(p: &Projected, triangles: &[[u32; 3]]) -> Vec<Frag
     frags
 }
 
-/// The world-space ray through the centre of pixel `(x, y)`: origin at the camera, direction
-/// `R⁻¹ ((2sx − 1) tx, (1 − 2sy) ty, 1)` (not normalised: `t` is camera-space depth).
+/// Generates the world-space ray through a pixel centre: origin at the camera, direction
+/// `R⁻¹ ((2sx − 1) tx, (1 − 2sy) ty, 1)` (not normalised: its parameter `t` is camera-space depth).
+#[derive(Debug, Clone, Copy)]
+pub struct RayGenerator {
+    /// Camera position.
+    pub origin: Vec3A,
+    inverse_rotation: glam::Mat3A,
+    scale: glam::Vec2,
+    centre: glam::Vec2,
+}
+
+impl RayGenerator {
+    /// Precomputes the camera inverse for a `width × height` image.
+    pub fn new(camera: &crate::Camera, width: usize, height: usize) -> Self {
+        let (tx, ty) = camera.tan_half(width, height);
+        Self {
+            origin: camera.position().into(),
+            inverse_rotation: camera.rotation.inverse().into(),
+            scale: glam::Vec2::new(2.0 * tx / width as f32, 2.0 * ty / height as f32),
+            centre: glam::Vec2::new(width as f32 * 0.5, height as f32 * 0.5),
+        }
+    }
+
+    /// The ray through image point `(x, y)` (pixel `(i, j)` has its centre at `(i + 0.5, j + 0.5)`).
+    #[inline]
+    pub fn ray(&self, x: f32, y: f32) -> (Vec3A, Vec3A) {
+        let local = Vec3A::new((x - self.centre.x) * self.scale.x, (self.centre.y - y) * self.scale.y, 1.0);
+        (self.origin, self.inverse_rotation * local)
+    }
+}
+
+/// The ray through pixel point `(x, y)` of a `width × height` image; see [`RayGenerator`].
 pub fn pixel_ray(camera: &crate::Camera, width: usize, height: usize, x: f32, y: f32) -> (Vec3, Vec3) {
-    let (tx, ty) = camera.tan_half(width, height);
-    let sx = x / width as f32;
-    let sy = y / height as f32;
-    let local = Vec3::new((2.0 * sx - 1.0) * tx, (1.0 - 2.0 * sy) * ty, 1.0);
-    let inv = camera.rotation.inverse();
-    (camera.position(), inv * local)
+    let (o, d) = RayGenerator::new(camera, width, height).ray(x, y);
+    (o.into(), d.into())
 }
 
 /// A BVH over world-space triangles, refitted when vertices move and rebuilt (with a reused
@@ -238,7 +268,9 @@ pub fn pixel_ray(camera: &crate::Camera, width: usize, height: usize, x: f32, y:
 pub struct TriangleBvh {
     builder: obvhs::ploc::PlocBuilder,
     pub(crate) bvh: obvhs::bvh2::Bvh2,
+    /// World-space triangles in BVH leaf order (`triangles[k]` is `primitive_indices[k]`).
     pub(crate) triangles: Vec<obvhs::triangle::Triangle>,
+    ordered: Vec<obvhs::triangle::Triangle>,
     built_for: Option<usize>,
 }
 
@@ -251,13 +283,14 @@ impl TriangleBvh {
             obvhs::triangle::Triangle { v0, v1, v2 }
         }));
         if self.built_for == Some(triangles.len()) && !triangles.is_empty() {
+            self.reorder();
             // Refit: each leaf's box is the union of its primitives', then the inner nodes.
             for node in self.bvh.nodes.iter_mut() {
                 if node.is_leaf() {
                     let first = node.first_index as usize;
                     let mut aabb = obvhs::aabb::Aabb::INVALID;
-                    for k in first..first + node.prim_count as usize {
-                        aabb = aabb.union(&self.triangles[self.bvh.primitive_indices[k] as usize].aabb());
+                    for triangle in &self.triangles[first..first + node.prim_count as usize] {
+                        aabb = aabb.union(&triangle.aabb());
                     }
                     node.set_aabb(aabb);
                 }
@@ -274,7 +307,15 @@ impl TriangleBvh {
                 2,
             );
             self.built_for = Some(triangles.len());
+            self.reorder();
         }
+    }
+
+    /// Stores triangles in BVH leaf order, so traversal reads them without indirection.
+    fn reorder(&mut self) {
+        self.ordered.clear();
+        self.ordered.extend(self.bvh.primitive_indices.iter().map(|&i| self.triangles[i as usize]));
+        std::mem::swap(&mut self.triangles, &mut self.ordered);
     }
 
     /// Whether the segment from `origin` along `direction` for `t ∈ (0, max_t)` hits nothing.
@@ -283,9 +324,7 @@ impl TriangleBvh {
             return true;
         }
         let ray = Ray::new(origin, direction, 0.0, max_t);
-        self.bvh.ray_traverse_miss(ray, |ray, id| {
-            self.triangles[self.bvh.primitive_indices[id] as usize].intersect(ray)
-        })
+        self.bvh.ray_traverse_miss(ray, |ray, id| self.triangles[id].intersect(ray))
     }
 
     /// The nearest triangle along a ray and its distance.
@@ -296,9 +335,7 @@ impl TriangleBvh {
         let mut hit = obvhs::ray::RayHit::none();
         let ray = Ray::new_inf(origin, direction);
         self.bvh
-            .ray_traverse(ray, &mut hit, |ray, id| {
-                self.triangles[self.bvh.primitive_indices[id] as usize].intersect(ray)
-            })
+            .ray_traverse(ray, &mut hit, |ray, id| self.triangles[id].intersect(ray))
             .then(|| (self.bvh.primitive_indices[hit.primitive_id as usize], hit.t))
     }
 }
@@ -360,5 +397,32 @@ mod tests {
             }
         }
         assert!(checked > 100);
+    }
+}
+
+#[cfg(test)]
+mod bvh_tests {
+    use super::*;
+
+    #[test]
+    fn bvh_finds_the_nearest_triangle_after_refit() {
+        // Two parallel quads; the ray from +z must hit the front one, also after both move.
+        let quad = |z: f32| [[-1.0, -1.0, z], [1.0, -1.0, z], [1.0, 1.0, z], [-1.0, 1.0, z]];
+        let mut world: Vec<Vec3A> =
+            quad(0.0).iter().chain(quad(1.0).iter()).map(|p| Vec3A::from(*p)).collect();
+        let tris = [[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]];
+        let mut bvh = TriangleBvh::default();
+        bvh.update(&world, &tris);
+        let (t, d) = bvh.closest(Vec3A::new(0.2, 0.3, 5.0), Vec3A::new(0.0, 0.0, -1.0)).unwrap();
+        assert!(t >= 2 && (d - 4.0).abs() < 1e-5, "{t} {d}");
+        assert!(!bvh.unoccluded(Vec3A::new(0.2, 0.3, -1.0), Vec3A::new(0.0, 0.0, 10.0), 1.0));
+        // Move the back quad in front: refit must see it.
+        for p in &mut world[..4] {
+            p.z = 2.0;
+        }
+        bvh.update(&world, &tris);
+        let (t, d) = bvh.closest(Vec3A::new(0.2, 0.3, 5.0), Vec3A::new(0.0, 0.0, -1.0)).unwrap();
+        assert!(t < 2 && (d - 3.0).abs() < 1e-5, "{t} {d}");
+        assert!(bvh.unoccluded(Vec3A::new(0.2, 0.3, 2.5), Vec3A::new(0.0, 0.0, 1.0), 1.0));
     }
 }

@@ -1,7 +1,9 @@
 //! The backward pass against central finite differences of the forward pass, with visibility
 //! and shadows held fixed: a coordinate whose ±ε renders change any pixel's triangle or shadow
 //! is skipped (that is a silhouette or shadow edge, outside what the hard rasterizer
-//! differentiates). Tolerance: |analytic − FD| ≤ 2% of |FD| + 1% of the largest gradient checked.
+//! differentiates), and so is one where two step sizes disagree (a shading kink within the step).
+//! Tolerance: |analytic − FD| ≤ 2% of |FD| + 1% of the largest gradient checked + 5e-4 (the
+//! f32 rounding of the loss divided by the step).
 
 use glam::Vec3;
 use proptest::prelude::*;
@@ -24,7 +26,8 @@ fn patch(n: usize, bumps: &[(f32, f32, f32)]) -> Patch {
                 .map(|&(bx, by, a)| a * (-((x - bx).powi(2) + (y - by).powi(2)) * 4.0).exp())
                 .sum();
             positions.push([x, y, z]);
-            uvs.push([(x + 1.0) * 0.5, (y + 1.0) * 0.5]);
+            // Away from the repeat seam, where bilinear filtering's slope jumps.
+            uvs.push([0.2 + 0.3 * (x + 1.0), 0.2 + 0.3 * (y + 1.0)]);
         }
     }
     let mut triangles = Vec::new();
@@ -93,8 +96,12 @@ fn case() -> impl Strategy<Value = Case> {
                 1 => scene.light.falloff = true,
                 2 => scene.shading = Shading::Diffuse,
                 _ => {
-                    let texels =
-                        (0..64).map(|i| Vec3::new((i % 8) as f32 / 8.0, (i / 8) as f32 / 8.0, 0.5)).collect();
+                    // Texels linear in (u, v): bilinear filtering is then exactly linear, so the
+                    // uv chain is checked without the slope jumps filtering has at texel
+                    // centres of general content.
+                    let texels = (0..64)
+                        .map(|i| Vec3::new(0.1 + 0.1 * (i % 8) as f32, 0.1 + 0.1 * (i / 8) as f32, 0.5))
+                        .collect();
                     scene.texture = Some(Texture::new(8, 8, texels).unwrap());
                 }
             }
@@ -109,6 +116,14 @@ fn case() -> impl Strategy<Value = Case> {
             let settings = RenderSettings { shadows, shadow_bias: 1e-3, ..RenderSettings::new(SIZE, SIZE) };
             Case { positions, triangles, uvs, scene, weights, settings }
         })
+}
+
+/// The finite difference where the loss is smooth around the point: two step sizes agree.
+/// Where they do not, a kink lies within the step (PyTorch3D's Phong cuts the specular term off
+/// at `n·l = 0`, `relu` has a corner, bilinear filtering changes slope at texel centres).
+fn smooth_difference(coarse: Option<f64>, fine: Option<f64>) -> Option<f64> {
+    let (c, f) = (coarse?, fine?);
+    ((c - f).abs() <= 0.01 * c.abs().max(f.abs()) + 5e-4).then_some(f)
 }
 
 fn check(analytic: &[f32], fd: &[Option<f64>], what: &str) -> Result<usize, TestCaseError> {
@@ -130,7 +145,8 @@ fn check(analytic: &[f32], fd: &[Option<f64>], what: &str) -> Result<usize, Test
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    // A fixed seed: CI checks the same cases every run (set PROPTEST_CASES higher to explore).
+    #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0f_f1), ..ProptestConfig::with_cases(cases()) })]
 
     #[test]
     fn vertex_gradients_match_finite_differences(case in case(), picks in proptest::collection::vec((0usize..81, 0usize..3), 10)) {
@@ -139,19 +155,21 @@ proptest! {
         renderer.render(&mesh, &case.scene, &case.settings).unwrap();
         let grads = renderer.backward(&mesh, &case.scene, &case.settings, &case.weights).unwrap();
         let (_, base_vis, base_lit) = case.loss(&case.positions, &case.scene);
-        let eps = 2e-3f32;
         let mut analytic = Vec::new();
         let mut fd = Vec::new();
         for &(v, axis) in &picks {
-            let mut plus = case.positions.clone();
-            let mut minus = case.positions.clone();
-            plus[v][axis] += eps;
-            minus[v][axis] -= eps;
-            let (lp, vp, sp) = case.loss(&plus, &case.scene);
-            let (lm, vm, sm) = case.loss(&minus, &case.scene);
-            let steady = vp == base_vis && vm == base_vis && sp == base_lit && sm == base_lit;
+            let central = |eps: f32| {
+                let mut plus = case.positions.clone();
+                let mut minus = case.positions.clone();
+                plus[v][axis] += eps;
+                minus[v][axis] -= eps;
+                let (lp, vp, sp) = case.loss(&plus, &case.scene);
+                let (lm, vm, sm) = case.loss(&minus, &case.scene);
+                let steady = vp == base_vis && vm == base_vis && sp == base_lit && sm == base_lit;
+                steady.then(|| (lp - lm) / (2.0 * eps as f64))
+            };
             analytic.push(grads.positions[v][axis]);
-            fd.push(steady.then(|| (lp - lm) / (2.0 * eps as f64)));
+            fd.push(smooth_difference(central(4e-3), central(2e-3)));
         }
         check(&analytic, &fd, "dL/dV")?;
     }
@@ -162,17 +180,18 @@ proptest! {
         let mut renderer = Renderer::new();
         renderer.render(&mesh, &case.scene, &case.settings).unwrap();
         let grads = renderer.backward(&mesh, &case.scene, &case.settings, &case.weights).unwrap();
-        let (_, base_vis, base_lit) = case.loss(&case.positions, &case.scene);
-        let eps = 2e-3f32;
+        let (_, _, base_lit) = case.loss(&case.positions, &case.scene);
         let mut fd = Vec::new();
         for axis in 0..3 {
-            let (mut plus, mut minus) = (case.scene.clone(), case.scene.clone());
-            plus.light.position[axis] += eps;
-            minus.light.position[axis] -= eps;
-            let (lp, _, sp) = case.loss(&case.positions, &plus);
-            let (lm, _, sm) = case.loss(&case.positions, &minus);
-            let _ = &base_vis;
-            fd.push((sp == base_lit && sm == base_lit).then(|| (lp - lm) / (2.0 * eps as f64)));
+            let central = |eps: f32| {
+                let (mut plus, mut minus) = (case.scene.clone(), case.scene.clone());
+                plus.light.position[axis] += eps;
+                minus.light.position[axis] -= eps;
+                let (lp, _, sp) = case.loss(&case.positions, &plus);
+                let (lm, _, sm) = case.loss(&case.positions, &minus);
+                (sp == base_lit && sm == base_lit).then(|| (lp - lm) / (2.0 * eps as f64))
+            };
+            fd.push(smooth_difference(central(2e-2), central(1e-2)));
         }
         check(&grads.light_position.to_array(), &fd, "dL/d(light)")?;
     }
@@ -203,4 +222,9 @@ fn texture_gradient_matches_finite_differences() {
         let ours = texture_grad[texel].x as f64;
         assert!((ours - fd).abs() <= 1e-3 * fd.abs().max(1.0), "texel {texel}: {ours} vs {fd}");
     }
+}
+
+/// 48 cases, or `PROPTEST_CASES`.
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48)
 }
