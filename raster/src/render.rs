@@ -356,15 +356,7 @@ impl Renderer {
         Self::default()
     }
 
-    fn geometry(
-        &self,
-        state: &ForwardState,
-        mesh: &Mesh,
-        scene: &Scene,
-        frag: &Fragment,
-        x: usize,
-        y: usize,
-    ) -> PixelGeometry {
+    fn geometry(state: &ForwardState, mesh: &Mesh, frag: &Fragment, x: usize, y: usize) -> PixelGeometry {
         let t = frag.triangle as usize;
         let corners = mesh.triangles[t];
         let (origin, direction) = state.rays.ray(x as f32 + 0.5, y as f32 + 0.5);
@@ -421,7 +413,7 @@ impl Renderer {
                 if frag.triangle == NO_TRIANGLE {
                     continue;
                 }
-                let g = this.geometry(&state, mesh, scene, frag, x, y);
+                let g = Self::geometry(&state, mesh, frag, x, y);
                 let mut f = shade(&g, scene, true);
                 // Direct light reaches the point if it faces the light and, with shadows on,
                 // nothing is in the way. (Facing away, the lit terms are zero either way; the
@@ -511,7 +503,7 @@ impl Renderer {
                         if grad == Vec3::ZERO {
                             continue;
                         }
-                        let g = self.geometry(state, mesh, scene, frag, x, y);
+                        let g = Self::geometry(state, mesh, frag, x, y);
                         let b = shade_backward(&g, scene, self.lit[y * w + x], grad);
                         let slot = list
                             .binary_search(&frag.triangle)
