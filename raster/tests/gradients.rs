@@ -146,7 +146,7 @@ fn check(analytic: &[f32], fd: &[Option<f64>], what: &str) -> Result<usize, Test
 
 proptest! {
     // A fixed seed: CI checks the same cases every run (set PROPTEST_CASES higher to explore).
-    #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0f_f1), ..ProptestConfig::with_cases(cases()) })]
+    #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0ff1), ..ProptestConfig::with_cases(cases()) })]
 
     #[test]
     fn vertex_gradients_match_finite_differences(case in case(), picks in proptest::collection::vec((0usize..81, 0usize..3), 10)) {
