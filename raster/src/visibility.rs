@@ -270,21 +270,22 @@ pub struct TriangleBvh {
     pub(crate) bvh: obvhs::bvh2::Bvh2,
     /// World-space triangles in BVH leaf order (`triangles[k]` is `primitive_indices[k]`).
     pub(crate) triangles: Vec<obvhs::triangle::Triangle>,
-    ordered: Vec<obvhs::triangle::Triangle>,
     built_for: Option<usize>,
 }
 
 impl TriangleBvh {
     /// Updates the BVH to `world` positions of `triangles`.
     pub fn update(&mut self, world: &[Vec3A], triangles: &[[u32; 3]]) {
-        self.triangles.clear();
-        self.triangles.extend(triangles.iter().map(|t| {
+        let corners = |t: &[u32; 3]| {
             let [v0, v1, v2] = t.map(|i| world[i as usize]);
             obvhs::triangle::Triangle { v0, v1, v2 }
-        }));
+        };
         if self.built_for == Some(triangles.len()) && !triangles.is_empty() {
-            self.reorder();
-            // Refit: each leaf's box is the union of its primitives', then the inner nodes.
+            // Refit: triangles in leaf order, each leaf's box the union of its primitives',
+            // then the inner nodes.
+            self.triangles.clear();
+            self.triangles
+                .extend(self.bvh.primitive_indices.iter().map(|&i| corners(&triangles[i as usize])));
             for node in self.bvh.nodes.iter_mut() {
                 if node.is_leaf() {
                     let first = node.first_index as usize;
@@ -297,6 +298,8 @@ impl TriangleBvh {
             }
             self.bvh.refit_all();
         } else {
+            self.triangles.clear();
+            self.triangles.extend(triangles.iter().map(corners));
             let aabbs: Vec<obvhs::aabb::Aabb> = self.triangles.iter().map(|t| t.aabb()).collect();
             self.builder.build_with_bvh(
                 &mut self.bvh,
@@ -307,15 +310,10 @@ impl TriangleBvh {
                 2,
             );
             self.built_for = Some(triangles.len());
-            self.reorder();
+            // Store triangles in leaf order, so traversal reads them without indirection.
+            let ordered = self.bvh.primitive_indices.iter().map(|&i| self.triangles[i as usize]).collect();
+            self.triangles = ordered;
         }
-    }
-
-    /// Stores triangles in BVH leaf order, so traversal reads them without indirection.
-    fn reorder(&mut self) {
-        self.ordered.clear();
-        self.ordered.extend(self.bvh.primitive_indices.iter().map(|&i| self.triangles[i as usize]));
-        std::mem::swap(&mut self.triangles, &mut self.ordered);
     }
 
     /// Whether the segment from `origin` along `direction` for `t ∈ (0, max_t)` hits nothing.

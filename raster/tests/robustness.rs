@@ -2,6 +2,7 @@
 
 use glam::Vec3;
 use raster::{Camera, FovAxis, Mesh, RenderError, RenderSettings, Renderer, Scene};
+use std::path::Path;
 
 fn ada() -> blendshape::Rig {
     blendshape::procedural::builtin("ada").unwrap().rig
@@ -156,4 +157,46 @@ fn params_round_trip_and_jitter_is_seeded() {
     assert!((cam.position().length() - original.position().length()).abs() < 1e-3);
     let forward = cam.rotation.row(2);
     assert!(forward.dot(-cam.position().normalize()) > 0.9999);
+}
+
+#[test]
+fn png_and_exr_round_trip() {
+    let rig = ada();
+    let scene = scene_for(&rig);
+    let frame = Renderer::new()
+        .render(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &RenderSettings::new(24, 20))
+        .unwrap();
+    let dir = std::env::temp_dir().join(format!("raster-io-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let exr_path = dir.join("frame.exr");
+    raster::write_exr(&frame, &exr_path).unwrap();
+    let image = exr::prelude::read_first_rgba_layer_from_file(
+        &exr_path,
+        |size, _| vec![[0.0f32; 4]; size.width() * size.height()],
+        |pixels, pos, (r, g, b, a): (f32, f32, f32, f32)| pixels[pos.y() * 24 + pos.x()] = [r, g, b, a],
+    )
+    .unwrap();
+    let pixels = &image.layer_data.channel_data.pixels;
+    for (p, (c, a)) in pixels.iter().zip(frame.color.iter().zip(&frame.alpha)) {
+        assert_eq!(*p, [c.x, c.y, c.z, *a], "EXR stores linear floats exactly");
+    }
+    let png_path = dir.join("frame.png");
+    raster::write_png(&frame, &png_path, raster::ColorEncoding::Linear).unwrap();
+    let png = image::open(&png_path).unwrap().to_rgba8();
+    assert_eq!((png.width(), png.height()), (24, 20));
+    for (p, (c, a)) in png.pixels().zip(frame.color.iter().zip(&frame.alpha)) {
+        assert_eq!(p.0[0], (c.x.clamp(0.0, 1.0) * 255.0).round() as u8);
+        assert_eq!(p.0[3], (a * 255.0).round() as u8);
+    }
+    // No temp files left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty());
+    assert!(matches!(
+        raster::write_png(&frame, Path::new("/nonexistent/dir/x.png"), raster::ColorEncoding::Srgb),
+        Err(RenderError::Write { .. })
+    ));
 }
