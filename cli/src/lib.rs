@@ -3,8 +3,10 @@
 //! - [`RigSpec`]: `builtin:NAME` or a rig manifest path, loaded into a [`blendshape::Rig`].
 //! - [`demo`]: the README's main job on built-in rigs. Today it samples a held-out source
 //!   animation, retargets it by channel-name matching (the baseline the learned pipeline is
-//!   measured against) and scores it against the exact ground truth the built-in rigs carry.
-//!   Rendering, ReenactNet and BPNet join it as their crates land.
+//!   measured against), scores it against the exact ground truth the built-in rigs carry (weights,
+//!   vertices, and SSIM of renders), and renders a preview strip. ReenactNet and BPNet join it
+//!   as their crates land.
+//! - [`render_rig`] and [`strip`]: rig renders and image grids for previews.
 
 use anyhow::{bail, Context, Result};
 use blendshape::procedural::{self, BuiltinRig};
@@ -76,6 +78,11 @@ pub fn describe(rig: &Rig) -> String {
     )
 }
 
+/// Frames shown in the demo's preview strip.
+const PREVIEW_FRAMES: usize = 6;
+/// Side of each preview render, pixels.
+const PREVIEW_SIZE: usize = 96;
+
 /// Options of [`demo`].
 #[derive(Debug, Clone)]
 pub struct DemoOptions {
@@ -106,6 +113,40 @@ impl Default for DemoOptions {
     }
 }
 
+/// Renders `rig` at `weights`, framed from the front by its neutral bounds.
+pub fn render_rig(rig: &Rig, weights: &[f32], size: usize) -> Result<raster::Frame> {
+    let positions = rig.evaluate(weights)?;
+    let (lo, hi) = rig.bounds();
+    let scene = raster::Scene::framing(lo.into(), hi.into(), 0.5);
+    let settings = raster::RenderSettings { supersample: 2, ..raster::RenderSettings::new(size, size) };
+    Ok(raster::Renderer::new().render(&raster::Mesh::new(&positions, rig.triangles()), &scene, &settings)?)
+}
+
+/// Lays equally sized frames out in a grid, one `rows` entry per row.
+pub fn strip(rows: &[Vec<raster::Frame>]) -> raster::Frame {
+    let (w, h) = rows.first().and_then(|r| r.first()).map(|f| (f.width, f.height)).unwrap_or((0, 0));
+    let columns = rows.iter().map(Vec::len).max().unwrap_or(0);
+    let (width, height) = (w * columns, h * rows.len());
+    let mut out = raster::Frame {
+        width,
+        height,
+        color: vec![glam::Vec3::splat(0.15); width * height],
+        alpha: vec![1.0; width * height],
+    };
+    for (r, row) in rows.iter().enumerate() {
+        for (c, frame) in row.iter().enumerate() {
+            for y in 0..h {
+                for x in 0..w {
+                    let a = frame.alpha[y * w + x];
+                    let dst = &mut out.color[(r * h + y) * width + c * w + x];
+                    *dst = frame.color[y * w + x] * a + *dst * (1.0 - a);
+                }
+            }
+        }
+    }
+    out
+}
+
 /// Figures of one retargeting method against the ground truth.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Score {
@@ -117,6 +158,9 @@ pub struct Score {
     pub mean_vertex_error: f32,
     /// Worst frame's mean vertex error.
     pub worst_frame_vertex_error: f32,
+    /// Mean SSIM (Wang et al. 2004) of target renders against ground-truth renders on the
+    /// preview frames.
+    pub render_ssim: f64,
 }
 
 /// What [`demo`] produced.
@@ -152,6 +196,7 @@ pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) 
         weight_mae,
         mean_vertex_error: (total / truth.frame_count().max(1) as f64) as f32,
         worst_frame_vertex_error: worst,
+        render_ssim: f64::NAN,
     })
 }
 
@@ -184,10 +229,40 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         options.frame_rate,
         vec![0.0; truth.values().len()],
     )?;
-    let scores = vec![
-        score("name matching", &target.rig, &named, &truth)?,
-        score("neutral (all weights 0)", &target.rig, &zero, &truth)?,
-    ];
+    let methods = [("name matching", &named), ("neutral (all weights 0)", &zero)];
+    let mut scores = methods
+        .iter()
+        .map(|(name, anim)| score(name, &target.rig, anim, &truth))
+        .collect::<Result<Vec<_>>>()?;
+
+    // Preview: source render, each method's target render and the ground truth, per frame.
+    // The most active frame of each of PREVIEW_FRAMES equal windows.
+    let activity = |f: usize| animation.frame(f).iter().sum::<f32>();
+    let (n, windows) = (animation.frame_count(), PREVIEW_FRAMES.min(animation.frame_count()));
+    let preview_frames: Vec<usize> = (0..windows)
+        .map(|i| {
+            let (start, end) = (i * n / windows, ((i + 1) * n / windows).max(i * n / windows + 1));
+            (start..end).max_by(|&a, &b| activity(a).total_cmp(&activity(b))).unwrap_or(start)
+        })
+        .collect();
+    let mut rows = vec![Vec::new(); methods.len() + 2];
+    let mut ssim = vec![0.0; methods.len()];
+    for &f in &preview_frames {
+        let truth_render = render_rig(&target.rig, truth.frame(f), PREVIEW_SIZE)?;
+        rows[0].push(render_rig(&source.rig, animation.frame(f), PREVIEW_SIZE)?);
+        for (m, (_, anim)) in methods.iter().enumerate() {
+            let render = render_rig(&target.rig, anim.frame(f), PREVIEW_SIZE)?;
+            let (a, b) = (render.rgb(), truth_render.rgb());
+            let image = |d| metrics::Image::new(d, PREVIEW_SIZE, PREVIEW_SIZE, 3);
+            ssim[m] += metrics::ssim(&image(&a)?, &image(&b)?, &metrics::SsimConfig::wang2004(1.0), None)?
+                / preview_frames.len() as f64;
+            rows[m + 1].push(render);
+        }
+        rows[methods.len() + 1].push(truth_render);
+    }
+    for (s, value) in scores.iter_mut().zip(ssim) {
+        s.render_ssim = value;
+    }
 
     let mut files = Vec::new();
     let mut keep = |path: PathBuf| -> PathBuf {
@@ -213,6 +288,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         let path = keep(mesh_dir.join(format!("{label}-frame{busiest:04}.obj")));
         blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
     }
+    raster::write_png(&strip(&rows), &keep(out.join("preview.png")), raster::ColorEncoding::Srgb)?;
     let report_path = keep(out.join("report.md"));
     blendshape::write_atomic(
         &report_path,
@@ -241,13 +317,18 @@ fn report_markdown(
         target.vertex_count(),
         target.shape_count()
     );
-    md.push_str("| method | weight MAE | mean vertex error (cm) | worst frame (cm) |\n|---|---|---|---|\n");
+    md.push_str(
+        "| method | weight MAE | mean vertex error (cm) | worst frame (cm) | render SSIM |\n|---|---|---|---|---|\n",
+    );
     for s in scores {
         md.push_str(&format!(
-            "| {} | {:.4} | {:.4} | {:.4} |\n",
-            s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error
+            "| {} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
         ));
     }
+    md.push_str(
+        "\n![preview](preview.png)\n\nRows: the source, the target by each method above, the target ground truth.\n",
+    );
     md.push_str(&format!(
         "\n## Name matching\n\n```\n{report}```\n\nMeshes of frame {busiest} are in `meshes/`.\n"
     ));

@@ -90,13 +90,13 @@ fn main() -> Result<()> {
             let report = demo(&options)?;
             print!("{}", report.match_report);
             println!(
-                "{:<26} {:>10} {:>18} {:>12}",
-                "method", "weight MAE", "vertex error (cm)", "worst (cm)"
+                "{:<26} {:>10} {:>18} {:>12} {:>12}",
+                "method", "weight MAE", "vertex error (cm)", "worst (cm)", "render SSIM"
             );
             for s in &report.scores {
                 println!(
-                    "{:<26} {:>10.4} {:>18.4} {:>12.4}",
-                    s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error
+                    "{:<26} {:>10.4} {:>18.4} {:>12.4} {:>12.4}",
+                    s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
                 );
             }
             println!(

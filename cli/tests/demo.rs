@@ -14,9 +14,15 @@ fn demo_writes_every_artefact_and_they_parse() {
     let out = temp_dir("demo");
     let options = DemoOptions { frames: 60, out: out.clone(), ..DemoOptions::default() };
     let report = demo(&options).unwrap();
-    assert_eq!(report.files.len(), 7);
+    assert_eq!(report.files.len(), 8);
     for file in &report.files {
         assert!(file.is_file(), "{} missing", file.display());
+        if file.extension().is_some_and(|e| e == "png") {
+            let preview = image::open(file).unwrap();
+            // 6 frames of 96² in 4 rows: source, two methods, ground truth.
+            assert_eq!((preview.width(), preview.height()), (6 * 96, 4 * 96));
+            continue;
+        }
         let text = std::fs::read_to_string(file).unwrap();
         match file.extension().and_then(|e| e.to_str()) {
             Some("csv") => assert_eq!(Animation::parse_csv(&text, file, 30.0).unwrap().frame_count(), 60),
@@ -25,13 +31,14 @@ fn demo_writes_every_artefact_and_they_parse() {
                 let mesh = blendshape::obj::read_obj(file).unwrap();
                 assert!(mesh.face_count() > 1000 && mesh.texcoords.len() == mesh.positions.len());
             }
-            Some("md") => assert!(text.contains("| name matching |")),
+            Some("md") => assert!(text.contains("| name matching |") && text.contains("preview.png")),
             other => panic!("unexpected artefact {other:?}"),
         }
     }
     let by_name = &report.scores[0];
     let neutral = &report.scores[1];
     assert!(by_name.mean_vertex_error < 0.5 * neutral.mean_vertex_error, "{:?}", report.scores);
+    assert!(by_name.render_ssim > neutral.render_ssim && by_name.render_ssim <= 1.0, "{:?}", report.scores);
     // Same seed, same numbers.
     let again = demo(&options).unwrap();
     assert_eq!(again.scores, report.scores);

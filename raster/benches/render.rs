@@ -7,7 +7,7 @@
 use blendshape::{ExpressionSpace, Manifest, Rig};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use glam::Vec3;
-use raster::{Camera, FovAxis, Mesh, RenderSettings, Renderer, Scene};
+use raster::{Mesh, RenderSettings, Renderer, Scene};
 use std::path::Path;
 
 fn rigs() -> Vec<Rig> {
@@ -24,14 +24,7 @@ fn rigs() -> Vec<Rig> {
 
 fn framed_scene(rig: &Rig) -> Scene {
     let (lo, hi) = rig.bounds();
-    let (lo, hi) = (Vec3::from(lo), Vec3::from(hi));
-    let centre = (lo + hi) * 0.5;
-    let size = (hi - lo).max_element();
-    let distance = 0.62 * size / 0.25f32.tan() + (hi.z - lo.z) * 0.5;
-    let mut scene =
-        Scene::new(Camera::look_at(centre + Vec3::new(0.0, 0.0, distance), centre, Vec3::Y, 0.5, FovAxis::Y));
-    scene.light.position = centre + Vec3::new(-0.6, 0.8, 1.0) * distance;
-    scene
+    Scene::framing(Vec3::from(lo), Vec3::from(hi), 0.5)
 }
 
 fn bench(c: &mut Criterion) {

@@ -5,24 +5,12 @@
 
 use blendshape::{Manifest, Rig};
 use glam::Vec3;
-use raster::{
-    write_png, Camera, ColorEncoding, FovAxis, Mesh, RenderSettings, Renderer, Scene, Texture, UvLayout,
-    UvOrigin,
-};
+use raster::{write_png, ColorEncoding, Mesh, RenderSettings, Renderer, Scene, Texture, UvLayout, UvOrigin};
 use std::path::Path;
 
-/// A camera in front of the rig's bounds (+z), framing it, and a light up and to the left.
 fn framed_scene(rig: &Rig) -> Scene {
     let (lo, hi) = rig.bounds();
-    let (lo, hi) = (Vec3::from(lo), Vec3::from(hi));
-    let centre = (lo + hi) * 0.5;
-    let size = (hi - lo).max_element();
-    let fov = 0.5f32;
-    let distance = 0.62 * size / (fov * 0.5).tan() + (hi.z - lo.z) * 0.5;
-    let eye = centre + Vec3::new(0.0, 0.0, distance);
-    let mut scene = Scene::new(Camera::look_at(eye, centre, Vec3::Y, fov, FovAxis::Y));
-    scene.light.position = centre + Vec3::new(-0.6, 0.8, 1.0) * distance;
-    scene
+    Scene::framing(Vec3::from(lo), Vec3::from(hi), 0.5)
 }
 
 /// A UV grid: dark lines every 1/16, tinted by u and v.

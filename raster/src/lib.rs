@@ -76,6 +76,18 @@ pub enum RenderError {
 }
 
 impl Scene {
+    /// A scene that frames the axis-aligned box `[lo, hi]` seen from +z (the front of a face
+    /// rig), with a vertical field of view of `fov` and the light up, left and in front.
+    pub fn framing(lo: glam::Vec3, hi: glam::Vec3, fov: f32) -> Self {
+        let centre = (lo + hi) * 0.5;
+        let size = (hi - lo).max_element().max(f32::MIN_POSITIVE);
+        let distance = 0.62 * size / (fov * 0.5).tan() + (hi.z - lo.z) * 0.5;
+        let eye = centre + glam::Vec3::new(0.0, 0.0, distance);
+        let mut scene = Self::new(Camera::look_at(eye, centre, glam::Vec3::Y, fov, FovAxis::Y));
+        scene.light.position = centre + glam::Vec3::new(-0.6, 0.8, 1.0) * distance;
+        scene
+    }
+
     /// A scene with `camera`, the model at the origin, a white light above and behind the
     /// camera, PyTorch3D's default Phong material, no texture and a black background.
     pub fn new(camera: Camera) -> Self {
