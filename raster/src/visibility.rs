@@ -74,6 +74,24 @@ pub(crate) fn project(
     Projected { screen, drawable, width, height }
 }
 
+/// `floor` without a libm call (the x86-64 baseline has no rounding instruction); exact for
+/// |x| < 2³¹, which pixel coordinates clamped to the image satisfy.
+#[inline(always)]
+fn floor(x: f32) -> f32 {
+    let x = x.clamp(-1e9, 1e9);
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+#[inline(always)]
+fn ceil(x: f32) -> f32 {
+    -floor(-x)
+}
+
 /// Twice the signed area of `(a, b, p)`; positive when `p` is left of `a → b` on screen.
 #[inline(always)]
 fn edge(a: Vec2, b: Vec2, p: Vec2) -> f32 {
@@ -112,10 +130,10 @@ fn raster_triangle(
     let lo = a2.min(b2).min(c2);
     let hi = a2.max(b2).max(c2);
     // Pixel centres (x + 0.5) inside the bounding box, clipped to the region.
-    let px0 = ((lo.x - 0.5).ceil().max(x0 as f32)) as usize;
-    let py0 = ((lo.y - 0.5).ceil().max(y0 as f32)) as usize;
-    let px1 = (((hi.x - 0.5).floor() + 1.0).min(x1 as f32)).max(0.0) as usize;
-    let py1 = (((hi.y - 0.5).floor() + 1.0).min(y1 as f32)).max(0.0) as usize;
+    let px0 = (ceil(lo.x - 0.5).max(x0 as f32)) as usize;
+    let py0 = (ceil(lo.y - 0.5).max(y0 as f32)) as usize;
+    let px1 = ((floor(hi.x - 0.5) + 1.0).min(x1 as f32)).max(0.0) as usize;
+    let py1 = ((floor(hi.y - 0.5) + 1.0).min(y1 as f32)).max(0.0) as usize;
     let (own_a, own_b, own_c) = (owns_boundary(b2, c2), owns_boundary(c2, a2), owns_boundary(a2, b2));
     let inv = [1.0 / a.z, 1.0 / b.z, 1.0 / c.z];
     for y in py0..py1 {
@@ -165,7 +183,7 @@ pub(crate) fn bin(p: &Projected, triangles: &[[u32; 3]]) -> Bins {
             continue;
         }
         // Small triangles often contain no pixel centre at all: they would draw nothing.
-        if (lo.x - 0.5).ceil() > (hi.x - 0.5).floor() || (lo.y - 0.5).ceil() > (hi.y - 0.5).floor() {
+        if ceil(lo.x - 0.5) > floor(hi.x - 0.5) || ceil(lo.y - 0.5) > floor(hi.y - 0.5) {
             continue;
         }
         let tx0 = ((lo.x.max(0.0) as usize) / TILE).min(tiles_x - 1);
@@ -262,11 +280,11 @@ pub fn pixel_ray(camera: &crate::Camera, width: usize, height: usize, x: f32, y:
     (o.into(), d.into())
 }
 
-/// A BVH over world-space triangles, refitted when vertices move and rebuilt (with a reused
-/// PLOC builder) when the triangle count changes.
+/// A BVH over world-space triangles: built with obvhs's `fast_build` preset (PLOC, leaf
+/// collapsing, reinsertion) when the triangle count changes, refitted when only vertices move
+/// (blendshape motion is small, so the tree stays good).
 #[derive(Default)]
 pub struct TriangleBvh {
-    builder: obvhs::ploc::PlocBuilder,
     pub(crate) bvh: obvhs::bvh2::Bvh2,
     /// World-space triangles in BVH leaf order (`triangles[k]` is `primitive_indices[k]`).
     pub(crate) triangles: Vec<obvhs::triangle::Triangle>,
@@ -300,14 +318,10 @@ impl TriangleBvh {
         } else {
             self.triangles.clear();
             self.triangles.extend(triangles.iter().map(corners));
-            let aabbs: Vec<obvhs::aabb::Aabb> = self.triangles.iter().map(|t| t.aabb()).collect();
-            self.builder.build_with_bvh(
-                &mut self.bvh,
-                obvhs::ploc::PlocSearchDistance::Low,
-                &aabbs,
-                (0..aabbs.len() as u32).collect(),
-                obvhs::ploc::SortPrecision::U64,
-                2,
+            self.bvh = obvhs::bvh2::builder::build_bvh2_from_tris(
+                &self.triangles,
+                obvhs::BvhBuildParams::fast_build(),
+                &mut std::time::Duration::default(),
             );
             self.built_for = Some(triangles.len());
             // Store triangles in leaf order, so traversal reads them without indirection.
