@@ -227,6 +227,8 @@ fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
             albedo * (m.ambient + m.diffuse * intensity * (ndl.max(0.0) * att * lit))
                 + m.specular * intensity * (spec * att * lit)
         }
+        // One-sided, as Mitsuba's `diffuse`: seen from behind its shading normal it is black.
+        Shading::Diffuse if n.dot(g.origin - point) <= 0.0 => Vec3::ZERO,
         Shading::Diffuse => albedo * intensity * (ndl.max(0.0) / (r * r) * lit / std::f32::consts::PI),
     };
     PixelForward { u, v, det, point, normal_sum, uv, color }
@@ -415,16 +417,24 @@ impl Renderer {
                 }
                 let g = Self::geometry(&state, mesh, frag, x, y);
                 let mut f = shade(&g, scene, true);
-                // Direct light reaches the point if it faces the light and, with shadows on,
-                // nothing is in the way. (Facing away, the lit terms are zero either way; the
-                // mask records it so it marks every shading edge: shadows and the terminator,
-                // where PyTorch3D's Phong switches its specular term off.)
+                // Direct light reaches the point if its shading normal faces the light and, with
+                // shadows on, nothing is in the way: neither the point's own triangle (the light
+                // behind its plane, on the terminator of smooth normals) nor anything else. The
+                // mask marks every shading edge: shadows, the terminator, and where PyTorch3D's
+                // Phong switches its specular term off.
                 let n = f.normal_sum.normalize_or_zero();
-                let visible = n.dot(light - f.point) > 0.0
-                    && (!settings.shadows || {
-                        let origin = f.point + n * settings.shadow_bias;
-                        this.bvh.unoccluded(origin, light - origin, 1.0)
-                    });
+                let geometric = (g.v[1] - g.v[0]).cross(g.v[2] - g.v[0]).normalize_or_zero();
+                let (to_light, to_eye) = (light - f.point, state.rays.origin - f.point);
+                let light_side = geometric.dot(to_light);
+                let one_sided = scene.shading == Shading::Diffuse;
+                let visible = n.dot(to_light) > 0.0
+                    && (!one_sided || n.dot(to_eye) > 0.0)
+                    && (!settings.shadows
+                        || light_side * geometric.dot(to_eye) > 0.0 && {
+                            // Start on the light's side of the triangle's plane (as Mitsuba does).
+                            let origin = f.point + geometric * (settings.shadow_bias * light_side.signum());
+                            this.bvh.unoccluded(origin, light - origin, 1.0)
+                        });
                 if !visible {
                     f = shade(&g, scene, false);
                 }

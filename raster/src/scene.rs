@@ -297,7 +297,7 @@ pub struct RenderSettings {
 impl RenderSettings {
     /// `width × height`, shadows on, no supersampling, back faces culled.
     pub fn new(width: usize, height: usize) -> Self {
-        Self { width, height, shadows: true, supersample: 1, cull_backfaces: true, shadow_bias: 1e-3 }
+        Self { width, height, shadows: true, supersample: 1, cull_backfaces: true, shadow_bias: 1e-4 }
     }
 }
 
