@@ -192,13 +192,13 @@ pub fn write_scenes(root: &Path, golden: &Path, work: &Path) -> Result<Vec<std::
     };
     let mut scenes: Vec<(SceneSpec, Mesh)> = vec![
         (
-            base("sphere_plane", (128, 128), "y", Vec3::new(0.0, 3.0, 6.0), Vec3::new(0.0, 0.7, 0.0)),
+            base("sphere_plane", (96, 96), "y", Vec3::new(0.0, 3.0, 6.0), Vec3::new(0.0, 0.7, 0.0)),
             sphere_on_plane(),
         ),
         (
             base(
                 "sphere_plane_wide_fov_x",
-                (160, 96),
+                (128, 72),
                 "x",
                 Vec3::new(0.5, 2.5, 6.0),
                 Vec3::new(0.0, 0.8, 0.0),
@@ -208,7 +208,7 @@ pub fn write_scenes(root: &Path, golden: &Path, work: &Path) -> Result<Vec<std::
         (
             base(
                 "sphere_plane_tall_fov_y",
-                (96, 160),
+                (72, 128),
                 "y",
                 Vec3::new(-0.5, 3.5, 5.5),
                 Vec3::new(0.0, 0.6, 0.0),
@@ -219,15 +219,15 @@ pub fn write_scenes(root: &Path, golden: &Path, work: &Path) -> Result<Vec<std::
             SceneSpec {
                 light: Vec3::new(-3.0, 1.6, 1.0),
                 intensity: 25.0,
-                ..base("heightfield", (128, 128), "y", Vec3::new(0.0, 3.0, 3.5), Vec3::ZERO)
+                ..base("heightfield", (96, 96), "y", Vec3::new(0.0, 3.0, 3.5), Vec3::ZERO)
             },
-            jittered_heightfield(40, 7),
+            jittered_heightfield(32, 7),
         ),
         (
             SceneSpec {
                 texture: true,
                 reflectance: [1.0; 3],
-                ..base("textured", (96, 96), "y", Vec3::new(0.3, 3.2, 3.0), Vec3::ZERO)
+                ..base("textured", (80, 80), "y", Vec3::new(0.3, 3.2, 3.0), Vec3::ZERO)
             },
             jittered_heightfield(24, 11),
         ),
