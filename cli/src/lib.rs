@@ -7,11 +7,14 @@
 //!   vertices, and SSIM of renders), and renders a preview strip. ReenactNet and BPNet join it
 //!   as their crates land.
 //! - [`render_rig`] and [`strip`]: rig renders and image grids for previews.
+//! - [`dataset`]: rendered training datasets (format, building, resuming, reading).
 
 use anyhow::{bail, Context, Result};
 use blendshape::procedural::{self, BuiltinRig};
 use blendshape::{Animation, AnimationStyle, ChannelMap, Manifest, Rig, WeightPolicy};
 use std::path::PathBuf;
+
+pub mod dataset;
 
 /// Where a rig comes from.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,6 +47,20 @@ impl RigSpec {
                 Manifest::load(path).with_context(|| format!("loading rig {}", path.display()))
             }
         }
+    }
+}
+
+impl RigSpec {
+    /// The rig's expression space: a built-in rig's carries the constraints its meanings imply;
+    /// a manifest rig's those its names show.
+    pub fn expression_space(&self, rig: &Rig) -> Result<blendshape::ExpressionSpace> {
+        Ok(match self {
+            RigSpec::Builtin(name) => builtin(name)?.expression_space(),
+            RigSpec::Manifest(_) => {
+                let names: Vec<&str> = rig.shape_names().collect();
+                blendshape::ExpressionSpace::for_names(&names)
+            }
+        })
     }
 }
 

@@ -66,6 +66,28 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Render a training dataset of a rig: sampled poses (or an animation's frames) under seeded
+    /// camera and light jitter. Resumes an interrupted run in the same folder.
+    Dataset {
+        #[arg(long)]
+        rig: RigSpec,
+        #[arg(long, default_value_t = 1000)]
+        frames: usize,
+        #[arg(long, default_value_t = 64)]
+        size: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Take weights from this animation (mapped onto the rig by name) instead of sampling.
+        #[arg(long)]
+        animation: Option<PathBuf>,
+        /// Frame rate of a CSV animation.
+        #[arg(long, default_value_t = 60.0)]
+        fps: f32,
+        #[arg(long)]
+        no_shadows: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write one OBJ per frame of an animation played on a rig.
     Export {
         #[arg(long)]
@@ -107,6 +129,45 @@ fn main() -> Result<()> {
             );
         }
         Command::Inspect { rig } => println!("{}", describe(&rig.load()?)),
+        Command::Dataset { rig: spec, frames, size, seed, animation, fps, no_shadows, out } => {
+            let rig = spec.load()?;
+            let source = match animation {
+                Some(path) => {
+                    let take = Animation::read(&path, fps)?;
+                    let names: Vec<&str> = rig.shape_names().collect();
+                    let map = ChannelMap::by_name(take.channels(), &names);
+                    print!("{}", map.report);
+                    cli::dataset::FrameSource::Animation(take.map_to_rig(
+                        &map,
+                        &rig,
+                        (0.0, 1.0),
+                        WeightPolicy::Clamp,
+                    )?)
+                }
+                None => cli::dataset::FrameSource::Sampled(spec.expression_space(&rig)?),
+            };
+            let options = cli::dataset::DatasetSpec {
+                frames,
+                size,
+                seed,
+                shadows: !no_shadows,
+                jitter: Default::default(),
+            };
+            let bar = indicatif::ProgressBar::new(frames as u64).with_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
+                    .expect("valid template"),
+            );
+            let manifest =
+                cli::dataset::build(&rig, &source, &options, &out, |done, _| bar.set_position(done as u64))?;
+            bar.finish();
+            println!(
+                "{} frames of {} at {}² in {}",
+                manifest.frames_done,
+                manifest.rig,
+                manifest.width,
+                out.display()
+            );
+        }
         Command::Sample { rig, frames, fps, seed, out } => {
             let rig = rig.load()?;
             let names: Vec<&str> = rig.shape_names().collect();

@@ -1,0 +1,382 @@
+//! Rendered training datasets: frames of a rig (sampled from its expression space, or taken from
+//! an animation) rendered with seeded rendering-parameter jitter, packed for streaming.
+//!
+//! On-disk format (a folder):
+//! - `manifest.json`: [`DatasetManifest`] — rig name and hash, image size, frame count, seed,
+//!   source, jitter, file names, and `frames_done` (how many records are complete).
+//! - `images.u8`: `frames × height × width × 3` bytes, linear RGB × 255 (clamped), row-major,
+//!   row 0 at the top; one fixed-size record per frame, so frame `i` is at `i · H · W · 3`.
+//! - `weights.f32`: `frames × shapes` little-endian `f32`, the rig weights of each frame.
+//! - `params.f32`: `frames × 19` little-endian `f32`, the paper's rendering parameters `p`.
+//!
+//! Building is parallel (frames in chunks across threads), shows progress, and is resumable: an
+//! interrupted run leaves `frames_done` at the last complete chunk, and the next run with the same
+//! settings truncates any partial record and continues. The same settings give the same bytes.
+//! Camera and light jitter depend only on `(seed, frame)` and the rig's size, so a source and a
+//! target dataset made with one seed share their relative camera and light motion per frame.
+
+use anyhow::{bail, Context, Result};
+use blendshape::{Animation, ExpressionSpace, Rig};
+use raster::{Jitter, Mesh, RenderParams, RenderSettings, Renderer, Scene};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Frames rendered between two manifest updates.
+const CHUNK: usize = 32;
+
+/// Where a dataset's weights come from.
+#[derive(Debug, Clone)]
+pub enum FrameSource {
+    /// Sparse valid poses from the rig's expression space (the paper's Discussion).
+    Sampled(ExpressionSpace),
+    /// The frames of an animation already mapped onto the rig's shapes.
+    Animation(Animation),
+}
+
+/// What to build.
+#[derive(Debug, Clone)]
+pub struct DatasetSpec {
+    /// Frames to render.
+    pub frames: usize,
+    /// Image side in pixels.
+    pub size: usize,
+    /// Seed of the poses and the jitter.
+    pub seed: u64,
+    /// Cast shadows.
+    pub shadows: bool,
+    /// Jitter of the rendering parameters, as fractions of the rig's size for offsets.
+    pub jitter: RelativeJitter,
+}
+
+/// [`raster::Jitter`] with offsets relative to the rig's size, so rigs in different units move
+/// alike.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RelativeJitter {
+    /// Camera orbit, radians.
+    pub camera_angle: f32,
+    /// Model offset, fraction of the rig's largest extent.
+    pub model_offset: f32,
+    /// Relative scale change.
+    pub model_scale: f32,
+    /// Light offset, fraction of the camera distance.
+    pub light_offset: f32,
+}
+
+impl Default for RelativeJitter {
+    fn default() -> Self {
+        Self { camera_angle: 0.08, model_offset: 0.02, model_scale: 0.05, light_offset: 0.3 }
+    }
+}
+
+/// `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetManifest {
+    /// Always `faceretarget-dataset`.
+    pub format: String,
+    /// Format version.
+    pub version: u32,
+    /// Rig name.
+    pub rig: String,
+    /// FNV-1a hash of the rig's geometry and shapes (hex).
+    pub rig_hash: String,
+    /// Shape names, the columns of `weights.f32`.
+    pub shapes: Vec<String>,
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Frames the dataset has when complete.
+    pub frames: usize,
+    /// Complete records on disk.
+    pub frames_done: usize,
+    /// Seed.
+    pub seed: u64,
+    /// `sampled` or `animation:<frames>`.
+    pub source: String,
+    /// Shadows on.
+    pub shadows: bool,
+    /// Jitter.
+    pub jitter: RelativeJitter,
+}
+
+/// FNV-1a over the rig's neutral, triangles, shape names and offsets.
+pub fn rig_hash(rig: &Rig) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h ^= *b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for p in rig.neutral().iter().flatten() {
+        eat(&p.to_le_bytes());
+    }
+    for i in rig.triangles().iter().flatten() {
+        eat(&i.to_le_bytes());
+    }
+    for shape in rig.shapes() {
+        eat(shape.name.as_bytes());
+        for d in shape.delta.to_dense(rig.vertex_count()).iter().flatten() {
+            eat(&d.to_le_bytes());
+        }
+    }
+    format!("{h:016x}")
+}
+
+/// The base scene of a rig and the jitter scaled to it.
+pub fn base_scene(rig: &Rig, jitter: &RelativeJitter) -> (Scene, Jitter, glam::Vec3) {
+    let (lo, hi) = rig.bounds();
+    let (lo, hi) = (glam::Vec3::from(lo), glam::Vec3::from(hi));
+    let scene = Scene::framing(lo, hi, 0.5);
+    let size = (hi - lo).max_element();
+    let distance = (scene.camera.position() - (lo + hi) * 0.5).length();
+    let absolute = Jitter {
+        camera_angle: jitter.camera_angle,
+        model_offset: jitter.model_offset * size,
+        model_scale: jitter.model_scale,
+        light_offset: jitter.light_offset * distance,
+    };
+    (scene, absolute, (lo + hi) * 0.5)
+}
+
+struct Files {
+    images: PathBuf,
+    weights: PathBuf,
+    params: PathBuf,
+    manifest: PathBuf,
+}
+
+fn files(dir: &Path) -> Files {
+    Files {
+        images: dir.join("images.u8"),
+        weights: dir.join("weights.f32"),
+        params: dir.join("params.f32"),
+        manifest: dir.join("manifest.json"),
+    }
+}
+
+fn write_manifest(path: &Path, manifest: &DatasetManifest) -> Result<()> {
+    blendshape::write_atomic(path, serde_json::to_string_pretty(manifest)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Opens `path` for appending after truncating it to `len` bytes (dropping a partial record).
+fn append_at(path: &Path, len: u64) -> Result<std::fs::File> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    let on_disk = file.metadata()?.len();
+    if on_disk < len {
+        bail!(
+            "{} is shorter ({on_disk} bytes) than its manifest says ({len}): the dataset is damaged",
+            path.display()
+        );
+    }
+    file.set_len(len)?;
+    let mut file = file;
+    use std::io::Seek;
+    file.seek(std::io::SeekFrom::End(0))?;
+    Ok(file)
+}
+
+/// Builds (or resumes) the dataset of `rig` in `dir`. `progress(done, total)` is called after
+/// every chunk. Returns the final manifest.
+pub fn build(
+    rig: &Rig,
+    source: &FrameSource,
+    spec: &DatasetSpec,
+    dir: &Path,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<DatasetManifest> {
+    if spec.frames == 0 || spec.size == 0 {
+        bail!("a dataset needs at least one frame and one pixel");
+    }
+    let k = rig.shape_count();
+    let weights: Vec<f32> = match source {
+        FrameSource::Sampled(space) => {
+            if space.names().len() != k {
+                bail!("the expression space has {} shapes, the rig {k}", space.names().len());
+            }
+            space.sample_poses(spec.frames, spec.seed)
+        }
+        FrameSource::Animation(animation) => {
+            if animation.channels().len() != k {
+                bail!(
+                    "the animation has {} channels, the rig {k} shapes: map it onto the rig first",
+                    animation.channels().len()
+                );
+            }
+            (0..spec.frames).flat_map(|f| animation.frame(f % animation.frame_count()).to_vec()).collect()
+        }
+    };
+    let source_name = match source {
+        FrameSource::Sampled(_) => "sampled".to_string(),
+        FrameSource::Animation(a) => format!("animation:{}", a.frame_count()),
+    };
+    let mut manifest = DatasetManifest {
+        format: "faceretarget-dataset".into(),
+        version: 1,
+        rig: rig.name().into(),
+        rig_hash: rig_hash(rig),
+        shapes: rig.shape_names().map(str::to_string).collect(),
+        width: spec.size,
+        height: spec.size,
+        frames: spec.frames,
+        frames_done: 0,
+        seed: spec.seed,
+        source: source_name,
+        shadows: spec.shadows,
+        jitter: spec.jitter,
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let f = files(dir);
+    if f.manifest.exists() {
+        let existing = open_manifest(&f.manifest)?;
+        let mut expected = manifest.clone();
+        expected.frames_done = existing.frames_done;
+        if existing != expected {
+            bail!(
+                "{} was made with other settings (rig {} / {}, {}×{}, {} frames, seed {}, source {}); use another folder",
+                f.manifest.display(),
+                existing.rig,
+                existing.rig_hash,
+                existing.width,
+                existing.height,
+                existing.frames,
+                existing.seed,
+                existing.source
+            );
+        }
+        manifest.frames_done = existing.frames_done;
+    }
+    let record = spec.size * spec.size * 3;
+    let mut images = append_at(&f.images, (manifest.frames_done * record) as u64)?;
+    let mut weight_file = append_at(&f.weights, (manifest.frames_done * k * 4) as u64)?;
+    let mut params_file = append_at(&f.params, (manifest.frames_done * 19 * 4) as u64)?;
+    write_manifest(&f.manifest, &manifest)?;
+
+    let (scene, jitter, centre) = base_scene(rig, &spec.jitter);
+    let base = RenderParams::from_scene(&scene);
+    let settings = RenderSettings { shadows: spec.shadows, ..RenderSettings::new(spec.size, spec.size) };
+    progress(manifest.frames_done, spec.frames);
+    while manifest.frames_done < spec.frames {
+        let chunk: Vec<usize> =
+            (manifest.frames_done..(manifest.frames_done + CHUNK).min(spec.frames)).collect();
+        let rendered: Vec<(Vec<u8>, RenderParams)> = chunk
+            .par_iter()
+            .map_init(Renderer::new, |renderer, &i| -> Result<(Vec<u8>, RenderParams)> {
+                let w = &weights[i * k..(i + 1) * k];
+                let positions = rig.evaluate(w)?;
+                let params = base.jittered(centre, &jitter, spec.seed, i as u64);
+                let mut frame_scene = scene.clone();
+                params.apply(&mut frame_scene);
+                let frame =
+                    renderer.render(&Mesh::new(&positions, rig.triangles()), &frame_scene, &settings)?;
+                let bytes = frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+                Ok((bytes, params))
+            })
+            .collect::<Result<_>>()?;
+        for (&i, (bytes, params)) in chunk.iter().zip(&rendered) {
+            images.write_all(bytes)?;
+            for w in &weights[i * k..(i + 1) * k] {
+                weight_file.write_all(&w.to_le_bytes())?;
+            }
+            for v in params.to_array() {
+                params_file.write_all(&v.to_le_bytes())?;
+            }
+        }
+        for file in [&images, &weight_file, &params_file] {
+            file.sync_data()?;
+        }
+        manifest.frames_done += chunk.len();
+        write_manifest(&f.manifest, &manifest)?;
+        progress(manifest.frames_done, spec.frames);
+    }
+    Ok(manifest)
+}
+
+fn open_manifest(path: &Path) -> Result<DatasetManifest> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let manifest: DatasetManifest = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a dataset manifest", path.display()))?;
+    if manifest.format != "faceretarget-dataset" || manifest.version != 1 {
+        bail!("{}: unknown dataset format {} v{}", path.display(), manifest.format, manifest.version);
+    }
+    Ok(manifest)
+}
+
+/// A dataset opened for reading; records are read on demand (nothing is loaded up front).
+#[derive(Debug)]
+pub struct Dataset {
+    /// Its manifest.
+    pub manifest: DatasetManifest,
+    dir: PathBuf,
+}
+
+impl Dataset {
+    /// Opens a complete dataset.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let manifest = open_manifest(&files(dir).manifest)?;
+        if manifest.frames_done != manifest.frames {
+            bail!(
+                "{}: only {} of {} frames are rendered; run `dataset` again to finish it",
+                dir.display(),
+                manifest.frames_done,
+                manifest.frames
+            );
+        }
+        Ok(Self { manifest, dir: dir.to_path_buf() })
+    }
+
+    /// Errors unless the dataset was rendered from exactly `rig`.
+    pub fn check_rig(&self, rig: &Rig) -> Result<()> {
+        let hash = rig_hash(rig);
+        if hash != self.manifest.rig_hash {
+            bail!(
+                "{} was rendered from rig {} ({}), not from {} ({hash})",
+                self.dir.display(),
+                self.manifest.rig,
+                self.manifest.rig_hash,
+                rig.name()
+            );
+        }
+        Ok(())
+    }
+
+    fn read(&self, path: &Path, offset: usize, len: usize) -> Result<Vec<u8>> {
+        use std::io::{Read, Seek};
+        let mut file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+        file.seek(std::io::SeekFrom::Start(offset as u64))?;
+        let mut bytes = vec![0; len];
+        file.read_exact(&mut bytes).with_context(|| format!("{} is truncated", path.display()))?;
+        Ok(bytes)
+    }
+
+    /// Image `i` as interleaved RGB bytes.
+    pub fn image(&self, i: usize) -> Result<Vec<u8>> {
+        let record = self.manifest.width * self.manifest.height * 3;
+        self.read(&files(&self.dir).images, i * record, record)
+    }
+
+    fn floats(&self, path: &Path, i: usize, n: usize) -> Result<Vec<f32>> {
+        let bytes = self.read(path, i * n * 4, n * 4)?;
+        Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())
+    }
+
+    /// The rig weights of frame `i`.
+    pub fn weights(&self, i: usize) -> Result<Vec<f32>> {
+        self.floats(&files(&self.dir).weights, i, self.manifest.shapes.len())
+    }
+
+    /// The rendering parameters of frame `i`.
+    pub fn params(&self, i: usize) -> Result<RenderParams> {
+        let v = self.floats(&files(&self.dir).params, i, 19)?;
+        Ok(RenderParams::from_array(v.try_into().unwrap()))
+    }
+}

@@ -1,0 +1,86 @@
+//! Datasets: format, determinism, resuming after an interruption, and mismatches.
+
+use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use std::path::PathBuf;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("faceretarget-data-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn spec(seed: u64) -> DatasetSpec {
+    DatasetSpec { frames: 70, size: 24, seed, shadows: true, jitter: Default::default() }
+}
+
+fn read_all(dir: &std::path::Path) -> Vec<Vec<u8>> {
+    ["images.u8", "weights.f32", "params.f32"].iter().map(|f| std::fs::read(dir.join(f)).unwrap()).collect()
+}
+
+#[test]
+fn datasets_are_valid_deterministic_and_resumable() {
+    let ada = blendshape::procedural::builtin("ada").unwrap();
+    let space = ada.expression_space();
+    let source = FrameSource::Sampled(space.clone());
+    let a = temp_dir("a");
+    let mut calls = Vec::new();
+    let manifest = build(&ada.rig, &source, &spec(5), &a, |done, total| calls.push((done, total))).unwrap();
+    assert_eq!(manifest.frames_done, 70);
+    assert_eq!(calls.last(), Some(&(70, 70)));
+    let data = Dataset::open(&a).unwrap();
+    data.check_rig(&ada.rig).unwrap();
+    let mut distinct_images = std::collections::HashSet::new();
+    for i in 0..70 {
+        let w = data.weights(i).unwrap();
+        assert!(space.is_valid(&w), "frame {i} weights {w:?}");
+        let image = data.image(i).unwrap();
+        assert_eq!(image.len(), 24 * 24 * 3);
+        assert!(image.iter().filter(|&&b| b > 0).count() > 100, "frame {i} is empty");
+        distinct_images.insert(image);
+        let p = data.params(i).unwrap();
+        assert!(p.to_array().iter().all(|v| v.is_finite()));
+    }
+    assert_eq!(distinct_images.len(), 70);
+    // Same settings, same bytes.
+    let b = temp_dir("b");
+    build(&ada.rig, &source, &spec(5), &b, |_, _| {}).unwrap();
+    assert_eq!(read_all(&a), read_all(&b));
+    // An interrupted run: the manifest says 10 frames, a partial record trails the images.
+    let text = std::fs::read_to_string(b.join("manifest.json")).unwrap();
+    let mut manifest: serde_json::Value = serde_json::from_str(&text).unwrap();
+    manifest["frames_done"] = 10.into();
+    std::fs::write(b.join("manifest.json"), manifest.to_string()).unwrap();
+    let images = std::fs::read(b.join("images.u8")).unwrap();
+    std::fs::write(b.join("images.u8"), &images[..10 * 24 * 24 * 3 + 100]).unwrap();
+    assert!(Dataset::open(&b).unwrap_err().to_string().contains("only 10 of 70"));
+    let mut resumed_from = None;
+    build(&ada.rig, &source, &spec(5), &b, |done, _| {
+        resumed_from.get_or_insert(done);
+    })
+    .unwrap();
+    assert_eq!(resumed_from, Some(10));
+    assert_eq!(read_all(&a), read_all(&b), "a resumed dataset equals an uninterrupted one");
+    // Other settings in the same folder, or another rig, are clear errors.
+    let err = build(&ada.rig, &source, &spec(6), &b, |_, _| {}).unwrap_err().to_string();
+    assert!(err.contains("other settings"), "{err}");
+    let ben = blendshape::procedural::builtin("ben").unwrap().rig;
+    let err = Dataset::open(&a).unwrap().check_rig(&ben).unwrap_err().to_string();
+    assert!(err.contains("rendered from rig ada"), "{err}");
+    // The source and target rigs share camera and light motion per (seed, frame).
+    let c = temp_dir("c");
+    build(
+        &ben,
+        &FrameSource::Sampled(blendshape::procedural::builtin("ben").unwrap().expression_space()),
+        &spec(5),
+        &c,
+        |_, _| {},
+    )
+    .unwrap();
+    let (pa, pc) =
+        (Dataset::open(&a).unwrap().params(3).unwrap(), Dataset::open(&c).unwrap().params(3).unwrap());
+    assert_ne!(pa, pc, "different rigs are framed differently");
+    let orbit = |p: raster::RenderParams| {
+        raster::Camera::from_matrix(p.camera, 0.5, raster::FovAxis::Y).rotation.row(2)
+    };
+    assert!((orbit(pa) - orbit(pc)).length() < 1e-5, "same camera orbit");
+}
