@@ -13,6 +13,7 @@
 //!   JSON; [`ChannelMap`] matches channel names across conventions (`eyeBlinkLeft`,
 //!   `EyeBlinkLeft`, `eyeBlink_L`) and reports what did not match.
 //! - [`ExpressionSpace`]: seeded sampling of sparse valid poses and smooth animations.
+//! - [`RbfMap`]: RBF cross-mapping from paired example poses, the example-based baseline.
 //!
 //! ```
 //! use blendshape::{procedural, ChannelMap, ExpressionSpace, AnimationStyle};
@@ -43,6 +44,7 @@ pub mod manifest;
 pub mod names;
 pub mod obj;
 pub mod procedural;
+pub mod rbf;
 pub mod rig;
 pub mod sampling;
 pub mod target;
@@ -52,5 +54,6 @@ pub use error::{AnimationError, LoadError, Location, RigError};
 pub use fsutil::write_atomic;
 pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, Manifest};
 pub use names::{channel_key, ChannelKey, ChannelMap, MatchKind, MatchReport, Side};
+pub use rbf::RbfMap;
 pub use rig::{Delta, Rig, Shape, Units, Uvs, WeightPolicy};
 pub use sampling::{AnimationStyle, ExpressionSpace};

@@ -97,6 +97,8 @@ pub fn describe(rig: &Rig) -> String {
 
 /// Frames shown in the demo's preview strip.
 const PREVIEW_FRAMES: usize = 6;
+/// Paired poses of the RBF cross-mapping baseline (the paper's k for its first pair of rigs).
+const RBF_POSES: usize = 31;
 /// Side of each preview render, pixels.
 const PREVIEW_SIZE: usize = 96;
 
@@ -246,7 +248,35 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         options.frame_rate,
         vec![0.0; truth.values().len()],
     )?;
-    let methods = [("name matching", &named), ("neutral (all weights 0)", &zero)];
+    // Baseline: RBF cross-mapping from k paired poses (the paper's k = 31): the neutral and
+    // k − 1 sampled source poses, each matched on the target as an animator would (here exactly,
+    // through the ground truth).
+    let mut paired_source = vec![vec![0.0; source.rig.shape_count()]];
+    let poses = space.sample_poses(RBF_POSES - 1, options.seed ^ 0x5eed);
+    paired_source.extend(poses.chunks(source.rig.shape_count().max(1)).map(<[f32]>::to_vec));
+    let paired_target: Vec<Vec<f32>> = paired_source
+        .iter()
+        .map(|s| {
+            let mut t = vec![0.0; target.rig.shape_count()];
+            truth_map.apply(s, &mut t);
+            t
+        })
+        .collect();
+    let rbf = blendshape::RbfMap::fit(&paired_source, &paired_target, 1e-6)?;
+    let mut rbf_values = vec![0.0; truth.values().len()];
+    for (f, out) in rbf_values.chunks_mut(target.rig.shape_count().max(1)).enumerate() {
+        rbf.apply(animation.frame(f), out);
+        let clamped = target.rig.check_weights(out, (0.0, 1.0), WeightPolicy::Clamp)?;
+        out.copy_from_slice(&clamped);
+    }
+    let rbf_animation = Animation::new(
+        target.rig.shape_names().map(str::to_string).collect(),
+        options.frame_rate,
+        rbf_values,
+    )?;
+    let rbf_label = format!("RBF cross-mapping (k = {RBF_POSES})");
+    let methods =
+        [("name matching", &named), (rbf_label.as_str(), &rbf_animation), ("neutral (all weights 0)", &zero)];
     let mut scores = methods
         .iter()
         .map(|(name, anim)| score(name, &target.rig, anim, &truth))

@@ -19,8 +19,8 @@ fn demo_writes_every_artefact_and_they_parse() {
         assert!(file.is_file(), "{} missing", file.display());
         if file.extension().is_some_and(|e| e == "png") {
             let preview = image::open(file).unwrap();
-            // 6 frames of 96² in 4 rows: source, two methods, ground truth.
-            assert_eq!((preview.width(), preview.height()), (6 * 96, 4 * 96));
+            // 6 frames of 96² in 5 rows: source, three methods, ground truth.
+            assert_eq!((preview.width(), preview.height()), (6 * 96, 5 * 96));
             continue;
         }
         let text = std::fs::read_to_string(file).unwrap();
@@ -36,7 +36,13 @@ fn demo_writes_every_artefact_and_they_parse() {
         }
     }
     let by_name = &report.scores[0];
-    let neutral = &report.scores[1];
+    let rbf = &report.scores[1];
+    let neutral = &report.scores[2];
+    assert!(
+        rbf.method.starts_with("RBF") && rbf.mean_vertex_error < neutral.mean_vertex_error,
+        "{:?}",
+        report.scores
+    );
     assert!(by_name.mean_vertex_error < 0.5 * neutral.mean_vertex_error, "{:?}", report.scores);
     assert!(by_name.render_ssim > neutral.render_ssim && by_name.render_ssim <= 1.0, "{:?}", report.scores);
     // Same seed, same numbers.
@@ -49,6 +55,8 @@ fn demo_on_disjoint_names_reports_what_did_not_match() {
     let out = temp_dir("cleo");
     let options = DemoOptions { target: "cleo".into(), frames: 30, out, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
+    // RBF needs no names: it beats name matching where names share nothing.
+    assert!(report.scores[1].mean_vertex_error < report.scores[0].mean_vertex_error, "{:?}", report.scores);
     // cleo's MakeHuman-style names share a key with ARKit names only for the jaw.
     let matched: Vec<&str> = report.match_report.matched.iter().map(|m| m.0.as_str()).collect();
     assert_eq!(matched, ["jaw-left", "jaw-right"]);
