@@ -29,7 +29,11 @@ impl RbfMap {
                 message: "poses of different lengths".into(),
             });
         }
-        if source.iter().chain(target).flatten().any(|v| !v.is_finite()) || !(regularization >= 0.0) {
+        if source.iter().chain(target).flatten().any(|v| !v.is_finite())
+            || regularization.is_nan()
+            || regularization < 0.0
+            || regularization.is_infinite()
+        {
             return Err(RigError::Shape {
                 shape: "rbf".into(),
                 message: "non-finite pose or regularization".into(),
@@ -98,16 +102,17 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
         }
         a.swap(col, pivot);
         b.swap(col, pivot);
+        let (pivot_a, pivot_b) = (a[col].clone(), b[col].clone());
         for row in col + 1..n {
-            let f = a[row][col] / a[col][col];
+            let f = a[row][col] / pivot_a[col];
             if f == 0.0 {
                 continue;
             }
-            for k in col..n {
-                a[row][k] -= f * a[col][k];
+            for (x, p) in a[row][col..].iter_mut().zip(&pivot_a[col..]) {
+                *x -= f * p;
             }
-            for k in 0..b[row].len() {
-                b[row][k] -= f * b[col][k];
+            for (x, p) in b[row].iter_mut().zip(&pivot_b) {
+                *x -= f * p;
             }
         }
     }
