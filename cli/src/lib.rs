@@ -71,6 +71,19 @@ fn builtin(name: &str) -> Result<BuiltinRig> {
     }
 }
 
+/// Parses `name=value,name=value` into a weight vector for `rig` (unnamed shapes are 0).
+pub fn parse_weights(rig: &Rig, text: &str) -> Result<Vec<f32>> {
+    let mut w = vec![0.0; rig.shape_count()];
+    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let (name, value) = part.split_once('=').with_context(|| format!("`{part}` is not `name=value`"))?;
+        let k = rig.shape_index(name.trim()).with_context(|| {
+            format!("rig {} has no shape `{}` (see `faceretarget inspect`)", rig.name(), name.trim())
+        })?;
+        w[k] = value.trim().parse().with_context(|| format!("`{value}` is not a number (shape `{name}`)"))?;
+    }
+    Ok(rig.check_weights(&w, (0.0, 1.0), WeightPolicy::Reject)?)
+}
+
 /// A one-paragraph description of a rig.
 pub fn describe(rig: &Rig) -> String {
     let (lo, hi) = rig.bounds();

@@ -66,6 +66,31 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Render one frame of a rig (weights by name, or a frame of an animation) to PNG or EXR.
+    Render {
+        #[arg(long)]
+        rig: RigSpec,
+        /// Weights as `name=value` pairs separated by commas (e.g. `jawOpen=0.7,eyeBlinkLeft=1`).
+        #[arg(long, default_value = "")]
+        weights: String,
+        /// Take the weights from this animation instead (mapped onto the rig by name).
+        #[arg(long)]
+        animation: Option<PathBuf>,
+        /// Frame of `--animation`.
+        #[arg(long, default_value_t = 0)]
+        frame: usize,
+        #[arg(long, default_value_t = 60.0)]
+        fps: f32,
+        #[arg(long, default_value_t = 256)]
+        size: usize,
+        #[arg(long, default_value_t = 2)]
+        supersample: usize,
+        #[arg(long)]
+        no_shadows: bool,
+        /// `.png` (sRGB) or `.exr` (linear float).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Render a training dataset of a rig: sampled poses (or an animation's frames) under seeded
     /// camera and light jitter. Resumes an interrupted run in the same folder.
     Dataset {
@@ -129,6 +154,44 @@ fn main() -> Result<()> {
             );
         }
         Command::Inspect { rig } => println!("{}", describe(&rig.load()?)),
+        Command::Render { rig, weights, animation, frame, fps, size, supersample, no_shadows, out } => {
+            let rig = rig.load()?;
+            let w = match animation {
+                Some(path) => {
+                    let take = Animation::read(&path, fps)?;
+                    if frame >= take.frame_count() {
+                        anyhow::bail!(
+                            "{} has {} frames; --frame {frame} is past the end",
+                            path.display(),
+                            take.frame_count()
+                        );
+                    }
+                    let names: Vec<&str> = rig.shape_names().collect();
+                    let map = ChannelMap::by_name(take.channels(), &names);
+                    take.map_to_rig(&map, &rig, (0.0, 1.0), WeightPolicy::Clamp)?.frame(frame).to_vec()
+                }
+                None => cli::parse_weights(&rig, &weights)?,
+            };
+            let positions = rig.evaluate(&w)?;
+            let (lo, hi) = rig.bounds();
+            let scene = raster::Scene::framing(lo.into(), hi.into(), 0.5);
+            let settings = raster::RenderSettings {
+                shadows: !no_shadows,
+                supersample,
+                ..raster::RenderSettings::new(size, size)
+            };
+            let frame = raster::Renderer::new().render(
+                &raster::Mesh::new(&positions, rig.triangles()),
+                &scene,
+                &settings,
+            )?;
+            if out.extension().is_some_and(|e| e.eq_ignore_ascii_case("exr")) {
+                raster::write_exr(&frame, &out)?;
+            } else {
+                raster::write_png(&frame, &out, raster::ColorEncoding::Srgb)?;
+            }
+            println!("wrote {}", out.display());
+        }
         Command::Dataset { rig: spec, frames, size, seed, animation, fps, no_shadows, out } => {
             let rig = spec.load()?;
             let source = match animation {

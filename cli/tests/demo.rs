@@ -78,3 +78,15 @@ fn rig_specs_and_their_errors() {
     let err = Manifest::load(&manifest).unwrap_err().to_string();
     assert!(err.contains("missing.obj"), "{err}");
 }
+
+#[test]
+fn weights_parse_by_name_with_clear_errors() {
+    let rig = blendshape::procedural::builtin("ada").unwrap().rig;
+    let w = cli::parse_weights(&rig, "jawOpen=0.7, eyeBlinkLeft=1").unwrap();
+    assert_eq!(w[rig.shape_index("jawOpen").unwrap()], 0.7);
+    assert_eq!(w.iter().filter(|&&v| v != 0.0).count(), 2);
+    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpn=1").unwrap_err()).contains("no shape `jawOpn`"));
+    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen").unwrap_err()).contains("name=value"));
+    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen=x").unwrap_err()).contains("not a number"));
+    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen=1.5").unwrap_err()).contains("outside [0, 1]"));
+}
