@@ -72,17 +72,7 @@ fn crossover(c: &mut Criterion) {
                     let offsets: Vec<[f32; 3]> = (0..n)
                         .map(|i| if (i * 7 + s * 1000) % 100 < percent { [0.1, 0.2, 0.3] } else { [0.0; 3] })
                         .collect();
-                    let delta = if sparse {
-                        let (indices, offsets) = offsets
-                            .iter()
-                            .enumerate()
-                            .filter(|(_, d)| **d != [0.0; 3])
-                            .map(|(i, d)| (i as u32, *d))
-                            .unzip();
-                        Delta::Sparse { indices, offsets }
-                    } else {
-                        Delta::Dense(offsets)
-                    };
+                    let delta = if sparse { Delta::sparse(&offsets) } else { Delta::Dense(offsets) };
                     Shape { name: format!("s{s}"), delta }
                 })
                 .collect()

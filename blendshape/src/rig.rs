@@ -24,16 +24,17 @@ impl Delta {
     pub fn auto(offsets: Vec<[f32; 3]>) -> Self {
         let moved = offsets.iter().filter(|d| **d != [0.0; 3]).count();
         if moved * SPARSE_DENSITY_DIVISOR < offsets.len() {
-            let (indices, offsets) = offsets
-                .iter()
-                .enumerate()
-                .filter(|(_, d)| **d != [0.0; 3])
-                .map(|(i, d)| (i as u32, *d))
-                .unzip();
-            Delta::Sparse { indices, offsets }
+            Self::sparse(&offsets)
         } else {
             Delta::Dense(offsets)
         }
+    }
+
+    /// Sparse storage of `offsets` (one per vertex): the vertices that move.
+    pub fn sparse(offsets: &[[f32; 3]]) -> Self {
+        let (indices, offsets) =
+            offsets.iter().enumerate().filter(|(_, d)| **d != [0.0; 3]).map(|(i, d)| (i as u32, *d)).unzip();
+        Delta::Sparse { indices, offsets }
     }
 
     /// Builds a sparse delta from `(index, offset)` pairs in any order; repeated indices add up.

@@ -28,17 +28,7 @@ fn rig() -> impl Strategy<Value = Rig> {
                 .map(|(s, (offsets, sparse))| {
                     let dense: Vec<[f32; 3]> =
                         offsets.iter().map(|&(d, moved)| if moved { d } else { [0.0; 3] }).collect();
-                    let delta = if sparse {
-                        let (indices, offsets) = dense
-                            .iter()
-                            .enumerate()
-                            .filter(|(_, d)| **d != [0.0; 3])
-                            .map(|(i, d)| (i as u32, *d))
-                            .unzip();
-                        Delta::Sparse { indices, offsets }
-                    } else {
-                        Delta::Dense(dense)
-                    };
+                    let delta = if sparse { Delta::sparse(&dense) } else { Delta::Dense(dense) };
                     Shape { name: format!("shape{s}"), delta }
                 })
                 .collect();
