@@ -49,7 +49,8 @@ fn close(a: f32, b: f32, scale: f32) -> bool {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(200))]
+    // A fixed seed: CI checks the same cases every run.
+    #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed), ..ProptestConfig::with_cases(200) })]
 
     #[test]
     fn zero_weights_give_the_neutral(rig in rig()) {

@@ -21,7 +21,8 @@ fn image_pair() -> impl Strategy<Value = (usize, usize, usize, Vec<f32>, Vec<f32
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    // A fixed seed: CI checks the same cases every run.
+    #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed), ..ProptestConfig::with_cases(48) })]
 
     #[test]
     fn ssim_of_an_image_with_itself_is_one((w, h, c, a, _) in image_pair()) {

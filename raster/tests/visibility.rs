@@ -67,7 +67,8 @@ fn random_mesh() -> impl Strategy<Value = (Vec<[f32; 3]>, Vec<[u32; 3]>)> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(40))]
+    // A fixed seed: CI checks the same cases every run.
+    #![proptest_config(ProptestConfig { rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed), ..ProptestConfig::with_cases(40) })]
 
     /// Random triangle soups (overlapping, intersecting, degenerate) from random viewpoints,
     /// with and without back-face culling.
