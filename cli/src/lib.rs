@@ -108,6 +108,69 @@ pub fn describe(rig: &Rig) -> String {
     )
 }
 
+/// The frames of `animation` to show in a preview: the most active frame of each of `count`
+/// equal windows.
+pub fn preview_frames(animation: &Animation, count: usize) -> Vec<usize> {
+    let activity = |f: usize| animation.frame(f).iter().map(|v| v.abs()).sum::<f32>();
+    let (n, windows) = (animation.frame_count(), count.min(animation.frame_count()));
+    (0..windows)
+        .map(|i| {
+            let (start, end) = (i * n / windows, ((i + 1) * n / windows).max(i * n / windows + 1));
+            (start..end).max_by(|&a, &b| activity(a).total_cmp(&activity(b))).unwrap_or(start)
+        })
+        .collect()
+}
+
+/// What [`retarget_by_name`] produced.
+#[derive(Debug)]
+pub struct Retargeted {
+    /// The animation on the target rig's shapes.
+    pub animation: Animation,
+    /// What matched.
+    pub report: blendshape::MatchReport,
+    /// Frames retargeted per second (mapping and range checks, not rendering).
+    pub frames_per_second: f64,
+}
+
+/// Retargets `take` onto `target` by channel names (weights clamped to [0, 1]); with `preview`,
+/// writes a strip of the most active frames: `source` rig renders (when given) over `target`
+/// renders.
+pub fn retarget_by_name(
+    take: &Animation,
+    source: Option<&Rig>,
+    target: &Rig,
+    preview: Option<&std::path::Path>,
+) -> Result<Retargeted> {
+    let names: Vec<&str> = target.shape_names().collect();
+    let started = std::time::Instant::now();
+    let map = ChannelMap::by_name(take.channels(), &names);
+    let animation = take.map_to_rig(&map, target, (0.0, 1.0), WeightPolicy::Clamp)?;
+    let frames_per_second = take.frame_count() as f64 / started.elapsed().as_secs_f64().max(1e-9);
+    if let Some(path) = preview {
+        let frames = preview_frames(&animation, PREVIEW_FRAMES);
+        let mut rows = Vec::new();
+        if let Some(source) = source {
+            let source_names: Vec<&str> = source.shape_names().collect();
+            let to_source = ChannelMap::by_name(take.channels(), &source_names);
+            let on_source = take.map_to_rig(&to_source, source, (0.0, 1.0), WeightPolicy::Clamp)?;
+            rows.push(
+                frames
+                    .iter()
+                    .map(|&f| render_rig(source, on_source.frame(f), PREVIEW_SIZE))
+                    .collect::<Result<_>>()?,
+            );
+        }
+        rows.push(
+            frames
+                .iter()
+                .map(|&f| render_rig(target, animation.frame(f), PREVIEW_SIZE))
+                .collect::<Result<_>>()?,
+        );
+        raster::write_png(&strip(&rows), path, raster::ColorEncoding::Srgb)?;
+    }
+    Ok(Retargeted { animation, report: map.report, frames_per_second })
+}
+
 /// Frames shown in the demo's preview strip.
 const PREVIEW_FRAMES: usize = 6;
 /// Paired poses of the RBF cross-mapping baseline (the paper's k for its first pair of rigs).
@@ -296,15 +359,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         .collect::<Result<Vec<_>>>()?;
 
     // Preview: source render, each method's target render and the ground truth, per frame.
-    // The most active frame of each of PREVIEW_FRAMES equal windows.
-    let activity = |f: usize| animation.frame(f).iter().sum::<f32>();
-    let (n, windows) = (animation.frame_count(), PREVIEW_FRAMES.min(animation.frame_count()));
-    let preview_frames: Vec<usize> = (0..windows)
-        .map(|i| {
-            let (start, end) = (i * n / windows, ((i + 1) * n / windows).max(i * n / windows + 1));
-            (start..end).max_by(|&a, &b| activity(a).total_cmp(&activity(b))).unwrap_or(start)
-        })
-        .collect();
+    let preview_frames = preview_frames(&animation, PREVIEW_FRAMES);
     let mut rows = vec![Vec::new(); methods.len() + 2];
     let mut ssim = vec![0.0; methods.len()];
     for &f in &preview_frames {

@@ -113,6 +113,26 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Retarget an animation onto a rig (today by channel names; the learned pipeline joins with
+    /// its models) and optionally write a preview strip.
+    Retarget {
+        /// Live Link Face CSV or JSON animation.
+        #[arg(long)]
+        animation: PathBuf,
+        /// The rig the animation was made for (for the preview's top row).
+        #[arg(long)]
+        source: Option<RigSpec>,
+        #[arg(long)]
+        target: RigSpec,
+        #[arg(long, default_value_t = 60.0)]
+        fps: f32,
+        /// Target animation, `.csv` (Live Link layout) or `.json`.
+        #[arg(long)]
+        out: PathBuf,
+        /// PNG strip of the most active frames.
+        #[arg(long)]
+        preview: Option<PathBuf>,
+    },
     /// Write one OBJ per frame of an animation played on a rig.
     Export {
         #[arg(long)]
@@ -258,6 +278,21 @@ fn main() -> Result<()> {
                 .with_context(|| format!("mapping {}", animation.display()))?;
             mapped.write(&out)?;
             println!("wrote {} frames to {}", mapped.frame_count(), out.display());
+        }
+        Command::Retarget { animation, source, target, fps, out, preview } => {
+            let take = Animation::read(&animation, fps)?;
+            let source = source.map(|s| s.load()).transpose()?;
+            let target = target.load()?;
+            let result = cli::retarget_by_name(&take, source.as_ref(), &target, preview.as_deref())?;
+            print!("{}", result.report);
+            result.animation.write(&out)?;
+            println!(
+                "wrote {} frames to {} ({:.0} frames/s){}",
+                result.animation.frame_count(),
+                out.display(),
+                result.frames_per_second,
+                preview.map(|p| format!(", preview {}", p.display())).unwrap_or_default()
+            );
         }
         Command::Export { rig, animation, fps, every, out } => {
             let rig = rig.load()?;

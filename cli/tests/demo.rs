@@ -90,3 +90,22 @@ fn weights_parse_by_name_with_clear_errors() {
     assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen=x").unwrap_err()).contains("not a number"));
     assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen=1.5").unwrap_err()).contains("outside [0, 1]"));
 }
+
+#[test]
+fn retarget_by_name_reports_unknown_channels_and_retargets_the_rest() {
+    let ada = blendshape::procedural::builtin("ada").unwrap().rig;
+    let ben = blendshape::procedural::builtin("ben").unwrap().rig;
+    let csv = "Timecode,BlendShapeCount,EyeBlinkLeft,Bogus,JawOpen\n\
+               00:00:00:00.000,3,0.1,5,0.2\n00:00:00:01.000,3,0.9,5,1.4\n";
+    let take = Animation::parse_csv(csv, std::path::Path::new("take.csv"), 60.0).unwrap();
+    let preview = temp_dir("retarget").with_extension("png");
+    let result = cli::retarget_by_name(&take, Some(&ada), &ben, Some(&preview)).unwrap();
+    assert_eq!(result.report.unmatched_source, vec!["Bogus"]);
+    let jaw = ben.shape_index("jawOpen").unwrap();
+    let blink = ben.shape_index("eyeBlink").unwrap();
+    // jawOpen 1.4 is clamped; eyeBlink is the mean of the sided sources (only the left exists).
+    assert_eq!(result.animation.frame(1)[jaw], 1.0);
+    assert_eq!(result.animation.frame(1)[blink], 0.9);
+    let strip = image::open(&preview).unwrap();
+    assert_eq!((strip.width(), strip.height()), (2 * 96, 2 * 96));
+}
