@@ -33,7 +33,7 @@ impl std::fmt::Display for Location {
 /// Errors from reading rigs (OBJ sets, MakeHuman targets, manifests).
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
-    #[error("{at}: cannot read: {source}")]
+    #[error("{at}: cannot read")]
     Io {
         at: Location,
         #[source]
@@ -91,7 +91,7 @@ pub enum RigError {
 /// Errors from reading or writing animations.
 #[derive(Debug, thiserror::Error)]
 pub enum AnimationError {
-    #[error("{at}: cannot read or write: {source}")]
+    #[error("{at}: cannot read or write")]
     Io {
         at: Location,
         #[source]

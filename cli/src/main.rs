@@ -149,8 +149,19 @@ enum Command {
     },
 }
 
-fn main() -> Result<()> {
-    match Args::parse().command {
+fn main() -> std::process::ExitCode {
+    // Print the error chain ourselves: one line per cause, no backtrace dump.
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    match args.command {
         Command::Demo { source, target, frames, seed, out } => {
             let options = DemoOptions { source, target, frames, seed, out, ..DemoOptions::default() };
             let started = std::time::Instant::now();
