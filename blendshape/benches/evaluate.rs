@@ -54,6 +54,21 @@ fn bench(c: &mut Criterion) {
             b.iter(|| dense.evaluate_into(black_box(&weights), &mut out).unwrap())
         });
         group.bench_function("adjoint", |b| b.iter(|| rig.adjoint_into(black_box(&grad), &mut gw).unwrap()));
+        // 16 frames: one batch call (vertex-blocked) vs 16 single-frame calls, one thread.
+        let batch: Vec<f32> =
+            (0..16).flat_map(|f| weights.iter().map(move |w| w * (0.5 + f as f32 / 32.0))).collect();
+        let mut batch_out = vec![[0.0f32; 3]; 16 * rig.vertex_count()];
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        group.bench_function("16 frames, evaluate_batch_into", |b| {
+            b.iter(|| pool.install(|| rig.evaluate_batch_into(black_box(&batch), &mut batch_out).unwrap()))
+        });
+        group.bench_function("16 frames, 16 × evaluate_into", |b| {
+            b.iter(|| {
+                for (w, o) in batch.chunks(k).zip(batch_out.chunks_mut(rig.vertex_count())) {
+                    rig.evaluate_into(black_box(w), o).unwrap();
+                }
+            })
+        });
         group.bench_function("floor: stream stored deltas", |b| b.iter(|| stream_deltas(black_box(&rig))));
         group.bench_function("floor: stream dense deltas", |b| b.iter(|| stream_deltas(black_box(&dense))));
         group.finish();

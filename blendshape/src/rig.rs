@@ -10,6 +10,11 @@ use rayon::prelude::*;
 /// put the break-even between 10% and 20% of the vertices moved (AVX2, 10k vertices).
 pub const SPARSE_DENSITY_DIVISOR: usize = 6;
 
+/// Frames a batch evaluates together, and the vertex block they share: 2048 vertices are 24 KB
+/// per shape, about 1.4 MB for 57 dense shapes, inside one core's 2 MB L2.
+const BATCH_FRAMES: usize = 16;
+const BATCH_VERTICES: usize = 2048;
+
 /// The per-vertex offsets `b_k − b0` of one shape.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Delta {
@@ -445,7 +450,70 @@ impl Rig {
             out.par_chunks_mut(n).for_each(|o| o.copy_from_slice(&self.neutral));
             return Ok(());
         }
-        out.par_chunks_mut(n).zip(weights.par_chunks(k)).try_for_each(|(o, w)| self.evaluate_into(w, o))
+        if let Some(bad) = weights.iter().position(|w| !w.is_finite()) {
+            return Err(RigError::NonFiniteWeight {
+                shape: self.shapes[bad % k].name.clone(),
+                value: weights[bad],
+            });
+        }
+        // Groups of frames in parallel; within a group, vertex blocks small enough that every
+        // shape's block stays in cache while all the group's frames use it, so the deltas are
+        // streamed from memory once per group instead of once per frame.
+        out.par_chunks_mut(n * BATCH_FRAMES)
+            .zip(weights.par_chunks(k * BATCH_FRAMES))
+            .for_each(|(o, w)| self.evaluate_group(w, o));
+        Ok(())
+    }
+
+    /// Evaluates `weights.len() / K` frames into `out`, vertex block by vertex block.
+    fn evaluate_group(&self, weights: &[f32], out: &mut [[f32; 3]]) {
+        let (k, n) = (self.shapes.len(), self.neutral.len());
+        let frames = weights.len() / k;
+        for start in (0..n).step_by(BATCH_VERTICES) {
+            let end = (start + BATCH_VERTICES).min(n);
+            // Each sparse shape's entries inside this block.
+            let sparse_ranges: Vec<(usize, usize)> = self
+                .shapes
+                .iter()
+                .map(|shape| match &shape.delta {
+                    Delta::Sparse { indices, .. } => (
+                        indices.partition_point(|&i| (i as usize) < start),
+                        indices.partition_point(|&i| (i as usize) < end),
+                    ),
+                    Delta::Dense(_) => (0, 0),
+                })
+                .collect();
+            for f in 0..frames {
+                let w = &weights[f * k..(f + 1) * k];
+                let block = &mut out[f * n + start..f * n + end];
+                block.copy_from_slice(&self.neutral[start..end]);
+                let mut dense: Vec<(f32, &[f32])> = Vec::with_capacity(k);
+                for ((shape, &wk), &(lo, hi)) in self.shapes.iter().zip(w).zip(&sparse_ranges) {
+                    if wk == 0.0 {
+                        continue;
+                    }
+                    match &shape.delta {
+                        Delta::Dense(d) => dense.push((wk, d[start..end].as_flattened())),
+                        Delta::Sparse { indices, offsets } => {
+                            for (&i, d) in indices[lo..hi].iter().zip(&offsets[lo..hi]) {
+                                let o = &mut block[i as usize - start];
+                                o[0] += wk * d[0];
+                                o[1] += wk * d[1];
+                                o[2] += wk * d[2];
+                            }
+                        }
+                    }
+                }
+                let flat = block.as_flattened_mut();
+                let mut quads = dense.chunks_exact(4);
+                for q in &mut quads {
+                    kernels::axpy4(flat, [q[0].0, q[1].0, q[2].0, q[3].0], [q[0].1, q[1].1, q[2].1, q[3].1]);
+                }
+                for &(wk, d) in quads.remainder() {
+                    kernels::axpy(flat, wk, d);
+                }
+            }
+        }
     }
 
     fn batch_frames(&self, weights: &[f32]) -> Result<usize, RigError> {
@@ -609,5 +677,49 @@ impl Rig {
             None => old_index,
         });
         Ok(rig)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blocked_batches_equal_single_frames_across_blocks_and_groups() {
+        // More vertices than a block and more frames than a group, dense and sparse shapes.
+        let n = 2 * BATCH_VERTICES + 321;
+        let value = |i: usize, s: usize| ((i * 31 + s * 17) % 97) as f32 / 97.0 - 0.5;
+        let neutral: Vec<[f32; 3]> = (0..n).map(|i| [value(i, 0), value(i, 1), value(i, 2)]).collect();
+        let shapes: Vec<Shape> = (0..7)
+            .map(|s| {
+                let dense: Vec<[f32; 3]> = (0..n)
+                    .map(|i| {
+                        if s % 2 == 0 || i % 13 == s {
+                            [value(i, s + 3), value(i, s + 4), 0.1]
+                        } else {
+                            [0.0; 3]
+                        }
+                    })
+                    .collect();
+                Shape { name: format!("s{s}"), delta: Delta::auto(dense) }
+            })
+            .collect();
+        let rig = Rig::new("r", neutral, vec![], shapes).unwrap();
+        assert!(rig.dense_shape_count() > 0 && rig.dense_shape_count() < 7);
+        let frames = BATCH_FRAMES * 2 + 5;
+        let weights: Vec<f32> =
+            (0..frames * 7).map(|i| if i % 5 == 0 { 0.0 } else { value(i, 9) * 2.0 }).collect();
+        let mut batch = vec![[0.0; 3]; frames * n];
+        rig.evaluate_batch_into(&weights, &mut batch).unwrap();
+        for f in 0..frames {
+            assert_eq!(
+                batch[f * n..(f + 1) * n],
+                rig.evaluate(&weights[f * 7..(f + 1) * 7]).unwrap()[..],
+                "frame {f}"
+            );
+        }
+        let mut bad = weights.clone();
+        bad[7 * 20 + 3] = f32::NAN;
+        assert!(matches!(rig.evaluate_batch_into(&bad, &mut batch), Err(RigError::NonFiniteWeight { .. })));
     }
 }
