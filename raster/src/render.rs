@@ -121,7 +121,7 @@ struct PixelGeometry {
     direction: Vec3A,
 }
 
-/// Forward intermediates of one pixel.
+/// The surface point a pixel sees: barycentrics, position, interpolated normal and uv.
 struct PixelForward {
     u: f32,
     v: f32,
@@ -129,7 +129,6 @@ struct PixelForward {
     point: Vec3A,
     normal_sum: Vec3A,
     uv: Vec2,
-    color: Vec3,
 }
 
 fn check_inputs(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> Result<(), RenderError> {
@@ -193,9 +192,9 @@ fn corner_uvs(mesh: &Mesh, t: usize) -> [Vec2; 3] {
     }
 }
 
-/// Forward shading of one pixel (barycentrics from the exact ray–triangle intersection, which
-/// are the perspective-correct ones) under a given shadow decision.
-fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
+/// The surface point of a pixel: barycentrics from the exact ray–triangle intersection (the
+/// perspective-correct ones), then position, normal and uv interpolated with them.
+fn surface(g: &PixelGeometry) -> PixelForward {
     let [v0, v1, v2] = g.v;
     let (e1, e2, tv) = (v1 - v0, v2 - v0, g.origin - v0);
     let pvec = g.direction.cross(e2);
@@ -206,7 +205,13 @@ fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
     let point = v0 * b0 + v1 * u + v2 * v;
     let normal_sum = g.n[0] * b0 + g.n[1] * u + g.n[2] * v;
     let uv = g.uv[0] * b0 + g.uv[1] * u + g.uv[2] * v;
-    let n = normal_sum.normalize_or_zero();
+    PixelForward { u, v, det, point, normal_sum, uv }
+}
+
+/// The colour of a surface point under a given shadow decision.
+fn shade(g: &PixelGeometry, f: &PixelForward, scene: &Scene, lit: bool) -> Vec3 {
+    let (point, uv) = (f.point, f.uv);
+    let n = f.normal_sum.normalize_or_zero();
     let albedo = match &scene.texture {
         Some(t) => t.sample(uv.x, uv.y),
         None => scene.material.albedo,
@@ -217,7 +222,7 @@ fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
     let ndl = n.dot(l);
     let lit = lit as i32 as f32;
     let intensity = scene.light.intensity;
-    let color = match scene.shading {
+    match scene.shading {
         Shading::Phong => {
             let att = if scene.light.falloff { 1.0 / (r * r) } else { 1.0 };
             let m = &scene.material;
@@ -230,8 +235,7 @@ fn shade(g: &PixelGeometry, scene: &Scene, lit: bool) -> PixelForward {
         // One-sided, as Mitsuba's `diffuse`: seen from behind its shading normal it is black.
         Shading::Diffuse if n.dot(g.origin - point) <= 0.0 => Vec3::ZERO,
         Shading::Diffuse => albedo * intensity * (ndl.max(0.0) / (r * r) * lit / std::f32::consts::PI),
-    };
-    PixelForward { u, v, det, point, normal_sum, uv, color }
+    }
 }
 
 /// One tile's gradients: per binned triangle (corner positions, then corner normals), the
@@ -248,7 +252,7 @@ struct PixelBackward {
 }
 
 fn shade_backward(g: &PixelGeometry, scene: &Scene, lit: bool, grad: Vec3) -> PixelBackward {
-    let f = shade(g, scene, lit);
+    let f = surface(g);
     let [v0, v1, v2] = g.v;
     let (u, v, det) = (f.u, f.v, f.det);
     let b0 = 1.0 - u - v;
@@ -416,7 +420,7 @@ impl Renderer {
                     continue;
                 }
                 let g = Self::geometry(&state, mesh, frag, x, y);
-                let mut f = shade(&g, scene, true);
+                let f = surface(&g);
                 // Direct light reaches the point if its shading normal faces the light and, with
                 // shadows on, nothing is in the way: neither the point's own triangle (the light
                 // behind its plane, on the terminator of smooth normals) nor anything else. The
@@ -435,11 +439,8 @@ impl Renderer {
                             let origin = f.point + geometric * (settings.shadow_bias * light_side.signum());
                             this.bvh.unoccluded(origin, light - origin, 1.0)
                         });
-                if !visible {
-                    f = shade(&g, scene, false);
-                }
                 lit_row[x] = visible;
-                row[x] = f.color;
+                row[x] = shade(&g, &f, scene, visible);
             }
         });
         let coverage: Vec<f32> = frags.iter().map(|f| (f.triangle != NO_TRIANGLE) as i32 as f32).collect();
