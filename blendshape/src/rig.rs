@@ -396,35 +396,51 @@ impl Rig {
             });
         }
         out.copy_from_slice(&self.neutral);
-        // Dense shapes four at a time: one pass over the output per four shapes keeps the
-        // kernel bound by the delta stream, not by re-reading the output.
+        self.add_shapes(weights, out, 0, |k| match &self.shapes[k].delta {
+            Delta::Sparse { indices, .. } => (0, indices.len()),
+            Delta::Dense(_) => (0, 0),
+        });
+        Ok(())
+    }
+
+    /// Adds `Σ_k w_k Δ_k` over vertices `start..start + block.len()` to `block`;
+    /// `sparse_range(k)` is the range of sparse shape `k`'s entries inside the block. Dense shapes
+    /// go four at a time: one pass over the output per four shapes keeps the kernel bound by the
+    /// delta stream, not by re-reading the output.
+    fn add_shapes(
+        &self,
+        w: &[f32],
+        block: &mut [[f32; 3]],
+        start: usize,
+        sparse_range: impl Fn(usize) -> (usize, usize),
+    ) {
+        let end = start + block.len();
         let mut dense: Vec<(f32, &[f32])> = Vec::with_capacity(self.shapes.len());
-        for (shape, &w) in self.shapes.iter().zip(weights) {
-            if w == 0.0 {
+        for (k, (shape, &wk)) in self.shapes.iter().zip(w).enumerate() {
+            if wk == 0.0 {
                 continue;
             }
             match &shape.delta {
-                Delta::Dense(d) => dense.push((w, d.as_flattened())),
+                Delta::Dense(d) => dense.push((wk, d[start..end].as_flattened())),
                 Delta::Sparse { indices, offsets } => {
-                    for (&i, d) in indices.iter().zip(offsets) {
-                        let o = &mut out[i as usize];
-                        o[0] += w * d[0];
-                        o[1] += w * d[1];
-                        o[2] += w * d[2];
+                    let (lo, hi) = sparse_range(k);
+                    for (&i, d) in indices[lo..hi].iter().zip(&offsets[lo..hi]) {
+                        let o = &mut block[i as usize - start];
+                        o[0] += wk * d[0];
+                        o[1] += wk * d[1];
+                        o[2] += wk * d[2];
                     }
                 }
             }
         }
-        let out_flat = out.as_flattened_mut();
-        let mut blocks = dense.chunks_exact(4);
-        for block in &mut blocks {
-            let w = [block[0].0, block[1].0, block[2].0, block[3].0];
-            kernels::axpy4(out_flat, w, [block[0].1, block[1].1, block[2].1, block[3].1]);
+        let flat = block.as_flattened_mut();
+        let mut quads = dense.chunks_exact(4);
+        for q in &mut quads {
+            kernels::axpy4(flat, [q[0].0, q[1].0, q[2].0, q[3].0], [q[0].1, q[1].1, q[2].1, q[3].1]);
         }
-        for &(w, d) in blocks.remainder() {
-            kernels::axpy(out_flat, w, d);
+        for &(wk, d) in quads.remainder() {
+            kernels::axpy(flat, wk, d);
         }
-        Ok(())
     }
 
     /// `V(w)` as a new vector.
@@ -487,31 +503,7 @@ impl Rig {
                 let w = &weights[f * k..(f + 1) * k];
                 let block = &mut out[f * n + start..f * n + end];
                 block.copy_from_slice(&self.neutral[start..end]);
-                let mut dense: Vec<(f32, &[f32])> = Vec::with_capacity(k);
-                for ((shape, &wk), &(lo, hi)) in self.shapes.iter().zip(w).zip(&sparse_ranges) {
-                    if wk == 0.0 {
-                        continue;
-                    }
-                    match &shape.delta {
-                        Delta::Dense(d) => dense.push((wk, d[start..end].as_flattened())),
-                        Delta::Sparse { indices, offsets } => {
-                            for (&i, d) in indices[lo..hi].iter().zip(&offsets[lo..hi]) {
-                                let o = &mut block[i as usize - start];
-                                o[0] += wk * d[0];
-                                o[1] += wk * d[1];
-                                o[2] += wk * d[2];
-                            }
-                        }
-                    }
-                }
-                let flat = block.as_flattened_mut();
-                let mut quads = dense.chunks_exact(4);
-                for q in &mut quads {
-                    kernels::axpy4(flat, [q[0].0, q[1].0, q[2].0, q[3].0], [q[0].1, q[1].1, q[2].1, q[3].1]);
-                }
-                for &(wk, d) in quads.remainder() {
-                    kernels::axpy(flat, wk, d);
-                }
+                self.add_shapes(w, block, start, |k| sparse_ranges[k]);
             }
         }
     }
