@@ -1,0 +1,229 @@
+//! The network: encoder `E`, decoders `D_s` and `D_t`.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::{leaky_relu, sigmoid};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use trainkit::{SeededInit, TrainError};
+
+/// Shape of a ReenactNet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReenactNetConfig {
+    /// Image side in pixels; a multiple of `2^channels.len()`.
+    pub image_size: usize,
+    /// Output channels of the encoder's stride-2 4×4 convolutions (the decoders mirror them).
+    pub channels: Vec<usize>,
+    /// Bottleneck width.
+    pub latent: usize,
+    /// Negative slope of the LeakyReLUs.
+    pub leaky_slope: f64,
+}
+
+impl Default for ReenactNetConfig {
+    /// The CPU default: 64², 3→32→64→128→256, latent 512 (8.37 M parameters).
+    fn default() -> Self {
+        Self { image_size: 64, channels: vec![32, 64, 128, 256], latent: 512, leaky_slope: 0.05 }
+    }
+}
+
+impl ReenactNetConfig {
+    /// The default widths at another image size.
+    pub fn with_size(image_size: usize) -> Self {
+        Self { image_size, ..Self::default() }
+    }
+
+    /// Errors unless the shape is buildable.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let levels = self.channels.len();
+        if levels == 0 || self.channels.contains(&0) || self.latent == 0 {
+            return Err(TrainError::Config(
+                "ReenactNet needs at least one non-empty layer and a latent".into(),
+            ));
+        }
+        let step = 1usize << levels;
+        if self.image_size < step || self.image_size % step != 0 {
+            return Err(TrainError::Config(format!(
+                "image size {} is not a multiple of {step} (2^{levels} for {levels} stride-2 layers)",
+                self.image_size
+            )));
+        }
+        Ok(())
+    }
+
+    /// Side of the innermost feature map.
+    pub fn bottleneck_side(&self) -> usize {
+        self.image_size >> self.channels.len()
+    }
+
+    /// Parameters of the whole network (encoder + both decoders).
+    pub fn parameter_count(&self) -> usize {
+        let mut convs = 0;
+        let mut cin = 3;
+        for &c in &self.channels {
+            convs += cin * c * 16 + c;
+            cin = c;
+        }
+        let flat = cin * self.bottleneck_side().pow(2);
+        let encoder = convs + flat * self.latent + self.latent;
+        let mut decoder = self.latent * flat + flat;
+        let mut outs: Vec<usize> = self.channels.iter().rev().skip(1).copied().collect();
+        outs.push(3);
+        let mut cin = *self.channels.last().unwrap();
+        for c in outs {
+            decoder += cin * c * 16 + c;
+            cin = c;
+        }
+        encoder + 2 * decoder
+    }
+
+    /// Multiply-adds × 2 of one image through the encoder and one decoder (inference).
+    pub fn flops_per_image(&self) -> f64 {
+        let mut flops = 0.0;
+        let mut side = self.image_size;
+        let mut cin = 3;
+        for &c in &self.channels {
+            side /= 2;
+            flops += 2.0 * (cin * 16 * c * side * side) as f64;
+            cin = c;
+        }
+        let flat = cin * side * side;
+        flops += 2.0 * 2.0 * (flat * self.latent) as f64;
+        let mut outs: Vec<usize> = self.channels.iter().rev().skip(1).copied().collect();
+        outs.push(3);
+        for c in outs {
+            // A transposed convolution does the work of a convolution over its output.
+            flops += 2.0 * (cin * 16 * c * side * side) as f64;
+            side *= 2;
+            cin = c;
+        }
+        flops
+    }
+}
+
+/// The shared encoder: stride-2 4×4 convolutions with LeakyReLU, then a dense bottleneck.
+#[derive(Module, Debug)]
+pub struct Encoder {
+    convs: Vec<Conv2d>,
+    dense: Linear,
+}
+
+/// One identity's decoder: dense, reshape, stride-2 4×4 transposed convolutions, sigmoid.
+#[derive(Module, Debug)]
+pub struct Decoder {
+    dense: Linear,
+    deconvs: Vec<ConvTranspose2d>,
+}
+
+/// ReenactNet: `E`, `D_s`, `D_t`.
+#[derive(Module, Debug)]
+pub struct ReenactNet {
+    encoder: Encoder,
+    source_decoder: Decoder,
+    target_decoder: Decoder,
+    side: usize,
+    deep_channels: usize,
+    leaky_slope: f64,
+}
+
+/// Which decoder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Identity {
+    /// The source rig's decoder `D_s`.
+    Source,
+    /// The target rig's decoder `D_t`.
+    Target,
+}
+
+impl ReenactNet {
+    /// A freshly initialised network (PyTorch default bounds, from `seed`).
+    pub fn new(config: &ReenactNetConfig, seed: u64, device: &Device) -> Result<Self, TrainError> {
+        config.validate()?;
+        let mut init = SeededInit::new(seed);
+        let mut convs = Vec::new();
+        let mut cin = 3;
+        for &c in &config.channels {
+            let mut conv = Conv2dConfig::new([cin, c], [4, 4])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device);
+            init.conv2d(&mut conv, device);
+            convs.push(conv);
+            cin = c;
+        }
+        let side = config.bottleneck_side();
+        let flat = cin * side * side;
+        let mut dense = LinearConfig::new(flat, config.latent).init(device);
+        init.linear(&mut dense, device);
+        let encoder = Encoder { convs, dense };
+        let mut decoder = || {
+            let mut dense = LinearConfig::new(config.latent, flat).init(device);
+            init.linear(&mut dense, device);
+            let mut outs: Vec<usize> = config.channels.iter().rev().skip(1).copied().collect();
+            outs.push(3);
+            let mut cin = cin;
+            let deconvs = outs
+                .into_iter()
+                .map(|c| {
+                    let mut d = ConvTranspose2dConfig::new([cin, c], [4, 4])
+                        .with_stride([2, 2])
+                        .with_padding([1, 1])
+                        .init(device);
+                    init.conv_transpose2d(&mut d, device);
+                    cin = c;
+                    d
+                })
+                .collect();
+            Decoder { dense, deconvs }
+        };
+        let source_decoder = decoder();
+        let target_decoder = decoder();
+        Ok(Self {
+            encoder,
+            source_decoder,
+            target_decoder,
+            side,
+            deep_channels: cin,
+            leaky_slope: config.leaky_slope,
+        })
+    }
+
+    /// `E(x)`: `[B, 3, S, S]` in [0, 1] → `[B, latent]`.
+    pub fn encode(&self, images: Tensor<4>) -> Tensor<2> {
+        let mut x = images;
+        for conv in &self.encoder.convs {
+            x = leaky_relu(conv.forward(x), self.leaky_slope);
+        }
+        let [b, ..] = x.dims();
+        self.encoder.dense.forward(x.reshape([b as i64, -1]))
+    }
+
+    /// `D(z)` of one identity: `[B, latent]` → `[B, 3, S, S]` in (0, 1).
+    pub fn decode(&self, latent: Tensor<2>, identity: Identity) -> Tensor<4> {
+        let decoder = match identity {
+            Identity::Source => &self.source_decoder,
+            Identity::Target => &self.target_decoder,
+        };
+        let [b, _] = latent.dims();
+        let mut x = decoder.dense.forward(latent).reshape([b, self.deep_channels, self.side, self.side]);
+        let last = decoder.deconvs.len() - 1;
+        for (i, deconv) in decoder.deconvs.iter().enumerate() {
+            x = deconv.forward(x);
+            if i < last {
+                x = leaky_relu(x, self.leaky_slope);
+            }
+        }
+        sigmoid(x)
+    }
+
+    /// Reenactment `Ī_t = D_t(E(I_s))`.
+    pub fn reenact(&self, source_images: Tensor<4>) -> Tensor<4> {
+        self.decode(self.encode(source_images), Identity::Target)
+    }
+
+    /// Reconstruction `D_id(E(x))`.
+    pub fn reconstruct(&self, images: Tensor<4>, identity: Identity) -> Tensor<4> {
+        self.decode(self.encode(images), identity)
+    }
+}

@@ -1,0 +1,172 @@
+//! ReenactNet training on tiny renders of two built-in rigs: the loss falls, checkpoints round
+//! trip bit for bit, resume equals an uninterrupted run, bad checkpoints are clear errors.
+
+use autoenc::{ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
+use blendshape::procedural;
+use std::path::Path;
+use trainkit::{InMemoryImages, LoopOptions, TrainError};
+
+const SIZE: usize = 32;
+
+fn renders(rig_name: &str, frames: usize, seed: u64) -> InMemoryImages {
+    let built = procedural::builtin(rig_name).unwrap();
+    let rig = &built.rig;
+    let poses = built.expression_space().sample_poses(frames, seed);
+    let k = rig.shape_count();
+    let (lo, hi) = rig.bounds();
+    let scene = raster::Scene::framing(lo.into(), hi.into(), 0.5);
+    let settings = raster::RenderSettings::new(SIZE, SIZE);
+    let mut renderer = raster::Renderer::new();
+    let images = (0..frames)
+        .map(|f| {
+            let positions = rig.evaluate(&poses[f * k..(f + 1) * k]).unwrap();
+            let frame =
+                renderer.render(&raster::Mesh::new(&positions, rig.triangles()), &scene, &settings).unwrap();
+            frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect()
+        })
+        .collect();
+    InMemoryImages::new(SIZE, images).unwrap()
+}
+
+fn tiny_config(seed: u64) -> ReenactTrainConfig {
+    ReenactTrainConfig {
+        network: ReenactNetConfig {
+            image_size: SIZE,
+            channels: vec![8, 16, 32],
+            latent: 32,
+            leaky_slope: 0.05,
+        },
+        batch: 8,
+        learning_rate: 1e-3,
+        seed,
+    }
+}
+
+fn options(dir: &Path, steps: u64) -> LoopOptions {
+    LoopOptions { checkpoint_every: 5, sample_every: 0, ..LoopOptions::new(dir, steps) }
+}
+
+#[test]
+fn loss_falls_and_checkpoints_reload_bit_for_bit() {
+    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
+    let dir = tempfile::tempdir().unwrap();
+    let device = trainkit::training_device();
+    let mut trainer = ReenactTrainer::new(tiny_config(3), &source, &target, &device).unwrap();
+    let summary = trainer.run(&options(dir.path(), 60)).unwrap();
+    let first = summary.first_losses.unwrap()[0];
+    let last = summary.last_losses[0];
+    eprintln!("L1 recon: first {first:.4}, last {last:.4}");
+    assert!(last < first / 3.0, "loss fell only from {first} to {last}");
+    for file in ["checkpoint.ckpt", "loss.csv", "loss.png", "samples/step-0000060.png"] {
+        assert!(dir.path().join(file).exists(), "{file} missing");
+    }
+
+    let loaded = Reenactor::load(&dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    let images: Vec<Vec<u8>> = (0..4).map(|i| trainkit::ImageSet::read_rgb(&source, i).unwrap()).collect();
+    let from_file = loaded.reenact_rgb(&images).unwrap();
+    let set = InMemoryImages::new(SIZE, images).unwrap();
+    let batch = trainkit::batch_tensor(&set, &[0, 1, 2, 3], &trainkit::cpu_device()).unwrap();
+    use burn::module::Module;
+    let live = trainer.model().valid().reenact(batch.clone()).into_data();
+    let reloaded = loaded.net.reenact(batch).into_data();
+    assert_eq!(live.as_bytes(), reloaded.as_bytes(), "reloaded network differs");
+    assert_eq!(from_file.len(), 4);
+}
+
+#[test]
+fn resume_equals_an_uninterrupted_run() {
+    let (source, target) = (renders("ada", 12, 4), renders("cleo", 10, 5));
+    let device = trainkit::training_device();
+    let straight = tempfile::tempdir().unwrap();
+    ReenactTrainer::new(tiny_config(9), &source, &target, &device)
+        .unwrap()
+        .run(&options(straight.path(), 14))
+        .unwrap();
+
+    let resumed = tempfile::tempdir().unwrap();
+    ReenactTrainer::new(tiny_config(9), &source, &target, &device)
+        .unwrap()
+        .run(&options(resumed.path(), 7))
+        .unwrap();
+    // Without `resume` an existing checkpoint is never overwritten.
+    let err = ReenactTrainer::new(tiny_config(9), &source, &target, &device)
+        .unwrap()
+        .run(&options(resumed.path(), 14))
+        .unwrap_err();
+    assert!(err.to_string().contains("resume"), "{err}");
+    let summary = ReenactTrainer::new(tiny_config(9), &source, &target, &device)
+        .unwrap()
+        .run(&LoopOptions { resume: true, ..options(resumed.path(), 14) })
+        .unwrap();
+    assert_eq!(summary.start_step, 7);
+
+    let a = trainkit::Checkpoint::read(&straight.path().join("checkpoint.ckpt")).unwrap();
+    let b = trainkit::Checkpoint::read(&resumed.path().join("checkpoint.ckpt")).unwrap();
+    assert_eq!(a.meta, b.meta);
+    // The records hold parameter ids, which differ between processes; compare what the
+    // networks compute.
+    let cpu = trainkit::cpu_device();
+    let probe = trainkit::batch_tensor(&source, &[0, 1, 2], &cpu).unwrap();
+    let out = |d: &Path| {
+        let net = Reenactor::load(&d.join("checkpoint.ckpt"), &cpu).unwrap();
+        net.net.reenact(probe.clone()).into_data().as_bytes().to_vec()
+    };
+    assert!(
+        out(straight.path()) == out(resumed.path()),
+        "resumed weights differ from the uninterrupted run's"
+    );
+    let log = |d: &Path| std::fs::read_to_string(d.join("loss.csv")).unwrap();
+    assert_eq!(log(straight.path()), log(resumed.path()));
+}
+
+#[test]
+fn bad_checkpoints_are_clear_errors() {
+    let (source, target) = (renders("ben", 8, 6), renders("cleo", 8, 7));
+    let device = trainkit::training_device();
+    let dir = tempfile::tempdir().unwrap();
+    ReenactTrainer::new(tiny_config(1), &source, &target, &device)
+        .unwrap()
+        .run(&options(dir.path(), 2))
+        .unwrap();
+    let ckpt = dir.path().join("checkpoint.ckpt");
+
+    // Another architecture: every differing setting is named.
+    let mut other = tiny_config(1);
+    other.network.latent = 16;
+    let err = ReenactTrainer::new(other, &source, &target, &device)
+        .unwrap()
+        .run(&LoopOptions { resume: true, ..options(dir.path(), 4) })
+        .unwrap_err();
+    assert!(matches!(err, TrainError::Mismatch { .. }), "{err}");
+    assert!(err.to_string().contains("train.network.latent: checkpoint 32, this run 16"), "{err}");
+
+    // A truncated file.
+    let bytes = std::fs::read(&ckpt).unwrap();
+    std::fs::write(&ckpt, &bytes[..bytes.len() / 2]).unwrap();
+    let err = Reenactor::load(&ckpt, &trainkit::cpu_device()).unwrap_err();
+    assert!(matches!(err, TrainError::CorruptCheckpoint { .. }), "{err}");
+    assert!(err.to_string().contains("checkpoint.ckpt"), "{err}");
+
+    // Missing file.
+    let err = Reenactor::load(&dir.path().join("nope.ckpt"), &trainkit::cpu_device()).unwrap_err();
+    assert!(err.to_string().contains("nope.ckpt"), "{err}");
+}
+
+#[test]
+fn a_diverging_run_stops_and_keeps_the_last_good_checkpoint() {
+    let (source, target) = (renders("ben", 8, 8), renders("cleo", 8, 9));
+    let device = trainkit::training_device();
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = tiny_config(2);
+    config.learning_rate = 1e35;
+    let result = ReenactTrainer::new(config, &source, &target, &device)
+        .unwrap()
+        .run(&LoopOptions { checkpoint_every: 1, ..options(dir.path(), 30) });
+    let err = result.unwrap_err();
+    let TrainError::NonFinite { step, last_checkpoint, .. } = &err else { panic!("{err}") };
+    assert!(*step >= 1, "{err}");
+    assert_eq!(last_checkpoint.as_deref(), Some(dir.path().join("checkpoint.ckpt").as_path()));
+    let kept = trainkit::Checkpoint::read(&dir.path().join("checkpoint.ckpt")).unwrap();
+    assert_eq!(kept.meta.step, *step, "the checkpoint is the last finite step");
+    assert!(kept.meta.last_losses.iter().all(|v| v.is_finite()));
+}

@@ -1,0 +1,64 @@
+//! Seeded parameter initialisation with PyTorch's default bounds, independent of any backend's
+//! global random state (so two models built with one seed are identical, even when tests run in
+//! parallel threads).
+
+use burn::module::Param;
+use burn::nn::conv::{Conv2d, ConvTranspose2d};
+use burn::nn::Linear;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+
+/// A seeded source of initial parameter values.
+#[derive(Debug, Clone)]
+pub struct SeededInit {
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl SeededInit {
+    /// From a seed.
+    pub fn new(seed: u64) -> Self {
+        Self { rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed) }
+    }
+
+    fn uniform<const D: usize>(&mut self, shape: [usize; D], bound: f32, device: &Device) -> Tensor<D> {
+        let n = shape.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| self.rng.random_range(-bound..=bound)).collect();
+        Tensor::from_data(TensorData::new(values, shape), device)
+    }
+
+    fn replace<const D: usize>(&mut self, param: &mut Param<Tensor<D>>, bound: f32, device: &Device) {
+        let shape: [usize; D] = param.val().dims();
+        *param = Param::from_tensor(self.uniform(shape, bound, device));
+    }
+
+    /// `U(±1/√fan_in)` for weight and bias, `fan_in = in · k²` (PyTorch's `Conv2d` default).
+    pub fn conv2d(&mut self, layer: &mut Conv2d, device: &Device) {
+        let [_, cin, kh, kw] = layer.weight.val().dims();
+        let bound = 1.0 / ((cin * kh * kw) as f32).sqrt();
+        self.replace(&mut layer.weight, bound, device);
+        if let Some(bias) = layer.bias.as_mut() {
+            self.replace(bias, bound, device);
+        }
+    }
+
+    /// PyTorch's `ConvTranspose2d` default: its fan-in is taken from the weight's second axis
+    /// (`out · k²`).
+    pub fn conv_transpose2d(&mut self, layer: &mut ConvTranspose2d, device: &Device) {
+        let [_, cout, kh, kw] = layer.weight.val().dims();
+        let bound = 1.0 / ((cout * kh * kw) as f32).sqrt();
+        self.replace(&mut layer.weight, bound, device);
+        if let Some(bias) = layer.bias.as_mut() {
+            self.replace(bias, bound, device);
+        }
+    }
+
+    /// `U(±1/√in)` (PyTorch's `Linear` default); burn stores the weight as `[in, out]`.
+    pub fn linear(&mut self, layer: &mut Linear, device: &Device) {
+        let [d_in, _] = layer.weight.val().dims();
+        let bound = 1.0 / (d_in as f32).sqrt();
+        self.replace(&mut layer.weight, bound, device);
+        if let Some(bias) = layer.bias.as_mut() {
+            self.replace(bias, bound, device);
+        }
+    }
+}

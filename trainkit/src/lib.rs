@@ -1,0 +1,56 @@
+//! Training services shared by the networks (`autoenc`'s ReenactNet and `bpnet`'s BPNet), so both
+//! checkpoint, resume, log and stop the same way.
+//!
+//! - [`Trainable`] + [`train`]: the loop. A network implements one step, saving and loading of
+//!   its state, and a sample image; the loop resumes from `checkpoint.ckpt`, writes checkpoints
+//!   atomically every N steps and at the end, keeps `loss.csv` and `loss.png` in step with the
+//!   checkpoint, draws sample strips, shows progress, stops cleanly on a flag and refuses to
+//!   apply a step whose loss is NaN or infinite ([`TrainError::NonFinite`]).
+//! - [`Checkpoint`]: one checksummed file holding metadata (network kind, configuration, step),
+//!   the model record and the optimizer record (burnpack). A checkpoint of another configuration
+//!   is a [`TrainError::Mismatch`] that names every differing setting.
+//! - [`BatchOrder`]: seeded epoch shuffles; the batch of step `s` depends only on `(seed, s)`,
+//!   which is what makes resume equal to an uninterrupted run.
+//! - [`ImageSet`]: random access to RGB images streamed into `[B, 3, H, W]` tensors.
+//! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator.
+//! - [`plot`]: loss curves and bar charts as PNG, with a built-in pixel font.
+//!
+//! The backend is a runtime [`burn::tensor::Device`] (burn 0.22 dispatches on the device rather
+//! than on a type parameter); [`cpu_device`] is the one we measured fastest on CPU.
+//!
+//! ```
+//! use trainkit::BatchOrder;
+//! let order = BatchOrder { len: 100, batch: 16, seed: 7 };
+//! assert_eq!(order.batch(3), order.batch(3)); // a pure function of (seed, step)
+//! assert_eq!(order.steps_per_epoch(), 7);
+//! ```
+
+mod checkpoint;
+mod error;
+mod images;
+mod init;
+mod log;
+mod order;
+pub mod plot;
+mod progress;
+mod run;
+
+pub use checkpoint::{module_from_bytes, module_to_bytes, write_atomic, Checkpoint, CheckpointMeta};
+pub use error::TrainError;
+pub use images::{batch_tensor, rgb_to_chw, tensor_to_rgb, write_grid, ImageSet, InMemoryImages, PngFolder};
+pub use init::SeededInit;
+pub use log::LossLog;
+pub use order::BatchOrder;
+pub use progress::bar as progress_bar;
+pub use run::{check_finite, train, LoopOptions, TrainSummary, Trainable};
+
+/// burn's Flex backend (pure-Rust CPU, multi-threaded, SIMD): on our 2-core machine it ran the
+/// ReenactNet step ~50× faster than the deprecated ndarray backend (see ARCHITECTURE.md).
+pub fn cpu_device() -> burn::tensor::Device {
+    burn::tensor::Device::flex()
+}
+
+/// [`cpu_device`] with autodiff, for training.
+pub fn training_device() -> burn::tensor::Device {
+    cpu_device().autodiff()
+}
