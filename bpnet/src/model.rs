@@ -1,0 +1,138 @@
+//! The regressor: stride-2 4×4 convolutions with LeakyReLU, a dense hidden layer, a sigmoid head.
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::{leaky_relu, sigmoid};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use trainkit::{SeededInit, TrainError};
+
+/// Shape of a BPNet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BpNetConfig {
+    /// Image side in pixels; a multiple of `2^channels.len()`.
+    pub image_size: usize,
+    /// Output channels of the stride-2 4×4 convolutions.
+    pub channels: Vec<usize>,
+    /// Width of the dense hidden layer.
+    pub hidden: usize,
+    /// Blendshape weights predicted (the target rig's shape count).
+    pub outputs: usize,
+    /// Negative slope of the LeakyReLUs.
+    pub leaky_slope: f64,
+}
+
+impl BpNetConfig {
+    /// The CPU default for `outputs` weights at 64²: 3→16→32→64→128, dense 2048→256→outputs.
+    pub fn new(outputs: usize) -> Self {
+        Self { image_size: 64, channels: vec![16, 32, 64, 128], hidden: 256, outputs, leaky_slope: 0.05 }
+    }
+
+    /// Errors unless the shape is buildable.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        if self.channels.is_empty() || self.channels.contains(&0) || self.hidden == 0 || self.outputs == 0 {
+            return Err(TrainError::Config(
+                "BPNet needs layers, a hidden width and at least one output".into(),
+            ));
+        }
+        let step = 1usize << self.channels.len();
+        if self.image_size < step || self.image_size % step != 0 {
+            return Err(TrainError::Config(format!(
+                "image size {} is not a multiple of {step} (2^{} stride-2 layers)",
+                self.image_size,
+                self.channels.len()
+            )));
+        }
+        Ok(())
+    }
+
+    fn flat(&self) -> usize {
+        self.channels.last().unwrap() * (self.image_size >> self.channels.len()).pow(2)
+    }
+
+    /// Trainable parameters.
+    pub fn parameter_count(&self) -> usize {
+        let mut n = 0;
+        let mut cin = 3;
+        for &c in &self.channels {
+            n += cin * c * 16 + c;
+            cin = c;
+        }
+        n + self.flat() * self.hidden + self.hidden + self.hidden * self.outputs + self.outputs
+    }
+
+    /// Multiply-adds × 2 of one image.
+    pub fn flops_per_image(&self) -> f64 {
+        let mut flops = 0.0;
+        let mut side = self.image_size;
+        let mut cin = 3;
+        for &c in &self.channels {
+            side /= 2;
+            flops += 2.0 * (cin * 16 * c * side * side) as f64;
+            cin = c;
+        }
+        flops + 2.0 * (self.flat() * self.hidden + self.hidden * self.outputs) as f64
+    }
+}
+
+/// BPNet: image → blendshape weights in (0, 1), each weight independent (a sigmoid, not a softmax).
+#[derive(Module, Debug)]
+pub struct BpNet {
+    /// Mean training image `[3, S, S]`, subtracted from every input (not trained).
+    input_mean: Param<Tensor<3>>,
+    convs: Vec<Conv2d>,
+    hidden: Linear,
+    head: Linear,
+    leaky_slope: f64,
+}
+
+impl BpNet {
+    /// A freshly initialised network (PyTorch default bounds, from `seed`).
+    pub fn new(config: &BpNetConfig, seed: u64, device: &Device) -> Result<Self, TrainError> {
+        config.validate()?;
+        let mut init = SeededInit::new(seed);
+        let mut convs = Vec::new();
+        let mut cin = 3;
+        for &c in &config.channels {
+            let mut conv = Conv2dConfig::new([cin, c], [4, 4])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device);
+            init.conv2d(&mut conv, device);
+            convs.push(conv);
+            cin = c;
+        }
+        let mut hidden = LinearConfig::new(config.flat(), config.hidden).init(device);
+        init.linear(&mut hidden, device);
+        let mut head = LinearConfig::new(config.hidden, config.outputs).init(device);
+        init.linear(&mut head, device);
+        let input_mean = Param::from_tensor(Tensor::zeros([3, config.image_size, config.image_size], device))
+            .set_require_grad(false);
+        Ok(Self { input_mean, convs, hidden, head, leaky_slope: config.leaky_slope })
+    }
+
+    /// Sets the image subtracted from every input: the training set's mean, so the first layer
+    /// sees what differs between expressions rather than the face every image shares (on our
+    /// renders the network otherwise learned to ignore its input for thousands of steps).
+    pub fn with_input_mean(mut self, mean: Tensor<3>) -> Self {
+        self.input_mean = Param::from_tensor(mean).set_require_grad(false);
+        self
+    }
+
+    /// `[B, 3, S, S]` images in [0, 1] → `[B, outputs]` weights in (0, 1).
+    pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        sigmoid(self.forward_logits(images))
+    }
+
+    /// The head's pre-sigmoid values.
+    pub fn forward_logits(&self, images: Tensor<4>) -> Tensor<2> {
+        let mut x = images - self.input_mean.val().unsqueeze::<4>();
+        for conv in &self.convs {
+            x = leaky_relu(conv.forward(x), self.leaky_slope);
+        }
+        let [b, ..] = x.dims();
+        let h = leaky_relu(self.hidden.forward(x.reshape([b as i64, -1])), self.leaky_slope);
+        self.head.forward(h)
+    }
+}

@@ -1,0 +1,516 @@
+//! Training BPNet with `L_b = λ_w |w_t − w̄_t|₁ + λ_r |I_t − R(V_t(w̄_t), M_t, p_t)|₁`, the
+//! rendering term's gradient supplied from outside the network.
+
+use crate::model::{BpNet, BpNetConfig};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use trainkit::{
+    batch_tensor, check_finite, module_from_bytes, module_to_bytes, BatchOrder, Checkpoint, ImageSet,
+    LoopOptions, TrainError, TrainSummary, Trainable,
+};
+
+/// Images of the target rig with the weights that produced them.
+pub trait LabelledImages: ImageSet {
+    /// Weights per image (the rig's shape count).
+    fn shape_count(&self) -> usize;
+    /// The weights of image `index`.
+    fn weights(&self, index: usize) -> Result<Vec<f32>, TrainError>;
+}
+
+/// The rendering loss `L_r` of one training sample and its gradient with respect to the predicted
+/// weights. `bpnet` does not know how images are rendered: the pipeline supplies this (evaluate
+/// the rig at the weights, render with the sample's own rendering parameters, L1 against the
+/// sample's image, raster backward, blendshape adjoint).
+pub trait RenderingLoss: Sync {
+    /// `(L_r, dL_r/dw̄)` for dataset sample `sample` at predicted weights `weights`.
+    fn loss_and_gradient(&self, sample: usize, weights: &[f32]) -> Result<(f64, Vec<f32>), TrainError>;
+
+    /// A render of sample `sample`'s view at `weights` (RGB bytes at the network's image size),
+    /// for sample strips; `None` if the provider cannot draw one.
+    fn preview(&self, sample: usize, weights: &[f32]) -> Result<Option<Vec<u8>>, TrainError> {
+        let _ = (sample, weights);
+        Ok(None)
+    }
+}
+
+/// Which loss terms train the network (the paper's Table 3 ablation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossMode {
+    /// `L_w` only (supervised weights).
+    Weights,
+    /// `L_r` only (unsupervised, through the renderer).
+    Render,
+    /// `λ_w L_w + λ_r L_r`.
+    Both,
+}
+
+impl LossMode {
+    /// Whether the rendering loss is used.
+    pub fn renders(self) -> bool {
+        matches!(self, LossMode::Render | LossMode::Both)
+    }
+
+    /// All three, in the paper's table order.
+    pub const ALL: [LossMode; 3] = [LossMode::Render, LossMode::Weights, LossMode::Both];
+
+    /// `l_r`, `l_w`, `both`.
+    pub fn name(self) -> &'static str {
+        match self {
+            LossMode::Weights => "l_w",
+            LossMode::Render => "l_r",
+            LossMode::Both => "both",
+        }
+    }
+}
+
+impl std::str::FromStr for LossMode {
+    type Err = TrainError;
+    fn from_str(s: &str) -> Result<Self, TrainError> {
+        match s {
+            "l_w" | "weights" => Ok(LossMode::Weights),
+            "l_r" | "render" => Ok(LossMode::Render),
+            "both" => Ok(LossMode::Both),
+            other => Err(TrainError::Config(format!("loss mode {other:?}: expected l_w, l_r or both"))),
+        }
+    }
+}
+
+/// The form of `L_w`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightLoss {
+    /// `mean |w − w̄|`, the paper's.
+    L1,
+    /// Huber / smooth L1: quadratic below `beta`, `|r| − beta/2` above (PyTorch's
+    /// `smooth_l1_loss` scaled to agree with L1 for large errors).
+    ///
+    /// Why it is our default: blendshape weights are sparse, so the per-shape median is 0 and
+    /// plain L1 has a strong attractor in "predict 0 for everything" — every sample where a
+    /// shape is off pushes its output down with the same force however close it is. In our test
+    /// (a built-in rig at 32², 2,000 steps) L1 never left that solution (held-out jawOpen MAE
+    /// 0.090 against 0.145 for the mean), smooth L1 with β = 0.05 learned it (0.010).
+    SmoothL1 {
+        /// Where the quadratic part ends.
+        beta: f64,
+    },
+}
+
+impl WeightLoss {
+    /// The mean loss of the residuals `r = w̄ − w`.
+    pub fn apply(self, residual: Tensor<2>) -> Tensor<1> {
+        match self {
+            WeightLoss::L1 => residual.abs().mean(),
+            WeightLoss::SmoothL1 { beta } => {
+                let a = residual.abs();
+                let m = a.clone().clamp_max(beta);
+                (m.clone() * m.clone()).mul_scalar(0.5 / beta).add(a - m).mean()
+            }
+        }
+    }
+}
+
+/// How to train.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BpTrainConfig {
+    /// The network.
+    pub network: BpNetConfig,
+    /// The target rig's shape names, in output order.
+    pub shapes: Vec<String>,
+    /// Loss terms.
+    pub mode: LossMode,
+    /// Form of `L_w`.
+    pub weight_loss: WeightLoss,
+    /// Weight of `L_w`.
+    pub lambda_w: f64,
+    /// Weight of `L_r`.
+    pub lambda_r: f64,
+    /// Images per step.
+    pub batch: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Seed of the initial weights and the batch order.
+    pub seed: u64,
+    /// Logits beyond ±this are pulled back by a quadratic penalty (see [`logit_barrier`]).
+    pub logit_bound: f64,
+}
+
+impl BpTrainConfig {
+    /// The paper's settings (both terms, λ = 1, Adam 3e-4, batch 5) for a rig's shapes.
+    pub fn new(shapes: Vec<String>) -> Self {
+        Self {
+            network: BpNetConfig::new(shapes.len()),
+            shapes,
+            mode: LossMode::Both,
+            weight_loss: WeightLoss::SmoothL1 { beta: 0.05 },
+            lambda_w: 1.0,
+            lambda_r: 1.0,
+            batch: 5,
+            learning_rate: 3e-4,
+            seed: 0,
+            logit_bound: 6.0,
+        }
+    }
+
+    /// Steps in `epochs` passes over `len` images.
+    pub fn steps_for_epochs(&self, epochs: u64, len: usize) -> u64 {
+        epochs * len.div_ceil(self.batch.max(1)) as u64
+    }
+}
+
+/// The surrogate whose gradient with respect to `predicted` is exactly `gradient`:
+/// `sum(w̄ ⊙ stop_grad(g))`. Its value is meaningless; only its gradient enters the step.
+pub fn injected_loss(predicted: Tensor<2>, gradient: Tensor<2>) -> Tensor<1> {
+    (predicted * gradient.detach()).sum()
+}
+
+/// The mean of (up to 512 evenly spaced) images of `data`, `[3, S, S]`.
+pub fn mean_image(data: &dyn ImageSet, device: &Device) -> Result<Tensor<3>, TrainError> {
+    let s = data.size();
+    let n = data.len().min(512);
+    let mut sum = vec![0f64; 3 * s * s];
+    let mut chw = vec![0f32; 3 * s * s];
+    for i in 0..n {
+        trainkit::rgb_to_chw(&data.read_rgb(i * data.len() / n)?, s, &mut chw);
+        for (acc, v) in sum.iter_mut().zip(&chw) {
+            *acc += *v as f64;
+        }
+    }
+    let mean: Vec<f32> = sum.iter().map(|v| (v / n.max(1) as f64) as f32).collect();
+    Ok(Tensor::from_data(TensorData::new(mean, [3, s, s]), device))
+}
+
+/// `mean(relu(|x| − bound)²)` over the head's logits.
+///
+/// Why: blendshape weights are sparse (most shapes are exactly 0 in most frames), so the L1 weight
+/// loss pushes each sigmoid towards 0 on almost every sample, and Adam, which normalises the
+/// vanishing gradient of a saturating sigmoid, keeps pushing the logits down at full speed: in
+/// our tests every output collapsed to ~1e-38 (the median predictor) within a few hundred steps
+/// and never recovered. Holding the logits within ±`bound` (σ(−6) = 0.0025) keeps the sigmoid's
+/// gradient alive, and costs nothing for a network that predicts well.
+pub fn logit_barrier(logits: Tensor<2>, bound: f64) -> Tensor<1> {
+    let excess = burn::tensor::activation::relu(logits.abs().sub_scalar(bound));
+    (excess.clone() * excess).mean()
+}
+
+/// BPNet with its optimizer and data, for [`trainkit::train`].
+pub struct BpTrainer<'a> {
+    config: BpTrainConfig,
+    model: Option<BpNet>,
+    optimizer: ModuleOptimizer,
+    data: &'a dyn LabelledImages,
+    rendering: Option<&'a dyn RenderingLoss>,
+    order: BatchOrder,
+    device: Device,
+}
+
+impl<'a> BpTrainer<'a> {
+    /// A fresh network on `device` (autodiff) for `data`; `rendering` is required when the mode
+    /// uses `L_r`.
+    pub fn new(
+        config: BpTrainConfig,
+        data: &'a dyn LabelledImages,
+        rendering: Option<&'a dyn RenderingLoss>,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
+        if data.is_empty() {
+            return Err(TrainError::Data("the BPNet training set is empty".into()));
+        }
+        if data.size() != config.network.image_size {
+            return Err(TrainError::Data(format!(
+                "the images are {}², the network takes {}²",
+                data.size(),
+                config.network.image_size
+            )));
+        }
+        if data.shape_count() != config.network.outputs || config.shapes.len() != config.network.outputs {
+            return Err(TrainError::Data(format!(
+                "the data has {} weights per image, the network {} outputs and {} shape names",
+                data.shape_count(),
+                config.network.outputs,
+                config.shapes.len()
+            )));
+        }
+        if config.mode.renders() && rendering.is_none() {
+            return Err(TrainError::Config(format!(
+                "loss mode {} needs a rendering loss",
+                config.mode.name()
+            )));
+        }
+        if config.batch == 0 || config.learning_rate.is_nan() || config.learning_rate <= 0.0 {
+            return Err(TrainError::Config("batch and learning rate must be positive".into()));
+        }
+        let model =
+            BpNet::new(&config.network, config.seed, device)?.with_input_mean(mean_image(data, device)?);
+        let order = BatchOrder { len: data.len(), batch: config.batch, seed: config.seed ^ 0xb9 };
+        Ok(Self {
+            config,
+            model: Some(model),
+            optimizer: AdamConfig::new().init(),
+            data,
+            rendering,
+            order,
+            device: device.clone(),
+        })
+    }
+
+    /// The network being trained.
+    pub fn model(&self) -> &BpNet {
+        self.model.as_ref().expect("model present between steps")
+    }
+
+    /// Trains with `options` (see [`trainkit::train`]).
+    pub fn run(&mut self, options: &LoopOptions) -> Result<TrainSummary, TrainError> {
+        trainkit::train(self, options)
+    }
+
+    fn weights_tensor(&self, indices: &[usize]) -> Result<Tensor<2>, TrainError> {
+        let k = self.config.network.outputs;
+        let mut values = Vec::with_capacity(indices.len() * k);
+        for &i in indices {
+            let w = self.data.weights(i)?;
+            if w.len() != k {
+                return Err(TrainError::Data(format!("sample {i} has {} weights, expected {k}", w.len())));
+            }
+            values.extend(w);
+        }
+        Ok(Tensor::from_data(TensorData::new(values, [indices.len(), k]), &self.device))
+    }
+
+    /// Mean `L_r` over the batch and `λ_r/B · dL_r/dw̄` per sample, rendered in parallel.
+    fn rendering_term(&self, indices: &[usize], predicted: &[f32]) -> Result<(f64, Vec<f32>), TrainError> {
+        let provider = self.rendering.expect("checked at construction");
+        let k = self.config.network.outputs;
+        let results: Vec<(f64, Vec<f32>)> = indices
+            .par_iter()
+            .enumerate()
+            .map(|(b, &i)| provider.loss_and_gradient(i, &predicted[b * k..(b + 1) * k]))
+            .collect::<Result<_, _>>()?;
+        let n = indices.len() as f64;
+        let scale = (self.config.lambda_r / n) as f32;
+        let mut gradient = Vec::with_capacity(indices.len() * k);
+        for (_, g) in &results {
+            if g.len() != k {
+                return Err(TrainError::Data(format!(
+                    "the rendering loss returned {} gradients for {k} weights",
+                    g.len()
+                )));
+            }
+            gradient.extend(g.iter().map(|v| v * scale));
+        }
+        Ok((results.iter().map(|r| r.0).sum::<f64>() / n, gradient))
+    }
+}
+
+impl Trainable for BpTrainer<'_> {
+    fn kind(&self) -> &'static str {
+        "bpnet"
+    }
+
+    fn config(&self) -> serde_json::Value {
+        serde_json::json!({ "train": self.config, "images": self.data.len() })
+    }
+
+    fn loss_names(&self) -> Vec<String> {
+        vec!["total".into(), "l_w".into(), "l_r".into()]
+    }
+
+    fn images_per_step(&self) -> usize {
+        self.config.batch
+    }
+
+    fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
+        let indices = self.order.batch(step);
+        let images = batch_tensor(self.data, &indices, &self.device)?;
+        let truth = self.weights_tensor(&indices)?;
+        let model = self.model.take().expect("model present between steps");
+        let logits = model.forward_logits(images);
+        let barrier = logit_barrier(logits.clone(), self.config.logit_bound);
+        let predicted = burn::tensor::activation::sigmoid(logits);
+        let l_w = self.config.weight_loss.apply(predicted.clone() - truth);
+        let mut objective = None;
+        let mut l_r = f64::NAN;
+        if self.config.mode.renders() {
+            let values: Vec<f32> =
+                predicted.clone().into_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
+            let (loss, gradient) = match self.rendering_term(&indices, &values) {
+                Ok(r) => r,
+                Err(e) => {
+                    self.model = Some(model);
+                    return Err(e);
+                }
+            };
+            l_r = loss;
+            let g = Tensor::from_data(
+                TensorData::new(gradient, [indices.len(), self.config.network.outputs]),
+                &self.device,
+            );
+            objective = Some(injected_loss(predicted, g));
+        }
+        let l_w_value = l_w.clone().into_scalar::<f32>() as f64;
+        let objective = match (self.config.mode, objective) {
+            (LossMode::Weights, _) => l_w.mul_scalar(self.config.lambda_w),
+            (LossMode::Render, Some(o)) => o,
+            (LossMode::Both, Some(o)) => l_w.mul_scalar(self.config.lambda_w) + o,
+            _ => unreachable!("rendering modes always build the surrogate"),
+        } + barrier;
+        let total = match self.config.mode {
+            LossMode::Weights => self.config.lambda_w * l_w_value,
+            LossMode::Render => self.config.lambda_r * l_r,
+            LossMode::Both => self.config.lambda_w * l_w_value + self.config.lambda_r * l_r,
+        };
+        // `l_r` is not computed in the weights-only mode; log 0 there rather than NaN.
+        let values = vec![total, l_w_value, if l_r.is_nan() { 0.0 } else { l_r }];
+        if let Err(e) = check_finite(step, &self.loss_names(), &values) {
+            self.model = Some(model);
+            return Err(e);
+        }
+        let grads = GradientsParams::from_grads(objective.backward(), &model);
+        self.model = Some(self.optimizer.step(self.config.learning_rate, model, grads));
+        Ok(values)
+    }
+
+    fn save_state(&self) -> Result<(Vec<u8>, Vec<u8>), TrainError> {
+        let model = module_to_bytes(self.model())?;
+        let optimizer = self
+            .optimizer
+            .into_bytes()
+            .map_err(|e| TrainError::Data(format!("cannot serialise the optimizer: {e}")))?;
+        Ok((model, optimizer.to_vec()))
+    }
+
+    fn load_state(&mut self, model: &[u8], optimizer: &[u8], path: &Path) -> Result<(), TrainError> {
+        let current = self.model.take().expect("model present between steps");
+        self.model = Some(module_from_bytes(current, model, path)?);
+        self.optimizer = AdamConfig::new()
+            .init()
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(optimizer.to_vec()))
+            .map_err(|e| TrainError::CorruptCheckpoint {
+                path: path.to_path_buf(),
+                reason: format!("optimizer record: {e}"),
+            })?;
+        Ok(())
+    }
+
+    fn write_samples(&mut self, _step: u64, path: &Path) -> Result<(), TrainError> {
+        let n = 4.min(self.data.len());
+        let indices: Vec<usize> = (0..n).collect();
+        let net = self.model().valid();
+        let cpu = trainkit::cpu_device();
+        let predicted = net.forward(batch_tensor(self.data, &indices, &cpu)?);
+        let k = self.config.network.outputs;
+        let values: Vec<f32> =
+            predicted.into_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
+        if let Some(provider) = self.rendering {
+            // One row per sample: input | render at the predicted weights.
+            let mut rows = Vec::new();
+            for (b, &i) in indices.iter().enumerate() {
+                let mut row = vec![self.data.read_rgb(i)?];
+                if let Some(img) = provider.preview(i, &values[b * k..(b + 1) * k])? {
+                    row.push(img);
+                }
+                rows.push(row);
+            }
+            return trainkit::write_grid(&rows, self.config.network.image_size, path);
+        }
+        // Without a renderer: true vs predicted weights of the first sample.
+        let truth = self.data.weights(0)?;
+        let rows: Vec<(String, Vec<f64>)> = self
+            .config
+            .shapes
+            .iter()
+            .enumerate()
+            .map(|(j, name)| (name.clone(), vec![truth[j] as f64, values[j] as f64]))
+            .collect();
+        trainkit::plot::bar_chart("sample 0 weights", &["true", "predicted"], &rows, path)
+    }
+}
+
+/// A trained BPNet loaded for inference.
+#[derive(Debug)]
+pub struct WeightPredictor {
+    /// The network (no autodiff).
+    pub net: BpNet,
+    /// How it was trained (shape names included).
+    pub config: BpTrainConfig,
+    device: Device,
+}
+
+impl WeightPredictor {
+    /// Loads `checkpoint` on `device`.
+    pub fn load(checkpoint: &Path, device: &Device) -> Result<Self, TrainError> {
+        let ckpt = Checkpoint::read(checkpoint)?;
+        if ckpt.meta.kind != "bpnet" {
+            return Err(TrainError::Mismatch {
+                path: checkpoint.to_path_buf(),
+                differences: format!("network: checkpoint {}, expected bpnet", ckpt.meta.kind),
+            });
+        }
+        let config: BpTrainConfig =
+            serde_json::from_value(ckpt.meta.config["train"].clone()).map_err(|e| {
+                TrainError::CorruptCheckpoint {
+                    path: checkpoint.to_path_buf(),
+                    reason: format!("configuration: {e}"),
+                }
+            })?;
+        let net =
+            module_from_bytes(BpNet::new(&config.network, config.seed, device)?, &ckpt.model, checkpoint)?;
+        Ok(Self { net, config, device: device.clone() })
+    }
+
+    /// Errors unless the network predicts exactly `shapes` (the rig it is used with), naming the
+    /// first difference.
+    pub fn check_shapes<'s>(
+        &self,
+        shapes: impl IntoIterator<Item = &'s str>,
+        checkpoint: &Path,
+    ) -> Result<(), TrainError> {
+        let shapes: Vec<&str> = shapes.into_iter().collect();
+        let mismatch =
+            |differences: String| TrainError::Mismatch { path: checkpoint.to_path_buf(), differences };
+        if shapes.len() != self.config.shapes.len() {
+            return Err(mismatch(format!(
+                "the network predicts {} weights, the rig has {} shapes",
+                self.config.shapes.len(),
+                shapes.len()
+            )));
+        }
+        if let Some(i) = (0..shapes.len()).find(|&i| shapes[i] != self.config.shapes[i]) {
+            return Err(mismatch(format!(
+                "output {i} is {:?}, the rig's shape {i} is {:?}",
+                self.config.shapes[i], shapes[i]
+            )));
+        }
+        Ok(())
+    }
+
+    /// The image side the network takes.
+    pub fn image_size(&self) -> usize {
+        self.config.network.image_size
+    }
+
+    /// Predicts weights for interleaved RGB byte images.
+    pub fn predict_rgb(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<f32>>, TrainError> {
+        let set = trainkit::InMemoryImages::new(self.image_size(), images.to_vec())?;
+        let indices: Vec<usize> = (0..images.len()).collect();
+        let batch = batch_tensor(&set, &indices, &self.device)?;
+        Ok(self.predict(batch))
+    }
+
+    /// Predicts weights for a `[B, 3, S, S]` batch.
+    pub fn predict(&self, images: Tensor<4>) -> Vec<Vec<f32>> {
+        let k = self.config.network.outputs;
+        let values: Vec<f32> = self
+            .net
+            .forward(images)
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("float tensor");
+        values.chunks(k).map(<[f32]>::to_vec).collect()
+    }
+}

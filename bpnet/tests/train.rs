@@ -1,0 +1,178 @@
+//! BPNet on renders of a built-in rig: the weight MAE on held-out renders falls well below the
+//! predict-the-mean baseline; the injected gradient is exactly the supplied one; bad checkpoints
+//! and mismatched rigs are clear errors.
+
+use bpnet::{
+    injected_loss, BpNetConfig, BpTrainConfig, BpTrainer, LabelledImages, LossMode, WeightPredictor,
+};
+use burn::tensor::{Tensor, TensorData};
+use std::path::Path;
+use trainkit::{ImageSet, LoopOptions, TrainError};
+
+const SIZE: usize = 32;
+
+struct Renders {
+    images: Vec<Vec<u8>>,
+    weights: Vec<Vec<f32>>,
+}
+
+impl ImageSet for Renders {
+    fn len(&self) -> usize {
+        self.images.len()
+    }
+    fn size(&self) -> usize {
+        SIZE
+    }
+    fn read_rgb(&self, index: usize) -> Result<Vec<u8>, TrainError> {
+        Ok(self.images[index].clone())
+    }
+}
+
+impl LabelledImages for Renders {
+    fn shape_count(&self) -> usize {
+        self.weights[0].len()
+    }
+    fn weights(&self, index: usize) -> Result<Vec<f32>, TrainError> {
+        Ok(self.weights[index].clone())
+    }
+}
+
+fn renders(frames: usize, seed: u64) -> (Renders, Vec<String>) {
+    let built = blendshape::procedural::builtin("ben").unwrap();
+    let rig = &built.rig;
+    let k = rig.shape_count();
+    let poses = built.expression_space().sample_poses(frames, seed);
+    let (lo, hi) = rig.bounds();
+    let scene = raster::Scene::framing(lo.into(), hi.into(), 0.5);
+    let settings = raster::RenderSettings::new(SIZE, SIZE);
+    let mut renderer = raster::Renderer::new();
+    let mut images = Vec::new();
+    for f in 0..frames {
+        let positions = rig.evaluate(&poses[f * k..(f + 1) * k]).unwrap();
+        let frame =
+            renderer.render(&raster::Mesh::new(&positions, rig.triangles()), &scene, &settings).unwrap();
+        images.push(frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect());
+    }
+    let weights = poses.chunks(k).map(<[f32]>::to_vec).collect();
+    (Renders { images, weights }, rig.shape_names().map(str::to_string).collect())
+}
+
+fn tiny(shapes: Vec<String>) -> BpTrainConfig {
+    let mut config = BpTrainConfig::new(shapes.clone());
+    config.network = BpNetConfig {
+        image_size: SIZE,
+        channels: vec![16, 32, 64],
+        hidden: 64,
+        outputs: shapes.len(),
+        leaky_slope: 0.05,
+    };
+    config.mode = LossMode::Weights;
+    config.batch = 16;
+    config.learning_rate = 2e-3;
+    config.seed = 4;
+    config
+}
+
+fn mae(a: &[Vec<f32>], b: &[Vec<f32>]) -> f64 {
+    let n: usize = a.iter().map(Vec::len).sum();
+    a.iter().zip(b).flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs() as f64)).sum::<f64>()
+        / n as f64
+}
+
+#[test]
+fn held_out_weight_error_falls_well_below_the_mean_baseline() {
+    let (train, shapes) = renders(1000, 1);
+    let (test, _) = renders(60, 2);
+    let dir = tempfile::tempdir().unwrap();
+    let device = trainkit::training_device();
+    let mut trainer = BpTrainer::new(tiny(shapes.clone()), &train, None, &device).unwrap();
+    let summary = trainer
+        .run(&LoopOptions { checkpoint_every: 0, sample_every: 0, ..LoopOptions::new(dir.path(), 2000) })
+        .unwrap();
+    eprintln!("train L_w: first {:?} last {:?}", summary.first_losses, summary.last_losses);
+
+    let k = shapes.len();
+    let mean: Vec<f32> = (0..k)
+        .map(|j| train.weights.iter().map(|w| w[j]).sum::<f32>() / train.weights.len() as f32)
+        .collect();
+    let baseline = mae(&vec![mean.clone(); test.weights.len()], &test.weights);
+    let predictor =
+        WeightPredictor::load(&dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    predictor.check_shapes(shapes.iter().map(String::as_str), Path::new("x")).unwrap();
+    let predicted = predictor.predict_rgb(&test.images).unwrap();
+    let ours = mae(&predicted, &test.weights);
+    eprintln!("held-out weight MAE: BPNet {ours:.4}, predict-the-mean {baseline:.4}");
+    let column = |v: &[Vec<f32>], j: usize| v.iter().map(|w| vec![w[j]]).collect::<Vec<_>>();
+    let means = vec![mean.clone(); test.weights.len()];
+    for (j, name) in shapes.iter().enumerate() {
+        eprintln!(
+            "  {name:>14} BPNet {:.3}, mean {:.3}",
+            mae(&column(&predicted, j), &column(&test.weights, j)),
+            mae(&column(&means, j), &column(&test.weights, j))
+        );
+    }
+    // At 32² most shapes move a pixel or two; the jaw is the one every run must get.
+    let jaw = shapes.iter().position(|s| s == "jawOpen").unwrap();
+    let (ours_jaw, mean_jaw) = (
+        mae(&column(&predicted, jaw), &column(&test.weights, jaw)),
+        mae(&column(&means, jaw), &column(&test.weights, jaw)),
+    );
+    assert!(ours_jaw < 0.25 * mean_jaw, "jawOpen: BPNet {ours_jaw} vs mean {mean_jaw}");
+    assert!(ours < 0.7 * baseline, "BPNet {ours} vs mean baseline {baseline}");
+    assert!(dir.path().join("samples/step-0002000.png").exists());
+}
+
+#[test]
+fn the_injected_gradient_is_exactly_the_supplied_one() {
+    let device = trainkit::training_device();
+    let w = Tensor::<2>::from_data(TensorData::new(vec![0.2f32, 0.7, 0.1, 0.9, 0.5, 0.3], [2, 3]), &device)
+        .require_grad();
+    let g = vec![1.5f32, -0.25, 3.0, 0.0, -7.0, 0.125];
+    let surrogate = injected_loss(w.clone(), Tensor::from_data(TensorData::new(g.clone(), [2, 3]), &device));
+    let grads = surrogate.backward();
+    let got: Vec<f32> = w.grad(&grads).unwrap().into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+    assert_eq!(got, g);
+}
+
+#[test]
+fn checkpoints_name_the_rig_they_fit() {
+    let (train, shapes) = renders(10, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let device = trainkit::training_device();
+    BpTrainer::new(tiny(shapes.clone()), &train, None, &device)
+        .unwrap()
+        .run(&LoopOptions::new(dir.path(), 2))
+        .unwrap();
+    let ckpt = dir.path().join("checkpoint.ckpt");
+    let predictor = WeightPredictor::load(&ckpt, &trainkit::cpu_device()).unwrap();
+    let err = predictor.check_shapes(shapes[1..].iter().map(String::as_str), &ckpt).unwrap_err().to_string();
+    assert!(err.contains("predicts 20 weights, the rig has 19 shapes"), "{err}");
+    let mut renamed = shapes.clone();
+    renamed[3] = "somethingElse".into();
+    let err = predictor.check_shapes(renamed.iter().map(String::as_str), &ckpt).unwrap_err().to_string();
+    assert!(err.contains("output 3") && err.contains("somethingElse"), "{err}");
+
+    // Resuming with a rig of another shape count is refused before anything is touched.
+    let mut fewer = train;
+    for w in &mut fewer.weights {
+        w.pop();
+    }
+    let err = BpTrainer::new(tiny(shapes[..19].to_vec()), &fewer, None, &device)
+        .unwrap()
+        .run(&LoopOptions { resume: true, ..LoopOptions::new(dir.path(), 4) })
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("outputs: checkpoint 20, this run 19"), "{err}");
+    // A ReenactNet checkpoint is not a BPNet.
+    let bad = dir.path().join("other.ckpt");
+    let mut other = trainkit::Checkpoint::read(&ckpt).unwrap();
+    other.meta.kind = "reenactnet".into();
+    other.write(&bad).unwrap();
+    let err = WeightPredictor::load(&bad, &trainkit::cpu_device()).unwrap_err().to_string();
+    assert!(err.contains("expected bpnet"), "{err}");
+    // Rendering modes need a provider.
+    let mut config = tiny(shapes[..19].to_vec());
+    config.mode = LossMode::Both;
+    let err = BpTrainer::new(config, &fewer, None, &device).err().unwrap().to_string();
+    assert!(err.contains("needs a rendering loss"), "{err}");
+}
