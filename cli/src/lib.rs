@@ -15,6 +15,7 @@ use blendshape::{Animation, AnimationStyle, ChannelMap, Manifest, Rig, WeightPol
 use std::path::PathBuf;
 
 pub mod dataset;
+pub mod pipeline;
 
 /// Where a rig comes from.
 #[derive(Debug, Clone, PartialEq)]
@@ -193,6 +194,12 @@ pub struct DemoOptions {
     pub seed: u64,
     /// Output folder.
     pub out: PathBuf,
+    /// Train and run ReenactNet + BPNet at this scale (`None`: baselines only).
+    pub networks: Option<pipeline::Scale>,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Set on Ctrl-C: training stops after a checkpoint; rerunning the demo resumes.
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl Default for DemoOptions {
@@ -204,6 +211,9 @@ impl Default for DemoOptions {
             frame_rate: 30.0,
             seed: 7,
             out: "out/demo".into(),
+            networks: Some(pipeline::Scale::demo()),
+            progress: false,
+            stop: None,
         }
     }
 }
@@ -261,6 +271,8 @@ pub struct Score {
 /// What [`demo`] produced.
 #[derive(Debug, Clone)]
 pub struct DemoReport {
+    /// The learned pipeline's figures, when it ran.
+    pub networks: Option<pipeline::NetworkFigures>,
     pub scores: Vec<Score>,
     pub match_report: blendshape::MatchReport,
     pub files: Vec<PathBuf>,
@@ -351,8 +363,31 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         rbf_values,
     )?;
     let rbf_label = format!("RBF cross-mapping (k = {RBF_POSES})");
-    let methods =
-        [("name matching", &named), (rbf_label.as_str(), &rbf_animation), ("neutral (all weights 0)", &zero)];
+    let networks = match &options.networks {
+        Some(scale) => {
+            let run =
+                pipeline::RunOptions { resume: true, progress: options.progress, stop: options.stop.clone() };
+            let target_space = target.expression_space();
+            Some(pipeline::run_networks(
+                pipeline::RigWithSpace { rig: &source.rig, space: &space },
+                pipeline::RigWithSpace { rig: &target.rig, space: &target_space },
+                &animation,
+                scale,
+                options.seed,
+                out,
+                &run,
+            )?)
+        }
+        None => None,
+    };
+    let mut methods = vec![
+        ("name matching", &named),
+        (rbf_label.as_str(), &rbf_animation),
+        ("neutral (all weights 0)", &zero),
+    ];
+    if let Some(n) = &networks {
+        methods.push((OURS, &n.result.animation));
+    }
     let mut scores = methods
         .iter()
         .map(|(name, anim)| score(name, &target.rig, anim, &truth))
@@ -404,12 +439,72 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
     }
     raster::write_png(&strip(&rows), &keep(out.join("preview.png")), raster::ColorEncoding::Srgb)?;
+    if let Some(n) = &networks {
+        n.result.animation.write_csv(&keep(out.join("target-ours.csv")))?;
+        // Per preview frame: source render | D_t(E(source)) | render of BPNet's weights | truth,
+        // all in the networks' own view and size.
+        let size = n.reenact_image_size;
+        let view = |rig: &Rig| {
+            let (scene, _, _) = dataset::base_scene(rig, &Default::default());
+            (scene, raster::RenderSettings { shadows: true, ..raster::RenderSettings::new(size, size) })
+        };
+        let (tv_scene, tv_settings) = view(&target.rig);
+        let mut grid = Vec::new();
+        for &f in &preview_frames {
+            grid.push(vec![
+                n.result.source_images[f].clone(),
+                n.result.reenacted[f].clone(),
+                pipeline::render_bytes(&target.rig, n.result.animation.frame(f), &tv_scene, &tv_settings)?,
+                pipeline::render_bytes(&target.rig, truth.frame(f), &tv_scene, &tv_settings)?,
+            ]);
+        }
+        trainkit::write_grid(&grid, size, &keep(out.join("networks.png")))?;
+        // Per-channel weight error of each method against the ground truth.
+        let k = target.rig.shape_count();
+        let per_channel = |a: &Animation| -> Vec<f64> {
+            (0..k)
+                .map(|j| {
+                    (0..a.frame_count())
+                        .map(|f| (a.frame(f)[j] - truth.frame(f)[j]).abs() as f64)
+                        .sum::<f64>()
+                        / a.frame_count().max(1) as f64
+                })
+                .collect()
+        };
+        let (ours, by_name_err, rbf_err) =
+            (per_channel(&n.result.animation), per_channel(&named), per_channel(&rbf_animation));
+        let rows: Vec<(String, Vec<f64>)> = target
+            .rig
+            .shape_names()
+            .enumerate()
+            .map(|(j, name)| (name.to_string(), vec![ours[j], by_name_err[j], rbf_err[j]]))
+            .collect();
+        trainkit::plot::bar_chart(
+            "weight MAE per target channel",
+            &["ours", "name matching", "RBF k=31"],
+            &rows,
+            &keep(out.join("channels.png")),
+        )?;
+        blendshape::write_atomic(
+            &keep(out.join("networks.json")),
+            serde_json::to_string_pretty(&n.figures)?.as_bytes(),
+        )?;
+    }
     let report_path = keep(out.join("report.md"));
     blendshape::write_atomic(
         &report_path,
-        report_markdown(options, &source.rig, &target.rig, &scores, &by_name.report, busiest).as_bytes(),
+        report_markdown(
+            options,
+            &source.rig,
+            &target.rig,
+            &scores,
+            &by_name.report,
+            busiest,
+            networks.as_ref().map(|n| &n.figures),
+        )
+        .as_bytes(),
     )?;
-    Ok(DemoReport { scores, match_report: by_name.report, files })
+    Ok(DemoReport { scores, match_report: by_name.report, files, networks: networks.map(|n| n.figures) })
 }
 
 fn report_markdown(
@@ -419,6 +514,7 @@ fn report_markdown(
     scores: &[Score],
     report: &blendshape::MatchReport,
     busiest: usize,
+    networks: Option<&pipeline::NetworkFigures>,
 ) -> String {
     let mut md = format!(
         "# Retargeting demo: `{}` → `{}`\n\n{} frames at {} fps, seed {}. Source: {} vertices, {} shapes. Target: {} vertices, {} shapes.\n\n",
@@ -444,8 +540,34 @@ fn report_markdown(
     md.push_str(
         "\n![preview](preview.png)\n\nRows: the source, the target by each method above, the target ground truth.\n",
     );
+    if let Some(n) = networks {
+        md.push_str(&format!(
+            "\n## ReenactNet + BPNet ({} scale, {}²)\n\n![networks](networks.png)\n\nColumns: source render, \
+             reenacted image D_t(E(I_s)), target rendered at BPNet's weights, target ground truth.\n\n\
+             ![per-channel error](channels.png)\n\n\
+             - Cycle consistency source → target → source (renders): MAE {:.4}, SSIM {:.4} (paper, 128²: MAE \
+             0.016–0.017, SSIM 0.886–0.895).\n- Retargeting: {:.1} frames/s (render, reenact, predict).\n\n",
+            n.scale.name, n.scale.size, n.cycle_mae, n.cycle_ssim, n.retarget_fps
+        ));
+        md.push_str("### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM |\n|---|---|---|\n");
+        for (mode, psnr, ssim) in &n.ablation {
+            md.push_str(&format!("| {mode} | {psnr:.2} | {ssim:.4} |\n"));
+        }
+        md.push_str("\nPaper (Man B, 128²): L_r only 34.41 dB / 0.966, L_w only 37.66 / 0.973, both 38.65 / 0.977.\n\n");
+        md.push_str("### Training\n\n| network | first loss | last loss |\n|---|---|---|\n");
+        for (name, first, last) in &n.losses {
+            md.push_str(&format!("| {name} | {first:.5} | {last:.5} |\n"));
+        }
+        md.push_str("\nLoss curves: `models/*/loss.png`; sample strips: `models/*/samples/`.\n\n| stage | seconds |\n|---|---|\n");
+        for (stage, secs) in &n.stage_seconds {
+            md.push_str(&format!("| {stage} | {secs:.1} |\n"));
+        }
+    }
     md.push_str(&format!(
         "\n## Name matching\n\n```\n{report}```\n\nMeshes of frame {busiest} are in `meshes/`.\n"
     ));
     md
 }
+
+/// The learned method's row in reports.
+pub const OURS: &str = "ReenactNet + BPNet (ours)";

@@ -33,7 +33,18 @@ enum Command {
         seed: u64,
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
+        /// `demo` (64², small nets, ≤ 15 min on 2 cores), `paper` (128², the paper's epochs) or
+        /// `tiny` (32², a smoke test).
+        #[arg(long, default_value = "demo")]
+        quality: String,
+        /// Skip ReenactNet and BPNet: baselines only.
+        #[arg(long)]
+        no_networks: bool,
     },
+    /// Train a network on rendered datasets (see `dataset`). Rerun with `--resume` to continue an
+    /// interrupted run.
+    #[command(subcommand)]
+    Train(Train),
     /// Describe a rig: `builtin:ada|ben|cleo` or a manifest path.
     Inspect { rig: RigSpec },
     /// Sample a smooth random animation from a rig's expression space.
@@ -113,9 +124,15 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Retarget an animation onto a rig (today by channel names; the learned pipeline joins with
-    /// its models) and optionally write a preview strip.
+    /// Retarget an animation onto a rig: with `--reenact` and `--bpnet` through the trained
+    /// networks (needs `--source`), otherwise by channel names; optionally write a preview strip.
     Retarget {
+        /// ReenactNet checkpoint (`train reenact`).
+        #[arg(long, requires = "bpnet")]
+        reenact: Option<PathBuf>,
+        /// BPNet checkpoint of the target rig (`train bpnet`).
+        #[arg(long, requires = "reenact")]
+        bpnet: Option<PathBuf>,
         /// Live Link Face CSV or JSON animation.
         #[arg(long)]
         animation: PathBuf,
@@ -149,6 +166,158 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum Train {
+    /// ReenactNet on a source and a target dataset.
+    Reenact {
+        /// Source-rig dataset folder.
+        #[arg(long)]
+        source: PathBuf,
+        /// Target-rig dataset folder.
+        #[arg(long)]
+        target: PathBuf,
+        /// Widths and steps of this preset (`tiny`, `demo`, `paper`); the image size is the data's.
+        #[arg(long, default_value = "demo")]
+        quality: String,
+        /// Steps (default: the preset's; `--epochs` overrides).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Passes over the larger dataset.
+        #[arg(long, conflicts_with = "steps")]
+        epochs: Option<u64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder (checkpoint.ckpt, loss.csv, loss.png, samples/).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        resume: bool,
+    },
+    /// BPNet for a rig on that rig's dataset.
+    Bpnet {
+        #[arg(long)]
+        rig: RigSpec,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// `both` (λ_w L_w + λ_r L_r), `l_w` or `l_r`.
+        #[arg(long, default_value = "both")]
+        loss: String,
+        #[arg(long, default_value_t = 1.0)]
+        lambda_w: f64,
+        #[arg(long, default_value_t = 1.0)]
+        lambda_r: f64,
+        #[arg(long, default_value = "demo")]
+        quality: String,
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long, conflicts_with = "steps")]
+        epochs: Option<u64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        resume: bool,
+    },
+}
+
+/// A flag set by Ctrl-C: training writes a checkpoint and stops after the current step.
+fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let set = flag.clone();
+    // A second Ctrl-C (or a failure to install the handler) falls back to the default exit.
+    let _ = ctrlc::set_handler(move || {
+        if set.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\nstopping after this step (Ctrl-C again to quit now)");
+    });
+    flag
+}
+
+fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
+    let mut scale = cli::pipeline::Scale::named(quality)?;
+    scale.size = size;
+    Ok(scale)
+}
+
+fn train(command: Train) -> Result<()> {
+    let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
+    match command {
+        Train::Reenact { source, target, quality, steps, epochs, seed, out, resume } => {
+            let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
+            if s.manifest.width != t.manifest.width {
+                anyhow::bail!(
+                    "the datasets are {}² and {}²: render both at one size",
+                    s.manifest.width,
+                    t.manifest.width
+                );
+            }
+            let scale = scale_for(&quality, s.manifest.width)?;
+            let config = scale.reenact_config(seed);
+            let steps = match epochs {
+                Some(e) => config.steps_for_epochs(e, s.manifest.frames, t.manifest.frames),
+                None => steps.unwrap_or(scale.reenact_steps),
+            };
+            let summary = cli::pipeline::train_reenact(
+                &s,
+                &t,
+                config,
+                steps,
+                &out,
+                &cli::pipeline::RunOptions { resume, ..run },
+            )?;
+            report_training("ReenactNet", &summary);
+        }
+        Train::Bpnet {
+            rig,
+            dataset,
+            loss,
+            lambda_w,
+            lambda_r,
+            quality,
+            steps,
+            epochs,
+            seed,
+            out,
+            resume,
+        } => {
+            let rig = rig.load()?;
+            let data = cli::dataset::Dataset::open(&dataset)?;
+            let scale = scale_for(&quality, data.manifest.width)?;
+            let mut config = scale.bpnet_config(&rig, loss.parse()?, seed);
+            config.lambda_w = lambda_w;
+            config.lambda_r = lambda_r;
+            let steps = match epochs {
+                Some(e) => config.steps_for_epochs(e, data.manifest.frames),
+                None => steps.unwrap_or(scale.bpnet_steps),
+            };
+            let summary = cli::pipeline::train_bpnet(
+                &rig,
+                &data,
+                config,
+                steps,
+                &out,
+                &cli::pipeline::RunOptions { resume, ..run },
+            )?;
+            report_training("BPNet", &summary);
+        }
+    }
+    Ok(())
+}
+
+fn report_training(name: &str, s: &trainkit::TrainSummary) {
+    println!(
+        "{name}: steps {}..{}, loss {} → {:.5}, {:.0} images/s; checkpoint {}",
+        s.start_step,
+        s.steps,
+        s.first_losses.as_ref().map(|l| format!("{:.5}", l[0])).unwrap_or_else(|| "-".into()),
+        s.last_losses.first().copied().unwrap_or(f64::NAN),
+        s.images_per_second,
+        s.checkpoint.display()
+    );
+}
+
 fn main() -> std::process::ExitCode {
     // Print the error chain ourselves: one line per cause, no backtrace dump.
     match run(Args::parse()) {
@@ -162,8 +331,20 @@ fn main() -> std::process::ExitCode {
 
 fn run(args: Args) -> Result<()> {
     match args.command {
-        Command::Demo { source, target, frames, seed, out } => {
-            let options = DemoOptions { source, target, frames, seed, out, ..DemoOptions::default() };
+        Command::Train(command) => train(command)?,
+        Command::Demo { source, target, frames, seed, out, quality, no_networks } => {
+            let networks = if no_networks { None } else { Some(cli::pipeline::Scale::named(&quality)?) };
+            let options = DemoOptions {
+                source,
+                target,
+                frames,
+                seed,
+                out,
+                networks,
+                progress: true,
+                stop: Some(stop_flag()),
+                ..DemoOptions::default()
+            };
             let started = std::time::Instant::now();
             let report = demo(&options)?;
             print!("{}", report.match_report);
@@ -176,6 +357,15 @@ fn run(args: Args) -> Result<()> {
                     "{:<26} {:>10.4} {:>18.4} {:>12.4} {:>12.4}",
                     s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
                 );
+            }
+            if let Some(n) = &report.networks {
+                println!(
+                    "cycle consistency: MAE {:.4}, SSIM {:.4}; retarget {:.1} frames/s",
+                    n.cycle_mae, n.cycle_ssim, n.retarget_fps
+                );
+                for (mode, psnr, ssim) in &n.ablation {
+                    println!("BPNet ablation {mode:>5}: PSNR {psnr:.2} dB, SSIM {ssim:.4}");
+                }
             }
             println!(
                 "wrote {} files to {} in {:.2} s",
@@ -290,7 +480,51 @@ fn run(args: Args) -> Result<()> {
             mapped.write(&out)?;
             println!("wrote {} frames to {}", mapped.frame_count(), out.display());
         }
-        Command::Retarget { animation, source, target, fps, out, preview } => {
+        Command::Retarget {
+            reenact: Some(reenact),
+            bpnet: Some(bpnet),
+            animation,
+            source,
+            target,
+            fps,
+            out,
+            preview,
+        } => {
+            let take = Animation::read(&animation, fps)?;
+            let Some(source) = source else {
+                anyhow::bail!("retargeting through the networks needs --source")
+            };
+            let (source, target) = (source.load()?, target.load()?);
+            let names: Vec<&str> = source.shape_names().collect();
+            let map = ChannelMap::by_name(take.channels(), &names);
+            print!("{}", map.report);
+            let on_source = take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?;
+            let nets =
+                cli::pipeline::NetworkRetargeter::load(&source, &target, &reenact, &bpnet, None, true)?;
+            let result = nets.retarget(&on_source)?;
+            result.animation.write(&out)?;
+            if let Some(path) = &preview {
+                let frames = cli::preview_frames(&result.animation, 8);
+                let renders = nets.render_target(&result.animation)?;
+                let rows: Vec<Vec<Vec<u8>>> = frames
+                    .iter()
+                    .map(|&f| {
+                        vec![result.source_images[f].clone(), result.reenacted[f].clone(), renders[f].clone()]
+                    })
+                    .collect();
+                trainkit::write_grid(&rows, nets.reenactor.image_size(), path)?;
+            }
+            println!(
+                "wrote {} frames to {} ({:.0} frames/s through ReenactNet + BPNet){}",
+                result.animation.frame_count(),
+                out.display(),
+                result.frames_per_second,
+                preview
+                    .map(|p| format!(", preview {} (source | reenacted | target)", p.display()))
+                    .unwrap_or_default()
+            );
+        }
+        Command::Retarget { animation, source, target, fps, out, preview, .. } => {
             let take = Animation::read(&animation, fps)?;
             let source = source.map(|s| s.load()).transpose()?;
             let target = target.load()?;

@@ -12,7 +12,7 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 #[test]
 fn demo_writes_every_artefact_and_they_parse() {
     let out = temp_dir("demo");
-    let options = DemoOptions { frames: 60, out: out.clone(), ..DemoOptions::default() };
+    let options = DemoOptions { frames: 60, out: out.clone(), networks: None, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
     assert_eq!(report.files.len(), 8);
     for file in &report.files {
@@ -53,7 +53,8 @@ fn demo_writes_every_artefact_and_they_parse() {
 #[test]
 fn demo_on_disjoint_names_reports_what_did_not_match() {
     let out = temp_dir("cleo");
-    let options = DemoOptions { target: "cleo".into(), frames: 30, out, ..DemoOptions::default() };
+    let options =
+        DemoOptions { target: "cleo".into(), frames: 30, out, networks: None, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
     // RBF needs no names: it beats name matching where names share nothing.
     assert!(report.scores[1].mean_vertex_error < report.scores[0].mean_vertex_error, "{:?}", report.scores);

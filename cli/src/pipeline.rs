@@ -1,0 +1,649 @@
+//! The learned pipeline: datasets → ReenactNet and BPNet training → retargeting → evaluation.
+//!
+//! - [`Dataset`] is an [`ImageSet`] and a [`LabelledImages`], so the networks stream it.
+//! - [`RasterRenderingLoss`]: BPNet's `L_r` — evaluate the target rig at the predicted weights,
+//!   render with the sample's own rendering parameters, L1 against the sample's image, raster
+//!   backward, blendshape adjoint — computed per sample on a per-thread renderer.
+//! - [`Scale`]: image size, network widths and step counts of a run (`tiny` for tests, `demo`
+//!   for the 15-minute demo, `paper` for 128² and the paper's epochs).
+//! - [`NetworkRetargeter`]: source animation → source renders → `D_t(E(·))` → BPNet → target
+//!   animation, batched; and the cycle back through `D_s` and the source BPNet.
+
+use crate::dataset::{base_scene, Dataset};
+use anyhow::{bail, Context, Result};
+use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
+use blendshape::{Animation, Rig};
+use bpnet::{
+    BpNetConfig, BpTrainConfig, BpTrainer, LabelledImages, LossMode, RenderingLoss, WeightPredictor,
+};
+use raster::{Mesh, RenderParams, RenderSettings, Renderer, Scene};
+use rayon::prelude::*;
+use std::cell::RefCell;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use trainkit::{ImageSet, LoopOptions, TrainError, TrainSummary};
+
+impl ImageSet for Dataset {
+    fn len(&self) -> usize {
+        self.manifest.frames
+    }
+    fn size(&self) -> usize {
+        self.manifest.width
+    }
+    fn read_rgb(&self, index: usize) -> Result<Vec<u8>, TrainError> {
+        self.image(index).map_err(|e| TrainError::Data(format!("{e:#}")))
+    }
+}
+
+impl LabelledImages for Dataset {
+    fn shape_count(&self) -> usize {
+        self.manifest.shapes.len()
+    }
+    fn weights(&self, index: usize) -> Result<Vec<f32>, TrainError> {
+        Dataset::weights(self, index).map_err(|e| TrainError::Data(format!("{e:#}")))
+    }
+}
+
+thread_local! {
+    static RENDERER: RefCell<Renderer> = RefCell::new(Renderer::new());
+}
+
+/// The scene and settings a dataset was rendered with (before its per-frame jitter).
+pub fn dataset_view(rig: &Rig, dataset: &Dataset) -> (Scene, RenderSettings) {
+    let (scene, _, _) = base_scene(rig, &dataset.manifest.jitter);
+    let m = &dataset.manifest;
+    (scene, RenderSettings { shadows: m.shadows, ..RenderSettings::new(m.width, m.height) })
+}
+
+/// Renders `rig` at `weights` in `scene` as RGB bytes (the dataset's encoding).
+pub fn render_bytes(rig: &Rig, weights: &[f32], scene: &Scene, settings: &RenderSettings) -> Result<Vec<u8>> {
+    let positions = rig.evaluate(weights)?;
+    let frame =
+        RENDERER.with(|r| r.borrow_mut().render(&Mesh::new(&positions, rig.triangles()), scene, settings))?;
+    Ok(frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect())
+}
+
+/// BPNet's rendering loss through our rasterizer and the rig's adjoint.
+pub struct RasterRenderingLoss<'a> {
+    rig: &'a Rig,
+    dataset: &'a Dataset,
+    scene: Scene,
+    settings: RenderSettings,
+}
+
+impl<'a> RasterRenderingLoss<'a> {
+    /// For samples of `dataset`, which must have been rendered from `rig`.
+    pub fn new(rig: &'a Rig, dataset: &'a Dataset) -> Result<Self> {
+        dataset.check_rig(rig)?;
+        let (scene, settings) = dataset_view(rig, dataset);
+        Ok(Self { rig, dataset, scene, settings })
+    }
+
+    fn sample_scene(&self, sample: usize) -> Result<Scene, TrainError> {
+        let params: RenderParams =
+            self.dataset.params(sample).map_err(|e| TrainError::Data(format!("{e:#}")))?;
+        let mut scene = self.scene.clone();
+        params.apply(&mut scene);
+        Ok(scene)
+    }
+
+    /// `L_r = mean |I − R(V(w), p)|` over pixels and channels, and `dL_r/dw`.
+    pub fn evaluate(&self, sample: usize, weights: &[f32]) -> Result<(f64, Vec<f32>), TrainError> {
+        let err = |e: String| TrainError::Data(format!("rendering loss, sample {sample}: {e}"));
+        let scene = self.sample_scene(sample)?;
+        let target = self.dataset.read_rgb(sample)?;
+        let positions = self.rig.evaluate(weights).map_err(|e| err(e.to_string()))?;
+        let mesh = Mesh::new(&positions, self.rig.triangles());
+        RENDERER.with(|cell| {
+            let mut renderer = cell.borrow_mut();
+            let frame = renderer.render(&mesh, &scene, &self.settings).map_err(|e| err(e.to_string()))?;
+            let n = (frame.color.len() * 3) as f64;
+            let mut loss = 0.0f64;
+            let grad_color: Vec<glam::Vec3> = frame
+                .color
+                .iter()
+                .enumerate()
+                .map(|(p, c)| {
+                    let mut g = [0.0f32; 3];
+                    for ch in 0..3 {
+                        let d = c[ch] - target[p * 3 + ch] as f32 / 255.0;
+                        loss += d.abs() as f64;
+                        g[ch] = (d.signum() * (d != 0.0) as i32 as f32) / n as f32;
+                    }
+                    glam::Vec3::from(g)
+                })
+                .collect();
+            let grads = renderer
+                .backward(&mesh, &scene, &self.settings, &grad_color)
+                .map_err(|e| err(e.to_string()))?;
+            let dw = self.rig.adjoint(&grads.positions).map_err(|e| err(e.to_string()))?;
+            Ok((loss / n, dw))
+        })
+    }
+}
+
+impl RenderingLoss for RasterRenderingLoss<'_> {
+    fn loss_and_gradient(&self, sample: usize, weights: &[f32]) -> Result<(f64, Vec<f32>), TrainError> {
+        self.evaluate(sample, weights)
+    }
+
+    fn preview(&self, sample: usize, weights: &[f32]) -> Result<Option<Vec<u8>>, TrainError> {
+        let scene = self.sample_scene(sample)?;
+        render_bytes(self.rig, weights, &scene, &self.settings)
+            .map(Some)
+            .map_err(|e| TrainError::Data(format!("{e:#}")))
+    }
+}
+
+/// Sizes and step counts of a pipeline run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Scale {
+    /// Preset name.
+    pub name: String,
+    /// Image side.
+    pub size: usize,
+    /// Frames per training dataset.
+    pub frames: usize,
+    /// ReenactNet widths and latent.
+    pub reenact_channels: Vec<usize>,
+    /// ReenactNet bottleneck.
+    pub reenact_latent: usize,
+    /// ReenactNet steps (batch 16 + 16).
+    pub reenact_steps: u64,
+    /// BPNet widths.
+    pub bpnet_channels: Vec<usize>,
+    /// BPNet hidden width.
+    pub bpnet_hidden: usize,
+    /// BPNet steps (batch 5).
+    pub bpnet_steps: u64,
+    /// ReenactNet batch per identity.
+    pub reenact_batch: usize,
+}
+
+impl Scale {
+    /// 32², tiny nets, a few steps: the end-to-end test.
+    pub fn tiny() -> Self {
+        Self {
+            name: "tiny".into(),
+            size: 32,
+            frames: 64,
+            reenact_channels: vec![8, 16, 32],
+            reenact_latent: 32,
+            reenact_steps: 6,
+            bpnet_channels: vec![8, 16, 32],
+            bpnet_hidden: 32,
+            bpnet_steps: 6,
+            reenact_batch: 8,
+        }
+    }
+
+    /// 64², small nets: the README's demo, ≤ 15 minutes on 2 cores.
+    pub fn demo() -> Self {
+        Self {
+            name: "demo".into(),
+            size: 64,
+            frames: 1500,
+            reenact_channels: vec![16, 32, 64, 128],
+            reenact_latent: 256,
+            reenact_steps: 1500,
+            bpnet_channels: vec![16, 32, 64, 128],
+            bpnet_hidden: 256,
+            bpnet_steps: 1200,
+            reenact_batch: 16,
+        }
+    }
+
+    /// 128², the paper's ReenactNet widths, 16 / 8 epochs over 3,000 frames.
+    pub fn paper() -> Self {
+        Self {
+            name: "paper".into(),
+            size: 128,
+            frames: 3000,
+            reenact_channels: vec![32, 64, 128, 256],
+            reenact_latent: 512,
+            reenact_steps: 16 * 3000 / 16,
+            bpnet_channels: vec![32, 64, 128, 256],
+            bpnet_hidden: 256,
+            bpnet_steps: 8 * 3000 / 5,
+            reenact_batch: 16,
+        }
+    }
+
+    /// By name.
+    pub fn named(name: &str) -> Result<Self> {
+        match name {
+            "tiny" => Ok(Self::tiny()),
+            "demo" => Ok(Self::demo()),
+            "paper" => Ok(Self::paper()),
+            other => bail!("quality {other:?}: expected tiny, demo or paper"),
+        }
+    }
+
+    /// ReenactNet training settings.
+    pub fn reenact_config(&self, seed: u64) -> ReenactTrainConfig {
+        ReenactTrainConfig {
+            network: ReenactNetConfig {
+                image_size: self.size,
+                channels: self.reenact_channels.clone(),
+                latent: self.reenact_latent,
+                leaky_slope: 0.05,
+            },
+            batch: self.reenact_batch,
+            learning_rate: 3e-4,
+            seed,
+        }
+    }
+
+    /// BPNet training settings for `rig`.
+    pub fn bpnet_config(&self, rig: &Rig, mode: LossMode, seed: u64) -> BpTrainConfig {
+        let mut config = BpTrainConfig::new(rig.shape_names().map(str::to_string).collect());
+        config.network = BpNetConfig {
+            image_size: self.size,
+            channels: self.bpnet_channels.clone(),
+            hidden: self.bpnet_hidden,
+            outputs: rig.shape_count(),
+            leaky_slope: 0.05,
+        };
+        config.mode = mode;
+        config.seed = seed;
+        config
+    }
+}
+
+/// Options shared by training runs.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Continue from an existing checkpoint.
+    pub resume: bool,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Set on Ctrl-C.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+impl RunOptions {
+    fn loop_options(&self, dir: &Path, steps: u64, title: &str) -> LoopOptions {
+        LoopOptions {
+            resume: self.resume,
+            progress: self.progress,
+            stop: self.stop.clone(),
+            title: title.into(),
+            checkpoint_every: 250,
+            sample_every: 250,
+            ..LoopOptions::new(dir, steps)
+        }
+    }
+}
+
+/// Trains ReenactNet on a source and a target dataset into `dir`.
+pub fn train_reenact(
+    source: &Dataset,
+    target: &Dataset,
+    config: ReenactTrainConfig,
+    steps: u64,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<TrainSummary> {
+    let device = trainkit::training_device();
+    let mut trainer = ReenactTrainer::new(config, source, target, &device)?;
+    Ok(trainer.run(&run.loop_options(dir, steps, "ReenactNet L1 reconstruction"))?)
+}
+
+/// Trains BPNet for `rig` on `dataset` into `dir`.
+pub fn train_bpnet(
+    rig: &Rig,
+    dataset: &Dataset,
+    config: BpTrainConfig,
+    steps: u64,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<TrainSummary> {
+    dataset.check_rig(rig)?;
+    let device = trainkit::training_device();
+    let rendering = RasterRenderingLoss::new(rig, dataset)?;
+    let provider: Option<&dyn RenderingLoss> =
+        config.mode.renders().then_some(&rendering as &dyn RenderingLoss);
+    let title = format!("BPNet ({})", config.mode.name());
+    let mut trainer = BpTrainer::new(config, dataset, provider, &device)?;
+    Ok(trainer.run(&run.loop_options(dir, steps, &title))?)
+}
+
+/// Trained networks and both rigs, ready to retarget.
+pub struct NetworkRetargeter<'a> {
+    /// Source rig.
+    pub source: &'a Rig,
+    /// Target rig.
+    pub target: &'a Rig,
+    /// ReenactNet.
+    pub reenactor: Reenactor,
+    /// BPNet of the target rig.
+    pub target_bpnet: WeightPredictor,
+    /// BPNet of the source rig (for the cycle), if trained.
+    pub source_bpnet: Option<WeightPredictor>,
+    source_view: (Scene, RenderSettings),
+    target_view: (Scene, RenderSettings),
+}
+
+/// What [`NetworkRetargeter::retarget`] produced.
+pub struct NetworkResult {
+    /// The target animation (target channel names).
+    pub animation: Animation,
+    /// Source renders, one per frame.
+    pub source_images: Vec<Vec<u8>>,
+    /// Reenacted target images `D_t(E(I_s))`.
+    pub reenacted: Vec<Vec<u8>>,
+    /// Frames per second of the whole chain (render, reenact, predict), excluding file I/O.
+    pub frames_per_second: f64,
+}
+
+impl<'a> NetworkRetargeter<'a> {
+    /// Loads the checkpoints and checks they fit the rigs; renders use the datasets' framing and
+    /// `shadows` setting (without jitter).
+    pub fn load(
+        source: &'a Rig,
+        target: &'a Rig,
+        reenact: &Path,
+        target_bpnet: &Path,
+        source_bpnet: Option<&Path>,
+        shadows: bool,
+    ) -> Result<Self> {
+        let device = trainkit::cpu_device();
+        let reenactor =
+            Reenactor::load(reenact, &device).with_context(|| format!("loading {}", reenact.display()))?;
+        let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
+            let p = WeightPredictor::load(path, &device)
+                .with_context(|| format!("loading {}", path.display()))?;
+            p.check_shapes(rig.shape_names(), path)
+                .with_context(|| format!("BPNet {} vs rig {}", path.display(), rig.name()))?;
+            if p.image_size() != reenactor.image_size() {
+                bail!(
+                    "{} takes {}² images, the ReenactNet {} makes {}²",
+                    path.display(),
+                    p.image_size(),
+                    reenact.display(),
+                    reenactor.image_size()
+                );
+            }
+            Ok(p)
+        };
+        let target_bpnet = load_bp(target_bpnet, target)?;
+        let source_bpnet = source_bpnet.map(|p| load_bp(p, source)).transpose()?;
+        let size = reenactor.image_size();
+        let view = |rig: &Rig| {
+            let (scene, _, _) = base_scene(rig, &Default::default());
+            (scene, RenderSettings { shadows, ..RenderSettings::new(size, size) })
+        };
+        let (source_view, target_view) = (view(source), view(target));
+        Ok(Self { source, target, reenactor, target_bpnet, source_bpnet, source_view, target_view })
+    }
+
+    fn render_all(rig: &Rig, frames: &[Vec<f32>], view: &(Scene, RenderSettings)) -> Result<Vec<Vec<u8>>> {
+        frames.par_iter().map(|w| render_bytes(rig, w, &view.0, &view.1)).collect()
+    }
+
+    fn translate(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>> {
+        let size = self.reenactor.image_size();
+        let mut out = Vec::with_capacity(images.len());
+        for chunk in images.chunks(32) {
+            let set = trainkit::InMemoryImages::new(size, chunk.to_vec())?;
+            let indices: Vec<usize> = (0..chunk.len()).collect();
+            let batch = trainkit::batch_tensor(&set, &indices, &trainkit::cpu_device())?;
+            out.extend(trainkit::tensor_to_rgb(self.reenactor.translate(batch, to)));
+        }
+        Ok(out)
+    }
+
+    fn predict(bp: &WeightPredictor, images: &[Vec<u8>]) -> Result<Vec<Vec<f32>>> {
+        let mut out = Vec::with_capacity(images.len());
+        for chunk in images.chunks(64) {
+            out.extend(bp.predict_rgb(chunk)?);
+        }
+        Ok(out)
+    }
+
+    /// Retargets `animation` (already on the source rig's channels).
+    pub fn retarget(&self, animation: &Animation) -> Result<NetworkResult> {
+        if animation.channels().len() != self.source.shape_count() {
+            bail!(
+                "the animation has {} channels, the source rig {} shapes",
+                animation.channels().len(),
+                self.source.shape_count()
+            );
+        }
+        let started = std::time::Instant::now();
+        let frames: Vec<Vec<f32>> =
+            (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
+        let source_images = Self::render_all(self.source, &frames, &self.source_view)?;
+        let reenacted = self.translate(&source_images, Identity::Target)?;
+        let weights = Self::predict(&self.target_bpnet, &reenacted)?;
+        let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        let animation = Animation::new(
+            self.target.shape_names().map(str::to_string).collect(),
+            animation.frame_rate(),
+            weights.concat(),
+        )?;
+        Ok(NetworkResult { animation, source_images, reenacted, frames_per_second })
+    }
+
+    /// Target renders of a target animation in the retargeting view.
+    pub fn render_target(&self, animation: &Animation) -> Result<Vec<Vec<u8>>> {
+        let frames: Vec<Vec<f32>> =
+            (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
+        Self::render_all(self.target, &frames, &self.target_view)
+    }
+
+    /// Cycle consistency source → target → source: MAE and SSIM (Wang 2004) of the source renders
+    /// against the renders of the weights that come back, averaged over frames.
+    pub fn cycle(&self, forward: &NetworkResult) -> Result<(f64, f64)> {
+        let Some(source_bp) = &self.source_bpnet else { bail!("the cycle needs a BPNet for the source rig") };
+        let target_images = self.render_target(&forward.animation)?;
+        let back = self.translate(&target_images, Identity::Source)?;
+        let weights = Self::predict(source_bp, &back)?;
+        let returned = Self::render_all(self.source, &weights, &self.source_view)?;
+        image_agreement(&forward.source_images, &returned, self.reenactor.image_size())
+    }
+}
+
+/// Mean MAE and SSIM (Wang 2004, data range 1) between paired RGB byte images.
+pub fn image_agreement(a: &[Vec<u8>], b: &[Vec<u8>], size: usize) -> Result<(f64, f64)> {
+    let (mut mae, mut ssim) = (0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let fx: Vec<f32> = x.iter().map(|v| *v as f32 / 255.0).collect();
+        let fy: Vec<f32> = y.iter().map(|v| *v as f32 / 255.0).collect();
+        let (ix, iy) = (metrics::Image::new(&fx, size, size, 3)?, metrics::Image::new(&fy, size, size, 3)?);
+        mae += metrics::mae(&ix, &iy, None)?;
+        ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
+    }
+    let n = a.len().max(1) as f64;
+    Ok((mae / n, ssim / n))
+}
+
+/// PSNR and SSIM (Wang 2004) of paired RGB byte images, averaged over frames.
+pub fn psnr_ssim(a: &[Vec<u8>], b: &[Vec<u8>], size: usize) -> Result<(f64, f64)> {
+    let (mut psnr, mut ssim) = (0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let fx: Vec<f32> = x.iter().map(|v| *v as f32 / 255.0).collect();
+        let fy: Vec<f32> = y.iter().map(|v| *v as f32 / 255.0).collect();
+        let (ix, iy) = (metrics::Image::new(&fx, size, size, 3)?, metrics::Image::new(&fy, size, size, 3)?);
+        psnr += metrics::psnr(&ix, &iy, 1.0, None)?.min(100.0);
+        ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
+    }
+    let n = a.len().max(1) as f64;
+    Ok((psnr / n, ssim / n))
+}
+
+/// Figures of the learned pipeline in one run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct NetworkFigures {
+    /// The scale used.
+    pub scale: Scale,
+    /// Cycle consistency source → target → source: mean MAE of renders.
+    pub cycle_mae: f64,
+    /// Cycle consistency: mean SSIM of renders.
+    pub cycle_ssim: f64,
+    /// Retargeting throughput (render + reenact + predict), frames/s.
+    pub retarget_fps: f64,
+    /// BPNet ablation on held-out target renders: `(mode, PSNR dB, SSIM)`.
+    pub ablation: Vec<(String, f64, f64)>,
+    /// Seconds spent per stage: datasets, ReenactNet, BPNets, retarget + evaluation.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// Final training losses per network: `(name, first total, last total)`.
+    pub losses: Vec<(String, f64, f64)>,
+}
+
+/// A rig and the expression space its training poses are sampled from.
+#[derive(Clone, Copy)]
+pub struct RigWithSpace<'a> {
+    /// The rig.
+    pub rig: &'a Rig,
+    /// Its expression space.
+    pub space: &'a blendshape::ExpressionSpace,
+}
+
+/// Everything the learned pipeline produced for a demo run.
+pub struct NetworkOutcome {
+    /// The target animation predicted by ReenactNet + BPNet.
+    pub result: NetworkResult,
+    /// Its figures.
+    pub figures: NetworkFigures,
+    /// The retargeter (for further renders).
+    pub reenact_image_size: usize,
+}
+
+/// Builds datasets for both rigs, trains ReenactNet, the target BPNet (both losses), the source
+/// BPNet (for the cycle) and the ablation BPNets, retargets `animation` (on the source rig) and
+/// evaluates. Everything goes under `out/data` and `out/models`; with `run.resume` a rerun
+/// reuses what is complete and finishes what is not.
+pub fn run_networks(
+    source: RigWithSpace,
+    target: RigWithSpace,
+    animation: &Animation,
+    scale: &Scale,
+    seed: u64,
+    out: &Path,
+    run: &RunOptions,
+) -> Result<NetworkOutcome> {
+    use crate::dataset::{build, DatasetSpec, FrameSource};
+    let (source, source_space, target, target_space) = (source.rig, source.space, target.rig, target.space);
+    let mut stages = Vec::new();
+    let mut clock = std::time::Instant::now();
+    let mut lap = |name: &str, stages: &mut Vec<(String, f64)>| {
+        stages.push((name.to_string(), clock.elapsed().as_secs_f64()));
+        clock = std::time::Instant::now();
+    };
+    let data = out.join("data");
+    let models = out.join("models");
+    let spec = |frames: usize, seed: u64| DatasetSpec {
+        frames,
+        size: scale.size,
+        seed,
+        shadows: true,
+        jitter: Default::default(),
+    };
+    let make = |rig: &Rig,
+                space: &blendshape::ExpressionSpace,
+                name: &str,
+                frames: usize,
+                seed: u64|
+     -> Result<Dataset> {
+        let dir = data.join(name);
+        let bar = trainkit::progress_bar(frames as u64, 0, run.progress);
+        bar.set_message(format!("dataset {name}"));
+        build(rig, &FrameSource::Sampled(space.clone()), &spec(frames, seed), &dir, |done, _| {
+            bar.set_position(done as u64)
+        })?;
+        bar.finish_and_clear();
+        Dataset::open(&dir)
+    };
+    // One seed for both training sets: they share the camera and light jitter of each frame.
+    let source_data = make(source, source_space, "source", scale.frames, seed)?;
+    let target_data = make(target, target_space, "target", scale.frames, seed)?;
+    let test_frames = (scale.frames / 5).clamp(8, 200);
+    let target_test = make(target, target_space, "target-test", test_frames, seed ^ 0x7e57)?;
+    lap("datasets", &mut stages);
+
+    let mut losses = Vec::new();
+    let mut record = |name: &str, s: &TrainSummary| {
+        let first = s.first_losses.as_ref().map(|l| l[0]).unwrap_or(f64::NAN);
+        losses.push((name.to_string(), first, s.last_losses.first().copied().unwrap_or(f64::NAN)));
+    };
+    let resume = RunOptions { resume: true, ..run.clone() };
+    let reenact_dir = models.join("reenactnet");
+    let s = train_reenact(
+        &source_data,
+        &target_data,
+        scale.reenact_config(seed),
+        scale.reenact_steps,
+        &reenact_dir,
+        &resume,
+    )?;
+    record("ReenactNet", &s);
+    lap("ReenactNet", &mut stages);
+
+    let bp_dir = |rig: &str, mode: LossMode| models.join(format!("bpnet-{rig}-{}", mode.name()));
+    for (rig, data, name) in [(target, &target_data, "target"), (source, &source_data, "source")] {
+        let s = train_bpnet(
+            rig,
+            data,
+            scale.bpnet_config(rig, LossMode::Both, seed),
+            scale.bpnet_steps,
+            &bp_dir(name, LossMode::Both),
+            &resume,
+        )?;
+        record(&format!("BPNet {name} (both)"), &s);
+    }
+    for mode in [LossMode::Weights, LossMode::Render] {
+        let s = train_bpnet(
+            target,
+            &target_data,
+            scale.bpnet_config(target, mode, seed),
+            scale.bpnet_steps,
+            &bp_dir("target", mode),
+            &resume,
+        )?;
+        record(&format!("BPNet target ({})", mode.name()), &s);
+    }
+    lap("BPNets", &mut stages);
+
+    // Ablation: predictions on held-out target renders, re-rendered with each sample's own
+    // rendering parameters, against those renders.
+    let provider = RasterRenderingLoss::new(target, &target_test)?;
+    let truth_images: Vec<Vec<u8>> =
+        (0..target_test.len()).map(|i| target_test.image(i)).collect::<Result<_>>()?;
+    let mut ablation = Vec::new();
+    for mode in LossMode::ALL {
+        let path = bp_dir("target", mode).join("checkpoint.ckpt");
+        let predictor = WeightPredictor::load(&path, &trainkit::cpu_device())?;
+        let predicted = NetworkRetargeter::predict(&predictor, &truth_images)?;
+        let renders: Vec<Vec<u8>> = predicted
+            .par_iter()
+            .enumerate()
+            .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
+            .collect::<Result<_, TrainError>>()?;
+        let (psnr, ssim) = psnr_ssim(&renders, &truth_images, scale.size)?;
+        ablation.push((mode.name().to_string(), psnr, ssim));
+    }
+
+    let retargeter = NetworkRetargeter::load(
+        source,
+        target,
+        &reenact_dir.join("checkpoint.ckpt"),
+        &bp_dir("target", LossMode::Both).join("checkpoint.ckpt"),
+        Some(&bp_dir("source", LossMode::Both).join("checkpoint.ckpt")),
+        true,
+    )?;
+    let result = retargeter.retarget(animation)?;
+    let (cycle_mae, cycle_ssim) = retargeter.cycle(&result)?;
+    lap("retarget + evaluation", &mut stages);
+    let figures = NetworkFigures {
+        scale: scale.clone(),
+        cycle_mae,
+        cycle_ssim,
+        retarget_fps: result.frames_per_second,
+        ablation,
+        stage_seconds: stages,
+        losses,
+    };
+    Ok(NetworkOutcome { result, figures, reenact_image_size: scale.size })
+}
