@@ -26,7 +26,7 @@ fn train_step(c: &mut Criterion) {
                 let grads = GradientsParams::from_grads(grads, &model);
                 let model = optim.step(3e-4, model, grads);
                 // Execution is lazy: read a parameter so the update has run before the timer stops.
-                let _ = model.encode(source.clone().narrow(0, 0, 1)).into_data();
+                let _ = model.encode(source.clone().narrow(0, 0, 1), Identity::Source).into_data();
                 net = Some(model);
                 value
             })
@@ -42,9 +42,7 @@ fn inference(c: &mut Criterion) {
     let net = ReenactNet::new(&ReenactNetConfig::default(), 0, &device).unwrap();
     for batch in [1usize, 16] {
         let x = Tensor::<4>::random([batch, 3, 64, 64], Distribution::Uniform(0.0, 1.0), &device);
-        group.bench_function(format!("64_batch{batch}"), |b| {
-            b.iter(|| net.decode(net.encode(x.clone()), Identity::Target).into_data())
-        });
+        group.bench_function(format!("64_batch{batch}"), |b| b.iter(|| net.reenact(x.clone()).into_data()));
     }
     group.finish();
 }

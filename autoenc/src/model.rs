@@ -1,6 +1,6 @@
 //! The network: encoder `E`, decoders `D_s` and `D_t`.
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::{leaky_relu, sigmoid};
@@ -119,6 +119,14 @@ pub struct Decoder {
 /// ReenactNet: `E`, `D_s`, `D_t`.
 #[derive(Module, Debug)]
 pub struct ReenactNet {
+    /// Mean training image of each identity `[3, S, S]`, subtracted from the encoder's input
+    /// (not trained; zero until [`ReenactNet::with_identity_means`]).
+    source_mean: Param<Tensor<3>>,
+    target_mean: Param<Tensor<3>>,
+    /// `logit(mean image)` of each identity, added before the decoder's sigmoid, so a decoder
+    /// starts from its identity's mean image and learns the expression's difference from it.
+    source_prior: Param<Tensor<3>>,
+    target_prior: Param<Tensor<3>>,
     encoder: Encoder,
     source_decoder: Decoder,
     target_decoder: Decoder,
@@ -179,7 +187,15 @@ impl ReenactNet {
         };
         let source_decoder = decoder();
         let target_decoder = decoder();
+        let fixed = || {
+            Param::from_tensor(Tensor::zeros([3, config.image_size, config.image_size], device))
+                .set_require_grad(false)
+        };
         Ok(Self {
+            source_mean: fixed(),
+            target_mean: fixed(),
+            source_prior: fixed(),
+            target_prior: fixed(),
             encoder,
             source_decoder,
             target_decoder,
@@ -189,9 +205,43 @@ impl ReenactNet {
         })
     }
 
-    /// `E(x)`: `[B, 3, S, S]` in [0, 1] → `[B, latent]`.
-    pub fn encode(&self, images: Tensor<4>) -> Tensor<2> {
-        let mut x = images;
+    /// Centres the network on each identity's mean training image: the encoder sees
+    /// `I − mean_id`, and `D_id` predicts a correction to `mean_id` in logit space.
+    ///
+    /// Why: the renders of one rig differ from frame to frame in a few pixels of mouth and eyes,
+    /// so an uncentred autoencoder sits for thousands of steps at the "mean image" solution
+    /// (each decoder outputs its identity's average face whatever the latent); in our demo run
+    /// the source reconstruction L1 stayed at 0.068–0.070 from step 500 to 1,250.
+    pub fn with_identity_means(mut self, source_mean: Tensor<3>, target_mean: Tensor<3>) -> Self {
+        let logit = |m: Tensor<3>| {
+            let m = m.clamp(1e-3, 1.0 - 1e-3);
+            (m.clone() / m.neg().add_scalar(1.0)).log()
+        };
+        let fixed = |t: Tensor<3>| Param::from_tensor(t).set_require_grad(false);
+        self.source_prior = fixed(logit(source_mean.clone()));
+        self.target_prior = fixed(logit(target_mean.clone()));
+        self.source_mean = fixed(source_mean);
+        self.target_mean = fixed(target_mean);
+        self
+    }
+
+    /// The mean image subtracted from `identity`'s inputs, `[1, 3, S, S]`.
+    pub fn mean_of(&self, identity: Identity) -> Tensor<4> {
+        match identity {
+            Identity::Source => self.source_mean.val(),
+            Identity::Target => self.target_mean.val(),
+        }
+        .unsqueeze::<4>()
+    }
+
+    /// `E(x)` of images of `identity`: `[B, 3, S, S]` in [0, 1] → `[B, latent]`.
+    pub fn encode(&self, images: Tensor<4>, identity: Identity) -> Tensor<2> {
+        self.encode_centred(images - self.mean_of(identity))
+    }
+
+    /// `E` of images from which their identity's mean was already subtracted.
+    pub fn encode_centred(&self, centred: Tensor<4>) -> Tensor<2> {
+        let mut x = centred;
         for conv in &self.encoder.convs {
             x = leaky_relu(conv.forward(x), self.leaky_slope);
         }
@@ -201,9 +251,9 @@ impl ReenactNet {
 
     /// `D(z)` of one identity: `[B, latent]` → `[B, 3, S, S]` in (0, 1).
     pub fn decode(&self, latent: Tensor<2>, identity: Identity) -> Tensor<4> {
-        let decoder = match identity {
-            Identity::Source => &self.source_decoder,
-            Identity::Target => &self.target_decoder,
+        let (decoder, prior) = match identity {
+            Identity::Source => (&self.source_decoder, &self.source_prior),
+            Identity::Target => (&self.target_decoder, &self.target_prior),
         };
         let [b, _] = latent.dims();
         let mut x = decoder.dense.forward(latent).reshape([b, self.deep_channels, self.side, self.side]);
@@ -214,16 +264,25 @@ impl ReenactNet {
                 x = leaky_relu(x, self.leaky_slope);
             }
         }
-        sigmoid(x)
+        sigmoid(x + prior.val().unsqueeze::<4>())
     }
 
     /// Reenactment `Ī_t = D_t(E(I_s))`.
     pub fn reenact(&self, source_images: Tensor<4>) -> Tensor<4> {
-        self.decode(self.encode(source_images), Identity::Target)
+        self.decode(self.encode(source_images, Identity::Source), Identity::Target)
     }
 
     /// Reconstruction `D_id(E(x))`.
     pub fn reconstruct(&self, images: Tensor<4>, identity: Identity) -> Tensor<4> {
-        self.decode(self.encode(images), identity)
+        self.decode(self.encode(images, identity), identity)
+    }
+
+    /// Translation of images of one identity into the other: `D_to(E(x))`.
+    pub fn translate(&self, images: Tensor<4>, to: Identity) -> Tensor<4> {
+        let from = match to {
+            Identity::Source => Identity::Target,
+            Identity::Target => Identity::Source,
+        };
+        self.decode(self.encode(images, from), to)
     }
 }

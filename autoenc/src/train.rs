@@ -43,7 +43,11 @@ pub fn reconstruction_loss(net: &ReenactNet, source: Tensor<4>, target: Tensor<4
     let b = source.dims()[0];
     // One encoder pass over both batches: the encoder is shared, and a batch of 2B runs faster
     // than two of B.
-    let latent = net.encode(Tensor::cat(vec![source.clone(), target.clone()], 0));
+    let centred = Tensor::cat(
+        vec![source.clone() - net.mean_of(Identity::Source), target.clone() - net.mean_of(Identity::Target)],
+        0,
+    );
+    let latent = net.encode_centred(centred);
     let zs = latent.clone().narrow(0, 0, b);
     let zt = latent.narrow(0, b, b);
     let ls = (net.decode(zs, Identity::Source) - source).abs().mean();
@@ -86,7 +90,10 @@ impl<'a> ReenactTrainer<'a> {
         if config.batch == 0 || config.learning_rate.is_nan() || config.learning_rate <= 0.0 {
             return Err(TrainError::Config("batch and learning rate must be positive".into()));
         }
-        let model = ReenactNet::new(&config.network, config.seed, device)?;
+        let model = ReenactNet::new(&config.network, config.seed, device)?.with_identity_means(
+            trainkit::mean_image(source, device)?,
+            trainkit::mean_image(target, device)?,
+        );
         let source_order = BatchOrder { len: source.len(), batch: config.batch, seed: config.seed ^ 0x5 };
         let target_order = BatchOrder { len: target.len(), batch: config.batch, seed: config.seed ^ 0x7 };
         Ok(Self {
@@ -179,8 +186,8 @@ impl Trainable for ReenactTrainer<'_> {
         let device = trainkit::cpu_device();
         let source = batch_tensor(self.source, &indices, &device)?;
         let target = batch_tensor(self.target, &indices, &device)?;
-        let zs = net.encode(source.clone());
-        let zt = net.encode(target.clone());
+        let zs = net.encode(source.clone(), Identity::Source);
+        let zt = net.encode(target.clone(), Identity::Target);
         let columns = [
             tensor_to_rgb(source),
             tensor_to_rgb(net.decode(zs.clone(), Identity::Source)),
@@ -243,6 +250,6 @@ impl Reenactor {
 
     /// Translates a `[B, 3, S, S]` batch with one decoder.
     pub fn translate(&self, images: Tensor<4>, to: Identity) -> Tensor<4> {
-        self.net.decode(self.net.encode(images), to)
+        self.net.translate(images, to)
     }
 }

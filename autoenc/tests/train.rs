@@ -1,4 +1,4 @@
-//! ReenactNet training on tiny renders of two built-in rigs: the loss falls, checkpoints round
+//! ReenactNet training on tiny renders of two built-in rigs: the loss falls below the mean image's, checkpoints round
 //! trip bit for bit, resume equals an uninterrupted run, bad checkpoints are clear errors.
 
 use autoenc::{ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
@@ -56,7 +56,9 @@ fn loss_falls_and_checkpoints_reload_bit_for_bit() {
     let first = summary.first_losses.unwrap()[0];
     let last = summary.last_losses[0];
     eprintln!("L1 recon: first {first:.4}, last {last:.4}");
-    assert!(last < first / 3.0, "loss fell only from {first} to {last}");
+    // The decoders start at their identity's mean image (`with_identity_means`), so the first
+    // step's loss is the mean image's: what falls below it is what the latent explains.
+    assert!(last < 0.7 * first, "loss fell only from {first} to {last}");
     for file in ["checkpoint.ckpt", "loss.csv", "loss.png", "samples/step-0000060.png"] {
         assert!(dir.path().join(file).exists(), "{file} missing");
     }

@@ -91,7 +91,7 @@ impl BpNet {
     /// A freshly initialised network (PyTorch default bounds, from `seed`).
     pub fn new(config: &BpNetConfig, seed: u64, device: &Device) -> Result<Self, TrainError> {
         config.validate()?;
-        let mut init = SeededInit::new(seed);
+        let mut init = SeededInit::he(seed);
         let mut convs = Vec::new();
         let mut cin = 3;
         for &c in &config.channels {
@@ -117,6 +117,32 @@ impl BpNet {
     /// renders the network otherwise learned to ignore its input for thousands of steps).
     pub fn with_input_mean(mut self, mean: Tensor<3>) -> Self {
         self.input_mean = Param::from_tensor(mean).set_require_grad(false);
+        self
+    }
+
+    /// Sets the head's bias to `logit(mean weight)` per output, so training starts from the
+    /// training set's average pose instead of 0.5 everywhere.
+    ///
+    /// Why: blendshape weights are sparse (mean ≈ 0.07 per shape on sampled poses). From 0.5 the
+    /// first steps drive every sigmoid down together and the network lands on the constant
+    /// "predict ~0" solution, where σ' is tiny and the input barely matters; we saw training
+    /// losses identical to four digits for two learning rates from step 400 on. Starting at the
+    /// prior keeps σ' about 25× larger and the early gradient about the images, not the bias.
+    pub fn with_output_prior(mut self, mean_weights: &[f32]) -> Self {
+        if let Some(bias) = self.head.bias.as_mut() {
+            let logits: Vec<f32> = mean_weights
+                .iter()
+                .map(|&m| {
+                    let m = m.clamp(0.01, 0.99);
+                    (m / (1.0 - m)).ln()
+                })
+                .collect();
+            let device = bias.val().device();
+            *bias = Param::from_tensor(Tensor::from_data(
+                burn::tensor::TensorData::new(logits, [mean_weights.len()]),
+                &device,
+            ));
+        }
         self
     }
 

@@ -168,20 +168,16 @@ pub fn injected_loss(predicted: Tensor<2>, gradient: Tensor<2>) -> Tensor<1> {
     (predicted * gradient.detach()).sum()
 }
 
-/// The mean of (up to 512 evenly spaced) images of `data`, `[3, S, S]`.
-pub fn mean_image(data: &dyn ImageSet, device: &Device) -> Result<Tensor<3>, TrainError> {
-    let s = data.size();
-    let n = data.len().min(512);
-    let mut sum = vec![0f64; 3 * s * s];
-    let mut chw = vec![0f32; 3 * s * s];
+/// The mean weights of (up to 512 evenly spaced) samples of `data`.
+pub fn mean_weights(data: &dyn LabelledImages) -> Result<Vec<f32>, TrainError> {
+    let n = data.len().clamp(1, 512);
+    let mut sum = vec![0f64; data.shape_count()];
     for i in 0..n {
-        trainkit::rgb_to_chw(&data.read_rgb(i * data.len() / n)?, s, &mut chw);
-        for (acc, v) in sum.iter_mut().zip(&chw) {
-            *acc += *v as f64;
+        for (acc, w) in sum.iter_mut().zip(data.weights(i * data.len() / n)?) {
+            *acc += w as f64;
         }
     }
-    let mean: Vec<f32> = sum.iter().map(|v| (v / n.max(1) as f64) as f32).collect();
-    Ok(Tensor::from_data(TensorData::new(mean, [3, s, s]), device))
+    Ok(sum.iter().map(|v| (v / n as f64) as f32).collect())
 }
 
 /// `mean(relu(|x| − bound)²)` over the head's logits.
@@ -244,8 +240,9 @@ impl<'a> BpTrainer<'a> {
         if config.batch == 0 || config.learning_rate.is_nan() || config.learning_rate <= 0.0 {
             return Err(TrainError::Config("batch and learning rate must be positive".into()));
         }
-        let model =
-            BpNet::new(&config.network, config.seed, device)?.with_input_mean(mean_image(data, device)?);
+        let model = BpNet::new(&config.network, config.seed, device)?
+            .with_input_mean(trainkit::mean_image(data, device)?)
+            .with_output_prior(&mean_weights(data)?);
         let order = BatchOrder { len: data.len(), batch: config.batch, seed: config.seed ^ 0xb9 };
         Ok(Self {
             config,

@@ -212,6 +212,12 @@ enum Train {
         steps: Option<u64>,
         #[arg(long, conflicts_with = "steps")]
         epochs: Option<u64>,
+        /// Images per step (default 5, the paper's).
+        #[arg(long)]
+        batch: Option<usize>,
+        /// Adam learning rate (default: the preset's).
+        #[arg(long)]
+        lr: Option<f64>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -278,6 +284,8 @@ fn train(command: Train) -> Result<()> {
             quality,
             steps,
             epochs,
+            batch,
+            lr,
             seed,
             out,
             resume,
@@ -288,6 +296,8 @@ fn train(command: Train) -> Result<()> {
             let mut config = scale.bpnet_config(&rig, loss.parse()?, seed);
             config.lambda_w = lambda_w;
             config.lambda_r = lambda_r;
+            config.batch = batch.unwrap_or(config.batch);
+            config.learning_rate = lr.unwrap_or(config.learning_rate);
             let steps = match epochs {
                 Some(e) => config.steps_for_epochs(e, data.manifest.frames),
                 None => steps.unwrap_or(scale.bpnet_steps),

@@ -159,6 +159,12 @@ pub struct Scale {
     pub bpnet_steps: u64,
     /// ReenactNet batch per identity.
     pub reenact_batch: usize,
+    /// BPNet batch (the paper's 5 at `paper` scale; the demo's shorter run learns the sparse
+    /// weights only with larger batches).
+    pub bpnet_batch: usize,
+    /// Adam learning rate of both networks (the paper's 3e-4 at `paper` scale; the shorter
+    /// runs use a larger one).
+    pub learning_rate: f64,
 }
 
 impl Scale {
@@ -174,7 +180,9 @@ impl Scale {
             bpnet_channels: vec![8, 16, 32],
             bpnet_hidden: 32,
             bpnet_steps: 6,
+            bpnet_batch: 4,
             reenact_batch: 8,
+            learning_rate: 1e-3,
         }
     }
 
@@ -186,11 +194,13 @@ impl Scale {
             frames: 1500,
             reenact_channels: vec![16, 32, 64, 128],
             reenact_latent: 256,
-            reenact_steps: 1500,
+            reenact_steps: 1200,
             bpnet_channels: vec![16, 32, 64, 128],
             bpnet_hidden: 256,
             bpnet_steps: 1200,
+            bpnet_batch: 16,
             reenact_batch: 16,
+            learning_rate: 1e-3,
         }
     }
 
@@ -206,7 +216,9 @@ impl Scale {
             bpnet_channels: vec![32, 64, 128, 256],
             bpnet_hidden: 256,
             bpnet_steps: 8 * 3000 / 5,
+            bpnet_batch: 5,
             reenact_batch: 16,
+            learning_rate: 3e-4,
         }
     }
 
@@ -230,7 +242,7 @@ impl Scale {
                 leaky_slope: 0.05,
             },
             batch: self.reenact_batch,
-            learning_rate: 3e-4,
+            learning_rate: self.learning_rate,
             seed,
         }
     }
@@ -247,6 +259,8 @@ impl Scale {
         };
         config.mode = mode;
         config.seed = seed;
+        config.learning_rate = self.learning_rate;
+        config.batch = self.bpnet_batch;
         config
     }
 }

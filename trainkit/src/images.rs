@@ -103,6 +103,22 @@ impl ImageSet for PngFolder {
     }
 }
 
+/// The mean of (up to 512 evenly spaced) images of `data`, `[3, S, S]`.
+pub fn mean_image(data: &dyn ImageSet, device: &Device) -> Result<Tensor<3>, TrainError> {
+    let s = data.size();
+    let n = data.len().min(512);
+    let mut sum = vec![0f64; 3 * s * s];
+    let mut chw = vec![0f32; 3 * s * s];
+    for i in 0..n {
+        rgb_to_chw(&data.read_rgb(i * data.len() / n)?, s, &mut chw);
+        for (acc, v) in sum.iter_mut().zip(&chw) {
+            *acc += *v as f64;
+        }
+    }
+    let mean: Vec<f32> = sum.iter().map(|v| (v / n.max(1) as f64) as f32).collect();
+    Ok(Tensor::from_data(TensorData::new(mean, [3, s, s]), device))
+}
+
 /// Reads `indices` from `set` into a `[batch, 3, size, size]` tensor with values in [0, 1].
 pub fn batch_tensor(set: &dyn ImageSet, indices: &[usize], device: &Device) -> Result<Tensor<4>, TrainError> {
     let s = set.size();

@@ -12,12 +12,21 @@ use rand::{Rng, SeedableRng};
 #[derive(Debug, Clone)]
 pub struct SeededInit {
     rng: rand_chacha::ChaCha8Rng,
+    /// Weight bounds are `gain / √fan_in` (1 = PyTorch's default).
+    weight_gain: f32,
 }
 
 impl SeededInit {
     /// From a seed.
     pub fn new(seed: u64) -> Self {
-        Self { rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed) }
+        Self { rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed), weight_gain: 1.0 }
+    }
+
+    /// He (Kaiming) uniform for ReLU-like layers, `U(±√6/√fan_in)`, biases as PyTorch's. Keeps
+    /// the activations' variance through the stack where PyTorch's default divides it by ~3 per
+    /// layer (which left BPNet's output almost independent of its input at the start).
+    pub fn he(seed: u64) -> Self {
+        Self { weight_gain: 6f32.sqrt(), ..Self::new(seed) }
     }
 
     fn uniform<const D: usize>(&mut self, shape: [usize; D], bound: f32, device: &Device) -> Tensor<D> {
@@ -35,7 +44,7 @@ impl SeededInit {
     pub fn conv2d(&mut self, layer: &mut Conv2d, device: &Device) {
         let [_, cin, kh, kw] = layer.weight.val().dims();
         let bound = 1.0 / ((cin * kh * kw) as f32).sqrt();
-        self.replace(&mut layer.weight, bound, device);
+        self.replace(&mut layer.weight, bound * self.weight_gain, device);
         if let Some(bias) = layer.bias.as_mut() {
             self.replace(bias, bound, device);
         }
@@ -46,7 +55,7 @@ impl SeededInit {
     pub fn conv_transpose2d(&mut self, layer: &mut ConvTranspose2d, device: &Device) {
         let [_, cout, kh, kw] = layer.weight.val().dims();
         let bound = 1.0 / ((cout * kh * kw) as f32).sqrt();
-        self.replace(&mut layer.weight, bound, device);
+        self.replace(&mut layer.weight, bound * self.weight_gain, device);
         if let Some(bias) = layer.bias.as_mut() {
             self.replace(bias, bound, device);
         }
@@ -56,7 +65,7 @@ impl SeededInit {
     pub fn linear(&mut self, layer: &mut Linear, device: &Device) {
         let [d_in, _] = layer.weight.val().dims();
         let bound = 1.0 / (d_in as f32).sqrt();
-        self.replace(&mut layer.weight, bound, device);
+        self.replace(&mut layer.weight, bound * self.weight_gain, device);
         if let Some(bias) = layer.bias.as_mut() {
             self.replace(bias, bound, device);
         }

@@ -37,7 +37,9 @@ mod run;
 
 pub use checkpoint::{module_from_bytes, module_to_bytes, write_atomic, Checkpoint, CheckpointMeta};
 pub use error::TrainError;
-pub use images::{batch_tensor, rgb_to_chw, tensor_to_rgb, write_grid, ImageSet, InMemoryImages, PngFolder};
+pub use images::{
+    batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, write_grid, ImageSet, InMemoryImages, PngFolder,
+};
 pub use init::SeededInit;
 pub use log::LossLog;
 pub use order::BatchOrder;

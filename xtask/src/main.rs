@@ -9,6 +9,12 @@
 //!   `raster/tests/golden/` (scenes from `golden.rs`, rendered by `xtask/python/golden.py` at
 //!   exact pixel centres with the `direct` integrator, `scalar_rgb`), in `target/xtask/venv-golden`.
 //!
+//! - `bench-reenact`: ReenactNet's training step and inference, ours (criterion,
+//!   `autoenc/benches/step.rs`) and PyTorch's on the same architecture
+//!   (`xtask/python/reenactnet_peer.py`, `torch.set_num_threads` = ours), one after the other in
+//!   one run, then a table of medians and ratios (also written to
+//!   `target/xtask/bench-reenact.md`). Uses the `fixtures` venv (it pins torch).
+//!
 //! Tests read the committed fixtures and goldens and never run Python.
 
 mod golden;
@@ -67,11 +73,63 @@ fn golden() -> Result<()> {
     Ok(())
 }
 
+/// Median of a criterion benchmark, seconds.
+fn criterion_median(group: &str, id: &str) -> Result<f64> {
+    let path = root().join("target/criterion").join(group).join(id).join("new/estimates.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let json: serde_json::Value = serde_json::from_str(&text)?;
+    json["median"]["point_estimate"].as_f64().map(|ns| ns * 1e-9).context("no median in estimates.json")
+}
+
+fn bench_reenact() -> Result<()> {
+    let root = root();
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    // The fixtures venv already pins torch; the peer needs nothing else.
+    let python = venv("venv", &root.join("xtask/python/requirements-fixtures.txt"))?;
+    let output = Command::new(python)
+        .arg(root.join("xtask/python/reenactnet_peer.py"))
+        .arg(threads.to_string())
+        .output()
+        .context("running the PyTorch peer")?;
+    if !output.status.success() {
+        bail!("PyTorch peer failed: {}", String::from_utf8_lossy(&output.stderr));
+    }
+    let peer: serde_json::Value =
+        serde_json::from_slice(&output.stdout).context("peer output is not JSON")?;
+    run(Command::new("cargo")
+        .current_dir(&root)
+        .args(["bench", "-p", "autoenc", "--bench", "step", "--", "--noplot"]))?;
+    let rows = [
+        ("train step 64² (16 + 16 images)", "reenactnet_train_step", "64", "train_step_64"),
+        ("train step 128² (16 + 16 images)", "reenactnet_train_step", "128", "train_step_128"),
+        ("inference 64², batch 1", "reenactnet_inference", "64_batch1", "inference_64_batch1"),
+        ("inference 64², batch 16", "reenactnet_inference", "64_batch16", "inference_64_batch16"),
+    ];
+    let mut table = format!(
+        "| ReenactNet ({threads} threads) | burn flex (ms) | PyTorch {} (ms) | ratio |\n|---|---|---|---|\n",
+        peer["torch"].as_str().unwrap_or("?")
+    );
+    for (label, group, id, key) in rows {
+        let ours = criterion_median(group, id)?;
+        let theirs = peer[key].as_f64().context("peer value")?;
+        table.push_str(&format!(
+            "| {label} | {:.1} | {:.1} | {:.2} |\n",
+            ours * 1e3,
+            theirs * 1e3,
+            ours / theirs
+        ));
+    }
+    print!("{table}");
+    std::fs::write(root.join("target/xtask/bench-reenact.md"), &table)?;
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let task = std::env::args().nth(1);
     match task.as_deref() {
         Some("fixtures") => fixtures(),
         Some("golden") => golden(),
-        _ => bail!("usage: cargo xtask fixtures|golden"),
+        Some("bench-reenact") => bench_reenact(),
+        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact"),
     }
 }
