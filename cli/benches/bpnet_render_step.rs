@@ -1,4 +1,4 @@
-//! One BPNet training step (batch 5, 64²) with `L_w` only and with `L_w + L_r`, where `L_r`
+//! One BPNet training step (the demo scale: batch 16, 64²) with `L_w` only and with `L_w + L_r`, where `L_r`
 //! renders each sample, runs the raster backward and the rig adjoint (in parallel over the
 //! batch). The goal: the rendering loss adds ≤ 50% to a step.
 
@@ -9,7 +9,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use trainkit::Trainable;
 
 fn step(c: &mut Criterion) {
-    let mut group = c.benchmark_group("bpnet_train_step_64_batch5");
+    let mut group = c.benchmark_group("bpnet_train_step_64_batch16");
     group.sample_size(20);
     for rig_name in ["ben", "ada"] {
         let built = blendshape::procedural::builtin(rig_name).unwrap();
