@@ -1,8 +1,8 @@
 //! The network: encoder `E`, decoders `D_s` and `D_t`.
 
 use burn::module::{Module, Param};
-use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
-use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{leaky_relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -149,17 +149,8 @@ impl ReenactNet {
     pub fn new(config: &ReenactNetConfig, seed: u64, device: &Device) -> Result<Self, TrainError> {
         config.validate()?;
         let mut init = SeededInit::new(seed);
-        let mut convs = Vec::new();
-        let mut cin = 3;
-        for &c in &config.channels {
-            let mut conv = Conv2dConfig::new([cin, c], [4, 4])
-                .with_stride([2, 2])
-                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-                .init(device);
-            init.conv2d(&mut conv, device);
-            convs.push(conv);
-            cin = c;
-        }
+        let convs = init.strided_convs(&config.channels, device);
+        let cin = *config.channels.last().expect("validated: at least one layer");
         let side = config.bottleneck_side();
         let flat = cin * side * side;
         let mut dense = LinearConfig::new(flat, config.latent).init(device);

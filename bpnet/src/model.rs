@@ -1,8 +1,8 @@
 //! The regressor: stride-2 4×4 convolutions with LeakyReLU, a dense hidden layer, a sigmoid head.
 
 use burn::module::{Module, Param};
-use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::conv::Conv2d;
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{leaky_relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -92,17 +92,7 @@ impl BpNet {
     pub fn new(config: &BpNetConfig, seed: u64, device: &Device) -> Result<Self, TrainError> {
         config.validate()?;
         let mut init = SeededInit::he(seed);
-        let mut convs = Vec::new();
-        let mut cin = 3;
-        for &c in &config.channels {
-            let mut conv = Conv2dConfig::new([cin, c], [4, 4])
-                .with_stride([2, 2])
-                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-                .init(device);
-            init.conv2d(&mut conv, device);
-            convs.push(conv);
-            cin = c;
-        }
+        let convs = init.strided_convs(&config.channels, device);
         let mut hidden = LinearConfig::new(config.flat(), config.hidden).init(device);
         init.linear(&mut hidden, device);
         let mut head = LinearConfig::new(config.hidden, config.outputs).init(device);

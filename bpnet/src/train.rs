@@ -372,24 +372,13 @@ impl Trainable for BpTrainer<'_> {
     }
 
     fn save_state(&self) -> Result<(Vec<u8>, Vec<u8>), TrainError> {
-        let model = module_to_bytes(self.model())?;
-        let optimizer = self
-            .optimizer
-            .into_bytes()
-            .map_err(|e| TrainError::Data(format!("cannot serialise the optimizer: {e}")))?;
-        Ok((model, optimizer.to_vec()))
+        Ok((module_to_bytes(self.model())?, trainkit::optimizer_to_bytes(&self.optimizer)?))
     }
 
     fn load_state(&mut self, model: &[u8], optimizer: &[u8], path: &Path) -> Result<(), TrainError> {
         let current = self.model.take().expect("model present between steps");
         self.model = Some(module_from_bytes(current, model, path)?);
-        self.optimizer = AdamConfig::new()
-            .init()
-            .from_bytes(burn::tensor::Bytes::from_bytes_vec(optimizer.to_vec()))
-            .map_err(|e| TrainError::CorruptCheckpoint {
-                path: path.to_path_buf(),
-                reason: format!("optimizer record: {e}"),
-            })?;
+        self.optimizer = trainkit::adam_from_bytes(optimizer, path)?;
         Ok(())
     }
 
@@ -440,20 +429,7 @@ pub struct WeightPredictor {
 impl WeightPredictor {
     /// Loads `checkpoint` on `device`.
     pub fn load(checkpoint: &Path, device: &Device) -> Result<Self, TrainError> {
-        let ckpt = Checkpoint::read(checkpoint)?;
-        if ckpt.meta.kind != "bpnet" {
-            return Err(TrainError::Mismatch {
-                path: checkpoint.to_path_buf(),
-                differences: format!("network: checkpoint {}, expected bpnet", ckpt.meta.kind),
-            });
-        }
-        let config: BpTrainConfig =
-            serde_json::from_value(ckpt.meta.config["train"].clone()).map_err(|e| {
-                TrainError::CorruptCheckpoint {
-                    path: checkpoint.to_path_buf(),
-                    reason: format!("configuration: {e}"),
-                }
-            })?;
+        let (ckpt, config): (Checkpoint, BpTrainConfig) = Checkpoint::read_trained(checkpoint, "bpnet")?;
         let net =
             module_from_bytes(BpNet::new(&config.network, config.seed, device)?, &ckpt.model, checkpoint)?;
         Ok(Self { net, config, device: device.clone() })

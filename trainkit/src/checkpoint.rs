@@ -141,6 +141,42 @@ fn diff_json(prefix: &str, found: &serde_json::Value, expected: &serde_json::Val
     }
 }
 
+impl Checkpoint {
+    /// Reads a checkpoint of network `kind` and parses its training configuration (the
+    /// `train` entry of the metadata).
+    pub fn read_trained<T: serde::de::DeserializeOwned>(
+        path: &Path,
+        kind: &str,
+    ) -> Result<(Self, T), TrainError> {
+        let ckpt = Self::read(path)?;
+        if ckpt.meta.kind != kind {
+            return Err(TrainError::Mismatch {
+                path: path.to_path_buf(),
+                differences: format!("network: checkpoint {}, expected {kind}", ckpt.meta.kind),
+            });
+        }
+        let config = serde_json::from_value(ckpt.meta.config["train"].clone()).map_err(|e| {
+            TrainError::CorruptCheckpoint { path: path.to_path_buf(), reason: format!("configuration: {e}") }
+        })?;
+        Ok((ckpt, config))
+    }
+}
+
+/// The burnpack bytes of an optimizer's state.
+pub fn optimizer_to_bytes(optimizer: &burn::optim::ModuleOptimizer) -> Result<Vec<u8>, TrainError> {
+    let bytes = optimizer
+        .into_bytes()
+        .map_err(|e| TrainError::Data(format!("cannot serialise the optimizer: {e}")))?;
+    Ok(bytes.to_vec())
+}
+
+/// An Adam optimizer restored from [`optimizer_to_bytes`]; `path` names the file in errors.
+pub fn adam_from_bytes(bytes: &[u8], path: &Path) -> Result<burn::optim::ModuleOptimizer, TrainError> {
+    burn::optim::AdamConfig::new().init().from_bytes(Bytes::from_bytes_vec(bytes.to_vec())).map_err(|e| {
+        TrainError::CorruptCheckpoint { path: path.to_path_buf(), reason: format!("optimizer record: {e}") }
+    })
+}
+
 /// The burnpack bytes of a module's parameters.
 pub fn module_to_bytes<M: Module>(module: &M) -> Result<Vec<u8>, TrainError> {
     let bytes = module

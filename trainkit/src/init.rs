@@ -61,6 +61,24 @@ impl SeededInit {
         }
     }
 
+    /// The encoder stack both networks use: stride-2 4×4 convolutions with padding 1 (each
+    /// halves the image), `3 → channels[0] → …`, initialised from this generator.
+    pub fn strided_convs(&mut self, channels: &[usize], device: &Device) -> Vec<Conv2d> {
+        let mut cin = 3;
+        channels
+            .iter()
+            .map(|&c| {
+                let mut conv = burn::nn::conv::Conv2dConfig::new([cin, c], [4, 4])
+                    .with_stride([2, 2])
+                    .with_padding(burn::nn::PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .init(device);
+                self.conv2d(&mut conv, device);
+                cin = c;
+                conv
+            })
+            .collect()
+    }
+
     /// `U(±1/√in)` (PyTorch's `Linear` default); burn stores the weight as `[in, out]`.
     pub fn linear(&mut self, layer: &mut Linear, device: &Device) {
         let [d_in, _] = layer.weight.val().dims();

@@ -35,7 +35,10 @@ pub mod plot;
 mod progress;
 mod run;
 
-pub use checkpoint::{module_from_bytes, module_to_bytes, write_atomic, Checkpoint, CheckpointMeta};
+pub use checkpoint::{
+    adam_from_bytes, module_from_bytes, module_to_bytes, optimizer_to_bytes, write_atomic, Checkpoint,
+    CheckpointMeta,
+};
 pub use error::TrainError;
 pub use images::{
     batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, write_grid, ImageSet, InMemoryImages, PngFolder,
