@@ -176,13 +176,14 @@ enum Train {
         /// Target-rig dataset folder.
         #[arg(long)]
         target: PathBuf,
-        /// Widths and steps of this preset (`tiny`, `demo`, `paper`); the image size is the data's.
-        #[arg(long, default_value = "demo")]
+        /// Widths, batch and learning rate of this preset (`paper`: the paper's; `demo`, `tiny`:
+        /// smaller and faster); the image size is the data's.
+        #[arg(long, default_value = "paper")]
         quality: String,
-        /// Steps (default: the preset's; `--epochs` overrides).
+        /// Optimizer steps (default: 16 epochs, the paper's).
         #[arg(long)]
         steps: Option<u64>,
-        /// Passes over the larger dataset.
+        /// Passes over the larger dataset (default 16).
         #[arg(long, conflicts_with = "steps")]
         epochs: Option<u64>,
         #[arg(long, default_value_t = 0)]
@@ -206,13 +207,16 @@ enum Train {
         lambda_w: f64,
         #[arg(long, default_value_t = 1.0)]
         lambda_r: f64,
-        #[arg(long, default_value = "demo")]
+        /// Widths, batch and learning rate of this preset (`paper`: Adam 3e-4, batch 5).
+        #[arg(long, default_value = "paper")]
         quality: String,
+        /// Optimizer steps (default: 8 epochs, the paper's).
         #[arg(long)]
         steps: Option<u64>,
+        /// Passes over the dataset (default 8).
         #[arg(long, conflicts_with = "steps")]
         epochs: Option<u64>,
-        /// Images per step (default 5, the paper's).
+        /// Images per step (default: the preset's; 5 for `paper`).
         #[arg(long)]
         batch: Option<usize>,
         /// Adam learning rate (default: the preset's).
@@ -261,10 +265,9 @@ fn train(command: Train) -> Result<()> {
             }
             let scale = scale_for(&quality, s.manifest.width)?;
             let config = scale.reenact_config(seed);
-            let steps = match epochs {
-                Some(e) => config.steps_for_epochs(e, s.manifest.frames, t.manifest.frames),
-                None => steps.unwrap_or(scale.reenact_steps),
-            };
+            let steps = steps.unwrap_or_else(|| {
+                config.steps_for_epochs(epochs.unwrap_or(16), s.manifest.frames, t.manifest.frames)
+            });
             let summary = cli::pipeline::train_reenact(
                 &s,
                 &t,
@@ -298,10 +301,8 @@ fn train(command: Train) -> Result<()> {
             config.lambda_r = lambda_r;
             config.batch = batch.unwrap_or(config.batch);
             config.learning_rate = lr.unwrap_or(config.learning_rate);
-            let steps = match epochs {
-                Some(e) => config.steps_for_epochs(e, data.manifest.frames),
-                None => steps.unwrap_or(scale.bpnet_steps),
-            };
+            let steps =
+                steps.unwrap_or_else(|| config.steps_for_epochs(epochs.unwrap_or(8), data.manifest.frames));
             let summary = cli::pipeline::train_bpnet(
                 &rig,
                 &data,
