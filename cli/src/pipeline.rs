@@ -455,36 +455,35 @@ impl<'a> NetworkRetargeter<'a> {
         let back = self.translate(&target_images, Identity::Source)?;
         let weights = Self::predict(source_bp, &back)?;
         let returned = Self::render_all(self.source, &weights, &self.source_view)?;
-        image_agreement(&forward.source_images, &returned, self.reenactor.image_size())
+        let agreement = image_agreement(&forward.source_images, &returned, self.reenactor.image_size())?;
+        Ok((agreement.mae, agreement.ssim))
     }
 }
 
-/// Mean MAE and SSIM (Wang 2004, data range 1) between paired RGB byte images.
-pub fn image_agreement(a: &[Vec<u8>], b: &[Vec<u8>], size: usize) -> Result<(f64, f64)> {
-    let (mut mae, mut ssim) = (0.0, 0.0);
+/// Frame-averaged agreement of paired RGB byte images (data range 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageAgreement {
+    /// Mean absolute error.
+    pub mae: f64,
+    /// PSNR in dB (a frame of identical images counts as 100 dB).
+    pub psnr: f64,
+    /// SSIM, Wang et al. 2004 preset.
+    pub ssim: f64,
+}
+
+/// MAE, PSNR and SSIM of paired RGB byte images, averaged over frames.
+pub fn image_agreement(a: &[Vec<u8>], b: &[Vec<u8>], size: usize) -> Result<ImageAgreement> {
+    let mut sum = ImageAgreement { mae: 0.0, psnr: 0.0, ssim: 0.0 };
     for (x, y) in a.iter().zip(b) {
         let fx: Vec<f32> = x.iter().map(|v| *v as f32 / 255.0).collect();
         let fy: Vec<f32> = y.iter().map(|v| *v as f32 / 255.0).collect();
         let (ix, iy) = (metrics::Image::new(&fx, size, size, 3)?, metrics::Image::new(&fy, size, size, 3)?);
-        mae += metrics::mae(&ix, &iy, None)?;
-        ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
+        sum.mae += metrics::mae(&ix, &iy, None)?;
+        sum.psnr += metrics::psnr(&ix, &iy, 1.0, None)?.min(100.0);
+        sum.ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
     }
     let n = a.len().max(1) as f64;
-    Ok((mae / n, ssim / n))
-}
-
-/// PSNR and SSIM (Wang 2004) of paired RGB byte images, averaged over frames.
-pub fn psnr_ssim(a: &[Vec<u8>], b: &[Vec<u8>], size: usize) -> Result<(f64, f64)> {
-    let (mut psnr, mut ssim) = (0.0, 0.0);
-    for (x, y) in a.iter().zip(b) {
-        let fx: Vec<f32> = x.iter().map(|v| *v as f32 / 255.0).collect();
-        let fy: Vec<f32> = y.iter().map(|v| *v as f32 / 255.0).collect();
-        let (ix, iy) = (metrics::Image::new(&fx, size, size, 3)?, metrics::Image::new(&fy, size, size, 3)?);
-        psnr += metrics::psnr(&ix, &iy, 1.0, None)?.min(100.0);
-        ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
-    }
-    let n = a.len().max(1) as f64;
-    Ok((psnr / n, ssim / n))
+    Ok(ImageAgreement { mae: sum.mae / n, psnr: sum.psnr / n, ssim: sum.ssim / n })
 }
 
 /// Figures of the learned pipeline in one run.
@@ -635,8 +634,8 @@ pub fn run_networks(
             .enumerate()
             .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
             .collect::<Result<_, TrainError>>()?;
-        let (psnr, ssim) = psnr_ssim(&renders, &truth_images, scale.size)?;
-        ablation.push((mode.name().to_string(), psnr, ssim));
+        let agreement = image_agreement(&renders, &truth_images, scale.size)?;
+        ablation.push((mode.name().to_string(), agreement.psnr, agreement.ssim));
     }
 
     let retargeter = NetworkRetargeter::load(
