@@ -6,7 +6,8 @@
 //! - [`ReenactNetConfig`]: image size, widths, latent. The default (64², encoder 3→32→64→128→256
 //!   stride-2 4×4 convolutions with LeakyReLU 0.05, dense 4096→512; each decoder dense 512→4096
 //!   and four stride-2 4×4 transposed convolutions 256→128→64→32→3 with a sigmoid) has
-//!   8,370,086 parameters and costs 0.107 GFLOP per image and decoder at inference.
+//!   8,370,086 trained parameters and costs 0.115 GFLOP per image (encoder + one decoder) at
+//!   inference.
 //! - [`ReenactNet`]: `encode`, `decode`, `reenact`.
 //! - [`ReenactTrainer`]: the training task for [`trainkit::train`] (checkpoints, resume, logs,
 //!   sample strips `source | D_s(E(s)) | D_t(E(s)) | target | D_t(E(t)) | D_s(E(t))`).

@@ -4,7 +4,7 @@
 //!
 //! - [`BpNetConfig`] / [`BpNet`]: stride-2 4×4 convolutions with LeakyReLU, a dense hidden layer
 //!   and a sigmoid head (weights are independent, so not a softmax). The 64² default
-//!   (3→16→32→64→128, dense 2048→256→K) has 0.70 M parameters for K = 52 and costs 15.2 MFLOP
+//!   (3→16→32→64→128, dense 2048→256→K) has 0.71 M parameters for K = 52 and costs 15.2 MFLOP
 //!   per image.
 //! - [`RenderingLoss`]: how `L_r` and `dL_r/dw̄` reach the network. This crate never renders: the
 //!   pipeline supplies a provider (rig evaluation, rasterizer forward and backward, blendshape
