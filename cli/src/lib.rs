@@ -14,8 +14,12 @@ use blendshape::procedural::{self, BuiltinRig};
 use blendshape::{Animation, AnimationStyle, ChannelMap, Manifest, Rig, WeightPolicy};
 use std::path::PathBuf;
 
+pub mod config;
 pub mod dataset;
+pub mod eval;
 pub mod pipeline;
+
+pub use eval::{Score, OURS};
 
 /// Where a rig comes from.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,7 +69,7 @@ impl RigSpec {
     }
 }
 
-fn builtin(name: &str) -> Result<BuiltinRig> {
+pub(crate) fn builtin(name: &str) -> Result<BuiltinRig> {
     match procedural::builtin(name) {
         Some(rig) => Ok(rig),
         None => bail!("no built-in rig `{name}`"),
@@ -172,10 +176,8 @@ pub fn retarget_by_name(
     Ok(Retargeted { animation, report: map.report, frames_per_second })
 }
 
-/// Frames shown in the demo's preview strip.
+/// Frames shown in a `retarget` preview strip.
 const PREVIEW_FRAMES: usize = 6;
-/// Paired poses of the RBF cross-mapping baseline (the paper's k for its first pair of rigs).
-const RBF_POSES: usize = 31;
 /// Side of each preview render, pixels.
 const PREVIEW_SIZE: usize = 96;
 
@@ -252,62 +254,23 @@ pub fn strip(rows: &[Vec<raster::Frame>]) -> raster::Frame {
     out
 }
 
-/// Figures of one retargeting method against the ground truth.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Score {
-    /// Method name.
-    pub method: String,
-    /// Mean absolute error of target weights over frames and shapes.
-    pub weight_mae: f32,
-    /// Mean distance between target vertices and the ground-truth target vertices (rig units).
-    pub mean_vertex_error: f32,
-    /// Worst frame's mean vertex error.
-    pub worst_frame_vertex_error: f32,
-    /// Mean SSIM (Wang et al. 2004) of target renders against ground-truth renders on the
-    /// preview frames.
-    pub render_ssim: f64,
-}
-
 /// What [`demo`] produced.
 #[derive(Debug, Clone)]
 pub struct DemoReport {
     /// The learned pipeline's figures, when it ran.
     pub networks: Option<pipeline::NetworkFigures>,
+    /// One row per method against the ground truth.
     pub scores: Vec<Score>,
+    /// How the source channels matched the target's names.
     pub match_report: blendshape::MatchReport,
+    /// Every file written.
     pub files: Vec<PathBuf>,
 }
 
-/// Scores target animation `predicted` against `truth` (same rig, same frames).
-pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {
-    if predicted.frame_count() != truth.frame_count() || predicted.channels() != truth.channels() {
-        bail!("{method}: predicted and ground-truth animations differ in frames or channels");
-    }
-    let weight_mae = predicted.values().iter().zip(truth.values()).map(|(a, b)| (a - b).abs()).sum::<f32>()
-        / predicted.values().len().max(1) as f32;
-    let mut total = 0.0f64;
-    let mut worst = 0.0f32;
-    for f in 0..truth.frame_count() {
-        let (a, b) = (rig.evaluate(predicted.frame(f))?, rig.evaluate(truth.frame(f))?);
-        let frame_error = a
-            .iter()
-            .zip(&b)
-            .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
-            .sum::<f32>()
-            / a.len() as f32;
-        total += frame_error as f64;
-        worst = worst.max(frame_error);
-    }
-    Ok(Score {
-        method: method.into(),
-        weight_mae,
-        mean_vertex_error: (total / truth.frame_count().max(1) as f64) as f32,
-        worst_frame_vertex_error: worst,
-        render_ssim: f64::NAN,
-    })
-}
-
-/// The main job on built-in rigs; writes its artefacts under `options.out`.
+/// The main job on built-in rigs; writes its artefacts under `options.out`: a held-out source
+/// performance sampled from the source rig's expression space, the networks trained on
+/// rendered datasets (unless `options.networks` is `None`), and [`eval::evaluate`] against the
+/// exact ground truth the built-in rigs carry, with the baselines and the ablation.
 pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
     let source = builtin(&options.source)?;
     let target = builtin(&options.target)?;
@@ -316,62 +279,19 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
     }
     let out = &options.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-
-    // A held-out source performance from the source rig's expression space.
     let space = source.expression_space();
     let animation =
         space.sample_animation(options.frames, options.frame_rate, AnimationStyle::default(), options.seed);
+    let truth = eval::GroundTruth::builtin(&source, &target);
 
-    // Ground truth: the target weights that reproduce the same facial components.
-    let truth_map = procedural::ground_truth_map(&source, &target);
-    let truth = animation.map_to_rig(&truth_map, &target.rig, (0.0, 1.0), WeightPolicy::Clamp)?;
-
-    // Baseline: channel-name matching.
-    let target_names: Vec<&str> = target.rig.shape_names().collect();
-    let by_name = ChannelMap::by_name(animation.channels(), &target_names);
-    let named = animation.map_to_rig(&by_name, &target.rig, (0.0, 1.0), WeightPolicy::Clamp)?;
-
-    let zero = Animation::new(
-        target.rig.shape_names().map(str::to_string).collect(),
-        options.frame_rate,
-        vec![0.0; truth.values().len()],
-    )?;
-    // Baseline: RBF cross-mapping from k paired poses (the paper's k = 31): the neutral and
-    // k − 1 sampled source poses, each matched on the target as an animator would (here exactly,
-    // through the ground truth).
-    let mut paired_source = vec![vec![0.0; source.rig.shape_count()]];
-    let poses = space.sample_poses(RBF_POSES - 1, options.seed ^ 0x5eed);
-    paired_source.extend(poses.chunks(source.rig.shape_count().max(1)).map(<[f32]>::to_vec));
-    let paired_target: Vec<Vec<f32>> = paired_source
-        .iter()
-        .map(|s| {
-            let mut t = vec![0.0; target.rig.shape_count()];
-            truth_map.apply(s, &mut t);
-            t
-        })
-        .collect();
-    let rbf = blendshape::RbfMap::fit(&paired_source, &paired_target, 1e-6)?;
-    let mut rbf_values = vec![0.0; truth.values().len()];
-    for (f, out) in rbf_values.chunks_mut(target.rig.shape_count().max(1)).enumerate() {
-        rbf.apply(animation.frame(f), out);
-        let clamped = target.rig.check_weights(out, (0.0, 1.0), WeightPolicy::Clamp)?;
-        out.copy_from_slice(&clamped);
-    }
-    let rbf_animation = Animation::new(
-        target.rig.shape_names().map(str::to_string).collect(),
-        options.frame_rate,
-        rbf_values,
-    )?;
-    let rbf_label = format!("RBF cross-mapping (k = {RBF_POSES})");
-    let networks = match &options.networks {
+    let trained = match &options.networks {
         Some(scale) => {
             let run =
                 pipeline::RunOptions { resume: true, progress: options.progress, stop: options.stop.clone() };
             let target_space = target.expression_space();
-            Some(pipeline::run_networks(
+            Some(pipeline::train_networks(
                 pipeline::RigWithSpace { rig: &source.rig, space: &space },
                 pipeline::RigWithSpace { rig: &target.rig, space: &target_space },
-                &animation,
                 scale,
                 options.seed,
                 out,
@@ -380,194 +300,46 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         }
         None => None,
     };
-    let mut methods = vec![
-        ("name matching", &named),
-        (rbf_label.as_str(), &rbf_animation),
-        ("neutral (all weights 0)", &zero),
-    ];
-    if let Some(n) = &networks {
-        methods.push((OURS, &n.result.animation));
+    let started = std::time::Instant::now();
+    let mut spec = eval::EvalSpec::new(
+        &format!("Retargeting demo: `{}` → `{}`", options.source, options.target),
+        &source.rig,
+        &target.rig,
+        &animation,
+        &space,
+        out,
+    );
+    spec.truth = Some(&truth);
+    spec.rbf_poses = vec![RBF_POSES];
+    spec.seed = options.seed;
+    spec.models = trained.as_ref().map(|t| &t.models);
+    if let Some(t) = &trained {
+        spec.appendix = t.markdown();
     }
-    let mut scores = methods
-        .iter()
-        .map(|(name, anim)| score(name, &target.rig, anim, &truth))
-        .collect::<Result<Vec<_>>>()?;
-
-    // Preview: source render, each method's target render and the ground truth, per frame.
-    let preview_frames = preview_frames(&animation, PREVIEW_FRAMES);
-    let mut rows = vec![Vec::new(); methods.len() + 2];
-    let mut ssim = vec![0.0; methods.len()];
-    for &f in &preview_frames {
-        let truth_render = render_rig(&target.rig, truth.frame(f), PREVIEW_SIZE)?;
-        rows[0].push(render_rig(&source.rig, animation.frame(f), PREVIEW_SIZE)?);
-        for (m, (_, anim)) in methods.iter().enumerate() {
-            let render = render_rig(&target.rig, anim.frame(f), PREVIEW_SIZE)?;
-            let (a, b) = (render.rgb(), truth_render.rgb());
-            let image = |d| metrics::Image::new(d, PREVIEW_SIZE, PREVIEW_SIZE, 3);
-            ssim[m] += metrics::ssim(&image(&a)?, &image(&b)?, &metrics::SsimConfig::wang2004(1.0), None)?
-                / preview_frames.len() as f64;
-            rows[m + 1].push(render);
+    let report = eval::evaluate(&spec)?;
+    let mut files = report.files;
+    let networks = match (trained, report.networks) {
+        (Some(t), Some(n)) => {
+            let mut stage_seconds = t.stage_seconds;
+            stage_seconds.push(("retarget + evaluation".into(), started.elapsed().as_secs_f64()));
+            let figures = pipeline::NetworkFigures {
+                scale: t.scale,
+                cycle_mae: n.cycle.map_or(f64::NAN, |c| c.mae),
+                cycle_ssim: n.cycle.map_or(f64::NAN, |c| c.ssim),
+                retarget_fps: n.retarget_fps,
+                ablation: n.ablation.iter().map(|(m, a)| (m.clone(), a.psnr, a.ssim)).collect(),
+                stage_seconds,
+                losses: t.losses,
+            };
+            let path = out.join("networks.json");
+            blendshape::write_atomic(&path, serde_json::to_string_pretty(&figures)?.as_bytes())?;
+            files.push(path);
+            Some(figures)
         }
-        rows[methods.len() + 1].push(truth_render);
-    }
-    for (s, value) in scores.iter_mut().zip(ssim) {
-        s.render_ssim = value;
-    }
-
-    let mut files = Vec::new();
-    let mut keep = |path: PathBuf| -> PathBuf {
-        files.push(path.clone());
-        path
+        _ => None,
     };
-    animation.write_csv(&keep(out.join("source.csv")))?;
-    named.write_csv(&keep(out.join("target-name-matching.csv")))?;
-    truth.write_json(&keep(out.join("target-ground-truth.json")))?;
-    let mesh_dir = out.join("meshes");
-    std::fs::create_dir_all(&mesh_dir)?;
-    let busiest = (0..animation.frame_count())
-        .max_by(|&a, &b| {
-            let energy = |f: usize| animation.frame(f).iter().sum::<f32>();
-            energy(a).total_cmp(&energy(b))
-        })
-        .unwrap_or(0);
-    for (label, rig, weights) in [
-        ("source", &source.rig, animation.frame(busiest)),
-        ("target-name-matching", &target.rig, named.frame(busiest)),
-        ("target-ground-truth", &target.rig, truth.frame(busiest)),
-    ] {
-        let path = keep(mesh_dir.join(format!("{label}-frame{busiest:04}.obj")));
-        blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
-    }
-    raster::write_png(&strip(&rows), &keep(out.join("preview.png")), raster::ColorEncoding::Srgb)?;
-    if let Some(n) = &networks {
-        n.result.animation.write_csv(&keep(out.join("target-ours.csv")))?;
-        // Per preview frame: source render | D_t(E(source)) | render of BPNet's weights | truth,
-        // all in the networks' own view and size.
-        let size = n.reenact_image_size;
-        let view = |rig: &Rig| {
-            let (scene, _, _) = dataset::base_scene(rig, &Default::default());
-            (scene, raster::RenderSettings { shadows: true, ..raster::RenderSettings::new(size, size) })
-        };
-        let (tv_scene, tv_settings) = view(&target.rig);
-        let mut grid = Vec::new();
-        for &f in &preview_frames {
-            grid.push(vec![
-                n.result.source_images[f].clone(),
-                n.result.reenacted[f].clone(),
-                pipeline::render_bytes(&target.rig, n.result.animation.frame(f), &tv_scene, &tv_settings)?,
-                pipeline::render_bytes(&target.rig, truth.frame(f), &tv_scene, &tv_settings)?,
-            ]);
-        }
-        trainkit::write_grid(&grid, size, &keep(out.join("networks.png")))?;
-        // Per-channel weight error of each method against the ground truth.
-        let k = target.rig.shape_count();
-        let per_channel = |a: &Animation| -> Vec<f64> {
-            (0..k)
-                .map(|j| {
-                    (0..a.frame_count())
-                        .map(|f| (a.frame(f)[j] - truth.frame(f)[j]).abs() as f64)
-                        .sum::<f64>()
-                        / a.frame_count().max(1) as f64
-                })
-                .collect()
-        };
-        let (ours, by_name_err, rbf_err) =
-            (per_channel(&n.result.animation), per_channel(&named), per_channel(&rbf_animation));
-        let rows: Vec<(String, Vec<f64>)> = target
-            .rig
-            .shape_names()
-            .enumerate()
-            .map(|(j, name)| (name.to_string(), vec![ours[j], by_name_err[j], rbf_err[j]]))
-            .collect();
-        trainkit::plot::bar_chart(
-            "weight MAE per target channel",
-            &["ours", "name matching", "RBF k=31"],
-            &rows,
-            &keep(out.join("channels.png")),
-        )?;
-        blendshape::write_atomic(
-            &keep(out.join("networks.json")),
-            serde_json::to_string_pretty(&n.figures)?.as_bytes(),
-        )?;
-    }
-    let report_path = keep(out.join("report.md"));
-    blendshape::write_atomic(
-        &report_path,
-        report_markdown(
-            options,
-            &source.rig,
-            &target.rig,
-            &scores,
-            &by_name.report,
-            busiest,
-            networks.as_ref().map(|n| &n.figures),
-        )
-        .as_bytes(),
-    )?;
-    Ok(DemoReport { scores, match_report: by_name.report, files, networks: networks.map(|n| n.figures) })
+    Ok(DemoReport { scores: report.scores, match_report: report.match_report, files, networks })
 }
 
-fn report_markdown(
-    options: &DemoOptions,
-    source: &Rig,
-    target: &Rig,
-    scores: &[Score],
-    report: &blendshape::MatchReport,
-    busiest: usize,
-    networks: Option<&pipeline::NetworkFigures>,
-) -> String {
-    let mut md = format!(
-        "# Retargeting demo: `{}` → `{}`\n\n{} frames at {} fps, seed {}. Source: {} vertices, {} shapes. Target: {} vertices, {} shapes.\n\n",
-        options.source,
-        options.target,
-        options.frames,
-        options.frame_rate,
-        options.seed,
-        source.vertex_count(),
-        source.shape_count(),
-        target.vertex_count(),
-        target.shape_count()
-    );
-    md.push_str(
-        "| method | weight MAE | mean vertex error (cm) | worst frame (cm) | render SSIM |\n|---|---|---|---|---|\n",
-    );
-    for s in scores {
-        md.push_str(&format!(
-            "| {} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
-            s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
-        ));
-    }
-    md.push_str(
-        "\n![preview](preview.png)\n\nRows: the source, the target by each method above, the target ground truth.\n",
-    );
-    if let Some(n) = networks {
-        md.push_str(&format!(
-            "\n## ReenactNet + BPNet ({} scale, {}²)\n\n![networks](networks.png)\n\nColumns: source render, \
-             reenacted image D_t(E(I_s)), target rendered at BPNet's weights, target ground truth.\n\n\
-             ![per-channel error](channels.png)\n\n\
-             - Cycle consistency source → target → source (renders): MAE {:.4}, SSIM {:.4} (paper, 128²: MAE \
-             0.016–0.017, SSIM 0.886–0.895).\n- Retargeting: {:.1} frames/s (render, reenact, predict).\n\n",
-            n.scale.name, n.scale.size, n.cycle_mae, n.cycle_ssim, n.retarget_fps
-        ));
-        md.push_str("### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM |\n|---|---|---|\n");
-        for (mode, psnr, ssim) in &n.ablation {
-            md.push_str(&format!("| {mode} | {psnr:.2} | {ssim:.4} |\n"));
-        }
-        md.push_str("\nPaper (Man B, 128²): L_r only 34.41 dB / 0.966, L_w only 37.66 / 0.973, both 38.65 / 0.977.\n\n");
-        md.push_str("### Training\n\n| network | first loss | last loss |\n|---|---|---|\n");
-        for (name, first, last) in &n.losses {
-            md.push_str(&format!("| {name} | {first:.5} | {last:.5} |\n"));
-        }
-        md.push_str("\nLoss curves: `models/*/loss.png`; sample strips: `models/*/samples/`.\n\n| stage | seconds |\n|---|---|\n");
-        for (stage, secs) in &n.stage_seconds {
-            md.push_str(&format!("| {stage} | {secs:.1} |\n"));
-        }
-    }
-    md.push_str(&format!(
-        "\n## Name matching\n\n```\n{report}```\n\nMeshes of frame {busiest} are in `meshes/`.\n"
-    ));
-    md
-}
-
-/// The learned method's row in reports.
-pub const OURS: &str = "ReenactNet + BPNet (ours)";
+/// Paired poses of the demo's RBF cross-mapping baseline (the paper's k for its first pair).
+const RBF_POSES: usize = 31;

@@ -7,7 +7,14 @@ use cli::{demo, describe, DemoOptions, RigSpec};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "faceretarget", version, about = "Unsupervised facial blendshape retargeting")]
+#[command(
+    name = "faceretarget",
+    version,
+    about = "Unsupervised facial blendshape retargeting",
+    after_help = "`--config FILE` (anywhere on the line) takes defaults for the command's flags from a TOML \
+                  file: one table per command ([demo], [dataset], [train.bpnet], [eval] …), keys named as the \
+                  flags; flags given on the command line win."
+)]
 struct Args {
     #[command(subcommand)]
     command: Command,
@@ -149,6 +156,59 @@ enum Command {
         /// PNG strip of the most active frames.
         #[arg(long)]
         preview: Option<PathBuf>,
+    },
+    /// Evaluate a retargeting: weights and vertices against the ground truth (where the rigs'
+    /// channels share meaning), baselines (name matching, RBF cross-mapping, neutral) on the
+    /// same frames, the networks' cycle consistency and the BPNet loss ablation; writes
+    /// `report.md` with figures.
+    Eval {
+        /// The rig the animation is for.
+        #[arg(long)]
+        source: RigSpec,
+        #[arg(long)]
+        target: RigSpec,
+        /// Live Link Face CSV or JSON source animation (mapped onto the source rig by name);
+        /// without it, a held-out animation is sampled from the source's expression space.
+        #[arg(long)]
+        animation: Option<PathBuf>,
+        /// Frame rate of a CSV animation.
+        #[arg(long, default_value_t = 60.0)]
+        fps: f32,
+        /// Frames of the sampled animation (without `--animation`).
+        #[arg(long, default_value_t = 240)]
+        frames: usize,
+        /// Seed of the sampled animation and of RBF's paired poses.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Ground truth: `builtin` (two built-in rigs: exact), `names` (channels sharing a name
+        /// share meaning, e.g. ICT-FaceKit → MakeHuman ARKit), `none`, or `auto`.
+        #[arg(long, default_value = "auto")]
+        truth: cli::eval::TruthChoice,
+        /// Paired poses of each RBF cross-mapping baseline (the paper's 31 and 22).
+        #[arg(long, value_delimiter = ',', default_value = "31,22")]
+        rbf_poses: Vec<usize>,
+        /// ReenactNet checkpoint (`train reenact`).
+        #[arg(long, requires = "bpnet")]
+        reenact: Option<PathBuf>,
+        /// The target rig's BPNet checkpoint (`train bpnet`).
+        #[arg(long, requires = "reenact")]
+        bpnet: Option<PathBuf>,
+        /// The source rig's BPNet: measures cycle consistency.
+        #[arg(long, requires = "reenact")]
+        source_bpnet: Option<PathBuf>,
+        /// Target BPNets trained with other losses (`--loss l_w`, `l_r`, …), repeatable: the
+        /// ablation, scored on `--test-data`.
+        #[arg(long, requires = "test_data")]
+        ablation: Vec<PathBuf>,
+        /// A held-out target dataset (`dataset` with another seed) for the ablation.
+        #[arg(long)]
+        test_data: Option<PathBuf>,
+        /// The training datasets were rendered with `--no-shadows`.
+        #[arg(long)]
+        no_shadows: bool,
+        /// Report folder.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Write one OBJ per frame of an animation played on a rig.
     Export {
@@ -317,6 +377,22 @@ fn train(command: Train) -> Result<()> {
     Ok(())
 }
 
+fn print_scores(scores: &[cli::Score]) {
+    if scores.is_empty() {
+        return;
+    }
+    println!(
+        "{:<28} {:>10} {:>14} {:>12} {:>12}",
+        "method", "weight MAE", "vertex error", "worst frame", "render SSIM"
+    );
+    for s in scores {
+        println!(
+            "{:<28} {:>10.4} {:>14.4} {:>12.4} {:>12.4}",
+            s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
+        );
+    }
+}
+
 fn report_training(name: &str, s: &trainkit::TrainSummary) {
     println!(
         "{name}: steps {}..{}, loss {} → {:.5}, {:.0} images/s; checkpoint {}",
@@ -331,7 +407,15 @@ fn report_training(name: &str, s: &trainkit::TrainSummary) {
 
 fn main() -> std::process::ExitCode {
     // Print the error chain ourselves: one line per cause, no backtrace dump.
-    match run(Args::parse()) {
+    let args: Vec<String> = std::env::args().collect();
+    let args = match cli::config::expand(args, &<Args as clap::CommandFactory>::command()) {
+        Ok(args) => args,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match run(Args::parse_from(args)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -359,16 +443,7 @@ fn run(args: Args) -> Result<()> {
             let started = std::time::Instant::now();
             let report = demo(&options)?;
             print!("{}", report.match_report);
-            println!(
-                "{:<26} {:>10} {:>18} {:>12} {:>12}",
-                "method", "weight MAE", "vertex error (cm)", "worst (cm)", "render SSIM"
-            );
-            for s in &report.scores {
-                println!(
-                    "{:<26} {:>10.4} {:>18.4} {:>12.4} {:>12.4}",
-                    s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
-                );
-            }
+            print_scores(&report.scores);
             if let Some(n) = &report.networks {
                 println!(
                     "cycle consistency: MAE {:.4}, SSIM {:.4}; retarget {:.1} frames/s",
@@ -382,6 +457,76 @@ fn run(args: Args) -> Result<()> {
                 "wrote {} files to {} in {:.2} s",
                 report.files.len(),
                 options.out.display(),
+                started.elapsed().as_secs_f32()
+            );
+        }
+        Command::Eval {
+            source: source_spec,
+            target: target_spec,
+            animation,
+            fps,
+            frames,
+            seed,
+            truth,
+            rbf_poses,
+            reenact,
+            bpnet,
+            source_bpnet,
+            ablation,
+            test_data,
+            no_shadows,
+            out,
+        } => {
+            let (source, target) = (source_spec.load()?, target_spec.load()?);
+            let space = source_spec.expression_space(&source)?;
+            let take = match &animation {
+                Some(path) => {
+                    let take = Animation::read(path, fps)?;
+                    let names: Vec<&str> = source.shape_names().collect();
+                    let map = ChannelMap::by_name(take.channels(), &names);
+                    println!("source channels of {}:\n{}", path.display(), map.report);
+                    take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?
+                }
+                None => space.sample_animation(frames, 30.0, AnimationStyle::default(), seed),
+            };
+            let truth = cli::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
+            let models = match (reenact, bpnet) {
+                (Some(reenact), Some(target_bpnet)) => Some(cli::eval::TrainedModels {
+                    reenact,
+                    target_bpnet,
+                    source_bpnet,
+                    ablation,
+                    test_data,
+                    shadows: !no_shadows,
+                }),
+                _ => None,
+            };
+            let title = format!("Evaluation: `{}` → `{}`", source.name(), target.name());
+            let mut spec = cli::eval::EvalSpec::new(&title, &source, &target, &take, &space, &out);
+            spec.truth = truth.as_ref();
+            spec.rbf_poses = rbf_poses;
+            spec.models = models.as_ref();
+            spec.seed = seed;
+            let started = std::time::Instant::now();
+            let report = cli::eval::evaluate(&spec)?;
+            match &truth {
+                Some(t) => println!("ground truth: {}", t.description),
+                None => println!("no ground truth for these rigs: cycle consistency and previews only"),
+            }
+            print_scores(&report.scores);
+            if let Some(n) = &report.networks {
+                if let Some(c) = n.cycle {
+                    println!("cycle consistency: MAE {:.4}, SSIM {:.4}", c.mae, c.ssim);
+                }
+                println!("retarget {:.1} frames/s", n.retarget_fps);
+                for (mode, a) in &n.ablation {
+                    println!("BPNet ablation {mode:>5}: PSNR {:.2} dB, SSIM {:.4}", a.psnr, a.ssim);
+                }
+            }
+            println!(
+                "wrote {} files to {} in {:.1} s (report.md)",
+                report.files.len(),
+                out.display(),
                 started.elapsed().as_secs_f32()
             );
         }

@@ -10,6 +10,7 @@
 //!   animation, batched; and the cycle back through `D_s` and the source BPNet.
 
 use crate::dataset::{base_scene, Dataset};
+use crate::eval::TrainedModels;
 use anyhow::{bail, Context, Result};
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
 use blendshape::{Animation, Rig};
@@ -449,14 +450,13 @@ impl<'a> NetworkRetargeter<'a> {
 
     /// Cycle consistency source → target → source: MAE and SSIM (Wang 2004) of the source renders
     /// against the renders of the weights that come back, averaged over frames.
-    pub fn cycle(&self, forward: &NetworkResult) -> Result<(f64, f64)> {
+    pub fn cycle(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
         let Some(source_bp) = &self.source_bpnet else { bail!("the cycle needs a BPNet for the source rig") };
         let target_images = self.render_target(&forward.animation)?;
         let back = self.translate(&target_images, Identity::Source)?;
         let weights = Self::predict(source_bp, &back)?;
         let returned = Self::render_all(self.source, &weights, &self.source_view)?;
-        let agreement = image_agreement(&forward.source_images, &returned, self.reenactor.image_size())?;
-        Ok((agreement.mae, agreement.ssim))
+        image_agreement(&forward.source_images, &returned, self.reenactor.image_size())
     }
 }
 
@@ -514,29 +514,50 @@ pub struct RigWithSpace<'a> {
     pub space: &'a blendshape::ExpressionSpace,
 }
 
-/// Everything the learned pipeline produced for a demo run.
-pub struct NetworkOutcome {
-    /// The target animation predicted by ReenactNet + BPNet.
-    pub result: NetworkResult,
-    /// Its figures.
-    pub figures: NetworkFigures,
-    /// The retargeter (for further renders).
-    pub reenact_image_size: usize,
+/// The learned pipeline trained by [`train_networks`].
+pub struct TrainedNetworks {
+    /// Checkpoints and the held-out dataset, ready for [`crate::eval::evaluate`].
+    pub models: TrainedModels,
+    /// The scale trained at.
+    pub scale: Scale,
+    /// Seconds spent per stage: datasets, ReenactNet, BPNets.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// Training losses per network: `(name, first total, last total)`.
+    pub losses: Vec<(String, f64, f64)>,
 }
 
-/// Builds datasets for both rigs, trains ReenactNet, the target BPNet (both losses), the source
-/// BPNet (for the cycle) and the ablation BPNets, retargets `animation` (on the source rig) and
-/// evaluates. Everything goes under `out/data` and `out/models`; with `run.resume` a rerun
-/// reuses what is complete and finishes what is not.
-pub fn run_networks(
+impl TrainedNetworks {
+    /// A Markdown section with the training figures.
+    pub fn markdown(&self) -> String {
+        let mut md = format!(
+            "\n### Training ({} scale, {}², {} frames per dataset)\n\n| network | first loss | last loss |\n|---|---|---|\n",
+            self.scale.name, self.scale.size, self.scale.frames
+        );
+        for (name, first, last) in &self.losses {
+            md.push_str(&format!("| {name} | {first:.5} | {last:.5} |\n"));
+        }
+        md.push_str(
+            "\nCheckpoints, `loss.csv` and sample strips: `models/*/`.\n\n| stage | seconds |\n|---|---|\n",
+        );
+        for (stage, secs) in &self.stage_seconds {
+            md.push_str(&format!("| {stage} | {secs:.1} |\n"));
+        }
+        md
+    }
+}
+
+/// Builds datasets for both rigs (and a held-out target set), trains ReenactNet, the target
+/// BPNet (both losses), the source BPNet (for the cycle) and the ablation BPNets. Everything
+/// goes under `out/data` and `out/models`; with `run.resume` a rerun reuses what is complete
+/// and finishes what is not.
+pub fn train_networks(
     source: RigWithSpace,
     target: RigWithSpace,
-    animation: &Animation,
     scale: &Scale,
     seed: u64,
     out: &Path,
     run: &RunOptions,
-) -> Result<NetworkOutcome> {
+) -> Result<TrainedNetworks> {
     use crate::dataset::{build, DatasetSpec, FrameSource};
     let (source, source_space, target, target_space) = (source.rig, source.space, target.rig, target.space);
     let mut stages = Vec::new();
@@ -573,7 +594,7 @@ pub fn run_networks(
     let source_data = make(source, source_space, "source", scale.frames, seed)?;
     let target_data = make(target, target_space, "target", scale.frames, seed)?;
     let test_frames = (scale.frames / 5).clamp(8, 200);
-    let target_test = make(target, target_space, "target-test", test_frames, seed ^ 0x7e57)?;
+    make(target, target_space, "target-test", test_frames, seed ^ 0x7e57)?;
     lap("datasets", &mut stages);
 
     let mut losses = Vec::new();
@@ -618,45 +639,14 @@ pub fn run_networks(
         record(&format!("BPNet target ({})", mode.name()), &s);
     }
     lap("BPNets", &mut stages);
-
-    // Ablation: predictions on held-out target renders, re-rendered with each sample's own
-    // rendering parameters, against those renders.
-    let provider = RasterRenderingLoss::new(target, &target_test)?;
-    let truth_images: Vec<Vec<u8>> =
-        (0..target_test.len()).map(|i| target_test.image(i)).collect::<Result<_>>()?;
-    let mut ablation = Vec::new();
-    for mode in LossMode::ALL {
-        let path = bp_dir("target", mode).join("checkpoint.ckpt");
-        let predictor = WeightPredictor::load(&path, &trainkit::cpu_device())?;
-        let predicted = NetworkRetargeter::predict(&predictor, &truth_images)?;
-        let renders: Vec<Vec<u8>> = predicted
-            .par_iter()
-            .enumerate()
-            .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
-            .collect::<Result<_, TrainError>>()?;
-        let agreement = image_agreement(&renders, &truth_images, scale.size)?;
-        ablation.push((mode.name().to_string(), agreement.psnr, agreement.ssim));
-    }
-
-    let retargeter = NetworkRetargeter::load(
-        source,
-        target,
-        &reenact_dir.join("checkpoint.ckpt"),
-        &bp_dir("target", LossMode::Both).join("checkpoint.ckpt"),
-        Some(&bp_dir("source", LossMode::Both).join("checkpoint.ckpt")),
-        true,
-    )?;
-    let result = retargeter.retarget(animation)?;
-    let (cycle_mae, cycle_ssim) = retargeter.cycle(&result)?;
-    lap("retarget + evaluation", &mut stages);
-    let figures = NetworkFigures {
-        scale: scale.clone(),
-        cycle_mae,
-        cycle_ssim,
-        retarget_fps: result.frames_per_second,
-        ablation,
-        stage_seconds: stages,
-        losses,
+    let checkpoint = |rig: &str, mode: LossMode| bp_dir(rig, mode).join("checkpoint.ckpt");
+    let models = TrainedModels {
+        reenact: reenact_dir.join("checkpoint.ckpt"),
+        target_bpnet: checkpoint("target", LossMode::Both),
+        source_bpnet: Some(checkpoint("source", LossMode::Both)),
+        ablation: LossMode::ALL.iter().map(|&m| checkpoint("target", m)).collect(),
+        test_data: Some(data.join("target-test")),
+        shadows: true,
     };
-    Ok(NetworkOutcome { result, figures, reenact_image_size: scale.size })
+    Ok(TrainedNetworks { models, scale: scale.clone(), stage_seconds: stages, losses })
 }

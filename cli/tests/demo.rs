@@ -14,24 +14,40 @@ fn demo_writes_every_artefact_and_they_parse() {
     let out = temp_dir("demo");
     let options = DemoOptions { frames: 60, out: out.clone(), networks: None, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
-    assert_eq!(report.files.len(), 8);
+    assert_eq!(report.files.len(), 12, "{:?}", report.files);
     for file in &report.files {
         assert!(file.is_file(), "{} missing", file.display());
+        let name = file.file_name().unwrap().to_str().unwrap();
         if file.extension().is_some_and(|e| e == "png") {
-            let preview = image::open(file).unwrap();
-            // 6 frames of 96² in 5 rows: source, three methods, ground truth.
-            assert_eq!((preview.width(), preview.height()), (6 * 96, 5 * 96));
+            let png = image::open(file).unwrap();
+            match name {
+                // 6 frames of 96² in 5 rows: source, three methods, ground truth.
+                "preview.png" => assert_eq!((png.width(), png.height()), (6 * 96, 5 * 96)),
+                // One row per method.
+                "error-maps.png" => assert_eq!((png.width(), png.height()), (6 * 96, 3 * 96)),
+                "channels.png" => assert!(png.height() > 20 * 10, "{}", png.height()),
+                other => panic!("unexpected image {other}"),
+            }
             continue;
         }
         let text = std::fs::read_to_string(file).unwrap();
         match file.extension().and_then(|e| e.to_str()) {
             Some("csv") => assert_eq!(Animation::parse_csv(&text, file, 30.0).unwrap().frame_count(), 60),
+            Some("json") if name == "scores.json" => {
+                let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+                assert_eq!(json["scores"].as_array().unwrap().len(), 3);
+            }
             Some("json") => assert_eq!(Animation::parse_json(&text, file).unwrap().frame_count(), 60),
             Some("obj") => {
                 let mesh = blendshape::obj::read_obj(file).unwrap();
                 assert!(mesh.face_count() > 1000 && mesh.texcoords.len() == mesh.positions.len());
             }
-            Some("md") => assert!(text.contains("| name matching |") && text.contains("preview.png")),
+            Some("md") => assert!(
+                text.contains("| name matching |")
+                    && text.contains("preview.png")
+                    && text.contains("error-maps.png"),
+                "{text}"
+            ),
             other => panic!("unexpected artefact {other:?}"),
         }
     }
@@ -62,6 +78,28 @@ fn demo_on_disjoint_names_reports_what_did_not_match() {
     let matched: Vec<&str> = report.match_report.matched.iter().map(|m| m.0.as_str()).collect();
     assert_eq!(matched, ["jaw-left", "jaw-right"]);
     assert_eq!(report.match_report.unmatched_target.len(), 29);
+}
+
+#[test]
+fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
+    use cli::eval::{evaluate, EvalSpec, GroundTruth, TruthChoice};
+    let (ada, cleo) = (RigSpec::Builtin("ada".into()), "rigs/none.toml".parse::<RigSpec>().unwrap());
+    let (source, target) = (ada.load().unwrap(), blendshape::procedural::builtin("cleo").unwrap().rig);
+    // Names cover 2 of cleo's 31 shapes: `auto` finds no ground truth for a manifest pair.
+    assert!(GroundTruth::choose(TruthChoice::Auto, &ada, &source, &cleo, &target).unwrap().is_none());
+    let space = ada.expression_space(&source).unwrap();
+    let take = space.sample_animation(20, 30.0, Default::default(), 3);
+    let out = temp_dir("eval-none");
+    let report = evaluate(&EvalSpec::new("ada → cleo", &source, &target, &take, &space, &out)).unwrap();
+    assert!(report.scores.is_empty() && report.networks.is_none());
+    assert!(report.markdown.contains("No ground truth"), "{}", report.markdown);
+    let preview = image::open(out.join("preview.png")).unwrap();
+    assert_eq!(preview.height(), 2 * 96); // source, name matching
+    assert!(!out.join("error-maps.png").exists());
+    // An animation on the wrong channels is refused with both counts.
+    let wrong = Animation::new(vec!["a".into()], 30.0, vec![0.5]).unwrap();
+    let err = evaluate(&EvalSpec::new("x", &source, &target, &wrong, &space, &out)).unwrap_err();
+    assert!(format!("{err:#}").contains("1 channels") && format!("{err:#}").contains("51 shapes"), "{err:#}");
 }
 
 #[test]

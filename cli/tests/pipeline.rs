@@ -95,6 +95,70 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         image::open(dir.join("loss.png")).unwrap();
     }
 
+    assert!(out.join("error-maps.png").is_file() && out.join("curves/reenactnet.png").is_file());
+    let scores: serde_json::Value = serde_json::from_str(&text("scores.json")).unwrap();
+    let rows = scores["scores"].as_array().unwrap();
+    assert_eq!(rows.last().unwrap()["method"], cli::OURS);
+    assert_eq!(rows.last().unwrap()["per_channel"].as_array().unwrap().len(), ben.rig.shape_count());
+
+    // The `eval` command on those models, settings from a config file, a Live Link take with a
+    // channel no rig has.
+    let take = out.join("take.csv");
+    std::fs::write(
+        &take,
+        "Timecode,BlendShapeCount,JawOpen,EyeBlinkLeft,NotAChannel\n\
+         00:00:00:00.000,3,0.1,0.0,1\n00:00:00:01.000,3,0.8,1.0,1\n00:00:00:02.000,3,0.4,0.5,1\n",
+    )
+    .unwrap();
+    let m = |p: &str| out.join("models").join(p).join("checkpoint.ckpt").display().to_string();
+    let config = out.join("eval.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[eval]\nreenact = {:?}\nbpnet = {:?}\nsource-bpnet = {:?}\nablation = [{:?}, {:?}]\ntest-data = {:?}\n\
+             rbf-poses = \"31,22\"\n",
+            m("reenactnet"),
+            m("bpnet-target-both"),
+            m("bpnet-source-both"),
+            m("bpnet-target-l_w"),
+            m("bpnet-target-both"),
+            out.join("data/target-test").display().to_string()
+        ),
+    )
+    .unwrap();
+    let report_dir = out.join("eval");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args([
+            "eval",
+            "--config",
+            config.to_str().unwrap(),
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+        ])
+        .args(["--animation", take.to_str().unwrap(), "--out", report_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("NotAChannel") && stdout.contains("cycle consistency"), "{stdout}");
+    let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("| l_w |") && md.contains("RBF cross-mapping (k = 22)") && md.contains(cli::OURS),
+        "{md}"
+    );
+    let ours = Animation::read(&report_dir.join("target-ours.csv"), 60.0).unwrap();
+    assert_eq!((ours.frame_count(), ours.channels().len()), (3, ben.rig.shape_count()));
+    // A config key the command lacks is named with its file.
+    std::fs::write(&config, "[eval]\nbogus = 1\n").unwrap();
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args(["--config", config.to_str().unwrap(), "eval", "--source", "builtin:ada"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("eval.toml") && stderr.contains("`bogus`"), "{stderr}");
+
     // Bad input: models that do not fit the rigs, and a missing model, are named.
     let models = out.join("models");
     let reenact = models.join("reenactnet/checkpoint.ckpt");
