@@ -1,4 +1,4 @@
-//! Forward (with and without shadows) and backward at 64², 128² and 256² on the ICT face region
+//! Forward (shadows through the light-space grid, through the BVH, and none) and backward at 64², 128² and 256² on the ICT face region
 //! and the MakeHuman head (when `../shared/data` is present) and the built-in `ada`, on one
 //! thread, each iteration on the next of 16 animation frames so the BVH refit is real work.
 //!
@@ -7,7 +7,7 @@
 use blendshape::{ExpressionSpace, Manifest, Rig};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use glam::Vec3;
-use raster::{Mesh, RenderSettings, Renderer, Scene};
+use raster::{Mesh, RenderSettings, Renderer, Scene, ShadowRays};
 use std::path::Path;
 
 fn rigs() -> Vec<Rig> {
@@ -44,11 +44,16 @@ fn bench(c: &mut Criterion) {
         ));
         group.throughput(Throughput::Elements(1));
         for size in [64usize, 128, 256] {
-            for shadows in [true, false] {
-                let settings = RenderSettings { shadows, ..RenderSettings::new(size, size) };
+            for (shadows, rays, name) in [
+                (true, ShadowRays::LightGrid, "shadows"),
+                (true, ShadowRays::Bvh, "shadows (BVH)"),
+                (false, ShadowRays::LightGrid, "no shadows"),
+            ] {
+                let settings =
+                    RenderSettings { shadows, shadow_rays: rays, ..RenderSettings::new(size, size) };
                 let mut renderer = Renderer::new();
                 let mut f = 0;
-                let label = format!("forward {size}² {}", if shadows { "shadows" } else { "no shadows" });
+                let label = format!("forward {size}² {name}");
                 group.bench_function(label, |b| {
                     b.iter(|| {
                         f = (f + 1) % frames.len();

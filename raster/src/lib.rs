@@ -10,7 +10,9 @@
 //! - [`Renderer`]: reusable buffers and BVH. [`Renderer::render`] projects, culls back faces,
 //!   bins triangles into 16×16 tiles, rasterizes tiles in parallel (edge functions, top-left
 //!   rule, depth test) into a visibility buffer, shades (interpolated normals, Phong or
-//!   physically based diffuse, texture) and casts shadow rays through an obvhs BVH.
+//!   physically based diffuse, texture) and casts shadow rays, by default through a
+//!   light-space grid (a segment to a point light is one point in the light's view), or through
+//!   an obvhs BVH ([`ShadowRays`]); both answer the same.
 //!   [`Renderer::backward`] returns [`Gradients`] with visibility and shadows held fixed
 //!   (PyTorch3D's hard rasterizer with blur 0), bit-identical for any thread count.
 //! - [`Frame`]: linear RGB + coverage, written as PNG ([`write_png`]) or EXR ([`write_exr`]).
@@ -38,6 +40,7 @@
 mod image_io;
 mod render;
 mod scene;
+mod shadow;
 pub mod visibility;
 
 pub use image_io::{write_exr, write_png, ColorEncoding};
@@ -46,7 +49,7 @@ pub use render::{
 };
 pub use scene::{
     Camera, FovAxis, Jitter, Material, Mesh, ModelTransform, PointLight, RenderParams, RenderSettings, Scene,
-    Shading, Texture, UvLayout, UvOrigin,
+    Shading, ShadowRays, Texture, UvLayout, UvOrigin,
 };
 
 /// Errors from bad render inputs. Degenerate triangles, meshes behind the camera and empty

@@ -94,6 +94,7 @@ pub fn vertex_normals_backward(
 #[derive(Default)]
 pub struct Renderer {
     bvh: TriangleBvh,
+    shadow_grid: crate::shadow::ShadowGrid,
     frags: Vec<Fragment>,
     lit: Vec<bool>,
     last: Option<ForwardState>,
@@ -393,7 +394,12 @@ impl Renderer {
         let bins = visibility::bin(&projected, mesh.triangles);
         let mut frags = std::mem::take(&mut self.frags);
         visibility::rasterize_tiled(&projected, mesh.triangles, &bins, &mut frags);
-        if settings.shadows {
+        let light = Vec3A::from(scene.light.position);
+        // Shadow rays through the light-space grid unless asked for the BVH or the grid declines.
+        let use_grid = settings.shadows
+            && settings.shadow_rays == crate::ShadowRays::LightGrid
+            && self.shadow_grid.build(&world, mesh.triangles, light);
+        if settings.shadows && !use_grid {
             self.bvh.update(&world, mesh.triangles);
         }
         let state = ForwardState {
@@ -407,7 +413,6 @@ impl Renderer {
             vertex_count: mesh.positions.len(),
             triangle_count: mesh.triangles.len(),
         };
-        let light = Vec3A::from(scene.light.position);
         let mut lit = std::mem::take(&mut self.lit);
         lit.clear();
         lit.resize(w * h, false);
@@ -437,7 +442,11 @@ impl Renderer {
                         || light_side * geometric.dot(to_eye) > 0.0 && {
                             // Start on the light's side of the triangle's plane (as Mitsuba does).
                             let origin = f.point + geometric * (settings.shadow_bias * light_side.signum());
-                            this.bvh.unoccluded(origin, light - origin, 1.0)
+                            if use_grid {
+                                this.shadow_grid.unoccluded(origin, light - origin, 1.0)
+                            } else {
+                                this.bvh.unoccluded(origin, light - origin, 1.0)
+                            }
                         });
                 lit_row[x] = visible;
                 row[x] = shade(&g, &f, scene, visible);

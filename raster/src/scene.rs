@@ -284,8 +284,10 @@ pub struct RenderSettings {
     pub width: usize,
     /// Output height.
     pub height: usize,
-    /// Cast shadow rays to the light (through an obvhs BVH).
+    /// Cast shadow rays to the light.
     pub shadows: bool,
+    /// How shadow rays find occluders (both answer the same).
+    pub shadow_rays: ShadowRays,
     /// Render at `supersample²` samples per pixel and box-filter down.
     pub supersample: usize,
     /// Skip triangles facing away from the camera.
@@ -297,8 +299,29 @@ pub struct RenderSettings {
 impl RenderSettings {
     /// `width × height`, shadows on, no supersampling, back faces culled.
     pub fn new(width: usize, height: usize) -> Self {
-        Self { width, height, shadows: true, supersample: 1, cull_backfaces: true, shadow_bias: 1e-4 }
+        Self {
+            width,
+            height,
+            shadows: true,
+            shadow_rays: ShadowRays::LightGrid,
+            supersample: 1,
+            cull_backfaces: true,
+            shadow_bias: 1e-4,
+        }
     }
+}
+
+/// How shadow rays find their occluders. Both run the same ray–triangle test on candidates
+/// that include every triangle that can block, so they answer the same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ShadowRays {
+    /// Bin triangles by their projection from the light (a segment to the light is one point
+    /// there) and test one cell's triangles nearer the light than the ray's origin. Rebuilt
+    /// every frame; falls back to the BVH when the light sits inside the mesh's bounds.
+    #[default]
+    LightGrid,
+    /// Traverse an obvhs BVH2 (`ray_traverse_miss`), refitted when only vertices move.
+    Bvh,
 }
 
 /// The paper's rendering parameters `p ∈ R^19`: camera 3×4 (12), model position (3), scale (1),

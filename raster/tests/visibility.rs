@@ -84,3 +84,64 @@ proptest! {
         prop_assert_eq!(renderer.visibility(), naive.as_slice());
     }
 }
+
+/// The light-space shadow grid against obvhs BVH traversal on whole frames: the built-in
+/// faces and (when `../shared/data` is present) the real heads, lights from the front, the
+/// sides and grazing, inside the mesh's bounds (the grid falls back to the BVH) and in the
+/// animation poses: the shadow mask, and so every pixel, is identical.
+#[test]
+fn shadow_grid_answers_as_the_bvh() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let mut rigs: Vec<blendshape::Rig> = blendshape::procedural::BUILTIN_NAMES
+        .iter()
+        .map(|n| blendshape::procedural::builtin(n).unwrap().rig)
+        .collect();
+    for manifest in ["ict-face.toml", "makehuman-arkit.toml"] {
+        if let Ok(rig) = blendshape::Manifest::load(&root.join("rigs").join(manifest)) {
+            rigs.push(rig);
+        }
+    }
+    let mut shadowed = 0;
+    for rig in &rigs {
+        let (lo, hi) = rig.bounds();
+        let (lo, hi) = (Vec3::from(lo), Vec3::from(hi));
+        let centre = (lo + hi) * 0.5;
+        let size = (hi - lo).length();
+        let names: Vec<&str> = rig.shape_names().collect();
+        let pose = blendshape::ExpressionSpace::for_names(&names).sample_poses(1, 9);
+        let posed = rig.evaluate(&pose).unwrap();
+        for (positions, label) in [(rig.neutral().to_vec(), "neutral"), (posed, "posed")] {
+            let mesh = Mesh::new(&positions, rig.triangles());
+            for light in [
+                Vec3::new(0.0, 0.2, 1.5),
+                Vec3::new(-1.2, 0.9, 0.8),
+                Vec3::new(1.5, -0.3, 0.4),
+                Vec3::new(0.3, 1.5, 0.05),
+                Vec3::new(0.05, 0.02, 0.1),
+            ] {
+                let mut scene = Scene::framing(lo, hi, 0.5);
+                scene.light.position = centre + light * size;
+                let grid_settings = RenderSettings::new(96, 96);
+                let bvh_settings = RenderSettings { shadow_rays: raster::ShadowRays::Bvh, ..grid_settings };
+                let (mut a, mut b) = (Renderer::new(), Renderer::new());
+                let (fa, fb) = (
+                    a.render(&mesh, &scene, &grid_settings).unwrap(),
+                    b.render(&mesh, &scene, &bvh_settings).unwrap(),
+                );
+                let differ = a.shadow_mask().iter().zip(b.shadow_mask()).filter(|(x, y)| x != y).count();
+                assert_eq!(differ, 0, "{} {label}, light {light}: {differ} pixels differ", rig.name());
+                assert_eq!(fa.color, fb.color, "{} {label}, light {light}", rig.name());
+                let faces_light = {
+                    let mut s = grid_settings;
+                    s.shadows = false;
+                    let mut r = Renderer::new();
+                    r.render(&mesh, &scene, &s).unwrap();
+                    r.shadow_mask().iter().filter(|&&l| l).count()
+                };
+                shadowed += faces_light - a.shadow_mask().iter().filter(|&&l| l).count();
+            }
+        }
+    }
+    // The lights do cast shadows (pixels facing the light that the mesh blocks).
+    assert!(shadowed > 2000, "only {shadowed} shadowed pixels");
+}

@@ -1,0 +1,302 @@
+//! Shadow rays towards a point light through a light-space grid: the fast path beside the obvhs
+//! BVH.
+//!
+//! Every segment from a surface point to the point light lies on one line through the light, so
+//! in a central projection from the light it is a single point. The only triangles that can
+//! block it are those whose projection covers that point and that come nearer the light than
+//! the segment's start. [`ShadowGrid`] bins triangles by their projected bounding boxes
+//! (conservatively enlarged) into a uniform grid over the light's view, each entry with the
+//! triangle's nearest depth; a query looks at one cell, skips entries no nearer than its
+//! origin, and tests the rest with obvhs's own ray–triangle intersection, the test BVH
+//! traversal ends in. The grid only culls candidates, so it answers what the BVH answers.
+//!
+//! Triangles with a corner at or behind the light's image plane have no bounded projection:
+//! they go in a list every query tests. When that list is large (a light inside the mesh's
+//! bounds) [`ShadowGrid::build`] declines and the renderer uses the BVH.
+
+use glam::Vec3A;
+use obvhs::ray::Ray;
+use obvhs::triangle::Triangle;
+
+/// Parameters of one grid: the light's frame and the grid over its image plane.
+#[derive(Debug, Default)]
+pub(crate) struct ShadowGrid {
+    /// Light position.
+    light: Vec3A,
+    /// Light frame: image-plane axes and the viewing axis (towards the mesh).
+    right: Vec3A,
+    up: Vec3A,
+    forward: Vec3A,
+    /// Lower corner of the grid on the image plane (`x / z`, `y / z`).
+    origin: [f32; 2],
+    /// Cells per image-plane unit.
+    scale: [f32; 2],
+    /// Cells along x and y.
+    cells: [usize; 2],
+    /// CSR: entries of cell `c` are `entries[start[c]..start[c + 1]]`.
+    start: Vec<u32>,
+    /// `(nearest depth along forward, triangle)`.
+    entries: Vec<(f32, u32)>,
+    /// Triangles without a bounded projection, tested by every query.
+    everywhere: Vec<u32>,
+    /// World-space triangles in mesh order.
+    triangles: Vec<Triangle>,
+    /// Scratch: per triangle, its cell range `[x0, y0, x1, y1]` (x0 > x1 when not binned).
+    ranges: Vec<[u32; 4]>,
+    /// Scratch: per cell, the next entry to fill.
+    cursor: Vec<u32>,
+    /// Scratch: per vertex, image-plane position and depth.
+    projected: Vec<[f32; 3]>,
+    /// Scratch: per triangle, enlarged image-plane bounds and nearest depth.
+    bounds: Vec<([f32; 4], f32)>,
+}
+
+/// Fraction of triangles allowed in the `everywhere` list before the BVH is used instead.
+const MAX_EVERYWHERE_FRACTION: usize = 16;
+/// Cell side in mean projected triangle extents.
+const CELL_PER_TRIANGLE: f64 = 1.5;
+
+impl ShadowGrid {
+    /// Rebuilds the grid for `triangles` of `world` and the light at `light`. Returns `false`
+    /// (and the grid must not be queried) when too many triangles reach behind the light's
+    /// image plane for the grid to help.
+    pub(crate) fn build(&mut self, world: &[Vec3A], triangles: &[[u32; 3]], light: Vec3A) -> bool {
+        self.triangles.clear();
+        self.triangles.extend(triangles.iter().map(|t| {
+            let [v0, v1, v2] = t.map(|i| world[i as usize]);
+            Triangle { v0, v1, v2 }
+        }));
+        self.everywhere.clear();
+        self.entries.clear();
+        self.light = light;
+        if triangles.is_empty() {
+            self.cells = [0, 0];
+            self.start.clear();
+            return true;
+        }
+        // View axis: from the light towards the centre of the mesh's bounds.
+        let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
+        for p in world {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
+        }
+        let forward = ((lo + hi) * 0.5 - light).normalize_or_zero();
+        if forward == Vec3A::ZERO {
+            return false;
+        }
+        let helper = if forward.x.abs() < 0.9 { Vec3A::X } else { Vec3A::Y };
+        let right = forward.cross(helper).normalize();
+        let up = right.cross(forward);
+        (self.right, self.up, self.forward) = (right, up, forward);
+        // A corner nearer the light than this (relative to the mesh's extent) has no usable
+        // projection.
+        let near = 1e-3 * (hi - lo).length().max(f32::MIN_POSITIVE);
+        // Project each vertex once: image-plane position and depth (NaN position: unusable).
+        self.projected.clear();
+        self.projected.extend(world.iter().map(|&v| {
+            let d = v - light;
+            let z = d.dot(forward);
+            if z > near {
+                let inv = 1.0 / z;
+                [d.dot(right) * inv, d.dot(up) * inv, z]
+            } else {
+                [f32::NAN, f32::NAN, z]
+            }
+        }));
+        // Per triangle: bounds on the image plane (enlarged for rounding in the projections of
+        // corners and queries) and its nearest depth.
+        self.bounds.clear();
+        let (mut glo, mut ghi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        for (t, tri) in triangles.iter().enumerate() {
+            let [a, b, c] = tri.map(|i| self.projected[i as usize]);
+            let nearest = a[2].min(b[2]).min(c[2]);
+            let lo = [a[0].min(b[0]).min(c[0]), a[1].min(b[1]).min(c[1])];
+            let hi = [a[0].max(b[0]).max(c[0]), a[1].max(b[1]).max(c[1])];
+            // f32::min/max skip NaN: check the corners themselves.
+            if !(a[0].is_finite()
+                && b[0].is_finite()
+                && c[0].is_finite()
+                && a[1].is_finite()
+                && b[1].is_finite()
+                && c[1].is_finite())
+            {
+                self.everywhere.push(t as u32);
+                self.bounds.push(([1.0, 1.0, 0.0, 0.0], nearest));
+                continue;
+            }
+            let pad = |v: f32| 1e-5 * v.abs() + 1e-6;
+            let b = [lo[0] - pad(lo[0]), lo[1] - pad(lo[1]), hi[0] + pad(hi[0]), hi[1] + pad(hi[1])];
+            glo = [glo[0].min(b[0]), glo[1].min(b[1])];
+            ghi = [ghi[0].max(b[2]), ghi[1].max(b[3])];
+            self.bounds.push((b, nearest));
+        }
+        if self.everywhere.len() * MAX_EVERYWHERE_FRACTION > triangles.len() {
+            return false;
+        }
+        let binned = triangles.len() - self.everywhere.len();
+        if binned == 0 {
+            self.cells = [0, 0];
+            self.start.clear();
+            return true;
+        }
+        // Cells of CELL_PER_TRIANGLE × the mean projected triangle extent: most triangles then
+        // fall in one or two cells per axis, and a query meets few candidates.
+        let extent = [(ghi[0] - glo[0]).max(1e-12), (ghi[1] - glo[1]).max(1e-12)];
+        let mut mean = [0.0f64; 2];
+        for (b, _) in self.bounds.iter().filter(|(b, _)| b[0] <= b[2]) {
+            mean[0] += (b[2] - b[0]) as f64;
+            mean[1] += (b[3] - b[1]) as f64;
+        }
+        let cell =
+            |axis: usize| (CELL_PER_TRIANGLE * mean[axis] / binned as f64).max(extent[axis] as f64 / 1024.0);
+        let nx = ((extent[0] as f64 / cell(0)).ceil() as usize).clamp(1, 1024);
+        let ny = ((extent[1] as f64 / cell(1)).ceil() as usize).clamp(1, 1024);
+        self.cells = [nx, ny];
+        self.origin = glo;
+        self.scale = [nx as f32 / extent[0], ny as f32 / extent[1]];
+
+        // Counting pass, prefix sum, fill (entries of a cell stay in triangle order).
+        let (origin, scale) = (self.origin, self.scale);
+        let (mx, my) = (nx as i32 - 1, ny as i32 - 1);
+        // Bounds lie inside the grid's range, so the casts need no saturation.
+        let cell =
+            |v: f32, axis: usize, max: i32| (((v - origin[axis]) * scale[axis]) as i32).clamp(0, max) as u32;
+        self.ranges.clear();
+        self.ranges.extend(self.bounds.iter().map(|(b, _)| {
+            if b[0] > b[2] {
+                [1, 0, 0, 0]
+            } else {
+                [cell(b[0], 0, mx), cell(b[1], 1, my), cell(b[2], 0, mx), cell(b[3], 1, my)]
+            }
+        }));
+        let start = &mut self.start;
+        start.clear();
+        start.resize(nx * ny + 1, 0);
+        for r in &self.ranges {
+            for y in r[1]..r[3] + 1 {
+                let row = y as usize * nx + 1;
+                for x in r[0]..r[2] + 1 {
+                    start[row + x as usize] += 1;
+                }
+            }
+        }
+        for c in 0..nx * ny {
+            start[c + 1] += start[c];
+        }
+        self.entries.clear();
+        self.entries.resize(start[nx * ny] as usize, (0.0, 0));
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&start[..nx * ny]);
+        for (t, (r, (_, nearest))) in self.ranges.iter().zip(&self.bounds).enumerate() {
+            for y in r[1]..r[3] + 1 {
+                let row = y as usize * nx;
+                for x in r[0]..r[2] + 1 {
+                    let slot = &mut self.cursor[row + x as usize];
+                    self.entries[*slot as usize] = (*nearest, t as u32);
+                    *slot += 1;
+                }
+            }
+        }
+        true
+    }
+
+    /// Whether the segment from `origin` along `direction` for `t ∈ [0, max_t)` hits no
+    /// triangle; `origin + direction · max_t` must be the light.
+    pub(crate) fn unoccluded(&self, origin: Vec3A, direction: Vec3A, max_t: f32) -> bool {
+        let ray = Ray::new(origin, direction, 0.0, max_t);
+        let blocks = |t: u32| self.triangles[t as usize].intersect(&ray) < ray.tmax;
+        if self.everywhere.iter().any(|&t| blocks(t)) {
+            return false;
+        }
+        let [nx, ny] = self.cells;
+        if nx == 0 {
+            return true;
+        }
+        let d = origin - self.light;
+        let z = d.dot(self.forward);
+        if z.is_nan() || z <= 0.0 {
+            // The origin is beside or behind the light: test every binned triangle.
+            return (0..self.triangles.len() as u32).all(|t| !blocks(t));
+        }
+        let (x, y) = (d.dot(self.right) / z, d.dot(self.up) / z);
+        let (cx, cy) = ((x - self.origin[0]) * self.scale[0], (y - self.origin[1]) * self.scale[1]);
+        if !(cx >= 0.0 && cy >= 0.0 && cx < nx as f32 && cy < ny as f32) {
+            // Outside every binned triangle's (enlarged) projection.
+            return true;
+        }
+        let c = cy as usize * nx + cx as usize;
+        let cell = &self.entries[self.start[c] as usize..self.start[c + 1] as usize];
+        // Only a triangle reaching nearer the light than the origin can lie on the segment
+        // (with slack for rounding in both depths).
+        let reach = z + 1e-5 * z + 1e-7;
+        cell.iter().all(|&(nearest, t)| nearest > reach || !blocks(t))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::visibility::TriangleBvh;
+    use rand::{Rng, SeedableRng};
+
+    /// Random triangle soups around the origin, lights inside and outside their bounds: the grid
+    /// answers every segment as the BVH does.
+    #[test]
+    fn grid_agrees_with_the_bvh_on_random_soups() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut checked = 0;
+        let mut blocked = 0;
+        for case in 0..40 {
+            let n = rng.random_range(1..300);
+            let world: Vec<Vec3A> = (0..3 * n)
+                .map(|_| {
+                    Vec3A::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    )
+                })
+                .collect();
+            // Small triangles: jitter each corner near the first.
+            let world: Vec<Vec3A> = world
+                .chunks(3)
+                .flat_map(|c| [c[0], c[0] + (c[1] - c[0]) * 0.2, c[0] + (c[2] - c[0]) * 0.2])
+                .collect();
+            let triangles: Vec<[u32; 3]> = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+            let light = if case % 4 == 0 {
+                Vec3A::new(0.2, 0.1, 0.3)
+            } else {
+                Vec3A::new(rng.random_range(-4.0..4.0), rng.random_range(-4.0..4.0), 5.0)
+            };
+            let mut grid = ShadowGrid::default();
+            let mut bvh = TriangleBvh::default();
+            bvh.update(&world, &triangles);
+            if !grid.build(&world, &triangles, light) {
+                assert_eq!(case % 4, 0, "declined for a light outside the bounds");
+                continue;
+            }
+            for _ in 0..400 {
+                let o = Vec3A::new(
+                    rng.random_range(-1.2..1.2),
+                    rng.random_range(-1.2..1.2),
+                    rng.random_range(-1.2..1.2),
+                );
+                let expect = bvh.unoccluded(o, light - o, 1.0);
+                assert_eq!(grid.unoccluded(o, light - o, 1.0), expect, "case {case}, origin {o}");
+                checked += 1;
+                blocked += !expect as usize;
+            }
+        }
+        assert!(checked > 8000 && blocked > 500, "checked {checked}, blocked {blocked}");
+    }
+
+    #[test]
+    fn empty_and_degenerate_inputs() {
+        let mut grid = ShadowGrid::default();
+        assert!(grid.build(&[], &[], Vec3A::Z));
+        assert!(grid.unoccluded(Vec3A::ZERO, Vec3A::Z, 1.0));
+        // The light on a vertex: that triangle has no projection, the grid declines (1 of 1).
+        let world = [Vec3A::ZERO, Vec3A::X, Vec3A::Y];
+        assert!(!grid.build(&world, &[[0, 1, 2]], Vec3A::ZERO));
+    }
+}
