@@ -52,7 +52,7 @@ pub mod target;
 pub use animation::Animation;
 pub use error::{AnimationError, LoadError, Location, RigError};
 pub use fsutil::write_atomic;
-pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, Manifest};
+pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, IdentitySpec, Manifest};
 pub use names::{channel_key, ChannelKey, ChannelMap, MatchKind, MatchReport, Side};
 pub use rbf::RbfMap;
 pub use rig::{Delta, Rig, Shape, Units, Uvs, WeightPolicy};

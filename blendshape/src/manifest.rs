@@ -25,7 +25,15 @@
 //! exclude = ["identity*", "generic_neutral_mesh"]
 //! names = []                              # or an explicit list of stems, in this order
 //! rename = { "eyeBlink_L" = "blinkLeft" }
+//!
+//! [identity]                              # optional: another identity of an ICT-style model
+//! dir = "FaceXModel"                      # full-position OBJs of identity basis shapes
+//! weights = { identity000 = 2.0, identity003 = -1.5 }
 //! ```
+//!
+//! With `[identity]` the neutral becomes `neutral + Σ α_i (identity_i − neutral)` and every
+//! shape keeps its delta (measured against the file's own neutral), as ICT-FaceKit builds a new
+//! face: the same expressions on a different head.
 
 use crate::error::{LoadError, Location};
 use crate::obj::{self, ObjMesh, NO_UV};
@@ -74,6 +82,18 @@ pub struct Manifest {
     /// Where the shapes come from.
     #[serde(default)]
     pub shapes: Vec<ShapeSource>,
+    /// Another identity: identity basis shapes blended into the neutral.
+    pub identity: Option<IdentitySpec>,
+}
+
+/// `[identity]`: identity basis OBJs (full positions, the neutral's topology) and their weights.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentitySpec {
+    /// Folder holding the files.
+    pub dir: PathBuf,
+    /// File stem → weight α.
+    pub weights: BTreeMap<String, f32>,
 }
 
 /// `[mesh]`: the neutral mesh file.
@@ -206,7 +226,7 @@ impl Manifest {
     pub fn load_from(&self, root: &Path, default_name: &str, manifest_path: &Path) -> Result<Rig, LoadError> {
         let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
         let neutral_path = root.join(&self.mesh.obj);
-        let mesh = obj::read_obj(&neutral_path)?;
+        let mut mesh = obj::read_obj(&neutral_path)?;
 
         let mut ranges = Vec::new();
         for text in &self.region.vertices {
@@ -262,6 +282,23 @@ impl Manifest {
             .collect::<Result<_, _>>()?;
         for (shape, delta) in shapes.iter_mut().zip(deltas) {
             shape.delta = delta;
+        }
+        if let Some(identity) = &self.identity {
+            // Deltas above are against the file's neutral; only the neutral moves.
+            let mut neutral = mesh.positions.clone();
+            for (stem, &alpha) in &identity.weights {
+                if !alpha.is_finite() {
+                    return Err(bad(format!("identity weight `{stem}` = {alpha} is not a finite number")));
+                }
+                let file = root.join(&identity.dir).join(format!("{stem}.obj"));
+                let positions = obj::read_positions_matching(&file, &mesh, &neutral_path)?;
+                for ((n, p), b) in neutral.iter_mut().zip(&positions).zip(&mesh.positions) {
+                    for c in 0..3 {
+                        n[c] += alpha * (p[c] - b[c]);
+                    }
+                }
+            }
+            mesh.positions = neutral;
         }
 
         let full = rig_from_obj(

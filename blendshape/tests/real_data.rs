@@ -154,3 +154,42 @@ fn obj_reader_agrees_with_tobj() {
     // Same triangles with the same corner positions, in the same order.
     assert!(ours_tris == theirs, "triangulations differ");
 }
+
+#[test]
+fn ict_identity_moves_the_neutral_and_keeps_the_expressions() {
+    if data_dir().is_none() {
+        return;
+    }
+    let (base, other) = (load("ict-face.toml"), load("ict-face-identity.toml"));
+    assert_eq!(base.triangles(), other.triangles());
+    assert!(base.shape_names().eq(other.shape_names()));
+    let moved = base
+        .neutral()
+        .iter()
+        .zip(other.neutral())
+        .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt())
+        .sum::<f32>()
+        / base.vertex_count() as f32;
+    assert!(moved > 0.3, "the identity moved the neutral by only {moved} cm on average");
+    // Same deltas: V(w) − neutral agrees for any weights.
+    let w: Vec<f32> = (0..base.shape_count()).map(|k| ((k * 7) % 10) as f32 / 10.0).collect();
+    let (a, b) = (base.evaluate(&w).unwrap(), other.evaluate(&w).unwrap());
+    for v in 0..base.vertex_count() {
+        for c in 0..3 {
+            let (da, db) = (a[v][c] - base.neutral()[v][c], b[v][c] - other.neutral()[v][c]);
+            assert!((da - db).abs() < 1e-4, "vertex {v}: {da} vs {db}");
+        }
+    }
+    // A missing identity file is named.
+    let dir = std::env::temp_dir().join(format!("faceretarget-identity-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(repo_root().join("rigs/ict-face-identity.toml"))
+        .unwrap()
+        .replace("identity005", "identity099")
+        // An absolute root, so the copy resolves from anywhere.
+        .replace("../../shared", &repo_root().join("../shared").display().to_string());
+    let manifest = dir.join("bad.toml");
+    std::fs::write(&manifest, text).unwrap();
+    let err = Manifest::load(&manifest).unwrap_err().to_string();
+    assert!(err.contains("identity099.obj"), "{err}");
+}

@@ -176,7 +176,9 @@ mod tests {
     fn run(config: &str, line: &[&str]) -> Result<Vec<String>, ConfigError> {
         let dir = std::env::temp_dir().join(format!("faceretarget-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join(format!("c{}.toml", line.len()));
+        // One file per call: tests run in parallel.
+        static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let path = dir.join(format!("c{}.toml", NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)));
         std::fs::write(&path, config).unwrap();
         let mut args: Vec<String> =
             vec!["faceretarget".into(), "--config".into(), path.display().to_string()];

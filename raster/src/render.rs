@@ -505,10 +505,10 @@ impl Renderer {
         let sub = 1.0 / (s * s) as f32;
         let bins = &state.bins;
         // Per tile: gradients per binned triangle (corner positions and normals), light, texels.
-        let tiles: Vec<TileGradients> = (0..bins.tiles.len())
+        let tiles: Vec<TileGradients> = (0..bins.count())
             .into_par_iter()
             .map(|tile| {
-                let list = &bins.tiles[tile];
+                let list = bins.tile(tile);
                 let mut per_triangle = vec![[Vec3A::ZERO; 6]; list.len()];
                 let mut light = Vec3A::ZERO;
                 let mut texels = Vec::new();
@@ -548,7 +548,7 @@ impl Renderer {
         let mut grad_light = Vec3A::ZERO;
         let mut grad_texture = scene.texture.as_ref().map(|t| vec![Vec3::ZERO; t.texels.len()]);
         for (tile, (per_triangle, light, texels)) in tiles.iter().enumerate() {
-            for (&t, acc) in bins.tiles[tile].iter().zip(per_triangle) {
+            for (&t, acc) in bins.tile(tile).iter().zip(per_triangle) {
                 let corners = mesh.triangles[t as usize];
                 for k in 0..3 {
                     grad_world[corners[k] as usize] += acc[k];

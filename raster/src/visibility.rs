@@ -146,14 +146,14 @@ fn raster_triangle(
             if !inside {
                 continue;
             }
-            let (la, lb, lc) = (wa / area, wb / area, wc / area);
-            // 1/z is affine on screen: perspective-correct weights are λ_i / z_i, normalised.
-            let (qa, qb, qc) = (la * inv[0], lb * inv[1], lc * inv[2]);
-            let sum = qa + qb + qc;
-            let depth = 1.0 / sum;
+            // 1/z is affine on screen: perspective-correct weights are λ_i / z_i, normalised,
+            // with λ_i = w_i / area (the area cancels in the weights, not in the depth).
+            let (qa, qb, qc) = (wa * inv[0], wb * inv[1], wc * inv[2]);
+            let r = 1.0 / (qa + qb + qc);
+            let depth = area * r;
             let frag = &mut frags[(y - oy) * stride + (x - ox)];
             if depth < frag.depth {
-                let (b1, b2) = if swapped { (qc / sum, qb / sum) } else { (qb / sum, qc / sum) };
+                let (b1, b2) = if swapped { (qc * r, qb * r) } else { (qb * r, qc * r) };
                 *frag = Fragment { triangle: t, barycentric: [b1, b2], depth };
             }
         }
@@ -162,16 +162,32 @@ fn raster_triangle(
 
 /// The tiled rasterizer: bins drawable triangles into `TILE × TILE` tiles, then rasterizes the
 /// tiles in parallel (each tile's triangles in index order, so ties go to the lower index).
+/// Stored compressed: tile `i`'s triangles are `entries[start[i]..start[i + 1]]`.
 pub(crate) struct Bins {
-    /// Per tile, the indices of the triangles whose bounding box overlaps it, increasing.
-    pub tiles: Vec<Vec<u32>>,
+    start: Vec<u32>,
+    entries: Vec<u32>,
     pub tiles_x: usize,
+}
+
+impl Bins {
+    /// Number of tiles.
+    pub fn count(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    /// The triangles whose bounding box overlaps tile `i`, increasing.
+    pub fn tile(&self, i: usize) -> &[u32] {
+        &self.entries[self.start[i] as usize..self.start[i + 1] as usize]
+    }
 }
 
 pub(crate) fn bin(p: &Projected, triangles: &[[u32; 3]]) -> Bins {
     let tiles_x = p.width.div_ceil(TILE);
     let tiles_y = p.height.div_ceil(TILE);
-    let mut tiles = vec![Vec::new(); tiles_x * tiles_y];
+    // Per drawn triangle, its tile range; then count, prefix-sum and fill (two passes, no
+    // per-tile vectors).
+    let mut ranges: Vec<(u32, [u16; 4])> = Vec::with_capacity(triangles.len() / 4);
+    let mut start = vec![0u32; tiles_x * tiles_y + 1];
     for (t, tri) in triangles.iter().enumerate() {
         if !p.drawable[t] {
             continue;
@@ -192,11 +208,26 @@ pub(crate) fn bin(p: &Projected, triangles: &[[u32; 3]]) -> Bins {
         let ty1 = ((hi.y.min(p.height as f32 - 1.0) as usize) / TILE).min(tiles_y - 1);
         for ty in ty0..=ty1 {
             for tx in tx0..=tx1 {
-                tiles[ty * tiles_x + tx].push(t as u32);
+                start[ty * tiles_x + tx + 1] += 1;
+            }
+        }
+        ranges.push((t as u32, [tx0 as u16, ty0 as u16, tx1 as u16, ty1 as u16]));
+    }
+    for i in 0..tiles_x * tiles_y {
+        start[i + 1] += start[i];
+    }
+    let mut entries = vec![0u32; start[tiles_x * tiles_y] as usize];
+    let mut cursor = start[..tiles_x * tiles_y].to_vec();
+    for &(t, [tx0, ty0, tx1, ty1]) in &ranges {
+        for ty in ty0 as usize..=ty1 as usize {
+            for tx in tx0 as usize..=tx1 as usize {
+                let slot = &mut cursor[ty * tiles_x + tx];
+                entries[*slot as usize] = t;
+                *slot += 1;
             }
         }
     }
-    Bins { tiles, tiles_x }
+    Bins { start, entries, tiles_x }
 }
 
 /// Rasterizes every tile into `frags` (row-major, `width × height`).
@@ -205,14 +236,14 @@ pub(crate) fn rasterize_tiled(p: &Projected, triangles: &[[u32; 3]], bins: &Bins
     frags.clear();
     frags.resize(w * h, Fragment::EMPTY);
     // Rasterize tiles into tile-local buffers in parallel, then copy rows out in order.
-    let tiles: Vec<(usize, Vec<Fragment>)> = (0..bins.tiles.len())
+    let tiles: Vec<(usize, Vec<Fragment>)> = (0..bins.count())
         .into_par_iter()
         .map(|tile| {
             let (tx, ty) = (tile % bins.tiles_x, tile / bins.tiles_x);
             let (x0, y0) = (tx * TILE, ty * TILE);
             let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
             let mut local = vec![Fragment::EMPTY; TILE * TILE];
-            for &t in &bins.tiles[tile] {
+            for &t in bins.tile(tile) {
                 let corners = triangles[t as usize].map(|i| p.screen[i as usize]);
                 raster_triangle(t, corners, (x0, y0, x1, y1), (x0, y0, TILE), &mut local);
             }
