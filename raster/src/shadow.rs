@@ -41,14 +41,13 @@ pub(crate) struct ShadowGrid {
     everywhere: Vec<u32>,
     /// World-space triangles in mesh order.
     triangles: Vec<Triangle>,
-    /// Scratch: per triangle, its cell range `[x0, y0, x1, y1]` (x0 > x1 when not binned).
-    ranges: Vec<[u32; 4]>,
+    /// Scratch: per triangle, its cell range `[x0, y0, x1, y1]` (x0 > x1 when not binned) and
+    /// nearest depth.
+    ranges: Vec<([u16; 4], f32)>,
     /// Scratch: per cell, the next entry to fill.
     cursor: Vec<u32>,
     /// Scratch: per vertex, image-plane position and depth.
     projected: Vec<[f32; 3]>,
-    /// Scratch: per triangle, enlarged image-plane bounds and nearest depth.
-    bounds: Vec<([f32; 4], f32)>,
 }
 
 /// Fraction of triangles allowed in the `everywhere` list before the BVH is used instead.
@@ -62,16 +61,12 @@ impl ShadowGrid {
     /// image plane for the grid to help.
     pub(crate) fn build(&mut self, world: &[Vec3A], triangles: &[[u32; 3]], light: Vec3A) -> bool {
         self.triangles.clear();
-        self.triangles.extend(triangles.iter().map(|t| {
-            let [v0, v1, v2] = t.map(|i| world[i as usize]);
-            Triangle { v0, v1, v2 }
-        }));
         self.everywhere.clear();
         self.entries.clear();
         self.light = light;
+        self.cells = [0, 0];
+        self.start.clear();
         if triangles.is_empty() {
-            self.cells = [0, 0];
-            self.start.clear();
             return true;
         }
         // View axis: from the light towards the centre of the mesh's bounds.
@@ -91,108 +86,110 @@ impl ShadowGrid {
         // A corner nearer the light than this (relative to the mesh's extent) has no usable
         // projection.
         let near = 1e-3 * (hi - lo).length().max(f32::MIN_POSITIVE);
-        // Project each vertex once: image-plane position and depth (NaN position: unusable).
+
+        // Project each vertex once (image-plane position and depth), with the bounds of the
+        // usable ones.
+        let (mut glo, mut ghi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
         self.projected.clear();
         self.projected.extend(world.iter().map(|&v| {
             let d = v - light;
             let z = d.dot(forward);
             if z > near {
-                let inv = 1.0 / z;
-                [d.dot(right) * inv, d.dot(up) * inv, z]
+                let (x, y) = (d.dot(right) / z, d.dot(up) / z);
+                glo = [glo[0].min(x), glo[1].min(y)];
+                ghi = [ghi[0].max(x), ghi[1].max(y)];
+                [x, y, z]
             } else {
-                [f32::NAN, f32::NAN, z]
+                [0.0, 0.0, z]
             }
         }));
-        // Per triangle: bounds on the image plane (enlarged for rounding in the projections of
-        // corners and queries) and its nearest depth.
-        self.bounds.clear();
-        let (mut glo, mut ghi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-        for (t, tri) in triangles.iter().enumerate() {
+        if glo[0] > ghi[0] || glo[1] > ghi[1] {
+            return false;
+        }
+        // Cells of CELL_PER_TRIANGLE × the mean projected triangle extent (estimated on every
+        // 8th triangle): most triangles fall in one or two cells per axis, and a query meets
+        // few candidates. Grid range enlarged by the largest padding below.
+        let pad = |v: f32| 1e-5 * v.abs() + 1e-6;
+        let (glo, ghi) =
+            ([glo[0] - pad(glo[0]), glo[1] - pad(glo[1])], [ghi[0] + pad(ghi[0]), ghi[1] + pad(ghi[1])]);
+        let (mut mean, mut sampled) = ([0.0f64; 2], 0usize);
+        for tri in triangles.iter().step_by(8) {
             let [a, b, c] = tri.map(|i| self.projected[i as usize]);
+            if a[2].min(b[2]).min(c[2]) > near {
+                mean[0] += (a[0].max(b[0]).max(c[0]) - a[0].min(b[0]).min(c[0])) as f64;
+                mean[1] += (a[1].max(b[1]).max(c[1]) - a[1].min(b[1]).min(c[1])) as f64;
+                sampled += 1;
+            }
+        }
+        let extent = [(ghi[0] - glo[0]).max(1e-12), (ghi[1] - glo[1]).max(1e-12)];
+        let cell = |axis: usize| {
+            (CELL_PER_TRIANGLE * mean[axis] / sampled.max(1) as f64).max(extent[axis] as f64 / 1024.0)
+        };
+        let nx = ((extent[0] as f64 / cell(0)).ceil() as usize).clamp(1, 1024);
+        let ny = ((extent[1] as f64 / cell(1)).ceil() as usize).clamp(1, 1024);
+        let (origin, scale) = (glo, [nx as f32 / extent[0], ny as f32 / extent[1]]);
+        (self.cells, self.origin, self.scale) = ([nx, ny], origin, scale);
+
+        // One pass over triangles: world copy for the intersection test, enlarged projected
+        // bounds (rounding in corners' and queries' projections), nearest depth, cell range,
+        // per-cell counts. Then prefix sums and the fill, which keeps triangle order per cell.
+        let (mx, my) = (nx as i32 - 1, ny as i32 - 1);
+        let to_cell =
+            |v: f32, axis: usize, max: i32| (((v - origin[axis]) * scale[axis]) as i32).clamp(0, max) as u16;
+        self.start.resize(nx * ny + 1, 0);
+        self.ranges.clear();
+        for (t, tri) in triangles.iter().enumerate() {
+            let [i, j, k] = tri.map(|i| i as usize);
+            self.triangles.push(Triangle { v0: world[i], v1: world[j], v2: world[k] });
+            let (a, b, c) = (self.projected[i], self.projected[j], self.projected[k]);
             let nearest = a[2].min(b[2]).min(c[2]);
-            let lo = [a[0].min(b[0]).min(c[0]), a[1].min(b[1]).min(c[1])];
-            let hi = [a[0].max(b[0]).max(c[0]), a[1].max(b[1]).max(c[1])];
-            // f32::min/max skip NaN: check the corners themselves.
-            if !(a[0].is_finite()
-                && b[0].is_finite()
-                && c[0].is_finite()
-                && a[1].is_finite()
-                && b[1].is_finite()
-                && c[1].is_finite())
-            {
+            // A NaN depth lands here too.
+            if nearest.is_nan() || nearest <= near {
                 self.everywhere.push(t as u32);
-                self.bounds.push(([1.0, 1.0, 0.0, 0.0], nearest));
+                self.ranges.push(([1, 0, 0, 0], nearest));
                 continue;
             }
-            let pad = |v: f32| 1e-5 * v.abs() + 1e-6;
-            let b = [lo[0] - pad(lo[0]), lo[1] - pad(lo[1]), hi[0] + pad(hi[0]), hi[1] + pad(hi[1])];
-            glo = [glo[0].min(b[0]), glo[1].min(b[1])];
-            ghi = [ghi[0].max(b[2]), ghi[1].max(b[3])];
-            self.bounds.push((b, nearest));
+            let (lx, ly) = (a[0].min(b[0]).min(c[0]), a[1].min(b[1]).min(c[1]));
+            let (hx, hy) = (a[0].max(b[0]).max(c[0]), a[1].max(b[1]).max(c[1]));
+            let r = [
+                to_cell(lx - pad(lx), 0, mx),
+                to_cell(ly - pad(ly), 1, my),
+                to_cell(hx + pad(hx), 0, mx),
+                to_cell(hy + pad(hy), 1, my),
+            ];
+            let (x0, y0, x1, y1) = (r[0] as usize, r[1] as usize, r[2] as usize, r[3] as usize);
+            if x1 <= x0 + 1 && y1 <= y0 + 1 {
+                // At most 2 × 2 cells (the common case): count without data-dependent branches.
+                let (wide, tall) = ((x1 != x0) as u32, (y1 != y0) as u32);
+                let (row0, row1) = (y0 * nx + 1, y1 * nx + 1);
+                self.start[row0 + x0] += 1;
+                self.start[row0 + x1] += wide;
+                self.start[row1 + x0] += tall;
+                self.start[row1 + x1] += wide & tall;
+            } else {
+                for y in y0..y1 + 1 {
+                    for x in x0..x1 + 1 {
+                        self.start[y * nx + 1 + x] += 1;
+                    }
+                }
+            }
+            self.ranges.push((r, nearest));
         }
         if self.everywhere.len() * MAX_EVERYWHERE_FRACTION > triangles.len() {
             return false;
         }
-        let binned = triangles.len() - self.everywhere.len();
-        if binned == 0 {
-            self.cells = [0, 0];
-            self.start.clear();
-            return true;
-        }
-        // Cells of CELL_PER_TRIANGLE × the mean projected triangle extent: most triangles then
-        // fall in one or two cells per axis, and a query meets few candidates.
-        let extent = [(ghi[0] - glo[0]).max(1e-12), (ghi[1] - glo[1]).max(1e-12)];
-        let mut mean = [0.0f64; 2];
-        for (b, _) in self.bounds.iter().filter(|(b, _)| b[0] <= b[2]) {
-            mean[0] += (b[2] - b[0]) as f64;
-            mean[1] += (b[3] - b[1]) as f64;
-        }
-        let cell =
-            |axis: usize| (CELL_PER_TRIANGLE * mean[axis] / binned as f64).max(extent[axis] as f64 / 1024.0);
-        let nx = ((extent[0] as f64 / cell(0)).ceil() as usize).clamp(1, 1024);
-        let ny = ((extent[1] as f64 / cell(1)).ceil() as usize).clamp(1, 1024);
-        self.cells = [nx, ny];
-        self.origin = glo;
-        self.scale = [nx as f32 / extent[0], ny as f32 / extent[1]];
-
-        // Counting pass, prefix sum, fill (entries of a cell stay in triangle order).
-        let (origin, scale) = (self.origin, self.scale);
-        let (mx, my) = (nx as i32 - 1, ny as i32 - 1);
-        // Bounds lie inside the grid's range, so the casts need no saturation.
-        let cell =
-            |v: f32, axis: usize, max: i32| (((v - origin[axis]) * scale[axis]) as i32).clamp(0, max) as u32;
-        self.ranges.clear();
-        self.ranges.extend(self.bounds.iter().map(|(b, _)| {
-            if b[0] > b[2] {
-                [1, 0, 0, 0]
-            } else {
-                [cell(b[0], 0, mx), cell(b[1], 1, my), cell(b[2], 0, mx), cell(b[3], 1, my)]
-            }
-        }));
-        let start = &mut self.start;
-        start.clear();
-        start.resize(nx * ny + 1, 0);
-        for r in &self.ranges {
-            for y in r[1]..r[3] + 1 {
-                let row = y as usize * nx + 1;
-                for x in r[0]..r[2] + 1 {
-                    start[row + x as usize] += 1;
-                }
-            }
-        }
         for c in 0..nx * ny {
-            start[c + 1] += start[c];
+            self.start[c + 1] += self.start[c];
         }
-        self.entries.clear();
-        self.entries.resize(start[nx * ny] as usize, (0.0, 0));
+        self.entries.resize(self.start[nx * ny] as usize, (0.0, 0));
         self.cursor.clear();
-        self.cursor.extend_from_slice(&start[..nx * ny]);
-        for (t, (r, (_, nearest))) in self.ranges.iter().zip(&self.bounds).enumerate() {
-            for y in r[1]..r[3] + 1 {
-                let row = y as usize * nx;
-                for x in r[0]..r[2] + 1 {
-                    let slot = &mut self.cursor[row + x as usize];
-                    self.entries[*slot as usize] = (*nearest, t as u32);
+        self.cursor.extend_from_slice(&self.start[..nx * ny]);
+        for (t, &(r, nearest)) in self.ranges.iter().enumerate() {
+            for y in r[1] as usize..r[3] as usize + 1 {
+                let row = y * nx;
+                for x in r[0] as usize..r[2] as usize + 1 {
+                    let slot = &mut self.cursor[row + x];
+                    self.entries[*slot as usize] = (nearest, t as u32);
                     *slot += 1;
                 }
             }

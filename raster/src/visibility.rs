@@ -87,6 +87,13 @@ fn floor(x: f32) -> f32 {
     }
 }
 
+/// `floor` to an integer (saturating at ±2³¹ for huge or infinite screen positions).
+#[inline(always)]
+fn floor_i32(x: f32) -> i32 {
+    let t = x as i32;
+    t - ((t as f32) > x) as i32
+}
+
 #[inline(always)]
 fn ceil(x: f32) -> f32 {
     -floor(-x)
@@ -195,17 +202,15 @@ pub(crate) fn bin(p: &Projected, triangles: &[[u32; 3]]) -> Bins {
         let [a, b, c] = tri.map(|i| p.screen[i as usize]);
         let lo = a.min(b).min(c);
         let hi = a.max(b).max(c);
-        if hi.x < 0.0 || hi.y < 0.0 || lo.x >= p.width as f32 || lo.y >= p.height as f32 {
+        // The pixels whose centres (x + 0.5) lie in the bounding box, clipped to the image;
+        // small triangles often contain no pixel centre at all: they would draw nothing.
+        let (x0, x1) = ((-floor_i32(0.5 - lo.x)).max(0), floor_i32(hi.x - 0.5).min(p.width as i32 - 1));
+        let (y0, y1) = ((-floor_i32(0.5 - lo.y)).max(0), floor_i32(hi.y - 0.5).min(p.height as i32 - 1));
+        if x0 > x1 || y0 > y1 {
             continue;
         }
-        // Small triangles often contain no pixel centre at all: they would draw nothing.
-        if ceil(lo.x - 0.5) > floor(hi.x - 0.5) || ceil(lo.y - 0.5) > floor(hi.y - 0.5) {
-            continue;
-        }
-        let tx0 = ((lo.x.max(0.0) as usize) / TILE).min(tiles_x - 1);
-        let ty0 = ((lo.y.max(0.0) as usize) / TILE).min(tiles_y - 1);
-        let tx1 = ((hi.x.min(p.width as f32 - 1.0) as usize) / TILE).min(tiles_x - 1);
-        let ty1 = ((hi.y.min(p.height as f32 - 1.0) as usize) / TILE).min(tiles_y - 1);
+        let (tx0, ty0, tx1, ty1) =
+            (x0 as usize / TILE, y0 as usize / TILE, x1 as usize / TILE, y1 as usize / TILE);
         for ty in ty0..=ty1 {
             for tx in tx0..=tx1 {
                 start[ty * tiles_x + tx + 1] += 1;
