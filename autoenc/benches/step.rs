@@ -8,6 +8,11 @@ use burn::tensor::{Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::time::Duration;
 
+// As the `faceretarget` binary: training allocates and frees large tensors every step, which
+// glibc's malloc turns into mmap/munmap, page faults and TLB shootdowns.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn train_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("reenactnet_train_step");
     group.sample_size(10).measurement_time(Duration::from_secs(15)).warm_up_time(Duration::from_secs(3));

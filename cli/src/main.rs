@@ -6,6 +6,12 @@ use clap::{Parser, Subcommand, ValueEnum};
 use cli::{demo, describe, DemoOptions, RigSpec};
 use std::path::PathBuf;
 
+// Training allocates and frees large tensors every step; glibc's malloc turns that into
+// mmap/munmap, page faults and TLB shootdowns (a ReenactNet step at 64² took 292 ms with it,
+// 250 ms with mimalloc, same run).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "faceretarget",
