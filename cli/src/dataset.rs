@@ -125,10 +125,65 @@ pub fn rig_hash(rig: &Rig) -> String {
     format!("{h:016x}")
 }
 
-/// The base scene of a rig and the jitter scaled to it.
+/// Dataset format version: 2 frames the rig's expressive region (v1 framed the whole mesh).
+pub const FORMAT_VERSION: u32 = 2;
+
+/// The box datasets and retargeting frame: the vertices some shape moves by at least
+/// [`EXPRESSIVE_FRACTION`] of that shape's own largest displacement (so eyelids count for a blink
+/// as the chin does for the jaw; shapes that move under 1% of the rig's largest offset are noise), padded by [`FRAMING_PAD`] of its size per side; the whole rig
+/// when no shape moves anything. On a head with neck and scalp (ICT-FaceKit, MakeHuman) this is
+/// brows to chin, cheek to cheek, so the expressions get the pixels.
+pub fn expressive_bounds(rig: &Rig) -> (glam::Vec3, glam::Vec3) {
+    let squared = |o: &[f32; 3]| o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
+    let largest_of = |delta: &blendshape::Delta| match delta {
+        blendshape::Delta::Dense(d) => d.iter().map(squared).fold(0.0f32, f32::max),
+        blendshape::Delta::Sparse { offsets, .. } => offsets.iter().map(squared).fold(0.0f32, f32::max),
+    };
+    let largest: Vec<f32> = rig.shapes().iter().map(|s| largest_of(&s.delta)).collect();
+    let overall = largest.iter().copied().fold(0.0f32, f32::max);
+    let fraction = EXPRESSIVE_FRACTION * EXPRESSIVE_FRACTION; // of squared lengths
+    let mut expressive = vec![false; rig.vertex_count()];
+    for (shape, &most) in rig.shapes().iter().zip(&largest) {
+        // A shape whose largest offset is below 1% of the rig's moves nothing here but
+        // rounding noise (ICT's pupil shapes inside the face region): it would frame noise.
+        if most <= overall * 1e-4 {
+            continue;
+        }
+        match &shape.delta {
+            blendshape::Delta::Dense(d) => {
+                for (e, o) in expressive.iter_mut().zip(d) {
+                    *e |= squared(o) >= most * fraction;
+                }
+            }
+            blendshape::Delta::Sparse { indices, offsets } => {
+                for (&i, o) in indices.iter().zip(offsets) {
+                    expressive[i as usize] |= squared(o) >= most * fraction;
+                }
+            }
+        }
+    }
+    let (whole_lo, whole_hi) = rig.bounds();
+    let (whole_lo, whole_hi) = (glam::Vec3::from(whole_lo), glam::Vec3::from(whole_hi));
+    let (mut lo, mut hi) = (glam::Vec3::splat(f32::INFINITY), glam::Vec3::splat(f32::NEG_INFINITY));
+    for (p, _) in rig.neutral().iter().zip(&expressive).filter(|(_, &e)| e) {
+        lo = lo.min(glam::Vec3::from(*p));
+        hi = hi.max(glam::Vec3::from(*p));
+    }
+    if !(lo.cmple(hi).all() && lo.is_finite() && hi.is_finite()) {
+        return (whole_lo, whole_hi);
+    }
+    let pad = (hi - lo) * FRAMING_PAD;
+    ((lo - pad).max(whole_lo), (hi + pad).min(whole_hi))
+}
+
+/// See [`expressive_bounds`].
+pub const EXPRESSIVE_FRACTION: f32 = 0.5;
+/// See [`expressive_bounds`].
+pub const FRAMING_PAD: f32 = 0.1;
+
+/// The base scene of a rig (framing its [`expressive_bounds`]) and the jitter scaled to it.
 pub fn base_scene(rig: &Rig, jitter: &RelativeJitter) -> (Scene, Jitter, glam::Vec3) {
-    let (lo, hi) = rig.bounds();
-    let (lo, hi) = (glam::Vec3::from(lo), glam::Vec3::from(hi));
+    let (lo, hi) = expressive_bounds(rig);
     let scene = Scene::framing(lo, hi, 0.5);
     let size = (hi - lo).max_element();
     let distance = (scene.camera.position() - (lo + hi) * 0.5).length();
@@ -221,7 +276,7 @@ pub fn build(
     };
     let mut manifest = DatasetManifest {
         format: "faceretarget-dataset".into(),
-        version: 1,
+        version: FORMAT_VERSION,
         rig: rig.name().into(),
         rig_hash: rig_hash(rig),
         shapes: rig.shape_names().map(str::to_string).collect(),
@@ -305,8 +360,16 @@ fn open_manifest(path: &Path) -> Result<DatasetManifest> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let manifest: DatasetManifest = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a dataset manifest", path.display()))?;
-    if manifest.format != "faceretarget-dataset" || manifest.version != 1 {
-        bail!("{}: unknown dataset format {} v{}", path.display(), manifest.format, manifest.version);
+    if manifest.format != "faceretarget-dataset" {
+        bail!("{}: unknown dataset format {}", path.display(), manifest.format);
+    }
+    if manifest.version != FORMAT_VERSION {
+        bail!(
+            "{}: dataset format v{}, this build reads v{FORMAT_VERSION} (v2 frames the rig's expressive region): \
+             render it again with `dataset`",
+            path.display(),
+            manifest.version
+        );
     }
     Ok(manifest)
 }

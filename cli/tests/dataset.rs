@@ -84,3 +84,44 @@ fn datasets_are_valid_deterministic_and_resumable() {
     };
     assert!((orbit(pa) - orbit(pc)).length() < 1e-5, "same camera orbit");
 }
+
+#[test]
+fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
+    use blendshape::{Delta, Rig, Shape};
+    use cli::dataset::expressive_bounds;
+    // A 5 × 5 vertex sheet; one shape lifts the 2 × 2 corner patch, another moves one vertex by
+    // rounding noise only.
+    let neutral: Vec<[f32; 3]> = (0..25).map(|i| [(i % 5) as f32, (i / 5) as f32, 0.0]).collect();
+    let mut triangles = Vec::new();
+    for y in 0..4u32 {
+        for x in 0..4u32 {
+            let i = y * 5 + x;
+            triangles.push([i, i + 1, i + 6]);
+            triangles.push([i, i + 6, i + 5]);
+        }
+    }
+    let mut lift = vec![[0.0f32; 3]; 25];
+    for i in [0, 1, 5, 6] {
+        lift[i] = [0.0, 0.0, 1.0];
+    }
+    let mut noise = vec![[0.0f32; 3]; 25];
+    noise[24] = [0.0, 0.0, 1e-6];
+    let shapes = vec![
+        Shape { name: "lift".into(), delta: Delta::Dense(lift) },
+        Shape { name: "noise".into(), delta: Delta::Dense(noise) },
+    ];
+    let rig = Rig::new("sheet", neutral, triangles, shapes).unwrap();
+    let (lo, hi) = expressive_bounds(&rig);
+    // The patch spans [0, 1]²; padded by 10% per side, clipped to the rig's own bounds.
+    assert_eq!((lo.x, lo.y), (0.0, 0.0));
+    assert!((hi.x - 1.1).abs() < 1e-6 && (hi.y - 1.1).abs() < 1e-6, "{hi}");
+    // A dataset of the previous format is refused with what to do.
+    let dir = temp_dir("v1");
+    let ada = blendshape::procedural::builtin("ada").unwrap();
+    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &spec(1), &dir, |_, _| {}).unwrap();
+    let manifest = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap().replace("\"version\": 2", "\"version\": 1");
+    std::fs::write(&manifest, text).unwrap();
+    let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
+    assert!(err.contains("v1") && err.contains("render it again"), "{err}");
+}
