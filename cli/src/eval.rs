@@ -39,7 +39,7 @@ use crate::{preview_frames, render_rig, strip, RigSpec};
 use anyhow::{bail, Context, Result};
 use blendshape::procedural::BuiltinRig;
 use blendshape::{Animation, ChannelMap, ExpressionSpace, MatchReport, Rig, WeightPolicy};
-use bpnet::{RenderingLoss, WeightPredictor};
+use bpnet::RenderingLoss;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -622,11 +622,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
     let truth: Vec<Vec<u8>> = (0..data.manifest.frames).map(|i| data.image(i)).collect::<Result<_>>()?;
     let mut rows = Vec::new();
     for path in &models.ablation {
-        let predictor = WeightPredictor::load(path, &trainkit::cpu_device())
-            .with_context(|| format!("loading {}", path.display()))?;
-        predictor
-            .check_shapes(target.shape_names(), path)
-            .with_context(|| format!("BPNet {} vs rig {}", path.display(), target.name()))?;
+        let predictor = crate::pipeline::load_bpnet(path, target)?;
         if predictor.image_size() != data.manifest.width {
             bail!(
                 "{} takes {}² images, {} has {}²",
@@ -636,10 +632,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
                 data.manifest.width
             );
         }
-        let mut predicted = Vec::with_capacity(truth.len());
-        for chunk in truth.chunks(64) {
-            predicted.extend(predictor.predict_rgb(chunk)?);
-        }
+        let predicted = NetworkRetargeter::predict(&predictor, &truth)?;
         let renders: Vec<Vec<u8>> = predicted
             .par_iter()
             .enumerate()

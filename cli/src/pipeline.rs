@@ -324,6 +324,15 @@ pub fn train_bpnet(
     Ok(trainer.run(&run.loop_options(dir, steps, &title))?)
 }
 
+/// Loads a BPNet checkpoint and checks it predicts `rig`'s shapes; errors name the file.
+pub fn load_bpnet(path: &Path, rig: &Rig) -> Result<WeightPredictor> {
+    let p = WeightPredictor::load(path, &trainkit::cpu_device())
+        .with_context(|| format!("loading {}", path.display()))?;
+    p.check_shapes(rig.shape_names(), path)
+        .with_context(|| format!("BPNet {} vs rig {}", path.display(), rig.name()))?;
+    Ok(p)
+}
+
 /// Trained networks and both rigs, ready to retarget.
 pub struct NetworkRetargeter<'a> {
     /// Source rig.
@@ -367,10 +376,7 @@ impl<'a> NetworkRetargeter<'a> {
         let reenactor =
             Reenactor::load(reenact, &device).with_context(|| format!("loading {}", reenact.display()))?;
         let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
-            let p = WeightPredictor::load(path, &device)
-                .with_context(|| format!("loading {}", path.display()))?;
-            p.check_shapes(rig.shape_names(), path)
-                .with_context(|| format!("BPNet {} vs rig {}", path.display(), rig.name()))?;
+            let p = load_bpnet(path, rig)?;
             if p.image_size() != reenactor.image_size() {
                 bail!(
                     "{} takes {}² images, the ReenactNet {} makes {}²",
@@ -409,7 +415,8 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(out)
     }
 
-    fn predict(bp: &WeightPredictor, images: &[Vec<u8>]) -> Result<Vec<Vec<f32>>> {
+    /// BPNet's weights for RGB byte images, in batches.
+    pub(crate) fn predict(bp: &WeightPredictor, images: &[Vec<u8>]) -> Result<Vec<Vec<f32>>> {
         let mut out = Vec::with_capacity(images.len());
         for chunk in images.chunks(64) {
             out.extend(bp.predict_rgb(chunk)?);
