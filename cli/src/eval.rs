@@ -259,6 +259,8 @@ pub struct NetworkEval {
     pub image_size: usize,
     /// Cycle consistency source → target → source on renders (needs the source BPNet).
     pub cycle: Option<Agreement>,
+    /// The same score for a cycle that always returns the neutral pose (for reference).
+    pub cycle_neutral: Option<Agreement>,
     /// Retargeting throughput (render, reenact, predict; batched), frames/s.
     pub retarget_fps: f64,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
@@ -465,9 +467,9 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             models.shadows,
         )?;
         let result = nets.retarget(animation)?;
-        let cycle = match &nets.source_bpnet {
-            Some(_) => Some(nets.cycle(&result)?),
-            None => None,
+        let (cycle, cycle_neutral) = match &nets.source_bpnet {
+            Some(_) => (Some(nets.cycle(&result)?), Some(nets.cycle_neutral_reference(&result)?)),
+            None => (None, None),
         };
         let ablation = ablation(target, models)?;
         let frames = preview_frames(&result.animation, PREVIEW_FRAMES);
@@ -489,6 +491,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
         networks = Some(NetworkEval {
             image_size: nets.reenactor.image_size(),
             cycle: cycle.map(Agreement::from),
+            cycle_neutral: cycle_neutral.map(Agreement::from),
             retarget_fps: result.frames_per_second,
             ablation,
         });
@@ -704,13 +707,14 @@ fn report_markdown(
             if spec.truth.is_some() { ", target ground truth" } else { "" },
             n.retarget_fps
         ));
-        match n.cycle {
-            Some(c) => md.push_str(&format!(
+        match (n.cycle, n.cycle_neutral) {
+            (Some(c), Some(z)) => md.push_str(&format!(
                 "- Cycle consistency source → target → source (renders): MAE {:.4}, SSIM {:.4} (paper, 128²: \
-                 MAE 0.016–0.017, SSIM 0.886–0.895).\n",
-                c.mae, c.ssim
+                 MAE 0.016–0.017, SSIM 0.886–0.895); a cycle that always returned the neutral pose would \
+                 score MAE {:.4}, SSIM {:.4}.\n",
+                c.mae, c.ssim, z.mae, z.ssim
             )),
-            None => md.push_str("- Cycle consistency: not measured (no source BPNet given).\n"),
+            _ => md.push_str("- Cycle consistency: not measured (no source BPNet given).\n"),
         }
         if !n.ablation.is_empty() {
             md.push_str(

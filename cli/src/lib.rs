@@ -326,6 +326,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                 scale: t.scale,
                 cycle_mae: n.cycle.map_or(f64::NAN, |c| c.mae),
                 cycle_ssim: n.cycle.map_or(f64::NAN, |c| c.ssim),
+                cycle_neutral: n.cycle_neutral.map_or((f64::NAN, f64::NAN), |c| (c.mae, c.ssim)),
                 retarget_fps: n.retarget_fps,
                 ablation: n.ablation.iter().map(|(m, a)| (m.clone(), a.psnr, a.ssim)).collect(),
                 stage_seconds,

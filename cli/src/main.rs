@@ -452,8 +452,9 @@ fn run(args: Args) -> Result<()> {
             print_scores(&report.scores);
             if let Some(n) = &report.networks {
                 println!(
-                    "cycle consistency: MAE {:.4}, SSIM {:.4}; retarget {:.1} frames/s",
-                    n.cycle_mae, n.cycle_ssim, n.retarget_fps
+                    "cycle consistency: MAE {:.4}, SSIM {:.4} (neutral-pose reference: MAE {:.4}, SSIM {:.4}); \
+                     retarget {:.1} frames/s",
+                    n.cycle_mae, n.cycle_ssim, n.cycle_neutral.0, n.cycle_neutral.1, n.retarget_fps
                 );
                 for (mode, psnr, ssim) in &n.ablation {
                     println!("BPNet ablation {mode:>5}: PSNR {psnr:.2} dB, SSIM {ssim:.4}");
@@ -521,8 +522,11 @@ fn run(args: Args) -> Result<()> {
             }
             print_scores(&report.scores);
             if let Some(n) = &report.networks {
-                if let Some(c) = n.cycle {
-                    println!("cycle consistency: MAE {:.4}, SSIM {:.4}", c.mae, c.ssim);
+                if let (Some(c), Some(z)) = (n.cycle, n.cycle_neutral) {
+                    println!(
+                        "cycle consistency: MAE {:.4}, SSIM {:.4} (neutral-pose reference: MAE {:.4}, SSIM {:.4})",
+                        c.mae, c.ssim, z.mae, z.ssim
+                    );
                 }
                 println!("retarget {:.1} frames/s", n.retarget_fps);
                 for (mode, a) in &n.ablation {

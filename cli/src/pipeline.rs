@@ -465,6 +465,20 @@ impl<'a> NetworkRetargeter<'a> {
         let returned = Self::render_all(self.source, &weights, &self.source_view)?;
         image_agreement(&forward.source_images, &returned, self.reenactor.image_size())
     }
+
+    /// The cycle's reference: the source renders against the source rig's neutral render, the
+    /// score a cycle that always came back to the neutral would get (a collapsed BPNet scores
+    /// near it).
+    pub fn cycle_neutral_reference(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
+        let neutral = render_bytes(
+            self.source,
+            &vec![0.0; self.source.shape_count()],
+            &self.source_view.0,
+            &self.source_view.1,
+        )?;
+        let neutrals = vec![neutral; forward.source_images.len()];
+        image_agreement(&forward.source_images, &neutrals, self.reenactor.image_size())
+    }
 }
 
 /// Frame-averaged agreement of paired RGB byte images (data range 1).
@@ -502,6 +516,8 @@ pub struct NetworkFigures {
     pub cycle_mae: f64,
     /// Cycle consistency: mean SSIM of renders.
     pub cycle_ssim: f64,
+    /// The cycle's neutral-pose reference `(MAE, SSIM)`: what always returning the neutral scores.
+    pub cycle_neutral: (f64, f64),
     /// Retargeting throughput (render + reenact + predict), frames/s.
     pub retarget_fps: f64,
     /// BPNet ablation on held-out target renders: `(mode, PSNR dB, SSIM)`.
