@@ -1,13 +1,16 @@
 //! Pipeline glue behind the `faceretarget` binary, callable from other programs.
 //!
 //! - [`RigSpec`]: `builtin:NAME` or a rig manifest path, loaded into a [`blendshape::Rig`].
-//! - [`demo`]: the README's main job on built-in rigs. Today it samples a held-out source
-//!   animation, retargets it by channel-name matching (the baseline the learned pipeline is
-//!   measured against), scores it against the exact ground truth the built-in rigs carry (weights,
-//!   vertices, and SSIM of renders), and renders a preview strip. ReenactNet and BPNet join it
-//!   as their crates land.
-//! - [`render_rig`] and [`strip`]: rig renders and image grids for previews.
-//! - [`dataset`]: rendered training datasets (format, building, resuming, reading).
+//! - [`demo`]: the README's main job on built-in rigs: a held-out source performance, datasets
+//!   and both networks trained ([`pipeline::train_networks`]), then [`eval::evaluate`] against the
+//!   exact ground truth the built-in rigs carry.
+//! - [`eval`]: ground truth, baselines (name matching, RBF cross-mapping, neutral), cycle
+//!   consistency, the BPNet ablation, and the Markdown/PNG report.
+//! - [`pipeline`]: the rendering loss, training wrappers, [`pipeline::NetworkRetargeter`].
+//! - [`dataset`]: rendered training datasets (format, framing, building, resuming, reading).
+//! - [`config`]: `--config FILE` defaults for any command.
+//! - [`retarget_by_name`], [`render_rig`] and [`strip`]: name matching, rig renders and image
+//!   grids for previews.
 
 use anyhow::{bail, Context, Result};
 use blendshape::procedural::{self, BuiltinRig};
