@@ -1,6 +1,8 @@
 //! Forward (shadows through the light-space grid, through the BVH, and none) and backward at 64², 128² and 256² on the ICT face region
 //! and the MakeHuman head (when `../shared/data` is present) and the built-in `ada`, on one
-//! thread, each iteration on the next of 16 animation frames so the BVH refit is real work.
+//! thread, each iteration on the next of 16 animation frames so the BVH refit is real work. The
+//! timing loop runs on the one-thread pool's worker, so no iteration pays a hop between threads
+//! (waking a sleeping worker costs ~0.3 ms at 128², more than some stages).
 //!
 //! `cargo bench -p raster --bench render`
 
@@ -55,9 +57,9 @@ fn bench(c: &mut Criterion) {
                 let mut f = 0;
                 let label = format!("forward {size}² {name}");
                 group.bench_function(label, |b| {
-                    b.iter(|| {
-                        f = (f + 1) % frames.len();
-                        pool.install(|| {
+                    pool.install(|| {
+                        b.iter(|| {
+                            f = (f + 1) % frames.len();
                             renderer
                                 .render(&Mesh::new(&frames[f], rig.triangles()), &scene, &settings)
                                 .unwrap()
@@ -70,10 +72,10 @@ fn bench(c: &mut Criterion) {
             let mut renderer = Renderer::new();
             let mut f = 0;
             group.bench_function(format!("forward+backward {size}² shadows"), |b| {
-                b.iter(|| {
-                    f = (f + 1) % frames.len();
-                    let mesh = Mesh::new(&frames[f], rig.triangles());
-                    pool.install(|| {
+                pool.install(|| {
+                    b.iter(|| {
+                        f = (f + 1) % frames.len();
+                        let mesh = Mesh::new(&frames[f], rig.triangles());
                         renderer.render(&mesh, &scene, &settings).unwrap();
                         renderer.backward(&mesh, &scene, &settings, &grad).unwrap()
                     })

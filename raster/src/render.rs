@@ -443,7 +443,13 @@ impl Renderer {
                             // Start on the light's side of the triangle's plane (as Mitsuba does).
                             let origin = f.point + geometric * (settings.shadow_bias * light_side.signum());
                             if use_grid {
-                                this.shadow_grid.unoccluded(origin, light - origin, 1.0)
+                                this.shadow_grid.unoccluded(
+                                    &state.world,
+                                    mesh.triangles,
+                                    origin,
+                                    light - origin,
+                                    1.0,
+                                )
                             } else {
                                 this.bvh.unoccluded(origin, light - origin, 1.0)
                             }

@@ -39,8 +39,8 @@ pub(crate) struct ShadowGrid {
     entries: Vec<(f32, u32)>,
     /// Triangles without a bounded projection, tested by every query.
     everywhere: Vec<u32>,
-    /// World-space triangles in mesh order.
-    triangles: Vec<Triangle>,
+    /// Triangles the grid was built over (queries must pass the same mesh).
+    triangle_count: usize,
     /// Scratch: per triangle, its cell range `[x0, y0, x1, y1]` (x0 > x1 when not binned) and
     /// nearest depth.
     ranges: Vec<([u16; 4], f32)>,
@@ -60,7 +60,7 @@ impl ShadowGrid {
     /// (and the grid must not be queried) when too many triangles reach behind the light's
     /// image plane for the grid to help.
     pub(crate) fn build(&mut self, world: &[Vec3A], triangles: &[[u32; 3]], light: Vec3A) -> bool {
-        self.triangles.clear();
+        self.triangle_count = triangles.len();
         self.everywhere.clear();
         self.entries.clear();
         self.light = light;
@@ -130,17 +130,20 @@ impl ShadowGrid {
         let (origin, scale) = (glo, [nx as f32 / extent[0], ny as f32 / extent[1]]);
         (self.cells, self.origin, self.scale) = ([nx, ny], origin, scale);
 
-        // One pass over triangles: world copy for the intersection test, enlarged projected
+        // One pass over triangles (no world-space copy: queries read the mesh): enlarged projected
         // bounds (rounding in corners' and queries' projections), nearest depth, cell range,
         // per-cell counts. Then prefix sums and the fill, which keeps triangle order per cell.
-        let (mx, my) = (nx as i32 - 1, ny as i32 - 1);
-        let to_cell =
-            |v: f32, axis: usize, max: i32| (((v - origin[axis]) * scale[axis]) as i32).clamp(0, max) as u16;
+        let (mx, my) = ((nx - 1) as f32, (ny - 1) as f32);
+        // Clamped as floats (`max` maps NaN to 0), so the conversion needs no saturation checks.
+        let to_cell = |v: f32, axis: usize, max: f32| {
+            let c = ((v - origin[axis]) * scale[axis]).max(0.0).min(max);
+            // SAFETY: `c` is finite and in `[0, 1023]`.
+            unsafe { c.to_int_unchecked::<u32>() as u16 }
+        };
         self.start.resize(nx * ny + 1, 0);
         self.ranges.clear();
         for (t, tri) in triangles.iter().enumerate() {
             let [i, j, k] = tri.map(|i| i as usize);
-            self.triangles.push(Triangle { v0: world[i], v1: world[j], v2: world[k] });
             let (a, b, c) = (self.projected[i], self.projected[j], self.projected[k]);
             let nearest = a[2].min(b[2]).min(c[2]);
             // A NaN depth lands here too.
@@ -198,10 +201,22 @@ impl ShadowGrid {
     }
 
     /// Whether the segment from `origin` along `direction` for `t ∈ [0, max_t)` hits no
-    /// triangle; `origin + direction · max_t` must be the light.
-    pub(crate) fn unoccluded(&self, origin: Vec3A, direction: Vec3A, max_t: f32) -> bool {
+    /// triangle of the mesh (`world`, `triangles`) the grid was built over;
+    /// `origin + direction · max_t` must be the light.
+    pub(crate) fn unoccluded(
+        &self,
+        world: &[Vec3A],
+        triangles: &[[u32; 3]],
+        origin: Vec3A,
+        direction: Vec3A,
+        max_t: f32,
+    ) -> bool {
+        debug_assert_eq!(triangles.len(), self.triangle_count, "queried with another mesh");
         let ray = Ray::new(origin, direction, 0.0, max_t);
-        let blocks = |t: u32| self.triangles[t as usize].intersect(&ray) < ray.tmax;
+        let blocks = |t: u32| {
+            let [v0, v1, v2] = triangles[t as usize].map(|i| world[i as usize]);
+            Triangle { v0, v1, v2 }.intersect(&ray) < ray.tmax
+        };
         if self.everywhere.iter().any(|&t| blocks(t)) {
             return false;
         }
@@ -213,7 +228,7 @@ impl ShadowGrid {
         let z = d.dot(self.forward);
         if z.is_nan() || z <= 0.0 {
             // The origin is beside or behind the light: test every binned triangle.
-            return (0..self.triangles.len() as u32).all(|t| !blocks(t));
+            return (0..triangles.len() as u32).all(|t| !blocks(t));
         }
         let (x, y) = (d.dot(self.right) / z, d.dot(self.up) / z);
         let (cx, cy) = ((x - self.origin[0]) * self.scale[0], (y - self.origin[1]) * self.scale[1]);
@@ -279,7 +294,11 @@ mod tests {
                     rng.random_range(-1.2..1.2),
                 );
                 let expect = bvh.unoccluded(o, light - o, 1.0);
-                assert_eq!(grid.unoccluded(o, light - o, 1.0), expect, "case {case}, origin {o}");
+                assert_eq!(
+                    grid.unoccluded(&world, &triangles, o, light - o, 1.0),
+                    expect,
+                    "case {case}, origin {o}"
+                );
                 checked += 1;
                 blocked += !expect as usize;
             }
@@ -291,7 +310,7 @@ mod tests {
     fn empty_and_degenerate_inputs() {
         let mut grid = ShadowGrid::default();
         assert!(grid.build(&[], &[], Vec3A::Z));
-        assert!(grid.unoccluded(Vec3A::ZERO, Vec3A::Z, 1.0));
+        assert!(grid.unoccluded(&[], &[], Vec3A::ZERO, Vec3A::Z, 1.0));
         // The light on a vertex: that triangle has no projection, the grid declines (1 of 1).
         let world = [Vec3A::ZERO, Vec3A::X, Vec3A::Y];
         assert!(!grid.build(&world, &[[0, 1, 2]], Vec3A::ZERO));

@@ -77,9 +77,11 @@ pub(crate) fn project(
 /// `floor` without a libm call (the x86-64 baseline has no rounding instruction); exact for
 /// |x| < 2³¹, which pixel coordinates clamped to the image satisfy.
 #[inline(always)]
+#[allow(clippy::manual_clamp)] // `clamp` keeps NaN, which the unchecked conversion must not see.
 fn floor(x: f32) -> f32 {
-    let x = x.clamp(-1e9, 1e9);
-    let t = x as i32 as f32;
+    let x = x.max(-1e9).min(1e9);
+    // SAFETY: `x` is finite and within ±1e9 (`max` maps NaN to the lower bound).
+    let t = unsafe { x.to_int_unchecked::<i32>() } as f32;
     if t > x {
         t - 1.0
     } else {
@@ -87,10 +89,15 @@ fn floor(x: f32) -> f32 {
     }
 }
 
-/// `floor` to an integer (saturating at ±2³¹ for huge or infinite screen positions).
+/// `floor` to an integer (saturating at ±1e9 for huge or infinite screen positions, NaN to −1e9).
 #[inline(always)]
+#[allow(clippy::manual_clamp)] // `clamp` keeps NaN, which the unchecked conversion must not see.
 fn floor_i32(x: f32) -> i32 {
-    let t = x as i32;
+    // Clamped as floats first (`max` maps NaN to the lower bound), so the conversion needs no
+    // saturation checks.
+    let x = x.max(-1e9).min(1e9);
+    // SAFETY: `x` is finite and within ±1e9.
+    let t = unsafe { x.to_int_unchecked::<i32>() };
     t - ((t as f32) > x) as i32
 }
 
@@ -394,6 +401,20 @@ mod tests {
 
     fn projected(screen: Vec<Vec3>, w: usize, h: usize, n: usize) -> Projected {
         Projected { screen, drawable: vec![true; n], width: w, height: h }
+    }
+
+    #[test]
+    fn fast_floors_match_std_and_saturate() {
+        let mut values = vec![0.0f32, -0.0, 0.5, -0.5, 1.0, -1.0, 127.999, -127.999, 1e8, -1e8];
+        values.extend((0..20_000).map(|i| (i as f32 - 10_000.0) * 0.0137));
+        for x in values {
+            assert_eq!(floor(x), x.floor(), "{x}");
+            assert_eq!(floor_i32(x), x.floor() as i32, "{x}");
+        }
+        for (x, expect) in [(f32::INFINITY, 1e9), (f32::NEG_INFINITY, -1e9), (3e10, 1e9), (f32::NAN, -1e9)] {
+            assert_eq!(floor(x), expect, "{x}");
+            assert_eq!(floor_i32(x), expect as i32, "{x}");
+        }
     }
 
     #[test]
