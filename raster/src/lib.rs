@@ -9,7 +9,8 @@
 //!   per-corner UVs.
 //! - [`Renderer`]: reusable buffers and BVH. [`Renderer::render`] projects, culls back faces,
 //!   bins triangles into 16×16 tiles, rasterizes tiles in parallel (edge functions, top-left
-//!   rule, depth test) into a visibility buffer, shades (interpolated normals, Phong or
+//!   rule, depth test; on one thread, triangles in index order without tiles, the same buffer)
+//!   into a visibility buffer, shades (interpolated normals, Phong or
 //!   physically based diffuse, texture) and casts shadow rays, by default through a
 //!   light-space grid (a segment to a point light is one point in the light's view), or through
 //!   an obvhs BVH ([`ShadowRays`]); both answer the same.

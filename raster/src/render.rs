@@ -2,7 +2,7 @@
 //! downsampling) and the backward pass `dL/dI → dL/dV` with visibility held fixed.
 
 use crate::scene::{Mesh, RenderSettings, Scene, Shading, UvLayout, UvOrigin};
-use crate::visibility::{self, Bins, Fragment, Projected, TriangleBvh, NO_TRIANGLE, TILE};
+use crate::visibility::{self, Fragment, Projected, TriangleBvh, NO_TRIANGLE, TILE};
 use crate::RenderError;
 use glam::{Vec2, Vec3, Vec3A};
 use rayon::prelude::*;
@@ -105,7 +105,6 @@ struct ForwardState {
     world: Vec<Vec3A>,
     normals: Vec<Vec3A>,
     normal_sums: Vec<Vec3A>,
-    bins: Bins,
     rays: visibility::RayGenerator,
     width: usize,
     height: usize,
@@ -239,9 +238,10 @@ fn shade(g: &PixelGeometry, f: &PixelForward, scene: &Scene, lit: bool) -> Vec3 
     }
 }
 
-/// One tile's gradients: per binned triangle (corner positions, then corner normals), the
+/// One tile's gradients: the triangles drawn there (increasing), per triangle (corner positions,
+/// then corner normals), the
 /// light's, and `(texel, gradient)` pairs in pixel order.
-type TileGradients = (Vec<[Vec3A; 6]>, Vec3A, Vec<(usize, Vec3)>);
+type TileGradients = (Vec<u32>, Vec<[Vec3A; 6]>, Vec3A, Vec<(usize, Vec3)>);
 
 /// Gradient contributions of one pixel.
 struct PixelBackward {
@@ -391,9 +391,16 @@ impl Renderer {
         let (normals, normal_sums) = vertex_normals(&world, mesh.triangles);
         let projected: Projected =
             visibility::project(&world, mesh.triangles, &scene.camera, w, h, settings.cull_backfaces);
-        let bins = visibility::bin(&projected, mesh.triangles);
         let mut frags = std::mem::take(&mut self.frags);
-        visibility::rasterize_tiled(&projected, mesh.triangles, &bins, &mut frags);
+        // Tiles exist for parallelism: on one thread, drawing in index order into the whole frame
+        // gives the same buffer (each pixel sees the same triangles in the same order) without
+        // binning.
+        if rayon::current_num_threads() > 1 {
+            let bins = visibility::bin(&projected, mesh.triangles);
+            visibility::rasterize_tiled(&projected, mesh.triangles, &bins, &mut frags);
+        } else {
+            visibility::rasterize_in_order(&projected, mesh.triangles, &mut frags);
+        }
         let light = Vec3A::from(scene.light.position);
         // Shadow rays through the light-space grid unless asked for the BVH or the grid declines.
         let use_grid = settings.shadows
@@ -406,7 +413,6 @@ impl Renderer {
             world,
             normals,
             normal_sums,
-            bins,
             rays: visibility::RayGenerator::new(&scene.camera, w, h),
             width: w,
             height: h,
@@ -509,16 +515,27 @@ impl Renderer {
         }
         let (w, h) = (state.width, state.height);
         let sub = 1.0 / (s * s) as f32;
-        let bins = &state.bins;
-        // Per tile: gradients per binned triangle (corner positions and normals), light, texels.
-        let tiles: Vec<TileGradients> = (0..bins.count())
+        let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let tile_pixels = |tile: usize| {
+            let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+            (ty * TILE..((ty + 1) * TILE).min(h))
+                .flat_map(move |y| (tx * TILE..((tx + 1) * TILE).min(w)).map(move |x| (x, y)))
+        };
+        // Per tile: the triangles drawn there (increasing), gradients per triangle (corner
+        // positions and normals), light, texels.
+        let tiles: Vec<TileGradients> = (0..tiles_x * tiles_y)
             .into_par_iter()
             .map(|tile| {
-                let list = bins.tile(tile);
+                let mut list: Vec<u32> = tile_pixels(tile)
+                    .map(|(x, y)| self.frags[y * w + x].triangle)
+                    .filter(|&t| t != NO_TRIANGLE)
+                    .collect();
+                list.sort_unstable();
+                list.dedup();
                 let mut per_triangle = vec![[Vec3A::ZERO; 6]; list.len()];
                 let mut light = Vec3A::ZERO;
                 let mut texels = Vec::new();
-                let (tx, ty) = (tile % bins.tiles_x, tile / bins.tiles_x);
+                let (tx, ty) = (tile % tiles_x, tile / tiles_x);
                 for y in ty * TILE..((ty + 1) * TILE).min(h) {
                     for x in tx * TILE..((tx + 1) * TILE).min(w) {
                         let frag = &self.frags[y * w + x];
@@ -533,7 +550,7 @@ impl Renderer {
                         let b = shade_backward(&g, scene, self.lit[y * w + x], grad);
                         let slot = list
                             .binary_search(&frag.triangle)
-                            .expect("a drawn triangle is binned to its tile");
+                            .expect("a drawn triangle is listed in its tile");
                         let acc = &mut per_triangle[slot];
                         for k in 0..3 {
                             acc[k] += b.grad_v[k];
@@ -545,7 +562,7 @@ impl Renderer {
                         }
                     }
                 }
-                (per_triangle, light, texels)
+                (list, per_triangle, light, texels)
             })
             .collect();
         let n = mesh.positions.len();
@@ -553,8 +570,8 @@ impl Renderer {
         let mut grad_normals = vec![Vec3A::ZERO; n];
         let mut grad_light = Vec3A::ZERO;
         let mut grad_texture = scene.texture.as_ref().map(|t| vec![Vec3::ZERO; t.texels.len()]);
-        for (tile, (per_triangle, light, texels)) in tiles.iter().enumerate() {
-            for (&t, acc) in bins.tile(tile).iter().zip(per_triangle) {
+        for (list, per_triangle, light, texels) in &tiles {
+            for (&t, acc) in list.iter().zip(per_triangle) {
                 let corners = mesh.triangles[t as usize];
                 for k in 0..3 {
                     grad_world[corners[k] as usize] += acc[k];
@@ -594,7 +611,8 @@ fn world_positions(mesh: &Mesh, scene: &Scene) -> Vec<Vec3A> {
     mesh.positions.iter().map(|p| Vec3A::from(m.position) + Vec3A::from(*p) * m.scale).collect()
 }
 
-/// Reference visibility for tests: every drawable triangle scanned over every pixel, no tiles.
+/// Reference visibility for tests: every drawable triangle over the whole image in index order,
+/// no tiles (what [`Renderer::render`] does on one thread).
 pub fn naive_visibility(
     mesh: &Mesh,
     scene: &Scene,
@@ -611,7 +629,9 @@ pub fn naive_visibility(
         settings.height * s,
         settings.cull_backfaces,
     );
-    Ok(visibility::rasterize_naive(&p, mesh.triangles))
+    let mut frags = Vec::new();
+    visibility::rasterize_in_order(&p, mesh.triangles, &mut frags);
+    Ok(frags)
 }
 
 /// Reference visibility for tests: the nearest triangle along each pixel-centre ray, by obvhs

@@ -33,8 +33,9 @@ pub(crate) struct ShadowGrid {
     scale: [f32; 2],
     /// Cells along x and y.
     cells: [usize; 2],
-    /// CSR: entries of cell `c` are `entries[start[c]..start[c + 1]]`.
+    /// CSR: entries of cell `c` are `entries[start[c]..start[c + 1]]`, in triangle order.
     start: Vec<u32>,
+    /// `(nearest depth along forward, triangle)`.
     /// `(nearest depth along forward, triangle)`.
     entries: Vec<(f32, u32)>,
     /// Triangles without a bounded projection, tested by every query.
@@ -48,6 +49,9 @@ pub(crate) struct ShadowGrid {
     cursor: Vec<u32>,
     /// Scratch: per vertex, image-plane position and depth.
     projected: Vec<[f32; 3]>,
+    /// Scratch: per vertex, the cells of its padded image-plane position `[x0, y0, x1, y1]` and
+    /// its depth (a triangle's cell range is the corners' extremes).
+    vertex_cells: Vec<([u16; 4], f32)>,
 }
 
 /// Fraction of triangles allowed in the `everywhere` list before the BVH is used instead.
@@ -130,9 +134,9 @@ impl ShadowGrid {
         let (origin, scale) = (glo, [nx as f32 / extent[0], ny as f32 / extent[1]]);
         (self.cells, self.origin, self.scale) = ([nx, ny], origin, scale);
 
-        // One pass over triangles (no world-space copy: queries read the mesh): enlarged projected
-        // bounds (rounding in corners' and queries' projections), nearest depth, cell range,
-        // per-cell counts. Then prefix sums and the fill, which keeps triangle order per cell.
+        // Cells of each vertex's padded position (rounding in corners' and queries'
+        // projections), once per vertex: `x − pad(x)` grows with `x`, so a triangle's padded
+        // bounds fall in the extremes of its corners' cells.
         let (mx, my) = ((nx - 1) as f32, (ny - 1) as f32);
         // Clamped as floats (`max` maps NaN to 0), so the conversion needs no saturation checks.
         let to_cell = |v: f32, axis: usize, max: f32| {
@@ -140,63 +144,83 @@ impl ShadowGrid {
             // SAFETY: `c` is finite and in `[0, 1023]`.
             unsafe { c.to_int_unchecked::<u32>() as u16 }
         };
-        self.start.resize(nx * ny + 1, 0);
-        self.ranges.clear();
+        let mut vertex_cells = std::mem::take(&mut self.vertex_cells);
+        vertex_cells.clear();
+        vertex_cells.extend(self.projected.iter().map(|&[x, y, z]| {
+            let cells = [
+                to_cell(x - pad(x), 0, mx),
+                to_cell(y - pad(y), 1, my),
+                to_cell(x + pad(x), 0, mx),
+                to_cell(y + pad(y), 1, my),
+            ];
+            (cells, z)
+        }));
+        // One pass over triangles (no world-space copy: queries read the mesh): cell range,
+        // nearest depth, per-cell counts. Then prefix sums and the fill, which keeps triangle
+        // order per cell.
+        let mut start = std::mem::take(&mut self.start);
+        start.resize(nx * ny + 1, 0);
+        let mut ranges = std::mem::take(&mut self.ranges);
+        ranges.clear();
         for (t, tri) in triangles.iter().enumerate() {
-            let [i, j, k] = tri.map(|i| i as usize);
-            let (a, b, c) = (self.projected[i], self.projected[j], self.projected[k]);
-            let nearest = a[2].min(b[2]).min(c[2]);
+            let [(a, za), (b, zb), (c, zc)] = tri.map(|i| vertex_cells[i as usize]);
+            let nearest = za.min(zb).min(zc);
             // A NaN depth lands here too.
             if nearest.is_nan() || nearest <= near {
                 self.everywhere.push(t as u32);
-                self.ranges.push(([1, 0, 0, 0], nearest));
+                // An empty cell range (x0 > x1) marks it as not binned.
+                ranges.push(([1, 0, 0, 0], nearest));
                 continue;
             }
-            let (lx, ly) = (a[0].min(b[0]).min(c[0]), a[1].min(b[1]).min(c[1]));
-            let (hx, hy) = (a[0].max(b[0]).max(c[0]), a[1].max(b[1]).max(c[1]));
             let r = [
-                to_cell(lx - pad(lx), 0, mx),
-                to_cell(ly - pad(ly), 1, my),
-                to_cell(hx + pad(hx), 0, mx),
-                to_cell(hy + pad(hy), 1, my),
+                a[0].min(b[0]).min(c[0]),
+                a[1].min(b[1]).min(c[1]),
+                a[2].max(b[2]).max(c[2]),
+                a[3].max(b[3]).max(c[3]),
             ];
-            let (x0, y0, x1, y1) = (r[0] as usize, r[1] as usize, r[2] as usize, r[3] as usize);
+            let [x0, y0, x1, y1] = r.map(|c| c as usize);
             if x1 <= x0 + 1 && y1 <= y0 + 1 {
                 // At most 2 × 2 cells (the common case): count without data-dependent branches.
                 let (wide, tall) = ((x1 != x0) as u32, (y1 != y0) as u32);
                 let (row0, row1) = (y0 * nx + 1, y1 * nx + 1);
-                self.start[row0 + x0] += 1;
-                self.start[row0 + x1] += wide;
-                self.start[row1 + x0] += tall;
-                self.start[row1 + x1] += wide & tall;
+                start[row0 + x0] += 1;
+                start[row0 + x1] += wide;
+                start[row1 + x0] += tall;
+                start[row1 + x1] += wide & tall;
             } else {
                 for y in y0..y1 + 1 {
                     for x in x0..x1 + 1 {
-                        self.start[y * nx + 1 + x] += 1;
+                        start[y * nx + 1 + x] += 1;
                     }
                 }
             }
-            self.ranges.push((r, nearest));
+            ranges.push((r, nearest));
         }
+        self.vertex_cells = vertex_cells;
+        (self.start, self.ranges) = (start, ranges);
         if self.everywhere.len() * MAX_EVERYWHERE_FRACTION > triangles.len() {
             return false;
         }
+        let start = &mut self.start;
         for c in 0..nx * ny {
-            self.start[c + 1] += self.start[c];
+            start[c + 1] += start[c];
         }
-        self.entries.resize(self.start[nx * ny] as usize, (0.0, 0));
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&self.start[..nx * ny]);
-        for (t, &(r, nearest)) in self.ranges.iter().enumerate() {
-            for y in r[1] as usize..r[3] as usize + 1 {
-                let row = y * nx;
-                for x in r[0] as usize..r[2] as usize + 1 {
-                    let slot = &mut self.cursor[row + x];
-                    self.entries[*slot as usize] = (nearest, t as u32);
+        let mut entries = std::mem::take(&mut self.entries);
+        entries.resize(start[nx * ny] as usize, (0.0, 0));
+        let mut cursor = std::mem::take(&mut self.cursor);
+        cursor.clear();
+        cursor.extend_from_slice(&start[..nx * ny]);
+        for (t, &(bounds, nearest)) in self.ranges.iter().enumerate() {
+            let [x0, y0, x1, y1] = bounds.map(|c| c as usize);
+            let entry = (nearest, t as u32);
+            for y in y0..y1 + 1 {
+                for slot in &mut cursor[y * nx + x0..y * nx + x1 + 1] {
+                    entries[*slot as usize] = entry;
                     *slot += 1;
                 }
             }
         }
+        (self.entries, self.cursor) = (entries, cursor);
         true
     }
 
@@ -236,8 +260,10 @@ impl ShadowGrid {
             // Outside every binned triangle's (enlarged) projection.
             return true;
         }
-        let c = cy as usize * nx + cx as usize;
-        let cell = &self.entries[self.start[c] as usize..self.start[c + 1] as usize];
+        // SAFETY: both are finite and in `[0, cells)` (checked above).
+        let (cx, cy) =
+            unsafe { (cx.to_int_unchecked::<u32>() as usize, cy.to_int_unchecked::<u32>() as usize) };
+        let cell = &self.entries[self.start[cy * nx + cx] as usize..self.start[cy * nx + cx + 1] as usize];
         // Only a triangle reaching nearer the light than the origin can lie on the segment
         // (with slack for rounding in both depths).
         let reach = z + 1e-5 * z + 1e-7;

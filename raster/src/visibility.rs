@@ -74,21 +74,6 @@ pub(crate) fn project(
     Projected { screen, drawable, width, height }
 }
 
-/// `floor` without a libm call (the x86-64 baseline has no rounding instruction); exact for
-/// |x| < 2³¹, which pixel coordinates clamped to the image satisfy.
-#[inline(always)]
-#[allow(clippy::manual_clamp)] // `clamp` keeps NaN, which the unchecked conversion must not see.
-fn floor(x: f32) -> f32 {
-    let x = x.max(-1e9).min(1e9);
-    // SAFETY: `x` is finite and within ±1e9 (`max` maps NaN to the lower bound).
-    let t = unsafe { x.to_int_unchecked::<i32>() } as f32;
-    if t > x {
-        t - 1.0
-    } else {
-        t
-    }
-}
-
 /// `floor` to an integer (saturating at ±1e9 for huge or infinite screen positions, NaN to −1e9).
 #[inline(always)]
 #[allow(clippy::manual_clamp)] // `clamp` keeps NaN, which the unchecked conversion must not see.
@@ -99,11 +84,6 @@ fn floor_i32(x: f32) -> i32 {
     // SAFETY: `x` is finite and within ±1e9.
     let t = unsafe { x.to_int_unchecked::<i32>() };
     t - ((t as f32) > x) as i32
-}
-
-#[inline(always)]
-fn ceil(x: f32) -> f32 {
-    -floor(-x)
 }
 
 /// Twice the signed area of `(a, b, p)`; positive when `p` is left of `a → b` on screen.
@@ -133,6 +113,18 @@ fn raster_triangle(
     frags: &mut [Fragment],
 ) {
     let [a, mut b, mut c] = corners;
+    // Pixel centres (x + 0.5) inside the bounding box, clipped to the region; most triangles of
+    // a dense mesh cover none and stop here.
+    let lo = a.truncate().min(b.truncate()).min(c.truncate());
+    let hi = a.truncate().max(b.truncate()).max(c.truncate());
+    let px0 = (-floor_i32(0.5 - lo.x)).max(x0 as i32);
+    let py0 = (-floor_i32(0.5 - lo.y)).max(y0 as i32);
+    let px1 = (floor_i32(hi.x - 0.5) + 1).min(x1 as i32);
+    let py1 = (floor_i32(hi.y - 0.5) + 1).min(y1 as i32);
+    if px0 >= px1 || py0 >= py1 {
+        return;
+    }
+    let (px0, py0, px1, py1) = (px0 as usize, py0 as usize, px1 as usize, py1 as usize);
     // Orient so the area is positive; remember whether corners 1 and 2 swapped.
     let mut swapped = false;
     if edge(a.truncate(), b.truncate(), c.truncate()) < 0.0 {
@@ -141,13 +133,6 @@ fn raster_triangle(
     }
     let (a2, b2, c2) = (a.truncate(), b.truncate(), c.truncate());
     let area = edge(a2, b2, c2);
-    let lo = a2.min(b2).min(c2);
-    let hi = a2.max(b2).max(c2);
-    // Pixel centres (x + 0.5) inside the bounding box, clipped to the region.
-    let px0 = (ceil(lo.x - 0.5).max(x0 as f32)) as usize;
-    let py0 = (ceil(lo.y - 0.5).max(y0 as f32)) as usize;
-    let px1 = ((floor(hi.x - 0.5) + 1.0).min(x1 as f32)).max(0.0) as usize;
-    let py1 = ((floor(hi.y - 0.5) + 1.0).min(y1 as f32)).max(0.0) as usize;
     let (own_a, own_b, own_c) = (owns_boundary(b2, c2), owns_boundary(c2, a2), owns_boundary(a2, b2));
     let inv = [1.0 / a.z, 1.0 / b.z, 1.0 / c.z];
     for y in py0..py1 {
@@ -273,17 +258,19 @@ pub(crate) fn rasterize_tiled(p: &Projected, triangles: &[[u32; 3]], bins: &Bins
     }
 }
 
-/// Reference: every drawable triangle over the whole image, in index order.
-pub(crate) fn rasterize_naive(p: &Projected, triangles: &[[u32; 3]]) -> Vec<Fragment> {
+/// Every drawable triangle over the whole image (each over its own bounding box), in index
+/// order, into `frags`: what the tiles give, without binning. The reference the tiles are
+/// tested against, and the path for one thread, where tiles buy no parallelism.
+pub(crate) fn rasterize_in_order(p: &Projected, triangles: &[[u32; 3]], frags: &mut Vec<Fragment>) {
     let (w, h) = (p.width, p.height);
-    let mut frags = vec![Fragment::EMPTY; w * h];
+    frags.clear();
+    frags.resize(w * h, Fragment::EMPTY);
     for (t, tri) in triangles.iter().enumerate() {
         if p.drawable[t] {
             let corners = tri.map(|i| p.screen[i as usize]);
-            raster_triangle(t as u32, corners, (0, 0, w, h), (0, 0, w), &mut frags);
+            raster_triangle(t as u32, corners, (0, 0, w, h), (0, 0, w), frags);
         }
     }
-    frags
 }
 
 /// Generates the world-space ray through a pixel centre: origin at the camera, direction
@@ -404,15 +391,13 @@ mod tests {
     }
 
     #[test]
-    fn fast_floors_match_std_and_saturate() {
+    fn fast_floor_matches_std_and_saturates() {
         let mut values = vec![0.0f32, -0.0, 0.5, -0.5, 1.0, -1.0, 127.999, -127.999, 1e8, -1e8];
         values.extend((0..20_000).map(|i| (i as f32 - 10_000.0) * 0.0137));
         for x in values {
-            assert_eq!(floor(x), x.floor(), "{x}");
             assert_eq!(floor_i32(x), x.floor() as i32, "{x}");
         }
         for (x, expect) in [(f32::INFINITY, 1e9), (f32::NEG_INFINITY, -1e9), (3e10, 1e9), (f32::NAN, -1e9)] {
-            assert_eq!(floor(x), expect, "{x}");
             assert_eq!(floor_i32(x), expect as i32, "{x}");
         }
     }
@@ -446,7 +431,8 @@ mod tests {
         let (w, h) = (32, 32);
         let screen = vec![Vec3::new(2.0, 2.0, 1.0), Vec3::new(30.0, 4.0, 4.0), Vec3::new(6.0, 29.0, 2.0)];
         let p = projected(screen.clone(), w, h, 1);
-        let frags = rasterize_naive(&p, &[[0, 2, 1]]);
+        let mut frags = Vec::new();
+        rasterize_in_order(&p, &[[0, 2, 1]], &mut frags);
         let mut checked = 0;
         for y in 0..h {
             for x in 0..w {

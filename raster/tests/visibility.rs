@@ -1,9 +1,10 @@
-//! The tiled rasterizer against its references: a naive full scan (every pixel identical) and
-//! obvhs primary rays (same triangle on covered pixels, ties aside).
+//! The tiled rasterizer (and the one-thread path without tiles) against its references: a naive
+//! full scan (every pixel identical) and obvhs primary rays (same triangle on covered pixels,
+//! ties aside).
 
 use glam::Vec3;
 use proptest::prelude::*;
-use raster::visibility::NO_TRIANGLE;
+use raster::visibility::{Fragment, NO_TRIANGLE};
 use raster::{naive_visibility, ray_visibility, Camera, FovAxis, Mesh, RenderSettings, Renderer, Scene};
 
 fn face_scene(rig: &blendshape::Rig) -> Scene {
@@ -12,14 +13,29 @@ fn face_scene(rig: &blendshape::Rig) -> Scene {
     Scene::new(Camera::look_at(centre + Vec3::new(2.0, 1.0, 45.0), centre, Vec3::Y, 0.5, FovAxis::Y))
 }
 
-fn compare(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> (usize, usize) {
+/// The renderer's visibility with `threads` workers: tiles in parallel for two, triangles in
+/// index order without tiles for one.
+fn rendered_visibility(
+    mesh: &Mesh,
+    scene: &Scene,
+    settings: &RenderSettings,
+    threads: usize,
+) -> Vec<Fragment> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     let mut renderer = Renderer::new();
-    renderer.render(mesh, scene, settings).unwrap();
-    let tiled = renderer.visibility().to_vec();
+    pool.install(|| renderer.render(mesh, scene, settings)).unwrap();
+    renderer.visibility().to_vec()
+}
+
+fn compare(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> (usize, usize) {
     let naive = naive_visibility(mesh, scene, settings).unwrap();
+    let tiled = rendered_visibility(mesh, scene, settings, 2);
+    let in_order = rendered_visibility(mesh, scene, settings, 1);
     assert_eq!(tiled.len(), naive.len());
-    for (p, (a, b)) in tiled.iter().zip(&naive).enumerate() {
-        assert!(a == b || (a.depth.is_nan() && b.depth.is_nan()), "pixel {p}: tiled {a:?} naive {b:?}");
+    for (p, ((a, b), c)) in tiled.iter().zip(&naive).zip(&in_order).enumerate() {
+        let same = |x: &Fragment, y: &Fragment| x == y || (x.depth.is_nan() && y.depth.is_nan());
+        assert!(same(a, b), "pixel {p}: tiled {a:?} naive {b:?}");
+        assert!(same(c, b), "pixel {p}: one thread {c:?} naive {b:?}");
     }
     let rays = ray_visibility(mesh, scene, settings).unwrap();
     let (mut covered, mut ties) = (0, 0);
@@ -78,10 +94,8 @@ proptest! {
         let scene = Scene::new(Camera::look_at(eye, Vec3::ZERO, Vec3::Y, 0.8, FovAxis::X));
         let mesh = Mesh::new(&positions, &triangles);
         let settings = RenderSettings { cull_backfaces: cull, shadows: false, ..RenderSettings::new(size, size + 5) };
-        let mut renderer = Renderer::new();
-        renderer.render(&mesh, &scene, &settings).unwrap();
         let naive = naive_visibility(&mesh, &scene, &settings).unwrap();
-        prop_assert_eq!(renderer.visibility(), naive.as_slice());
+        prop_assert_eq!(rendered_visibility(&mesh, &scene, &settings, 2), naive);
     }
 }
 
