@@ -29,6 +29,6 @@ mod train;
 
 pub use model::{BpNet, BpNetConfig};
 pub use train::{
-    injected_loss, logit_barrier, BpTrainConfig, BpTrainer, LabelledImages, LossMode, RenderingLoss,
-    WeightLoss, WeightPredictor,
+    held_out, injected_loss, logit_barrier, mean_weights, BpTrainConfig, BpTrainer, HeldOut, LabelledImages,
+    LossMode, RenderingLoss, WeightLoss, WeightPredictor,
 };

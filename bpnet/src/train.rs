@@ -68,6 +68,24 @@ impl LossMode {
     }
 }
 
+impl std::str::FromStr for WeightLoss {
+    type Err = TrainError;
+    /// `l1`, `l2`, `smooth-l1` (β = 0.05) or `smooth-l1:BETA`.
+    fn from_str(s: &str) -> Result<Self, TrainError> {
+        let bad =
+            || TrainError::Config(format!("weight loss {s:?}: expected l1, l2, smooth-l1 or smooth-l1:BETA"));
+        match s {
+            "l1" => Ok(WeightLoss::L1),
+            "l2" => Ok(WeightLoss::L2),
+            "smooth-l1" => Ok(WeightLoss::SmoothL1 { beta: 0.05 }),
+            _ => match s.strip_prefix("smooth-l1:").map(str::parse::<f64>) {
+                Some(Ok(beta)) if beta.is_finite() && beta > 0.0 => Ok(WeightLoss::SmoothL1 { beta }),
+                _ => Err(bad()),
+            },
+        }
+    }
+}
+
 impl std::str::FromStr for LossMode {
     type Err = TrainError;
     fn from_str(s: &str) -> Result<Self, TrainError> {
@@ -98,6 +116,14 @@ pub enum WeightLoss {
         /// Where the quadratic part ends.
         beta: f64,
     },
+    /// `mean (w − w̄)²`.
+    ///
+    /// Why it exists: on dense poses of a real rig (ICT-FaceKit, 15 active shapes per pose,
+    /// 64²) both L1 forms settle on "predict ~0" (held-out MAE 0.135 against 0.126 for zero and
+    /// 0.192 for the mean), while the squared loss, whose attractor is the mean and whose pull
+    /// grows with the error, learns (jawOpen held-out MAE 0.044 against 0.195 for the mean,
+    /// PyTorch, same network, 6,000 steps).
+    L2,
 }
 
 impl WeightLoss {
@@ -105,6 +131,7 @@ impl WeightLoss {
     pub fn apply(self, residual: Tensor<2>) -> Tensor<1> {
         match self {
             WeightLoss::L1 => residual.abs().mean(),
+            WeightLoss::L2 => (residual.clone() * residual).mean(),
             WeightLoss::SmoothL1 { beta } => {
                 let a = residual.abs();
                 let m = a.clone().clamp_max(beta);
@@ -485,5 +512,106 @@ impl WeightPredictor {
             .try_into_vec::<f32>()
             .expect("float tensor");
         values.chunks(k).map(<[f32]>::to_vec).collect()
+    }
+}
+
+/// A predictor's weight error on held-out labelled images, beside the two constant predictors
+/// a collapsed network matches: the training set's mean pose and the neutral (all zero).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeldOut {
+    /// Images scored.
+    pub images: usize,
+    /// Mean absolute weight error of the network, the mean pose and zero.
+    pub mae: f64,
+    pub mean_mae: f64,
+    pub zero_mae: f64,
+    /// Per shape `(name, network, mean pose, zero)`, in output order.
+    pub per_shape: Vec<(String, f64, f64, f64)>,
+}
+
+impl HeldOut {
+    /// Shapes whose error the network cuts to at most `fraction` of the better constant's.
+    pub fn shapes_learned(&self, fraction: f64) -> usize {
+        self.per_shape.iter().filter(|(_, net, mean, zero)| *net <= fraction * mean.min(*zero)).count()
+    }
+}
+
+/// Scores `predictor` on every image of `test` (in batches of 64) against `train_mean`, the
+/// training set's mean weights (see [`mean_weights`]).
+pub fn held_out(
+    predictor: &WeightPredictor,
+    test: &dyn LabelledImages,
+    train_mean: &[f32],
+) -> Result<HeldOut, TrainError> {
+    let k = predictor.config.network.outputs;
+    if test.shape_count() != k || train_mean.len() != k {
+        return Err(TrainError::Data(format!(
+            "the test set has {} weights per image, the mean {}, the network {k} outputs",
+            test.shape_count(),
+            train_mean.len()
+        )));
+    }
+    if test.size() != predictor.image_size() {
+        return Err(TrainError::Data(format!(
+            "the test images are {}², the network takes {}²",
+            test.size(),
+            predictor.image_size()
+        )));
+    }
+    let mut sums = vec![[0f64; 3]; k];
+    for start in (0..test.len()).step_by(64) {
+        let indices: Vec<usize> = (start..(start + 64).min(test.len())).collect();
+        let predicted = predictor.predict(batch_tensor(test, &indices, &predictor.device)?);
+        for (&i, p) in indices.iter().zip(&predicted) {
+            let truth = test.weights(i)?;
+            for j in 0..k {
+                let t = truth[j] as f64;
+                sums[j][0] += (p[j] as f64 - t).abs();
+                sums[j][1] += (train_mean[j] as f64 - t).abs();
+                sums[j][2] += t.abs();
+            }
+        }
+    }
+    let n = test.len().max(1) as f64;
+    let per_shape: Vec<(String, f64, f64, f64)> = predictor
+        .config
+        .shapes
+        .iter()
+        .zip(&sums)
+        .map(|(name, s)| (name.clone(), s[0] / n, s[1] / n, s[2] / n))
+        .collect();
+    let average = |f: fn(&(String, f64, f64, f64)) -> f64| per_shape.iter().map(f).sum::<f64>() / k as f64;
+    Ok(HeldOut {
+        images: test.len(),
+        mae: average(|s| s.1),
+        mean_mae: average(|s| s.2),
+        zero_mae: average(|s| s.3),
+        per_shape,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weight_losses_parse_and_agree_with_their_formulas() {
+        assert_eq!("l1".parse::<WeightLoss>().unwrap(), WeightLoss::L1);
+        assert_eq!("l2".parse::<WeightLoss>().unwrap(), WeightLoss::L2);
+        assert_eq!("smooth-l1".parse::<WeightLoss>().unwrap(), WeightLoss::SmoothL1 { beta: 0.05 });
+        assert_eq!("smooth-l1:0.2".parse::<WeightLoss>().unwrap(), WeightLoss::SmoothL1 { beta: 0.2 });
+        for bad in ["l3", "smooth-l1:", "smooth-l1:-1", "smooth-l1:nan"] {
+            assert!(bad.parse::<WeightLoss>().is_err(), "{bad}");
+        }
+        let device = trainkit::cpu_device();
+        let r = [0.5f32, -0.02, 0.1, -1.0];
+        let residual = Tensor::<2>::from_data(TensorData::new(r.to_vec(), [2, 2]), &device);
+        let value = |loss: WeightLoss| loss.apply(residual.clone()).into_scalar::<f32>() as f64;
+        let mean = |f: &dyn Fn(f64) -> f64| r.iter().map(|&x| f(x as f64)).sum::<f64>() / 4.0;
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        assert!(close(value(WeightLoss::L1), mean(&|x| x.abs())));
+        assert!(close(value(WeightLoss::L2), mean(&|x| x * x)));
+        let huber = |x: f64| if x.abs() < 0.2 { 0.5 * x * x / 0.2 } else { x.abs() - 0.1 };
+        assert!(close(value(WeightLoss::SmoothL1 { beta: 0.2 }), mean(&huber)));
     }
 }

@@ -101,6 +101,12 @@ fn held_out_weight_error_falls_well_below_the_mean_baseline() {
     predictor.check_shapes(shapes.iter().map(String::as_str), Path::new("x")).unwrap();
     let predicted = predictor.predict_rgb(&test.images).unwrap();
     let ours = mae(&predicted, &test.weights);
+    // The library's held-out report agrees with this test's own arithmetic.
+    let report = bpnet::held_out(&predictor, &test, &mean).unwrap();
+    assert_eq!(report.images, test.weights.len());
+    assert!((report.mae - ours).abs() < 1e-5, "{} vs {ours}", report.mae);
+    assert!((report.mean_mae - baseline).abs() < 1e-5, "{} vs {baseline}", report.mean_mae);
+    assert!(report.shapes_learned(0.8) >= 1, "{report:?}");
     eprintln!("held-out weight MAE: BPNet {ours:.4}, predict-the-mean {baseline:.4}");
     let column = |v: &[Vec<f32>], j: usize| v.iter().map(|w| vec![w[j]]).collect::<Vec<_>>();
     let means = vec![mean.clone(); test.weights.len()];

@@ -271,7 +271,7 @@ pub fn build(
         }
     };
     let source_name = match source {
-        FrameSource::Sampled(_) => "sampled".to_string(),
+        FrameSource::Sampled(space) => format!("sampled, {} active shapes per pose", space.active_shapes),
         FrameSource::Animation(a) => format!("animation:{}", a.frame_count()),
     };
     let mut manifest = DatasetManifest {

@@ -132,6 +132,10 @@ enum Command {
         /// Frame rate of a CSV animation.
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
+        /// Expected number of active shapes in a sampled pose (each shape on with probability
+        /// this / shape count, its value uniform in its range).
+        #[arg(long, default_value_t = 3.0)]
+        active_shapes: f32,
         #[arg(long)]
         no_shadows: bool,
         #[arg(long)]
@@ -269,6 +273,13 @@ enum Train {
         /// `both` (λ_w L_w + λ_r L_r), `l_w` or `l_r`.
         #[arg(long, default_value = "both")]
         loss: String,
+        /// Form of `L_w`: `l1` (the paper's), `l2`, `smooth-l1` (β = 0.05) or `smooth-l1:BETA`.
+        #[arg(long, default_value = "smooth-l1")]
+        weight_loss: String,
+        /// A held-out dataset of the same rig: after training, report the weight error there
+        /// beside the mean pose and the neutral (and write `held-out.json`).
+        #[arg(long)]
+        test_data: Option<PathBuf>,
         #[arg(long, default_value_t = 1.0)]
         lambda_w: f64,
         #[arg(long, default_value_t = 1.0)]
@@ -348,6 +359,8 @@ fn train(command: Train) -> Result<()> {
             rig,
             dataset,
             loss,
+            weight_loss,
+            test_data,
             lambda_w,
             lambda_r,
             quality,
@@ -363,12 +376,18 @@ fn train(command: Train) -> Result<()> {
             let data = cli::dataset::Dataset::open(&dataset)?;
             let scale = scale_for(&quality, data.manifest.width)?;
             let mut config = scale.bpnet_config(&rig, loss.parse()?, seed);
+            config.weight_loss = weight_loss.parse()?;
             config.lambda_w = lambda_w;
             config.lambda_r = lambda_r;
             config.batch = batch.unwrap_or(config.batch);
             config.learning_rate = lr.unwrap_or(config.learning_rate);
             let steps =
                 steps.unwrap_or_else(|| config.steps_for_epochs(epochs.unwrap_or(8), data.manifest.frames));
+            // Open the test set before training, so a wrong path fails fast.
+            let test = test_data.as_deref().map(cli::dataset::Dataset::open).transpose()?;
+            if let Some(test) = &test {
+                test.check_rig(&rig)?;
+            }
             let summary = cli::pipeline::train_bpnet(
                 &rig,
                 &data,
@@ -378,6 +397,22 @@ fn train(command: Train) -> Result<()> {
                 &cli::pipeline::RunOptions { resume, ..run },
             )?;
             report_training("BPNet", &summary);
+            if let Some(test) = &test {
+                let predictor = cli::pipeline::load_bpnet(&out.join("checkpoint.ckpt"), &rig)?;
+                let report = bpnet::held_out(&predictor, test, &bpnet::mean_weights(&data)?)?;
+                println!(
+                    "held-out weight MAE on {} images: BPNet {:.4}, mean pose {:.4}, neutral {:.4}; \
+                     {} of {} shapes at most 0.8 × the better of the two",
+                    report.images,
+                    report.mae,
+                    report.mean_mae,
+                    report.zero_mae,
+                    report.shapes_learned(0.8),
+                    report.per_shape.len()
+                );
+                let path = out.join("held-out.json");
+                trainkit::write_atomic(&path, &serde_json::to_vec_pretty(&report)?)?;
+            }
         }
     }
     Ok(())
@@ -579,7 +614,17 @@ fn run(args: Args) -> Result<()> {
             }
             println!("wrote {}", out.display());
         }
-        Command::Dataset { rig: spec, frames, size, seed, animation, fps, no_shadows, out } => {
+        Command::Dataset {
+            rig: spec,
+            frames,
+            size,
+            seed,
+            animation,
+            fps,
+            active_shapes,
+            no_shadows,
+            out,
+        } => {
             let rig = spec.load()?;
             let source = match animation {
                 Some(path) => {
@@ -594,7 +639,14 @@ fn run(args: Args) -> Result<()> {
                         WeightPolicy::Clamp,
                     )?)
                 }
-                None => cli::dataset::FrameSource::Sampled(spec.expression_space(&rig)?),
+                None => {
+                    if !(active_shapes.is_finite() && active_shapes > 0.0) {
+                        anyhow::bail!("--active-shapes must be positive, got {active_shapes}");
+                    }
+                    let mut space = spec.expression_space(&rig)?;
+                    space.active_shapes = active_shapes;
+                    cli::dataset::FrameSource::Sampled(space)
+                }
             };
             let options = cli::dataset::DatasetSpec {
                 frames,

@@ -165,6 +165,40 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && stderr.contains("eval.toml") && stderr.contains("`bogus`"), "{stderr}");
 
+    // Denser sampled poses, and a BPNet trained on them with the squared weight loss and scored
+    // on the demo's held-out renders.
+    let bin = || std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"));
+    let dense = out.join("data/dense");
+    let run = bin()
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "24", "--size", "32", "--active-shapes", "8"])
+        .args(["--out", dense.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let manifest = std::fs::read_to_string(dense.join("manifest.json")).unwrap();
+    assert!(manifest.contains("8 active shapes per pose"), "{manifest}");
+    let bp_dir = out.join("models/bpnet-dense");
+    let run = bin()
+        .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
+        .args(["--test-data", out.join("data/target-test").to_str().unwrap(), "--quality", "demo"])
+        .args(["--steps", "3", "--loss", "l_w", "--weight-loss", "l2", "--out", bp_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("held-out weight MAE"), "{stdout}");
+    let held: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(bp_dir.join("held-out.json")).unwrap()).unwrap();
+    assert_eq!(held["per_shape"].as_array().unwrap().len(), ben.rig.shape_count());
+    assert!(held["mae"].as_f64().unwrap() > 0.0 && held["zero_mae"].as_f64().unwrap() > 0.0);
+    let run = bin()
+        .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
+        .args(["--weight-loss", "l3", "--out", bp_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("weight loss \"l3\""), "{stderr}");
+
     // Bad input: models that do not fit the rigs, and a missing model, are named.
     let models = out.join("models");
     let reenact = models.join("reenactnet/checkpoint.ckpt");
