@@ -276,11 +276,14 @@ pub struct Agreement {
     pub psnr: f64,
     /// SSIM, Wang et al. 2004.
     pub ssim: f64,
+    /// MAE where the source's expression shows (pixels differing from its neutral render), for
+    /// the cycle and its reference.
+    pub region_mae: Option<f64>,
 }
 
 impl From<ImageAgreement> for Agreement {
     fn from(a: ImageAgreement) -> Self {
-        Self { mae: a.mae, psnr: a.psnr, ssim: a.ssim }
+        Self { mae: a.mae, psnr: a.psnr, ssim: a.ssim, region_mae: a.region_mae }
     }
 }
 
@@ -641,7 +644,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
             .enumerate()
             .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
             .collect::<Result<_, trainkit::TrainError>>()?;
-        let agreement = image_agreement(&renders, &truth, data.manifest.width)?;
+        let agreement = image_agreement(&renders, &truth, data.manifest.width, None)?;
         rows.push((predictor.config.mode.name().to_string(), agreement.into()));
     }
     Ok(rows)
@@ -708,12 +711,21 @@ fn report_markdown(
             n.retarget_fps
         ));
         match (n.cycle, n.cycle_neutral) {
-            (Some(c), Some(z)) => md.push_str(&format!(
-                "- Cycle consistency source → target → source (renders): MAE {:.4}, SSIM {:.4} (paper, 128²: \
-                 MAE 0.016–0.017, SSIM 0.886–0.895); a cycle that always returned the neutral pose would \
-                 score MAE {:.4}, SSIM {:.4}.\n",
-                c.mae, c.ssim, z.mae, z.ssim
-            )),
+            (Some(c), Some(z)) => {
+                md.push_str(&format!(
+                    "- Cycle consistency source → target → source (renders): MAE {:.4}, SSIM {:.4} (paper, 128²: \
+                     MAE 0.016–0.017, SSIM 0.886–0.895); a cycle that always returned the neutral pose would \
+                     score MAE {:.4}, SSIM {:.4}.\n",
+                    c.mae, c.ssim, z.mae, z.ssim
+                ));
+                if let (Some(cr), Some(zr)) = (c.region_mae, z.region_mae) {
+                    md.push_str(&format!(
+                        "- The same where the source's expression shows (pixels differing from its neutral \
+                         render): cycle MAE {cr:.4}, neutral pose {zr:.4} (lower is better; equal means the \
+                         cycle carries no expression).\n"
+                    ));
+                }
+            }
             _ => md.push_str("- Cycle consistency: not measured (no source BPNet given).\n"),
         }
         if !n.ablation.is_empty() {

@@ -330,6 +330,10 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                 cycle_mae: n.cycle.map_or(f64::NAN, |c| c.mae),
                 cycle_ssim: n.cycle.map_or(f64::NAN, |c| c.ssim),
                 cycle_neutral: n.cycle_neutral.map_or((f64::NAN, f64::NAN), |c| (c.mae, c.ssim)),
+                cycle_region: (
+                    n.cycle.and_then(|c| c.region_mae).unwrap_or(f64::NAN),
+                    n.cycle_neutral.and_then(|c| c.region_mae).unwrap_or(f64::NAN),
+                ),
                 retarget_fps: n.retarget_fps,
                 ablation: n.ablation.iter().map(|(m, a)| (m.clone(), a.psnr, a.ssim)).collect(),
                 stage_seconds,

@@ -487,9 +487,15 @@ fn run(args: Args) -> Result<()> {
             print_scores(&report.scores);
             if let Some(n) = &report.networks {
                 println!(
-                    "cycle consistency: MAE {:.4}, SSIM {:.4} (neutral-pose reference: MAE {:.4}, SSIM {:.4}); \
-                     retarget {:.1} frames/s",
-                    n.cycle_mae, n.cycle_ssim, n.cycle_neutral.0, n.cycle_neutral.1, n.retarget_fps
+                    "cycle consistency: MAE {:.4}, SSIM {:.4} (neutral-pose reference: MAE {:.4}, SSIM {:.4}; \
+                     where the expression shows: MAE {:.4} vs {:.4}); retarget {:.1} frames/s",
+                    n.cycle_mae,
+                    n.cycle_ssim,
+                    n.cycle_neutral.0,
+                    n.cycle_neutral.1,
+                    n.cycle_region.0,
+                    n.cycle_region.1,
+                    n.retarget_fps
                 );
                 for (mode, psnr, ssim) in &n.ablation {
                     println!("BPNet ablation {mode:>5}: PSNR {psnr:.2} dB, SSIM {ssim:.4}");
@@ -562,6 +568,11 @@ fn run(args: Args) -> Result<()> {
                         "cycle consistency: MAE {:.4}, SSIM {:.4} (neutral-pose reference: MAE {:.4}, SSIM {:.4})",
                         c.mae, c.ssim, z.mae, z.ssim
                     );
+                    if let (Some(cr), Some(zr)) = (c.region_mae, z.region_mae) {
+                        println!(
+                            "  where the expression shows: cycle MAE {cr:.4}, neutral-pose reference {zr:.4}"
+                        );
+                    }
                 }
                 println!("retarget {:.1} frames/s", n.retarget_fps);
                 for (mode, a) in &n.ablation {

@@ -463,21 +463,44 @@ impl<'a> NetworkRetargeter<'a> {
         let back = self.translate(&target_images, Identity::Source)?;
         let weights = Self::predict(source_bp, &back)?;
         let returned = Self::render_all(self.source, &weights, &self.source_view)?;
-        image_agreement(&forward.source_images, &returned, self.reenactor.image_size())
+        let regions = self.expression_regions(&forward.source_images)?;
+        image_agreement(&forward.source_images, &returned, self.reenactor.image_size(), Some(&regions))
+    }
+
+    /// Per source render, the pixels where it differs from the source rig's neutral render (any
+    /// channel by more than 2/255): where the expression shows. Whole-frame scores are dominated
+    /// by pixels every frame shares (background, forehead), so a collapsed cycle scores nearly
+    /// as well as a working one there; in this region it cannot.
+    fn expression_regions(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<bool>>> {
+        let neutral = self.neutral_source_render()?;
+        Ok(images
+            .iter()
+            .map(|image| {
+                image
+                    .chunks(3)
+                    .zip(neutral.chunks(3))
+                    .map(|(a, b)| a.iter().zip(b).any(|(x, y)| x.abs_diff(*y) > 2))
+                    .collect()
+            })
+            .collect())
+    }
+
+    fn neutral_source_render(&self) -> Result<Vec<u8>> {
+        render_bytes(
+            self.source,
+            &vec![0.0; self.source.shape_count()],
+            &self.source_view.0,
+            &self.source_view.1,
+        )
     }
 
     /// The cycle's reference: the source renders against the source rig's neutral render, the
     /// score a cycle that always came back to the neutral would get (a collapsed BPNet scores
     /// near it).
     pub fn cycle_neutral_reference(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
-        let neutral = render_bytes(
-            self.source,
-            &vec![0.0; self.source.shape_count()],
-            &self.source_view.0,
-            &self.source_view.1,
-        )?;
-        let neutrals = vec![neutral; forward.source_images.len()];
-        image_agreement(&forward.source_images, &neutrals, self.reenactor.image_size())
+        let neutrals = vec![self.neutral_source_render()?; forward.source_images.len()];
+        let regions = self.expression_regions(&forward.source_images)?;
+        image_agreement(&forward.source_images, &neutrals, self.reenactor.image_size(), Some(&regions))
     }
 }
 
@@ -490,21 +513,39 @@ pub struct ImageAgreement {
     pub psnr: f64,
     /// SSIM, Wang et al. 2004 preset.
     pub ssim: f64,
+    /// MAE inside each frame's region (when regions were given), averaged over frames whose
+    /// region is not empty; `None` without regions or when every region is empty.
+    pub region_mae: Option<f64>,
 }
 
-/// MAE, PSNR and SSIM of paired RGB byte images, averaged over frames.
-pub fn image_agreement(a: &[Vec<u8>], b: &[Vec<u8>], size: usize) -> Result<ImageAgreement> {
-    let mut sum = ImageAgreement { mae: 0.0, psnr: 0.0, ssim: 0.0 };
-    for (x, y) in a.iter().zip(b) {
+/// MAE, PSNR and SSIM of paired RGB byte images, averaged over frames; with `regions` (one
+/// pixel mask per frame) also the MAE inside them.
+pub fn image_agreement(
+    a: &[Vec<u8>],
+    b: &[Vec<u8>],
+    size: usize,
+    regions: Option<&[Vec<bool>]>,
+) -> Result<ImageAgreement> {
+    let (mut mae, mut psnr, mut ssim, mut region_sum, mut region_frames) = (0.0, 0.0, 0.0, 0.0, 0usize);
+    for (f, (x, y)) in a.iter().zip(b).enumerate() {
         let fx: Vec<f32> = x.iter().map(|v| *v as f32 / 255.0).collect();
         let fy: Vec<f32> = y.iter().map(|v| *v as f32 / 255.0).collect();
         let (ix, iy) = (metrics::Image::new(&fx, size, size, 3)?, metrics::Image::new(&fy, size, size, 3)?);
-        sum.mae += metrics::mae(&ix, &iy, None)?;
-        sum.psnr += metrics::psnr(&ix, &iy, 1.0, None)?.min(100.0);
-        sum.ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
+        mae += metrics::mae(&ix, &iy, None)?;
+        psnr += metrics::psnr(&ix, &iy, 1.0, None)?.min(100.0);
+        ssim += metrics::ssim(&ix, &iy, &metrics::SsimConfig::wang2004(1.0), None)?;
+        if let Some(region) = regions.and_then(|r| r.get(f)).filter(|r| r.iter().any(|&c| c)) {
+            region_sum += metrics::mae(&ix, &iy, Some(&metrics::Mask::new(region, size, size)?))?;
+            region_frames += 1;
+        }
     }
     let n = a.len().max(1) as f64;
-    Ok(ImageAgreement { mae: sum.mae / n, psnr: sum.psnr / n, ssim: sum.ssim / n })
+    Ok(ImageAgreement {
+        mae: mae / n,
+        psnr: psnr / n,
+        ssim: ssim / n,
+        region_mae: (region_frames > 0).then(|| region_sum / region_frames as f64),
+    })
 }
 
 /// Figures of the learned pipeline in one run.
@@ -518,6 +559,8 @@ pub struct NetworkFigures {
     pub cycle_ssim: f64,
     /// The cycle's neutral-pose reference `(MAE, SSIM)`: what always returning the neutral scores.
     pub cycle_neutral: (f64, f64),
+    /// MAE where the source's expression shows `(cycle, neutral-pose reference)`.
+    pub cycle_region: (f64, f64),
     /// Retargeting throughput (render + reenact + predict), frames/s.
     pub retarget_fps: f64,
     /// BPNet ablation on held-out target renders: `(mode, PSNR dB, SSIM)`.

@@ -154,6 +154,10 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     );
     assert!(md.contains("always returned the neutral pose would score"), "{md}");
     assert!(stdout.contains("neutral-pose reference"), "{stdout}");
+    assert!(
+        stdout.contains("where the expression shows") && md.contains("where the source's expression shows"),
+        "{stdout}\n{md}"
+    );
     let ours = Animation::read(&report_dir.join("target-ours.csv"), 60.0).unwrap();
     assert_eq!((ours.frame_count(), ours.channels().len()), (3, ben.rig.shape_count()));
     // A config key the command lacks is named with its file.
