@@ -521,9 +521,11 @@ impl WeightPredictor {
 pub struct HeldOut {
     /// Images scored.
     pub images: usize,
-    /// Mean absolute weight error of the network, the mean pose and zero.
+    /// Mean absolute weight error of the network.
     pub mae: f64,
+    /// The same of the training set's mean pose.
     pub mean_mae: f64,
+    /// The same of the neutral (every weight 0).
     pub zero_mae: f64,
     /// Per shape `(name, network, mean pose, zero)`, in output order.
     pub per_shape: Vec<(String, f64, f64, f64)>,
