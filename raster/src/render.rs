@@ -239,8 +239,7 @@ fn shade(g: &PixelGeometry, f: &PixelForward, scene: &Scene, lit: bool) -> Vec3 
 }
 
 /// One tile's gradients: the triangles drawn there (increasing), per triangle (corner positions,
-/// then corner normals), the
-/// light's, and `(texel, gradient)` pairs in pixel order.
+/// then corner normals), the light's, and `(texel, gradient)` pairs in pixel order.
 type TileGradients = (Vec<u32>, Vec<[Vec3A; 6]>, Vec3A, Vec<(usize, Vec3)>);
 
 /// Gradient contributions of one pixel.
@@ -535,31 +534,27 @@ impl Renderer {
                 let mut per_triangle = vec![[Vec3A::ZERO; 6]; list.len()];
                 let mut light = Vec3A::ZERO;
                 let mut texels = Vec::new();
-                let (tx, ty) = (tile % tiles_x, tile / tiles_x);
-                for y in ty * TILE..((ty + 1) * TILE).min(h) {
-                    for x in tx * TILE..((tx + 1) * TILE).min(w) {
-                        let frag = &self.frags[y * w + x];
-                        if frag.triangle == NO_TRIANGLE {
-                            continue;
-                        }
-                        let grad = grad_color[(y / s) * settings.width + x / s] * sub;
-                        if grad == Vec3::ZERO {
-                            continue;
-                        }
-                        let g = Self::geometry(state, mesh, frag, x, y);
-                        let b = shade_backward(&g, scene, self.lit[y * w + x], grad);
-                        let slot = list
-                            .binary_search(&frag.triangle)
-                            .expect("a drawn triangle is listed in its tile");
-                        let acc = &mut per_triangle[slot];
-                        for k in 0..3 {
-                            acc[k] += b.grad_v[k];
-                            acc[k + 3] += b.grad_n[k];
-                        }
-                        light += b.grad_light;
-                        if let Some(t) = b.grad_texels {
-                            texels.extend_from_slice(&t);
-                        }
+                for (x, y) in tile_pixels(tile) {
+                    let frag = &self.frags[y * w + x];
+                    if frag.triangle == NO_TRIANGLE {
+                        continue;
+                    }
+                    let grad = grad_color[(y / s) * settings.width + x / s] * sub;
+                    if grad == Vec3::ZERO {
+                        continue;
+                    }
+                    let g = Self::geometry(state, mesh, frag, x, y);
+                    let b = shade_backward(&g, scene, self.lit[y * w + x], grad);
+                    let slot =
+                        list.binary_search(&frag.triangle).expect("a drawn triangle is listed in its tile");
+                    let acc = &mut per_triangle[slot];
+                    for k in 0..3 {
+                        acc[k] += b.grad_v[k];
+                        acc[k + 3] += b.grad_n[k];
+                    }
+                    light += b.grad_light;
+                    if let Some(t) = b.grad_texels {
+                        texels.extend_from_slice(&t);
                     }
                 }
                 (list, per_triangle, light, texels)
