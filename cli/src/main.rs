@@ -398,8 +398,7 @@ fn train(command: Train) -> Result<()> {
             )?;
             report_training("BPNet", &summary);
             if let Some(test) = &test {
-                let predictor = cli::pipeline::load_bpnet(&out.join("checkpoint.ckpt"), &rig)?;
-                let report = bpnet::held_out(&predictor, test, &bpnet::mean_weights(&data)?)?;
+                let report = cli::pipeline::score_bpnet_held_out(&rig, &data, test, &out)?;
                 println!(
                     "held-out weight MAE on {} images: BPNet {:.4}, mean pose {:.4}, neutral {:.4}; \
                      {} of {} shapes at most 0.8 × the better of the two",
@@ -410,8 +409,6 @@ fn train(command: Train) -> Result<()> {
                     report.shapes_learned(0.8),
                     report.per_shape.len()
                 );
-                let path = out.join("held-out.json");
-                trainkit::write_atomic(&path, &serde_json::to_vec_pretty(&report)?)?;
             }
         }
     }

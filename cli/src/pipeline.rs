@@ -324,6 +324,22 @@ pub fn train_bpnet(
     Ok(trainer.run(&run.loop_options(dir, steps, &title))?)
 }
 
+/// Scores the BPNet trained in `dir` (by [`train_bpnet`] on `train`) on the held-out `test`
+/// dataset of the same rig, beside the training set's mean pose and the neutral, and writes the
+/// report to `dir/held-out.json` (atomically).
+pub fn score_bpnet_held_out(
+    rig: &Rig,
+    train: &Dataset,
+    test: &Dataset,
+    dir: &Path,
+) -> Result<bpnet::HeldOut> {
+    test.check_rig(rig)?;
+    let predictor = load_bpnet(&dir.join("checkpoint.ckpt"), rig)?;
+    let report = bpnet::held_out(&predictor, test, &bpnet::mean_weights(train)?)?;
+    trainkit::write_atomic(&dir.join("held-out.json"), &serde_json::to_vec_pretty(&report)?)?;
+    Ok(report)
+}
+
 /// Loads a BPNet checkpoint and checks it predicts `rig`'s shapes; errors name the file.
 pub fn load_bpnet(path: &Path, rig: &Rig) -> Result<WeightPredictor> {
     let p = WeightPredictor::load(path, &trainkit::cpu_device())
