@@ -3,7 +3,7 @@
 //! network in PyTorch and prints the ratios.
 
 use autoenc::{reconstruction_loss, Identity, ReenactNet, ReenactNetConfig};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::time::Duration;
@@ -19,7 +19,7 @@ fn train_step(c: &mut Criterion) {
     for size in [64, 128] {
         let device = trainkit::training_device();
         let mut net = Some(ReenactNet::new(&ReenactNetConfig::with_size(size), 0, &device).unwrap());
-        let mut optim = AdamConfig::new().init();
+        let mut optim = trainkit::fused_adam();
         let source = Tensor::<4>::random([16, 3, size, size], Distribution::Uniform(0.0, 1.0), &device);
         let target = Tensor::<4>::random([16, 3, size, size], Distribution::Uniform(0.0, 1.0), &device);
         group.bench_function(format!("{size}"), |b| {

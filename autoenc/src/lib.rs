@@ -24,6 +24,7 @@
 //! ```
 
 mod model;
+pub mod strided;
 mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};

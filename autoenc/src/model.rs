@@ -1,9 +1,10 @@
 //! The network: encoder `E`, decoders `D_s` and `D_t`.
 
+use crate::strided::{down_conv, up_conv};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{leaky_relu, sigmoid};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use trainkit::{SeededInit, TrainError};
@@ -232,12 +233,13 @@ impl ReenactNet {
 
     /// `E` of images from which their identity's mean was already subtracted.
     pub fn encode_centred(&self, centred: Tensor<4>) -> Tensor<2> {
-        let mut x = centred;
+        // The convolutions run on NHWC maps (`strided`): one layout change in, one out.
+        let mut x = centred.permute([0, 2, 3, 1]);
         for conv in &self.encoder.convs {
-            x = leaky_relu(conv.forward(x), self.leaky_slope);
+            x = down_conv(x, conv, self.leaky_slope as f32);
         }
         let [b, ..] = x.dims();
-        self.encoder.dense.forward(x.reshape([b as i64, -1]))
+        self.encoder.dense.forward(x.permute([0, 3, 1, 2]).reshape([b as i64, -1]))
     }
 
     /// `D(z)` of one identity: `[B, latent]` → `[B, 3, S, S]` in (0, 1).
@@ -247,15 +249,18 @@ impl ReenactNet {
             Identity::Target => (&self.target_decoder, &self.target_prior),
         };
         let [b, _] = latent.dims();
-        let mut x = decoder.dense.forward(latent).reshape([b, self.deep_channels, self.side, self.side]);
+        let mut x = decoder
+            .dense
+            .forward(latent)
+            .reshape([b, self.deep_channels, self.side, self.side])
+            .permute([0, 2, 3, 1]);
         let last = decoder.deconvs.len() - 1;
         for (i, deconv) in decoder.deconvs.iter().enumerate() {
-            x = deconv.forward(x);
-            if i < last {
-                x = leaky_relu(x, self.leaky_slope);
-            }
+            // Slope 1: the last layer has no activation before the sigmoid.
+            let slope = if i < last { self.leaky_slope as f32 } else { 1.0 };
+            x = up_conv(x, deconv, slope);
         }
-        sigmoid(x + prior.val().unsqueeze::<4>())
+        sigmoid(x.permute([0, 3, 1, 2]) + prior.val().unsqueeze::<4>())
     }
 
     /// Reenactment `Ī_t = D_t(E(I_s))`.

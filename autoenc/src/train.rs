@@ -2,7 +2,7 @@
 
 use crate::model::{Identity, ReenactNet, ReenactNetConfig};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -99,7 +99,7 @@ impl<'a> ReenactTrainer<'a> {
         Ok(Self {
             config,
             model: Some(model),
-            optimizer: AdamConfig::new().init(),
+            optimizer: trainkit::fused_adam(),
             source,
             target,
             source_order,

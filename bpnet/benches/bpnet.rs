@@ -2,7 +2,7 @@
 //! The step with the rendering loss needs the renderer and lives in `cli`'s benches.
 
 use bpnet::{BpNet, BpNetConfig, WeightLoss};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
@@ -21,7 +21,7 @@ fn inference(c: &mut Criterion) {
 fn weight_step(c: &mut Criterion) {
     let device = trainkit::training_device();
     let mut net = Some(BpNet::new(&BpNetConfig::new(52), 0, &device).unwrap());
-    let mut optim = AdamConfig::new().init();
+    let mut optim = trainkit::fused_adam();
     let x = Tensor::<4>::random([5, 3, 64, 64], Distribution::Uniform(0.0, 1.0), &device);
     let w = Tensor::<2>::random([5, 52], Distribution::Uniform(0.0, 1.0), &device);
     c.bench_function("bpnet_train_step_lw/64_batch5", |b| {

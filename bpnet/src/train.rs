@@ -3,7 +3,7 @@
 
 use crate::model::{BpNet, BpNetConfig};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -274,7 +274,7 @@ impl<'a> BpTrainer<'a> {
         Ok(Self {
             config,
             model: Some(model),
-            optimizer: AdamConfig::new().init(),
+            optimizer: trainkit::fused_adam(),
             data,
             rendering,
             order,

@@ -170,9 +170,10 @@ pub fn optimizer_to_bytes(optimizer: &burn::optim::ModuleOptimizer) -> Result<Ve
     Ok(bytes.to_vec())
 }
 
-/// An Adam optimizer restored from [`optimizer_to_bytes`]; `path` names the file in errors.
+/// A [`crate::FusedAdam`] optimizer restored from [`optimizer_to_bytes`] (its records are burn
+/// Adam's, so either wrote them); `path` names the file in errors.
 pub fn adam_from_bytes(bytes: &[u8], path: &Path) -> Result<burn::optim::ModuleOptimizer, TrainError> {
-    burn::optim::AdamConfig::new().init().from_bytes(Bytes::from_bytes_vec(bytes.to_vec())).map_err(|e| {
+    crate::fused_adam().from_bytes(Bytes::from_bytes_vec(bytes.to_vec())).map_err(|e| {
         TrainError::CorruptCheckpoint { path: path.to_path_buf(), reason: format!("optimizer record: {e}") }
     })
 }

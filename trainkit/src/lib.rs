@@ -12,6 +12,8 @@
 //! - [`BatchOrder`]: seeded epoch shuffles; the batch of step `s` depends only on `(seed, s)`,
 //!   which is what makes resume equal to an uninterrupted run.
 //! - [`ImageSet`]: random access to RGB images streamed into `[B, 3, H, W]` tensors.
+//! - [`FusedAdam`] / [`fused_adam`]: burn's Adam arithmetic in one pass per parameter (~4× less
+//!   time in the optimizer on ReenactNet), with burn Adam's records.
 //! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator.
 //! - [`plot`]: loss curves and bar charts as PNG, with a built-in pixel font.
 //!
@@ -25,6 +27,7 @@
 //! assert_eq!(order.steps_per_epoch(), 7);
 //! ```
 
+mod adam;
 mod checkpoint;
 mod error;
 mod images;
@@ -35,6 +38,7 @@ pub mod plot;
 mod progress;
 mod run;
 
+pub use adam::{fused_adam, AdamCoefficients, FusedAdam, FusedAdamBackend};
 pub use checkpoint::{
     adam_from_bytes, module_from_bytes, module_to_bytes, optimizer_to_bytes, write_atomic, Checkpoint,
     CheckpointMeta,
