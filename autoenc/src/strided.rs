@@ -335,31 +335,45 @@ impl PatchMap {
 }
 
 /// Fine map `[B, Hf, Wf, C]` → patch matrix `[B·Hc·Wc, C·16]`, columns (channel, tap); taps
-/// outside the map are zeros, so every element is written.
+/// outside the map are zeros.
 fn im2col(map: PatchMap, fine: &[f32]) -> Vec<f32> {
     let c = map.channels;
     let (hf, wf, hc, wc) = (map.fine_h, map.fine_w, map.coarse_h(), map.coarse_w());
     debug_assert_eq!(fine.len(), map.batch * hf * wf * c);
     let row_len = TAPS * c;
-    let mut patches = vec![0.0; map.rows() * row_len];
+    let len = map.rows() * row_len;
+    // Every element is written below (a pixel or a zero), so no zero fill first.
+    let mut patches: Vec<f32> = Vec::with_capacity(len);
     // One task per coarse row of one image.
-    patches.par_chunks_mut(wc * row_len).enumerate().for_each(|(task, out)| {
+    patches.spare_capacity_mut()[..len].par_chunks_mut(wc * row_len).enumerate().for_each(|(task, out)| {
         let (b, y) = (task / hc, task % hc);
         let image = &fine[b * hf * wf * c..(b + 1) * hf * wf * c];
         for (x, row) in out.chunks_exact_mut(row_len).enumerate() {
             for ky in 0..KERNEL {
-                let Some(fy) = (2 * y + ky).checked_sub(1).filter(|&fy| fy < hf) else { continue };
+                let fy = (2 * y + ky).checked_sub(1).filter(|&fy| fy < hf);
                 for kx in 0..KERNEL {
-                    let Some(fx) = (2 * x + kx).checked_sub(1).filter(|&fx| fx < wf) else { continue };
-                    let pixel = &image[(fy * wf + fx) * c..][..c];
+                    let fx = (2 * x + kx).checked_sub(1).filter(|&fx| fx < wf);
                     let tap = ky * KERNEL + kx;
-                    for (ci, v) in pixel.iter().enumerate() {
-                        row[ci * TAPS + tap] = *v;
+                    match (fy, fx) {
+                        (Some(fy), Some(fx)) => {
+                            let pixel = &image[(fy * wf + fx) * c..][..c];
+                            for (ci, v) in pixel.iter().enumerate() {
+                                row[ci * TAPS + tap].write(*v);
+                            }
+                        }
+                        _ => {
+                            for ci in 0..c {
+                                row[ci * TAPS + tap].write(0.0);
+                            }
+                        }
                     }
                 }
             }
         }
     });
+    // SAFETY: the chunks cover `0..len` (rows × row_len, rows = B·Hc tasks of Wc rows each) and
+    // every row's C·16 elements were written above.
+    unsafe { patches.set_len(len) };
     patches
 }
 
@@ -411,15 +425,11 @@ fn bias_activation(z: &mut [f32], bias: &[f32], slope: f32) {
 
 /// `dL/dz` from `dL/dy` and `y = leaky(z)`: the slope is 1 where `y > 0` (same sign as `z`).
 fn activation_backward(grad: &[f32], output: &[f32], slope: f32) -> Vec<f32> {
-    let mut dz = vec![0.0; grad.len()];
-    dz.par_chunks_mut(ELEMENTWISE_CHUNK)
-        .zip(grad.par_chunks(ELEMENTWISE_CHUNK).zip(output.par_chunks(ELEMENTWISE_CHUNK)))
-        .for_each(|(d, (g, y))| {
-            for ((d, g), y) in d.iter_mut().zip(g).zip(y) {
-                *d = if *y > 0.0 { *g } else { g * slope };
-            }
-        });
-    dz
+    grad.par_iter()
+        .zip(output)
+        .with_min_len(ELEMENTWISE_CHUNK)
+        .map(|(g, y)| if *y > 0.0 { *g } else { g * slope })
+        .collect()
 }
 
 /// Sums over rows of `channels` columns.

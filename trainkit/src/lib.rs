@@ -12,7 +12,7 @@
 //! - [`BatchOrder`]: seeded epoch shuffles; the batch of step `s` depends only on `(seed, s)`,
 //!   which is what makes resume equal to an uninterrupted run.
 //! - [`ImageSet`]: random access to RGB images streamed into `[B, 3, H, W]` tensors.
-//! - [`FusedAdam`] / [`fused_adam`]: burn's Adam arithmetic in one pass per parameter (~4× less
+//! - [`FusedAdam`] / [`fused_adam`]: burn's Adam arithmetic in one pass per parameter (~3.5× less
 //!   time in the optimizer on ReenactNet), with burn Adam's records.
 //! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator.
 //! - [`plot`]: loss curves and bar charts as PNG, with a built-in pixel font.
