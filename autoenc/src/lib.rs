@@ -12,10 +12,10 @@
 //! - [`ReenactTrainer`]: the training task for [`trainkit::train`] (checkpoints, resume, logs,
 //!   sample strips `source | D_s(E(s)) | D_t(E(s)) | target | D_t(E(t)) | D_s(E(t))`).
 //! - [`Reenactor`]: a trained network loaded from its checkpoint for inference.
-//! - [`strided`]: the two layer kinds as burn backend extensions with their own backward pass
-//!   (NHWC, one batched GEMM per product, bias and LeakyReLU fused), ~2× faster per training
-//!   step than burn's `Conv2d` / `ConvTranspose2d` here; the network's parameters stay burn's
-//!   modules.
+//! - [`layers`]: the network's layers as burn backend extensions with their own backward pass
+//!   (convolutions on NHWC maps, one batched GEMM per product, bias and LeakyReLU fused), over
+//!   2× faster per training step than burn's `Conv2d` / `ConvTranspose2d` / `Linear` here; the
+//!   network's parameters stay burn's modules.
 //!
 //! ```
 //! use autoenc::{ReenactNet, ReenactNetConfig};
@@ -27,8 +27,8 @@
 //! assert_eq!(out.dims(), [2, 3, 16, 16]);
 //! ```
 
+pub mod layers;
 mod model;
-pub mod strided;
 mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};

@@ -1,6 +1,6 @@
 //! The network: encoder `E`, decoders `D_s` and `D_t`.
 
-use crate::strided::{down_conv, up_conv};
+use crate::layers::{dense, down_conv, up_conv};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Linear, LinearConfig};
@@ -233,13 +233,13 @@ impl ReenactNet {
 
     /// `E` of images from which their identity's mean was already subtracted.
     pub fn encode_centred(&self, centred: Tensor<4>) -> Tensor<2> {
-        // The convolutions run on NHWC maps (`strided`): one layout change in, one out.
+        // The convolutions run on NHWC maps (`layers`): one layout change in, one out.
         let mut x = centred.permute([0, 2, 3, 1]);
         for conv in &self.encoder.convs {
             x = down_conv(x, conv, self.leaky_slope as f32);
         }
         let [b, ..] = x.dims();
-        self.encoder.dense.forward(x.permute([0, 3, 1, 2]).reshape([b as i64, -1]))
+        dense(x.permute([0, 3, 1, 2]).reshape([b as i64, -1]), &self.encoder.dense)
     }
 
     /// `D(z)` of one identity: `[B, latent]` → `[B, 3, S, S]` in (0, 1).
@@ -249,9 +249,7 @@ impl ReenactNet {
             Identity::Target => (&self.target_decoder, &self.target_prior),
         };
         let [b, _] = latent.dims();
-        let mut x = decoder
-            .dense
-            .forward(latent)
+        let mut x = dense(latent, &decoder.dense)
             .reshape([b, self.deep_channels, self.side, self.side])
             .permute([0, 2, 3, 1]);
         let last = decoder.deconvs.len() - 1;

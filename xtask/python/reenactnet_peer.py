@@ -56,7 +56,8 @@ def median_time(fn, warmup, reps):
 
 
 out = {"torch": torch.__version__, "threads": threads}
-for size, reps in [(64, 20), (128, 10)]:
+# Warm-up: the first steps pay for allocation and oneDNN's kernel selection.
+for size, warmup, reps in [(64, 10, 30), (128, 5, 10)]:
     enc, ds, dt = encoder(size), Decoder(size), Decoder(size)
     params = list(enc.parameters()) + list(ds.parameters()) + list(dt.parameters())
     out[f"params_{size}"] = sum(p.numel() for p in params)
@@ -70,7 +71,7 @@ for size, reps in [(64, 20), (128, 10)]:
         loss.backward()
         opt.step()
 
-    out[f"train_step_{size}"] = median_time(step, 3, reps)
+    out[f"train_step_{size}"] = median_time(step, warmup, reps)
 
 enc, dt = encoder(64), Decoder(64)
 with torch.no_grad():

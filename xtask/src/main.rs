@@ -11,8 +11,8 @@
 //!
 //! - `bench-reenact`: ReenactNet's training step and inference, ours (criterion,
 //!   `autoenc/benches/step.rs`) and PyTorch's on the same architecture
-//!   (`xtask/python/reenactnet_peer.py`, `torch.set_num_threads` = ours), one after the other in
-//!   one run, then a table of medians and ratios (also written to
+//!   (`xtask/python/reenactnet_peer.py`, `torch.set_num_threads` = ours) before and after ours in
+//!   one run, then a table of medians and ratios against the faster PyTorch run (also written to
 //!   `target/xtask/bench-reenact.md`). Uses the `fixtures` venv (it pins torch).
 //!
 //! Tests read the committed fixtures and goldens and never run Python.
@@ -86,19 +86,25 @@ fn bench_reenact() -> Result<()> {
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
     // The fixtures venv already pins torch; the peer needs nothing else.
     let python = venv("venv", &root.join("xtask/python/requirements-fixtures.txt"))?;
-    let output = Command::new(python)
-        .arg(root.join("xtask/python/reenactnet_peer.py"))
-        .arg(threads.to_string())
-        .output()
-        .context("running the PyTorch peer")?;
-    if !output.status.success() {
-        bail!("PyTorch peer failed: {}", String::from_utf8_lossy(&output.stderr));
-    }
-    let peer: serde_json::Value =
-        serde_json::from_slice(&output.stdout).context("peer output is not JSON")?;
+    // The peer runs before and after ours and the faster of its two medians is kept: on this
+    // shared machine one PyTorch run's 64² step ranged 97–201 ms, and the comparison should not
+    // flatter us with a slow one.
+    let run_peer = || -> Result<serde_json::Value> {
+        let output = Command::new(&python)
+            .arg(root.join("xtask/python/reenactnet_peer.py"))
+            .arg(threads.to_string())
+            .output()
+            .context("running the PyTorch peer")?;
+        if !output.status.success() {
+            bail!("PyTorch peer failed: {}", String::from_utf8_lossy(&output.stderr));
+        }
+        serde_json::from_slice(&output.stdout).context("peer output is not JSON")
+    };
+    let before = run_peer()?;
     run(Command::new("cargo")
         .current_dir(&root)
         .args(["bench", "-p", "autoenc", "--bench", "step", "--", "--noplot"]))?;
+    let after = run_peer()?;
     let rows = [
         ("train step 64² (16 + 16 images)", "reenactnet_train_step", "64", "train_step_64"),
         ("train step 128² (16 + 16 images)", "reenactnet_train_step", "128", "train_step_128"),
@@ -106,16 +112,20 @@ fn bench_reenact() -> Result<()> {
         ("inference 64², batch 16", "reenactnet_inference", "64_batch16", "inference_64_batch16"),
     ];
     let mut table = format!(
-        "| ReenactNet ({threads} threads) | burn flex (ms) | PyTorch {} (ms) | ratio |\n|---|---|---|---|\n",
-        peer["torch"].as_str().unwrap_or("?")
+        "| ReenactNet ({threads} threads) | burn flex (ms) | PyTorch {} (ms): faster of (before / after) | ratio |\n|---|---|---|---|\n",
+        before["torch"].as_str().unwrap_or("?")
     );
     for (label, group, id, key) in rows {
         let ours = criterion_median(group, id)?;
-        let theirs = peer[key].as_f64().context("peer value")?;
+        let (first, second) =
+            (before[key].as_f64().context("peer value")?, after[key].as_f64().context("peer value")?);
+        let theirs = first.min(second);
         table.push_str(&format!(
-            "| {label} | {:.1} | {:.1} | {:.2} |\n",
+            "| {label} | {:.1} | {:.1} ({:.1} / {:.1}) | {:.2} |\n",
             ours * 1e3,
             theirs * 1e3,
+            first * 1e3,
+            second * 1e3,
             ours / theirs
         ));
     }

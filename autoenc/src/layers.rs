@@ -1,5 +1,6 @@
-//! ReenactNet's two layer kinds — a stride-2 4×4 convolution with padding 1 and its transpose, each
-//! with bias and LeakyReLU — as one batched GEMM each, on NHWC feature maps.
+//! ReenactNet's layers — a stride-2 4×4 convolution with padding 1 and its transpose, each with
+//! bias and LeakyReLU, on NHWC feature maps, and the dense layers — each product one GEMM over the
+//! whole batch, with their own backward pass.
 //!
 //! Why not burn's `Conv2d` / `ConvTranspose2d`: burn-flex runs a convolution as one small GEMM per
 //! image and 512-pixel tile, and takes the weight gradient as a convolution whose "kernel" is the
@@ -12,6 +13,9 @@
 //!   and bias of a burn [`Conv2d`] (`[Co, Ci, 4, 4]`, `[Co]`).
 //! - [`up_conv`]: `leaky(conv_transpose(x, w) + b)`, `[B, H, W, Ci]` → `[B, 2H, 2W, Co]`, the
 //!   weights and bias of a burn [`ConvTranspose2d`] (`[Ci, Co, 4, 4]`, `[Co]`).
+//! - [`dense`]: `x · W + b` of a burn [`Linear`] (`[in, out]`, `[out]`): as burn's, but its
+//!   products with a long inner dimension (`dL/dx` of the decoders' 512 → 4096 layer) are split
+//!   along it, where burn's single GEMM ran at ~20 GFLOP/s.
 //!
 //! Both are burn backend extensions with their own backward pass, so they take part in autodiff
 //! like any burn op and their parameters stay ordinary burn `Param`s (records, optimizers,
@@ -32,6 +36,7 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
+use burn::nn::Linear;
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
@@ -42,7 +47,7 @@ const TAPS: usize = KERNEL * KERNEL;
 
 /// Backend extension: the two layers on a backend's own tensors.
 #[backend_extension(Flex, Autodiff)]
-pub trait StridedConvBackend: Backend {
+pub trait LayerBackend: Backend {
     /// `leaky(conv(x, w) + b)` over NHWC `x` `[B, H, W, Ci]`, `w` `[Co, Ci, 4, 4]`, `b` `[Co]`.
     fn down_conv(
         x: FloatTensor<Self>,
@@ -59,13 +64,16 @@ pub trait StridedConvBackend: Backend {
         bias: FloatTensor<Self>,
         slope: f32,
     ) -> FloatTensor<Self>;
+
+    /// `x · w + b` for `x` `[B, in]`, `w` `[in, out]`, `b` `[out]`.
+    fn dense(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
 /// `leaky(conv(x, w) + b)` of a stride-2 4×4 padding-1 [`Conv2d`] over an NHWC map
 /// `[B, H, W, Ci]` (`H`, `W` even) → `[B, H/2, W/2, Co]`. `slope` 1 is no activation.
 pub fn down_conv(x: Tensor<4>, conv: &Conv2d, slope: f32) -> Tensor<4> {
     let bias = layer_bias(conv.bias.as_ref().map(|b| b.val()), conv.weight.dims()[0], &x);
-    let out = <Dispatch as StridedConvBackend>::down_conv(
+    let out = <Dispatch as LayerBackend>::down_conv(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
         bias.into_dispatch(),
@@ -78,7 +86,7 @@ pub fn down_conv(x: Tensor<4>, conv: &Conv2d, slope: f32) -> Tensor<4> {
 /// map `[B, H, W, Ci]` → `[B, 2H, 2W, Co]`. `slope` 1 is no activation.
 pub fn up_conv(x: Tensor<4>, deconv: &ConvTranspose2d, slope: f32) -> Tensor<4> {
     let bias = layer_bias(deconv.bias.as_ref().map(|b| b.val()), deconv.weight.dims()[1], &x);
-    let out = <Dispatch as StridedConvBackend>::up_conv(
+    let out = <Dispatch as LayerBackend>::up_conv(
         x.into_dispatch(),
         deconv.weight.val().into_dispatch(),
         bias.into_dispatch(),
@@ -87,17 +95,34 @@ pub fn up_conv(x: Tensor<4>, deconv: &ConvTranspose2d, slope: f32) -> Tensor<4> 
     Tensor::from_dispatch(out)
 }
 
+/// `x · W + b` of a burn [`Linear`] over `[B, in]` → `[B, out]`.
+pub fn dense(x: Tensor<2>, linear: &Linear) -> Tensor<2> {
+    let out_features = linear.weight.dims()[1];
+    let bias =
+        linear.bias.as_ref().map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([out_features], &x.device()));
+    let out = <Dispatch as LayerBackend>::dense(
+        x.into_dispatch(),
+        linear.weight.val().into_dispatch(),
+        bias.into_dispatch(),
+    );
+    Tensor::from_dispatch(out)
+}
+
 fn layer_bias(bias: Option<Tensor<1>>, channels: usize, like: &Tensor<4>) -> Tensor<1> {
     bias.unwrap_or_else(|| Tensor::zeros([channels], &like.device()))
 }
 
-impl StridedConvBackend for Flex {
+impl LayerBackend for Flex {
     fn down_conv(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, slope: f32) -> FlexTensor {
         down_forward(&x, &weight, &bias, slope).0
     }
 
     fn up_conv(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, slope: f32) -> FlexTensor {
         up_forward(&x, &weight, &bias, slope)
+    }
+
+    fn dense(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
+        dense_forward(&contiguous(&x), &contiguous(&weight), &bias)
     }
 }
 
@@ -122,6 +147,35 @@ struct UpState {
     weight: FlexTensor,
     output: FlexTensor,
     slope: f32,
+}
+
+/// What the dense layer's backward pass needs (both contiguous).
+#[derive(Debug, Clone)]
+struct DenseState {
+    input: FlexTensor,
+    weight: FlexTensor,
+}
+
+#[derive(Debug)]
+struct DenseBackward;
+
+impl Backward<Flex, 3> for DenseBackward {
+    type State = DenseState;
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (dx, dw, db) = dense_backward(&ops.state, &grad, node_x.is_some());
+        if let (Some(node), Some(dx)) = (node_x, dx) {
+            grads.register::<Flex>(node.id, dx);
+        }
+        if let Some(node) = node_w {
+            grads.register::<Flex>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            grads.register::<Flex>(node.id, db);
+        }
+    }
 }
 
 #[derive(Debug)]
@@ -169,7 +223,7 @@ impl Backward<Flex, 3> for UpConvBackward {
     }
 }
 
-impl<C: CheckpointStrategy> StridedConvBackend for Autodiff<Flex, C> {
+impl<C: CheckpointStrategy> LayerBackend for Autodiff<Flex, C> {
     fn down_conv(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -208,6 +262,20 @@ impl<C: CheckpointStrategy> StridedConvBackend for Autodiff<Flex, C> {
                 prep.finish(state, output)
             }
             OpsKind::UnTracked(prep) => prep.finish(up_forward(&x, &weight, &bias, slope)),
+        }
+    }
+
+    fn dense(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
+        let (x, x_node) = x.into_parts();
+        let (weight, w_node) = weight.into_parts();
+        let (bias, b_node) = bias.into_parts();
+        let (x, weight) = (contiguous(&x), contiguous(&weight));
+        match DenseBackward.prepare::<C>([x_node, w_node, b_node]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let output = dense_forward(&x, &weight, &bias);
+                prep.finish(DenseState { input: x, weight }, output)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(dense_forward(&x, &weight, &bias)),
         }
     }
 }
@@ -303,6 +371,33 @@ fn up_backward(
         tensor(dx, [batch, height, width, cin])
     });
     (dx, tensor(dw, [cin, cout, KERNEL, KERNEL]), tensor(db, [cout]))
+}
+
+/// Forward dense layer over contiguous `x` `[B, in]` and `w` `[in, out]`.
+fn dense_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor {
+    let [batch, inputs] = dims2(x);
+    let [w_in, outputs] = dims2(weight);
+    assert_eq!(w_in, inputs, "dense: input [{batch}, {inputs}] against weight [{w_in}, {outputs}]");
+    let mut out = matmul(slice(x), false, slice(weight), false, batch, outputs, inputs);
+    bias_activation(&mut out, slice(&contiguous(bias)), 1.0);
+    tensor(out, [batch, outputs])
+}
+
+/// Backward dense layer: `(dx if wanted, dw, db)`.
+fn dense_backward(
+    s: &DenseState,
+    grad: &FlexTensor,
+    want_dx: bool,
+) -> (Option<FlexTensor>, FlexTensor, FlexTensor) {
+    let [batch, inputs] = dims2(&s.input);
+    let [_, outputs] = dims2(&s.weight);
+    let grad = contiguous(grad);
+    let dy = slice(&grad);
+    let dw = matmul(slice(&s.input), true, dy, false, inputs, outputs, batch);
+    let db = column_sums(dy, outputs);
+    let dx = want_dx
+        .then(|| tensor(matmul(dy, false, slice(&s.weight), true, batch, inputs, outputs), [batch, inputs]));
+    (dx, tensor(dw, [inputs, outputs]), tensor(db, [outputs]))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -459,22 +554,103 @@ fn column_sums(m: &[f32], channels: usize) -> Vec<f32> {
 
 /// `a · b` (`m × n`), all row-major; `a_t`: `a` is stored `[k, m]`, `b_t`: `b` is `[n, k]`.
 ///
-/// The product is written into fresh, uninitialised memory: a zero fill would be one more pass
-/// over the largest buffers of the step, and the page faults of fresh allocations already are one.
+/// Weight gradients are products with a short, wide output and a long inner dimension (all pixels
+/// of the batch): gemm parallelises over the output only, so those are split along `k` into
+/// [`SPLIT_K_CHUNKS`] slices run in parallel and summed in slice order — a fixed split, so the
+/// bits do not depend on the thread count. Measured with the `gemm` crate here (2 threads):
+/// `32 × 48 × 32768` 1.88 → 0.54 ms, `64 × 512 × 8192` 3.94 → 2.33 ms, `256 × 2048 × 512`
+/// 1.96 → 2.24 ms (hence the rule in [`split_k`]).
 fn matmul(a: &[f32], a_t: bool, b: &[f32], b_t: bool, m: usize, n: usize, k: usize) -> Vec<f32> {
     assert!(a.len() == m * k && b.len() == k * n, "matmul: operand sizes");
     if m == 0 || n == 0 || k == 0 {
         return vec![0.0; m * n];
     }
-    let mut dst: Vec<f32> = Vec::with_capacity(m * n);
+    // Element (i, l) of `a` and (l, j) of `b` through their strides.
     let (a_cs, a_rs) = if a_t { (m as isize, 1) } else { (1, k as isize) };
     let (b_cs, b_rs) = if b_t { (k as isize, 1) } else { (1, n as isize) };
     let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
-    // SAFETY: the operand sizes were checked above; each is a dense row-major matrix read through
-    // the strides of itself or of its transpose, all in bounds. `dst` has capacity m·n and is
-    // written, never read (`read_dst` false), through a raw pointer; every one of its m·n elements
-    // is written before `set_len` makes them visible.
+    if !split_k(m, n, k) {
+        let parallelism =
+            if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+        // SAFETY: both operands cover their whole slices (sizes checked above).
+        return unsafe { product(m, n, k, a.as_ptr(), a_cs, a_rs, b.as_ptr(), b_cs, b_rs, parallelism) };
+    }
+    let per = k.div_ceil(SPLIT_K_CHUNKS);
+    let inner = gemm::Parallelism::Rayon((threads / SPLIT_K_CHUNKS).max(1));
+    let parts: Vec<Vec<f32>> = (0..SPLIT_K_CHUNKS)
+        .into_par_iter()
+        .map(|chunk| {
+            let start = chunk * per;
+            let len = per.min(k.saturating_sub(start));
+            // Offset of inner index `start`: one row of a `[k, ·]` operand, one column of a `[·, k]`.
+            let a_off = start * if a_t { m } else { 1 };
+            let b_off = start * if b_t { 1 } else { n };
+            // SAFETY: inner indices `start..start + len` lie in `0..k`, so every element read is
+            // one of the full product's, in bounds of `a` and `b`.
+            unsafe {
+                product(
+                    m,
+                    n,
+                    len,
+                    a.as_ptr().add(a_off),
+                    a_cs,
+                    a_rs,
+                    b.as_ptr().add(b_off),
+                    b_cs,
+                    b_rs,
+                    inner,
+                )
+            }
+        })
+        .collect();
+    let mut parts = parts.into_iter();
+    let mut sum = parts.next().expect("at least one slice");
+    for part in parts {
+        sum.par_chunks_mut(ELEMENTWISE_CHUNK).zip(part.par_chunks(ELEMENTWISE_CHUNK)).for_each(|(s, p)| {
+            for (s, p) in s.iter_mut().zip(p) {
+                *s += p;
+            }
+        });
+    }
+    sum
+}
+
+/// Slices of a split-`k` product.
+const SPLIT_K_CHUNKS: usize = 4;
+
+/// Whether [`matmul`] splits `k`: a long inner dimension against a small output (measured:
+/// helps from `k ≥ 2·√(m·n)`, hurts below).
+fn split_k(m: usize, n: usize, k: usize) -> bool {
+    k >= 1024 && (k * k) as f64 >= 4.0 * (m * n) as f64
+}
+
+/// `m × n` row-major product into fresh memory (no zero fill: a fill would be one more pass over
+/// the largest buffers of the step).
+///
+/// # Safety
+/// Element `(i, l)` of the left operand at `a + i·a_rs + l·a_cs` and `(l, j)` of the right at
+/// `b + l·b_rs + j·b_cs` must be readable for `i < m`, `j < n`, `l < k`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn product(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: *const f32,
+    a_cs: isize,
+    a_rs: isize,
+    b: *const f32,
+    b_cs: isize,
+    b_rs: isize,
+    parallelism: gemm::Parallelism,
+) -> Vec<f32> {
+    let mut dst: Vec<f32> = Vec::with_capacity(m * n);
+    if k == 0 {
+        dst.resize(m * n, 0.0);
+        return dst;
+    }
+    // SAFETY: operands as the caller guarantees; `dst` has capacity m·n and is written, never
+    // read (`read_dst` false), through a raw pointer, and all m·n elements are written before
+    // `set_len` makes them visible.
     unsafe {
         gemm::gemm(
             m,
@@ -484,10 +660,10 @@ fn matmul(a: &[f32], a_t: bool, b: &[f32], b_t: bool, m: usize, n: usize, k: usi
             1,
             n as isize,
             false,
-            a.as_ptr(),
+            a,
             a_cs,
             a_rs,
-            b.as_ptr(),
+            b,
             b_cs,
             b_rs,
             0.0,
@@ -504,8 +680,14 @@ fn matmul(a: &[f32], a_t: bool, b: &[f32], b_t: bool, m: usize, n: usize, k: usi
 
 fn dims4(t: &FlexTensor) -> [usize; 4] {
     let shape = t.layout().shape();
-    assert_eq!(shape.num_dims(), 4, "strided conv: expected a rank-4 tensor, got {shape:?}");
+    assert_eq!(shape.num_dims(), 4, "layers: expected a rank-4 tensor, got {shape:?}");
     [shape[0], shape[1], shape[2], shape[3]]
+}
+
+fn dims2(t: &FlexTensor) -> [usize; 2] {
+    let shape = t.layout().shape();
+    assert_eq!(shape.num_dims(), 2, "dense: expected a rank-2 tensor, got {shape:?}");
+    [shape[0], shape[1]]
 }
 
 fn contiguous(t: &FlexTensor) -> FlexTensor {
@@ -513,7 +695,7 @@ fn contiguous(t: &FlexTensor) -> FlexTensor {
 }
 
 fn slice(t: &FlexTensor) -> &[f32] {
-    t.as_slice::<f32>().expect("strided conv: a contiguous f32 tensor")
+    t.as_slice::<f32>().expect("layers: a contiguous f32 tensor")
 }
 
 fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D]) -> FlexTensor {
@@ -580,6 +762,30 @@ mod tests {
     }
 
     #[test]
+    fn dense_matches_burn_linear() {
+        let device = device();
+        // 1100 inputs: the products over the inputs take the split-`k` path.
+        for (batch, inputs, outputs) in [(3, 7, 5), (4, 1100, 6)] {
+            let linear = burn::nn::LinearConfig::new(inputs, outputs).init(&device);
+            let x =
+                Tensor::<2>::random([batch, inputs], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let r = Tensor::<2>::random([batch, outputs], Distribution::Normal(0.0, 1.0), &device);
+            let ours = dense(x.clone(), &linear);
+            let reference = linear.forward(x.clone());
+            let as4 = |t: Tensor<2>| t.reshape([1, 1, batch as i64, -1]);
+            assert_close("output", as4(ours.clone()), as4(reference.clone()));
+            let g_ours = (ours * r.clone()).sum().backward();
+            let g_ref = (reference * r).sum().backward();
+            assert_close("dx", as4(x.grad(&g_ours).unwrap()), as4(x.grad(&g_ref).unwrap()));
+            let wt = linear.weight.val();
+            let w4 = |t: Tensor<2>| t.reshape([1, 1, inputs as i64, -1]);
+            assert_close("dw", w4(wt.grad(&g_ours).unwrap()), w4(wt.grad(&g_ref).unwrap()));
+            let bt = linear.bias.as_ref().unwrap().val();
+            assert_close_1d("db", bt.grad(&g_ours).unwrap(), bt.grad(&g_ref).unwrap());
+        }
+    }
+
+    #[test]
     fn up_conv_matches_burn_conv_transpose2d() {
         let device = device();
         for (cin, cout, h, w, slope) in [(5, 6, 4, 3, 0.05), (4, 3, 2, 5, 1.0), (2, 1, 1, 1, 0.3)] {
@@ -632,5 +838,62 @@ mod tests {
             Tensor::<4>::from_data(TensorData::new(one, [2, 16, 16, 3]), &device),
             reference,
         );
+    }
+    /// Both paths of `matmul` (one GEMM, and split along `k`) in all four operand layouts against
+    /// a naive triple loop in f64.
+    #[test]
+    fn matmul_matches_naive_in_every_layout() {
+        for (m, n, k) in [(7, 5, 3), (3, 5, 1500), (9, 33, 4100)] {
+            let split = split_k(m, n, k);
+            let a: Vec<f32> = (0..m * k).map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| ((i * 53 % 97) as f32 - 48.0) / 48.0).collect();
+            for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+                let at = |i: usize, l: usize| if a_t { a[l * m + i] } else { a[i * k + l] } as f64;
+                let bt = |l: usize, j: usize| if b_t { b[j * k + l] } else { b[l * n + j] } as f64;
+                let ours = matmul(&a, a_t, &b, b_t, m, n, k);
+                for i in 0..m {
+                    for j in 0..n {
+                        let want: f64 = (0..k).map(|l| at(i, l) * bt(l, j)).sum();
+                        let got = ours[i * n + j] as f64;
+                        assert!(
+                            (got - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                            "{m}×{n}×{k} (split {split}) a_t {a_t} b_t {b_t} at ({i}, {j}): {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(!split_k(7, 5, 3) && split_k(3, 5, 1500) && split_k(9, 33, 4100));
+    }
+
+    /// A training step's gradients through both layers at a size where the weight gradients are
+    /// split along `k`: one and two threads give the same bits.
+    #[test]
+    fn gradients_do_not_depend_on_thread_count() {
+        let device = device();
+        let conv = Conv2dConfig::new([3, 8], [4, 4])
+            .with_stride([2, 2])
+            .with_padding(burn::nn::PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&device);
+        let deconv =
+            ConvTranspose2dConfig::new([8, 3], [4, 4]).with_stride([2, 2]).with_padding([1, 1]).init(&device);
+        let wave: Vec<f32> = (0..4 * 32 * 32 * 3).map(|i| (i as f32 * 0.013).sin()).collect();
+        assert!(split_k(8, 48, 4 * 16 * 16), "the test must exercise the split");
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let x = Tensor::<4>::from_data(TensorData::new(wave.clone(), [4, 32, 32, 3]), &device)
+                    .require_grad();
+                let y = up_conv(down_conv(x.clone(), &conv, 0.05), &deconv, 1.0);
+                let grads = (y.clone() * y).sum().backward();
+                let mut bits = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+                bits.extend(conv.weight.val().grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap());
+                bits.extend(
+                    deconv.weight.val().grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap(),
+                );
+                bits
+            })
+        };
+        assert_eq!(run(1), run(2));
     }
 }
