@@ -14,6 +14,8 @@ use std::time::Duration;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn train_step(c: &mut Criterion) {
+    // As the binary does (before any worker thread exists).
+    trainkit::retain_freed_memory();
     let mut group = c.benchmark_group("reenactnet_train_step");
     group.sample_size(10).measurement_time(Duration::from_secs(15)).warm_up_time(Duration::from_secs(3));
     for size in [64, 128] {

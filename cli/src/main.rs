@@ -444,6 +444,7 @@ fn report_training(name: &str, s: &trainkit::TrainSummary) {
 }
 
 fn main() -> std::process::ExitCode {
+    trainkit::retain_freed_memory();
     // Print the error chain ourselves: one line per cause, no backtrace dump.
     let args: Vec<String> = std::env::args().collect();
     let args = match cli::config::expand(args, &<Args as clap::CommandFactory>::command()) {

@@ -59,6 +59,22 @@ pub fn cpu_device() -> burn::tensor::Device {
     burn::tensor::Device::flex()
 }
 
+/// For binaries whose global allocator is mimalloc: keep freed memory mapped instead of returning
+/// it to the OS. A training step frees and re-allocates the same large buffers every step, and
+/// with mimalloc's default (purge after 10 ms) each step paid for fresh pages again: the kernel's
+/// page zeroing was 9.6% of a 128² ReenactNet step (perf), and this option took the step from
+/// ~405 to ~367 ms (alternating runs). The resident size stays at its peak instead of shrinking.
+///
+/// Call it first thing in `main`, before other threads start (mimalloc's option API is not
+/// thread safe). Libraries never call it; it changes nothing when mimalloc is not in use.
+pub fn retain_freed_memory() {
+    // mimalloc v3's `mi_option_purge_delay` (include/mimalloc.h: the 16th option); −1 = never
+    // purge. Not exported by libmimalloc-sys ("not exposed as constants for stability").
+    const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+    // SAFETY: a plain option store, called before other threads run (see above).
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+}
+
 /// [`cpu_device`] with autodiff, for training.
 pub fn training_device() -> burn::tensor::Device {
     cpu_device().autodiff()
