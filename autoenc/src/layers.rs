@@ -322,8 +322,7 @@ fn down_backward(
     let map = PatchMap { batch, fine_h: height, fine_w: width, channels: cin };
     let rows = map.rows();
     let k = TAPS * cin;
-    let dz = activation_backward(slice(&contiguous(grad)), slice(&s.output), s.slope);
-    let db = column_sums(&dz, cout);
+    let (dz, db) = activation_backward(slice(&contiguous(grad)), slice(&s.output), s.slope, cout);
     let dw = matmul(&dz, true, slice(&s.patches), false, cout, k, rows);
     let dx = want_dx.then(|| {
         let dpatches = matmul(&dz, false, slice(&s.weight), false, rows, k, cout);
@@ -346,8 +345,9 @@ fn up_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, slope: f32
     let rows = map.rows();
     let patches =
         matmul(slice(&contiguous(x)), false, slice(&contiguous(weight)), false, rows, TAPS * cout, cin);
-    let mut out = col2im(map, &patches);
-    bias_activation(&mut out, slice(&contiguous(bias)), slope);
+    let bias = contiguous(bias);
+    let bias = slice(&bias);
+    let out = col2im_then(map, &patches, |image| bias_activation_serial(image, bias, slope));
     tensor(out, [batch, 2 * height, 2 * width, cout])
 }
 
@@ -362,8 +362,7 @@ fn up_backward(
     let map = PatchMap { batch, fine_h: 2 * height, fine_w: 2 * width, channels: cout };
     let rows = map.rows();
     let k = TAPS * cout;
-    let dz = activation_backward(slice(&contiguous(grad)), slice(&s.output), s.slope);
-    let db = column_sums(&dz, cout);
+    let (dz, db) = activation_backward(slice(&contiguous(grad)), slice(&s.output), s.slope, cout);
     let dpatches = im2col(map, &dz);
     let dw = matmul(slice(&s.input), true, &dpatches, false, cin, k, rows);
     let dx = want_dx.then(|| {
@@ -395,8 +394,13 @@ fn dense_backward(
     let dy = slice(&grad);
     let dw = matmul(slice(&s.input), true, dy, false, inputs, outputs, batch);
     let db = column_sums(dy, outputs);
-    let dx = want_dx
-        .then(|| tensor(matmul(dy, false, slice(&s.weight), true, batch, inputs, outputs), [batch, inputs]));
+    // `dxᵀ = W · dyᵀ`, then one small transpose: with the batch (16 or 32) as the GEMM's short
+    // side in `n` rather than `m`, the decoders' `16 × 512 × 4096` product took 0.56 ms instead of
+    // 1.28 (gemm crate, 2 threads).
+    let dx = want_dx.then(|| {
+        let dx_t = matmul(slice(&s.weight), false, dy, true, inputs, batch, outputs);
+        tensor(transpose(&dx_t, inputs, batch), [batch, inputs])
+    });
     (dx, tensor(dw, [inputs, outputs]), tensor(db, [outputs]))
 }
 
@@ -474,6 +478,11 @@ fn im2col(map: PatchMap, fine: &[f32]) -> Vec<f32> {
 
 /// The adjoint of [`im2col`]: each patch row's taps are added into the fine map.
 fn col2im(map: PatchMap, patches: &[f32]) -> Vec<f32> {
+    col2im_then(map, patches, |_| {})
+}
+
+/// [`col2im`], then `finish` on each image's part of the fine map while it is still in cache.
+fn col2im_then(map: PatchMap, patches: &[f32], finish: impl Fn(&mut [f32]) + Sync) -> Vec<f32> {
     let c = map.channels;
     let (hf, wf, hc, wc) = (map.fine_h, map.fine_w, map.coarse_h(), map.coarse_w());
     let row_len = TAPS * c;
@@ -497,6 +506,7 @@ fn col2im(map: PatchMap, patches: &[f32]) -> Vec<f32> {
                 }
             }
         }
+        finish(image);
     });
     fine
 }
@@ -508,23 +518,68 @@ const ELEMENTWISE_CHUNK: usize = 1 << 14;
 fn bias_activation(z: &mut [f32], bias: &[f32], slope: f32) {
     let c = bias.len();
     let chunk = (ELEMENTWISE_CHUNK / c).max(1) * c;
-    z.par_chunks_mut(chunk).for_each(|part| {
-        for row in part.chunks_exact_mut(c) {
-            for (v, b) in row.iter_mut().zip(bias) {
-                let s = *v + b;
-                *v = if s > 0.0 { s } else { s * slope };
-            }
-        }
-    });
+    z.par_chunks_mut(chunk).for_each(|part| bias_activation_serial(part, bias, slope));
 }
 
-/// `dL/dz` from `dL/dy` and `y = leaky(z)`: the slope is 1 where `y > 0` (same sign as `z`).
-fn activation_backward(grad: &[f32], output: &[f32], slope: f32) -> Vec<f32> {
-    grad.par_iter()
-        .zip(output)
-        .with_min_len(ELEMENTWISE_CHUNK)
-        .map(|(g, y)| if *y > 0.0 { *g } else { g * slope })
-        .collect()
+/// [`bias_activation`] on one thread (inside an outer parallel loop).
+fn bias_activation_serial(z: &mut [f32], bias: &[f32], slope: f32) {
+    for row in z.chunks_exact_mut(bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            let s = *v + b;
+            *v = if s > 0.0 { s } else { s * slope };
+        }
+    }
+}
+
+/// `dL/dz` from `dL/dy` and `y = leaky(z)` (the slope is 1 where `y > 0`, the sign of `z`), and in
+/// the same pass `dL/db`, the sums of `dL/dz` over rows of `channels`.
+fn activation_backward(grad: &[f32], output: &[f32], slope: f32, channels: usize) -> (Vec<f32>, Vec<f32>) {
+    let chunk = (ELEMENTWISE_CHUNK / channels).max(1) * channels;
+    let mut dz: Vec<f32> = Vec::with_capacity(grad.len());
+    let partial: Vec<Vec<f32>> = dz.spare_capacity_mut()[..grad.len()]
+        .par_chunks_mut(chunk)
+        .zip(grad.par_chunks(chunk).zip(output.par_chunks(chunk)))
+        .map(|(d, (g, y))| {
+            let mut sums = vec![0.0; channels];
+            for ((d, g), y) in
+                d.chunks_exact_mut(channels).zip(g.chunks_exact(channels)).zip(y.chunks_exact(channels))
+            {
+                for (((d, g), y), s) in d.iter_mut().zip(g).zip(y).zip(sums.iter_mut()) {
+                    let v = if *y > 0.0 { *g } else { g * slope };
+                    d.write(v);
+                    *s += v;
+                }
+            }
+            sums
+        })
+        .collect();
+    // SAFETY: the chunks cover `0..grad.len()` (a multiple of `channels`: asserted by the
+    // callers' shapes) and each element was written above.
+    debug_assert_eq!(grad.len() % channels, 0);
+    unsafe { dz.set_len(grad.len()) };
+    (dz, sum_in_order(partial, channels))
+}
+
+/// Adds per-chunk partial sums in chunk order: the same sums whatever the thread count.
+fn sum_in_order(partial: Vec<Vec<f32>>, channels: usize) -> Vec<f32> {
+    let mut sums = vec![0.0; channels];
+    for p in partial {
+        for (s, v) in sums.iter_mut().zip(p) {
+            *s += v;
+        }
+    }
+    sums
+}
+
+/// `[rows, cols]` → `[cols, rows]`.
+fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; rows * cols];
+    for (r, row) in m.chunks_exact(cols).enumerate() {
+        for (c, v) in row.iter().enumerate() {
+            t[c * rows + r] = *v;
+        }
+    }
+    t
 }
 
 /// Sums over rows of `channels` columns.
@@ -542,14 +597,7 @@ fn column_sums(m: &[f32], channels: usize) -> Vec<f32> {
             sums
         })
         .collect();
-    // Reduced in chunk order: the same sums whatever the thread count.
-    let mut sums = vec![0.0; channels];
-    for p in partial {
-        for (s, v) in sums.iter_mut().zip(p) {
-            *s += v;
-        }
-    }
-    sums
+    sum_in_order(partial, channels)
 }
 
 /// `a · b` (`m × n`), all row-major; `a_t`: `a` is stored `[k, m]`, `b_t`: `b` is `[n, k]`.
