@@ -156,6 +156,29 @@ struct DenseState {
     weight: FlexTensor,
 }
 
+/// `(dL/dx if wanted, dL/dw, dL/db)` of one layer.
+type LayerGradients = (Option<FlexTensor>, FlexTensor, FlexTensor);
+
+/// The backward step all three layers share: the layer's gradients for the parents that need them.
+fn backward_step<S>(
+    ops: Ops<S, 3>,
+    grads: &mut Gradients,
+    layer_backward: fn(&S, &FlexTensor, bool) -> LayerGradients,
+) {
+    let [node_x, node_w, node_b] = ops.parents;
+    let grad = grads.consume::<Flex>(&ops.node);
+    let (dx, dw, db) = layer_backward(&ops.state, &grad, node_x.is_some());
+    if let (Some(node), Some(dx)) = (node_x, dx) {
+        grads.register::<Flex>(node.id, dx);
+    }
+    if let Some(node) = node_w {
+        grads.register::<Flex>(node.id, dw);
+    }
+    if let Some(node) = node_b {
+        grads.register::<Flex>(node.id, db);
+    }
+}
+
 #[derive(Debug)]
 struct DenseBackward;
 
@@ -163,18 +186,7 @@ impl Backward<Flex, 3> for DenseBackward {
     type State = DenseState;
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_w, node_b] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
-        let (dx, dw, db) = dense_backward(&ops.state, &grad, node_x.is_some());
-        if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, dx);
-        }
-        if let Some(node) = node_w {
-            grads.register::<Flex>(node.id, dw);
-        }
-        if let Some(node) = node_b {
-            grads.register::<Flex>(node.id, db);
-        }
+        backward_step(ops, grads, dense_backward);
     }
 }
 
@@ -185,19 +197,7 @@ impl Backward<Flex, 3> for DownConvBackward {
     type State = DownState;
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_w, node_b] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
-        let s = ops.state;
-        let (dx, dw, db) = down_backward(&s, &grad, node_x.is_some());
-        if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, dx);
-        }
-        if let Some(node) = node_w {
-            grads.register::<Flex>(node.id, dw);
-        }
-        if let Some(node) = node_b {
-            grads.register::<Flex>(node.id, db);
-        }
+        backward_step(ops, grads, down_backward);
     }
 }
 
@@ -208,18 +208,28 @@ impl Backward<Flex, 3> for UpConvBackward {
     type State = UpState;
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_w, node_b] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
-        let (dx, dw, db) = up_backward(&ops.state, &grad, node_x.is_some());
-        if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, dx);
+        backward_step(ops, grads, up_backward);
+    }
+}
+
+/// The forward step all three layers share: `forward(x, w, b)` gives the output and the state the
+/// backward pass needs (cheap handles; dropped at once when nothing is tracked).
+fn tracked_layer<C: CheckpointStrategy, O: Backward<Flex, 3>>(
+    op: O,
+    x: FloatTensor<Autodiff<Flex, C>>,
+    weight: FloatTensor<Autodiff<Flex, C>>,
+    bias: FloatTensor<Autodiff<Flex, C>>,
+    forward: impl FnOnce(FlexTensor, FlexTensor, FlexTensor) -> (FlexTensor, O::State),
+) -> FloatTensor<Autodiff<Flex, C>> {
+    let (x, x_node) = x.into_parts();
+    let (weight, w_node) = weight.into_parts();
+    let (bias, b_node) = bias.into_parts();
+    match op.prepare::<C>([x_node, w_node, b_node]).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let (output, state) = forward(x, weight, bias);
+            prep.finish(state, output)
         }
-        if let Some(node) = node_w {
-            grads.register::<Flex>(node.id, dw);
-        }
-        if let Some(node) = node_b {
-            grads.register::<Flex>(node.id, db);
-        }
+        OpsKind::UnTracked(prep) => prep.finish(forward(x, weight, bias).0),
     }
 }
 
@@ -230,19 +240,12 @@ impl<C: CheckpointStrategy> LayerBackend for Autodiff<Flex, C> {
         bias: FloatTensor<Self>,
         slope: f32,
     ) -> FloatTensor<Self> {
-        let (x, x_node) = x.into_parts();
-        let (weight, w_node) = weight.into_parts();
-        let (bias, b_node) = bias.into_parts();
-        match DownConvBackward.prepare::<C>([x_node, w_node, b_node]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let input_shape = dims4(&x);
-                let weight = contiguous(&weight);
-                let (output, patches) = down_forward(&x, &weight, &bias, slope);
-                let state = DownState { patches, weight, output: output.clone(), input_shape, slope };
-                prep.finish(state, output)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(down_forward(&x, &weight, &bias, slope).0),
-        }
+        tracked_layer::<C, _>(DownConvBackward, x, weight, bias, |x, weight, bias| {
+            let input_shape = dims4(&x);
+            let weight = contiguous(&weight);
+            let (output, patches) = down_forward(&x, &weight, &bias, slope);
+            (output.clone(), DownState { patches, weight, output, input_shape, slope })
+        })
     }
 
     fn up_conv(
@@ -251,32 +254,19 @@ impl<C: CheckpointStrategy> LayerBackend for Autodiff<Flex, C> {
         bias: FloatTensor<Self>,
         slope: f32,
     ) -> FloatTensor<Self> {
-        let (x, x_node) = x.into_parts();
-        let (weight, w_node) = weight.into_parts();
-        let (bias, b_node) = bias.into_parts();
-        match UpConvBackward.prepare::<C>([x_node, w_node, b_node]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let (x, weight) = (contiguous(&x), contiguous(&weight));
-                let output = up_forward(&x, &weight, &bias, slope);
-                let state = UpState { input: x, weight, output: output.clone(), slope };
-                prep.finish(state, output)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(up_forward(&x, &weight, &bias, slope)),
-        }
+        tracked_layer::<C, _>(UpConvBackward, x, weight, bias, |x, weight, bias| {
+            let (x, weight) = (contiguous(&x), contiguous(&weight));
+            let output = up_forward(&x, &weight, &bias, slope);
+            (output.clone(), UpState { input: x, weight, output, slope })
+        })
     }
 
     fn dense(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
-        let (x, x_node) = x.into_parts();
-        let (weight, w_node) = weight.into_parts();
-        let (bias, b_node) = bias.into_parts();
-        let (x, weight) = (contiguous(&x), contiguous(&weight));
-        match DenseBackward.prepare::<C>([x_node, w_node, b_node]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let output = dense_forward(&x, &weight, &bias);
-                prep.finish(DenseState { input: x, weight }, output)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(dense_forward(&x, &weight, &bias)),
-        }
+        tracked_layer::<C, _>(DenseBackward, x, weight, bias, |x, weight, bias| {
+            let (x, weight) = (contiguous(&x), contiguous(&weight));
+            let output = dense_forward(&x, &weight, &bias);
+            (output, DenseState { input: x, weight })
+        })
     }
 }
 
@@ -312,11 +302,7 @@ fn down_forward(
 }
 
 /// Backward convolution: `(dx if wanted, dw, db)`.
-fn down_backward(
-    s: &DownState,
-    grad: &FlexTensor,
-    want_dx: bool,
-) -> (Option<FlexTensor>, FlexTensor, FlexTensor) {
+fn down_backward(s: &DownState, grad: &FlexTensor, want_dx: bool) -> LayerGradients {
     let [batch, height, width, cin] = s.input_shape;
     let [cout, ..] = dims4(&s.weight);
     let map = PatchMap { batch, fine_h: height, fine_w: width, channels: cin };
@@ -352,11 +338,7 @@ fn up_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, slope: f32
 }
 
 /// Backward transposed convolution: `(dx if wanted, dw, db)`.
-fn up_backward(
-    s: &UpState,
-    grad: &FlexTensor,
-    want_dx: bool,
-) -> (Option<FlexTensor>, FlexTensor, FlexTensor) {
+fn up_backward(s: &UpState, grad: &FlexTensor, want_dx: bool) -> LayerGradients {
     let [batch, height, width, cin] = dims4(&s.input);
     let [_, cout, ..] = dims4(&s.weight);
     let map = PatchMap { batch, fine_h: 2 * height, fine_w: 2 * width, channels: cout };
@@ -383,11 +365,7 @@ fn dense_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Flex
 }
 
 /// Backward dense layer: `(dx if wanted, dw, db)`.
-fn dense_backward(
-    s: &DenseState,
-    grad: &FlexTensor,
-    want_dx: bool,
-) -> (Option<FlexTensor>, FlexTensor, FlexTensor) {
+fn dense_backward(s: &DenseState, grad: &FlexTensor, want_dx: bool) -> LayerGradients {
     let [batch, inputs] = dims2(&s.input);
     let [_, outputs] = dims2(&s.weight);
     let grad = contiguous(grad);
