@@ -35,9 +35,10 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
+use burn::module::Param;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::nn::Linear;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
 /// Kernel side of both layers.
@@ -72,7 +73,7 @@ pub trait LayerBackend: Backend {
 /// `leaky(conv(x, w) + b)` of a stride-2 4×4 padding-1 [`Conv2d`] over an NHWC map
 /// `[B, H, W, Ci]` (`H`, `W` even) → `[B, H/2, W/2, Co]`. `slope` 1 is no activation.
 pub fn down_conv(x: Tensor<4>, conv: &Conv2d, slope: f32) -> Tensor<4> {
-    let bias = layer_bias(conv.bias.as_ref().map(|b| b.val()), conv.weight.dims()[0], &x);
+    let bias = layer_bias(conv.bias.as_ref(), conv.weight.dims()[0], &x.device());
     let out = <Dispatch as LayerBackend>::down_conv(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
@@ -85,7 +86,7 @@ pub fn down_conv(x: Tensor<4>, conv: &Conv2d, slope: f32) -> Tensor<4> {
 /// `leaky(conv_transpose(x, w) + b)` of a stride-2 4×4 padding-1 [`ConvTranspose2d`] over an NHWC
 /// map `[B, H, W, Ci]` → `[B, 2H, 2W, Co]`. `slope` 1 is no activation.
 pub fn up_conv(x: Tensor<4>, deconv: &ConvTranspose2d, slope: f32) -> Tensor<4> {
-    let bias = layer_bias(deconv.bias.as_ref().map(|b| b.val()), deconv.weight.dims()[1], &x);
+    let bias = layer_bias(deconv.bias.as_ref(), deconv.weight.dims()[1], &x.device());
     let out = <Dispatch as LayerBackend>::up_conv(
         x.into_dispatch(),
         deconv.weight.val().into_dispatch(),
@@ -97,9 +98,7 @@ pub fn up_conv(x: Tensor<4>, deconv: &ConvTranspose2d, slope: f32) -> Tensor<4> 
 
 /// `x · W + b` of a burn [`Linear`] over `[B, in]` → `[B, out]`.
 pub fn dense(x: Tensor<2>, linear: &Linear) -> Tensor<2> {
-    let out_features = linear.weight.dims()[1];
-    let bias =
-        linear.bias.as_ref().map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([out_features], &x.device()));
+    let bias = layer_bias(linear.bias.as_ref(), linear.weight.dims()[1], &x.device());
     let out = <Dispatch as LayerBackend>::dense(
         x.into_dispatch(),
         linear.weight.val().into_dispatch(),
@@ -108,8 +107,9 @@ pub fn dense(x: Tensor<2>, linear: &Linear) -> Tensor<2> {
     Tensor::from_dispatch(out)
 }
 
-fn layer_bias(bias: Option<Tensor<1>>, channels: usize, like: &Tensor<4>) -> Tensor<1> {
-    bias.unwrap_or_else(|| Tensor::zeros([channels], &like.device()))
+/// A layer's bias, or zeros for a layer built without one.
+fn layer_bias(bias: Option<&Param<Tensor<1>>>, channels: usize, device: &Device) -> Tensor<1> {
+    bias.map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([channels], device))
 }
 
 impl LayerBackend for Flex {
