@@ -32,4 +32,6 @@ mod model;
 mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
-pub use train::{reconstruction_loss, ReenactTrainConfig, ReenactTrainer, Reenactor};
+pub use train::{
+    reconstruction_loss, reconstruction_loss_with, ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
+};

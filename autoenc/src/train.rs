@@ -11,11 +11,65 @@ use trainkit::{
     ImageSet, LoopOptions, TrainError, TrainSummary, Trainable,
 };
 
+/// The reconstruction loss of each identity.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub enum ReconLoss {
+    /// The paper's: the mean of `|I − D(E(I))|` over every pixel.
+    #[default]
+    L1,
+    /// L1 plus `weight ×` the structural dissimilarity `(1 − SSIM) / 2` (Wang 2004 window, see
+    /// [`trainkit::ssim`]), as DeepFaceLab trains its face autoencoders. A face's expression
+    /// lives in a few percent of the pixels, and on an untextured rig mostly in low-contrast
+    /// shading: under the plain mean a decoder that draws the mean face there loses little.
+    /// SSIM normalises each window by its own contrast, so that shading structure counts.
+    L1Dssim {
+        /// Weight of the DSSIM term.
+        weight: f32,
+    },
+}
+
+impl ReconLoss {
+    /// The name `FromStr` reads: `l1`, `l1+dssim:WEIGHT`.
+    pub fn name(&self) -> String {
+        match self {
+            Self::L1 => "l1".into(),
+            Self::L1Dssim { weight } => format!("l1+dssim:{weight}"),
+        }
+    }
+
+    /// The loss of `decoded` against `images` (`[B, 3, S, S]`).
+    pub fn apply(&self, decoded: Tensor<4>, images: Tensor<4>) -> Tensor<1> {
+        let l1 = (decoded.clone() - images.clone()).abs().mean();
+        match *self {
+            Self::L1 => l1,
+            Self::L1Dssim { weight } => l1 + trainkit::ssim::dssim(decoded, images, 1.0) * weight as f64,
+        }
+    }
+}
+
+impl std::str::FromStr for ReconLoss {
+    type Err = String;
+    /// `l1`, `l1+dssim` (weight 1) or `l1+dssim:WEIGHT` (finite, ≥ 0).
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "l1" => Ok(Self::L1),
+            "l1+dssim" => Ok(Self::L1Dssim { weight: 1.0 }),
+            other => match other.strip_prefix("l1+dssim:").map(str::parse::<f32>) {
+                Some(Ok(w)) if w.is_finite() && w >= 0.0 => Ok(Self::L1Dssim { weight: w }),
+                _ => Err(format!("`{s}` is not a reconstruction loss (l1, l1+dssim or l1+dssim:WEIGHT ≥ 0)")),
+            },
+        }
+    }
+}
+
 /// How to train.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReenactTrainConfig {
     /// The network.
     pub network: ReenactNetConfig,
+    /// The reconstruction loss (checkpoints from before it existed trained with `L1`).
+    #[serde(default)]
+    pub recon: ReconLoss,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -27,7 +81,13 @@ pub struct ReenactTrainConfig {
 impl Default for ReenactTrainConfig {
     /// The paper's: Adam 3e-4, batch 16.
     fn default() -> Self {
-        Self { network: ReenactNetConfig::default(), batch: 16, learning_rate: 3e-4, seed: 0 }
+        Self {
+            network: ReenactNetConfig::default(),
+            recon: ReconLoss::L1,
+            batch: 16,
+            learning_rate: 3e-4,
+            seed: 0,
+        }
     }
 }
 
@@ -40,6 +100,16 @@ impl ReenactTrainConfig {
 
 /// The L1 reconstruction loss of one step on both identities, and its two terms.
 pub fn reconstruction_loss(net: &ReenactNet, source: Tensor<4>, target: Tensor<4>) -> [Tensor<1>; 3] {
+    reconstruction_loss_with(net, source, target, ReconLoss::L1)
+}
+
+/// [`reconstruction_loss`] with `loss` on each identity.
+pub fn reconstruction_loss_with(
+    net: &ReenactNet,
+    source: Tensor<4>,
+    target: Tensor<4>,
+    loss: ReconLoss,
+) -> [Tensor<1>; 3] {
     let b = source.dims()[0];
     // One encoder pass over both batches: the encoder is shared, and a batch of 2B runs faster
     // than two of B.
@@ -50,8 +120,8 @@ pub fn reconstruction_loss(net: &ReenactNet, source: Tensor<4>, target: Tensor<4
     let latent = net.encode_centred(centred);
     let zs = latent.clone().narrow(0, 0, b);
     let zt = latent.narrow(0, b, b);
-    let ls = (net.decode(zs, Identity::Source) - source).abs().mean();
-    let lt = (net.decode(zt, Identity::Target) - target).abs().mean();
+    let ls = loss.apply(net.decode(zs, Identity::Source), source);
+    let lt = loss.apply(net.decode(zt, Identity::Target), target);
     [ls.clone() + lt.clone(), ls, lt]
 }
 
@@ -144,7 +214,7 @@ impl Trainable for ReenactTrainer<'_> {
         let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
         let model = self.model.take().expect("model present between steps");
-        let [loss, ls, lt] = reconstruction_loss(&model, source, target);
+        let [loss, ls, lt] = reconstruction_loss_with(&model, source, target, self.config.recon);
         let grads = loss.backward();
         let values = [loss, ls, lt].map(|t| t.into_scalar::<f32>() as f64).to_vec();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {
@@ -227,5 +297,64 @@ impl Reenactor {
     /// Translates a `[B, 3, S, S]` batch with one decoder.
     pub fn translate(&self, images: Tensor<4>, to: Identity) -> Tensor<4> {
         self.net.translate(images, to)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn recon_losses_parse_and_round_trip() {
+        assert_eq!("l1".parse::<ReconLoss>().unwrap(), ReconLoss::L1);
+        assert_eq!("l1+dssim".parse::<ReconLoss>().unwrap(), ReconLoss::L1Dssim { weight: 1.0 });
+        assert_eq!("l1+dssim:2.5".parse::<ReconLoss>().unwrap(), ReconLoss::L1Dssim { weight: 2.5 });
+        for bad in ["l2", "l1+dssim:", "l1+dssim:-1", "l1+dssim:inf", "dssim"] {
+            assert!(bad.parse::<ReconLoss>().is_err(), "{bad}");
+        }
+        for loss in [ReconLoss::L1, ReconLoss::L1Dssim { weight: 3.0 }] {
+            assert_eq!(loss.name().parse::<ReconLoss>().unwrap(), loss);
+        }
+        // Configurations written before the field existed read as the paper's L1.
+        let mut json = serde_json::to_value(ReenactTrainConfig::default()).unwrap();
+        json.as_object_mut().unwrap().remove("recon");
+        assert_eq!(serde_json::from_value::<ReenactTrainConfig>(json).unwrap().recon, ReconLoss::L1);
+    }
+
+    #[test]
+    fn losses_are_l1_plus_the_weighted_dssim() {
+        let device = trainkit::cpu_device();
+        let config = ReenactNetConfig { image_size: 16, channels: vec![4, 8], latent: 8, leaky_slope: 0.05 };
+        let net = ReenactNet::new(&config, 3, &device).unwrap();
+        let image = |seed: u64| {
+            let values: Vec<f32> =
+                (0..2 * 3 * 256).map(|i| ((i as u64 * 37 + seed * 11) % 97) as f32 / 97.0).collect();
+            Tensor::<4>::from_data(TensorData::new(values, [2, 3, 16, 16]), &device)
+        };
+        let (source, target) = (image(1), image(2));
+        let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
+        let plain = reconstruction_loss(&net, source.clone(), target.clone());
+        let zero = reconstruction_loss_with(
+            &net,
+            source.clone(),
+            target.clone(),
+            ReconLoss::L1Dssim { weight: 0.0 },
+        );
+        for (a, b) in plain.iter().zip(&zero) {
+            assert!((scalar(a) - scalar(b)).abs() < 1e-6);
+        }
+        let [total, ls, lt] = reconstruction_loss_with(
+            &net,
+            source.clone(),
+            target.clone(),
+            ReconLoss::L1Dssim { weight: 2.0 },
+        );
+        let decoded = net.decode(net.encode(source.clone(), Identity::Source), Identity::Source);
+        let dssim = scalar(&trainkit::ssim::dssim(decoded, source, 1.0));
+        assert!(dssim > 0.01, "{dssim}");
+        assert!((scalar(&ls) - (scalar(&plain[1]) + 2.0 * dssim)).abs() < 1e-5);
+        assert!(scalar(&lt) > scalar(&plain[2]));
+        assert!((scalar(&total) - scalar(&ls) - scalar(&lt)).abs() < 1e-5);
     }
 }

@@ -36,6 +36,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             latent: 32,
             leaky_slope: 0.05,
         },
+        recon: autoenc::ReconLoss::L1,
         batch: 8,
         learning_rate: 1e-3,
         seed,

@@ -49,6 +49,9 @@ pub const NAME_MATCHING: &str = "name matching";
 pub const NEUTRAL: &str = "neutral (all weights 0)";
 /// The learned method's row in reports.
 pub const OURS: &str = "ReenactNet + BPNet (ours)";
+/// The row of the target BPNet on the ground-truth target renders: the networks with a perfect
+/// ReenactNet (a bound, not a method).
+pub const BPNET_ON_TRUTH: &str = "BPNet on ground-truth target renders (bound)";
 
 /// The RBF baseline's row for `k` paired poses.
 pub fn rbf_label(k: usize) -> String {
@@ -263,6 +266,10 @@ pub struct NetworkEval {
     pub cycle_neutral: Option<Agreement>,
     /// Retargeting throughput (render, reenact, predict; batched), frames/s.
     pub retarget_fps: f64,
+    /// ReenactNet alone where the ground truth is known: `[reenacted images, the target's
+    /// neutral render]` against the ground-truth target renders (region: where the truth
+    /// differs from the neutral).
+    pub reenactment: Option<[Agreement; 2]>,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
     pub ablation: Vec<(String, Agreement)>,
 }
@@ -276,8 +283,8 @@ pub struct Agreement {
     pub psnr: f64,
     /// SSIM, Wang et al. 2004.
     pub ssim: f64,
-    /// MAE where the source's expression shows (pixels differing from its neutral render), for
-    /// the cycle and its reference.
+    /// MAE where the expression shows (pixels where the reference image differs from its rig's
+    /// neutral render), for the cycle, the reenactment and their references.
     pub region_mae: Option<f64>,
 }
 
@@ -380,6 +387,7 @@ fn short_label(name: &str) -> String {
     match name {
         NAME_MATCHING => "names".into(),
         OURS => "ours".into(),
+        BPNET_ON_TRUTH => "BPNet on truth".into(),
         n => match n.strip_prefix("RBF cross-mapping (k = ").and_then(|k| k.strip_suffix(')')) {
             Some(k) => format!("RBF k={k}"),
             None => n.into(),
@@ -482,6 +490,12 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             Some(t) => Some(nets.render_target(t)?),
             None => None,
         };
+        let mut reenactment = None;
+        if let (Some(t), Some(renders)) = (&truth, &truth_renders) {
+            let (ours, neutral) = nets.reenactment_against_truth(&result, renders)?;
+            reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
+            methods.push((BPNET_ON_TRUTH.into(), nets.predict_from_target_renders(renders, t.frame_rate())?));
+        }
         for &f in &frames {
             let mut row =
                 vec![result.source_images[f].clone(), result.reenacted[f].clone(), predicted[f].clone()];
@@ -496,6 +510,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             cycle: cycle.map(Agreement::from),
             cycle_neutral: cycle_neutral.map(Agreement::from),
             retarget_fps: result.frames_per_second,
+            reenactment,
             ablation,
         });
         methods.push((OURS.into(), result.animation));
@@ -727,6 +742,19 @@ fn report_markdown(
                 }
             }
             _ => md.push_str("- Cycle consistency: not measured (no source BPNet given).\n"),
+        }
+        if let Some([r, z]) = n.reenactment {
+            md.push_str(&format!(
+                "- ReenactNet alone: reenacted images against the target rendered at the ground truth, \
+                 MAE {:.4}, SSIM {:.4}; where the expression shows (pixels where the truth differs from \
+                 the target's neutral render) MAE {:.4}, the neutral render's {:.4} (lower is better; \
+                 equal means the reenactment carries no expression). The row \"{BPNET_ON_TRUTH}\" above \
+                 is BPNet on those ground-truth renders: the gap between it and ours is ReenactNet's.\n",
+                r.mae,
+                r.ssim,
+                r.region_mae.unwrap_or(f64::NAN),
+                z.region_mae.unwrap_or(f64::NAN)
+            ));
         }
         if !n.ablation.is_empty() {
             md.push_str(

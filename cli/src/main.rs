@@ -256,6 +256,10 @@ enum Train {
         /// Passes over the larger dataset (default 16).
         #[arg(long, conflicts_with = "steps")]
         epochs: Option<u64>,
+        /// Reconstruction loss: `l1` (the paper's) or `l1+dssim[:WEIGHT]` (plus the structural
+        /// dissimilarity (1 − SSIM) / 2, weight 1 by default).
+        #[arg(long, default_value = "l1")]
+        recon_loss: autoenc::ReconLoss,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Output folder (checkpoint.ckpt, loss.csv, loss.png, samples/).
@@ -331,7 +335,7 @@ fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
 fn train(command: Train) -> Result<()> {
     let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
     match command {
-        Train::Reenact { source, target, quality, steps, epochs, seed, out, resume } => {
+        Train::Reenact { source, target, quality, steps, epochs, recon_loss, seed, out, resume } => {
             let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
             if s.manifest.width != t.manifest.width {
                 anyhow::bail!(
@@ -341,7 +345,7 @@ fn train(command: Train) -> Result<()> {
                 );
             }
             let scale = scale_for(&quality, s.manifest.width)?;
-            let config = scale.reenact_config(seed);
+            let config = autoenc::ReenactTrainConfig { recon: recon_loss, ..scale.reenact_config(seed) };
             let steps = steps.unwrap_or_else(|| {
                 config.steps_for_epochs(epochs.unwrap_or(16), s.manifest.frames, t.manifest.frames)
             });

@@ -242,6 +242,7 @@ impl Scale {
                 latent: self.reenact_latent,
                 leaky_slope: 0.05,
             },
+            recon: autoenc::ReconLoss::L1,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,
@@ -483,41 +484,71 @@ impl<'a> NetworkRetargeter<'a> {
         image_agreement(&forward.source_images, &returned, self.reenactor.image_size(), Some(&regions))
     }
 
-    /// Per source render, the pixels where it differs from the source rig's neutral render (any
-    /// channel by more than 2/255): where the expression shows. Whole-frame scores are dominated
-    /// by pixels every frame shares (background, forehead), so a collapsed cycle scores nearly
-    /// as well as a working one there; in this region it cannot.
     fn expression_regions(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<bool>>> {
-        let neutral = self.neutral_source_render()?;
-        Ok(images
-            .iter()
-            .map(|image| {
-                image
-                    .chunks(3)
-                    .zip(neutral.chunks(3))
-                    .map(|(a, b)| a.iter().zip(b).any(|(x, y)| x.abs_diff(*y) > 2))
-                    .collect()
-            })
-            .collect())
+        Ok(differs_from(images, &self.neutral_render(self.source, &self.source_view)?))
     }
 
-    fn neutral_source_render(&self) -> Result<Vec<u8>> {
-        render_bytes(
-            self.source,
-            &vec![0.0; self.source.shape_count()],
-            &self.source_view.0,
-            &self.source_view.1,
-        )
+    fn neutral_render(&self, rig: &Rig, view: &(Scene, RenderSettings)) -> Result<Vec<u8>> {
+        render_bytes(rig, &vec![0.0; rig.shape_count()], &view.0, &view.1)
     }
 
     /// The cycle's reference: the source renders against the source rig's neutral render, the
     /// score a cycle that always came back to the neutral would get (a collapsed BPNet scores
     /// near it).
     pub fn cycle_neutral_reference(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
-        let neutrals = vec![self.neutral_source_render()?; forward.source_images.len()];
+        let neutrals =
+            vec![self.neutral_render(self.source, &self.source_view)?; forward.source_images.len()];
         let regions = self.expression_regions(&forward.source_images)?;
         image_agreement(&forward.source_images, &neutrals, self.reenactor.image_size(), Some(&regions))
     }
+
+    /// ReenactNet alone, where the target's ground truth is known: the reenacted images
+    /// `D_t(E(I_s))` against the target rendered at the ground-truth weights (`truth_renders`,
+    /// from [`Self::render_target`]), and the same for the target's neutral render (what a
+    /// decoder that ignores the source's expression would score). Region MAE is over the pixels
+    /// where each truth render differs from the target's neutral one.
+    pub fn reenactment_against_truth(
+        &self,
+        forward: &NetworkResult,
+        truth_renders: &[Vec<u8>],
+    ) -> Result<(ImageAgreement, ImageAgreement)> {
+        let neutral = self.neutral_render(self.target, &self.target_view)?;
+        let regions = differs_from(truth_renders, &neutral);
+        let size = self.reenactor.image_size();
+        let ours = image_agreement(truth_renders, &forward.reenacted, size, Some(&regions))?;
+        let neutrals = vec![neutral; truth_renders.len()];
+        Ok((ours, image_agreement(truth_renders, &neutrals, size, Some(&regions))?))
+    }
+
+    /// Target BPNet's weights read off the target's ground-truth renders (from
+    /// [`Self::render_target`]): the pipeline with a perfect ReenactNet, which bounds what the
+    /// networks can reach and separates BPNet's share of the error from ReenactNet's.
+    pub fn predict_from_target_renders(
+        &self,
+        truth_renders: &[Vec<u8>],
+        frame_rate: f32,
+    ) -> Result<Animation> {
+        let weights = Self::predict(&self.target_bpnet, truth_renders)?;
+        let names = self.target.shape_names().map(str::to_string).collect();
+        Ok(Animation::new(names, frame_rate, weights.concat())?)
+    }
+}
+
+/// Per image, the pixels where it differs from `neutral` (any channel by more than 2/255): where
+/// the expression shows. Whole-frame scores are dominated by pixels every frame shares
+/// (background, forehead), so a collapsed network scores nearly as well as a working one there;
+/// in this region it cannot.
+fn differs_from(images: &[Vec<u8>], neutral: &[u8]) -> Vec<Vec<bool>> {
+    images
+        .iter()
+        .map(|image| {
+            image
+                .chunks(3)
+                .zip(neutral.chunks(3))
+                .map(|(a, b)| a.iter().zip(b).any(|(x, y)| x.abs_diff(*y) > 2))
+                .collect()
+        })
+        .collect()
 }
 
 /// Frame-averaged agreement of paired RGB byte images (data range 1).

@@ -153,6 +153,14 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         "{md}"
     );
     assert!(md.contains("always returned the neutral pose would score"), "{md}");
+    // Ground truth is known for the built-in pair: ReenactNet alone is scored against it, and
+    // BPNet on the ground-truth renders bounds the networks.
+    assert!(md.contains("ReenactNet alone") && md.contains(cli::eval::BPNET_ON_TRUTH), "{md}");
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report_dir.join("scores.json")).unwrap()).unwrap();
+    let [reenacted, neutral] =
+        [0, 1].map(|i| scores["networks"]["reenactment"][i]["region_mae"].as_f64().unwrap());
+    assert!(reenacted > 0.0 && neutral > 0.0 && reenacted < 1.0, "{reenacted} {neutral}");
     assert!(stdout.contains("neutral-pose reference"), "{stdout}");
     assert!(
         stdout.contains("where the expression shows") && md.contains("where the source's expression shows"),
@@ -195,6 +203,27 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         serde_json::from_str(&std::fs::read_to_string(bp_dir.join("held-out.json")).unwrap()).unwrap();
     assert_eq!(held["per_shape"].as_array().unwrap().len(), ben.rig.shape_count());
     assert!(held["mae"].as_f64().unwrap() > 0.0 && held["zero_mae"].as_f64().unwrap() > 0.0);
+    // ReenactNet with the DSSIM term: the checkpoint records the loss; a bad name is refused.
+    let (source_data, target_data) = (out.join("data/source"), out.join("data/target"));
+    let reenact_dir = out.join("models/reenact-dssim");
+    let reenact = |loss: &str| {
+        bin()
+            .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
+            .args(["--target", target_data.to_str().unwrap(), "--quality", "tiny", "--steps", "2"])
+            .args(["--recon-loss", loss, "--out", reenact_dir.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
+    let run = reenact("l1+dssim:0.5");
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let ckpt = trainkit::Checkpoint::read(&reenact_dir.join("checkpoint.ckpt")).unwrap();
+    let config: autoenc::ReenactTrainConfig =
+        serde_json::from_value(ckpt.meta.config["train"].clone()).unwrap();
+    assert_eq!(config.recon, autoenc::ReconLoss::L1Dssim { weight: 0.5 });
+    let run = reenact("l1+ssim");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("not a reconstruction loss"), "{stderr}");
+
     let run = bin()
         .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
         .args(["--weight-loss", "l3", "--out", bp_dir.to_str().unwrap()])

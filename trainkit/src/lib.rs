@@ -16,6 +16,7 @@
 //!   time in the optimizer on ReenactNet), with burn Adam's records.
 //! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator.
 //! - [`plot`]: loss curves and bar charts as PNG, with a built-in pixel font.
+//! - [`ssim`]: SSIM / DSSIM as a differentiable loss (Wang 2004, as `metrics` measures it).
 //!
 //! The backend is a runtime [`burn::tensor::Device`] (burn 0.22 dispatches on the device rather
 //! than on a type parameter); [`cpu_device`] is the one we measured fastest on CPU.
@@ -37,6 +38,7 @@ mod order;
 pub mod plot;
 mod progress;
 mod run;
+pub mod ssim;
 
 pub use adam::{fused_adam, AdamCoefficients, FusedAdam, FusedAdamBackend};
 pub use checkpoint::{
