@@ -576,6 +576,14 @@ fn run(args: Args) -> Result<()> {
                         );
                     }
                 }
+                if let Some([r, z]) = n.reenactment {
+                    println!(
+                        "ReenactNet alone against the ground-truth target renders, where the expression shows: \
+                         MAE {:.4}, the target's neutral render {:.4}",
+                        r.region_mae.unwrap_or(f64::NAN),
+                        z.region_mae.unwrap_or(f64::NAN)
+                    );
+                }
                 println!("retarget {:.1} frames/s", n.retarget_fps);
                 for (mode, a) in &n.ablation {
                     println!("BPNet ablation {mode:>5}: PSNR {:.2} dB, SSIM {:.4}", a.psnr, a.ssim);

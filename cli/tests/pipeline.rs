@@ -161,6 +161,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let [reenacted, neutral] =
         [0, 1].map(|i| scores["networks"]["reenactment"][i]["region_mae"].as_f64().unwrap());
     assert!(reenacted > 0.0 && neutral > 0.0 && reenacted < 1.0, "{reenacted} {neutral}");
+    assert!(stdout.contains("ReenactNet alone against the ground-truth target renders"), "{stdout}");
     assert!(stdout.contains("neutral-pose reference"), "{stdout}");
     assert!(
         stdout.contains("where the expression shows") && md.contains("where the source's expression shows"),
