@@ -70,6 +70,18 @@ impl Default for RelativeJitter {
     }
 }
 
+impl RelativeJitter {
+    /// Every amplitude times `factor` (0: no jitter).
+    pub fn scaled(self, factor: f32) -> Self {
+        Self {
+            camera_angle: self.camera_angle * factor,
+            model_offset: self.model_offset * factor,
+            model_scale: self.model_scale * factor,
+            light_offset: self.light_offset * factor,
+        }
+    }
+}
+
 /// `manifest.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetManifest {

@@ -136,6 +136,10 @@ enum Command {
         /// this / shape count, its value uniform in its range).
         #[arg(long, default_value_t = 3.0)]
         active_shapes: f32,
+        /// Scale of the camera, model and light jitter (1: the default amplitudes, 0: every frame
+        /// in the retargeting view). Datasets paired for ReenactNet must use the same value.
+        #[arg(long, default_value_t = 1.0)]
+        jitter: f32,
         #[arg(long)]
         no_shadows: bool,
         #[arg(long)]
@@ -643,9 +647,13 @@ fn run(args: Args) -> Result<()> {
             animation,
             fps,
             active_shapes,
+            jitter,
             no_shadows,
             out,
         } => {
+            if !(jitter.is_finite() && jitter >= 0.0) {
+                anyhow::bail!("--jitter must be a finite scale ≥ 0, got {jitter}");
+            }
             let rig = spec.load()?;
             let source = match animation {
                 Some(path) => {
@@ -674,7 +682,7 @@ fn run(args: Args) -> Result<()> {
                 size,
                 seed,
                 shadows: !no_shadows,
-                jitter: Default::default(),
+                jitter: cli::dataset::RelativeJitter::default().scaled(jitter),
             };
             let bar = indicatif::ProgressBar::new(frames as u64).with_style(
                 indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")

@@ -125,3 +125,40 @@ fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
     let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
     assert!(err.contains("v1") && err.contains("render it again"), "{err}");
 }
+
+#[test]
+fn without_jitter_every_frame_is_in_the_retargeting_view() {
+    let ada = blendshape::procedural::builtin("ada").unwrap();
+    let dir = temp_dir("still");
+    let still =
+        DatasetSpec { frames: 6, jitter: cli::dataset::RelativeJitter::default().scaled(0.0), ..spec(3) };
+    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &still, &dir, |_, _| {}).unwrap();
+    let data = Dataset::open(&dir).unwrap();
+    let (scene, settings) = cli::pipeline::dataset_view(&ada.rig, &data);
+    for i in 0..6 {
+        let expected =
+            cli::pipeline::render_bytes(&ada.rig, &data.weights(i).unwrap(), &scene, &settings).unwrap();
+        let image = data.image(i).unwrap();
+        // The zero orbit re-derives the camera, so a silhouette pixel may round the other way.
+        let differing = image.iter().zip(&expected).filter(|(a, b)| a.abs_diff(**b) > 1).count();
+        assert!(differing <= image.len() / 200, "frame {i}: {differing} of {} bytes differ", image.len());
+    }
+    // With the default jitter the same poses are framed differently.
+    let jittered = temp_dir("moving");
+    build(
+        &ada.rig,
+        &FrameSource::Sampled(ada.expression_space()),
+        &DatasetSpec { frames: 6, ..spec(3) },
+        &jittered,
+        |_, _| {},
+    )
+    .unwrap();
+    let moving = Dataset::open(&jittered).unwrap();
+    let expected =
+        cli::pipeline::render_bytes(&ada.rig, &moving.weights(0).unwrap(), &scene, &settings).unwrap();
+    let differing =
+        moving.image(0).unwrap().iter().zip(&expected).filter(|(a, b)| a.abs_diff(**b) > 1).count();
+    assert!(differing > expected.len() / 50, "jitter moved only {differing} bytes");
+    let _ = std::fs::remove_dir_all(dir);
+    let _ = std::fs::remove_dir_all(jittered);
+}

@@ -190,6 +190,13 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let manifest = std::fs::read_to_string(dense.join("manifest.json")).unwrap();
     assert!(manifest.contains("8 active shapes per pose"), "{manifest}");
+    let run = bin()
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "32", "--jitter", "nan"])
+        .args(["--out", out.join("data/bad-jitter").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("--jitter must be"), "{stderr}");
     let bp_dir = out.join("models/bpnet-dense");
     let run = bin()
         .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
