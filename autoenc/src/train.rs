@@ -160,6 +160,15 @@ impl<'a> ReenactTrainer<'a> {
         if config.batch == 0 || config.learning_rate.is_nan() || config.learning_rate <= 0.0 {
             return Err(TrainError::Config("batch and learning rate must be positive".into()));
         }
+        if matches!(config.recon, ReconLoss::L1Dssim { .. })
+            && config.network.image_size < trainkit::ssim::WINDOW
+        {
+            return Err(TrainError::Config(format!(
+                "the DSSIM term needs images of at least {0}×{0} (its window), these are {1}²",
+                trainkit::ssim::WINDOW,
+                config.network.image_size
+            )));
+        }
         let model = ReenactNet::new(&config.network, config.seed, device)?.with_identity_means(
             trainkit::mean_image(source, device)?,
             trainkit::mean_image(target, device)?,

@@ -173,3 +173,19 @@ fn a_diverging_run_stops_and_keeps_the_last_good_checkpoint() {
     assert_eq!(kept.meta.step, *step, "the checkpoint is the last finite step");
     assert!(kept.meta.last_losses.iter().all(|v| v.is_finite()));
 }
+
+#[test]
+fn dssim_on_images_smaller_than_its_window_is_a_config_error() {
+    let images = InMemoryImages::new(8, vec![vec![128u8; 8 * 8 * 3]; 4]).unwrap();
+    let config = ReenactTrainConfig {
+        network: ReenactNetConfig { image_size: 8, channels: vec![4, 8], latent: 8, leaky_slope: 0.05 },
+        recon: autoenc::ReconLoss::L1Dssim { weight: 1.0 },
+        ..tiny_config(0)
+    };
+    let device = trainkit::training_device();
+    let err = ReenactTrainer::new(config.clone(), &images, &images, &device).err().expect("refused");
+    assert!(matches!(&err, TrainError::Config(m) if m.contains("at least 11×11")), "{err}");
+    // Plain L1 trains on them.
+    let plain = ReenactTrainConfig { recon: autoenc::ReconLoss::L1, ..config };
+    assert!(ReenactTrainer::new(plain, &images, &images, &device).is_ok());
+}

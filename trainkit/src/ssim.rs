@@ -8,8 +8,9 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-/// Taps of the window.
-const TAPS: usize = 11;
+/// Taps of the window: the smallest image side SSIM takes.
+pub const WINDOW: usize = 11;
+const TAPS: usize = WINDOW;
 /// Its standard deviation, pixels.
 const SIGMA: f64 = 1.5;
 
