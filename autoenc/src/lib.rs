@@ -11,6 +11,8 @@
 //! - [`ReenactNet`]: `encode`, `decode`, `reenact`.
 //! - [`ReenactTrainer`]: the training task for [`trainkit::train`] (checkpoints, resume, logs,
 //!   sample strips `source | D_s(E(s)) | D_t(E(s)) | target | D_t(E(t)) | D_s(E(t))`).
+//! - [`latent_gap`]: how far apart the two identities' latent codes lie (batch moments, scale
+//!   free); `ReenactTrainConfig::latent_match` adds it to the loss with that weight.
 //! - [`Reenactor`]: a trained network loaded from its checkpoint for inference.
 //! - [`layers`]: the network's layers as burn backend extensions with their own backward pass
 //!   (convolutions on NHWC maps, one batched GEMM per product, bias and LeakyReLU fused), over
@@ -33,5 +35,6 @@ mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
 pub use train::{
-    reconstruction_loss, reconstruction_loss_with, ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
+    latent_gap, reconstruction_loss, reconstruction_loss_with, training_losses, ReconLoss,
+    ReenactTrainConfig, ReenactTrainer, Reenactor,
 };

@@ -70,6 +70,11 @@ pub struct ReenactTrainConfig {
     /// The reconstruction loss (checkpoints from before it existed trained with `L1`).
     #[serde(default)]
     pub recon: ReconLoss,
+    /// Weight of the latent moment-matching term [`latent_gap`] between the two identities'
+    /// codes in each step (0, the paper's and the default, leaves it out; checkpoints from before
+    /// it existed read as 0).
+    #[serde(default)]
+    pub latent_match: f32,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -84,6 +89,7 @@ impl Default for ReenactTrainConfig {
         Self {
             network: ReenactNetConfig::default(),
             recon: ReconLoss::L1,
+            latent_match: 0.0,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -110,19 +116,67 @@ pub fn reconstruction_loss_with(
     target: Tensor<4>,
     loss: ReconLoss,
 ) -> [Tensor<1>; 3] {
-    let b = source.dims()[0];
-    // One encoder pass over both batches: the encoder is shared, and a batch of 2B runs faster
-    // than two of B.
-    let centred = Tensor::cat(
-        vec![source.clone() - net.mean_of(Identity::Source), target.clone() - net.mean_of(Identity::Target)],
-        0,
-    );
-    let latent = net.encode_centred(centred);
-    let zs = latent.clone().narrow(0, 0, b);
-    let zt = latent.narrow(0, b, b);
+    let (zs, zt) = encode_both(net, source.clone(), target.clone());
     let ls = loss.apply(net.decode(zs, Identity::Source), source);
     let lt = loss.apply(net.decode(zt, Identity::Target), target);
     [ls.clone() + lt.clone(), ls, lt]
+}
+
+/// `E` of a source and a target batch in one encoder pass: the encoder is shared, and a batch of
+/// 2B runs faster than two of B.
+fn encode_both(net: &ReenactNet, source: Tensor<4>, target: Tensor<4>) -> (Tensor<2>, Tensor<2>) {
+    let b = source.dims()[0];
+    let centred =
+        Tensor::cat(vec![source - net.mean_of(Identity::Source), target - net.mean_of(Identity::Target)], 0);
+    let latent = net.encode_centred(centred);
+    (latent.clone().narrow(0, 0, b), latent.narrow(0, b, b))
+}
+
+/// How far apart the two identities' codes lie: the squared differences of the per-dimension
+/// batch means and standard deviations of `zs` and `zt` (`[B, latent]` each), summed over the
+/// dimensions and divided by their summed pooled variance, so `E` cannot shrink it by scaling
+/// its codes down (the decoders' dense layers would scale them back up).
+///
+/// 0 when both batches have the same first two moments, about `2 / B` for two batches drawn
+/// from one distribution, and over 1 when the codes sit apart by more than their spread.
+/// Why: `D_t` learns only from codes of target images; a source code outside their region is
+/// decoded by extrapolation. Pulling the moments together (as Deep CORAL aligns domains,
+/// Sun & Saenko 2016) keeps the source codes where `D_t` has learned to decode.
+pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
+    let moments = |z: Tensor<2>| {
+        let mean = z.clone().mean_dim(0);
+        let var = (z - mean.clone()).powi_scalar(2).mean_dim(0);
+        (mean, var)
+    };
+    let (mean_s, var_s) = moments(zs);
+    let (mean_t, var_t) = moments(zt);
+    // The small floor keeps the square root differentiable at a dimension with no spread.
+    let (std_s, std_t) = ((var_s.clone() + 1e-8).sqrt(), (var_t.clone() + 1e-8).sqrt());
+    let gap = (mean_s - mean_t).powi_scalar(2).sum() + (std_s - std_t).powi_scalar(2).sum();
+    let pooled = ((var_s + var_t) * 0.5).sum() + 1e-8;
+    gap / pooled
+}
+
+/// The losses of one training step: `[recon, recon_source, recon_target]` as
+/// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
+/// optimised total is `recon + latent_match · latent_gap`.
+pub fn training_losses(
+    net: &ReenactNet,
+    source: Tensor<4>,
+    target: Tensor<4>,
+    config: &ReenactTrainConfig,
+) -> (Tensor<1>, Vec<Tensor<1>>) {
+    let (zs, zt) = encode_both(net, source.clone(), target.clone());
+    let ls = config.recon.apply(net.decode(zs.clone(), Identity::Source), source);
+    let lt = config.recon.apply(net.decode(zt.clone(), Identity::Target), target);
+    let recon = ls.clone() + lt.clone();
+    if config.latent_match > 0.0 {
+        let gap = latent_gap(zs, zt);
+        let total = recon.clone() + gap.clone() * config.latent_match as f64;
+        (total, vec![recon, ls, lt, gap])
+    } else {
+        (recon.clone(), vec![recon, ls, lt])
+    }
 }
 
 /// A ReenactNet with its optimizer and data, for [`trainkit::train`].
@@ -157,8 +211,14 @@ impl<'a> ReenactTrainer<'a> {
                 )));
             }
         }
-        if config.batch == 0 || config.learning_rate.is_nan() || config.learning_rate <= 0.0 {
-            return Err(TrainError::Config("batch and learning rate must be positive".into()));
+        if config.batch == 0 || !(config.learning_rate.is_finite() && config.learning_rate > 0.0) {
+            return Err(TrainError::Config("batch and learning rate must be positive and finite".into()));
+        }
+        if !(config.latent_match.is_finite() && config.latent_match >= 0.0) {
+            return Err(TrainError::Config(format!(
+                "the latent-matching weight must be finite and ≥ 0, not {}",
+                config.latent_match
+            )));
         }
         if matches!(config.recon, ReconLoss::L1Dssim { .. })
             && config.network.image_size < trainkit::ssim::WINDOW
@@ -212,7 +272,11 @@ impl Trainable for ReenactTrainer<'_> {
     }
 
     fn loss_names(&self) -> Vec<String> {
-        vec!["recon".into(), "recon_source".into(), "recon_target".into()]
+        let mut names = vec!["recon".into(), "recon_source".into(), "recon_target".into()];
+        if self.config.latent_match > 0.0 {
+            names.push("latent_gap".into());
+        }
+        names
     }
 
     fn images_per_step(&self) -> usize {
@@ -223,9 +287,9 @@ impl Trainable for ReenactTrainer<'_> {
         let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
         let model = self.model.take().expect("model present between steps");
-        let [loss, ls, lt] = reconstruction_loss_with(&model, source, target, self.config.recon);
-        let grads = loss.backward();
-        let values = [loss, ls, lt].map(|t| t.into_scalar::<f32>() as f64).to_vec();
+        let (total, terms) = training_losses(&model, source, target, &self.config);
+        let grads = total.backward();
+        let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {
             self.model = Some(model);
             return Err(e);
@@ -365,5 +429,96 @@ mod tests {
         assert!((scalar(&ls) - (scalar(&plain[1]) + 2.0 * dssim)).abs() < 1e-5);
         assert!(scalar(&lt) > scalar(&plain[2]));
         assert!((scalar(&total) - scalar(&ls) - scalar(&lt)).abs() < 1e-5);
+    }
+
+    fn codes(values: &[f64], rows: usize) -> Tensor<2> {
+        let cols = values.len() / rows;
+        let data: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+        Tensor::<2>::from_data(TensorData::new(data, [rows, cols]), &trainkit::cpu_device())
+    }
+
+    /// `latent_gap` by its definition, in f64 loops.
+    fn naive_gap(zs: &[f64], zt: &[f64], rows: usize) -> f64 {
+        let cols = zs.len() / rows;
+        let moments = |z: &[f64], c: usize| {
+            let mean = (0..rows).map(|r| z[r * cols + c]).sum::<f64>() / rows as f64;
+            let var = (0..rows).map(|r| (z[r * cols + c] - mean).powi(2)).sum::<f64>() / rows as f64;
+            (mean, var)
+        };
+        let (mut gap, mut pooled) = (0.0, 0.0);
+        for c in 0..cols {
+            let ((ms, vs), (mt, vt)) = (moments(zs, c), moments(zt, c));
+            gap += (ms - mt).powi(2) + (vs.sqrt() - vt.sqrt()).powi(2);
+            pooled += (vs + vt) / 2.0;
+        }
+        gap / pooled
+    }
+
+    fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..n)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn latent_gap_is_its_definition_zero_on_equal_moments_and_scale_free() {
+        let (rows, cols) = (6, 5);
+        let zs = pseudo_random(rows * cols, 1);
+        // Shifted and stretched per dimension.
+        let zt: Vec<f64> = pseudo_random(rows * cols, 2)
+            .iter()
+            .enumerate()
+            .map(|(i, v)| 1.5 * v + 0.3 * (i % cols) as f64)
+            .collect();
+        let gap =
+            |a: &[f64], b: &[f64]| latent_gap(codes(a, rows), codes(b, rows)).into_scalar::<f32>() as f64;
+        let expected = naive_gap(&zs, &zt, rows);
+        assert!(expected > 0.1, "{expected}");
+        assert!(
+            (gap(&zs, &zt) - expected).abs() < 1e-5 * expected.max(1.0),
+            "{} vs {expected}",
+            gap(&zs, &zt)
+        );
+        // A batch against itself, and against a reordering of itself: no gap.
+        let reversed: Vec<f64> = zs.chunks(cols).rev().flatten().copied().collect();
+        assert!(gap(&zs, &zs).abs() < 1e-6);
+        assert!(gap(&zs, &reversed).abs() < 1e-5, "{}", gap(&zs, &reversed));
+        // Scaling both codes by 10 leaves it unchanged: the encoder cannot shrink it away.
+        let scaled = |z: &[f64]| z.iter().map(|v| 10.0 * v).collect::<Vec<f64>>();
+        assert!((gap(&scaled(&zs), &scaled(&zt)) - expected).abs() < 1e-4 * expected);
+    }
+
+    #[test]
+    fn latent_gap_gradient_matches_finite_differences() {
+        let device = trainkit::training_device();
+        let (rows, cols) = (4, 3);
+        let zs = pseudo_random(rows * cols, 5);
+        let zt: Vec<f64> = pseudo_random(rows * cols, 6).iter().map(|v| 0.5 * v + 0.2).collect();
+        let on = |z: &[f64]| {
+            let data: Vec<f32> = z.iter().map(|&v| v as f32).collect();
+            Tensor::<2>::from_data(TensorData::new(data, [rows, cols]), &device)
+        };
+        let x = on(&zs).require_grad();
+        let y = on(&zt);
+        let grads = latent_gap(x.clone(), y).backward();
+        let grad: Vec<f32> = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let h = 1e-5;
+        for i in 0..rows * cols {
+            let (mut plus, mut minus) = (zs.clone(), zs.clone());
+            plus[i] += h;
+            minus[i] -= h;
+            let numeric = (naive_gap(&plus, &zt, rows) - naive_gap(&minus, &zt, rows)) / (2.0 * h);
+            assert!(
+                (grad[i] as f64 - numeric).abs() < 2e-3 * numeric.abs().max(0.1),
+                "{i}: {} vs {numeric}",
+                grad[i]
+            );
+        }
     }
 }

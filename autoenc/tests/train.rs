@@ -37,6 +37,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             leaky_slope: 0.05,
         },
         recon: autoenc::ReconLoss::L1,
+        latent_match: 0.0,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -188,4 +189,45 @@ fn dssim_on_images_smaller_than_its_window_is_a_config_error() {
     // Plain L1 trains on them.
     let plain = ReenactTrainConfig { recon: autoenc::ReconLoss::L1, ..config };
     assert!(ReenactTrainer::new(plain, &images, &images, &device).is_ok());
+}
+
+#[test]
+fn latent_matching_pulls_the_identities_codes_together() {
+    use burn::module::Module;
+    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
+    let device = trainkit::training_device();
+    let cpu = trainkit::cpu_device();
+    let all: Vec<usize> = (0..24).collect();
+    let gap_after = |latent_match: f32| {
+        let dir = tempfile::tempdir().unwrap();
+        let config = ReenactTrainConfig { latent_match, ..tiny_config(4) };
+        let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
+        let summary = trainer.run(&options(dir.path(), 40)).unwrap();
+        let net = trainer.model().valid();
+        let zs = net.encode(trainkit::batch_tensor(&source, &all, &cpu).unwrap(), autoenc::Identity::Source);
+        let zt = net.encode(trainkit::batch_tensor(&target, &all, &cpu).unwrap(), autoenc::Identity::Target);
+        let gap = autoenc::latent_gap(zs, zt).into_scalar::<f32>();
+        let log = std::fs::read_to_string(dir.path().join("loss.csv")).unwrap();
+        (gap, summary.last_losses, log.lines().next().unwrap().to_string())
+    };
+    let (free, free_losses, free_header) = gap_after(0.0);
+    let (matched, matched_losses, matched_header) = gap_after(2.0);
+    eprintln!("latent gap over all 24 + 24 frames: free {free:.4}, matched {matched:.4}");
+    assert_eq!(free_header, "step,recon,recon_source,recon_target");
+    assert_eq!(matched_header, "step,recon,recon_source,recon_target,latent_gap");
+    assert_eq!((free_losses.len(), matched_losses.len()), (3, 4));
+    assert!(matched < 0.5 * free, "matching left the gap at {matched} (free: {free})");
+    // And the networks still reconstruct: within a quarter of the free run's loss.
+    assert!(matched_losses[0] < 1.25 * free_losses[0], "{matched_losses:?} vs {free_losses:?}");
+}
+
+#[test]
+fn a_negative_or_nan_latent_matching_weight_is_a_config_error() {
+    let images = InMemoryImages::new(SIZE, vec![vec![128u8; SIZE * SIZE * 3]; 4]).unwrap();
+    let device = trainkit::training_device();
+    for bad in [-1.0, f32::NAN, f32::INFINITY] {
+        let config = ReenactTrainConfig { latent_match: bad, ..tiny_config(0) };
+        let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
+        assert!(matches!(&err, TrainError::Config(m) if m.contains("latent-matching")), "{err}");
+    }
 }

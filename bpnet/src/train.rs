@@ -264,8 +264,8 @@ impl<'a> BpTrainer<'a> {
                 config.mode.name()
             )));
         }
-        if config.batch == 0 || config.learning_rate.is_nan() || config.learning_rate <= 0.0 {
-            return Err(TrainError::Config("batch and learning rate must be positive".into()));
+        if config.batch == 0 || !(config.learning_rate.is_finite() && config.learning_rate > 0.0) {
+            return Err(TrainError::Config("batch and learning rate must be positive and finite".into()));
         }
         let model = BpNet::new(&config.network, config.seed, device)?
             .with_input_mean(trainkit::mean_image(data, device)?)

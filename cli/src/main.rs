@@ -264,6 +264,13 @@ enum Train {
         /// dissimilarity (1 − SSIM) / 2, weight 1 by default).
         #[arg(long, default_value = "l1")]
         recon_loss: autoenc::ReconLoss,
+        /// Weight of a latent moment-matching term: pulls the per-dimension mean and spread of
+        /// the source and target images' codes together in each batch (0: off, the paper's).
+        #[arg(long, default_value_t = 0.0)]
+        latent_match: f32,
+        /// Adam learning rate (default: the preset's; 3e-4 for `paper`).
+        #[arg(long)]
+        lr: Option<f64>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Output folder (checkpoint.ckpt, loss.csv, loss.png, samples/).
@@ -339,7 +346,19 @@ fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
 fn train(command: Train) -> Result<()> {
     let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
     match command {
-        Train::Reenact { source, target, quality, steps, epochs, recon_loss, seed, out, resume } => {
+        Train::Reenact {
+            source,
+            target,
+            quality,
+            steps,
+            epochs,
+            recon_loss,
+            latent_match,
+            lr,
+            seed,
+            out,
+            resume,
+        } => {
             let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
             if s.manifest.width != t.manifest.width {
                 anyhow::bail!(
@@ -349,7 +368,9 @@ fn train(command: Train) -> Result<()> {
                 );
             }
             let scale = scale_for(&quality, s.manifest.width)?;
-            let config = autoenc::ReenactTrainConfig { recon: recon_loss, ..scale.reenact_config(seed) };
+            let mut config =
+                autoenc::ReenactTrainConfig { recon: recon_loss, latent_match, ..scale.reenact_config(seed) };
+            config.learning_rate = lr.unwrap_or(config.learning_rate);
             let steps = steps.unwrap_or_else(|| {
                 config.steps_for_epochs(epochs.unwrap_or(16), s.manifest.frames, t.manifest.frames)
             });

@@ -243,6 +243,7 @@ impl Scale {
                 leaky_slope: 0.05,
             },
             recon: autoenc::ReconLoss::L1,
+            latent_match: 0.0,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,

@@ -3,7 +3,7 @@
 
 use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
 use cli::pipeline::RasterRenderingLoss;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("faceretarget-pipeline-{name}-{}", std::process::id()));
@@ -214,23 +214,30 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // ReenactNet with the DSSIM term: the checkpoint records the loss; a bad name is refused.
     let (source_data, target_data) = (out.join("data/source"), out.join("data/target"));
     let reenact_dir = out.join("models/reenact-dssim");
-    let reenact = |loss: &str| {
+    let reenact = |loss: &str, latent_match: &str, out: &Path| {
         bin()
             .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
             .args(["--target", target_data.to_str().unwrap(), "--quality", "tiny", "--steps", "2"])
-            .args(["--recon-loss", loss, "--out", reenact_dir.to_str().unwrap()])
+            .args(["--recon-loss", loss, &format!("--latent-match={latent_match}"), "--lr", "0.002"])
+            .args(["--out", out.to_str().unwrap()])
             .output()
             .unwrap()
     };
-    let run = reenact("l1+dssim:0.5");
+    let run = reenact("l1+dssim:0.5", "0.25", &reenact_dir);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let ckpt = trainkit::Checkpoint::read(&reenact_dir.join("checkpoint.ckpt")).unwrap();
     let config: autoenc::ReenactTrainConfig =
         serde_json::from_value(ckpt.meta.config["train"].clone()).unwrap();
     assert_eq!(config.recon, autoenc::ReconLoss::L1Dssim { weight: 0.5 });
-    let run = reenact("l1+ssim");
+    assert_eq!((config.latent_match, config.learning_rate), (0.25, 0.002));
+    let log = std::fs::read_to_string(reenact_dir.join("loss.csv")).unwrap();
+    assert!(log.starts_with("step,recon,recon_source,recon_target,latent_gap\n"), "{log}");
+    let run = reenact("l1+ssim", "0", &reenact_dir);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && stderr.contains("not a reconstruction loss"), "{stderr}");
+    let run = reenact("l1", "-1", &out.join("models/reenact-bad-match"));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("latent-matching weight"), "{stderr}");
 
     let run = bin()
         .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
