@@ -334,6 +334,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                     n.cycle.and_then(|c| c.region_mae).unwrap_or(f64::NAN),
                     n.cycle_neutral.and_then(|c| c.region_mae).unwrap_or(f64::NAN),
                 ),
+                reenactment_region: n.reenactment.and_then(|[r, z]| Some((r.region_mae?, z.region_mae?))),
                 retarget_fps: n.retarget_fps,
                 ablation: n.ablation.iter().map(|(m, a)| (m.clone(), a.psnr, a.ssim)).collect(),
                 stage_seconds,

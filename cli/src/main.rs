@@ -120,6 +120,8 @@ enum Command {
     Dataset {
         #[arg(long)]
         rig: RigSpec,
+        /// Frames to render. With `--animation` the take is looped to this many (each pass under
+        /// fresh jitter); pass its frame count for one pass.
         #[arg(long, default_value_t = 1000)]
         frames: usize,
         #[arg(long, default_value_t = 64)]
@@ -524,6 +526,12 @@ fn run(args: Args) -> Result<()> {
                     n.cycle_region.1,
                     n.retarget_fps
                 );
+                if let Some((reenacted, neutral)) = n.reenactment_region {
+                    println!(
+                        "ReenactNet alone against the ground-truth target renders, where the expression shows: \
+                         MAE {reenacted:.4}, the target's neutral render {neutral:.4}"
+                    );
+                }
                 for (mode, psnr, ssim) in &n.ablation {
                     println!("BPNet ablation {mode:>5}: PSNR {psnr:.2} dB, SSIM {ssim:.4}");
                 }

@@ -609,6 +609,9 @@ pub struct NetworkFigures {
     pub cycle_neutral: (f64, f64),
     /// MAE where the source's expression shows `(cycle, neutral-pose reference)`.
     pub cycle_region: (f64, f64),
+    /// ReenactNet alone where the target's expression shows `(reenacted images, the target's
+    /// neutral render)` against the ground-truth target renders; `None` without a ground truth.
+    pub reenactment_region: Option<(f64, f64)>,
     /// Retargeting throughput (render + reenact + predict), frames/s.
     pub retarget_fps: f64,
     /// BPNet ablation on held-out target renders: `(mode, PSNR dB, SSIM)`.

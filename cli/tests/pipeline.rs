@@ -82,6 +82,10 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert_eq!(ours_csv.channels().len(), ben.rig.shape_count());
     let json: serde_json::Value = serde_json::from_str(&text("networks.json")).unwrap();
     assert_eq!(json["scale"]["name"], "tiny");
+    // The built-in pair's ground truth is known, so ReenactNet alone is scored.
+    let (reenacted, neutral) = figures.reenactment_region.expect("ReenactNet-alone scores");
+    assert!(reenacted > 0.0 && reenacted < 1.0 && neutral > 0.0 && neutral < 1.0, "{figures:?}");
+    assert_eq!(json["reenactment_region"][0].as_f64(), Some(reenacted));
     let md = text("report.md");
     assert!(
         md.contains(cli::OURS) && md.contains("BPNet loss ablation") && md.contains("Cycle consistency"),
