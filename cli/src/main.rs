@@ -242,6 +242,37 @@ enum Command {
     },
 }
 
+/// What every `train` command takes: preset, length, optimizer, seed, output.
+#[derive(clap::Args)]
+struct TrainRun {
+    /// Widths, batch and learning rate of this preset (`paper`: the paper's; `demo`, `tiny`:
+    /// smaller and faster); the image size is the data's.
+    #[arg(long, default_value = "paper")]
+    quality: String,
+    /// Optimizer steps (default: the paper's epochs, 16 for ReenactNet and 8 for BPNet).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Passes over the (larger) dataset instead of `--steps`.
+    #[arg(long, conflicts_with = "steps")]
+    epochs: Option<u64>,
+    /// Images per step, per identity for ReenactNet (default: the preset's; 16 and 5 for
+    /// `paper`).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Adam learning rate (default: the preset's; 3e-4 for `paper`).
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (checkpoint.ckpt, loss.csv, loss.png, samples/).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue an interrupted run in `--out` (an existing checkpoint is never overwritten
+    /// without it).
+    #[arg(long)]
+    resume: bool,
+}
+
 #[derive(Subcommand)]
 enum Train {
     /// ReenactNet on a source and a target dataset.
@@ -252,16 +283,6 @@ enum Train {
         /// Target-rig dataset folder.
         #[arg(long)]
         target: PathBuf,
-        /// Widths, batch and learning rate of this preset (`paper`: the paper's; `demo`, `tiny`:
-        /// smaller and faster); the image size is the data's.
-        #[arg(long, default_value = "paper")]
-        quality: String,
-        /// Optimizer steps (default: 16 epochs, the paper's).
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Passes over the larger dataset (default 16).
-        #[arg(long, conflicts_with = "steps")]
-        epochs: Option<u64>,
         /// Reconstruction loss: `l1` (the paper's) or `l1+dssim[:WEIGHT]` (plus the structural
         /// dissimilarity (1 − SSIM) / 2, weight 1 by default).
         #[arg(long, default_value = "l1")]
@@ -270,16 +291,8 @@ enum Train {
         /// the source and target images' codes together in each batch (0: off, the paper's).
         #[arg(long, default_value_t = 0.0)]
         latent_match: f32,
-        /// Adam learning rate (default: the preset's; 3e-4 for `paper`).
-        #[arg(long)]
-        lr: Option<f64>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Output folder (checkpoint.ckpt, loss.csv, loss.png, samples/).
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long)]
-        resume: bool,
+        #[command(flatten)]
+        run: TrainRun,
     },
     /// BPNet for a rig on that rig's dataset.
     Bpnet {
@@ -301,27 +314,8 @@ enum Train {
         lambda_w: f64,
         #[arg(long, default_value_t = 1.0)]
         lambda_r: f64,
-        /// Widths, batch and learning rate of this preset (`paper`: Adam 3e-4, batch 5).
-        #[arg(long, default_value = "paper")]
-        quality: String,
-        /// Optimizer steps (default: 8 epochs, the paper's).
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Passes over the dataset (default 8).
-        #[arg(long, conflicts_with = "steps")]
-        epochs: Option<u64>,
-        /// Images per step (default: the preset's; 5 for `paper`).
-        #[arg(long)]
-        batch: Option<usize>,
-        /// Adam learning rate (default: the preset's).
-        #[arg(long)]
-        lr: Option<f64>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long)]
-        resume: bool,
+        #[command(flatten)]
+        run: TrainRun,
     },
 }
 
@@ -348,19 +342,7 @@ fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
 fn train(command: Train) -> Result<()> {
     let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
     match command {
-        Train::Reenact {
-            source,
-            target,
-            quality,
-            steps,
-            epochs,
-            recon_loss,
-            latent_match,
-            lr,
-            seed,
-            out,
-            resume,
-        } => {
+        Train::Reenact { source, target, recon_loss, latent_match, run: train_run } => {
             let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
             if s.manifest.width != t.manifest.width {
                 anyhow::bail!(
@@ -369,51 +351,40 @@ fn train(command: Train) -> Result<()> {
                     t.manifest.width
                 );
             }
-            let scale = scale_for(&quality, s.manifest.width)?;
-            let mut config =
-                autoenc::ReenactTrainConfig { recon: recon_loss, latent_match, ..scale.reenact_config(seed) };
-            config.learning_rate = lr.unwrap_or(config.learning_rate);
-            let steps = steps.unwrap_or_else(|| {
-                config.steps_for_epochs(epochs.unwrap_or(16), s.manifest.frames, t.manifest.frames)
+            let scale = scale_for(&train_run.quality, s.manifest.width)?;
+            let mut config = autoenc::ReenactTrainConfig {
+                recon: recon_loss,
+                latent_match,
+                ..scale.reenact_config(train_run.seed)
+            };
+            config.batch = train_run.batch.unwrap_or(config.batch);
+            config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
+            let steps = train_run.steps.unwrap_or_else(|| {
+                config.steps_for_epochs(train_run.epochs.unwrap_or(16), s.manifest.frames, t.manifest.frames)
             });
             let summary = cli::pipeline::train_reenact(
                 &s,
                 &t,
                 config,
                 steps,
-                &out,
-                &cli::pipeline::RunOptions { resume, ..run },
+                &train_run.out,
+                &cli::pipeline::RunOptions { resume: train_run.resume, ..run },
             )?;
             report_training("ReenactNet", &summary);
         }
-        Train::Bpnet {
-            rig,
-            dataset,
-            loss,
-            weight_loss,
-            test_data,
-            lambda_w,
-            lambda_r,
-            quality,
-            steps,
-            epochs,
-            batch,
-            lr,
-            seed,
-            out,
-            resume,
-        } => {
+        Train::Bpnet { rig, dataset, loss, weight_loss, test_data, lambda_w, lambda_r, run: train_run } => {
             let rig = rig.load()?;
             let data = cli::dataset::Dataset::open(&dataset)?;
-            let scale = scale_for(&quality, data.manifest.width)?;
-            let mut config = scale.bpnet_config(&rig, loss.parse()?, seed);
+            let scale = scale_for(&train_run.quality, data.manifest.width)?;
+            let mut config = scale.bpnet_config(&rig, loss.parse()?, train_run.seed);
             config.weight_loss = weight_loss.parse()?;
             config.lambda_w = lambda_w;
             config.lambda_r = lambda_r;
-            config.batch = batch.unwrap_or(config.batch);
-            config.learning_rate = lr.unwrap_or(config.learning_rate);
-            let steps =
-                steps.unwrap_or_else(|| config.steps_for_epochs(epochs.unwrap_or(8), data.manifest.frames));
+            config.batch = train_run.batch.unwrap_or(config.batch);
+            config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
+            let steps = train_run.steps.unwrap_or_else(|| {
+                config.steps_for_epochs(train_run.epochs.unwrap_or(8), data.manifest.frames)
+            });
             // Open the test set before training, so a wrong path fails fast.
             let test = test_data.as_deref().map(cli::dataset::Dataset::open).transpose()?;
             if let Some(test) = &test {
@@ -424,12 +395,12 @@ fn train(command: Train) -> Result<()> {
                 &data,
                 config,
                 steps,
-                &out,
-                &cli::pipeline::RunOptions { resume, ..run },
+                &train_run.out,
+                &cli::pipeline::RunOptions { resume: train_run.resume, ..run },
             )?;
             report_training("BPNet", &summary);
             if let Some(test) = &test {
-                let report = cli::pipeline::score_bpnet_held_out(&rig, &data, test, &out)?;
+                let report = cli::pipeline::score_bpnet_held_out(&rig, &data, test, &train_run.out)?;
                 println!(
                     "held-out weight MAE on {} images: BPNet {:.4}, mean pose {:.4}, neutral {:.4}; \
                      {} of {} shapes at most 0.8 × the better of the two",
