@@ -35,6 +35,6 @@ mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
 pub use train::{
-    latent_gap, reconstruction_loss, reconstruction_loss_with, training_losses, ReconLoss,
-    ReenactTrainConfig, ReenactTrainer, Reenactor,
+    gradient_difference, latent_gap, reconstruction_loss, reconstruction_loss_with, training_losses,
+    ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
 };

@@ -26,6 +26,14 @@ pub enum ReconLoss {
         /// Weight of the DSSIM term.
         weight: f32,
     },
+    /// L1 plus `weight ×` the gradient difference `|∂x D − ∂x I| + |∂y D − ∂y I|` (mean over
+    /// pixels; Mathieu et al. 2016's sharpening term for predicted frames). Under plain L1 a
+    /// shading change across a few pixels costs its area; its edges cost as much again here, so
+    /// a decoder that blurs a lip line or a crease pays for it.
+    L1Gradient {
+        /// Weight of the gradient term.
+        weight: f32,
+    },
 }
 
 impl ReconLoss {
@@ -34,6 +42,7 @@ impl ReconLoss {
         match self {
             Self::L1 => "l1".into(),
             Self::L1Dssim { weight } => format!("l1+dssim:{weight}"),
+            Self::L1Gradient { weight } => format!("l1+grad:{weight}"),
         }
     }
 
@@ -43,21 +52,44 @@ impl ReconLoss {
         match *self {
             Self::L1 => l1,
             Self::L1Dssim { weight } => l1 + trainkit::ssim::dssim(decoded, images, 1.0) * weight as f64,
+            Self::L1Gradient { weight } => l1 + gradient_difference(decoded, images) * weight as f64,
         }
     }
 }
 
+/// `mean |∂x a − ∂x b| + mean |∂y a − ∂y b|` of `[B, C, H, W]` images, with forward
+/// differences between neighbouring pixels.
+pub fn gradient_difference(a: Tensor<4>, b: Tensor<4>) -> Tensor<1> {
+    let d = a - b;
+    let [_, _, h, w] = d.dims();
+    let dx = d.clone().narrow(3, 1, w - 1) - d.clone().narrow(3, 0, w - 1);
+    let dy = d.clone().narrow(2, 1, h - 1) - d.narrow(2, 0, h - 1);
+    dx.abs().mean() + dy.abs().mean()
+}
+
 impl std::str::FromStr for ReconLoss {
     type Err = String;
-    /// `l1`, `l1+dssim` (weight 1) or `l1+dssim:WEIGHT` (finite, ≥ 0).
+    /// `l1`, `l1+dssim`, `l1+grad` (weight 1) or `l1+dssim:WEIGHT`, `l1+grad:WEIGHT` (finite, ≥ 0).
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "l1" => Ok(Self::L1),
-            "l1+dssim" => Ok(Self::L1Dssim { weight: 1.0 }),
-            other => match other.strip_prefix("l1+dssim:").map(str::parse::<f32>) {
-                Some(Ok(w)) if w.is_finite() && w >= 0.0 => Ok(Self::L1Dssim { weight: w }),
-                _ => Err(format!("`{s}` is not a reconstruction loss (l1, l1+dssim or l1+dssim:WEIGHT ≥ 0)")),
+        let bad = || {
+            format!(
+                "`{s}` is not a reconstruction loss (l1, l1+dssim[:WEIGHT] or l1+grad[:WEIGHT], WEIGHT ≥ 0)"
+            )
+        };
+        if s == "l1" {
+            return Ok(Self::L1);
+        }
+        let (term, weight) = match s.split_once(':') {
+            Some((term, w)) => match w.parse::<f32>() {
+                Ok(w) if w.is_finite() && w >= 0.0 => (term, w),
+                _ => return Err(bad()),
             },
+            None => (s, 1.0),
+        };
+        match term {
+            "l1+dssim" => Ok(Self::L1Dssim { weight }),
+            "l1+grad" => Ok(Self::L1Gradient { weight }),
+            _ => Err(bad()),
         }
     }
 }
@@ -383,10 +415,14 @@ mod tests {
         assert_eq!("l1".parse::<ReconLoss>().unwrap(), ReconLoss::L1);
         assert_eq!("l1+dssim".parse::<ReconLoss>().unwrap(), ReconLoss::L1Dssim { weight: 1.0 });
         assert_eq!("l1+dssim:2.5".parse::<ReconLoss>().unwrap(), ReconLoss::L1Dssim { weight: 2.5 });
-        for bad in ["l2", "l1+dssim:", "l1+dssim:-1", "l1+dssim:inf", "dssim"] {
+        assert_eq!("l1+grad".parse::<ReconLoss>().unwrap(), ReconLoss::L1Gradient { weight: 1.0 });
+        assert_eq!("l1+grad:0.5".parse::<ReconLoss>().unwrap(), ReconLoss::L1Gradient { weight: 0.5 });
+        for bad in ["l2", "l1+dssim:", "l1+dssim:-1", "l1+dssim:inf", "dssim", "l1:2", "l1+grad:x", "grad"] {
             assert!(bad.parse::<ReconLoss>().is_err(), "{bad}");
         }
-        for loss in [ReconLoss::L1, ReconLoss::L1Dssim { weight: 3.0 }] {
+        for loss in
+            [ReconLoss::L1, ReconLoss::L1Dssim { weight: 3.0 }, ReconLoss::L1Gradient { weight: 0.25 }]
+        {
             assert_eq!(loss.name().parse::<ReconLoss>().unwrap(), loss);
         }
         // Configurations written before the field existed read as the paper's L1.
@@ -520,5 +556,40 @@ mod tests {
                 grad[i]
             );
         }
+    }
+
+    #[test]
+    fn gradient_difference_is_its_definition_and_blind_to_constant_offsets() {
+        let device = trainkit::cpu_device();
+        let (b, c, h, w) = (2, 3, 5, 4);
+        let a = pseudo_random(b * c * h * w, 7);
+        let z = pseudo_random(b * c * h * w, 8);
+        let tensor = |v: &[f64]| {
+            let data: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+            Tensor::<4>::from_data(TensorData::new(data, [b, c, h, w]), &device)
+        };
+        let at = |v: &[f64], n: usize, ch: usize, y: usize, x: usize| v[((n * c + ch) * h + y) * w + x];
+        let (mut sx, mut sy) = (0.0, 0.0);
+        for n in 0..b {
+            for ch in 0..c {
+                for y in 0..h {
+                    for x in 0..w {
+                        let d = |y: usize, x: usize| at(&a, n, ch, y, x) - at(&z, n, ch, y, x);
+                        if x + 1 < w {
+                            sx += (d(y, x + 1) - d(y, x)).abs();
+                        }
+                        if y + 1 < h {
+                            sy += (d(y + 1, x) - d(y, x)).abs();
+                        }
+                    }
+                }
+            }
+        }
+        let expected = sx / (b * c * h * (w - 1)) as f64 + sy / (b * c * (h - 1) * w) as f64;
+        let got = gradient_difference(tensor(&a), tensor(&z)).into_scalar::<f32>() as f64;
+        assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
+        // An image and the same image brightened everywhere by one constant have equal gradients.
+        let brighter: Vec<f64> = a.iter().map(|v| v + 0.3).collect();
+        assert!(gradient_difference(tensor(&a), tensor(&brighter)).into_scalar::<f32>().abs() < 1e-6);
     }
 }

@@ -283,8 +283,9 @@ enum Train {
         /// Target-rig dataset folder.
         #[arg(long)]
         target: PathBuf,
-        /// Reconstruction loss: `l1` (the paper's) or `l1+dssim[:WEIGHT]` (plus the structural
-        /// dissimilarity (1 − SSIM) / 2, weight 1 by default).
+        /// Reconstruction loss: `l1` (the paper's), `l1+dssim[:WEIGHT]` (plus the structural
+        /// dissimilarity (1 − SSIM) / 2) or `l1+grad[:WEIGHT]` (plus the L1 of the difference of
+        /// horizontal and vertical image gradients); weight 1 by default.
         #[arg(long, default_value = "l1")]
         recon_loss: autoenc::ReconLoss,
         /// Weight of a latent moment-matching term: pulls the per-dimension mean and spread of
