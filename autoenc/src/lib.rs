@@ -13,6 +13,9 @@
 //!   sample strips `source | D_s(E(s)) | D_t(E(s)) | target | D_t(E(t)) | D_s(E(t))`).
 //! - [`latent_gap`]: how far apart the two identities' latent codes lie (batch moments, scale
 //!   free); `ReenactTrainConfig::latent_match` adds it to the loss with that weight.
+//! - [`align`]: registers the source rig's renders onto the target's layout from where each
+//!   rig's images vary (no correspondences), applied inside the network when
+//!   `ReenactTrainConfig::align_source` is set.
 //! - [`Reenactor`]: a trained network loaded from its checkpoint for inference.
 //! - [`layers`]: the network's layers as burn backend extensions with their own backward pass
 //!   (convolutions on NHWC maps, one batched GEMM per product, bias and LeakyReLU fused), over
@@ -22,13 +25,14 @@
 //! ```
 //! use autoenc::{ReenactNet, ReenactNetConfig};
 //! use burn::tensor::Tensor;
-//! let config = ReenactNetConfig { image_size: 16, channels: vec![4, 8], latent: 8, leaky_slope: 0.05 };
+//! let config = ReenactNetConfig { image_size: 16, channels: vec![4, 8], latent: 8, leaky_slope: 0.05, source_alignment: None };
 //! let device = trainkit::cpu_device();
 //! let net = ReenactNet::new(&config, 0, &device).unwrap();
 //! let out = net.reenact(Tensor::zeros([2, 3, 16, 16], &device));
 //! assert_eq!(out.dims(), [2, 3, 16, 16]);
 //! ```
 
+pub mod align;
 pub mod layers;
 mod model;
 mod train;

@@ -1,5 +1,6 @@
 //! The network: encoder `E`, decoders `D_s` and `D_t`.
 
+use crate::align::Alignment;
 use crate::layers::{dense, down_conv, up_conv};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
@@ -20,12 +21,23 @@ pub struct ReenactNetConfig {
     pub latent: usize,
     /// Negative slope of the LeakyReLUs.
     pub leaky_slope: f64,
+    /// Resampling of the source images into the target's layout before `E` (and of `D_s`'s
+    /// output back), from [`crate::align::register`]; `None` (the paper's, and every checkpoint
+    /// from before it existed) uses the renders as they are.
+    #[serde(default)]
+    pub source_alignment: Option<Alignment>,
 }
 
 impl Default for ReenactNetConfig {
     /// The CPU default: 64², 3→32→64→128→256, latent 512 (8.37 M parameters).
     fn default() -> Self {
-        Self { image_size: 64, channels: vec![32, 64, 128, 256], latent: 512, leaky_slope: 0.05 }
+        Self {
+            image_size: 64,
+            channels: vec![32, 64, 128, 256],
+            latent: 512,
+            leaky_slope: 0.05,
+            source_alignment: None,
+        }
     }
 }
 
@@ -134,6 +146,9 @@ pub struct ReenactNet {
     side: usize,
     deep_channels: usize,
     leaky_slope: f64,
+    /// See [`ReenactNetConfig::source_alignment`] (rebuilt from the config, not saved).
+    #[module(skip)]
+    source_alignment: Option<Alignment>,
 }
 
 /// Which decoder.
@@ -194,6 +209,7 @@ impl ReenactNet {
             side,
             deep_channels: cin,
             leaky_slope: config.leaky_slope,
+            source_alignment: config.source_alignment,
         })
     }
 
@@ -228,7 +244,17 @@ impl ReenactNet {
 
     /// `E(x)` of images of `identity`: `[B, 3, S, S]` in [0, 1] → `[B, latent]`.
     pub fn encode(&self, images: Tensor<4>, identity: Identity) -> Tensor<2> {
-        self.encode_centred(images - self.mean_of(identity))
+        self.encode_centred(self.to_network_layout(images, identity) - self.mean_of(identity))
+    }
+
+    /// Images of `identity` in the layout the network works in: the source's resampled by its
+    /// alignment (when it has one), the target's as they are. The means, the priors and the
+    /// raw decoder outputs ([`ReenactNet::decode_aligned`]) are in this layout.
+    pub fn to_network_layout(&self, images: Tensor<4>, identity: Identity) -> Tensor<4> {
+        match (identity, self.source_alignment) {
+            (Identity::Source, Some(alignment)) => alignment.apply(images),
+            _ => images,
+        }
     }
 
     /// `E` of images from which their identity's mean was already subtracted.
@@ -242,8 +268,19 @@ impl ReenactNet {
         dense(x.permute([0, 3, 1, 2]).reshape([b as i64, -1]), &self.encoder.dense)
     }
 
-    /// `D(z)` of one identity: `[B, latent]` → `[B, 3, S, S]` in (0, 1).
+    /// `D(z)` of one identity: `[B, latent]` → `[B, 3, S, S]` in (0, 1), in that identity's own
+    /// image layout (the source's alignment undone).
     pub fn decode(&self, latent: Tensor<2>, identity: Identity) -> Tensor<4> {
+        let decoded = self.decode_aligned(latent, identity);
+        match (identity, self.source_alignment) {
+            (Identity::Source, Some(alignment)) => alignment.inverse().apply(decoded),
+            _ => decoded,
+        }
+    }
+
+    /// `D(z)` in the network's layout (see [`ReenactNet::to_network_layout`]): what the
+    /// reconstruction loss compares.
+    pub fn decode_aligned(&self, latent: Tensor<2>, identity: Identity) -> Tensor<4> {
         let (decoder, prior) = match identity {
             Identity::Source => (&self.source_decoder, &self.source_prior),
             Identity::Target => (&self.target_decoder, &self.target_prior),

@@ -107,6 +107,10 @@ pub struct ReenactTrainConfig {
     /// it existed read as 0).
     #[serde(default)]
     pub latent_match: f32,
+    /// Register the source images onto the target's layout ([`crate::align::register`]) and
+    /// train in that layout; the alignment found is kept in `network.source_alignment`.
+    #[serde(default)]
+    pub align_source: bool,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -122,6 +126,7 @@ impl Default for ReenactTrainConfig {
             network: ReenactNetConfig::default(),
             recon: ReconLoss::L1,
             latent_match: 0.0,
+            align_source: false,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -148,9 +153,10 @@ pub fn reconstruction_loss_with(
     target: Tensor<4>,
     loss: ReconLoss,
 ) -> [Tensor<1>; 3] {
+    let source = net.to_network_layout(source, Identity::Source);
     let (zs, zt) = encode_both(net, source.clone(), target.clone());
-    let ls = loss.apply(net.decode(zs, Identity::Source), source);
-    let lt = loss.apply(net.decode(zt, Identity::Target), target);
+    let ls = loss.apply(net.decode_aligned(zs, Identity::Source), source);
+    let lt = loss.apply(net.decode_aligned(zt, Identity::Target), target);
     [ls.clone() + lt.clone(), ls, lt]
 }
 
@@ -160,6 +166,7 @@ fn encode_both(net: &ReenactNet, source: Tensor<4>, target: Tensor<4>) -> (Tenso
     let b = source.dims()[0];
     let centred =
         Tensor::cat(vec![source - net.mean_of(Identity::Source), target - net.mean_of(Identity::Target)], 0);
+    // Callers pass the source batch already in the network's layout.
     let latent = net.encode_centred(centred);
     (latent.clone().narrow(0, 0, b), latent.narrow(0, b, b))
 }
@@ -198,9 +205,10 @@ pub fn training_losses(
     target: Tensor<4>,
     config: &ReenactTrainConfig,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
+    let source = net.to_network_layout(source, Identity::Source);
     let (zs, zt) = encode_both(net, source.clone(), target.clone());
-    let ls = config.recon.apply(net.decode(zs.clone(), Identity::Source), source);
-    let lt = config.recon.apply(net.decode(zt.clone(), Identity::Target), target);
+    let ls = config.recon.apply(net.decode_aligned(zs.clone(), Identity::Source), source);
+    let lt = config.recon.apply(net.decode_aligned(zt.clone(), Identity::Target), target);
     let recon = ls.clone() + lt.clone();
     if config.latent_match > 0.0 {
         let gap = latent_gap(zs, zt);
@@ -261,10 +269,16 @@ impl<'a> ReenactTrainer<'a> {
                 config.network.image_size
             )));
         }
-        let model = ReenactNet::new(&config.network, config.seed, device)?.with_identity_means(
-            trainkit::mean_image(source, device)?,
-            trainkit::mean_image(target, device)?,
-        );
+        let mut config = config;
+        config.network.source_alignment =
+            if config.align_source { Some(crate::align::register(source, target)?) } else { None };
+        let model = ReenactNet::new(&config.network, config.seed, device)?;
+        // The source mean in the network's layout: resampling is linear, so the mean of the
+        // aligned images is the aligned mean.
+        let source_mean = model
+            .to_network_layout(trainkit::mean_image(source, device)?.unsqueeze::<4>(), Identity::Source)
+            .squeeze::<3>();
+        let model = model.with_identity_means(source_mean, trainkit::mean_image(target, device)?);
         let source_order = BatchOrder { len: source.len(), batch: config.batch, seed: config.seed ^ 0x5 };
         let target_order = BatchOrder { len: target.len(), batch: config.batch, seed: config.seed ^ 0x7 };
         Ok(Self {
@@ -434,7 +448,13 @@ mod tests {
     #[test]
     fn losses_are_l1_plus_the_weighted_dssim() {
         let device = trainkit::cpu_device();
-        let config = ReenactNetConfig { image_size: 16, channels: vec![4, 8], latent: 8, leaky_slope: 0.05 };
+        let config = ReenactNetConfig {
+            image_size: 16,
+            channels: vec![4, 8],
+            latent: 8,
+            leaky_slope: 0.05,
+            source_alignment: None,
+        };
         let net = ReenactNet::new(&config, 3, &device).unwrap();
         let image = |seed: u64| {
             let values: Vec<f32> =

@@ -35,9 +35,11 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             channels: vec![8, 16, 32],
             latent: 32,
             leaky_slope: 0.05,
+            source_alignment: None,
         },
         recon: autoenc::ReconLoss::L1,
         latent_match: 0.0,
+        align_source: false,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -179,7 +181,13 @@ fn a_diverging_run_stops_and_keeps_the_last_good_checkpoint() {
 fn dssim_on_images_smaller_than_its_window_is_a_config_error() {
     let images = InMemoryImages::new(8, vec![vec![128u8; 8 * 8 * 3]; 4]).unwrap();
     let config = ReenactTrainConfig {
-        network: ReenactNetConfig { image_size: 8, channels: vec![4, 8], latent: 8, leaky_slope: 0.05 },
+        network: ReenactNetConfig {
+            image_size: 8,
+            channels: vec![4, 8],
+            latent: 8,
+            leaky_slope: 0.05,
+            source_alignment: None,
+        },
         recon: autoenc::ReconLoss::L1Dssim { weight: 1.0 },
         ..tiny_config(0)
     };
@@ -230,4 +238,57 @@ fn a_negative_or_nan_latent_matching_weight_is_a_config_error() {
         let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
         assert!(matches!(&err, TrainError::Config(m) if m.contains("latent-matching")), "{err}");
     }
+}
+
+#[test]
+fn an_aligned_network_trains_and_reloads_with_its_alignment() {
+    use burn::module::Module;
+    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
+    let dir = tempfile::tempdir().unwrap();
+    let device = trainkit::training_device();
+    let config = ReenactTrainConfig { align_source: true, ..tiny_config(5) };
+    let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
+    let summary = trainer.run(&options(dir.path(), 30)).unwrap();
+    assert!(summary.last_losses[0] < 0.8 * summary.first_losses.as_ref().unwrap()[0], "{summary:?}");
+    let loaded = Reenactor::load(&dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    let alignment = loaded.config.network.source_alignment.expect("the alignment is saved");
+    assert_eq!(alignment, autoenc::align::register(&source, &target).unwrap());
+    let batch = trainkit::batch_tensor(&source, &[0, 1, 2], &trainkit::cpu_device()).unwrap();
+    let live = trainer.model().valid().reenact(batch.clone()).into_data();
+    assert_eq!(live.as_bytes(), loaded.net.reenact(batch).into_data().as_bytes());
+}
+
+#[test]
+fn the_identity_alignment_changes_nothing() {
+    let device = trainkit::cpu_device();
+    let plain = tiny_config(6).network;
+    let aligned =
+        ReenactNetConfig { source_alignment: Some(autoenc::align::Alignment::default()), ..plain.clone() };
+    let (a, b) = (
+        autoenc::ReenactNet::new(&plain, 6, &device).unwrap(),
+        autoenc::ReenactNet::new(&aligned, 6, &device).unwrap(),
+    );
+    let source = renders("ada", 3, 4);
+    let batch = trainkit::batch_tensor(&source, &[0, 1, 2], &device).unwrap();
+    let (x, y): (Vec<f32>, Vec<f32>) = (
+        a.reenact(batch.clone()).into_data().try_to_vec().unwrap(),
+        b.reenact(batch.clone()).into_data().try_to_vec().unwrap(),
+    );
+    assert!(x.iter().zip(&y).all(|(p, q)| (p - q).abs() < 1e-6));
+    let (x, y): (Vec<f32>, Vec<f32>) = (
+        a.reconstruct(batch.clone(), autoenc::Identity::Source).into_data().try_to_vec().unwrap(),
+        b.reconstruct(batch.clone(), autoenc::Identity::Source).into_data().try_to_vec().unwrap(),
+    );
+    assert!(x.iter().zip(&y).all(|(p, q)| (p - q).abs() < 1e-6));
+    // While a real one does change what the encoder sees.
+    let stretch = autoenc::align::AxisMap { scale: 0.8, offset: 3.0 };
+    let stretched = ReenactNetConfig {
+        source_alignment: Some(autoenc::align::Alignment { rows: stretch, columns: stretch }),
+        ..plain
+    };
+    let c = autoenc::ReenactNet::new(&stretched, 6, &device).unwrap();
+    let z: Vec<f32> = c.encode(batch.clone(), autoenc::Identity::Source).into_data().try_to_vec().unwrap();
+    let x: Vec<f32> = a.encode(batch, autoenc::Identity::Source).into_data().try_to_vec().unwrap();
+    let largest = x.iter().zip(&z).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+    assert!(largest > 1e-3, "{largest}");
 }

@@ -292,6 +292,11 @@ enum Train {
         /// the source and target images' codes together in each batch (0: off, the paper's).
         #[arg(long, default_value_t = 0.0)]
         latent_match: f32,
+        /// Register the source images onto the target's layout (a vertical and a horizontal
+        /// stretch and shift that overlay where each rig's images vary: no correspondences) and
+        /// train in it; the alignment is saved in the checkpoint and used at retargeting.
+        #[arg(long)]
+        align_source: bool,
         #[command(flatten)]
         run: TrainRun,
     },
@@ -343,7 +348,7 @@ fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
 fn train(command: Train) -> Result<()> {
     let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
     match command {
-        Train::Reenact { source, target, recon_loss, latent_match, run: train_run } => {
+        Train::Reenact { source, target, recon_loss, latent_match, align_source, run: train_run } => {
             let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
             if s.manifest.width != t.manifest.width {
                 anyhow::bail!(
@@ -356,6 +361,7 @@ fn train(command: Train) -> Result<()> {
             let mut config = autoenc::ReenactTrainConfig {
                 recon: recon_loss,
                 latent_match,
+                align_source,
                 ..scale.reenact_config(train_run.seed)
             };
             config.batch = train_run.batch.unwrap_or(config.batch);

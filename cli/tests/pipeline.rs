@@ -223,7 +223,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
             .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
             .args(["--target", target_data.to_str().unwrap(), "--quality", "tiny", "--steps", "2"])
             .args(["--recon-loss", loss, &format!("--latent-match={latent_match}")])
-            .args(["--lr", "0.002", "--batch", "3"])
+            .args(["--lr", "0.002", "--batch", "3", "--align-source"])
             .args(["--out", out.to_str().unwrap()])
             .output()
             .unwrap()
@@ -235,6 +235,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         serde_json::from_value(ckpt.meta.config["train"].clone()).unwrap();
     assert_eq!(config.recon, autoenc::ReconLoss::L1Dssim { weight: 0.5 });
     assert_eq!((config.latent_match, config.learning_rate, config.batch), (0.25, 0.002, 3));
+    assert!(config.align_source && config.network.source_alignment.is_some(), "{config:?}");
     let log = std::fs::read_to_string(reenact_dir.join("loss.csv")).unwrap();
     assert!(log.starts_with("step,recon,recon_source,recon_target,latent_gap\n"), "{log}");
     let run = reenact("l1+ssim", "0", &reenact_dir);
