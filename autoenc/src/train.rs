@@ -153,22 +153,40 @@ pub fn reconstruction_loss_with(
     target: Tensor<4>,
     loss: ReconLoss,
 ) -> [Tensor<1>; 3] {
-    let source = net.to_network_layout(source, Identity::Source);
-    let (zs, zt) = encode_both(net, source.clone(), target.clone());
-    let ls = loss.apply(net.decode_aligned(zs, Identity::Source), source);
-    let lt = loss.apply(net.decode_aligned(zt, Identity::Target), target);
-    [ls.clone() + lt.clone(), ls, lt]
+    let terms = reconstruction_terms(net, source, target, loss);
+    [terms.source.clone() + terms.target.clone(), terms.source, terms.target]
 }
 
-/// `E` of a source and a target batch in one encoder pass: the encoder is shared, and a batch of
-/// 2B runs faster than two of B.
-fn encode_both(net: &ReenactNet, source: Tensor<4>, target: Tensor<4>) -> (Tensor<2>, Tensor<2>) {
+/// Both identities' reconstruction losses and the codes they came from.
+struct ReconstructionTerms {
+    source: Tensor<1>,
+    target: Tensor<1>,
+    source_codes: Tensor<2>,
+    target_codes: Tensor<2>,
+}
+
+/// One encoder pass over both batches (the encoder is shared, and a batch of 2B runs faster
+/// than two of B), each decoder's output against its batch in the network's layout.
+fn reconstruction_terms(
+    net: &ReenactNet,
+    source: Tensor<4>,
+    target: Tensor<4>,
+    loss: ReconLoss,
+) -> ReconstructionTerms {
     let b = source.dims()[0];
-    let centred =
-        Tensor::cat(vec![source - net.mean_of(Identity::Source), target - net.mean_of(Identity::Target)], 0);
-    // Callers pass the source batch already in the network's layout.
+    let source = net.to_network_layout(source, Identity::Source);
+    let centred = Tensor::cat(
+        vec![source.clone() - net.mean_of(Identity::Source), target.clone() - net.mean_of(Identity::Target)],
+        0,
+    );
     let latent = net.encode_centred(centred);
-    (latent.clone().narrow(0, 0, b), latent.narrow(0, b, b))
+    let (zs, zt) = (latent.clone().narrow(0, 0, b), latent.narrow(0, b, b));
+    ReconstructionTerms {
+        source: loss.apply(net.decode_aligned(zs.clone(), Identity::Source), source),
+        target: loss.apply(net.decode_aligned(zt.clone(), Identity::Target), target),
+        source_codes: zs,
+        target_codes: zt,
+    }
 }
 
 /// How far apart the two identities' codes lie: the squared differences of the per-dimension
@@ -176,7 +194,7 @@ fn encode_both(net: &ReenactNet, source: Tensor<4>, target: Tensor<4>) -> (Tenso
 /// dimensions and divided by their summed pooled variance, so `E` cannot shrink it by scaling
 /// its codes down (the decoders' dense layers would scale them back up).
 ///
-/// 0 when both batches have the same first two moments, about `2 / B` for two batches drawn
+/// 0 when both batches have the same first two moments, of order `1 / B` for two batches drawn
 /// from one distribution, and over 1 when the codes sit apart by more than their spread.
 /// Why: `D_t` learns only from codes of target images; a source code outside their region is
 /// decoded by extrapolation. Pulling the moments together (as Deep CORAL aligns domains,
@@ -205,13 +223,11 @@ pub fn training_losses(
     target: Tensor<4>,
     config: &ReenactTrainConfig,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
-    let source = net.to_network_layout(source, Identity::Source);
-    let (zs, zt) = encode_both(net, source.clone(), target.clone());
-    let ls = config.recon.apply(net.decode_aligned(zs.clone(), Identity::Source), source);
-    let lt = config.recon.apply(net.decode_aligned(zt.clone(), Identity::Target), target);
+    let terms = reconstruction_terms(net, source, target, config.recon);
+    let (ls, lt) = (terms.source, terms.target);
     let recon = ls.clone() + lt.clone();
     if config.latent_match > 0.0 {
-        let gap = latent_gap(zs, zt);
+        let gap = latent_gap(terms.source_codes, terms.target_codes);
         let total = recon.clone() + gap.clone() * config.latent_match as f64;
         (total, vec![recon, ls, lt, gap])
     } else {
