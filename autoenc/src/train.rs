@@ -108,7 +108,8 @@ pub struct ReenactTrainConfig {
     #[serde(default)]
     pub latent_match: f32,
     /// Register the source images onto the target's layout ([`crate::align::register`]) and
-    /// train in that layout; the alignment found is kept in `network.source_alignment`.
+    /// train in that layout; the alignment found replaces `network.source_alignment` (without
+    /// it, an alignment given there is used as it is).
     #[serde(default)]
     pub align_source: bool,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
@@ -286,8 +287,9 @@ impl<'a> ReenactTrainer<'a> {
             )));
         }
         let mut config = config;
-        config.network.source_alignment =
-            if config.align_source { Some(crate::align::register(source, target)?) } else { None };
+        if config.align_source {
+            config.network.source_alignment = Some(crate::align::register(source, target)?);
+        }
         let model = ReenactNet::new(&config.network, config.seed, device)?;
         // The source mean in the network's layout: resampling is linear, so the mean of the
         // aligned images is the aligned mean.
