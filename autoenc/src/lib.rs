@@ -39,6 +39,6 @@ mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
 pub use train::{
-    gradient_difference, latent_gap, reconstruction_loss, reconstruction_loss_with, training_losses,
-    ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
+    focus_map, gradient_difference, latent_gap, reconstruction_loss, reconstruction_loss_with,
+    training_losses, FocusMaps, ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
 };

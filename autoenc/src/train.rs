@@ -48,13 +48,47 @@ impl ReconLoss {
 
     /// The loss of `decoded` against `images` (`[B, 3, S, S]`).
     pub fn apply(&self, decoded: Tensor<4>, images: Tensor<4>) -> Tensor<1> {
-        let l1 = (decoded.clone() - images.clone()).abs().mean();
+        self.apply_focused(decoded, images, None)
+    }
+
+    /// [`ReconLoss::apply`] with the L1 term's pixels weighted by `focus` (`[1, C, S, S]`,
+    /// mean 1, see [`focus_map`]); the structural terms are left unweighted.
+    pub fn apply_focused(
+        &self,
+        decoded: Tensor<4>,
+        images: Tensor<4>,
+        focus: Option<&Tensor<4>>,
+    ) -> Tensor<1> {
+        let difference = (decoded.clone() - images.clone()).abs();
+        let l1 = match focus {
+            Some(focus) => (difference * focus.clone()).mean(),
+            None => difference.mean(),
+        };
         match *self {
             Self::L1 => l1,
             Self::L1Dssim { weight } => l1 + trainkit::ssim::dssim(decoded, images, 1.0) * weight as f64,
             Self::L1Gradient { weight } => l1 + gradient_difference(decoded, images) * weight as f64,
         }
     }
+}
+
+/// The per-pixel weights of the focused L1 term: `1 + weight · a / mean(a)` for a set's
+/// [`crate::align::activity_map`] `a` (where its images differ from each other: with a fixed
+/// framing, the eyes, brows and mouth), scaled to mean 1 so the loss keeps L1's scale. Uniform
+/// (all 1) when the weight is 0 or the set does not vary.
+///
+/// Why: a face's expression lives in a few percent of the pixels, so under the plain mean a
+/// decoder that draws the mean face there loses little, and drops the expression it should
+/// carry across identities (DeepFaceLab weights eyes and mouth the same way, from landmarks).
+pub fn focus_map(activity: &[f64], weight: f32) -> Vec<f32> {
+    let n = activity.len().max(1) as f64;
+    let mean = activity.iter().sum::<f64>() / n;
+    if !(weight > 0.0 && mean > 0.0 && mean.is_finite()) {
+        return vec![1.0; activity.len()];
+    }
+    let raw: Vec<f64> = activity.iter().map(|a| 1.0 + weight as f64 * a / mean).collect();
+    let raw_mean = raw.iter().sum::<f64>() / n;
+    raw.iter().map(|m| (m / raw_mean) as f32).collect()
 }
 
 /// `mean |∂x a − ∂x b| + mean |∂y a − ∂y b|` of `[B, C, H, W]` images, with forward
@@ -112,6 +146,13 @@ pub struct ReenactTrainConfig {
     /// it, an alignment given there is used as it is).
     #[serde(default)]
     pub align_source: bool,
+    /// Weight `W` of the expression focus: each identity's L1 term weights its pixels by
+    /// [`focus_map`] of that identity's training images (`1 + W · activity / mean activity`,
+    /// mean 1), so the decoders spend their capacity where expressions show. 0 (the paper's
+    /// plain mean, the default, and what checkpoints from before it existed read as) leaves
+    /// every pixel at weight 1.
+    #[serde(default)]
+    pub expression_focus: f32,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -128,6 +169,7 @@ impl Default for ReenactTrainConfig {
             recon: ReconLoss::L1,
             latent_match: 0.0,
             align_source: false,
+            expression_focus: 0.0,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -154,8 +196,40 @@ pub fn reconstruction_loss_with(
     target: Tensor<4>,
     loss: ReconLoss,
 ) -> [Tensor<1>; 3] {
-    let terms = reconstruction_terms(net, source, target, loss);
+    let terms = reconstruction_terms(net, source, target, loss, None);
     [terms.source.clone() + terms.target.clone(), terms.source, terms.target]
+}
+
+/// Each identity's [`focus_map`] as a `[1, 3, S, S]` tensor in the network's layout (the
+/// source's resampled by its alignment).
+#[derive(Debug, Clone)]
+pub struct FocusMaps {
+    /// Weights of the source reconstruction's pixels.
+    pub source: Tensor<4>,
+    /// Weights of the target reconstruction's pixels.
+    pub target: Tensor<4>,
+}
+
+impl FocusMaps {
+    /// The maps of `source` and `target` for `weight`, in `net`'s layout.
+    pub fn new(
+        net: &ReenactNet,
+        source: &dyn ImageSet,
+        target: &dyn ImageSet,
+        weight: f32,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
+        let map = |set: &dyn ImageSet| -> Result<Tensor<4>, TrainError> {
+            let s = set.size();
+            let weights = focus_map(&crate::align::activity_map(set)?, weight);
+            let planes: Vec<f32> = weights.iter().cycle().take(3 * s * s).copied().collect();
+            Ok(Tensor::<4>::from_data(burn::tensor::TensorData::new(planes, [1, 3, s, s]), device))
+        };
+        let source = net.to_network_layout(map(source)?, Identity::Source);
+        // Resampling leaves the border uncovered; rescale so the mean stays 1.
+        let source = source.clone() / source.mean().unsqueeze::<4>();
+        Ok(Self { source, target: map(target)? })
+    }
 }
 
 /// Both identities' reconstruction losses and the codes they came from.
@@ -173,6 +247,7 @@ fn reconstruction_terms(
     source: Tensor<4>,
     target: Tensor<4>,
     loss: ReconLoss,
+    focus: Option<&FocusMaps>,
 ) -> ReconstructionTerms {
     let b = source.dims()[0];
     let source = net.to_network_layout(source, Identity::Source);
@@ -183,8 +258,16 @@ fn reconstruction_terms(
     let latent = net.encode_centred(centred);
     let (zs, zt) = (latent.clone().narrow(0, 0, b), latent.narrow(0, b, b));
     ReconstructionTerms {
-        source: loss.apply(net.decode_aligned(zs.clone(), Identity::Source), source),
-        target: loss.apply(net.decode_aligned(zt.clone(), Identity::Target), target),
+        source: loss.apply_focused(
+            net.decode_aligned(zs.clone(), Identity::Source),
+            source,
+            focus.map(|f| &f.source),
+        ),
+        target: loss.apply_focused(
+            net.decode_aligned(zt.clone(), Identity::Target),
+            target,
+            focus.map(|f| &f.target),
+        ),
         source_codes: zs,
         target_codes: zt,
     }
@@ -223,8 +306,9 @@ pub fn training_losses(
     source: Tensor<4>,
     target: Tensor<4>,
     config: &ReenactTrainConfig,
+    focus: Option<&FocusMaps>,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
-    let terms = reconstruction_terms(net, source, target, config.recon);
+    let terms = reconstruction_terms(net, source, target, config.recon, focus);
     let (ls, lt) = (terms.source, terms.target);
     let recon = ls.clone() + lt.clone();
     if config.latent_match > 0.0 {
@@ -245,6 +329,7 @@ pub struct ReenactTrainer<'a> {
     target: &'a dyn ImageSet,
     source_order: BatchOrder,
     target_order: BatchOrder,
+    focus: Option<FocusMaps>,
     device: Device,
 }
 
@@ -277,6 +362,12 @@ impl<'a> ReenactTrainer<'a> {
                 config.latent_match
             )));
         }
+        if !(config.expression_focus.is_finite() && config.expression_focus >= 0.0) {
+            return Err(TrainError::Config(format!(
+                "the expression-focus weight must be finite and ≥ 0, not {}",
+                config.expression_focus
+            )));
+        }
         if matches!(config.recon, ReconLoss::L1Dssim { .. })
             && config.network.image_size < trainkit::ssim::WINDOW
         {
@@ -297,6 +388,9 @@ impl<'a> ReenactTrainer<'a> {
             .to_network_layout(trainkit::mean_image(source, device)?.unsqueeze::<4>(), Identity::Source)
             .squeeze::<3>();
         let model = model.with_identity_means(source_mean, trainkit::mean_image(target, device)?);
+        let focus = (config.expression_focus > 0.0)
+            .then(|| FocusMaps::new(&model, source, target, config.expression_focus, device))
+            .transpose()?;
         let source_order = BatchOrder { len: source.len(), batch: config.batch, seed: config.seed ^ 0x5 };
         let target_order = BatchOrder { len: target.len(), batch: config.batch, seed: config.seed ^ 0x7 };
         Ok(Self {
@@ -307,6 +401,7 @@ impl<'a> ReenactTrainer<'a> {
             target,
             source_order,
             target_order,
+            focus,
             device: device.clone(),
         })
     }
@@ -351,7 +446,7 @@ impl Trainable for ReenactTrainer<'_> {
         let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
         let model = self.model.take().expect("model present between steps");
-        let (total, terms) = training_losses(&model, source, target, &self.config);
+        let (total, terms) = training_losses(&model, source, target, &self.config, self.focus.as_ref());
         let grads = total.backward();
         let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {
@@ -443,6 +538,47 @@ mod tests {
     use burn::tensor::TensorData;
 
     #[test]
+    fn focus_maps_have_mean_one_and_follow_the_activity() {
+        let activity = [0.0, 0.1, 0.3, 0.0, 0.6, 0.2];
+        let map = focus_map(&activity, 4.0);
+        let mean = map.iter().sum::<f32>() / map.len() as f32;
+        assert!((mean - 1.0).abs() < 1e-6, "{mean}");
+        // 1 + 4 · a / mean(a), mean(a) = 0.2: [1, 3, 7, 1, 13, 5] / 5.
+        for (m, expected) in map.iter().zip([1.0, 3.0, 7.0, 1.0, 13.0, 5.0]) {
+            assert!((m - expected / 5.0).abs() < 1e-6, "{map:?}");
+        }
+        assert_eq!(focus_map(&activity, 0.0), vec![1.0; 6]);
+        assert_eq!(focus_map(&[0.0; 4], 3.0), vec![1.0; 4], "a set that does not vary");
+    }
+
+    #[test]
+    fn the_focused_l1_is_the_weighted_mean_of_the_differences() {
+        let device = trainkit::cpu_device();
+        let values = |seed: usize| -> Vec<f32> {
+            (0..2 * 3 * 16).map(|i| ((i * 37 + seed * 11) % 97) as f32 / 97.0).collect()
+        };
+        let tensor = |v: Vec<f32>| Tensor::<4>::from_data(TensorData::new(v, [2, 3, 4, 4]), &device);
+        let (a, b) = (values(1), values(2));
+        let weights = focus_map(&(0..16).map(|p| (p % 5) as f64).collect::<Vec<_>>(), 2.0);
+        let planes: Vec<f32> = weights.iter().cycle().take(48).copied().collect();
+        let focus = Tensor::<4>::from_data(TensorData::new(planes, [1, 3, 4, 4]), &device);
+        let loss = ReconLoss::L1.apply_focused(tensor(a.clone()), tensor(b.clone()), Some(&focus));
+        let expected: f64 = a
+            .iter()
+            .zip(&b)
+            .enumerate()
+            .map(|(i, (x, y))| ((x - y).abs() * weights[i % 16]) as f64)
+            .sum::<f64>()
+            / 96.0;
+        assert!((loss.into_scalar::<f32>() as f64 - expected).abs() < 1e-6);
+        // Uniform weights are the plain mean.
+        let ones = Tensor::<4>::ones([1, 3, 4, 4], &device);
+        let plain = ReconLoss::L1.apply(tensor(a.clone()), tensor(b.clone())).into_scalar::<f32>();
+        let uniform = ReconLoss::L1.apply_focused(tensor(a), tensor(b), Some(&ones)).into_scalar::<f32>();
+        assert!((plain - uniform).abs() < 1e-7);
+    }
+
+    #[test]
     fn recon_losses_parse_and_round_trip() {
         assert_eq!("l1".parse::<ReconLoss>().unwrap(), ReconLoss::L1);
         assert_eq!("l1+dssim".parse::<ReconLoss>().unwrap(), ReconLoss::L1Dssim { weight: 1.0 });
@@ -461,6 +597,9 @@ mod tests {
         let mut json = serde_json::to_value(ReenactTrainConfig::default()).unwrap();
         json.as_object_mut().unwrap().remove("recon");
         assert_eq!(serde_json::from_value::<ReenactTrainConfig>(json).unwrap().recon, ReconLoss::L1);
+        let mut json = serde_json::to_value(ReenactTrainConfig::default()).unwrap();
+        json.as_object_mut().unwrap().remove("expression_focus");
+        assert_eq!(serde_json::from_value::<ReenactTrainConfig>(json).unwrap().expression_focus, 0.0);
     }
 
     #[test]

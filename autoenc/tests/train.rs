@@ -40,6 +40,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
         recon: autoenc::ReconLoss::L1,
         latent_match: 0.0,
         align_source: false,
+        expression_focus: 0.0,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -291,4 +292,59 @@ fn the_identity_alignment_changes_nothing() {
     let x: Vec<f32> = a.encode(batch, autoenc::Identity::Source).into_data().try_to_vec().unwrap();
     let largest = x.iter().zip(&z).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
     assert!(largest > 1e-3, "{largest}");
+}
+
+#[test]
+fn expression_focus_lowers_the_error_where_the_images_vary() {
+    use burn::module::Module;
+    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
+    let device = trainkit::training_device();
+    let cpu = trainkit::cpu_device();
+    let all: Vec<usize> = (0..24).collect();
+    // The target's most varying pixels: the top tenth of its activity map.
+    let activity = autoenc::align::activity_map(&target).unwrap();
+    let mut sorted = activity.clone();
+    sorted.sort_by(f64::total_cmp);
+    let threshold = sorted[sorted.len() * 9 / 10];
+    let region: Vec<usize> = (0..activity.len()).filter(|&p| activity[p] > threshold).collect();
+    let plane = SIZE * SIZE;
+    const STEPS: u64 = 150;
+    let errors_after = |expression_focus: f32| {
+        let dir = tempfile::tempdir().unwrap();
+        let config = ReenactTrainConfig { expression_focus, ..tiny_config(6) };
+        let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
+        trainer.run(&options(dir.path(), STEPS)).unwrap();
+        let net = trainer.model().valid();
+        let images = trainkit::batch_tensor(&target, &all, &cpu).unwrap();
+        let decoded =
+            net.decode(net.encode(images.clone(), autoenc::Identity::Target), autoenc::Identity::Target);
+        let (d, t): (Vec<f32>, Vec<f32>) =
+            (decoded.into_data().iter::<f32>().collect(), images.into_data().iter::<f32>().collect());
+        let mean_error = |pixels: &mut dyn Iterator<Item = usize>| {
+            let (mut sum, mut n) = (0.0f64, 0usize);
+            for p in pixels {
+                for i in 0..24 {
+                    for c in 0..3 {
+                        let k = (i * 3 + c) * plane + p;
+                        sum += (d[k] - t[k]).abs() as f64;
+                        n += 1;
+                    }
+                }
+            }
+            sum / n as f64
+        };
+        (mean_error(&mut region.iter().copied()), mean_error(&mut (0..plane)))
+    };
+    let ((plain_region, plain_all), (focused_region, focused_all)) = (errors_after(0.0), errors_after(4.0));
+    eprintln!(
+        "target reconstruction MAE where the images vary / whole frame: plain {plain_region:.4} / \
+         {plain_all:.4}, focused {focused_region:.4} / {focused_all:.4}"
+    );
+    assert!(focused_region < 0.8 * plain_region, "focused {focused_region} vs plain {plain_region}");
+    // Bad weights are configuration errors.
+    for bad in [-1.0, f32::NAN, f32::INFINITY] {
+        let config = ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) };
+        let err = ReenactTrainer::new(config, &source, &target, &device).err().expect("refused");
+        assert!(matches!(&err, TrainError::Config(m) if m.contains("expression-focus")), "{err}");
+    }
 }

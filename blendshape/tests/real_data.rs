@@ -55,6 +55,36 @@ fn ict_face_region() {
 }
 
 #[test]
+fn ict_face_with_mouth_interior_keeps_the_face_and_adds_the_teeth() {
+    if data_dir().is_none() {
+        return;
+    }
+    let (face, mouth) = (load("ict-face.toml"), load("ict-face-mouth.toml"));
+    // Face 9,409 + mouth socket 2,046 + eye sockets 2 × 384 + gums and tongue 2,977 + teeth
+    // 4,412 + eyeballs 2 × 1,570 (ICT-FaceKit's region table).
+    assert_eq!(mouth.vertex_count(), 22752);
+    let sources = mouth.source_vertices().unwrap();
+    assert!(sources[..9409].iter().copied().eq(0..9409u32), "the face block comes first, in order");
+    assert!(sources[9409..].iter().all(|&v| (11248..=24590).contains(&v)));
+    assert!(face.shape_names().eq(mouth.shape_names()), "the same shapes in the same order");
+    // On the face block the two rigs agree for any weights: the interior adds, it changes nothing.
+    let w: Vec<f32> = (0..face.shape_count()).map(|k| ((k * 7) % 10) as f32 / 10.0).collect();
+    let (a, b) = (face.evaluate(&w).unwrap(), mouth.evaluate(&w).unwrap());
+    assert!(a.iter().zip(&b[..9409]).all(|(p, q)| p == q));
+    assert_eq!(face.triangles(), &mouth.triangles()[..face.triangles().len()]);
+    // jawOpen carries the lower teeth down (ICT moves them with `jaw*`, outside the face block).
+    let jaw = mouth.shape_index("jawOpen").unwrap();
+    let mut open = vec![0.0; mouth.shape_count()];
+    open[jaw] = 1.0;
+    let posed = mouth.evaluate(&open).unwrap();
+    let teeth_moved = (9409..mouth.vertex_count())
+        .filter(|&v| (17039..=21450).contains(&sources[v]))
+        .filter(|&v| mouth.neutral()[v][1] - posed[v][1] > 0.5)
+        .count();
+    assert!(teeth_moved > 1000, "jawOpen lowers only {teeth_moved} teeth vertices by > 5 mm");
+}
+
+#[test]
 fn makehuman_head_units() {
     if data_dir().is_none() {
         return;

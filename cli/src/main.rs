@@ -297,6 +297,12 @@ enum Train {
         /// train in it; the alignment is saved in the checkpoint and used at retargeting.
         #[arg(long)]
         align_source: bool,
+        /// Weight W of the expression focus: each identity's L1 term weights its pixels by
+        /// 1 + W × (how much that identity's training images vary there) / (its mean), scaled
+        /// to mean 1, so the decoders spend their capacity on eyes, brows and mouth (0: off,
+        /// the paper's plain mean). Meant for datasets rendered with `--jitter 0`.
+        #[arg(long, default_value_t = 0.0)]
+        expression_focus: f32,
         #[command(flatten)]
         run: TrainRun,
     },
@@ -348,7 +354,15 @@ fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
 fn train(command: Train) -> Result<()> {
     let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
     match command {
-        Train::Reenact { source, target, recon_loss, latent_match, align_source, run: train_run } => {
+        Train::Reenact {
+            source,
+            target,
+            recon_loss,
+            latent_match,
+            align_source,
+            expression_focus,
+            run: train_run,
+        } => {
             let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
             if s.manifest.width != t.manifest.width {
                 anyhow::bail!(
@@ -362,6 +376,7 @@ fn train(command: Train) -> Result<()> {
                 recon: recon_loss,
                 latent_match,
                 align_source,
+                expression_focus,
                 ..scale.reenact_config(train_run.seed)
             };
             config.batch = train_run.batch.unwrap_or(config.batch);

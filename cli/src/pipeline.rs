@@ -246,6 +246,7 @@ impl Scale {
             recon: autoenc::ReconLoss::L1,
             latent_match: 0.0,
             align_source: false,
+            expression_focus: 0.0,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,

@@ -215,7 +215,8 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         serde_json::from_str(&std::fs::read_to_string(bp_dir.join("held-out.json")).unwrap()).unwrap();
     assert_eq!(held["per_shape"].as_array().unwrap().len(), ben.rig.shape_count());
     assert!(held["mae"].as_f64().unwrap() > 0.0 && held["zero_mae"].as_f64().unwrap() > 0.0);
-    // ReenactNet with the DSSIM term: the checkpoint records the loss; a bad name is refused.
+    // ReenactNet with the DSSIM term, latent matching, alignment and expression focus: the
+    // checkpoint records them; a bad name is refused.
     let (source_data, target_data) = (out.join("data/source"), out.join("data/target"));
     let reenact_dir = out.join("models/reenact-dssim");
     let reenact = |loss: &str, latent_match: &str, out: &Path| {
@@ -223,7 +224,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
             .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
             .args(["--target", target_data.to_str().unwrap(), "--quality", "tiny", "--steps", "2"])
             .args(["--recon-loss", loss, &format!("--latent-match={latent_match}")])
-            .args(["--lr", "0.002", "--batch", "3", "--align-source"])
+            .args(["--lr", "0.002", "--batch", "3", "--align-source", "--expression-focus", "2"])
             .args(["--out", out.to_str().unwrap()])
             .output()
             .unwrap()
@@ -236,6 +237,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert_eq!(config.recon, autoenc::ReconLoss::L1Dssim { weight: 0.5 });
     assert_eq!((config.latent_match, config.learning_rate, config.batch), (0.25, 0.002, 3));
     assert!(config.align_source && config.network.source_alignment.is_some(), "{config:?}");
+    assert_eq!(config.expression_focus, 2.0);
     let log = std::fs::read_to_string(reenact_dir.join("loss.csv")).unwrap();
     assert!(log.starts_with("step,recon,recon_source,recon_target,latent_gap\n"), "{log}");
     let run = reenact("l1+ssim", "0", &reenact_dir);
