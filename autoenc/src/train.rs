@@ -442,6 +442,10 @@ impl Trainable for ReenactTrainer<'_> {
         2 * self.config.batch
     }
 
+    fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
+        trainkit::upgrade_train_config::<ReenactTrainConfig>(stored)
+    }
+
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
         let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;

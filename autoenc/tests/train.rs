@@ -348,3 +348,34 @@ fn expression_focus_lowers_the_error_where_the_images_vary() {
         assert!(matches!(&err, TrainError::Config(m) if m.contains("expression-focus")), "{err}");
     }
 }
+
+#[test]
+fn a_checkpoint_from_before_a_setting_existed_resumes() {
+    let (source, target) = (renders("ada", 8, 1), renders("ben", 8, 2));
+    let dir = tempfile::tempdir().unwrap();
+    let device = trainkit::training_device();
+    let mut trainer = ReenactTrainer::new(tiny_config(7), &source, &target, &device).unwrap();
+    trainer.run(&options(dir.path(), 5)).unwrap();
+    // What an older build wrote: no `expression_focus` in the stored configuration.
+    let path = dir.path().join("checkpoint.ckpt");
+    let rewrite = |edit: &dyn Fn(&mut serde_json::Map<String, serde_json::Value>)| {
+        let mut ckpt = trainkit::Checkpoint::read(&path).unwrap();
+        edit(ckpt.meta.config["train"].as_object_mut().unwrap());
+        ckpt.write(&path).unwrap();
+    };
+    rewrite(&|train| {
+        train.remove("expression_focus");
+    });
+    let resume = |steps: u64| {
+        let mut trainer = ReenactTrainer::new(tiny_config(7), &source, &target, &device).unwrap();
+        trainer.run(&LoopOptions { resume: true, ..options(dir.path(), steps) })
+    };
+    let summary = resume(8).expect("an older checkpoint resumes with the setting's default");
+    assert_eq!((summary.start_step, summary.steps), (5, 8));
+    // A setting that really differs is still refused, by name.
+    rewrite(&|train| {
+        train.insert("expression_focus".into(), serde_json::json!(1.5));
+    });
+    let err = resume(10).expect_err("refused").to_string();
+    assert!(err.contains("expression_focus"), "{err}");
+}

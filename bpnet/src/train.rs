@@ -347,6 +347,10 @@ impl Trainable for BpTrainer<'_> {
         self.config.batch
     }
 
+    fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
+        trainkit::upgrade_train_config::<BpTrainConfig>(stored)
+    }
+
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
         let indices = self.order.batch(step);
         let images = batch_tensor(self.data, &indices, &self.device)?;

@@ -53,7 +53,7 @@ pub use init::SeededInit;
 pub use log::LossLog;
 pub use order::BatchOrder;
 pub use progress::bar as progress_bar;
-pub use run::{check_finite, train, LoopOptions, TrainSummary, Trainable};
+pub use run::{check_finite, train, upgrade_train_config, LoopOptions, TrainSummary, Trainable};
 
 /// burn's Flex backend (pure-Rust CPU, multi-threaded, SIMD): on our 2-core machine it ran the
 /// ReenactNet step ~50× faster than the deprecated ndarray backend (see ARCHITECTURE.md).

@@ -28,6 +28,29 @@ pub trait Trainable {
     fn load_state(&mut self, model: &[u8], optimizer: &[u8], path: &Path) -> Result<(), TrainError>;
     /// Writes a PNG of what the network currently does.
     fn write_samples(&mut self, step: u64, path: &Path) -> Result<(), TrainError>;
+    /// A checkpoint's stored [`Trainable::config`] as this build would write it, before it is
+    /// compared with this run's: settings added since the checkpoint was written read as their
+    /// defaults (see [`upgrade_train_config`]), so a run from an older build resumes. The
+    /// default returns it unchanged.
+    fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
+        stored
+    }
+}
+
+/// `stored` with its `train` entry read as a `T` and written back: fields `T` gained since
+/// (`#[serde(default)]`) appear with their defaults. Left as it is when `train` does not parse,
+/// so the comparison then names what differs.
+pub fn upgrade_train_config<T: serde::Serialize + serde::de::DeserializeOwned>(
+    mut stored: serde_json::Value,
+) -> serde_json::Value {
+    let upgraded = stored
+        .get("train")
+        .and_then(|train| serde_json::from_value::<T>(train.clone()).ok())
+        .and_then(|config| serde_json::to_value(config).ok());
+    if let Some(train) = upgraded {
+        stored["train"] = train;
+    }
+    stored
 }
 
 /// Errors with [`TrainError::NonFinite`] if any loss is NaN or infinite.
@@ -118,7 +141,8 @@ pub fn train(trainable: &mut impl Trainable, options: &LoopOptions) -> Result<Tr
                 ckpt_path.display()
             )));
         }
-        let ckpt = Checkpoint::read(&ckpt_path)?;
+        let mut ckpt = Checkpoint::read(&ckpt_path)?;
+        ckpt.meta.config = trainable.upgrade_config(ckpt.meta.config);
         ckpt.check(trainable.kind(), &config, &ckpt_path)?;
         trainable.load_state(&ckpt.model, &ckpt.optimizer, &ckpt_path)?;
         start = ckpt.meta.step;
