@@ -231,13 +231,17 @@ fn latent_matching_pulls_the_identities_codes_together() {
 }
 
 #[test]
-fn a_negative_or_nan_latent_matching_weight_is_a_config_error() {
+fn negative_or_nan_loss_weights_are_config_errors() {
     let images = InMemoryImages::new(SIZE, vec![vec![128u8; SIZE * SIZE * 3]; 4]).unwrap();
     let device = trainkit::training_device();
     for bad in [-1.0, f32::NAN, f32::INFINITY] {
-        let config = ReenactTrainConfig { latent_match: bad, ..tiny_config(0) };
-        let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
-        assert!(matches!(&err, TrainError::Config(m) if m.contains("latent-matching")), "{err}");
+        for (config, named) in [
+            (ReenactTrainConfig { latent_match: bad, ..tiny_config(0) }, "latent-matching"),
+            (ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) }, "expression-focus"),
+        ] {
+            let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
+            assert!(matches!(&err, TrainError::Config(m) if m.contains(named)), "{err}");
+        }
     }
 }
 
@@ -341,12 +345,6 @@ fn expression_focus_lowers_the_error_where_the_images_vary() {
          {plain_all:.4}, focused {focused_region:.4} / {focused_all:.4}"
     );
     assert!(focused_region < 0.8 * plain_region, "focused {focused_region} vs plain {plain_region}");
-    // Bad weights are configuration errors.
-    for bad in [-1.0, f32::NAN, f32::INFINITY] {
-        let config = ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) };
-        let err = ReenactTrainer::new(config, &source, &target, &device).err().expect("refused");
-        assert!(matches!(&err, TrainError::Config(m) if m.contains("expression-focus")), "{err}");
-    }
 }
 
 #[test]
