@@ -300,7 +300,8 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
 
 /// The losses of one training step: `[recon, recon_source, recon_target]` as
 /// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
-/// optimised total is `recon + latent_match · latent_gap`.
+/// optimised total is `recon + latent_match · latent_gap`. With `focus` (the trainer builds it
+/// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
 pub fn training_losses(
     net: &ReenactNet,
     source: Tensor<4>,
