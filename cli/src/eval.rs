@@ -270,6 +270,8 @@ pub struct NetworkEval {
     /// neutral render]` against the ground-truth target renders (region: where the truth
     /// differs from the neutral).
     pub reenactment: Option<[Agreement; 2]>,
+    /// The shared latent on the same frames of both rigs, where the ground truth is known.
+    pub latent: Option<crate::pipeline::LatentAgreement>,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
     pub ablation: Vec<(String, Agreement)>,
 }
@@ -490,10 +492,11 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             Some(t) => Some(nets.render_target(t)?),
             None => None,
         };
-        let mut reenactment = None;
+        let (mut reenactment, mut latent) = (None, None);
         if let (Some(t), Some(renders)) = (&truth, &truth_renders) {
             let (ours, neutral) = nets.reenactment_against_truth(&result, renders)?;
             reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
+            latent = Some(nets.latent_against_truth(&result, renders)?);
             methods.push((BPNET_ON_TRUTH.into(), nets.predict_from_target_renders(renders, t.frame_rate())?));
         }
         for &f in &frames {
@@ -511,6 +514,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             cycle_neutral: cycle_neutral.map(Agreement::from),
             retarget_fps: result.frames_per_second,
             reenactment,
+            latent,
             ablation,
         });
         methods.push((OURS.into(), result.animation));
@@ -754,6 +758,15 @@ fn report_markdown(
                 r.ssim,
                 r.region_mae.unwrap_or(f64::NAN),
                 z.region_mae.unwrap_or(f64::NAN)
+            ));
+        }
+        if let Some(l) = n.latent {
+            md.push_str(&format!(
+                "- Shared latent: the codes of a frame's source render and of its ground-truth target \
+                 render lie {:.3} apart (squared distance over the target codes' spread; 0 = one code \
+                 per expression), against {:.3} for unrelated frames (2 for two sets from one \
+                 distribution, more when the identities' codes sit apart).\n",
+                l.paired, l.unpaired
             ));
         }
         if !n.ablation.is_empty() {

@@ -524,6 +524,33 @@ impl<'a> NetworkRetargeter<'a> {
         Ok((ours, image_agreement(truth_renders, &neutrals, size, Some(&regions))?))
     }
 
+    /// `E`'s codes of the source renders and of the target's ground-truth renders of the same
+    /// frames (from [`Self::render_target`]), compared: does the shared latent give one
+    /// expression one code on both rigs?
+    pub fn latent_against_truth(
+        &self,
+        forward: &NetworkResult,
+        truth_renders: &[Vec<u8>],
+    ) -> Result<LatentAgreement> {
+        let size = self.reenactor.image_size();
+        let codes = |images: &[Vec<u8>], identity: Identity| -> Result<Vec<Vec<f32>>> {
+            let mut out = Vec::with_capacity(images.len());
+            for chunk in images.chunks(32) {
+                let set = trainkit::InMemoryImages::new(size, chunk.to_vec())?;
+                let indices: Vec<usize> = (0..chunk.len()).collect();
+                let batch = trainkit::batch_tensor(&set, &indices, &trainkit::cpu_device())?;
+                let z = self.reenactor.net.encode(batch, identity);
+                let width = z.dims()[1];
+                let values: Vec<f32> = z.into_data().iter::<f32>().collect();
+                out.extend(values.chunks(width).map(<[f32]>::to_vec));
+            }
+            Ok(out)
+        };
+        let source = codes(&forward.source_images, Identity::Source)?;
+        let target = codes(truth_renders, Identity::Target)?;
+        Ok(latent_agreement(&source, &target))
+    }
+
     /// Target BPNet's weights read off the target's ground-truth renders (from
     /// [`Self::render_target`]): the pipeline with a perfect ReenactNet, which bounds what the
     /// networks can reach and separates BPNet's share of the error from ReenactNet's.
@@ -536,6 +563,43 @@ impl<'a> NetworkRetargeter<'a> {
         let names = self.target.shape_names().map(str::to_string).collect();
         Ok(Animation::new(names, frame_rate, weights.concat())?)
     }
+}
+
+/// How well the shared latent pairs the rigs, on frames whose correspondence is known (the
+/// source's renders and the target's ground-truth renders of the same frames).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct LatentAgreement {
+    /// `mean_i |E(I_s,i) − E(I_t,i)|²` over the target codes' spread `mean_i |E(I_t,i) − mean|²`:
+    /// 0 when each frame's two renders get one code, as the method assumes.
+    pub paired: f64,
+    /// The same over every (source frame, target frame) pair: what codes that share no
+    /// expression score (2 for two sets drawn from one distribution, more when they sit apart).
+    pub unpaired: f64,
+}
+
+/// [`LatentAgreement`] of per-frame codes `source[i]`, `target[i]` (equal lengths and widths).
+pub fn latent_agreement(source: &[Vec<f32>], target: &[Vec<f32>]) -> LatentAgreement {
+    let n = target.len().max(1) as f64;
+    let width = target.first().map_or(0, Vec::len);
+    let mean_of = |codes: &[Vec<f32>]| -> Vec<f64> {
+        (0..width).map(|d| codes.iter().map(|z| z[d] as f64).sum::<f64>() / n).collect()
+    };
+    let distance =
+        |a: &[f32], b: &[f32]| -> f64 { a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum() };
+    let (mean_s, mean_t) = (mean_of(source), mean_of(target));
+    let spread_of = |codes: &[Vec<f32>], mean: &[f64]| -> f64 {
+        codes
+            .iter()
+            .map(|z| z.iter().zip(mean).map(|(x, m)| (*x as f64 - m).powi(2)).sum::<f64>())
+            .sum::<f64>()
+            / n
+    };
+    let (spread_s, spread_t) = (spread_of(source, &mean_s), spread_of(target, &mean_t));
+    let paired = source.iter().zip(target).map(|(a, b)| distance(a, b)).sum::<f64>() / n;
+    // mean over all (i, j) of |s_i − t_j|² = spread_s + spread_t + |mean_s − mean_t|².
+    let offset: f64 = mean_s.iter().zip(&mean_t).map(|(a, b)| (a - b).powi(2)).sum();
+    let scale = spread_t.max(f64::MIN_POSITIVE);
+    LatentAgreement { paired: paired / scale, unpaired: (spread_s + spread_t + offset) / scale }
 }
 
 /// Per image, the pixels where it differs from `neutral` (any channel by more than 2/255): where
@@ -769,4 +833,44 @@ pub fn train_networks(
         shadows: true,
     };
     Ok(TrainedNetworks { models, scale: scale.clone(), stage_seconds: stages, losses })
+}
+
+#[cfg(test)]
+mod latent_tests {
+    use super::latent_agreement;
+
+    fn codes(n: usize, offset: f32) -> Vec<Vec<f32>> {
+        (0..n).map(|i| (0..3).map(|d| ((i * 7 + d * 3) % 11) as f32 * 0.1 + offset).collect()).collect()
+    }
+
+    #[test]
+    fn one_code_per_frame_scores_0_and_unrelated_frames_2() {
+        let z = codes(20, 0.0);
+        let same = latent_agreement(&z, &z);
+        assert!(same.paired.abs() < 1e-12 && (same.unpaired - 2.0).abs() < 1e-9, "{same:?}");
+        // Shifted codes: both grow by the squared shift over the spread.
+        let shifted = latent_agreement(&codes(20, 0.5), &z);
+        let spread: f64 = {
+            let mean: Vec<f64> = (0..3).map(|d| z.iter().map(|c| c[d] as f64).sum::<f64>() / 20.0).collect();
+            z.iter().map(|c| (0..3).map(|d| (c[d] as f64 - mean[d]).powi(2)).sum::<f64>()).sum::<f64>() / 20.0
+        };
+        let shift = 3.0 * 0.25 / spread;
+        assert!(
+            (shifted.paired - shift).abs() < 1e-5 && (shifted.unpaired - 2.0 - shift).abs() < 1e-5,
+            "{shifted:?}"
+        );
+        // The unpaired score is the mean over every pair, by brute force.
+        let other: Vec<Vec<f32>> =
+            codes(20, 0.0).into_iter().rev().map(|c| c.iter().map(|x| x * 1.5).collect()).collect();
+        let a = latent_agreement(&other, &z);
+        let all: f64 = other
+            .iter()
+            .flat_map(|s| {
+                z.iter()
+                    .map(move |t| s.iter().zip(t).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>())
+            })
+            .sum::<f64>()
+            / 400.0;
+        assert!((a.unpaired - all / spread).abs() < 1e-6, "{a:?} vs {}", all / spread);
+    }
 }

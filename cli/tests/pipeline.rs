@@ -165,6 +165,9 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let [reenacted, neutral] =
         [0, 1].map(|i| scores["networks"]["reenactment"][i]["region_mae"].as_f64().unwrap());
     assert!(reenacted > 0.0 && neutral > 0.0 && reenacted < 1.0, "{reenacted} {neutral}");
+    let [paired, unpaired] =
+        ["paired", "unpaired"].map(|k| scores["networks"]["latent"][k].as_f64().unwrap());
+    assert!(paired.is_finite() && unpaired > 0.0 && md.contains("Shared latent"), "{paired} {unpaired}");
     assert!(stdout.contains("ReenactNet alone against the ground-truth target renders"), "{stdout}");
     assert!(stdout.contains("neutral-pose reference"), "{stdout}");
     assert!(
