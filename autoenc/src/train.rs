@@ -535,6 +535,36 @@ impl Reenactor {
     pub fn translate(&self, images: Tensor<4>, to: Identity) -> Tensor<4> {
         self.net.translate(images, to)
     }
+
+    /// [`Reenactor::translate`] on interleaved RGB byte images (any number, 32 per batch).
+    pub fn translate_rgb(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>, TrainError> {
+        self.in_batches(images, |batch| tensor_to_rgb(self.net.translate(batch, to)))
+    }
+
+    /// `E`'s latent codes of interleaved RGB byte images of `identity` (32 per batch).
+    pub fn encode_rgb(&self, images: &[Vec<u8>], identity: Identity) -> Result<Vec<Vec<f32>>, TrainError> {
+        self.in_batches(images, |batch| {
+            let z = self.net.encode(batch, identity);
+            let width = z.dims()[1];
+            let values: Vec<f32> = z.into_data().iter::<f32>().collect();
+            values.chunks(width).map(<[f32]>::to_vec).collect()
+        })
+    }
+
+    /// `per_batch` on the images as `[B, 3, S, S]` batches of up to 32, results in order.
+    fn in_batches<T>(
+        &self,
+        images: &[Vec<u8>],
+        mut per_batch: impl FnMut(Tensor<4>) -> Vec<T>,
+    ) -> Result<Vec<T>, TrainError> {
+        let mut out = Vec::with_capacity(images.len());
+        for chunk in images.chunks(32) {
+            let set = trainkit::InMemoryImages::new(self.image_size(), chunk.to_vec())?;
+            let indices: Vec<usize> = (0..chunk.len()).collect();
+            out.extend(per_batch(batch_tensor(&set, &indices, &self.device)?));
+        }
+        Ok(out)
+    }
 }
 
 #[cfg(test)]

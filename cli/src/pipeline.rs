@@ -425,15 +425,7 @@ impl<'a> NetworkRetargeter<'a> {
     }
 
     fn translate(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>> {
-        let size = self.reenactor.image_size();
-        let mut out = Vec::with_capacity(images.len());
-        for chunk in images.chunks(32) {
-            let set = trainkit::InMemoryImages::new(size, chunk.to_vec())?;
-            let indices: Vec<usize> = (0..chunk.len()).collect();
-            let batch = trainkit::batch_tensor(&set, &indices, &trainkit::cpu_device())?;
-            out.extend(trainkit::tensor_to_rgb(self.reenactor.translate(batch, to)));
-        }
-        Ok(out)
+        Ok(self.reenactor.translate_rgb(images, to)?)
     }
 
     /// BPNet's weights for RGB byte images, in batches.
@@ -532,22 +524,8 @@ impl<'a> NetworkRetargeter<'a> {
         forward: &NetworkResult,
         truth_renders: &[Vec<u8>],
     ) -> Result<LatentAgreement> {
-        let size = self.reenactor.image_size();
-        let codes = |images: &[Vec<u8>], identity: Identity| -> Result<Vec<Vec<f32>>> {
-            let mut out = Vec::with_capacity(images.len());
-            for chunk in images.chunks(32) {
-                let set = trainkit::InMemoryImages::new(size, chunk.to_vec())?;
-                let indices: Vec<usize> = (0..chunk.len()).collect();
-                let batch = trainkit::batch_tensor(&set, &indices, &trainkit::cpu_device())?;
-                let z = self.reenactor.net.encode(batch, identity);
-                let width = z.dims()[1];
-                let values: Vec<f32> = z.into_data().iter::<f32>().collect();
-                out.extend(values.chunks(width).map(<[f32]>::to_vec));
-            }
-            Ok(out)
-        };
-        let source = codes(&forward.source_images, Identity::Source)?;
-        let target = codes(truth_renders, Identity::Target)?;
+        let source = self.reenactor.encode_rgb(&forward.source_images, Identity::Source)?;
+        let target = self.reenactor.encode_rgb(truth_renders, Identity::Target)?;
         Ok(latent_agreement(&source, &target))
     }
 
