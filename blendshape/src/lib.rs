@@ -12,7 +12,9 @@
 //! - [`Animation`]: channels × frames at a frame rate, read and written as Live Link Face CSV or
 //!   JSON; [`ChannelMap`] matches channel names across conventions (`eyeBlinkLeft`,
 //!   `EyeBlinkLeft`, `eyeBlink_L`) and reports what did not match.
-//! - [`ExpressionSpace`]: seeded sampling of sparse valid poses and smooth animations.
+//! - [`ExpressionSpace`]: seeded sampling of sparse valid poses and smooth animations;
+//!   [`PoseMixture`]: training poses drawn from regimes that look like performances (rest,
+//!   subtle, speech, sparse, dense); [`TakeStyle`]: generated takes of distinct styles.
 //! - [`RbfMap`]: RBF cross-mapping from paired example poses, the example-based baseline.
 //!
 //! ```
@@ -22,7 +24,7 @@
 //! let target = procedural::builtin("ben").unwrap().rig;
 //! let names: Vec<&str> = source.shape_names().collect();
 //! let space = ExpressionSpace::for_names(&names);
-//! let animation = space.sample_animation(60, 30.0, AnimationStyle::default(), 42);
+//! let animation = space.sample_animation(60, 30.0, AnimationStyle::default(), 42).unwrap();
 //!
 //! // Name matching (the simplest baseline) maps the source channels onto the target's shapes.
 //! let map = ChannelMap::by_name(animation.channels(), &target.shape_names().collect::<Vec<_>>());
@@ -41,6 +43,7 @@ mod fsutil;
 #[doc(hidden)]
 pub mod kernels;
 pub mod manifest;
+pub mod mixture;
 pub mod names;
 pub mod obj;
 pub mod procedural;
@@ -53,6 +56,7 @@ pub use animation::Animation;
 pub use error::{AnimationError, LoadError, Location, RigError};
 pub use fsutil::write_atomic;
 pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, IdentitySpec, Manifest};
+pub use mixture::{PoseMixture, Regime, TakeStyle};
 pub use names::{channel_key, ChannelKey, ChannelMap, MatchKind, MatchReport, Side};
 pub use rbf::RbfMap;
 pub use rig::{Delta, Rig, Shape, Units, Uvs, WeightPolicy};

@@ -52,7 +52,7 @@ impl BuiltinRig {
                 space = space.with_at_most(names[a], names[b]).expect("names exist");
             }
         }
-        space
+        space.with_face_regions(&self.rig)
     }
 }
 

@@ -6,7 +6,7 @@
 //! - `exclusive(a, b)`: `w_a · w_b = 0` (an eye cannot look left and right at once).
 
 use crate::animation::Animation;
-use crate::error::RigError;
+use crate::error::{AnimationError, RigError};
 use crate::names::{channel_key, ChannelKey, Side};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,6 +18,12 @@ pub struct ExpressionSpace {
     ranges: Vec<(f32, f32)>,
     at_most: Vec<(usize, usize)>,
     exclusive: Vec<(usize, usize)>,
+    /// Left/right pairs by name (`(left, right)`), moved together by [`crate::PoseMixture`].
+    side_pairs: Vec<(usize, usize)>,
+    /// Blink shapes by name.
+    blinks: Vec<usize>,
+    /// Which shapes are lower-face, from the rig's geometry ([`Self::with_face_regions`]).
+    lower_face: Option<Vec<bool>>,
     /// Expected number of active shapes in a sampled pose.
     pub active_shapes: f32,
 }
@@ -52,13 +58,27 @@ const EXCLUSIVE: &[(&str, &str)] = &[
 impl ExpressionSpace {
     /// Every weight in `[0, 1]`, no constraints.
     pub fn unconstrained<S: AsRef<str>>(names: &[S]) -> Self {
+        let (side_pairs, blinks) = crate::mixture::name_structure(names);
         Self {
             names: names.iter().map(|s| s.as_ref().to_string()).collect(),
             ranges: vec![(0.0, 1.0); names.len()],
             at_most: Vec::new(),
             exclusive: Vec::new(),
+            side_pairs,
+            blinks,
+            lower_face: None,
             active_shapes: 3.0,
         }
+    }
+
+    /// The same space, knowing which of `rig`'s shapes are lower-face
+    /// ([`crate::mixture::lower_face_shapes`]), so speech poses move only those. A rig with
+    /// other shapes than the space is left without regions.
+    pub fn with_face_regions(mut self, rig: &crate::Rig) -> Self {
+        if rig.shape_names().eq(self.names.iter().map(String::as_str)) {
+            self.lower_face = Some(crate::mixture::lower_face_shapes(rig));
+        }
+        self
     }
 
     /// `[0, 1]` ranges plus the ARKit constraints found among `names` (any naming convention):
@@ -134,6 +154,22 @@ impl ExpressionSpace {
     pub fn exclusive_pairs(&self) -> &[(usize, usize)] {
         &self.exclusive
     }
+    /// Each shape's valid range.
+    pub fn ranges(&self) -> &[(f32, f32)] {
+        &self.ranges
+    }
+    /// Left/right pairs found in the names, `(left, right)`.
+    pub fn side_pairs(&self) -> &[(usize, usize)] {
+        &self.side_pairs
+    }
+    /// Blink shapes found in the names.
+    pub fn blink_shapes(&self) -> &[usize] {
+        &self.blinks
+    }
+    /// Which shapes are lower-face, when known ([`Self::with_face_regions`]).
+    pub fn lower_face(&self) -> Option<&[bool]> {
+        self.lower_face.as_deref()
+    }
 
     /// Whether `w` satisfies every range and constraint.
     pub fn is_valid(&self, w: &[f32]) -> bool {
@@ -202,22 +238,21 @@ impl ExpressionSpace {
     }
 
     /// A smooth random animation of `frames` frames: sparse poses at random keyframes, eased
-    /// (smoothstep) in between. Exclusive pairs are interpolated as one signed value
-    /// `s = w_a − w_b` so they stay exclusive and continuous; `at_most` is applied per frame.
+    /// (smoothstep) in between (see [`Self::interpolate_keys`]). Errors on a frame rate that is
+    /// not positive or a space without shapes.
     pub fn sample_animation(
         &self,
         frames: usize,
         frame_rate: f32,
         style: AnimationStyle,
         seed: u64,
-    ) -> Animation {
+    ) -> Result<Animation, AnimationError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let k = self.names.len();
         let rest: Vec<f32> = self.ranges.iter().map(|&(lo, hi)| 0.0f32.clamp(lo, hi)).collect();
         let (gap_lo, gap_hi) = (style.key_gap.0.max(1), style.key_gap.1.max(style.key_gap.0.max(1)));
         let mut keys: Vec<(usize, Vec<f32>)> = vec![(0, rest.clone())];
-        while keys.last().unwrap().0 < frames.saturating_sub(1) {
-            let at = keys.last().unwrap().0 + rng.random_range(gap_lo..=gap_hi);
+        while keys.last().expect("one key").0 < frames.saturating_sub(1) {
+            let at = keys.last().expect("one key").0 + rng.random_range(gap_lo..=gap_hi);
             let pose = if rng.random_bool(style.neutral_probability) {
                 rest.clone()
             } else {
@@ -225,14 +260,24 @@ impl ExpressionSpace {
             };
             keys.push((at, pose));
         }
+        Animation::new(self.names.clone(), frame_rate, self.interpolate_keys(&keys, frames))
+    }
+
+    /// Frames `0..frames` (frame-major values) through key poses `keys` (frame, pose; the first
+    /// at frame 0, increasing), eased (smoothstep) in between and held after the last key.
+    /// Exclusive pairs are interpolated as one signed value `s = w_a − w_b` so they stay
+    /// exclusive and continuous; `at_most` is applied per frame.
+    pub fn interpolate_keys(&self, keys: &[(usize, Vec<f32>)], frames: usize) -> Vec<f32> {
+        let k = self.names.len();
         let mut values = Vec::with_capacity(frames * k);
         let mut seg = 0;
         for f in 0..frames {
-            while keys[seg + 1].0 < f {
+            while seg + 1 < keys.len() && keys[seg + 1].0 < f {
                 seg += 1;
             }
-            let ((f0, w0), (f1, w1)) = (&keys[seg], &keys[seg + 1]);
-            let t = (f - f0) as f32 / (f1 - f0) as f32;
+            let (f0, w0) = &keys[seg];
+            let (f1, w1) = keys.get(seg + 1).unwrap_or(&keys[seg]);
+            let t = if f1 > f0 { ((f - f0) as f32 / (f1 - f0) as f32).min(1.0) } else { 0.0 };
             let t = t * t * (3.0 - 2.0 * t);
             let mut w: Vec<f32> = w0.iter().zip(w1).map(|(a, b)| a + (b - a) * t).collect();
             for &(a, b) in &self.exclusive {
@@ -244,8 +289,7 @@ impl ExpressionSpace {
             self.settle_at_most(&mut w);
             values.extend_from_slice(&w);
         }
-        let names = self.names.clone();
-        Animation::new(names, frame_rate, values).expect("sampled animations are finite and well-formed")
+        values
     }
 }
 
@@ -290,8 +334,8 @@ mod tests {
     #[test]
     fn animations_are_valid_and_smooth() {
         let s = arkit_space();
-        let anim = s.sample_animation(300, 30.0, AnimationStyle::default(), 3);
-        assert_eq!(anim, s.sample_animation(300, 30.0, AnimationStyle::default(), 3));
+        let anim = s.sample_animation(300, 30.0, AnimationStyle::default(), 3).unwrap();
+        assert_eq!(anim, s.sample_animation(300, 30.0, AnimationStyle::default(), 3).unwrap());
         assert_eq!(anim.frame_count(), 300);
         let mut max_step = 0.0f32;
         for f in 0..300 {
@@ -305,5 +349,19 @@ mod tests {
         // With keyframes at least 8 frames apart, a smoothstep moves at most 1.5/8 per frame.
         assert!(max_step <= 1.5 / 8.0 + 1e-5, "max step {max_step}");
         assert!(anim.values().iter().any(|&v| v > 0.3), "animation never moves");
+    }
+
+    #[test]
+    fn short_takes_and_bad_rates_do_not_panic() {
+        let s = arkit_space();
+        for frames in [0, 1, 2] {
+            let anim = s.sample_animation(frames, 30.0, AnimationStyle::default(), 1).unwrap();
+            assert_eq!(anim.frame_count(), frames);
+        }
+        for fps in [0.0, -1.0, f32::NAN] {
+            assert!(s.sample_animation(10, fps, AnimationStyle::default(), 1).is_err());
+        }
+        let empty = ExpressionSpace::for_names::<&str>(&[]);
+        assert!(empty.sample_animation(10, 30.0, AnimationStyle::default(), 1).is_err());
     }
 }

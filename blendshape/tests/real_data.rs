@@ -223,3 +223,29 @@ fn ict_identity_moves_the_neutral_and_keeps_the_expressions() {
     let err = Manifest::load(&manifest).unwrap_err().to_string();
     assert!(err.contains("identity099.obj"), "{err}");
 }
+
+#[test]
+fn lower_face_shapes_of_the_real_rigs_are_mouth_and_jaw() {
+    if data_dir().is_none() {
+        return;
+    }
+    for manifest in ["ict-face-mouth.toml", "makehuman-arkit.toml", "makehuman-expressions.toml"] {
+        let rig = load(manifest);
+        let lower = blendshape::mixture::lower_face_shapes(&rig);
+        let mut listed = Vec::new();
+        for (name, &is_lower) in rig.shape_names().zip(&lower) {
+            let key = blendshape::channel_key(name).base;
+            if is_lower {
+                listed.push(name);
+            }
+            if key.starts_with("jawopen") || key.starts_with("mouthsmile") || key == "mouthopen" {
+                assert!(is_lower, "{manifest}: {name} should be lower-face");
+            }
+            if key.starts_with("eyeblink") || key.starts_with("brow") || key.contains("eyebrow") {
+                assert!(!is_lower, "{manifest}: {name} should not be lower-face");
+            }
+        }
+        eprintln!("{manifest}: lower-face shapes {listed:?}");
+        assert!(listed.len() >= 5 && listed.len() < rig.shape_count(), "{manifest}: {listed:?}");
+    }
+}

@@ -16,7 +16,7 @@
 //! target dataset made with one seed share their relative camera and light motion per frame.
 
 use anyhow::{bail, Context, Result};
-use blendshape::{Animation, ExpressionSpace, Rig};
+use blendshape::{Animation, ExpressionSpace, PoseMixture, Regime, Rig};
 use raster::{Jitter, Mesh, RenderParams, RenderSettings, Renderer, Scene};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -29,8 +29,13 @@ const CHUNK: usize = 32;
 /// Where a dataset's weights come from.
 #[derive(Debug, Clone)]
 pub enum FrameSource {
-    /// Sparse valid poses from the rig's expression space (the paper's Discussion).
+    /// Sparse valid poses from the rig's expression space (the paper's Discussion), with the
+    /// space's `active_shapes`.
     Sampled(ExpressionSpace),
+    /// Poses from a mixture of regimes (rest, subtle, speech, sparse, dense) over the rig's
+    /// expression space; `sparse` and `dense` alone give exactly [`FrameSource::Sampled`]'s
+    /// poses with 3 and 15 active shapes.
+    Mixture(ExpressionSpace, PoseMixture),
     /// The frames of an animation already mapped onto the rig's shapes.
     Animation(Animation),
 }
@@ -272,6 +277,12 @@ pub fn build(
             }
             space.sample_poses(spec.frames, spec.seed)
         }
+        FrameSource::Mixture(space, mixture) => {
+            if space.names().len() != k {
+                bail!("the expression space has {} shapes, the rig {k}", space.names().len());
+            }
+            mixture.sample_poses(space, spec.frames, spec.seed)
+        }
         FrameSource::Animation(animation) => {
             if animation.channels().len() != k {
                 bail!(
@@ -284,6 +295,15 @@ pub fn build(
     };
     let source_name = match source {
         FrameSource::Sampled(space) => format!("sampled, {} active shapes per pose", space.active_shapes),
+        // The single sparse / dense regimes name themselves as the plain sampler did, so
+        // datasets made with `--active-shapes 3` / `15` before the mixtures still resume.
+        FrameSource::Mixture(_, m) if *m == PoseMixture::only(Regime::Sparse) => {
+            format!("sampled, {} active shapes per pose", blendshape::mixture::SPARSE_ACTIVE)
+        }
+        FrameSource::Mixture(_, m) if *m == PoseMixture::only(Regime::Dense) => {
+            format!("sampled, {} active shapes per pose", blendshape::mixture::DENSE_ACTIVE)
+        }
+        FrameSource::Mixture(_, m) => format!("sampled, poses {m}"),
         FrameSource::Animation(a) => format!("animation:{}", a.frame_count()),
     };
     let mut manifest = DatasetManifest {

@@ -24,7 +24,7 @@
 //! let ada = blendshape::procedural::builtin("ada").unwrap();
 //! let ben = blendshape::procedural::builtin("ben").unwrap();
 //! let space = ada.expression_space();
-//! let take = space.sample_animation(120, 30.0, Default::default(), 1);
+//! let take = space.sample_animation(120, 30.0, Default::default(), 1)?;
 //! let truth = GroundTruth::builtin(&ada, &ben);
 //! let report = evaluate(&EvalSpec {
 //!     truth: Some(&truth),
@@ -274,6 +274,8 @@ pub struct NetworkEval {
     pub latent: Option<crate::pipeline::LatentAgreement>,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
     pub ablation: Vec<(String, Agreement)>,
+    /// Neutral in, neutral out: the networks on the rigs' rest poses.
+    pub neutral: crate::pipeline::NeutralCheck,
 }
 
 /// [`ImageAgreement`] as reports store it.
@@ -385,7 +387,7 @@ pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) 
 }
 
 /// A method's name in chart legends: `RBF cross-mapping (k = 31)` → `RBF k=31`.
-fn short_label(name: &str) -> String {
+pub(crate) fn short_label(name: &str) -> String {
     match name {
         NAME_MATCHING => "names".into(),
         OURS => "ours".into(),
@@ -516,6 +518,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             reenactment,
             latent,
             ablation,
+            neutral: nets.neutral_check()?,
         });
         methods.push((OURS.into(), result.animation));
     }
@@ -769,6 +772,14 @@ fn report_markdown(
                 l.paired, l.unpaired
             ));
         }
+        let z = &n.neutral;
+        md.push_str(&format!(
+            "- Neutral in, neutral out: BPNet on the target's neutral render predicts weights of mean {:.4}, \
+             at most {:.3} (`{}`); the whole chain on the source's neutral frame, mean {:.4}, at most {:.3} \
+             (`{}`); the reenacted source neutral is MAE {:.4} from the target's neutral render (all 0 is \
+             right).\n",
+            z.bpnet_mean, z.bpnet_max.0, z.bpnet_max.1, z.ours_mean, z.ours_max.0, z.ours_max.1, z.reenacted_mae
+        ));
         if !n.ablation.is_empty() {
             md.push_str(
                 "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM | MAE |\n|---|---|---|---|\n",

@@ -21,6 +21,7 @@ pub mod config;
 pub mod dataset;
 pub mod eval;
 pub mod pipeline;
+pub mod suite;
 
 pub use eval::{Score, OURS};
 
@@ -66,7 +67,7 @@ impl RigSpec {
             RigSpec::Builtin(name) => builtin(name)?.expression_space(),
             RigSpec::Manifest(_) => {
                 let names: Vec<&str> = rig.shape_names().collect();
-                blendshape::ExpressionSpace::for_names(&names)
+                blendshape::ExpressionSpace::for_names(&names).with_face_regions(rig)
             }
         })
     }
@@ -283,8 +284,12 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
     let out = &options.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let space = source.expression_space();
-    let animation =
-        space.sample_animation(options.frames, options.frame_rate, AnimationStyle::default(), options.seed);
+    let animation = space.sample_animation(
+        options.frames,
+        options.frame_rate,
+        AnimationStyle::default(),
+        options.seed,
+    )?;
     let truth = eval::GroundTruth::builtin(&source, &target);
 
     let trained = match &options.networks {

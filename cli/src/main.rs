@@ -70,6 +70,11 @@ enum Command {
         fps: f32,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// A take of one style instead of smooth sparse poses: `blinks` (near-neutral with
+        /// blinks), `speech` (fast lower-face movement), `sparse` or `dense` (the evaluation
+        /// suite's generated takes).
+        #[arg(long)]
+        style: Option<blendshape::TakeStyle>,
         /// Output `.csv` (Live Link layout) or `.json`.
         #[arg(long)]
         out: PathBuf,
@@ -134,10 +139,13 @@ enum Command {
         /// Frame rate of a CSV animation.
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
-        /// Expected number of active shapes in a sampled pose (each shape on with probability
-        /// this / shape count, its value uniform in its range).
-        #[arg(long, default_value_t = 3.0)]
-        active_shapes: f32,
+        /// Sampled poses: `performance` (a mixture: 10% rest, 25% subtle, 25% speech-like
+        /// lower-face poses, 20% sparse, 20% dense, both sides together 60% of the time),
+        /// `sparse` (each shape on with probability 3 / shape count, uniform in its range),
+        /// `dense` (15 / shape count), or `REGIME=WEIGHT,…[,symmetry=P]` over the regimes
+        /// neutral, subtle, speech, sparse, dense.
+        #[arg(long, default_value = "dense")]
+        poses: blendshape::PoseMixture,
         /// Scale of the camera, model and light jitter (1: the default amplitudes, 0: every frame
         /// in the retargeting view). Datasets paired for ReenactNet must use the same value.
         #[arg(long, default_value_t = 1.0)]
@@ -184,9 +192,16 @@ enum Command {
         #[arg(long)]
         target: RigSpec,
         /// Live Link Face CSV or JSON source animation (mapped onto the source rig by name);
-        /// without it, a held-out animation is sampled from the source's expression space.
-        #[arg(long)]
+        /// without it (and without `--suite`), a held-out animation is sampled from the source's
+        /// expression space.
+        #[arg(long, conflicts_with = "suite")]
         animation: Option<PathBuf>,
+        /// Evaluate a suite instead of one take: every CSV / JSON take under these folders
+        /// (repeatable; recursive) plus a generated take of each style (blinks, speech, sparse,
+        /// dense; `--seed`), one report folder per take under `--out` and a summary
+        /// (`summary.md`, `summary.json`, `summary.png`) over them. Needs a ground truth.
+        #[arg(long)]
+        suite: Vec<PathBuf>,
         /// Frame rate of a CSV animation.
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
@@ -455,6 +470,24 @@ fn print_scores(scores: &[cli::Score]) {
     }
 }
 
+fn print_suite(report: &cli::suite::SuiteReport) {
+    println!(
+        "{:<48} {:>8} {:>10} {:>12} {:>10}",
+        "method (share of the neutral's vertex error removed)", "mean", "worst", "worst take", "≥ neutral"
+    );
+    for m in &report.overall {
+        println!(
+            "{:<48} {:>7.1}% {:>9.1}% {:>12} {:>7} of {}",
+            m.method,
+            100.0 * m.mean_removed,
+            100.0 * m.worst_removed,
+            m.worst_take.chars().take(12).collect::<String>(),
+            m.takes_better_than_neutral,
+            report.takes.len()
+        );
+    }
+}
+
 fn report_training(name: &str, s: &trainkit::TrainSummary) {
     println!(
         "{name}: steps {}..{}, loss {} → {:.5}, {:.0} images/s; checkpoint {}",
@@ -540,6 +573,7 @@ fn run(args: Args) -> Result<()> {
             source: source_spec,
             target: target_spec,
             animation,
+            suite,
             fps,
             frames,
             seed,
@@ -555,16 +589,6 @@ fn run(args: Args) -> Result<()> {
         } => {
             let (source, target) = (source_spec.load()?, target_spec.load()?);
             let space = source_spec.expression_space(&source)?;
-            let take = match &animation {
-                Some(path) => {
-                    let take = Animation::read(path, fps)?;
-                    let names: Vec<&str> = source.shape_names().collect();
-                    let map = ChannelMap::by_name(take.channels(), &names);
-                    println!("source channels of {}:\n{}", path.display(), map.report);
-                    take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?
-                }
-                None => space.sample_animation(frames, 30.0, AnimationStyle::default(), seed),
-            };
             let truth = cli::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
             let models = match (reenact, bpnet) {
                 (Some(reenact), Some(target_bpnet)) => Some(cli::eval::TrainedModels {
@@ -576,6 +600,49 @@ fn run(args: Args) -> Result<()> {
                     shadows: !no_shadows,
                 }),
                 _ => None,
+            };
+            if !suite.is_empty() {
+                let Some(truth) = &truth else {
+                    anyhow::bail!("a suite is scored against a ground truth: pass --truth names or builtin")
+                };
+                let found = cli::suite::collect_takes(&suite, &source, &space, fps, seed)?;
+                for (path, why) in &found.skipped {
+                    println!("skipped {}: {why}", path.display());
+                }
+                println!("ground truth: {}", truth.description);
+                let spec = cli::suite::SuiteSpec {
+                    source: &source,
+                    target: &target,
+                    pose_space: &space,
+                    truth,
+                    rbf_poses,
+                    models: models.as_ref(),
+                    seed,
+                    out: &out,
+                };
+                let started = std::time::Instant::now();
+                let count = found.takes.len();
+                let report = cli::suite::evaluate_suite(&spec, &found.takes, |i, take| {
+                    println!("[{}/{count}] {} ({} frames)", i + 1, take.name, take.animation.frame_count());
+                })?;
+                print_suite(&report);
+                println!(
+                    "wrote {} files to {} in {:.1} s (summary.md)",
+                    report.files.len(),
+                    out.display(),
+                    started.elapsed().as_secs_f32()
+                );
+                return Ok(());
+            }
+            let take = match &animation {
+                Some(path) => {
+                    let take = Animation::read(path, fps)?;
+                    let names: Vec<&str> = source.shape_names().collect();
+                    let map = ChannelMap::by_name(take.channels(), &names);
+                    println!("source channels of {}:\n{}", path.display(), map.report);
+                    take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?
+                }
+                None => space.sample_animation(frames, 30.0, AnimationStyle::default(), seed)?,
             };
             let title = format!("Evaluation: `{}` → `{}`", source.name(), target.name());
             let mut spec = cli::eval::EvalSpec::new(&title, &source, &target, &take, &space, &out);
@@ -610,6 +677,12 @@ fn run(args: Args) -> Result<()> {
                         z.region_mae.unwrap_or(f64::NAN)
                     );
                 }
+                let z = &n.neutral;
+                println!(
+                    "neutral in, neutral out: BPNet on the target's neutral render mean weight {:.4} (max {:.3} {}), \
+                     the chain on the source's neutral {:.4} (max {:.3} {})",
+                    z.bpnet_mean, z.bpnet_max.0, z.bpnet_max.1, z.ours_mean, z.ours_max.0, z.ours_max.1
+                );
                 println!("retarget {:.1} frames/s", n.retarget_fps);
                 for (mode, a) in &n.ablation {
                     println!("BPNet ablation {mode:>5}: PSNR {:.2} dB, SSIM {:.4}", a.psnr, a.ssim);
@@ -668,7 +741,7 @@ fn run(args: Args) -> Result<()> {
             seed,
             animation,
             fps,
-            active_shapes,
+            poses,
             jitter,
             no_shadows,
             out,
@@ -690,14 +763,7 @@ fn run(args: Args) -> Result<()> {
                         WeightPolicy::Clamp,
                     )?)
                 }
-                None => {
-                    if !(active_shapes.is_finite() && active_shapes > 0.0) {
-                        anyhow::bail!("--active-shapes must be positive, got {active_shapes}");
-                    }
-                    let mut space = spec.expression_space(&rig)?;
-                    space.active_shapes = active_shapes;
-                    cli::dataset::FrameSource::Sampled(space)
-                }
+                None => cli::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
             };
             let options = cli::dataset::DatasetSpec {
                 frames,
@@ -721,17 +787,15 @@ fn run(args: Args) -> Result<()> {
                 out.display()
             );
         }
-        Command::Sample { rig, frames, fps, seed, out } => {
-            let rig = rig.load()?;
-            let names: Vec<&str> = rig.shape_names().collect();
-            let animation = blendshape::ExpressionSpace::for_names(&names).sample_animation(
-                frames,
-                fps,
-                AnimationStyle::default(),
-                seed,
-            );
+        Command::Sample { rig: spec, frames, fps, seed, style, out } => {
+            let rig = spec.load()?;
+            let space = spec.expression_space(&rig)?;
+            let animation = match style {
+                Some(style) => style.sample(&space, frames, fps, seed)?,
+                None => space.sample_animation(frames, fps, AnimationStyle::default(), seed)?,
+            };
             animation.write(&out)?;
-            println!("wrote {} frames of {} channels to {}", frames, names.len(), out.display());
+            println!("wrote {} frames of {} channels to {}", frames, rig.shape_count(), out.display());
         }
         Command::Map { animation, rig, fps, policy, out } => {
             let rig = rig.load()?;

@@ -543,6 +543,46 @@ impl<'a> NetworkRetargeter<'a> {
     }
 }
 
+/// Neutral in, neutral out: what the networks make of the rigs' rest poses (weights all 0 is
+/// the right answer for both predictions).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct NeutralCheck {
+    /// Target BPNet on the target's neutral render: mean of the predicted weights.
+    pub bpnet_mean: f32,
+    /// … their largest, and the shape it is on.
+    pub bpnet_max: (f32, String),
+    /// The whole chain (source neutral render → `D_t(E(·))` → BPNet): mean predicted weight.
+    pub ours_mean: f32,
+    /// … the largest, and its shape.
+    pub ours_max: (f32, String),
+    /// MAE between the reenacted source neutral `D_t(E(I_s(0)))` and the target's neutral
+    /// render (data range 1).
+    pub reenacted_mae: f64,
+}
+
+impl NetworkRetargeter<'_> {
+    /// [`NeutralCheck`] of these networks.
+    pub fn neutral_check(&self) -> Result<NeutralCheck> {
+        let source_neutral = self.neutral_render(self.source, &self.source_view)?;
+        let target_neutral = self.neutral_render(self.target, &self.target_view)?;
+        let reenacted = self.translate(std::slice::from_ref(&source_neutral), Identity::Target)?;
+        let both = [target_neutral.clone(), reenacted[0].clone()];
+        let weights = Self::predict(&self.target_bpnet, &both)?;
+        let names: Vec<&str> = self.target.shape_names().collect();
+        let stats = |w: &[f32]| {
+            let mean = w.iter().sum::<f32>() / w.len().max(1) as f32;
+            let (i, max) =
+                w.iter().copied().enumerate().fold((0, 0.0f32), |a, (i, v)| if v > a.1 { (i, v) } else { a });
+            (mean, (max, names.get(i).map(|n| n.to_string()).unwrap_or_default()))
+        };
+        let (bpnet_mean, bpnet_max) = stats(&weights[0]);
+        let (ours_mean, ours_max) = stats(&weights[1]);
+        let reenacted_mae =
+            image_agreement(&reenacted, &[target_neutral], self.reenactor.image_size(), None)?.mae;
+        Ok(NeutralCheck { bpnet_mean, bpnet_max, ours_mean, ours_max, reenacted_mae })
+    }
+}
+
 /// How well the shared latent pairs the rigs, on frames whose correspondence is known (the
 /// source's renders and the target's ground-truth renders of the same frames).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

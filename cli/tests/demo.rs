@@ -88,7 +88,7 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     // Names cover 2 of cleo's 31 shapes: `auto` finds no ground truth for a manifest pair.
     assert!(GroundTruth::choose(TruthChoice::Auto, &ada, &source, &cleo, &target).unwrap().is_none());
     let space = ada.expression_space(&source).unwrap();
-    let take = space.sample_animation(20, 30.0, Default::default(), 3);
+    let take = space.sample_animation(20, 30.0, Default::default(), 3).unwrap();
     let out = temp_dir("eval-none");
     let report = evaluate(&EvalSpec::new("ada → cleo", &source, &target, &take, &space, &out)).unwrap();
     assert!(report.scores.is_empty() && report.networks.is_none());

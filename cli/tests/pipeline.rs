@@ -185,18 +185,72 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && stderr.contains("eval.toml") && stderr.contains("`bogus`"), "{stderr}");
 
-    // Denser sampled poses, and a BPNet trained on them with the squared weight loss and scored
-    // on the demo's held-out renders.
+    // The suite: the take above in a folder, plus the four generated styles, one report each
+    // and a summary over them.
+    let suite_dir = out.join("suite-takes");
+    std::fs::create_dir_all(&suite_dir).unwrap();
+    std::fs::copy(&take, suite_dir.join("take.csv")).unwrap();
+    let suite_out = out.join("suite");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args(["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--reenact", &m("reenactnet")])
+        .args(["--bpnet", &m("bpnet-target-both"), "--suite", suite_dir.to_str().unwrap()])
+        .args(["--out", suite_out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(suite_out.join("summary.json")).unwrap()).unwrap();
+    let takes = summary["takes"].as_array().unwrap();
+    let names: Vec<&str> = takes.iter().map(|t| t["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        ["take", "generated-blinks", "generated-speech", "generated-sparse", "generated-dense"]
+    );
+    for name in &names {
+        let scores: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(suite_out.join(name).join("scores.json")).unwrap())
+                .unwrap();
+        assert!(scores["networks"]["neutral"]["bpnet_mean"].as_f64().unwrap() >= 0.0, "{name}");
+    }
+    let overall = summary["overall"].as_array().unwrap();
+    let ours = overall.iter().find(|m| m["method"] == cli::OURS).expect("ours in the summary");
+    let neutral = overall.iter().find(|m| m["method"] == cli::eval::NEUTRAL).unwrap();
+    assert_eq!(neutral["mean_removed"].as_f64(), Some(0.0));
+    assert!(ours["mean_removed"].as_f64().unwrap().is_finite() && ours["worst_take"].is_string());
+    assert!(overall.iter().any(|m| m["method"] == cli::eval::BPNET_ON_TRUTH));
+    let md = std::fs::read_to_string(suite_out.join("summary.md")).unwrap();
+    assert!(md.contains("generated-speech") && md.contains("mean removed"), "{md}");
+    image::open(suite_out.join("summary.png")).unwrap();
+    assert!(stdout.contains("share of the neutral's vertex error removed"), "{stdout}");
+    // A suite needs a ground truth; `--suite` and `--animation` exclude each other.
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args(["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--truth", "none"])
+        .args(["--suite", suite_dir.to_str().unwrap(), "--out", out.join("suite-none").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("ground truth"), "{stderr}");
+
+    // Performance-like sampled poses, and a BPNet trained on them with the squared weight loss
+    // and scored on the demo's held-out renders.
     let bin = || std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"));
     let dense = out.join("data/dense");
     let run = bin()
-        .args(["dataset", "--rig", "builtin:ben", "--frames", "24", "--size", "32", "--active-shapes", "8"])
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "24", "--size", "32", "--poses", "performance"])
         .args(["--out", dense.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let manifest = std::fs::read_to_string(dense.join("manifest.json")).unwrap();
-    assert!(manifest.contains("8 active shapes per pose"), "{manifest}");
+    assert!(manifest.contains("sampled, poses neutral=0.1,subtle=0.25"), "{manifest}");
+    let run = bin()
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "32", "--poses", "grimace=1"])
+        .args(["--out", out.join("data/bad-poses").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("`grimace` is not a regime"), "{stderr}");
     let run = bin()
         .args(["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "32", "--jitter", "nan"])
         .args(["--out", out.join("data/bad-jitter").to_str().unwrap()])

@@ -34,7 +34,7 @@ fn bench(c: &mut Criterion) {
     for rig in rigs() {
         let names: Vec<&str> = rig.shape_names().collect();
         let animation =
-            ExpressionSpace::for_names(&names).sample_animation(16 * 8, 30.0, Default::default(), 5);
+            ExpressionSpace::for_names(&names).sample_animation(16 * 8, 30.0, Default::default(), 5).unwrap();
         let frames: Vec<Vec<[f32; 3]>> =
             (0..16).map(|f| rig.evaluate(animation.frame(f * 8)).unwrap()).collect();
         let scene = framed_scene(&rig);
