@@ -49,9 +49,15 @@ pub const NAME_MATCHING: &str = "name matching";
 pub const NEUTRAL: &str = "neutral (all weights 0)";
 /// The learned method's row in reports.
 pub const OURS: &str = "ReenactNet + BPNet (ours)";
-/// The row of the target BPNet on the ground-truth target renders: the networks with a perfect
-/// ReenactNet (a bound, not a method).
+/// The learned method's row before neutral calibration ([`crate::pipeline::calibrate_to_neutral`];
+/// the retargeter's output, [`OURS`], is calibrated).
+pub const OURS_UNCALIBRATED: &str = "ours without neutral calibration";
+/// The row of the target BPNet on the ground-truth target renders, neutral-calibrated against
+/// its reading of the target's neutral render: the networks with a perfect ReenactNet (a bound,
+/// not a method).
 pub const BPNET_ON_TRUTH: &str = "BPNet on ground-truth target renders (bound)";
+/// The bound before neutral calibration.
+pub const BPNET_ON_TRUTH_UNCALIBRATED: &str = "bound without neutral calibration";
 
 /// The RBF baseline's row for `k` paired poses.
 pub fn rbf_label(k: usize) -> String {
@@ -391,7 +397,9 @@ pub(crate) fn short_label(name: &str) -> String {
     match name {
         NAME_MATCHING => "names".into(),
         OURS => "ours".into(),
+        OURS_UNCALIBRATED => "ours raw".into(),
         BPNET_ON_TRUTH => "BPNet on truth".into(),
+        BPNET_ON_TRUTH_UNCALIBRATED => "bound raw".into(),
         n => match n.strip_prefix("RBF cross-mapping (k = ").and_then(|k| k.strip_suffix(')')) {
             Some(k) => format!("RBF k={k}"),
             None => n.into(),
@@ -499,7 +507,12 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             let (ours, neutral) = nets.reenactment_against_truth(&result, renders)?;
             reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
             latent = Some(nets.latent_against_truth(&result, renders)?);
-            methods.push((BPNET_ON_TRUTH.into(), nets.predict_from_target_renders(renders, t.frame_rate())?));
+            let bound = nets.predict_from_target_renders(renders, t.frame_rate())?;
+            let mut calibrated = bound.values().to_vec();
+            crate::pipeline::calibrate_to_neutral(&mut calibrated, &nets.neutral_check()?.bpnet_weights);
+            let calibrated = Animation::new(bound.channels().to_vec(), bound.frame_rate(), calibrated)?;
+            methods.push((BPNET_ON_TRUTH.into(), calibrated));
+            methods.push((BPNET_ON_TRUTH_UNCALIBRATED.into(), bound));
         }
         for &f in &frames {
             let mut row =
@@ -520,6 +533,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             ablation,
             neutral: nets.neutral_check()?,
         });
+        methods.push((OURS_UNCALIBRATED.into(), result.uncalibrated));
         methods.push((OURS.into(), result.animation));
     }
 
@@ -777,7 +791,10 @@ fn report_markdown(
             "- Neutral in, neutral out: BPNet on the target's neutral render predicts weights of mean {:.4}, \
              at most {:.3} (`{}`); the whole chain on the source's neutral frame, mean {:.4}, at most {:.3} \
              (`{}`); the reenacted source neutral is MAE {:.4} from the target's neutral render (all 0 is \
-             right).\n",
+             right). The chain's output is neutral-calibrated: each weight w becomes (w − n) / (1 − n), clamped \
+             to [0, 1], with n the chain's weight for the source's neutral frame (the bound likewise with \
+             BPNet's reading of the target's neutral render); the rows \"{OURS_UNCALIBRATED}\" and \
+             \"{BPNET_ON_TRUTH_UNCALIBRATED}\" are the same before it.\n",
             z.bpnet_mean, z.bpnet_max.0, z.bpnet_max.1, z.ours_mean, z.ours_max.0, z.ours_max.1, z.reenacted_mae
         ));
         if !n.ablation.is_empty() {

@@ -848,7 +848,7 @@ fn run(args: Args) -> Result<()> {
                 trainkit::write_grid(&rows, nets.reenactor.image_size(), path)?;
             }
             println!(
-                "wrote {} frames to {} ({:.0} frames/s through ReenactNet + BPNet){}",
+                "wrote {} frames to {} ({:.0} frames/s through ReenactNet + BPNet, neutral-calibrated){}",
                 result.animation.frame_count(),
                 out.display(),
                 result.frames_per_second,

@@ -372,8 +372,11 @@ pub struct NetworkRetargeter<'a> {
 
 /// What [`NetworkRetargeter::retarget`] produced.
 pub struct NetworkResult {
-    /// The target animation (target channel names).
+    /// The target animation (target channel names), neutral-calibrated
+    /// ([`calibrate_to_neutral`] with [`NetworkRetargeter::neutral_weights`]).
     pub animation: Animation,
+    /// The same before calibration: BPNet's weights as read off the reenacted images.
+    pub uncalibrated: Animation,
     /// Source renders, one per frame.
     pub source_images: Vec<Vec<u8>>,
     /// Reenacted target images `D_t(E(I_s))`.
@@ -451,14 +454,14 @@ impl<'a> NetworkRetargeter<'a> {
             (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
         let source_images = Self::render_all(self.source, &frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
-        let weights = Self::predict(&self.target_bpnet, &reenacted)?;
+        let weights = Self::predict(&self.target_bpnet, &reenacted)?.concat();
+        let mut calibrated = weights.clone();
+        calibrate_to_neutral(&mut calibrated, &self.neutral_weights()?);
         let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        let animation = Animation::new(
-            self.target.shape_names().map(str::to_string).collect(),
-            animation.frame_rate(),
-            weights.concat(),
-        )?;
-        Ok(NetworkResult { animation, source_images, reenacted, frames_per_second })
+        let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
+        let uncalibrated = Animation::new(names.clone(), animation.frame_rate(), weights)?;
+        let animation = Animation::new(names, animation.frame_rate(), calibrated)?;
+        Ok(NetworkResult { animation, uncalibrated, source_images, reenacted, frames_per_second })
     }
 
     /// Target renders of a target animation in the retargeting view.
@@ -543,6 +546,18 @@ impl<'a> NetworkRetargeter<'a> {
     }
 }
 
+/// Neutral calibration: `(w − n) / (1 − n)` per channel, clamped to `[0, 1]`, where `n` is what
+/// the chain gives for the source's neutral frame, so the neutral maps to the target's neutral
+/// and a full weight stays full (a channel the neutral already drives to 1 stays as it was).
+pub fn calibrate_to_neutral(weights: &mut [f32], neutral: &[f32]) {
+    for (w, chunk) in weights.iter_mut().zip(neutral.iter().cycle()) {
+        let n = chunk.clamp(0.0, 1.0);
+        if n < 1.0 {
+            *w = ((*w - n) / (1.0 - n)).clamp(0.0, 1.0);
+        }
+    }
+}
+
 /// Neutral in, neutral out: what the networks make of the rigs' rest poses (weights all 0 is
 /// the right answer for both predictions).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -558,9 +573,19 @@ pub struct NeutralCheck {
     /// MAE between the reenacted source neutral `D_t(E(I_s(0)))` and the target's neutral
     /// render (data range 1).
     pub reenacted_mae: f64,
+    /// Target BPNet's weights on the target's neutral render.
+    pub bpnet_weights: Vec<f32>,
+    /// The chain's weights for the source's neutral frame ([`NetworkRetargeter::neutral_weights`]).
+    pub ours_weights: Vec<f32>,
 }
 
 impl NetworkRetargeter<'_> {
+    /// The chain's target weights for the source's neutral frame (all weights 0): what
+    /// [`Self::retarget`] calibrates against, so that the source's neutral maps to the target's.
+    pub fn neutral_weights(&self) -> Result<Vec<f32>> {
+        Ok(self.neutral_check()?.ours_weights)
+    }
+
     /// [`NeutralCheck`] of these networks.
     pub fn neutral_check(&self) -> Result<NeutralCheck> {
         let source_neutral = self.neutral_render(self.source, &self.source_view)?;
@@ -579,7 +604,16 @@ impl NetworkRetargeter<'_> {
         let (ours_mean, ours_max) = stats(&weights[1]);
         let reenacted_mae =
             image_agreement(&reenacted, &[target_neutral], self.reenactor.image_size(), None)?.mae;
-        Ok(NeutralCheck { bpnet_mean, bpnet_max, ours_mean, ours_max, reenacted_mae })
+        let [bpnet_weights, ours_weights]: [Vec<f32>; 2] = weights.try_into().expect("two predictions");
+        Ok(NeutralCheck {
+            bpnet_mean,
+            bpnet_max,
+            ours_mean,
+            ours_max,
+            reenacted_mae,
+            bpnet_weights,
+            ours_weights,
+        })
     }
 }
 
@@ -890,5 +924,28 @@ mod latent_tests {
             .sum::<f64>()
             / 400.0;
         assert!((a.unpaired - all / spread).abs() < 1e-6, "{a:?} vs {}", all / spread);
+    }
+}
+
+#[cfg(test)]
+mod calibration_tests {
+    use super::calibrate_to_neutral;
+
+    #[test]
+    fn the_neutral_maps_to_zero_and_full_weights_stay_full() {
+        let neutral = [0.2, 0.0, 1.0];
+        // Two frames: the neutral itself, then other values.
+        let mut w = vec![0.2, 0.0, 1.0, 0.6, 0.5, 0.3];
+        calibrate_to_neutral(&mut w, &neutral);
+        assert_eq!(&w[..3], &[0.0, 0.0, 1.0]);
+        assert!((w[3] - 0.5).abs() < 1e-6, "(0.6 − 0.2) / 0.8 = 0.5, got {}", w[3]);
+        assert_eq!(w[4], 0.5);
+        assert_eq!(w[5], 0.3, "a channel the neutral drives to 1 is left alone");
+        let mut below = vec![0.1, 0.0, 0.0];
+        calibrate_to_neutral(&mut below, &neutral);
+        assert_eq!(below[0], 0.0, "under the neutral's value clamps to 0");
+        let mut full = vec![1.0, 1.0, 1.0];
+        calibrate_to_neutral(&mut full, &neutral);
+        assert_eq!(full, [1.0, 1.0, 1.0]);
     }
 }

@@ -106,8 +106,12 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(out.join("error-maps.png").is_file() && out.join("curves/reenactnet.png").is_file());
     let scores: serde_json::Value = serde_json::from_str(&text("scores.json")).unwrap();
     let rows = scores["scores"].as_array().unwrap();
-    assert_eq!(rows.last().unwrap()["method"], cli::OURS);
-    assert_eq!(rows.last().unwrap()["per_channel"].as_array().unwrap().len(), ben.rig.shape_count());
+    let [raw_row, ours_row] = [&rows[rows.len() - 2], &rows[rows.len() - 1]];
+    assert_eq!(
+        (&raw_row["method"], &ours_row["method"]),
+        (&cli::eval::OURS_UNCALIBRATED.into(), &cli::OURS.into())
+    );
+    assert_eq!(ours_row["per_channel"].as_array().unwrap().len(), ben.rig.shape_count());
 
     // The `eval` command on those models, settings from a config file, a Live Link take with a
     // channel no rig has.
