@@ -35,6 +35,9 @@ impl Animation {
         if channels.is_empty() {
             return Err(AnimationError::Invalid("an animation needs at least one channel".into()));
         }
+        if let Some(i) = channels.iter().position(String::is_empty) {
+            return Err(AnimationError::Invalid(format!("channel {i} has an empty name")));
+        }
         if values.len() % channels.len() != 0 {
             return Err(AnimationError::Invalid(format!(
                 "{} values is not a whole number of frames of {} channels",
@@ -96,14 +99,16 @@ impl Animation {
         Self::parse_csv(&text, path, frame_rate)
     }
 
-    /// Parses CSV text; `path` names the source in errors.
+    /// Parses CSV text (RFC 4180: a field in double quotes may hold commas, line breaks and
+    /// doubled quotes; unquoted fields are trimmed); `path` names the source in errors.
     pub fn parse_csv(text: &str, path: &Path, frame_rate: f32) -> Result<Self, AnimationError> {
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let records = csv_records(text, path)?;
+        let mut lines = records.iter().filter(|(_, r)| !(r.len() == 1 && r[0].is_empty()));
         let (_, header) = lines.next().ok_or_else(|| AnimationError::Parse {
             at: Location::file(path),
             message: "empty file: expected a header line".into(),
         })?;
-        let header: Vec<&str> = header.split(',').map(str::trim).collect();
+        let header: Vec<&str> = header.iter().map(String::as_str).collect();
         let has_timecode = header.first().is_some_and(|h| h.eq_ignore_ascii_case("timecode"));
         let first_channel = has_timecode as usize
             + header.get(has_timecode as usize).is_some_and(|h| h.eq_ignore_ascii_case("blendshapecount"))
@@ -124,9 +129,9 @@ impl Animation {
         }
         let mut values = Vec::new();
         let mut timecodes = Vec::new();
-        for (index, line) in lines {
-            let at = || Location::line(path, index + 1);
-            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        for (line, record) in lines {
+            let at = || Location::line(path, *line);
+            let fields: Vec<&str> = record.iter().map(String::as_str).collect();
             if fields.len() != header.len() {
                 return Err(AnimationError::RowWidth {
                     at: at(),
@@ -156,16 +161,18 @@ impl Animation {
 
     /// Live Link Face CSV text. Values are written in the shortest form that reads back to the
     /// same `f32`, so write → read is exact. Missing timecodes are made from the frame rate.
+    /// Channel names and timecodes are quoted where RFC 4180 needs it (commas, quotes, line
+    /// breaks) and where the reader would otherwise trim or drop them.
     pub fn to_csv(&self) -> String {
         let mut out = String::from("Timecode,BlendShapeCount");
         for c in &self.channels {
             out.push(',');
-            out.push_str(c);
+            push_csv_field(&mut out, c);
         }
         out.push('\n');
         for f in 0..self.frame_count() {
             match &self.timecodes {
-                Some(t) => out.push_str(&t[f]),
+                Some(t) => push_csv_field(&mut out, &t[f]),
                 None => out.push_str(&timecode(f, self.frame_rate)),
             }
             out.push_str(&format!(",{}", self.channels.len()));
@@ -289,6 +296,87 @@ impl Animation {
         animation.timecodes = self.timecodes.clone();
         Ok(animation)
     }
+}
+
+/// `field` as a CSV field: as it is when the reader gives it back unchanged, else in double
+/// quotes with its quotes doubled.
+fn push_csv_field(out: &mut String, field: &str) {
+    let plain = !field.is_empty()
+        && field.trim() == field
+        && !field.contains([',', '"', '\n', '\r'])
+        && !field.starts_with('\u{feff}');
+    if plain {
+        out.push_str(field);
+    } else {
+        out.push('"');
+        out.push_str(&field.replace('"', "\"\""));
+        out.push('"');
+    }
+}
+
+/// The records of CSV `text` (RFC 4180), each with the 1-based line it starts on. Unquoted
+/// fields are trimmed; a quoted field is kept exactly (`""` is one quote); text between a
+/// closing quote and the next comma, or an unclosed quote, is an error naming the line.
+fn csv_records(text: &str, path: &Path) -> Result<Vec<(usize, Vec<String>)>, AnimationError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut records = Vec::new();
+    let (mut record, mut field) = (Vec::new(), String::new());
+    let (mut line, mut start_line) = (1usize, 1usize);
+    let mut quoted = false; // the current field was quoted (and its quotes are closed)
+    let mut chars = text.chars().peekable();
+    let bad = |line: usize, message: &str| AnimationError::Parse {
+        at: Location::line(path, line),
+        message: message.into(),
+    };
+    while let Some(c) = chars.next() {
+        match c {
+            '"' if field.trim().is_empty() && !quoted => {
+                field.clear();
+                let open_line = line;
+                loop {
+                    match chars.next() {
+                        Some('"') if chars.peek() == Some(&'"') => {
+                            chars.next();
+                            field.push('"');
+                        }
+                        Some('"') => break,
+                        Some(ch) => {
+                            line += (ch == '\n') as usize;
+                            field.push(ch);
+                        }
+                        None => return Err(bad(open_line, "a quoted field is never closed")),
+                    }
+                }
+                quoted = true;
+            }
+            ',' => {
+                record.push(if quoted { std::mem::take(&mut field) } else { field.trim().to_string() });
+                field.clear();
+                quoted = false;
+            }
+            '\n' | '\r' => {
+                if c == '\r' && chars.peek() == Some(&'\n') {
+                    chars.next();
+                }
+                record.push(if quoted { std::mem::take(&mut field) } else { field.trim().to_string() });
+                records.push((start_line, std::mem::take(&mut record)));
+                field.clear();
+                quoted = false;
+                line += 1;
+                start_line = line;
+            }
+            c if quoted && !c.is_whitespace() => {
+                return Err(bad(line, "text after a closing quote (a quote inside a field is written \"\")"))
+            }
+            _ if quoted => {}
+            c => field.push(c),
+        }
+    }
+    if quoted || !field.is_empty() || !record.is_empty() {
+        record.push(if quoted { field } else { field.trim().to_string() });
+        records.push((start_line, record));
+    }
+    Ok(records)
 }
 
 /// `HH:MM:SS:FF.mmm` for frame `f` at `rate` frames per second.

@@ -163,6 +163,44 @@ proptest! {
         let again = Animation::parse_csv(&back.to_csv(), Path::new("x.csv"), 60.0).unwrap();
         prop_assert_eq!(again, back);
     }
+
+    /// Any animation — channel names and timecodes with commas, quotes, line breaks, spaces at
+    /// either end, any values — written as CSV reads back equal (RFC 4180 quoting).
+    #[test]
+    fn any_animation_written_as_csv_reads_back_equal(
+        names in proptest::collection::hash_set("[a-zA-Z0-9 ,\"\n\r\t_.é-]{1,10}", 1..6),
+        frames in proptest::collection::vec((any::<f32>(), "[a-zA-Z0-9 :.,\"\n]{0,12}"), 1..8),
+    ) {
+        let names: Vec<String> = names.into_iter().collect();
+        let k = names.len();
+        let rows: Vec<Vec<f32>> = frames
+            .iter()
+            .enumerate()
+            .map(|(f, (v, _))| (0..k).map(|j| if v.is_finite() { v * (j + 1) as f32 } else { f as f32 }).collect())
+            .collect();
+        let rows: Vec<Vec<f32>> =
+            rows.into_iter().map(|r| r.into_iter().map(|v| if v.is_finite() { v } else { 1.0 }).collect()).collect();
+        let timecodes: Vec<&str> = frames.iter().map(|(_, t)| t.as_str()).collect();
+        let json = serde_json::json!({ "frame_rate": 30.0, "channels": names, "frames": rows, "timecodes": timecodes });
+        let anim = Animation::parse_json(&json.to_string(), Path::new("x.json")).unwrap();
+        let back = Animation::parse_csv(&anim.to_csv(), Path::new("x.csv"), 30.0);
+        prop_assert!(back.is_ok(), "{:?}\n{}", back, anim.to_csv());
+        prop_assert_eq!(back.unwrap(), anim);
+    }
+}
+
+#[test]
+fn quoted_csv_fields_and_bad_quotes() {
+    let text = "Timecode,BlendShapeCount,\"jaw,Open\",\" eye \"\"x\"\" \"\r\n\"00:01,5\",2,0.5,1\n\n";
+    let anim = Animation::parse_csv(text, Path::new("q.csv"), 60.0).unwrap();
+    assert_eq!(anim.channels(), ["jaw,Open", " eye \"x\" "]);
+    assert_eq!(anim.timecodes().unwrap(), ["00:01,5"]);
+    assert_eq!(anim.values(), [0.5, 1.0]);
+    for (bad, line) in [("a,b\n\"1\"x,2\n", "2"), ("a,b\n1,\"2\n3,4\n", "2")] {
+        let err = Animation::parse_csv(bad, Path::new("q.csv"), 60.0).unwrap_err().to_string();
+        assert!(err.contains(&format!("q.csv:{line}")), "{err}");
+    }
+    assert!(Animation::new(vec![String::new()], 30.0, vec![]).is_err());
 }
 
 #[test]

@@ -267,6 +267,11 @@ impl<'a> BpTrainer<'a> {
         if config.batch == 0 || !(config.learning_rate.is_finite() && config.learning_rate > 0.0) {
             return Err(TrainError::Config("batch and learning rate must be positive and finite".into()));
         }
+        for (name, lambda) in [("lambda_w", config.lambda_w), ("lambda_r", config.lambda_r)] {
+            if !(lambda.is_finite() && lambda >= 0.0) {
+                return Err(TrainError::Config(format!("{name} must be finite and ≥ 0, got {lambda}")));
+            }
+        }
         let model = BpNet::new(&config.network, config.seed, device)?
             .with_input_mean(trainkit::mean_image(data, device)?)
             .with_output_prior(&mean_weights(data)?);

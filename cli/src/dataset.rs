@@ -75,6 +75,10 @@ impl Default for RelativeJitter {
     }
 }
 
+/// The largest `dataset --jitter` scale: past a few times the default amplitudes the camera
+/// orbits and the model moves so far that the face leaves the frame.
+pub const MAX_JITTER_SCALE: f32 = 4.0;
+
 impl RelativeJitter {
     /// Every amplitude times `factor` (0: no jitter).
     pub fn scaled(self, factor: f32) -> Self {
@@ -284,6 +288,9 @@ pub fn build(
             mixture.sample_poses(space, spec.frames, spec.seed)
         }
         FrameSource::Animation(animation) => {
+            if animation.frame_count() == 0 {
+                bail!("the animation has no frames to render");
+            }
             if animation.channels().len() != k {
                 bail!(
                     "the animation has {} channels, the rig {k} shapes: map it onto the rig first",

@@ -48,6 +48,14 @@ impl std::str::FromStr for RigSpec {
 }
 
 impl RigSpec {
+    /// The manifest's path, for a rig read from a file.
+    pub fn path(&self) -> Option<&std::path::Path> {
+        match self {
+            RigSpec::Builtin(_) => None,
+            RigSpec::Manifest(path) => Some(path),
+        }
+    }
+
     /// Loads the rig.
     pub fn load(&self) -> Result<Rig> {
         match self {
@@ -78,6 +86,28 @@ pub(crate) fn builtin(name: &str) -> Result<BuiltinRig> {
         Some(rig) => Ok(rig),
         None => bail!("no built-in rig `{name}`"),
     }
+}
+
+/// Errors when `out` is one of `inputs` (the same file, by canonical path): a command must never
+/// replace what it reads.
+pub fn check_output_is_not_an_input(out: &std::path::Path, inputs: &[&std::path::Path]) -> Result<()> {
+    let canonical = |p: &std::path::Path| -> Option<PathBuf> {
+        if let Ok(c) = p.canonicalize() {
+            return Some(c);
+        }
+        let parent = match p.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok()?,
+            _ => std::env::current_dir().ok()?,
+        };
+        Some(parent.join(p.file_name()?))
+    };
+    let Some(target) = canonical(out) else { return Ok(()) };
+    for input in inputs {
+        if canonical(input).is_some_and(|c| c == target) {
+            bail!("--out {} is an input of this command: write the result elsewhere", out.display());
+        }
+    }
+    Ok(())
 }
 
 /// Parses `name=value,name=value` into a weight vector for `rig` (unnamed shapes are 0).

@@ -640,6 +640,13 @@ fn run(args: Args) -> Result<()> {
                     let names: Vec<&str> = source.shape_names().collect();
                     let map = ChannelMap::by_name(take.channels(), &names);
                     println!("source channels of {}:\n{}", path.display(), map.report);
+                    if map.report.matched.is_empty() {
+                        anyhow::bail!(
+                            "{}: none of its channels matches a shape of the source rig {}: nothing to evaluate",
+                            path.display(),
+                            source.name()
+                        );
+                    }
                     take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?
                 }
                 None => space.sample_animation(frames, 30.0, AnimationStyle::default(), seed)?,
@@ -697,6 +704,8 @@ fn run(args: Args) -> Result<()> {
         }
         Command::Inspect { rig } => println!("{}", describe(&rig.load()?)),
         Command::Render { rig, weights, animation, frame, fps, size, supersample, no_shadows, out } => {
+            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
+            cli::check_output_is_not_an_input(&out, &inputs)?;
             let rig = rig.load()?;
             let w = match animation {
                 Some(path) => {
@@ -746,8 +755,11 @@ fn run(args: Args) -> Result<()> {
             no_shadows,
             out,
         } => {
-            if !(jitter.is_finite() && jitter >= 0.0) {
-                anyhow::bail!("--jitter must be a finite scale ≥ 0, got {jitter}");
+            if !(jitter.is_finite() && (0.0..=cli::dataset::MAX_JITTER_SCALE).contains(&jitter)) {
+                anyhow::bail!(
+                    "--jitter must be a scale in [0, {}], got {jitter}",
+                    cli::dataset::MAX_JITTER_SCALE
+                );
             }
             let rig = spec.load()?;
             let source = match animation {
@@ -788,6 +800,7 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Sample { rig: spec, frames, fps, seed, style, out } => {
+            cli::check_output_is_not_an_input(&out, &spec.path().into_iter().collect::<Vec<_>>())?;
             let rig = spec.load()?;
             let space = spec.expression_space(&rig)?;
             let animation = match style {
@@ -798,6 +811,8 @@ fn run(args: Args) -> Result<()> {
             println!("wrote {} frames of {} channels to {}", frames, rig.shape_count(), out.display());
         }
         Command::Map { animation, rig, fps, policy, out } => {
+            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
+            cli::check_output_is_not_an_input(&out, &inputs)?;
             let rig = rig.load()?;
             let take = Animation::read(&animation, fps)?;
             let names: Vec<&str> = rig.shape_names().collect();
@@ -823,6 +838,11 @@ fn run(args: Args) -> Result<()> {
             out,
             preview,
         } => {
+            let mut inputs = vec![animation.as_path(), reenact.as_path(), bpnet.as_path()];
+            inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
+            for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
+                cli::check_output_is_not_an_input(written, &inputs)?;
+            }
             let take = Animation::read(&animation, fps)?;
             let Some(source) = source else {
                 anyhow::bail!("retargeting through the networks needs --source")
@@ -858,6 +878,11 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Retarget { animation, source, target, fps, out, preview, .. } => {
+            let mut inputs = vec![animation.as_path()];
+            inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
+            for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
+                cli::check_output_is_not_an_input(written, &inputs)?;
+            }
             let take = Animation::read(&animation, fps)?;
             let source = source.map(|s| s.load()).transpose()?;
             let target = target.load()?;

@@ -305,6 +305,9 @@ pub fn train_reenact(
     dir: &Path,
     run: &RunOptions,
 ) -> Result<TrainSummary> {
+    if steps == 0 {
+        bail!("a training run needs at least one step (--steps 0 would write an untrained checkpoint)");
+    }
     let device = trainkit::training_device();
     let mut trainer = ReenactTrainer::new(config, source, target, &device)?;
     Ok(trainer.run(&run.loop_options(dir, steps, "ReenactNet L1 reconstruction"))?)
@@ -319,6 +322,9 @@ pub fn train_bpnet(
     dir: &Path,
     run: &RunOptions,
 ) -> Result<TrainSummary> {
+    if steps == 0 {
+        bail!("a training run needs at least one step (--steps 0 would write an untrained checkpoint)");
+    }
     dataset.check_rig(rig)?;
     let device = trainkit::training_device();
     let rendering = RasterRenderingLoss::new(rig, dataset)?;

@@ -1,0 +1,163 @@
+//! Hostile but fair input through the binary: each case gives a clear error naming what is at
+//! fault, or the right result, and never replaces an input.
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("faceretarget-hostile-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn run(args: &[&str]) -> Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget")).args(args).output().unwrap()
+}
+
+fn fails_with(output: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "expected a failure mentioning {needle:?}");
+    assert!(stderr.contains(needle), "expected {needle:?} in:\n{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+fn succeeds(output: &Output) {
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn sampling_edge_cases() {
+    let dir = temp_dir("sample");
+    let out = dir.join("one.csv");
+    succeeds(&run(&["sample", "--rig", "builtin:ben", "--frames", "1", "--out", s(&out)]));
+    let take = blendshape::Animation::read(&out, 30.0).unwrap();
+    assert_eq!(take.frame_count(), 1);
+    for fps in ["0", "-1", "NaN"] {
+        fails_with(
+            &run(&[
+                "sample",
+                "--rig",
+                "builtin:ben",
+                &format!("--fps={fps}"),
+                "--out",
+                s(&dir.join("x.csv")),
+            ]),
+            "frame rate must be positive",
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn datasets_refuse_empty_takes_and_absurd_jitter() {
+    let dir = temp_dir("dataset");
+    let header_only = dir.join("header.csv");
+    std::fs::write(&header_only, "Timecode,BlendShapeCount,JawOpen\n").unwrap();
+    let out = dir.join("data");
+    fails_with(
+        &run(&[
+            "dataset",
+            "--rig",
+            "builtin:ada",
+            "--animation",
+            s(&header_only),
+            "--frames",
+            "4",
+            "--out",
+            s(&out),
+        ]),
+        "no frames",
+    );
+    fails_with(
+        &run(&["dataset", "--rig", "builtin:ada", "--jitter", "1e30", "--out", s(&out)]),
+        "--jitter must be",
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn outputs_never_replace_inputs() {
+    let dir = temp_dir("inputs");
+    let take = dir.join("take.csv");
+    succeeds(&run(&["sample", "--rig", "builtin:ada", "--frames", "5", "--out", s(&take)]));
+    let before = std::fs::read(&take).unwrap();
+    fails_with(
+        &run(&["map", "--animation", s(&take), "--rig", "builtin:ben", "--out", s(&take)]),
+        "is an input",
+    );
+    // The same file by another spelling of its path.
+    let other = dir.join(".").join("take.csv");
+    fails_with(
+        &run(&["retarget", "--animation", s(&take), "--target", "builtin:ben", "--out", s(&other)]),
+        "is an input",
+    );
+    fails_with(
+        &run(&["render", "--rig", "builtin:ada", "--animation", s(&take), "--out", s(&take)]),
+        "is an input",
+    );
+    assert_eq!(std::fs::read(&take).unwrap(), before, "the input was touched");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn channels_with_commas_survive_a_csv_round_trip() {
+    let dir = temp_dir("quotes");
+    let json = dir.join("take.json");
+    std::fs::write(
+        &json,
+        r#"{"frame_rate": 30, "channels": ["jawOpen", "jaw,Open", "say \"hi\""], "frames": [[0.5, 0.25, 1]], "timecodes": ["00:00:01,5"]}"#,
+    )
+    .unwrap();
+    let take = blendshape::Animation::read(&json, 30.0).unwrap();
+    let csv = dir.join("take.csv");
+    take.write_csv(&csv).unwrap();
+    assert_eq!(blendshape::Animation::read(&csv, 30.0).unwrap(), take);
+    // `map` reads it and writes the mapped take, which reads back too.
+    let mapped = dir.join("mapped.csv");
+    succeeds(&run(&["map", "--animation", s(&csv), "--rig", "builtin:ada", "--out", s(&mapped)]));
+    let back = blendshape::Animation::read(&mapped, 30.0).unwrap();
+    assert_eq!(back.frame(0)[back.channel_index("jawOpen").unwrap()], 0.5);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn training_and_evaluation_refuse_meaningless_settings() {
+    let dir = temp_dir("train");
+    let data = dir.join("data");
+    succeeds(&run(&["dataset", "--rig", "builtin:ben", "--frames", "4", "--size", "32", "--out", s(&data)]));
+    let train = |extra: &[&str]| {
+        let mut args =
+            vec!["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&data), "--quality", "tiny"];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    fails_with(&train(&["--steps", "0", "--out", s(&dir.join("bp0"))]), "at least one step");
+    assert!(!dir.join("bp0/checkpoint.ckpt").exists());
+    fails_with(
+        &train(&["--steps", "2", "--lambda-r=-1e9", "--out", s(&dir.join("bp1"))]),
+        "lambda_r must be",
+    );
+    // A take none of whose channels the source has: an error, not perfect scores.
+    let take = dir.join("angles.csv");
+    std::fs::write(&take, "Timecode,BlendShapeCount,HeadYaw\n00:00:00:00.000,1,0.3\n").unwrap();
+    fails_with(
+        &run(&[
+            "eval",
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+            "--animation",
+            s(&take),
+            "--out",
+            s(&dir.join("eval")),
+        ]),
+        "none of its channels",
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
