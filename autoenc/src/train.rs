@@ -354,9 +354,7 @@ impl<'a> ReenactTrainer<'a> {
                 )));
             }
         }
-        if config.batch == 0 || !(config.learning_rate.is_finite() && config.learning_rate > 0.0) {
-            return Err(TrainError::Config("batch and learning rate must be positive and finite".into()));
-        }
+        trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
         if !(config.latent_match.is_finite() && config.latent_match >= 0.0) {
             return Err(TrainError::Config(format!(
                 "the latent-matching weight must be finite and ≥ 0, not {}",

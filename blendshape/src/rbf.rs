@@ -14,6 +14,9 @@ pub struct RbfMap {
     width: f64,
 }
 
+/// The most paired poses [`RbfMap::fit`] takes (its solve is cubic in their number).
+pub const MAX_EXAMPLES: usize = 2048;
+
 impl RbfMap {
     /// Fits the map to paired poses. `regularization` (≥ 0) is added to the kernel matrix's
     /// diagonal (0 interpolates the examples exactly; a little smooths duplicates).
@@ -21,6 +24,12 @@ impl RbfMap {
         let k = source.len();
         if k == 0 || k != target.len() {
             return Err(RigError::Length { what: "paired poses", expected: k.max(1), found: target.len() });
+        }
+        if k > MAX_EXAMPLES {
+            return Err(RigError::Shape {
+                shape: "rbf".into(),
+                message: format!("{k} paired poses: the fit solves a k × k system, at most {MAX_EXAMPLES}"),
+            });
         }
         let (ds, dt) = (source[0].len(), target[0].len());
         if source.iter().any(|s| s.len() != ds) || target.iter().any(|t| t.len() != dt) {

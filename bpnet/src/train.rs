@@ -264,9 +264,7 @@ impl<'a> BpTrainer<'a> {
                 config.mode.name()
             )));
         }
-        if config.batch == 0 || !(config.learning_rate.is_finite() && config.learning_rate > 0.0) {
-            return Err(TrainError::Config("batch and learning rate must be positive and finite".into()));
-        }
+        trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
         for (name, lambda) in [("lambda_w", config.lambda_w), ("lambda_r", config.lambda_r)] {
             if !(lambda.is_finite() && lambda >= 0.0) {
                 return Err(TrainError::Config(format!("{name} must be finite and ≥ 0, got {lambda}")));

@@ -75,6 +75,11 @@ impl Default for RelativeJitter {
     }
 }
 
+/// The most frames a dataset holds.
+pub const MAX_FRAMES: usize = 10_000_000;
+/// The most shapes a dataset's rig has.
+pub const MAX_SHAPES: usize = 4096;
+
 /// The largest `dataset --jitter` scale: past a few times the default amplitudes the camera
 /// orbits and the model moves so far that the face leaves the frame.
 pub const MAX_JITTER_SCALE: f32 = 4.0;
@@ -273,6 +278,14 @@ pub fn build(
     if spec.frames == 0 || spec.size == 0 {
         bail!("a dataset needs at least one frame and one pixel");
     }
+    if spec.frames > MAX_FRAMES || spec.size > raster::MAX_IMAGE_SIDE {
+        bail!(
+            "{} frames of {}² is past the limits ({MAX_FRAMES} frames, {}² images)",
+            spec.frames,
+            spec.size,
+            raster::MAX_IMAGE_SIDE
+        );
+    }
     let k = rig.shape_count();
     let weights: Vec<f32> = match source {
         FrameSource::Sampled(space) => {
@@ -402,6 +415,29 @@ fn open_manifest(path: &Path) -> Result<DatasetManifest> {
     if manifest.format != "faceretarget-dataset" {
         bail!("{}: unknown dataset format {}", path.display(), manifest.format);
     }
+    // Sizes come from a file: check them before anything is allocated or offset by them.
+    let record = manifest.width.checked_mul(manifest.height).and_then(|p| p.checked_mul(3));
+    let total = record.and_then(|r| r.checked_mul(manifest.frames));
+    if manifest.width != manifest.height
+        || manifest.width == 0
+        || manifest.width > raster::MAX_IMAGE_SIDE
+        || manifest.frames > MAX_FRAMES
+        || manifest.frames_done > manifest.frames
+        || manifest.shapes.len() > MAX_SHAPES
+        || total.is_none()
+    {
+        bail!(
+            "{}: {}×{} images, {} frames ({} done), {} shapes is not a dataset this build reads (square \
+             images up to {}², up to {MAX_FRAMES} frames and {MAX_SHAPES} shapes)",
+            path.display(),
+            manifest.width,
+            manifest.height,
+            manifest.frames,
+            manifest.frames_done,
+            manifest.shapes.len(),
+            raster::MAX_IMAGE_SIDE
+        );
+    }
     if manifest.version != FORMAT_VERSION {
         bail!(
             "{}: dataset format v{}, this build reads v{FORMAT_VERSION} (v2 frames the rig's expressive region): \
@@ -462,8 +498,16 @@ impl Dataset {
 
     /// Image `i` as interleaved RGB bytes.
     pub fn image(&self, i: usize) -> Result<Vec<u8>> {
+        self.check_index(i)?;
         let record = self.manifest.width * self.manifest.height * 3;
         self.read(&files(&self.dir).images, i * record, record)
+    }
+
+    fn check_index(&self, i: usize) -> Result<()> {
+        if i >= self.manifest.frames {
+            bail!("{}: frame {i} asked of {} frames", self.dir.display(), self.manifest.frames);
+        }
+        Ok(())
     }
 
     fn floats(&self, path: &Path, i: usize, n: usize) -> Result<Vec<f32>> {
@@ -473,11 +517,13 @@ impl Dataset {
 
     /// The rig weights of frame `i`.
     pub fn weights(&self, i: usize) -> Result<Vec<f32>> {
+        self.check_index(i)?;
         self.floats(&files(&self.dir).weights, i, self.manifest.shapes.len())
     }
 
     /// The rendering parameters of frame `i`.
     pub fn params(&self, i: usize) -> Result<RenderParams> {
+        self.check_index(i)?;
         let v = self.floats(&files(&self.dir).params, i, 19)?;
         Ok(RenderParams::from_array(v.try_into().unwrap()))
     }

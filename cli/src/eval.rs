@@ -331,8 +331,8 @@ pub fn rbf_baseline(
     k: usize,
     seed: u64,
 ) -> Result<Animation> {
-    if k < 2 {
-        bail!("RBF cross-mapping needs at least 2 paired poses, not {k}");
+    if !(2..=blendshape::rbf::MAX_EXAMPLES).contains(&k) {
+        bail!("RBF cross-mapping takes 2 to {} paired poses, not {k}", blendshape::rbf::MAX_EXAMPLES);
     }
     let n = animation.channels().len();
     let mut paired_source = vec![vec![0.0; n]];

@@ -81,6 +81,39 @@ fn datasets_refuse_empty_takes_and_absurd_jitter() {
 }
 
 #[test]
+fn sizes_past_the_limits_are_refused() {
+    let dir = temp_dir("sizes");
+    let png = dir.join("x.png");
+    fails_with(
+        &run(&["render", "--rig", "builtin:ben", "--size", "100000", "--out", s(&png)]),
+        "past the limits",
+    );
+    fails_with(
+        &run(&["render", "--rig", "builtin:ben", "--supersample", "3000", "--out", s(&png)]),
+        "past the limits",
+    );
+    fails_with(
+        &run(&[
+            "eval",
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+            "--rbf-poses",
+            "100000",
+            "--out",
+            s(&dir.join("e")),
+        ]),
+        "2 to 2048 paired poses",
+    );
+    fails_with(
+        &run(&["dataset", "--rig", "builtin:ben", "--size", "100000", "--out", s(&dir.join("d"))]),
+        "past the limits",
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn outputs_never_replace_inputs() {
     let dir = temp_dir("inputs");
     let take = dir.join("take.csv");

@@ -53,12 +53,24 @@ pub use scene::{
     Shading, ShadowRays, Texture, UvLayout, UvOrigin,
 };
 
+/// The largest image side a render takes, in output pixels.
+pub const MAX_IMAGE_SIDE: usize = 8192;
+/// The largest supersampling factor (samples per pixel are its square).
+pub const MAX_SUPERSAMPLE: usize = 16;
+/// The most samples (pixels × supersample²) one render allocates buffers for.
+pub const MAX_SAMPLES: usize = 1 << 26;
+
 /// Errors from bad render inputs. Degenerate triangles, meshes behind the camera and empty
 /// meshes are not errors: they draw nothing.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RenderError {
     #[error("image size {width}×{height} (supersample {supersample}) has no pixel")]
     EmptyImage { width: usize, height: usize, supersample: usize },
+    #[error(
+        "image size {width}×{height} at supersample {supersample} is past the limits (sides up to \
+         {MAX_IMAGE_SIDE}, supersampling up to {MAX_SUPERSAMPLE}, up to {MAX_SAMPLES} samples)"
+    )]
+    ImageTooLarge { width: usize, height: usize, supersample: usize },
     #[error("vertex {0} is not finite")]
     NonFiniteVertex(usize),
     #[error("triangle {triangle} refers to vertex {index}, but the mesh has {count} vertices")]

@@ -139,6 +139,19 @@ fn check_inputs(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> Result
             supersample: settings.supersample,
         });
     }
+    let samples = (settings.width.saturating_mul(settings.height))
+        .saturating_mul(settings.supersample.saturating_mul(settings.supersample));
+    if settings.width > crate::MAX_IMAGE_SIDE
+        || settings.height > crate::MAX_IMAGE_SIDE
+        || settings.supersample > crate::MAX_SUPERSAMPLE
+        || samples > crate::MAX_SAMPLES
+    {
+        return Err(RenderError::ImageTooLarge {
+            width: settings.width,
+            height: settings.height,
+            supersample: settings.supersample,
+        });
+    }
     scene.camera.validate()?;
     if let Some(v) = mesh.positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
         return Err(RenderError::NonFiniteVertex(v));

@@ -94,6 +94,13 @@ fn bad_input_is_an_error_or_a_defined_image() {
         r.render(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &zero),
         Err(RenderError::EmptyImage { .. })
     ));
+    // Sizes past the limits are refused before anything is allocated.
+    for (w, h, ss) in [(100_000, 32, 1), (32, 32, 3000), (8192, 8192, 2)] {
+        let huge = RenderSettings { supersample: ss, ..RenderSettings::new(w, h) };
+        let err = r.render(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &huge).unwrap_err();
+        assert!(matches!(err, RenderError::ImageTooLarge { .. }), "{err}");
+        assert!(err.to_string().contains(&raster::MAX_IMAGE_SIDE.to_string()), "{err}");
+    }
     // Empty mesh: the background.
     let empty = r.render(&Mesh::new(&[], &[]), &scene, &settings).unwrap();
     assert!(empty.color.iter().all(|c| *c == scene.background) && empty.alpha.iter().all(|&a| a == 0.0));

@@ -55,6 +55,23 @@ pub use order::BatchOrder;
 pub use progress::bar as progress_bar;
 pub use run::{check_finite, train, upgrade_train_config, LoopOptions, TrainSummary, Trainable};
 
+/// The largest training batch (images per step, per identity for ReenactNet): past it one
+/// step's activations outgrow any machine this runs on.
+pub const MAX_BATCH: usize = 1024;
+
+/// Errors unless `batch` is in `1..=MAX_BATCH` and `learning_rate` is positive and finite.
+pub fn check_batch_and_rate(batch: usize, learning_rate: f64) -> Result<(), TrainError> {
+    if batch == 0 || batch > MAX_BATCH {
+        return Err(TrainError::Config(format!("the batch must be 1 to {MAX_BATCH} images, got {batch}")));
+    }
+    if !(learning_rate.is_finite() && learning_rate > 0.0) {
+        return Err(TrainError::Config(format!(
+            "the learning rate must be positive and finite, got {learning_rate}"
+        )));
+    }
+    Ok(())
+}
+
 /// burn's Flex backend (pure-Rust CPU, multi-threaded, SIMD): on our 2-core machine it ran the
 /// ReenactNet step ~50× faster than the deprecated ndarray backend (see ARCHITECTURE.md).
 pub fn cpu_device() -> burn::tensor::Device {
