@@ -140,11 +140,11 @@ enum Command {
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
         /// Sampled poses: `performance` (a mixture: 10% rest, 25% subtle, 25% speech-like
-        /// lower-face poses, 20% sparse, 20% dense, both sides together 60% of the time),
-        /// `sparse` (each shape on with probability 3 / shape count, uniform in its range),
-        /// `dense` (15 / shape count), or `REGIME=WEIGHT,…[,symmetry=P]` over the regimes
-        /// neutral, subtle, speech, sparse, dense.
-        #[arg(long, default_value = "dense")]
+        /// lower-face poses, 20% sparse, 20% dense, both sides together 60% of the time; best on
+        /// the evaluation suite), `sparse` (each shape on with probability 3 / shape count,
+        /// uniform in its range), `dense` (15 / shape count), or `REGIME=WEIGHT,…[,symmetry=P]`
+        /// over the regimes neutral, subtle, speech, sparse, dense.
+        #[arg(long, default_value = "performance")]
         poses: blendshape::PoseMixture,
         /// Scale of the camera, model and light jitter (1: the default amplitudes, 0: every frame
         /// in the retargeting view). Datasets paired for ReenactNet must use the same value.

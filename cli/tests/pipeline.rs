@@ -241,13 +241,26 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let bin = || std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"));
     let dense = out.join("data/dense");
     let run = bin()
-        .args(["dataset", "--rig", "builtin:ben", "--frames", "24", "--size", "32", "--poses", "performance"])
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "24", "--size", "32"])
         .args(["--out", dense.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let manifest = std::fs::read_to_string(dense.join("manifest.json")).unwrap();
-    assert!(manifest.contains("sampled, poses neutral=0.1,subtle=0.25"), "{manifest}");
+    assert!(
+        manifest.contains("sampled, poses neutral=0.1,subtle=0.25"),
+        "the default is `performance`: {manifest}"
+    );
+    // `dense` names itself as `--active-shapes 15` did, so datasets made before still resume.
+    let old_style = out.join("data/dense-15");
+    let run = bin()
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "32", "--poses", "dense"])
+        .args(["--out", old_style.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let manifest = std::fs::read_to_string(old_style.join("manifest.json")).unwrap();
+    assert!(manifest.contains("\"sampled, 15 active shapes per pose\""), "{manifest}");
     let run = bin()
         .args(["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "32", "--poses", "grimace=1"])
         .args(["--out", out.join("data/bad-poses").to_str().unwrap()])
