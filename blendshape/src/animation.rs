@@ -94,7 +94,7 @@ impl Animation {
     /// per frame. The `Timecode` and `BlendShapeCount` columns are optional; the file carries no
     /// frame rate, so it is given.
     pub fn read_csv(path: &Path, frame_rate: f32) -> Result<Self, AnimationError> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::fsutil::read_text(path)
             .map_err(|source| AnimationError::Io { at: Location::file(path), source })?;
         Self::parse_csv(&text, path, frame_rate)
     }
@@ -241,7 +241,7 @@ impl Animation {
 
     /// Reads an animation as JSON.
     pub fn read_json(path: &Path) -> Result<Self, AnimationError> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::fsutil::read_text(path)
             .map_err(|source| AnimationError::Io { at: Location::file(path), source })?;
         Self::parse_json(&text, path)
     }

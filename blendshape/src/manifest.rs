@@ -193,7 +193,7 @@ fn parse_range(text: &str) -> Option<(usize, usize)> {
 impl Manifest {
     /// Parses a manifest file.
     pub fn read(path: &Path) -> Result<Self, LoadError> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::fsutil::read_text(path)
             .map_err(|source| LoadError::Io { at: Location::file(path), source })?;
         Self::parse(&text, path)
     }
@@ -335,6 +335,12 @@ impl Manifest {
                 return Err(bad(format!("scale must be a positive number, got {scale}")));
             }
             rig = rig.scaled(scale);
+            let (lo, hi) = rig.bounds();
+            if lo.iter().chain(&hi).any(|c| !c.is_finite())
+                || rig.shapes().iter().any(|s| !s.delta.max_offset().is_finite())
+            {
+                return Err(bad(format!("scale {scale} makes the rig's positions overflow to infinity")));
+            }
         }
         Ok(rig.with_units(self.units))
     }

@@ -55,7 +55,7 @@ impl ObjMesh {
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, LoadError> {
-    std::fs::read(path).map_err(|source| LoadError::Io { at: Location::file(path), source })
+    crate::fsutil::read_file(path).map_err(|source| LoadError::Io { at: Location::file(path), source })
 }
 
 fn parse_err(path: &Path, line: usize, message: impl Into<String>) -> LoadError {

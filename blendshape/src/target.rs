@@ -1,18 +1,23 @@
 //! MakeHuman `.target` files: sparse `index dx dy dz` lines, plain or gzipped (`.target.gz`).
 
 use crate::error::{LoadError, Location};
-use std::io::Read;
 use std::path::Path;
 
 /// Reads a target file into `(vertex index, offset)` pairs, checking every index against
 /// `vertex_count` and rejecting repeated indices.
 pub fn read_target(path: &Path, vertex_count: usize) -> Result<Vec<(u32, [f32; 3])>, LoadError> {
     let io = |source| LoadError::Io { at: Location::file(path), source };
-    let raw = std::fs::read(path).map_err(io)?;
+    let raw = crate::fsutil::read_file(path).map_err(io)?;
     let text = if path.extension().is_some_and(|e| e == "gz") {
-        let mut text = String::new();
-        flate2::read::GzDecoder::new(raw.as_slice()).read_to_string(&mut text).map_err(io)?;
-        text
+        let inflated = crate::fsutil::read_limited(
+            flate2::read::GzDecoder::new(raw.as_slice()),
+            crate::fsutil::MAX_DECOMPRESSED_BYTES,
+        )
+        .map_err(io)?;
+        String::from_utf8(inflated).map_err(|_| LoadError::Parse {
+            at: Location::file(path),
+            message: "decompressed file is not UTF-8 text".into(),
+        })?
     } else {
         String::from_utf8(raw).map_err(|_| LoadError::Parse {
             at: Location::file(path),
@@ -83,6 +88,22 @@ mod tests {
             let pairs = read_target(&path, 4).unwrap();
             assert_eq!(pairs, vec![(3, [0.0, 0.001, 0.0]), (1, [-1.0, 2.0, 3.5])]);
         }
+    }
+
+    #[test]
+    fn a_gzip_bomb_is_an_error_not_an_allocation() {
+        let path = dir().join("bomb.target.gz");
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        let zeros = vec![b'0'; 1 << 20];
+        for _ in 0..(crate::fsutil::MAX_DECOMPRESSED_BYTES >> 20) + 1 {
+            enc.write_all(&zeros).unwrap();
+        }
+        let bytes = enc.finish().unwrap();
+        assert!(bytes.len() < 1 << 20, "{} compressed bytes", bytes.len());
+        std::fs::write(&path, bytes).unwrap();
+        let err = read_target(&path, 4).unwrap_err();
+        let message = format!("{err} {:?}", std::error::Error::source(&err));
+        assert!(message.contains("bomb.target.gz") && message.contains("limit"), "{message}");
     }
 
     #[test]

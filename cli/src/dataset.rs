@@ -409,7 +409,7 @@ pub fn build(
 }
 
 fn open_manifest(path: &Path) -> Result<DatasetManifest> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = blendshape::read_text(path).with_context(|| format!("reading {}", path.display()))?;
     let manifest: DatasetManifest = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a dataset manifest", path.display()))?;
     if manifest.format != "faceretarget-dataset" {

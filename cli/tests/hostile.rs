@@ -114,6 +114,26 @@ fn sizes_past_the_limits_are_refused() {
 }
 
 #[test]
+fn unbounded_and_overflowing_inputs_are_refused() {
+    let dir = temp_dir("unbounded");
+    // Reading a file with no end stops at the input limit.
+    fails_with(&run(&["inspect", "/dev/zero"]), "limit");
+    // A manifest whose scale overflows every position to infinity.
+    std::fs::write(dir.join("neutral.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    std::fs::create_dir_all(dir.join("shapes")).unwrap();
+    std::fs::write(dir.join("shapes/up.obj"), "v 0 0 1\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let manifest = dir.join("rig.toml");
+    let text = |scale: &str| {
+        format!("scale = {scale}\n[mesh]\nobj = \"neutral.obj\"\n[[shapes]]\nformat = \"obj\"\ndir = \"shapes\"\n")
+    };
+    std::fs::write(&manifest, text("2.0")).unwrap();
+    succeeds(&run(&["inspect", s(&manifest)]));
+    std::fs::write(&manifest, text("1e37")).unwrap();
+    fails_with(&run(&["inspect", s(&manifest)]), "overflow");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn outputs_never_replace_inputs() {
     let dir = temp_dir("inputs");
     let take = dir.join("take.csv");
