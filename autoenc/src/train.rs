@@ -426,6 +426,8 @@ impl Trainable for ReenactTrainer<'_> {
             "train": self.config,
             "source_images": self.source.len(),
             "target_images": self.target.len(),
+            "source_rig": self.source.provenance(),
+            "target_rig": self.target.provenance(),
         })
     }
 
@@ -442,7 +444,8 @@ impl Trainable for ReenactTrainer<'_> {
     }
 
     fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
-        trainkit::upgrade_train_config::<ReenactTrainConfig>(stored)
+        let stored = trainkit::upgrade_train_config::<ReenactTrainConfig>(stored);
+        trainkit::upgrade_provenance(stored, &self.config(), &["source_rig", "target_rig"])
     }
 
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
@@ -503,6 +506,8 @@ pub struct Reenactor {
     pub net: ReenactNet,
     /// How it was trained.
     pub config: ReenactTrainConfig,
+    /// Provenance of the source and target training images, when recorded.
+    trained_on: [Option<String>; 2],
     device: Device,
 }
 
@@ -513,12 +518,20 @@ impl Reenactor {
             Checkpoint::read_trained(checkpoint, "reenactnet")?;
         let net = ReenactNet::new(&config.network, config.seed, device)?;
         let net = module_from_bytes(net, &ckpt.model, checkpoint)?;
-        Ok(Self { net, config, device: device.clone() })
+        let rig = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);
+        let trained_on = [rig("source_rig"), rig("target_rig")];
+        Ok(Self { net, config, trained_on, device: device.clone() })
     }
 
     /// The image side the network takes.
     pub fn image_size(&self) -> usize {
         self.config.network.image_size
+    }
+
+    /// The [`trainkit::ImageSet::provenance`] of its source and target training images, as the
+    /// checkpoint recorded them (`None` for checkpoints from before they were recorded).
+    pub fn trained_on(&self) -> [Option<&str>; 2] {
+        [self.trained_on[0].as_deref(), self.trained_on[1].as_deref()]
     }
 
     /// Reenacts interleaved RGB byte images of the source rig into target-rig images.

@@ -339,7 +339,7 @@ impl Trainable for BpTrainer<'_> {
     }
 
     fn config(&self) -> serde_json::Value {
-        serde_json::json!({ "train": self.config, "images": self.data.len() })
+        serde_json::json!({ "train": self.config, "images": self.data.len(), "rig": self.data.provenance() })
     }
 
     fn loss_names(&self) -> Vec<String> {
@@ -351,7 +351,8 @@ impl Trainable for BpTrainer<'_> {
     }
 
     fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
-        trainkit::upgrade_train_config::<BpTrainConfig>(stored)
+        let stored = trainkit::upgrade_train_config::<BpTrainConfig>(stored);
+        trainkit::upgrade_provenance(stored, &self.config(), &["rig"])
     }
 
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
@@ -457,6 +458,8 @@ pub struct WeightPredictor {
     pub net: BpNet,
     /// How it was trained (shape names included).
     pub config: BpTrainConfig,
+    /// Provenance of its training images, when recorded.
+    trained_on: Option<String>,
     device: Device,
 }
 
@@ -466,7 +469,14 @@ impl WeightPredictor {
         let (ckpt, config): (Checkpoint, BpTrainConfig) = Checkpoint::read_trained(checkpoint, "bpnet")?;
         let net =
             module_from_bytes(BpNet::new(&config.network, config.seed, device)?, &ckpt.model, checkpoint)?;
-        Ok(Self { net, config, device: device.clone() })
+        let trained_on = ckpt.meta.config.get("rig").and_then(|v| v.as_str()).map(str::to_string);
+        Ok(Self { net, config, trained_on, device: device.clone() })
+    }
+
+    /// The [`trainkit::ImageSet::provenance`] of its training images, as the checkpoint recorded
+    /// it (`None` for checkpoints from before it was recorded).
+    pub fn trained_on(&self) -> Option<&str> {
+        self.trained_on.as_deref()
     }
 
     /// Errors unless the network predicts exactly `shapes` (the rig it is used with), naming the

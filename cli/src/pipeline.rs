@@ -35,6 +35,30 @@ impl ImageSet for Dataset {
     fn read_rgb(&self, index: usize) -> Result<Vec<u8>, TrainError> {
         self.image(index).map_err(|e| TrainError::Data(format!("{e:#}")))
     }
+    fn provenance(&self) -> Option<String> {
+        Some(rig_provenance(&self.manifest.rig, &self.manifest.rig_hash))
+    }
+}
+
+/// How checkpoints name the rig their training images were rendered from: `NAME@HASH`
+/// ([`crate::dataset::rig_hash`]).
+pub fn rig_provenance(name: &str, hash: &str) -> String {
+    format!("{name}@{hash}")
+}
+
+/// Errors unless `recorded` (a checkpoint's provenance, if it has one) is `rig`.
+fn check_trained_on(recorded: Option<&str>, rig: &Rig, what: &str, checkpoint: &Path) -> Result<()> {
+    let Some(recorded) = recorded else { return Ok(()) };
+    let hash = crate::dataset::rig_hash(rig);
+    if recorded.rsplit('@').next() != Some(hash.as_str()) {
+        bail!(
+            "{} was trained on {what} rig {recorded}, not on {} ({}): train it for these rigs",
+            checkpoint.display(),
+            rig.name(),
+            rig_provenance(rig.name(), &hash)
+        );
+    }
+    Ok(())
 }
 
 impl LabelledImages for Dataset {
@@ -355,6 +379,7 @@ pub fn score_bpnet_held_out(
 pub fn load_bpnet(path: &Path, rig: &Rig) -> Result<WeightPredictor> {
     let p = WeightPredictor::load(path, &trainkit::cpu_device())
         .with_context(|| format!("loading {}", path.display()))?;
+    check_trained_on(p.trained_on(), rig, "the", path)?;
     p.check_shapes(rig.shape_names(), path)
         .with_context(|| format!("BPNet {} vs rig {}", path.display(), rig.name()))?;
     Ok(p)
@@ -405,6 +430,9 @@ impl<'a> NetworkRetargeter<'a> {
         let device = trainkit::cpu_device();
         let reenactor =
             Reenactor::load(reenact, &device).with_context(|| format!("loading {}", reenact.display()))?;
+        let [trained_source, trained_target] = reenactor.trained_on();
+        check_trained_on(trained_source, source, "source", reenact)?;
+        check_trained_on(trained_target, target, "target", reenact)?;
         let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
             let p = load_bpnet(path, rig)?;
             if p.image_size() != reenactor.image_size() {

@@ -333,9 +333,17 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let models = out.join("models");
     let reenact = models.join("reenactnet/checkpoint.ckpt");
     let target_bp = models.join("bpnet-target-both/checkpoint.ckpt");
-    let err = NetworkRetargeter::load(&ben.rig, &ada.rig, &reenact, &target_bp, None, true).err().unwrap();
+    // Checkpoints record the rigs their images came from: the ada → ben ReenactNet is refused
+    // for another source rig, naming both, and so is the target BPNet for another target.
+    let cleo = blendshape::procedural::builtin("cleo").unwrap();
+    let err = NetworkRetargeter::load(&cleo.rig, &ben.rig, &reenact, &target_bp, None, true).err().unwrap();
     let msg = format!("{err:#}");
-    assert!(msg.contains("bpnet-target-both") && msg.contains("predicts 20 weights"), "{msg}");
+    assert!(msg.contains("trained on source rig ada@") && msg.contains("not on cleo"), "{msg}");
+    let err = cli::pipeline::load_bpnet(&target_bp, &ada.rig).err().unwrap();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("bpnet-target-both") && msg.contains("ben@") && msg.contains("not on ada"), "{msg}");
+    let ckpt = trainkit::Checkpoint::read(&reenact).unwrap();
+    assert!(ckpt.meta.config["target_rig"].as_str().unwrap().starts_with("ben@"), "{:?}", ckpt.meta.config);
     let err = NetworkRetargeter::load(&ada.rig, &ben.rig, &models.join("nope.ckpt"), &target_bp, None, true)
         .err()
         .unwrap();

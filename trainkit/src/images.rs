@@ -17,6 +17,30 @@ pub trait ImageSet: Sync {
     fn size(&self) -> usize;
     /// Image `index` as interleaved RGB bytes, row 0 at the top.
     fn read_rgb(&self, index: usize) -> Result<Vec<u8>, TrainError>;
+    /// What the images were made from (a rendered dataset's rig name and hash), recorded in the
+    /// checkpoints of networks trained on them so they are not used with another rig's images.
+    /// `None` when unknown (in-memory sets).
+    fn provenance(&self) -> Option<String> {
+        None
+    }
+}
+
+/// Fills the provenance keys `keys` of a stored checkpoint configuration that predates them
+/// with this run's values (such a checkpoint cannot be checked; it resumes as before), leaving
+/// recorded ones alone so that a different rig is refused.
+pub fn upgrade_provenance(
+    mut stored: serde_json::Value,
+    current: &serde_json::Value,
+    keys: &[&str],
+) -> serde_json::Value {
+    if let (Some(stored), Some(current)) = (stored.as_object_mut(), current.as_object()) {
+        for &key in keys {
+            if let (None, Some(value)) = (stored.get(key), current.get(key)) {
+                stored.insert(key.to_string(), value.clone());
+            }
+        }
+    }
+    stored
 }
 
 /// Images held in memory (tests, small sets, single frames at inference).
@@ -176,4 +200,20 @@ pub fn write_grid(rows: &[Vec<Vec<u8>>], size: usize, path: &Path) -> Result<(),
         }
     }
     canvas.write_png(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::upgrade_provenance;
+    use serde_json::json;
+
+    #[test]
+    fn provenance_is_filled_only_where_a_checkpoint_predates_it() {
+        let current = json!({ "train": 1, "rig": "ben@00ff" });
+        // An older checkpoint has no `rig`: it takes this run's and resumes.
+        assert_eq!(upgrade_provenance(json!({ "train": 1 }), &current, &["rig"]), current);
+        // A recorded, different rig stays, so the comparison that follows refuses it.
+        let other = json!({ "train": 1, "rig": "ada@1234" });
+        assert_eq!(upgrade_provenance(other.clone(), &current, &["rig"]), other);
+    }
 }

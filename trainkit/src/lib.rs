@@ -47,7 +47,8 @@ pub use checkpoint::{
 };
 pub use error::TrainError;
 pub use images::{
-    batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, write_grid, ImageSet, InMemoryImages, PngFolder,
+    batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, upgrade_provenance, write_grid, ImageSet,
+    InMemoryImages, PngFolder,
 };
 pub use init::SeededInit;
 pub use log::LossLog;
