@@ -368,8 +368,26 @@ fn list_shape_files(
         let entry = entry.map_err(|source| LoadError::Io { at: Location::file(&dir), source })?;
         let file_name = entry.file_name().to_string_lossy().into_owned();
         if let Some(stem) = stem_of(&file_name) {
-            files.insert(stem, entry.path());
+            if let Some(other) = files.insert(stem.clone(), entry.path()) {
+                // `a.target` beside `a.target.gz`: which one is meant cannot be guessed.
+                let (first, second) =
+                    if other < entry.path() { (other, entry.path()) } else { (entry.path(), other) };
+                return Err(LoadError::Manifest {
+                    at: Location::file(manifest_path),
+                    message: format!(
+                        "shape `{stem}` has two files, {} and {}: keep one",
+                        first.display(),
+                        second.display()
+                    ),
+                });
+            }
         }
+    }
+    if let Some(unused) = source.rename.keys().find(|stem| !files.contains_key(*stem)) {
+        return Err(LoadError::Manifest {
+            at: Location::file(manifest_path),
+            message: format!("rename key `{unused}` names no shape file in {}", dir.display()),
+        });
     }
     let chosen: Vec<(String, PathBuf)> = if source.names.is_empty() {
         files

@@ -81,6 +81,28 @@ fn parse_floats<const N: usize>(
     Ok(out)
 }
 
+/// A `v` line's position: `x y z`, optionally followed by `w` or by an `r g b` vertex colour
+/// (both common); any other count of numbers is an error rather than silently read.
+fn parse_vertex(
+    path: &Path,
+    line: usize,
+    fields: std::str::SplitAsciiWhitespace<'_>,
+) -> Result<[f32; 3], LoadError> {
+    let rest: Vec<&str> = fields.clone().skip(3).collect();
+    let position = parse_floats::<3>(path, line, fields, "vertex")?;
+    if !matches!(rest.len(), 0 | 1 | 3) {
+        return Err(parse_err(
+            path,
+            line,
+            format!("vertex has {} numbers: expected x y z, x y z w, or x y z r g b", 3 + rest.len()),
+        ));
+    }
+    if let Some(bad) = rest.iter().find(|t| t.parse::<f32>().is_err()) {
+        return Err(parse_err(path, line, format!("cannot parse `{bad}` in vertex")));
+    }
+    Ok(position)
+}
+
 /// Resolves a 1-based (or negative, relative) OBJ index against `count` items seen so far.
 fn resolve_index(path: &Path, line: usize, text: &str, count: usize) -> Result<u32, LoadError> {
     let raw: i64 =
@@ -116,7 +138,7 @@ pub fn read_obj(path: &Path) -> Result<ObjMesh, LoadError> {
         let text = as_str(path, line_no, raw)?;
         let mut fields = text.split_ascii_whitespace();
         match fields.next() {
-            Some("v") => mesh.positions.push(parse_floats(path, line_no, fields, "vertex")?),
+            Some("v") => mesh.positions.push(parse_vertex(path, line_no, fields)?),
             Some("vt") => {
                 let [u, v] = parse_floats(path, line_no, fields, "texture coordinate")?;
                 mesh.texcoords.push([u, v]);
@@ -182,12 +204,14 @@ pub fn read_positions_matching(
         face,
     };
     for (line_no, raw) in lines(&bytes) {
+        // As `read_obj` does: leading blanks do not change what a line is.
+        let raw = &raw[raw.iter().position(|b| !b.is_ascii_whitespace()).unwrap_or(raw.len())..];
         match raw.first() {
             Some(b'v') if raw.get(1) == Some(&b' ') || raw.get(1) == Some(&b'\t') => {
                 let text = as_str(path, line_no, raw)?;
                 let mut fields = text.split_ascii_whitespace();
                 fields.next();
-                positions.push(parse_floats(path, line_no, fields, "vertex")?);
+                positions.push(parse_vertex(path, line_no, fields)?);
             }
             Some(b'f') if raw.get(1) == Some(&b' ') || raw.get(1) == Some(&b'\t') => {
                 if face >= neutral.face_count() {
@@ -319,6 +343,24 @@ mod tests {
         assert!(read_obj(&path).unwrap_err().to_string().contains("bad3.obj:1"));
         let missing = read_obj(Path::new("/nonexistent/x.obj")).unwrap_err().to_string();
         assert!(missing.contains("/nonexistent/x.obj"), "{missing}");
+        // w and a vertex colour are fine; other counts are not silently read.
+        let path = write("extra.obj", "v 0 0 0 1\nv 1 0 0 0.5 0.5 0.5\nv 1 1 0\nf 1 2 3\n");
+        assert_eq!(read_obj(&path).unwrap().positions.len(), 3);
+        let path = write("extra2.obj", "v 0 0 0\nv 1 0 0 7 8\n");
+        let err = read_obj(&path).unwrap_err().to_string();
+        assert!(err.contains("extra2.obj:2") && err.contains("5 numbers"), "{err}");
+    }
+
+    #[test]
+    fn both_readers_read_lines_with_leading_blanks_alike() {
+        let neutral_path = write("lead-n.obj", "  v 0 0 0\n\tv 1 0 0\nv 1 1 0\n f 1 2 3\n");
+        let neutral = read_obj(&neutral_path).unwrap();
+        assert_eq!((neutral.positions.len(), neutral.face_count()), (3, 1));
+        let shape = write("lead-s.obj", " v 0 0 1\n  v 1 0 1\nv 1 1 1\n  f 1 2 3\n");
+        let p = read_positions_matching(&shape, &neutral, &neutral_path).unwrap();
+        assert_eq!(p, vec![[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0]]);
+        let bad = write("lead-b.obj", "v 0 0 1\nv 1 0 1\nv 1 1 1 9 9\nf 1 2 3\n");
+        assert!(read_positions_matching(&bad, &neutral, &neutral_path).is_err());
     }
 
     #[test]

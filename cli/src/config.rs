@@ -59,6 +59,38 @@ pub enum ConfigError {
     },
 }
 
+/// Errors on a key that is neither a table of a command that has subcommands' tables nor,
+/// inside a leaf command's table, a setting (checked when that command runs): a stray top-level
+/// `sample = 3` would otherwise be ignored without a word.
+fn check_tables(
+    table: &toml::Table,
+    command: &clap::Command,
+    path: &std::path::Path,
+    at: &str,
+) -> Result<(), ConfigError> {
+    if !command.has_subcommands() {
+        return Ok(());
+    }
+    for (key, value) in table {
+        let sub = command.find_subcommand(key);
+        match (sub, value.as_table()) {
+            (Some(sub), Some(inner)) => check_tables(inner, sub, path, &format!("{at}{key}."))?,
+            _ => {
+                let tables: Vec<&str> = command.get_subcommands().map(|c| c.get_name()).collect();
+                return Err(ConfigError::Setting {
+                    path: path.to_path_buf(),
+                    table: at.trim_end_matches('.').to_string(),
+                    message: format!(
+                        "`{key}` is not a command's table: settings go in [command] tables ({})",
+                        tables.join(", ")
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// `args` (program name first) with `--config FILE` removed and the file's settings for the
 /// command being run added as flags; `command` is the program's clap definition. Without
 /// `--config`, `args` come back unchanged.
@@ -87,6 +119,8 @@ pub fn expand(args: Vec<String>, command: &clap::Command) -> Result<Vec<String>,
     let root: toml::Table = text
         .parse()
         .map_err(|e: toml::de::Error| ConfigError::Parse { path: path.clone(), message: e.to_string() })?;
+
+    check_tables(&root, command, &path, "")?;
 
     // The subcommand path (`train bpnet`) and where its own arguments start.
     let mut current = command;
@@ -224,6 +258,11 @@ mod tests {
         assert!(err.contains(".toml"), "{err}");
         let err = run("[train.bpnet]\nresume = 3\n", &["train", "bpnet"]).unwrap_err().to_string();
         assert!(err.contains("switch"), "{err}");
+        // A top-level setting, or a table no command has, is not silently ignored.
+        let err = run("sample = 3\n[train.bpnet]\nsteps = 5\n", &["train", "bpnet"]).unwrap_err().to_string();
+        assert!(err.contains("`sample` is not a command's table"), "{err}");
+        let err = run("[train.bpnett]\nsteps = 5\n", &["train", "bpnet"]).unwrap_err().to_string();
+        assert!(err.contains("`bpnett`") && err.contains("[train]"), "{err}");
         let err = run("[train\nsteps = 1\n", &["train", "bpnet"]).unwrap_err().to_string();
         assert!(err.contains("line 1"), "{err}");
         let missing =

@@ -343,6 +343,16 @@ pub fn build(
     };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let f = files(dir);
+    if !f.manifest.exists() {
+        if let Some(stray) = [&f.images, &f.weights, &f.params].into_iter().find(|p| p.exists()) {
+            bail!(
+                "{} holds {} but no manifest.json: it is not a dataset this command would resume, and \
+                 writing would truncate that file; use another folder",
+                dir.display(),
+                stray.display()
+            );
+        }
+    }
     if f.manifest.exists() {
         let existing = open_manifest(&f.manifest)?;
         let mut expected = manifest.clone();

@@ -77,6 +77,15 @@ fn datasets_refuse_empty_takes_and_absurd_jitter() {
         &run(&["dataset", "--rig", "builtin:ada", "--jitter", "1e30", "--out", s(&out)]),
         "--jitter must be",
     );
+    // A folder holding a stray images.u8 and no manifest is not truncated.
+    let stray = dir.join("stray");
+    std::fs::create_dir_all(&stray).unwrap();
+    std::fs::write(stray.join("images.u8"), b"precious").unwrap();
+    fails_with(
+        &run(&["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "16", "--out", s(&stray)]),
+        "no manifest.json",
+    );
+    assert_eq!(std::fs::read(stray.join("images.u8")).unwrap(), b"precious");
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -130,6 +139,26 @@ fn unbounded_and_overflowing_inputs_are_refused() {
     succeeds(&run(&["inspect", s(&manifest)]));
     std::fs::write(&manifest, text("1e37")).unwrap();
     fails_with(&run(&["inspect", s(&manifest)]), "overflow");
+    // A rename key that names no file is a typo, not a no-op.
+    std::fs::write(&manifest, text("1.0") + "rename = { \"upp\" = \"raise\" }\n").unwrap();
+    fails_with(&run(&["inspect", s(&manifest)]), "rename key `upp`");
+    std::fs::write(&manifest, text("1.0") + "rename = { \"up\" = \"raise\" }\n").unwrap();
+    let out = run(&["inspect", s(&manifest)]);
+    succeeds(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("raise"));
+    // `a.target` beside `a.target.gz`: which one is meant cannot be guessed.
+    std::fs::create_dir_all(dir.join("targets")).unwrap();
+    std::fs::write(dir.join("targets/lift.target"), "0 0 0 0.5\n").unwrap();
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    std::io::Write::write_all(&mut gz, b"0 0 0 0.25\n").unwrap();
+    std::fs::write(dir.join("targets/lift.target.gz"), gz.finish().unwrap()).unwrap();
+    let target_manifest = dir.join("mh.toml");
+    std::fs::write(
+        &target_manifest,
+        "[mesh]\nobj = \"neutral.obj\"\n[[shapes]]\nformat = \"target\"\ndir = \"targets\"\n",
+    )
+    .unwrap();
+    fails_with(&run(&["inspect", s(&target_manifest)]), "has two files");
     let _ = std::fs::remove_dir_all(dir);
 }
 
