@@ -15,6 +15,12 @@
 //!   one run, then a table of medians and ratios against the faster PyTorch run (also written to
 //!   `target/xtask/bench-reenact.md`). Uses the `fixtures` venv (it pins torch).
 //!
+//! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
+//!   bytes and mutations of valid CSV, JSON, OBJ, `.target`(`.gz`) and manifest files) in
+//!   release, round after round with a fresh seed and 5,000 cases per property, until N minutes
+//!   (default 10) have passed; prints the rounds and cases run. The test suite runs the same
+//!   properties with 256 cases and a fixed seed.
+//!
 //! Tests read the committed fixtures and goldens and never run Python.
 
 mod golden;
@@ -134,12 +140,51 @@ fn bench_reenact() -> Result<()> {
     Ok(())
 }
 
+/// Fuzz properties per round, and cases of each per round.
+const FUZZ_PROPERTIES: u64 = 3;
+const FUZZ_CASES_PER_ROUND: u64 = 5000;
+
+fn fuzz() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(2).collect();
+    let minutes: f64 = match args.as_slice() {
+        [] => 10.0,
+        [flag, n] if flag == "--minutes" => n.parse().with_context(|| format!("--minutes {n}"))?,
+        _ => bail!("usage: cargo xtask fuzz [--minutes N]"),
+    };
+    let started = std::time::Instant::now();
+    let mut round = 0u64;
+    while started.elapsed().as_secs_f64() < minutes * 60.0 {
+        round += 1;
+        let mut command = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+        command
+            .args(["test", "--release", "-p", "blendshape", "--test", "fuzz", "--quiet"])
+            .env("PROPTEST_CASES", FUZZ_CASES_PER_ROUND.to_string())
+            .env("FUZZ_SEED", round.to_string())
+            .current_dir(root());
+        run(&mut command)
+            .with_context(|| format!("fuzz round {round} (FUZZ_SEED={round}) found a failure"))?;
+        eprintln!(
+            "round {round}: {} inputs so far, {:.1} min",
+            round * FUZZ_PROPERTIES * FUZZ_CASES_PER_ROUND,
+            started.elapsed().as_secs_f64() / 60.0
+        );
+    }
+    println!(
+        "fuzz: {round} rounds, {} inputs ({} properties × {} cases × {round}), no failure",
+        round * FUZZ_PROPERTIES * FUZZ_CASES_PER_ROUND,
+        FUZZ_PROPERTIES,
+        FUZZ_CASES_PER_ROUND
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let task = std::env::args().nth(1);
     match task.as_deref() {
         Some("fixtures") => fixtures(),
         Some("golden") => golden(),
         Some("bench-reenact") => bench_reenact(),
-        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact"),
+        Some("fuzz") => fuzz(),
+        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact|fuzz [--minutes N]"),
     }
 }
