@@ -85,6 +85,14 @@ impl Animation {
     pub fn timecodes(&self) -> Option<&[String]> {
         self.timecodes.as_deref()
     }
+
+    /// Keeps timecodes read from a file unless they are exactly the ones [`timecode`] makes from
+    /// the frame rate (what the writers put where there are none), so an animation reads back
+    /// equal whichever way it was written.
+    fn set_timecodes(&mut self, timecodes: Option<Vec<String>>) {
+        let generated = |t: &[String]| t.iter().enumerate().all(|(f, t)| *t == timecode(f, self.frame_rate));
+        self.timecodes = timecodes.filter(|t| !generated(t));
+    }
     /// Index of the channel called exactly `name`.
     pub fn channel_index(&self, name: &str) -> Option<usize> {
         self.channels.iter().position(|c| c == name)
@@ -155,7 +163,7 @@ impl Animation {
             }
         }
         let mut animation = Self::new(channels, frame_rate, values)?;
-        animation.timecodes = has_timecode.then_some(timecodes);
+        animation.set_timecodes(has_timecode.then_some(timecodes));
         Ok(animation)
     }
 
@@ -234,7 +242,7 @@ impl Animation {
                     path.display()
                 )));
             }
-            animation.timecodes = Some(t);
+            animation.set_timecodes(Some(t));
         }
         Ok(animation)
     }

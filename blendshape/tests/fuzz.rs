@@ -169,6 +169,17 @@ proptest! {
 }
 
 #[test]
+fn found_by_fuzzing() {
+    // `cargo xtask fuzz`, round 5: a take without a Timecode column (here, none of its frames
+    // survived) read back with the timecodes the writer had made up.
+    let take = Animation::parse_csv("Uimecode,BlendShapeCount,JawOpen\n", Path::new("f.csv"), 60.0).unwrap();
+    let back = Animation::parse_csv(&take.to_csv(), Path::new("f.csv"), 60.0).unwrap();
+    assert_eq!(back, take);
+    let take = Animation::parse_csv("JawOpen\n0.5\n0.25\n", Path::new("g.csv"), 60.0).unwrap();
+    assert_eq!(Animation::parse_csv(&take.to_csv(), Path::new("g.csv"), 60.0).unwrap(), take);
+}
+
+#[test]
 fn the_valid_seeds_are_valid() {
     assert!(Animation::parse_csv(CSV, Path::new("s.csv"), 60.0).is_ok());
     assert!(Animation::parse_json(JSON, Path::new("s.json")).is_ok());
