@@ -201,18 +201,15 @@ impl std::str::FromStr for PoseMixture {
 /// [`ExpressionSpace::sample_pose`] does it).
 fn regime_pose(space: &ExpressionSpace, regime: Regime, rng: &mut impl Rng) -> Vec<f32> {
     let k = space.names().len();
-    let rest: Vec<f32> = space.ranges().iter().map(|&(lo, hi)| 0.0f32.clamp(lo, hi)).collect();
+    let rest = space.rest();
     let at = |i: usize, fraction: f32| {
         let (lo, hi) = space.ranges()[i];
         (lo + (hi - lo) * fraction).clamp(lo, hi)
     };
     match regime {
         Regime::Neutral => rest,
-        Regime::Sparse | Regime::Dense => {
-            let mut s = space.clone();
-            s.active_shapes = if regime == Regime::Sparse { SPARSE_ACTIVE } else { DENSE_ACTIVE };
-            s.sample_pose(rng)
-        }
+        Regime::Sparse => space.sample_pose_with(SPARSE_ACTIVE, rng),
+        Regime::Dense => space.sample_pose_with(DENSE_ACTIVE, rng),
         Regime::Subtle => {
             let mut w = rest;
             if k > 0 {
@@ -371,7 +368,7 @@ impl TakeStyle {
         }
         let fps = frame_rate;
         let frames_of = |s: f32| ((s * fps).round() as usize).max(1);
-        let rest = mixture_rest(space);
+        let rest = space.rest();
         let mut keys: Vec<(usize, Vec<f32>)> = vec![(0, rest.clone())];
         while keys.last().expect("one key").0 + 1 < frames {
             let gap = rng.random_range(frames_of(gap_lo)..=frames_of(gap_hi).max(frames_of(gap_lo)));
@@ -405,10 +402,6 @@ impl TakeStyle {
         }
         Animation::new(space.names().to_vec(), frame_rate, values)
     }
-}
-
-fn mixture_rest(space: &ExpressionSpace) -> Vec<f32> {
-    space.ranges().iter().map(|&(lo, hi)| 0.0f32.clamp(lo, hi)).collect()
 }
 
 impl std::str::FromStr for TakeStyle {

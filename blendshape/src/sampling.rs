@@ -154,6 +154,10 @@ impl ExpressionSpace {
     pub fn exclusive_pairs(&self) -> &[(usize, usize)] {
         &self.exclusive
     }
+    /// The rest pose: every weight at 0, or at its range's nearest end.
+    pub fn rest(&self) -> Vec<f32> {
+        self.ranges.iter().map(|&(lo, hi)| 0.0f32.clamp(lo, hi)).collect()
+    }
     /// Each shape's valid range.
     pub fn ranges(&self) -> &[(f32, f32)] {
         &self.ranges
@@ -213,8 +217,13 @@ impl ExpressionSpace {
     /// One sparse valid pose: each shape is active with probability `active_shapes / K`, its
     /// value uniform in its range, then [`ExpressionSpace::project`]ed.
     pub fn sample_pose(&self, rng: &mut impl Rng) -> Vec<f32> {
+        self.sample_pose_with(self.active_shapes, rng)
+    }
+
+    /// [`Self::sample_pose`] with `active_shapes` expected active shapes.
+    pub(crate) fn sample_pose_with(&self, active_shapes: f32, rng: &mut impl Rng) -> Vec<f32> {
         let k = self.names.len();
-        let p = (self.active_shapes as f64 / k.max(1) as f64).clamp(0.0, 1.0);
+        let p = (active_shapes as f64 / k.max(1) as f64).clamp(0.0, 1.0);
         let mut w: Vec<f32> = self
             .ranges
             .iter()
@@ -248,7 +257,7 @@ impl ExpressionSpace {
         seed: u64,
     ) -> Result<Animation, AnimationError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let rest: Vec<f32> = self.ranges.iter().map(|&(lo, hi)| 0.0f32.clamp(lo, hi)).collect();
+        let rest = self.rest();
         let (gap_lo, gap_hi) = (style.key_gap.0.max(1), style.key_gap.1.max(style.key_gap.0.max(1)));
         let mut keys: Vec<(usize, Vec<f32>)> = vec![(0, rest.clone())];
         while keys.last().expect("one key").0 < frames.saturating_sub(1) {

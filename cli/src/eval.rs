@@ -502,15 +502,14 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             Some(t) => Some(nets.render_target(t)?),
             None => None,
         };
+        let neutral_check = nets.neutral_check()?;
         let (mut reenactment, mut latent) = (None, None);
         if let (Some(t), Some(renders)) = (&truth, &truth_renders) {
             let (ours, neutral) = nets.reenactment_against_truth(&result, renders)?;
             reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
             latent = Some(nets.latent_against_truth(&result, renders)?);
             let bound = nets.predict_from_target_renders(renders, t.frame_rate())?;
-            let mut calibrated = bound.values().to_vec();
-            crate::pipeline::calibrate_to_neutral(&mut calibrated, &nets.neutral_check()?.bpnet_weights);
-            let calibrated = Animation::new(bound.channels().to_vec(), bound.frame_rate(), calibrated)?;
+            let calibrated = crate::pipeline::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
             methods.push((BPNET_ON_TRUTH.into(), calibrated));
             methods.push((BPNET_ON_TRUTH_UNCALIBRATED.into(), bound));
         }
@@ -531,7 +530,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             reenactment,
             latent,
             ablation,
-            neutral: nets.neutral_check()?,
+            neutral: neutral_check,
         });
         methods.push((OURS_UNCALIBRATED.into(), result.uncalibrated));
         methods.push((OURS.into(), result.animation));

@@ -489,12 +489,10 @@ impl<'a> NetworkRetargeter<'a> {
         let source_images = Self::render_all(self.source, &frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
         let weights = Self::predict(&self.target_bpnet, &reenacted)?.concat();
-        let mut calibrated = weights.clone();
-        calibrate_to_neutral(&mut calibrated, &self.neutral_weights()?);
-        let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
-        let uncalibrated = Animation::new(names.clone(), animation.frame_rate(), weights)?;
-        let animation = Animation::new(names, animation.frame_rate(), calibrated)?;
+        let uncalibrated = Animation::new(names, animation.frame_rate(), weights)?;
+        let animation = calibrated_to_neutral(&uncalibrated, &self.neutral_weights()?)?;
+        let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
         Ok(NetworkResult { animation, uncalibrated, source_images, reenacted, frames_per_second })
     }
 
@@ -590,6 +588,13 @@ pub fn calibrate_to_neutral(weights: &mut [f32], neutral: &[f32]) {
             *w = ((*w - n) / (1.0 - n)).clamp(0.0, 1.0);
         }
     }
+}
+
+/// `animation` through [`calibrate_to_neutral`] against `neutral` (one weight per channel).
+pub fn calibrated_to_neutral(animation: &Animation, neutral: &[f32]) -> Result<Animation> {
+    let mut values = animation.values().to_vec();
+    calibrate_to_neutral(&mut values, neutral);
+    Ok(Animation::new(animation.channels().to_vec(), animation.frame_rate(), values)?)
 }
 
 /// Neutral in, neutral out: what the networks make of the rigs' rest poses (weights all 0 is
