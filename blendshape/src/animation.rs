@@ -8,6 +8,20 @@ use crate::rig::{Rig, WeightPolicy};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The head and eye rotation channels of a Live Link Face take, in the order Live Link writes
+/// them (after the blendshapes). Retargeting passes them through unchanged.
+pub const LIVE_LINK_ROTATIONS: [&str; 9] = [
+    "HeadYaw",
+    "HeadPitch",
+    "HeadRoll",
+    "LeftEyeYaw",
+    "LeftEyePitch",
+    "LeftEyeRoll",
+    "RightEyeYaw",
+    "RightEyePitch",
+    "RightEyeRoll",
+];
+
 /// Frames of channel values. Values are stored frame-major: `values[f * channels + c]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Animation {
@@ -93,6 +107,91 @@ impl Animation {
         let generated = |t: &[String]| t.iter().enumerate().all(|(f, t)| *t == timecode(f, self.frame_rate));
         self.timecodes = timecodes.filter(|t| !generated(t));
     }
+    /// The same channels, frame rate and timecodes with other `values` (same length, finite).
+    pub fn with_values(&self, values: Vec<f32>) -> Result<Animation, AnimationError> {
+        if values.len() != self.values.len() {
+            return Err(AnimationError::Invalid(format!(
+                "{} values for an animation of {} frames × {} channels",
+                values.len(),
+                self.frame_count(),
+                self.channels.len()
+            )));
+        }
+        let mut out = Animation::new(self.channels.clone(), self.frame_rate, values)?;
+        out.timecodes = self.timecodes.clone();
+        Ok(out)
+    }
+
+    /// An animation of the same frames (same frame rate and timecodes) on other `channels`, with
+    /// `values` (`frames × channels.len()`).
+    pub fn with_channels(
+        &self,
+        channels: Vec<String>,
+        values: Vec<f32>,
+    ) -> Result<Animation, AnimationError> {
+        if values.len() != self.frame_count() * channels.len() {
+            return Err(AnimationError::Invalid(format!(
+                "{} values for {} frames × {} channels",
+                values.len(),
+                self.frame_count(),
+                channels.len()
+            )));
+        }
+        let mut out = Animation::new(channels, self.frame_rate, values)?;
+        out.timecodes = self.timecodes.clone();
+        Ok(out)
+    }
+
+    /// The take's head and eye rotation channels ([`LIVE_LINK_ROTATIONS`], matched without
+    /// regard to case), in the take's order; `None` if it has none.
+    pub fn rotations(&self) -> Option<Animation> {
+        let picked: Vec<usize> = (0..self.channels.len())
+            .filter(|&c| LIVE_LINK_ROTATIONS.iter().any(|r| r.eq_ignore_ascii_case(&self.channels[c])))
+            .collect();
+        if picked.is_empty() {
+            return None;
+        }
+        let values = (0..self.frame_count()).flat_map(|f| picked.iter().map(move |&c| (f, c)));
+        let values = values.map(|(f, c)| self.frame(f)[c]).collect();
+        let channels = picked.iter().map(|&c| self.channels[c].clone()).collect();
+        self.with_channels(channels, values).ok()
+    }
+
+    /// This animation's channels followed by `other`'s, frame by frame (same frame count; no
+    /// channel name in both). Timecodes are this animation's.
+    pub fn appended(&self, other: &Animation) -> Result<Animation, AnimationError> {
+        if other.frame_count() != self.frame_count() {
+            return Err(AnimationError::Invalid(format!(
+                "cannot append {} frames of {} to {} frames",
+                other.frame_count(),
+                other.channels.join(", "),
+                self.frame_count()
+            )));
+        }
+        let channels: Vec<String> = self.channels.iter().chain(&other.channels).cloned().collect();
+        let values =
+            (0..self.frame_count()).flat_map(|f| self.frame(f).iter().chain(other.frame(f)).copied());
+        self.with_channels(channels, values.collect())
+    }
+
+    /// This animation with `take`'s head and eye rotations ([`Animation::rotations`]) appended,
+    /// those it does not already have, values unchanged: what retargeting passes through.
+    pub fn with_rotations_of(&self, take: &Animation) -> Result<Animation, AnimationError> {
+        let Some(rotations) = take.rotations() else { return Ok(self.clone()) };
+        let missing: Vec<usize> = (0..rotations.channels.len())
+            .filter(|&c| self.channel_index(&rotations.channels[c]).is_none())
+            .collect();
+        let values = (0..rotations.frame_count())
+            .flat_map(|f| missing.iter().map(move |&c| (f, c)))
+            .map(|(f, c)| rotations.frame(f)[c])
+            .collect();
+        let channels = missing.iter().map(|&c| rotations.channels[c].clone()).collect::<Vec<_>>();
+        if channels.is_empty() {
+            return Ok(self.clone());
+        }
+        self.appended(&rotations.with_channels(channels, values)?)
+    }
+
     /// Index of the channel called exactly `name`.
     pub fn channel_index(&self, name: &str) -> Option<usize> {
         self.channels.iter().position(|c| c == name)
@@ -398,6 +497,33 @@ pub fn timecode(f: usize, rate: f32) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rotations_are_picked_out_and_appended_back_exactly() {
+        let channels: Vec<String> =
+            ["JawOpen", "HeadYaw", "headpitch", "EyeBlinkLeft", "RightEyeRoll"].map(String::from).to_vec();
+        let values: Vec<f32> = (0..15).map(|i| (i as f32 * 0.123_456_79).sin()).collect();
+        let mut take = Animation::new(channels, 60.0, values).unwrap();
+        take.timecodes = Some((0..3).map(|f| format!("01:02:03:{f:02}.500")).collect());
+        let rotations = take.rotations().unwrap();
+        assert_eq!(rotations.channels(), ["HeadYaw", "headpitch", "RightEyeRoll"]);
+        for f in 0..3 {
+            assert_eq!(rotations.frame(f), [take.frame(f)[1], take.frame(f)[2], take.frame(f)[4]]);
+        }
+        let shapes = take.with_channels(vec!["jaw".into()], vec![0.5, 0.25, 0.0]).unwrap();
+        let out = shapes.appended(&rotations).unwrap();
+        assert_eq!(out.channels(), ["jaw", "HeadYaw", "headpitch", "RightEyeRoll"]);
+        assert_eq!(out.timecodes(), take.timecodes());
+        let back = Animation::parse_csv(&out.to_csv(), Path::new("out.csv"), 60.0).unwrap();
+        assert_eq!(back.rotations().unwrap(), rotations, "bit-exact through CSV");
+        assert!(shapes.rotations().is_none());
+        assert_eq!(shapes.with_rotations_of(&take).unwrap(), out);
+        assert_eq!(out.with_rotations_of(&take).unwrap(), out, "rotations it has stay once");
+        assert_eq!(shapes.with_rotations_of(&shapes).unwrap(), shapes, "a take without rotations");
+        assert!(out.appended(&rotations).is_err(), "duplicate names");
+        let short = Animation::new(vec!["x".into()], 60.0, vec![0.0]).unwrap();
+        assert!(out.appended(&short).is_err(), "frame counts differ");
+    }
 
     #[test]
     fn csv_errors_name_line_and_channel() {

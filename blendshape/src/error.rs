@@ -19,6 +19,13 @@ impl Location {
     pub(crate) fn line(path: impl Into<PathBuf>, line: usize) -> Self {
         Self { path: path.into(), line: Some(line) }
     }
+    /// Where in TOML `text` (read from `path`) the parse error `e` is.
+    pub(crate) fn of_toml_error(path: &std::path::Path, text: &str, e: &toml::de::Error) -> Self {
+        let line = e
+            .span()
+            .map(|s| text.as_bytes()[..s.start.min(text.len())].iter().filter(|&&b| b == b'\n').count() + 1);
+        Self { path: path.to_path_buf(), line }
+    }
 }
 
 impl std::fmt::Display for Location {

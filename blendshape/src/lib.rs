@@ -16,6 +16,8 @@
 //!   [`PoseMixture`]: training poses drawn from regimes that look like performances (rest,
 //!   subtle, speech, sparse, dense); [`TakeStyle`]: generated takes of distinct styles.
 //! - [`RbfMap`]: RBF cross-mapping from paired example poses, the example-based baseline.
+//! - [`temporal`]: the One-Euro filter ([`Smoothing`]) and the jitter measure, for takes over
+//!   time; [`Profile`]: a target's calibration (gain, offset, limits per channel) from TOML.
 //!
 //! ```
 //! use blendshape::{procedural, ChannelMap, ExpressionSpace, AnimationStyle};
@@ -47,10 +49,12 @@ pub mod mixture;
 pub mod names;
 pub mod obj;
 pub mod procedural;
+pub mod profile;
 pub mod rbf;
 pub mod rig;
 pub mod sampling;
 pub mod target;
+pub mod temporal;
 
 pub use animation::Animation;
 pub use error::{AnimationError, LoadError, Location, RigError};
@@ -58,6 +62,8 @@ pub use fsutil::{read_limited, read_text, write_atomic, MAX_DECOMPRESSED_BYTES, 
 pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, IdentitySpec, Manifest};
 pub use mixture::{PoseMixture, Regime, TakeStyle};
 pub use names::{channel_key, ChannelKey, ChannelMap, MatchKind, MatchReport, Side};
+pub use profile::{ChannelCalibration, Profile};
 pub use rbf::RbfMap;
 pub use rig::{Delta, Rig, Shape, Units, Uvs, WeightPolicy};
 pub use sampling::{AnimationStyle, ExpressionSpace};
+pub use temporal::{OneEuro, Smoothing};

@@ -200,12 +200,9 @@ impl Manifest {
 
     /// Parses manifest text; `path` is used for messages.
     pub fn parse(text: &str, path: &Path) -> Result<Self, LoadError> {
-        toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start].matches('\n').count() + 1);
-            LoadError::Manifest {
-                at: Location { path: path.to_path_buf(), line },
-                message: e.message().to_string(),
-            }
+        toml::from_str(text).map_err(|e| LoadError::Manifest {
+            at: Location::of_toml_error(path, text, &e),
+            message: e.message().to_string(),
         })
     }
 

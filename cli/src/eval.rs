@@ -34,11 +34,15 @@
 //! # Ok(()) }
 //! ```
 
-use crate::pipeline::{image_agreement, ImageAgreement, NetworkRetargeter, RasterRenderingLoss};
+use crate::pipeline::{
+    image_agreement, post_process, ImageAgreement, NetworkRetargeter, RasterRenderingLoss,
+};
 use crate::{preview_frames, render_rig, strip, RigSpec};
 use anyhow::{bail, Context, Result};
 use blendshape::procedural::BuiltinRig;
-use blendshape::{Animation, ChannelMap, ExpressionSpace, MatchReport, Rig, WeightPolicy};
+use blendshape::{
+    Animation, ChannelMap, ExpressionSpace, MatchReport, Profile, Rig, Smoothing, WeightPolicy,
+};
 use bpnet::RenderingLoss;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -51,6 +55,10 @@ pub const NEUTRAL: &str = "neutral (all weights 0)";
 pub const OURS: &str = "ReenactNet + BPNet (ours)";
 /// The learned method's row before neutral calibration ([`crate::pipeline::calibrate_to_neutral`];
 /// the retargeter's output, [`OURS`], is calibrated).
+pub const OURS_UNSMOOTHED: &str = "ours without smoothing";
+/// The networks' row with the default post-processing, when a calibration profile gives "ours".
+pub const OURS_WITHOUT_PROFILE: &str = "ours without the profile";
+/// The networks' row before neutral calibration (and smoothing): BPNet's weights as read.
 pub const OURS_UNCALIBRATED: &str = "ours without neutral calibration";
 /// The row of the target BPNet on the ground-truth target renders, neutral-calibrated against
 /// its reading of the target's neutral render: the networks with a perfect ReenactNet (a bound,
@@ -215,6 +223,11 @@ pub struct EvalSpec<'a> {
     pub out: &'a Path,
     /// Markdown appended to the report (the demo's training figures).
     pub appendix: String,
+    /// The filter over time on the networks' output (and the bound's).
+    pub smoothing: Smoothing,
+    /// A calibration profile for the networks' output; the report then scores "ours" with it
+    /// and without it.
+    pub profile: Option<&'a Profile>,
 }
 
 impl<'a> EvalSpec<'a> {
@@ -239,6 +252,8 @@ impl<'a> EvalSpec<'a> {
             seed: 0,
             out,
             appendix: String::new(),
+            smoothing: Smoothing::DEFAULT,
+            profile: None,
         }
     }
 }
@@ -257,8 +272,38 @@ pub struct Score {
     /// Mean SSIM (Wang et al. 2004) of target renders against ground-truth renders on the
     /// preview frames.
     pub render_ssim: f64,
+    /// Frame-to-frame jitter of the method's take.
+    pub jitter: Jitter,
     /// Weight MAE per target channel.
     pub per_channel: Vec<f32>,
+}
+
+/// Temporal jitter of a take on a rig ([`blendshape::temporal`]): the mean magnitude of the
+/// second difference over frames, of the weights and of the vertex positions.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Jitter {
+    /// Mean `|w[f+1] − 2w[f] + w[f−1]|` over frames and channels.
+    pub weights: f64,
+    /// Mean length of `p[f+1] − 2p[f] + p[f−1]` over frames and vertices (rig units).
+    pub vertices: f64,
+}
+
+impl Jitter {
+    /// The jitter of `animation` on `rig`.
+    pub fn of(rig: &Rig, animation: &Animation) -> Result<Self> {
+        let meshes: Vec<Vec<[f32; 3]>> = (0..animation.frame_count())
+            .into_par_iter()
+            .map(|f| Ok(rig.evaluate(animation.frame(f))?))
+            .collect::<Result<_>>()?;
+        Ok(Self::of_meshes(animation, &meshes))
+    }
+
+    fn of_meshes(animation: &Animation, meshes: &[Vec<[f32; 3]>]) -> Self {
+        Self {
+            weights: blendshape::temporal::jitter(animation.values(), animation.channels().len()),
+            vertices: blendshape::temporal::vertex_jitter(meshes),
+        }
+    }
 }
 
 /// The learned pipeline's figures.
@@ -319,6 +364,8 @@ pub struct EvalReport {
     pub files: Vec<PathBuf>,
     /// The report's Markdown (also in `report.md`).
     pub markdown: String,
+    /// Jitter of the ground-truth take (what a method's jitter is measured against).
+    pub truth_jitter: Option<Jitter>,
 }
 
 /// The target animation by RBF cross-mapping from `k` paired poses: the neutral and `k − 1`
@@ -371,23 +418,28 @@ pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) 
         }
     }
     let weight_mae = (per_channel.iter().sum::<f64>() / (frames * k.max(1)) as f64) as f32;
-    let errors: Vec<f32> = (0..truth.frame_count())
-        .into_par_iter()
-        .map(|f| -> Result<f32> {
-            let (a, b) = (rig.evaluate(predicted.frame(f))?, rig.evaluate(truth.frame(f))?);
-            Ok(a.iter()
-                .zip(&b)
+    let meshes = |a: &Animation| -> Result<Vec<Vec<[f32; 3]>>> {
+        (0..a.frame_count()).into_par_iter().map(|f| Ok(rig.evaluate(a.frame(f))?)).collect()
+    };
+    let (ours, truth_meshes) = (meshes(predicted)?, meshes(truth)?);
+    let errors: Vec<f32> = ours
+        .par_iter()
+        .zip(&truth_meshes)
+        .map(|(a, b)| {
+            a.iter()
+                .zip(b)
                 .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
                 .sum::<f32>()
-                / a.len().max(1) as f32)
+                / a.len().max(1) as f32
         })
-        .collect::<Result<_>>()?;
+        .collect();
     Ok(Score {
         method: method.into(),
         weight_mae,
         mean_vertex_error: (errors.iter().map(|&e| e as f64).sum::<f64>() / frames as f64) as f32,
         worst_frame_vertex_error: errors.iter().copied().fold(0.0, f32::max),
         render_ssim: f64::NAN,
+        jitter: Jitter::of_meshes(predicted, &ours),
         per_channel: per_channel.iter().map(|&e| (e / frames as f64) as f32).collect(),
     })
 }
@@ -398,6 +450,8 @@ pub(crate) fn short_label(name: &str) -> String {
         NAME_MATCHING => "names".into(),
         OURS => "ours".into(),
         OURS_UNCALIBRATED => "ours raw".into(),
+        OURS_UNSMOOTHED => "ours unsmoothed".into(),
+        OURS_WITHOUT_PROFILE => "ours default".into(),
         BPNET_ON_TRUTH => "BPNet on truth".into(),
         BPNET_ON_TRUTH_UNCALIBRATED => "bound raw".into(),
         n => match n.strip_prefix("RBF cross-mapping (k = ").and_then(|k| k.strip_suffix(')')) {
@@ -437,6 +491,24 @@ fn error_map(a: &raster::Frame, b: &raster::Frame) -> raster::Frame {
         })
         .collect();
     raster::Frame { width: a.width, height: a.height, color, alpha: vec![1.0; a.color.len()] }
+}
+
+/// Channels shown in the report's plot over time.
+const TIME_PLOT_CHANNELS: usize = 4;
+
+/// The `n` channels of `animation` that move most (largest standard deviation over frames), most
+/// first.
+fn most_active_channels(animation: &Animation, n: usize) -> Vec<usize> {
+    let (frames, k) = (animation.frame_count().max(1) as f64, animation.channels().len());
+    let mut spread: Vec<(usize, f64)> = (0..k)
+        .map(|j| {
+            let values = (0..animation.frame_count()).map(|f| animation.frame(f)[j] as f64);
+            let mean = values.clone().sum::<f64>() / frames;
+            (j, values.map(|v| (v - mean).powi(2)).sum::<f64>() / frames)
+        })
+        .collect();
+    spread.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    spread.into_iter().take(n).map(|(j, _)| j).collect()
 }
 
 /// Runs the evaluation `spec` describes and writes its report under `spec.out`.
@@ -481,7 +553,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     let mut networks = None;
     let mut network_images = None;
     if let Some(models) = spec.models {
-        let nets = NetworkRetargeter::load(
+        let mut nets = NetworkRetargeter::load(
             source,
             target,
             &models.reenact,
@@ -489,6 +561,11 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             models.source_bpnet.as_deref(),
             models.shadows,
         )?;
+        nets.smoothing = spec.smoothing;
+        if let Some(profile) = spec.profile {
+            profile.check_channels(&target_names)?;
+            nets.profile = profile.clone();
+        }
         let result = nets.retarget(animation)?;
         let (cycle, cycle_neutral) = match &nets.source_bpnet {
             Some(_) => (Some(nets.cycle(&result)?), Some(nets.cycle_neutral_reference(&result)?)),
@@ -510,7 +587,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             latent = Some(nets.latent_against_truth(&result, renders)?);
             let bound = nets.predict_from_target_renders(renders, t.frame_rate())?;
             let calibrated = crate::pipeline::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
-            methods.push((BPNET_ON_TRUTH.into(), calibrated));
+            methods.push((BPNET_ON_TRUTH.into(), spec.smoothing.apply(&calibrated)?));
             methods.push((BPNET_ON_TRUTH_UNCALIBRATED.into(), bound));
         }
         for &f in &frames {
@@ -532,6 +609,15 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             ablation,
             neutral: neutral_check,
         });
+        if spec.profile.is_some() {
+            let neutral = nets.neutral_weights()?;
+            let (_, default) =
+                post_process(&result.uncalibrated, &neutral, &Profile::default(), spec.smoothing)?;
+            methods.push((OURS_WITHOUT_PROFILE.into(), default));
+        }
+        if spec.smoothing != Smoothing::Off {
+            methods.push((OURS_UNSMOOTHED.into(), result.unsmoothed));
+        }
         methods.push((OURS_UNCALIBRATED.into(), result.uncalibrated));
         methods.push((OURS.into(), result.animation));
     }
@@ -539,6 +625,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     // Scores against the ground truth, and SSIM of renders on the preview frames.
     let frames = preview_frames(animation, PREVIEW_FRAMES);
     let mut scores = Vec::new();
+    let truth_jitter = truth.as_ref().map(|t| Jitter::of(target, t)).transpose()?;
     if let Some(truth) = &truth {
         for (name, anim) in &methods {
             scores.push(Score { render_ssim: 0.0, ..score(name, target, anim, truth)? });
@@ -593,6 +680,18 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
         blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
     }
     raster::write_png(&strip(&preview_rows), &keep(out.join("preview.png")), raster::ColorEncoding::Srgb)?;
+    let first_rbf = spec.rbf_poses.first().map(|&k| rbf_label(k));
+    let mut columns: Vec<(&Rig, &Animation)> = vec![(source, animation)];
+    for (name, anim) in &methods {
+        let shown = if truth.is_some() { Some(name) == first_rbf.as_ref() } else { name == NAME_MATCHING };
+        if shown || name == OURS {
+            columns.push((target, anim));
+        }
+    }
+    if let Some(t) = &truth {
+        columns.push((target, t));
+    }
+    crate::write_take_gif(&columns, &keep(out.join("preview.gif")))?;
     if truth.is_some() {
         raster::write_png(
             &strip(&error_rows),
@@ -618,6 +717,37 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             &keep(out.join("channels.png")),
         )?;
     }
+    if let Some(t) = &truth {
+        let shown: Vec<&(String, Animation)> = methods
+            .iter()
+            .filter(|(n, _)| {
+                n == OURS
+                    || n == OURS_UNSMOOTHED
+                    || spec.rbf_poses.first().map(|&k| rbf_label(k)) == Some(n.clone())
+            })
+            .collect();
+        let mut legend = vec!["truth".to_string()];
+        legend.extend(shown.iter().map(|(n, _)| short_label(n)));
+        let legend: Vec<&str> = legend.iter().map(String::as_str).collect();
+        let channel = |a: &Animation, j: usize| -> Vec<f64> {
+            (0..a.frame_count()).map(|f| a.frame(f)[j] as f64).collect()
+        };
+        let panels: Vec<(String, Vec<Vec<f64>>)> = most_active_channels(t, TIME_PLOT_CHANNELS)
+            .into_iter()
+            .map(|j| {
+                let mut series = vec![channel(t, j)];
+                series.extend(shown.iter().map(|(_, a)| channel(a, j)));
+                (target_names[j].clone(), series)
+            })
+            .collect();
+        trainkit::plot::time_series(
+            "most active target channels over time",
+            &legend,
+            &panels,
+            t.frame_rate() as f64,
+            &keep(out.join("over-time.png")),
+        )?;
+    }
     let mut curves = Vec::new();
     if let (Some(models), Some(grid), Some(n)) = (spec.models, &network_images, &networks) {
         trainkit::write_grid(grid, n.image_size, &keep(out.join("networks.png")))?;
@@ -640,14 +770,25 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
             }
         }
     }
-    let markdown = report_markdown(spec, &scores, &by_name.report, busiest, networks.as_ref(), &curves);
+    let markdown =
+        report_markdown(spec, &scores, truth_jitter, &by_name.report, busiest, networks.as_ref(), &curves);
     blendshape::write_atomic(&keep(out.join("report.md")), markdown.as_bytes())?;
     blendshape::write_atomic(
         &keep(out.join("scores.json")),
-        serde_json::to_string_pretty(&serde_json::json!({ "scores": scores, "networks": networks }))?
-            .as_bytes(),
+        serde_json::to_string_pretty(
+            &serde_json::json!({ "scores": scores, "networks": networks, "truth_jitter": truth_jitter }),
+        )?
+        .as_bytes(),
     )?;
-    Ok(EvalReport { scores, networks, match_report: by_name.report, busiest_frame: busiest, files, markdown })
+    Ok(EvalReport {
+        scores,
+        networks,
+        match_report: by_name.report,
+        busiest_frame: busiest,
+        files,
+        markdown,
+        truth_jitter,
+    })
 }
 
 /// Each ablation BPNet's predictions on the held-out renders, re-rendered with each sample's
@@ -688,6 +829,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
 fn report_markdown(
     spec: &EvalSpec,
     scores: &[Score],
+    truth_jitter: Option<Jitter>,
     report: &MatchReport,
     busiest: usize,
     networks: Option<&NetworkEval>,
@@ -710,30 +852,55 @@ fn report_markdown(
         Some(truth) => {
             md.push_str(&format!("Ground truth: {}.\n\n", truth.description));
             md.push_str(
-                "| method | weight MAE | mean vertex error | worst frame | render SSIM |\n|---|---|---|---|---|\n",
+                "| method | weight MAE | mean vertex error | worst frame | render SSIM | vertex jitter (× truth) |\n\
+                 |---|---|---|---|---|---|\n",
             );
+            let truth_vertices = truth_jitter.map_or(f64::NAN, |j| j.vertices);
             for s in scores {
                 md.push_str(&format!(
-                    "| {} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
-                    s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
+                    "| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.2e} ({:.2}×) |\n",
+                    s.method,
+                    s.weight_mae,
+                    s.mean_vertex_error,
+                    s.worst_frame_vertex_error,
+                    s.render_ssim,
+                    s.jitter.vertices,
+                    s.jitter.vertices / truth_vertices
+                ));
+            }
+            if let Some(j) = truth_jitter {
+                md.push_str(&format!(
+                    "| ground truth | | | | | {:.2e} (1×) |\n\nJitter: mean length of each vertex's second \
+                     difference over frames, `p[f+1] − 2p[f] + p[f−1]`, in rig units per frame²; the \
+                     ground truth's weights jitter {:.4} per frame², ours {}.\n\n\
+                     ![channels over time](over-time.png)\n\nThe target channels that move most in the \
+                     ground truth, over the take.\n",
+                    j.vertices,
+                    j.weights,
+                    scores
+                        .iter()
+                        .find(|s| s.method == OURS)
+                        .map_or("not run".into(), |s| format!("{:.4}", s.jitter.weights))
                 ));
             }
             md.push_str(&format!(
                 "\nVertex errors in the target rig's units ({:?}). RBF pairs: the neutral and k − 1 poses \
                  sampled from the source's expression space (seed {}), each paired with its ground-truth \
                  target pose.\n\n![preview](preview.png)\n\nRows: the source, the target by each method \
-                 above, the ground truth.\n\n![error maps](error-maps.png)\n\nPer-pixel error of each \
+                 above, the ground truth. The whole take: [preview.gif](preview.gif) (source, RBF k = {}, \
+                 ours, ground truth).\n\n![error maps](error-maps.png)\n\nPer-pixel error of each \
                  method's render against the ground truth's (rows as the table; white = {} or more).\n\n\
                  ![per-channel error](channels.png)\n",
                 target.units(),
                 spec.seed,
+                spec.rbf_poses.first().map_or("none".into(), |k| k.to_string()),
                 ERROR_MAP_FULL_SCALE
             ));
         }
         None => md.push_str(
             "No ground truth for this pair of rigs (their channels share no meaning): cycle consistency \
              and previews only.\n\n![preview](preview.png)\n\nRows: the source, the target by name matching, \
-             by the networks.\n",
+             by the networks. The whole take: [preview.gif](preview.gif).\n",
         ),
     }
     if let Some(n) = networks {

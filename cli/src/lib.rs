@@ -171,43 +171,99 @@ pub struct Retargeted {
     pub frames_per_second: f64,
 }
 
-/// Retargets `take` onto `target` by channel names (weights clamped to [0, 1]); with `preview`,
-/// writes a strip of the most active frames: `source` rig renders (when given) over `target`
-/// renders.
+/// Retargets `take` onto `target` by channel names (weights clamped to [0, 1], then through
+/// `profile`'s channel calibrations; head and eye rotations passed through); with `preview`, writes a `.png` strip of the most active frames or
+/// a `.gif` of the whole take: `source` rig renders (when given) beside `target` renders.
 pub fn retarget_by_name(
     take: &Animation,
     source: Option<&Rig>,
     target: &Rig,
+    profile: Option<&blendshape::Profile>,
     preview: Option<&std::path::Path>,
 ) -> Result<Retargeted> {
     let names: Vec<&str> = target.shape_names().collect();
     let started = std::time::Instant::now();
     let map = ChannelMap::by_name(take.channels(), &names);
-    let animation = take.map_to_rig(&map, target, (0.0, 1.0), WeightPolicy::Clamp)?;
+    let mut animation = take.map_to_rig(&map, target, (0.0, 1.0), WeightPolicy::Clamp)?;
+    if let Some(profile) = profile {
+        animation = profile.apply(&animation)?;
+    }
     let frames_per_second = take.frame_count() as f64 / started.elapsed().as_secs_f64().max(1e-9);
     if let Some(path) = preview {
-        let frames = preview_frames(&animation, PREVIEW_FRAMES);
-        let mut rows = Vec::new();
-        if let Some(source) = source {
-            let source_names: Vec<&str> = source.shape_names().collect();
-            let to_source = ChannelMap::by_name(take.channels(), &source_names);
-            let on_source = take.map_to_rig(&to_source, source, (0.0, 1.0), WeightPolicy::Clamp)?;
-            rows.push(
-                frames
-                    .iter()
-                    .map(|&f| render_rig(source, on_source.frame(f), PREVIEW_SIZE))
-                    .collect::<Result<_>>()?,
-            );
+        let on_source = source
+            .map(|source| {
+                let source_names: Vec<&str> = source.shape_names().collect();
+                let to_source = ChannelMap::by_name(take.channels(), &source_names);
+                take.map_to_rig(&to_source, source, (0.0, 1.0), WeightPolicy::Clamp).map(|a| (source, a))
+            })
+            .transpose()?;
+        if preview_is_animated(path)? {
+            let mut columns: Vec<(&Rig, &Animation)> = on_source.iter().map(|(r, a)| (*r, a)).collect();
+            columns.push((target, &animation));
+            write_take_gif(&columns, path)?;
+        } else {
+            let frames = preview_frames(&animation, PREVIEW_FRAMES);
+            let mut rows = Vec::new();
+            for (rig, a) in on_source.iter().map(|(r, a)| (*r, a)).chain([(target, &animation)]) {
+                rows.push(
+                    frames
+                        .iter()
+                        .map(|&f| render_rig(rig, a.frame(f), PREVIEW_SIZE))
+                        .collect::<Result<_>>()?,
+                );
+            }
+            raster::write_png(&strip(&rows), path, raster::ColorEncoding::Srgb)?;
         }
-        rows.push(
-            frames
-                .iter()
-                .map(|&f| render_rig(target, animation.frame(f), PREVIEW_SIZE))
-                .collect::<Result<_>>()?,
-        );
-        raster::write_png(&strip(&rows), path, raster::ColorEncoding::Srgb)?;
     }
+    let animation = animation.with_rotations_of(take)?;
     Ok(Retargeted { animation, report: map.report, frames_per_second })
+}
+
+/// Side of each face in an animated preview, pixels.
+pub const ANIMATED_PREVIEW_SIZE: usize = 256;
+
+/// Whether a preview path asks for the whole take animated (`.gif`) rather than a strip of
+/// still frames (`.png`); any other extension is an error naming the path.
+pub fn preview_is_animated(path: &std::path::Path) -> Result<bool> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("gif") => Ok(true),
+        Some("png") => Ok(false),
+        _ => {
+            bail!("{}: a preview is a .png strip of still frames or a .gif of the whole take", path.display())
+        }
+    }
+}
+
+/// Writes the whole take as an animated GIF at `path`: one column per `(rig, animation)` pair
+/// (same frame count and rate), each face [`ANIMATED_PREVIEW_SIZE`]² (frames shown at up to
+/// [`raster::MAX_GIF_FPS`]). Returns the frames written.
+pub fn write_take_gif(columns: &[(&Rig, &Animation)], path: &std::path::Path) -> Result<u64> {
+    use rayon::prelude::*;
+    let Some((_, first)) = columns.first() else { bail!("an animated preview needs an animation") };
+    if columns.iter().any(|(_, a)| a.frame_count() != first.frame_count()) {
+        bail!("the columns of an animated preview differ in frame count");
+    }
+    let render = |f: usize| -> Result<raster::Frame> {
+        let row: Vec<raster::Frame> = columns
+            .iter()
+            .map(|(rig, a)| render_rig(rig, a.frame(f), ANIMATED_PREVIEW_SIZE))
+            .collect::<Result<_>>()?;
+        Ok(strip(&[row]))
+    };
+    let stride = raster::gif_stride(first.frame_rate());
+    let shown: Vec<usize> = (0..first.frame_count()).step_by(stride).collect();
+    let samples: Vec<raster::Frame> =
+        preview_frames(first, 4).into_par_iter().map(render).collect::<Result<_>>()?;
+    let mut gif = raster::GifWriter::create(path, &samples, first.frame_rate() / stride as f32)?;
+    for chunk in shown.chunks(32) {
+        let frames: Vec<raster::Frame> = chunk.par_iter().map(|&f| render(f)).collect::<Result<_>>()?;
+        for frame in &frames {
+            gif.push(frame)?;
+        }
+    }
+    let written = gif.frames();
+    gif.finish()?;
+    Ok(written)
 }
 
 /// Frames shown in a `retarget` preview strip.

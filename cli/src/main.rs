@@ -1,7 +1,7 @@
 //! `faceretarget`: the command-line front end. Argument parsing only; the work is in the lib.
 
 use anyhow::{Context, Result};
-use blendshape::{Animation, AnimationStyle, ChannelMap, WeightPolicy};
+use blendshape::{Animation, AnimationStyle, ChannelMap, Smoothing, WeightPolicy};
 use clap::{Parser, Subcommand, ValueEnum};
 use cli::{demo, describe, DemoOptions, RigSpec};
 use std::path::PathBuf;
@@ -79,7 +79,8 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Map an animation's channels onto a rig's shapes by name and report what did not match.
+    /// Map an animation's channels onto a rig's shapes by name and report what did not match;
+    /// head and eye rotation channels are passed through.
     Map {
         /// Live Link Face CSV or JSON animation.
         #[arg(long)]
@@ -156,7 +157,8 @@ enum Command {
         out: PathBuf,
     },
     /// Retarget an animation onto a rig: with `--reenact` and `--bpnet` through the trained
-    /// networks (needs `--source`), otherwise by channel names; optionally write a preview strip.
+    /// networks (needs `--source`), otherwise by channel names; head and eye rotation channels
+    /// are passed through; optionally write a preview (a still strip or the animated take).
     Retarget {
         /// ReenactNet checkpoint (`train reenact`).
         #[arg(long, requires = "bpnet")]
@@ -177,9 +179,18 @@ enum Command {
         /// Target animation, `.csv` (Live Link layout) or `.json`.
         #[arg(long)]
         out: PathBuf,
-        /// PNG strip of the most active frames.
+        /// Preview: `FILE.png`, a strip of the most active frames; `FILE.gif`, the whole take
+        /// animated, source beside target, 256² per face.
         #[arg(long)]
         preview: Option<PathBuf>,
+        /// Filter over time on the networks' weights: `default` (a One-Euro filter chosen by
+        /// measurement), `off`, or One-Euro parameters `min-cutoff=HZ,beta=B,d-cutoff=HZ`.
+        #[arg(long, default_value = "default")]
+        smooth: Smoothing,
+        /// The target's calibration profile (TOML): per channel gain, offset, min and max, applied
+        /// last, and `neutral_calibration` (networks only; on unless the profile says false).
+        #[arg(long)]
+        profile: Option<PathBuf>,
     },
     /// Evaluate a retargeting: weights and vertices against the ground truth (where the rigs'
     /// channels share meaning), baselines (name matching, RBF cross-mapping, neutral) on the
@@ -237,6 +248,14 @@ enum Command {
         /// The training datasets were rendered with `--no-shadows`.
         #[arg(long)]
         no_shadows: bool,
+        /// Filter over time on the networks' weights (as `retarget --smooth`); the report also
+        /// scores them unsmoothed.
+        #[arg(long, default_value = "default")]
+        smooth: Smoothing,
+        /// A calibration profile for the networks' output (as `retarget --profile`); the report
+        /// scores them with it and without it.
+        #[arg(long)]
+        profile: Option<PathBuf>,
         /// Report folder.
         #[arg(long)]
         out: PathBuf,
@@ -459,13 +478,18 @@ fn print_scores(scores: &[cli::Score]) {
         return;
     }
     println!(
-        "{:<28} {:>10} {:>14} {:>12} {:>12}",
-        "method", "weight MAE", "vertex error", "worst frame", "render SSIM"
+        "{:<28} {:>10} {:>14} {:>12} {:>12} {:>14}",
+        "method", "weight MAE", "vertex error", "worst frame", "render SSIM", "vertex jitter"
     );
     for s in scores {
         println!(
-            "{:<28} {:>10.4} {:>14.4} {:>12.4} {:>12.4}",
-            s.method, s.weight_mae, s.mean_vertex_error, s.worst_frame_vertex_error, s.render_ssim
+            "{:<28} {:>10.4} {:>14.4} {:>12.4} {:>12.4} {:>14.3e}",
+            s.method,
+            s.weight_mae,
+            s.mean_vertex_error,
+            s.worst_frame_vertex_error,
+            s.render_ssim,
+            s.jitter.vertices
         );
     }
 }
@@ -585,8 +609,11 @@ fn run(args: Args) -> Result<()> {
             ablation,
             test_data,
             no_shadows,
+            smooth,
+            profile,
             out,
         } => {
+            let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             let (source, target) = (source_spec.load()?, target_spec.load()?);
             let space = source_spec.expression_space(&source)?;
             let truth = cli::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
@@ -618,6 +645,8 @@ fn run(args: Args) -> Result<()> {
                     rbf_poses,
                     models: models.as_ref(),
                     seed,
+                    smoothing: smooth,
+                    profile: profile.as_ref(),
                     out: &out,
                 };
                 let started = std::time::Instant::now();
@@ -657,6 +686,8 @@ fn run(args: Args) -> Result<()> {
             spec.rbf_poses = rbf_poses;
             spec.models = models.as_ref();
             spec.seed = seed;
+            spec.smoothing = smooth;
+            spec.profile = profile.as_ref();
             let started = std::time::Instant::now();
             let report = cli::eval::evaluate(&spec)?;
             match &truth {
@@ -664,6 +695,9 @@ fn run(args: Args) -> Result<()> {
                 None => println!("no ground truth for these rigs: cycle consistency and previews only"),
             }
             print_scores(&report.scores);
+            if let Some(j) = report.truth_jitter {
+                println!("{:<28} {:>63.3e}", "ground truth", j.vertices);
+            }
             if let Some(n) = &report.networks {
                 if let (Some(c), Some(z)) = (n.cycle, n.cycle_neutral) {
                     println!(
@@ -824,7 +858,8 @@ fn run(args: Args) -> Result<()> {
             };
             let mapped = take
                 .map_to_rig(&map, &rig, (0.0, 1.0), policy)
-                .with_context(|| format!("mapping {}", animation.display()))?;
+                .with_context(|| format!("mapping {}", animation.display()))?
+                .with_rotations_of(&take)?;
             mapped.write(&out)?;
             println!("wrote {} frames to {}", mapped.frame_count(), out.display());
         }
@@ -837,61 +872,97 @@ fn run(args: Args) -> Result<()> {
             fps,
             out,
             preview,
+            smooth,
+            profile,
         } => {
             let mut inputs = vec![animation.as_path(), reenact.as_path(), bpnet.as_path()];
+            inputs.extend(profile.as_deref());
             inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
                 cli::check_output_is_not_an_input(written, &inputs)?;
             }
+            preview.as_deref().map(cli::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
             let Some(source) = source else {
                 anyhow::bail!("retargeting through the networks needs --source")
             };
             let (source, target) = (source.load()?, target.load()?);
+            let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
+            if let Some(p) = &profile {
+                p.check_channels(&target.shape_names().collect::<Vec<_>>())?;
+            }
             let names: Vec<&str> = source.shape_names().collect();
             let map = ChannelMap::by_name(take.channels(), &names);
             print!("{}", map.report);
             let on_source = take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?;
-            let nets =
+            let mut nets =
                 cli::pipeline::NetworkRetargeter::load(&source, &target, &reenact, &bpnet, None, true)?;
+            nets.smoothing = smooth;
+            if let Some(p) = profile {
+                nets.profile = p;
+            }
             let result = nets.retarget(&on_source)?;
-            result.animation.write(&out)?;
             if let Some(path) = &preview {
-                let frames = cli::preview_frames(&result.animation, 8);
-                let renders = nets.render_target(&result.animation)?;
-                let rows: Vec<Vec<Vec<u8>>> = frames
-                    .iter()
-                    .map(|&f| {
-                        vec![result.source_images[f].clone(), result.reenacted[f].clone(), renders[f].clone()]
-                    })
-                    .collect();
-                trainkit::write_grid(&rows, nets.reenactor.image_size(), path)?;
+                if cli::preview_is_animated(path)? {
+                    let frames =
+                        cli::write_take_gif(&[(&source, &on_source), (&target, &result.animation)], path)?;
+                    println!("wrote {frames} frames to {} (source | target)", path.display());
+                } else {
+                    let frames = cli::preview_frames(&result.animation, 8);
+                    let renders = nets.render_target(&result.animation)?;
+                    let rows: Vec<Vec<Vec<u8>>> = frames
+                        .iter()
+                        .map(|&f| {
+                            vec![
+                                result.source_images[f].clone(),
+                                result.reenacted[f].clone(),
+                                renders[f].clone(),
+                            ]
+                        })
+                        .collect();
+                    trainkit::write_grid(&rows, nets.reenactor.image_size(), path)?;
+                }
+            }
+            let output = result.animation.with_rotations_of(&take)?;
+            output.write(&out)?;
+            if let Some(rotations) = take.rotations() {
+                println!("passed through {} head and eye rotation channels", rotations.channels().len());
             }
             println!(
-                "wrote {} frames to {} ({:.0} frames/s through ReenactNet + BPNet, neutral-calibrated){}",
-                result.animation.frame_count(),
+                "wrote {} frames to {} ({:.0} frames/s through ReenactNet + BPNet, neutral-calibrated, smoothing {}){}",
+                output.frame_count(),
                 out.display(),
                 result.frames_per_second,
+                smooth,
                 preview
+                    .filter(|p| !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")))
                     .map(|p| format!(", preview {} (source | reenacted | target)", p.display()))
                     .unwrap_or_default()
             );
         }
-        Command::Retarget { animation, source, target, fps, out, preview, .. } => {
+        Command::Retarget { animation, source, target, fps, out, preview, profile, .. } => {
             let mut inputs = vec![animation.as_path()];
+            inputs.extend(profile.as_deref());
             inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
                 cli::check_output_is_not_an_input(written, &inputs)?;
             }
+            preview.as_deref().map(cli::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
             let source = source.map(|s| s.load()).transpose()?;
             let target = target.load()?;
-            let result = cli::retarget_by_name(&take, source.as_ref(), &target, preview.as_deref())?;
+            let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
+            if let Some(p) = &profile {
+                p.check_channels(&target.shape_names().collect::<Vec<_>>())?;
+            }
+            let result =
+                cli::retarget_by_name(&take, source.as_ref(), &target, profile.as_ref(), preview.as_deref())?;
             print!("{}", result.report);
-            result.animation.write(&out)?;
+            let animation = result.animation;
+            animation.write(&out)?;
             println!(
                 "wrote {} frames to {} ({:.0} frames/s){}",
-                result.animation.frame_count(),
+                animation.frame_count(),
                 out.display(),
                 result.frames_per_second,
                 preview.map(|p| format!(", preview {}", p.display())).unwrap_or_default()

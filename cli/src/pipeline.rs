@@ -13,7 +13,7 @@ use crate::dataset::{base_scene, Dataset};
 use crate::eval::TrainedModels;
 use anyhow::{bail, Context, Result};
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
-use blendshape::{Animation, Rig};
+use blendshape::{Animation, Profile, Rig, Smoothing};
 use bpnet::{
     BpNetConfig, BpTrainConfig, BpTrainer, LabelledImages, LossMode, RenderingLoss, WeightPredictor,
 };
@@ -397,15 +397,22 @@ pub struct NetworkRetargeter<'a> {
     pub target_bpnet: WeightPredictor,
     /// BPNet of the source rig (for the cycle), if trained.
     pub source_bpnet: Option<WeightPredictor>,
+    /// The filter over time applied to the calibrated weights ([`Smoothing::DEFAULT`] unless
+    /// set).
+    pub smoothing: Smoothing,
+    /// The target's calibration ([`Profile::default`] unless set: neutral calibration only).
+    pub profile: Profile,
     source_view: (Scene, RenderSettings),
     target_view: (Scene, RenderSettings),
 }
 
 /// What [`NetworkRetargeter::retarget`] produced.
 pub struct NetworkResult {
-    /// The target animation (target channel names), neutral-calibrated
-    /// ([`calibrate_to_neutral`] with [`NetworkRetargeter::neutral_weights`]).
+    /// The target animation (target channel names): BPNet's weights through [`post_process`]
+    /// with the retargeter's profile and smoothing.
     pub animation: Animation,
+    /// The same after the neutral step only (before smoothing and the profile's channels).
+    pub unsmoothed: Animation,
     /// The same before calibration: BPNet's weights as read off the reenacted images.
     pub uncalibrated: Animation,
     /// Source renders, one per frame.
@@ -454,7 +461,17 @@ impl<'a> NetworkRetargeter<'a> {
             (scene, RenderSettings { shadows, ..RenderSettings::new(size, size) })
         };
         let (source_view, target_view) = (view(source), view(target));
-        Ok(Self { source, target, reenactor, target_bpnet, source_bpnet, source_view, target_view })
+        Ok(Self {
+            source,
+            target,
+            reenactor,
+            target_bpnet,
+            source_bpnet,
+            smoothing: Smoothing::DEFAULT,
+            profile: Profile::default(),
+            source_view,
+            target_view,
+        })
     }
 
     fn render_all(rig: &Rig, frames: &[Vec<f32>], view: &(Scene, RenderSettings)) -> Result<Vec<Vec<u8>>> {
@@ -490,10 +507,11 @@ impl<'a> NetworkRetargeter<'a> {
         let reenacted = self.translate(&source_images, Identity::Target)?;
         let weights = Self::predict(&self.target_bpnet, &reenacted)?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
-        let uncalibrated = Animation::new(names, animation.frame_rate(), weights)?;
-        let animation = calibrated_to_neutral(&uncalibrated, &self.neutral_weights()?)?;
+        let uncalibrated = animation.with_channels(names, weights)?;
+        let (unsmoothed, animation) =
+            post_process(&uncalibrated, &self.neutral_weights()?, &self.profile, self.smoothing)?;
         let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        Ok(NetworkResult { animation, uncalibrated, source_images, reenacted, frames_per_second })
+        Ok(NetworkResult { animation, unsmoothed, uncalibrated, source_images, reenacted, frames_per_second })
     }
 
     /// Target renders of a target animation in the retargeting view.
@@ -590,11 +608,27 @@ pub fn calibrate_to_neutral(weights: &mut [f32], neutral: &[f32]) {
     }
 }
 
+/// What retargeting does to BPNet's weights `raw`, in order: [`calibrate_to_neutral`] against
+/// `neutral` (what the chain gives for the source's neutral frame) if the profile asks for it
+/// (the default does), the filter over time, then the profile's channel calibrations. Returns
+/// `(after the neutral step, the whole)`.
+pub fn post_process(
+    raw: &Animation,
+    neutral: &[f32],
+    profile: &Profile,
+    smoothing: Smoothing,
+) -> Result<(Animation, Animation)> {
+    let calibrated =
+        if profile.neutral_calibration { calibrated_to_neutral(raw, neutral)? } else { raw.clone() };
+    let done = profile.apply(&smoothing.apply(&calibrated)?)?;
+    Ok((calibrated, done))
+}
+
 /// `animation` through [`calibrate_to_neutral`] against `neutral` (one weight per channel).
 pub fn calibrated_to_neutral(animation: &Animation, neutral: &[f32]) -> Result<Animation> {
     let mut values = animation.values().to_vec();
     calibrate_to_neutral(&mut values, neutral);
-    Ok(Animation::new(animation.channels().to_vec(), animation.frame_rate(), values)?)
+    Ok(animation.with_values(values)?)
 }
 
 /// Neutral in, neutral out: what the networks make of the rigs' rest poses (weights all 0 is

@@ -10,9 +10,9 @@
 //! report into its own folder (`scores.json`, `report.md`, previews) and `summary.json`,
 //! `summary.md` and `summary.png` beside them.
 
-use crate::eval::{evaluate, EvalSpec, GroundTruth, Score, TrainedModels, NEUTRAL};
+use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Score, TrainedModels, NEUTRAL};
 use anyhow::{bail, Context, Result};
-use blendshape::{Animation, ChannelMap, ExpressionSpace, Rig, TakeStyle, WeightPolicy};
+use blendshape::{Animation, ChannelMap, ExpressionSpace, Rig, Smoothing, TakeStyle, WeightPolicy};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -142,6 +142,10 @@ pub struct SuiteSpec<'a> {
     pub models: Option<&'a TrainedModels>,
     /// Seed of RBF's poses.
     pub seed: u64,
+    /// The filter over time on the networks' output.
+    pub smoothing: Smoothing,
+    /// A calibration profile for the networks' output (scored with and without).
+    pub profile: Option<&'a blendshape::Profile>,
     /// Report folder: one subfolder per take, and the summary.
     pub out: &'a Path,
 }
@@ -160,6 +164,9 @@ pub struct TakeScore {
     /// `1 − mean vertex error / the neutral's`: the share of the neutral pose's error removed
     /// (1 = perfect, 0 = no better than a face that does not move, negative = worse).
     pub removed: f32,
+    /// Vertex jitter over the ground truth's ([`crate::eval::Jitter`]; 1 = as smooth as the
+    /// truth, the neutral's 0).
+    pub jitter_vs_truth: f32,
 }
 
 /// One take's figures.
@@ -192,6 +199,8 @@ pub struct MethodSummary {
     pub takes_better_than_neutral: usize,
     /// Mean over takes of the weight MAE.
     pub mean_weight_mae: f32,
+    /// Mean over takes of the vertex jitter over the ground truth's.
+    pub mean_jitter_vs_truth: f32,
 }
 
 /// What [`evaluate_suite`] produced.
@@ -209,7 +218,7 @@ pub struct SuiteReport {
     pub markdown: String,
 }
 
-fn take_scores(scores: &[Score]) -> Result<Vec<TakeScore>> {
+fn take_scores(scores: &[Score], truth_jitter: Option<Jitter>) -> Result<Vec<TakeScore>> {
     let Some(neutral) = scores.iter().find(|s| s.method == NEUTRAL) else {
         bail!("the evaluation has no neutral row to measure against");
     };
@@ -224,6 +233,8 @@ fn take_scores(scores: &[Score]) -> Result<Vec<TakeScore>> {
             // A take that does not move has no neutral error to remove: a method is perfect
             // there (1) or not (−∞ would swamp every mean), so it scores 1 − error / tiny.
             removed: 1.0 - s.mean_vertex_error / reference.max(f32::MIN_POSITIVE),
+            jitter_vs_truth: truth_jitter
+                .map_or(f32::NAN, |t| (s.jitter.vertices / t.vertices.max(f64::MIN_POSITIVE)) as f32),
         })
         .collect())
 }
@@ -254,6 +265,7 @@ pub fn summarise(takes: &[TakeSummary]) -> Vec<MethodSummary> {
                 worst_take,
                 takes_better_than_neutral: of_method.iter().filter(|(_, s)| s.removed > 0.0).count(),
                 mean_weight_mae: of_method.iter().map(|(_, s)| s.weight_mae).sum::<f32>() / n,
+                mean_jitter_vs_truth: of_method.iter().map(|(_, s)| s.jitter_vs_truth).sum::<f32>() / n,
             }
         })
         .collect()
@@ -281,6 +293,8 @@ pub fn evaluate_suite(
         eval.rbf_poses = spec.rbf_poses.clone();
         eval.models = models.as_ref();
         eval.seed = spec.seed;
+        eval.smoothing = spec.smoothing;
+        eval.profile = spec.profile;
         let report = evaluate(&eval).with_context(|| format!("take {} ({})", take.name, take.origin))?;
         files.extend(report.files);
         let values = take.animation.values();
@@ -289,7 +303,7 @@ pub fn evaluate_suite(
             origin: take.origin.clone(),
             frames: take.animation.frame_count(),
             mean_source_weight: values.iter().sum::<f32>() / values.len().max(1) as f32,
-            scores: take_scores(&report.scores)?,
+            scores: take_scores(&report.scores, report.truth_jitter)?,
         });
     }
     let overall = summarise(&summaries);
@@ -331,7 +345,8 @@ fn summary_markdown(spec: &SuiteSpec, takes: &[TakeSummary], overall: &[MethodSu
         "# Suite: `{}` → `{}`\n\nGround truth: {}. \"Removed\" is the share of the neutral pose's mean vertex \
          error a method removes (1 = exact, 0 = no better than a face that does not move, negative = worse). \
          Vertex errors in the target rig's units ({:?}).\n\n## Over all {} takes\n\n\
-         | method | mean removed | worst take (removed) | takes better than neutral | mean weight MAE |\n|---|---|---|---|---|\n",
+         | method | mean removed | worst take (removed) | takes better than neutral | mean weight MAE | \
+         vertex jitter × truth |\n|---|---|---|---|---|---|\n",
         spec.source.name(),
         spec.target.name(),
         spec.truth.description,
@@ -340,31 +355,34 @@ fn summary_markdown(spec: &SuiteSpec, takes: &[TakeSummary], overall: &[MethodSu
     );
     for m in overall {
         md.push_str(&format!(
-            "| {} | {:.1}% | {} ({:.1}%) | {} of {} | {:.4} |\n",
+            "| {} | {:.1}% | {} ({:.1}%) | {} of {} | {:.4} | {:.2} |\n",
             m.method,
             100.0 * m.mean_removed,
             m.worst_take,
             100.0 * m.worst_removed,
             m.takes_better_than_neutral,
             takes.len(),
-            m.mean_weight_mae
+            m.mean_weight_mae,
+            m.mean_jitter_vs_truth
         ));
     }
     md.push_str("\n![vertex error over the neutral's, per take](summary.png)\n\n## Per take\n");
     for t in takes {
         md.push_str(&format!(
             "\n### [{}]({}/report.md)\n\n{} frames, mean source weight {:.3}; {}.\n\n\
-             | method | weight MAE | mean vertex error | worst frame | removed |\n|---|---|---|---|---|\n",
+             | method | weight MAE | mean vertex error | worst frame | removed | vertex jitter × truth |\n\
+             |---|---|---|---|---|---|\n",
             t.name, t.name, t.frames, t.mean_source_weight, t.origin
         ));
         for s in &t.scores {
             md.push_str(&format!(
-                "| {} | {:.4} | {:.5} | {:.5} | {:.1}% |\n",
+                "| {} | {:.4} | {:.5} | {:.5} | {:.1}% | {:.2} |\n",
                 s.method,
                 s.weight_mae,
                 s.mean_vertex_error,
                 s.worst_frame_vertex_error,
-                100.0 * s.removed
+                100.0 * s.removed,
+                s.jitter_vs_truth
             ));
         }
     }
@@ -382,6 +400,7 @@ mod tests {
             mean_vertex_error: vertex,
             worst_frame_vertex_error: 2.0 * vertex,
             removed: 0.0,
+            jitter_vs_truth: 0.0,
         }
     }
 
@@ -393,6 +412,7 @@ mod tests {
             mean_vertex_error: t.mean_vertex_error,
             worst_frame_vertex_error: t.worst_frame_vertex_error,
             render_ssim: 1.0,
+            jitter: Jitter { weights: 0.0, vertices: t.mean_vertex_error as f64 },
             per_channel: Vec::new(),
         };
         let take = |name: &str, ours: f32, neutral: f32| TakeSummary {
@@ -400,12 +420,16 @@ mod tests {
             origin: String::new(),
             frames: 1,
             mean_source_weight: 0.0,
-            scores: take_scores(&[as_score(&score("ours", ours)), as_score(&score(NEUTRAL, neutral))])
-                .unwrap(),
+            scores: take_scores(
+                &[as_score(&score("ours", ours)), as_score(&score(NEUTRAL, neutral))],
+                Some(Jitter { weights: 0.0, vertices: 2.0 }),
+            )
+            .unwrap(),
         };
         let takes = [take("a", 1.0, 4.0), take("b", 3.0, 2.0)];
         assert_eq!(takes[0].scores[0].removed, 0.75);
         assert_eq!(takes[1].scores[0].removed, -0.5);
+        assert_eq!((takes[0].scores[0].jitter_vs_truth, takes[1].scores[0].jitter_vs_truth), (0.5, 1.5));
         let overall = summarise(&takes);
         assert_eq!(overall[0].method, "ours");
         assert!((overall[0].mean_removed - 0.125).abs() < 1e-6);
@@ -413,7 +437,8 @@ mod tests {
         assert_eq!(overall[0].takes_better_than_neutral, 1);
         assert_eq!(overall[1].mean_removed, 0.0);
         assert_eq!(overall[1].takes_better_than_neutral, 0);
-        assert!(take_scores(&[as_score(&score("ours", 1.0))]).is_err());
+        assert!((overall[0].mean_jitter_vs_truth - 1.0).abs() < 1e-6);
+        assert!(take_scores(&[as_score(&score("ours", 1.0))], None).is_err());
     }
 
     #[test]

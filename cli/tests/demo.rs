@@ -14,7 +14,7 @@ fn demo_writes_every_artefact_and_they_parse() {
     let out = temp_dir("demo");
     let options = DemoOptions { frames: 60, out: out.clone(), networks: None, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
-    assert_eq!(report.files.len(), 12, "{:?}", report.files);
+    assert_eq!(report.files.len(), 14, "{:?}", report.files);
     for file in &report.files {
         assert!(file.is_file(), "{} missing", file.display());
         let name = file.file_name().unwrap().to_str().unwrap();
@@ -26,8 +26,21 @@ fn demo_writes_every_artefact_and_they_parse() {
                 // One row per method.
                 "error-maps.png" => assert_eq!((png.width(), png.height()), (6 * 96, 3 * 96)),
                 "channels.png" => assert!(png.height() > 20 * 10, "{}", png.height()),
+                // Four panels of the most active channels over time.
+                "over-time.png" => assert!(png.height() > 4 * 100, "{}", png.height()),
                 other => panic!("unexpected image {other}"),
             }
+            continue;
+        }
+        if name == "preview.gif" {
+            // The whole take: source | RBF | ground truth (no networks in this demo), 256² each.
+            let mut gif = gif::DecodeOptions::new().read_info(std::fs::File::open(file).unwrap()).unwrap();
+            assert_eq!((gif.width(), gif.height()), (3 * 256, 256));
+            let mut frames = 0;
+            while gif.read_next_frame().unwrap().is_some() {
+                frames += 1;
+            }
+            assert_eq!(frames, 60, "every frame of a 30 frames/s take");
             continue;
         }
         let text = std::fs::read_to_string(file).unwrap();
@@ -138,7 +151,7 @@ fn retarget_by_name_reports_unknown_channels_and_retargets_the_rest() {
                00:00:00:00.000,3,0.1,5,0.2\n00:00:00:01.000,3,0.9,5,1.4\n";
     let take = Animation::parse_csv(csv, std::path::Path::new("take.csv"), 60.0).unwrap();
     let preview = temp_dir("retarget").with_extension("png");
-    let result = cli::retarget_by_name(&take, Some(&ada), &ben, Some(&preview)).unwrap();
+    let result = cli::retarget_by_name(&take, Some(&ada), &ben, None, Some(&preview)).unwrap();
     assert_eq!(result.report.unmatched_source, vec!["Bogus"]);
     let jaw = ben.shape_index("jawOpen").unwrap();
     let blink = ben.shape_index("eyeBlink").unwrap();

@@ -5,6 +5,10 @@ use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
 use cli::pipeline::RasterRenderingLoss;
 use std::path::{Path, PathBuf};
 
+fn rows_named(scores: &serde_json::Value, method: &str) -> bool {
+    scores["scores"].as_array().unwrap().iter().any(|r| r["method"] == method)
+}
+
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("faceretarget-pipeline-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -180,6 +184,102 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     );
     let ours = Animation::read(&report_dir.join("target-ours.csv"), 60.0).unwrap();
     assert_eq!((ours.frame_count(), ours.channels().len()), (3, ben.rig.shape_count()));
+    assert!(scores["truth_jitter"]["vertices"].as_f64().unwrap() > 0.0, "{scores}");
+    assert!(rows_named(&scores, cli::eval::OURS_UNSMOOTHED), "the unsmoothed row is scored");
+    assert!(report_dir.join("over-time.png").is_file() && report_dir.join("preview.gif").is_file());
+
+    // `retarget` through the networks: head and eye rotations pass through exactly, a profile
+    // changes exactly the channels it names, and the whole take is previewed as a GIF.
+    let rotating = out.join("rotating.csv");
+    let rows: String = (0..12)
+        .map(|f| {
+            format!(
+                "00:00:00:{f:02}.000,2,{:.3},{:.3},{},{}\n",
+                f as f32 / 12.0,
+                0.5,
+                0.1 + f as f32 * 0.0123457,
+                -0.0312345
+            )
+        })
+        .collect();
+    std::fs::write(
+        &rotating,
+        format!("Timecode,BlendShapeCount,JawOpen,EyeBlinkLeft,HeadYaw,LeftEyePitch\n{rows}"),
+    )
+    .unwrap();
+    let profile = out.join("profile.toml");
+    std::fs::write(
+        &profile,
+        "[channels.jawOpen]\ngain = 0.5\noffset = 0.1\n[channels.eyeBlink]\nmax = 0.2\n",
+    )
+    .unwrap();
+    let retarget = |extra: &[&str], csv: &Path| {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+            .args([
+                "retarget",
+                "--source",
+                "builtin:ada",
+                "--target",
+                "builtin:ben",
+                "--reenact",
+                &m("reenactnet"),
+            ])
+            .args(["--bpnet", &m("bpnet-target-both"), "--animation", rotating.to_str().unwrap()])
+            .args(["--out", csv.to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        Animation::read(csv, 60.0).unwrap()
+    };
+    let gif = out.join("take.gif");
+    let plain = retarget(&["--preview", gif.to_str().unwrap()], &out.join("plain.csv"));
+    let profiled = retarget(&["--profile", profile.to_str().unwrap()], &out.join("profiled.csv"));
+    let source = Animation::read(&rotating, 60.0).unwrap();
+    assert_eq!(plain.rotations().unwrap(), source.rotations().unwrap(), "rotations bit for bit");
+    assert_eq!(plain.timecodes(), source.timecodes());
+    for f in 0..12 {
+        for (c, name) in plain.channels().iter().enumerate() {
+            let (w, p) = (plain.frame(f)[c], profiled.frame(f)[c]);
+            let expected = match name.as_str() {
+                "jawOpen" => (0.5 * w + 0.1).clamp(0.0, 1.0),
+                "eyeBlink" => w.min(0.2),
+                _ => w,
+            };
+            assert_eq!(p, expected, "frame {f}, channel {name}");
+        }
+    }
+    let mut decoder = gif::DecodeOptions::new().read_info(std::fs::File::open(&gif).unwrap()).unwrap();
+    assert_eq!((decoder.width(), decoder.height()), (512, 256), "source | target at 256²");
+    let mut frames = 0;
+    while decoder.read_next_frame().unwrap().is_some() {
+        frames += 1;
+    }
+    assert_eq!(frames, 6, "12 frames at 60 frames/s play as 6 at 30");
+    // A misspelt profile channel is named before any work; so is an unknown preview format.
+    std::fs::write(&profile, "[channels.jawOpn]\ngain = 2\n").unwrap();
+    for (extra, needle) in
+        [(["--profile", profile.to_str().unwrap()], "jawOpn"), (["--preview", "x.jpg"], "x.jpg")]
+    {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+            .args([
+                "retarget",
+                "--source",
+                "builtin:ada",
+                "--target",
+                "builtin:ben",
+                "--reenact",
+                &m("reenactnet"),
+            ])
+            .args(["--bpnet", &m("bpnet-target-both"), "--animation", rotating.to_str().unwrap()])
+            .args(["--out", out.join("bad.csv").to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && stderr.contains(needle), "{stderr}");
+    }
+
     // A config key the command lacks is named with its file.
     std::fs::write(&config, "[eval]\nbogus = 1\n").unwrap();
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))

@@ -66,3 +66,148 @@ pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), RenderError> {
         .map_err(|e| e.to_string())
     })
 }
+
+/// The highest frame rate [`GifWriter`] writes: GIF delays are whole hundredths of a second and
+/// viewers play delays under two of them slowly, so faster takes are shown every n-th frame
+/// ([`gif_stride`]).
+pub const MAX_GIF_FPS: f32 = 50.0;
+
+/// Which frames of a take at `frame_rate` an animated GIF shows: every `gif_stride`-th, so it plays
+/// at no more than [`MAX_GIF_FPS`].
+pub fn gif_stride(frame_rate: f32) -> usize {
+    if frame_rate.is_finite() && frame_rate > MAX_GIF_FPS {
+        (frame_rate / MAX_GIF_FPS).ceil() as usize
+    } else {
+        1
+    }
+}
+
+/// An animated GIF written frame by frame (a long take never sits in memory), looping, with one
+/// palette for the whole animation (learned by NeuQuant from sample frames) so colours do not
+/// flicker from frame to frame. Frames are composited over the preview grey and sRGB-encoded;
+/// the file appears at its path only when [`GifWriter::finish`] succeeds.
+pub struct GifWriter {
+    /// `None` once finished; a writer dropped unfinished removes its temporary file.
+    encoder: Option<gif::Encoder<std::io::BufWriter<std::fs::File>>>,
+    palette: color_quant::NeuQuant,
+    path: std::path::PathBuf,
+    tmp: std::path::PathBuf,
+    width: usize,
+    height: usize,
+    frames_per_second: f32,
+    written: u64,
+    shown_centiseconds: u64,
+}
+
+/// Background the frames are composited over (the preview strips' grey, linear).
+const GIF_BACKGROUND: f32 = 0.15;
+
+fn gif_rgba(frame: &Frame) -> Vec<u8> {
+    let to8 = |v: f32| (srgb(v.max(0.0)).clamp(0.0, 1.0) * 255.0).round() as u8;
+    let mut out = Vec::with_capacity(frame.color.len() * 4);
+    for (c, &a) in frame.color.iter().zip(&frame.alpha) {
+        let a = a.clamp(0.0, 1.0);
+        let over = *c * a + glam::Vec3::splat(GIF_BACKGROUND) * (1.0 - a);
+        out.extend_from_slice(&[to8(over.x), to8(over.y), to8(over.z), 255]);
+    }
+    out
+}
+
+impl GifWriter {
+    /// Starts a GIF of `samples`' size at `frames_per_second` (at most [`MAX_GIF_FPS`]); its
+    /// palette is learned from `samples` (a few frames spread over the take).
+    pub fn create(path: &Path, samples: &[Frame], frames_per_second: f32) -> Result<Self, RenderError> {
+        let err = |message: String| RenderError::Write { path: path.to_path_buf(), message };
+        let Some(first) = samples.first() else {
+            return Err(err("an animation needs a sample frame".into()));
+        };
+        let (width, height) = (first.width, first.height);
+        if width == 0 || height == 0 || width > u16::MAX as usize || height > u16::MAX as usize {
+            return Err(err(format!("a GIF frame is 1 to 65535 pixels a side, not {width}×{height}")));
+        }
+        if samples.iter().any(|s| (s.width, s.height) != (width, height)) {
+            return Err(err("sample frames differ in size".into()));
+        }
+        if !(frames_per_second.is_finite() && frames_per_second > 0.0 && frames_per_second <= MAX_GIF_FPS) {
+            return Err(err(format!("a GIF plays at up to {MAX_GIF_FPS} frames/s, not {frames_per_second}")));
+        }
+        let pixels: Vec<u8> = samples.iter().flat_map(gif_rgba).collect();
+        let palette = color_quant::NeuQuant::new(10, 256, &pixels);
+        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = path.file_name().ok_or_else(|| err("no file name".into()))?.to_string_lossy();
+        let tmp = dir.join(format!(".{name}.{}.tmp.gif", std::process::id()));
+        let file = std::fs::File::create(&tmp).map_err(|e| err(e.to_string()))?;
+        let mut encoder = gif::Encoder::new(
+            std::io::BufWriter::new(file),
+            width as u16,
+            height as u16,
+            &palette.color_map_rgb(),
+        )
+        .map_err(|e| err(e.to_string()))?;
+        encoder.set_repeat(gif::Repeat::Infinite).map_err(|e| err(e.to_string()))?;
+        Ok(Self {
+            encoder: Some(encoder),
+            palette,
+            path: path.to_path_buf(),
+            tmp,
+            width,
+            height,
+            frames_per_second,
+            written: 0,
+            shown_centiseconds: 0,
+        })
+    }
+
+    /// Appends one frame (the size of the samples).
+    pub fn push(&mut self, frame: &Frame) -> Result<(), RenderError> {
+        let err = |message: String| RenderError::Write { path: self.path.clone(), message };
+        if (frame.width, frame.height) != (self.width, self.height) {
+            return Err(err(format!(
+                "frame {} is {}×{}, the animation {}×{}",
+                self.written, frame.width, frame.height, self.width, self.height
+            )));
+        }
+        let indices: Vec<u8> =
+            gif_rgba(frame).chunks_exact(4).map(|p| self.palette.index_of(p) as u8).collect();
+        // Whole hundredths, rounded on the running total so the take keeps its length.
+        self.written += 1;
+        let until = (self.written as f64 * 100.0 / self.frames_per_second as f64).round() as u64;
+        let delay = (until - self.shown_centiseconds).max(1);
+        self.shown_centiseconds += delay;
+        let mut out = gif::Frame::from_indexed_pixels(self.width as u16, self.height as u16, indices, None);
+        out.delay = delay.min(u16::MAX as u64) as u16;
+        let encoder =
+            self.encoder.as_mut().expect("only finish takes the encoder, and it consumes the writer");
+        encoder.write_frame(&out).map_err(|e| err(e.to_string()))
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> u64 {
+        self.written
+    }
+
+    /// Finishes the file and moves it to its path.
+    pub fn finish(mut self) -> Result<(), RenderError> {
+        let err = |message: String| RenderError::Write { path: self.path.clone(), message };
+        let (tmp, path) = (self.tmp.clone(), self.path.clone());
+        let encoder = self.encoder.take().expect("only finish takes the encoder, and it consumes the writer");
+        let result = (|| {
+            let file = encoder.into_inner().map_err(|e| err(e.to_string()))?;
+            let file = file.into_inner().map_err(|e| err(e.to_string()))?;
+            file.sync_all().map_err(|e| err(e.to_string()))?;
+            std::fs::rename(&tmp, &path).map_err(|e| err(e.to_string()))
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result
+    }
+}
+
+impl Drop for GifWriter {
+    fn drop(&mut self) {
+        if self.encoder.take().is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}

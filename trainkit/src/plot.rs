@@ -1,5 +1,6 @@
-//! Small raster plots written as PNG: loss curves (log-scale lines) and bar charts, with a 3×5
-//! pixel font for tick labels and legends so the figures read without any font files.
+//! Small raster plots written as PNG: loss curves (log-scale lines), bar charts and channels
+//! over time, with a 3×5 pixel font for tick labels and legends so the figures read without any
+//! font files.
 
 use crate::checkpoint::write_atomic;
 use crate::TrainError;
@@ -266,6 +267,55 @@ pub fn bar_chart(
     c.write_png(path)
 }
 
+/// Channels over time: one panel per `(label, series)` stacked top to bottom, each on a linear
+/// y axis from 0 to 1 (weights), the x axis in seconds (`rate` samples per second); the series
+/// of every panel are named by `legend` in the palette's order.
+pub fn time_series(
+    title: &str,
+    legend: &[&str],
+    panels: &[(String, Vec<Vec<f64>>)],
+    rate: f64,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let (w, panel_h, left, right, top) = (960i64, 110i64, 60i64, 20i64, 44i64);
+    let h = top + panel_h * panels.len() as i64 + 24;
+    let mut c = Canvas::new(w as usize, h as usize);
+    c.text(8, 8, title, 2, [0; 3]);
+    let mut lx = left;
+    for (i, name) in legend.iter().enumerate() {
+        c.fill(lx, 26, lx + 10, 34, PALETTE[i % PALETTE.len()]);
+        lx = c.text(lx + 14, 26, name, 2, [0; 3]) + 16;
+    }
+    let samples = panels.iter().flat_map(|p| p.1.iter().map(Vec::len)).max().unwrap_or(0);
+    let seconds = (samples.saturating_sub(1) as f64 / rate).max(1e-9);
+    let px = |f: usize| left as f64 + f as f64 / rate / seconds * (w - left - right) as f64;
+    for (p, (label, series)) in panels.iter().enumerate() {
+        let y0 = top + panel_h * p as i64;
+        let (plot_top, plot_bottom) = (y0 + 14, y0 + panel_h - 8);
+        let py = |v: f64| plot_bottom as f64 - v.clamp(0.0, 1.0) * (plot_bottom - plot_top) as f64;
+        c.text(left, y0 + 2, label, 2, [0; 3]);
+        for v in [0.0, 0.5, 1.0] {
+            let y = py(v);
+            c.line((left as f64, y), ((w - right) as f64, y), [if v == 0.5 { 235 } else { 200 }; 3]);
+            c.text(8, y as i64 - 3, &tick_label(v), 1, [80; 3]);
+        }
+        for (i, values) in series.iter().enumerate() {
+            let colour = PALETTE[i % PALETTE.len()];
+            for (f, pair) in values.windows(2).enumerate() {
+                if pair[0].is_finite() && pair[1].is_finite() {
+                    c.line((px(f), py(pair[0])), (px(f + 1), py(pair[1])), colour);
+                }
+            }
+        }
+    }
+    for i in 0..=4 {
+        let t = seconds * i as f64 / 4.0;
+        let x = left as f64 + t / seconds * (w - left - right) as f64;
+        c.text(x as i64 - 8, h - 18, &format!("{}s", tick_label(t)), 2, [80; 3]);
+    }
+    c.write_png(path)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -287,6 +337,12 @@ mod tests {
         let blue = img.pixels().filter(|p| p.0 == PALETTE[0]).count();
         assert!(blue > 300, "{blue} curve pixels");
         bar_chart("err", &["a", "b"], &[("x".into(), vec![1.0, 2.0])], &dir.join("bars.png")).unwrap();
+        let ramp: Vec<f64> = (0..60).map(|f| f as f64 / 59.0).collect();
+        let panels = [("jawopen".to_string(), vec![ramp.clone(), vec![0.5; 60]])];
+        time_series("weights", &["a", "b"], &panels, 30.0, &dir.join("time.png")).unwrap();
+        let img = image::open(dir.join("time.png")).unwrap().to_rgb8();
+        let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
+        assert!(count(PALETTE[0]) > 300 && count(PALETTE[1]) > 300, "both series drawn");
         let _ = std::fs::remove_dir_all(dir);
     }
 }

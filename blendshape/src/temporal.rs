@@ -1,0 +1,314 @@
+//! Animation over time: the One-Euro filter (Casiez, Roussel and Vogel, CHI 2012) that smooths a
+//! retargeted take frame-to-frame jitter away while following fast motion, and the jitter measure
+//! (mean magnitude of the second difference over frames) that tells how much of it there is.
+//!
+//! ```
+//! use blendshape::temporal::{OneEuro, Smoothing};
+//! use blendshape::Animation;
+//!
+//! let noisy: Vec<f32> = (0..120).map(|f| if f % 2 == 0 { 0.52 } else { 0.48 }).collect();
+//! let take = Animation::new(vec!["jawOpen".into()], 60.0, noisy).unwrap();
+//! let smooth = Smoothing::OneEuro(OneEuro { min_cutoff_hz: 1.0, beta: 0.0, derivative_cutoff_hz: 1.0 });
+//! let out = smooth.apply(&take).unwrap();
+//! let jitter = |a: &Animation| blendshape::temporal::jitter(a.values(), a.channels().len());
+//! assert!(jitter(&out) < 0.1 * jitter(&take));
+//! ```
+
+use crate::animation::Animation;
+use crate::error::AnimationError;
+use std::f64::consts::PI;
+use std::fmt;
+use std::str::FromStr;
+
+/// Parameters of the One-Euro filter: an exponential low-pass whose cutoff rises with the
+/// signal's speed, so slow motion is smoothed hard and fast motion follows with little lag.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OneEuro {
+    /// Cutoff frequency at rest, Hz: lower removes more jitter from slow motion, with more lag.
+    pub min_cutoff_hz: f64,
+    /// How fast the cutoff rises with speed (Hz per unit/s): higher follows fast motion closer.
+    pub beta: f64,
+    /// Cutoff of the low-pass on the speed estimate, Hz.
+    pub derivative_cutoff_hz: f64,
+}
+
+impl OneEuro {
+    /// Smoothing factor of one low-pass step at `cutoff_hz` for samples `period_s` apart:
+    /// `1 / (1 + τ/T)` with `τ = 1/(2π f_c)`.
+    pub fn alpha(cutoff_hz: f64, period_s: f64) -> f64 {
+        let tau = 1.0 / (2.0 * PI * cutoff_hz);
+        1.0 / (1.0 + tau / period_s)
+    }
+
+    /// Filters `samples` (one channel, in frame order, `rate_hz` frames per second) in place,
+    /// causally: each output depends on that frame and the ones before it, as it would live.
+    pub fn filter(&self, samples: &mut [f32], rate_hz: f64) {
+        let period = 1.0 / rate_hz;
+        let Some(&first) = samples.first() else { return };
+        let (mut previous, mut speed) = (first as f64, 0.0f64);
+        let derivative_alpha = Self::alpha(self.derivative_cutoff_hz, period);
+        for sample in samples.iter_mut().skip(1) {
+            let x = *sample as f64;
+            let raw_speed = (x - previous) / period;
+            speed += derivative_alpha * (raw_speed - speed);
+            let cutoff = self.min_cutoff_hz + self.beta * speed.abs();
+            previous += Self::alpha(cutoff, period) * (x - previous);
+            *sample = previous as f32;
+        }
+    }
+
+    fn check(&self) -> Result<(), AnimationError> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(self.min_cutoff_hz) && positive(self.derivative_cutoff_hz)) {
+            return Err(AnimationError::Invalid(format!(
+                "One-Euro cutoffs must be positive frequencies in Hz, got min-cutoff={} d-cutoff={}",
+                self.min_cutoff_hz, self.derivative_cutoff_hz
+            )));
+        }
+        if !(self.beta.is_finite() && self.beta >= 0.0) {
+            return Err(AnimationError::Invalid(format!("One-Euro beta must be ≥ 0, got {}", self.beta)));
+        }
+        Ok(())
+    }
+}
+
+/// What happens to a retargeted take over time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Smoothing {
+    /// Every frame as it was read.
+    Off,
+    /// Each channel through a [`OneEuro`] filter.
+    OneEuro(OneEuro),
+}
+
+impl Smoothing {
+    /// The filter retargeting applies unless told otherwise (chosen by measurement: see
+    /// docs/EXPERIMENTS.md).
+    pub const DEFAULT: Smoothing =
+        Smoothing::OneEuro(OneEuro { min_cutoff_hz: 1.0, beta: 20.0, derivative_cutoff_hz: 1.0 });
+
+    /// `animation` with every channel filtered over its frames (at its frame rate); timecodes
+    /// are kept.
+    pub fn apply(&self, animation: &Animation) -> Result<Animation, AnimationError> {
+        let Smoothing::OneEuro(filter) = self else { return Ok(animation.clone()) };
+        filter.check()?;
+        let (frames, channels) = (animation.frame_count(), animation.channels().len());
+        let mut values = animation.values().to_vec();
+        let mut channel = vec![0.0f32; frames];
+        for c in 0..channels {
+            for (f, v) in channel.iter_mut().enumerate() {
+                *v = values[f * channels + c];
+            }
+            filter.filter(&mut channel, animation.frame_rate() as f64);
+            for (f, v) in channel.iter().enumerate() {
+                values[f * channels + c] = *v;
+            }
+        }
+        animation.with_values(values)
+    }
+}
+
+impl Default for Smoothing {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+impl fmt::Display for Smoothing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Smoothing::Off => write!(f, "off"),
+            Smoothing::OneEuro(p) => write!(
+                f,
+                "min-cutoff={},beta={},d-cutoff={}",
+                p.min_cutoff_hz, p.beta, p.derivative_cutoff_hz
+            ),
+        }
+    }
+}
+
+impl FromStr for Smoothing {
+    type Err = String;
+
+    /// `off`, `default`, or One-Euro parameters `min-cutoff=HZ,beta=B,d-cutoff=HZ` (any subset;
+    /// the rest are the default's).
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "off" => return Ok(Smoothing::Off),
+            "default" => return Ok(Smoothing::DEFAULT),
+            _ => {}
+        }
+        let Smoothing::OneEuro(mut p) = Smoothing::DEFAULT else { unreachable!("the default filters") };
+        for part in s.split(',') {
+            let (key, value) = part.split_once('=').ok_or_else(|| {
+                format!("`{part}`: expected off, default or KEY=VALUE (min-cutoff, beta, d-cutoff)")
+            })?;
+            let value: f64 = value.trim().parse().map_err(|e| format!("`{part}`: {e}"))?;
+            match key.trim() {
+                "min-cutoff" => p.min_cutoff_hz = value,
+                "beta" => p.beta = value,
+                "d-cutoff" => p.derivative_cutoff_hz = value,
+                other => {
+                    return Err(format!("unknown One-Euro parameter `{other}` (min-cutoff, beta, d-cutoff)"))
+                }
+            }
+        }
+        p.check().map_err(|e| e.to_string())?;
+        Ok(Smoothing::OneEuro(p))
+    }
+}
+
+/// Temporal jitter of `values` (frame-major, `stride` numbers per frame, e.g. a take's weights):
+/// the mean over frames `1..n−1` and numbers of `|x[f+1] − 2x[f] + x[f−1]|`. 0 for fewer than
+/// three frames.
+pub fn jitter(values: &[f32], stride: usize) -> f64 {
+    let frames = values.len().checked_div(stride).unwrap_or(0);
+    if frames < 3 {
+        return 0.0;
+    }
+    let mut total = 0.0f64;
+    for f in 1..frames - 1 {
+        let (a, b, c) = (&values[(f - 1) * stride..], &values[f * stride..], &values[(f + 1) * stride..]);
+        for i in 0..stride {
+            total += (c[i] as f64 - 2.0 * b[i] as f64 + a[i] as f64).abs();
+        }
+    }
+    total / ((frames - 2) * stride) as f64
+}
+
+/// Temporal jitter of meshes over frames: the mean over frames `1..n−1` and vertices of the
+/// length of the second difference `p[f+1] − 2p[f] + p[f−1]` (rig units per frame²).
+pub fn vertex_jitter(frames: &[Vec<[f32; 3]>]) -> f64 {
+    if frames.len() < 3 {
+        return 0.0;
+    }
+    let mut total = 0.0f64;
+    let mut count = 0usize;
+    for w in frames.windows(3) {
+        for ((a, b), c) in w[0].iter().zip(&w[1]).zip(&w[2]) {
+            let d = |i: usize| c[i] as f64 - 2.0 * b[i] as f64 + a[i] as f64;
+            total += (d(0).powi(2) + d(1).powi(2) + d(2).powi(2)).sqrt();
+            count += 1;
+        }
+    }
+    total / count.max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RATE: f64 = 60.0;
+
+    fn low_pass(min_cutoff_hz: f64) -> OneEuro {
+        OneEuro { min_cutoff_hz, beta: 0.0, derivative_cutoff_hz: 1.0 }
+    }
+
+    /// With β = 0 the filter is the exponential low-pass `y ← y + α (x − y)`: after a unit step
+    /// at frame 10 the output at frame `10 + m` is `1 − (1 − α)^(m+1)`, so it crosses one half
+    /// after `ceil(ln 0.5 / ln(1 − α)) − 1` frames.
+    #[test]
+    fn a_step_rises_as_the_exponential_low_pass_computed_by_hand() {
+        let filter = low_pass(2.0);
+        let alpha = 1.0 / (1.0 + (1.0 / (2.0 * PI * 2.0)) * RATE);
+        assert!((OneEuro::alpha(2.0, 1.0 / RATE) - alpha).abs() < 1e-15);
+        let mut x: Vec<f32> = (0..100).map(|f| if f < 10 { 0.0 } else { 1.0 }).collect();
+        filter.filter(&mut x, RATE);
+        assert!(x[..10].iter().all(|&v| v == 0.0), "nothing before the step");
+        for m in 0..90 {
+            let expected = 1.0 - (1.0 - alpha).powi(m as i32 + 1);
+            assert!(
+                (x[10 + m] as f64 - expected).abs() < 1e-6,
+                "frame {}: {} vs {expected}",
+                10 + m,
+                x[10 + m]
+            );
+        }
+        let half = (0.5f64.ln() / (1.0 - alpha).ln()).ceil() as usize - 1;
+        assert!(x[10 + half] >= 0.5 && x[10 + half - 1] < 0.5, "crosses 0.5 {half} frames after the step");
+    }
+
+    /// A sine of frequency ω (radians per frame) through `y[n] = α x[n] + (1 − α) y[n−1]` comes out
+    /// (once the start has died away) with gain `α / |1 − (1 − α) e^{−iω}|` and a lag of
+    /// `atan2((1 − α) sin ω, 1 − (1 − α) cos ω) / ω` frames.
+    #[test]
+    fn a_sine_is_attenuated_and_delayed_as_computed_by_hand() {
+        let filter = low_pass(1.5);
+        let alpha = OneEuro::alpha(1.5, 1.0 / RATE);
+        let hz = 3.0;
+        let omega = 2.0 * PI * hz / RATE;
+        let n = 2000;
+        let mut x: Vec<f32> = (0..n).map(|f| (omega * f as f64).sin() as f32).collect();
+        filter.filter(&mut x, RATE);
+        let (re, im) = (1.0 - (1.0 - alpha) * omega.cos(), (1.0 - alpha) * omega.sin());
+        let gain = alpha / (re * re + im * im).sqrt();
+        let lag = im.atan2(re) / omega;
+        // Project the tail onto sin/cos to read its amplitude and phase.
+        let tail = 1000..n;
+        let (mut s, mut c) = (0.0, 0.0);
+        for f in tail.clone() {
+            s += x[f] as f64 * (omega * f as f64).sin();
+            c += x[f] as f64 * (omega * f as f64).cos();
+        }
+        let len = tail.len() as f64 / 2.0;
+        let (s, c) = (s / len, c / len);
+        let measured_gain = (s * s + c * c).sqrt();
+        let measured_lag = -c.atan2(s) / omega;
+        assert!((measured_gain - gain).abs() < 2e-3, "gain {measured_gain} vs {gain}");
+        assert!((measured_lag - lag).abs() < 2e-2, "lag {measured_lag} vs {lag} frames");
+        assert!(gain < 0.5 && lag > 1.0, "the test exercises real attenuation ({gain}) and lag ({lag})");
+    }
+
+    /// β raises the cutoff with speed: a fast ramp is followed more closely than with β = 0.
+    #[test]
+    fn beta_cuts_the_lag_on_fast_motion() {
+        let ramp: Vec<f32> = (0..60).map(|f| f as f32 / 20.0).collect();
+        let lag = |beta: f64| {
+            let mut y = ramp.clone();
+            OneEuro { min_cutoff_hz: 1.0, beta, derivative_cutoff_hz: 1.0 }.filter(&mut y, RATE);
+            (ramp[59] - y[59]) as f64
+        };
+        assert!(lag(0.0) > 0.4 && lag(1.0) < 0.5 * lag(0.0), "lags {} and {}", lag(0.0), lag(1.0));
+    }
+
+    #[test]
+    fn jitter_is_the_mean_second_difference() {
+        // 0, 1, 0, 1: second differences −2, 2 → mean magnitude 2; a line has none.
+        assert_eq!(jitter(&[0.0, 1.0, 0.0, 1.0], 1), 2.0);
+        assert_eq!(jitter(&[0.0, 10.0, 1.0, 11.0, 2.0, 12.0], 2), 0.0);
+        assert_eq!(jitter(&[1.0, 2.0], 1), 0.0);
+        let p = |x: f32| vec![[x, 0.0, 0.0], [0.0, 2.0 * x, 0.0]];
+        // Vertex 0: 0, 1, 0 → |−2| = 2; vertex 1: 0, 2, 0 → 4; mean 3.
+        assert_eq!(vertex_jitter(&[p(0.0), p(1.0), p(0.0)]), 3.0);
+    }
+
+    #[test]
+    fn smoothing_parses_and_prints_back() {
+        for s in ["off", "min-cutoff=0.5,beta=2,d-cutoff=1"] {
+            assert_eq!(s.parse::<Smoothing>().unwrap().to_string(), s);
+        }
+        assert_eq!("default".parse::<Smoothing>().unwrap(), Smoothing::DEFAULT);
+        let Smoothing::OneEuro(p) = "beta=3".parse::<Smoothing>().unwrap() else { panic!() };
+        assert_eq!(p.beta, 3.0);
+        for bad in ["", "beta", "beta=x", "gamma=1", "min-cutoff=0", "beta=-1", "min-cutoff=nan"] {
+            assert!(bad.parse::<Smoothing>().is_err(), "{bad:?} accepted");
+        }
+    }
+
+    #[test]
+    fn smoothing_a_take_filters_each_channel_and_keeps_its_shape() {
+        let values: Vec<f32> = (0..40).flat_map(|f| [(f % 2) as f32, 0.25]).collect();
+        let take = Animation::new(vec!["a".into(), "b".into()], 30.0, values).unwrap();
+        let out = Smoothing::OneEuro(low_pass(1.0)).apply(&take).unwrap();
+        assert_eq!((out.channels(), out.frame_count()), (take.channels(), 40));
+        assert!(out.values().chunks(2).all(|f| f[1] == 0.25), "a constant channel stays constant");
+        assert!(jitter(out.values(), 2) < 0.2 * jitter(take.values(), 2));
+        assert_eq!(Smoothing::Off.apply(&take).unwrap(), take);
+        // The default follows a large fast swing (its cutoff rises with speed) but calms small
+        // frame-to-frame noise around a held pose.
+        let held: Vec<f32> = (0..120).map(|f| 0.4 + if f % 2 == 0 { 0.01 } else { -0.01 }).collect();
+        let held = Animation::new(vec!["a".into()], 60.0, held).unwrap();
+        let calmed = Smoothing::DEFAULT.apply(&held).unwrap();
+        assert!(jitter(calmed.values(), 1) < 0.25 * jitter(held.values(), 1));
+    }
+}

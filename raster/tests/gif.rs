@@ -1,0 +1,76 @@
+//! The animated GIF writer: frames, timing and colours read back by a GIF decoder.
+
+use glam::Vec3;
+use raster::{gif_stride, Frame, GifWriter};
+
+/// A dark frame with a bright square whose left edge is at `x`.
+fn frame(x: usize) -> Frame {
+    let (w, h) = (40, 24);
+    let mut color = vec![Vec3::new(0.02, 0.05, 0.3); w * h];
+    for y in 6..18 {
+        for c in x..(x + 8).min(w) {
+            color[y * w + c] = Vec3::new(0.9, 0.6, 0.1);
+        }
+    }
+    Frame { width: w, height: h, color, alpha: vec![1.0; w * h] }
+}
+
+#[test]
+fn a_gif_reads_back_with_its_frames_timing_and_colours() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("take.gif");
+    let (rate, frames) = (60.0, 20);
+    let stride = gif_stride(rate);
+    assert_eq!(stride, 2, "60 frames/s plays as 30");
+    let shown: Vec<usize> = (0..frames).step_by(stride).collect();
+    let samples: Vec<Frame> = [0, 10, 19].map(frame).to_vec();
+    let mut writer = GifWriter::create(&path, &samples, rate / stride as f32).unwrap();
+    for &f in &shown {
+        writer.push(&frame(f)).unwrap();
+    }
+    assert!(!path.exists(), "nothing at the path before finish");
+    writer.finish().unwrap();
+
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(std::fs::File::open(&path).unwrap()).unwrap();
+    assert_eq!((decoder.width(), decoder.height()), (40, 24));
+    let mut delays = Vec::new();
+    let mut index = 0;
+    while let Some(read) = decoder.read_next_frame().unwrap() {
+        delays.push(read.delay);
+        let expected = frame(shown[index]);
+        // The square's pixels and the background's, within the palette's error.
+        let srgb = |v: f32| {
+            let e = if v <= 0.003_130_8 { 12.92 * v } else { 1.055 * v.powf(1.0 / 2.4) - 0.055 };
+            (e * 255.0).round()
+        };
+        for (p, want) in read.buffer.chunks_exact(4).zip(&expected.color) {
+            for (got, want) in p[..3].iter().zip([want.x, want.y, want.z]) {
+                assert!((*got as f32 - srgb(want)).abs() <= 6.0, "frame {index}: {got} vs {}", srgb(want));
+            }
+        }
+        index += 1;
+    }
+    assert_eq!(index, shown.len(), "every pushed frame is in the file");
+    // 10 frames at 30 frames/s: 3 or 4 hundredths each, 33 in all (one third of a second).
+    assert!(delays.iter().all(|&d| d == 3 || d == 4), "{delays:?}");
+    assert_eq!(delays.iter().map(|&d| d as u32).sum::<u32>(), 33);
+}
+
+#[test]
+fn bad_gifs_are_errors_and_an_unfinished_one_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("take.gif");
+    assert!(GifWriter::create(&path, &[], 30.0).is_err(), "no sample");
+    assert!(GifWriter::create(&path, &[frame(0)], 60.0).is_err(), "past 50 frames/s");
+    assert!(GifWriter::create(&path, &[frame(0)], f32::NAN).is_err());
+    let mut writer = GifWriter::create(&path, &[frame(0)], 30.0).unwrap();
+    writer.push(&frame(3)).unwrap();
+    let small = Frame { width: 2, height: 2, color: vec![Vec3::ZERO; 4], alpha: vec![1.0; 4] };
+    assert!(writer.push(&small).is_err(), "a frame of another size");
+    drop(writer);
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file and no temporary left");
+    assert_eq!(gif_stride(30.0), 1);
+    assert_eq!(gif_stride(120.0), 3);
+}
