@@ -428,6 +428,8 @@ impl Trainable for ReenactTrainer<'_> {
             "target_images": self.target.len(),
             "source_rig": self.source.provenance(),
             "target_rig": self.target.provenance(),
+            "source_view": self.source.view(),
+            "target_view": self.target.view(),
         })
     }
 
@@ -445,7 +447,11 @@ impl Trainable for ReenactTrainer<'_> {
 
     fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
         let stored = trainkit::upgrade_train_config::<ReenactTrainConfig>(stored);
-        trainkit::upgrade_provenance(stored, &self.config(), &["source_rig", "target_rig"])
+        trainkit::upgrade_provenance(
+            stored,
+            &self.config(),
+            &["source_rig", "target_rig", "source_view", "target_view"],
+        )
     }
 
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
@@ -508,6 +514,8 @@ pub struct Reenactor {
     pub config: ReenactTrainConfig,
     /// Provenance of the source and target training images, when recorded.
     trained_on: [Option<String>; 2],
+    /// The views they were rendered in, when recorded.
+    trained_views: [Option<String>; 2],
     device: Device,
 }
 
@@ -520,7 +528,8 @@ impl Reenactor {
         let net = module_from_bytes(net, &ckpt.model, checkpoint)?;
         let rig = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);
         let trained_on = [rig("source_rig"), rig("target_rig")];
-        Ok(Self { net, config, trained_on, device: device.clone() })
+        let trained_views = [rig("source_view"), rig("target_view")];
+        Ok(Self { net, config, trained_on, trained_views, device: device.clone() })
     }
 
     /// The image side the network takes.
@@ -532,6 +541,12 @@ impl Reenactor {
     /// checkpoint recorded them (`None` for checkpoints from before they were recorded).
     pub fn trained_on(&self) -> [Option<&str>; 2] {
         [self.trained_on[0].as_deref(), self.trained_on[1].as_deref()]
+    }
+
+    /// The [`trainkit::ImageSet::view`] of its source and target training images, as recorded
+    /// (`None` for checkpoints from before views were recorded).
+    pub fn trained_views(&self) -> [Option<&str>; 2] {
+        [self.trained_views[0].as_deref(), self.trained_views[1].as_deref()]
     }
 
     /// Reenacts interleaved RGB byte images of the source rig into target-rig images.

@@ -4,7 +4,7 @@
 //! 256 per reader here) and the seed `FUZZ_SEED` (default 0); `cargo xtask fuzz --minutes N`
 //! runs them long, a new seed each round.
 
-use blendshape::{obj, target, Animation, Manifest};
+use blendshape::{obj, target, Animation, Manifest, Profile};
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -16,6 +16,9 @@ const TARGET: &str = "# target\n0 0.1 0 0\n2 -0.5 0.25 1e-3\n";
 const MANIFEST: &str =
     "name = \"r\"\nunits = \"cm\"\nscale = 2.0\n[mesh]\nobj = \"n.obj\"\n[region]\nvertices = [\"0..=3\"]\n\
                         [[shapes]]\nformat = \"obj\"\ndir = \"shapes\"\nrename = { up = \"raise\" }\n";
+
+const PROFILE: &str = "neutral_calibration = false\n[channels.jawOpen]\ngain = 1.5\noffset = -0.1\n\
+                       [channels.\"eye,Blink\"]\nmin = 0.2\nmax = 0.8\n";
 
 fn cases() -> u32 {
     std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(256)
@@ -123,6 +126,12 @@ fn read_everything(bytes: &[u8]) {
     let _ = Animation::parse_csv(&text, Path::new("fuzz.csv"), 60.0);
     let _ = Animation::parse_json(&text, Path::new("fuzz.json"));
     let _ = Manifest::parse(&text, Path::new("fuzz.toml"));
+    if let Ok(profile) = Profile::parse(&text, Path::new("profile.toml")) {
+        let take = Animation::new(vec!["jawOpen".into(), "eye,Blink".into()], 30.0, vec![0.5, 0.5]).unwrap();
+        if let Ok(out) = profile.apply(&take) {
+            assert!(out.values().iter().all(|v| v.is_finite()), "a profile that reads keeps weights finite");
+        }
+    }
     let obj_path = written("fuzz.obj", bytes);
     if let Ok(mesh) = obj::read_obj(&obj_path) {
         // A mesh that reads is also a valid neutral for the shape reader.
@@ -149,10 +158,10 @@ proptest! {
 
     #[test]
     fn mutated_valid_files_never_panic(
-        which in 0usize..5,
+        which in 0usize..6,
         edits in proptest::collection::vec(mutation(), 1..6),
     ) {
-        let valid = [CSV, JSON, OBJ, TARGET, MANIFEST][which];
+        let valid = [CSV, JSON, OBJ, TARGET, MANIFEST, PROFILE][which];
         read_everything(&mutate(valid, &edits));
     }
 
@@ -186,4 +195,5 @@ fn the_valid_seeds_are_valid() {
     assert!(obj::read_obj(&written("seed.obj", OBJ.as_bytes())).is_ok());
     assert!(target::read_target(&written("seed.target", TARGET.as_bytes()), 4).is_ok());
     assert!(Manifest::parse(MANIFEST, Path::new("s.toml")).is_ok());
+    assert!(Profile::parse(PROFILE, Path::new("s.toml")).is_ok());
 }

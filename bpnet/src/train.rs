@@ -339,7 +339,12 @@ impl Trainable for BpTrainer<'_> {
     }
 
     fn config(&self) -> serde_json::Value {
-        serde_json::json!({ "train": self.config, "images": self.data.len(), "rig": self.data.provenance() })
+        serde_json::json!({
+            "train": self.config,
+            "images": self.data.len(),
+            "rig": self.data.provenance(),
+            "view": self.data.view(),
+        })
     }
 
     fn loss_names(&self) -> Vec<String> {
@@ -352,7 +357,7 @@ impl Trainable for BpTrainer<'_> {
 
     fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
         let stored = trainkit::upgrade_train_config::<BpTrainConfig>(stored);
-        trainkit::upgrade_provenance(stored, &self.config(), &["rig"])
+        trainkit::upgrade_provenance(stored, &self.config(), &["rig", "view"])
     }
 
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
@@ -460,6 +465,8 @@ pub struct WeightPredictor {
     pub config: BpTrainConfig,
     /// Provenance of its training images, when recorded.
     trained_on: Option<String>,
+    /// The view they were rendered in, when recorded.
+    trained_view: Option<String>,
     device: Device,
 }
 
@@ -469,14 +476,21 @@ impl WeightPredictor {
         let (ckpt, config): (Checkpoint, BpTrainConfig) = Checkpoint::read_trained(checkpoint, "bpnet")?;
         let net =
             module_from_bytes(BpNet::new(&config.network, config.seed, device)?, &ckpt.model, checkpoint)?;
-        let trained_on = ckpt.meta.config.get("rig").and_then(|v| v.as_str()).map(str::to_string);
-        Ok(Self { net, config, trained_on, device: device.clone() })
+        let recorded = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);
+        let (trained_on, trained_view) = (recorded("rig"), recorded("view"));
+        Ok(Self { net, config, trained_on, trained_view, device: device.clone() })
     }
 
     /// The [`trainkit::ImageSet::provenance`] of its training images, as the checkpoint recorded
     /// it (`None` for checkpoints from before it was recorded).
     pub fn trained_on(&self) -> Option<&str> {
         self.trained_on.as_deref()
+    }
+
+    /// The [`trainkit::ImageSet::view`] of its training images, as recorded (`None` for
+    /// checkpoints from before views were recorded).
+    pub fn trained_view(&self) -> Option<&str> {
+        self.trained_view.as_deref()
     }
 
     /// Errors unless the network predicts exactly `shapes` (the rig it is used with), naming the

@@ -127,6 +127,26 @@ pub struct DatasetManifest {
     pub jitter: RelativeJitter,
 }
 
+/// How a dataset's images were made, as far as a network trained on them sees it: what a
+/// renderer must match for the network to read its images. Per-frame jitter is training
+/// augmentation and not part of it. Recorded in every checkpoint (as its `Display` text).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct View {
+    /// Image side, pixels.
+    pub size: usize,
+    /// Shadows cast.
+    pub shadows: bool,
+    /// The framing's version ([`FORMAT_VERSION`]: v2 frames the rig's expressive region).
+    pub framing: u32,
+}
+
+impl std::fmt::Display for View {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let shadows = if self.shadows { "shadows" } else { "no shadows" };
+        write!(f, "{}² images, {shadows}, framing v{}", self.size, self.framing)
+    }
+}
+
 /// FNV-1a over the rig's neutral, triangles, shape names and offsets.
 pub fn rig_hash(rig: &Rig) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -480,6 +500,11 @@ impl Dataset {
             );
         }
         Ok(Self { manifest, dir: dir.to_path_buf() })
+    }
+
+    /// The view its images were rendered in.
+    pub fn view(&self) -> View {
+        View { size: self.manifest.width, shadows: self.manifest.shadows, framing: self.manifest.version }
     }
 
     /// Errors unless the dataset was rendered from exactly `rig`.

@@ -194,8 +194,9 @@ pub struct TrainedModels {
     pub ablation: Vec<PathBuf>,
     /// A held-out target dataset (`dataset`) the ablation is scored on.
     pub test_data: Option<PathBuf>,
-    /// Whether the training datasets were rendered with shadows (retargeting renders match).
-    pub shadows: bool,
+    /// Whether the training datasets were rendered with shadows (retargeting renders match);
+    /// `None`: as the checkpoints recorded (shadows for checkpoints that predate it).
+    pub shadows: Option<bool>,
 }
 
 /// What to evaluate; [`EvalSpec::new`] fills the defaults.

@@ -24,6 +24,11 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 struct Args {
     #[command(subcommand)]
     command: Command,
+    /// Replace outputs that already exist (files atomically; report folders whole). Without
+    /// it, a command refuses to write over an earlier result. `dataset`, `train` and `demo`
+    /// resume instead.
+    #[arg(long, global = true)]
+    force: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -545,6 +550,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    let force = args.force;
     match args.command {
         Command::Train(command) => train(command)?,
         Command::Demo { source, target, frames, seed, out, quality, no_networks } => {
@@ -611,9 +617,19 @@ fn run(args: Args) -> Result<()> {
             no_shadows,
             smooth,
             profile,
-            out,
+            out: destination,
         } => {
+            let mut inputs: Vec<&std::path::Path> =
+                [&animation, &reenact, &bpnet, &source_bpnet, &test_data, &profile]
+                    .into_iter()
+                    .filter_map(|p| p.as_deref())
+                    .chain(suite.iter().map(PathBuf::as_path))
+                    .chain(ablation.iter().map(PathBuf::as_path))
+                    .collect();
+            inputs.extend(source_spec.path().into_iter().chain(target_spec.path()));
+            let staged = cli::StagedFolder::begin(&destination, force, &inputs)?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
+            let out = staged.path().to_path_buf();
             let (source, target) = (source_spec.load()?, target_spec.load()?);
             let space = source_spec.expression_space(&source)?;
             let truth = cli::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
@@ -624,7 +640,7 @@ fn run(args: Args) -> Result<()> {
                     source_bpnet,
                     ablation,
                     test_data,
-                    shadows: !no_shadows,
+                    shadows: no_shadows.then_some(false),
                 }),
                 _ => None,
             };
@@ -655,10 +671,11 @@ fn run(args: Args) -> Result<()> {
                     println!("[{}/{count}] {} ({} frames)", i + 1, take.name, take.animation.frame_count());
                 })?;
                 print_suite(&report);
+                staged.commit()?;
                 println!(
                     "wrote {} files to {} in {:.1} s (summary.md)",
                     report.files.len(),
-                    out.display(),
+                    destination.display(),
                     started.elapsed().as_secs_f32()
                 );
                 return Ok(());
@@ -729,10 +746,11 @@ fn run(args: Args) -> Result<()> {
                     println!("BPNet ablation {mode:>5}: PSNR {:.2} dB, SSIM {:.4}", a.psnr, a.ssim);
                 }
             }
+            staged.commit()?;
             println!(
                 "wrote {} files to {} in {:.1} s (report.md)",
                 report.files.len(),
-                out.display(),
+                destination.display(),
                 started.elapsed().as_secs_f32()
             );
         }
@@ -740,6 +758,7 @@ fn run(args: Args) -> Result<()> {
         Command::Render { rig, weights, animation, frame, fps, size, supersample, no_shadows, out } => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
             cli::check_output_is_not_an_input(&out, &inputs)?;
+            cli::check_output_is_new(&out, force)?;
             let rig = rig.load()?;
             let w = match animation {
                 Some(path) => {
@@ -835,6 +854,7 @@ fn run(args: Args) -> Result<()> {
         }
         Command::Sample { rig: spec, frames, fps, seed, style, out } => {
             cli::check_output_is_not_an_input(&out, &spec.path().into_iter().collect::<Vec<_>>())?;
+            cli::check_output_is_new(&out, force)?;
             let rig = spec.load()?;
             let space = spec.expression_space(&rig)?;
             let animation = match style {
@@ -847,6 +867,7 @@ fn run(args: Args) -> Result<()> {
         Command::Map { animation, rig, fps, policy, out } => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
             cli::check_output_is_not_an_input(&out, &inputs)?;
+            cli::check_output_is_new(&out, force)?;
             let rig = rig.load()?;
             let take = Animation::read(&animation, fps)?;
             let names: Vec<&str> = rig.shape_names().collect();
@@ -880,6 +901,7 @@ fn run(args: Args) -> Result<()> {
             inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
                 cli::check_output_is_not_an_input(written, &inputs)?;
+                cli::check_output_is_new(written, force)?;
             }
             preview.as_deref().map(cli::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
@@ -896,7 +918,7 @@ fn run(args: Args) -> Result<()> {
             print!("{}", map.report);
             let on_source = take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?;
             let mut nets =
-                cli::pipeline::NetworkRetargeter::load(&source, &target, &reenact, &bpnet, None, true)?;
+                cli::pipeline::NetworkRetargeter::load(&source, &target, &reenact, &bpnet, None, None)?;
             nets.smoothing = smooth;
             if let Some(p) = profile {
                 nets.profile = p;
@@ -946,6 +968,7 @@ fn run(args: Args) -> Result<()> {
             inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
                 cli::check_output_is_not_an_input(written, &inputs)?;
+                cli::check_output_is_new(written, force)?;
             }
             preview.as_deref().map(cli::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
@@ -968,13 +991,15 @@ fn run(args: Args) -> Result<()> {
                 preview.map(|p| format!(", preview {}", p.display())).unwrap_or_default()
             );
         }
-        Command::Export { rig, animation, fps, every, out } => {
+        Command::Export { rig, animation, fps, every, out: destination } => {
+            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
+            let staged = cli::StagedFolder::begin(&destination, force, &inputs)?;
+            let out = staged.path().to_path_buf();
             let rig = rig.load()?;
             let take = Animation::read(&animation, fps)?;
             let names: Vec<&str> = rig.shape_names().collect();
             let map = ChannelMap::by_name(take.channels(), &names);
             let mapped = take.map_to_rig(&map, &rig, (0.0, 1.0), WeightPolicy::Clamp)?;
-            std::fs::create_dir_all(&out)?;
             let mut written = 0;
             for f in (0..mapped.frame_count()).step_by(every.max(1)) {
                 let path = out.join(format!("frame{f:05}.obj"));
@@ -986,7 +1011,8 @@ fn run(args: Args) -> Result<()> {
                 )?;
                 written += 1;
             }
-            println!("wrote {written} OBJ files to {}", out.display());
+            staged.commit()?;
+            println!("wrote {written} OBJ files to {}", destination.display());
         }
     }
     Ok(())

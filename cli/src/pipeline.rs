@@ -9,7 +9,7 @@
 //! - [`NetworkRetargeter`]: source animation → source renders → `D_t(E(·))` → BPNet → target
 //!   animation, batched; and the cycle back through `D_s` and the source BPNet.
 
-use crate::dataset::{base_scene, Dataset};
+use crate::dataset::{base_scene, Dataset, View};
 use crate::eval::TrainedModels;
 use anyhow::{bail, Context, Result};
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
@@ -38,6 +38,9 @@ impl ImageSet for Dataset {
     fn provenance(&self) -> Option<String> {
         Some(rig_provenance(&self.manifest.rig, &self.manifest.rig_hash))
     }
+    fn view(&self) -> Option<String> {
+        Some(Dataset::view(self).to_string())
+    }
 }
 
 /// How checkpoints name the rig their training images were rendered from: `NAME@HASH`
@@ -59,6 +62,20 @@ fn check_trained_on(recorded: Option<&str>, rig: &Rig, what: &str, checkpoint: &
         );
     }
     Ok(())
+}
+
+/// Errors unless `recorded` (a checkpoint's view of its training images, if it has one) is
+/// `view`, the view retargeting renders in.
+fn check_view(recorded: Option<&str>, view: &View, what: &str, checkpoint: &Path) -> Result<()> {
+    match recorded {
+        Some(recorded) if recorded != view.to_string() => bail!(
+            "{} was trained on {what} images rendered as {recorded}, but retargeting renders {view}: the \
+             networks only read images made the way their training images were (eval --no-shadows for \
+             datasets rendered without shadows; otherwise retrain)",
+            checkpoint.display(),
+        ),
+        _ => Ok(()),
+    }
 }
 
 impl LabelledImages for Dataset {
@@ -424,15 +441,16 @@ pub struct NetworkResult {
 }
 
 impl<'a> NetworkRetargeter<'a> {
-    /// Loads the checkpoints and checks they fit the rigs; renders use the datasets' framing and
-    /// `shadows` setting (without jitter).
+    /// Loads the checkpoints and checks they fit the rigs and were trained on images of one
+    /// [`View`]; renders are made in it (without jitter). `shadows` overrides the view's shadows
+    /// for checkpoints that predate recorded views (for others it must agree with them).
     pub fn load(
         source: &'a Rig,
         target: &'a Rig,
         reenact: &Path,
         target_bpnet: &Path,
         source_bpnet: Option<&Path>,
-        shadows: bool,
+        shadows: Option<bool>,
     ) -> Result<Self> {
         let device = trainkit::cpu_device();
         let reenactor =
@@ -453,9 +471,24 @@ impl<'a> NetworkRetargeter<'a> {
             }
             Ok(p)
         };
-        let target_bpnet = load_bp(target_bpnet, target)?;
-        let source_bpnet = source_bpnet.map(|p| load_bp(p, source)).transpose()?;
         let size = reenactor.image_size();
+        let recorded = reenactor.trained_views().into_iter().flatten().next();
+        let shadows = shadows.or_else(|| recorded.map(|r| !r.contains("no shadows"))).unwrap_or(true);
+        let view = View { size, shadows, framing: crate::dataset::FORMAT_VERSION };
+        let [source_view, target_view] = reenactor.trained_views();
+        check_view(source_view, &view, "source", reenact)?;
+        check_view(target_view, &view, "target", reenact)?;
+        let target_bpnet_path = target_bpnet;
+        let target_bpnet = load_bp(target_bpnet, target)?;
+        check_view(target_bpnet.trained_view(), &view, "the target", target_bpnet_path)?;
+        let source_bpnet = match source_bpnet {
+            Some(path) => {
+                let p = load_bp(path, source)?;
+                check_view(p.trained_view(), &view, "the source", path)?;
+                Some(p)
+            }
+            None => None,
+        };
         let view = |rig: &Rig| {
             let (scene, _, _) = base_scene(rig, &Default::default());
             (scene, RenderSettings { shadows, ..RenderSettings::new(size, size) })
@@ -955,7 +988,7 @@ pub fn train_networks(
         source_bpnet: Some(checkpoint("source", LossMode::Both)),
         ablation: LossMode::ALL.iter().map(|&m| checkpoint("target", m)).collect(),
         test_data: Some(data.join("target-test")),
-        shadows: true,
+        shadows: None,
     };
     Ok(TrainedNetworks { models, scale: scale.clone(), stage_seconds: stages, losses })
 }

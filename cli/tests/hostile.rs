@@ -127,6 +127,27 @@ fn unbounded_and_overflowing_inputs_are_refused() {
     let dir = temp_dir("unbounded");
     // Reading a file with no end stops at the input limit.
     fails_with(&run(&["inspect", "/dev/zero"]), "limit");
+    // So is a checkpoint that is not a regular file (its size cannot be checked first).
+    let take = dir.join("take.csv");
+    succeeds(&run(&["sample", "--rig", "builtin:ada", "--frames", "2", "--out", s(&take)]));
+    fails_with(
+        &run(&[
+            "retarget",
+            "--animation",
+            s(&take),
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+            "--reenact",
+            "/dev/zero",
+            "--bpnet",
+            "/dev/zero",
+            "--out",
+            s(&dir.join("out.csv")),
+        ]),
+        "not a regular file",
+    );
     // A manifest whose scale overflows every position to infinity.
     std::fs::write(dir.join("neutral.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
     std::fs::create_dir_all(dir.join("shapes")).unwrap();
@@ -183,6 +204,71 @@ fn outputs_never_replace_inputs() {
         "is an input",
     );
     assert_eq!(std::fs::read(&take).unwrap(), before, "the input was touched");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn existing_outputs_are_replaced_only_with_force_and_folders_whole() {
+    let dir = temp_dir("force");
+    let take = dir.join("take.csv");
+    succeeds(&run(&["sample", "--rig", "builtin:ada", "--frames", "5", "--seed", "1", "--out", s(&take)]));
+    let first = std::fs::read(&take).unwrap();
+    let again = ["sample", "--rig", "builtin:ada", "--frames", "5", "--seed", "2", "--out", s(&take)];
+    fails_with(&run(&again), "pass --force");
+    assert_eq!(std::fs::read(&take).unwrap(), first, "refused, so untouched");
+    succeeds(&run(&[&again[..], &["--force"]].concat()));
+    assert_ne!(std::fs::read(&take).unwrap(), first, "replaced with --force");
+    let mapped = dir.join("mapped.csv");
+    let map = ["map", "--animation", s(&take), "--rig", "builtin:ben", "--out", s(&mapped)];
+    succeeds(&run(&map));
+    fails_with(&run(&map), "pass --force");
+    let retargeted = dir.join("retargeted.csv");
+    let retarget = ["retarget", "--animation", s(&take), "--target", "builtin:ben", "--out", s(&retargeted)];
+    succeeds(&run(&retarget));
+    fails_with(&run(&retarget), "pass --force");
+
+    // A report folder: refused when it holds files, replaced whole with --force (an earlier
+    // run's stray file is gone, no staging folder is left), kept as it was when the run fails.
+    let report = dir.join("report");
+    std::fs::create_dir_all(&report).unwrap();
+    std::fs::write(report.join("stale.txt"), "from before").unwrap();
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--frames", "8"];
+        args.extend_from_slice(&["--out", s(&report)]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    fails_with(&eval(&[]), "pass --force");
+    fails_with(&eval(&["--force", "--reenact", "missing.ckpt", "--bpnet", "missing.ckpt"]), "missing.ckpt");
+    assert!(report.join("stale.txt").is_file(), "a failed run leaves the old folder as it was");
+    succeeds(&eval(&["--force"]));
+    assert!(report.join("report.md").is_file() && !report.join("stale.txt").exists());
+    let leftovers: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "staging folders left: {leftovers:?}");
+    // An input inside the folder to be replaced is refused, not deleted.
+    let inside = report.join("source.csv");
+    fails_with(&eval(&["--force", "--animation", s(&inside)]), "an input of this command");
+    assert!(inside.is_file());
+    let meshes = dir.join("meshes");
+    let export = [
+        "export",
+        "--rig",
+        "builtin:ben",
+        "--animation",
+        s(&retargeted),
+        "--every",
+        "2",
+        "--out",
+        s(&meshes),
+    ];
+    succeeds(&run(&export));
+    fails_with(&run(&export), "pass --force");
+    succeeds(&run(&[&export[..], &["--force"]].concat()));
+    assert_eq!(std::fs::read_dir(&meshes).unwrap().count(), 3, "frames 0, 2, 4");
     let _ = std::fs::remove_dir_all(dir);
 }
 

@@ -51,7 +51,7 @@ fn neutral_in_neutral_out() {
         &out.join("reenact/checkpoint.ckpt"),
         &out.join("bp/checkpoint.ckpt"),
         None,
-        true,
+        None,
     )
     .unwrap();
     let check = nets.neutral_check().unwrap();

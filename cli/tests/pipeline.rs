@@ -389,6 +389,22 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         serde_json::from_str(&std::fs::read_to_string(bp_dir.join("held-out.json")).unwrap()).unwrap();
     assert_eq!(held["per_shape"].as_array().unwrap().len(), ben.rig.shape_count());
     assert!(held["mae"].as_f64().unwrap() > 0.0 && held["zero_mae"].as_f64().unwrap() > 0.0);
+    // Resuming on a dataset rendered in another view (no shadows) is refused naming it.
+    let unshadowed = out.join("data/unshadowed");
+    let run = bin()
+        .args(["dataset", "--rig", "builtin:ben", "--frames", "24", "--size", "32", "--no-shadows"])
+        .args(["--out", unshadowed.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let run = bin()
+        .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", unshadowed.to_str().unwrap()])
+        .args(["--quality", "demo", "--steps", "6", "--loss", "l_w", "--weight-loss", "l2", "--resume"])
+        .args(["--out", bp_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("no shadows"), "{stderr}");
     // ReenactNet with the DSSIM term, latent matching, alignment and expression focus: the
     // checkpoint records them; a bad name is refused.
     let (source_data, target_data) = (out.join("data/source"), out.join("data/target"));
@@ -436,7 +452,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // Checkpoints record the rigs their images came from: the ada → ben ReenactNet is refused
     // for another source rig, naming both, and so is the target BPNet for another target.
     let cleo = blendshape::procedural::builtin("cleo").unwrap();
-    let err = NetworkRetargeter::load(&cleo.rig, &ben.rig, &reenact, &target_bp, None, true).err().unwrap();
+    let err = NetworkRetargeter::load(&cleo.rig, &ben.rig, &reenact, &target_bp, None, None).err().unwrap();
     let msg = format!("{err:#}");
     assert!(msg.contains("trained on source rig ada@") && msg.contains("not on cleo"), "{msg}");
     let err = cli::pipeline::load_bpnet(&target_bp, &ada.rig).err().unwrap();
@@ -444,7 +460,17 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(msg.contains("bpnet-target-both") && msg.contains("ben@") && msg.contains("not on ada"), "{msg}");
     let ckpt = trainkit::Checkpoint::read(&reenact).unwrap();
     assert!(ckpt.meta.config["target_rig"].as_str().unwrap().starts_with("ben@"), "{:?}", ckpt.meta.config);
-    let err = NetworkRetargeter::load(&ada.rig, &ben.rig, &models.join("nope.ckpt"), &target_bp, None, true)
+    // And the view their images were rendered in: retargeting without shadows, for networks
+    // trained with them, is refused naming both views.
+    let view = ckpt.meta.config["target_view"].as_str().unwrap().to_string();
+    assert_eq!(view, "32² images, shadows, framing v2");
+    let err =
+        NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, Some(false)).err().unwrap();
+    let msg = format!("{err:#}");
+    assert!(msg.contains(&view) && msg.contains("32² images, no shadows, framing v2"), "{msg}");
+    let bp = trainkit::Checkpoint::read(&target_bp).unwrap();
+    assert_eq!(bp.meta.config["view"].as_str(), Some(view.as_str()));
+    let err = NetworkRetargeter::load(&ada.rig, &ben.rig, &models.join("nope.ckpt"), &target_bp, None, None)
         .err()
         .unwrap();
     assert!(format!("{err:#}").contains("nope.ckpt"), "{err:#}");
@@ -457,7 +483,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let map = blendshape::ChannelMap::by_name(take.channels(), &source_names);
     assert!(map.report.to_string().contains("notAShape"), "{}", map.report);
     let on_source = take.map_to_rig(&map, &ada.rig, (0.0, 1.0), blendshape::WeightPolicy::Clamp).unwrap();
-    let nets = NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, true).unwrap();
+    let nets = NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, None).unwrap();
     assert_eq!(nets.retarget(&on_source).unwrap().animation.frame_count(), 2);
 
     // An interrupted training run leaves a checkpoint, and resuming finishes it.

@@ -13,6 +13,9 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"FRCKPT01";
 
+/// The largest checkpoint file read (far more than any network here needs).
+pub const MAX_CHECKPOINT_BYTES: u64 = 4 << 30;
+
 /// What a checkpoint says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointMeta {
@@ -101,8 +104,21 @@ impl Checkpoint {
         write_atomic(path, &self.to_bytes())
     }
 
-    /// Reads and verifies a checkpoint file.
+    /// Reads and verifies a checkpoint file (a regular file of at most [`MAX_CHECKPOINT_BYTES`],
+    /// checked before it is read).
     pub fn read(path: &Path) -> Result<Self, TrainError> {
+        let corrupt = |reason: String| TrainError::CorruptCheckpoint { path: path.to_path_buf(), reason };
+        let meta = std::fs::metadata(path).map_err(TrainError::io(path))?;
+        if !meta.is_file() {
+            return Err(corrupt("not a regular file".into()));
+        }
+        if meta.len() > MAX_CHECKPOINT_BYTES {
+            return Err(corrupt(format!(
+                "{} bytes, past the {} GiB a checkpoint may have",
+                meta.len(),
+                MAX_CHECKPOINT_BYTES >> 30
+            )));
+        }
         let bytes = std::fs::read(path).map_err(TrainError::io(path))?;
         Self::from_bytes(&bytes, path)
     }

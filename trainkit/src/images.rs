@@ -23,6 +23,12 @@ pub trait ImageSet: Sync {
     fn provenance(&self) -> Option<String> {
         None
     }
+    /// The view the images were rendered in (side, shadows, framing: what a renderer must match
+    /// to make images the network was trained on), recorded in checkpoints beside
+    /// [`ImageSet::provenance`]. `None` when unknown.
+    fn view(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Fills the provenance keys `keys` of a stored checkpoint configuration that predates them

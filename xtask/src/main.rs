@@ -16,10 +16,11 @@
 //!   `target/xtask/bench-reenact.md`). Uses the `fixtures` venv (it pins torch).
 //!
 //! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
-//!   bytes and mutations of valid CSV, JSON, OBJ, `.target`(`.gz`) and manifest files) in
-//!   release, round after round with a fresh seed and 5,000 cases per property, until N minutes
-//!   (default 10) have passed; prints the rounds and cases run. The test suite runs the same
-//!   properties with 256 cases and a fixed seed.
+//!   bytes and mutations of valid CSV, JSON, OBJ, `.target`(`.gz`), rig manifest and profile
+//!   files; `cli/tests/fuzz.rs`: dataset manifests and both networks' checkpoints, re-checksummed
+//!   after mutation) in release, round after round with a fresh seed (`FUZZ_TARGETS` gives the
+//!   cases per property), until N minutes (default 10) have passed; prints the inputs run per
+//!   target. The test suite runs the same properties with a few cases and a fixed seed.
 //!
 //! Tests read the committed fixtures and goldens and never run Python.
 
@@ -140,9 +141,13 @@ fn bench_reenact() -> Result<()> {
     Ok(())
 }
 
-/// Fuzz properties per round, and cases of each per round.
-const FUZZ_PROPERTIES: u64 = 3;
-const FUZZ_CASES_PER_ROUND: u64 = 5000;
+/// The fuzz targets: package, test file, its properties, and cases of each per round.
+const FUZZ_TARGETS: [(&str, &str, u64, u64); 2] = [
+    // CSV, JSON, OBJ, `.target`(`.gz`), rig manifest, calibration profile.
+    ("blendshape", "fuzz", 3, 5000),
+    // Dataset manifest, ReenactNet and BPNet checkpoints (each case loads networks).
+    ("cli", "fuzz", 2, 2000),
+];
 
 fn fuzz() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(2).collect();
@@ -152,29 +157,33 @@ fn fuzz() -> Result<()> {
         _ => bail!("usage: cargo xtask fuzz [--minutes N]"),
     };
     let started = std::time::Instant::now();
+    let mut inputs = [0u64; FUZZ_TARGETS.len()];
     let mut round = 0u64;
     while started.elapsed().as_secs_f64() < minutes * 60.0 {
         round += 1;
-        let mut command = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        command
-            .args(["test", "--release", "-p", "blendshape", "--test", "fuzz", "--quiet"])
-            .env("PROPTEST_CASES", FUZZ_CASES_PER_ROUND.to_string())
-            .env("FUZZ_SEED", round.to_string())
-            .current_dir(root());
-        run(&mut command)
-            .with_context(|| format!("fuzz round {round} (FUZZ_SEED={round}) found a failure"))?;
+        for (i, (package, test, properties, cases)) in FUZZ_TARGETS.iter().enumerate() {
+            let mut command = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+            command
+                .args(["test", "--release", "-p", package, "--test", test, "--quiet"])
+                .env("PROPTEST_CASES", cases.to_string())
+                .env("FUZZ_SEED", round.to_string())
+                .current_dir(root());
+            run(&mut command).with_context(|| {
+                format!("fuzz round {round} of {package}/tests/{test}.rs (FUZZ_SEED={round}) found a failure")
+            })?;
+            inputs[i] += properties * cases;
+        }
         eprintln!(
-            "round {round}: {} inputs so far, {:.1} min",
-            round * FUZZ_PROPERTIES * FUZZ_CASES_PER_ROUND,
+            "round {round}: {inputs:?} inputs so far, {:.1} min",
             started.elapsed().as_secs_f64() / 60.0
         );
     }
-    println!(
-        "fuzz: {round} rounds, {} inputs ({} properties × {} cases × {round}), no failure",
-        round * FUZZ_PROPERTIES * FUZZ_CASES_PER_ROUND,
-        FUZZ_PROPERTIES,
-        FUZZ_CASES_PER_ROUND
-    );
+    for ((package, test, properties, cases), n) in FUZZ_TARGETS.iter().zip(inputs) {
+        println!(
+            "fuzz {package}/tests/{test}.rs: {round} rounds, {n} inputs ({properties} properties × {cases} cases \
+             × {round}), no failure"
+        );
+    }
     Ok(())
 }
 
