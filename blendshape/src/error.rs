@@ -66,6 +66,8 @@ pub enum LoadError {
     EmptyRegion { at: Location },
     #[error("{at}: invalid manifest: {message}")]
     Manifest { at: Location, message: String },
+    #[error("{at}: glTF: {message}")]
+    Gltf { at: Location, message: String },
     #[error(transparent)]
     Rig(#[from] RigError),
 }

@@ -42,6 +42,7 @@
 pub mod animation;
 pub mod error;
 mod fsutil;
+pub mod gltf;
 #[doc(hidden)]
 pub mod kernels;
 pub mod manifest;

@@ -9,6 +9,10 @@
 //!
 //! [mesh]
 //! obj = "FaceXModel/generic_neutral_mesh.obj"
+//! # or a glTF character whose mesh carries the shapes as morph targets (no [[shapes]] then;
+//! # [region] takes vertices, min and max; units default to glTF's metres):
+//! # gltf = "avatar.glb"
+//! # mesh = "Head"                         # default: the mesh with the most morph targets
 //!
 //! [region]                                # every key optional; a face is kept when all hold
 //! vertices = ["0..=9408"]                 # vertex index ranges of the file
@@ -96,12 +100,17 @@ pub struct IdentitySpec {
     pub weights: BTreeMap<String, f32>,
 }
 
-/// `[mesh]`: the neutral mesh file.
+/// `[mesh]`: the neutral mesh file: an OBJ (shapes from `[[shapes]]`), or a glTF 2.0 file whose
+/// mesh carries the shapes as morph targets.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MeshSpec {
     /// OBJ file of the neutral.
-    pub obj: PathBuf,
+    pub obj: Option<PathBuf>,
+    /// glTF (`.gltf` or `.glb`) file ([`crate::gltf::load_gltf`]).
+    pub gltf: Option<PathBuf>,
+    /// The glTF mesh to read (default: the one with the most morph targets).
+    pub mesh: Option<String>,
 }
 
 /// `[region]`: the faces to keep. Empty means everything.
@@ -222,7 +231,15 @@ impl Manifest {
     /// errors about its own content.
     pub fn load_from(&self, root: &Path, default_name: &str, manifest_path: &Path) -> Result<Rig, LoadError> {
         let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
-        let neutral_path = root.join(&self.mesh.obj);
+        let neutral_path = match (&self.mesh.obj, &self.mesh.gltf) {
+            (Some(obj), None) if self.mesh.mesh.is_none() => root.join(obj),
+            (None, Some(gltf)) => return self.load_gltf(&root.join(gltf), default_name, manifest_path),
+            _ => {
+                return Err(bad(
+                    "[mesh] takes `obj = FILE`, or `gltf = FILE` with an optional `mesh = NAME`".into()
+                ))
+            }
+        };
         let mut mesh = obj::read_obj(&neutral_path)?;
 
         let mut ranges = Vec::new();
@@ -308,18 +325,75 @@ impl Manifest {
             crate::RigError::EmptyRegion => LoadError::EmptyRegion { at: Location::file(manifest_path) },
             e => e.into(),
         })?;
-        let mut rig = full.crop(&keep_vertex).map_err(|e| match e {
+        let rig = full.crop(&keep_vertex).map_err(|e| match e {
             crate::RigError::EmptyRegion => LoadError::EmptyRegion { at: Location::file(manifest_path) },
             e => e.into(),
         })?;
 
         let region = if rig.vertex_count() < mesh.positions.len() { " inside the region" } else { "" };
+        let files: Vec<PathBuf> = shape_files.iter().map(|(_, f)| f.clone()).collect();
+        self.finish(rig, region, |k| files[k].clone(), manifest_path, self.units)
+    }
+
+    /// A rig from a glTF mesh: its morph targets are the shapes; `[region]`'s vertex ranges and
+    /// bounds apply (groups and materials are OBJ notions), `units` defaults to glTF's metres.
+    fn load_gltf(&self, file: &Path, default_name: &str, manifest_path: &Path) -> Result<Rig, LoadError> {
+        let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
+        if !self.shapes.is_empty() || self.identity.is_some() {
+            return Err(bad(
+                "a glTF mesh brings its shapes (morph targets): drop [[shapes]] and [identity]".into()
+            ));
+        }
+        let r = &self.region;
+        if !(r.groups.is_empty() && r.exclude_groups.is_empty() && r.materials.is_empty()) {
+            return Err(bad(
+                "[region] groups and materials are OBJ notions: use vertices, min and max".into()
+            ));
+        }
+        let full = crate::gltf::load_gltf(file, self.mesh.mesh.as_deref())?;
+        let mut ranges = Vec::new();
+        for text in &r.vertices {
+            ranges.push(
+                parse_range(text)
+                    .ok_or_else(|| bad(format!("vertex range `{text}` is not `a..b` or `a..=b`")))?,
+            );
+        }
+        let (lo, hi) = (r.min.unwrap_or([f32::NEG_INFINITY; 3]), r.max.unwrap_or([f32::INFINITY; 3]));
+        let keep: Vec<bool> = full
+            .neutral()
+            .iter()
+            .enumerate()
+            .map(|(v, p)| {
+                (ranges.is_empty() || ranges.iter().any(|&(a, b)| (a..b).contains(&v)))
+                    && (0..3).all(|c| lo[c] <= p[c] && p[c] <= hi[c])
+            })
+            .collect();
+        let mut rig = full.crop(&keep).map_err(|e| match e {
+            crate::RigError::EmptyRegion => LoadError::EmptyRegion { at: Location::file(manifest_path) },
+            e => e.into(),
+        })?;
+        rig = rig.with_name(self.name.clone().unwrap_or_else(|| default_name.to_string()));
+        let region = if rig.vertex_count() < full.vertex_count() { " inside the region" } else { "" };
+        let units = if self.units == Units::Unknown { Units::Meters } else { self.units };
+        self.finish(rig, region, |_| file.to_path_buf(), manifest_path, units)
+    }
+
+    /// What every manifest does last: the empty-shape policy, the scale, the units.
+    fn finish(
+        &self,
+        mut rig: Rig,
+        region: &'static str,
+        shape_file: impl Fn(usize) -> PathBuf,
+        manifest_path: &Path,
+        units: Units,
+    ) -> Result<Rig, LoadError> {
+        let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
         let empties: Vec<usize> =
             (0..rig.shape_count()).filter(|&k| rig.shapes()[k].delta.moved_vertices() == 0).collect();
         match (self.empty_shapes, empties.first()) {
             (EmptyShapes::Error, Some(&k)) => {
                 return Err(LoadError::EmptyShape {
-                    at: Location::file(&shape_files[k].1),
+                    at: Location::file(shape_file(k)),
                     shape: rig.shapes()[k].name.clone(),
                     region,
                 })
@@ -339,7 +413,7 @@ impl Manifest {
                 return Err(bad(format!("scale {scale} makes the rig's positions overflow to infinity")));
             }
         }
-        Ok(rig.with_units(self.units))
+        Ok(rig.with_units(units))
     }
 }
 

@@ -79,7 +79,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
 }
 
 fn mutate(valid: &str, edits: &[Mutation]) -> Vec<u8> {
-    let mut bytes = valid.as_bytes().to_vec();
+    mutate_bytes(valid.as_bytes(), edits)
+}
+
+fn mutate_bytes(valid: &[u8], edits: &[Mutation]) -> Vec<u8> {
+    let mut bytes = valid.to_vec();
     for edit in edits {
         let at = |a: usize, len: usize| if len == 0 { 0 } else { a % (len + 1) };
         match *edit {
@@ -106,6 +110,46 @@ fn mutate(valid: &str, edits: &[Mutation]) -> Vec<u8> {
         }
     }
     bytes
+}
+
+/// A small valid GLB (a quad with two morph targets, one sparse), as JSON text and binary chunk.
+fn glb_seed() -> &'static (String, Vec<u8>) {
+    static SEED: std::sync::OnceLock<(String, Vec<u8>)> = std::sync::OnceLock::new();
+    SEED.get_or_init(|| {
+        use blendshape::{Delta, Rig, Shape};
+        let neutral = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
+        let shapes = vec![
+            Shape { name: "up".into(), delta: Delta::Dense(vec![[0.0, 0.1, 0.0]; 4]) },
+            Shape {
+                name: "poke".into(),
+                delta: Delta::Sparse { indices: vec![2], offsets: vec![[0.0, 0.0, 0.5]] },
+            },
+        ];
+        let rig = Rig::new("quad", neutral, vec![[0, 1, 2], [0, 2, 3]], shapes).unwrap();
+        let path = scratch().join("seed.glb");
+        blendshape::gltf::write_glb(&rig, None, &path).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        (String::from_utf8(bytes[20..20 + json_len].to_vec()).unwrap(), bytes[28 + json_len..].to_vec())
+    })
+}
+
+/// A GLB container around `json` and `bin` (lengths as the spec lays them out).
+fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
+    let mut text = json.to_vec();
+    while text.len() % 4 != 0 {
+        text.push(b' ');
+    }
+    let mut out = b"glTF".to_vec();
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((28 + text.len() + bin.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(bin);
+    out
 }
 
 fn scratch() -> PathBuf {
@@ -166,6 +210,26 @@ proptest! {
     }
 
     #[test]
+    fn mutated_gltf_never_panics(
+        edits in proptest::collection::vec(mutation(), 1..6),
+        raw in any::<bool>(),
+    ) {
+        // The GLB's JSON chunk edited and the file re-packed (so the parser behind the container
+        // is reached), or the file's bytes edited as they are.
+        let (json, bin) = glb_seed();
+        let bytes = if raw {
+            mutate_bytes(&glb(json.as_bytes(), bin), &edits)
+        } else {
+            glb(&mutate(json, &edits), bin)
+        };
+        let path = written("fuzz.glb", &bytes);
+        if let Ok(rig) = blendshape::gltf::load_gltf(&path, None) {
+            prop_assert!(rig.neutral().iter().flatten().all(|c| c.is_finite()));
+        }
+        let _ = blendshape::gltf::list_meshes(&path);
+    }
+
+    #[test]
     fn mutated_takes_that_read_are_well_formed(edits in proptest::collection::vec(mutation(), 1..6)) {
         // Whatever the CSV reader accepts is an animation that writes and reads back equal.
         let bytes = mutate(CSV, &edits);
@@ -196,4 +260,8 @@ fn the_valid_seeds_are_valid() {
     assert!(target::read_target(&written("seed.target", TARGET.as_bytes()), 4).is_ok());
     assert!(Manifest::parse(MANIFEST, Path::new("s.toml")).is_ok());
     assert!(Profile::parse(PROFILE, Path::new("s.toml")).is_ok());
+    let (json, bin) = glb_seed();
+    let rig =
+        blendshape::gltf::load_gltf(&written("seed-check.glb", &glb(json.as_bytes(), bin)), None).unwrap();
+    assert_eq!(rig.shape_names().collect::<Vec<_>>(), ["up", "poke"]);
 }

@@ -60,11 +60,59 @@ impl RigSpec {
     pub fn load(&self) -> Result<Rig> {
         match self {
             RigSpec::Builtin(name) => Ok(builtin(name)?.rig),
+            RigSpec::Manifest(path) if self.is_gltf() => blendshape::gltf::load_gltf(path, None)
+                .with_context(|| format!("loading rig {}", path.display())),
             RigSpec::Manifest(path) => {
                 Manifest::load(path).with_context(|| format!("loading rig {}", path.display()))
             }
         }
     }
+
+    /// Whether the rig is a glTF file itself (`.glb` / `.gltf`) rather than a manifest.
+    pub fn is_gltf(&self) -> bool {
+        self.path().is_some_and(is_gltf_path)
+    }
+}
+
+/// Whether `path` names a glTF file (`.glb` or `.gltf`).
+pub fn is_gltf_path(path: &std::path::Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("glb") || e.eq_ignore_ascii_case("gltf"))
+}
+
+/// Writes a take on `target` to `out`: Live Link CSV or JSON by extension, or a `.glb` with the
+/// take as a morph-weight animation — added to the target's own GLB (everything else in it kept)
+/// when the target is one, else the target rig written whole.
+pub fn write_take(take: &Animation, target: &RigSpec, rig: &Rig, out: &std::path::Path) -> Result<()> {
+    let glb = out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+    match target.path() {
+        Some(original) if glb && original.extension().is_some_and(|e| e.eq_ignore_ascii_case("glb")) => {
+            blendshape::gltf::add_animation_to_glb(original, None, take, out)?
+        }
+        _ if glb => blendshape::gltf::write_glb(rig, Some(take), out)?,
+        _ => take.write(out)?,
+    }
+    Ok(())
+}
+
+/// `inspect` on a glTF file: its meshes with their vertex and morph target counts.
+pub fn describe_gltf(path: &std::path::Path) -> Result<String> {
+    let meshes =
+        blendshape::gltf::list_meshes(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = format!("{}: {} meshes\n", path.display(), meshes.len());
+    for m in meshes {
+        let shown: Vec<&str> = m.targets.iter().take(12).map(String::as_str).collect();
+        out.push_str(&format!(
+            "  mesh `{}`: {} vertices, {} morph targets{}{}\n",
+            m.name,
+            m.vertices,
+            m.targets.len(),
+            if shown.is_empty() { String::new() } else { format!(": {}", shown.join(", ")) },
+            if m.targets.len() > shown.len() { ", …" } else { "" }
+        ));
+    }
+    Ok(out)
 }
 
 impl RigSpec {

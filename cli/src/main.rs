@@ -63,7 +63,8 @@ enum Command {
     /// interrupted run.
     #[command(subcommand)]
     Train(Train),
-    /// Describe a rig: `builtin:ada|ben|cleo` or a manifest path.
+    /// Describe a rig: `builtin:ada|ben|cleo`, a manifest, or a glTF file (`.glb`/`.gltf`: its
+    /// meshes and morph targets, then the rig read from it).
     Inspect { rig: RigSpec },
     /// Sample a smooth random animation from a rig's expression space.
     Sample {
@@ -181,7 +182,9 @@ enum Command {
         target: RigSpec,
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
-        /// Target animation, `.csv` (Live Link layout) or `.json`.
+        /// Target animation: `.csv` (Live Link layout), `.json`, or `.glb` (the target character
+        /// with the take as a morph-weight animation; a `.glb` target keeps everything else in
+        /// its file).
         #[arg(long)]
         out: PathBuf,
         /// Preview: `FILE.png`, a strip of the most active frames; `FILE.gif`, the whole take
@@ -265,12 +268,14 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Write one OBJ per frame of an animation played on a rig.
+    /// Write a rig out: `--out FILE.glb` as a glTF 2.0 binary with named morph targets (and the
+    /// animation as morph-weight keys, if given); `--out FOLDER`, one OBJ per frame of the
+    /// animation.
     Export {
         #[arg(long)]
         rig: RigSpec,
         #[arg(long)]
-        animation: PathBuf,
+        animation: Option<PathBuf>,
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
         /// Write every N-th frame.
@@ -754,7 +759,12 @@ fn run(args: Args) -> Result<()> {
                 started.elapsed().as_secs_f32()
             );
         }
-        Command::Inspect { rig } => println!("{}", describe(&rig.load()?)),
+        Command::Inspect { rig } => {
+            if let Some(path) = rig.path().filter(|_| rig.is_gltf()) {
+                print!("{}", cli::describe_gltf(path)?);
+            }
+            println!("{}", describe(&rig.load()?));
+        }
         Command::Render { rig, weights, animation, frame, fps, size, supersample, no_shadows, out } => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
             cli::check_output_is_not_an_input(&out, &inputs)?;
@@ -908,6 +918,7 @@ fn run(args: Args) -> Result<()> {
             let Some(source) = source else {
                 anyhow::bail!("retargeting through the networks needs --source")
             };
+            let target_spec = target.clone();
             let (source, target) = (source.load()?, target.load()?);
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             if let Some(p) = &profile {
@@ -946,7 +957,7 @@ fn run(args: Args) -> Result<()> {
                 }
             }
             let output = result.animation.with_rotations_of(&take)?;
-            output.write(&out)?;
+            cli::write_take(&output, &target_spec, &target, &out)?;
             if let Some(rotations) = take.rotations() {
                 println!("passed through {} head and eye rotation channels", rotations.channels().len());
             }
@@ -973,6 +984,7 @@ fn run(args: Args) -> Result<()> {
             preview.as_deref().map(cli::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
             let source = source.map(|s| s.load()).transpose()?;
+            let target_spec = target.clone();
             let target = target.load()?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             if let Some(p) = &profile {
@@ -982,7 +994,7 @@ fn run(args: Args) -> Result<()> {
                 cli::retarget_by_name(&take, source.as_ref(), &target, profile.as_ref(), preview.as_deref())?;
             print!("{}", result.report);
             let animation = result.animation;
-            animation.write(&out)?;
+            cli::write_take(&animation, &target_spec, &target, &out)?;
             println!(
                 "wrote {} frames to {} ({:.0} frames/s){}",
                 animation.frame_count(),
@@ -991,7 +1003,33 @@ fn run(args: Args) -> Result<()> {
                 preview.map(|p| format!(", preview {}", p.display())).unwrap_or_default()
             );
         }
+        Command::Export { rig, animation, fps, out, .. } if out.extension().is_some_and(|e| e == "glb") => {
+            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
+            cli::check_output_is_not_an_input(&out, &inputs)?;
+            cli::check_output_is_new(&out, force)?;
+            let loaded = rig.load()?;
+            let take = match &animation {
+                Some(path) => {
+                    let take = Animation::read(path, fps)?;
+                    let names: Vec<&str> = loaded.shape_names().collect();
+                    let map = ChannelMap::by_name(take.channels(), &names);
+                    Some(take.map_to_rig(&map, &loaded, (0.0, 1.0), WeightPolicy::Clamp)?)
+                }
+                None => None,
+            };
+            blendshape::gltf::write_glb(&loaded, take.as_ref(), &out)?;
+            println!(
+                "wrote {} ({} vertices, {} morph targets{})",
+                out.display(),
+                loaded.vertex_count(),
+                loaded.shape_count(),
+                take.map(|t| format!(", {} animated frames", t.frame_count())).unwrap_or_default()
+            );
+        }
         Command::Export { rig, animation, fps, every, out: destination } => {
+            let Some(animation) = animation else {
+                anyhow::bail!("exporting OBJ frames needs --animation (or --out FILE.glb to write the rig)")
+            };
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
             let staged = cli::StagedFolder::begin(&destination, force, &inputs)?;
             let out = staged.path().to_path_buf();

@@ -143,8 +143,8 @@ fn bench_reenact() -> Result<()> {
 
 /// The fuzz targets: package, test file, its properties, and cases of each per round.
 const FUZZ_TARGETS: [(&str, &str, u64, u64); 2] = [
-    // CSV, JSON, OBJ, `.target`(`.gz`), rig manifest, calibration profile.
-    ("blendshape", "fuzz", 3, 5000),
+    // CSV, JSON, OBJ, `.target`(`.gz`), rig manifest, calibration profile, glTF.
+    ("blendshape", "fuzz", 4, 5000),
     // Dataset manifest, ReenactNet and BPNet checkpoints (each case loads networks).
     ("cli", "fuzz", 2, 2000),
 ];

@@ -1,0 +1,753 @@
+//! glTF 2.0 characters: a mesh with morph targets read as a [`Rig`] ([`load_gltf`]), any rig
+//! written as a GLB with named morph targets and optionally a take as a morph-weight animation
+//! ([`write_glb`]), and a take added to an existing GLB with everything else in it kept
+//! ([`add_animation_to_glb`]).
+//!
+//! Reading: one mesh (by name, or the one with the most morph targets), all its primitives merged
+//! with their index spaces offset, the world transform of the first node that uses it applied
+//! (positions as points, morph offsets as vectors), morph-target POSITION offsets from dense or
+//! sparse accessors, target names from `mesh.extras.targetNames` (Blender's, three.js's and VRM's
+//! convention; `target_N` otherwise), triangles from indexed or non-indexed primitives, UVs
+//! (set 0, flipped to the bottom-up v the OBJ reader gives) when every primitive has them.
+//! Every accessor is bounds-checked against its buffer before it is read; glTF's unit is the
+//! metre.
+//!
+//! ```
+//! use blendshape::{gltf, procedural};
+//!
+//! let ben = procedural::builtin("ben").unwrap().rig;
+//! let dir = std::env::temp_dir().join(format!("gltf-doc-{}", std::process::id()));
+//! std::fs::create_dir_all(&dir).unwrap();
+//! let path = dir.join("ben.glb");
+//! gltf::write_glb(&ben, None, &path).unwrap();
+//! let back = gltf::load_gltf(&path, None).unwrap();
+//! assert_eq!(back.shape_names().collect::<Vec<_>>(), ben.shape_names().collect::<Vec<_>>());
+//! # std::fs::remove_dir_all(dir).unwrap();
+//! ```
+
+use crate::animation::Animation;
+use crate::error::{LoadError, Location};
+use crate::rig::{Delta, Rig, Shape, Units, Uvs};
+use base64::Engine;
+use gltf::accessor::{DataType, Dimensions};
+use serde_json::{json, Value};
+use std::path::Path;
+
+/// The most vertices, indices or morph targets a glTF mesh may have here (checked before any
+/// accessor is read).
+pub const MAX_GLTF_ELEMENTS: usize = 1 << 24;
+
+/// Element types read: float positions and offsets, unsigned indices, UVs as the spec allows.
+const VEC3_F32: &[(DataType, Dimensions)] = &[(DataType::F32, Dimensions::Vec3)];
+const INDICES: &[(DataType, Dimensions)] = &[
+    (DataType::U8, Dimensions::Scalar),
+    (DataType::U16, Dimensions::Scalar),
+    (DataType::U32, Dimensions::Scalar),
+];
+const TEXCOORDS: &[(DataType, Dimensions)] =
+    &[(DataType::F32, Dimensions::Vec2), (DataType::U8, Dimensions::Vec2), (DataType::U16, Dimensions::Vec2)];
+
+fn err(path: &Path, message: impl Into<String>) -> LoadError {
+    LoadError::Gltf { at: Location::file(path), message: message.into() }
+}
+
+/// A mesh in a glTF file, as `inspect` lists it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GltfMesh {
+    /// The mesh's name (`mesh_N` when it has none).
+    pub name: String,
+    /// Vertices over all its primitives.
+    pub vertices: usize,
+    /// Its morph targets' names.
+    pub targets: Vec<String>,
+}
+
+/// A parsed glTF file with its buffers loaded.
+struct Document {
+    gltf: gltf::Document,
+    buffers: Vec<Vec<u8>>,
+}
+
+fn open(path: &Path) -> Result<Document, LoadError> {
+    let bytes = crate::fsutil::read_file(path)
+        .map_err(|source| LoadError::Io { at: Location::file(path), source })?;
+    check_position_indices(path, &bytes)?;
+    // The parser's validation is third-party code: a panic left in it is this file's error too.
+    let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(&bytes))
+        .map_err(|_| err(path, "the glTF parser failed on this file (malformed JSON structure)"))?;
+    let gltf::Gltf { document, blob } =
+        parsed.map_err(|e| err(path, format!("not a valid glTF 2.0 file: {e}")))?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut buffers = Vec::new();
+    for buffer in document.buffers() {
+        let at = || format!("buffer {}", buffer.index());
+        let data = match buffer.source() {
+            gltf::buffer::Source::Bin => blob
+                .clone()
+                .ok_or_else(|| err(path, format!("{}: refers to a GLB binary chunk the file lacks", at())))?,
+            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
+                let (_, data) = uri.split_once(";base64,").ok_or_else(|| {
+                    err(path, format!("{}: a data URI must be base64 (`data:…;base64,…`)", at()))
+                })?;
+                base64::engine::general_purpose::STANDARD
+                    .decode(data)
+                    .map_err(|e| err(path, format!("{}: bad base64 data: {e}", at())))?
+            }
+            gltf::buffer::Source::Uri(uri) => {
+                if uri.contains("://") || uri.starts_with('/') || uri.split(['/', '\\']).any(|p| p == "..") {
+                    return Err(err(path, format!("{}: `{uri}` is not a file beside the glTF", at())));
+                }
+                let file = base.join(uri);
+                crate::fsutil::read_file(&file)
+                    .map_err(|source| LoadError::Io { at: Location::file(&file), source })?
+            }
+        };
+        if data.len() < buffer.length() {
+            return Err(err(
+                path,
+                format!(
+                    "{}: holds {} bytes, the file says {} (missing or truncated buffer)",
+                    at(),
+                    data.len(),
+                    buffer.length()
+                ),
+            ));
+        }
+        buffers.push(data);
+    }
+    Ok(Document { gltf: document, buffers })
+}
+
+/// `gltf-json` 1.4 indexes a primitive's POSITION accessor before checking that it exists
+/// (found by fuzzing): check it first.
+fn check_position_indices(path: &Path, bytes: &[u8]) -> Result<(), LoadError> {
+    let json = if bytes.starts_with(b"glTF") {
+        match gltf::binary::Glb::from_slice(bytes) {
+            Ok(glb) => glb.json.into_owned(),
+            Err(_) => return Ok(()), // the parser reports the container's fault
+        }
+    } else {
+        bytes.to_vec()
+    };
+    let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok(()) };
+    let accessors = root["accessors"].as_array().map_or(0, Vec::len);
+    for (m, mesh) in root["meshes"].as_array().into_iter().flatten().enumerate() {
+        for (p, primitive) in mesh["primitives"].as_array().into_iter().flatten().enumerate() {
+            let position = &primitive["attributes"]["POSITION"];
+            if !position.is_null() && position.as_u64().is_none_or(|i| i as usize >= accessors) {
+                return Err(err(
+                    path,
+                    format!("mesh {m}, primitive {p}: POSITION accessor {position} does not exist ({accessors} accessors)"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn mesh_name(mesh: &gltf::Mesh) -> String {
+    mesh.name().map(str::to_string).unwrap_or_else(|| format!("mesh_{}", mesh.index()))
+}
+
+fn target_names(mesh: &gltf::Mesh, count: usize) -> Vec<String> {
+    let from_extras = mesh
+        .extras()
+        .as_ref()
+        .and_then(|raw| serde_json::from_str::<Value>(raw.get()).ok())
+        .and_then(|v| v.get("targetNames").cloned())
+        .and_then(|v| serde_json::from_value::<Vec<String>>(v).ok())
+        .filter(|names| names.len() == count);
+    from_extras.unwrap_or_else(|| (0..count).map(|i| format!("target_{i}")).collect())
+}
+
+/// Checks that `accessor` (and its sparse parts) lies inside its buffer views and buffers, so
+/// the readers that follow cannot run past them.
+fn check_accessor(
+    path: &Path,
+    doc: &Document,
+    accessor: &gltf::Accessor,
+    what: &str,
+    allowed: &[(DataType, Dimensions)],
+) -> Result<(), LoadError> {
+    let bad = |message: String| err(path, format!("{what} (accessor {}): {message}", accessor.index()));
+    if !allowed.contains(&(accessor.data_type(), accessor.dimensions())) {
+        return Err(bad(format!(
+            "{:?} {:?} elements, not one of {allowed:?}",
+            accessor.data_type(),
+            accessor.dimensions()
+        )));
+    }
+    let count = accessor.count();
+    if count == 0 || count > MAX_GLTF_ELEMENTS {
+        return Err(bad(format!("{count} elements (1 to {MAX_GLTF_ELEMENTS} are read)")));
+    }
+    let element = accessor.size();
+    let inside =
+        |view: gltf::buffer::View, offset: usize, count: usize, element: usize| -> Result<(), LoadError> {
+            let stride = view.stride().unwrap_or(element);
+            let end = stride
+                .checked_mul(count - 1)
+                .and_then(|s| s.checked_add(element))
+                .and_then(|s| s.checked_add(offset))
+                .filter(|&end| end <= view.length())
+                .ok_or_else(|| {
+                    bad(format!("runs past its buffer view {} ({} bytes)", view.index(), view.length()))
+                })?;
+            let _ = end;
+            let buffer = &doc.buffers[view.buffer().index()];
+            if view.offset().checked_add(view.length()).is_none_or(|e| e > buffer.len()) {
+                return Err(bad(format!(
+                    "buffer view {} runs past buffer {}",
+                    view.index(),
+                    view.buffer().index()
+                )));
+            }
+            if stride < element {
+                return Err(bad(format!("byte stride {stride} is under the element size {element}")));
+            }
+            Ok(())
+        };
+    if let Some(view) = accessor.view() {
+        inside(view, accessor.offset(), count, element)?;
+    }
+    if let Some(sparse) = accessor.sparse() {
+        let n = sparse.count();
+        if n == 0 || n > count {
+            return Err(bad(format!("sparse count {n} for {count} elements")));
+        }
+        let index_size = match sparse.indices().index_type() {
+            gltf::accessor::sparse::IndexType::U8 => 1,
+            gltf::accessor::sparse::IndexType::U16 => 2,
+            gltf::accessor::sparse::IndexType::U32 => 4,
+        };
+        inside(sparse.indices().view(), sparse.indices().offset(), n, index_size)?;
+        inside(sparse.values().view(), sparse.values().offset(), n, element)?;
+    }
+    Ok(())
+}
+
+/// The meshes of a glTF file, with their vertex counts and morph target names.
+pub fn list_meshes(path: &Path) -> Result<Vec<GltfMesh>, LoadError> {
+    let doc = open(path)?;
+    Ok(doc
+        .gltf
+        .meshes()
+        .map(|mesh| {
+            let targets = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
+            let vertices =
+                mesh.primitives().filter_map(|p| p.get(&gltf::Semantic::Positions).map(|a| a.count())).sum();
+            GltfMesh { name: mesh_name(&mesh), vertices, targets: target_names(&mesh, targets) }
+        })
+        .collect())
+}
+
+/// World transforms of the nodes, found by walking every scene from its roots.
+fn world_transforms(doc: &gltf::Document) -> Vec<Option<glam::Mat4>> {
+    fn walk(node: gltf::Node, parent: glam::Mat4, out: &mut Vec<Option<glam::Mat4>>, depth: usize) {
+        if depth > 256 || out[node.index()].is_some() {
+            return;
+        }
+        let world = parent * glam::Mat4::from_cols_array_2d(&node.transform().matrix());
+        out[node.index()] = Some(world);
+        for child in node.children() {
+            walk(child, world, out, depth + 1);
+        }
+    }
+    let mut out = vec![None; doc.nodes().len()];
+    for scene in doc.default_scene().into_iter().chain(doc.scenes()) {
+        for node in scene.nodes() {
+            walk(node, glam::Mat4::IDENTITY, &mut out, 0);
+        }
+    }
+    out
+}
+
+/// Reads mesh `mesh_name` of a glTF file (`.gltf` with its buffers, or `.glb`) as a rig; without
+/// a name, the mesh with the most morph targets. See the module docs for what is read.
+pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, LoadError> {
+    let doc = open(path)?;
+    let meshes: Vec<gltf::Mesh> = doc.gltf.meshes().collect();
+    let mesh = match mesh_name_wanted {
+        Some(name) => meshes.iter().find(|m| mesh_name(m) == name).ok_or_else(|| {
+            let names: Vec<String> = meshes.iter().map(mesh_name).collect();
+            err(path, format!("no mesh `{name}` (meshes: {})", names.join(", ")))
+        })?,
+        None => meshes
+            .iter()
+            .max_by_key(|m| {
+                (m.primitives().next().map_or(0, |p| p.morph_targets().len()), std::cmp::Reverse(m.index()))
+            })
+            .ok_or_else(|| err(path, "the file has no mesh"))?,
+    };
+    let name = mesh_name(mesh);
+    let transforms = world_transforms(&doc.gltf);
+    let world = doc
+        .gltf
+        .nodes()
+        .find(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()))
+        .and_then(|n| transforms[n.index()])
+        .unwrap_or(glam::Mat4::IDENTITY);
+    let linear = glam::Mat3::from_mat4(world);
+    let buffers = |b: gltf::Buffer| doc.buffers.get(b.index()).map(Vec::as_slice);
+
+    let target_count = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
+    if target_count > MAX_GLTF_ELEMENTS {
+        return Err(err(path, format!("mesh `{name}`: {target_count} morph targets")));
+    }
+    let (mut neutral, mut triangles, mut offsets) = (Vec::new(), Vec::new(), vec![Vec::new(); target_count]);
+    let mut uvs: Option<Vec<[f32; 2]>> = Some(Vec::new());
+    for primitive in mesh.primitives() {
+        let at = format!("mesh `{name}`, primitive {}", primitive.index());
+        if primitive.mode() != gltf::mesh::Mode::Triangles {
+            return Err(err(path, format!("{at}: mode {:?}, only triangles are read", primitive.mode())));
+        }
+        if primitive.morph_targets().len() != target_count {
+            return Err(err(
+                path,
+                format!(
+                    "{at}: {} morph targets, the mesh's first primitive {target_count}",
+                    primitive.morph_targets().len()
+                ),
+            ));
+        }
+        let positions = primitive
+            .get(&gltf::Semantic::Positions)
+            .ok_or_else(|| err(path, format!("{at}: no POSITION")))?;
+        check_accessor(path, &doc, &positions, &format!("{at}, POSITION"), VEC3_F32)?;
+        let reader = primitive.reader(buffers);
+        let base = neutral.len();
+        let read: Vec<[f32; 3]> = reader
+            .read_positions()
+            .ok_or_else(|| err(path, format!("{at}: POSITION is not readable floats")))?
+            .collect();
+        if read.len() != positions.count() {
+            return Err(err(path, format!("{at}: POSITION accessor {} is not readable", positions.index())));
+        }
+        if let Some(v) = read.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(err(
+                path,
+                format!("{at}: POSITION accessor {}: vertex {v} is not finite", positions.index()),
+            ));
+        }
+        let n = read.len();
+        if base + n > MAX_GLTF_ELEMENTS {
+            return Err(err(path, format!("mesh `{name}`: more than {MAX_GLTF_ELEMENTS} vertices")));
+        }
+        neutral.extend(read.iter().map(|&p| world.transform_point3(glam::Vec3::from(p)).to_array()));
+        let indices: Vec<u32> = match primitive.indices() {
+            Some(accessor) => {
+                check_accessor(path, &doc, &accessor, &format!("{at}, indices"), INDICES)?;
+                let indices: Vec<u32> = reader
+                    .read_indices()
+                    .ok_or_else(|| {
+                        err(path, format!("{at}: indices accessor {} is not readable", accessor.index()))
+                    })?
+                    .into_u32()
+                    .collect();
+                if let Some(&i) = indices.iter().find(|&&i| i as usize >= n) {
+                    return Err(err(
+                        path,
+                        format!("{at}: indices accessor {}: index {i} past {n} vertices", accessor.index()),
+                    ));
+                }
+                indices
+            }
+            None => (0..n as u32).collect(),
+        };
+        if indices.len() % 3 != 0 {
+            return Err(err(
+                path,
+                format!("{at}: {} indices is not a whole number of triangles", indices.len()),
+            ));
+        }
+        triangles.extend(
+            indices.chunks_exact(3).map(|t| [t[0] + base as u32, t[1] + base as u32, t[2] + base as u32]),
+        );
+        match (uvs.as_mut(), primitive.get(&gltf::Semantic::TexCoords(0))) {
+            (Some(list), Some(accessor)) => {
+                check_accessor(path, &doc, &accessor, &format!("{at}, TEXCOORD_0"), TEXCOORDS)?;
+                let coords: Vec<[f32; 2]> = reader
+                    .read_tex_coords(0)
+                    .map(|c| c.into_f32().map(|[u, v]| [u, 1.0 - v]).collect())
+                    .unwrap_or_default();
+                if coords.len() != n {
+                    uvs = None;
+                } else {
+                    list.extend(coords);
+                }
+            }
+            _ => uvs = None,
+        }
+        for (t, target) in primitive.morph_targets().enumerate() {
+            let deltas: Vec<[f32; 3]> = match target.positions() {
+                Some(accessor) => {
+                    check_accessor(
+                        path,
+                        &doc,
+                        &accessor,
+                        &format!("{at}, morph target {t} POSITION"),
+                        VEC3_F32,
+                    )?;
+                    if accessor.count() != n {
+                        return Err(err(
+                            path,
+                            format!(
+                                "{at}: morph target {t} has {} offsets for {n} vertices",
+                                accessor.count()
+                            ),
+                        ));
+                    }
+                    let read: Vec<[f32; 3]> =
+                        gltf::accessor::Iter::<[f32; 3]>::new(accessor.clone(), buffers)
+                            .ok_or_else(|| {
+                                err(
+                                    path,
+                                    format!(
+                                        "{at}: morph target {t}: accessor {} is not readable floats",
+                                        accessor.index()
+                                    ),
+                                )
+                            })?
+                            .collect();
+                    if read.len() != n || read.iter().flatten().any(|c| !c.is_finite()) {
+                        return Err(err(
+                            path,
+                            format!(
+                                "{at}: morph target {t}: accessor {} has unreadable or non-finite offsets",
+                                accessor.index()
+                            ),
+                        ));
+                    }
+                    read
+                }
+                None => vec![[0.0; 3]; n],
+            };
+            offsets[t].extend(deltas.iter().map(|&d| (linear * glam::Vec3::from(d)).to_array()));
+        }
+    }
+    let names = target_names(mesh, target_count);
+    let shapes: Vec<Shape> = names
+        .into_iter()
+        .zip(offsets)
+        .map(|(name, offsets)| Shape { name, delta: Delta::auto(offsets) })
+        .collect();
+    let corner_triangles = triangles.clone();
+    let rig = Rig::new(name, neutral, triangles, shapes)?.with_units(Units::Meters);
+    match uvs {
+        Some(coords) if !coords.is_empty() => Ok(rig.with_uvs(Uvs { coords, triangles: corner_triangles })?),
+        _ => Ok(rig),
+    }
+}
+
+/// Binary data of a GLB being written, each piece 4-byte aligned.
+#[derive(Default)]
+struct Bin {
+    bytes: Vec<u8>,
+    views: Vec<Value>,
+    accessors: Vec<Value>,
+}
+
+impl Bin {
+    fn view(&mut self, data: &[u8], target: Option<u32>) -> usize {
+        while self.bytes.len() % 4 != 0 {
+            self.bytes.push(0);
+        }
+        let mut view = json!({ "buffer": 0, "byteOffset": self.bytes.len(), "byteLength": data.len() });
+        if let Some(t) = target {
+            view["target"] = json!(t);
+        }
+        self.bytes.extend_from_slice(data);
+        self.views.push(view);
+        self.views.len() - 1
+    }
+
+    fn floats(values: impl IntoIterator<Item = f32>) -> Vec<u8> {
+        values.into_iter().flat_map(f32::to_le_bytes).collect()
+    }
+
+    fn vec3_bounds(points: &[[f32; 3]]) -> (Value, Value) {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for p in points {
+            for c in 0..3 {
+                lo[c] = lo[c].min(p[c]);
+                hi[c] = hi[c].max(p[c]);
+            }
+        }
+        (json!(lo), json!(hi))
+    }
+
+    /// A dense VEC3 float accessor with min and max.
+    fn vec3(&mut self, points: &[[f32; 3]], target: Option<u32>) -> usize {
+        let view = self.view(&Self::floats(points.iter().flatten().copied()), target);
+        let (min, max) = Self::vec3_bounds(points);
+        self.accessors.push(json!({
+            "bufferView": view, "componentType": 5126, "count": points.len(), "type": "VEC3", "min": min, "max": max
+        }));
+        self.accessors.len() - 1
+    }
+
+    /// A morph target's offsets: sparse (no base view: zeros elsewhere) when the shape is stored
+    /// sparse and moves something, dense otherwise.
+    fn delta(&mut self, delta: &Delta, vertices: usize) -> usize {
+        match delta {
+            Delta::Sparse { indices, offsets } if !indices.is_empty() => {
+                let mut all: Vec<[f32; 3]> = offsets.clone();
+                if indices.len() < vertices {
+                    all.push([0.0; 3]);
+                }
+                let (min, max) = Self::vec3_bounds(&all);
+                let index_view =
+                    self.view(&indices.iter().flat_map(|i| i.to_le_bytes()).collect::<Vec<u8>>(), None);
+                let value_view = self.view(&Self::floats(offsets.iter().flatten().copied()), None);
+                self.accessors.push(json!({
+                    "componentType": 5126, "count": vertices, "type": "VEC3", "min": min, "max": max,
+                    "sparse": {
+                        "count": indices.len(),
+                        "indices": { "bufferView": index_view, "componentType": 5125 },
+                        "values": { "bufferView": value_view }
+                    }
+                }));
+                self.accessors.len() - 1
+            }
+            other => self.vec3(&other.to_dense(vertices), Some(34962)),
+        }
+    }
+
+    /// A morph-weight animation of `take` (whose channels are `targets`' names, in any order,
+    /// plus others that are ignored) on node `node`: times, weights, a LINEAR sampler.
+    fn animation(
+        &mut self,
+        take: &Animation,
+        targets: &[String],
+        node: usize,
+        path: &Path,
+    ) -> Result<Value, LoadError> {
+        let columns: Vec<Option<usize>> = targets.iter().map(|t| take.channel_index(t)).collect();
+        if columns.iter().all(Option::is_none) {
+            return Err(err(path, "the take drives none of the mesh's morph targets (names are exact)"));
+        }
+        let frames = take.frame_count();
+        if frames == 0 {
+            return Err(err(path, "the take has no frames"));
+        }
+        let times: Vec<f32> = (0..frames).map(|f| f as f32 / take.frame_rate()).collect();
+        let time_view = self.view(&Self::floats(times.iter().copied()), None);
+        self.accessors.push(json!({
+            "bufferView": time_view, "componentType": 5126, "count": frames, "type": "SCALAR",
+            "min": [times[0]], "max": [times[frames - 1]]
+        }));
+        let input = self.accessors.len() - 1;
+        let weights =
+            (0..frames).flat_map(|f| columns.iter().map(move |c| c.map_or(0.0, |c| take.frame(f)[c])));
+        let weight_view = self.view(&Self::floats(weights), None);
+        self.accessors.push(json!({
+            "bufferView": weight_view, "componentType": 5126, "count": frames * targets.len(), "type": "SCALAR"
+        }));
+        let output = self.accessors.len() - 1;
+        Ok(json!({
+            "name": "retargeted",
+            "samplers": [{ "input": input, "output": output, "interpolation": "LINEAR" }],
+            "channels": [{ "sampler": 0, "target": { "node": node, "path": "weights" } }]
+        }))
+    }
+}
+
+/// The GLB container: JSON chunk (space-padded) and BIN chunk (zero-padded).
+fn glb_bytes(json: &Value, bin: &[u8]) -> Vec<u8> {
+    let mut text = serde_json::to_vec(json).expect("glTF JSON serialises");
+    while text.len() % 4 != 0 {
+        text.push(b' ');
+    }
+    let mut bin = bin.to_vec();
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let total = 12 + 8 + text.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&text);
+    if !bin.is_empty() {
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(&bin);
+    }
+    out
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<(), LoadError> {
+    crate::fsutil::write_atomic(path, bytes)
+        .map_err(|source| LoadError::Io { at: Location::file(path), source })
+}
+
+/// Writes `rig` as a GLB (in metres, converted from the rig's units when known): one node, one
+/// mesh with a morph target per shape (sparse accessors for
+/// shapes stored sparse), target names in `extras.targetNames`, UVs when the rig has them (as
+/// corners split per vertex where a vertex's corners differ), and, with `take`, its weights as a
+/// morph-weight animation (channels matched to shapes by exact name; others, such as head
+/// rotations, are not part of it).
+pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(), LoadError> {
+    // glTF's unit is the metre; a rig of unknown units is written as it is.
+    let scaled;
+    let rig = match rig.units().meters() {
+        Some(m) if m != 1.0 => {
+            scaled = rig.clone().scaled(m).with_units(Units::Meters);
+            &scaled
+        }
+        _ => rig,
+    };
+    // glTF attributes are per vertex; a rig's UVs are per corner. Split vertices whose corners
+    // carry different UVs (none are split for a rig without UVs).
+    let (mut source_vertex, mut corner_uv, mut triangles) = (Vec::new(), Vec::new(), Vec::new());
+    let mut seen = std::collections::HashMap::new();
+    for (t, tri) in rig.triangles().iter().enumerate() {
+        let mut out = [0u32; 3];
+        for c in 0..3 {
+            let uv = rig.uvs().map(|u| u.coords[u.triangles[t][c] as usize]);
+            let key = (tri[c], uv.map(|[a, b]| (a.to_bits(), b.to_bits())));
+            out[c] = *seen.entry(key).or_insert_with(|| {
+                source_vertex.push(tri[c] as usize);
+                corner_uv.push(uv);
+                (source_vertex.len() - 1) as u32
+            });
+        }
+        triangles.push(out);
+    }
+    let n = source_vertex.len();
+    let mut bin = Bin::default();
+    let positions: Vec<[f32; 3]> = source_vertex.iter().map(|&v| rig.neutral()[v]).collect();
+    let position = bin.vec3(&positions, Some(34962));
+    let mut attributes = json!({ "POSITION": position });
+    if rig.uvs().is_some() {
+        let uv: Vec<f32> =
+            corner_uv.iter().flat_map(|uv| uv.map_or([0.0, 0.0], |[u, v]| [u, 1.0 - v])).collect();
+        let view = bin.view(&Bin::floats(uv), Some(34962));
+        bin.accessors.push(json!({ "bufferView": view, "componentType": 5126, "count": n, "type": "VEC2" }));
+        attributes["TEXCOORD_0"] = json!(bin.accessors.len() - 1);
+    }
+    let index_view =
+        bin.view(&triangles.iter().flatten().flat_map(|i| i.to_le_bytes()).collect::<Vec<u8>>(), Some(34963));
+    bin.accessors.push(json!({ "bufferView": index_view, "componentType": 5125, "count": triangles.len() * 3, "type": "SCALAR" }));
+    let indices = bin.accessors.len() - 1;
+    let split = source_vertex.iter().enumerate().any(|(i, &v)| i != v) || n != rig.vertex_count();
+    let targets: Vec<Value> = rig
+        .shapes()
+        .iter()
+        .map(|shape| {
+            let accessor = if split {
+                let dense = shape.delta.to_dense(rig.vertex_count());
+                let per_vertex: Vec<[f32; 3]> = source_vertex.iter().map(|&v| dense[v]).collect();
+                bin.delta(&Delta::auto(per_vertex), n)
+            } else {
+                bin.delta(&shape.delta, n)
+            };
+            json!({ "POSITION": accessor })
+        })
+        .collect();
+    let names: Vec<String> = rig.shape_names().map(str::to_string).collect();
+    let mut primitive = json!({ "attributes": attributes, "indices": indices, "mode": 4 });
+    let mut mesh = json!({ "name": rig.name(), "primitives": [], "extras": { "targetNames": names } });
+    if !targets.is_empty() {
+        primitive["targets"] = json!(targets);
+        mesh["weights"] = json!(vec![0.0; targets.len()]);
+    }
+    mesh["primitives"] = json!([primitive]);
+    let mut document = json!({
+        "asset": { "version": "2.0", "generator": concat!("faceretarget ", env!("CARGO_PKG_VERSION")) },
+        "scene": 0,
+        "scenes": [{ "nodes": [0] }],
+        "nodes": [{ "name": rig.name(), "mesh": 0 }],
+        "meshes": [mesh],
+    });
+    if let Some(take) = take {
+        let animation = bin.animation(take, &names, 0, path)?;
+        document["animations"] = json!([animation]);
+    }
+    document["accessors"] = json!(bin.accessors);
+    document["bufferViews"] = json!(bin.views);
+    document["buffers"] = json!([{ "byteLength": bin.bytes.len().div_ceil(4) * 4 }]);
+    write(path, &glb_bytes(&document, &bin.bytes))
+}
+
+/// Writes to `out` the GLB `original` with `take` added as a morph-weight animation of mesh
+/// `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
+/// everything else in the file is kept as it was. The file must be a GLB whose buffer 0 is its
+/// binary chunk (what Blender and most exporters write).
+pub fn add_animation_to_glb(
+    original: &Path,
+    mesh_name_wanted: Option<&str>,
+    take: &Animation,
+    out: &Path,
+) -> Result<(), LoadError> {
+    let doc = open(original)?;
+    let bytes = crate::fsutil::read_file(original)
+        .map_err(|source| LoadError::Io { at: Location::file(original), source })?;
+    let glb = gltf::binary::Glb::from_slice(&bytes)
+        .map_err(|e| err(original, format!("a take is added to a .glb file ({e})")))?;
+    let mut json: Value = serde_json::from_slice(&glb.json).map_err(|e| err(original, e.to_string()))?;
+    let has_bin_buffer =
+        doc.gltf.buffers().next().is_some_and(|b| matches!(b.source(), gltf::buffer::Source::Bin));
+    if doc.gltf.buffers().len() > 0 && !has_bin_buffer {
+        return Err(err(
+            original,
+            "buffer 0 is not the GLB's binary chunk: re-export it as a self-contained .glb",
+        ));
+    }
+    let rig_mesh = load_gltf(original, mesh_name_wanted)?;
+    let mesh = doc
+        .gltf
+        .meshes()
+        .find(|m| mesh_name(m) == rig_mesh.name())
+        .ok_or_else(|| err(original, format!("mesh `{}` vanished", rig_mesh.name())))?;
+    let targets = target_names(&mesh, mesh.primitives().next().map_or(0, |p| p.morph_targets().len()));
+    let nodes: Vec<usize> = doc
+        .gltf
+        .nodes()
+        .filter(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()))
+        .map(|n| n.index())
+        .collect();
+    if nodes.is_empty() {
+        return Err(err(original, format!("no node shows mesh `{}`", rig_mesh.name())));
+    }
+    let mut bin = Bin { bytes: glb.bin.map(|b| b.to_vec()).unwrap_or_default(), ..Bin::default() };
+    let first_view = json["bufferViews"].as_array().map_or(0, Vec::len);
+    let first_accessor = json["accessors"].as_array().map_or(0, Vec::len);
+    let mut animation = bin.animation(take, &targets, nodes[0], original)?;
+    let sampler = animation["channels"][0]["sampler"].clone();
+    animation["channels"] = json!(nodes
+        .iter()
+        .map(|&node| json!({ "sampler": sampler, "target": { "node": node, "path": "weights" } }))
+        .collect::<Vec<_>>());
+    // Renumber the new views and accessors after the file's own.
+    for view in &mut bin.views {
+        view["buffer"] = json!(0);
+    }
+    for accessor in &mut bin.accessors {
+        let v = accessor["bufferView"].as_u64().unwrap_or(0) as usize;
+        accessor["bufferView"] = json!(first_view + v);
+    }
+    for s in animation["samplers"].as_array_mut().into_iter().flatten() {
+        for key in ["input", "output"] {
+            let a = s[key].as_u64().unwrap_or(0) as usize;
+            s[key] = json!(first_accessor + a);
+        }
+    }
+    let push = |json: &mut Value, key: &str, items: Vec<Value>| {
+        if !json[key].is_array() {
+            json[key] = json!([]);
+        }
+        json[key].as_array_mut().expect("just made an array").extend(items);
+    };
+    push(&mut json, "bufferViews", bin.views);
+    push(&mut json, "accessors", bin.accessors);
+    push(&mut json, "animations", vec![animation]);
+    if !json["buffers"].is_array() || json["buffers"].as_array().is_some_and(Vec::is_empty) {
+        json["buffers"] = json!([{}]);
+    }
+    json["buffers"][0]["byteLength"] = json!(bin.bytes.len().div_ceil(4) * 4);
+    write(out, &glb_bytes(&json, &bin.bytes))
+}

@@ -1,0 +1,289 @@
+//! glTF 2.0 in and out: rigs round-trip through GLB (dense and sparse morph targets, UVs, node
+//! transforms), takes become morph-weight animations, a take added to a GLB keeps the rest of it,
+//! bad files are errors naming the file, mesh and accessor, and the Khronos glTF-Validator finds
+//! no error in anything written.
+
+use blendshape::gltf::{add_animation_to_glb, list_meshes, load_gltf, write_glb};
+use blendshape::{procedural, Animation, Rig};
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("blendshape-gltf-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The JSON and binary chunks of a GLB.
+fn chunks(path: &Path) -> (Value, Vec<u8>) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[..4], b"glTF");
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let json: Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    let bin = if bytes.len() > 20 + json_len { bytes[28 + json_len..].to_vec() } else { Vec::new() };
+    (json, bin)
+}
+
+/// A GLB from JSON and a binary chunk, as the spec lays it out.
+fn pack(json: &Value, bin: &[u8]) -> Vec<u8> {
+    let mut text = serde_json::to_vec(json).unwrap();
+    while text.len() % 4 != 0 {
+        text.push(b' ');
+    }
+    let mut bin = bin.to_vec();
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let mut out = b"glTF".to_vec();
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((28 + text.len() + bin.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&bin);
+    out
+}
+
+fn floats(bin: &[u8], json: &Value, accessor: usize) -> Vec<f32> {
+    let a = &json["accessors"][accessor];
+    let view = &json["bufferViews"][a["bufferView"].as_u64().unwrap() as usize];
+    let start =
+        view["byteOffset"].as_u64().unwrap_or(0) as usize + a["byteOffset"].as_u64().unwrap_or(0) as usize;
+    let per = match a["type"].as_str().unwrap() {
+        "SCALAR" => 1,
+        "VEC2" => 2,
+        "VEC3" => 3,
+        t => panic!("{t}"),
+    };
+    let n = a["count"].as_u64().unwrap() as usize * per;
+    bin[start..start + 4 * n].chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+}
+
+/// For random weights, every triangle corner of `a` and `b` (same triangle order) lands in the
+/// same place: equality of `V(w)` up to the vertex splits a GLB's per-vertex UVs need.
+fn assert_same_geometry(a: &Rig, b: &Rig, tolerance: f32) {
+    assert_eq!(a.triangles().len(), b.triangles().len());
+    assert_eq!(a.shape_names().collect::<Vec<_>>(), b.shape_names().collect::<Vec<_>>());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for _ in 0..4 {
+        let w: Vec<f32> = (0..a.shape_count()).map(|_| rng.random::<f32>()).collect();
+        let (va, vb) = (a.evaluate(&w).unwrap(), b.evaluate(&w).unwrap());
+        for (ta, tb) in a.triangles().iter().zip(b.triangles()) {
+            for c in 0..3 {
+                let (p, q) = (va[ta[c] as usize], vb[tb[c] as usize]);
+                let d = (0..3).map(|i| (p[i] - q[i]).abs()).fold(0.0, f32::max);
+                assert!(d <= tolerance, "corner off by {d}");
+            }
+        }
+    }
+}
+
+#[test]
+fn rigs_round_trip_through_glb() {
+    let dir = temp_dir("round-trip");
+    for name in ["ben", "ada"] {
+        let rig = procedural::builtin(name).unwrap().rig;
+        let path = dir.join(format!("{name}.glb"));
+        write_glb(&rig, None, &path).unwrap();
+        let back = load_gltf(&path, None).unwrap();
+        assert_eq!((back.name(), back.units()), (name, blendshape::Units::Meters));
+        // Written in metres: the built-in faces are in centimetres.
+        let in_meters = rig.clone().scaled(rig.units().meters().unwrap());
+        assert_same_geometry(&in_meters, &back, 1e-6);
+        // UVs per corner survive (v flipped into glTF's top-down convention and back).
+        let (ua, ub) = (rig.uvs().unwrap(), back.uvs().unwrap());
+        for (t, (ta, tb)) in ua.triangles.iter().zip(&ub.triangles).enumerate() {
+            for c in 0..3 {
+                let (p, q) = (ua.coords[ta[c] as usize], ub.coords[tb[c] as usize]);
+                assert!(
+                    (p[0] - q[0]).abs() < 1e-6 && (p[1] - q[1]).abs() < 1e-6,
+                    "triangle {t}: {p:?} vs {q:?}"
+                );
+            }
+        }
+        let (json, _) = chunks(&path);
+        let targets = json["meshes"][0]["primitives"][0]["targets"].as_array().unwrap();
+        let sparse = targets
+            .iter()
+            .filter(|t| json["accessors"][t["POSITION"].as_u64().unwrap() as usize]["sparse"].is_object())
+            .count();
+        assert_eq!(targets.len(), rig.shape_count());
+        assert!(
+            sparse > 0
+                && sparse
+                    == rig
+                        .shapes()
+                        .iter()
+                        .filter(|s| matches!(s.delta, blendshape::Delta::Sparse { .. }))
+                        .count(),
+            "{sparse} sparse"
+        );
+        let listed = list_meshes(&path).unwrap();
+        assert_eq!((listed.len(), listed[0].targets.len()), (1, rig.shape_count()));
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
+    let dir = temp_dir("animation");
+    let ben = procedural::builtin("ben").unwrap();
+    let take = ben.expression_space().sample_animation(12, 30.0, Default::default(), 3).unwrap();
+    let path = dir.join("take.glb");
+    write_glb(&ben.rig, Some(&take), &path).unwrap();
+    let (json, bin) = chunks(&path);
+    let sampler = &json["animations"][0]["samplers"][0];
+    assert_eq!(sampler["interpolation"], "LINEAR");
+    let times = floats(&bin, &json, sampler["input"].as_u64().unwrap() as usize);
+    assert_eq!(times.len(), 12);
+    assert!((times[11] - 11.0 / 30.0).abs() < 1e-6);
+    let weights = floats(&bin, &json, sampler["output"].as_u64().unwrap() as usize);
+    let k = ben.rig.shape_count();
+    for f in 0..12 {
+        assert_eq!(&weights[f * k..(f + 1) * k], take.frame(f), "frame {f}");
+    }
+
+    // Added to a GLB that has more in it (another node, a material): all of that stays, the
+    // new animation drives the mesh's node, and the rig reads back the same.
+    let (mut original, original_bin) = chunks(&dir.join("take.glb"));
+    original.as_object_mut().unwrap().remove("animations");
+    original["materials"] =
+        json!([{ "name": "skin", "pbrMetallicRoughness": { "baseColorFactor": [0.8, 0.6, 0.5, 1.0] } }]);
+    original["meshes"][0]["primitives"][0]["material"] = json!(0);
+    original["nodes"] = json!([{ "name": "root", "children": [1], "translation": [0.0, 1.5, 0.0] }, { "name": "head", "mesh": 0 }]);
+    original["scenes"] = json!([{ "nodes": [0] }]);
+    let character = dir.join("character.glb");
+    std::fs::write(&character, pack(&original, &original_bin)).unwrap();
+    let out = dir.join("character-take.glb");
+    let mut scaled = take.clone();
+    scaled = scaled.with_values(scaled.values().iter().map(|v| v * 0.5).collect()).unwrap();
+    add_animation_to_glb(&character, None, &scaled, &out).unwrap();
+    let (json, bin) = chunks(&out);
+    for key in ["materials", "nodes", "scenes", "meshes", "asset"] {
+        assert_eq!(json[key], original[key], "{key} kept");
+    }
+    let old_accessors = original["accessors"].as_array().unwrap();
+    assert_eq!(&json["accessors"].as_array().unwrap()[..old_accessors.len()], &old_accessors[..]);
+    assert_eq!(&bin[..original_bin.len()], &original_bin[..], "the binary chunk is only appended to");
+    let channel = &json["animations"][0]["channels"][0];
+    assert_eq!(channel["target"], json!({ "node": 1, "path": "weights" }));
+    let output = json["animations"][0]["samplers"][0]["output"].as_u64().unwrap() as usize;
+    assert_eq!(&floats(&bin, &json, output)[..k], scaled.frame(0));
+    // The node's world transform (the parent's translation) is applied to the rig read back.
+    let moved = load_gltf(&out, Some("ben")).unwrap();
+    let d = moved.neutral()[0][1] - load_gltf(&path, None).unwrap().neutral()[0][1];
+    assert!((d - 1.5).abs() < 1e-5, "translated by {d}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn bad_files_name_the_file_mesh_and_accessor() {
+    let dir = temp_dir("bad");
+    let ben = procedural::builtin("ben").unwrap().rig;
+    let good = dir.join("good.glb");
+    write_glb(&ben, None, &good).unwrap();
+    let (json, bin) = chunks(&good);
+    let broken = |name: &str, edit: &dyn Fn(&mut Value, &mut Vec<u8>)| -> String {
+        let (mut j, mut b) = (json.clone(), bin.clone());
+        edit(&mut j, &mut b);
+        let path = dir.join(format!("{name}.glb"));
+        std::fs::write(&path, pack(&j, &b)).unwrap();
+        let message = load_gltf(&path, None).unwrap_err().to_string();
+        assert!(message.contains(&format!("{name}.glb")), "{message}");
+        message
+    };
+    let m = broken("accessor-range", &|j, _| j["accessors"][0]["count"] = json!(1_000_000));
+    assert!(m.contains("accessor 0") && m.contains("POSITION") && m.contains("mesh `ben`"), "{m}");
+    let m = broken("mode", &|j, _| j["meshes"][0]["primitives"][0]["mode"] = json!(1));
+    assert!(m.contains("only triangles") && m.contains("primitive 0"), "{m}");
+    let m = broken("targets", &|j, _| {
+        let mut second = j["meshes"][0]["primitives"][0].clone();
+        second["targets"].as_array_mut().unwrap().pop();
+        j["meshes"][0]["primitives"].as_array_mut().unwrap().push(second);
+    });
+    assert!(m.contains("primitive 1") && m.contains("morph targets"), "{m}");
+    let m = broken("nan", &|_, b| b[0..4].copy_from_slice(&f32::NAN.to_le_bytes()));
+    assert!(m.contains("not finite") && m.contains("accessor 0"), "{m}");
+    let m = broken("truncated", &|_, b| b.truncate(64));
+    assert!(m.contains("buffer 0") || m.contains("truncated"), "{m}");
+    assert!(load_gltf(&good, Some("nobody")).unwrap_err().to_string().contains("meshes: ben"));
+    // A .gltf whose buffer file is missing.
+    let mut j = json.clone();
+    j["buffers"][0]["uri"] = json!("missing.bin");
+    std::fs::write(dir.join("external.gltf"), serde_json::to_vec(&j).unwrap()).unwrap();
+    let m = load_gltf(&dir.join("external.gltf"), None).unwrap_err().to_string();
+    assert!(m.contains("missing.bin"), "{m}");
+    // The same with the buffer beside it reads like the GLB.
+    std::fs::write(dir.join("missing.bin"), &bin).unwrap();
+    assert_same_geometry(
+        &load_gltf(&good, None).unwrap(),
+        &load_gltf(&dir.join("external.gltf"), None).unwrap(),
+        0.0,
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The Khronos glTF-Validator, installed under `target/gltf-validator` on first use (npm).
+fn validator() -> (PathBuf, PathBuf) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let prefix = root.join("target/gltf-validator");
+    if !prefix.join("node_modules/gltf-validator").is_dir() {
+        let status = std::process::Command::new("npm")
+            .args(["install", "--no-audit", "--no-fund", "--prefix"])
+            .arg(&prefix)
+            .arg("gltf-validator@2.0.0-dev.3.10")
+            .status()
+            .expect("the glTF checks need Node.js and npm (https://nodejs.org); `npm` did not run");
+        assert!(status.success(), "npm install gltf-validator failed");
+    }
+    (prefix.join("node_modules"), Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/validate-gltf.js"))
+}
+
+#[test]
+fn the_khronos_validator_finds_no_error_in_what_we_write() {
+    let dir = temp_dir("validator");
+    let ben = procedural::builtin("ben").unwrap();
+    let take = ben.expression_space().sample_animation(8, 30.0, Default::default(), 1).unwrap();
+    let mut files = Vec::new();
+    for name in ["ada", "ben", "cleo"] {
+        let path = dir.join(format!("{name}.glb"));
+        write_glb(&procedural::builtin(name).unwrap().rig, None, &path).unwrap();
+        files.push(path);
+    }
+    let animated = dir.join("ben-take.glb");
+    write_glb(&ben.rig, Some(&take), &animated).unwrap();
+    let joined = dir.join("ben-joined.glb");
+    add_animation_to_glb(&files[1], None, &take, &joined).unwrap();
+    files.extend([animated, joined]);
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .args(&files)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    for line in stdout.lines() {
+        let report: Value = serde_json::from_str(line).unwrap();
+        assert_eq!(report["numErrors"], 0, "{line}");
+        assert_eq!(report["numWarnings"], 0, "{line}");
+    }
+    assert_eq!(stdout.lines().count(), files.len());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_take_with_no_matching_channel_is_an_error() {
+    let dir = temp_dir("no-match");
+    let ben = procedural::builtin("ben").unwrap().rig;
+    let take = Animation::new(vec!["HeadYaw".into()], 30.0, vec![0.1, 0.2]).unwrap();
+    let err = write_glb(&ben, Some(&take), &dir.join("x.glb")).unwrap_err().to_string();
+    assert!(err.contains("none of the mesh's morph targets"), "{err}");
+    assert!(!dir.join("x.glb").exists());
+    let _ = std::fs::remove_dir_all(dir);
+}

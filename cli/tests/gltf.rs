@@ -1,0 +1,77 @@
+//! glTF characters through the binary: `export` writes a rig as GLB, `inspect` lists it,
+//! `retarget --target character.glb --out take.glb` adds the take to the character's own file,
+//! and a manifest can point at a glTF mesh.
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("faceretarget-gltf-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget")).args(args).output().unwrap();
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn characters_in_and_out_as_glb() {
+    let dir = temp_dir("cli");
+    let character = dir.join("ben.glb");
+    run(&["export", "--rig", "builtin:ben", "--out", s(&character)]);
+    let listed = String::from_utf8(run(&["inspect", s(&character)]).stdout).unwrap();
+    assert!(
+        listed.contains("mesh `ben`") && listed.contains("20 morph targets") && listed.contains("meters"),
+        "{listed}"
+    );
+
+    // A take retargeted by name onto the character, written into a copy of its own GLB.
+    let take = dir.join("take.csv");
+    run(&["sample", "--rig", "builtin:ben", "--frames", "10", "--fps", "30", "--out", s(&take)]);
+    let animated = dir.join("ben-take.glb");
+    run(&[
+        "retarget",
+        "--animation",
+        s(&take),
+        "--fps",
+        "30",
+        "--target",
+        s(&character),
+        "--out",
+        s(&animated),
+    ]);
+    let original = blendshape::gltf::load_gltf(&character, None).unwrap();
+    let back = blendshape::gltf::load_gltf(&animated, None).unwrap();
+    assert_eq!(back.neutral(), original.neutral(), "the character is kept as it was");
+    let bytes = std::fs::read(&animated).unwrap();
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    assert_eq!(json["animations"][0]["channels"][0]["target"]["path"], "weights");
+    assert_eq!(
+        json["accessors"][json["animations"][0]["samplers"][0]["input"].as_u64().unwrap() as usize]["count"],
+        10
+    );
+
+    // A manifest pointing at the glTF mesh, with a region and a name of its own.
+    let manifest = dir.join("character.toml");
+    std::fs::write(&manifest, "name = \"hero\"\n[mesh]\ngltf = \"ben.glb\"\nmesh = \"ben\"\n").unwrap();
+    let described = String::from_utf8(run(&["inspect", s(&manifest)]).stdout).unwrap();
+    assert!(described.starts_with("hero:") && described.contains("20 shapes"), "{described}");
+    std::fs::write(&manifest, "[mesh]\ngltf = \"ben.glb\"\n[[shapes]]\nformat = \"obj\"\ndir = \"x\"\n")
+        .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args(["inspect", s(&manifest)])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("drop [[shapes]]"), "{stderr}");
+    let _ = std::fs::remove_dir_all(dir);
+}
