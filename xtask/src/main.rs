@@ -15,6 +15,10 @@
 //!   one run, then a table of medians and ratios against the faster PyTorch run (also written to
 //!   `target/xtask/bench-reenact.md`). Uses the `fixtures` venv (it pins torch).
 //!
+//! - `blender`: Blender (Debian's `blender`) as a client of our GLBs (`xtask/blender_check.py`):
+//!   it imports them with our shape key names and their animation's keys equal to the take's to
+//!   1e-4, and a GLB Blender exports from one reads back into a rig whose `V(w)` equals ours to
+//!   1e-5 m.
 //! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
 //!   bytes and mutations of valid CSV, JSON, OBJ, `.target`(`.gz`), rig manifest and profile
 //!   files; `cli/tests/fuzz.rs`: dataset manifests and both networks' checkpoints, re-checksummed
@@ -187,6 +191,93 @@ fn fuzz() -> Result<()> {
     Ok(())
 }
 
+/// Blender (Debian's `blender`, 3.4) as a real client of our GLBs: it imports them with their
+/// shape key names and animation, and a GLB it exports reads back into the same rig.
+fn blender() -> Result<()> {
+    use blendshape::{gltf, procedural};
+    let dir = root().join("target/xtask/blender");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let names = ["ben", "ada"];
+    let mut rigs = Vec::new();
+    for name in names {
+        let built = procedural::builtin(name).context("built-in rig")?;
+        let take = built.expression_space().sample_animation(24, 30.0, Default::default(), 1)?;
+        gltf::write_glb(&built.rig, Some(&take), &dir.join(format!("{name}-take.glb")))?;
+        gltf::write_glb(&built.rig, None, &dir.join(format!("{name}.glb")))?;
+        let weights: Vec<&[f32]> = (0..take.frame_count()).map(|f| take.frame(f)).collect();
+        let expected = serde_json::json!({ "names": take.channels(), "weights": weights });
+        std::fs::write(dir.join(format!("{name}-take.json")), serde_json::to_vec(&expected)?)?;
+        rigs.push(built);
+    }
+    let script = root().join("xtask/blender_check.py");
+    let output = Command::new("blender")
+        .args(["--background", "--factory-startup", "--python"])
+        .arg(&script)
+        .arg("--")
+        .arg(&dir)
+        .args(names)
+        .output()
+        .context("running blender (Debian: apt-get install blender)")?;
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let reports: Vec<&str> = stdout.lines().filter(|l| l.starts_with("{\"check\"")).collect();
+    for line in &reports {
+        println!("{line}");
+    }
+    if !output.status.success() || reports.len() != 2 * names.len() {
+        bail!("the Blender checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    }
+    // Blender's GLB (its own vertex order and splits) against ours: vertices matched by neutral
+    // position, then V(w) compared for sampled poses.
+    for (name, built) in names.iter().zip(&rigs) {
+        let ours = built.rig.clone().scaled(built.rig.units().meters().unwrap_or(1.0));
+        let theirs = gltf::load_gltf(&dir.join(format!("{name}-blender.glb")), None)?;
+        let our_names: Vec<&str> = ours.shape_names().collect();
+        let their_names: Vec<&str> = theirs.shape_names().collect();
+        if our_names != their_names {
+            bail!("{name}: Blender's GLB has shapes {their_names:?}, ours {our_names:?}");
+        }
+        // Vertices that coincide at rest (the lips' two sides) may move apart: a vertex of
+        // Blender's is matched to the coinciding vertex of ours that it follows best.
+        let poses: Vec<Vec<f32>> = built
+            .expression_space()
+            .sample_poses(8, 11)
+            .chunks(ours.shape_count())
+            .map(<[f32]>::to_vec)
+            .collect();
+        let posed_ours: Vec<Vec<[f32; 3]>> =
+            poses.iter().map(|w| ours.evaluate(w)).collect::<Result<_, _>>()?;
+        let posed_theirs: Vec<Vec<[f32; 3]>> =
+            poses.iter().map(|w| theirs.evaluate(w)).collect::<Result<_, _>>()?;
+        let gap = |p: &[f32; 3], q: &[f32; 3]| (0..3).map(|c| (p[c] - q[c]).abs()).fold(0.0f32, f32::max);
+        let mut worst = 0.0f32;
+        for (v, p) in theirs.neutral().iter().enumerate() {
+            let closest = ours.neutral().iter().map(|q| gap(p, q)).fold(f32::INFINITY, f32::min);
+            let best = (0..ours.vertex_count())
+                .filter(|&o| gap(p, &ours.neutral()[o]) <= closest + 1e-7)
+                .map(|o| {
+                    posed_ours
+                        .iter()
+                        .zip(&posed_theirs)
+                        .map(|(a, b)| gap(&a[o], &b[v]))
+                        .fold(0.0f32, f32::max)
+                })
+                .fold(f32::INFINITY, f32::min);
+            worst = worst.max(best);
+        }
+        println!(
+            "{name}: Blender's GLB ({} vertices, ours {}) reads back with V(w) within {worst:.2e} m of ours",
+            theirs.vertex_count(),
+            ours.vertex_count()
+        );
+        if worst > 1e-5 {
+            bail!("{name}: Blender's GLB differs from ours by {worst} m");
+        }
+    }
+    println!("blender: imports keep names and animation, and Blender's export reads back equal");
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let task = std::env::args().nth(1);
     match task.as_deref() {
@@ -194,6 +285,7 @@ fn main() -> Result<()> {
         Some("golden") => golden(),
         Some("bench-reenact") => bench_reenact(),
         Some("fuzz") => fuzz(),
-        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact|fuzz [--minutes N]"),
+        Some("blender") => blender(),
+        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact|fuzz [--minutes N]|blender"),
     }
 }
