@@ -13,6 +13,8 @@
 //! # [region] takes vertices, min and max; units default to glTF's metres):
 //! # gltf = "avatar.glb"
 //! # mesh = "Head"                         # default: the mesh with the most morph targets
+//! # [[shapes]]                            # optional: pick and rename its morph targets
+//! # format = "gltf"                       # include, exclude, names, rename as below; no dir
 //!
 //! [region]                                # every key optional; a face is kept when all hold
 //! vertices = ["0..=9408"]                 # vertex index ranges of the file
@@ -143,6 +145,9 @@ pub enum ShapeFormat {
     Obj,
     /// MakeHuman `.target` / `.target.gz`: sparse `index dx dy dz`.
     Target,
+    /// The morph targets of the `[mesh] gltf` file (no `dir`): the selection keys pick and
+    /// rename them.
+    Gltf,
 }
 
 /// `[[shapes]]`: a folder of shape files.
@@ -151,8 +156,9 @@ pub enum ShapeFormat {
 pub struct ShapeSource {
     /// File format.
     pub format: ShapeFormat,
-    /// Folder holding the files.
-    pub dir: PathBuf,
+    /// Folder holding the files (not for `gltf`).
+    #[serde(default)]
+    pub dir: Option<PathBuf>,
     /// Stems to take (globs); default all.
     #[serde(default)]
     pub include: Vec<String>,
@@ -339,10 +345,17 @@ impl Manifest {
     /// bounds apply (groups and materials are OBJ notions), `units` defaults to glTF's metres.
     fn load_gltf(&self, file: &Path, default_name: &str, manifest_path: &Path) -> Result<Rig, LoadError> {
         let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
-        if !self.shapes.is_empty() || self.identity.is_some() {
+        if self.identity.is_some()
+            || self.shapes.iter().any(|s| s.format != ShapeFormat::Gltf || s.dir.is_some())
+        {
             return Err(bad(
-                "a glTF mesh brings its shapes (morph targets): drop [[shapes]] and [identity]".into()
+                "a glTF mesh brings its shapes (morph targets): [[shapes]] may only be `format = \"gltf\"` \
+                 (include, exclude, names, rename; no dir), and there is no [identity]"
+                    .into(),
             ));
+        }
+        if self.shapes.len() > 1 {
+            return Err(bad("one [[shapes]] table selects a glTF mesh's morph targets".into()));
         }
         let r = &self.region;
         if !(r.groups.is_empty() && r.exclude_groups.is_empty() && r.materials.is_empty()) {
@@ -351,6 +364,10 @@ impl Manifest {
             ));
         }
         let full = crate::gltf::load_gltf(file, self.mesh.mesh.as_deref())?;
+        let full = match self.shapes.first() {
+            Some(selection) => select_morph_targets(full, selection, file, manifest_path)?,
+            None => full,
+        };
         let mut ranges = Vec::new();
         for text in &r.vertices {
             ranges.push(
@@ -417,18 +434,74 @@ impl Manifest {
     }
 }
 
+/// The morph targets `selection` picks (globs or an explicit ordered list) and renames.
+fn select_morph_targets(
+    rig: Rig,
+    selection: &ShapeSource,
+    file: &Path,
+    manifest_path: &Path,
+) -> Result<Rig, LoadError> {
+    let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
+    let has = |name: &str| rig.shape_index(name).is_some();
+    if let Some(unused) = selection.rename.keys().find(|n| !has(n)) {
+        return Err(bad(format!("rename key `{unused}` names no morph target of {}", file.display())));
+    }
+    let chosen: Vec<&Shape> = if selection.names.is_empty() {
+        rig.shapes()
+            .iter()
+            .filter(|s| {
+                (selection.include.is_empty() || selection.include.iter().any(|p| glob_match(p, &s.name)))
+                    && !selection.exclude.iter().any(|p| glob_match(p, &s.name))
+            })
+            .collect()
+    } else {
+        let mut out = Vec::new();
+        for name in &selection.names {
+            let k = rig
+                .shape_index(name)
+                .ok_or_else(|| bad(format!("shape `{name}` is no morph target of {}", file.display())))?;
+            out.push(&rig.shapes()[k]);
+        }
+        out
+    };
+    if chosen.is_empty() {
+        return Err(bad(format!("the [[shapes]] selection keeps no morph target of {}", file.display())));
+    }
+    let shapes: Vec<Shape> = chosen
+        .into_iter()
+        .map(|s| Shape {
+            name: selection.rename.get(&s.name).cloned().unwrap_or_else(|| s.name.clone()),
+            delta: s.delta.clone(),
+        })
+        .collect();
+    let selected = Rig::new(rig.name(), rig.neutral().to_vec(), rig.triangles().to_vec(), shapes)?
+        .with_units(rig.units());
+    Ok(match rig.uvs() {
+        Some(uvs) => selected.with_uvs(uvs.clone())?,
+        None => selected,
+    })
+}
+
 fn list_shape_files(
     root: &Path,
     source: &ShapeSource,
     manifest_path: &Path,
 ) -> Result<Vec<(String, PathBuf)>, LoadError> {
-    let dir = root.join(&source.dir);
+    let bad = |message: String| LoadError::Manifest { at: Location::file(manifest_path), message };
+    let dir = match (&source.dir, source.format) {
+        (_, ShapeFormat::Gltf) => {
+            return Err(bad("`format = \"gltf\"` shapes come with `[mesh] gltf = FILE`".into()))
+        }
+        (Some(dir), _) => root.join(dir),
+        (None, _) => return Err(bad("[[shapes]] of OBJ or .target files needs `dir`".into())),
+    };
     let stem_of = |file_name: &str| -> Option<String> {
         let stem = match source.format {
             ShapeFormat::Obj => file_name.strip_suffix(".obj"),
             ShapeFormat::Target => {
                 file_name.strip_suffix(".target.gz").or_else(|| file_name.strip_suffix(".target"))
             }
+            ShapeFormat::Gltf => None,
         };
         stem.map(str::to_string)
     };
@@ -504,6 +577,13 @@ fn read_shape(
         }
         ShapeFormat::Target => {
             Delta::from_pairs(read_target(file, mesh.positions.len())?, mesh.positions.len())
+        }
+        // Never listed as files (`list_shape_files` refuses the format).
+        ShapeFormat::Gltf => {
+            return Err(LoadError::Manifest {
+                at: Location::file(file),
+                message: "glTF morph targets are read with their mesh".into(),
+            })
         }
     })
 }

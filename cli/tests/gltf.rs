@@ -72,6 +72,14 @@ fn characters_in_and_out_as_glb() {
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("drop [[shapes]]"), "{stderr}");
+    assert!(!out.status.success() && stderr.contains("may only be"), "{stderr}");
+    // The selection keys pick and rename morph targets.
+    std::fs::write(
+        &manifest,
+        "[mesh]\ngltf = \"ben.glb\"\n[[shapes]]\nformat = \"gltf\"\ninclude = [\"eye*\"]\nrename = { eyeBlink = \"blink\" }\n",
+    )
+    .unwrap();
+    let described = String::from_utf8(run(&["inspect", s(&manifest)]).stdout).unwrap();
+    assert!(described.contains("7 shapes") && described.contains("shapes: blink, eyeWide"), "{described}");
     let _ = std::fs::remove_dir_all(dir);
 }
