@@ -553,6 +553,11 @@ impl Bin {
     }
 }
 
+/// A Live Link head or eye rotation: `Ry(yaw) · Rx(pitch) · Rz(roll)`, angles in radians.
+pub fn rotation_of(yaw: f32, pitch: f32, roll: f32) -> glam::Quat {
+    glam::Quat::from_rotation_y(yaw) * glam::Quat::from_rotation_x(pitch) * glam::Quat::from_rotation_z(roll)
+}
+
 /// The GLB container: JSON chunk (space-padded) and BIN chunk (zero-padded).
 fn glb_bytes(json: &Value, bin: &[u8]) -> Vec<u8> {
     let mut text = serde_json::to_vec(json).expect("glTF JSON serialises");
@@ -677,10 +682,15 @@ pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(),
 /// `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
 /// everything else in the file is kept as it was. The file must be a GLB whose buffer 0 is its
 /// binary chunk (what Blender and most exporters write).
+///
+/// With `rotation_nodes`, the take's head and eye angles (radians; Live Link's `HeadYaw` …
+/// `RightEyeRoll`) turn the named nodes: each frame's rotation is the node's rest rotation times
+/// [`rotation_of`]`(yaw, pitch, roll)`.
 pub fn add_animation_to_glb(
     original: &Path,
     mesh_name_wanted: Option<&str>,
     take: &Animation,
+    rotation_nodes: &crate::RotationNodes,
     out: &Path,
 ) -> Result<(), LoadError> {
     let doc = open(original)?;
@@ -718,10 +728,53 @@ pub fn add_animation_to_glb(
     let first_accessor = json["accessors"].as_array().map_or(0, Vec::len);
     let mut animation = bin.animation(take, &targets, nodes[0], original)?;
     let sampler = animation["channels"][0]["sampler"].clone();
-    animation["channels"] = json!(nodes
+    let mut channels: Vec<Value> = nodes
         .iter()
         .map(|&node| json!({ "sampler": sampler, "target": { "node": node, "path": "weights" } }))
-        .collect::<Vec<_>>());
+        .collect();
+    let input = animation["samplers"][0]["input"].clone();
+    for (name, angles) in rotation_nodes.named() {
+        let node = doc.gltf.nodes().find(|n| n.name() == Some(name)).ok_or_else(|| {
+            let names: Vec<&str> = doc.gltf.nodes().filter_map(|n| n.name()).collect();
+            err(
+                original,
+                format!(
+                    "the profile names node `{name}`, which the file lacks (nodes: {})",
+                    names.join(", ")
+                ),
+            )
+        })?;
+        if matches!(node.transform(), gltf::scene::Transform::Matrix { .. }) {
+            return Err(err(
+                original,
+                format!("node `{name}` has a matrix; animated nodes need translation/rotation/scale"),
+            ));
+        }
+        let columns: Vec<usize> = angles
+            .iter()
+            .map(|c| {
+                take.channel_index(c)
+                    .ok_or_else(|| err(original, format!("the take has no `{c}` channel for node `{name}`")))
+            })
+            .collect::<Result<_, _>>()?;
+        let (_, rest, _) = node.transform().decomposed();
+        let rest = glam::Quat::from_array(rest);
+        let quaternions = (0..take.frame_count()).flat_map(|f| {
+            let a = |i: usize| take.frame(f)[columns[i]];
+            (rest * rotation_of(a(0), a(1), a(2))).to_array()
+        });
+        let view = bin.view(&Bin::floats(quaternions), None);
+        bin.accessors.push(
+            json!({ "bufferView": view, "componentType": 5126, "count": take.frame_count(), "type": "VEC4" }),
+        );
+        let output = bin.accessors.len() - 1;
+        animation["samplers"].as_array_mut().expect("the animation has samplers").push(json!({
+            "input": input, "output": output, "interpolation": "LINEAR"
+        }));
+        let sampler = animation["samplers"].as_array().map_or(0, Vec::len) - 1;
+        channels.push(json!({ "sampler": sampler, "target": { "node": node.index(), "path": "rotation" } }));
+    }
+    animation["channels"] = json!(channels);
     // Renumber the new views and accessors after the file's own.
     for view in &mut bin.views {
         view["buffer"] = json!(0);

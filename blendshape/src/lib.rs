@@ -63,7 +63,7 @@ pub use fsutil::{read_limited, read_text, write_atomic, MAX_DECOMPRESSED_BYTES, 
 pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, IdentitySpec, Manifest};
 pub use mixture::{PoseMixture, Regime, TakeStyle};
 pub use names::{channel_key, ChannelKey, ChannelMap, MatchKind, MatchReport, Side};
-pub use profile::{ChannelCalibration, Profile};
+pub use profile::{ChannelCalibration, Profile, RotationNodes};
 pub use rbf::RbfMap;
 pub use rig::{Delta, Rig, Shape, Units, Uvs, WeightPolicy};
 pub use sampling::{AnimationStyle, ExpressionSpace};

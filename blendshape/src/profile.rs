@@ -12,6 +12,13 @@
 //!
 //! [channels.browInnerUp]
 //! offset = -0.05
+//!
+//! # GLB output: the nodes the take's head and eye angles (radians) turn; each frame's rotation
+//! # is the node's rest rotation times Ry(yaw) · Rx(pitch) · Rz(roll).
+//! [nodes]
+//! head = "Head"
+//! left_eye = "LeftEye"
+//! right_eye = "RightEye"
 //! ```
 //!
 //! ```
@@ -60,6 +67,34 @@ impl ChannelCalibration {
     }
 }
 
+/// `[nodes]`: the glTF nodes (by name) that a Live Link take's head and eye angles turn in GLB
+/// output ([`crate::gltf::add_animation_to_glb`]). A target without eye nodes keeps its eye-look
+/// shapes; the angles are written as rotations only where a node is named.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RotationNodes {
+    /// Turned by `HeadYaw`, `HeadPitch`, `HeadRoll`.
+    pub head: Option<String>,
+    /// Turned by `LeftEyeYaw`, `LeftEyePitch`, `LeftEyeRoll`.
+    pub left_eye: Option<String>,
+    /// Turned by `RightEyeYaw`, `RightEyePitch`, `RightEyeRoll`.
+    pub right_eye: Option<String>,
+}
+
+impl RotationNodes {
+    /// `(node name, the take's yaw, pitch and roll channels)` for each named node.
+    pub fn named(&self) -> Vec<(&str, [&'static str; 3])> {
+        [
+            (&self.head, ["HeadYaw", "HeadPitch", "HeadRoll"]),
+            (&self.left_eye, ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"]),
+            (&self.right_eye, ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"]),
+        ]
+        .into_iter()
+        .filter_map(|(node, channels)| node.as_deref().map(|n| (n, channels)))
+        .collect()
+    }
+}
+
 /// A target's calibration profile ([module docs](self) show the file).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -69,6 +104,8 @@ pub struct Profile {
     pub neutral_calibration: bool,
     /// Per target channel, by exact shape name.
     pub channels: BTreeMap<String, ChannelCalibration>,
+    /// glTF output: the nodes the take's head and eye rotations turn.
+    pub nodes: RotationNodes,
     /// The file it was read from (named in errors).
     #[serde(skip)]
     pub path: std::path::PathBuf,
@@ -76,7 +113,12 @@ pub struct Profile {
 
 impl Default for Profile {
     fn default() -> Self {
-        Self { neutral_calibration: true, channels: BTreeMap::new(), path: "built-in default profile".into() }
+        Self {
+            neutral_calibration: true,
+            channels: BTreeMap::new(),
+            nodes: RotationNodes::default(),
+            path: "built-in default profile".into(),
+        }
     }
 }
 

@@ -161,7 +161,7 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     let out = dir.join("character-take.glb");
     let mut scaled = take.clone();
     scaled = scaled.with_values(scaled.values().iter().map(|v| v * 0.5).collect()).unwrap();
-    add_animation_to_glb(&character, None, &scaled, &out).unwrap();
+    add_animation_to_glb(&character, None, &scaled, &Default::default(), &out).unwrap();
     let (json, bin) = chunks(&out);
     for key in ["materials", "nodes", "scenes", "meshes", "asset"] {
         assert_eq!(json[key], original[key], "{key} kept");
@@ -177,6 +177,71 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     let moved = load_gltf(&out, Some("ben")).unwrap();
     let d = moved.neutral()[0][1] - load_gltf(&path, None).unwrap().neutral()[0][1];
     assert!((d - 1.5).abs() < 1e-5, "translated by {d}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn head_and_eye_angles_turn_the_nodes_a_profile_names() {
+    let dir = temp_dir("rotations");
+    let ben = procedural::builtin("ben").unwrap();
+    let path = dir.join("ben.glb");
+    write_glb(&ben.rig, None, &path).unwrap();
+    // A character whose head node has a rest rotation of its own.
+    let (mut json, bin) = chunks(&path);
+    let rest = glam::Quat::from_rotation_x(0.3);
+    json["nodes"] = json!([{ "name": "Head", "mesh": 0, "rotation": rest.to_array() }]);
+    let character = dir.join("character.glb");
+    std::fs::write(&character, pack(&json, &bin)).unwrap();
+    let names: Vec<String> = ben
+        .rig
+        .shape_names()
+        .map(str::to_string)
+        .chain(["HeadYaw", "HeadPitch", "HeadRoll"].map(String::from))
+        .collect();
+    let k = names.len();
+    let values: Vec<f32> = (0..6)
+        .flat_map(|f| {
+            (0..k).map(move |c| if c >= k - 3 { 0.1 * (f as f32 + 1.0) * (c as f32 - 18.0) } else { 0.0 })
+        })
+        .collect();
+    let take = Animation::new(names, 30.0, values).unwrap();
+    let nodes = blendshape::RotationNodes { head: Some("Head".into()), ..Default::default() };
+    let out = dir.join("turned.glb");
+    add_animation_to_glb(&character, None, &take, &nodes, &out).unwrap();
+    let (json, bin) = chunks(&out);
+    let animation = &json["animations"][0];
+    let channel =
+        animation["channels"].as_array().unwrap().iter().find(|c| c["target"]["path"] == "rotation").unwrap();
+    assert_eq!(channel["target"]["node"], 0);
+    let sampler = &animation["samplers"][channel["sampler"].as_u64().unwrap() as usize];
+    let a = &json["accessors"][sampler["output"].as_u64().unwrap() as usize];
+    let view = &json["bufferViews"][a["bufferView"].as_u64().unwrap() as usize];
+    let start = view["byteOffset"].as_u64().unwrap() as usize;
+    let q: Vec<f32> = bin[start..start + 6 * 16]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    for f in 0..6 {
+        let angle = |c: usize| take.frame(f)[k - 3 + c];
+        let expected = rest
+            * glam::Quat::from_rotation_y(angle(0))
+            * glam::Quat::from_rotation_x(angle(1))
+            * glam::Quat::from_rotation_z(angle(2));
+        let got = glam::Quat::from_slice(&q[4 * f..4 * f + 4]);
+        assert!(got.abs_diff_eq(expected, 1e-6), "frame {f}: {got:?} vs {expected:?}");
+    }
+    // A node the file lacks, or a take without the angles, is named.
+    let missing = blendshape::RotationNodes { left_eye: Some("EyeL".into()), ..Default::default() };
+    let e = add_animation_to_glb(&character, None, &take, &missing, &out).unwrap_err().to_string();
+    assert!(e.contains("EyeL") && e.contains("nodes: Head"), "{e}");
+    let still = Animation::new(
+        ben.rig.shape_names().map(str::to_string).collect(),
+        30.0,
+        vec![0.0; ben.rig.shape_count()],
+    )
+    .unwrap();
+    let e = add_animation_to_glb(&character, None, &still, &nodes, &out).unwrap_err().to_string();
+    assert!(e.contains("HeadYaw"), "{e}");
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -257,8 +322,15 @@ fn the_khronos_validator_finds_no_error_in_what_we_write() {
     let animated = dir.join("ben-take.glb");
     write_glb(&ben.rig, Some(&take), &animated).unwrap();
     let joined = dir.join("ben-joined.glb");
-    add_animation_to_glb(&files[1], None, &take, &joined).unwrap();
-    files.extend([animated, joined]);
+    add_animation_to_glb(&files[1], None, &take, &Default::default(), &joined).unwrap();
+    // With the head's angles turning the node (rotation keys beside the weights).
+    let angles: Vec<f32> = (0..8).flat_map(|f| [0.05 * f as f32, -0.02 * f as f32, 0.01]).collect();
+    let angles =
+        take.with_channels(["HeadYaw", "HeadPitch", "HeadRoll"].map(String::from).to_vec(), angles).unwrap();
+    let turned = dir.join("ben-turned.glb");
+    let nodes = blendshape::RotationNodes { head: Some("ben".into()), ..Default::default() };
+    add_animation_to_glb(&files[1], None, &take.appended(&angles).unwrap(), &nodes, &turned).unwrap();
+    files.extend([animated, joined, turned]);
     let (modules, script) = validator();
     let run = std::process::Command::new("node")
         .arg(&script)

@@ -692,7 +692,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     if let Some(t) = &truth {
         columns.push((target, t));
     }
-    crate::write_take_gif(&columns, &keep(out.join("preview.gif")))?;
+    crate::write_take_animation(&columns, &keep(out.join("preview.gif")))?;
     if truth.is_some() {
         raster::write_png(
             &strip(&error_rows),

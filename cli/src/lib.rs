@@ -84,11 +84,23 @@ pub fn is_gltf_path(path: &std::path::Path) -> bool {
 /// Writes a take on `target` to `out`: Live Link CSV or JSON by extension, or a `.glb` with the
 /// take as a morph-weight animation — added to the target's own GLB (everything else in it kept)
 /// when the target is one, else the target rig written whole.
-pub fn write_take(take: &Animation, target: &RigSpec, rig: &Rig, out: &std::path::Path) -> Result<()> {
+///
+/// `nodes` (a profile's `[nodes]`) names the GLB's nodes that the take's head and eye angles
+/// turn; they need a `.glb` target (a rig written whole has no such nodes).
+pub fn write_take(
+    take: &Animation,
+    target: &RigSpec,
+    rig: &Rig,
+    nodes: &blendshape::RotationNodes,
+    out: &std::path::Path,
+) -> Result<()> {
     let glb = out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("glb"));
     match target.path() {
         Some(original) if glb && original.extension().is_some_and(|e| e.eq_ignore_ascii_case("glb")) => {
-            blendshape::gltf::add_animation_to_glb(original, None, take, out)?
+            blendshape::gltf::add_animation_to_glb(original, None, take, nodes, out)?
+        }
+        _ if glb && !nodes.named().is_empty() => {
+            bail!("the profile's [nodes] name nodes of a .glb target; {} is not one", rig.name())
         }
         _ if glb => blendshape::gltf::write_glb(rig, Some(take), out)?,
         _ => take.write(out)?,
@@ -350,7 +362,7 @@ pub fn retarget_by_name(
         if preview_is_animated(path)? {
             let mut columns: Vec<(&Rig, &Animation)> = on_source.iter().map(|(r, a)| (*r, a)).collect();
             columns.push((target, &animation));
-            write_take_gif(&columns, path)?;
+            write_take_animation(&columns, path)?;
         } else {
             let frames = preview_frames(&animation, PREVIEW_FRAMES);
             let mut rows = Vec::new();
@@ -372,22 +384,25 @@ pub fn retarget_by_name(
 /// Side of each face in an animated preview, pixels.
 pub const ANIMATED_PREVIEW_SIZE: usize = 256;
 
-/// Whether a preview path asks for the whole take animated (`.gif`) rather than a strip of
-/// still frames (`.png`); any other extension is an error naming the path.
+/// Whether a preview path asks for the whole take animated (`.gif`, or `.mp4` where `ffmpeg` is
+/// installed) rather than a strip of still frames (`.png`); any other extension is an error
+/// naming the path.
 pub fn preview_is_animated(path: &std::path::Path) -> Result<bool> {
     match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
-        Some("gif") => Ok(true),
+        Some("gif" | "mp4") => Ok(true),
         Some("png") => Ok(false),
-        _ => {
-            bail!("{}: a preview is a .png strip of still frames or a .gif of the whole take", path.display())
-        }
+        _ => bail!(
+            "{}: a preview is a .png strip of still frames, or the whole take as .gif or .mp4",
+            path.display()
+        ),
     }
 }
 
-/// Writes the whole take as an animated GIF at `path`: one column per `(rig, animation)` pair
-/// (same frame count and rate), each face [`ANIMATED_PREVIEW_SIZE`]² (frames shown at up to
-/// [`raster::MAX_GIF_FPS`]). Returns the frames written.
-pub fn write_take_gif(columns: &[(&Rig, &Animation)], path: &std::path::Path) -> Result<u64> {
+/// Writes the whole take animated at `path` (`.gif`, or `.mp4` through `ffmpeg`): one column per
+/// `(rig, animation)` pair (same frame count and rate), each face [`ANIMATED_PREVIEW_SIZE`]²; a
+/// GIF shows frames at up to [`raster::MAX_GIF_FPS`], an MP4 every frame at the take's rate.
+/// Returns the frames written.
+pub fn write_take_animation(columns: &[(&Rig, &Animation)], path: &std::path::Path) -> Result<u64> {
     use rayon::prelude::*;
     let Some((_, first)) = columns.first() else { bail!("an animated preview needs an animation") };
     if columns.iter().any(|(_, a)| a.frame_count() != first.frame_count()) {
@@ -400,19 +415,38 @@ pub fn write_take_gif(columns: &[(&Rig, &Animation)], path: &std::path::Path) ->
             .collect::<Result<_>>()?;
         Ok(strip(&[row]))
     };
-    let stride = raster::gif_stride(first.frame_rate());
+    let mp4 = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mp4"));
+    let stride = if mp4 { 1 } else { raster::gif_stride(first.frame_rate()) };
     let shown: Vec<usize> = (0..first.frame_count()).step_by(stride).collect();
     let samples: Vec<raster::Frame> =
         preview_frames(first, 4).into_par_iter().map(render).collect::<Result<_>>()?;
-    let mut gif = raster::GifWriter::create(path, &samples, first.frame_rate() / stride as f32)?;
+    let rate = first.frame_rate() / stride as f32;
+    enum Writer {
+        Gif(raster::GifWriter),
+        Mp4(raster::Mp4Writer),
+    }
+    let mut writer = if mp4 {
+        Writer::Mp4(raster::Mp4Writer::create(path, samples[0].width, samples[0].height, rate)?)
+    } else {
+        Writer::Gif(raster::GifWriter::create(path, &samples, rate)?)
+    };
     for chunk in shown.chunks(32) {
         let frames: Vec<raster::Frame> = chunk.par_iter().map(|&f| render(f)).collect::<Result<_>>()?;
         for frame in &frames {
-            gif.push(frame)?;
+            match &mut writer {
+                Writer::Gif(w) => w.push(frame)?,
+                Writer::Mp4(w) => w.push(frame)?,
+            }
         }
     }
-    let written = gif.frames();
-    gif.finish()?;
+    let written = match &writer {
+        Writer::Gif(w) => w.frames(),
+        Writer::Mp4(w) => w.frames(),
+    };
+    match writer {
+        Writer::Gif(w) => w.finish()?,
+        Writer::Mp4(w) => w.finish()?,
+    }
     Ok(written)
 }
 

@@ -187,8 +187,8 @@ enum Command {
         /// its file).
         #[arg(long)]
         out: PathBuf,
-        /// Preview: `FILE.png`, a strip of the most active frames; `FILE.gif`, the whole take
-        /// animated, source beside target, 256² per face.
+        /// Preview: `FILE.png`, a strip of the most active frames; `FILE.gif` (or `FILE.mp4`, with
+        /// ffmpeg installed), the whole take animated, source beside target, 256² per face.
         #[arg(long)]
         preview: Option<PathBuf>,
         /// Filter over time on the networks' weights: `default` (a One-Euro filter chosen by
@@ -931,14 +931,17 @@ fn run(args: Args) -> Result<()> {
             let mut nets =
                 cli::pipeline::NetworkRetargeter::load(&source, &target, &reenact, &bpnet, None, None)?;
             nets.smoothing = smooth;
+            let nodes = profile.as_ref().map(|p| p.nodes.clone()).unwrap_or_default();
             if let Some(p) = profile {
                 nets.profile = p;
             }
             let result = nets.retarget(&on_source)?;
             if let Some(path) = &preview {
                 if cli::preview_is_animated(path)? {
-                    let frames =
-                        cli::write_take_gif(&[(&source, &on_source), (&target, &result.animation)], path)?;
+                    let frames = cli::write_take_animation(
+                        &[(&source, &on_source), (&target, &result.animation)],
+                        path,
+                    )?;
                     println!("wrote {frames} frames to {} (source | target)", path.display());
                 } else {
                     let frames = cli::preview_frames(&result.animation, 8);
@@ -957,7 +960,7 @@ fn run(args: Args) -> Result<()> {
                 }
             }
             let output = result.animation.with_rotations_of(&take)?;
-            cli::write_take(&output, &target_spec, &target, &out)?;
+            cli::write_take(&output, &target_spec, &target, &nodes, &out)?;
             if let Some(rotations) = take.rotations() {
                 println!("passed through {} head and eye rotation channels", rotations.channels().len());
             }
@@ -968,7 +971,7 @@ fn run(args: Args) -> Result<()> {
                 result.frames_per_second,
                 smooth,
                 preview
-                    .filter(|p| !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")))
+                    .filter(|p| !cli::preview_is_animated(p).unwrap_or(false))
                     .map(|p| format!(", preview {} (source | reenacted | target)", p.display()))
                     .unwrap_or_default()
             );
@@ -994,7 +997,8 @@ fn run(args: Args) -> Result<()> {
                 cli::retarget_by_name(&take, source.as_ref(), &target, profile.as_ref(), preview.as_deref())?;
             print!("{}", result.report);
             let animation = result.animation;
-            cli::write_take(&animation, &target_spec, &target, &out)?;
+            let nodes = profile.as_ref().map(|p| p.nodes.clone()).unwrap_or_default();
+            cli::write_take(&animation, &target_spec, &target, &nodes, &out)?;
             println!(
                 "wrote {} frames to {} ({:.0} frames/s){}",
                 animation.frame_count(),

@@ -60,6 +60,45 @@ fn characters_in_and_out_as_glb() {
         10
     );
 
+    // Live Link's head angles turn the node a profile names; in CSV they pass through.
+    let angled = dir.join("angled.csv");
+    let mut text = String::from("Timecode,BlendShapeCount,JawOpen,HeadYaw,HeadPitch,HeadRoll\n");
+    for f in 0..4 {
+        text.push_str(&format!("00:00:00:{f:02}.000,1,0.5,{},0.1,-0.05\n", 0.1 * f as f32));
+    }
+    std::fs::write(&angled, text).unwrap();
+    let profile = dir.join("profile.toml");
+    std::fs::write(&profile, "[nodes]\nhead = \"ben\"\n").unwrap();
+    let turned = dir.join("turned.glb");
+    run(&[
+        "retarget",
+        "--animation",
+        s(&angled),
+        "--target",
+        s(&character),
+        "--profile",
+        s(&profile),
+        "--out",
+        s(&turned),
+    ]);
+    let bytes = std::fs::read(&turned).unwrap();
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let turned_json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    let paths: Vec<&str> = turned_json["animations"][0]["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["target"]["path"].as_str().unwrap())
+        .collect();
+    assert_eq!(paths, ["weights", "rotation"]);
+    // A rig written whole has no nodes to name.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args(["retarget", "--animation", s(&angled), "--target", "builtin:ben", "--profile", s(&profile)])
+        .args(["--out", s(&dir.join("no-nodes.glb"))])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("[nodes]"));
+
     // A manifest pointing at the glTF mesh, with a region and a name of its own.
     let manifest = dir.join("character.toml");
     std::fs::write(&manifest, "name = \"hero\"\n[mesh]\ngltf = \"ben.glb\"\nmesh = \"ben\"\n").unwrap();

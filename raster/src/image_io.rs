@@ -211,3 +211,98 @@ impl Drop for GifWriter {
         }
     }
 }
+
+/// An MP4 (H.264, yuv420p) written frame by frame through the `ffmpeg` program, for machines
+/// that have it; the file appears at its path only when [`Mp4Writer::finish`] succeeds.
+pub struct Mp4Writer {
+    child: Option<std::process::Child>,
+    path: std::path::PathBuf,
+    tmp: std::path::PathBuf,
+    width: usize,
+    height: usize,
+    written: u64,
+}
+
+impl Mp4Writer {
+    /// Starts `ffmpeg` for frames of `width × height` (even sides) at `frames_per_second`.
+    pub fn create(
+        path: &Path,
+        width: usize,
+        height: usize,
+        frames_per_second: f32,
+    ) -> Result<Self, RenderError> {
+        let err = |message: String| RenderError::Write { path: path.to_path_buf(), message };
+        if width == 0 || height == 0 || width % 2 != 0 || height % 2 != 0 || width > 16384 || height > 16384 {
+            return Err(err(format!("an MP4 frame needs even sides up to 16384, not {width}×{height}")));
+        }
+        if !(frames_per_second.is_finite() && frames_per_second > 0.0 && frames_per_second <= 1000.0) {
+            return Err(err(format!("frame rate {frames_per_second} is not one an MP4 plays")));
+        }
+        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = path.file_name().ok_or_else(|| err("no file name".into()))?.to_string_lossy();
+        let tmp = dir.join(format!(".{name}.{}.tmp.mp4", std::process::id()));
+        let child = std::process::Command::new("ffmpeg")
+            .args(["-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s"])
+            .arg(format!("{width}x{height}"))
+            .args(["-r", &frames_per_second.to_string(), "-i", "-"])
+            .args(["-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-pix_fmt", "yuv420p"])
+            .args(["-movflags", "+faststart"])
+            .arg(&tmp)
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .map_err(|e| err(format!("cannot run ffmpeg ({e}): install it, or write the preview as .gif")))?;
+        Ok(Self { child: Some(child), path: path.to_path_buf(), tmp, width, height, written: 0 })
+    }
+
+    /// Appends one frame (composited over the preview grey, sRGB-encoded).
+    pub fn push(&mut self, frame: &Frame) -> Result<(), RenderError> {
+        let err = |message: String| RenderError::Write { path: self.path.clone(), message };
+        if (frame.width, frame.height) != (self.width, self.height) {
+            return Err(err(format!(
+                "frame {} is {}×{}, the video {}×{}",
+                self.written, frame.width, frame.height, self.width, self.height
+            )));
+        }
+        let rgb: Vec<u8> = gif_rgba(frame).chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+        let child = self.child.as_mut().expect("only finish takes the child, and it consumes the writer");
+        let stdin = child.stdin.as_mut().ok_or_else(|| err("ffmpeg's input is closed".into()))?;
+        std::io::Write::write_all(stdin, &rgb)
+            .map_err(|e| err(format!("ffmpeg stopped reading frames ({e})")))?;
+        self.written += 1;
+        Ok(())
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> u64 {
+        self.written
+    }
+
+    /// Closes ffmpeg's input, waits for it and moves the file to its path.
+    pub fn finish(mut self) -> Result<(), RenderError> {
+        let err = |message: String| RenderError::Write { path: self.path.clone(), message };
+        let mut child = self.child.take().expect("only finish takes the child, and it consumes the writer");
+        drop(child.stdin.take());
+        let output = child.wait_with_output().map_err(|e| err(e.to_string()))?;
+        let result = if output.status.success() {
+            std::fs::rename(&self.tmp, &self.path).map_err(|e| err(e.to_string()))
+        } else {
+            Err(err(format!("ffmpeg failed: {}", String::from_utf8_lossy(&output.stderr).trim())))
+        };
+        if result.is_err() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+        result
+    }
+}
+
+impl Drop for Mp4Writer {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}

@@ -44,7 +44,7 @@ mod scene;
 mod shadow;
 pub mod visibility;
 
-pub use image_io::{gif_stride, write_exr, write_png, ColorEncoding, GifWriter, MAX_GIF_FPS};
+pub use image_io::{gif_stride, write_exr, write_png, ColorEncoding, GifWriter, Mp4Writer, MAX_GIF_FPS};
 pub use render::{
     naive_visibility, ray_visibility, vertex_normals, vertex_normals_backward, Frame, Gradients, Renderer,
 };

@@ -1,4 +1,5 @@
-//! The animated GIF writer: frames, timing and colours read back by a GIF decoder.
+//! The animated preview writers: GIF frames, timing and colours read back by a GIF decoder; MP4
+//! frames, size and rate read back by ffprobe.
 
 use glam::Vec3;
 use raster::{gif_stride, Frame, GifWriter};
@@ -73,4 +74,49 @@ fn bad_gifs_are_errors_and_an_unfinished_one_leaves_nothing() {
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file and no temporary left");
     assert_eq!(gif_stride(30.0), 1);
     assert_eq!(gif_stride(120.0), 3);
+}
+
+/// Whether `ffmpeg` runs here. CI installs it (`.ci/run`), so there the MP4 test must run.
+fn ffmpeg_available() -> bool {
+    let found =
+        std::process::Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success());
+    assert!(found || std::env::var("CI").is_err(), "CI must have ffmpeg for the MP4 test");
+    found
+}
+
+#[test]
+fn an_mp4_has_every_frame_at_the_take_rate() {
+    if !ffmpeg_available() {
+        eprintln!("ffmpeg not found: the MP4 writer is not exercised on this machine");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("take.mp4");
+    let mut writer = raster::Mp4Writer::create(&path, 40, 24, 60.0).unwrap();
+    for f in 0..30 {
+        writer.push(&frame(f)).unwrap();
+    }
+    assert!(!path.exists(), "nothing at the path before finish");
+    writer.finish().unwrap();
+    let probe = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+        .args(["-show_entries", "stream=nb_read_frames,width,height,r_frame_rate,codec_name", "-of", "json"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let info: serde_json::Value = serde_json::from_slice(&probe.stdout).unwrap();
+    let stream = &info["streams"][0];
+    assert_eq!(stream["codec_name"], "h264", "{info}");
+    assert_eq!((stream["width"].as_u64(), stream["height"].as_u64()), (Some(40), Some(24)));
+    assert_eq!(stream["nb_read_frames"], "30", "{info}");
+    assert_eq!(stream["r_frame_rate"], "60/1", "{info}");
+    assert!(raster::Mp4Writer::create(&path, 41, 24, 60.0).is_err(), "odd sides");
+    let mut unfinished = raster::Mp4Writer::create(&dir.path().join("gone.mp4"), 40, 24, 30.0).unwrap();
+    unfinished.push(&frame(0)).unwrap();
+    drop(unfinished);
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["take.mp4"], "an unfinished video leaves nothing");
 }
