@@ -692,7 +692,12 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     if let Some(t) = &truth {
         columns.push((target, t));
     }
-    crate::write_take_animation(&columns, &keep(out.join("preview.gif")))?;
+    // The whole take animated: a GIF always, an MP4 too where ffmpeg is installed.
+    let mut animated = vec![keep(out.join("preview.gif"))];
+    if crate::ffmpeg_available() {
+        animated.push(keep(out.join("preview.mp4")));
+    }
+    crate::write_take_animations(&columns, &animated.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
     if truth.is_some() {
         raster::write_png(
             &strip(&error_rows),
@@ -888,8 +893,8 @@ fn report_markdown(
                 "\nVertex errors in the target rig's units ({:?}). RBF pairs: the neutral and k − 1 poses \
                  sampled from the source's expression space (seed {}), each paired with its ground-truth \
                  target pose.\n\n![preview](preview.png)\n\nRows: the source, the target by each method \
-                 above, the ground truth. The whole take: [preview.gif](preview.gif) (source, RBF k = {}, \
-                 ours, ground truth).\n\n![error maps](error-maps.png)\n\nPer-pixel error of each \
+                 above, the ground truth. The whole take: [preview.gif](preview.gif) (and preview.mp4 where \
+                 ffmpeg is installed; source, RBF k = {}, ours, ground truth).\n\n![error maps](error-maps.png)\n\nPer-pixel error of each \
                  method's render against the ground truth's (rows as the table; white = {} or more).\n\n\
                  ![per-channel error](channels.png)\n",
                 target.units(),

@@ -398,11 +398,27 @@ pub fn preview_is_animated(path: &std::path::Path) -> Result<bool> {
     }
 }
 
-/// Writes the whole take animated at `path` (`.gif`, or `.mp4` through `ffmpeg`): one column per
-/// `(rig, animation)` pair (same frame count and rate), each face [`ANIMATED_PREVIEW_SIZE`]²; a
-/// GIF shows frames at up to [`raster::MAX_GIF_FPS`], an MP4 every frame at the take's rate.
-/// Returns the frames written.
+/// Whether the `ffmpeg` program runs on this machine (MP4 previews need it).
+pub fn ffmpeg_available() -> bool {
+    std::process::Command::new("ffmpeg")
+        .arg("-version")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// Writes the whole take animated at `path` (`.gif`, or `.mp4` through `ffmpeg`); see
+/// [`write_take_animations`]. Returns the frames written.
 pub fn write_take_animation(columns: &[(&Rig, &Animation)], path: &std::path::Path) -> Result<u64> {
+    Ok(write_take_animations(columns, &[path])?[0])
+}
+
+/// Writes the whole take animated at each of `paths` (`.gif`, or `.mp4` through `ffmpeg`),
+/// rendering each frame once: one column per `(rig, animation)` pair (same frame count and
+/// rate), each face [`ANIMATED_PREVIEW_SIZE`]²; a GIF shows frames at up to
+/// [`raster::MAX_GIF_FPS`], an MP4 every frame at the take's rate. Returns the frames each got.
+pub fn write_take_animations(columns: &[(&Rig, &Animation)], paths: &[&std::path::Path]) -> Result<Vec<u64>> {
     use rayon::prelude::*;
     let Some((_, first)) = columns.first() else { bail!("an animated preview needs an animation") };
     if columns.iter().any(|(_, a)| a.frame_count() != first.frame_count()) {
@@ -415,37 +431,52 @@ pub fn write_take_animation(columns: &[(&Rig, &Animation)], path: &std::path::Pa
             .collect::<Result<_>>()?;
         Ok(strip(&[row]))
     };
-    let mp4 = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mp4"));
-    let stride = if mp4 { 1 } else { raster::gif_stride(first.frame_rate()) };
-    let shown: Vec<usize> = (0..first.frame_count()).step_by(stride).collect();
     let samples: Vec<raster::Frame> =
         preview_frames(first, 4).into_par_iter().map(render).collect::<Result<_>>()?;
-    let rate = first.frame_rate() / stride as f32;
     enum Writer {
-        Gif(raster::GifWriter),
+        Gif(raster::GifWriter, usize),
         Mp4(raster::Mp4Writer),
     }
-    let mut writer = if mp4 {
-        Writer::Mp4(raster::Mp4Writer::create(path, samples[0].width, samples[0].height, rate)?)
-    } else {
-        Writer::Gif(raster::GifWriter::create(path, &samples, rate)?)
-    };
+    let gif_stride = raster::gif_stride(first.frame_rate());
+    let mut writers = Vec::new();
+    for path in paths {
+        writers.push(if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mp4")) {
+            let (w, h) = (samples[0].width, samples[0].height);
+            Writer::Mp4(raster::Mp4Writer::create(path, w, h, first.frame_rate())?)
+        } else {
+            let rate = first.frame_rate() / gif_stride as f32;
+            Writer::Gif(raster::GifWriter::create(path, &samples, rate)?, gif_stride)
+        });
+    }
+    let every_frame = writers.iter().any(|w| matches!(w, Writer::Mp4(_)));
+    let step = if every_frame { 1 } else { gif_stride };
+    let shown: Vec<usize> = (0..first.frame_count()).step_by(step).collect();
     for chunk in shown.chunks(32) {
         let frames: Vec<raster::Frame> = chunk.par_iter().map(|&f| render(f)).collect::<Result<_>>()?;
-        for frame in &frames {
-            match &mut writer {
-                Writer::Gif(w) => w.push(frame)?,
-                Writer::Mp4(w) => w.push(frame)?,
+        for (&f, frame) in chunk.iter().zip(&frames) {
+            for writer in &mut writers {
+                match writer {
+                    Writer::Gif(w, stride) if f % *stride == 0 => w.push(frame)?,
+                    Writer::Gif(..) => {}
+                    Writer::Mp4(w) => w.push(frame)?,
+                }
             }
         }
     }
-    let written = match &writer {
-        Writer::Gif(w) => w.frames(),
-        Writer::Mp4(w) => w.frames(),
-    };
-    match writer {
-        Writer::Gif(w) => w.finish()?,
-        Writer::Mp4(w) => w.finish()?,
+    let mut written = Vec::new();
+    for writer in writers {
+        written.push(match writer {
+            Writer::Gif(w, _) => {
+                let n = w.frames();
+                w.finish()?;
+                n
+            }
+            Writer::Mp4(w) => {
+                let n = w.frames();
+                w.finish()?;
+                n
+            }
+        });
     }
     Ok(written)
 }

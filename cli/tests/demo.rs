@@ -14,7 +14,9 @@ fn demo_writes_every_artefact_and_they_parse() {
     let out = temp_dir("demo");
     let options = DemoOptions { frames: 60, out: out.clone(), networks: None, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
-    assert_eq!(report.files.len(), 14, "{:?}", report.files);
+    // The whole take as MP4 too where ffmpeg is installed (CI installs it).
+    let mp4 = cli::ffmpeg_available();
+    assert_eq!(report.files.len(), 14 + mp4 as usize, "{:?}", report.files);
     for file in &report.files {
         assert!(file.is_file(), "{} missing", file.display());
         let name = file.file_name().unwrap().to_str().unwrap();
@@ -30,6 +32,16 @@ fn demo_writes_every_artefact_and_they_parse() {
                 "over-time.png" => assert!(png.height() > 4 * 100, "{}", png.height()),
                 other => panic!("unexpected image {other}"),
             }
+            continue;
+        }
+        if name == "preview.mp4" {
+            let probe = std::process::Command::new("ffprobe")
+                .args(["-v", "error", "-count_frames", "-show_entries", "stream=nb_read_frames,width"])
+                .args(["-of", "csv=p=0"])
+                .arg(file)
+                .output()
+                .unwrap();
+            assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "768,60", "every frame, 3 × 256 wide");
             continue;
         }
         if name == "preview.gif" {
