@@ -494,6 +494,17 @@ fn error_map(a: &raster::Frame, b: &raster::Frame) -> raster::Frame {
     raster::Frame { width: a.width, height: a.height, color, alpha: vec![1.0; a.color.len()] }
 }
 
+/// Whether the animated preview shows method `name` (source | each method | ground truth): not
+/// the neutral (it does not move), not the variants of ours or the bound without one of their
+/// steps, not name matching where it is the ground truth itself (its score is exact).
+fn animated_column(name: &str, score: Option<&Score>) -> bool {
+    let variant =
+        [NEUTRAL, OURS_UNCALIBRATED, OURS_UNSMOOTHED, OURS_WITHOUT_PROFILE, BPNET_ON_TRUTH_UNCALIBRATED]
+            .contains(&name);
+    let is_truth = name == NAME_MATCHING && score.is_some_and(|s| s.weight_mae == 0.0);
+    !variant && !is_truth
+}
+
 /// Channels shown in the report's plot over time.
 const TIME_PLOT_CHANNELS: usize = 4;
 
@@ -681,11 +692,9 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
         blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
     }
     raster::write_png(&strip(&preview_rows), &keep(out.join("preview.png")), raster::ColorEncoding::Srgb)?;
-    let first_rbf = spec.rbf_poses.first().map(|&k| rbf_label(k));
     let mut columns: Vec<(&Rig, &Animation)> = vec![(source, animation)];
-    for (name, anim) in &methods {
-        let shown = if truth.is_some() { Some(name) == first_rbf.as_ref() } else { name == NAME_MATCHING };
-        if shown || name == OURS {
+    for (m, (name, anim)) in methods.iter().enumerate() {
+        if animated_column(name, scores.get(m)) {
             columns.push((target, anim));
         }
     }
@@ -894,12 +903,17 @@ fn report_markdown(
                  sampled from the source's expression space (seed {}), each paired with its ground-truth \
                  target pose.\n\n![preview](preview.png)\n\nRows: the source, the target by each method \
                  above, the ground truth. The whole take: [preview.gif](preview.gif) (and preview.mp4 where \
-                 ffmpeg is installed; source, RBF k = {}, ours, ground truth).\n\n![error maps](error-maps.png)\n\nPer-pixel error of each \
+                 ffmpeg is installed): source, {}, ground truth.\n\n![error maps](error-maps.png)\n\nPer-pixel error of each \
                  method's render against the ground truth's (rows as the table; white = {} or more).\n\n\
                  ![per-channel error](channels.png)\n",
                 target.units(),
                 spec.seed,
-                spec.rbf_poses.first().map_or("none".into(), |k| k.to_string()),
+                scores
+                    .iter()
+                    .filter(|s| animated_column(&s.method, Some(s)))
+                    .map(|s| short_label(&s.method))
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 ERROR_MAP_FULL_SCALE
             ));
         }

@@ -16,6 +16,9 @@ fn demo_writes_every_artefact_and_they_parse() {
     let report = demo(&options).unwrap();
     // The whole take as MP4 too where ffmpeg is installed (CI installs it).
     let mp4 = cli::ffmpeg_available();
+    let exact = |s: &&cli::Score| s.method == cli::eval::NAME_MATCHING && s.weight_mae == 0.0;
+    let columns = 2 + report.scores.iter().filter(|s| s.method != cli::eval::NEUTRAL && !exact(s)).count();
+    assert!(columns >= 3, "source, RBF at least, ground truth");
     assert_eq!(report.files.len(), 14 + mp4 as usize, "{:?}", report.files);
     for file in &report.files {
         assert!(file.is_file(), "{} missing", file.display());
@@ -41,13 +44,18 @@ fn demo_writes_every_artefact_and_they_parse() {
                 .arg(file)
                 .output()
                 .unwrap();
-            assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "768,60", "every frame, 3 × 256 wide");
+            assert_eq!(
+                String::from_utf8_lossy(&probe.stdout).trim(),
+                format!("{},60", columns * 256),
+                "every frame"
+            );
             continue;
         }
         if name == "preview.gif" {
-            // The whole take: source | RBF | ground truth (no networks in this demo), 256² each.
+            // The whole take: source | each method that moves and is not the truth itself | the
+            // ground truth, 256² each.
             let mut gif = gif::DecodeOptions::new().read_info(std::fs::File::open(file).unwrap()).unwrap();
-            assert_eq!((gif.width(), gif.height()), (3 * 256, 256));
+            assert_eq!((gif.width() as usize, gif.height()), (columns * 256, 256));
             let mut frames = 0;
             while gif.read_next_frame().unwrap().is_some() {
                 frames += 1;
