@@ -137,6 +137,28 @@ pub struct Region {
     pub max: Option<[f32; 3]>,
 }
 
+impl Region {
+    /// Which of `positions` (the file's vertices, in order) the vertex ranges and bounds keep.
+    fn keep_vertices(&self, positions: &[[f32; 3]], manifest_path: &Path) -> Result<Vec<bool>, LoadError> {
+        let mut ranges = Vec::new();
+        for text in &self.vertices {
+            ranges.push(parse_range(text).ok_or_else(|| LoadError::Manifest {
+                at: Location::file(manifest_path),
+                message: format!("vertex range `{text}` is not `a..b` or `a..=b`"),
+            })?);
+        }
+        let (lo, hi) = (self.min.unwrap_or([f32::NEG_INFINITY; 3]), self.max.unwrap_or([f32::INFINITY; 3]));
+        Ok(positions
+            .iter()
+            .enumerate()
+            .map(|(v, p)| {
+                (ranges.is_empty() || ranges.iter().any(|&(a, b)| (a..b).contains(&v)))
+                    && (0..3).all(|c| lo[c] <= p[c] && p[c] <= hi[c])
+            })
+            .collect())
+    }
+}
+
 /// Format of a shape source.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -248,13 +270,6 @@ impl Manifest {
         };
         let mut mesh = obj::read_obj(&neutral_path)?;
 
-        let mut ranges = Vec::new();
-        for text in &self.region.vertices {
-            ranges.push(
-                parse_range(text)
-                    .ok_or_else(|| bad(format!("vertex range `{text}` is not `a..b` or `a..=b`")))?,
-            );
-        }
         let keep_group: Vec<bool> = mesh
             .groups
             .iter()
@@ -270,19 +285,7 @@ impl Manifest {
                 self.region.materials.is_empty() || self.region.materials.iter().any(|p| glob_match(p, m))
             })
             .collect();
-        let (lo, hi) = (
-            self.region.min.unwrap_or([f32::NEG_INFINITY; 3]),
-            self.region.max.unwrap_or([f32::INFINITY; 3]),
-        );
-        let keep_vertex: Vec<bool> = mesh
-            .positions
-            .iter()
-            .enumerate()
-            .map(|(v, p)| {
-                (ranges.is_empty() || ranges.iter().any(|&(a, b)| (a..b).contains(&v)))
-                    && (0..3).all(|c| lo[c] <= p[c] && p[c] <= hi[c])
-            })
-            .collect();
+        let keep_vertex = self.region.keep_vertices(&mesh.positions, manifest_path)?;
 
         let mut shapes = Vec::new();
         let mut shape_files = Vec::new();
@@ -368,23 +371,7 @@ impl Manifest {
             Some(selection) => select_morph_targets(full, selection, file, manifest_path)?,
             None => full,
         };
-        let mut ranges = Vec::new();
-        for text in &r.vertices {
-            ranges.push(
-                parse_range(text)
-                    .ok_or_else(|| bad(format!("vertex range `{text}` is not `a..b` or `a..=b`")))?,
-            );
-        }
-        let (lo, hi) = (r.min.unwrap_or([f32::NEG_INFINITY; 3]), r.max.unwrap_or([f32::INFINITY; 3]));
-        let keep: Vec<bool> = full
-            .neutral()
-            .iter()
-            .enumerate()
-            .map(|(v, p)| {
-                (ranges.is_empty() || ranges.iter().any(|&(a, b)| (a..b).contains(&v)))
-                    && (0..3).all(|c| lo[c] <= p[c] && p[c] <= hi[c])
-            })
-            .collect();
+        let keep = r.keep_vertices(full.neutral(), manifest_path)?;
         let mut rig = full.crop(&keep).map_err(|e| match e {
             crate::RigError::EmptyRegion => LoadError::EmptyRegion { at: Location::file(manifest_path) },
             e => e.into(),

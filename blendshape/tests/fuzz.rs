@@ -6,6 +6,9 @@
 
 use blendshape::{obj, target, Animation, Manifest, Profile};
 use proptest::prelude::*;
+use support::{glb, mutate_bytes, Mutation};
+
+mod support;
 use std::path::{Path, PathBuf};
 
 const CSV: &str = "Timecode,BlendShapeCount,EyeBlinkLeft,JawOpen,\"jaw,Open\"\n\
@@ -33,17 +36,8 @@ fn config() -> ProptestConfig {
     }
 }
 
-/// One edit of a valid file.
-#[derive(Debug, Clone)]
-enum Mutation {
-    Flip(usize, u8),
-    Cut(usize, usize),
-    Repeat(usize, usize),
-    Insert(usize, &'static str),
-}
-
 fn mutation() -> impl Strategy<Value = Mutation> {
-    let token = prop::sample::select(vec![
+    support::mutation(vec![
         ",",
         "\"",
         "\n",
@@ -69,47 +63,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         "\u{feff}",
         "\0",
         "é",
-    ]);
-    prop_oneof![
-        (any::<usize>(), any::<u8>()).prop_map(|(a, b)| Mutation::Flip(a, b)),
-        (any::<usize>(), 0usize..16).prop_map(|(a, n)| Mutation::Cut(a, n)),
-        (any::<usize>(), 0usize..32).prop_map(|(a, n)| Mutation::Repeat(a, n)),
-        (any::<usize>(), token).prop_map(|(a, t)| Mutation::Insert(a, t)),
-    ]
+    ])
 }
 
 fn mutate(valid: &str, edits: &[Mutation]) -> Vec<u8> {
     mutate_bytes(valid.as_bytes(), edits)
-}
-
-fn mutate_bytes(valid: &[u8], edits: &[Mutation]) -> Vec<u8> {
-    let mut bytes = valid.to_vec();
-    for edit in edits {
-        let at = |a: usize, len: usize| if len == 0 { 0 } else { a % (len + 1) };
-        match *edit {
-            Mutation::Flip(a, b) if !bytes.is_empty() => {
-                let i = a % bytes.len();
-                bytes[i] ^= b | 1;
-            }
-            Mutation::Flip(..) => {}
-            Mutation::Cut(a, n) => {
-                let i = at(a, bytes.len());
-                let end = (i + n).min(bytes.len());
-                bytes.drain(i..end);
-            }
-            Mutation::Repeat(a, n) => {
-                let i = at(a, bytes.len());
-                let end = (i + n).min(bytes.len());
-                let piece = bytes[i..end].to_vec();
-                bytes.splice(i..i, piece);
-            }
-            Mutation::Insert(a, t) => {
-                let i = at(a, bytes.len());
-                bytes.splice(i..i, t.bytes());
-            }
-        }
-    }
-    bytes
 }
 
 /// A small valid GLB (a quad with two morph targets, one sparse), as JSON text and binary chunk.
@@ -132,24 +90,6 @@ fn glb_seed() -> &'static (String, Vec<u8>) {
         let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
         (String::from_utf8(bytes[20..20 + json_len].to_vec()).unwrap(), bytes[28 + json_len..].to_vec())
     })
-}
-
-/// A GLB container around `json` and `bin` (lengths as the spec lays them out).
-fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
-    let mut text = json.to_vec();
-    while text.len() % 4 != 0 {
-        text.push(b' ');
-    }
-    let mut out = b"glTF".to_vec();
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&((28 + text.len() + bin.len()) as u32).to_le_bytes());
-    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&text);
-    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(bin);
-    out
 }
 
 fn scratch() -> PathBuf {

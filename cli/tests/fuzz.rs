@@ -10,6 +10,10 @@ use cli::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
+use support::{mutate_bytes, Mutation};
+
+#[path = "../../blendshape/tests/support/mod.rs"]
+mod support;
 
 fn config() -> ProptestConfig {
     let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64);
@@ -57,17 +61,8 @@ fn seeds() -> &'static Seeds {
     })
 }
 
-/// One edit of a file.
-#[derive(Debug, Clone)]
-enum Mutation {
-    Flip(usize, u8),
-    Cut(usize, usize),
-    Repeat(usize, usize),
-    Insert(usize, &'static str),
-}
-
 fn mutation() -> impl Strategy<Value = Mutation> {
-    let token = prop::sample::select(vec![
+    support::mutation(vec![
         "0",
         "-1",
         "1e30",
@@ -85,43 +80,7 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         "}",
         "NaN",
         "é",
-    ]);
-    prop_oneof![
-        (any::<usize>(), any::<u8>()).prop_map(|(a, b)| Mutation::Flip(a, b)),
-        (any::<usize>(), 0usize..24).prop_map(|(a, n)| Mutation::Cut(a, n)),
-        (any::<usize>(), 0usize..32).prop_map(|(a, n)| Mutation::Repeat(a, n)),
-        (any::<usize>(), token).prop_map(|(a, t)| Mutation::Insert(a, t)),
-    ]
-}
-
-fn mutate(valid: &[u8], edits: &[Mutation]) -> Vec<u8> {
-    let mut bytes = valid.to_vec();
-    for edit in edits {
-        let at = |a: usize, len: usize| if len == 0 { 0 } else { a % (len + 1) };
-        match *edit {
-            Mutation::Flip(a, b) if !bytes.is_empty() => {
-                let i = a % bytes.len();
-                bytes[i] ^= b | 1;
-            }
-            Mutation::Flip(..) => {}
-            Mutation::Cut(a, n) => {
-                let i = at(a, bytes.len());
-                let end = (i + n).min(bytes.len());
-                bytes.drain(i..end);
-            }
-            Mutation::Repeat(a, n) => {
-                let i = at(a, bytes.len());
-                let end = (i + n).min(bytes.len());
-                let piece = bytes[i..end].to_vec();
-                bytes.splice(i..i, piece);
-            }
-            Mutation::Insert(a, t) => {
-                let i = at(a, bytes.len());
-                bytes.splice(i..i, t.bytes());
-            }
-        }
-    }
-    bytes
+    ])
 }
 
 /// A mutated dataset manifest beside the real image, weight and parameter files: it opens or
@@ -189,7 +148,7 @@ proptest! {
         bytes in proptest::collection::vec(any::<u8>(), 0..256),
         arbitrary in any::<bool>(),
     ) {
-        let input = if arbitrary { bytes } else { mutate(seeds().manifest.as_bytes(), &edits) };
+        let input = if arbitrary { bytes } else { mutate_bytes(seeds().manifest.as_bytes(), &edits) };
         open_dataset(&input);
     }
 
@@ -203,10 +162,10 @@ proptest! {
         let valid = [&s.reenact, &s.bpnet][which];
         let input = if section == 3 {
             // The file itself (its checksum then mostly fails).
-            mutate(valid, &edits)
+            mutate_bytes(valid, &edits)
         } else {
             let mut parts = sections(valid);
-            parts[section] = mutate(&parts[section], &edits);
+            parts[section] = mutate_bytes(&parts[section], &edits);
             rechecksummed(&parts[0], &parts[1], &parts[2])
         };
         load_checkpoint(&input);
