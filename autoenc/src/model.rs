@@ -62,7 +62,20 @@ impl ReenactNetConfig {
                 self.image_size
             )));
         }
-        Ok(())
+        // Sizes may come from a checkpoint: bound them before anything is allocated.
+        let (mut parameters, mut largest, mut cin, mut side) =
+            (0.0f64, 0.0f64, 3.0f64, self.image_size as f64);
+        for &c in &self.channels {
+            let c = c as f64;
+            side /= 2.0;
+            parameters += 3.0 * (cin * c * 16.0 + c); // the encoder's and both decoders' mirrors
+            largest = largest.max(c * side * side);
+            cin = c;
+        }
+        let flat = cin * side * side;
+        parameters += 3.0 * flat * self.latent as f64;
+        largest = largest.max(self.latent as f64).max(3.0 * (self.image_size as f64).powi(2));
+        trainkit::check_network_size("ReenactNet", self.image_size, parameters, largest)
     }
 
     /// Side of the innermost feature map.

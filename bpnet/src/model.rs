@@ -44,7 +44,22 @@ impl BpNetConfig {
                 self.channels.len()
             )));
         }
-        Ok(())
+        // Sizes may come from a checkpoint: bound them before anything is allocated.
+        let (mut parameters, mut largest, mut cin, mut side) =
+            (0.0f64, 0.0f64, 3.0f64, self.image_size as f64);
+        for &c in &self.channels {
+            let c = c as f64;
+            side /= 2.0;
+            parameters += cin * c * 16.0 + c;
+            largest = largest.max(c * side * side);
+            cin = c;
+        }
+        let flat = cin * side * side;
+        parameters += flat * self.hidden as f64
+            + self.hidden as f64 * (1.0 + self.outputs as f64)
+            + self.outputs as f64;
+        largest = largest.max(self.hidden as f64).max(self.outputs as f64);
+        trainkit::check_network_size("BPNet", self.image_size, parameters, largest)
     }
 
     fn flat(&self) -> usize {

@@ -173,6 +173,28 @@ proptest! {
 }
 
 #[test]
+fn found_by_fuzzing() {
+    // Round 23 of the long run (FUZZ_SEED=1023): a checkpoint whose configuration asks for
+    // layers of millions of channels made burn allocate 16 TB and abort. Sizes are now bounded
+    // before anything is built, for both networks.
+    let s = seeds();
+    let device = trainkit::cpu_device();
+    for (bytes, key) in [(&s.bpnet, "channels"), (&s.reenact, "channels")] {
+        let [meta, model, optimizer] = sections(bytes);
+        let mut meta: serde_json::Value = serde_json::from_slice(&meta).unwrap();
+        meta["config"]["train"]["network"][key] = serde_json::json!([2_000_000, 2_000_000]);
+        let path = s.dir.join("huge.ckpt");
+        std::fs::write(&path, rechecksummed(&serde_json::to_vec(&meta).unwrap(), &model, &optimizer))
+            .unwrap();
+        let err = match meta["kind"].as_str() {
+            Some("bpnet") => bpnet::WeightPredictor::load(&path, &device).err().map(|e| e.to_string()),
+            _ => autoenc::Reenactor::load(&path, &device).err().map(|e| e.to_string()),
+        };
+        assert!(err.as_deref().is_some_and(|e| e.contains("past the limits")), "{err:?}");
+    }
+}
+
+#[test]
 fn the_seeds_are_valid_and_rechecksumming_is_faithful() {
     let s = seeds();
     open_dataset(s.manifest.as_bytes());

@@ -56,6 +56,36 @@ pub use order::BatchOrder;
 pub use progress::bar as progress_bar;
 pub use run::{check_finite, train, upgrade_train_config, LoopOptions, TrainSummary, Trainable};
 
+/// The largest network either model builds (parameters), so a configuration read from a
+/// checkpoint cannot ask for more memory than a machine has.
+pub const MAX_NETWORK_PARAMETERS: f64 = (1u64 << 30) as f64;
+/// The largest feature map of one image (values over channels and pixels) either model builds.
+pub const MAX_FEATURE_VALUES: f64 = (1u64 << 28) as f64;
+/// The largest image side either model takes.
+pub const MAX_NETWORK_IMAGE_SIDE: usize = 4096;
+
+/// Errors unless a network of `parameters` with feature maps of at most `feature_values` per image
+/// at `image_size` is within [`MAX_NETWORK_PARAMETERS`], [`MAX_FEATURE_VALUES`] and
+/// [`MAX_NETWORK_IMAGE_SIDE`] (figures in `f64`, so that no size can overflow on the way).
+pub fn check_network_size(
+    what: &str,
+    image_size: usize,
+    parameters: f64,
+    feature_values: f64,
+) -> Result<(), TrainError> {
+    if image_size > MAX_NETWORK_IMAGE_SIDE
+        || parameters > MAX_NETWORK_PARAMETERS
+        || feature_values > MAX_FEATURE_VALUES
+    {
+        return Err(TrainError::Config(format!(
+            "{what} at {image_size}² with {parameters:.3e} parameters and feature maps of {feature_values:.3e} values \
+             is past the limits ({MAX_NETWORK_IMAGE_SIDE}² images, {MAX_NETWORK_PARAMETERS:.0e} parameters, \
+             {MAX_FEATURE_VALUES:.0e} values per feature map)"
+        )));
+    }
+    Ok(())
+}
+
 /// The largest training batch (images per step, per identity for ReenactNet): past it one
 /// step's activations outgrow any machine this runs on.
 pub const MAX_BATCH: usize = 1024;
