@@ -185,7 +185,7 @@ fn check_accessor(
     let inside =
         |view: gltf::buffer::View, offset: usize, count: usize, element: usize| -> Result<(), LoadError> {
             let stride = view.stride().unwrap_or(element);
-            let end = stride
+            stride
                 .checked_mul(count - 1)
                 .and_then(|s| s.checked_add(element))
                 .and_then(|s| s.checked_add(offset))
@@ -193,7 +193,6 @@ fn check_accessor(
                 .ok_or_else(|| {
                     bad(format!("runs past its buffer view {} ({} bytes)", view.index(), view.length()))
                 })?;
-            let _ = end;
             let buffer = &doc.buffers[view.buffer().index()];
             if view.offset().checked_add(view.length()).is_none_or(|e| e > buffer.len()) {
                 return Err(bad(format!(

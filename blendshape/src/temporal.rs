@@ -33,6 +33,10 @@ pub struct OneEuro {
 }
 
 impl OneEuro {
+    /// The parameters retargeting uses ([`Smoothing::DEFAULT`]; chosen by measurement, see
+    /// docs/EXPERIMENTS.md).
+    pub const DEFAULT: OneEuro = OneEuro { min_cutoff_hz: 1.0, beta: 20.0, derivative_cutoff_hz: 1.0 };
+
     /// Smoothing factor of one low-pass step at `cutoff_hz` for samples `period_s` apart:
     /// `1 / (1 + τ/T)` with `τ = 1/(2π f_c)`.
     pub fn alpha(cutoff_hz: f64, period_s: f64) -> f64 {
@@ -84,8 +88,7 @@ pub enum Smoothing {
 impl Smoothing {
     /// The filter retargeting applies unless told otherwise (chosen by measurement: see
     /// docs/EXPERIMENTS.md).
-    pub const DEFAULT: Smoothing =
-        Smoothing::OneEuro(OneEuro { min_cutoff_hz: 1.0, beta: 20.0, derivative_cutoff_hz: 1.0 });
+    pub const DEFAULT: Smoothing = Smoothing::OneEuro(OneEuro::DEFAULT);
 
     /// `animation` with every channel filtered over its frames (at its frame rate); timecodes
     /// are kept.
@@ -138,7 +141,7 @@ impl FromStr for Smoothing {
             "default" => return Ok(Smoothing::DEFAULT),
             _ => {}
         }
-        let Smoothing::OneEuro(mut p) = Smoothing::DEFAULT else { unreachable!("the default filters") };
+        let mut p = OneEuro::DEFAULT;
         for part in s.split(',') {
             let (key, value) = part.split_once('=').ok_or_else(|| {
                 format!("`{part}`: expected off, default or KEY=VALUE (min-cutoff, beta, d-cutoff)")

@@ -213,22 +213,17 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         "[channels.jawOpen]\ngain = 0.5\noffset = 0.1\n[channels.eyeBlink]\nmax = 0.2\n",
     )
     .unwrap();
-    let retarget = |extra: &[&str], csv: &Path| {
-        let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
-            .args([
-                "retarget",
-                "--source",
-                "builtin:ada",
-                "--target",
-                "builtin:ben",
-                "--reenact",
-                &m("reenactnet"),
-            ])
-            .args(["--bpnet", &m("bpnet-target-both"), "--animation", rotating.to_str().unwrap()])
-            .args(["--out", csv.to_str().unwrap()])
+    let run_retarget = |extra: &[&str], csv: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+            .args(["retarget", "--source", "builtin:ada", "--target", "builtin:ben"])
+            .args(["--reenact", &m("reenactnet"), "--bpnet", &m("bpnet-target-both")])
+            .args(["--animation", rotating.to_str().unwrap(), "--out", csv.to_str().unwrap()])
             .args(extra)
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    let retarget = |extra: &[&str], csv: &Path| {
+        let run = run_retarget(extra, csv);
         assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
         Animation::read(csv, 60.0).unwrap()
     };
@@ -261,21 +256,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     for (extra, needle) in
         [(["--profile", profile.to_str().unwrap()], "jawOpn"), (["--preview", "x.jpg"], "x.jpg")]
     {
-        let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
-            .args([
-                "retarget",
-                "--source",
-                "builtin:ada",
-                "--target",
-                "builtin:ben",
-                "--reenact",
-                &m("reenactnet"),
-            ])
-            .args(["--bpnet", &m("bpnet-target-both"), "--animation", rotating.to_str().unwrap()])
-            .args(["--out", out.join("bad.csv").to_str().unwrap()])
-            .args(extra)
-            .output()
-            .unwrap();
+        let run = run_retarget(&extra, &out.join("bad.csv"));
         let stderr = String::from_utf8_lossy(&run.stderr);
         assert!(!run.status.success() && stderr.contains(needle), "{stderr}");
     }
