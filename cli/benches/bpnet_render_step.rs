@@ -16,7 +16,8 @@ fn step(c: &mut Criterion) {
         let dir = std::env::temp_dir().join(format!("faceretarget-bench-{rig_name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let spec = DatasetSpec { frames: 64, size: 64, seed: 3, shadows: true, jitter: Default::default() };
-        build(&built.rig, &FrameSource::Sampled(built.expression_space()), &spec, &dir, |_, _| {}).unwrap();
+        build(&built.rig, &FrameSource::Sampled(built.expression_space()), &spec, &dir, None, |_, _| {})
+            .unwrap();
         let data = Dataset::open(&dir).unwrap();
         let provider = RasterRenderingLoss::new(&built.rig, &data).unwrap();
         let device = trainkit::training_device();

@@ -287,12 +287,14 @@ fn append_at(path: &Path, len: u64) -> Result<std::fs::File> {
 }
 
 /// Builds (or resumes) the dataset of `rig` in `dir`. `progress(done, total)` is called after
-/// every chunk. Returns the final manifest.
+/// every chunk. When `stop` is set, returns after the current chunk with an error saying how
+/// far it got (what is on disk resumes). Returns the final manifest.
 pub fn build(
     rig: &Rig,
     source: &FrameSource,
     spec: &DatasetSpec,
     dir: &Path,
+    stop: Option<&std::sync::atomic::AtomicBool>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DatasetManifest> {
     if spec.frames == 0 || spec.size == 0 {
@@ -403,6 +405,14 @@ pub fn build(
     let settings = RenderSettings { shadows: spec.shadows, ..RenderSettings::new(spec.size, spec.size) };
     progress(manifest.frames_done, spec.frames);
     while manifest.frames_done < spec.frames {
+        if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+            bail!(
+                "stopped after {} of {} frames of {}: run the command again to resume",
+                manifest.frames_done,
+                spec.frames,
+                dir.display()
+            );
+        }
         let chunk: Vec<usize> =
             (manifest.frames_done..(manifest.frames_done + CHUNK).min(spec.frames)).collect();
         let rendered: Vec<(Vec<u8>, RenderParams)> = chunk

@@ -20,6 +20,7 @@ use std::path::PathBuf;
 pub mod config;
 pub mod dataset;
 pub mod eval;
+pub mod fit;
 pub mod pipeline;
 pub mod suite;
 

@@ -59,6 +59,27 @@ enum Command {
         #[arg(long)]
         no_networks: bool,
     },
+    /// Fit a retargeter for a source → target pair: the recommended recipe in one command
+    /// (datasets, ReenactNet, both rigs' BPNets) into a folder that `retarget --model` and `eval
+    /// --model` take. Ctrl-C stops after a checkpoint; the same command again resumes.
+    Fit {
+        /// The rig takes come from.
+        #[arg(long)]
+        source: RigSpec,
+        /// The rig they are retargeted to.
+        #[arg(long)]
+        target: RigSpec,
+        /// `recommended` (the settings that measured best; about half an hour on 2 cores) or
+        /// `tiny` (32², a few steps: a smoke test).
+        #[arg(long, default_value = "recommended")]
+        quality: String,
+        /// Seed of every dataset and network.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The retargeter's folder (datasets, checkpoints, `retargeter.json`).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Train a network on rendered datasets (see `dataset`). Rerun with `--resume` to continue an
     /// interrupted run.
     #[command(subcommand)]
@@ -166,6 +187,10 @@ enum Command {
     /// networks (needs `--source`), otherwise by channel names; head and eye rotation channels
     /// are passed through; optionally write a preview (a still strip or the animated take).
     Retarget {
+        /// A retargeter fitted by `fit` (its folder): the networks, and the rigs unless
+        /// `--source` / `--target` are given (they must be the ones it was fitted for).
+        #[arg(long, conflicts_with_all = ["reenact", "bpnet"])]
+        model: Option<PathBuf>,
         /// ReenactNet checkpoint (`train reenact`).
         #[arg(long, requires = "bpnet")]
         reenact: Option<PathBuf>,
@@ -178,8 +203,8 @@ enum Command {
         /// The rig the animation was made for (for the preview's top row).
         #[arg(long)]
         source: Option<RigSpec>,
-        #[arg(long)]
-        target: RigSpec,
+        #[arg(long, required_unless_present = "model")]
+        target: Option<RigSpec>,
         #[arg(long, default_value_t = 60.0)]
         fps: f32,
         /// Target animation: `.csv` (Live Link layout), `.json`, or `.glb` (the target character
@@ -205,11 +230,16 @@ enum Command {
     /// same frames, the networks' cycle consistency and the BPNet loss ablation; writes
     /// `report.md` with figures.
     Eval {
+        /// A retargeter fitted by `fit` (its folder): its networks (both BPNets, so the cycle is
+        /// measured too), and the rigs unless `--source` / `--target` are given (they must be
+        /// the ones it was fitted for).
+        #[arg(long, conflicts_with_all = ["reenact", "bpnet", "source_bpnet"])]
+        model: Option<PathBuf>,
         /// The rig the animation is for.
-        #[arg(long)]
-        source: RigSpec,
-        #[arg(long)]
-        target: RigSpec,
+        #[arg(long, required_unless_present = "model")]
+        source: Option<RigSpec>,
+        #[arg(long, required_unless_present = "model")]
+        target: Option<RigSpec>,
         /// Live Link Face CSV or JSON source animation (mapped onto the source rig by name);
         /// without it (and without `--suite`), a held-out animation is sampled from the source's
         /// expression space.
@@ -558,6 +588,31 @@ fn run(args: Args) -> Result<()> {
     let force = args.force;
     match args.command {
         Command::Train(command) => train(command)?,
+        Command::Fit { source, target, quality, seed, out } => {
+            let recipe = cli::fit::Recipe::named(&quality)?;
+            let (source_rig, target_rig) = (source.load()?, target.load()?);
+            let started = std::time::Instant::now();
+            let run = cli::pipeline::RunOptions { resume: true, progress: true, stop: Some(stop_flag()) };
+            let bundle = cli::fit::fit(
+                cli::fit::FitRig { spec: &source, rig: &source_rig },
+                cli::fit::FitRig { spec: &target, rig: &target_rig },
+                &recipe,
+                seed,
+                &out,
+                &run,
+                |stage| println!("[{}/{}] {}", stage.index, stage.count, stage.name),
+            )?;
+            println!(
+                "fitted {} → {} ({} recipe, seed {seed}) in {:.0} s: {}\n\
+                 retarget a take with: faceretarget retarget --model {} --animation TAKE.csv --out RESULT.csv",
+                source_rig.name(),
+                target_rig.name(),
+                recipe.name,
+                started.elapsed().as_secs_f32(),
+                bundle.dir.join(cli::fit::BUNDLE_FILE).display(),
+                out.display()
+            );
+        }
         Command::Demo { source, target, frames, seed, out, quality, no_networks } => {
             let networks = if no_networks { None } else { Some(cli::pipeline::Scale::named(&quality)?) };
             let options = DemoOptions {
@@ -605,6 +660,7 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Eval {
+            model,
             source: source_spec,
             target: target_spec,
             animation,
@@ -625,27 +681,41 @@ fn run(args: Args) -> Result<()> {
             out: destination,
         } => {
             let mut inputs: Vec<&std::path::Path> =
-                [&animation, &reenact, &bpnet, &source_bpnet, &test_data, &profile]
+                [&model, &animation, &reenact, &bpnet, &source_bpnet, &test_data, &profile]
                     .into_iter()
                     .filter_map(|p| p.as_deref())
                     .chain(suite.iter().map(PathBuf::as_path))
                     .chain(ablation.iter().map(PathBuf::as_path))
                     .collect();
-            inputs.extend(source_spec.path().into_iter().chain(target_spec.path()));
+            inputs.extend(source_spec.iter().chain(&target_spec).filter_map(|s| s.path()));
             let staged = cli::StagedFolder::begin(&destination, force, &inputs)?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             let out = staged.path().to_path_buf();
-            let (source, target) = (source_spec.load()?, target_spec.load()?);
+            let bundle = model.as_deref().map(cli::fit::Bundle::open).transpose()?;
+            let ((source_spec, source), (target_spec, target)) = match &bundle {
+                Some(bundle) => (
+                    bundle.rig(cli::fit::Role::Source, source_spec.as_ref())?,
+                    bundle.rig(cli::fit::Role::Target, target_spec.as_ref())?,
+                ),
+                None => {
+                    let (s, t) = (source_spec.context("--source")?, target_spec.context("--target")?);
+                    ((s.clone(), s.load()?), (t.clone(), t.load()?))
+                }
+            };
             let space = source_spec.expression_space(&source)?;
             let truth = cli::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
-            let models = match (reenact, bpnet) {
-                (Some(reenact), Some(target_bpnet)) => Some(cli::eval::TrainedModels {
+            let shadows = no_shadows.then_some(false);
+            let models = match (bundle, reenact, bpnet) {
+                (Some(bundle), ..) => {
+                    Some(cli::eval::TrainedModels { ablation, test_data, shadows, ..bundle.models() })
+                }
+                (None, Some(reenact), Some(target_bpnet)) => Some(cli::eval::TrainedModels {
                     reenact,
                     target_bpnet,
                     source_bpnet,
                     ablation,
                     test_data,
-                    shadows: no_shadows.then_some(false),
+                    shadows,
                 }),
                 _ => None,
             };
@@ -851,8 +921,9 @@ fn run(args: Args) -> Result<()> {
                 indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
                     .expect("valid template"),
             );
-            let manifest =
-                cli::dataset::build(&rig, &source, &options, &out, |done, _| bar.set_position(done as u64))?;
+            let manifest = cli::dataset::build(&rig, &source, &options, &out, None, |done, _| {
+                bar.set_position(done as u64)
+            })?;
             bar.finish();
             println!(
                 "{} frames of {} at {}² in {}",
@@ -895,8 +966,9 @@ fn run(args: Args) -> Result<()> {
             println!("wrote {} frames to {}", mapped.frame_count(), out.display());
         }
         Command::Retarget {
-            reenact: Some(reenact),
-            bpnet: Some(bpnet),
+            model,
+            reenact,
+            bpnet,
             animation,
             source,
             target,
@@ -905,21 +977,39 @@ fn run(args: Args) -> Result<()> {
             preview,
             smooth,
             profile,
-        } => {
+        } if model.is_some() || reenact.is_some() => {
+            let bundle = model.as_deref().map(cli::fit::Bundle::open).transpose()?;
+            let models = match &bundle {
+                Some(bundle) => bundle.models(),
+                None => cli::eval::TrainedModels {
+                    reenact: reenact.context("--reenact")?,
+                    target_bpnet: bpnet.context("--bpnet")?,
+                    ..Default::default()
+                },
+            };
+            let (reenact, bpnet) = (&models.reenact, &models.target_bpnet);
             let mut inputs = vec![animation.as_path(), reenact.as_path(), bpnet.as_path()];
             inputs.extend(profile.as_deref());
-            inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
+            inputs.extend(source.iter().chain(&target).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
                 cli::check_output_is_not_an_input(written, &inputs)?;
                 cli::check_output_is_new(written, force)?;
             }
             preview.as_deref().map(cli::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
-            let Some(source) = source else {
-                anyhow::bail!("retargeting through the networks needs --source")
+            let ((_, source), (target_spec, target)) = match &bundle {
+                Some(bundle) => (
+                    bundle.rig(cli::fit::Role::Source, source.as_ref())?,
+                    bundle.rig(cli::fit::Role::Target, target.as_ref())?,
+                ),
+                None => {
+                    let Some(source) = source else {
+                        anyhow::bail!("retargeting through the networks needs --source")
+                    };
+                    let target = target.context("--target")?;
+                    ((source.clone(), source.load()?), (target.clone(), target.load()?))
+                }
             };
-            let target_spec = target.clone();
-            let (source, target) = (source.load()?, target.load()?);
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             if let Some(p) = &profile {
                 p.check_channels(&target.shape_names().collect::<Vec<_>>())?;
@@ -929,7 +1019,7 @@ fn run(args: Args) -> Result<()> {
             print!("{}", map.report);
             let on_source = take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?;
             let mut nets =
-                cli::pipeline::NetworkRetargeter::load(&source, &target, &reenact, &bpnet, None, None)?;
+                cli::pipeline::NetworkRetargeter::load(&source, &target, reenact, bpnet, None, None)?;
             nets.smoothing = smooth;
             let nodes = profile.as_ref().map(|p| p.nodes.clone()).unwrap_or_default();
             if let Some(p) = profile {
@@ -977,6 +1067,7 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Retarget { animation, source, target, fps, out, preview, profile, .. } => {
+            let target = target.context("--target")?;
             let mut inputs = vec![animation.as_path()];
             inputs.extend(profile.as_deref());
             inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));

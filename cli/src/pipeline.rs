@@ -926,9 +926,14 @@ pub fn train_networks(
         let dir = data.join(name);
         let bar = trainkit::progress_bar(frames as u64, 0, run.progress);
         bar.set_message(format!("dataset {name}"));
-        build(rig, &FrameSource::Sampled(space.clone()), &spec(frames, seed), &dir, |done, _| {
-            bar.set_position(done as u64)
-        })?;
+        build(
+            rig,
+            &FrameSource::Sampled(space.clone()),
+            &spec(frames, seed),
+            &dir,
+            run.stop.as_deref(),
+            |done, _| bar.set_position(done as u64),
+        )?;
         bar.finish_and_clear();
         Dataset::open(&dir)
     };

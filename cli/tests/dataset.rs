@@ -24,7 +24,8 @@ fn datasets_are_valid_deterministic_and_resumable() {
     let source = FrameSource::Sampled(space.clone());
     let a = temp_dir("a");
     let mut calls = Vec::new();
-    let manifest = build(&ada.rig, &source, &spec(5), &a, |done, total| calls.push((done, total))).unwrap();
+    let manifest =
+        build(&ada.rig, &source, &spec(5), &a, None, |done, total| calls.push((done, total))).unwrap();
     assert_eq!(manifest.frames_done, 70);
     assert_eq!(calls.last(), Some(&(70, 70)));
     let data = Dataset::open(&a).unwrap();
@@ -43,7 +44,7 @@ fn datasets_are_valid_deterministic_and_resumable() {
     assert_eq!(distinct_images.len(), 70);
     // Same settings, same bytes.
     let b = temp_dir("b");
-    build(&ada.rig, &source, &spec(5), &b, |_, _| {}).unwrap();
+    build(&ada.rig, &source, &spec(5), &b, None, |_, _| {}).unwrap();
     assert_eq!(read_all(&a), read_all(&b));
     // An interrupted run: the manifest says 10 frames, a partial record trails the images.
     let text = std::fs::read_to_string(b.join("manifest.json")).unwrap();
@@ -54,14 +55,14 @@ fn datasets_are_valid_deterministic_and_resumable() {
     std::fs::write(b.join("images.u8"), &images[..10 * 24 * 24 * 3 + 100]).unwrap();
     assert!(Dataset::open(&b).unwrap_err().to_string().contains("only 10 of 70"));
     let mut resumed_from = None;
-    build(&ada.rig, &source, &spec(5), &b, |done, _| {
+    build(&ada.rig, &source, &spec(5), &b, None, |done, _| {
         resumed_from.get_or_insert(done);
     })
     .unwrap();
     assert_eq!(resumed_from, Some(10));
     assert_eq!(read_all(&a), read_all(&b), "a resumed dataset equals an uninterrupted one");
     // Other settings in the same folder, or another rig, are clear errors.
-    let err = build(&ada.rig, &source, &spec(6), &b, |_, _| {}).unwrap_err().to_string();
+    let err = build(&ada.rig, &source, &spec(6), &b, None, |_, _| {}).unwrap_err().to_string();
     assert!(err.contains("other settings"), "{err}");
     let ben = blendshape::procedural::builtin("ben").unwrap().rig;
     let err = Dataset::open(&a).unwrap().check_rig(&ben).unwrap_err().to_string();
@@ -73,6 +74,7 @@ fn datasets_are_valid_deterministic_and_resumable() {
         &FrameSource::Sampled(blendshape::procedural::builtin("ben").unwrap().expression_space()),
         &spec(5),
         &c,
+        None,
         |_, _| {},
     )
     .unwrap();
@@ -118,7 +120,7 @@ fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
     // A dataset of the previous format is refused with what to do.
     let dir = temp_dir("v1");
     let ada = blendshape::procedural::builtin("ada").unwrap();
-    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &spec(1), &dir, |_, _| {}).unwrap();
+    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &spec(1), &dir, None, |_, _| {}).unwrap();
     let manifest = dir.join("manifest.json");
     let text = std::fs::read_to_string(&manifest).unwrap().replace("\"version\": 2", "\"version\": 1");
     std::fs::write(&manifest, text).unwrap();
@@ -132,7 +134,7 @@ fn without_jitter_every_frame_is_in_the_retargeting_view() {
     let dir = temp_dir("still");
     let still =
         DatasetSpec { frames: 6, jitter: cli::dataset::RelativeJitter::default().scaled(0.0), ..spec(3) };
-    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &still, &dir, |_, _| {}).unwrap();
+    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &still, &dir, None, |_, _| {}).unwrap();
     let data = Dataset::open(&dir).unwrap();
     let (scene, settings) = cli::pipeline::dataset_view(&ada.rig, &data);
     for i in 0..6 {
@@ -150,6 +152,7 @@ fn without_jitter_every_frame_is_in_the_retargeting_view() {
         &FrameSource::Sampled(ada.expression_space()),
         &DatasetSpec { frames: 6, ..spec(3) },
         &jittered,
+        None,
         |_, _| {},
     )
     .unwrap();

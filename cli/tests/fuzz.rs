@@ -42,8 +42,15 @@ fn seeds() -> &'static Seeds {
         let ada = blendshape::procedural::builtin("ada").unwrap();
         let spec = DatasetSpec { frames: 4, size: 32, seed: 1, shadows: true, jitter: Default::default() };
         for (rig, name) in [(&ben, "ben"), (&ada, "ada")] {
-            build(&rig.rig, &FrameSource::Sampled(rig.expression_space()), &spec, &dir.join(name), |_, _| {})
-                .unwrap();
+            build(
+                &rig.rig,
+                &FrameSource::Sampled(rig.expression_space()),
+                &spec,
+                &dir.join(name),
+                None,
+                |_, _| {},
+            )
+            .unwrap();
         }
         let (ben_data, ada_data) =
             (Dataset::open(&dir.join("ben")).unwrap(), Dataset::open(&dir.join("ada")).unwrap());

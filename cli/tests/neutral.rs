@@ -31,7 +31,7 @@ fn neutral_in_neutral_out() {
     let make = |built: &blendshape::procedural::BuiltinRig, name: &str| {
         let dir = out.join(name);
         let source = FrameSource::Mixture(built.expression_space(), PoseMixture::performance());
-        build(&built.rig, &source, &spec, &dir, |_, _| {}).unwrap();
+        build(&built.rig, &source, &spec, &dir, None, |_, _| {}).unwrap();
         Dataset::open(&dir).unwrap()
     };
     let (source_data, target_data) = (make(&ada, "ada"), make(&ben, "ben"));

@@ -20,7 +20,7 @@ fn rendering_loss_gradient_matches_finite_differences() {
     let ben = blendshape::procedural::builtin("ben").unwrap();
     let dir = temp_dir("fd");
     let spec = DatasetSpec { frames: 3, size: 48, seed: 11, shadows: true, jitter: Default::default() };
-    build(&ben.rig, &FrameSource::Sampled(ben.expression_space()), &spec, &dir, |_, _| {}).unwrap();
+    build(&ben.rig, &FrameSource::Sampled(ben.expression_space()), &spec, &dir, None, |_, _| {}).unwrap();
     let data = Dataset::open(&dir).unwrap();
     let loss = RasterRenderingLoss::new(&ben.rig, &data).unwrap();
     let k = ben.rig.shape_count();

@@ -1,0 +1,399 @@
+//! `fit`: the recommended recipe for a source → target pair in one call, and the bundle it
+//! leaves behind.
+//!
+//! - [`Recipe`]: what is trained and how long — the settings that measured best on the real
+//!   rigs ([`Recipe::recommended`], `docs/EXPERIMENTS.md`), or [`Recipe::tiny`] for tests.
+//! - [`fit`]: renders the datasets, trains ReenactNet and both rigs' BPNets under one folder,
+//!   resuming whatever an earlier run left, then writes the bundle's `retargeter.json` last.
+//! - [`Bundle`]: a fitted folder opened again: the checkpoints it names, both rigs' hashes, and
+//!   the check that a bundle is used with the rigs it was fitted for.
+//!
+//! Folder layout (`DIR`): `data/{source-still,target-still,source,target}` (the ReenactNet pair
+//! in the retargeting view, and each rig under camera and light jitter for its BPNet),
+//! `models/{reenactnet,bpnet-target,bpnet-source}`, and `retargeter.json`.
+
+use crate::dataset::{build, rig_hash, Dataset, DatasetSpec, FrameSource, RelativeJitter, View};
+use crate::eval::TrainedModels;
+use crate::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
+use crate::RigSpec;
+use anyhow::{bail, Context, Result};
+use blendshape::{PoseMixture, Rig};
+use bpnet::{LossMode, WeightLoss};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The bundle's file name inside its folder.
+pub const BUNDLE_FILE: &str = "retargeter.json";
+/// The `format` field of [`BUNDLE_FILE`].
+pub const BUNDLE_FORMAT: &str = "faceretarget-retargeter";
+/// The bundle format version this build writes and reads.
+pub const BUNDLE_VERSION: u32 = 1;
+/// The largest `retargeter.json` read (it names a few files; anything bigger is not one).
+const MAX_BUNDLE_BYTES: u64 = 1 << 20;
+
+/// What [`fit`] trains, and for how long.
+#[derive(Debug, Clone)]
+pub struct Recipe {
+    /// `recommended` or `tiny`.
+    pub name: String,
+    /// Network widths, image side, batch sizes and learning rate.
+    pub scale: Scale,
+    /// Frames per dataset.
+    pub frames: usize,
+    /// ReenactNet optimizer steps.
+    pub reenact_steps: u64,
+    /// Steps of each BPNet.
+    pub bpnet_steps: u64,
+    /// BPNet's loss: `L_w` alone measured best on the real rigs.
+    pub bpnet_loss: LossMode,
+    /// The form of `L_w`.
+    pub weight_loss: WeightLoss,
+    /// Register the source images onto the target's layout before ReenactNet trains.
+    pub align_source: bool,
+    /// The poses the datasets sample.
+    pub poses: PoseMixture,
+}
+
+impl Recipe {
+    /// Frames per dataset of the recommended recipe (`dataset --frames`' default).
+    pub const FRAMES: usize = 15_000;
+    /// ReenactNet steps of the recommended recipe (`train reenact --steps`' default).
+    pub const REENACT_STEPS: u64 = 9_000;
+    /// BPNet steps of the recommended recipe (`train bpnet --steps`' default).
+    pub const BPNET_STEPS: u64 = 3_000;
+
+    /// The settings that measured best on ICT-FaceKit → MakeHuman over the evaluation suite:
+    /// 64², the demo's widths, 15,000 performance-like poses per dataset, ReenactNet on
+    /// jitter-free pairs with the source aligned, 9,000 steps; BPNets on jittered renders with
+    /// an `L2` weight loss, 3,000 steps. About half an hour on 2 cores.
+    pub fn recommended() -> Self {
+        Self {
+            name: "recommended".into(),
+            scale: Scale::demo(),
+            frames: Self::FRAMES,
+            reenact_steps: Self::REENACT_STEPS,
+            bpnet_steps: Self::BPNET_STEPS,
+            bpnet_loss: LossMode::Weights,
+            weight_loss: WeightLoss::L2,
+            align_source: true,
+            poses: PoseMixture::performance(),
+        }
+    }
+
+    /// The same recipe at 32², tiny networks and a few steps: seconds, for tests.
+    pub fn tiny() -> Self {
+        let scale = Scale::tiny();
+        Self {
+            name: "tiny".into(),
+            frames: scale.frames,
+            reenact_steps: scale.reenact_steps,
+            bpnet_steps: scale.bpnet_steps,
+            scale,
+            ..Self::recommended()
+        }
+    }
+
+    /// By name: `recommended` or `tiny`.
+    pub fn named(name: &str) -> Result<Self> {
+        match name {
+            "recommended" => Ok(Self::recommended()),
+            "tiny" => Ok(Self::tiny()),
+            other => bail!("quality {other:?}: expected recommended or tiny"),
+        }
+    }
+
+    /// The view every dataset and network of this recipe shares.
+    pub fn view(&self) -> View {
+        View { size: self.scale.size, shadows: true, framing: crate::dataset::FORMAT_VERSION }
+    }
+}
+
+/// A rig with where it came from, as [`fit`] and [`Bundle`] take it.
+pub struct FitRig<'a> {
+    /// Where it was loaded from.
+    pub spec: &'a RigSpec,
+    /// The rig.
+    pub rig: &'a Rig,
+}
+
+/// One step of [`fit`], for progress lines.
+#[derive(Debug, Clone, Copy)]
+pub struct Stage<'a> {
+    /// 1-based.
+    pub index: usize,
+    /// Of this many.
+    pub count: usize,
+    /// What it does.
+    pub name: &'a str,
+}
+
+/// Runs `recipe` for `source` → `target` into `dir`: datasets, ReenactNet, the target's BPNet
+/// (retargeting) and the source's (cycle consistency). Every stage resumes what an earlier run
+/// in `dir` left; a folder made with other rigs or another recipe is refused by the first stage
+/// that disagrees. `stage` is called before each stage. Writes `dir/retargeter.json` last.
+pub fn fit(
+    source: FitRig,
+    target: FitRig,
+    recipe: &Recipe,
+    seed: u64,
+    dir: &Path,
+    run: &RunOptions,
+    mut stage: impl FnMut(Stage),
+) -> Result<Bundle> {
+    let count = 7;
+    let mut step = 0;
+    let mut next = |name: &str| {
+        step += 1;
+        stage(Stage { index: step, count, name });
+    };
+    let source_space = source.spec.expression_space(source.rig)?;
+    let target_space = target.spec.expression_space(target.rig)?;
+    let dataset =
+        |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, jitter: f32| -> Result<Dataset> {
+            let folder = dir.join("data").join(name);
+            let spec = DatasetSpec {
+                frames: recipe.frames,
+                size: recipe.scale.size,
+                seed,
+                shadows: true,
+                jitter: RelativeJitter::default().scaled(jitter),
+            };
+            let bar = trainkit::progress_bar(recipe.frames as u64, 0, run.progress);
+            bar.set_message(format!("dataset {name}"));
+            build(
+                rig,
+                &FrameSource::Mixture(space.clone(), recipe.poses),
+                &spec,
+                &folder,
+                run.stop.as_deref(),
+                |done, _| bar.set_position(done as u64),
+            )
+            .with_context(|| format!("dataset {}", folder.display()))?;
+            bar.finish_and_clear();
+            Dataset::open(&folder)
+        };
+    next("source dataset in the retargeting view");
+    let source_still = dataset(source.rig, &source_space, "source-still", 0.0)?;
+    next("target dataset in the retargeting view");
+    let target_still = dataset(target.rig, &target_space, "target-still", 0.0)?;
+    next("source dataset under camera and light jitter");
+    let source_jittered = dataset(source.rig, &source_space, "source", 1.0)?;
+    next("target dataset under camera and light jitter");
+    let target_jittered = dataset(target.rig, &target_space, "target", 1.0)?;
+
+    let resume = RunOptions { resume: true, ..run.clone() };
+    let models = dir.join("models");
+    next("ReenactNet");
+    let config = autoenc::ReenactTrainConfig {
+        align_source: recipe.align_source,
+        ..recipe.scale.reenact_config(seed)
+    };
+    train_reenact(
+        &source_still,
+        &target_still,
+        config,
+        recipe.reenact_steps,
+        &models.join("reenactnet"),
+        &resume,
+    )?;
+    for (rig, data, name) in
+        [(target.rig, &target_jittered, "target"), (source.rig, &source_jittered, "source")]
+    {
+        next(&format!("BPNet of the {name} rig"));
+        let mut config = recipe.scale.bpnet_config(rig, recipe.bpnet_loss, seed);
+        config.weight_loss = recipe.weight_loss;
+        train_bpnet(rig, data, config, recipe.bpnet_steps, &models.join(format!("bpnet-{name}")), &resume)?;
+    }
+    let file = BundleFile {
+        format: BUNDLE_FORMAT.into(),
+        version: BUNDLE_VERSION,
+        recipe: recipe.name.clone(),
+        seed,
+        view: recipe.view().to_string(),
+        source: BundleRig::of(&source)?,
+        target: BundleRig::of(&target)?,
+        reenact: PathBuf::from("models/reenactnet/checkpoint.ckpt"),
+        target_bpnet: PathBuf::from("models/bpnet-target/checkpoint.ckpt"),
+        source_bpnet: PathBuf::from("models/bpnet-source/checkpoint.ckpt"),
+    };
+    trainkit::write_atomic(&dir.join(BUNDLE_FILE), &serde_json::to_vec_pretty(&file)?)?;
+    Bundle::open(dir)
+}
+
+/// A rig as a bundle records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BundleRig {
+    /// The rig's name.
+    pub name: String,
+    /// [`rig_hash`] of its geometry and shapes.
+    pub hash: String,
+    /// Where it was loaded from: `builtin:NAME`, or the manifest's (or glTF file's) absolute
+    /// path, used when a command is not given the rig.
+    pub spec: String,
+}
+
+impl BundleRig {
+    fn of(rig: &FitRig) -> Result<Self> {
+        let spec = match rig.spec {
+            RigSpec::Builtin(name) => format!("builtin:{name}"),
+            RigSpec::Manifest(path) => path
+                .canonicalize()
+                .with_context(|| format!("resolving {}", path.display()))?
+                .to_string_lossy()
+                .into_owned(),
+        };
+        Ok(Self { name: rig.rig.name().into(), hash: rig_hash(rig.rig), spec })
+    }
+}
+
+/// `retargeter.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BundleFile {
+    /// Always [`BUNDLE_FORMAT`].
+    pub format: String,
+    /// [`BUNDLE_VERSION`].
+    pub version: u32,
+    /// The [`Recipe`]'s name.
+    pub recipe: String,
+    /// The seed of every dataset and network.
+    pub seed: u64,
+    /// The [`View`] the networks were trained in, as its text.
+    pub view: String,
+    /// The rig takes come from.
+    pub source: BundleRig,
+    /// The rig they are retargeted to.
+    pub target: BundleRig,
+    /// ReenactNet's checkpoint, relative to the bundle's folder.
+    pub reenact: PathBuf,
+    /// The target's BPNet, relative to the folder.
+    pub target_bpnet: PathBuf,
+    /// The source's BPNet (cycle consistency), relative to the folder.
+    pub source_bpnet: PathBuf,
+}
+
+/// A fitted retargeter: [`fit`]'s folder, opened.
+#[derive(Debug, Clone)]
+pub struct Bundle {
+    /// The folder.
+    pub dir: PathBuf,
+    /// What `retargeter.json` says.
+    pub file: BundleFile,
+}
+
+/// Which of a bundle's rigs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The rig takes come from.
+    Source,
+    /// The rig they are retargeted to.
+    Target,
+}
+
+impl Role {
+    fn name(self) -> &'static str {
+        match self {
+            Role::Source => "source",
+            Role::Target => "target",
+        }
+    }
+}
+
+impl Bundle {
+    /// Reads `dir/retargeter.json`; its checkpoints must be files inside `dir`.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let path = dir.join(BUNDLE_FILE);
+        let meta = std::fs::metadata(&path).with_context(|| {
+            format!("{} is not a fitted retargeter (no {BUNDLE_FILE}: run `faceretarget fit`)", dir.display())
+        })?;
+        if !meta.is_file() || meta.len() > MAX_BUNDLE_BYTES {
+            bail!("{} is not a {BUNDLE_FILE} (a file of at most {MAX_BUNDLE_BYTES} bytes)", path.display());
+        }
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let file: BundleFile = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{} is not a retargeter bundle", path.display()))?;
+        if file.format != BUNDLE_FORMAT || file.version != BUNDLE_VERSION {
+            bail!(
+                "{}: format {:?} version {}, this build reads {BUNDLE_FORMAT:?} version {BUNDLE_VERSION}",
+                path.display(),
+                file.format,
+                file.version
+            );
+        }
+        for (what, relative) in [
+            ("reenact", &file.reenact),
+            ("target_bpnet", &file.target_bpnet),
+            ("source_bpnet", &file.source_bpnet),
+        ] {
+            let inside = relative.components().all(|c| matches!(c, std::path::Component::Normal(_)));
+            if !inside || relative.as_os_str().is_empty() {
+                bail!(
+                    "{}: {what} = {} must be a path inside the bundle's folder",
+                    path.display(),
+                    relative.display()
+                );
+            }
+            if !dir.join(relative).is_file() {
+                bail!("{}: {what} names {}, which is missing", path.display(), dir.join(relative).display());
+            }
+        }
+        Ok(Self { dir: dir.to_path_buf(), file })
+    }
+
+    fn recorded(&self, role: Role) -> &BundleRig {
+        match role {
+            Role::Source => &self.file.source,
+            Role::Target => &self.file.target,
+        }
+    }
+
+    /// The rig to use as `role`: `given` if any (it must be the rig the bundle was fitted for),
+    /// else the one the bundle recorded. Returns where it came from and the rig.
+    pub fn rig(&self, role: Role, given: Option<&RigSpec>) -> Result<(RigSpec, Rig)> {
+        let recorded = self.recorded(role);
+        let spec = match given {
+            Some(spec) => spec.clone(),
+            None => recorded.spec.parse::<RigSpec>().map_err(anyhow::Error::msg)?,
+        };
+        let rig = spec.load().with_context(|| {
+            format!(
+                "{} records its {} rig as {}; pass --{} if it has moved",
+                self.dir.display(),
+                role.name(),
+                recorded.spec,
+                role.name()
+            )
+        })?;
+        self.check_rig(role, &rig)?;
+        Ok((spec, rig))
+    }
+
+    /// Errors unless `rig` is the bundle's `role` rig (by [`rig_hash`]), naming both.
+    pub fn check_rig(&self, role: Role, rig: &Rig) -> Result<()> {
+        let recorded = self.recorded(role);
+        let hash = rig_hash(rig);
+        if hash != recorded.hash {
+            bail!(
+                "{} was fitted for the {} rig {}@{} ({}), not for {}@{hash}: fit a retargeter for these rigs",
+                self.dir.display(),
+                role.name(),
+                recorded.name,
+                recorded.hash,
+                recorded.spec,
+                rig.name()
+            );
+        }
+        Ok(())
+    }
+
+    /// The checkpoints, for [`crate::eval`] and [`crate::pipeline::NetworkRetargeter::load`].
+    pub fn models(&self) -> TrainedModels {
+        TrainedModels {
+            reenact: self.dir.join(&self.file.reenact),
+            target_bpnet: self.dir.join(&self.file.target_bpnet),
+            source_bpnet: Some(self.dir.join(&self.file.source_bpnet)),
+            ..TrainedModels::default()
+        }
+    }
+}

@@ -1,0 +1,335 @@
+//! `fit` and its bundle end to end at tiny scale: the recipe's folder, resuming, `retarget
+//! --model` and `eval --model`, and a bundle used with the wrong rig, in the wrong view, or
+//! tampered with.
+
+use blendshape::Animation;
+use cli::fit::{fit, Bundle, FitRig, Recipe, Role, BUNDLE_FILE};
+use cli::pipeline::RunOptions;
+use cli::RigSpec;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("faceretarget-fit-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn bin(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_faceretarget")).args(args).output().unwrap()
+}
+
+fn ok(run: &Output) -> String {
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    stdout
+}
+
+fn failure(run: &Output) -> String {
+    assert!(!run.status.success(), "expected a failure: {}", String::from_utf8_lossy(&run.stdout));
+    String::from_utf8_lossy(&run.stderr).into_owned()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &to.join(entry.file_name()));
+        } else {
+            std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+        }
+    }
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
+    let root = temp_dir("bundle");
+    let dir = root.join("ada-ben");
+    let run = bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--quality", "tiny"]);
+    assert!(failure(&run).contains("--out"), "the folder is required");
+    let stdout = ok(&bin(&[
+        "fit",
+        "--source",
+        "builtin:ada",
+        "--target",
+        "builtin:ben",
+        "--quality",
+        "tiny",
+        "--out",
+        s(&dir),
+    ]));
+    for stage in 1..=7 {
+        assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
+    }
+    assert!(stdout.contains("retarget --model"), "{stdout}");
+
+    // The folder: four datasets of the recipe's size and view, three checkpoints of its length.
+    let recipe = Recipe::tiny();
+    for (name, jitter) in [("source-still", 0.0), ("target-still", 0.0), ("source", 0.08), ("target", 0.08)] {
+        let data = cli::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
+        assert_eq!((data.manifest.frames, data.manifest.width), (recipe.frames, recipe.scale.size), "{name}");
+        assert_eq!(data.manifest.jitter.camera_angle, jitter, "{name}");
+        assert_eq!(data.view(), recipe.view(), "{name}");
+        assert!(data.manifest.source.contains("poses neutral=0.1"), "performance-like poses: {name}");
+    }
+    for (model, steps) in [
+        ("reenactnet", recipe.reenact_steps),
+        ("bpnet-target", recipe.bpnet_steps),
+        ("bpnet-source", recipe.bpnet_steps),
+    ] {
+        let ckpt =
+            trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
+        assert_eq!(ckpt.meta.step, steps, "{model}");
+        if model.starts_with("bpnet") {
+            let train = &ckpt.meta.config["train"];
+            assert_eq!(
+                (train["mode"].as_str(), train["weight_loss"].as_str()),
+                (Some("weights"), Some("l2"))
+            );
+        } else {
+            assert!(ckpt.meta.config["train"]["align_source"].as_bool().unwrap(), "{:?}", ckpt.meta.config);
+        }
+    }
+    let bundle = Bundle::open(&dir).unwrap();
+    assert_eq!(
+        (bundle.file.source.spec.as_str(), bundle.file.target.spec.as_str()),
+        ("builtin:ada", "builtin:ben")
+    );
+    assert_eq!(bundle.file.view, "32² images, shadows, framing v2");
+    let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
+
+    // The same command again finds everything done and changes nothing.
+    let checkpoint = dir.join("models/reenactnet/checkpoint.ckpt");
+    let before = std::fs::read(&checkpoint).unwrap();
+    ok(&bin(&[
+        "fit",
+        "--source",
+        "builtin:ada",
+        "--target",
+        "builtin:ben",
+        "--quality",
+        "tiny",
+        "--out",
+        s(&dir),
+    ]));
+    assert_eq!(std::fs::read(&checkpoint).unwrap(), before);
+    assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
+
+    // `retarget --model` alone (rigs from the bundle) gives exactly what the separate
+    // checkpoints give.
+    let take = root.join("take.csv");
+    ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "12", "--seed", "3", "--out", s(&take)]));
+    let by_model = root.join("by-model.csv");
+    ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&by_model)]));
+    let by_flags = root.join("by-flags.csv");
+    let m = |name: &str| dir.join("models").join(name).join("checkpoint.ckpt");
+    ok(&bin(&[
+        "retarget",
+        "--source",
+        "builtin:ada",
+        "--target",
+        "builtin:ben",
+        "--reenact",
+        s(&m("reenactnet")),
+        "--bpnet",
+        s(&m("bpnet-target")),
+        "--animation",
+        s(&take),
+        "--out",
+        s(&by_flags),
+    ]));
+    let result = Animation::read(&by_model, 30.0).unwrap();
+    assert_eq!(result, Animation::read(&by_flags, 30.0).unwrap());
+    let ben = blendshape::procedural::builtin("ben").unwrap().rig;
+    assert_eq!((result.frame_count(), result.channels().len()), (12, ben.shape_count()));
+
+    // A bundle moved elsewhere still works: its checkpoints are named relative to it.
+    let moved = root.join("moved");
+    std::fs::rename(&dir, &moved).unwrap();
+    let again = root.join("moved.csv");
+    ok(&bin(&["retarget", "--model", s(&moved), "--animation", s(&take), "--out", s(&again)]));
+    assert_eq!(Animation::read(&again, 30.0).unwrap(), result);
+    std::fs::rename(&moved, &dir).unwrap();
+
+    // `eval --model`: the rigs and both BPNets from the bundle, so the cycle is measured.
+    let report = root.join("eval");
+    let stdout = ok(&bin(&["eval", "--model", s(&dir), "--animation", s(&take), "--out", s(&report)]));
+    assert!(stdout.contains("cycle consistency"), "{stdout}");
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("scores.json")).unwrap()).unwrap();
+    assert!(scores["scores"].as_array().unwrap().iter().any(|r| r["method"] == cli::OURS), "{scores}");
+    assert!(scores["networks"]["cycle"]["mae"].as_f64().unwrap() > 0.0, "{scores}");
+
+    // Used with another rig than it was fitted for: refused, naming both rigs.
+    for (command, flag) in [("retarget", "--target"), ("eval", "--source")] {
+        let out = root.join(format!("wrong-{command}"));
+        let stderr = failure(&bin(&[
+            command,
+            "--model",
+            s(&dir),
+            flag,
+            "builtin:cleo",
+            "--animation",
+            s(&take),
+            "--out",
+            s(&out),
+        ]));
+        let fitted = if flag == "--target" { "target rig ben@" } else { "source rig ada@" };
+        assert!(stderr.contains(fitted) && stderr.contains("not for cleo@"), "{stderr}");
+        assert!(!out.exists(), "nothing written for a refused run");
+    }
+    // The given rigs, when they are the fitted ones, are accepted.
+    let cleo = blendshape::procedural::builtin("cleo").unwrap().rig;
+    assert!(bundle.check_rig(Role::Target, &ben).is_ok() && bundle.check_rig(Role::Target, &cleo).is_err());
+    // Rendering in another view than the networks were trained in: refused, naming both.
+    let stderr = failure(&bin(&[
+        "eval",
+        "--model",
+        s(&dir),
+        "--no-shadows",
+        "--animation",
+        s(&take),
+        "--out",
+        s(&root.join("eval-unshadowed")),
+    ]));
+    assert!(stderr.contains("32² images, shadows") && stderr.contains("32² images, no shadows"), "{stderr}");
+    // The same folder fitted at another quality: its datasets disagree, and the first is named.
+    let stderr =
+        failure(&bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--out", s(&dir)]));
+    assert!(stderr.contains("source-still") && stderr.contains("other settings"), "{stderr}");
+    assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes, "the bundle is left as it was");
+
+    // A tampered bundle: every way is a clear error naming the file.
+    let tampered = root.join("tampered");
+    std::fs::create_dir_all(&tampered).unwrap();
+    let stderr =
+        failure(&bin(&["retarget", "--model", s(&tampered), "--animation", s(&take), "--out", "x.csv"]));
+    assert!(stderr.contains("not a fitted retargeter"), "{stderr}");
+    copy_dir(&dir.join("models"), &tampered.join("models"));
+    std::fs::write(tampered.join(BUNDLE_FILE), &bundle_bytes).unwrap();
+    ok(&bin(&[
+        "retarget",
+        "--model",
+        s(&tampered),
+        "--animation",
+        s(&take),
+        "--out",
+        s(&root.join("copy.csv")),
+    ]));
+    let original: serde_json::Value = serde_json::from_slice(&bundle_bytes).unwrap();
+    let cases: [(&str, serde_json::Value, &str); 5] = [
+        ("reenact", "../ada-ben/models/reenactnet/checkpoint.ckpt".into(), "inside the bundle's folder"),
+        ("target_bpnet", "/etc/passwd".into(), "inside the bundle's folder"),
+        ("source_bpnet", "models/none.ckpt".into(), "missing"),
+        ("version", 99.into(), "version 99"),
+        ("extra", true.into(), "unknown field"),
+    ];
+    for (key, value, needle) in cases {
+        let mut file = original.clone();
+        file[key] = value;
+        std::fs::write(tampered.join(BUNDLE_FILE), file.to_string()).unwrap();
+        let stderr =
+            failure(&bin(&["retarget", "--model", s(&tampered), "--animation", s(&take), "--out", "x.csv"]));
+        assert!(stderr.contains(BUNDLE_FILE) && stderr.contains(needle), "{key}: {stderr}");
+    }
+    std::fs::write(tampered.join(BUNDLE_FILE), vec![b' '; 2 << 20]).unwrap();
+    let stderr =
+        failure(&bin(&["retarget", "--model", s(&tampered), "--animation", s(&take), "--out", "x.csv"]));
+    assert!(stderr.contains("at most"), "{stderr}");
+    let _ = std::fs::remove_dir_all(root);
+}
+
+#[test]
+fn a_glb_character_is_fitted_and_gets_the_take_as_its_animation() {
+    let root = temp_dir("glb");
+    std::fs::create_dir_all(&root).unwrap();
+    let character = root.join("ben.glb");
+    ok(&bin(&["export", "--rig", "builtin:ben", "--out", s(&character)]));
+    let dir = root.join("ada-glb");
+    ok(&bin(&[
+        "fit",
+        "--source",
+        "builtin:ada",
+        "--target",
+        s(&character),
+        "--quality",
+        "tiny",
+        "--out",
+        s(&dir),
+    ]));
+    let bundle = Bundle::open(&dir).unwrap();
+    assert_eq!(Path::new(&bundle.file.target.spec), character.canonicalize().unwrap());
+    let take = root.join("take.csv");
+    ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "8", "--out", s(&take)]));
+    let animated = root.join("take.glb");
+    ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&animated)]));
+    let rig = blendshape::gltf::load_gltf(&animated, None).unwrap();
+    assert_eq!(cli::dataset::rig_hash(&rig), bundle.file.target.hash, "the character itself, animated");
+    let bytes = std::fs::read(&animated).unwrap();
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    let keys = json["animations"][0]["samplers"][0]["input"].as_u64().unwrap() as usize;
+    assert_eq!(json["accessors"][keys]["count"], 8, "one key per frame");
+    let _ = std::fs::remove_dir_all(root);
+}
+
+#[test]
+fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
+    let root = temp_dir("resume");
+    let (ada, ben) = (RigSpec::Builtin("ada".into()), RigSpec::Builtin("ben".into()));
+    let (ada_rig, ben_rig) = (ada.load().unwrap(), ben.load().unwrap());
+    let rigs = || (FitRig { spec: &ada, rig: &ada_rig }, FitRig { spec: &ben, rig: &ben_rig });
+    let recipe = Recipe::tiny();
+    let quiet = RunOptions::default();
+    let (s1, t1) = rigs();
+    let whole = fit(s1, t1, &recipe, 5, &root.join("whole"), &quiet, |_| {}).unwrap();
+
+    // Stopped in a dataset, then in a training run: each time an error saying so, no bundle.
+    let dir = root.join("stopped");
+    for stop_at in [1, 6] {
+        let stop = Arc::new(AtomicBool::new(false));
+        let run = RunOptions { stop: Some(stop.clone()), ..RunOptions::default() };
+        let (s1, t1) = rigs();
+        let err = fit(s1, t1, &recipe, 5, &dir, &run, |stage| {
+            if stage.index == stop_at {
+                stop.store(true, Ordering::SeqCst);
+            }
+        })
+        .unwrap_err();
+        let msg = format!("{err:#}");
+        let expected = if stop_at == 1 { "stopped after 0 of" } else { "interrupted at step 0" };
+        assert!(msg.contains(expected), "stage {stop_at}: {msg}");
+        assert!(!dir.join(BUNDLE_FILE).exists());
+    }
+    let (s1, t1) = rigs();
+    let resumed = fit(s1, t1, &recipe, 5, &dir, &quiet, |_| {}).unwrap();
+    assert_eq!(resumed.file, whole.file);
+    for model in [&whole, &resumed].map(|b| b.models()) {
+        assert!(model.reenact.is_file() && model.source_bpnet.as_ref().unwrap().is_file());
+    }
+    let take = ada_rig.shape_names().map(str::to_string).collect::<Vec<_>>();
+    let frames: Vec<f32> = (0..4 * take.len()).map(|i| ((i * 7) % 10) as f32 / 10.0).collect();
+    let take = Animation::new(take, 30.0, frames).unwrap();
+    let retarget = |bundle: &Bundle| {
+        let models = bundle.models();
+        let nets = cli::pipeline::NetworkRetargeter::load(
+            &ada_rig,
+            &ben_rig,
+            &models.reenact,
+            &models.target_bpnet,
+            models.source_bpnet.as_deref(),
+            None,
+        )
+        .unwrap();
+        nets.retarget(&take).unwrap().animation
+    };
+    assert_eq!(retarget(&resumed), retarget(&whole), "resuming gives the uninterrupted networks");
+    let _ = std::fs::remove_dir_all(root);
+}
