@@ -57,6 +57,8 @@ pub struct Recipe {
 impl Recipe {
     /// Frames per dataset of the recommended recipe (`dataset --frames`' default).
     pub const FRAMES: usize = 15_000;
+    /// Image side of the recommended recipe (`dataset --size`' default).
+    pub const SIZE: usize = 64;
     /// ReenactNet steps of the recommended recipe (`train reenact --steps`' default).
     pub const REENACT_STEPS: u64 = 9_000;
     /// BPNet steps of the recommended recipe (`train bpnet --steps`' default).
@@ -69,7 +71,7 @@ impl Recipe {
     pub fn recommended() -> Self {
         Self {
             name: "recommended".into(),
-            scale: Scale::demo(),
+            scale: Scale { size: Self::SIZE, ..Scale::demo() },
             frames: Self::FRAMES,
             reenact_steps: Self::REENACT_STEPS,
             bpnet_steps: Self::BPNET_STEPS,

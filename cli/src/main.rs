@@ -31,6 +31,10 @@ struct Args {
     force: bool,
 }
 
+/// Where the experiment knobs that measured no gain are listed (`docs/EXPERIMENTS.md` has the
+/// measurements); the defaults are the paper's and off.
+const EXPERIMENTAL: &str = "Experimental (measured no gain; see docs/EXPERIMENTS.md)";
+
 #[derive(Clone, Copy, ValueEnum)]
 enum Policy {
     Clamp,
@@ -153,13 +157,13 @@ enum Command {
     Dataset {
         #[arg(long)]
         rig: RigSpec,
-        /// Frames to render. With `--animation` the take is looped to this many (each pass under
-        /// fresh jitter); pass its frame count for one pass.
-        #[arg(long, default_value_t = 1000)]
+        /// Frames to render (the default is `fit`'s). With `--animation` the take is looped to this
+        /// many (each pass under fresh jitter); pass its frame count for one pass.
+        #[arg(long, default_value_t = cli::fit::Recipe::FRAMES)]
         frames: usize,
-        #[arg(long, default_value_t = 64)]
+        #[arg(long, default_value_t = cli::fit::Recipe::SIZE)]
         size: usize,
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Take weights from this animation (mapped onto the rig by name) instead of sampling.
         #[arg(long)]
@@ -174,8 +178,9 @@ enum Command {
         /// over the regimes neutral, subtle, speech, sparse, dense.
         #[arg(long, default_value = "performance")]
         poses: blendshape::PoseMixture,
-        /// Scale of the camera, model and light jitter (1: the default amplitudes, 0: every frame
-        /// in the retargeting view). Datasets paired for ReenactNet must use the same value.
+        /// Scale of the camera, model and light jitter (1: the default amplitudes, for a BPNet's
+        /// dataset; 0: every frame in the retargeting view, for ReenactNet's pair, as `fit`
+        /// renders them). Datasets paired for ReenactNet must use the same value.
         #[arg(long, default_value_t = 1.0)]
         jitter: f32,
         #[arg(long)]
@@ -319,11 +324,11 @@ enum Command {
 /// What every `train` command takes: preset, length, optimizer, seed, output.
 #[derive(clap::Args)]
 struct TrainRun {
-    /// Widths, batch and learning rate of this preset (`paper`: the paper's; `demo`, `tiny`:
-    /// smaller and faster); the image size is the data's.
-    #[arg(long, default_value = "paper")]
+    /// Widths, batch and learning rate of this preset (`demo`: `fit`'s; `paper`: the paper's;
+    /// `tiny`: a smoke test); the image size is the data's.
+    #[arg(long, default_value = "demo")]
     quality: String,
-    /// Optimizer steps (default: the paper's epochs, 16 for ReenactNet and 8 for BPNet).
+    /// Optimizer steps (default: `fit`'s, 9,000 for ReenactNet and 3,000 for BPNet).
     #[arg(long)]
     steps: Option<u64>,
     /// Passes over the (larger) dataset instead of `--steps`.
@@ -336,7 +341,7 @@ struct TrainRun {
     /// Adam learning rate (default: the preset's; 3e-4 for `paper`).
     #[arg(long)]
     lr: Option<f64>,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Output folder (checkpoint.ckpt, loss.csv, loss.png, samples/).
     #[arg(long)]
@@ -357,25 +362,26 @@ enum Train {
         /// Target-rig dataset folder.
         #[arg(long)]
         target: PathBuf,
+        /// Register the source images onto the target's layout (a vertical and a horizontal
+        /// stretch and shift that overlay where each rig's images vary: no correspondences) and
+        /// train in it; the alignment is saved in the checkpoint and used at retargeting. On by
+        /// default (`fit`'s); `--align-source false` trains as the paper does.
+        #[arg(long, default_value_t = true, num_args = 0..=1, default_missing_value = "true", action = clap::ArgAction::Set)]
+        align_source: bool,
         /// Reconstruction loss: `l1` (the paper's), `l1+dssim[:WEIGHT]` (plus the structural
         /// dissimilarity (1 − SSIM) / 2) or `l1+grad[:WEIGHT]` (plus the L1 of the difference of
         /// horizontal and vertical image gradients); weight 1 by default.
-        #[arg(long, default_value = "l1")]
+        #[arg(long, default_value = "l1", help_heading = EXPERIMENTAL)]
         recon_loss: autoenc::ReconLoss,
         /// Weight of a latent moment-matching term: pulls the per-dimension mean and spread of
         /// the source and target images' codes together in each batch (0: off, the paper's).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, help_heading = EXPERIMENTAL)]
         latent_match: f32,
-        /// Register the source images onto the target's layout (a vertical and a horizontal
-        /// stretch and shift that overlay where each rig's images vary: no correspondences) and
-        /// train in it; the alignment is saved in the checkpoint and used at retargeting.
-        #[arg(long)]
-        align_source: bool,
         /// Weight W of the expression focus: each identity's L1 term weights its pixels by
         /// 1 + W × (how much that identity's training images vary there) / (its mean), scaled
         /// to mean 1, so the decoders spend their capacity on eyes, brows and mouth (0: off,
         /// the paper's plain mean). Meant for datasets rendered with `--jitter 0`.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, help_heading = EXPERIMENTAL)]
         expression_focus: f32,
         #[command(flatten)]
         run: TrainRun,
@@ -386,11 +392,13 @@ enum Train {
         rig: RigSpec,
         #[arg(long)]
         dataset: PathBuf,
-        /// `both` (λ_w L_w + λ_r L_r), `l_w` or `l_r`.
-        #[arg(long, default_value = "both")]
+        /// `l_w` (the weight loss alone: `fit`'s, best on the real rigs), `both` (λ_w L_w + λ_r
+        /// L_r, the paper's) or `l_r`.
+        #[arg(long, default_value = "l_w")]
         loss: String,
-        /// Form of `L_w`: `l1` (the paper's), `l2`, `smooth-l1` (β = 0.05) or `smooth-l1:BETA`.
-        #[arg(long, default_value = "smooth-l1")]
+        /// Form of `L_w`: `l2` (`fit`'s), `l1` (the paper's), `smooth-l1` (β = 0.05) or
+        /// `smooth-l1:BETA`.
+        #[arg(long, default_value = "l2")]
         weight_loss: String,
         /// A held-out dataset of the same rig: after training, report the weight error there
         /// beside the mean pose and the neutral (and write `held-out.json`).
@@ -455,9 +463,11 @@ fn train(command: Train) -> Result<()> {
             };
             config.batch = train_run.batch.unwrap_or(config.batch);
             config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
-            let steps = train_run.steps.unwrap_or_else(|| {
-                config.steps_for_epochs(train_run.epochs.unwrap_or(16), s.manifest.frames, t.manifest.frames)
-            });
+            let steps = match (train_run.steps, train_run.epochs) {
+                (Some(steps), _) => steps,
+                (None, Some(epochs)) => config.steps_for_epochs(epochs, s.manifest.frames, t.manifest.frames),
+                (None, None) => cli::fit::Recipe::REENACT_STEPS,
+            };
             let summary = cli::pipeline::train_reenact(
                 &s,
                 &t,
@@ -478,9 +488,11 @@ fn train(command: Train) -> Result<()> {
             config.lambda_r = lambda_r;
             config.batch = train_run.batch.unwrap_or(config.batch);
             config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
-            let steps = train_run.steps.unwrap_or_else(|| {
-                config.steps_for_epochs(train_run.epochs.unwrap_or(8), data.manifest.frames)
-            });
+            let steps = match (train_run.steps, train_run.epochs) {
+                (Some(steps), _) => steps,
+                (None, Some(epochs)) => config.steps_for_epochs(epochs, data.manifest.frames),
+                (None, None) => cli::fit::Recipe::BPNET_STEPS,
+            };
             // Open the test set before training, so a wrong path fails fast.
             let test = test_data.as_deref().map(cli::dataset::Dataset::open).transpose()?;
             if let Some(test) = &test {

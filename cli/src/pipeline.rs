@@ -139,7 +139,9 @@ impl<'a> RasterRenderingLoss<'a> {
         let mesh = Mesh::new(&positions, self.rig.triangles());
         RENDERER.with(|cell| {
             let mut renderer = cell.borrow_mut();
-            let frame = renderer.render(&mesh, &scene, &self.settings).map_err(|e| err(e.to_string()))?;
+            let (frame, tape) = renderer
+                .render_differentiable(&mesh, &scene, &self.settings)
+                .map_err(|e| err(e.to_string()))?;
             let n = (frame.color.len() * 3) as f64;
             let mut loss = 0.0f64;
             let grad_color: Vec<glam::Vec3> = frame
@@ -156,9 +158,8 @@ impl<'a> RasterRenderingLoss<'a> {
                     glam::Vec3::from(g)
                 })
                 .collect();
-            let grads = renderer
-                .backward(&mesh, &scene, &self.settings, &grad_color)
-                .map_err(|e| err(e.to_string()))?;
+            let grads = tape.backward(&mesh, &grad_color).map_err(|e| err(e.to_string()))?;
+            renderer.recycle(tape);
             let dw = self.rig.adjoint(&grads.positions).map_err(|e| err(e.to_string()))?;
             Ok((loss / n, dw))
         })

@@ -76,8 +76,10 @@ fn bench(c: &mut Criterion) {
                     b.iter(|| {
                         f = (f + 1) % frames.len();
                         let mesh = Mesh::new(&frames[f], rig.triangles());
-                        renderer.render(&mesh, &scene, &settings).unwrap();
-                        renderer.backward(&mesh, &scene, &settings, &grad).unwrap()
+                        let (_, tape) = renderer.render_differentiable(&mesh, &scene, &settings).unwrap();
+                        let grads = tape.backward(&mesh, &grad).unwrap();
+                        renderer.recycle(tape);
+                        grads
                     })
                 })
             });

@@ -14,8 +14,10 @@
 //!   physically based diffuse, texture) and casts shadow rays, by default through a
 //!   light-space grid (a segment to a point light is one point in the light's view), or through
 //!   an obvhs BVH ([`ShadowRays`]); both answer the same.
-//!   [`Renderer::backward`] returns [`Gradients`] with visibility and shadows held fixed
-//!   (PyTorch3D's hard rasterizer with blur 0), bit-identical for any thread count.
+//!   [`Renderer::render_differentiable`] also returns a [`Tape`] (the scene, the visibility
+//!   buffer and shadow mask, world positions and normals) whose [`Tape::backward`] gives
+//!   [`Gradients`] with visibility and shadows held fixed (PyTorch3D's hard rasterizer with
+//!   blur 0), bit-identical for any thread count, and refuses any mesh but the one rendered.
 //! - [`Frame`]: linear RGB + coverage, written as PNG ([`write_png`]) or EXR ([`write_exr`]).
 //!
 //! ```
@@ -28,11 +30,15 @@
 //! let scene = Scene::new(Camera::look_at(Vec3::new(0.0, 0.0, 5.0), Vec3::ZERO, Vec3::Y, 0.6, FovAxis::Y));
 //! let mut renderer = Renderer::new();
 //! let settings = RenderSettings::new(32, 32);
-//! let frame = renderer.render(&mesh, &scene, &settings).unwrap();
+//! let (frame, tape) = renderer.render_differentiable(&mesh, &scene, &settings).unwrap();
 //! assert!(frame.alpha[16 * 32 + 16] == 1.0 && frame.alpha[0] == 0.0);
 //! // dL/dV for L = Σ I (every pixel's gradient is (1, 1, 1)).
-//! let grad = renderer.backward(&mesh, &scene, &settings, &vec![Vec3::ONE; 32 * 32]).unwrap();
+//! let grad = tape.backward(&mesh, &vec![Vec3::ONE; 32 * 32]).unwrap();
 //! assert_eq!(grad.positions.len(), 3);
+//! // Another mesh than the one rendered is refused.
+//! let moved = [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 0.9, 0.0]];
+//! assert!(tape.backward(&Mesh::new(&moved, &triangles), &vec![Vec3::ONE; 32 * 32]).is_err());
+//! renderer.recycle(tape);
 //! ```
 //!
 //! Conventions: camera space looks down +z with +y up and image row 0 at the top (Mitsuba's);
@@ -47,6 +53,7 @@ pub mod visibility;
 pub use image_io::{gif_stride, write_exr, write_png, ColorEncoding, GifWriter, Mp4Writer, MAX_GIF_FPS};
 pub use render::{
     naive_visibility, ray_visibility, vertex_normals, vertex_normals_backward, Frame, Gradients, Renderer,
+    Tape,
 };
 pub use scene::{
     Camera, FovAxis, Jitter, Material, Mesh, ModelTransform, PointLight, RenderParams, RenderSettings, Scene,
@@ -83,8 +90,8 @@ pub enum RenderError {
     Texture(String),
     #[error("texture coordinates: {0}")]
     Uv(String),
-    #[error("backward needs a forward render of the same mesh at the same size first")]
-    NoForward,
+    #[error("backward of another mesh than the tape's render: {0}")]
+    TapeMismatch(String),
     #[error("image gradient has {found} pixels, the image {expected}")]
     GradientSize { expected: usize, found: usize },
     #[error("{path}: {message}")]

@@ -90,17 +90,31 @@ pub fn vertex_normals_backward(
     }
 }
 
-/// Reusable state: buffers, the BVH and what the backward pass needs from the last forward.
+/// Reusable state: buffers and the BVH. One per thread keeps renders allocation-free; the
+/// backward pass needs nothing from it but the [`Tape`] its forward returned.
 #[derive(Default)]
 pub struct Renderer {
     bvh: TriangleBvh,
     shadow_grid: crate::shadow::ShadowGrid,
     frags: Vec<Fragment>,
     lit: Vec<bool>,
-    last: Option<ForwardState>,
 }
 
-/// What [`Renderer::backward`] reuses from the forward pass.
+/// What one [`Renderer::render_differentiable`] recorded for its backward pass: the scene and
+/// settings it rendered, the visibility buffer and shadow mask (held fixed by the backward
+/// pass), the world positions and normals. [`Tape::backward`] refuses a mesh other than the one
+/// recorded, so gradients of different renders cannot mix. Hand it back with
+/// [`Renderer::recycle`] to reuse its buffers.
+pub struct Tape {
+    state: ForwardState,
+    frags: Vec<Fragment>,
+    lit: Vec<bool>,
+    scene: Scene,
+    settings: RenderSettings,
+    triangles_hash: u64,
+}
+
+/// The forward pass's geometry, kept for the backward pass.
 struct ForwardState {
     world: Vec<Vec3A>,
     normals: Vec<Vec3A>,
@@ -375,27 +389,51 @@ impl Renderer {
         Self::default()
     }
 
-    fn geometry(state: &ForwardState, mesh: &Mesh, frag: &Fragment, x: usize, y: usize) -> PixelGeometry {
-        let t = frag.triangle as usize;
-        let corners = mesh.triangles[t];
-        let (origin, direction) = state.rays.ray(x as f32 + 0.5, y as f32 + 0.5);
-        PixelGeometry {
-            v: corners.map(|i| state.world[i as usize]),
-            n: corners.map(|i| state.normals[i as usize]),
-            uv: corner_uvs(mesh, t),
-            origin,
-            direction,
-        }
-    }
-
     /// Renders `mesh` in `scene`. Triangles crossing the near plane are not drawn; an empty mesh
-    /// gives the background. Keeps what [`Renderer::backward`] needs.
+    /// gives the background.
     pub fn render(
         &mut self,
         mesh: &Mesh,
         scene: &Scene,
         settings: &RenderSettings,
     ) -> Result<Frame, RenderError> {
+        Ok(self.forward(mesh, scene, settings)?.0)
+    }
+
+    /// [`Renderer::render`], and the [`Tape`] its backward pass takes. The renderer's buffers
+    /// move into the tape; [`Renderer::recycle`] returns them.
+    pub fn render_differentiable(
+        &mut self,
+        mesh: &Mesh,
+        scene: &Scene,
+        settings: &RenderSettings,
+    ) -> Result<(Frame, Tape), RenderError> {
+        let (frame, state) = self.forward(mesh, scene, settings)?;
+        let tape = Tape {
+            state,
+            frags: std::mem::take(&mut self.frags),
+            lit: std::mem::take(&mut self.lit),
+            scene: scene.clone(),
+            settings: *settings,
+            triangles_hash: triangles_hash(mesh.triangles),
+        };
+        Ok((frame, tape))
+    }
+
+    /// Takes back a tape's buffers for the next render.
+    pub fn recycle(&mut self, tape: Tape) {
+        if tape.frags.capacity() > self.frags.capacity() {
+            self.frags = tape.frags;
+            self.lit = tape.lit;
+        }
+    }
+
+    fn forward(
+        &mut self,
+        mesh: &Mesh,
+        scene: &Scene,
+        settings: &RenderSettings,
+    ) -> Result<(Frame, ForwardState), RenderError> {
         check_inputs(mesh, scene, settings)?;
         let s = settings.supersample;
         let (w, h) = (settings.width * s, settings.height * s);
@@ -442,7 +480,7 @@ impl Renderer {
                 if frag.triangle == NO_TRIANGLE {
                     continue;
                 }
-                let g = Self::geometry(&state, mesh, frag, x, y);
+                let g = geometry(&state, mesh, frag, x, y);
                 let f = surface(&g);
                 // Direct light reaches the point if its shading normal faces the light and, with
                 // shadows on, nothing is in the way: neither the point's own triangle (the light
@@ -480,41 +518,85 @@ impl Renderer {
         let frame = downsample(&color, &coverage, settings.width, settings.height, s);
         self.frags = frags;
         self.lit = lit;
-        self.last = Some(state);
-        Ok(frame)
+        Ok((frame, state))
     }
 
-    /// Which covered pixels of the last render receive direct light: they face the light and,
-    /// with shadows on, see it (at the supersampled resolution). The backward pass holds this
-    /// fixed, as it holds visibility fixed.
+    /// Which covered pixels of the last [`Renderer::render`] receive direct light: they face
+    /// the light and, with shadows on, see it (at the supersampled resolution).
     pub fn shadow_mask(&self) -> &[bool] {
         &self.lit
     }
 
-    /// The visibility buffer of the last render (at the supersampled resolution).
+    /// The visibility buffer of the last [`Renderer::render`] (at the supersampled resolution).
+    pub fn visibility(&self) -> &[Fragment] {
+        &self.frags
+    }
+}
+
+fn geometry(state: &ForwardState, mesh: &Mesh, frag: &Fragment, x: usize, y: usize) -> PixelGeometry {
+    let t = frag.triangle as usize;
+    let corners = mesh.triangles[t];
+    let (origin, direction) = state.rays.ray(x as f32 + 0.5, y as f32 + 0.5);
+    PixelGeometry {
+        v: corners.map(|i| state.world[i as usize]),
+        n: corners.map(|i| state.normals[i as usize]),
+        uv: corner_uvs(mesh, t),
+        origin,
+        direction,
+    }
+}
+
+/// FNV-1a over the triangle indices: a tape's check that backward sees the forward's mesh.
+fn triangles_hash(triangles: &[[u32; 3]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for i in triangles.iter().flatten() {
+        h = (h ^ *i as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+impl Tape {
+    /// Which covered pixels receive direct light (at the supersampled resolution); the backward
+    /// pass holds this fixed, as it holds visibility fixed.
+    pub fn shadow_mask(&self) -> &[bool] {
+        &self.lit
+    }
+
+    /// The visibility buffer (at the supersampled resolution).
     pub fn visibility(&self) -> &[Fragment] {
         &self.frags
     }
 
-    /// `dL/d(inputs)` given `dL/dI` (`grad_color`, one RGB per output pixel) for the last
-    /// [`Renderer::render`] of the same mesh and scene, with visibility and shadows held fixed.
-    /// Bit-identical for any thread count: pixels accumulate per tile in a fixed order, then
-    /// tiles are reduced in tile order.
-    pub fn backward(
-        &self,
-        mesh: &Mesh,
-        scene: &Scene,
-        settings: &RenderSettings,
-        grad_color: &[Vec3],
-    ) -> Result<Gradients, RenderError> {
-        let state = self.last.as_ref().ok_or(RenderError::NoForward)?;
+    /// The scene rendered.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// `dL/d(inputs)` given `dL/dI` (`grad_color`, one RGB per output pixel) for the render
+    /// this tape recorded, with visibility and shadows held fixed. `mesh` must be the mesh
+    /// rendered (the same positions and triangles; it also supplies the UVs). Bit-identical for
+    /// any thread count: pixels accumulate per tile in a fixed order, then tiles are reduced in
+    /// tile order.
+    pub fn backward(&self, mesh: &Mesh, grad_color: &[Vec3]) -> Result<Gradients, RenderError> {
+        let (state, scene, settings) = (&self.state, &self.scene, &self.settings);
         let s = settings.supersample;
-        if state.width != settings.width * s
-            || state.height != settings.height * s
-            || state.vertex_count != mesh.positions.len()
+        if state.vertex_count != mesh.positions.len()
             || state.triangle_count != mesh.triangles.len()
+            || self.triangles_hash != triangles_hash(mesh.triangles)
         {
-            return Err(RenderError::NoForward);
+            return Err(RenderError::TapeMismatch(format!(
+                "the tape recorded {} vertices and {} triangles, the mesh has {} and {}{}",
+                state.vertex_count,
+                state.triangle_count,
+                mesh.positions.len(),
+                mesh.triangles.len(),
+                if state.triangle_count == mesh.triangles.len() { " (other triangles)" } else { "" }
+            )));
+        }
+        if let Some(v) = world_positions(mesh, scene).iter().zip(&state.world).position(|(a, b)| a != b) {
+            return Err(RenderError::TapeMismatch(format!(
+                "vertex {v} is not where the recorded render had it"
+            )));
         }
         if grad_color.len() != settings.width * settings.height {
             return Err(RenderError::GradientSize {
@@ -556,7 +638,7 @@ impl Renderer {
                     if grad == Vec3::ZERO {
                         continue;
                     }
-                    let g = Self::geometry(state, mesh, frag, x, y);
+                    let g = geometry(state, mesh, frag, x, y);
                     let b = shade_backward(&g, scene, self.lit[y * w + x], grad);
                     let slot =
                         list.binary_search(&frag.triangle).expect("a drawn triangle is listed in its tile");

@@ -152,8 +152,8 @@ proptest! {
     fn vertex_gradients_match_finite_differences(case in case(), picks in proptest::collection::vec((0usize..81, 0usize..3), 10)) {
         let mesh = case.mesh(&case.positions);
         let mut renderer = Renderer::new();
-        renderer.render(&mesh, &case.scene, &case.settings).unwrap();
-        let grads = renderer.backward(&mesh, &case.scene, &case.settings, &case.weights).unwrap();
+        let (_, tape) = renderer.render_differentiable(&mesh, &case.scene, &case.settings).unwrap();
+        let grads = tape.backward(&mesh, &case.weights).unwrap();
         let (_, base_vis, base_lit) = case.loss(&case.positions, &case.scene);
         let mut analytic = Vec::new();
         let mut fd = Vec::new();
@@ -178,8 +178,8 @@ proptest! {
     fn light_gradients_match_finite_differences(case in case()) {
         let mesh = case.mesh(&case.positions);
         let mut renderer = Renderer::new();
-        renderer.render(&mesh, &case.scene, &case.settings).unwrap();
-        let grads = renderer.backward(&mesh, &case.scene, &case.settings, &case.weights).unwrap();
+        let (_, tape) = renderer.render_differentiable(&mesh, &case.scene, &case.settings).unwrap();
+        let grads = tape.backward(&mesh, &case.weights).unwrap();
         let (_, _, base_lit) = case.loss(&case.positions, &case.scene);
         let mut fd = Vec::new();
         for axis in 0..3 {
@@ -210,8 +210,8 @@ fn texture_gradient_matches_finite_differences() {
     let case = Case { positions, triangles, uvs, scene, weights, settings: RenderSettings::new(SIZE, SIZE) };
     let mesh = case.mesh(&case.positions);
     let mut renderer = Renderer::new();
-    renderer.render(&mesh, &case.scene, &case.settings).unwrap();
-    let grads = renderer.backward(&mesh, &case.scene, &case.settings, &case.weights).unwrap();
+    let (_, tape) = renderer.render_differentiable(&mesh, &case.scene, &case.settings).unwrap();
+    let grads = tape.backward(&mesh, &case.weights).unwrap();
     let texture_grad = grads.texture.unwrap();
     // The image is linear in the texels: finite differences are exact up to rounding.
     for texel in [0, 5, 10, 15] {

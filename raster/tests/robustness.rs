@@ -29,8 +29,8 @@ fn backward_is_bit_identical_for_one_and_two_threads() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let mut r = Renderer::new();
-            let frame = r.render(&mesh, &scene, &settings).unwrap();
-            (frame, r.backward(&mesh, &scene, &settings, &grad).unwrap())
+            let (frame, tape) = r.render_differentiable(&mesh, &scene, &settings).unwrap();
+            (frame, tape.backward(&mesh, &grad).unwrap())
         })
     };
     let (frame1, grad1) = run(1);
@@ -123,17 +123,31 @@ fn bad_input_is_an_error_or_a_defined_image() {
         r.render(&Mesh::new(rig.neutral(), rig.triangles()), &broken, &settings),
         Err(RenderError::Camera(_))
     ));
-    // Backward before a forward of the same size, and with a wrong gradient size.
-    let fresh = Renderer::new();
-    assert_eq!(
-        fresh.backward(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &settings, &[]),
-        Err(RenderError::NoForward)
-    );
-    r.render(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &settings).unwrap();
-    assert!(matches!(
-        r.backward(&Mesh::new(rig.neutral(), rig.triangles()), &scene, &settings, &[Vec3::ONE; 3]),
-        Err(RenderError::GradientSize { .. })
-    ));
+    // Backward of another mesh than the tape's (moved vertices, other triangles, fewer
+    // vertices), and with a wrong gradient size.
+    let neutral = Mesh::new(rig.neutral(), rig.triangles());
+    let (_, tape) = r.render_differentiable(&neutral, &scene, &settings).unwrap();
+    let mut moved = rig.neutral().to_vec();
+    moved[100][1] += 1e-4;
+    let mut flipped = rig.triangles().to_vec();
+    flipped[7].swap(0, 1);
+    for (mesh, needle) in [
+        (Mesh::new(&moved, rig.triangles()), "vertex 100"),
+        (Mesh::new(rig.neutral(), &flipped), "other triangles"),
+        (Mesh::new(&rig.neutral()[..10], &rig.triangles()[..0]), "has 10 and 0"),
+    ] {
+        match tape.backward(&mesh, &vec![Vec3::ONE; 32 * 32]) {
+            Err(RenderError::TapeMismatch(why)) => assert!(why.contains(needle), "{why}"),
+            other => panic!("expected a tape mismatch ({needle}), got {other:?}"),
+        }
+    }
+    assert!(matches!(tape.backward(&neutral, &[Vec3::ONE; 3]), Err(RenderError::GradientSize { .. })));
+    // A later render does not change what an earlier tape differentiates.
+    let grad = vec![Vec3::new(0.2, -0.1, 0.4); 32 * 32];
+    let before = tape.backward(&neutral, &grad).unwrap();
+    r.render(&Mesh::new(&moved, rig.triangles()), &scene, &settings).unwrap();
+    assert_eq!(tape.backward(&neutral, &grad).unwrap(), before);
+    r.recycle(tape);
     // A texture without UVs.
     let mut textured = scene.clone();
     textured.texture = Some(raster::Texture::new(1, 1, vec![Vec3::ONE]).unwrap());
