@@ -22,7 +22,7 @@ fn renders(rig_name: &str, frames: usize, seed: u64) -> InMemoryImages {
             let positions = rig.evaluate(&poses[f * k..(f + 1) * k]).unwrap();
             let frame =
                 renderer.render(&raster::Mesh::new(&positions, rig.triangles()), &scene, &settings).unwrap();
-            frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect()
+            frame.rgb8()
         })
         .collect();
     InMemoryImages::new(SIZE, images).unwrap()

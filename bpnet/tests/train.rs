@@ -51,7 +51,7 @@ fn renders(frames: usize, seed: u64) -> (Renders, Vec<String>) {
         let positions = rig.evaluate(&poses[f * k..(f + 1) * k]).unwrap();
         let frame =
             renderer.render(&raster::Mesh::new(&positions, rig.triangles()), &scene, &settings).unwrap();
-        images.push(frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect());
+        images.push(frame.rgb8());
     }
     let weights = poses.chunks(k).map(<[f32]>::to_vec).collect();
     (Renders { images, weights }, rig.shape_names().map(str::to_string).collect())

@@ -425,7 +425,7 @@ pub fn build(
                 params.apply(&mut frame_scene);
                 let frame =
                     renderer.render(&Mesh::new(&positions, rig.triangles()), &frame_scene, &settings)?;
-                let bytes = frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+                let bytes = frame.rgb8();
                 Ok((bytes, params))
             })
             .collect::<Result<_>>()?;

@@ -103,7 +103,7 @@ pub fn render_bytes(rig: &Rig, weights: &[f32], scene: &Scene, settings: &Render
     let positions = rig.evaluate(weights)?;
     let frame =
         RENDERER.with(|r| r.borrow_mut().render(&Mesh::new(&positions, rig.triangles()), scene, settings))?;
-    Ok(frame.rgb().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect())
+    Ok(frame.rgb8())
 }
 
 /// BPNet's rendering loss through our rasterizer and the rig's adjoint.

@@ -32,7 +32,11 @@ fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) ->
         std::process::id(),
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
     ));
-    let result = write(&tmp).and_then(|_| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+    // Synced before the rename, so a crash leaves the old file or the whole new one.
+    let sync = |tmp: &Path| std::fs::File::open(tmp).and_then(|f| f.sync_all()).map_err(|e| e.to_string());
+    let result = write(&tmp)
+        .and_then(|_| sync(&tmp))
+        .and_then(|_| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
@@ -43,11 +47,11 @@ fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) ->
 pub fn write_png(frame: &Frame, path: &Path, encoding: ColorEncoding) -> Result<(), RenderError> {
     let to8 = |v: f32| {
         let v = if encoding == ColorEncoding::Srgb { srgb(v.max(0.0)) } else { v };
-        (v.clamp(0.0, 1.0) * 255.0).round() as u8
+        crate::render::unit_to_u8(v)
     };
     let mut bytes = Vec::with_capacity(frame.width * frame.height * 4);
     for (c, a) in frame.color.iter().zip(&frame.alpha) {
-        bytes.extend_from_slice(&[to8(c.x), to8(c.y), to8(c.z), (a.clamp(0.0, 1.0) * 255.0).round() as u8]);
+        bytes.extend_from_slice(&[to8(c.x), to8(c.y), to8(c.z), crate::render::unit_to_u8(*a)]);
     }
     let image =
         image::RgbaImage::from_raw(frame.width as u32, frame.height as u32, bytes).ok_or_else(|| {
@@ -103,7 +107,7 @@ pub struct GifWriter {
 const GIF_BACKGROUND: f32 = 0.15;
 
 fn gif_rgba(frame: &Frame) -> Vec<u8> {
-    let to8 = |v: f32| (srgb(v.max(0.0)).clamp(0.0, 1.0) * 255.0).round() as u8;
+    let to8 = |v: f32| crate::render::unit_to_u8(srgb(v.max(0.0)));
     let mut out = Vec::with_capacity(frame.color.len() * 4);
     for (c, &a) in frame.color.iter().zip(&frame.alpha) {
         let a = a.clamp(0.0, 1.0);

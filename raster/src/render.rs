@@ -25,6 +25,17 @@ impl Frame {
     pub fn rgb(&self) -> Vec<f32> {
         self.color.iter().flat_map(|c| c.to_array()).collect()
     }
+
+    /// Interleaved linear RGB bytes, each value clamped to [0, 1] and rounded: the images the
+    /// networks are trained on and read.
+    pub fn rgb8(&self) -> Vec<u8> {
+        self.color.iter().flat_map(|c| c.to_array()).map(unit_to_u8).collect()
+    }
+}
+
+/// A value in [0, 1] (clamped) as a byte, rounded to nearest.
+pub fn unit_to_u8(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0).round() as u8
 }
 
 /// Gradients of a scalar loss with respect to the inputs of [`Renderer::render`].
