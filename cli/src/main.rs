@@ -1,10 +1,13 @@
-//! `faceretarget`: the command-line front end. Argument parsing only; the work is in the lib.
+//! `faceretarget`: the command-line front end over the `retarget` library: argument parsing,
+//! progress and printing.
 
 use anyhow::{Context, Result};
 use blendshape::{Animation, AnimationStyle, ChannelMap, Smoothing, WeightPolicy};
 use clap::{Parser, Subcommand, ValueEnum};
-use cli::{demo, describe, DemoOptions, RigSpec};
+use retarget::{demo, describe, DemoOptions, RigSpec};
 use std::path::PathBuf;
+
+mod config;
 
 // Training allocates and frees large tensors every step; glibc's malloc turns that into
 // mmap/munmap, page faults and TLB shootdowns (a ReenactNet step at 64² took 292 ms with it,
@@ -159,9 +162,9 @@ enum Command {
         rig: RigSpec,
         /// Frames to render (the default is `fit`'s). With `--animation` the take is looped to this
         /// many (each pass under fresh jitter); pass its frame count for one pass.
-        #[arg(long, default_value_t = cli::fit::Recipe::FRAMES)]
+        #[arg(long, default_value_t = retarget::fit::Recipe::FRAMES)]
         frames: usize,
-        #[arg(long, default_value_t = cli::fit::Recipe::SIZE)]
+        #[arg(long, default_value_t = retarget::fit::Recipe::SIZE)]
         size: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -268,7 +271,7 @@ enum Command {
         /// Ground truth: `builtin` (two built-in rigs: exact), `names` (channels sharing a name
         /// share meaning, e.g. ICT-FaceKit → MakeHuman ARKit), `none`, or `auto`.
         #[arg(long, default_value = "auto")]
-        truth: cli::eval::TruthChoice,
+        truth: retarget::eval::TruthChoice,
         /// Paired poses of each RBF cross-mapping baseline (the paper's 31 and 22).
         #[arg(long, value_delimiter = ',', default_value = "31,22")]
         rbf_poses: Vec<usize>,
@@ -413,6 +416,42 @@ enum Train {
     },
 }
 
+/// Progress drawn as one terminal bar at a time on stderr (the library reports, we draw).
+#[derive(Debug, Default)]
+struct TerminalBars(std::sync::Mutex<Option<indicatif::ProgressBar>>);
+
+impl TerminalBars {
+    fn sink() -> trainkit::ProgressSink {
+        Some(std::sync::Arc::new(Self::default()))
+    }
+}
+
+impl trainkit::Progress for TerminalBars {
+    fn start(&self, title: &str, total: u64, done: u64) {
+        let bar = indicatif::ProgressBar::new(total).with_position(done).with_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {prefix} {msg} (eta {eta})",
+            )
+            .expect("valid progress template"),
+        );
+        bar.set_prefix(title.to_string());
+        if let Some(old) = self.0.lock().expect("progress lock").replace(bar) {
+            old.finish_and_clear();
+        }
+    }
+    fn update(&self, done: u64, status: &str) {
+        if let Some(bar) = &*self.0.lock().expect("progress lock") {
+            bar.set_position(done);
+            bar.set_message(status.to_string());
+        }
+    }
+    fn finish(&self) {
+        if let Some(bar) = self.0.lock().expect("progress lock").take() {
+            bar.finish_and_clear();
+        }
+    }
+}
+
 /// A flag set by Ctrl-C: training writes a checkpoint and stops after the current step.
 fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -427,14 +466,18 @@ fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     flag
 }
 
-fn scale_for(quality: &str, size: usize) -> Result<cli::pipeline::Scale> {
-    let mut scale = cli::pipeline::Scale::named(quality)?;
+fn scale_for(quality: &str, size: usize) -> Result<retarget::pipeline::Scale> {
+    let mut scale = retarget::pipeline::Scale::named(quality)?;
     scale.size = size;
     Ok(scale)
 }
 
 fn train(command: Train) -> Result<()> {
-    let run = cli::pipeline::RunOptions { resume: false, progress: true, stop: Some(stop_flag()) };
+    let run = retarget::pipeline::RunOptions {
+        resume: false,
+        progress: TerminalBars::sink(),
+        stop: Some(stop_flag()),
+    };
     match command {
         Train::Reenact {
             source,
@@ -445,7 +488,8 @@ fn train(command: Train) -> Result<()> {
             expression_focus,
             run: train_run,
         } => {
-            let (s, t) = (cli::dataset::Dataset::open(&source)?, cli::dataset::Dataset::open(&target)?);
+            let (s, t) =
+                (retarget::dataset::Dataset::open(&source)?, retarget::dataset::Dataset::open(&target)?);
             if s.manifest.width != t.manifest.width {
                 anyhow::bail!(
                     "the datasets are {}² and {}²: render both at one size",
@@ -466,21 +510,21 @@ fn train(command: Train) -> Result<()> {
             let steps = match (train_run.steps, train_run.epochs) {
                 (Some(steps), _) => steps,
                 (None, Some(epochs)) => config.steps_for_epochs(epochs, s.manifest.frames, t.manifest.frames),
-                (None, None) => cli::fit::Recipe::REENACT_STEPS,
+                (None, None) => retarget::fit::Recipe::REENACT_STEPS,
             };
-            let summary = cli::pipeline::train_reenact(
+            let summary = retarget::pipeline::train_reenact(
                 &s,
                 &t,
                 config,
                 steps,
                 &train_run.out,
-                &cli::pipeline::RunOptions { resume: train_run.resume, ..run },
+                &retarget::pipeline::RunOptions { resume: train_run.resume, ..run },
             )?;
             report_training("ReenactNet", &summary);
         }
         Train::Bpnet { rig, dataset, loss, weight_loss, test_data, lambda_w, lambda_r, run: train_run } => {
             let rig = rig.load()?;
-            let data = cli::dataset::Dataset::open(&dataset)?;
+            let data = retarget::dataset::Dataset::open(&dataset)?;
             let scale = scale_for(&train_run.quality, data.manifest.width)?;
             let mut config = scale.bpnet_config(&rig, loss.parse()?, train_run.seed);
             config.weight_loss = weight_loss.parse()?;
@@ -491,24 +535,24 @@ fn train(command: Train) -> Result<()> {
             let steps = match (train_run.steps, train_run.epochs) {
                 (Some(steps), _) => steps,
                 (None, Some(epochs)) => config.steps_for_epochs(epochs, data.manifest.frames),
-                (None, None) => cli::fit::Recipe::BPNET_STEPS,
+                (None, None) => retarget::fit::Recipe::BPNET_STEPS,
             };
             // Open the test set before training, so a wrong path fails fast.
-            let test = test_data.as_deref().map(cli::dataset::Dataset::open).transpose()?;
+            let test = test_data.as_deref().map(retarget::dataset::Dataset::open).transpose()?;
             if let Some(test) = &test {
                 test.check_rig(&rig)?;
             }
-            let summary = cli::pipeline::train_bpnet(
+            let summary = retarget::pipeline::train_bpnet(
                 &rig,
                 &data,
                 config,
                 steps,
                 &train_run.out,
-                &cli::pipeline::RunOptions { resume: train_run.resume, ..run },
+                &retarget::pipeline::RunOptions { resume: train_run.resume, ..run },
             )?;
             report_training("BPNet", &summary);
             if let Some(test) = &test {
-                let report = cli::pipeline::score_bpnet_held_out(&rig, &data, test, &train_run.out)?;
+                let report = retarget::pipeline::score_bpnet_held_out(&rig, &data, test, &train_run.out)?;
                 println!(
                     "held-out weight MAE on {} images: BPNet {:.4}, mean pose {:.4}, neutral {:.4}; \
                      {} of {} shapes at most 0.8 × the better of the two",
@@ -525,7 +569,7 @@ fn train(command: Train) -> Result<()> {
     Ok(())
 }
 
-fn print_scores(scores: &[cli::Score]) {
+fn print_scores(scores: &[retarget::Score]) {
     if scores.is_empty() {
         return;
     }
@@ -546,7 +590,7 @@ fn print_scores(scores: &[cli::Score]) {
     }
 }
 
-fn print_suite(report: &cli::suite::SuiteReport) {
+fn print_suite(report: &retarget::suite::SuiteReport) {
     println!(
         "{:<48} {:>8} {:>10} {:>12} {:>10}",
         "method (share of the neutral's vertex error removed)", "mean", "worst", "worst take", "≥ neutral"
@@ -580,7 +624,7 @@ fn main() -> std::process::ExitCode {
     trainkit::retain_freed_memory();
     // Print the error chain ourselves: one line per cause, no backtrace dump.
     let args: Vec<String> = std::env::args().collect();
-    let args = match cli::config::expand(args, &<Args as clap::CommandFactory>::command()) {
+    let args = match config::expand(args, &<Args as clap::CommandFactory>::command()) {
         Ok(args) => args,
         Err(e) => {
             eprintln!("error: {e}");
@@ -601,13 +645,17 @@ fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Train(command) => train(command)?,
         Command::Fit { source, target, quality, seed, out } => {
-            let recipe = cli::fit::Recipe::named(&quality)?;
+            let recipe = retarget::fit::Recipe::named(&quality)?;
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();
-            let run = cli::pipeline::RunOptions { resume: true, progress: true, stop: Some(stop_flag()) };
-            let bundle = cli::fit::fit(
-                cli::fit::FitRig { spec: &source, rig: &source_rig },
-                cli::fit::FitRig { spec: &target, rig: &target_rig },
+            let run = retarget::pipeline::RunOptions {
+                resume: true,
+                progress: TerminalBars::sink(),
+                stop: Some(stop_flag()),
+            };
+            let bundle = retarget::fit::fit(
+                retarget::fit::FitRig { spec: &source, rig: &source_rig },
+                retarget::fit::FitRig { spec: &target, rig: &target_rig },
                 &recipe,
                 seed,
                 &out,
@@ -621,12 +669,12 @@ fn run(args: Args) -> Result<()> {
                 target_rig.name(),
                 recipe.name,
                 started.elapsed().as_secs_f32(),
-                bundle.dir.join(cli::fit::BUNDLE_FILE).display(),
+                bundle.dir.join(retarget::fit::BUNDLE_FILE).display(),
                 out.display()
             );
         }
         Command::Demo { source, target, frames, seed, out, quality, no_networks } => {
-            let networks = if no_networks { None } else { Some(cli::pipeline::Scale::named(&quality)?) };
+            let networks = if no_networks { None } else { Some(retarget::pipeline::Scale::named(&quality)?) };
             let options = DemoOptions {
                 source,
                 target,
@@ -634,7 +682,7 @@ fn run(args: Args) -> Result<()> {
                 seed,
                 out,
                 networks,
-                progress: true,
+                progress: TerminalBars::sink(),
                 stop: Some(stop_flag()),
                 ..DemoOptions::default()
             };
@@ -700,14 +748,14 @@ fn run(args: Args) -> Result<()> {
                     .chain(ablation.iter().map(PathBuf::as_path))
                     .collect();
             inputs.extend(source_spec.iter().chain(&target_spec).filter_map(|s| s.path()));
-            let staged = cli::StagedFolder::begin(&destination, force, &inputs)?;
+            let staged = retarget::StagedFolder::begin(&destination, force, &inputs)?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             let out = staged.path().to_path_buf();
-            let bundle = model.as_deref().map(cli::fit::Bundle::open).transpose()?;
+            let bundle = model.as_deref().map(retarget::fit::Bundle::open).transpose()?;
             let ((source_spec, source), (target_spec, target)) = match &bundle {
                 Some(bundle) => (
-                    bundle.rig(cli::fit::Role::Source, source_spec.as_ref())?,
-                    bundle.rig(cli::fit::Role::Target, target_spec.as_ref())?,
+                    bundle.rig(retarget::fit::Role::Source, source_spec.as_ref())?,
+                    bundle.rig(retarget::fit::Role::Target, target_spec.as_ref())?,
                 ),
                 None => {
                     let (s, t) = (source_spec.context("--source")?, target_spec.context("--target")?);
@@ -715,13 +763,17 @@ fn run(args: Args) -> Result<()> {
                 }
             };
             let space = source_spec.expression_space(&source)?;
-            let truth = cli::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
+            let truth =
+                retarget::eval::GroundTruth::choose(truth, &source_spec, &source, &target_spec, &target)?;
             let shadows = no_shadows.then_some(false);
             let models = match (bundle, reenact, bpnet) {
-                (Some(bundle), ..) => {
-                    Some(cli::eval::TrainedModels { ablation, test_data, shadows, ..bundle.models() })
-                }
-                (None, Some(reenact), Some(target_bpnet)) => Some(cli::eval::TrainedModels {
+                (Some(bundle), ..) => Some(retarget::pipeline::TrainedModels {
+                    ablation,
+                    test_data,
+                    shadows,
+                    ..bundle.models()
+                }),
+                (None, Some(reenact), Some(target_bpnet)) => Some(retarget::pipeline::TrainedModels {
                     reenact,
                     target_bpnet,
                     source_bpnet,
@@ -735,12 +787,12 @@ fn run(args: Args) -> Result<()> {
                 let Some(truth) = &truth else {
                     anyhow::bail!("a suite is scored against a ground truth: pass --truth names or builtin")
                 };
-                let found = cli::suite::collect_takes(&suite, &source, &space, fps, seed)?;
+                let found = retarget::suite::collect_takes(&suite, &source, &space, fps, seed)?;
                 for (path, why) in &found.skipped {
                     println!("skipped {}: {why}", path.display());
                 }
                 println!("ground truth: {}", truth.description);
-                let spec = cli::suite::SuiteSpec {
+                let spec = retarget::suite::SuiteSpec {
                     source: &source,
                     target: &target,
                     pose_space: &space,
@@ -754,7 +806,7 @@ fn run(args: Args) -> Result<()> {
                 };
                 let started = std::time::Instant::now();
                 let count = found.takes.len();
-                let report = cli::suite::evaluate_suite(&spec, &found.takes, |i, take| {
+                let report = retarget::suite::evaluate_suite(&spec, &found.takes, |i, take| {
                     println!("[{}/{count}] {} ({} frames)", i + 1, take.name, take.animation.frame_count());
                 })?;
                 print_suite(&report);
@@ -785,7 +837,7 @@ fn run(args: Args) -> Result<()> {
                 None => space.sample_animation(frames, 30.0, AnimationStyle::default(), seed)?,
             };
             let title = format!("Evaluation: `{}` → `{}`", source.name(), target.name());
-            let mut spec = cli::eval::EvalSpec::new(&title, &source, &target, &take, &space, &out);
+            let mut spec = retarget::eval::EvalSpec::new(&title, &source, &target, &take, &space, &out);
             spec.truth = truth.as_ref();
             spec.rbf_poses = rbf_poses;
             spec.models = models.as_ref();
@@ -793,7 +845,7 @@ fn run(args: Args) -> Result<()> {
             spec.smoothing = smooth;
             spec.profile = profile.as_ref();
             let started = std::time::Instant::now();
-            let report = cli::eval::evaluate(&spec)?;
+            let report = retarget::eval::evaluate(&spec)?;
             match &truth {
                 Some(t) => println!("ground truth: {}", t.description),
                 None => println!("no ground truth for these rigs: cycle consistency and previews only"),
@@ -843,14 +895,14 @@ fn run(args: Args) -> Result<()> {
         }
         Command::Inspect { rig } => {
             if let Some(path) = rig.path().filter(|_| rig.is_gltf()) {
-                print!("{}", cli::describe_gltf(path)?);
+                print!("{}", retarget::describe_gltf(path)?);
             }
             println!("{}", describe(&rig.load()?));
         }
         Command::Render { rig, weights, animation, frame, fps, size, supersample, no_shadows, out } => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
-            cli::check_output_is_not_an_input(&out, &inputs)?;
-            cli::check_output_is_new(&out, force)?;
+            retarget::check_output_is_not_an_input(&out, &inputs)?;
+            retarget::check_output_is_new(&out, force)?;
             let rig = rig.load()?;
             let w = match animation {
                 Some(path) => {
@@ -866,7 +918,7 @@ fn run(args: Args) -> Result<()> {
                     let map = ChannelMap::by_name(take.channels(), &names);
                     take.map_to_rig(&map, &rig, (0.0, 1.0), WeightPolicy::Clamp)?.frame(frame).to_vec()
                 }
-                None => cli::parse_weights(&rig, &weights)?,
+                None => retarget::parse_weights(&rig, &weights)?,
             };
             let positions = rig.evaluate(&w)?;
             let (lo, hi) = rig.bounds();
@@ -900,10 +952,10 @@ fn run(args: Args) -> Result<()> {
             no_shadows,
             out,
         } => {
-            if !(jitter.is_finite() && (0.0..=cli::dataset::MAX_JITTER_SCALE).contains(&jitter)) {
+            if !(jitter.is_finite() && (0.0..=retarget::dataset::MAX_JITTER_SCALE).contains(&jitter)) {
                 anyhow::bail!(
                     "--jitter must be a scale in [0, {}], got {jitter}",
-                    cli::dataset::MAX_JITTER_SCALE
+                    retarget::dataset::MAX_JITTER_SCALE
                 );
             }
             let rig = spec.load()?;
@@ -913,30 +965,28 @@ fn run(args: Args) -> Result<()> {
                     let names: Vec<&str> = rig.shape_names().collect();
                     let map = ChannelMap::by_name(take.channels(), &names);
                     print!("{}", map.report);
-                    cli::dataset::FrameSource::Animation(take.map_to_rig(
+                    retarget::dataset::FrameSource::Animation(take.map_to_rig(
                         &map,
                         &rig,
                         (0.0, 1.0),
                         WeightPolicy::Clamp,
                     )?)
                 }
-                None => cli::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
+                None => retarget::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
             };
-            let options = cli::dataset::DatasetSpec {
+            let options = retarget::dataset::DatasetSpec {
                 frames,
                 size,
                 seed,
                 shadows: !no_shadows,
-                jitter: cli::dataset::RelativeJitter::default().scaled(jitter),
+                jitter: retarget::dataset::RelativeJitter::default().scaled(jitter),
             };
-            let bar = indicatif::ProgressBar::new(frames as u64).with_style(
-                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-                    .expect("valid template"),
-            );
-            let manifest = cli::dataset::build(&rig, &source, &options, &out, None, |done, _| {
-                bar.set_position(done as u64)
+            let progress = TerminalBars::sink();
+            let bar = trainkit::Reporter::start(&progress, "frames", frames as u64, 0);
+            let manifest = retarget::dataset::build(&rig, &source, &options, &out, None, |done, _| {
+                bar.update(done as u64, "")
             })?;
-            bar.finish();
+            drop(bar);
             println!(
                 "{} frames of {} at {}² in {}",
                 manifest.frames_done,
@@ -946,8 +996,8 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Sample { rig: spec, frames, fps, seed, style, out } => {
-            cli::check_output_is_not_an_input(&out, &spec.path().into_iter().collect::<Vec<_>>())?;
-            cli::check_output_is_new(&out, force)?;
+            retarget::check_output_is_not_an_input(&out, &spec.path().into_iter().collect::<Vec<_>>())?;
+            retarget::check_output_is_new(&out, force)?;
             let rig = spec.load()?;
             let space = spec.expression_space(&rig)?;
             let animation = match style {
@@ -959,8 +1009,8 @@ fn run(args: Args) -> Result<()> {
         }
         Command::Map { animation, rig, fps, policy, out } => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
-            cli::check_output_is_not_an_input(&out, &inputs)?;
-            cli::check_output_is_new(&out, force)?;
+            retarget::check_output_is_not_an_input(&out, &inputs)?;
+            retarget::check_output_is_new(&out, force)?;
             let rig = rig.load()?;
             let take = Animation::read(&animation, fps)?;
             let names: Vec<&str> = rig.shape_names().collect();
@@ -990,10 +1040,10 @@ fn run(args: Args) -> Result<()> {
             smooth,
             profile,
         } if model.is_some() || reenact.is_some() => {
-            let bundle = model.as_deref().map(cli::fit::Bundle::open).transpose()?;
+            let bundle = model.as_deref().map(retarget::fit::Bundle::open).transpose()?;
             let models = match &bundle {
                 Some(bundle) => bundle.models(),
-                None => cli::eval::TrainedModels {
+                None => retarget::pipeline::TrainedModels {
                     reenact: reenact.context("--reenact")?,
                     target_bpnet: bpnet.context("--bpnet")?,
                     ..Default::default()
@@ -1004,15 +1054,15 @@ fn run(args: Args) -> Result<()> {
             inputs.extend(profile.as_deref());
             inputs.extend(source.iter().chain(&target).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
-                cli::check_output_is_not_an_input(written, &inputs)?;
-                cli::check_output_is_new(written, force)?;
+                retarget::check_output_is_not_an_input(written, &inputs)?;
+                retarget::check_output_is_new(written, force)?;
             }
-            preview.as_deref().map(cli::preview_is_animated).transpose()?;
+            preview.as_deref().map(retarget::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
             let ((_, source), (target_spec, target)) = match &bundle {
                 Some(bundle) => (
-                    bundle.rig(cli::fit::Role::Source, source.as_ref())?,
-                    bundle.rig(cli::fit::Role::Target, target.as_ref())?,
+                    bundle.rig(retarget::fit::Role::Source, source.as_ref())?,
+                    bundle.rig(retarget::fit::Role::Target, target.as_ref())?,
                 ),
                 None => {
                     let Some(source) = source else {
@@ -1031,7 +1081,7 @@ fn run(args: Args) -> Result<()> {
             print!("{}", map.report);
             let on_source = take.map_to_rig(&map, &source, (0.0, 1.0), WeightPolicy::Clamp)?;
             let mut nets =
-                cli::pipeline::NetworkRetargeter::load(&source, &target, reenact, bpnet, None, None)?;
+                retarget::pipeline::NetworkRetargeter::load(&source, &target, reenact, bpnet, None, None)?;
             nets.smoothing = smooth;
             let nodes = profile.as_ref().map(|p| p.nodes.clone()).unwrap_or_default();
             if let Some(p) = profile {
@@ -1039,14 +1089,14 @@ fn run(args: Args) -> Result<()> {
             }
             let result = nets.retarget(&on_source)?;
             if let Some(path) = &preview {
-                if cli::preview_is_animated(path)? {
-                    let frames = cli::write_take_animation(
+                if retarget::preview_is_animated(path)? {
+                    let frames = retarget::write_take_animation(
                         &[(&source, &on_source), (&target, &result.animation)],
                         path,
                     )?;
                     println!("wrote {frames} frames to {} (source | target)", path.display());
                 } else {
-                    let frames = cli::preview_frames(&result.animation, 8);
+                    let frames = retarget::preview_frames(&result.animation, 8);
                     let renders = nets.render_target(&result.animation)?;
                     let rows: Vec<Vec<Vec<u8>>> = frames
                         .iter()
@@ -1062,7 +1112,7 @@ fn run(args: Args) -> Result<()> {
                 }
             }
             let output = result.animation.with_rotations_of(&take)?;
-            cli::write_take(&output, &target_spec, &target, &nodes, &out)?;
+            retarget::write_take(&output, &target_spec, &target, &nodes, &out)?;
             if let Some(rotations) = take.rotations() {
                 println!("passed through {} head and eye rotation channels", rotations.channels().len());
             }
@@ -1073,7 +1123,7 @@ fn run(args: Args) -> Result<()> {
                 result.frames_per_second,
                 smooth,
                 preview
-                    .filter(|p| !cli::preview_is_animated(p).unwrap_or(false))
+                    .filter(|p| !retarget::preview_is_animated(p).unwrap_or(false))
                     .map(|p| format!(", preview {} (source | reenacted | target)", p.display()))
                     .unwrap_or_default()
             );
@@ -1084,10 +1134,10 @@ fn run(args: Args) -> Result<()> {
             inputs.extend(profile.as_deref());
             inputs.extend(source.iter().chain([&target]).filter_map(|s| s.path()));
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
-                cli::check_output_is_not_an_input(written, &inputs)?;
-                cli::check_output_is_new(written, force)?;
+                retarget::check_output_is_not_an_input(written, &inputs)?;
+                retarget::check_output_is_new(written, force)?;
             }
-            preview.as_deref().map(cli::preview_is_animated).transpose()?;
+            preview.as_deref().map(retarget::preview_is_animated).transpose()?;
             let take = Animation::read(&animation, fps)?;
             let source = source.map(|s| s.load()).transpose()?;
             let target_spec = target.clone();
@@ -1096,12 +1146,17 @@ fn run(args: Args) -> Result<()> {
             if let Some(p) = &profile {
                 p.check_channels(&target.shape_names().collect::<Vec<_>>())?;
             }
-            let result =
-                cli::retarget_by_name(&take, source.as_ref(), &target, profile.as_ref(), preview.as_deref())?;
+            let result = retarget::retarget_by_name(
+                &take,
+                source.as_ref(),
+                &target,
+                profile.as_ref(),
+                preview.as_deref(),
+            )?;
             print!("{}", result.report);
             let animation = result.animation;
             let nodes = profile.as_ref().map(|p| p.nodes.clone()).unwrap_or_default();
-            cli::write_take(&animation, &target_spec, &target, &nodes, &out)?;
+            retarget::write_take(&animation, &target_spec, &target, &nodes, &out)?;
             println!(
                 "wrote {} frames to {} ({:.0} frames/s){}",
                 animation.frame_count(),
@@ -1112,8 +1167,8 @@ fn run(args: Args) -> Result<()> {
         }
         Command::Export { rig, animation, fps, out, .. } if out.extension().is_some_and(|e| e == "glb") => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
-            cli::check_output_is_not_an_input(&out, &inputs)?;
-            cli::check_output_is_new(&out, force)?;
+            retarget::check_output_is_not_an_input(&out, &inputs)?;
+            retarget::check_output_is_new(&out, force)?;
             let loaded = rig.load()?;
             let take = match &animation {
                 Some(path) => {
@@ -1138,7 +1193,7 @@ fn run(args: Args) -> Result<()> {
                 anyhow::bail!("exporting OBJ frames needs --animation (or --out FILE.glb to write the rig)")
             };
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
-            let staged = cli::StagedFolder::begin(&destination, force, &inputs)?;
+            let staged = retarget::StagedFolder::begin(&destination, force, &inputs)?;
             let out = staged.path().to_path_buf();
             let rig = rig.load()?;
             let take = Animation::read(&animation, fps)?;

@@ -3,9 +3,9 @@
 //! tampered with.
 
 use blendshape::Animation;
-use cli::fit::{fit, Bundle, FitRig, Recipe, Role, BUNDLE_FILE};
-use cli::pipeline::RunOptions;
-use cli::RigSpec;
+use retarget::fit::{fit, Bundle, FitRig, Recipe, Role, BUNDLE_FILE};
+use retarget::pipeline::RunOptions;
+use retarget::RigSpec;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -73,7 +73,7 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     // The folder: four datasets of the recipe's size and view, three checkpoints of its length.
     let recipe = Recipe::tiny();
     for (name, jitter) in [("source-still", 0.0), ("target-still", 0.0), ("source", 0.08), ("target", 0.08)] {
-        let data = cli::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
+        let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
         assert_eq!((data.manifest.frames, data.manifest.width), (recipe.frames, recipe.scale.size), "{name}");
         assert_eq!(data.manifest.jitter.camera_angle, jitter, "{name}");
         assert_eq!(data.view(), recipe.view(), "{name}");
@@ -164,7 +164,7 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(stdout.contains("cycle consistency"), "{stdout}");
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("scores.json")).unwrap()).unwrap();
-    assert!(scores["scores"].as_array().unwrap().iter().any(|r| r["method"] == cli::OURS), "{scores}");
+    assert!(scores["scores"].as_array().unwrap().iter().any(|r| r["method"] == retarget::OURS), "{scores}");
     assert!(scores["networks"]["cycle"]["mae"].as_f64().unwrap() > 0.0, "{scores}");
 
     // Used with another rig than it was fitted for: refused, naming both rigs.
@@ -271,7 +271,7 @@ fn a_glb_character_is_fitted_and_gets_the_take_as_its_animation() {
     let animated = root.join("take.glb");
     ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&animated)]));
     let rig = blendshape::gltf::load_gltf(&animated, None).unwrap();
-    assert_eq!(cli::dataset::rig_hash(&rig), bundle.file.target.hash, "the character itself, animated");
+    assert_eq!(retarget::dataset::rig_hash(&rig), bundle.file.target.hash, "the character itself, animated");
     let bytes = std::fs::read(&animated).unwrap();
     let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
     let json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
@@ -303,7 +303,7 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
             }
         })
         .unwrap_err();
-        let msg = format!("{err:#}");
+        let msg = err.chain();
         let expected = if stop_at == 1 { "stopped after 0 of" } else { "interrupted at step 0" };
         assert!(msg.contains(expected), "stage {stop_at}: {msg}");
         assert!(!dir.join(BUNDLE_FILE).exists());
@@ -319,7 +319,7 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     let take = Animation::new(take, 30.0, frames).unwrap();
     let retarget = |bundle: &Bundle| {
         let models = bundle.models();
-        let nets = cli::pipeline::NetworkRetargeter::load(
+        let nets = retarget::pipeline::NetworkRetargeter::load(
             &ada_rig,
             &ben_rig,
             &models.reenact,

@@ -1,8 +1,8 @@
 //! The learned pipeline across crates: BPNet's rendering-loss gradient against finite
 //! differences, and the whole chain end to end on tiny built-in rigs.
 
-use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
-use cli::pipeline::RasterRenderingLoss;
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::pipeline::RasterRenderingLoss;
 use std::path::{Path, PathBuf};
 
 fn rows_named(scores: &serde_json::Value, method: &str) -> bool {
@@ -59,16 +59,16 @@ fn rendering_loss_gradient_matches_finite_differences() {
 #[test]
 fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     use blendshape::Animation;
-    use cli::pipeline::{NetworkRetargeter, RunOptions, Scale};
+    use retarget::pipeline::{NetworkRetargeter, RunOptions, Scale};
     let out = temp_dir("e2e");
-    let options = cli::DemoOptions {
+    let options = retarget::DemoOptions {
         frames: 24,
         out: out.clone(),
         networks: Some(Scale::tiny()),
-        ..cli::DemoOptions::default()
+        ..retarget::DemoOptions::default()
     };
-    let report = cli::demo(&options).unwrap();
-    let ours = report.scores.iter().find(|s| s.method == cli::OURS).expect("the networks' row");
+    let report = retarget::demo(&options).unwrap();
+    let ours = report.scores.iter().find(|s| s.method == retarget::OURS).expect("the networks' row");
     assert!(ours.weight_mae.is_finite() && ours.render_ssim.is_finite(), "{ours:?}");
     let figures = report.networks.as_ref().unwrap();
     assert!(figures.cycle_mae > 0.0 && figures.cycle_mae < 1.0 && figures.cycle_ssim <= 1.0, "{figures:?}");
@@ -92,7 +92,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert_eq!(json["reenactment_region"][0].as_f64(), Some(reenacted));
     let md = text("report.md");
     assert!(
-        md.contains(cli::OURS) && md.contains("BPNet loss ablation") && md.contains("Cycle consistency"),
+        md.contains(retarget::OURS) && md.contains("BPNet loss ablation") && md.contains("Cycle consistency"),
         "{md}"
     );
     let grid = image::open(out.join("networks.png")).unwrap();
@@ -113,7 +113,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let [raw_row, ours_row] = [&rows[rows.len() - 2], &rows[rows.len() - 1]];
     assert_eq!(
         (&raw_row["method"], &ours_row["method"]),
-        (&cli::eval::OURS_UNCALIBRATED.into(), &cli::OURS.into())
+        (&retarget::eval::OURS_UNCALIBRATED.into(), &retarget::OURS.into())
     );
     assert_eq!(ours_row["per_channel"].as_array().unwrap().len(), ben.rig.shape_count());
 
@@ -161,13 +161,13 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(stdout.contains("NotAChannel") && stdout.contains("cycle consistency"), "{stdout}");
     let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(
-        md.contains("| l_w |") && md.contains("RBF cross-mapping (k = 22)") && md.contains(cli::OURS),
+        md.contains("| l_w |") && md.contains("RBF cross-mapping (k = 22)") && md.contains(retarget::OURS),
         "{md}"
     );
     assert!(md.contains("always returned the neutral pose would score"), "{md}");
     // Ground truth is known for the built-in pair: ReenactNet alone is scored against it, and
     // BPNet on the ground-truth renders bounds the networks.
-    assert!(md.contains("ReenactNet alone") && md.contains(cli::eval::BPNET_ON_TRUTH), "{md}");
+    assert!(md.contains("ReenactNet alone") && md.contains(retarget::eval::BPNET_ON_TRUTH), "{md}");
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report_dir.join("scores.json")).unwrap()).unwrap();
     let [reenacted, neutral] =
@@ -185,7 +185,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let ours = Animation::read(&report_dir.join("target-ours.csv"), 60.0).unwrap();
     assert_eq!((ours.frame_count(), ours.channels().len()), (3, ben.rig.shape_count()));
     assert!(scores["truth_jitter"]["vertices"].as_f64().unwrap() > 0.0, "{scores}");
-    assert!(rows_named(&scores, cli::eval::OURS_UNSMOOTHED), "the unsmoothed row is scored");
+    assert!(rows_named(&scores, retarget::eval::OURS_UNSMOOTHED), "the unsmoothed row is scored");
     assert!(report_dir.join("over-time.png").is_file() && report_dir.join("preview.gif").is_file());
 
     // `retarget` through the networks: head and eye rotations pass through exactly, a profile
@@ -299,11 +299,11 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         assert!(scores["networks"]["neutral"]["bpnet_mean"].as_f64().unwrap() >= 0.0, "{name}");
     }
     let overall = summary["overall"].as_array().unwrap();
-    let ours = overall.iter().find(|m| m["method"] == cli::OURS).expect("ours in the summary");
-    let neutral = overall.iter().find(|m| m["method"] == cli::eval::NEUTRAL).unwrap();
+    let ours = overall.iter().find(|m| m["method"] == retarget::OURS).expect("ours in the summary");
+    let neutral = overall.iter().find(|m| m["method"] == retarget::eval::NEUTRAL).unwrap();
     assert_eq!(neutral["mean_removed"].as_f64(), Some(0.0));
     assert!(ours["mean_removed"].as_f64().unwrap().is_finite() && ours["worst_take"].is_string());
-    assert!(overall.iter().any(|m| m["method"] == cli::eval::BPNET_ON_TRUTH));
+    assert!(overall.iter().any(|m| m["method"] == retarget::eval::BPNET_ON_TRUTH));
     let md = std::fs::read_to_string(suite_out.join("summary.md")).unwrap();
     assert!(md.contains("generated-speech") && md.contains("mean removed"), "{md}");
     image::open(suite_out.join("summary.png")).unwrap();
@@ -434,10 +434,10 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // for another source rig, naming both, and so is the target BPNet for another target.
     let cleo = blendshape::procedural::builtin("cleo").unwrap();
     let err = NetworkRetargeter::load(&cleo.rig, &ben.rig, &reenact, &target_bp, None, None).err().unwrap();
-    let msg = format!("{err:#}");
+    let msg = err.chain();
     assert!(msg.contains("trained on source rig ada@") && msg.contains("not on cleo"), "{msg}");
-    let err = cli::pipeline::load_bpnet(&target_bp, &ada.rig).err().unwrap();
-    let msg = format!("{err:#}");
+    let err = retarget::pipeline::load_bpnet(&target_bp, &ada.rig).err().unwrap();
+    let msg = err.chain();
     assert!(msg.contains("bpnet-target-both") && msg.contains("ben@") && msg.contains("not on ada"), "{msg}");
     let ckpt = trainkit::Checkpoint::read(&reenact).unwrap();
     assert!(ckpt.meta.config["target_rig"].as_str().unwrap().starts_with("ben@"), "{:?}", ckpt.meta.config);
@@ -447,14 +447,14 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert_eq!(view, "32² images, shadows, framing v2");
     let err =
         NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, Some(false)).err().unwrap();
-    let msg = format!("{err:#}");
+    let msg = err.chain();
     assert!(msg.contains(&view) && msg.contains("32² images, no shadows, framing v2"), "{msg}");
     let bp = trainkit::Checkpoint::read(&target_bp).unwrap();
     assert_eq!(bp.meta.config["view"].as_str(), Some(view.as_str()));
     let err = NetworkRetargeter::load(&ada.rig, &ben.rig, &models.join("nope.ckpt"), &target_bp, None, None)
         .err()
         .unwrap();
-    assert!(format!("{err:#}").contains("nope.ckpt"), "{err:#}");
+    assert!(err.chain().contains("nope.ckpt"), "{}", err.chain());
 
     // An animation with a channel no rig has: reported, the rest retargeted.
     let mut names: Vec<String> = ada.rig.shape_names().map(str::to_string).collect();
@@ -472,14 +472,20 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let target = Dataset::open(&out.join("data/target")).unwrap();
     let dir = out.join("interrupted");
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
-    let run = RunOptions { resume: false, progress: false, stop: Some(stop.clone()) };
+    let run = RunOptions { resume: false, progress: None, stop: Some(stop.clone()) };
     let config = Scale::tiny().reenact_config(1);
-    let err = cli::pipeline::train_reenact(&source, &target, config.clone(), 4, &dir, &run).unwrap_err();
-    assert!(format!("{err:#}").contains("interrupted at step 0 of 4"), "{err:#}");
+    let err = retarget::pipeline::train_reenact(&source, &target, config.clone(), 4, &dir, &run).unwrap_err();
+    assert!(err.chain().contains("interrupted at step 0 of 4"), "{}", err.chain());
     stop.store(false, std::sync::atomic::Ordering::SeqCst);
-    let done =
-        cli::pipeline::train_reenact(&source, &target, config, 4, &dir, &RunOptions { resume: true, ..run })
-            .unwrap();
+    let done = retarget::pipeline::train_reenact(
+        &source,
+        &target,
+        config,
+        4,
+        &dir,
+        &RunOptions { resume: true, ..run },
+    )
+    .unwrap();
     assert_eq!((done.start_step, done.steps), (0, 4));
     let _ = std::fs::remove_dir_all(out);
 }

@@ -53,7 +53,7 @@ pub use images::{
 pub use init::SeededInit;
 pub use log::LossLog;
 pub use order::BatchOrder;
-pub use progress::bar as progress_bar;
+pub use progress::{Progress, ProgressSink, Reporter};
 pub use run::{check_finite, train, upgrade_train_config, LoopOptions, TrainSummary, Trainable};
 
 /// The largest network either model builds (parameters), so a configuration read from a

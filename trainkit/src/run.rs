@@ -80,8 +80,8 @@ pub struct LoopOptions {
     /// Continue from `dir/checkpoint.ckpt` if it exists; without it an existing checkpoint is an
     /// error (nothing is overwritten).
     pub resume: bool,
-    /// Show a progress bar on stderr.
-    pub progress: bool,
+    /// Where to report the steps done (none: silent).
+    pub progress: crate::ProgressSink,
     /// Set to stop after the current step; a checkpoint is written first.
     pub stop: Option<Arc<AtomicBool>>,
     /// Title of the loss curve.
@@ -97,7 +97,7 @@ impl LoopOptions {
             checkpoint_every: 500,
             sample_every: 500,
             resume: false,
-            progress: false,
+            progress: None,
             stop: None,
             title: "loss".into(),
         }
@@ -151,7 +151,7 @@ pub fn train(trainable: &mut impl Trainable, options: &LoopOptions) -> Result<Tr
     let mut log = LossLog::open(&options.dir.join("loss.csv"), &names, start)?;
     let samples = options.dir.join("samples");
     let mut have_checkpoint = start > 0;
-    let bar = crate::progress::bar(options.steps, start, options.progress);
+    let bar = crate::Reporter::start(&options.progress, &options.title, options.steps, start);
     let started = Instant::now();
     let mut first_losses = None;
     for step in start..options.steps {
@@ -159,7 +159,6 @@ pub fn train(trainable: &mut impl Trainable, options: &LoopOptions) -> Result<Tr
             if step > start || !have_checkpoint {
                 write_checkpoint(trainable, &config, step, &last_losses, &ckpt_path, &mut log)?;
             }
-            bar.abandon();
             return Err(TrainError::Interrupted { step, total: options.steps, checkpoint: ckpt_path });
         }
         let losses = trainable.train_step(step).map_err(|e| match e {
@@ -179,8 +178,7 @@ pub fn train(trainable: &mut impl Trainable, options: &LoopOptions) -> Result<Tr
         let done = step + 1;
         let rate =
             (done - start) as f64 * trainable.images_per_step() as f64 / started.elapsed().as_secs_f64();
-        bar.set_position(done);
-        bar.set_message(format!("{} {:.5} · {rate:.0} img/s", names[0], last_losses[0]));
+        bar.update(done, &format!("{} {:.5} · {rate:.0} img/s", names[0], last_losses[0]));
         let last = done == options.steps;
         if last || (options.checkpoint_every > 0 && done % options.checkpoint_every == 0) {
             write_checkpoint(trainable, &config, done, &last_losses, &ckpt_path, &mut log)?;
@@ -191,7 +189,7 @@ pub fn train(trainable: &mut impl Trainable, options: &LoopOptions) -> Result<Tr
             trainable.write_samples(done, &samples.join(format!("step-{done:07}.png")))?;
         }
     }
-    bar.finish_and_clear();
+    drop(bar);
     if start == options.steps && !ckpt_path.exists() {
         // Zero steps asked of a fresh run: still leave a loadable checkpoint.
         write_checkpoint(trainable, &config, 0, &last_losses, &ckpt_path, &mut log)?;

@@ -21,7 +21,7 @@
 //!   1e-5 m.
 //! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
 //!   bytes and mutations of valid CSV, JSON, OBJ, `.target`(`.gz`), rig manifest and profile
-//!   files; `cli/tests/fuzz.rs`: dataset manifests and both networks' checkpoints, re-checksummed
+//!   files; `retarget/tests/fuzz.rs`: dataset manifests and both networks' checkpoints, re-checksummed
 //!   after mutation) in release, round after round with a fresh seed (`FUZZ_TARGETS` gives the
 //!   cases per property), until N minutes (default 10) have passed; prints the inputs run per
 //!   target. The test suite runs the same properties with a few cases and a fixed seed.
@@ -150,7 +150,7 @@ const FUZZ_TARGETS: [(&str, &str, u64, u64); 2] = [
     // CSV, JSON, OBJ, `.target`(`.gz`), rig manifest, calibration profile, glTF.
     ("blendshape", "fuzz", 4, 5000),
     // Dataset manifest, ReenactNet and BPNet checkpoints (each case loads networks).
-    ("cli", "fuzz", 2, 2000),
+    ("retarget", "fuzz", 2, 2000),
 ];
 
 fn fuzz() -> Result<()> {

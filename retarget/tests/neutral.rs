@@ -5,8 +5,8 @@
 //! alone, BPNet reads expression into the neutral face and this test fails.)
 
 use blendshape::PoseMixture;
-use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
-use cli::pipeline::{train_bpnet, train_reenact, NetworkRetargeter, RunOptions, Scale};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::pipeline::{train_bpnet, train_reenact, NetworkRetargeter, RunOptions, Scale};
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -26,7 +26,7 @@ fn neutral_in_neutral_out() {
         size: scale.size,
         seed: 3,
         shadows: true,
-        jitter: cli::dataset::RelativeJitter::default().scaled(0.0),
+        jitter: retarget::dataset::RelativeJitter::default().scaled(0.0),
     };
     let make = |built: &blendshape::procedural::BuiltinRig, name: &str| {
         let dir = out.join(name);

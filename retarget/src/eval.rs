@@ -19,8 +19,8 @@
 //! and each model's loss curve under `curves/`; `report.md` ties them together.
 //!
 //! ```no_run
-//! # fn main() -> anyhow::Result<()> {
-//! use cli::eval::{evaluate, EvalSpec, GroundTruth};
+//! # fn main() -> retarget::Result<()> {
+//! use retarget::eval::{evaluate, EvalSpec, GroundTruth};
 //! let ada = blendshape::procedural::builtin("ada").unwrap();
 //! let ben = blendshape::procedural::builtin("ben").unwrap();
 //! let space = ada.expression_space();
@@ -34,11 +34,12 @@
 //! # Ok(()) }
 //! ```
 
+use crate::error::{fail, ResultExt};
 use crate::pipeline::{
-    image_agreement, post_process, ImageAgreement, NetworkRetargeter, RasterRenderingLoss,
+    image_agreement, post_process, ImageAgreement, NetworkRetargeter, RasterRenderingLoss, TrainedModels,
 };
+use crate::Result;
 use crate::{preview_frames, render_rig, strip, RigSpec};
-use anyhow::{bail, Context, Result};
 use blendshape::procedural::BuiltinRig;
 use blendshape::{
     Animation, ChannelMap, ExpressionSpace, MatchReport, Profile, Rig, Smoothing, WeightPolicy,
@@ -130,7 +131,9 @@ impl GroundTruth {
         target: &Rig,
     ) -> Result<Option<Self>> {
         let builtins = match (source_spec, target_spec) {
-            (RigSpec::Builtin(s), RigSpec::Builtin(t)) => Some((crate::builtin(s)?, crate::builtin(t)?)),
+            (RigSpec::Builtin(s), RigSpec::Builtin(t)) => {
+                Some((crate::rigs::builtin(s)?, crate::rigs::builtin(t)?))
+            }
             _ => None,
         };
         Ok(match choice {
@@ -138,7 +141,7 @@ impl GroundTruth {
             TruthChoice::Names => Some(Self::by_names(source, target)),
             TruthChoice::Builtin => match builtins {
                 Some((s, t)) => Some(Self::builtin(&s, &t)),
-                None => bail!("--truth builtin needs two built-in rigs (builtin:NAME)"),
+                None => fail!(Settings, "--truth builtin needs two built-in rigs (builtin:NAME)"),
             },
             TruthChoice::Auto => match builtins {
                 Some((s, t)) => Some(Self::builtin(&s, &t)),
@@ -179,24 +182,6 @@ impl std::str::FromStr for TruthChoice {
             _ => Err(format!("`{s}` is not a ground truth (auto, builtin, names or none)")),
         }
     }
-}
-
-/// Checkpoints of a trained pipeline (`train reenact`, `train bpnet`).
-#[derive(Debug, Clone, Default)]
-pub struct TrainedModels {
-    /// ReenactNet.
-    pub reenact: PathBuf,
-    /// BPNet of the target rig, the one retargeting uses.
-    pub target_bpnet: PathBuf,
-    /// BPNet of the source rig, for the cycle.
-    pub source_bpnet: Option<PathBuf>,
-    /// Target BPNets trained with other losses, for the ablation (each names its loss).
-    pub ablation: Vec<PathBuf>,
-    /// A held-out target dataset (`dataset`) the ablation is scored on.
-    pub test_data: Option<PathBuf>,
-    /// Whether the training datasets were rendered with shadows (retargeting renders match);
-    /// `None`: as the checkpoints recorded (shadows for checkpoints that predate it).
-    pub shadows: Option<bool>,
 }
 
 /// What to evaluate; [`EvalSpec::new`] fills the defaults.
@@ -380,7 +365,11 @@ pub fn rbf_baseline(
     seed: u64,
 ) -> Result<Animation> {
     if !(2..=blendshape::rbf::MAX_EXAMPLES).contains(&k) {
-        bail!("RBF cross-mapping takes 2 to {} paired poses, not {k}", blendshape::rbf::MAX_EXAMPLES);
+        fail!(
+            Settings,
+            "RBF cross-mapping takes 2 to {} paired poses, not {k}",
+            blendshape::rbf::MAX_EXAMPLES
+        );
     }
     let n = animation.channels().len();
     let mut paired_source = vec![vec![0.0; n]];
@@ -408,7 +397,7 @@ pub fn rbf_baseline(
 /// is left NaN for [`evaluate`] to fill.
 pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {
     if predicted.frame_count() != truth.frame_count() || predicted.channels() != truth.channels() {
-        bail!("{method}: predicted and ground-truth animations differ in frames or channels");
+        fail!("{method}: predicted and ground-truth animations differ in frames or channels");
     }
     let frames = truth.frame_count().max(1);
     let k = rig.shape_count();
@@ -527,7 +516,7 @@ fn most_active_channels(animation: &Animation, n: usize) -> Vec<usize> {
 pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     let (source, target, animation, out) = (spec.source, spec.target, spec.animation, spec.out);
     if animation.channels().len() != source.shape_count() {
-        bail!(
+        fail!(
             "the animation has {} channels, the source rig {} {} shapes",
             animation.channels().len(),
             source.name(),
@@ -535,7 +524,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
         );
     }
     if animation.frame_count() == 0 {
-        bail!("the source animation has no frames");
+        fail!("the source animation has no frames");
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut files = Vec::new();
@@ -812,7 +801,9 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
     if models.ablation.is_empty() {
         return Ok(Vec::new());
     }
-    let Some(test) = &models.test_data else { bail!("the BPNet ablation needs a held-out target dataset") };
+    let Some(test) = &models.test_data else {
+        fail!(Settings, "the BPNet ablation needs a held-out target dataset")
+    };
     let data = crate::dataset::Dataset::open(test)?;
     let provider = RasterRenderingLoss::new(target, &data)
         .with_context(|| format!("held-out dataset {} vs target rig {}", test.display(), target.name()))?;
@@ -821,7 +812,8 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
     for path in &models.ablation {
         let predictor = crate::pipeline::load_bpnet(path, target)?;
         if predictor.image_size() != data.manifest.width {
-            bail!(
+            fail!(
+                Mismatch,
                 "{} takes {}² images, {} has {}²",
                 path.display(),
                 predictor.image_size(),
@@ -1037,7 +1029,7 @@ mod tests {
     fn truth_choices_parse_and_auto_picks_by_rig_kind() {
         assert_eq!("names".parse::<TruthChoice>().unwrap(), TruthChoice::Names);
         assert!("exact".parse::<TruthChoice>().unwrap_err().contains("auto, builtin"));
-        let (ada, ben) = (crate::builtin("ada").unwrap(), crate::builtin("ben").unwrap());
+        let (ada, ben) = (crate::rigs::builtin("ada").unwrap(), crate::rigs::builtin("ben").unwrap());
         let specs = (RigSpec::Builtin("ada".into()), RigSpec::Builtin("ben".into()));
         let auto = GroundTruth::choose(TruthChoice::Auto, &specs.0, &ada.rig, &specs.1, &ben.rig).unwrap();
         assert!(auto.unwrap().description.starts_with("exact"));

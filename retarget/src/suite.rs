@@ -10,8 +10,10 @@
 //! report into its own folder (`scores.json`, `report.md`, previews) and `summary.json`,
 //! `summary.md` and `summary.png` beside them.
 
-use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Score, TrainedModels, NEUTRAL};
-use anyhow::{bail, Context, Result};
+use crate::error::{fail, ResultExt};
+use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Score, NEUTRAL};
+use crate::pipeline::TrainedModels;
+use crate::Result;
 use blendshape::{Animation, ChannelMap, ExpressionSpace, Rig, Smoothing, TakeStyle, WeightPolicy};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -89,7 +91,7 @@ pub fn collect_takes(
             };
             let map = ChannelMap::by_name(take.channels(), &names);
             if map.report.matched.is_empty() {
-                bail!(
+                fail!(
                     "{}: none of its {} channels matches a shape of the source rig {}",
                     path.display(),
                     take.channels().len(),
@@ -100,7 +102,7 @@ pub fn collect_takes(
                 .map_to_rig(&map, source, (0.0, 1.0), WeightPolicy::Clamp)
                 .with_context(|| format!("mapping {} onto {}", path.display(), source.name()))?;
             if animation.frame_count() == 0 {
-                bail!("{}: the take has no frames", path.display());
+                fail!("{}: the take has no frames", path.display());
             }
             let relative = path.strip_prefix(dir).unwrap_or(&path).with_extension("");
             let name = relative
@@ -121,7 +123,7 @@ pub fn collect_takes(
     }
     let mut seen = std::collections::HashSet::new();
     if let Some(dup) = takes.iter().find(|t| !seen.insert(t.name.clone())) {
-        bail!("two takes are named `{}` (one is {}): give them distinct file names", dup.name, dup.origin);
+        fail!("two takes are named `{}` (one is {}): give them distinct file names", dup.name, dup.origin);
     }
     Ok(CollectedTakes { takes, skipped })
 }
@@ -220,7 +222,7 @@ pub struct SuiteReport {
 
 fn take_scores(scores: &[Score], truth_jitter: Option<Jitter>) -> Result<Vec<TakeScore>> {
     let Some(neutral) = scores.iter().find(|s| s.method == NEUTRAL) else {
-        bail!("the evaluation has no neutral row to measure against");
+        fail!("the evaluation has no neutral row to measure against");
     };
     let reference = neutral.mean_vertex_error;
     Ok(scores
@@ -278,7 +280,7 @@ pub fn evaluate_suite(
     mut progress: impl FnMut(usize, &SuiteTake),
 ) -> Result<SuiteReport> {
     if takes.is_empty() {
-        bail!("the suite has no takes");
+        fail!(Settings, "the suite has no takes");
     }
     std::fs::create_dir_all(spec.out).with_context(|| format!("creating {}", spec.out.display()))?;
     let models = spec.models.map(|m| TrainedModels { ablation: Vec::new(), test_data: None, ..m.clone() });

@@ -1,7 +1,7 @@
 //! The demo and the commands' library paths, end to end on built-in rigs.
 
 use blendshape::{Animation, Manifest};
-use cli::{demo, DemoOptions, RigSpec};
+use retarget::{demo, DemoOptions, RigSpec};
 
 fn temp_dir(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("faceretarget-{name}-{}", std::process::id()));
@@ -15,9 +15,10 @@ fn demo_writes_every_artefact_and_they_parse() {
     let options = DemoOptions { frames: 60, out: out.clone(), networks: None, ..DemoOptions::default() };
     let report = demo(&options).unwrap();
     // The whole take as MP4 too where ffmpeg is installed (CI installs it).
-    let mp4 = cli::ffmpeg_available();
-    let exact = |s: &&cli::Score| s.method == cli::eval::NAME_MATCHING && s.weight_mae == 0.0;
-    let columns = 2 + report.scores.iter().filter(|s| s.method != cli::eval::NEUTRAL && !exact(s)).count();
+    let mp4 = retarget::ffmpeg_available();
+    let exact = |s: &&retarget::Score| s.method == retarget::eval::NAME_MATCHING && s.weight_mae == 0.0;
+    let columns =
+        2 + report.scores.iter().filter(|s| s.method != retarget::eval::NEUTRAL && !exact(s)).count();
     assert!(columns >= 3, "source, RBF at least, ground truth");
     assert_eq!(report.files.len(), 14 + mp4 as usize, "{:?}", report.files);
     for file in &report.files {
@@ -115,7 +116,7 @@ fn demo_on_disjoint_names_reports_what_did_not_match() {
 
 #[test]
 fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
-    use cli::eval::{evaluate, EvalSpec, GroundTruth, TruthChoice};
+    use retarget::eval::{evaluate, EvalSpec, GroundTruth, TruthChoice};
     let (ada, cleo) = (RigSpec::Builtin("ada".into()), "rigs/none.toml".parse::<RigSpec>().unwrap());
     let (source, target) = (ada.load().unwrap(), blendshape::procedural::builtin("cleo").unwrap().rig);
     // Names cover 2 of cleo's 31 shapes: `auto` finds no ground truth for a manifest pair.
@@ -132,7 +133,7 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     // An animation on the wrong channels is refused with both counts.
     let wrong = Animation::new(vec!["a".into()], 30.0, vec![0.5]).unwrap();
     let err = evaluate(&EvalSpec::new("x", &source, &target, &wrong, &space, &out)).unwrap_err();
-    assert!(format!("{err:#}").contains("1 channels") && format!("{err:#}").contains("51 shapes"), "{err:#}");
+    assert!(err.chain().contains("1 channels") && err.chain().contains("51 shapes"), "{}", err.chain());
 }
 
 #[test]
@@ -154,13 +155,17 @@ fn rig_specs_and_their_errors() {
 #[test]
 fn weights_parse_by_name_with_clear_errors() {
     let rig = blendshape::procedural::builtin("ada").unwrap().rig;
-    let w = cli::parse_weights(&rig, "jawOpen=0.7, eyeBlinkLeft=1").unwrap();
+    let w = retarget::parse_weights(&rig, "jawOpen=0.7, eyeBlinkLeft=1").unwrap();
     assert_eq!(w[rig.shape_index("jawOpen").unwrap()], 0.7);
     assert_eq!(w.iter().filter(|&&v| v != 0.0).count(), 2);
-    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpn=1").unwrap_err()).contains("no shape `jawOpn`"));
-    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen").unwrap_err()).contains("name=value"));
-    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen=x").unwrap_err()).contains("not a number"));
-    assert!(format!("{:#}", cli::parse_weights(&rig, "jawOpen=1.5").unwrap_err()).contains("outside [0, 1]"));
+    assert!(
+        format!("{:#}", retarget::parse_weights(&rig, "jawOpn=1").unwrap_err()).contains("no shape `jawOpn`")
+    );
+    assert!(format!("{:#}", retarget::parse_weights(&rig, "jawOpen").unwrap_err()).contains("name=value"));
+    assert!(format!("{:#}", retarget::parse_weights(&rig, "jawOpen=x").unwrap_err()).contains("not a number"));
+    assert!(
+        format!("{:#}", retarget::parse_weights(&rig, "jawOpen=1.5").unwrap_err()).contains("outside [0, 1]")
+    );
 }
 
 #[test]
@@ -171,7 +176,7 @@ fn retarget_by_name_reports_unknown_channels_and_retargets_the_rest() {
                00:00:00:00.000,3,0.1,5,0.2\n00:00:00:01.000,3,0.9,5,1.4\n";
     let take = Animation::parse_csv(csv, std::path::Path::new("take.csv"), 60.0).unwrap();
     let preview = temp_dir("retarget").with_extension("png");
-    let result = cli::retarget_by_name(&take, Some(&ada), &ben, None, Some(&preview)).unwrap();
+    let result = retarget::retarget_by_name(&take, Some(&ada), &ben, None, Some(&preview)).unwrap();
     assert_eq!(result.report.unmatched_source, vec!["Bogus"]);
     let jaw = ben.shape_index("jawOpen").unwrap();
     let blink = ben.shape_index("eyeBlink").unwrap();

@@ -1,6 +1,6 @@
 //! Datasets: format, determinism, resuming after an interruption, and mismatches.
 
-use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -90,7 +90,7 @@ fn datasets_are_valid_deterministic_and_resumable() {
 #[test]
 fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
     use blendshape::{Delta, Rig, Shape};
-    use cli::dataset::expressive_bounds;
+    use retarget::dataset::expressive_bounds;
     // A 5 × 5 vertex sheet; one shape lifts the 2 × 2 corner patch, another moves one vertex by
     // rounding noise only.
     let neutral: Vec<[f32; 3]> = (0..25).map(|i| [(i % 5) as f32, (i / 5) as f32, 0.0]).collect();
@@ -132,14 +132,17 @@ fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
 fn without_jitter_every_frame_is_in_the_retargeting_view() {
     let ada = blendshape::procedural::builtin("ada").unwrap();
     let dir = temp_dir("still");
-    let still =
-        DatasetSpec { frames: 6, jitter: cli::dataset::RelativeJitter::default().scaled(0.0), ..spec(3) };
+    let still = DatasetSpec {
+        frames: 6,
+        jitter: retarget::dataset::RelativeJitter::default().scaled(0.0),
+        ..spec(3)
+    };
     build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &still, &dir, None, |_, _| {}).unwrap();
     let data = Dataset::open(&dir).unwrap();
-    let (scene, settings) = cli::pipeline::dataset_view(&ada.rig, &data);
+    let (scene, settings) = retarget::pipeline::dataset_view(&ada.rig, &data);
     for i in 0..6 {
         let expected =
-            cli::pipeline::render_bytes(&ada.rig, &data.weights(i).unwrap(), &scene, &settings).unwrap();
+            retarget::pipeline::render_bytes(&ada.rig, &data.weights(i).unwrap(), &scene, &settings).unwrap();
         let image = data.image(i).unwrap();
         // The zero orbit re-derives the camera, so a silhouette pixel may round the other way.
         let differing = image.iter().zip(&expected).filter(|(a, b)| a.abs_diff(**b) > 1).count();
@@ -158,7 +161,7 @@ fn without_jitter_every_frame_is_in_the_retargeting_view() {
     .unwrap();
     let moving = Dataset::open(&jittered).unwrap();
     let expected =
-        cli::pipeline::render_bytes(&ada.rig, &moving.weights(0).unwrap(), &scene, &settings).unwrap();
+        retarget::pipeline::render_bytes(&ada.rig, &moving.weights(0).unwrap(), &scene, &settings).unwrap();
     let differing =
         moving.image(0).unwrap().iter().zip(&expected).filter(|(a, b)| a.abs_diff(**b) > 1).count();
     assert!(differing > expected.len() / 50, "jitter moved only {differing} bytes");

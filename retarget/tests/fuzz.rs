@@ -5,9 +5,9 @@
 //! `PROPTEST_CASES` (default 64 here: each case loads networks), seed `FUZZ_SEED`; `cargo xtask
 //! fuzz --minutes N` runs them long.
 
-use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
-use cli::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
 use proptest::prelude::*;
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use support::{mutate_bytes, Mutation};

@@ -3,9 +3,9 @@
 //! batch). The goal: the rendering loss adds ≤ 50% to a step.
 
 use bpnet::{BpTrainer, LossMode};
-use cli::dataset::{build, Dataset, DatasetSpec, FrameSource};
-use cli::pipeline::{RasterRenderingLoss, Scale};
 use criterion::{criterion_group, criterion_main, Criterion};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::pipeline::{RasterRenderingLoss, Scale};
 use trainkit::Trainable;
 
 fn step(c: &mut Criterion) {

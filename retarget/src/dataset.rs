@@ -15,7 +15,8 @@
 //! Camera and light jitter depend only on `(seed, frame)` and the rig's size, so a source and a
 //! target dataset made with one seed share their relative camera and light motion per frame.
 
-use anyhow::{bail, Context, Result};
+use crate::error::{fail, ResultExt};
+use crate::{Error, Result};
 use blendshape::{Animation, ExpressionSpace, PoseMixture, Regime, Rig};
 use raster::{Jitter, Mesh, RenderParams, RenderSettings, Renderer, Scene};
 use rayon::prelude::*;
@@ -274,7 +275,7 @@ fn append_at(path: &Path, len: u64) -> Result<std::fs::File> {
         .with_context(|| format!("opening {}", path.display()))?;
     let on_disk = file.metadata()?.len();
     if on_disk < len {
-        bail!(
+        fail!(
             "{} is shorter ({on_disk} bytes) than its manifest says ({len}): the dataset is damaged",
             path.display()
         );
@@ -298,10 +299,11 @@ pub fn build(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DatasetManifest> {
     if spec.frames == 0 || spec.size == 0 {
-        bail!("a dataset needs at least one frame and one pixel");
+        fail!(Settings, "a dataset needs at least one frame and one pixel");
     }
     if spec.frames > MAX_FRAMES || spec.size > raster::MAX_IMAGE_SIDE {
-        bail!(
+        fail!(
+            Settings,
             "{} frames of {}² is past the limits ({MAX_FRAMES} frames, {}² images)",
             spec.frames,
             spec.size,
@@ -312,22 +314,22 @@ pub fn build(
     let weights: Vec<f32> = match source {
         FrameSource::Sampled(space) => {
             if space.names().len() != k {
-                bail!("the expression space has {} shapes, the rig {k}", space.names().len());
+                fail!("the expression space has {} shapes, the rig {k}", space.names().len());
             }
             space.sample_poses(spec.frames, spec.seed)
         }
         FrameSource::Mixture(space, mixture) => {
             if space.names().len() != k {
-                bail!("the expression space has {} shapes, the rig {k}", space.names().len());
+                fail!("the expression space has {} shapes, the rig {k}", space.names().len());
             }
             mixture.sample_poses(space, spec.frames, spec.seed)
         }
         FrameSource::Animation(animation) => {
             if animation.frame_count() == 0 {
-                bail!("the animation has no frames to render");
+                fail!("the animation has no frames to render");
             }
             if animation.channels().len() != k {
-                bail!(
+                fail!(
                     "the animation has {} channels, the rig {k} shapes: map it onto the rig first",
                     animation.channels().len()
                 );
@@ -367,7 +369,7 @@ pub fn build(
     let f = files(dir);
     if !f.manifest.exists() {
         if let Some(stray) = [&f.images, &f.weights, &f.params].into_iter().find(|p| p.exists()) {
-            bail!(
+            fail!(
                 "{} holds {} but no manifest.json: it is not a dataset this command would resume, and \
                  writing would truncate that file; use another folder",
                 dir.display(),
@@ -380,7 +382,7 @@ pub fn build(
         let mut expected = manifest.clone();
         expected.frames_done = existing.frames_done;
         if existing != expected {
-            bail!(
+            fail!(Mismatch,
                 "{} was made with other settings (rig {} / {}, {}×{}, {} frames, seed {}, source {}); use another folder",
                 f.manifest.display(),
                 existing.rig,
@@ -406,7 +408,8 @@ pub fn build(
     progress(manifest.frames_done, spec.frames);
     while manifest.frames_done < spec.frames {
         if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
-            bail!(
+            fail!(
+                Stopped,
                 "stopped after {} of {} frames of {}: run the command again to resume",
                 manifest.frames_done,
                 spec.frames,
@@ -430,16 +433,16 @@ pub fn build(
             })
             .collect::<Result<_>>()?;
         for (&i, (bytes, params)) in chunk.iter().zip(&rendered) {
-            images.write_all(bytes)?;
+            images.write_all(bytes).map_err(Error::io(&f.images))?;
             for w in &weights[i * k..(i + 1) * k] {
-                weight_file.write_all(&w.to_le_bytes())?;
+                weight_file.write_all(&w.to_le_bytes()).map_err(Error::io(&f.weights))?;
             }
             for v in params.to_array() {
-                params_file.write_all(&v.to_le_bytes())?;
+                params_file.write_all(&v.to_le_bytes()).map_err(Error::io(&f.params))?;
             }
         }
-        for file in [&images, &weight_file, &params_file] {
-            file.sync_data()?;
+        for (file, path) in [(&images, &f.images), (&weight_file, &f.weights), (&params_file, &f.params)] {
+            file.sync_data().map_err(Error::io(path))?;
         }
         manifest.frames_done += chunk.len();
         write_manifest(&f.manifest, &manifest)?;
@@ -453,7 +456,7 @@ fn open_manifest(path: &Path) -> Result<DatasetManifest> {
     let manifest: DatasetManifest = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a dataset manifest", path.display()))?;
     if manifest.format != "faceretarget-dataset" {
-        bail!("{}: unknown dataset format {}", path.display(), manifest.format);
+        fail!("{}: unknown dataset format {}", path.display(), manifest.format);
     }
     // Sizes come from a file: check them before anything is allocated or offset by them.
     let record = manifest.width.checked_mul(manifest.height).and_then(|p| p.checked_mul(3));
@@ -466,7 +469,7 @@ fn open_manifest(path: &Path) -> Result<DatasetManifest> {
         || manifest.shapes.len() > MAX_SHAPES
         || total.is_none()
     {
-        bail!(
+        fail!(
             "{}: {}×{} images, {} frames ({} done), {} shapes is not a dataset this build reads (square \
              images up to {}², up to {MAX_FRAMES} frames and {MAX_SHAPES} shapes)",
             path.display(),
@@ -479,7 +482,7 @@ fn open_manifest(path: &Path) -> Result<DatasetManifest> {
         );
     }
     if manifest.version != FORMAT_VERSION {
-        bail!(
+        fail!(
             "{}: dataset format v{}, this build reads v{FORMAT_VERSION} (v2 frames the rig's expressive region): \
              render it again with `dataset`",
             path.display(),
@@ -502,7 +505,7 @@ impl Dataset {
     pub fn open(dir: &Path) -> Result<Self> {
         let manifest = open_manifest(&files(dir).manifest)?;
         if manifest.frames_done != manifest.frames {
-            bail!(
+            fail!(
                 "{}: only {} of {} frames are rendered; run `dataset` again to finish it",
                 dir.display(),
                 manifest.frames_done,
@@ -521,7 +524,8 @@ impl Dataset {
     pub fn check_rig(&self, rig: &Rig) -> Result<()> {
         let hash = rig_hash(rig);
         if hash != self.manifest.rig_hash {
-            bail!(
+            fail!(
+                Mismatch,
                 "{} was rendered from rig {} ({}), not from {} ({hash})",
                 self.dir.display(),
                 self.manifest.rig,
@@ -550,7 +554,7 @@ impl Dataset {
 
     fn check_index(&self, i: usize) -> Result<()> {
         if i >= self.manifest.frames {
-            bail!("{}: frame {i} asked of {} frames", self.dir.display(), self.manifest.frames);
+            fail!("{}: frame {i} asked of {} frames", self.dir.display(), self.manifest.frames);
         }
         Ok(())
     }

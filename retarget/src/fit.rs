@@ -13,10 +13,11 @@
 //! `models/{reenactnet,bpnet-target,bpnet-source}`, and `retargeter.json`.
 
 use crate::dataset::{build, rig_hash, Dataset, DatasetSpec, FrameSource, RelativeJitter, View};
-use crate::eval::TrainedModels;
-use crate::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
+
+use crate::error::{fail, ResultExt};
+use crate::pipeline::{train_bpnet, train_reenact, RunOptions, Scale, TrainedModels};
 use crate::RigSpec;
-use anyhow::{bail, Context, Result};
+use crate::{Error, Result};
 use blendshape::{PoseMixture, Rig};
 use bpnet::{LossMode, WeightLoss};
 use serde::{Deserialize, Serialize};
@@ -100,7 +101,7 @@ impl Recipe {
         match name {
             "recommended" => Ok(Self::recommended()),
             "tiny" => Ok(Self::tiny()),
-            other => bail!("quality {other:?}: expected recommended or tiny"),
+            other => fail!(Settings, "quality {other:?}: expected recommended or tiny"),
         }
     }
 
@@ -160,18 +161,18 @@ pub fn fit(
                 shadows: true,
                 jitter: RelativeJitter::default().scaled(jitter),
             };
-            let bar = trainkit::progress_bar(recipe.frames as u64, 0, run.progress);
-            bar.set_message(format!("dataset {name}"));
+            let bar =
+                trainkit::Reporter::start(&run.progress, &format!("dataset {name}"), recipe.frames as u64, 0);
             build(
                 rig,
                 &FrameSource::Mixture(space.clone(), recipe.poses),
                 &spec,
                 &folder,
                 run.stop.as_deref(),
-                |done, _| bar.set_position(done as u64),
+                |done, _| bar.update(done as u64, ""),
             )
             .with_context(|| format!("dataset {}", folder.display()))?;
-            bar.finish_and_clear();
+            drop(bar);
             Dataset::open(&folder)
         };
     next("source dataset in the retargeting view");
@@ -310,13 +311,13 @@ impl Bundle {
             format!("{} is not a fitted retargeter (no {BUNDLE_FILE}: run `faceretarget fit`)", dir.display())
         })?;
         if !meta.is_file() || meta.len() > MAX_BUNDLE_BYTES {
-            bail!("{} is not a {BUNDLE_FILE} (a file of at most {MAX_BUNDLE_BYTES} bytes)", path.display());
+            fail!("{} is not a {BUNDLE_FILE} (a file of at most {MAX_BUNDLE_BYTES} bytes)", path.display());
         }
         let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
         let file: BundleFile = serde_json::from_slice(&bytes)
             .with_context(|| format!("{} is not a retargeter bundle", path.display()))?;
         if file.format != BUNDLE_FORMAT || file.version != BUNDLE_VERSION {
-            bail!(
+            fail!(
                 "{}: format {:?} version {}, this build reads {BUNDLE_FORMAT:?} version {BUNDLE_VERSION}",
                 path.display(),
                 file.format,
@@ -330,14 +331,14 @@ impl Bundle {
         ] {
             let inside = relative.components().all(|c| matches!(c, std::path::Component::Normal(_)));
             if !inside || relative.as_os_str().is_empty() {
-                bail!(
+                fail!(
                     "{}: {what} = {} must be a path inside the bundle's folder",
                     path.display(),
                     relative.display()
                 );
             }
             if !dir.join(relative).is_file() {
-                bail!("{}: {what} names {}, which is missing", path.display(), dir.join(relative).display());
+                fail!("{}: {what} names {}, which is missing", path.display(), dir.join(relative).display());
             }
         }
         Ok(Self { dir: dir.to_path_buf(), file })
@@ -356,7 +357,7 @@ impl Bundle {
         let recorded = self.recorded(role);
         let spec = match given {
             Some(spec) => spec.clone(),
-            None => recorded.spec.parse::<RigSpec>().map_err(anyhow::Error::msg)?,
+            None => recorded.spec.parse::<RigSpec>().map_err(Error::Input)?,
         };
         let rig = spec.load().with_context(|| {
             format!(
@@ -376,7 +377,8 @@ impl Bundle {
         let recorded = self.recorded(role);
         let hash = rig_hash(rig);
         if hash != recorded.hash {
-            bail!(
+            fail!(
+                Mismatch,
                 "{} was fitted for the {} rig {}@{} ({}), not for {}@{hash}: fit a retargeter for these rigs",
                 self.dir.display(),
                 role.name(),

@@ -10,8 +10,8 @@
 //!   animation, batched; and the cycle back through `D_s` and the source BPNet.
 
 use crate::dataset::{base_scene, Dataset, View};
-use crate::eval::TrainedModels;
-use anyhow::{bail, Context, Result};
+use crate::error::{fail, ResultExt};
+use crate::Result;
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
 use blendshape::{Animation, Profile, Rig, Smoothing};
 use bpnet::{
@@ -20,7 +20,7 @@ use bpnet::{
 use raster::{Mesh, RenderParams, RenderSettings, Renderer, Scene};
 use rayon::prelude::*;
 use std::cell::RefCell;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use trainkit::{ImageSet, LoopOptions, TrainError, TrainSummary};
@@ -54,7 +54,8 @@ fn check_trained_on(recorded: Option<&str>, rig: &Rig, what: &str, checkpoint: &
     let Some(recorded) = recorded else { return Ok(()) };
     let hash = crate::dataset::rig_hash(rig);
     if recorded.rsplit('@').next() != Some(hash.as_str()) {
-        bail!(
+        fail!(
+            Mismatch,
             "{} was trained on {what} rig {recorded}, not on {} ({}): train it for these rigs",
             checkpoint.display(),
             rig.name(),
@@ -68,12 +69,14 @@ fn check_trained_on(recorded: Option<&str>, rig: &Rig, what: &str, checkpoint: &
 /// `view`, the view retargeting renders in.
 fn check_view(recorded: Option<&str>, view: &View, what: &str, checkpoint: &Path) -> Result<()> {
     match recorded {
-        Some(recorded) if recorded != view.to_string() => bail!(
+        Some(recorded) if recorded != view.to_string() => {
+            fail!(Mismatch,
             "{} was trained on {what} images rendered as {recorded}, but retargeting renders {view}: the \
              networks only read images made the way their training images were (eval --no-shadows for \
              datasets rendered without shadows; otherwise retrain)",
             checkpoint.display(),
-        ),
+        )
+        }
         _ => Ok(()),
     }
 }
@@ -271,7 +274,7 @@ impl Scale {
             "tiny" => Ok(Self::tiny()),
             "demo" => Ok(Self::demo()),
             "paper" => Ok(Self::paper()),
-            other => bail!("quality {other:?}: expected tiny, demo or paper"),
+            other => fail!(Settings, "quality {other:?}: expected tiny, demo or paper"),
         }
     }
 
@@ -318,8 +321,8 @@ impl Scale {
 pub struct RunOptions {
     /// Continue from an existing checkpoint.
     pub resume: bool,
-    /// Show progress bars.
-    pub progress: bool,
+    /// Where datasets and training report progress (none: silent).
+    pub progress: trainkit::ProgressSink,
     /// Set on Ctrl-C.
     pub stop: Option<Arc<AtomicBool>>,
 }
@@ -328,7 +331,7 @@ impl RunOptions {
     fn loop_options(&self, dir: &Path, steps: u64, title: &str) -> LoopOptions {
         LoopOptions {
             resume: self.resume,
-            progress: self.progress,
+            progress: self.progress.clone(),
             stop: self.stop.clone(),
             title: title.into(),
             checkpoint_every: 250,
@@ -348,7 +351,10 @@ pub fn train_reenact(
     run: &RunOptions,
 ) -> Result<TrainSummary> {
     if steps == 0 {
-        bail!("a training run needs at least one step (--steps 0 would write an untrained checkpoint)");
+        fail!(
+            Settings,
+            "a training run needs at least one step (--steps 0 would write an untrained checkpoint)"
+        );
     }
     let device = trainkit::training_device();
     let mut trainer = ReenactTrainer::new(config, source, target, &device)?;
@@ -365,7 +371,10 @@ pub fn train_bpnet(
     run: &RunOptions,
 ) -> Result<TrainSummary> {
     if steps == 0 {
-        bail!("a training run needs at least one step (--steps 0 would write an untrained checkpoint)");
+        fail!(
+            Settings,
+            "a training run needs at least one step (--steps 0 would write an untrained checkpoint)"
+        );
     }
     dataset.check_rig(rig)?;
     let device = trainkit::training_device();
@@ -401,6 +410,24 @@ pub fn load_bpnet(path: &Path, rig: &Rig) -> Result<WeightPredictor> {
     p.check_shapes(rig.shape_names(), path)
         .with_context(|| format!("BPNet {} vs rig {}", path.display(), rig.name()))?;
     Ok(p)
+}
+
+/// Checkpoints of a trained pipeline (`train reenact`, `train bpnet`).
+#[derive(Debug, Clone, Default)]
+pub struct TrainedModels {
+    /// ReenactNet.
+    pub reenact: PathBuf,
+    /// BPNet of the target rig, the one retargeting uses.
+    pub target_bpnet: PathBuf,
+    /// BPNet of the source rig, for the cycle.
+    pub source_bpnet: Option<PathBuf>,
+    /// Target BPNets trained with other losses, for the ablation (each names its loss).
+    pub ablation: Vec<PathBuf>,
+    /// A held-out target dataset (`dataset`) the ablation is scored on.
+    pub test_data: Option<PathBuf>,
+    /// Whether the training datasets were rendered with shadows (retargeting renders match);
+    /// `None`: as the checkpoints recorded (shadows for checkpoints that predate it).
+    pub shadows: Option<bool>,
 }
 
 /// Trained networks and both rigs, ready to retarget.
@@ -462,7 +489,8 @@ impl<'a> NetworkRetargeter<'a> {
         let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
             let p = load_bpnet(path, rig)?;
             if p.image_size() != reenactor.image_size() {
-                bail!(
+                fail!(
+                    Mismatch,
                     "{} takes {}² images, the ReenactNet {} makes {}²",
                     path.display(),
                     p.image_size(),
@@ -528,7 +556,7 @@ impl<'a> NetworkRetargeter<'a> {
     /// Retargets `animation` (already on the source rig's channels).
     pub fn retarget(&self, animation: &Animation) -> Result<NetworkResult> {
         if animation.channels().len() != self.source.shape_count() {
-            bail!(
+            fail!(
                 "the animation has {} channels, the source rig {} shapes",
                 animation.channels().len(),
                 self.source.shape_count()
@@ -558,7 +586,9 @@ impl<'a> NetworkRetargeter<'a> {
     /// Cycle consistency source → target → source: MAE and SSIM (Wang 2004) of the source renders
     /// against the renders of the weights that come back, averaged over frames.
     pub fn cycle(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
-        let Some(source_bp) = &self.source_bpnet else { bail!("the cycle needs a BPNet for the source rig") };
+        let Some(source_bp) = &self.source_bpnet else {
+            fail!(Settings, "the cycle needs a BPNet for the source rig")
+        };
         let target_images = self.render_target(&forward.animation)?;
         let back = self.translate(&target_images, Identity::Source)?;
         let weights = Self::predict(source_bp, &back)?;
@@ -925,17 +955,16 @@ pub fn train_networks(
                 seed: u64|
      -> Result<Dataset> {
         let dir = data.join(name);
-        let bar = trainkit::progress_bar(frames as u64, 0, run.progress);
-        bar.set_message(format!("dataset {name}"));
+        let bar = trainkit::Reporter::start(&run.progress, &format!("dataset {name}"), frames as u64, 0);
         build(
             rig,
             &FrameSource::Sampled(space.clone()),
             &spec(frames, seed),
             &dir,
             run.stop.as_deref(),
-            |done, _| bar.set_position(done as u64),
+            |done, _| bar.update(done as u64, ""),
         )?;
-        bar.finish_and_clear();
+        drop(bar);
         Dataset::open(&dir)
     };
     // One seed for both training sets: they share the camera and light jitter of each frame.

@@ -1,0 +1,67 @@
+//! The baseline that needs no networks: channels matched by name.
+
+use crate::preview::{
+    preview_frames, preview_is_animated, render_rig, strip, write_take_animation, PREVIEW_FRAMES,
+    PREVIEW_SIZE,
+};
+use crate::Result;
+use blendshape::{Animation, ChannelMap, Rig, WeightPolicy};
+
+/// What [`retarget_by_name`] produced.
+#[derive(Debug)]
+pub struct Retargeted {
+    /// The animation on the target rig's shapes.
+    pub animation: Animation,
+    /// What matched.
+    pub report: blendshape::MatchReport,
+    /// Frames retargeted per second (mapping and range checks, not rendering).
+    pub frames_per_second: f64,
+}
+
+/// Retargets `take` onto `target` by channel names (weights clamped to [0, 1], then through
+/// `profile`'s channel calibrations; head and eye rotations passed through); with `preview`, writes a `.png` strip of the most active frames or
+/// a `.gif` of the whole take: `source` rig renders (when given) beside `target` renders.
+pub fn retarget_by_name(
+    take: &Animation,
+    source: Option<&Rig>,
+    target: &Rig,
+    profile: Option<&blendshape::Profile>,
+    preview: Option<&std::path::Path>,
+) -> Result<Retargeted> {
+    let names: Vec<&str> = target.shape_names().collect();
+    let started = std::time::Instant::now();
+    let map = ChannelMap::by_name(take.channels(), &names);
+    let mut animation = take.map_to_rig(&map, target, (0.0, 1.0), WeightPolicy::Clamp)?;
+    if let Some(profile) = profile {
+        animation = profile.apply(&animation)?;
+    }
+    let frames_per_second = take.frame_count() as f64 / started.elapsed().as_secs_f64().max(1e-9);
+    if let Some(path) = preview {
+        let on_source = source
+            .map(|source| {
+                let source_names: Vec<&str> = source.shape_names().collect();
+                let to_source = ChannelMap::by_name(take.channels(), &source_names);
+                take.map_to_rig(&to_source, source, (0.0, 1.0), WeightPolicy::Clamp).map(|a| (source, a))
+            })
+            .transpose()?;
+        if preview_is_animated(path)? {
+            let mut columns: Vec<(&Rig, &Animation)> = on_source.iter().map(|(r, a)| (*r, a)).collect();
+            columns.push((target, &animation));
+            write_take_animation(&columns, path)?;
+        } else {
+            let frames = preview_frames(&animation, PREVIEW_FRAMES);
+            let mut rows = Vec::new();
+            for (rig, a) in on_source.iter().map(|(r, a)| (*r, a)).chain([(target, &animation)]) {
+                rows.push(
+                    frames
+                        .iter()
+                        .map(|&f| render_rig(rig, a.frame(f), PREVIEW_SIZE))
+                        .collect::<Result<_>>()?,
+                );
+            }
+            raster::write_png(&strip(&rows), path, raster::ColorEncoding::Srgb)?;
+        }
+    }
+    let animation = animation.with_rotations_of(take)?;
+    Ok(Retargeted { animation, report: map.report, frames_per_second })
+}

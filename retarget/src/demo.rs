@@ -1,0 +1,151 @@
+//! The README's main job on built-in rigs ([`demo`]).
+
+use crate::error::{fail, ResultExt};
+use crate::eval::{self, Score};
+use crate::pipeline;
+use crate::rigs::builtin;
+use crate::Result;
+use blendshape::AnimationStyle;
+use std::path::PathBuf;
+
+/// Options of [`demo`].
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// Built-in source rig.
+    pub source: String,
+    /// Built-in target rig.
+    pub target: String,
+    /// Frames of the held-out source animation.
+    pub frames: usize,
+    /// Frames per second of that animation.
+    pub frame_rate: f32,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Train and run ReenactNet + BPNet at this scale (`None`: baselines only).
+    pub networks: Option<pipeline::Scale>,
+    /// Where datasets and training report progress (none: silent).
+    pub progress: trainkit::ProgressSink,
+    /// Set on Ctrl-C: training stops after a checkpoint; rerunning the demo resumes.
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+}
+
+impl Default for DemoOptions {
+    fn default() -> Self {
+        Self {
+            source: "ada".into(),
+            target: "ben".into(),
+            frames: 240,
+            frame_rate: 30.0,
+            seed: 7,
+            out: "out/demo".into(),
+            networks: Some(pipeline::Scale::demo()),
+            progress: None,
+            stop: None,
+        }
+    }
+}
+
+/// What [`demo`] produced.
+#[derive(Debug, Clone)]
+pub struct DemoReport {
+    /// The learned pipeline's figures, when it ran.
+    pub networks: Option<pipeline::NetworkFigures>,
+    /// One row per method against the ground truth.
+    pub scores: Vec<Score>,
+    /// How the source channels matched the target's names.
+    pub match_report: blendshape::MatchReport,
+    /// Every file written.
+    pub files: Vec<PathBuf>,
+}
+
+/// The main job on built-in rigs; writes its artefacts under `options.out`: a held-out source
+/// performance sampled from the source rig's expression space, the networks trained on
+/// rendered datasets (unless `options.networks` is `None`), and [`eval::evaluate`] against the
+/// exact ground truth the built-in rigs carry, with the baselines and the ablation.
+pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
+    let source = builtin(&options.source)?;
+    let target = builtin(&options.target)?;
+    if options.frames == 0 {
+        fail!(Settings, "--frames must be at least 1");
+    }
+    let out = &options.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let space = source.expression_space();
+    let animation = space.sample_animation(
+        options.frames,
+        options.frame_rate,
+        AnimationStyle::default(),
+        options.seed,
+    )?;
+    let truth = eval::GroundTruth::builtin(&source, &target);
+
+    let trained = match &options.networks {
+        Some(scale) => {
+            let run = pipeline::RunOptions {
+                resume: true,
+                progress: options.progress.clone(),
+                stop: options.stop.clone(),
+            };
+            let target_space = target.expression_space();
+            Some(pipeline::train_networks(
+                pipeline::RigWithSpace { rig: &source.rig, space: &space },
+                pipeline::RigWithSpace { rig: &target.rig, space: &target_space },
+                scale,
+                options.seed,
+                out,
+                &run,
+            )?)
+        }
+        None => None,
+    };
+    let started = std::time::Instant::now();
+    let mut spec = eval::EvalSpec::new(
+        &format!("Retargeting demo: `{}` → `{}`", options.source, options.target),
+        &source.rig,
+        &target.rig,
+        &animation,
+        &space,
+        out,
+    );
+    spec.truth = Some(&truth);
+    spec.rbf_poses = vec![RBF_POSES];
+    spec.seed = options.seed;
+    spec.models = trained.as_ref().map(|t| &t.models);
+    if let Some(t) = &trained {
+        spec.appendix = t.markdown();
+    }
+    let report = eval::evaluate(&spec)?;
+    let mut files = report.files;
+    let networks = match (trained, report.networks) {
+        (Some(t), Some(n)) => {
+            let mut stage_seconds = t.stage_seconds;
+            stage_seconds.push(("retarget + evaluation".into(), started.elapsed().as_secs_f64()));
+            let figures = pipeline::NetworkFigures {
+                scale: t.scale,
+                cycle_mae: n.cycle.map_or(f64::NAN, |c| c.mae),
+                cycle_ssim: n.cycle.map_or(f64::NAN, |c| c.ssim),
+                cycle_neutral: n.cycle_neutral.map_or((f64::NAN, f64::NAN), |c| (c.mae, c.ssim)),
+                cycle_region: (
+                    n.cycle.and_then(|c| c.region_mae).unwrap_or(f64::NAN),
+                    n.cycle_neutral.and_then(|c| c.region_mae).unwrap_or(f64::NAN),
+                ),
+                reenactment_region: n.reenactment.and_then(|[r, z]| Some((r.region_mae?, z.region_mae?))),
+                retarget_fps: n.retarget_fps,
+                ablation: n.ablation.iter().map(|(m, a)| (m.clone(), a.psnr, a.ssim)).collect(),
+                stage_seconds,
+                losses: t.losses,
+            };
+            let path = out.join("networks.json");
+            blendshape::write_atomic(&path, serde_json::to_string_pretty(&figures)?.as_bytes())?;
+            files.push(path);
+            Some(figures)
+        }
+        _ => None,
+    };
+    Ok(DemoReport { scores: report.scores, match_report: report.match_report, files, networks })
+}
+
+/// Paired poses of the demo's RBF cross-mapping baseline (the paper's k for its first pair).
+const RBF_POSES: usize = 31;

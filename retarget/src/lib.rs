@@ -1,0 +1,76 @@
+//! Unsupervised facial blendshape retargeting as a library: take an animation made for one rig
+//! and play it on another, through rendered images and two trained networks, with no hand-made
+//! correspondences. The `faceretarget` binary is a thin front end over this crate.
+//!
+//! The main types:
+//! - [`RigSpec`]: `builtin:NAME`, a rig manifest, or a glTF file, loaded into a
+//!   [`blendshape::Rig`].
+//! - [`fit::fit`] and [`fit::Bundle`]: the recommended recipe for a source → target pair in one
+//!   call (datasets, ReenactNet, both rigs' BPNets), and the folder it leaves, opened again with
+//!   the check that it is used with the rigs it was fitted for.
+//! - [`pipeline::NetworkRetargeter`]: source animation → source renders → ReenactNet →
+//!   BPNet → neutral calibration → smoothing → the profile's channels; the cycle back.
+//! - [`dataset`]: rendered training datasets (format, framing, [`dataset::View`], building,
+//!   resuming, reading); [`pipeline::RasterRenderingLoss`]: BPNet's rendering loss through
+//!   the differentiable rasterizer.
+//! - [`eval`] and [`suite`]: ground truth, baselines (name matching, RBF cross-mapping, the
+//!   neutral), cycle consistency, the BPNet ablation and bound, one take or a suite of takes,
+//!   with the Markdown/PNG reports.
+//! - [`retarget_by_name`]: the baseline that needs no networks; [`demo()`]: the end-to-end
+//!   job on built-in rigs.
+//! - [`Error`]: every failure, by kind ([`Error::Mismatch`] for networks used with the wrong
+//!   rigs or view, [`Error::Input`] for a file that is not what it should be, …).
+//!
+//! Retargeting a built-in pair at tiny scale (seconds; [`fit::Recipe::recommended`] is the
+//! real one):
+//!
+//! ```
+//! use retarget::fit::{fit, FitRig, Recipe};
+//! use retarget::pipeline::{NetworkRetargeter, RunOptions};
+//! use retarget::RigSpec;
+//!
+//! # fn main() -> retarget::Result<()> {
+//! let (ada, ben): (RigSpec, RigSpec) = ("builtin:ada".parse().unwrap(), "builtin:ben".parse().unwrap());
+//! let (source, target) = (ada.load()?, ben.load()?);
+//! let dir = std::env::temp_dir().join(format!("retarget-doc-{}", std::process::id()));
+//! let bundle = fit(
+//!     FitRig { spec: &ada, rig: &source },
+//!     FitRig { spec: &ben, rig: &target },
+//!     &Recipe::tiny(),
+//!     1,
+//!     &dir,
+//!     &RunOptions::default(),
+//!     |_| {},
+//! )?;
+//! let models = bundle.models();
+//! let nets = NetworkRetargeter::load(&source, &target, &models.reenact, &models.target_bpnet, None, None)?;
+//! let take = ada.expression_space(&source)?.sample_animation(8, 30.0, Default::default(), 3)?;
+//! let on_target = nets.retarget(&take)?.animation;
+//! assert_eq!((on_target.frame_count(), on_target.channels().len()), (8, target.shape_count()));
+//! # std::fs::remove_dir_all(dir).ok();
+//! # Ok(())
+//! # }
+//! ```
+
+mod byname;
+pub mod dataset;
+mod demo;
+mod error;
+pub mod eval;
+pub mod fit;
+mod output;
+pub mod pipeline;
+mod preview;
+mod rigs;
+pub mod suite;
+
+pub use byname::{retarget_by_name, Retargeted};
+pub use demo::{demo, DemoOptions, DemoReport};
+pub use error::{Error, Result, ResultExt};
+pub use eval::{Score, OURS};
+pub use output::{check_output_is_new, check_output_is_not_an_input, write_take, StagedFolder};
+pub use preview::{
+    ffmpeg_available, preview_frames, preview_is_animated, render_rig, strip, write_take_animation,
+    write_take_animations, ANIMATED_PREVIEW_SIZE,
+};
+pub use rigs::{describe, describe_gltf, is_gltf_path, parse_weights, RigSpec};

@@ -1,0 +1,162 @@
+//! Writing results: takes in any output format, and the rules that keep inputs and earlier
+//! results safe ([`check_output_is_new`], [`check_output_is_not_an_input`], [`StagedFolder`]).
+
+use crate::error::{fail, ResultExt};
+use crate::{Error, Result, RigSpec};
+use blendshape::{Animation, Rig};
+use std::path::PathBuf;
+
+/// Writes a take on `target` to `out`: Live Link CSV or JSON by extension, or a `.glb` with the
+/// take as a morph-weight animation — added to the target's own GLB (everything else in it kept)
+/// when the target is one, else the target rig written whole.
+///
+/// `nodes` (a profile's `[nodes]`) names the GLB's nodes that the take's head and eye angles
+/// turn; they need a `.glb` target (a rig written whole has no such nodes).
+pub fn write_take(
+    take: &Animation,
+    target: &RigSpec,
+    rig: &Rig,
+    nodes: &blendshape::RotationNodes,
+    out: &std::path::Path,
+) -> Result<()> {
+    let glb = out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+    match target.path() {
+        Some(original) if glb && original.extension().is_some_and(|e| e.eq_ignore_ascii_case("glb")) => {
+            blendshape::gltf::add_animation_to_glb(original, None, take, nodes, out)?
+        }
+        _ if glb && !nodes.named().is_empty() => {
+            fail!(Settings, "the profile's [nodes] name nodes of a .glb target; {} is not one", rig.name())
+        }
+        _ if glb => blendshape::gltf::write_glb(rig, Some(take), out)?,
+        _ => take.write(out)?,
+    }
+    Ok(())
+}
+
+/// Errors when `out` is one of `inputs` (the same file, by canonical path): a command must never
+/// replace what it reads.
+pub fn check_output_is_not_an_input(out: &std::path::Path, inputs: &[&std::path::Path]) -> Result<()> {
+    let canonical = |p: &std::path::Path| -> Option<PathBuf> {
+        if let Ok(c) = p.canonicalize() {
+            return Some(c);
+        }
+        let parent = match p.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok()?,
+            _ => std::env::current_dir().ok()?,
+        };
+        Some(parent.join(p.file_name()?))
+    };
+    let Some(target) = canonical(out) else { return Ok(()) };
+    for input in inputs {
+        if canonical(input).is_some_and(|c| c == target) {
+            fail!(Output, "--out {} is an input of this command: write the result elsewhere", out.display());
+        }
+    }
+    Ok(())
+}
+
+/// Errors when the output file `out` exists and `force` is not given: an existing result is
+/// replaced only when asked (and then atomically, as every writer here writes).
+pub fn check_output_is_new(out: &std::path::Path, force: bool) -> Result<()> {
+    if !force && std::fs::symlink_metadata(out).is_ok() {
+        fail!(Output, "{} exists: pass --force to replace it", out.display());
+    }
+    Ok(())
+}
+
+/// A folder of results written whole: the command writes into [`StagedFolder::path`], a fresh
+/// folder beside the destination, and [`StagedFolder::commit`] puts it in the destination's
+/// place, so a failed or interrupted run leaves the old results as they were and a new one never
+/// mixes its files with an earlier run's. A destination that exists and is not empty is
+/// replaced only with `force`.
+#[derive(Debug)]
+pub struct StagedFolder {
+    destination: PathBuf,
+    staging: PathBuf,
+    committed: bool,
+}
+
+impl StagedFolder {
+    /// Prepares to write `destination`; errors if one of the command's `inputs` lies inside it
+    /// (replacing the folder would delete what the command reads).
+    pub fn begin(destination: &std::path::Path, force: bool, inputs: &[&std::path::Path]) -> Result<Self> {
+        if let Ok(folder) = destination.canonicalize() {
+            if let Some(input) =
+                inputs.iter().find(|i| i.canonicalize().is_ok_and(|c| c.starts_with(&folder)))
+            {
+                fail!(
+                    Output,
+                    "--out {} holds {}, an input of this command: write the results elsewhere",
+                    destination.display(),
+                    input.display()
+                );
+            }
+        }
+        let occupied = match std::fs::read_dir(destination) {
+            Ok(mut entries) => entries.next().is_some(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(_) if destination.exists() => {
+                fail!(Output, "{} exists and is not a folder", destination.display())
+            }
+            Err(e) => return Err(e).with_context(|| format!("reading {}", destination.display())),
+        };
+        if occupied && !force {
+            fail!(
+                Output,
+                "{} exists and holds files: pass --force to replace it, or write elsewhere",
+                destination.display()
+            );
+        }
+        let name = destination
+            .file_name()
+            .ok_or_else(|| Error::Settings(format!("{} names no folder", destination.display())))?
+            .to_string_lossy()
+            .into_owned();
+        let parent = match destination.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
+        let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&staging);
+        std::fs::create_dir(&staging).with_context(|| format!("creating {}", staging.display()))?;
+        Ok(Self { destination: destination.to_path_buf(), staging, committed: false })
+    }
+
+    /// Where the command writes.
+    pub fn path(&self) -> &std::path::Path {
+        &self.staging
+    }
+
+    /// Moves the finished folder into place (the old one, if any, is removed after).
+    pub fn commit(mut self) -> Result<()> {
+        let old = self.staging.with_file_name(format!(
+            "{}.old",
+            self.staging.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+        ));
+        let had_old = self.destination.exists();
+        if had_old {
+            std::fs::rename(&self.destination, &old)
+                .with_context(|| format!("moving {} aside", self.destination.display()))?;
+        }
+        if let Err(e) = std::fs::rename(&self.staging, &self.destination) {
+            if had_old {
+                let _ = std::fs::rename(&old, &self.destination);
+            }
+            return Err(e).with_context(|| format!("moving the results into {}", self.destination.display()));
+        }
+        self.committed = true;
+        if had_old {
+            std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for StagedFolder {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_dir_all(&self.staging);
+        }
+    }
+}
