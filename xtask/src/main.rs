@@ -194,43 +194,42 @@ fn fuzz() -> Result<()> {
 /// Blender (Debian's `blender`, 3.4) as a real client of our GLBs: it imports them with their
 /// shape key names and animation, and a GLB it exports reads back into the same rig.
 fn blender() -> Result<()> {
-    use blendshape::{gltf, procedural};
+    use blendshape::{gltf, procedural, ExpressionSpace, Manifest, Rig};
     let dir = root().join("target/xtask/blender");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
-    let names = ["ben", "ada"];
-    let mut rigs = Vec::new();
-    for name in names {
-        let built = procedural::builtin(name).context("built-in rig")?;
-        let take = built.expression_space().sample_animation(24, 30.0, Default::default(), 1)?;
-        gltf::write_glb(&built.rig, Some(&take), &dir.join(format!("{name}-take.glb")))?;
-        gltf::write_glb(&built.rig, None, &dir.join(format!("{name}.glb")))?;
-        let weights: Vec<&[f32]> = (0..take.frame_count()).map(|f| take.frame(f)).collect();
-        let expected = serde_json::json!({ "names": take.channels(), "weights": weights });
-        std::fs::write(dir.join(format!("{name}-take.json")), serde_json::to_vec(&expected)?)?;
-        rigs.push(built);
+    // The built-in faces, and the MakeHuman head (the character the retargeting check below
+    // uses) when the shared data is beside the checkout.
+    let mut rigs: Vec<(&str, Rig, ExpressionSpace)> = ["ben", "ada"]
+        .into_iter()
+        .map(|name| {
+            let built = procedural::builtin(name).expect("built-in rig");
+            let space = built.expression_space();
+            (name, built.rig, space)
+        })
+        .collect();
+    let makehuman = root().join("rigs/makehuman-arkit.toml");
+    let shared = root().join("../shared/data").is_dir();
+    if shared {
+        let rig = Manifest::load(&makehuman)?;
+        let names: Vec<&str> = rig.shape_names().collect();
+        let space = ExpressionSpace::for_names(&names).with_face_regions(&rig);
+        rigs.push(("makehuman", rig, space));
+    } else {
+        println!("blender: ../shared/data is missing: the MakeHuman character check is skipped");
     }
-    let script = root().join("xtask/blender_check.py");
-    let output = Command::new("blender")
-        .args(["--background", "--factory-startup", "--python"])
-        .arg(&script)
-        .arg("--")
-        .arg(&dir)
-        .args(names)
-        .output()
-        .context("running blender (Debian: apt-get install blender)")?;
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    let reports: Vec<&str> = stdout.lines().filter(|l| l.starts_with("{\"check\"")).collect();
-    for line in &reports {
-        println!("{line}");
+    for (name, rig, space) in &rigs {
+        let take = space.sample_animation(24, 30.0, Default::default(), 1)?;
+        gltf::write_glb(rig, Some(&take), &dir.join(format!("{name}-take.glb")))?;
+        gltf::write_glb(rig, None, &dir.join(format!("{name}.glb")))?;
+        write_expected(&take, &dir.join(format!("{name}-take.json")))?;
     }
-    if !output.status.success() || reports.len() != 2 * names.len() {
-        bail!("the Blender checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
-    }
+    let names: Vec<&str> = rigs.iter().map(|(name, ..)| *name).collect();
+    run_blender_check(&dir, &names)?;
     // Blender's GLB (its own vertex order and splits) against ours: vertices matched by neutral
     // position, then V(w) compared for sampled poses.
-    for (name, built) in names.iter().zip(&rigs) {
-        let ours = built.rig.clone().scaled(built.rig.units().meters().unwrap_or(1.0));
+    for (name, rig, space) in &rigs {
+        let ours = rig.clone().scaled(rig.units().meters().unwrap_or(1.0));
         let theirs = gltf::load_gltf(&dir.join(format!("{name}-blender.glb")), None)?;
         let our_names: Vec<&str> = ours.shape_names().collect();
         let their_names: Vec<&str> = theirs.shape_names().collect();
@@ -239,12 +238,8 @@ fn blender() -> Result<()> {
         }
         // Vertices that coincide at rest (the lips' two sides) may move apart: a vertex of
         // Blender's is matched to the coinciding vertex of ours that it follows best.
-        let poses: Vec<Vec<f32>> = built
-            .expression_space()
-            .sample_poses(8, 11)
-            .chunks(ours.shape_count())
-            .map(<[f32]>::to_vec)
-            .collect();
+        let poses: Vec<Vec<f32>> =
+            space.sample_poses(8, 11).chunks(ours.shape_count()).map(<[f32]>::to_vec).collect();
         let posed_ours: Vec<Vec<[f32; 3]>> =
             poses.iter().map(|w| ours.evaluate(w)).collect::<Result<_, _>>()?;
         let posed_theirs: Vec<Vec<[f32; 3]>> =
@@ -275,6 +270,97 @@ fn blender() -> Result<()> {
         }
     }
     println!("blender: imports keep names and animation, and Blender's export reads back equal");
+    if shared {
+        retarget_onto_blender_character(&dir)?;
+    }
+    Ok(())
+}
+
+/// A take's shape names and weights per frame, for `blender_check.py` to compare.
+fn write_expected(take: &blendshape::Animation, path: &Path) -> Result<()> {
+    let weights: Vec<&[f32]> = (0..take.frame_count()).map(|f| take.frame(f)).collect();
+    let expected = serde_json::json!({ "names": take.channels(), "weights": weights });
+    Ok(std::fs::write(path, serde_json::to_vec(&expected)?)?)
+}
+
+/// Runs `blender_check.py` on `names` in `dir`: each `NAME-take.glb` imported and compared with
+/// `NAME-take.json`, each `NAME.glb` exported again by Blender as `NAME-blender.glb`.
+fn run_blender_check(dir: &Path, names: &[&str]) -> Result<()> {
+    let output = Command::new("blender")
+        .args(["--background", "--factory-startup", "--python"])
+        .arg(root().join("xtask/blender_check.py"))
+        .arg("--")
+        .arg(dir)
+        .args(names)
+        .output()
+        .context("running blender (Debian: apt-get install blender)")?;
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let reports: Vec<&str> = stdout.lines().filter(|l| l.starts_with("{\"check\"")).collect();
+    for line in &reports {
+        println!("{line}");
+    }
+    if !output.status.success() || reports.len() != 2 * names.len() {
+        bail!("the Blender checks failed:\n{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    }
+    Ok(())
+}
+
+/// The GLB character workflow end to end on a file no code of ours wrote: the MakeHuman head as
+/// Blender exported it is `fit`'s target (at tiny scale: this checks the workflow, not the
+/// quality), `dao.csv` is retargeted into a copy of it, and Blender and the Khronos validator
+/// read the result.
+fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
+    use retarget::fit::{fit, FitRig, Recipe};
+    use retarget::pipeline::{NetworkRetargeter, RunOptions};
+    use retarget::RigSpec;
+    let source = RigSpec::Manifest(root().join("rigs/ict-face-mouth.toml"));
+    let character = dir.join("character.glb");
+    std::fs::copy(dir.join("makehuman-blender.glb"), &character)?;
+    let target = RigSpec::Manifest(character.clone());
+    let (source_rig, target_rig) = (source.load()?, target.load()?);
+    let bundle = fit(
+        FitRig { spec: &source, rig: &source_rig },
+        FitRig { spec: &target, rig: &target_rig },
+        &Recipe::tiny(),
+        1,
+        &dir.join("fit"),
+        &RunOptions::default(),
+        |_| {},
+    )?;
+    let take = blendshape::Animation::read(&root().join("../shared/data/livelink/dao.csv"), 60.0)?;
+    let names: Vec<&str> = source_rig.shape_names().collect();
+    let map = blendshape::ChannelMap::by_name(take.channels(), &names);
+    let on_source = take.map_to_rig(&map, &source_rig, (0.0, 1.0), blendshape::WeightPolicy::Clamp)?;
+    let models = bundle.models();
+    let nets =
+        NetworkRetargeter::load(&source_rig, &target_rig, &models.reenact, &models.target_bpnet, None, None)?;
+    let result = nets.retarget(&on_source)?.animation;
+    let animated = dir.join("character-take.glb");
+    retarget::write_take(&result, &target, &target_rig, &Default::default(), &animated)?;
+    write_expected(&result, &dir.join("character-take.json"))?;
+    run_blender_check(dir, &["character"])?;
+    let modules = root().join("target/gltf-validator/node_modules");
+    if !modules.join("gltf-validator").is_dir() {
+        bail!("the Khronos validator is not installed under {} (`cargo test -p blendshape --test gltf` or .ci/run installs it)", modules.display());
+    }
+    let output = Command::new("node")
+        .arg(root().join("blendshape/tests/validate-gltf.js"))
+        .arg(&animated)
+        .env("NODE_PATH", &modules)
+        .output()
+        .context("running node")?;
+    let report = String::from_utf8_lossy(&output.stdout);
+    let parsed: serde_json::Value = serde_json::from_str(report.trim()).context("the validator's report")?;
+    if !output.status.success() || parsed["numErrors"] != 0 || parsed["numWarnings"] != 0 {
+        bail!("the validator flags {}: {report}", animated.display());
+    }
+    println!(
+        "blender: dao.csv retargeted by `fit` onto Blender's MakeHuman export ({} frames, {} shapes) imports \
+         with its keys, and the validator finds no error or warning in {}",
+        result.frame_count(),
+        target_rig.shape_count(),
+        animated.display()
+    );
     Ok(())
 }
 
