@@ -18,7 +18,9 @@
 //! - `blender`: Blender (Debian's `blender`) as a client of our GLBs (`xtask/blender_check.py`):
 //!   it imports them with our shape key names and their animation's keys equal to the take's to
 //!   1e-4, and a GLB Blender exports from one reads back into a rig whose `V(w)` equals ours to
-//!   1e-5 m.
+//!   1e-5 m; with `../shared/data`, the MakeHuman head too, and Blender's export of it becomes
+//!   `fit`'s target (tiny scale), `dao.csv` is retargeted into it, and Blender and the Khronos
+//!   validator read the result.
 //! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
 //!   bytes and mutations of valid CSV, JSON, OBJ, `.target`(`.gz`), rig manifest and profile
 //!   files; `retarget/tests/fuzz.rs`: dataset manifests and both networks' checkpoints, re-checksummed
