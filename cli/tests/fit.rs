@@ -54,17 +54,20 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let dir = root.join("ada-ben");
     let run = bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--quality", "tiny"]);
     assert!(failure(&run).contains("--out"), "the folder is required");
-    let stdout = ok(&bin(&[
-        "fit",
-        "--source",
-        "builtin:ada",
-        "--target",
-        "builtin:ben",
-        "--quality",
-        "tiny",
-        "--out",
-        s(&dir),
-    ]));
+    let fit_tiny = || {
+        bin(&[
+            "fit",
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+            "--quality",
+            "tiny",
+            "--out",
+            s(&dir),
+        ])
+    };
+    let stdout = ok(&fit_tiny());
     for stage in 1..=7 {
         assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
     }
@@ -108,17 +111,7 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     // The same command again finds everything done and changes nothing.
     let checkpoint = dir.join("models/reenactnet/checkpoint.ckpt");
     let before = std::fs::read(&checkpoint).unwrap();
-    ok(&bin(&[
-        "fit",
-        "--source",
-        "builtin:ada",
-        "--target",
-        "builtin:ben",
-        "--quality",
-        "tiny",
-        "--out",
-        s(&dir),
-    ]));
+    ok(&fit_tiny());
     assert_eq!(std::fs::read(&checkpoint).unwrap(), before);
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
 

@@ -12,7 +12,7 @@
 //! in the retargeting view, and each rig under camera and light jitter for its BPNet),
 //! `models/{reenactnet,bpnet-target,bpnet-source}`, and `retargeter.json`.
 
-use crate::dataset::{build, rig_hash, Dataset, DatasetSpec, FrameSource, RelativeJitter, View};
+use crate::dataset::{rig_hash, DatasetSpec, FrameSource, RelativeJitter, View};
 
 use crate::error::{fail, ResultExt};
 use crate::pipeline::{train_bpnet, train_reenact, RunOptions, Scale, TrainedModels};
@@ -151,30 +151,17 @@ pub fn fit(
     };
     let source_space = source.spec.expression_space(source.rig)?;
     let target_space = target.spec.expression_space(target.rig)?;
-    let dataset =
-        |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, jitter: f32| -> Result<Dataset> {
-            let folder = dir.join("data").join(name);
-            let spec = DatasetSpec {
-                frames: recipe.frames,
-                size: recipe.scale.size,
-                seed,
-                shadows: true,
-                jitter: RelativeJitter::default().scaled(jitter),
-            };
-            let bar =
-                trainkit::Reporter::start(&run.progress, &format!("dataset {name}"), recipe.frames as u64, 0);
-            build(
-                rig,
-                &FrameSource::Mixture(space.clone(), recipe.poses),
-                &spec,
-                &folder,
-                run.stop.as_deref(),
-                |done, _| bar.update(done as u64, ""),
-            )
-            .with_context(|| format!("dataset {}", folder.display()))?;
-            drop(bar);
-            Dataset::open(&folder)
+    let dataset = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, jitter: f32| {
+        let spec = DatasetSpec {
+            frames: recipe.frames,
+            size: recipe.scale.size,
+            seed,
+            shadows: true,
+            jitter: RelativeJitter::default().scaled(jitter),
         };
+        let poses = FrameSource::Mixture(space.clone(), recipe.poses);
+        run.build_dataset(rig, &poses, &spec, &dir.join("data").join(name), name)
+    };
     next("source dataset in the retargeting view");
     let source_still = dataset(source.rig, &source_space, "source-still", 0.0)?;
     next("target dataset in the retargeting view");

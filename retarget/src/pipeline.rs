@@ -9,7 +9,7 @@
 //! - [`NetworkRetargeter`]: source animation → source renders → `D_t(E(·))` → BPNet → target
 //!   animation, batched; and the cycle back through `D_s` and the source BPNet.
 
-use crate::dataset::{base_scene, Dataset, View};
+use crate::dataset::{base_scene, build, Dataset, DatasetSpec, FrameSource, View};
 use crate::error::{fail, ResultExt};
 use crate::Result;
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
@@ -328,8 +328,16 @@ pub struct RunOptions {
 }
 
 impl RunOptions {
-    fn loop_options(&self, dir: &Path, steps: u64, title: &str) -> LoopOptions {
-        LoopOptions {
+    /// The training loop's options; a run of zero steps is refused (it would write an
+    /// untrained checkpoint).
+    fn loop_options(&self, dir: &Path, steps: u64, title: &str) -> Result<LoopOptions> {
+        if steps == 0 {
+            fail!(
+                Settings,
+                "a training run needs at least one step (--steps 0 would write an untrained checkpoint)"
+            );
+        }
+        Ok(LoopOptions {
             resume: self.resume,
             progress: self.progress.clone(),
             stop: self.stop.clone(),
@@ -337,7 +345,25 @@ impl RunOptions {
             checkpoint_every: 250,
             sample_every: 250,
             ..LoopOptions::new(dir, steps)
-        }
+        })
+    }
+
+    /// Builds (or resumes) the dataset `name` of `rig` in `dir`, reporting its frames, then
+    /// opens it; Ctrl-C stops it after the current chunk.
+    pub fn build_dataset(
+        &self,
+        rig: &Rig,
+        source: &FrameSource,
+        spec: &DatasetSpec,
+        dir: &Path,
+        name: &str,
+    ) -> Result<Dataset> {
+        let bar =
+            trainkit::Reporter::start(&self.progress, &format!("dataset {name}"), spec.frames as u64, 0);
+        build(rig, source, spec, dir, self.stop.as_deref(), |done, _| bar.update(done as u64, ""))
+            .with_context(|| format!("dataset {}", dir.display()))?;
+        drop(bar);
+        Dataset::open(dir)
     }
 }
 
@@ -350,15 +376,10 @@ pub fn train_reenact(
     dir: &Path,
     run: &RunOptions,
 ) -> Result<TrainSummary> {
-    if steps == 0 {
-        fail!(
-            Settings,
-            "a training run needs at least one step (--steps 0 would write an untrained checkpoint)"
-        );
-    }
+    let options = run.loop_options(dir, steps, "ReenactNet L1 reconstruction")?;
     let device = trainkit::training_device();
     let mut trainer = ReenactTrainer::new(config, source, target, &device)?;
-    Ok(trainer.run(&run.loop_options(dir, steps, "ReenactNet L1 reconstruction"))?)
+    Ok(trainer.run(&options)?)
 }
 
 /// Trains BPNet for `rig` on `dataset` into `dir`.
@@ -370,20 +391,14 @@ pub fn train_bpnet(
     dir: &Path,
     run: &RunOptions,
 ) -> Result<TrainSummary> {
-    if steps == 0 {
-        fail!(
-            Settings,
-            "a training run needs at least one step (--steps 0 would write an untrained checkpoint)"
-        );
-    }
+    let options = run.loop_options(dir, steps, &format!("BPNet ({})", config.mode.name()))?;
     dataset.check_rig(rig)?;
     let device = trainkit::training_device();
     let rendering = RasterRenderingLoss::new(rig, dataset)?;
     let provider: Option<&dyn RenderingLoss> =
         config.mode.renders().then_some(&rendering as &dyn RenderingLoss);
-    let title = format!("BPNet ({})", config.mode.name());
     let mut trainer = BpTrainer::new(config, dataset, provider, &device)?;
-    Ok(trainer.run(&run.loop_options(dir, steps, &title))?)
+    Ok(trainer.run(&options)?)
 }
 
 /// Scores the BPNet trained in `dir` (by [`train_bpnet`] on `train`) on the held-out `test`
@@ -931,7 +946,6 @@ pub fn train_networks(
     out: &Path,
     run: &RunOptions,
 ) -> Result<TrainedNetworks> {
-    use crate::dataset::{build, DatasetSpec, FrameSource};
     let (source, source_space, target, target_space) = (source.rig, source.space, target.rig, target.space);
     let mut stages = Vec::new();
     let mut clock = std::time::Instant::now();
@@ -948,24 +962,14 @@ pub fn train_networks(
         shadows: true,
         jitter: Default::default(),
     };
-    let make = |rig: &Rig,
-                space: &blendshape::ExpressionSpace,
-                name: &str,
-                frames: usize,
-                seed: u64|
-     -> Result<Dataset> {
-        let dir = data.join(name);
-        let bar = trainkit::Reporter::start(&run.progress, &format!("dataset {name}"), frames as u64, 0);
-        build(
+    let make = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, frames: usize, seed: u64| {
+        run.build_dataset(
             rig,
             &FrameSource::Sampled(space.clone()),
             &spec(frames, seed),
-            &dir,
-            run.stop.as_deref(),
-            |done, _| bar.update(done as u64, ""),
-        )?;
-        drop(bar);
-        Dataset::open(&dir)
+            &data.join(name),
+            name,
+        )
     };
     // One seed for both training sets: they share the camera and light jitter of each frame.
     let source_data = make(source, source_space, "source", scale.frames, seed)?;
