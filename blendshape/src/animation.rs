@@ -2,7 +2,6 @@
 //! Link Face CSV or JSON.
 
 use crate::error::{AnimationError, Location};
-use crate::fsutil::write_atomic;
 use crate::names::ChannelMap;
 use crate::rig::{Rig, WeightPolicy};
 use serde::{Deserialize, Serialize};
@@ -293,7 +292,7 @@ impl Animation {
 
     /// Writes [`Animation::to_csv`] atomically.
     pub fn write_csv(&self, path: &Path) -> Result<(), AnimationError> {
-        write_atomic(path, self.to_csv().as_bytes())
+        atomicfile::write(path, self.to_csv().as_bytes())
             .map_err(|source| AnimationError::Io { at: Location::file(path), source })
     }
 
@@ -310,7 +309,7 @@ impl Animation {
 
     /// Writes [`Animation::to_json`] atomically.
     pub fn write_json(&self, path: &Path) -> Result<(), AnimationError> {
-        write_atomic(path, self.to_json().as_bytes())
+        atomicfile::write(path, self.to_json().as_bytes())
             .map_err(|source| AnimationError::Io { at: Location::file(path), source })
     }
 

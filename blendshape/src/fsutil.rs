@@ -1,9 +1,8 @@
-//! Atomic file output: write a sibling temp file, then rename over the target, so a crash or an
-//! interrupt never leaves a half-written file where a good one was. Bounded input: every reader
+//! Bounded input: every reader
 //! reads at most [`MAX_INPUT_BYTES`] (decompressed: [`MAX_DECOMPRESSED_BYTES`]), so a huge file,
 //! `/dev/zero` or a gzip bomb is an error, not an out-of-memory abort.
 
-use std::io::{Read, Write};
+use std::io::Read;
 
 /// The most bytes any input file (OBJ, `.target`, manifest, animation) is read to.
 pub const MAX_INPUT_BYTES: u64 = 256 << 20;
@@ -34,22 +33,3 @@ pub fn read_text(path: &Path) -> std::io::Result<String> {
         .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
 }
 use std::path::Path;
-
-/// Writes `bytes` to `path` atomically (temp file in the same folder + fsync + rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"))?;
-    let tmp = dir.join(format!(".{}.{}.tmp", file_name.to_string_lossy(), std::process::id()));
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
-}

@@ -584,8 +584,7 @@ fn glb_bytes(json: &Value, bin: &[u8]) -> Vec<u8> {
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<(), LoadError> {
-    crate::fsutil::write_atomic(path, bytes)
-        .map_err(|source| LoadError::Io { at: Location::file(path), source })
+    atomicfile::write(path, bytes).map_err(|source| LoadError::Io { at: Location::file(path), source })
 }
 
 /// Writes `rig` as a GLB (in metres, converted from the rig's units when known): one node, one

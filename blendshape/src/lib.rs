@@ -59,7 +59,7 @@ pub mod temporal;
 
 pub use animation::Animation;
 pub use error::{AnimationError, LoadError, Location, RigError};
-pub use fsutil::{read_limited, read_text, write_atomic, MAX_DECOMPRESSED_BYTES, MAX_INPUT_BYTES};
+pub use fsutil::{read_limited, read_text, MAX_DECOMPRESSED_BYTES, MAX_INPUT_BYTES};
 pub use manifest::{load_makehuman, load_obj_set, EmptyShapes, IdentitySpec, Manifest};
 pub use mixture::{PoseMixture, Regime, TakeStyle};
 pub use names::{channel_key, ChannelKey, ChannelMap, MatchKind, MatchReport, Side};

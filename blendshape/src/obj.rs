@@ -298,7 +298,7 @@ pub fn write_obj(
     triangles: &[[u32; 3]],
     uvs: Option<&crate::Uvs>,
 ) -> Result<(), LoadError> {
-    crate::write_atomic(path, obj_text(positions, triangles, uvs).as_bytes())
+    atomicfile::write(path, obj_text(positions, triangles, uvs).as_bytes())
         .map_err(|source| LoadError::Io { at: Location::file(path), source })
 }
 

@@ -490,14 +490,14 @@ fn train(command: Train) -> Result<()> {
         } => {
             let (s, t) =
                 (retarget::dataset::Dataset::open(&source)?, retarget::dataset::Dataset::open(&target)?);
-            if s.manifest.width != t.manifest.width {
+            if s.manifest.view.size != t.manifest.view.size {
                 anyhow::bail!(
                     "the datasets are {}² and {}²: render both at one size",
-                    s.manifest.width,
-                    t.manifest.width
+                    s.manifest.view.size,
+                    t.manifest.view.size
                 );
             }
-            let scale = scale_for(&train_run.quality, s.manifest.width)?;
+            let scale = scale_for(&train_run.quality, s.manifest.view.size)?;
             let mut config = autoenc::ReenactTrainConfig {
                 recon: recon_loss,
                 latent_match,
@@ -525,7 +525,7 @@ fn train(command: Train) -> Result<()> {
         Train::Bpnet { rig, dataset, loss, weight_loss, test_data, lambda_w, lambda_r, run: train_run } => {
             let rig = rig.load()?;
             let data = retarget::dataset::Dataset::open(&dataset)?;
-            let scale = scale_for(&train_run.quality, data.manifest.width)?;
+            let scale = scale_for(&train_run.quality, data.manifest.view.size)?;
             let mut config = scale.bpnet_config(&rig, loss.parse()?, train_run.seed);
             config.weight_loss = weight_loss.parse()?;
             config.lambda_w = lambda_w;
@@ -974,13 +974,9 @@ fn run(args: Args) -> Result<()> {
                 }
                 None => retarget::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
             };
-            let options = retarget::dataset::DatasetSpec {
-                frames,
-                size,
-                seed,
-                shadows: !no_shadows,
-                jitter: retarget::dataset::RelativeJitter::default().scaled(jitter),
-            };
+            let jitter = retarget::dataset::RelativeJitter::default().scaled(jitter);
+            let view = retarget::dataset::View::new(size, !no_shadows).with_jitter(jitter);
+            let options = retarget::dataset::DatasetSpec { frames, seed, view };
             let progress = TerminalBars::sink();
             let bar = trainkit::Reporter::start(&progress, "frames", frames as u64, 0);
             let manifest = retarget::dataset::build(&rig, &source, &options, &out, None, |done, _| {
@@ -988,10 +984,10 @@ fn run(args: Args) -> Result<()> {
             })?;
             drop(bar);
             println!(
-                "{} frames of {} at {}² in {}",
+                "{} frames of {} ({}) in {}",
                 manifest.frames_done,
                 manifest.rig,
-                manifest.width,
+                manifest.view,
                 out.display()
             );
         }

@@ -77,9 +77,13 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let recipe = Recipe::tiny();
     for (name, jitter) in [("source-still", 0.0), ("target-still", 0.0), ("source", 0.08), ("target", 0.08)] {
         let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
-        assert_eq!((data.manifest.frames, data.manifest.width), (recipe.frames, recipe.scale.size), "{name}");
-        assert_eq!(data.manifest.jitter.camera_angle, jitter, "{name}");
-        assert_eq!(data.view(), recipe.view(), "{name}");
+        assert_eq!(
+            (data.manifest.frames, data.manifest.view.size),
+            (recipe.frames, recipe.scale.size),
+            "{name}"
+        );
+        assert_eq!(data.manifest.view.jitter.camera_angle, jitter, "{name}");
+        assert_eq!(data.view().unjittered(), recipe.view(), "{name}");
         assert!(data.manifest.source.contains("poses neutral=0.1"), "performance-like poses: {name}");
     }
     for (model, steps) in [

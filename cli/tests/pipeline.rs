@@ -1,7 +1,7 @@
 //! The learned pipeline across crates: BPNet's rendering-loss gradient against finite
 //! differences, and the whole chain end to end on tiny built-in rigs.
 
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::pipeline::RasterRenderingLoss;
 use std::path::{Path, PathBuf};
 
@@ -19,7 +19,7 @@ fn temp_dir(name: &str) -> PathBuf {
 fn rendering_loss_gradient_matches_finite_differences() {
     let ben = blendshape::procedural::builtin("ben").unwrap();
     let dir = temp_dir("fd");
-    let spec = DatasetSpec { frames: 3, size: 48, seed: 11, shadows: true, jitter: Default::default() };
+    let spec = DatasetSpec { frames: 3, seed: 11, view: View::new(48, true).with_jitter(Default::default()) };
     build(&ben.rig, &FrameSource::Sampled(ben.expression_space()), &spec, &dir, None, |_, _| {}).unwrap();
     let data = Dataset::open(&dir).unwrap();
     let loss = RasterRenderingLoss::new(&ben.rig, &data).unwrap();

@@ -21,26 +21,12 @@ fn srgb(v: f32) -> f32 {
     }
 }
 
+/// Runs `write` on a temporary path beside `path` and publishes the file only if it succeeded.
 fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), RenderError> {
     let err = |message: String| RenderError::Write { path: path.to_path_buf(), message };
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| err("no file name".into()))?.to_string_lossy();
-    // Keep the extension last: the EXR writer picks its format from it.
-    let tmp = dir.join(format!(
-        ".{}.{}.tmp.{}",
-        name,
-        std::process::id(),
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    // Synced before the rename, so a crash leaves the old file or the whole new one.
-    let sync = |tmp: &Path| std::fs::File::open(tmp).and_then(|f| f.sync_all()).map_err(|e| e.to_string());
-    let result = write(&tmp)
-        .and_then(|_| sync(&tmp))
-        .and_then(|_| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(err)
+    let file = atomicfile::AtomicFile::create(path).map_err(|e| err(e.to_string()))?;
+    write(file.temporary()).map_err(err)?;
+    file.commit().map_err(|e| err(e.to_string()))
 }
 
 /// Writes RGBA PNG (alpha from coverage), clamping to [0, 1] after `encoding`.
@@ -92,10 +78,9 @@ pub fn gif_stride(frame_rate: f32) -> usize {
 /// the file appears at its path only when [`GifWriter::finish`] succeeds.
 pub struct GifWriter {
     /// `None` once finished; a writer dropped unfinished removes its temporary file.
-    encoder: Option<gif::Encoder<std::io::BufWriter<std::fs::File>>>,
+    encoder: Option<gif::Encoder<std::io::BufWriter<atomicfile::AtomicFile>>>,
     palette: color_quant::NeuQuant,
     path: std::path::PathBuf,
-    tmp: std::path::PathBuf,
     width: usize,
     height: usize,
     frames_per_second: f32,
@@ -137,10 +122,7 @@ impl GifWriter {
         }
         let pixels: Vec<u8> = samples.iter().flat_map(gif_rgba).collect();
         let palette = color_quant::NeuQuant::new(10, 256, &pixels);
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let name = path.file_name().ok_or_else(|| err("no file name".into()))?.to_string_lossy();
-        let tmp = dir.join(format!(".{name}.{}.tmp.gif", std::process::id()));
-        let file = std::fs::File::create(&tmp).map_err(|e| err(e.to_string()))?;
+        let file = atomicfile::AtomicFile::create(path).map_err(|e| err(e.to_string()))?;
         let mut encoder = gif::Encoder::new(
             std::io::BufWriter::new(file),
             width as u16,
@@ -153,7 +135,6 @@ impl GifWriter {
             encoder: Some(encoder),
             palette,
             path: path.to_path_buf(),
-            tmp,
             width,
             height,
             frames_per_second,
@@ -193,26 +174,10 @@ impl GifWriter {
     /// Finishes the file and moves it to its path.
     pub fn finish(mut self) -> Result<(), RenderError> {
         let err = |message: String| RenderError::Write { path: self.path.clone(), message };
-        let (tmp, path) = (self.tmp.clone(), self.path.clone());
         let encoder = self.encoder.take().expect("only finish takes the encoder, and it consumes the writer");
-        let result = (|| {
-            let file = encoder.into_inner().map_err(|e| err(e.to_string()))?;
-            let file = file.into_inner().map_err(|e| err(e.to_string()))?;
-            file.sync_all().map_err(|e| err(e.to_string()))?;
-            std::fs::rename(&tmp, &path).map_err(|e| err(e.to_string()))
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result
-    }
-}
-
-impl Drop for GifWriter {
-    fn drop(&mut self) {
-        if self.encoder.take().is_some() {
-            let _ = std::fs::remove_file(&self.tmp);
-        }
+        let file = encoder.into_inner().map_err(|e| err(e.to_string()))?;
+        let file = file.into_inner().map_err(|e| err(e.to_string()))?;
+        file.commit().map_err(|e| err(e.to_string()))
     }
 }
 
@@ -221,7 +186,8 @@ impl Drop for GifWriter {
 pub struct Mp4Writer {
     child: Option<std::process::Child>,
     path: std::path::PathBuf,
-    tmp: std::path::PathBuf,
+    /// ffmpeg writes it by path; `None` once finished (dropped unfinished, it is removed).
+    file: Option<atomicfile::AtomicFile>,
     width: usize,
     height: usize,
     written: u64,
@@ -242,22 +208,20 @@ impl Mp4Writer {
         if !(frames_per_second.is_finite() && frames_per_second > 0.0 && frames_per_second <= 1000.0) {
             return Err(err(format!("frame rate {frames_per_second} is not one an MP4 plays")));
         }
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let name = path.file_name().ok_or_else(|| err("no file name".into()))?.to_string_lossy();
-        let tmp = dir.join(format!(".{name}.{}.tmp.mp4", std::process::id()));
+        let file = atomicfile::AtomicFile::create(path).map_err(|e| err(e.to_string()))?;
         let child = std::process::Command::new("ffmpeg")
             .args(["-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s"])
             .arg(format!("{width}x{height}"))
             .args(["-r", &frames_per_second.to_string(), "-i", "-"])
             .args(["-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-pix_fmt", "yuv420p"])
             .args(["-movflags", "+faststart"])
-            .arg(&tmp)
+            .arg(file.temporary())
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
             .spawn()
             .map_err(|e| err(format!("cannot run ffmpeg ({e}): install it, or write the preview as .gif")))?;
-        Ok(Self { child: Some(child), path: path.to_path_buf(), tmp, width, height, written: 0 })
+        Ok(Self { child: Some(child), path: path.to_path_buf(), file: Some(file), width, height, written: 0 })
     }
 
     /// Appends one frame (composited over the preview grey, sRGB-encoded).
@@ -289,15 +253,11 @@ impl Mp4Writer {
         let mut child = self.child.take().expect("only finish takes the child, and it consumes the writer");
         drop(child.stdin.take());
         let output = child.wait_with_output().map_err(|e| err(e.to_string()))?;
-        let result = if output.status.success() {
-            std::fs::rename(&self.tmp, &self.path).map_err(|e| err(e.to_string()))
-        } else {
-            Err(err(format!("ffmpeg failed: {}", String::from_utf8_lossy(&output.stderr).trim())))
-        };
-        if result.is_err() {
-            let _ = std::fs::remove_file(&self.tmp);
+        let file = self.file.take().expect("only finish takes the file, and it consumes the writer");
+        if !output.status.success() {
+            return Err(err(format!("ffmpeg failed: {}", String::from_utf8_lossy(&output.stderr).trim())));
         }
-        result
+        file.commit().map_err(|e| err(e.to_string()))
     }
 }
 
@@ -306,7 +266,6 @@ impl Drop for Mp4Writer {
         if let Some(mut child) = self.child.take() {
             let _ = child.kill();
             let _ = child.wait();
-            let _ = std::fs::remove_file(&self.tmp);
         }
     }
 }

@@ -4,7 +4,7 @@
 
 use bpnet::{BpTrainer, LossMode};
 use criterion::{criterion_group, criterion_main, Criterion};
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::pipeline::{RasterRenderingLoss, Scale};
 use trainkit::Trainable;
 
@@ -15,7 +15,8 @@ fn step(c: &mut Criterion) {
         let built = blendshape::procedural::builtin(rig_name).unwrap();
         let dir = std::env::temp_dir().join(format!("faceretarget-bench-{rig_name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let spec = DatasetSpec { frames: 64, size: 64, seed: 3, shadows: true, jitter: Default::default() };
+        let spec =
+            DatasetSpec { frames: 64, seed: 3, view: View::new(64, true).with_jitter(Default::default()) };
         build(&built.rig, &FrameSource::Sampled(built.expression_space()), &spec, &dir, None, |_, _| {})
             .unwrap();
         let data = Dataset::open(&dir).unwrap();

@@ -1,11 +1,17 @@
 //! Rendered training datasets: frames of a rig (sampled from its expression space, or taken from
 //! an animation) rendered with seeded rendering-parameter jitter, packed for streaming.
 //!
+//! Every image for the networks — dataset frames, the retargeter's renders, the rendering
+//! loss's — is made through one [`View`] (size, framing, shadows, supersampling, byte encoding,
+//! per-frame jitter) placed on a rig ([`View::on`] → [`RigView`]); the view is stored in the
+//! manifest and, as [`View`]'s text, in every checkpoint trained on the dataset, and a network
+//! used with images of another view is an error.
+//!
 //! On-disk format (a folder):
-//! - `manifest.json`: [`DatasetManifest`] — rig name and hash, image size, frame count, seed,
-//!   source, jitter, file names, and `frames_done` (how many records are complete).
-//! - `images.u8`: `frames × height × width × 3` bytes, linear RGB × 255 (clamped), row-major,
-//!   row 0 at the top; one fixed-size record per frame, so frame `i` is at `i · H · W · 3`.
+//! - `manifest.json`: [`DatasetManifest`] — rig name and hash, the [`View`], frame count, seed,
+//!   source, and `frames_done` (how many records are complete).
+//! - `images.u8`: `frames × size × size × 3` bytes in the view's [`ImageEncoding`], row-major,
+//!   row 0 at the top; one fixed-size record per frame, so frame `i` is at `i · size² · 3`.
 //! - `weights.f32`: `frames × shapes` little-endian `f32`, the rig weights of each frame.
 //! - `params.f32`: `frames × 19` little-endian `f32`, the paper's rendering parameters `p`.
 //!
@@ -46,14 +52,10 @@ pub enum FrameSource {
 pub struct DatasetSpec {
     /// Frames to render.
     pub frames: usize,
-    /// Image side in pixels.
-    pub size: usize,
     /// Seed of the poses and the jitter.
     pub seed: u64,
-    /// Cast shadows.
-    pub shadows: bool,
-    /// Jitter of the rendering parameters, as fractions of the rig's size for offsets.
-    pub jitter: RelativeJitter,
+    /// How the frames are rendered (its jitter is each frame's, seeded by `seed` and the frame).
+    pub view: View,
 }
 
 /// [`raster::Jitter`] with offsets relative to the rig's size, so rigs in different units move
@@ -110,10 +112,8 @@ pub struct DatasetManifest {
     pub rig_hash: String,
     /// Shape names, the columns of `weights.f32`.
     pub shapes: Vec<String>,
-    /// Image width.
-    pub width: usize,
-    /// Image height.
-    pub height: usize,
+    /// How the images were rendered.
+    pub view: View,
     /// Frames the dataset has when complete.
     pub frames: usize,
     /// Complete records on disk.
@@ -122,29 +122,242 @@ pub struct DatasetManifest {
     pub seed: u64,
     /// `sampled` or `animation:<frames>`.
     pub source: String,
-    /// Shadows on.
+}
+
+/// A v2 manifest: the view's fields at the top level, images always linear 8-bit without
+/// supersampling. Read and upgraded; never written.
+#[derive(Deserialize)]
+struct ManifestV2 {
+    format: String,
+    rig: String,
+    rig_hash: String,
+    shapes: Vec<String>,
+    width: usize,
+    height: usize,
+    frames: usize,
+    frames_done: usize,
+    seed: u64,
+    source: String,
+    shadows: bool,
+    jitter: RelativeJitter,
+}
+
+/// How image bytes encode colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImageEncoding {
+    /// Linear RGB × 255, rounded and clamped ([`raster::Frame::rgb8`]), 3 bytes per pixel.
+    #[default]
+    LinearRgb8,
+}
+
+impl ImageEncoding {
+    /// Bytes per pixel.
+    pub const fn bytes_per_pixel(self) -> usize {
+        3
+    }
+
+    /// A rendered frame's bytes.
+    pub fn encode(self, frame: &raster::Frame) -> Vec<u8> {
+        frame.rgb8()
+    }
+
+    /// The linear value a byte stands for.
+    pub fn decode(self, byte: u8) -> f32 {
+        byte as f32 / 255.0
+    }
+}
+
+/// How images for the networks are made: the one description shared by dataset building, the
+/// rendering loss and retargeting ([`View::on`]). Stored in dataset manifests; checkpoints record
+/// its text ([`Display`](std::fmt::Display)), which names everything a renderer must match for a
+/// network to read its images — all fields but `jitter`, per-frame training augmentation that
+/// retargeting renders without ([`View::unjittered`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct View {
+    /// Image side, pixels (images are square).
+    pub size: usize,
+    /// The framing's version ([`FRAMING_VERSION`]: v2 frames the rig's expressive region).
+    pub framing: u32,
+    /// Shadows cast.
     pub shadows: bool,
-    /// Jitter.
+    /// Samples per pixel side, box-filtered down (1: one sample at each pixel centre).
+    pub supersample: usize,
+    /// How colour becomes bytes.
+    pub encoding: ImageEncoding,
+    /// Per-frame camera, model and light jitter (zero: every frame in the base view).
     pub jitter: RelativeJitter,
 }
 
-/// How a dataset's images were made, as far as a network trained on them sees it: what a
-/// renderer must match for the network to read its images. Per-frame jitter is training
-/// augmentation and not part of it. Recorded in every checkpoint (as its `Display` text).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct View {
-    /// Image side, pixels.
-    pub size: usize,
-    /// Shadows cast.
-    pub shadows: bool,
-    /// The framing's version ([`FORMAT_VERSION`]: v2 frames the rig's expressive region).
-    pub framing: u32,
+impl View {
+    /// Square `size`² images in the current framing, with or without shadows, one sample per
+    /// pixel, linear 8-bit, no jitter.
+    pub fn new(size: usize, shadows: bool) -> Self {
+        Self {
+            size,
+            framing: FRAMING_VERSION,
+            shadows,
+            supersample: 1,
+            encoding: ImageEncoding::LinearRgb8,
+            jitter: RelativeJitter::default().scaled(0.0),
+        }
+    }
+
+    /// This view with per-frame `jitter`.
+    pub fn with_jitter(self, jitter: RelativeJitter) -> Self {
+        Self { jitter, ..self }
+    }
+
+    /// This view without jitter: the one retargeting renders in.
+    pub fn unjittered(self) -> Self {
+        self.with_jitter(RelativeJitter::default().scaled(0.0))
+    }
+
+    /// Bytes of one image.
+    pub fn image_bytes(&self) -> usize {
+        self.size * self.size * self.encoding.bytes_per_pixel()
+    }
+
+    /// Errors unless this build renders such a view (a view read from a file is checked before
+    /// any size in it is used).
+    pub fn validate(&self) -> Result<()> {
+        let j = self.jitter;
+        let most = RelativeJitter::default().scaled(MAX_JITTER_SCALE);
+        let amplitudes = [
+            (j.camera_angle, most.camera_angle),
+            (j.model_offset, most.model_offset),
+            (j.model_scale, most.model_scale),
+            (j.light_offset, most.light_offset),
+        ];
+        if self.size == 0
+            || self.size > raster::MAX_IMAGE_SIDE
+            || self.framing != FRAMING_VERSION
+            || !(1..=raster::MAX_SUPERSAMPLE).contains(&self.supersample)
+            || !amplitudes.iter().all(|&(a, max)| a.is_finite() && (0.0..=max).contains(&a))
+        {
+            fail!(
+                Settings,
+                "{self} with jitter {:?} is not a view this build renders (sides 1 to {}, framing v{FRAMING_VERSION},                  supersampling 1 to {}, jitter up to {MAX_JITTER_SCALE} × the default)",
+                self.jitter,
+                raster::MAX_IMAGE_SIDE,
+                raster::MAX_SUPERSAMPLE
+            );
+        }
+        Ok(())
+    }
+
+    /// This view placed on `rig`: the scene framing its [`expressive_bounds`], the settings, the
+    /// jitter in the rig's units.
+    pub fn on<'a>(&self, rig: &'a Rig) -> RigView<'a> {
+        let (scene, jitter, centre) = base_scene(rig, &self.jitter);
+        let settings = RenderSettings {
+            shadows: self.shadows,
+            supersample: self.supersample,
+            ..RenderSettings::new(self.size, self.size)
+        };
+        RigView { rig, view: *self, scene, settings, jitter, centre }
+    }
 }
 
 impl std::fmt::Display for View {
+    /// What a reader must match. Supersampling and the encoding are named only where they are
+    /// not the defaults, so the text of every view recorded before they were fields reads the
+    /// same.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let shadows = if self.shadows { "shadows" } else { "no shadows" };
-        write!(f, "{}² images, {shadows}, framing v{}", self.size, self.framing)
+        write!(f, "{}² images, {shadows}, framing v{}", self.size, self.framing)?;
+        if self.supersample != 1 {
+            write!(f, ", {}× supersampling", self.supersample)?;
+        }
+        match self.encoding {
+            ImageEncoding::LinearRgb8 => Ok(()),
+        }
+    }
+}
+
+impl std::str::FromStr for View {
+    type Err = Error;
+
+    /// Reads a view's text back (without jitter: the text does not carry it).
+    fn from_str(text: &str) -> Result<Self> {
+        let bad = || {
+            crate::error::Error::Input(format!(
+                "`{text}` is not a view (e.g. `64² images, shadows, framing v2`)"
+            ))
+        };
+        let mut parts = text.split(", ");
+        let size = parts.next().and_then(|p| p.strip_suffix("² images")).and_then(|n| n.parse().ok());
+        let shadows = match parts.next() {
+            Some("shadows") => Some(true),
+            Some("no shadows") => Some(false),
+            _ => None,
+        };
+        let framing = parts.next().and_then(|p| p.strip_prefix("framing v")).and_then(|n| n.parse().ok());
+        let (Some(size), Some(shadows), Some(framing)) = (size, shadows, framing) else { return Err(bad()) };
+        let mut view = Self { framing, ..Self::new(size, shadows) };
+        for part in parts {
+            match part.strip_suffix("× supersampling").and_then(|n| n.parse().ok()) {
+                Some(n) if view.supersample == 1 && n != 1 => view.supersample = n,
+                _ => return Err(bad()),
+            }
+        }
+        view.validate()?;
+        Ok(view)
+    }
+}
+
+/// A [`View`] on a rig: renders the rig's poses as network images.
+#[derive(Debug, Clone)]
+pub struct RigView<'a> {
+    rig: &'a Rig,
+    view: View,
+    scene: Scene,
+    settings: RenderSettings,
+    jitter: Jitter,
+    centre: glam::Vec3,
+}
+
+impl RigView<'_> {
+    /// The view.
+    pub fn view(&self) -> &View {
+        &self.view
+    }
+
+    /// The rendering parameters of dataset frame `index` under `seed`: the base scene's, moved
+    /// by the view's jitter.
+    pub fn frame_params(&self, seed: u64, index: u64) -> RenderParams {
+        RenderParams::from_scene(&self.scene).jittered(self.centre, &self.jitter, seed, index)
+    }
+
+    /// The scene under `params` (the base scene for `None`).
+    pub fn scene(&self, params: Option<&RenderParams>) -> Scene {
+        let mut scene = self.scene.clone();
+        if let Some(params) = params {
+            params.apply(&mut scene);
+        }
+        scene
+    }
+
+    /// The render settings.
+    pub fn settings(&self) -> &RenderSettings {
+        &self.settings
+    }
+
+    /// The rig at `weights` under `params` (the base view for `None`), encoded.
+    pub fn render(
+        &self,
+        renderer: &mut Renderer,
+        weights: &[f32],
+        params: Option<&RenderParams>,
+    ) -> Result<Vec<u8>> {
+        let positions = self.rig.evaluate(weights)?;
+        let frame = renderer.render(
+            &Mesh::new(&positions, self.rig.triangles()),
+            &self.scene(params),
+            &self.settings,
+        )?;
+        Ok(self.view.encoding.encode(&frame))
     }
 }
 
@@ -172,8 +385,13 @@ pub fn rig_hash(rig: &Rig) -> String {
     format!("{h:016x}")
 }
 
-/// Dataset format version: 2 frames the rig's expressive region (v1 framed the whole mesh).
-pub const FORMAT_VERSION: u32 = 2;
+/// Manifest format version: 3 stores the [`View`] whole (v2 had its fields at the top level and
+/// is upgraded on reading; v1 framed the whole mesh and is refused).
+pub const FORMAT_VERSION: u32 = 3;
+
+/// The framing's version: 2 frames the rig's expressive region ([`expressive_bounds`]), 1 framed
+/// the whole mesh.
+pub const FRAMING_VERSION: u32 = 2;
 
 /// The box datasets and retargeting frame: the vertices some shape moves by at least
 /// [`EXPRESSIVE_FRACTION`] of that shape's own largest displacement (so eyelids count for a blink
@@ -260,7 +478,7 @@ fn files(dir: &Path) -> Files {
 }
 
 fn write_manifest(path: &Path, manifest: &DatasetManifest) -> Result<()> {
-    blendshape::write_atomic(path, serde_json::to_string_pretty(manifest)?.as_bytes())
+    atomicfile::write(path, serde_json::to_string_pretty(manifest)?.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
 }
 
@@ -298,18 +516,10 @@ pub fn build(
     stop: Option<&std::sync::atomic::AtomicBool>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DatasetManifest> {
-    if spec.frames == 0 || spec.size == 0 {
-        fail!(Settings, "a dataset needs at least one frame and one pixel");
+    if spec.frames == 0 || spec.frames > MAX_FRAMES {
+        fail!(Settings, "a dataset has 1 to {MAX_FRAMES} frames, not {}", spec.frames);
     }
-    if spec.frames > MAX_FRAMES || spec.size > raster::MAX_IMAGE_SIDE {
-        fail!(
-            Settings,
-            "{} frames of {}² is past the limits ({MAX_FRAMES} frames, {}² images)",
-            spec.frames,
-            spec.size,
-            raster::MAX_IMAGE_SIDE
-        );
-    }
+    spec.view.validate()?;
     let k = rig.shape_count();
     let weights: Vec<f32> = match source {
         FrameSource::Sampled(space) => {
@@ -356,14 +566,11 @@ pub fn build(
         rig: rig.name().into(),
         rig_hash: rig_hash(rig),
         shapes: rig.shape_names().map(str::to_string).collect(),
-        width: spec.size,
-        height: spec.size,
+        view: spec.view,
         frames: spec.frames,
         frames_done: 0,
         seed: spec.seed,
         source: source_name,
-        shadows: spec.shadows,
-        jitter: spec.jitter,
     };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let f = files(dir);
@@ -383,12 +590,11 @@ pub fn build(
         expected.frames_done = existing.frames_done;
         if existing != expected {
             fail!(Mismatch,
-                "{} was made with other settings (rig {} / {}, {}×{}, {} frames, seed {}, source {}); use another folder",
+                "{} was made with other settings (rig {} / {}, {}, {} frames, seed {}, source {}); use another folder",
                 f.manifest.display(),
                 existing.rig,
                 existing.rig_hash,
-                existing.width,
-                existing.height,
+                existing.view,
                 existing.frames,
                 existing.seed,
                 existing.source
@@ -396,15 +602,13 @@ pub fn build(
         }
         manifest.frames_done = existing.frames_done;
     }
-    let record = spec.size * spec.size * 3;
+    let record = spec.view.image_bytes();
     let mut images = append_at(&f.images, (manifest.frames_done * record) as u64)?;
     let mut weight_file = append_at(&f.weights, (manifest.frames_done * k * 4) as u64)?;
     let mut params_file = append_at(&f.params, (manifest.frames_done * 19 * 4) as u64)?;
     write_manifest(&f.manifest, &manifest)?;
 
-    let (scene, jitter, centre) = base_scene(rig, &spec.jitter);
-    let base = RenderParams::from_scene(&scene);
-    let settings = RenderSettings { shadows: spec.shadows, ..RenderSettings::new(spec.size, spec.size) };
+    let view = spec.view.on(rig);
     progress(manifest.frames_done, spec.frames);
     while manifest.frames_done < spec.frames {
         if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
@@ -421,15 +625,9 @@ pub fn build(
         let rendered: Vec<(Vec<u8>, RenderParams)> = chunk
             .par_iter()
             .map_init(Renderer::new, |renderer, &i| -> Result<(Vec<u8>, RenderParams)> {
-                let w = &weights[i * k..(i + 1) * k];
-                let positions = rig.evaluate(w)?;
-                let params = base.jittered(centre, &jitter, spec.seed, i as u64);
-                let mut frame_scene = scene.clone();
-                params.apply(&mut frame_scene);
-                let frame =
-                    renderer.render(&Mesh::new(&positions, rig.triangles()), &frame_scene, &settings)?;
-                let bytes = frame.rgb8();
-                Ok((bytes, params))
+                // Jittered even at zero amplitudes, so every dataset frame goes one way.
+                let params = view.frame_params(spec.seed, i as u64);
+                Ok((view.render(renderer, &weights[i * k..(i + 1) * k], Some(&params))?, params))
             })
             .collect::<Result<_>>()?;
         for (&i, (bytes, params)) in chunk.iter().zip(&rendered) {
@@ -453,40 +651,55 @@ pub fn build(
 
 fn open_manifest(path: &Path) -> Result<DatasetManifest> {
     let text = blendshape::read_text(path).with_context(|| format!("reading {}", path.display()))?;
-    let manifest: DatasetManifest = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not a dataset manifest", path.display()))?;
-    if manifest.format != "faceretarget-dataset" {
-        fail!("{}: unknown dataset format {}", path.display(), manifest.format);
+    let not_a_manifest = || format!("{} is not a dataset manifest", path.display());
+    let value: serde_json::Value = serde_json::from_str(&text).with_context(not_a_manifest)?;
+    if value.get("format").and_then(|f| f.as_str()) != Some("faceretarget-dataset") {
+        fail!("{}: not a faceretarget dataset manifest (format {})", path.display(), value["format"]);
     }
+    let version = value.get("version").and_then(|v| v.as_u64()).unwrap_or(0);
+    let manifest: DatasetManifest = match version {
+        3 => serde_json::from_value(value).with_context(not_a_manifest)?,
+        2 => {
+            let old: ManifestV2 = serde_json::from_value(value).with_context(not_a_manifest)?;
+            if old.width != old.height {
+                fail!("{}: {}×{} images; datasets are square", path.display(), old.width, old.height);
+            }
+            DatasetManifest {
+                format: old.format,
+                version: FORMAT_VERSION,
+                rig: old.rig,
+                rig_hash: old.rig_hash,
+                shapes: old.shapes,
+                view: View::new(old.width, old.shadows).with_jitter(old.jitter),
+                frames: old.frames,
+                frames_done: old.frames_done,
+                seed: old.seed,
+                source: old.source,
+            }
+        }
+        v => fail!(
+            "{}: dataset format v{v}, this build reads v2 and v{FORMAT_VERSION} (v2 frames the rig's \
+             expressive region): render it again with `dataset`",
+            path.display()
+        ),
+    };
     // Sizes come from a file: check them before anything is allocated or offset by them.
-    let record = manifest.width.checked_mul(manifest.height).and_then(|p| p.checked_mul(3));
-    let total = record.and_then(|r| r.checked_mul(manifest.frames));
-    if manifest.width != manifest.height
-        || manifest.width == 0
-        || manifest.width > raster::MAX_IMAGE_SIDE
-        || manifest.frames > MAX_FRAMES
+    if let Err(e) = manifest.view.validate() {
+        fail!("{}: {e}", path.display());
+    }
+    let total = manifest.view.image_bytes().checked_mul(manifest.frames);
+    if manifest.frames > MAX_FRAMES
         || manifest.frames_done > manifest.frames
         || manifest.shapes.len() > MAX_SHAPES
         || total.is_none()
     {
         fail!(
-            "{}: {}×{} images, {} frames ({} done), {} shapes is not a dataset this build reads (square \
-             images up to {}², up to {MAX_FRAMES} frames and {MAX_SHAPES} shapes)",
+            "{}: {} frames ({} done), {} shapes is not a dataset this build reads (up to {MAX_FRAMES} \
+             frames and {MAX_SHAPES} shapes)",
             path.display(),
-            manifest.width,
-            manifest.height,
             manifest.frames,
             manifest.frames_done,
             manifest.shapes.len(),
-            raster::MAX_IMAGE_SIDE
-        );
-    }
-    if manifest.version != FORMAT_VERSION {
-        fail!(
-            "{}: dataset format v{}, this build reads v{FORMAT_VERSION} (v2 frames the rig's expressive region): \
-             render it again with `dataset`",
-            path.display(),
-            manifest.version
         );
     }
     Ok(manifest)
@@ -517,7 +730,7 @@ impl Dataset {
 
     /// The view its images were rendered in.
     pub fn view(&self) -> View {
-        View { size: self.manifest.width, shadows: self.manifest.shadows, framing: self.manifest.version }
+        self.manifest.view
     }
 
     /// Errors unless the dataset was rendered from exactly `rig`.
@@ -548,7 +761,7 @@ impl Dataset {
     /// Image `i` as interleaved RGB bytes.
     pub fn image(&self, i: usize) -> Result<Vec<u8>> {
         self.check_index(i)?;
-        let record = self.manifest.width * self.manifest.height * 3;
+        let record = self.manifest.view.image_bytes();
         self.read(&files(&self.dir).images, i * record, record)
     }
 

@@ -138,7 +138,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                 losses: t.losses,
             };
             let path = out.join("networks.json");
-            blendshape::write_atomic(&path, serde_json::to_string_pretty(&figures)?.as_bytes())?;
+            atomicfile::write(&path, serde_json::to_string_pretty(&figures)?.as_bytes())?;
             files.push(path);
             Some(figures)
         }

@@ -776,8 +776,8 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     }
     let markdown =
         report_markdown(spec, &scores, truth_jitter, &by_name.report, busiest, networks.as_ref(), &curves);
-    blendshape::write_atomic(&keep(out.join("report.md")), markdown.as_bytes())?;
-    blendshape::write_atomic(
+    atomicfile::write(&keep(out.join("report.md")), markdown.as_bytes())?;
+    atomicfile::write(
         &keep(out.join("scores.json")),
         serde_json::to_string_pretty(
             &serde_json::json!({ "scores": scores, "networks": networks, "truth_jitter": truth_jitter }),
@@ -811,14 +811,14 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
     let mut rows = Vec::new();
     for path in &models.ablation {
         let predictor = crate::pipeline::load_bpnet(path, target)?;
-        if predictor.image_size() != data.manifest.width {
+        if predictor.image_size() != data.manifest.view.size {
             fail!(
                 Mismatch,
                 "{} takes {}² images, {} has {}²",
                 path.display(),
                 predictor.image_size(),
                 test.display(),
-                data.manifest.width
+                data.manifest.view.size
             );
         }
         let predicted = NetworkRetargeter::predict(&predictor, &truth)?;
@@ -827,7 +827,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
             .enumerate()
             .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
             .collect::<Result<_, trainkit::TrainError>>()?;
-        let agreement = image_agreement(&renders, &truth, data.manifest.width, None)?;
+        let agreement = image_agreement(&renders, &truth, data.manifest.view.size, None)?;
         rows.push((predictor.config.mode.name().to_string(), agreement.into()));
     }
     Ok(rows)

@@ -107,7 +107,7 @@ impl Recipe {
 
     /// The view every dataset and network of this recipe shares.
     pub fn view(&self) -> View {
-        View { size: self.scale.size, shadows: true, framing: crate::dataset::FORMAT_VERSION }
+        View::new(self.scale.size, true)
     }
 }
 
@@ -154,10 +154,8 @@ pub fn fit(
     let dataset = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, jitter: f32| {
         let spec = DatasetSpec {
             frames: recipe.frames,
-            size: recipe.scale.size,
             seed,
-            shadows: true,
-            jitter: RelativeJitter::default().scaled(jitter),
+            view: recipe.view().with_jitter(RelativeJitter::default().scaled(jitter)),
         };
         let poses = FrameSource::Mixture(space.clone(), recipe.poses);
         run.build_dataset(rig, &poses, &spec, &dir.join("data").join(name), name)
@@ -206,7 +204,7 @@ pub fn fit(
         target_bpnet: PathBuf::from("models/bpnet-target/checkpoint.ckpt"),
         source_bpnet: PathBuf::from("models/bpnet-source/checkpoint.ckpt"),
     };
-    trainkit::write_atomic(&dir.join(BUNDLE_FILE), &serde_json::to_vec_pretty(&file)?)?;
+    atomicfile::write(&dir.join(BUNDLE_FILE), &serde_json::to_vec_pretty(&file)?)?;
     Bundle::open(dir)
 }
 

@@ -9,7 +9,7 @@
 //! - [`NetworkRetargeter`]: source animation → source renders → `D_t(E(·))` → BPNet → target
 //!   animation, batched; and the cycle back through `D_s` and the source BPNet.
 
-use crate::dataset::{base_scene, build, Dataset, DatasetSpec, FrameSource, View};
+use crate::dataset::{build, Dataset, DatasetSpec, FrameSource, RigView, View};
 use crate::error::{fail, ResultExt};
 use crate::Result;
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
@@ -17,7 +17,7 @@ use blendshape::{Animation, Profile, Rig, Smoothing};
 use bpnet::{
     BpNetConfig, BpTrainConfig, BpTrainer, LabelledImages, LossMode, RenderingLoss, WeightPredictor,
 };
-use raster::{Mesh, RenderParams, RenderSettings, Renderer, Scene};
+use raster::{Mesh, RenderParams, Renderer};
 use rayon::prelude::*;
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
@@ -30,7 +30,7 @@ impl ImageSet for Dataset {
         self.manifest.frames
     }
     fn size(&self) -> usize {
-        self.manifest.width
+        self.manifest.view.size
     }
     fn read_rgb(&self, index: usize) -> Result<Vec<u8>, TrainError> {
         self.image(index).map_err(|e| TrainError::Data(format!("{e:#}")))
@@ -65,11 +65,11 @@ fn check_trained_on(recorded: Option<&str>, rig: &Rig, what: &str, checkpoint: &
     Ok(())
 }
 
-/// Errors unless `recorded` (a checkpoint's view of its training images, if it has one) is
-/// `view`, the view retargeting renders in.
+/// Errors unless `recorded` (a checkpoint's view of its training images, if it has one) reads
+/// as `view`, the view retargeting renders in.
 fn check_view(recorded: Option<&str>, view: &View, what: &str, checkpoint: &Path) -> Result<()> {
     match recorded {
-        Some(recorded) if recorded != view.to_string() => {
+        Some(recorded) if recorded.parse::<View>().map(View::unjittered).ok() != Some(view.unjittered()) => {
             fail!(Mismatch,
             "{} was trained on {what} images rendered as {recorded}, but retargeting renders {view}: the \
              networks only read images made the way their training images were (eval --no-shadows for \
@@ -94,56 +94,41 @@ thread_local! {
     static RENDERER: RefCell<Renderer> = RefCell::new(Renderer::new());
 }
 
-/// The scene and settings a dataset was rendered with (before its per-frame jitter).
-pub fn dataset_view(rig: &Rig, dataset: &Dataset) -> (Scene, RenderSettings) {
-    let (scene, _, _) = base_scene(rig, &dataset.manifest.jitter);
-    let m = &dataset.manifest;
-    (scene, RenderSettings { shadows: m.shadows, ..RenderSettings::new(m.width, m.height) })
-}
-
-/// Renders `rig` at `weights` in `scene` as RGB bytes (the dataset's encoding).
-pub fn render_bytes(rig: &Rig, weights: &[f32], scene: &Scene, settings: &RenderSettings) -> Result<Vec<u8>> {
-    let positions = rig.evaluate(weights)?;
-    let frame =
-        RENDERER.with(|r| r.borrow_mut().render(&Mesh::new(&positions, rig.triangles()), scene, settings))?;
-    Ok(frame.rgb8())
+/// Renders through `view` with this thread's renderer (one per worker, reused).
+pub(crate) fn render_in(view: &RigView, weights: &[f32], params: Option<&RenderParams>) -> Result<Vec<u8>> {
+    RENDERER.with(|r| view.render(&mut r.borrow_mut(), weights, params))
 }
 
 /// BPNet's rendering loss through our rasterizer and the rig's adjoint.
 pub struct RasterRenderingLoss<'a> {
     rig: &'a Rig,
     dataset: &'a Dataset,
-    scene: Scene,
-    settings: RenderSettings,
+    view: RigView<'a>,
 }
 
 impl<'a> RasterRenderingLoss<'a> {
     /// For samples of `dataset`, which must have been rendered from `rig`.
     pub fn new(rig: &'a Rig, dataset: &'a Dataset) -> Result<Self> {
         dataset.check_rig(rig)?;
-        let (scene, settings) = dataset_view(rig, dataset);
-        Ok(Self { rig, dataset, scene, settings })
+        Ok(Self { rig, dataset, view: dataset.view().on(rig) })
     }
 
-    fn sample_scene(&self, sample: usize) -> Result<Scene, TrainError> {
-        let params: RenderParams =
-            self.dataset.params(sample).map_err(|e| TrainError::Data(format!("{e:#}")))?;
-        let mut scene = self.scene.clone();
-        params.apply(&mut scene);
-        Ok(scene)
+    fn sample_params(&self, sample: usize) -> Result<RenderParams, TrainError> {
+        self.dataset.params(sample).map_err(|e| TrainError::Data(format!("{e:#}")))
     }
 
     /// `L_r = mean |I − R(V(w), p)|` over pixels and channels, and `dL_r/dw`.
     pub fn evaluate(&self, sample: usize, weights: &[f32]) -> Result<(f64, Vec<f32>), TrainError> {
         let err = |e: String| TrainError::Data(format!("rendering loss, sample {sample}: {e}"));
-        let scene = self.sample_scene(sample)?;
+        let scene = self.view.scene(Some(&self.sample_params(sample)?));
         let target = self.dataset.read_rgb(sample)?;
+        let encoding = self.view.view().encoding;
         let positions = self.rig.evaluate(weights).map_err(|e| err(e.to_string()))?;
         let mesh = Mesh::new(&positions, self.rig.triangles());
         RENDERER.with(|cell| {
             let mut renderer = cell.borrow_mut();
             let (frame, tape) = renderer
-                .render_differentiable(&mesh, &scene, &self.settings)
+                .render_differentiable(&mesh, &scene, self.view.settings())
                 .map_err(|e| err(e.to_string()))?;
             let n = (frame.color.len() * 3) as f64;
             let mut loss = 0.0f64;
@@ -154,7 +139,7 @@ impl<'a> RasterRenderingLoss<'a> {
                 .map(|(p, c)| {
                     let mut g = [0.0f32; 3];
                     for ch in 0..3 {
-                        let d = c[ch] - target[p * 3 + ch] as f32 / 255.0;
+                        let d = c[ch] - encoding.decode(target[p * 3 + ch]);
                         loss += d.abs() as f64;
                         g[ch] = (d.signum() * (d != 0.0) as i32 as f32) / n as f32;
                     }
@@ -175,8 +160,7 @@ impl RenderingLoss for RasterRenderingLoss<'_> {
     }
 
     fn preview(&self, sample: usize, weights: &[f32]) -> Result<Option<Vec<u8>>, TrainError> {
-        let scene = self.sample_scene(sample)?;
-        render_bytes(self.rig, weights, &scene, &self.settings)
+        render_in(&self.view, weights, Some(&self.sample_params(sample)?))
             .map(Some)
             .map_err(|e| TrainError::Data(format!("{e:#}")))
     }
@@ -413,7 +397,7 @@ pub fn score_bpnet_held_out(
     test.check_rig(rig)?;
     let predictor = load_bpnet(&dir.join("checkpoint.ckpt"), rig)?;
     let report = bpnet::held_out(&predictor, test, &bpnet::mean_weights(train)?)?;
-    trainkit::write_atomic(&dir.join("held-out.json"), &serde_json::to_vec_pretty(&report)?)?;
+    atomicfile::write(&dir.join("held-out.json"), &serde_json::to_vec_pretty(&report)?)?;
     Ok(report)
 }
 
@@ -462,8 +446,8 @@ pub struct NetworkRetargeter<'a> {
     pub smoothing: Smoothing,
     /// The target's calibration ([`Profile::default`] unless set: neutral calibration only).
     pub profile: Profile,
-    source_view: (Scene, RenderSettings),
-    target_view: (Scene, RenderSettings),
+    source_view: RigView<'a>,
+    target_view: RigView<'a>,
 }
 
 /// What [`NetworkRetargeter::retarget`] produced.
@@ -515,10 +499,15 @@ impl<'a> NetworkRetargeter<'a> {
             }
             Ok(p)
         };
+        // The view the ReenactNet recorded (checkpoints from before views were recorded: the
+        // one every build rendered then, with `shadows`), checked against every network.
         let size = reenactor.image_size();
         let recorded = reenactor.trained_views().into_iter().flatten().next();
-        let shadows = shadows.or_else(|| recorded.map(|r| !r.contains("no shadows"))).unwrap_or(true);
-        let view = View { size, shadows, framing: crate::dataset::FORMAT_VERSION };
+        let mut view = match recorded {
+            Some(text) => text.parse::<View>().with_context(|| format!("{}", reenact.display()))?,
+            None => View::new(size, true),
+        };
+        view.shadows = shadows.unwrap_or(view.shadows);
         let [source_view, target_view] = reenactor.trained_views();
         check_view(source_view, &view, "source", reenact)?;
         check_view(target_view, &view, "target", reenact)?;
@@ -533,11 +522,7 @@ impl<'a> NetworkRetargeter<'a> {
             }
             None => None,
         };
-        let view = |rig: &Rig| {
-            let (scene, _, _) = base_scene(rig, &Default::default());
-            (scene, RenderSettings { shadows, ..RenderSettings::new(size, size) })
-        };
-        let (source_view, target_view) = (view(source), view(target));
+        let (source_view, target_view) = (view.on(source), view.on(target));
         Ok(Self {
             source,
             target,
@@ -551,8 +536,13 @@ impl<'a> NetworkRetargeter<'a> {
         })
     }
 
-    fn render_all(rig: &Rig, frames: &[Vec<f32>], view: &(Scene, RenderSettings)) -> Result<Vec<Vec<u8>>> {
-        frames.par_iter().map(|w| render_bytes(rig, w, &view.0, &view.1)).collect()
+    fn render_all(frames: &[Vec<f32>], view: &RigView) -> Result<Vec<Vec<u8>>> {
+        frames.par_iter().map(|w| render_in(view, w, None)).collect()
+    }
+
+    /// The view the networks read and retargeting renders in.
+    pub fn view(&self) -> &View {
+        self.source_view.view()
     }
 
     fn translate(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>> {
@@ -580,7 +570,7 @@ impl<'a> NetworkRetargeter<'a> {
         let started = std::time::Instant::now();
         let frames: Vec<Vec<f32>> =
             (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
-        let source_images = Self::render_all(self.source, &frames, &self.source_view)?;
+        let source_images = Self::render_all(&frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
         let weights = Self::predict(&self.target_bpnet, &reenacted)?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
@@ -595,7 +585,7 @@ impl<'a> NetworkRetargeter<'a> {
     pub fn render_target(&self, animation: &Animation) -> Result<Vec<Vec<u8>>> {
         let frames: Vec<Vec<f32>> =
             (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
-        Self::render_all(self.target, &frames, &self.target_view)
+        Self::render_all(&frames, &self.target_view)
     }
 
     /// Cycle consistency source → target → source: MAE and SSIM (Wang 2004) of the source renders
@@ -607,7 +597,7 @@ impl<'a> NetworkRetargeter<'a> {
         let target_images = self.render_target(&forward.animation)?;
         let back = self.translate(&target_images, Identity::Source)?;
         let weights = Self::predict(source_bp, &back)?;
-        let returned = Self::render_all(self.source, &weights, &self.source_view)?;
+        let returned = Self::render_all(&weights, &self.source_view)?;
         let regions = self.expression_regions(&forward.source_images)?;
         image_agreement(&forward.source_images, &returned, self.reenactor.image_size(), Some(&regions))
     }
@@ -616,8 +606,8 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(differs_from(images, &self.neutral_render(self.source, &self.source_view)?))
     }
 
-    fn neutral_render(&self, rig: &Rig, view: &(Scene, RenderSettings)) -> Result<Vec<u8>> {
-        render_bytes(rig, &vec![0.0; rig.shape_count()], &view.0, &view.1)
+    fn neutral_render(&self, rig: &Rig, view: &RigView) -> Result<Vec<u8>> {
+        render_in(view, &vec![0.0; rig.shape_count()], None)
     }
 
     /// The cycle's reference: the source renders against the source rig's neutral render, the
@@ -957,10 +947,8 @@ pub fn train_networks(
     let models = out.join("models");
     let spec = |frames: usize, seed: u64| DatasetSpec {
         frames,
-        size: scale.size,
         seed,
-        shadows: true,
-        jitter: Default::default(),
+        view: View::new(scale.size, true).with_jitter(Default::default()),
     };
     let make = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, frames: usize, seed: u64| {
         run.build_dataset(

@@ -312,9 +312,9 @@ pub fn evaluate_suite(
     let markdown = summary_markdown(spec, &summaries, &overall);
     let mut report = SuiteReport { takes: summaries, overall, files, markdown };
     let json = spec.out.join("summary.json");
-    blendshape::write_atomic(&json, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    atomicfile::write(&json, serde_json::to_string_pretty(&report)?.as_bytes())?;
     let md = spec.out.join("summary.md");
-    blendshape::write_atomic(&md, report.markdown.as_bytes())?;
+    atomicfile::write(&md, report.markdown.as_bytes())?;
     let chart = spec.out.join("summary.png");
     let legend: Vec<String> = report
         .overall

@@ -1,6 +1,6 @@
 //! Datasets: format, determinism, resuming after an interruption, and mismatches.
 
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -10,7 +10,7 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn spec(seed: u64) -> DatasetSpec {
-    DatasetSpec { frames: 70, size: 24, seed, shadows: true, jitter: Default::default() }
+    DatasetSpec { frames: 70, seed, view: View::new(24, true).with_jitter(Default::default()) }
 }
 
 fn read_all(dir: &std::path::Path) -> Vec<Vec<u8>> {
@@ -122,7 +122,7 @@ fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
     let ada = blendshape::procedural::builtin("ada").unwrap();
     build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &spec(1), &dir, None, |_, _| {}).unwrap();
     let manifest = dir.join("manifest.json");
-    let text = std::fs::read_to_string(&manifest).unwrap().replace("\"version\": 2", "\"version\": 1");
+    let text = std::fs::read_to_string(&manifest).unwrap().replace("\"version\": 3", "\"version\": 1");
     std::fs::write(&manifest, text).unwrap();
     let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
     assert!(err.contains("v1") && err.contains("render it again"), "{err}");
@@ -132,17 +132,15 @@ fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
 fn without_jitter_every_frame_is_in_the_retargeting_view() {
     let ada = blendshape::procedural::builtin("ada").unwrap();
     let dir = temp_dir("still");
-    let still = DatasetSpec {
-        frames: 6,
-        jitter: retarget::dataset::RelativeJitter::default().scaled(0.0),
-        ..spec(3)
-    };
+    let still = DatasetSpec { frames: 6, view: spec(3).view.unjittered(), ..spec(3) };
     build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &still, &dir, None, |_, _| {}).unwrap();
     let data = Dataset::open(&dir).unwrap();
-    let (scene, settings) = retarget::pipeline::dataset_view(&ada.rig, &data);
+    // The retargeting view: the dataset's without jitter, rendered without per-frame parameters.
+    let view = data.view().unjittered();
+    let rig_view = view.on(&ada.rig);
+    let mut renderer = raster::Renderer::new();
     for i in 0..6 {
-        let expected =
-            retarget::pipeline::render_bytes(&ada.rig, &data.weights(i).unwrap(), &scene, &settings).unwrap();
+        let expected = rig_view.render(&mut renderer, &data.weights(i).unwrap(), None).unwrap();
         let image = data.image(i).unwrap();
         // The zero orbit re-derives the camera, so a silhouette pixel may round the other way.
         let differing = image.iter().zip(&expected).filter(|(a, b)| a.abs_diff(**b) > 1).count();
@@ -160,11 +158,83 @@ fn without_jitter_every_frame_is_in_the_retargeting_view() {
     )
     .unwrap();
     let moving = Dataset::open(&jittered).unwrap();
-    let expected =
-        retarget::pipeline::render_bytes(&ada.rig, &moving.weights(0).unwrap(), &scene, &settings).unwrap();
+    assert_eq!(moving.view().unjittered(), view, "jitter is all that differs");
+    let expected = rig_view.render(&mut renderer, &moving.weights(0).unwrap(), None).unwrap();
     let differing =
         moving.image(0).unwrap().iter().zip(&expected).filter(|(a, b)| a.abs_diff(**b) > 1).count();
     assert!(differing > expected.len() / 50, "jitter moved only {differing} bytes");
     let _ = std::fs::remove_dir_all(dir);
     let _ = std::fs::remove_dir_all(jittered);
+}
+
+#[test]
+fn a_view_reads_back_from_its_text_and_old_texts_read_as_they_were_made() {
+    let view = View::new(64, true);
+    assert_eq!(
+        view.to_string(),
+        "64² images, shadows, framing v2",
+        "the text every checkpoint so far records"
+    );
+    assert_eq!(view.to_string().parse::<View>().unwrap(), view);
+    let other = View { supersample: 2, ..View::new(48, false) };
+    assert_eq!(other.to_string(), "48² images, no shadows, framing v2, 2× supersampling");
+    assert_eq!(other.to_string().parse::<View>().unwrap(), other);
+    // The text carries what a reader must match, not the training jitter.
+    let jittered = view.with_jitter(Default::default());
+    assert_eq!(jittered.to_string(), view.to_string());
+    assert_ne!(jittered, view);
+    for bad in [
+        "",
+        "64 images, shadows, framing v2",
+        "64² images, some shadows, framing v2",
+        "64² images, shadows, framing v1",
+        "0² images, shadows, framing v2",
+        "99999999² images, shadows, framing v2",
+        "64² images, shadows, framing v2, 0× supersampling",
+        "64² images, shadows, framing v2, 2× supersampling, 3× supersampling",
+        "64² images, shadows, framing v2, sRGB",
+    ] {
+        assert!(bad.parse::<View>().is_err(), "{bad:?} parsed");
+    }
+}
+
+#[test]
+fn a_dataset_written_by_the_previous_format_opens_as_the_same_view() {
+    let ada = blendshape::procedural::builtin("ada").unwrap();
+    let dir = temp_dir("v2");
+    let source = FrameSource::Sampled(ada.expression_space());
+    let spec = DatasetSpec { frames: 40, ..spec(4) };
+    let manifest = build(&ada.rig, &source, &spec, &dir, None, |_, _| {}).unwrap();
+    let before = read_all(&dir);
+    // What a v2 build wrote: the view's fields at the top level.
+    let path = dir.join("manifest.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let view = json.as_object_mut().unwrap().remove("view").unwrap();
+    json["version"] = 2.into();
+    json["width"] = view["size"].clone();
+    json["height"] = view["size"].clone();
+    json["shadows"] = view["shadows"].clone();
+    json["jitter"] = view["jitter"].clone();
+    std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+    let opened = Dataset::open(&dir).unwrap();
+    assert_eq!(opened.manifest, manifest);
+    // Resuming it renders nothing and rewrites the manifest in the current format.
+    build(&ada.rig, &source, &spec, &dir, None, |_, _| {}).unwrap();
+    assert_eq!(read_all(&dir), before);
+    assert!(std::fs::read_to_string(&path).unwrap().contains("\"view\""));
+    // Non-square v2 images, and views this build does not render, are refused naming the file.
+    json["height"] = 25.into();
+    std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+    let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
+    assert!(err.contains("manifest.json") && err.contains("square"), "{err}");
+    for (key, value) in
+        [("size", serde_json::json!(1u64 << 40)), ("supersample", 0.into()), ("framing", 1.into())]
+    {
+        let mut bad = serde_json::to_value(&manifest).unwrap();
+        bad["view"][key] = value;
+        std::fs::write(&path, serde_json::to_string_pretty(&bad).unwrap()).unwrap();
+        let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
+        assert!(err.contains("manifest.json") && err.contains("not a view"), "{key}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(dir);
 }

@@ -6,7 +6,7 @@
 //! fuzz --minutes N` runs them long.
 
 use proptest::prelude::*;
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -40,7 +40,8 @@ fn seeds() -> &'static Seeds {
         let _ = std::fs::remove_dir_all(&dir);
         let ben = blendshape::procedural::builtin("ben").unwrap();
         let ada = blendshape::procedural::builtin("ada").unwrap();
-        let spec = DatasetSpec { frames: 4, size: 32, seed: 1, shadows: true, jitter: Default::default() };
+        let spec =
+            DatasetSpec { frames: 4, seed: 1, view: View::new(32, true).with_jitter(Default::default()) };
         for (rig, name) in [(&ben, "ben"), (&ada, "ada")] {
             build(
                 &rig.rig,

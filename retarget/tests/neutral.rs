@@ -5,7 +5,7 @@
 //! alone, BPNet reads expression into the neutral face and this test fails.)
 
 use blendshape::PoseMixture;
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::pipeline::{train_bpnet, train_reenact, NetworkRetargeter, RunOptions, Scale};
 use std::path::PathBuf;
 
@@ -21,13 +21,7 @@ fn neutral_in_neutral_out() {
         (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
     let out = temp_dir("chain");
     let scale = Scale::tiny();
-    let spec = DatasetSpec {
-        frames: 400,
-        size: scale.size,
-        seed: 3,
-        shadows: true,
-        jitter: retarget::dataset::RelativeJitter::default().scaled(0.0),
-    };
+    let spec = DatasetSpec { frames: 400, seed: 3, view: View::new(scale.size, true) };
     let make = |built: &blendshape::procedural::BuiltinRig, name: &str| {
         let dir = out.join(name);
         let source = FrameSource::Mixture(built.expression_space(), PoseMixture::performance());

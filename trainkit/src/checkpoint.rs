@@ -9,7 +9,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"FRCKPT01";
 
@@ -101,7 +101,7 @@ impl Checkpoint {
 
     /// Writes atomically (temporary file in the same folder, fsync, rename).
     pub fn write(&self, path: &Path) -> Result<(), TrainError> {
-        write_atomic(path, &self.to_bytes())
+        write_output(path, &self.to_bytes())
     }
 
     /// Reads and verifies a checkpoint file (a regular file of at most [`MAX_CHECKPOINT_BYTES`],
@@ -215,24 +215,12 @@ pub fn module_from_bytes<M: Module>(module: M, bytes: &[u8], path: &Path) -> Res
     module.try_load_record(record).map_err(corrupt)
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so a
-/// reader sees either the old file or the new one, never a partial write.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    use std::io::Write;
+/// Writes one of training's outputs (checkpoint, log, plot) atomically ([`atomicfile`]),
+/// creating its folder first: a run's output folder appears with its first file.
+pub(crate) fn write_output(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(TrainError::io(dir))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp: PathBuf = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    result.map_err(|source| {
-        let _ = std::fs::remove_file(&tmp);
-        TrainError::Io { path: path.to_path_buf(), source }
-    })
+    atomicfile::write(path, bytes).map_err(TrainError::io(path))
 }
 
 #[cfg(test)]

@@ -42,8 +42,8 @@ pub mod ssim;
 
 pub use adam::{fused_adam, AdamCoefficients, FusedAdam, FusedAdamBackend};
 pub use checkpoint::{
-    adam_from_bytes, module_from_bytes, module_to_bytes, optimizer_to_bytes, write_atomic, Checkpoint,
-    CheckpointMeta, MAX_CHECKPOINT_BYTES,
+    adam_from_bytes, module_from_bytes, module_to_bytes, optimizer_to_bytes, Checkpoint, CheckpointMeta,
+    MAX_CHECKPOINT_BYTES,
 };
 pub use error::TrainError;
 pub use images::{

@@ -1,7 +1,6 @@
 //! The loss log: `loss.csv` with a `step` column and one column per loss term, kept in step with
 //! the checkpoint so a resumed run's log equals an uninterrupted run's.
 
-use crate::checkpoint::write_atomic;
 use crate::TrainError;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -29,7 +28,7 @@ impl LossLog {
         for (step, values) in &rows {
             text.push_str(&row_text(*step, values));
         }
-        write_atomic(path, text.as_bytes())?;
+        crate::checkpoint::write_output(path, text.as_bytes())?;
         let file = std::fs::OpenOptions::new().append(true).open(path).map_err(TrainError::io(path))?;
         Ok(Self { path: path.to_path_buf(), columns: columns.to_vec(), rows, file })
     }

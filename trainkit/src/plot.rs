@@ -2,7 +2,6 @@
 //! over time, with a 3×5 pixel font for tick labels and legends so the figures read without any
 //! font files.
 
-use crate::checkpoint::write_atomic;
 use crate::TrainError;
 use std::path::Path;
 
@@ -95,7 +94,7 @@ impl Canvas {
         image::codecs::png::PngEncoder::new(&mut bytes)
             .write_image(&self.pixels, self.width as u32, self.height as u32, image::ExtendedColorType::Rgb8)
             .map_err(|e| TrainError::Io { path: path.to_path_buf(), source: std::io::Error::other(e) })?;
-        write_atomic(path, &bytes)
+        crate::checkpoint::write_output(path, &bytes)
     }
 }
 
