@@ -325,7 +325,7 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
             None,
         )
         .unwrap();
-        nets.retarget(&take).unwrap().animation
+        nets.run(&take).unwrap().animation
     };
     assert_eq!(retarget(&resumed), retarget(&whole), "resuming gives the uninterrupted networks");
     let _ = std::fs::remove_dir_all(root);

@@ -465,7 +465,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(map.report.to_string().contains("notAShape"), "{}", map.report);
     let on_source = take.map_to_rig(&map, &ada.rig, (0.0, 1.0), blendshape::WeightPolicy::Clamp).unwrap();
     let nets = NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, None).unwrap();
-    assert_eq!(nets.retarget(&on_source).unwrap().animation.frame_count(), 2);
+    assert_eq!(nets.run(&on_source).unwrap().animation.frame_count(), 2);
 
     // An interrupted training run leaves a checkpoint, and resuming finishes it.
     let source = Dataset::open(&out.join("data/source")).unwrap();

@@ -57,6 +57,15 @@ pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), RenderError> {
     })
 }
 
+/// Writes `frame` as linear float EXR when `path` ends in `.exr` (any case), else as sRGB PNG.
+pub fn write_image(frame: &Frame, path: &Path) -> Result<(), RenderError> {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("exr")) {
+        write_exr(frame, path)
+    } else {
+        write_png(frame, path, ColorEncoding::Srgb)
+    }
+}
+
 /// The highest frame rate [`GifWriter`] writes: GIF delays are whole hundredths of a second and
 /// viewers play delays under two of them slowly, so faster takes are shown every n-th frame
 /// ([`gif_stride`]).

@@ -18,7 +18,7 @@
 //!   buffer and shadow mask, world positions and normals) whose [`Tape::backward`] gives
 //!   [`Gradients`] with visibility and shadows held fixed (PyTorch3D's hard rasterizer with
 //!   blur 0), bit-identical for any thread count, and refuses any mesh but the one rendered.
-//! - [`Frame`]: linear RGB + coverage, written as PNG ([`write_png`]) or EXR ([`write_exr`]).
+//! - [`Frame`]: linear RGB + coverage, written as PNG ([`write_png`]) or EXR ([`write_exr`]; [`write_image`] picks by extension).
 //!
 //! ```
 //! use glam::Vec3;
@@ -50,7 +50,9 @@ mod scene;
 mod shadow;
 pub mod visibility;
 
-pub use image_io::{gif_stride, write_exr, write_png, ColorEncoding, GifWriter, Mp4Writer, MAX_GIF_FPS};
+pub use image_io::{
+    gif_stride, write_exr, write_image, write_png, ColorEncoding, GifWriter, Mp4Writer, MAX_GIF_FPS,
+};
 pub use render::{
     naive_visibility, ray_visibility, vertex_normals, vertex_normals_backward, Frame, Gradients, Renderer,
     Tape,

@@ -1,5 +1,6 @@
 //! The baseline that needs no networks: channels matched by name.
 
+use crate::method::{NameMatching, Retargeter};
 use crate::preview::{
     preview_frames, preview_is_animated, render_rig, strip, write_take_animation, PREVIEW_FRAMES,
     PREVIEW_SIZE,
@@ -28,10 +29,10 @@ pub fn retarget_by_name(
     profile: Option<&blendshape::Profile>,
     preview: Option<&std::path::Path>,
 ) -> Result<Retargeted> {
-    let names: Vec<&str> = target.shape_names().collect();
     let started = std::time::Instant::now();
-    let map = ChannelMap::by_name(take.channels(), &names);
-    let mut animation = take.map_to_rig(&map, target, (0.0, 1.0), WeightPolicy::Clamp)?;
+    let by_name = NameMatching::new(target);
+    let report = by_name.map(take.channels()).report;
+    let mut animation = by_name.retarget(take)?;
     if let Some(profile) = profile {
         animation = profile.apply(&animation)?;
     }
@@ -63,5 +64,5 @@ pub fn retarget_by_name(
         }
     }
     let animation = animation.with_rotations_of(take)?;
-    Ok(Retargeted { animation, report: map.report, frames_per_second })
+    Ok(Retargeted { animation, report, frames_per_second })
 }

@@ -222,27 +222,39 @@ impl View {
     /// Errors unless this build renders such a view (a view read from a file is checked before
     /// any size in it is used).
     pub fn validate(&self) -> Result<()> {
-        let j = self.jitter;
-        let most = RelativeJitter::default().scaled(MAX_JITTER_SCALE);
-        let amplitudes = [
-            (j.camera_angle, most.camera_angle),
-            (j.model_offset, most.model_offset),
-            (j.model_scale, most.model_scale),
-            (j.light_offset, most.light_offset),
-        ];
-        if self.size == 0
-            || self.size > raster::MAX_IMAGE_SIDE
-            || self.framing != FRAMING_VERSION
-            || !(1..=raster::MAX_SUPERSAMPLE).contains(&self.supersample)
-            || !amplitudes.iter().all(|&(a, max)| a.is_finite() && (0.0..=max).contains(&a))
-        {
+        if !(1..=raster::MAX_IMAGE_SIDE).contains(&self.size) {
             fail!(
                 Settings,
-                "{self} with jitter {:?} is not a view this build renders (sides 1 to {}, framing v{FRAMING_VERSION},                  supersampling 1 to {}, jitter up to {MAX_JITTER_SCALE} × the default)",
-                self.jitter,
-                raster::MAX_IMAGE_SIDE,
+                "{}² images are past the limits (sides 1 to {})",
+                self.size,
+                raster::MAX_IMAGE_SIDE
+            );
+        }
+        if self.framing != FRAMING_VERSION {
+            fail!(Settings, "framing v{} is not one this build renders (v{FRAMING_VERSION})", self.framing);
+        }
+        if !(1..=raster::MAX_SUPERSAMPLE).contains(&self.supersample) {
+            fail!(
+                Settings,
+                "supersampling {} is past the limits (1 to {})",
+                self.supersample,
                 raster::MAX_SUPERSAMPLE
             );
+        }
+        let (j, most) = (self.jitter, RelativeJitter::default().scaled(MAX_JITTER_SCALE));
+        let amplitudes = [
+            ("camera angle", j.camera_angle, most.camera_angle),
+            ("model offset", j.model_offset, most.model_offset),
+            ("model scale", j.model_scale, most.model_scale),
+            ("light offset", j.light_offset, most.light_offset),
+        ];
+        for (name, value, max) in amplitudes {
+            if !(value.is_finite() && (0.0..=max).contains(&value)) {
+                fail!(
+                    Settings,
+                    "jitter {name} {value} is past the limits (0 to {max}, {MAX_JITTER_SCALE} × the default)"
+                );
+            }
         }
         Ok(())
     }
@@ -505,6 +517,52 @@ fn append_at(path: &Path, len: u64) -> Result<std::fs::File> {
     Ok(file)
 }
 
+/// A dataset's three record files opened for appending after the manifest's complete records.
+struct Records {
+    files: Files,
+    images: std::fs::File,
+    weights: std::fs::File,
+    params: std::fs::File,
+}
+
+impl Records {
+    /// Opens `dir`'s record files, truncated to `manifest.frames_done` records (a partial record
+    /// of an interrupted run is dropped), and writes the manifest.
+    fn open(dir: &Path, manifest: &DatasetManifest) -> Result<Self> {
+        let (done, k) = (manifest.frames_done, manifest.shapes.len());
+        let files = files(dir);
+        let images = append_at(&files.images, (done * manifest.view.image_bytes()) as u64)?;
+        let weights = append_at(&files.weights, (done * k * 4) as u64)?;
+        let params = append_at(&files.params, (done * 19 * 4) as u64)?;
+        write_manifest(&files.manifest, manifest)?;
+        Ok(Self { files, images, weights, params })
+    }
+
+    /// Appends one frame's record.
+    fn push(&mut self, image: &[u8], weights: &[f32], params: &RenderParams) -> Result<()> {
+        let f = &self.files;
+        self.images.write_all(image).map_err(Error::io(&f.images))?;
+        for w in weights {
+            self.weights.write_all(&w.to_le_bytes()).map_err(Error::io(&f.weights))?;
+        }
+        for v in params.to_array() {
+            self.params.write_all(&v.to_le_bytes()).map_err(Error::io(&f.params))?;
+        }
+        Ok(())
+    }
+
+    /// Syncs the records, then records `manifest` (whose `frames_done` now counts them).
+    fn commit(&self, manifest: &DatasetManifest) -> Result<()> {
+        let f = &self.files;
+        for (file, path) in
+            [(&self.images, &f.images), (&self.weights, &f.weights), (&self.params, &f.params)]
+        {
+            file.sync_data().map_err(Error::io(path))?;
+        }
+        write_manifest(&f.manifest, manifest)
+    }
+}
+
 /// Builds (or resumes) the dataset of `rig` in `dir`. `progress(done, total)` is called after
 /// every chunk. When `stop` is set, returns after the current chunk with an error saying how
 /// far it got (what is on disk resumes). Returns the final manifest.
@@ -602,11 +660,7 @@ pub fn build(
         }
         manifest.frames_done = existing.frames_done;
     }
-    let record = spec.view.image_bytes();
-    let mut images = append_at(&f.images, (manifest.frames_done * record) as u64)?;
-    let mut weight_file = append_at(&f.weights, (manifest.frames_done * k * 4) as u64)?;
-    let mut params_file = append_at(&f.params, (manifest.frames_done * 19 * 4) as u64)?;
-    write_manifest(&f.manifest, &manifest)?;
+    let mut records = Records::open(dir, &manifest)?;
 
     let view = spec.view.on(rig);
     progress(manifest.frames_done, spec.frames);
@@ -631,19 +685,10 @@ pub fn build(
             })
             .collect::<Result<_>>()?;
         for (&i, (bytes, params)) in chunk.iter().zip(&rendered) {
-            images.write_all(bytes).map_err(Error::io(&f.images))?;
-            for w in &weights[i * k..(i + 1) * k] {
-                weight_file.write_all(&w.to_le_bytes()).map_err(Error::io(&f.weights))?;
-            }
-            for v in params.to_array() {
-                params_file.write_all(&v.to_le_bytes()).map_err(Error::io(&f.params))?;
-            }
-        }
-        for (file, path) in [(&images, &f.images), (&weight_file, &f.weights), (&params_file, &f.params)] {
-            file.sync_data().map_err(Error::io(path))?;
+            records.push(bytes, &weights[i * k..(i + 1) * k], params)?;
         }
         manifest.frames_done += chunk.len();
-        write_manifest(&f.manifest, &manifest)?;
+        records.commit(&manifest)?;
         progress(manifest.frames_done, spec.frames);
     }
     Ok(manifest)

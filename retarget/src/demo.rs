@@ -101,23 +101,17 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         None => None,
     };
     let started = std::time::Instant::now();
-    let mut spec = eval::EvalSpec::new(
-        &format!("Retargeting demo: `{}` → `{}`", options.source, options.target),
-        &source.rig,
-        &target.rig,
-        &animation,
-        &space,
-        out,
-    );
-    spec.truth = Some(&truth);
-    spec.rbf_poses = vec![RBF_POSES];
-    spec.seed = options.seed;
-    spec.models = trained.as_ref().map(|t| &t.models);
-    if let Some(t) = &trained {
-        spec.appendix = t.markdown();
-    }
+    let title = format!("Retargeting demo: `{}` → `{}`", options.source, options.target);
+    let spec = eval::EvalSpec {
+        truth: Some(&truth),
+        rbf_poses: vec![RBF_POSES],
+        seed: options.seed,
+        models: trained.as_ref().map(|t| &t.models),
+        ..eval::EvalSpec::new(&title, &source.rig, &target.rig, &animation, &space)
+    };
     let report = eval::evaluate(&spec)?;
-    let mut files = report.files;
+    let appendix = trained.as_ref().map(|t| t.markdown()).unwrap_or_default();
+    let mut files = crate::report::write(&spec, &report, out, &appendix)?.files;
     let networks = match (trained, report.networks) {
         (Some(t), Some(n)) => {
             let mut stage_seconds = t.stage_seconds;
@@ -145,6 +139,37 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         _ => None,
     };
     Ok(DemoReport { scores: report.scores, match_report: report.match_report, files, networks })
+}
+
+impl DemoReport {
+    /// What the demo measured, as a terminal shows it: name matching, the score table, the
+    /// networks' cycle, ReenactNet alone and the ablation.
+    pub fn text_summary(&self) -> String {
+        let mut out = format!("{}{}", self.match_report, crate::report::score_table(&self.scores));
+        if let Some(n) = &self.networks {
+            out.push_str(&format!(
+                "cycle consistency: MAE {:.4}, SSIM {:.4} (neutral-pose reference: MAE {:.4}, SSIM {:.4}; where the \
+                 expression shows: MAE {:.4} vs {:.4}); retarget {:.1} frames/s\n",
+                n.cycle_mae,
+                n.cycle_ssim,
+                n.cycle_neutral.0,
+                n.cycle_neutral.1,
+                n.cycle_region.0,
+                n.cycle_region.1,
+                n.retarget_fps
+            ));
+            if let Some((reenacted, neutral)) = n.reenactment_region {
+                out.push_str(&format!(
+                    "ReenactNet alone against the ground-truth target renders, where the expression shows: MAE \
+                     {reenacted:.4}, the target's neutral render {neutral:.4}\n"
+                ));
+            }
+            for (mode, psnr, ssim) in &n.ablation {
+                out.push_str(&format!("BPNet ablation {mode:>5}: PSNR {psnr:.2} dB, SSIM {ssim:.4}\n"));
+            }
+        }
+        out
+    }
 }
 
 /// Paired poses of the demo's RBF cross-mapping baseline (the paper's k for its first pair).

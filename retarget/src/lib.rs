@@ -8,16 +8,19 @@
 //! - [`fit::fit`] and [`fit::Bundle`]: the recommended recipe for a source → target pair in one
 //!   call (datasets, ReenactNet, both rigs' BPNets), and the folder it leaves, opened again with
 //!   the check that it is used with the rigs it was fitted for.
-//! - [`pipeline::NetworkRetargeter`]: source animation → source renders → ReenactNet →
-//!   BPNet → neutral calibration → smoothing → the profile's channels; the cycle back.
-//! - [`dataset`]: rendered training datasets (format, framing, [`dataset::View`], building,
-//!   resuming, reading); [`pipeline::RasterRenderingLoss`]: BPNet's rendering loss through
-//!   the differentiable rasterizer.
-//! - [`eval`] and [`suite`]: ground truth, baselines (name matching, RBF cross-mapping, the
-//!   neutral), cycle consistency, the BPNet ablation and bound, one take or a suite of takes,
-//!   with the Markdown/PNG reports.
-//! - [`retarget_by_name`]: the baseline that needs no networks; [`demo()`]: the end-to-end
-//!   job on built-in rigs.
+//! - [`method::Retargeter`]: a take on the source rig in, the same frames on the target out —
+//!   [`method::NameMatching`], [`method::RbfCrossMapping`], [`method::Neutral`] and
+//!   [`pipeline::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
+//!   calibration → smoothing → the profile's channels; the cycle back).
+//! - [`dataset::View`]: how every image for the networks is made (size, framing, shadows,
+//!   supersampling, encoding, jitter), recorded with datasets and checkpoints; [`dataset`]:
+//!   rendered training datasets (building, resuming, reading); [`pipeline::RasterRenderingLoss`]:
+//!   BPNet's rendering loss through the differentiable rasterizer.
+//! - [`eval::evaluate`] → [`eval::Evaluation`], a plain value (ground truth, every method's
+//!   scores, cycle consistency, the BPNet ablation and bound), [`report::write`] its folder of
+//!   Markdown, figures and animations; [`suite`]: the same over a suite of takes.
+//! - [`read_take`], [`retarget_by_name`] (with previews); [`demo()`]: the end-to-end job on
+//!   built-in rigs.
 //! - [`Error`]: every failure, by kind ([`Error::Mismatch`] for networks used with the wrong
 //!   rigs or view, [`Error::Input`] for a file that is not what it should be, …).
 //!
@@ -45,7 +48,7 @@
 //! let models = bundle.models();
 //! let nets = NetworkRetargeter::load(&source, &target, &models.reenact, &models.target_bpnet, None, None)?;
 //! let take = ada.expression_space(&source)?.sample_animation(8, 30.0, Default::default(), 3)?;
-//! let on_target = nets.retarget(&take)?.animation;
+//! let on_target = nets.run(&take)?.animation;
 //! assert_eq!((on_target.frame_count(), on_target.channels().len()), (8, target.shape_count()));
 //! # std::fs::remove_dir_all(dir).ok();
 //! # Ok(())
@@ -58,11 +61,14 @@ mod demo;
 mod error;
 pub mod eval;
 pub mod fit;
+pub mod method;
 mod output;
 pub mod pipeline;
 mod preview;
+pub mod report;
 mod rigs;
 pub mod suite;
+mod take;
 
 pub use byname::{retarget_by_name, Retargeted};
 pub use demo::{demo, DemoOptions, DemoReport};
@@ -70,7 +76,8 @@ pub use error::{Error, Result, ResultExt};
 pub use eval::{Score, OURS};
 pub use output::{check_output_is_new, check_output_is_not_an_input, write_take, StagedFolder};
 pub use preview::{
-    ffmpeg_available, preview_frames, preview_is_animated, render_rig, strip, write_take_animation,
-    write_take_animations, ANIMATED_PREVIEW_SIZE,
+    ffmpeg_available, preview_frames, preview_is_animated, render_rig, render_rig_with, strip,
+    write_take_animation, write_take_animations, ANIMATED_PREVIEW_SIZE,
 };
 pub use rigs::{describe, describe_gltf, is_gltf_path, parse_weights, RigSpec};
+pub use take::{read_take, MappedTake};

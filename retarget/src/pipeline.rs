@@ -11,6 +11,7 @@
 
 use crate::dataset::{build, Dataset, DatasetSpec, FrameSource, RigView, View};
 use crate::error::{fail, ResultExt};
+use crate::method::Retargeter;
 use crate::Result;
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
 use blendshape::{Animation, Profile, Rig, Smoothing};
@@ -361,6 +362,11 @@ pub fn train_reenact(
     run: &RunOptions,
 ) -> Result<TrainSummary> {
     let options = run.loop_options(dir, steps, "ReenactNet L1 reconstruction")?;
+    // Retargeting renders both rigs in one view: the networks must learn both in it.
+    let (s, t) = (source.view().unjittered(), target.view().unjittered());
+    if s != t {
+        fail!(Mismatch, "the source dataset is {s}, the target's {t}: render both in one view");
+    }
     let device = trainkit::training_device();
     let mut trainer = ReenactTrainer::new(config, source, target, &device)?;
     Ok(trainer.run(&options)?)
@@ -558,8 +564,10 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(out)
     }
 
-    /// Retargets `animation` (already on the source rig's channels).
-    pub fn retarget(&self, animation: &Animation) -> Result<NetworkResult> {
+    /// Retargets `animation` (already on the source rig's channels), with the chain's
+    /// intermediate images and each post-processing stage ([`Retargeter::retarget`] is its
+    /// final animation).
+    pub fn run(&self, animation: &Animation) -> Result<NetworkResult> {
         if animation.channels().len() != self.source.shape_count() {
             fail!(
                 "the animation has {} channels, the source rig {} shapes",
@@ -662,6 +670,41 @@ impl<'a> NetworkRetargeter<'a> {
         let weights = Self::predict(&self.target_bpnet, truth_renders)?;
         let names = self.target.shape_names().map(str::to_string).collect();
         Ok(Animation::new(names, frame_rate, weights.concat())?)
+    }
+}
+
+impl NetworkRetargeter<'_> {
+    /// Writes a preview of `result` (from [`Self::run`] on `take`): a `.gif` / `.mp4` of the
+    /// whole take (source | target, [`crate::ANIMATED_PREVIEW_SIZE`] per face), or a still strip
+    /// of the most active frames (source render | reenacted image | target at BPNet's weights,
+    /// network-sized). Returns the frames of an animated preview.
+    pub fn write_preview(
+        &self,
+        take: &Animation,
+        result: &NetworkResult,
+        path: &Path,
+    ) -> Result<Option<u64>> {
+        if crate::preview_is_animated(path)? {
+            let columns = [(self.source, take), (self.target, &result.animation)];
+            return Ok(Some(crate::write_take_animation(&columns, path)?));
+        }
+        let renders = self.render_target(&result.animation)?;
+        let rows: Vec<Vec<Vec<u8>>> = crate::preview_frames(&result.animation, 8)
+            .iter()
+            .map(|&f| vec![result.source_images[f].clone(), result.reenacted[f].clone(), renders[f].clone()])
+            .collect();
+        trainkit::write_grid(&rows, self.reenactor.image_size(), path)?;
+        Ok(None)
+    }
+}
+
+impl Retargeter for NetworkRetargeter<'_> {
+    fn name(&self) -> String {
+        crate::eval::OURS.into()
+    }
+
+    fn retarget(&self, take: &Animation) -> Result<Animation> {
+        Ok(self.run(take)?.animation)
     }
 }
 

@@ -125,11 +125,23 @@ pub(crate) const PREVIEW_SIZE: usize = 96;
 
 /// Renders `rig` at `weights`, framed from the front by its neutral bounds.
 pub fn render_rig(rig: &Rig, weights: &[f32], size: usize) -> Result<raster::Frame> {
+    render_rig_with(
+        rig,
+        weights,
+        &raster::RenderSettings { supersample: 2, ..raster::RenderSettings::new(size, size) },
+    )
+}
+
+/// `rig` at `weights`, the whole mesh framed, rendered with `settings` (`faceretarget render`).
+pub fn render_rig_with(
+    rig: &Rig,
+    weights: &[f32],
+    settings: &raster::RenderSettings,
+) -> Result<raster::Frame> {
     let positions = rig.evaluate(weights)?;
     let (lo, hi) = rig.bounds();
     let scene = raster::Scene::framing(lo.into(), hi.into(), 0.5);
-    let settings = raster::RenderSettings { supersample: 2, ..raster::RenderSettings::new(size, size) };
-    Ok(raster::Renderer::new().render(&raster::Mesh::new(&positions, rig.triangles()), &scene, &settings)?)
+    Ok(raster::Renderer::new().render(&raster::Mesh::new(&positions, rig.triangles()), &scene, settings)?)
 }
 
 /// Lays equally sized frames out in a grid, one `rows` entry per row.

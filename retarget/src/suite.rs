@@ -289,16 +289,18 @@ pub fn evaluate_suite(
         progress(i, take);
         let dir = spec.out.join(&take.name);
         let title = format!("`{}` → `{}`, take `{}`", spec.source.name(), spec.target.name(), take.name);
-        let mut eval =
-            EvalSpec::new(&title, spec.source, spec.target, &take.animation, spec.pose_space, &dir);
-        eval.truth = Some(spec.truth);
-        eval.rbf_poses = spec.rbf_poses.clone();
-        eval.models = models.as_ref();
-        eval.seed = spec.seed;
-        eval.smoothing = spec.smoothing;
-        eval.profile = spec.profile;
-        let report = evaluate(&eval).with_context(|| format!("take {} ({})", take.name, take.origin))?;
-        files.extend(report.files);
+        let eval = EvalSpec {
+            truth: Some(spec.truth),
+            rbf_poses: spec.rbf_poses.clone(),
+            models: models.as_ref(),
+            seed: spec.seed,
+            smoothing: spec.smoothing,
+            profile: spec.profile,
+            ..EvalSpec::new(&title, spec.source, spec.target, &take.animation, spec.pose_space)
+        };
+        let context = || format!("take {} ({})", take.name, take.origin);
+        let report = evaluate(&eval).with_context(context)?;
+        files.extend(crate::report::write(&eval, &report, &dir, "").with_context(context)?.files);
         let values = take.animation.values();
         summaries.push(TakeSummary {
             name: take.name.clone(),
@@ -309,18 +311,55 @@ pub fn evaluate_suite(
         });
     }
     let overall = summarise(&summaries);
-    let markdown = summary_markdown(spec, &summaries, &overall);
-    let mut report = SuiteReport { takes: summaries, overall, files, markdown };
+    let mut report = SuiteReport { takes: summaries, overall, files, markdown: String::new() };
+    let (written, markdown) = write_summary(spec, &report)?;
+    report.files.extend(written);
+    report.markdown = markdown;
+    Ok(report)
+}
+
+impl SuiteReport {
+    /// Each method over the suite as a fixed-width table (mean and worst share of the neutral's
+    /// error removed, the worst take, takes better than the neutral).
+    pub fn text_table(&self) -> String {
+        let mut out = format!(
+            "{:<48} {:>8} {:>10} {:>12} {:>10}\n",
+            "method (share of the neutral's vertex error removed)",
+            "mean",
+            "worst",
+            "worst take",
+            "≥ neutral"
+        );
+        for m in &self.overall {
+            out.push_str(&format!(
+                "{:<48} {:>7.1}% {:>9.1}% {:>12} {:>7} of {}\n",
+                m.method,
+                100.0 * m.mean_removed,
+                100.0 * m.worst_removed,
+                m.worst_take.chars().take(12).collect::<String>(),
+                m.takes_better_than_neutral,
+                self.takes.len()
+            ));
+        }
+        out
+    }
+}
+
+/// Writes the suite's `summary.json`, `summary.md` and `summary.png` (each method's error over
+/// the neutral's, per take) into `spec.out`; returns the files and the Markdown.
+pub fn write_summary(spec: &SuiteSpec, report: &SuiteReport) -> Result<(Vec<PathBuf>, String)> {
+    let markdown = summary_markdown(spec, report);
     let json = spec.out.join("summary.json");
-    atomicfile::write(&json, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    atomicfile::write(&json, serde_json::to_string_pretty(report)?.as_bytes())
+        .with_context(|| format!("writing {}", json.display()))?;
     let md = spec.out.join("summary.md");
-    atomicfile::write(&md, report.markdown.as_bytes())?;
+    atomicfile::write(&md, markdown.as_bytes()).with_context(|| format!("writing {}", md.display()))?;
     let chart = spec.out.join("summary.png");
     let legend: Vec<String> = report
         .overall
         .iter()
         .filter(|m| m.method != NEUTRAL)
-        .map(|m| crate::eval::short_label(&m.method))
+        .map(|m| crate::report::short_label(&m.method))
         .collect();
     let legend: Vec<&str> = legend.iter().map(String::as_str).collect();
     let rows: Vec<(String, Vec<f64>)> = report
@@ -338,11 +377,11 @@ pub fn evaluate_suite(
         &rows,
         &chart,
     )?;
-    report.files.extend([json, md, chart]);
-    Ok(report)
+    Ok((vec![json, md, chart], markdown))
 }
 
-fn summary_markdown(spec: &SuiteSpec, takes: &[TakeSummary], overall: &[MethodSummary]) -> String {
+fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
+    let (takes, overall) = (&report.takes, &report.overall);
     let mut md = format!(
         "# Suite: `{}` → `{}`\n\nGround truth: {}. \"Removed\" is the share of the neutral pose's mean vertex \
          error a method removes (1 = exact, 0 = no better than a face that does not move, negative = worse). \

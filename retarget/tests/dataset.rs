@@ -227,14 +227,48 @@ fn a_dataset_written_by_the_previous_format_opens_as_the_same_view() {
     std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
     let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
     assert!(err.contains("manifest.json") && err.contains("square"), "{err}");
-    for (key, value) in
-        [("size", serde_json::json!(1u64 << 40)), ("supersample", 0.into()), ("framing", 1.into())]
-    {
+    let cases = [
+        ("size", serde_json::json!(1u64 << 40), "images are past the limits"),
+        ("supersample", 0.into(), "supersampling 0"),
+        ("framing", 1.into(), "framing v1"),
+    ];
+    for (key, value, says) in cases {
         let mut bad = serde_json::to_value(&manifest).unwrap();
         bad["view"][key] = value;
         std::fs::write(&path, serde_json::to_string_pretty(&bad).unwrap()).unwrap();
         let err = format!("{:#}", Dataset::open(&dir).unwrap_err());
-        assert!(err.contains("manifest.json") && err.contains("not a view"), "{key}: {err}");
+        assert!(err.contains("manifest.json") && err.contains(says), "{key}: {err}");
     }
     let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn reenactnet_refuses_a_pair_rendered_in_two_views() {
+    let (ada, ben) =
+        (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
+    let (a, b) = (temp_dir("pair-a"), temp_dir("pair-b"));
+    let shadowless = DatasetSpec { frames: 4, view: View::new(24, false), ..spec(2) };
+    build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &spec(2), &a, None, |_, _| {}).unwrap();
+    build(&ben.rig, &FrameSource::Sampled(ben.expression_space()), &shadowless, &b, None, |_, _| {}).unwrap();
+    let (a_data, b_data) = (Dataset::open(&a).unwrap(), Dataset::open(&b).unwrap());
+    let scale = retarget::pipeline::Scale::tiny();
+    let out = temp_dir("pair-out");
+    let err = retarget::pipeline::train_reenact(
+        &a_data,
+        &b_data,
+        scale.reenact_config(1),
+        2,
+        &out,
+        &retarget::pipeline::RunOptions::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
+    assert!(
+        err.to_string().contains("24² images, shadows") && err.to_string().contains("no shadows"),
+        "{err}"
+    );
+    assert!(!out.join("checkpoint.ckpt").exists());
+    for dir in [a, b, out] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

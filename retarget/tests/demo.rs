@@ -124,15 +124,18 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     let space = ada.expression_space(&source).unwrap();
     let take = space.sample_animation(20, 30.0, Default::default(), 3).unwrap();
     let out = temp_dir("eval-none");
-    let report = evaluate(&EvalSpec::new("ada → cleo", &source, &target, &take, &space, &out)).unwrap();
+    let spec = EvalSpec::new("ada → cleo", &source, &target, &take, &space);
+    let report = evaluate(&spec).unwrap();
     assert!(report.scores.is_empty() && report.networks.is_none());
-    assert!(report.markdown.contains("No ground truth"), "{}", report.markdown);
+    let written = retarget::report::write(&spec, &report, &out, "").unwrap();
+    assert!(written.markdown.contains("No ground truth"), "{}", written.markdown);
+    assert!(written.files.iter().all(|f| f.is_file()), "{:?}", written.files);
     let preview = image::open(out.join("preview.png")).unwrap();
     assert_eq!(preview.height(), 2 * 96); // source, name matching
     assert!(!out.join("error-maps.png").exists());
     // An animation on the wrong channels is refused with both counts.
     let wrong = Animation::new(vec!["a".into()], 30.0, vec![0.5]).unwrap();
-    let err = evaluate(&EvalSpec::new("x", &source, &target, &wrong, &space, &out)).unwrap_err();
+    let err = evaluate(&EvalSpec::new("x", &source, &target, &wrong, &space)).unwrap_err();
     assert!(err.chain().contains("1 channels") && err.chain().contains("51 shapes"), "{}", err.chain());
 }
 
@@ -185,4 +188,62 @@ fn retarget_by_name_reports_unknown_channels_and_retargets_the_rest() {
     assert_eq!(result.animation.frame(1)[blink], 0.9);
     let strip = image::open(&preview).unwrap();
     assert_eq!((strip.width(), strip.height()), (2 * 96, 2 * 96));
+}
+
+/// A method of the caller's, scored beside the baselines through the `Retargeter` trait.
+struct Damped<'a>(retarget::method::NameMatching<'a>, f32);
+
+impl retarget::method::Retargeter for Damped<'_> {
+    fn name(&self) -> String {
+        format!("name matching × {}", self.1)
+    }
+    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+        let full = self.0.retarget(take)?;
+        let values = full.values().iter().map(|w| w * self.1).collect();
+        Ok(full.with_channels(full.channels().to_vec(), values)?)
+    }
+}
+
+/// Returns one frame too few.
+struct Short<'a>(&'a blendshape::Rig);
+
+impl retarget::method::Retargeter for Short<'_> {
+    fn name(&self) -> String {
+        "short".into()
+    }
+    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+        let names = self.0.shape_names().map(str::to_string).collect();
+        Ok(Animation::new(
+            names,
+            take.frame_rate(),
+            vec![0.0; (take.frame_count() - 1) * self.0.shape_count()],
+        )?)
+    }
+}
+
+#[test]
+fn any_retargeter_is_scored_beside_the_baselines() {
+    use retarget::eval::{evaluate, EvalSpec, GroundTruth, NAME_MATCHING, NEUTRAL};
+    use retarget::method::NameMatching;
+    let (ada, ben) =
+        (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
+    let space = ada.expression_space();
+    let take = space.sample_animation(30, 30.0, Default::default(), 5).unwrap();
+    let truth = GroundTruth::builtin(&ada, &ben);
+    let half = Damped(NameMatching::new(&ben.rig), 0.5);
+    let spec = EvalSpec {
+        truth: Some(&truth),
+        rbf_poses: vec![12],
+        methods: vec![&half],
+        ..EvalSpec::new("ada → ben", &ada.rig, &ben.rig, &take, &space)
+    };
+    let report = evaluate(&spec).unwrap();
+    let rows: Vec<&str> = report.scores.iter().map(|s| s.method.as_str()).collect();
+    assert_eq!(rows, [NAME_MATCHING, "RBF cross-mapping (k = 12)", NEUTRAL, "name matching × 0.5"]);
+    let error = |i: usize| report.scores[i].mean_vertex_error;
+    // Halving every weight lands between the full mapping and the neutral on the same frames.
+    assert!(error(0) < error(3) && error(3) < error(2), "{:?}", report.scores);
+    let wrong = Short(&ben.rig);
+    let err = evaluate(&EvalSpec { methods: vec![&wrong], ..spec }).unwrap_err();
+    assert!(matches!(err, retarget::Error::Mismatch(_)) && err.chain().contains("short"), "{}", err.chain());
 }

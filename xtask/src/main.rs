@@ -336,7 +336,7 @@ fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
     let models = bundle.models();
     let nets =
         NetworkRetargeter::load(&source_rig, &target_rig, &models.reenact, &models.target_bpnet, None, None)?;
-    let result = nets.retarget(&on_source)?.animation;
+    let result = nets.run(&on_source)?.animation;
     let animated = dir.join("character-take.glb");
     retarget::write_take(&result, &target, &target_rig, &Default::default(), &animated)?;
     write_expected(&result, &dir.join("character-take.json"))?;
