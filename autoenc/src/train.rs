@@ -567,6 +567,16 @@ impl Reenactor {
         self.in_batches(images, |batch| tensor_to_rgb(self.net.translate(batch, to)))
     }
 
+    /// Reconstructions `D_id(E(x))` of interleaved RGB byte images of `identity` (32 per batch):
+    /// a rig's own frames as its decoder draws them.
+    pub fn reconstruct_rgb(
+        &self,
+        images: &[Vec<u8>],
+        identity: Identity,
+    ) -> Result<Vec<Vec<u8>>, TrainError> {
+        self.in_batches(images, |batch| tensor_to_rgb(self.net.reconstruct(batch, identity)))
+    }
+
     /// `E`'s latent codes of interleaved RGB byte images of `identity` (32 per batch).
     pub fn encode_rgb(&self, images: &[Vec<u8>], identity: Identity) -> Result<Vec<Vec<f32>>, TrainError> {
         self.in_batches(images, |batch| {

@@ -75,6 +75,19 @@ impl Camera {
         }
     }
 
+    /// World points → pixel positions of a `width × height` image, as the renderer projects.
+    pub fn projector(&self, width: usize, height: usize) -> Projector {
+        let (tx, ty) = self.tan_half(width, height);
+        Projector {
+            rotation: self.rotation,
+            translation: self.translation,
+            tx,
+            ty,
+            width: width as f32,
+            height: height as f32,
+        }
+    }
+
     pub(crate) fn validate(&self) -> Result<(), RenderError> {
         let finite =
             self.matrix().iter().all(|v| v.is_finite()) && self.fov.is_finite() && self.near.is_finite();
@@ -85,6 +98,32 @@ impl Camera {
             )));
         }
         Ok(())
+    }
+}
+
+/// A camera's projection onto one image size ([`Camera::projector`]): `c = R p + t`,
+/// `x = W (c.x / (c.z tx) + 1) / 2`, `y = H (1 − c.y / (c.z ty)) / 2`.
+#[derive(Debug, Clone, Copy)]
+pub struct Projector {
+    rotation: Mat3,
+    translation: Vec3,
+    tx: f32,
+    ty: f32,
+    width: f32,
+    height: f32,
+}
+
+impl Projector {
+    /// Screen position of world point `p` (pixels, row 0 at the top; pixel `(i, j)` spans
+    /// `[i, i + 1) × [j, j + 1)`) and its camera-space depth.
+    #[inline]
+    pub fn project(&self, p: Vec3) -> Vec3 {
+        let c = self.rotation * p + self.translation;
+        Vec3::new(
+            self.width * (c.x / (c.z * self.tx) + 1.0) * 0.5,
+            self.height * (1.0 - c.y / (c.z * self.ty)) * 0.5,
+            c.z,
+        )
     }
 }
 

@@ -39,8 +39,7 @@ pub(crate) struct Projected {
     pub height: usize,
 }
 
-/// Projects world-space vertices: `c = R p + t`, `x = W (c.x / (c.z tx) + 1) / 2`,
-/// `y = H (1 − c.y / (c.z ty)) / 2`.
+/// Projects world-space vertices ([`crate::Projector`]).
 pub(crate) fn project(
     world: &[Vec3A],
     triangles: &[[u32; 3]],
@@ -49,15 +48,8 @@ pub(crate) fn project(
     height: usize,
     cull_backfaces: bool,
 ) -> Projected {
-    let (tx, ty) = camera.tan_half(width, height);
-    let (w, h) = (width as f32, height as f32);
-    let screen: Vec<Vec3> = world
-        .iter()
-        .map(|p| {
-            let c = camera.rotation * Vec3::from(*p) + camera.translation;
-            Vec3::new(w * (c.x / (c.z * tx) + 1.0) * 0.5, h * (1.0 - c.y / (c.z * ty)) * 0.5, c.z)
-        })
-        .collect();
+    let projector = camera.projector(width, height);
+    let screen: Vec<Vec3> = world.iter().map(|p| projector.project(Vec3::from(*p))).collect();
     let drawable = triangles
         .iter()
         .map(|t| {

@@ -373,6 +373,16 @@ impl RigView<'_> {
     }
 }
 
+/// FNV-1a of `bytes` (hex).
+pub fn bytes_hash(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
 /// FNV-1a over the rig's neutral, triangles, shape names and offsets.
 pub fn rig_hash(rig: &Rig) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -690,6 +700,73 @@ pub fn build(
         manifest.frames_done += chunk.len();
         records.commit(&manifest)?;
         progress(manifest.frames_done, spec.frames);
+    }
+    Ok(manifest)
+}
+
+/// Writes (or resumes) in `dir` a dataset with `from`'s frames — its weights and rendering
+/// parameters — and images made from its images by `transform` (called on chunks, in order;
+/// it returns one image of the same view per input). `how` names the transform in the
+/// manifest's `source`, so a folder made by another transform is refused. `stop` and `progress`
+/// as in [`build`].
+pub fn derive(
+    from: &Dataset,
+    how: &str,
+    dir: &Path,
+    stop: Option<&std::sync::atomic::AtomicBool>,
+    mut progress: impl FnMut(usize, usize),
+    mut transform: impl FnMut(&[Vec<u8>]) -> Result<Vec<Vec<u8>>>,
+) -> Result<DatasetManifest> {
+    let mut manifest = DatasetManifest {
+        frames_done: 0,
+        source: format!("{how} of ({})", from.manifest.source),
+        ..from.manifest.clone()
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let f = files(dir);
+    if f.manifest.exists() {
+        let existing = open_manifest(&f.manifest)?;
+        if existing != (DatasetManifest { frames_done: existing.frames_done, ..manifest.clone() }) {
+            fail!(
+                Mismatch,
+                "{} holds another dataset ({}); use another folder",
+                dir.display(),
+                existing.source
+            );
+        }
+        manifest.frames_done = existing.frames_done;
+    }
+    let record = manifest.view.image_bytes();
+    let mut records = Records::open(dir, &manifest)?;
+    progress(manifest.frames_done, manifest.frames);
+    while manifest.frames_done < manifest.frames {
+        if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+            fail!(
+                Stopped,
+                "stopped after {} of {} frames of {}",
+                manifest.frames_done,
+                manifest.frames,
+                dir.display()
+            );
+        }
+        let chunk: Vec<usize> =
+            (manifest.frames_done..(manifest.frames_done + 8 * CHUNK).min(manifest.frames)).collect();
+        let inputs: Vec<Vec<u8>> = chunk.iter().map(|&i| from.image(i)).collect::<Result<_>>()?;
+        let outputs = transform(&inputs)?;
+        if outputs.len() != inputs.len() || outputs.iter().any(|o| o.len() != record) {
+            fail!(
+                Mismatch,
+                "{how} made {} images for {} inputs of {record} bytes",
+                outputs.len(),
+                inputs.len()
+            );
+        }
+        for (&i, image) in chunk.iter().zip(&outputs) {
+            records.push(image, &from.weights(i)?, &from.params(i)?)?;
+        }
+        manifest.frames_done += chunk.len();
+        records.commit(&manifest)?;
+        progress(manifest.frames_done, manifest.frames);
     }
     Ok(manifest)
 }

@@ -65,6 +65,7 @@ pub mod method;
 mod output;
 pub mod pipeline;
 mod preview;
+pub mod regions;
 pub mod report;
 mod rigs;
 pub mod suite;

@@ -391,6 +391,130 @@ pub fn train_bpnet(
     Ok(trainer.run(&options)?)
 }
 
+/// Trains BPNet for `rig` on several datasets of it read as one ([`DatasetMix`]), with the
+/// weight loss only (a mixture may hold images that are not renders, such as
+/// [`reconstructions`]).
+pub fn train_bpnet_on_mix(
+    rig: &Rig,
+    parts: &[&Dataset],
+    config: BpTrainConfig,
+    steps: u64,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<TrainSummary> {
+    if config.mode.renders() {
+        fail!(Settings, "a mixture of datasets trains BPNet with the weight loss only (--loss l_w)");
+    }
+    let options =
+        run.loop_options(dir, steps, &format!("BPNet ({}, {} datasets)", config.mode.name(), parts.len()))?;
+    for part in parts {
+        part.check_rig(rig)?;
+    }
+    let mix = DatasetMix::new(parts)?;
+    let mut trainer = BpTrainer::new(config, &mix, None, &trainkit::training_device())?;
+    Ok(trainer.run(&options)?)
+}
+
+/// Datasets of one rig in one view read as one: indices run through the parts in order.
+pub struct DatasetMix<'a> {
+    parts: Vec<&'a Dataset>,
+    /// Index of each part's first frame.
+    starts: Vec<usize>,
+}
+
+impl<'a> DatasetMix<'a> {
+    /// Errors unless every part is of the first part's rig, shapes and view (jitter aside).
+    pub fn new(parts: &[&'a Dataset]) -> Result<Self> {
+        let Some(first) = parts.first() else { fail!(Settings, "a mixture needs a dataset") };
+        let mut starts = Vec::new();
+        let mut total = 0;
+        for part in parts {
+            let (a, b) = (&first.manifest, &part.manifest);
+            if (&a.rig_hash, &a.shapes, a.view.unjittered()) != (&b.rig_hash, &b.shapes, b.view.unjittered())
+            {
+                fail!(
+                    Mismatch,
+                    "datasets of {} ({}) and {} ({}) do not mix: one rig and one view only",
+                    a.rig,
+                    a.view,
+                    b.rig,
+                    b.view
+                );
+            }
+            starts.push(total);
+            total += b.frames;
+        }
+        Ok(Self { parts: parts.to_vec(), starts })
+    }
+
+    fn locate(&self, index: usize) -> (&Dataset, usize) {
+        let part = self.starts.partition_point(|&s| s <= index) - 1;
+        (self.parts[part], index - self.starts[part])
+    }
+}
+
+impl ImageSet for DatasetMix<'_> {
+    fn len(&self) -> usize {
+        self.parts.iter().map(|p| p.manifest.frames).sum()
+    }
+    fn size(&self) -> usize {
+        self.parts[0].manifest.view.size
+    }
+    fn read_rgb(&self, index: usize) -> Result<Vec<u8>, TrainError> {
+        let (part, i) = self.locate(index);
+        part.read_rgb(i)
+    }
+    fn provenance(&self) -> Option<String> {
+        self.parts[0].provenance()
+    }
+    fn view(&self) -> Option<String> {
+        ImageSet::view(self.parts[0])
+    }
+}
+
+impl LabelledImages for DatasetMix<'_> {
+    fn shape_count(&self) -> usize {
+        self.parts[0].manifest.shapes.len()
+    }
+    fn weights(&self, index: usize) -> Result<Vec<f32>, TrainError> {
+        let (part, i) = self.locate(index);
+        LabelledImages::weights(part, i)
+    }
+}
+
+/// The target decoder's reconstructions `D_t(E(I))` of `dataset` (frames of the ReenactNet's
+/// target rig, in its view), written as a dataset in `dir` (resumable): the target's frames as
+/// the decoder draws them — the images BPNet reads when it retargets — with their known
+/// weights.
+pub fn reconstructions(reenact: &Path, dataset: &Dataset, dir: &Path, run: &RunOptions) -> Result<Dataset> {
+    let reenactor = Reenactor::load(reenact, &trainkit::cpu_device())
+        .with_context(|| format!("loading {}", reenact.display()))?;
+    let [_, trained_target] = reenactor.trained_on();
+    let recorded = rig_provenance(&dataset.manifest.rig, &dataset.manifest.rig_hash);
+    if trained_target.is_some_and(|t| t != recorded) {
+        fail!(
+            Mismatch,
+            "{} was trained on target rig {}, not on {recorded}",
+            reenact.display(),
+            trained_target.unwrap_or_default()
+        );
+    }
+    check_view(reenactor.trained_views()[1], &dataset.view(), "target", reenact)?;
+    let bytes = std::fs::read(reenact).with_context(|| format!("reading {}", reenact.display()))?;
+    let how = format!("D_t(E(·)) through ReenactNet {}", crate::dataset::bytes_hash(&bytes));
+    let bar = trainkit::Reporter::start(&run.progress, "reconstructions", dataset.manifest.frames as u64, 0);
+    crate::dataset::derive(
+        dataset,
+        &how,
+        dir,
+        run.stop.as_deref(),
+        |done, _| bar.update(done as u64, ""),
+        |images| Ok(reenactor.reconstruct_rgb(images, Identity::Target)?),
+    )?;
+    drop(bar);
+    Dataset::open(dir)
+}
+
 /// Scores the BPNet trained in `dir` (by [`train_bpnet`] on `train`) on the held-out `test`
 /// dataset of the same rig, beside the training set's mean pose and the neutral, and writes the
 /// report to `dir/held-out.json` (atomically).

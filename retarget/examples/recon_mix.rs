@@ -1,0 +1,46 @@
+//! Experiment: the target BPNet of a fitted bundle retrained on its dataset plus the target
+//! decoder's reconstructions `D_t(E(I_t))` of the target's frames in the retargeting view, so
+//! it learns to read images as ReenactNet draws them (issue #18, step 4). Same recipe, seed and
+//! steps as `fit`'s BPNet; writes `data/target-still-recon` and `models/bpnet-target-mix` in
+//! the bundle's folder (resumable).
+//!
+//! `cargo run --release -p retarget --example recon_mix -- out/fit/ict-mh-s1 [--control]`
+//!
+//! `--control` mixes in the still frames as rendered instead of their reconstructions
+//! (`models/bpnet-target-still-mix`): what the view alone brings.
+
+use retarget::dataset::Dataset;
+use retarget::fit::{Bundle, Recipe, Role};
+use retarget::pipeline::{reconstructions, train_bpnet_on_mix, RunOptions};
+
+fn main() -> retarget::Result<()> {
+    let Some(dir) = std::env::args().nth(1).map(std::path::PathBuf::from) else {
+        eprintln!("usage: recon_mix BUNDLE_DIR");
+        std::process::exit(2);
+    };
+    let control = std::env::args().nth(2).as_deref() == Some("--control");
+    let bundle = Bundle::open(&dir)?;
+    let (_, target) = bundle.rig(Role::Target, None)?;
+    let run = RunOptions { resume: true, ..Default::default() };
+    let still = Dataset::open(&dir.join("data/target-still"))?;
+    let started = std::time::Instant::now();
+    let recon =
+        reconstructions(&bundle.models().reenact, &still, &dir.join("data/target-still-recon"), &run)?;
+    println!("reconstructions: {} frames in {:.0} s", recon.manifest.frames, started.elapsed().as_secs_f64());
+    let jittered = Dataset::open(&dir.join("data/target"))?;
+    let recipe = Recipe::recommended();
+    let mut config = recipe.scale.bpnet_config(&target, recipe.bpnet_loss, bundle.file.seed);
+    config.weight_loss = recipe.weight_loss;
+    let out = dir.join(if control { "models/bpnet-target-still-mix" } else { "models/bpnet-target-mix" });
+    let summary = train_bpnet_on_mix(&target, &[&jittered, &recon], config, recipe.bpnet_steps, &out, &run)?;
+    println!(
+        "BPNet on {} + {} frames: loss {:.5} at step {}, {:.0} images/s, {:.0} s in all",
+        jittered.manifest.frames,
+        recon.manifest.frames,
+        summary.last_losses.first().copied().unwrap_or(f64::NAN),
+        summary.steps,
+        summary.images_per_second,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

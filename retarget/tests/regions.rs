@@ -1,0 +1,118 @@
+//! Regions found from the rigs themselves (issue #18's first step).
+
+use blendshape::{Delta, Rig, Shape};
+use retarget::dataset::View;
+use retarget::regions::{find_regions, pair_regions, write_regions_picture, Region};
+
+fn shape(rig: &Rig, name: &str) -> usize {
+    rig.shape_names().position(|n| n == name).unwrap_or_else(|| panic!("{} has no {name}", rig.name()))
+}
+
+fn region_of(regions: &[Region], shape: usize) -> usize {
+    regions.iter().position(|r| r.shapes.contains(&shape)).expect("every moving shape has a region")
+}
+
+/// `rig` mirrored left to right (x → −x, triangles turned to keep their facing).
+fn mirrored(rig: &Rig) -> Rig {
+    let flip = |p: &[f32; 3]| [-p[0], p[1], p[2]];
+    let neutral = rig.neutral().iter().map(flip).collect();
+    let triangles = rig.triangles().iter().map(|t| [t[0], t[2], t[1]]).collect();
+    let shapes = rig
+        .shapes()
+        .iter()
+        .map(|s| {
+            let delta = match &s.delta {
+                Delta::Dense(d) => Delta::Dense(d.iter().map(flip).collect()),
+                Delta::Sparse { indices, offsets } => {
+                    Delta::Sparse { indices: indices.clone(), offsets: offsets.iter().map(flip).collect() }
+                }
+            };
+            Shape { name: s.name.clone(), delta }
+        })
+        .collect();
+    Rig::new(format!("{}-mirrored", rig.name()), neutral, triangles, shapes).unwrap()
+}
+
+#[test]
+fn the_mouth_region_holds_the_jaw_and_the_eyes_are_apart() {
+    let ada = blendshape::procedural::builtin("ada").unwrap().rig;
+    let view = View::new(64, true);
+    let regions = find_regions(&ada, &view, 3).unwrap();
+    assert_eq!(regions.len(), 3);
+    let jaw = shape(&ada, "jawOpen");
+    let mouth = region_of(&regions, jaw);
+    let (left, right) =
+        (region_of(&regions, shape(&ada, "eyeBlinkLeft")), region_of(&regions, shape(&ada, "eyeBlinkRight")));
+    assert!(left != right && left != mouth && right != mouth, "{regions:?}");
+    // The mouth region is below both eyes' (y grows downwards).
+    assert!(regions[mouth].centre[1] > regions[left].centre[1].max(regions[right].centre[1]));
+    // Every vertex the jaw moves projects into the mouth region's box, at rest and fully open.
+    let on_rig = view.on(&ada);
+    let scene = on_rig.scene(None);
+    let projector = scene.camera.projector(1, 1);
+    let place = |p: [f32; 3]| scene.model.position + scene.model.scale * glam::Vec3::from(p);
+    let open = ada
+        .evaluate(&{
+            let mut w = vec![0.0; ada.shape_count()];
+            w[jaw] = 1.0;
+            w
+        })
+        .unwrap();
+    // The jaw's moving vertices: those it moves by a tenth of its largest displacement or more.
+    let displacement = |v: usize| (glam::Vec3::from(ada.neutral()[v]) - glam::Vec3::from(open[v])).length();
+    let largest = (0..ada.vertex_count()).map(displacement).fold(0.0f32, f32::max);
+    let moved: Vec<usize> = (0..ada.vertex_count()).filter(|&v| displacement(v) >= 0.1 * largest).collect();
+    assert!(moved.len() > 20, "the jaw moves {} vertices", moved.len());
+    for &v in &moved {
+        for p in [ada.neutral()[v], open[v]] {
+            let s = projector.project(place(p));
+            assert!(
+                regions[mouth].contains(s.x, s.y),
+                "vertex {v} at {s} outside {:?}",
+                regions[mouth].bounds
+            );
+        }
+    }
+    // Boxes are squares inside the frame; the same rig gives the same regions.
+    for r in &regions {
+        let [x0, y0, x1, y1] = r.bounds;
+        assert!(0.0 <= x0 && x0 < x1 && x1 <= 1.0 && 0.0 <= y0 && y0 < y1 && y1 <= 1.0, "{r:?}");
+        assert!(((x1 - x0) - (y1 - y0)).abs() < 1e-5, "{r:?}");
+    }
+    assert_eq!(find_regions(&ada, &view, 3).unwrap(), regions);
+    assert!(find_regions(&ada, &view, 0).is_err() && find_regions(&ada, &view, 7).is_err());
+}
+
+#[test]
+fn regions_pair_by_layout_not_by_name() {
+    let ada = blendshape::procedural::builtin("ada").unwrap().rig;
+    let mirror = mirrored(&ada);
+    let view = View::new(64, true);
+    let (a, b) = (find_regions(&ada, &view, 3).unwrap(), find_regions(&mirror, &view, 3).unwrap());
+    let pairs = pair_regions(&a, &b).unwrap();
+    // In the mirror the shape named for the left eye moves the eye on the other side of the
+    // image: the region that sits where ada's left-eye region sits holds the mirror's *right* eye.
+    let left = region_of(&a, shape(&ada, "eyeBlinkLeft"));
+    assert_eq!(pairs[left], region_of(&b, shape(&mirror, "eyeBlinkRight")), "{a:?}\n{b:?}");
+    let right = region_of(&a, shape(&ada, "eyeBlinkRight"));
+    assert_eq!(pairs[right], region_of(&b, shape(&mirror, "eyeBlinkLeft")));
+    let jaw = shape(&ada, "jawOpen");
+    assert_eq!(pairs[region_of(&a, jaw)], region_of(&b, jaw));
+    // Another rig, with other proportions and bilateral shapes, pairs by side too.
+    let ben = blendshape::procedural::builtin("ben").unwrap().rig;
+    let c = find_regions(&ben, &view, 3).unwrap();
+    let to_ben = pair_regions(&a, &c).unwrap();
+    for (i, &j) in to_ben.iter().enumerate() {
+        let (p, q) = (a[i].centre, c[j].centre);
+        assert_eq!((p[0] < 0.5, p[1] < 0.5), (q[0] < 0.5, q[1] < 0.5), "{a:?}\n{c:?}");
+    }
+    // ben's blink is one shape for both eyes: it belongs to both eye regions.
+    let blink = shape(&ben, "eyeBlink");
+    assert_eq!(c.iter().filter(|r| r.shapes.contains(&blink)).count(), 2, "{c:?}");
+    assert!(pair_regions(&a, &c[..2]).is_err());
+    let path = std::env::temp_dir().join(format!("faceretarget-regions-{}.png", std::process::id()));
+    write_regions_picture([&ada, &mirror], [&a, &b], &pairs, &view, &path).unwrap();
+    let picture = image::open(&path).unwrap();
+    assert_eq!((picture.width(), picture.height()), (512, 256));
+    let _ = std::fs::remove_file(path);
+}
