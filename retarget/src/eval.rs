@@ -47,10 +47,8 @@ use blendshape::{
 use bpnet::RenderingLoss;
 use rayon::prelude::*;
 
-pub use crate::method::{rbf_label, NAME_MATCHING, NEUTRAL};
+pub use crate::method::{rbf_label, NAME_MATCHING, NEUTRAL, OURS};
 
-/// The learned method's row in reports.
-pub const OURS: &str = "ReenactNet + BPNet (ours)";
 /// The learned method's row after neutral calibration but before smoothing and the profile's
 /// channels ([`crate::pipeline::post_process`]).
 pub const OURS_UNSMOOTHED: &str = "ours without smoothing";

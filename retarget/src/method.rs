@@ -85,6 +85,9 @@ impl<'a> Neutral<'a> {
 /// The neutral's row.
 pub const NEUTRAL: &str = "neutral (all weights 0)";
 
+/// The networks' row ([`crate::pipeline::NetworkRetargeter`]).
+pub const OURS: &str = "ReenactNet + BPNet (ours)";
+
 impl Retargeter for Neutral<'_> {
     fn name(&self) -> String {
         NEUTRAL.into()

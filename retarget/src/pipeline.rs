@@ -700,7 +700,7 @@ impl NetworkRetargeter<'_> {
 
 impl Retargeter for NetworkRetargeter<'_> {
     fn name(&self) -> String {
-        crate::eval::OURS.into()
+        crate::method::OURS.into()
     }
 
     fn retarget(&self, take: &Animation) -> Result<Animation> {
