@@ -24,8 +24,11 @@ fn main() -> retarget::Result<()> {
     let run = RunOptions { resume: true, ..Default::default() };
     let still = Dataset::open(&dir.join("data/target-still"))?;
     let started = std::time::Instant::now();
-    let recon =
-        reconstructions(&bundle.models().reenact, &still, &dir.join("data/target-still-recon"), &run)?;
+    let recon = if control {
+        still
+    } else {
+        reconstructions(&bundle.models().reenact, &still, &dir.join("data/target-still-recon"), &run)?
+    };
     println!("reconstructions: {} frames in {:.0} s", recon.manifest.frames, started.elapsed().as_secs_f64());
     let jittered = Dataset::open(&dir.join("data/target"))?;
     let recipe = Recipe::recommended();

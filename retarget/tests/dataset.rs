@@ -272,3 +272,100 @@ fn reenactnet_refuses_a_pair_rendered_in_two_views() {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
+
+#[test]
+fn derived_datasets_keep_the_frames_and_resume() {
+    let ada = blendshape::procedural::builtin("ada").unwrap();
+    let (from, to) = (temp_dir("derive-from"), temp_dir("derive-to"));
+    let source = FrameSource::Sampled(ada.expression_space());
+    build(&ada.rig, &source, &DatasetSpec { frames: 300, ..spec(6) }, &from, None, |_, _| {}).unwrap();
+    let original = Dataset::open(&from).unwrap();
+    let invert = |images: &[Vec<u8>]| -> retarget::Result<Vec<Vec<u8>>> {
+        Ok(images.iter().map(|i| i.iter().map(|b| 255 - b).collect()).collect())
+    };
+    let mut calls = 0;
+    let manifest =
+        retarget::dataset::derive(&original, "inverted", &to, None, |_, _| calls += 1, invert).unwrap();
+    assert!(calls >= 2, "progress after each chunk");
+    assert!(manifest.source.starts_with("inverted of ("), "{}", manifest.source);
+    let derived = Dataset::open(&to).unwrap();
+    assert_eq!((derived.manifest.frames, derived.view()), (300, original.view()));
+    for i in [0, 150, 299] {
+        let (a, b) = (original.image(i).unwrap(), derived.image(i).unwrap());
+        assert!(a.iter().zip(&b).all(|(x, y)| *x == 255 - *y), "frame {i}");
+        assert_eq!(original.weights(i).unwrap(), derived.weights(i).unwrap());
+        assert_eq!(original.params(i).unwrap().to_array(), derived.params(i).unwrap().to_array());
+    }
+    // The same call again finds it done; another transform into the folder is refused.
+    let before = read_all(&to);
+    retarget::dataset::derive(&original, "inverted", &to, None, |_, _| {}, |_| panic!("nothing to redo"))
+        .unwrap();
+    assert_eq!(read_all(&to), before);
+    let err = retarget::dataset::derive(&original, "blurred", &to, None, |_, _| {}, invert).unwrap_err();
+    assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
+    // A transform that loses images is an error, not a short dataset.
+    let short = temp_dir("derive-short");
+    let err = retarget::dataset::derive(
+        &original,
+        "short",
+        &short,
+        None,
+        |_, _| {},
+        |images| Ok(images[1..].to_vec()),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("images for"), "{err}");
+    for dir in [from, to, short] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+#[test]
+fn a_mixture_reads_its_parts_in_order_and_only_of_one_rig_and_view() {
+    use trainkit::ImageSet;
+    let (ada, ben) =
+        (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
+    let dirs: Vec<PathBuf> = ["mix-a", "mix-b", "mix-ben", "mix-small"].iter().map(|n| temp_dir(n)).collect();
+    let ada_source = FrameSource::Sampled(ada.expression_space());
+    build(&ada.rig, &ada_source, &DatasetSpec { frames: 5, ..spec(1) }, &dirs[0], None, |_, _| {}).unwrap();
+    let still = DatasetSpec { frames: 7, view: spec(2).view.unjittered(), ..spec(2) };
+    build(&ada.rig, &ada_source, &still, &dirs[1], None, |_, _| {}).unwrap();
+    build(
+        &ben.rig,
+        &FrameSource::Sampled(ben.expression_space()),
+        &DatasetSpec { frames: 3, ..spec(1) },
+        &dirs[2],
+        None,
+        |_, _| {},
+    )
+    .unwrap();
+    let small = DatasetSpec { frames: 3, view: View::new(16, true), ..spec(1) };
+    build(&ada.rig, &ada_source, &small, &dirs[3], None, |_, _| {}).unwrap();
+    let open: Vec<Dataset> = dirs.iter().map(|d| Dataset::open(d).unwrap()).collect();
+    // Jitter differs between the parts: still one view.
+    let mix = retarget::pipeline::DatasetMix::new(&[&open[0], &open[1]]).unwrap();
+    assert_eq!(mix.len(), 12);
+    assert_eq!(mix.read_rgb(4).unwrap(), open[0].image(4).unwrap());
+    assert_eq!(mix.read_rgb(5).unwrap(), open[1].image(0).unwrap());
+    assert_eq!(bpnet::LabelledImages::weights(&mix, 11).unwrap(), open[1].weights(6).unwrap());
+    for other in [&open[2], &open[3]] {
+        let err = retarget::pipeline::DatasetMix::new(&[&open[0], other]).err().expect("refused");
+        assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
+    }
+    // The rendering loss needs renders: a mixture trains with the weight loss only.
+    let config = retarget::pipeline::Scale::tiny().bpnet_config(&ada.rig, bpnet::LossMode::Both, 1);
+    let out = temp_dir("mix-out");
+    let err = retarget::pipeline::train_bpnet_on_mix(
+        &ada.rig,
+        &[&open[0], &open[1]],
+        config,
+        2,
+        &out,
+        &Default::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(err, retarget::Error::Settings(_)), "{err}");
+    for dir in dirs.into_iter().chain([out]) {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
