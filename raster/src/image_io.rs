@@ -22,7 +22,10 @@ fn srgb(v: f32) -> f32 {
 }
 
 /// Runs `write` on a temporary path beside `path` and publishes the file only if it succeeded.
-fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), RenderError> {
+fn write_via_temporary(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), String>,
+) -> Result<(), RenderError> {
     let err = |message: String| RenderError::Write { path: path.to_path_buf(), message };
     let file = atomicfile::AtomicFile::create(path).map_err(|e| err(e.to_string()))?;
     write(file.temporary()).map_err(err)?;
@@ -43,12 +46,14 @@ pub fn write_png(frame: &Frame, path: &Path, encoding: ColorEncoding) -> Result<
         image::RgbaImage::from_raw(frame.width as u32, frame.height as u32, bytes).ok_or_else(|| {
             RenderError::Write { path: path.to_path_buf(), message: "frame size mismatch".into() }
         })?;
-    write_atomic(path, |tmp| image.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| e.to_string()))
+    write_via_temporary(path, |tmp| {
+        image.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| e.to_string())
+    })
 }
 
 /// Writes linear float RGBA EXR.
 pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), RenderError> {
-    write_atomic(path, |tmp| {
+    write_via_temporary(path, |tmp| {
         exr::prelude::write_rgba_file(tmp, frame.width, frame.height, |x, y| {
             let c = frame.color[y * frame.width + x];
             (c.x, c.y, c.z, frame.alpha[y * frame.width + x])

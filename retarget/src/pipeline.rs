@@ -456,7 +456,7 @@ pub struct NetworkRetargeter<'a> {
     target_view: RigView<'a>,
 }
 
-/// What [`NetworkRetargeter::retarget`] produced.
+/// What [`NetworkRetargeter::run`] produced.
 pub struct NetworkResult {
     /// The target animation (target channel names): BPNet's weights through [`post_process`]
     /// with the retargeter's profile and smoothing.
