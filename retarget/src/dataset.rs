@@ -336,6 +336,11 @@ impl RigView<'_> {
         &self.view
     }
 
+    /// The rig.
+    pub fn rig(&self) -> &Rig {
+        self.rig
+    }
+
     /// The rendering parameters of dataset frame `index` under `seed`: the base scene's, moved
     /// by the view's jitter.
     pub fn frame_params(&self, seed: u64, index: u64) -> RenderParams {

@@ -346,14 +346,6 @@ pub struct Evaluation {
     pub network_images: Option<Vec<Vec<Vec<u8>>>>,
 }
 
-impl Evaluation {
-    /// The frame of the take with the most source weight (its meshes go in the report).
-    pub fn busiest_frame(&self, animation: &Animation) -> usize {
-        let energy = |f: usize| animation.frame(f).iter().sum::<f32>();
-        (0..animation.frame_count()).max_by(|&a, &b| energy(a).total_cmp(&energy(b))).unwrap_or(0)
-    }
-}
-
 /// Scores target animation `predicted` against `truth` (same rig, same frames); the render SSIM
 /// is left NaN for [`evaluate`] to fill.
 pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {

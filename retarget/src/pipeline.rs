@@ -546,11 +546,6 @@ impl<'a> NetworkRetargeter<'a> {
         frames.par_iter().map(|w| render_in(view, w, None)).collect()
     }
 
-    /// The view the networks read and retargeting renders in.
-    pub fn view(&self) -> &View {
-        self.source_view.view()
-    }
-
     fn translate(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>> {
         Ok(self.reenactor.translate_rgb(images, to)?)
     }
@@ -611,19 +606,18 @@ impl<'a> NetworkRetargeter<'a> {
     }
 
     fn expression_regions(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<bool>>> {
-        Ok(differs_from(images, &self.neutral_render(self.source, &self.source_view)?))
+        Ok(differs_from(images, &Self::neutral_render(&self.source_view)?))
     }
 
-    fn neutral_render(&self, rig: &Rig, view: &RigView) -> Result<Vec<u8>> {
-        render_in(view, &vec![0.0; rig.shape_count()], None)
+    fn neutral_render(view: &RigView) -> Result<Vec<u8>> {
+        render_in(view, &vec![0.0; view.rig().shape_count()], None)
     }
 
     /// The cycle's reference: the source renders against the source rig's neutral render, the
     /// score a cycle that always came back to the neutral would get (a collapsed BPNet scores
     /// near it).
     pub fn cycle_neutral_reference(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
-        let neutrals =
-            vec![self.neutral_render(self.source, &self.source_view)?; forward.source_images.len()];
+        let neutrals = vec![Self::neutral_render(&self.source_view)?; forward.source_images.len()];
         let regions = self.expression_regions(&forward.source_images)?;
         image_agreement(&forward.source_images, &neutrals, self.reenactor.image_size(), Some(&regions))
     }
@@ -638,7 +632,7 @@ impl<'a> NetworkRetargeter<'a> {
         forward: &NetworkResult,
         truth_renders: &[Vec<u8>],
     ) -> Result<(ImageAgreement, ImageAgreement)> {
-        let neutral = self.neutral_render(self.target, &self.target_view)?;
+        let neutral = Self::neutral_render(&self.target_view)?;
         let regions = differs_from(truth_renders, &neutral);
         let size = self.reenactor.image_size();
         let ours = image_agreement(truth_renders, &forward.reenacted, size, Some(&regions))?;
@@ -773,8 +767,8 @@ impl NetworkRetargeter<'_> {
 
     /// [`NeutralCheck`] of these networks.
     pub fn neutral_check(&self) -> Result<NeutralCheck> {
-        let source_neutral = self.neutral_render(self.source, &self.source_view)?;
-        let target_neutral = self.neutral_render(self.target, &self.target_view)?;
+        let source_neutral = Self::neutral_render(&self.source_view)?;
+        let target_neutral = Self::neutral_render(&self.target_view)?;
         let reenacted = self.translate(std::slice::from_ref(&source_neutral), Identity::Target)?;
         let both = [target_neutral.clone(), reenacted[0].clone()];
         let weights = Self::predict(&self.target_bpnet, &both)?;

@@ -52,7 +52,7 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     if let Some(t) = &ev.truth {
         t.write_json(&keep(out.join("target-ground-truth.json")))?;
     }
-    let busiest = ev.busiest_frame(animation);
+    let busiest = busiest_frame(animation);
     let mesh_dir = out.join("meshes");
     std::fs::create_dir_all(&mesh_dir).with_context(|| format!("creating {}", mesh_dir.display()))?;
     let mut meshes: Vec<(String, &Rig, &[f32])> = vec![("source".into(), source, animation.frame(busiest))];
@@ -175,6 +175,12 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
         serde_json::json!({ "scores": ev.scores, "networks": ev.networks, "truth_jitter": ev.truth_jitter });
     atomicfile::write(&keep(out.join("scores.json")), serde_json::to_string_pretty(&scores)?.as_bytes())?;
     Ok(Written { files, markdown })
+}
+
+/// The frame of the take with the most source weight (its meshes go in the report).
+fn busiest_frame(animation: &Animation) -> usize {
+    let energy = |f: usize| animation.frame(f).iter().sum::<f32>();
+    (0..animation.frame_count()).max_by(|&a, &b| energy(a).total_cmp(&energy(b))).unwrap_or(0)
 }
 
 /// The error map of each method's preview renders against the ground truth's.
