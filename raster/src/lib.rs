@@ -58,8 +58,8 @@ pub use render::{
     Tape,
 };
 pub use scene::{
-    Camera, FovAxis, Jitter, Material, Mesh, ModelTransform, PointLight, Projector, RenderParams,
-    RenderSettings, Scene, Shading, ShadowRays, Texture, UvLayout, UvOrigin,
+    Camera, Crop, FovAxis, ImagePlane, Jitter, Material, Mesh, ModelTransform, PointLight, Projector,
+    RenderParams, RenderSettings, Scene, Shading, ShadowRays, Texture, UvLayout, UvOrigin,
 };
 
 /// The largest image side a render takes, in output pixels.

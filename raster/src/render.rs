@@ -1,7 +1,7 @@
 //! The renderer: vertex normals, the forward pass (visibility → shading → shadows →
 //! downsampling) and the backward pass `dL/dI → dL/dV` with visibility held fixed.
 
-use crate::scene::{Mesh, RenderSettings, Scene, Shading, UvLayout, UvOrigin};
+use crate::scene::{ImagePlane, Mesh, RenderSettings, Scene, Shading, UvLayout, UvOrigin};
 use crate::visibility::{self, Fragment, Projected, TriangleBvh, NO_TRIANGLE, TILE};
 use crate::RenderError;
 use glam::{Vec2, Vec3, Vec3A};
@@ -178,6 +178,9 @@ fn check_inputs(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> Result
         });
     }
     scene.camera.validate()?;
+    if let Some(crop) = &settings.crop {
+        crop.validate()?;
+    }
     if let Some(v) = mesh.positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
         return Err(RenderError::NonFiniteVertex(v));
     }
@@ -450,8 +453,15 @@ impl Renderer {
         let (w, h) = (settings.width * s, settings.height * s);
         let world = world_positions(mesh, scene);
         let (normals, normal_sums) = vertex_normals(&world, mesh.triangles);
-        let projected: Projected =
-            visibility::project(&world, mesh.triangles, &scene.camera, w, h, settings.cull_backfaces);
+        let plane = ImagePlane::sampled(settings, s);
+        let projected: Projected = visibility::project(
+            &world,
+            mesh.triangles,
+            &scene.camera,
+            plane,
+            (w, h),
+            settings.cull_backfaces,
+        );
         let mut frags = std::mem::take(&mut self.frags);
         // Tiles exist for parallelism: on one thread, drawing in index order into the whole frame
         // gives the same buffer (each pixel sees the same triangles in the same order) without
@@ -474,7 +484,7 @@ impl Renderer {
             world,
             normals,
             normal_sums,
-            rays: visibility::RayGenerator::new(&scene.camera, w, h),
+            rays: visibility::RayGenerator::new(&scene.camera, plane),
             width: w,
             height: h,
             vertex_count: mesh.positions.len(),
@@ -726,8 +736,8 @@ pub fn naive_visibility(
         &world,
         mesh.triangles,
         &scene.camera,
-        settings.width * s,
-        settings.height * s,
+        ImagePlane::sampled(settings, s),
+        (settings.width * s, settings.height * s),
         settings.cull_backfaces,
     );
     let mut frags = Vec::new();
@@ -748,7 +758,7 @@ pub fn ray_visibility(
     let world = world_positions(mesh, scene);
     let mut bvh = TriangleBvh::default();
     bvh.update(&world, mesh.triangles);
-    let rays = visibility::RayGenerator::new(&scene.camera, w, h);
+    let rays = visibility::RayGenerator::new(&scene.camera, ImagePlane::sampled(settings, s));
     Ok((0..w * h)
         .into_par_iter()
         .map(|p| {

@@ -75,16 +75,18 @@ impl Camera {
         }
     }
 
-    /// World points → pixel positions of a `width × height` image, as the renderer projects.
-    pub fn projector(&self, width: usize, height: usize) -> Projector {
-        let (tx, ty) = self.tan_half(width, height);
+    /// World points → pixel positions on `plane`, as the renderer projects.
+    pub fn projector(&self, plane: ImagePlane) -> Projector {
+        let (tx, ty) = self.tan_half(plane.full_width, plane.full_height);
         Projector {
             rotation: self.rotation,
             translation: self.translation,
             tx,
             ty,
-            width: width as f32,
-            height: height as f32,
+            width: plane.full_width as f32,
+            height: plane.full_height as f32,
+            offset_x: plane.x as f32,
+            offset_y: plane.y as f32,
         }
     }
 
@@ -101,8 +103,9 @@ impl Camera {
     }
 }
 
-/// A camera's projection onto one image size ([`Camera::projector`]): `c = R p + t`,
-/// `x = W (c.x / (c.z tx) + 1) / 2`, `y = H (1 − c.y / (c.z ty)) / 2`.
+/// A camera's projection onto an [`ImagePlane`] ([`Camera::projector`]): `c = R p + t`,
+/// `x = W (c.x / (c.z tx) + 1) / 2 − x₀`, `y = H (1 − c.y / (c.z ty)) / 2 − y₀` with `W × H` the
+/// full frame and `(x₀, y₀)` the window's corner in it.
 #[derive(Debug, Clone, Copy)]
 pub struct Projector {
     rotation: Mat3,
@@ -111,6 +114,8 @@ pub struct Projector {
     ty: f32,
     width: f32,
     height: f32,
+    offset_x: f32,
+    offset_y: f32,
 }
 
 impl Projector {
@@ -119,11 +124,125 @@ impl Projector {
     #[inline]
     pub fn project(&self, p: Vec3) -> Vec3 {
         let c = self.rotation * p + self.translation;
+        // The offsets are integers, so a window's positions are the full frame's shifted
+        // exactly, and it rasterizes to the same pixels.
         Vec3::new(
-            self.width * (c.x / (c.z * self.tx) + 1.0) * 0.5,
-            self.height * (1.0 - c.y / (c.z * self.ty)) * 0.5,
+            self.width * (c.x / (c.z * self.tx) + 1.0) * 0.5 - self.offset_x,
+            self.height * (1.0 - c.y / (c.z * self.ty)) * 0.5 - self.offset_y,
             c.z,
         )
+    }
+}
+
+/// The pixel grid a camera draws onto: a window of `full_width × full_height` pixels' frame
+/// whose top-left pixel is `(x, y)` of that frame (the whole frame when `x = y = 0` and the
+/// window is the frame's size). The field of view and aspect refer to the full frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImagePlane {
+    /// Full frame width, pixels.
+    pub full_width: usize,
+    /// Full frame height, pixels.
+    pub full_height: usize,
+    /// The window's left column in the full frame.
+    pub x: i64,
+    /// The window's top row in the full frame.
+    pub y: i64,
+}
+
+impl ImagePlane {
+    /// A whole `width × height` image.
+    pub fn full(width: usize, height: usize) -> Self {
+        Self { full_width: width, full_height: height, x: 0, y: 0 }
+    }
+
+    /// What `settings` draw, in output pixels (the crop's window, or the whole image).
+    pub fn of(settings: &RenderSettings) -> Self {
+        Self::sampled(settings, 1)
+    }
+
+    /// What `settings` draw at `s × s` samples per output pixel.
+    pub(crate) fn sampled(settings: &RenderSettings, s: usize) -> Self {
+        match settings.crop {
+            None => Self::full(settings.width * s, settings.height * s),
+            Some(c) => Self {
+                full_width: c.full_width * s,
+                full_height: c.full_height * s,
+                x: c.x * s as i64,
+                y: c.y * s as i64,
+            },
+        }
+    }
+}
+
+/// A window of a larger virtual frame (Mitsuba's film crop): the renderer draws the
+/// `width × height` output pixels whose top-left corner is pixel `(x, y)` of a
+/// `full_width × full_height` frame, as a camera with its principal point moved and its focal
+/// length scaled by `full_width / width` would. Only the window is rasterized and shaded, and
+/// its pixels are the full frame's pixels there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Crop {
+    /// Width of the virtual full frame, output pixels.
+    pub full_width: usize,
+    /// Height of the virtual full frame, output pixels.
+    pub full_height: usize,
+    /// The full frame's column at the window's left edge (may lie outside the frame).
+    pub x: i64,
+    /// The full frame's row at the window's top edge.
+    pub y: i64,
+}
+
+impl Crop {
+    /// The largest full-frame side and offset: pixel positions stay exact in `f32` at any
+    /// supersampling.
+    pub const MAX_SIDE: usize = 1 << 16;
+
+    /// The `width × height` window that shows the box `[x0, x1] × [y0, y1]` (fractions of the
+    /// frame, y down) of a frame of aspect `aspect` (width / height) as large as it fits,
+    /// centred: the full frame is the largest whose box still fits the window.
+    pub fn covering(bounds: [f32; 4], aspect: f32, width: usize, height: usize) -> Result<Self, RenderError> {
+        let [x0, y0, x1, y1] = bounds;
+        if !(bounds.iter().all(|v| v.is_finite()) && x1 > x0 && y1 > y0 && aspect.is_finite() && aspect > 0.0)
+        {
+            return Err(RenderError::Camera(format!(
+                "crop box {bounds:?} of a frame of aspect {aspect} is empty"
+            )));
+        }
+        // Full frame height H (width H · aspect): the box spans (x1 − x0) H aspect × (y1 − y0) H.
+        let full_height = (width as f32 / ((x1 - x0) * aspect)).min(height as f32 / (y1 - y0)).floor();
+        let full_height = (full_height as usize).clamp(1, Self::MAX_SIDE);
+        let full_width = ((full_height as f32 * aspect).round() as usize).clamp(1, Self::MAX_SIDE);
+        let centre = |lo: f32, hi: f32, full: usize, side: usize| {
+            ((lo + hi) * 0.5 * full as f32 - side as f32 * 0.5).round() as i64
+        };
+        let crop = Self {
+            full_width,
+            full_height,
+            x: centre(x0, x1, full_width, width),
+            y: centre(y0, y1, full_height, height),
+        };
+        crop.validate()?;
+        Ok(crop)
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), RenderError> {
+        let side = 1..=Self::MAX_SIDE;
+        let offset = -(Self::MAX_SIDE as i64)..=Self::MAX_SIDE as i64;
+        if !(side.contains(&self.full_width)
+            && side.contains(&self.full_height)
+            && offset.contains(&self.x)
+            && offset.contains(&self.y))
+        {
+            return Err(RenderError::Camera(format!(
+                "crop of a {}×{} frame at ({}, {}) is past the limits (sides 1 to {}, offsets within ±{})",
+                self.full_width,
+                self.full_height,
+                self.x,
+                self.y,
+                Self::MAX_SIDE,
+                Self::MAX_SIDE
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -333,6 +452,8 @@ pub struct RenderSettings {
     pub cull_backfaces: bool,
     /// Shadow-ray origin offset along the normal, in world units.
     pub shadow_bias: f32,
+    /// Draw a window of a larger frame instead of the whole frame (`None`: the whole frame).
+    pub crop: Option<Crop>,
 }
 
 impl RenderSettings {
@@ -346,6 +467,7 @@ impl RenderSettings {
             supersample: 1,
             cull_backfaces: true,
             shadow_bias: 1e-4,
+            crop: None,
         }
     }
 }

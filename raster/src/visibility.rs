@@ -44,11 +44,11 @@ pub(crate) fn project(
     world: &[Vec3A],
     triangles: &[[u32; 3]],
     camera: &crate::Camera,
-    width: usize,
-    height: usize,
+    plane: crate::ImagePlane,
+    (width, height): (usize, usize),
     cull_backfaces: bool,
 ) -> Projected {
-    let projector = camera.projector(width, height);
+    let projector = camera.projector(plane);
     let screen: Vec<Vec3> = world.iter().map(|p| projector.project(Vec3::from(*p))).collect();
     let drawable = triangles
         .iter()
@@ -277,14 +277,17 @@ pub struct RayGenerator {
 }
 
 impl RayGenerator {
-    /// Precomputes the camera inverse for a `width × height` image.
-    pub fn new(camera: &crate::Camera, width: usize, height: usize) -> Self {
-        let (tx, ty) = camera.tan_half(width, height);
+    /// Precomputes the camera inverse for `plane`.
+    pub fn new(camera: &crate::Camera, plane: crate::ImagePlane) -> Self {
+        let (w, h) = (plane.full_width as f32, plane.full_height as f32);
+        let (tx, ty) = camera.tan_half(plane.full_width, plane.full_height);
         Self {
             origin: camera.position().into(),
             inverse_rotation: camera.rotation.inverse().into(),
-            scale: glam::Vec2::new(2.0 * tx / width as f32, 2.0 * ty / height as f32),
-            centre: glam::Vec2::new(width as f32 * 0.5, height as f32 * 0.5),
+            scale: glam::Vec2::new(2.0 * tx / w, 2.0 * ty / h),
+            // The window's pixel x is the full frame's x − x₀: both sums are exact, so a
+            // window's rays are the full frame's.
+            centre: glam::Vec2::new(w * 0.5 - plane.x as f32, h * 0.5 - plane.y as f32),
         }
     }
 
@@ -298,7 +301,7 @@ impl RayGenerator {
 
 /// The ray through pixel point `(x, y)` of a `width × height` image; see [`RayGenerator`].
 pub fn pixel_ray(camera: &crate::Camera, width: usize, height: usize, x: f32, y: f32) -> (Vec3, Vec3) {
-    let (o, d) = RayGenerator::new(camera, width, height).ray(x, y);
+    let (o, d) = RayGenerator::new(camera, crate::ImagePlane::full(width, height)).ray(x, y);
     (o.into(), d.into())
 }
 

@@ -49,7 +49,7 @@ fn the_mouth_region_holds_the_jaw_and_the_eyes_are_apart() {
     // Every vertex the jaw moves projects into the mouth region's box, at rest and fully open.
     let on_rig = view.on(&ada);
     let scene = on_rig.scene(None);
-    let projector = scene.camera.projector(1, 1);
+    let projector = scene.camera.projector(raster::ImagePlane::full(1, 1));
     let place = |p: [f32; 3]| scene.model.position + scene.model.scale * glam::Vec3::from(p);
     let open = ada
         .evaluate(&{
