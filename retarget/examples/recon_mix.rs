@@ -7,7 +7,8 @@
 //! `cargo run --release -p retarget --example recon_mix -- out/fit/ict-mh-s1 [--control]`
 //!
 //! `--control` mixes in the still frames as rendered instead of their reconstructions
-//! (`models/bpnet-target-still-mix`): what the view alone brings.
+//! (`models/bpnet-target-still-mix`): what the view alone brings. `--both` mixes in both
+//! (`models/bpnet-target-both-mix`: jittered renders, still renders, reconstructions).
 
 use retarget::dataset::Dataset;
 use retarget::fit::{Bundle, Recipe, Role};
@@ -15,17 +16,18 @@ use retarget::pipeline::{reconstructions, train_bpnet_on_mix, RunOptions};
 
 fn main() -> retarget::Result<()> {
     let Some(dir) = std::env::args().nth(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: recon_mix BUNDLE_DIR");
+        eprintln!("usage: recon_mix BUNDLE_DIR [--control | --both]");
         std::process::exit(2);
     };
-    let control = std::env::args().nth(2).as_deref() == Some("--control");
+    let mode = std::env::args().nth(2).unwrap_or_default();
+    let (control, both) = (mode == "--control", mode == "--both");
     let bundle = Bundle::open(&dir)?;
     let (_, target) = bundle.rig(Role::Target, None)?;
     let run = RunOptions { resume: true, ..Default::default() };
     let still = Dataset::open(&dir.join("data/target-still"))?;
     let started = std::time::Instant::now();
     let recon = if control {
-        still
+        Dataset::open(&dir.join("data/target-still"))?
     } else {
         reconstructions(&bundle.models().reenact, &still, &dir.join("data/target-still-recon"), &run)?
     };
@@ -34,12 +36,15 @@ fn main() -> retarget::Result<()> {
     let recipe = Recipe::recommended();
     let mut config = recipe.scale.bpnet_config(&target, recipe.bpnet_loss, bundle.file.seed);
     config.weight_loss = recipe.weight_loss;
-    let out = dir.join(if control { "models/bpnet-target-still-mix" } else { "models/bpnet-target-mix" });
-    let summary = train_bpnet_on_mix(&target, &[&jittered, &recon], config, recipe.bpnet_steps, &out, &run)?;
+    let (out, parts) = match (control, both) {
+        (true, _) => ("models/bpnet-target-still-mix", vec![&jittered, &recon]),
+        (_, true) => ("models/bpnet-target-both-mix", vec![&jittered, &still, &recon]),
+        _ => ("models/bpnet-target-mix", vec![&jittered, &recon]),
+    };
+    let summary = train_bpnet_on_mix(&target, &parts, config, recipe.bpnet_steps, &dir.join(out), &run)?;
     println!(
-        "BPNet on {} + {} frames: loss {:.5} at step {}, {:.0} images/s, {:.0} s in all",
-        jittered.manifest.frames,
-        recon.manifest.frames,
+        "BPNet on {} frames: loss {:.5} at step {}, {:.0} images/s, {:.0} s in all",
+        parts.iter().map(|p| p.manifest.frames.to_string()).collect::<Vec<_>>().join(" + "),
         summary.last_losses.first().copied().unwrap_or(f64::NAN),
         summary.steps,
         summary.images_per_second,

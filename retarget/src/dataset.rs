@@ -376,6 +376,27 @@ impl RigView<'_> {
         )?;
         Ok(self.view.encoding.encode(&frame))
     }
+
+    /// The view's image of `weights` inside `crop` (a window of a larger frame of this view,
+    /// [`raster::Crop`]), `side × side` pixels, encoded as the view's images are: a patch
+    /// rendered directly at its own resolution.
+    pub fn render_patch(
+        &self,
+        renderer: &mut Renderer,
+        weights: &[f32],
+        params: Option<&RenderParams>,
+        crop: raster::Crop,
+        side: usize,
+    ) -> Result<Vec<u8>> {
+        let positions = self.rig.evaluate(weights)?;
+        let settings = RenderSettings {
+            crop: Some(crop),
+            ..RenderSettings { width: side, height: side, ..self.settings }
+        };
+        let frame =
+            renderer.render(&Mesh::new(&positions, self.rig.triangles()), &self.scene(params), &settings)?;
+        Ok(self.view.encoding.encode(&frame))
+    }
 }
 
 /// FNV-1a of `bytes` (hex).

@@ -49,6 +49,12 @@ pub struct Region {
 }
 
 impl Region {
+    /// The crop camera that renders this region's box at `side × side` pixels, as large as it
+    /// fits, from a frame of `aspect` (width / height; the views' frames are square).
+    pub fn crop(&self, side: usize, aspect: f32) -> Result<raster::Crop> {
+        Ok(raster::Crop::covering(self.bounds, aspect, side, side)?)
+    }
+
     /// Whether frame point `(x, y)` lies in the box.
     pub fn contains(&self, x: f32, y: f32) -> bool {
         let [x0, y0, x1, y1] = self.bounds;
@@ -57,11 +63,13 @@ impl Region {
 }
 
 /// `count` regions of `rig` in `view` (without its jitter): the pixels some shape at full
-/// weight changes against the neutral render (each shape's footprint), clustered by position
-/// (k-means from deterministic farthest-point starts), each cluster's box over its pixels and
-/// the whole footprints of the shapes that live in it ([`HOME_SHARE`]).
-/// A shape belongs to every region holding at least [`MEMBER_SHARE`] of its change (a
-/// bilateral blink belongs to both eyes).
+/// weight changes against the neutral render (each shape's footprint), clustered by their
+/// layout (upper and lower part, the upper split across), every shape weighing the same
+/// however many pixels it moves — so the few-pixel eye shapes hold their own against the wide
+/// lower face. Each region's box covers most of its pixels' change ([`EXTENT_TRIM`]) and the
+/// footprints of the shapes that live in it ([`HOME_SHARE`], centred in it), up to the
+/// neighbouring regions' own pixels. A shape belongs to every region holding at least
+/// [`MEMBER_SHARE`] of its change (a bilateral blink belongs to both eyes).
 pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>> {
     if !(1..=MAX_REGIONS).contains(&count) {
         fail!(Settings, "regions: 1 to {MAX_REGIONS}, not {count}");
@@ -73,7 +81,8 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
     let mut renderer = raster::Renderer::new();
     let k = rig.shape_count();
     // Frames, not encoded bytes: a pixel counts only where both renders cover it, so the
-    // edges of a cut-out face mesh sliding over the background do not read as expression.
+    // edges of a cut-out face mesh sliding over the background do not read as expression
+    // (and a silhouette's motion, the chin's as the jaw opens, is left to the box's padding).
     let (scene, settings) = (on_rig.scene(None), *on_rig.settings());
     let mut render = |weights: &[f32]| -> Result<raster::Frame> {
         let positions = rig.evaluate(weights)?;
@@ -101,12 +110,15 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
             footprints.push((shape, core));
         }
     }
-    // Each pixel weighs as many shapes as change it: eyes and brows, small but driven by many
-    // shapes, hold their own against the wide lower face.
-    let mut cover = vec![0.0f32; side * side];
+    // Every shape weighs the same, spread over its footprint: eyes and brows, small but driven
+    // by many shapes, hold their own against the wide lower face.
+    // Boxes weigh each pixel by the change on it, so a shape of a few pixels far away does
+    // not stretch one.
+    let (mut cover, mut change) = (vec![0.0f32; side * side], vec![0.0f32; side * side]);
     for (_, pixels) in &footprints {
-        for &(p, _) in pixels {
-            cover[p] += 1.0;
+        for &(p, c) in pixels {
+            cover[p] += 1.0 / pixels.len() as f32;
+            change[p] += c;
         }
     }
     let moving: Vec<bool> = cover.iter().map(|&c| c > 0.0).collect();
@@ -115,6 +127,7 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
         .map(|p| [((p % side) as f32 + 0.5) / side as f32, ((p / side) as f32 + 0.5) / side as f32])
         .collect();
     let point_weights: Vec<f32> = cover.iter().copied().filter(|&c| c > 0.0).collect();
+    let point_change: Vec<f32> = (0..side * side).filter(|&p| moving[p]).map(|p| change[p]).collect();
     if points.len() < count * 4 {
         fail!(
             "{}: its shapes change only {} pixels of {analysis}: too few for {count} regions",
@@ -141,29 +154,57 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
         .collect();
     let pixel = |p: usize| [((p % side) as f32 + 0.5) / side as f32, ((p / side) as f32 + 0.5) / side as f32];
     let mut regions = Vec::new();
+    // Each region's own pixels: their centre and (trimmed) extent.
+    let own: Vec<([f32; 2], [f32; 2], [f32; 2])> = (0..count)
+        .map(|r| {
+            let mine: Vec<([f32; 2], f32)> = points
+                .iter()
+                .zip(&point_change)
+                .zip(&assignment)
+                .filter(|(_, &a)| a == r)
+                .map(|((pt, w), _)| (*pt, *w))
+                .collect();
+            let n = mine.len().max(1) as f32;
+            let centre = mine.iter().fold([0.0f32; 2], |c, (p, _)| [c[0] + p[0] / n, c[1] + p[1] / n]);
+            let (lo, hi) = extent(&mine, side);
+            (centre, lo, hi)
+        })
+        .collect();
     for r in 0..count {
-        let (mut lo, mut hi, mut centre, mut n) =
-            ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2], [0.0f32; 2], 0.0);
-        let half = 0.5 / side as f32;
-        let mut grow = |pt: [f32; 2]| {
-            lo = [lo[0].min(pt[0] - half), lo[1].min(pt[1] - half)];
-            hi = [hi[0].max(pt[0] + half), hi[1].max(pt[1] + half)];
-        };
-        for (pt, _) in points.iter().zip(&assignment).filter(|(_, &a)| a == r) {
-            grow(*pt);
-            centre = [centre[0] + pt[0], centre[1] + pt[1]];
-            n += 1.0;
-        }
-        // The whole footprint of each shape that lives here (a jaw's change reaches up the
-        // cheeks, nearer the eyes' pixels), so the box covers its full range of motion; a shape
-        // split between regions (one blink for both eyes) adds only its pixels here.
-        for ((_, pixels), share) in footprints.iter().zip(&shares) {
-            if share[r] >= HOME_SHARE {
-                for &(p, _) in pixels {
-                    grow(pixel(p));
-                }
+        let (centre, mut lo, mut hi) = own[r];
+        // The footprint of each shape that lives here, centred in the region's own pixels (a
+        // jaw's change reaches the chin's edge and up the cheeks), so the box covers its range
+        // of motion — up to the neighbouring
+        // regions' own pixels: a cheek shape that lives with an eye does not stretch the eye's
+        // box over the mouth. A shape split between regions (one blink for both eyes) adds
+        // only its pixels here.
+        let (mut grown_lo, mut grown_hi) = (lo, hi);
+        for (pixels, share) in footprints.iter().map(|f| &f.1).zip(&shares) {
+            let weighted: Vec<([f32; 2], f32)> = pixels.iter().map(|&(p, c)| (pixel(p), c)).collect();
+            let total: f32 = weighted.iter().map(|p| p.1).sum();
+            let mid = weighted
+                .iter()
+                .fold([0.0f32; 2], |m, (p, c)| [m[0] + p[0] * c / total, m[1] + p[1] * c / total]);
+            let centred = (lo[0]..=hi[0]).contains(&mid[0]) && (lo[1]..=hi[1]).contains(&mid[1]);
+            if share[r] >= HOME_SHARE && centred {
+                let (a, b) = extent(&weighted, side);
+                grown_lo = [grown_lo[0].min(a[0]), grown_lo[1].min(a[1])];
+                grown_hi = [grown_hi[0].max(b[0]), grown_hi[1].max(b[1])];
             }
         }
+        for (q, &(other, other_lo, other_hi)) in own.iter().enumerate() {
+            if q == r {
+                continue;
+            }
+            // Clip along the axis that separates the two regions' centres most.
+            let axis = if (other[0] - centre[0]).abs() >= (other[1] - centre[1]).abs() { 0 } else { 1 };
+            if other[axis] > centre[axis] {
+                grown_hi[axis] = grown_hi[axis].min(other_lo[axis].max(hi[axis]));
+            } else {
+                grown_lo[axis] = grown_lo[axis].max(other_hi[axis].min(lo[axis]));
+            }
+        }
+        (lo, hi) = (grown_lo, grown_hi);
         let mut members: Vec<(usize, f32)> = footprints
             .iter()
             .filter_map(|(shape, pixels)| {
@@ -175,7 +216,7 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
         members.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
         regions.push(Region {
             bounds: square_box(lo, hi),
-            centre: [centre[0] / n, centre[1] / n],
+            centre,
             activity: members.iter().map(|m| m.1).sum(),
             shapes: members.iter().map(|m| m.0).collect(),
         });
@@ -185,6 +226,37 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
     Ok(regions)
 }
 
+/// Where most of a weighted set of pixel centres lies: per axis, from the weighted
+/// [`EXTENT_TRIM`] quantile to the `1 − EXTENT_TRIM` one, widened by half a pixel (a few faint
+/// pixels of shading far from a shape's change do not stretch its box across the face).
+fn extent(points: &[([f32; 2], f32)], side: usize) -> ([f32; 2], [f32; 2]) {
+    let half = 0.5 / side as f32;
+    let total: f32 = points.iter().map(|p| p.1).sum();
+    let mut lo = [f32::INFINITY; 2];
+    let mut hi = [f32::NEG_INFINITY; 2];
+    for axis in 0..2 {
+        let mut sorted: Vec<(f32, f32)> = points.iter().map(|(p, w)| (p[axis], *w)).collect();
+        sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let quantile = |q: f32| {
+            let mut seen = 0.0;
+            for &(v, w) in &sorted {
+                seen += w;
+                if seen >= q * total {
+                    return v;
+                }
+            }
+            sorted.last().map_or(f32::NAN, |s| s.0)
+        };
+        if !sorted.is_empty() {
+            lo[axis] = quantile(EXTENT_TRIM) - half;
+            hi[axis] = quantile(1.0 - EXTENT_TRIM) + half;
+        }
+    }
+    (lo, hi)
+}
+
+/// Share of a footprint's change (or a cluster's weight) left outside its box on each side.
+pub const EXTENT_TRIM: f32 = 0.01;
 /// A shape's footprint is where it changes the image by at least this fraction of its largest
 /// change (and more than [`CHANGE_THRESHOLD`]).
 pub const CORE_FRACTION: f32 = 0.25;

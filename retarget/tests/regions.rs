@@ -102,10 +102,17 @@ fn regions_pair_by_layout_not_by_name() {
     let ben = blendshape::procedural::builtin("ben").unwrap().rig;
     let c = find_regions(&ben, &view, 3).unwrap();
     let to_ben = pair_regions(&a, &c).unwrap();
+    // Each rig's layout about its regions' mean centre: upper regions by side, the lower one.
+    let layout = |regions: &[Region], r: usize| {
+        let n = regions.len() as f32;
+        let mean = |k: usize| regions.iter().map(|r| r.centre[k]).sum::<f32>() / n;
+        let upper = regions[r].centre[1] < mean(1);
+        (upper, upper && regions[r].centre[0] < mean(0))
+    };
     for (i, &j) in to_ben.iter().enumerate() {
-        let (p, q) = (a[i].centre, c[j].centre);
-        assert_eq!((p[0] < 0.5, p[1] < 0.5), (q[0] < 0.5, q[1] < 0.5), "{a:?}\n{c:?}");
+        assert_eq!(layout(&a, i), layout(&c, j), "{a:?}\n{c:?}");
     }
+    assert_eq!((0..3).map(|i| layout(&a, i)).collect::<std::collections::HashSet<_>>().len(), 3);
     // ben's blink is one shape for both eyes: it belongs to both eye regions.
     let blink = shape(&ben, "eyeBlink");
     assert_eq!(c.iter().filter(|r| r.shapes.contains(&blink)).count(), 2, "{c:?}");
@@ -115,4 +122,40 @@ fn regions_pair_by_layout_not_by_name() {
     let picture = image::open(&path).unwrap();
     assert_eq!((picture.width(), picture.height()), (512, 256));
     let _ = std::fs::remove_file(path);
+}
+
+#[test]
+fn a_regions_patch_is_the_larger_views_pixels_in_its_box() {
+    let ada = blendshape::procedural::builtin("ada").unwrap().rig;
+    let view = View::new(64, true);
+    let regions = find_regions(&ada, &view, 3).unwrap();
+    let mut weights = vec![0.0; ada.shape_count()];
+    weights[shape(&ada, "jawOpen")] = 0.7;
+    weights[shape(&ada, "eyeBlinkLeft")] = 0.5;
+    let mut renderer = raster::Renderer::new();
+    for region in &regions {
+        let crop = region.crop(48, 1.0).unwrap();
+        // The whole frame at the crop's size, in the same view: the patch is its window.
+        let large = View { size: crop.full_width, ..view };
+        let full = large.on(&ada).render(&mut renderer, &weights, None).unwrap();
+        let patch = view.on(&ada).render_patch(&mut renderer, &weights, None, crop, 48).unwrap();
+        let side = crop.full_width as i64;
+        let mut differing = 0;
+        for y in 0..48i64 {
+            for x in 0..48i64 {
+                let (fx, fy) = (x + crop.x, y + crop.y);
+                if (0..side).contains(&fx) && (0..side).contains(&fy) {
+                    let (p, f) = (((y * 48 + x) * 3) as usize, ((fy * side + fx) * 3) as usize);
+                    differing += (patch[p..p + 3] != full[f..f + 3]) as usize;
+                }
+            }
+        }
+        assert_eq!(differing, 0, "{region:?}: {crop:?}");
+        // The box is inside the patch, which is the larger frame as the box allows.
+        let [x0, y0, x1, y1] = region.bounds;
+        let px = |v: f32| v * side as f32;
+        assert!(px(x0) >= crop.x as f32 - 1.0 && px(x1) <= (crop.x + 48) as f32 + 1.0, "{region:?} {crop:?}");
+        assert!(px(y0) >= crop.y as f32 - 1.0 && px(y1) <= (crop.y + 48) as f32 + 1.0, "{region:?} {crop:?}");
+        assert!(crop.full_width > 64, "a region is smaller than the frame: {crop:?}");
+    }
 }
