@@ -1,7 +1,7 @@
 //! Regions of two rigs and their patches (issue #18): prints each region's box and shapes
 //! beside its pair on the other rig, writes `OUT/regions.png` (both rigs' regions drawn on
 //! their neutral renders) and `OUT/patches.png` (per rig, a few poses: the whole 64² frame,
-//! then each region rendered through its crop camera at 64²).
+//! then each region's patch view (its box through a crop camera) at 64²).
 //!
 //! `cargo run --release -p retarget --example regions_probe -- SOURCE_RIG TARGET_RIG OUT`
 
@@ -57,7 +57,7 @@ fn main() -> retarget::Result<()> {
         for weights in &poses {
             let mut row = vec![on_rig.render(&mut renderer, weights, None)?];
             for r in regions.iter() {
-                row.push(on_rig.render_patch(&mut renderer, weights, None, r.crop(side, 1.0)?, side)?);
+                row.push(r.view(&view, side).on(rig).render(&mut renderer, weights, None)?);
             }
             rows.push(
                 row.iter()

@@ -78,6 +78,9 @@ impl Default for RelativeJitter {
     }
 }
 
+/// How far past the frame's edges a view's window may reach (frame units).
+pub const WINDOW_REACH: f32 = 0.5;
+
 /// The most frames a dataset holds.
 pub const MAX_FRAMES: usize = 10_000_000;
 /// The most shapes a dataset's rig has.
@@ -188,6 +191,11 @@ pub struct View {
     pub encoding: ImageEncoding,
     /// Per-frame camera, model and light jitter (zero: every frame in the base view).
     pub jitter: RelativeJitter,
+    /// A patch: only the box `[x0, y0, x1, y1]` of the frame (frame units, y down), rendered
+    /// through a crop camera at `size²` as large as it fits ([`raster::Crop::covering`]);
+    /// `None` for the whole frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<[f32; 4]>,
 }
 
 impl View {
@@ -201,7 +209,37 @@ impl View {
             supersample: 1,
             encoding: ImageEncoding::LinearRgb8,
             jitter: RelativeJitter::default().scaled(0.0),
+            window: None,
         }
+    }
+
+    /// The patch of this view showing `bounds` of its frame at `size²` pixels.
+    pub fn windowed(self, bounds: [f32; 4], size: usize) -> Self {
+        Self { size, window: Some(bounds), ..self }
+    }
+
+    /// This view of the whole frame (its window dropped).
+    pub fn whole(self) -> Self {
+        Self { window: None, ..self }
+    }
+
+    /// The crop camera of the window, if any.
+    fn crop(&self) -> Result<Option<raster::Crop>> {
+        let Some(bounds) = self.window else { return Ok(None) };
+        let [x0, y0, x1, y1] = bounds;
+        let inside = |v: f32| v.is_finite() && (-WINDOW_REACH..=1.0 + WINDOW_REACH).contains(&v);
+        if !(bounds.iter().all(|&v| inside(v)) && x1 > x0 && y1 > y0) {
+            fail!(
+                Settings,
+                "window {bounds:?} is not a box of the frame (x0 < x1, y0 < y1, each within {} to {})",
+                -WINDOW_REACH,
+                1.0 + WINDOW_REACH
+            );
+        }
+        Ok(Some(
+            raster::Crop::covering(bounds, 1.0, self.size, self.size)
+                .map_err(|e| crate::Error::Settings(format!("window {bounds:?} at {}²: {e}", self.size)))?,
+        ))
     }
 
     /// This view with per-frame `jitter`.
@@ -256,6 +294,7 @@ impl View {
                 );
             }
         }
+        self.crop()?;
         Ok(())
     }
 
@@ -266,6 +305,8 @@ impl View {
         let settings = RenderSettings {
             shadows: self.shadows,
             supersample: self.supersample,
+            // A window `validate` refuses renders nothing: the renderer refuses its crop.
+            crop: self.crop().unwrap_or(Some(raster::Crop { full_width: 0, full_height: 0, x: 0, y: 0 })),
             ..RenderSettings::new(self.size, self.size)
         };
         RigView { rig, view: *self, scene, settings, jitter, centre }
@@ -281,6 +322,9 @@ impl std::fmt::Display for View {
         write!(f, "{}² images, {shadows}, framing v{}", self.size, self.framing)?;
         if self.supersample != 1 {
             write!(f, ", {}× supersampling", self.supersample)?;
+        }
+        if let Some([x0, y0, x1, y1]) = self.window {
+            write!(f, ", window {x0} {y0} {x1} {y1}")?;
         }
         match self.encoding {
             ImageEncoding::LinearRgb8 => Ok(()),
@@ -309,8 +353,17 @@ impl std::str::FromStr for View {
         let (Some(size), Some(shadows), Some(framing)) = (size, shadows, framing) else { return Err(bad()) };
         let mut view = Self { framing, ..Self::new(size, shadows) };
         for part in parts {
+            if let Some(bounds) = part.strip_prefix("window ") {
+                let values: Vec<f32> =
+                    bounds.split(' ').map(str::parse).collect::<Result<_, _>>().map_err(|_| bad())?;
+                match values[..] {
+                    [x0, y0, x1, y1] if view.window.is_none() => view.window = Some([x0, y0, x1, y1]),
+                    _ => return Err(bad()),
+                }
+                continue;
+            }
             match part.strip_suffix("× supersampling").and_then(|n| n.parse().ok()) {
-                Some(n) if view.supersample == 1 && n != 1 => view.supersample = n,
+                Some(n) if view.supersample == 1 && view.window.is_none() && n != 1 => view.supersample = n,
                 _ => return Err(bad()),
             }
         }
@@ -374,27 +427,6 @@ impl RigView<'_> {
             &self.scene(params),
             &self.settings,
         )?;
-        Ok(self.view.encoding.encode(&frame))
-    }
-
-    /// The view's image of `weights` inside `crop` (a window of a larger frame of this view,
-    /// [`raster::Crop`]), `side × side` pixels, encoded as the view's images are: a patch
-    /// rendered directly at its own resolution.
-    pub fn render_patch(
-        &self,
-        renderer: &mut Renderer,
-        weights: &[f32],
-        params: Option<&RenderParams>,
-        crop: raster::Crop,
-        side: usize,
-    ) -> Result<Vec<u8>> {
-        let positions = self.rig.evaluate(weights)?;
-        let settings = RenderSettings {
-            crop: Some(crop),
-            ..RenderSettings { width: side, height: side, ..self.settings }
-        };
-        let frame =
-            renderer.render(&Mesh::new(&positions, self.rig.triangles()), &self.scene(params), &settings)?;
         Ok(self.view.encoding.encode(&frame))
     }
 }

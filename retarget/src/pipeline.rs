@@ -362,9 +362,10 @@ pub fn train_reenact(
     run: &RunOptions,
 ) -> Result<TrainSummary> {
     let options = run.loop_options(dir, steps, "ReenactNet L1 reconstruction")?;
-    // Retargeting renders both rigs in one view: the networks must learn both in it.
+    // Retargeting renders both rigs in one view: the networks must learn both in it. Patches
+    // pair a region of each rig, each rig's own box.
     let (s, t) = (source.view().unjittered(), target.view().unjittered());
-    if s != t {
+    if s.whole() != t.whole() || s.window.is_some() != t.window.is_some() {
         fail!(Mismatch, "the source dataset is {s}, the target's {t}: render both in one view");
     }
     let device = trainkit::training_device();

@@ -49,10 +49,9 @@ pub struct Region {
 }
 
 impl Region {
-    /// The crop camera that renders this region's box at `side × side` pixels, as large as it
-    /// fits, from a frame of `aspect` (width / height; the views' frames are square).
-    pub fn crop(&self, side: usize, aspect: f32) -> Result<raster::Crop> {
-        Ok(raster::Crop::covering(self.bounds, aspect, side, side)?)
+    /// The patch view of this region: `view`'s frame inside the box, at `side²` pixels.
+    pub fn view(&self, view: &View, side: usize) -> View {
+        view.windowed(self.bounds, side)
     }
 
     /// Whether frame point `(x, y)` lies in the box.

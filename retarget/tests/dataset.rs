@@ -193,8 +193,67 @@ fn a_view_reads_back_from_its_text_and_old_texts_read_as_they_were_made() {
         "64² images, shadows, framing v2, 0× supersampling",
         "64² images, shadows, framing v2, 2× supersampling, 3× supersampling",
         "64² images, shadows, framing v2, sRGB",
+        "64² images, shadows, framing v2, window 0.1 0.2 0.5",
+        "64² images, shadows, framing v2, window 0.5 0.2 0.1 0.6",
+        "64² images, shadows, framing v2, window 0.1 NaN 0.5 0.6",
+        "64² images, shadows, framing v2, window 0.1 0.2 0.5 9",
+        "64² images, shadows, framing v2, window 0.1 0.2 0.5 0.6, window 0.1 0.2 0.5 0.6",
+        "64² images, shadows, framing v2, window 0.1 0.2 0.5 0.6, 2× supersampling",
     ] {
         assert!(bad.parse::<View>().is_err(), "{bad:?} parsed");
+    }
+}
+
+#[test]
+fn a_patch_dataset_is_the_whole_frames_poses_and_jitter_seen_through_its_window() {
+    let ada = blendshape::procedural::builtin("ada").unwrap();
+    let source = FrameSource::Sampled(ada.expression_space());
+    let whole = DatasetSpec { frames: 12, ..spec(5) };
+    let bounds = [0.2, 0.4, 0.8, 0.95];
+    let patch = DatasetSpec { view: whole.view.windowed(bounds, 32), ..whole.clone() };
+    let (a, b) = (temp_dir("whole"), temp_dir("patch"));
+    build(&ada.rig, &source, &whole, &a, None, |_, _| {}).unwrap();
+    let manifest = build(&ada.rig, &source, &patch, &b, None, |_, _| {}).unwrap();
+    assert_eq!(manifest.view.window, Some(bounds));
+    let (whole_files, patch_files) = (read_all(&a), read_all(&b));
+    assert_eq!(whole_files[1..], patch_files[1..], "the same weights and rendering parameters");
+    assert_eq!(patch_files[0].len(), 12 * 32 * 32 * 3);
+    // Each patch is the pixels of the whole frame, rendered as large as the crop's frame with the
+    // record's own jitter, inside the window.
+    let data = Dataset::open(&b).unwrap();
+    assert_eq!(data.view(), patch.view);
+    let crop = raster::Crop::covering(bounds, 1.0, 32, 32).unwrap();
+    let large = View { window: None, size: crop.full_width, ..patch.view }.on(&ada.rig);
+    let mut renderer = raster::Renderer::new();
+    let mut compared = 0;
+    for i in [0, 5, 11] {
+        let (weights, params) = (data.weights(i).unwrap(), data.params(i).unwrap());
+        let full = large.render(&mut renderer, &weights, Some(&params)).unwrap();
+        let image = data.image(i).unwrap();
+        let side = crop.full_width as i64;
+        for y in 0..32i64 {
+            for x in 0..32i64 {
+                let (fx, fy) = (x + crop.x, y + crop.y);
+                if (0..side).contains(&fx) && (0..side).contains(&fy) {
+                    let (p, f) = (((y * 32 + x) * 3) as usize, ((fy * side + fx) * 3) as usize);
+                    assert_eq!(image[p..p + 3], full[f..f + 3], "frame {i} pixel ({x}, {y})");
+                    compared += 1;
+                }
+            }
+        }
+    }
+    assert!(compared > 2000, "{compared} pixels compared");
+    // A window in a manifest is checked before anything renders.
+    let path = b.join("manifest.json");
+    let mut bad = serde_json::to_value(&manifest).unwrap();
+    bad["view"]["window"] = serde_json::json!([0.8, 0.4, 0.2, 0.95]);
+    std::fs::write(&path, serde_json::to_string_pretty(&bad).unwrap()).unwrap();
+    let err = format!("{:#}", Dataset::open(&b).unwrap_err());
+    assert!(err.contains("manifest.json") && err.contains("window"), "{err}");
+    // A whole-frame manifest names no window (manifests written before windows read the same).
+    assert!(!std::fs::read_to_string(a.join("manifest.json")).unwrap().contains("window"));
+    for dir in [a, b] {
+        let _ = std::fs::remove_dir_all(dir);
     }
 }
 
@@ -268,7 +327,37 @@ fn reenactnet_refuses_a_pair_rendered_in_two_views() {
         "{err}"
     );
     assert!(!out.join("checkpoint.ckpt").exists());
-    for dir in [a, b, out] {
+    // Patches pair a box of each rig; a patch does not pair with a whole frame.
+    let (pa, pb) = (temp_dir("pair-patch-a"), temp_dir("pair-patch-b"));
+    let patch = |bounds| DatasetSpec { frames: 4, view: View::new(24, true).windowed(bounds, 32), ..spec(2) };
+    build(
+        &ada.rig,
+        &FrameSource::Sampled(ada.expression_space()),
+        &patch([0.2, 0.5, 0.8, 0.9]),
+        &pa,
+        None,
+        |_, _| {},
+    )
+    .unwrap();
+    build(
+        &ben.rig,
+        &FrameSource::Sampled(ben.expression_space()),
+        &patch([0.1, 0.4, 0.9, 0.95]),
+        &pb,
+        None,
+        |_, _| {},
+    )
+    .unwrap();
+    let (pa_data, pb_data) = (Dataset::open(&pa).unwrap(), Dataset::open(&pb).unwrap());
+    let run = retarget::pipeline::RunOptions::default();
+    let err = retarget::pipeline::train_reenact(&a_data, &pb_data, scale.reenact_config(1), 2, &out, &run)
+        .unwrap_err();
+    assert!(matches!(err, retarget::Error::Mismatch(_)) && err.to_string().contains("window"), "{err}");
+    let summary =
+        retarget::pipeline::train_reenact(&pa_data, &pb_data, scale.reenact_config(1), 2, &out, &run)
+            .unwrap();
+    assert_eq!(summary.steps, 2);
+    for dir in [a, b, out, pa, pb] {
         let _ = std::fs::remove_dir_all(dir);
     }
 }

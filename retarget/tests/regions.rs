@@ -134,11 +134,14 @@ fn a_regions_patch_is_the_larger_views_pixels_in_its_box() {
     weights[shape(&ada, "eyeBlinkLeft")] = 0.5;
     let mut renderer = raster::Renderer::new();
     for region in &regions {
-        let crop = region.crop(48, 1.0).unwrap();
+        let patch_view = region.view(&view, 48);
+        let crop = raster::Crop::covering(region.bounds, 1.0, 48, 48).unwrap();
+        assert_eq!(patch_view.on(&ada).settings().crop, Some(crop));
         // The whole frame at the crop's size, in the same view: the patch is its window.
         let large = View { size: crop.full_width, ..view };
         let full = large.on(&ada).render(&mut renderer, &weights, None).unwrap();
-        let patch = view.on(&ada).render_patch(&mut renderer, &weights, None, crop, 48).unwrap();
+        let patch = patch_view.on(&ada).render(&mut renderer, &weights, None).unwrap();
+        assert_eq!(patch.len(), 48 * 48 * 3);
         let side = crop.full_width as i64;
         let mut differing = 0;
         for y in 0..48i64 {
@@ -157,5 +160,9 @@ fn a_regions_patch_is_the_larger_views_pixels_in_its_box() {
         assert!(px(x0) >= crop.x as f32 - 1.0 && px(x1) <= (crop.x + 48) as f32 + 1.0, "{region:?} {crop:?}");
         assert!(px(y0) >= crop.y as f32 - 1.0 && px(y1) <= (crop.y + 48) as f32 + 1.0, "{region:?} {crop:?}");
         assert!(crop.full_width > 64, "a region is smaller than the frame: {crop:?}");
+        // The patch view's text names its window and reads back.
+        let text = patch_view.to_string();
+        assert!(text.contains("window"), "{text}");
+        assert_eq!(text.parse::<View>().unwrap(), patch_view);
     }
 }
