@@ -1,0 +1,143 @@
+//! Experiment (issue #18, step 3): a ReenactNet on one region's patches, against the bundle's
+//! whole-face ReenactNet, on the figures `eval` prints before full runs.
+//!
+//! For a fitted bundle (`fit --out DIR`): finds and pairs both rigs' regions, builds the
+//! region's patch datasets beside the bundle's jitter-free ReenactNet datasets (same poses,
+//! seed and frames: `DIR/data/{source,target}-still-patch-R-S`), trains a ReenactNet on them with
+//! the recipe's settings and the bundle's seed (`DIR/models/reenactnet-patch-R-S`), all
+//! resumable. Then, on each take (names as ground truth), for the patch network and the
+//! bundle's whole-face network:
+//! - the shared latent: `E`'s codes of a frame's source render against those of its
+//!   ground-truth target render, paired vs unpaired, over the target codes' spread;
+//! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
+//!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
+//!
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE TAKE...`
+//! (REGION: `mouth`, `left-eye` or `right-eye`, as seen in the image; SIDE: patch pixels).
+
+use autoenc::{Identity, Reenactor};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
+use retarget::fit::{Bundle, Recipe, Role};
+use retarget::pipeline::{latent_agreement, train_reenact, RunOptions};
+use retarget::regions::{find_regions, pair_regions, Region};
+use std::path::{Path, PathBuf};
+
+fn main() -> retarget::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() < 5 {
+        eprintln!("usage: patch_reenact BUNDLE_DIR mouth|left-eye|right-eye SIDE TAKE...");
+        std::process::exit(2);
+    }
+    let dir = PathBuf::from(&args[1]);
+    let side: usize = args[3].parse().map_err(|_| retarget::Error::Input(format!("side `{}`", args[3])))?;
+    let bundle = Bundle::open(&dir)?;
+    let (source_spec, source) = bundle.rig(Role::Source, None)?;
+    let (target_spec, target) = bundle.rig(Role::Target, None)?;
+    let view: View = bundle.file.view.parse()?;
+    let started = std::time::Instant::now();
+    let (regions_s, regions_t) = (find_regions(&source, &view, 3)?, find_regions(&target, &view, 3)?);
+    let pairs = pair_regions(&regions_s, &regions_t)?;
+    // Regions come sorted top to bottom, then left to right in the image.
+    let which = match args[2].as_str() {
+        "mouth" => 2,
+        "right-eye" => {
+            (0..2).min_by(|&a, &b| regions_s[a].centre[0].total_cmp(&regions_s[b].centre[0])).unwrap()
+        }
+        "left-eye" => {
+            (0..2).max_by(|&a, &b| regions_s[a].centre[0].total_cmp(&regions_s[b].centre[0])).unwrap()
+        }
+        other => return Err(retarget::Error::Input(format!("region `{other}`"))),
+    };
+    let (rs, rt): (&Region, &Region) = (&regions_s[which], &regions_t[pairs[which]]);
+    println!(
+        "{} region: source box side {:.2}, target {:.2} (of the frame); {:.1} s",
+        args[2],
+        rs.bounds[2] - rs.bounds[0],
+        rt.bounds[2] - rt.bounds[0],
+        started.elapsed().as_secs_f64()
+    );
+    let (view_s, view_t) = (rs.view(&view, side), rt.view(&view, side));
+    let recipe = Recipe::named(&bundle.file.recipe)?;
+    let seed = bundle.file.seed;
+    let run = RunOptions { resume: true, ..Default::default() };
+    let patch_data = |rig: &blendshape::Rig, spec: &retarget::RigSpec, patch: View, name: &str| {
+        let space = spec.expression_space(rig)?;
+        let spec = DatasetSpec { frames: recipe.frames, seed, view: patch };
+        let out = dir.join("data").join(format!("{name}-still-patch-{}-{side}", args[2]));
+        build(rig, &FrameSource::Mixture(space, recipe.poses), &spec, &out, None, |_, _| {})?;
+        Dataset::open(&out)
+    };
+    let data_s = patch_data(&source, &source_spec, view_s, "source")?;
+    let data_t = patch_data(&target, &target_spec, view_t, "target")?;
+    println!("patch datasets: {:.0} s", started.elapsed().as_secs_f64());
+    let model = dir.join("models").join(format!("reenactnet-patch-{}-{side}", args[2]));
+    let config = autoenc::ReenactTrainConfig {
+        align_source: recipe.align_source,
+        network: autoenc::ReenactNetConfig { image_size: side, ..recipe.scale.reenact_config(seed).network },
+        ..recipe.scale.reenact_config(seed)
+    };
+    let summary = train_reenact(&data_s, &data_t, config, recipe.reenact_steps, &model, &run)?;
+    println!(
+        "patch ReenactNet: {} steps, {:.0} images/s; {:.0} s in all",
+        summary.steps,
+        summary.images_per_second,
+        started.elapsed().as_secs_f64()
+    );
+    let device = trainkit::cpu_device();
+    let patch_net = Reenactor::load(&model.join("checkpoint.ckpt"), &device)?;
+    let whole_net = Reenactor::load(&bundle.models().reenact, &device)?;
+    let truth = retarget::eval::GroundTruth::by_names(&source, &target);
+    println!("take | network | latent paired / unpaired | reenacted MAE where it shows (neutral's)");
+    for take_path in &args[4..] {
+        let take = retarget::read_take(Path::new(take_path), 60.0, &source)?;
+        let frames = take.on_rig.frame_count();
+        let mut target_weights = vec![0.0; target.shape_count()];
+        let poses: Vec<(Vec<f32>, Vec<f32>)> = (0..frames)
+            .map(|f| {
+                truth.map.apply(take.on_rig.frame(f), &mut target_weights);
+                (take.on_rig.frame(f).to_vec(), target_weights.clone())
+            })
+            .collect();
+        for (name, net, vs, vt) in [("patch", &patch_net, view_s, view_t), ("whole", &whole_net, view, view)]
+        {
+            let (on_s, on_t) = (vs.on(&source), vt.on(&target));
+            let mut renderer = raster::Renderer::new();
+            let mut images_s = Vec::new();
+            let mut images_t = Vec::new();
+            for (ws, wt) in &poses {
+                images_s.push(on_s.render(&mut renderer, ws, None)?);
+                images_t.push(on_t.render(&mut renderer, wt, None)?);
+            }
+            let neutral = on_t.render(&mut renderer, &vec![0.0; target.shape_count()], None)?;
+            let codes_s = net.encode_rgb(&images_s, Identity::Source)?;
+            let codes_t = net.encode_rgb(&images_t, Identity::Target)?;
+            let latent = latent_agreement(&codes_s, &codes_t);
+            let reenacted = net.translate_rgb(&images_s, Identity::Target)?;
+            let (mut ours, mut still, mut n) = (0.0f64, 0.0f64, 0usize);
+            for (truth, made) in images_t.iter().zip(&reenacted) {
+                for p in 0..truth.len() / 3 {
+                    let px = |img: &[u8]| [img[3 * p], img[3 * p + 1], img[3 * p + 2]];
+                    let (t, z) = (px(truth), px(&neutral));
+                    if t.iter().zip(&z).any(|(a, b)| a.abs_diff(*b) > 2) {
+                        let m = px(made);
+                        for c in 0..3 {
+                            ours += (t[c] as f64 - m[c] as f64).abs() / 255.0;
+                            still += (t[c] as f64 - z[c] as f64).abs() / 255.0;
+                        }
+                        n += 3;
+                    }
+                }
+            }
+            let n = n.max(1) as f64;
+            println!(
+                "{} | {name} | {:.3} / {:.3} | {:.4} ({:.4})",
+                Path::new(take_path).file_stem().map(|s| s.to_string_lossy()).unwrap_or_default(),
+                latent.paired,
+                latent.unpaired,
+                ours / n,
+                still / n
+            );
+        }
+    }
+    Ok(())
+}
