@@ -2,7 +2,10 @@
 //! pixels inside the window — forward bit for bit, backward to rounding.
 
 use glam::Vec3;
-use raster::{Camera, Crop, FovAxis, Mesh, RenderSettings, Renderer, Scene};
+use raster::{Crop, Mesh, RenderSettings, Renderer};
+
+mod common;
+use common::scene_for;
 
 fn ada_expression() -> (blendshape::Rig, Vec<[f32; 3]>) {
     let rig = blendshape::procedural::builtin("ada").unwrap().rig;
@@ -12,15 +15,6 @@ fn ada_expression() -> (blendshape::Rig, Vec<[f32; 3]>) {
     }
     let posed = rig.evaluate(&weights).unwrap();
     (rig, posed)
-}
-
-fn scene_for(rig: &blendshape::Rig) -> Scene {
-    let (lo, hi) = rig.bounds();
-    let centre = (Vec3::from(lo) + Vec3::from(hi)) * 0.5;
-    let mut scene =
-        Scene::new(Camera::look_at(centre + Vec3::new(0.0, 0.0, 45.0), centre, Vec3::Y, 0.5, FovAxis::Y));
-    scene.light.position = centre + Vec3::new(-20.0, 25.0, 30.0);
-    scene
 }
 
 /// The window `[x, x + w) × [y, y + h)` of a frame, pixels outside the frame as background.

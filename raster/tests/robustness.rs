@@ -1,20 +1,14 @@
 //! Determinism across thread counts and behaviour on bad input.
 
 use glam::Vec3;
-use raster::{Camera, FovAxis, Mesh, RenderError, RenderSettings, Renderer, Scene};
+use raster::{Camera, FovAxis, Mesh, RenderError, RenderSettings, Renderer};
 use std::path::Path;
+
+mod common;
+use common::scene_for;
 
 fn ada() -> blendshape::Rig {
     blendshape::procedural::builtin("ada").unwrap().rig
-}
-
-fn scene_for(rig: &blendshape::Rig) -> Scene {
-    let (lo, hi) = rig.bounds();
-    let centre = (Vec3::from(lo) + Vec3::from(hi)) * 0.5;
-    let mut scene =
-        Scene::new(Camera::look_at(centre + Vec3::new(0.0, 0.0, 45.0), centre, Vec3::Y, 0.5, FovAxis::Y));
-    scene.light.position = centre + Vec3::new(-20.0, 25.0, 30.0);
-    scene
 }
 
 #[test]

@@ -631,6 +631,24 @@ impl Records {
     }
 }
 
+/// Errors with how far the dataset in `dir` got when `stop` is set (what is on disk resumes).
+fn check_stop(
+    stop: Option<&std::sync::atomic::AtomicBool>,
+    manifest: &DatasetManifest,
+    dir: &Path,
+) -> Result<()> {
+    if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+        fail!(
+            Stopped,
+            "stopped after {} of {} frames of {}: run the command again to resume",
+            manifest.frames_done,
+            manifest.frames,
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
 /// Builds (or resumes) the dataset of `rig` in `dir`. `progress(done, total)` is called after
 /// every chunk. When `stop` is set, returns after the current chunk with an error saying how
 /// far it got (what is on disk resumes). Returns the final manifest.
@@ -733,15 +751,7 @@ pub fn build(
     let view = spec.view.on(rig);
     progress(manifest.frames_done, spec.frames);
     while manifest.frames_done < spec.frames {
-        if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
-            fail!(
-                Stopped,
-                "stopped after {} of {} frames of {}: run the command again to resume",
-                manifest.frames_done,
-                spec.frames,
-                dir.display()
-            );
-        }
+        check_stop(stop, &manifest, dir)?;
         let chunk: Vec<usize> =
             (manifest.frames_done..(manifest.frames_done + CHUNK).min(spec.frames)).collect();
         let rendered: Vec<(Vec<u8>, RenderParams)> = chunk
@@ -798,15 +808,7 @@ pub fn derive(
     let mut records = Records::open(dir, &manifest)?;
     progress(manifest.frames_done, manifest.frames);
     while manifest.frames_done < manifest.frames {
-        if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
-            fail!(
-                Stopped,
-                "stopped after {} of {} frames of {}",
-                manifest.frames_done,
-                manifest.frames,
-                dir.display()
-            );
-        }
+        check_stop(stop, &manifest, dir)?;
         let chunk: Vec<usize> =
             (manifest.frames_done..(manifest.frames_done + 8 * CHUNK).min(manifest.frames)).collect();
         let inputs: Vec<Vec<u8>> = chunk.iter().map(|&i| from.image(i)).collect::<Result<_>>()?;
