@@ -12,8 +12,9 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE TAKE...`
-//! (REGION: `mouth`, `left-eye` or `right-eye`, as seen in the image; SIDE: patch pixels).
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] TAKE...`
+//! (REGION: `mouth`, `left-eye` or `right-eye`, as seen in the image; SIDE: patch pixels;
+//! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`).
 
 use autoenc::{Identity, Reenactor};
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
@@ -29,6 +30,8 @@ fn main() -> retarget::Result<()> {
         std::process::exit(2);
     }
     let dir = PathBuf::from(&args[1]);
+    let align = args[4] != "--no-align";
+    let takes = &args[if align { 4 } else { 5 }..];
     let side: usize = args[3].parse().map_err(|_| retarget::Error::Input(format!("side `{}`", args[3])))?;
     let bundle = Bundle::open(&dir)?;
     let (source_spec, source) = bundle.rig(Role::Source, None)?;
@@ -70,9 +73,10 @@ fn main() -> retarget::Result<()> {
     let data_s = patch_data(&source, &source_spec, view_s, "source")?;
     let data_t = patch_data(&target, &target_spec, view_t, "target")?;
     println!("patch datasets: {:.0} s", started.elapsed().as_secs_f64());
-    let model = dir.join("models").join(format!("reenactnet-patch-{}-{side}", args[2]));
+    let suffix = if align { "" } else { "-no-align" };
+    let model = dir.join("models").join(format!("reenactnet-patch-{}-{side}{suffix}", args[2]));
     let config = autoenc::ReenactTrainConfig {
-        align_source: recipe.align_source,
+        align_source: recipe.align_source && align,
         network: autoenc::ReenactNetConfig { image_size: side, ..recipe.scale.reenact_config(seed).network },
         ..recipe.scale.reenact_config(seed)
     };
@@ -88,7 +92,7 @@ fn main() -> retarget::Result<()> {
     let whole_net = Reenactor::load(&bundle.models().reenact, &device)?;
     let truth = retarget::eval::GroundTruth::by_names(&source, &target);
     println!("take | network | latent paired / unpaired | reenacted MAE where it shows (neutral's)");
-    for take_path in &args[4..] {
+    for take_path in takes {
         let take = retarget::read_take(Path::new(take_path), 60.0, &source)?;
         let frames = take.on_rig.frame_count();
         let mut target_weights = vec![0.0; target.shape_count()];
