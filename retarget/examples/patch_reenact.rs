@@ -12,9 +12,10 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] TAKE...`
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] TAKE...`
 //! (REGION: `mouth`, `left-eye` or `right-eye`, as seen in the image; SIDE: patch pixels;
-//! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`).
+//! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
+//! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
 use autoenc::{Identity, Reenactor};
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
@@ -30,8 +31,9 @@ fn main() -> retarget::Result<()> {
         std::process::exit(2);
     }
     let dir = PathBuf::from(&args[1]);
-    let align = args[4] != "--no-align";
-    let takes = &args[if align { 4 } else { 5 }..];
+    let flag = |name: &str| args[4..].iter().any(|a| a == name);
+    let (align, matched) = (!flag("--no-align"), flag("--matched"));
+    let takes: Vec<&String> = args[4..].iter().filter(|a| !a.starts_with("--")).collect();
     let side: usize = args[3].parse().map_err(|_| retarget::Error::Input(format!("side `{}`", args[3])))?;
     let bundle = Bundle::open(&dir)?;
     let (source_spec, source) = bundle.rig(Role::Source, None)?;
@@ -59,21 +61,30 @@ fn main() -> retarget::Result<()> {
         rt.bounds[2] - rt.bounds[0],
         started.elapsed().as_secs_f64()
     );
-    let (view_s, view_t) = (rs.view(&view, side), rt.view(&view, side));
+    let (view_s, view_t) = if matched {
+        let (boxes_s, boxes_t) = retarget::regions::matched_boxes(&regions_s, &regions_t, &pairs)?;
+        println!("matched boxes: source {:?}, target {:?}", boxes_s[which], boxes_t[pairs[which]]);
+        (view.windowed(boxes_s[which], side), view.windowed(boxes_t[pairs[which]], side))
+    } else {
+        (rs.view(&view, side), rt.view(&view, side))
+    };
+    view_s.validate()?;
+    view_t.validate()?;
     let recipe = Recipe::named(&bundle.file.recipe)?;
     let seed = bundle.file.seed;
     let run = RunOptions { resume: true, ..Default::default() };
     let patch_data = |rig: &blendshape::Rig, spec: &retarget::RigSpec, patch: View, name: &str| {
         let space = spec.expression_space(rig)?;
         let spec = DatasetSpec { frames: recipe.frames, seed, view: patch };
-        let out = dir.join("data").join(format!("{name}-still-patch-{}-{side}", args[2]));
+        let kind = if matched { "-matched" } else { "" };
+        let out = dir.join("data").join(format!("{name}-still-patch-{}-{side}{kind}", args[2]));
         build(rig, &FrameSource::Mixture(space, recipe.poses), &spec, &out, None, |_, _| {})?;
         Dataset::open(&out)
     };
     let data_s = patch_data(&source, &source_spec, view_s, "source")?;
     let data_t = patch_data(&target, &target_spec, view_t, "target")?;
     println!("patch datasets: {:.0} s", started.elapsed().as_secs_f64());
-    let suffix = if align { "" } else { "-no-align" };
+    let suffix = format!("{}{}", if align { "" } else { "-no-align" }, if matched { "-matched" } else { "" });
     let model = dir.join("models").join(format!("reenactnet-patch-{}-{side}{suffix}", args[2]));
     let config = autoenc::ReenactTrainConfig {
         align_source: recipe.align_source && align,

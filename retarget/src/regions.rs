@@ -364,15 +364,7 @@ pub fn pair_regions(a: &[Region], b: &[Region]) -> Result<Vec<usize>> {
         fail!(Mismatch, "{} regions do not pair with {} (1 to {MAX_REGIONS} each)", a.len(), b.len());
     }
     let layout = |regions: &[Region]| -> Vec<[f32; 2]> {
-        let n = regions.len() as f32;
-        let mean = regions.iter().fold([0.0f32; 2], |m, r| [m[0] + r.centre[0] / n, m[1] + r.centre[1] / n]);
-        let spread = (regions
-            .iter()
-            .map(|r| (r.centre[0] - mean[0]).powi(2) + (r.centre[1] - mean[1]).powi(2))
-            .sum::<f32>()
-            / n)
-            .sqrt()
-            .max(1e-6);
+        let (mean, spread) = layout_frame(regions);
         regions.iter().map(|r| [(r.centre[0] - mean[0]) / spread, (r.centre[1] - mean[1]) / spread]).collect()
     };
     let (la, lb) = (layout(a), layout(b));
@@ -391,6 +383,52 @@ pub fn pair_regions(a: &[Region], b: &[Region]) -> Result<Vec<usize>> {
         }
     });
     Ok(best.expect("at least one permutation").1)
+}
+
+/// The mean of the regions' centres and their spread about it (root mean square distance): a
+/// face's position and size in the frame, without landmarks.
+fn layout_frame(regions: &[Region]) -> ([f32; 2], f32) {
+    let n = regions.len().max(1) as f32;
+    let mean = regions.iter().fold([0.0f32; 2], |m, r| [m[0] + r.centre[0] / n, m[1] + r.centre[1] / n]);
+    let spread = (regions
+        .iter()
+        .map(|r| (r.centre[0] - mean[0]).powi(2) + (r.centre[1] - mean[1]).powi(2))
+        .sum::<f32>()
+        / n)
+        .sqrt()
+        .max(1e-6);
+    (mean, spread)
+}
+
+/// Boxes for paired regions (`pairs` from [`pair_regions`]) that show the same part of each
+/// face: each pair's two boxes are square, centred on their regions' centres (where the
+/// change is), and of one size relative to each face's [`layout_frame`] spread — the smallest
+/// that holds both regions' own boxes. Patches of two rigs then differ by the faces'
+/// proportions, not by where each region's box happened to end.
+pub fn matched_boxes(a: &[Region], b: &[Region], pairs: &[usize]) -> Result<(Vec<[f32; 4]>, Vec<[f32; 4]>)> {
+    if a.len() != b.len() || pairs.len() != a.len() || pairs.iter().any(|&j| j >= b.len()) {
+        fail!(Mismatch, "{} regions, {} regions and {} pairs do not match", a.len(), b.len(), pairs.len());
+    }
+    let (spread_a, spread_b) = (layout_frame(a).1, layout_frame(b).1);
+    // Half the side a box centred on `r.centre` needs to hold `r`'s own box.
+    let reach = |r: &Region| {
+        let [x0, y0, x1, y1] = r.bounds;
+        let [cx, cy] = r.centre;
+        (cx - x0).max(x1 - cx).max(cy - y0).max(y1 - cy)
+    };
+    let square = |c: [f32; 2], half: f32| [c[0] - half, c[1] - half, c[0] + half, c[1] + half];
+    let (mut boxes_a, mut boxes_b) = (Vec::new(), Vec::new());
+    for (ra, &j) in a.iter().zip(pairs) {
+        let rb = &b[j];
+        let relative = (reach(ra) / spread_a).max(reach(rb) / spread_b);
+        boxes_a.push(square(ra.centre, relative * spread_a));
+        boxes_b.push(square(rb.centre, relative * spread_b));
+    }
+    let mut in_b_order = vec![[0.0; 4]; b.len()];
+    for (i, &j) in pairs.iter().enumerate() {
+        in_b_order[j] = boxes_b[i];
+    }
+    Ok((boxes_a, in_b_order))
 }
 
 fn permutations(items: &mut [usize], at: usize, visit: &mut impl FnMut(&[usize])) {

@@ -166,3 +166,45 @@ fn a_regions_patch_is_the_larger_views_pixels_in_its_box() {
         assert_eq!(text.parse::<View>().unwrap(), patch_view);
     }
 }
+
+#[test]
+fn matched_boxes_show_the_same_part_of_each_face() {
+    let (ada, ben) = (
+        blendshape::procedural::builtin("ada").unwrap().rig,
+        blendshape::procedural::builtin("ben").unwrap().rig,
+    );
+    let view = View::new(64, true);
+    let (a, b) = (find_regions(&ada, &view, 3).unwrap(), find_regions(&ben, &view, 3).unwrap());
+    let pairs = pair_regions(&a, &b).unwrap();
+    let (boxes_a, boxes_b) = retarget::regions::matched_boxes(&a, &b, &pairs).unwrap();
+    let spread = |regions: &[Region]| {
+        let n = regions.len() as f32;
+        let mean = |k: usize| regions.iter().map(|r| r.centre[k]).sum::<f32>() / n;
+        (regions
+            .iter()
+            .map(|r| (r.centre[0] - mean(0)).powi(2) + (r.centre[1] - mean(1)).powi(2))
+            .sum::<f32>()
+            / n)
+            .sqrt()
+    };
+    let ratio = spread(&b) / spread(&a);
+    for (i, &j) in pairs.iter().enumerate() {
+        let (ba, bb) = (boxes_a[i], boxes_b[j]);
+        // Square, centred on the region's change, holding the region's own box.
+        for (bx, r) in [(ba, &a[i]), (bb, &b[j])] {
+            assert!(((bx[2] - bx[0]) - (bx[3] - bx[1])).abs() < 1e-5, "{bx:?}");
+            assert!(
+                ((bx[0] + bx[2]) * 0.5 - r.centre[0]).abs() < 1e-5
+                    && ((bx[1] + bx[3]) * 0.5 - r.centre[1]).abs() < 1e-5
+            );
+            let [x0, y0, x1, y1] = r.bounds;
+            assert!(
+                bx[0] <= x0 + 1e-6 && bx[1] <= y0 + 1e-6 && bx[2] >= x1 - 1e-6 && bx[3] >= y1 - 1e-6,
+                "{bx:?} {r:?}"
+            );
+        }
+        // One size relative to each face.
+        assert!(((bb[2] - bb[0]) / (ba[2] - ba[0]) - ratio).abs() < 1e-4, "{ba:?} {bb:?} {ratio}");
+    }
+    assert!(retarget::regions::matched_boxes(&a, &b, &pairs[..2]).is_err());
+}
