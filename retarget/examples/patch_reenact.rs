@@ -13,7 +13,8 @@
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
 //! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] TAKE...`
-//! (REGION: `mouth`, `left-eye` or `right-eye`, as seen in the image; SIDE: patch pixels;
+//! (REGION: `mouth`, `left-eye` or `right-eye`, the face's own sides — its left eye is on the
+//! image's right; SIDE: patch pixels;
 //! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
 //! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
