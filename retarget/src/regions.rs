@@ -34,6 +34,9 @@ pub const REGION_PAD: f32 = 0.1;
 /// The most regions [`find_regions`] makes (pairing tries every permutation).
 pub const MAX_REGIONS: usize = 6;
 
+/// A box of the frame, `[x0, y0, x1, y1]` in frame units (0..1, y down).
+pub type FrameBox = [f32; 4];
+
 /// One region of a rig's frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Region {
@@ -405,7 +408,7 @@ fn layout_frame(regions: &[Region]) -> ([f32; 2], f32) {
 /// change is), and of one size relative to each face's [`layout_frame`] spread — the smallest
 /// that holds both regions' own boxes. Patches of two rigs then differ by the faces'
 /// proportions, not by where each region's box happened to end.
-pub fn matched_boxes(a: &[Region], b: &[Region], pairs: &[usize]) -> Result<(Vec<[f32; 4]>, Vec<[f32; 4]>)> {
+pub fn matched_boxes(a: &[Region], b: &[Region], pairs: &[usize]) -> Result<(Vec<FrameBox>, Vec<FrameBox>)> {
     if a.len() != b.len() || pairs.len() != a.len() || pairs.iter().any(|&j| j >= b.len()) {
         fail!(Mismatch, "{} regions, {} regions and {} pairs do not match", a.len(), b.len(), pairs.len());
     }
