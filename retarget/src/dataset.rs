@@ -431,38 +431,49 @@ impl RigView<'_> {
     }
 }
 
+/// FNV-1a, fed in pieces.
+struct Fnv1a(u64);
+
+impl Fnv1a {
+    fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+
+    fn eat(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.0 ^= *b as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+
+    fn hex(&self) -> String {
+        format!("{:016x}", self.0)
+    }
+}
+
 /// FNV-1a of `bytes` (hex).
 pub fn bytes_hash(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= *b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    let mut h = Fnv1a::new();
+    h.eat(bytes);
+    h.hex()
 }
 
 /// FNV-1a over the rig's neutral, triangles, shape names and offsets.
 pub fn rig_hash(rig: &Rig) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for b in bytes {
-            h ^= *b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    };
+    let mut h = Fnv1a::new();
     for p in rig.neutral().iter().flatten() {
-        eat(&p.to_le_bytes());
+        h.eat(&p.to_le_bytes());
     }
     for i in rig.triangles().iter().flatten() {
-        eat(&i.to_le_bytes());
+        h.eat(&i.to_le_bytes());
     }
     for shape in rig.shapes() {
-        eat(shape.name.as_bytes());
+        h.eat(shape.name.as_bytes());
         for d in shape.delta.to_dense(rig.vertex_count()).iter().flatten() {
-            eat(&d.to_le_bytes());
+            h.eat(&d.to_le_bytes());
         }
     }
-    format!("{h:016x}")
+    h.hex()
 }
 
 /// Manifest format version: 3 stores the [`View`] whole (v2 had its fields at the top level and
