@@ -16,6 +16,8 @@
 //! - [`align`]: registers the source rig's renders onto the target's layout from where each
 //!   rig's images vary (no correspondences), applied inside the network when
 //!   `ReenactTrainConfig::align_source` is set.
+//! - [`warp`]: DeepFaceLab's random warp of the encoder's inputs, set by
+//!   `ReenactTrainConfig::random_warp`.
 //! - [`Reenactor`]: a trained network loaded from its checkpoint for inference.
 //! - [`layers`]: the network's layers as burn backend extensions with their own backward pass
 //!   (convolutions on NHWC maps, one batched GEMM per product, bias and LeakyReLU fused), over
@@ -36,6 +38,7 @@ pub mod align;
 pub mod layers;
 mod model;
 mod train;
+pub mod warp;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
 pub use train::{

@@ -153,6 +153,12 @@ pub struct ReenactTrainConfig {
     /// every pixel at weight 1.
     #[serde(default)]
     pub expression_focus: f32,
+    /// Strength of DeepFaceLab's random warp of the encoder's inputs ([`crate::warp`]): the
+    /// standard deviation of the warp grid's control-point shifts as a share of its cell
+    /// (DeepFaceLab's is 0.24). The decoders still reconstruct the unwarped images. 0 (the
+    /// paper's, the default, and what checkpoints from before it existed read as) warps nothing.
+    #[serde(default)]
+    pub random_warp: f32,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -170,6 +176,7 @@ impl Default for ReenactTrainConfig {
             latent_match: 0.0,
             align_source: false,
             expression_focus: 0.0,
+            random_warp: 0.0,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -196,7 +203,7 @@ pub fn reconstruction_loss_with(
     target: Tensor<4>,
     loss: ReconLoss,
 ) -> [Tensor<1>; 3] {
-    let terms = reconstruction_terms(net, source, target, loss, None);
+    let terms = reconstruction_terms(net, None, source, target, loss, None);
     [terms.source.clone() + terms.target.clone(), terms.source, terms.target]
 }
 
@@ -241,18 +248,22 @@ struct ReconstructionTerms {
 }
 
 /// One encoder pass over both batches (the encoder is shared, and a batch of 2B runs faster
-/// than two of B), each decoder's output against its batch in the network's layout.
+/// than two of B), each decoder's output against its batch in the network's layout. `inputs`
+/// are what the encoder sees in place of `source` and `target` (their random warps), when given.
 fn reconstruction_terms(
     net: &ReenactNet,
+    inputs: Option<[Tensor<4>; 2]>,
     source: Tensor<4>,
     target: Tensor<4>,
     loss: ReconLoss,
     focus: Option<&FocusMaps>,
 ) -> ReconstructionTerms {
     let b = source.dims()[0];
+    let [source_input, target_input] = inputs.unwrap_or_else(|| [source.clone(), target.clone()]);
     let source = net.to_network_layout(source, Identity::Source);
+    let source_input = net.to_network_layout(source_input, Identity::Source);
     let centred = Tensor::cat(
-        vec![source.clone() - net.mean_of(Identity::Source), target.clone() - net.mean_of(Identity::Target)],
+        vec![source_input - net.mean_of(Identity::Source), target_input - net.mean_of(Identity::Target)],
         0,
     );
     let latent = net.encode_centred(centred);
@@ -302,14 +313,23 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
 /// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
 /// optimised total is `recon + latent_match · latent_gap`. With `focus` (the trainer builds it
 /// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
+/// With `config.random_warp > 0` the encoder sees the batches warped by the fields drawn from
+/// `warp_seed` ([`crate::warp::warp_batch`]; the trainer passes one per step).
 pub fn training_losses(
     net: &ReenactNet,
     source: Tensor<4>,
     target: Tensor<4>,
     config: &ReenactTrainConfig,
     focus: Option<&FocusMaps>,
+    warp_seed: u64,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
-    let terms = reconstruction_terms(net, source, target, config.recon, focus);
+    let inputs = (config.random_warp > 0.0).then(|| {
+        [
+            warped(&source, config.random_warp, warp_seed ^ 0x5),
+            warped(&target, config.random_warp, warp_seed ^ 0x7),
+        ]
+    });
+    let terms = reconstruction_terms(net, inputs, source, target, config.recon, focus);
     let (ls, lt) = (terms.source, terms.target);
     let recon = ls.clone() + lt.clone();
     if config.latent_match > 0.0 {
@@ -319,6 +339,14 @@ pub fn training_losses(
     } else {
         (recon.clone(), vec![recon, ls, lt])
     }
+}
+
+/// `images` (`[B, 3, S, S]`) under [`crate::warp::warp_batch`].
+fn warped(images: &Tensor<4>, strength: f32, seed: u64) -> Tensor<4> {
+    let dims = images.dims();
+    let mut values: Vec<f32> = images.to_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
+    crate::warp::warp_batch(&mut values, dims[3], strength, seed);
+    Tensor::from_data(burn::tensor::TensorData::new(values, dims), &images.device())
 }
 
 /// A ReenactNet with its optimizer and data, for [`trainkit::train`].
@@ -365,6 +393,12 @@ impl<'a> ReenactTrainer<'a> {
             return Err(TrainError::Config(format!(
                 "the expression-focus weight must be finite and ≥ 0, not {}",
                 config.expression_focus
+            )));
+        }
+        if !(config.random_warp.is_finite() && (0.0..=1.0).contains(&config.random_warp)) {
+            return Err(TrainError::Config(format!(
+                "the random-warp strength must be in [0, 1] (a share of the warp grid's cell), not {}",
+                config.random_warp
             )));
         }
         if matches!(config.recon, ReconLoss::L1Dssim { .. })
@@ -458,7 +492,9 @@ impl Trainable for ReenactTrainer<'_> {
         let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
         let model = self.model.take().expect("model present between steps");
-        let (total, terms) = training_losses(&model, source, target, &self.config, self.focus.as_ref());
+        let warp_seed = self.config.seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        let (total, terms) =
+            training_losses(&model, source, target, &self.config, self.focus.as_ref(), warp_seed);
         let grads = total.backward();
         let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {

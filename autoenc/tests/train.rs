@@ -41,6 +41,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
         latent_match: 0.0,
         align_source: false,
         expression_focus: 0.0,
+        random_warp: 0.0,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -82,6 +83,17 @@ fn loss_falls_and_checkpoints_reload_bit_for_bit() {
 
 #[test]
 fn resume_equals_an_uninterrupted_run() {
+    resume_equals_an_uninterrupted_run_with(tiny_config(9));
+}
+
+#[test]
+fn resume_under_the_random_warp_equals_an_uninterrupted_run() {
+    // The warp of each step is drawn from (seed, step), so a resumed run sees the same warps.
+    resume_equals_an_uninterrupted_run_with(ReenactTrainConfig { random_warp: 0.24, ..tiny_config(9) });
+}
+
+fn resume_equals_an_uninterrupted_run_with(config: ReenactTrainConfig) {
+    let tiny_config = |_| config.clone();
     let (source, target) = (renders("ada", 12, 4), renders("cleo", 10, 5));
     let device = trainkit::training_device();
     let straight = tempfile::tempdir().unwrap();
@@ -238,6 +250,7 @@ fn negative_or_nan_loss_weights_are_config_errors() {
         for (config, named) in [
             (ReenactTrainConfig { latent_match: bad, ..tiny_config(0) }, "latent-matching"),
             (ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) }, "expression-focus"),
+            (ReenactTrainConfig { random_warp: bad, ..tiny_config(0) }, "random-warp"),
         ] {
             let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
             assert!(matches!(&err, TrainError::Config(m) if m.contains(named)), "{err}");
@@ -345,6 +358,60 @@ fn expression_focus_lowers_the_error_where_the_images_vary() {
          {plain_all:.4}, focused {focused_region:.4} / {focused_all:.4}"
     );
     assert!(focused_region < 0.8 * plain_region, "focused {focused_region} vs plain {plain_region}");
+}
+
+#[test]
+fn the_random_warp_reaches_the_encoder_only() {
+    // The training loss under the warp against its naive definition: the encoder sees each
+    // image warped in its own layout (before the source's alignment), and each decoder's output
+    // is compared with the unwarped image.
+    use autoenc::align::{Alignment, AxisMap};
+    use autoenc::Identity;
+    use burn::tensor::{Tensor, TensorData};
+    let (source, target) = (renders("ada", 6, 1), renders("ben", 6, 2));
+    let cpu = trainkit::cpu_device();
+    let all: Vec<usize> = (0..6).collect();
+    let mut config = ReenactTrainConfig { random_warp: 0.24, ..tiny_config(4) };
+    config.network.source_alignment = Some(Alignment {
+        rows: AxisMap { scale: 0.9, offset: 1.5 },
+        columns: AxisMap { scale: 1.1, offset: -2.0 },
+    });
+    // A few steps in, so the decoders' outputs depend on the codes.
+    let dir = tempfile::tempdir().unwrap();
+    let mut trainer =
+        ReenactTrainer::new(config.clone(), &source, &target, &trainkit::training_device()).unwrap();
+    trainer.run(&options(dir.path(), 40)).unwrap();
+    let net = burn::module::Module::valid(trainer.model());
+    let (s, t) = (
+        trainkit::batch_tensor(&source, &all, &cpu).unwrap(),
+        trainkit::batch_tensor(&target, &all, &cpu).unwrap(),
+    );
+    let seed = 77;
+    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), &config, None, seed);
+    let warp = |x: &Tensor<4>, seed: u64| {
+        let mut values: Vec<f32> = x.to_data().iter::<f32>().collect();
+        autoenc::warp::warp_batch(&mut values, SIZE, 0.24, seed);
+        Tensor::<4>::from_data(TensorData::new(values, x.dims()), &cpu)
+    };
+    let l1 = |a: Tensor<4>, b: Tensor<4>| -> f32 { (a - b).abs().mean().into_scalar() };
+    let naive_s = l1(
+        net.decode_aligned(net.encode(warp(&s, seed ^ 0x5), Identity::Source), Identity::Source),
+        net.to_network_layout(s.clone(), Identity::Source),
+    );
+    let naive_t = l1(
+        net.decode_aligned(net.encode(warp(&t, seed ^ 0x7), Identity::Target), Identity::Target),
+        t.clone(),
+    );
+    let got: Vec<f32> = terms.iter().map(|x| x.clone().into_scalar()).collect();
+    for (name, got, want) in [("source", got[1], naive_s), ("target", got[2], naive_t)] {
+        assert!((got - want).abs() <= 1e-6 * want, "{name}: {got} vs naive {want}");
+    }
+    // And the warp changes what the encoder sees: unwarped, the loss differs by more than the
+    // tolerance above (the tiny decoders depend on their codes only weakly this early).
+    let (_, unwarped) =
+        autoenc::training_losses(&net, s, t, &ReenactTrainConfig { random_warp: 0.0, ..config }, None, seed);
+    let plain: f32 = unwarped[0].clone().into_scalar();
+    assert!((plain - got[0]).abs() > 4e-6 * plain, "warped {} vs unwarped {plain}", got[0]);
 }
 
 #[test]

@@ -12,9 +12,12 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] TAKE...`
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--warp S] TAKE...`
 //! (REGION: `mouth`, `left-eye` or `right-eye`, the face's own sides — its left eye is on the
-//! image's right; SIDE: patch pixels;
+//! image's right — or `whole`, the bundle's own frames and datasets, to train the whole-face
+//! network with other settings; SIDE: patch pixels (ignored for `whole`);
+//! `--warp S` trains under the random warp of strength S (`ReenactTrainConfig::random_warp`),
+//! into `…-warpS`;
 //! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
 //! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
@@ -34,7 +37,21 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let flag = |name: &str| args[4..].iter().any(|a| a == name);
     let (align, matched) = (!flag("--no-align"), flag("--matched"));
-    let takes: Vec<&String> = args[4..].iter().filter(|a| !a.starts_with("--")).collect();
+    let warp_at = args[4..].iter().position(|a| a == "--warp").map(|i| i + 4);
+    let warp: f32 = match warp_at {
+        Some(i) => args
+            .get(i + 1)
+            .and_then(|w| w.parse().ok())
+            .ok_or_else(|| retarget::Error::Input("--warp needs a strength".into()))?,
+        None => 0.0,
+    };
+    let takes: Vec<&String> = args[4..]
+        .iter()
+        .enumerate()
+        .filter(|&(i, a)| !a.starts_with("--") && warp_at.is_none_or(|w| i + 4 != w + 1))
+        .map(|(_, a)| a)
+        .collect();
+    let whole = args[2] == "whole";
     let side: usize = args[3].parse().map_err(|_| retarget::Error::Input(format!("side `{}`", args[3])))?;
     let bundle = Bundle::open(&dir)?;
     let (source_spec, source) = bundle.rig(Role::Source, None)?;
@@ -45,7 +62,7 @@ fn main() -> retarget::Result<()> {
     let pairs = pair_regions(&regions_s, &regions_t)?;
     // Regions come sorted top to bottom, then left to right in the image.
     let which = match args[2].as_str() {
-        "mouth" => 2,
+        "mouth" | "whole" => 2,
         "right-eye" => {
             (0..2).min_by(|&a, &b| regions_s[a].centre[0].total_cmp(&regions_s[b].centre[0])).unwrap()
         }
@@ -62,7 +79,9 @@ fn main() -> retarget::Result<()> {
         rt.bounds[2] - rt.bounds[0],
         started.elapsed().as_secs_f64()
     );
-    let (view_s, view_t) = if matched {
+    let (view_s, view_t) = if whole {
+        (view, view)
+    } else if matched {
         let (boxes_s, boxes_t) = retarget::regions::matched_boxes(&regions_s, &regions_t, &pairs)?;
         println!("matched boxes: source {:?}, target {:?}", boxes_s[which], boxes_t[pairs[which]]);
         (view.windowed(boxes_s[which], side), view.windowed(boxes_t[pairs[which]], side))
@@ -82,14 +101,36 @@ fn main() -> retarget::Result<()> {
         build(rig, &FrameSource::Mixture(space, recipe.poses), &spec, &out, None, |_, _| {})?;
         Dataset::open(&out)
     };
-    let data_s = patch_data(&source, &source_spec, view_s, "source")?;
-    let data_t = patch_data(&target, &target_spec, view_t, "target")?;
-    println!("patch datasets: {:.0} s", started.elapsed().as_secs_f64());
-    let suffix = format!("{}{}", if align { "" } else { "-no-align" }, if matched { "-matched" } else { "" });
-    let model = dir.join("models").join(format!("reenactnet-patch-{}-{side}{suffix}", args[2]));
+    let (data_s, data_t) = if whole {
+        (
+            Dataset::open(&dir.join("data").join("source-still"))?,
+            Dataset::open(&dir.join("data").join("target-still"))?,
+        )
+    } else {
+        (
+            patch_data(&source, &source_spec, view_s, "source")?,
+            patch_data(&target, &target_spec, view_t, "target")?,
+        )
+    };
+    println!("datasets: {:.0} s", started.elapsed().as_secs_f64());
+    let suffix = format!(
+        "{}{}{}",
+        if align { "" } else { "-no-align" },
+        if matched { "-matched" } else { "" },
+        if warp > 0.0 { format!("-warp{warp}") } else { String::new() }
+    );
+    let model = if whole {
+        dir.join("models").join(format!("reenactnet-whole{suffix}"))
+    } else {
+        dir.join("models").join(format!("reenactnet-patch-{}-{side}{suffix}", args[2]))
+    };
     let config = autoenc::ReenactTrainConfig {
         align_source: recipe.align_source && align,
-        network: autoenc::ReenactNetConfig { image_size: side, ..recipe.scale.reenact_config(seed).network },
+        network: autoenc::ReenactNetConfig {
+            image_size: view_s.size,
+            ..recipe.scale.reenact_config(seed).network
+        },
+        random_warp: warp,
         ..recipe.scale.reenact_config(seed)
     };
     let summary = train_reenact(&data_s, &data_t, config, recipe.reenact_steps, &model, &run)?;
@@ -114,7 +155,8 @@ fn main() -> retarget::Result<()> {
                 (take.on_rig.frame(f).to_vec(), target_weights.clone())
             })
             .collect();
-        for (name, net, vs, vt) in [("patch", &patch_net, view_s, view_t), ("whole", &whole_net, view, view)]
+        let trained = if whole { "whole-new" } else { "patch" };
+        for (name, net, vs, vt) in [(trained, &patch_net, view_s, view_t), ("whole", &whole_net, view, view)]
         {
             let (on_s, on_t) = (vs.on(&source), vt.on(&target));
             let mut renderer = raster::Renderer::new();

@@ -277,6 +277,7 @@ impl Scale {
             latent_match: 0.0,
             align_source: false,
             expression_focus: 0.0,
+            random_warp: 0.0,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,
