@@ -159,6 +159,11 @@ pub struct ReenactTrainConfig {
     /// paper's, the default, and what checkpoints from before it existed read as) warps nothing.
     #[serde(default)]
     pub random_warp: f32,
+    /// Steps the random warp runs for, after which the encoder sees the images as they are
+    /// (DeepFaceLab's workflow: warp to learn a shared code, then train unwarped to sharpen);
+    /// `None` (the default) warps every step.
+    #[serde(default)]
+    pub random_warp_steps: Option<u64>,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -177,6 +182,7 @@ impl Default for ReenactTrainConfig {
             align_source: false,
             expression_focus: 0.0,
             random_warp: 0.0,
+            random_warp_steps: None,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -493,8 +499,15 @@ impl Trainable for ReenactTrainer<'_> {
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
         let model = self.model.take().expect("model present between steps");
         let warp_seed = self.config.seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        let (total, terms) =
-            training_losses(&model, source, target, &self.config, self.focus.as_ref(), warp_seed);
+        let warping = self.config.random_warp_steps.is_none_or(|steps| step < steps);
+        let unwarped;
+        let config = if warping {
+            &self.config
+        } else {
+            unwarped = ReenactTrainConfig { random_warp: 0.0, ..self.config.clone() };
+            &unwarped
+        };
+        let (total, terms) = training_losses(&model, source, target, config, self.focus.as_ref(), warp_seed);
         let grads = total.backward();
         let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {

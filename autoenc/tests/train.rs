@@ -42,6 +42,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
         align_source: false,
         expression_focus: 0.0,
         random_warp: 0.0,
+        random_warp_steps: None,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -89,7 +90,34 @@ fn resume_equals_an_uninterrupted_run() {
 #[test]
 fn resume_under_the_random_warp_equals_an_uninterrupted_run() {
     // The warp of each step is drawn from (seed, step), so a resumed run sees the same warps.
-    resume_equals_an_uninterrupted_run_with(ReenactTrainConfig { random_warp: 0.24, ..tiny_config(9) });
+    // The warp stops after step 9, after the resume point: both phases are covered.
+    resume_equals_an_uninterrupted_run_with(ReenactTrainConfig {
+        random_warp: 0.24,
+        random_warp_steps: Some(9),
+        ..tiny_config(9)
+    });
+}
+
+#[test]
+fn the_warp_stops_after_its_steps() {
+    // Warped for its first 3 steps only: those losses differ from a plain run's, and a warp of
+    // 0 steps trains exactly as no warp.
+    let (source, target) = (renders("ada", 8, 1), renders("ben", 8, 2));
+    let device = trainkit::training_device();
+    let log = |config: ReenactTrainConfig| {
+        let dir = tempfile::tempdir().unwrap();
+        ReenactTrainer::new(config, &source, &target, &device).unwrap().run(&options(dir.path(), 6)).unwrap();
+        std::fs::read_to_string(dir.path().join("loss.csv")).unwrap()
+    };
+    let warped = |steps| ReenactTrainConfig { random_warp: 0.24, random_warp_steps: steps, ..tiny_config(2) };
+    let plain = log(tiny_config(2));
+    assert_eq!(log(warped(Some(0))), plain);
+    let (three, always) = (log(warped(Some(3))), log(warped(None)));
+    let rows = |log: &str| log.lines().skip(1).map(str::to_string).collect::<Vec<_>>();
+    let (plain, three, always) = (rows(&plain), rows(&three), rows(&always));
+    assert_eq!(three[..3], always[..3], "the first three steps are warped alike");
+    assert!((0..3).all(|i| three[i] != plain[i]), "warped steps equal plain ones");
+    assert_ne!(three[3..], always[3..], "the warp did not stop");
 }
 
 fn resume_equals_an_uninterrupted_run_with(config: ReenactTrainConfig) {

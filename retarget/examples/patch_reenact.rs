@@ -12,12 +12,12 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--warp S] TAKE...`
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--warp S [--warp-steps N]] TAKE...`
 //! (REGION: `mouth`, `left-eye` or `right-eye`, the face's own sides — its left eye is on the
 //! image's right — or `whole`, the bundle's own frames and datasets, to train the whole-face
 //! network with other settings; SIDE: patch pixels (ignored for `whole`);
 //! `--warp S` trains under the random warp of strength S (`ReenactTrainConfig::random_warp`),
-//! into `…-warpS`;
+//! into `…-warpS`, with `--warp-steps N` for its first N steps only (`…-warpS-forN`);
 //! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
 //! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
@@ -37,18 +37,26 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let flag = |name: &str| args[4..].iter().any(|a| a == name);
     let (align, matched) = (!flag("--no-align"), flag("--matched"));
-    let warp_at = args[4..].iter().position(|a| a == "--warp").map(|i| i + 4);
-    let warp: f32 = match warp_at {
-        Some(i) => args
-            .get(i + 1)
-            .and_then(|w| w.parse().ok())
-            .ok_or_else(|| retarget::Error::Input("--warp needs a strength".into()))?,
-        None => 0.0,
+    // Options with a value: `--warp S`, `--warp-steps N`.
+    let value_of = |name: &str| args[4..].iter().position(|a| a == name).map(|i| (i + 4, args.get(i + 5)));
+    let parsed = |name: &str| -> retarget::Result<Option<f64>> {
+        match value_of(name) {
+            None => Ok(None),
+            Some((_, value)) => value
+                .and_then(|v| v.parse().ok())
+                .map(Some)
+                .ok_or_else(|| retarget::Error::Input(format!("{name} needs a number"))),
+        }
     };
-    let takes: Vec<&String> = args[4..]
+    let warp = parsed("--warp")?.unwrap_or(0.0) as f32;
+    let warp_steps = parsed("--warp-steps")?.map(|n| n as u64);
+    let values: Vec<usize> =
+        ["--warp", "--warp-steps"].iter().filter_map(|name| value_of(name)).map(|(i, _)| i + 1).collect();
+    let takes: Vec<&String> = args
         .iter()
         .enumerate()
-        .filter(|&(i, a)| !a.starts_with("--") && warp_at.is_none_or(|w| i + 4 != w + 1))
+        .skip(4)
+        .filter(|&(i, a)| !a.starts_with("--") && !values.contains(&i))
         .map(|(_, a)| a)
         .collect();
     let whole = args[2] == "whole";
@@ -117,7 +125,11 @@ fn main() -> retarget::Result<()> {
         "{}{}{}",
         if align { "" } else { "-no-align" },
         if matched { "-matched" } else { "" },
-        if warp > 0.0 { format!("-warp{warp}") } else { String::new() }
+        match (warp > 0.0, warp_steps) {
+            (true, Some(n)) => format!("-warp{warp}-for{n}"),
+            (true, None) => format!("-warp{warp}"),
+            _ => String::new(),
+        }
     );
     let model = if whole {
         dir.join("models").join(format!("reenactnet-whole{suffix}"))
@@ -131,6 +143,7 @@ fn main() -> retarget::Result<()> {
             ..recipe.scale.reenact_config(seed).network
         },
         random_warp: warp,
+        random_warp_steps: warp_steps,
         ..recipe.scale.reenact_config(seed)
     };
     let summary = train_reenact(&data_s, &data_t, config, recipe.reenact_steps, &model, &run)?;

@@ -278,6 +278,7 @@ impl Scale {
             align_source: false,
             expression_focus: 0.0,
             random_warp: 0.0,
+            random_warp_steps: None,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,
