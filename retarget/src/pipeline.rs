@@ -120,39 +120,76 @@ impl<'a> RasterRenderingLoss<'a> {
 
     /// `L_r = mean |I − R(V(w), p)|` over pixels and channels, and `dL_r/dw`.
     pub fn evaluate(&self, sample: usize, weights: &[f32]) -> Result<(f64, Vec<f32>), TrainError> {
-        let err = |e: String| TrainError::Data(format!("rendering loss, sample {sample}: {e}"));
-        let scene = self.view.scene(Some(&self.sample_params(sample)?));
+        let params = self.sample_params(sample)?;
         let target = self.dataset.read_rgb(sample)?;
-        let encoding = self.view.view().encoding;
-        let positions = self.rig.evaluate(weights).map_err(|e| err(e.to_string()))?;
-        let mesh = Mesh::new(&positions, self.rig.triangles());
-        RENDERER.with(|cell| {
-            let mut renderer = cell.borrow_mut();
-            let (frame, tape) = renderer
-                .render_differentiable(&mesh, &scene, self.view.settings())
-                .map_err(|e| err(e.to_string()))?;
-            let n = (frame.color.len() * 3) as f64;
-            let mut loss = 0.0f64;
-            let grad_color: Vec<glam::Vec3> = frame
-                .color
-                .iter()
-                .enumerate()
-                .map(|(p, c)| {
-                    let mut g = [0.0f32; 3];
-                    for ch in 0..3 {
-                        let d = c[ch] - encoding.decode(target[p * 3 + ch]);
-                        loss += d.abs() as f64;
-                        g[ch] = (d.signum() * (d != 0.0) as i32 as f32) / n as f32;
-                    }
-                    glam::Vec3::from(g)
-                })
-                .collect();
-            let grads = tape.backward(&mesh, &grad_color).map_err(|e| err(e.to_string()))?;
-            renderer.recycle(tape);
-            let dw = self.rig.adjoint(&grads.positions).map_err(|e| err(e.to_string()))?;
-            Ok((loss / n, dw))
-        })
+        render_l1_and_gradient(self.rig, &self.view, Some(&params), &target, weights)
+            .map_err(|e| TrainError::Data(format!("rendering loss, sample {sample}: {e:#}")))
     }
+}
+
+/// `mean |I − R(V(w), p)|` over pixels and channels of `view`'s render of `rig` at `weights`
+/// against the RGB bytes `image` (decoded by the view's encoding), and its gradient with respect
+/// to the weights.
+pub fn render_l1_and_gradient(
+    rig: &Rig,
+    view: &RigView,
+    params: Option<&RenderParams>,
+    image: &[u8],
+    weights: &[f32],
+) -> Result<(f64, Vec<f32>)> {
+    let settings = view.settings();
+    if image.len() != settings.width * settings.height * 3 {
+        fail!(
+            Mismatch,
+            "the image has {} bytes, the view renders {}×{} RGB",
+            image.len(),
+            settings.width,
+            settings.height
+        );
+    }
+    let encoding = view.view().encoding;
+    render_loss_and_gradient(rig, view, params, weights, |color| {
+        let n = (color.len() * 3) as f64;
+        let mut loss = 0.0f64;
+        let grad = color
+            .iter()
+            .enumerate()
+            .map(|(p, c)| {
+                let mut g = [0.0f32; 3];
+                for ch in 0..3 {
+                    let d = c[ch] - encoding.decode(image[p * 3 + ch]);
+                    loss += d.abs() as f64;
+                    g[ch] = (d.signum() * (d != 0.0) as i32 as f32) / n as f32;
+                }
+                glam::Vec3::from(g)
+            })
+            .collect();
+        (loss / n, grad)
+    })
+}
+
+/// An image loss of `view`'s render of `rig` at `weights` and its gradient with respect to the
+/// weights: `loss` maps the render's linear colours (row major) to its value and its gradient
+/// per pixel; the renderer's backward pass and the rig's adjoint carry that to the weights. Runs
+/// on this thread's renderer.
+pub fn render_loss_and_gradient(
+    rig: &Rig,
+    view: &RigView,
+    params: Option<&RenderParams>,
+    weights: &[f32],
+    loss: impl FnOnce(&[glam::Vec3]) -> (f64, Vec<glam::Vec3>),
+) -> Result<(f64, Vec<f32>)> {
+    let scene = view.scene(params);
+    let positions = rig.evaluate(weights)?;
+    let mesh = Mesh::new(&positions, rig.triangles());
+    RENDERER.with(|cell| {
+        let mut renderer = cell.borrow_mut();
+        let (frame, tape) = renderer.render_differentiable(&mesh, &scene, view.settings())?;
+        let (value, grad_color) = loss(&frame.color);
+        let grads = tape.backward(&mesh, &grad_color)?;
+        renderer.recycle(tape);
+        Ok((value, rig.adjoint(&grads.positions)?))
+    })
 }
 
 impl RenderingLoss for RasterRenderingLoss<'_> {
