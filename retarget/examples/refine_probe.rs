@@ -8,107 +8,95 @@
 //! ours, ours refined, BPNet on the ground-truth renders (the bound) and that refined (which
 //! should approach 0: a render is reproduced exactly by its own weights).
 //!
-//! `cargo run --release -p retarget --example refine_probe -- DIR ITERATIONS LAMBDA SIGMA TAKE...`
-//! (SIGMA: the Gaussian both images are blurred by before the L1, in pixels; 0 for none).
+//! `cargo run --release -p retarget --example refine_probe -- DIR ITERATIONS LAMBDA MODE TAKE|SUITE_DIR...`
+//! (MODE `pixels`: the L1 between the render and the reenacted image; `decoder`: between the
+//! target decoder's reconstruction of the render, `D_t(E(R(w)))`, and the reenacted image).
 
 use autoenc::Identity;
 use rayon::prelude::*;
 use retarget::dataset::{RigView, View};
 use retarget::eval::{score, GroundTruth};
 use retarget::fit::{Bundle, Role};
-use retarget::pipeline::{post_process, render_loss_and_gradient, NetworkRetargeter};
+use retarget::pipeline::{post_process, render_l1_and_gradient, render_loss_and_gradient, NetworkRetargeter};
 use std::path::{Path, PathBuf};
 
-/// The 1-D Gaussian resampling of a row of `n` values as taps `(output, input, weight)`, each
-/// output's weights summing to 1 (clamped at the ends).
-fn gaussian_taps(n: usize, sigma: f32) -> Vec<(usize, usize, f32)> {
-    if sigma <= 0.0 {
-        return (0..n).map(|i| (i, i, 1.0)).collect();
-    }
-    let r = (3.0 * sigma).ceil() as i64;
-    let kernel: Vec<f32> = (-r..=r).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-    let total: f32 = kernel.iter().sum();
-    let mut taps = Vec::new();
-    for i in 0..n as i64 {
-        for (t, d) in (-r..=r).enumerate() {
-            taps.push((i as usize, (i + d).clamp(0, n as i64 - 1) as usize, kernel[t] / total));
-        }
-    }
-    taps
-}
-
-/// A separable blur of a `side²` image of 3 channels (`transpose`: its adjoint).
-fn blur(image: &[[f32; 3]], side: usize, taps: &[(usize, usize, f32)], transpose: bool) -> Vec<[f32; 3]> {
-    let pass = |src: &[[f32; 3]], horizontal: bool| {
-        let mut out = vec![[0f32; 3]; src.len()];
-        for line in 0..side {
-            let at = |k: usize| if horizontal { line * side + k } else { k * side + line };
-            for &(o, i, w) in taps {
-                let (o, i) = if transpose { (i, o) } else { (o, i) };
-                for c in 0..3 {
-                    out[at(o)][c] += w * src[at(i)][c];
-                }
-            }
-        }
-        out
-    };
-    pass(&pass(image, true), false)
-}
-
-/// Adam over the weights on `mean |G ∗ R(w) − G ∗ I| + λ ‖w − w₀‖²` (G a Gaussian of `sigma`
-/// pixels, none at 0), projected onto [0, 1] after each step.
-fn refine(
-    rig: &blendshape::Rig,
-    view: &RigView,
-    image: &[u8],
-    start: &[f32],
-    iterations: usize,
-    lambda: f32,
-    sigma: f32,
-) -> Vec<f32> {
-    let side = view.view().size;
-    let taps = gaussian_taps(side, sigma);
-    let encoding = view.view().encoding;
-    let decoded: Vec<[f32; 3]> = image
-        .chunks_exact(3)
-        .map(|p| [encoding.decode(p[0]), encoding.decode(p[1]), encoding.decode(p[2])])
-        .collect();
-    let target = blur(&decoded, side, &taps, false);
+/// One Adam step on `w` for gradient `g` (moments `m`, `v`, step `t` from 1), towards `start`
+/// with weight `lambda`, projected onto [0, 1].
+fn adam_step(w: &mut [f32], g: &[f32], start: &[f32], m: &mut [f32], v: &mut [f32], t: usize, lambda: f32) {
     let (lr, b1, b2) = (0.02f32, 0.9f32, 0.999f32);
+    for k in 0..w.len() {
+        let g = g[k] + 2.0 * lambda * (w[k] - start[k]);
+        m[k] = b1 * m[k] + (1.0 - b1) * g;
+        v[k] = b2 * v[k] + (1.0 - b2) * g * g;
+        let (mh, vh) = (m[k] / (1.0 - b1.powi(t as i32)), v[k] / (1.0 - b2.powi(t as i32)));
+        w[k] = (w[k] - lr * mh / (vh.sqrt() + 1e-8)).clamp(0.0, 1.0);
+    }
+}
+
+/// Pixels: Adam on `mean |R(w) − I| + λ ‖w − w₀‖²`, one frame.
+fn refine(rig: &blendshape::Rig, view: &RigView, image: &[u8], start: &[f32], iterations: usize, lambda: f32) -> Vec<f32> {
     let mut w = start.to_vec();
     let (mut m, mut v) = (vec![0f32; w.len()], vec![0f32; w.len()]);
     for t in 1..=iterations {
-        let loss = |color: &[glam::Vec3]| {
-            let rendered: Vec<[f32; 3]> = color.iter().map(|c| c.to_array()).collect();
-            let blurred = blur(&rendered, side, &taps, false);
-            let n = (blurred.len() * 3) as f32;
-            let mut value = 0f64;
-            let signs: Vec<[f32; 3]> = blurred
-                .iter()
-                .zip(&target)
-                .map(|(a, b)| {
-                    let mut g = [0f32; 3];
-                    for c in 0..3 {
-                        let d = a[c] - b[c];
-                        value += d.abs() as f64;
-                        g[c] = if d == 0.0 { 0.0 } else { d.signum() / n };
-                    }
-                    g
-                })
-                .collect();
-            let grad = blur(&signs, side, &taps, true).into_iter().map(glam::Vec3::from).collect();
-            (value / n as f64, grad)
-        };
-        let Ok((_, mut g)) = render_loss_and_gradient(rig, view, None, &w, loss) else { break };
-        for k in 0..w.len() {
-            g[k] += 2.0 * lambda * (w[k] - start[k]);
-            m[k] = b1 * m[k] + (1.0 - b1) * g[k];
-            v[k] = b2 * v[k] + (1.0 - b2) * g[k] * g[k];
-            let (mh, vh) = (m[k] / (1.0 - b1.powi(t as i32)), v[k] / (1.0 - b2.powi(t as i32)));
-            w[k] = (w[k] - lr * mh / (vh.sqrt() + 1e-8)).clamp(0.0, 1.0);
-        }
+        let Ok((_, g)) = render_l1_and_gradient(rig, view, None, image, &w) else { break };
+        adam_step(&mut w, &g, start, &mut m, &mut v, t, lambda);
     }
     w
+}
+
+/// Through the decoder: Adam on `mean |D_t(E(R(w))) − Ī| + λ ‖w − w₀‖²` for frames whose
+/// reenacted images `Ī = D_t(E(I_s))` are given: both sides are the target decoder's drawings,
+/// so its softness cancels. Batched over frames; `net` is on an autodiff device.
+fn refine_through_decoder(
+    rig: &blendshape::Rig,
+    view: &RigView,
+    net: &autoenc::Reenactor,
+    images: &[Vec<u8>],
+    starts: &[f32],
+    iterations: usize,
+    lambda: f32,
+) -> retarget::Result<Vec<f32>> {
+    let k = rig.shape_count();
+    let side = view.view().size;
+    let device = trainkit::training_device();
+    let mut out = Vec::with_capacity(starts.len());
+    for (chunk, start) in images.chunks(64).zip(starts.chunks(64 * k)) {
+        let b = chunk.len();
+        let all: Vec<usize> = (0..b).collect();
+        let goal = trainkit::batch_tensor(&trainkit::InMemoryImages::new(side, chunk.to_vec())?, &all, &device)?;
+        let mut w = start.to_vec();
+        let (mut m, mut v) = (vec![0f32; w.len()], vec![0f32; w.len()]);
+        for t in 1..=iterations {
+            let renders: Vec<Vec<u8>> = w
+                .par_chunks(k)
+                .map_init(raster::Renderer::new, |r, wf| view.render(r, wf, None))
+                .collect::<retarget::Result<_>>()?;
+            let x = trainkit::batch_tensor(&trainkit::InMemoryImages::new(side, renders)?, &all, &device)?
+                .require_grad();
+            let drawn = net.net.reconstruct(x.clone(), Identity::Target);
+            // Each frame's own mean: the batch mean times b.
+            let loss = (drawn - goal.clone()).abs().mean() * b as f64;
+            let grads = loss.backward();
+            let gx: Vec<f32> = x.grad(&grads).expect("input gradient").into_data().iter::<f32>().collect();
+            let plane = side * side;
+            let g: Vec<f32> = (0..b)
+                .into_par_iter()
+                .flat_map_iter(|f| {
+                    let gf = &gx[f * 3 * plane..(f + 1) * 3 * plane];
+                    let pixel_grad = |_: &[glam::Vec3]| {
+                        let grad = (0..plane).map(|p| glam::Vec3::new(gf[p], gf[plane + p], gf[2 * plane + p])).collect();
+                        (0.0, grad)
+                    };
+                    render_loss_and_gradient(rig, view, None, &w[f * k..(f + 1) * k], pixel_grad)
+                        .map(|(_, g)| g)
+                        .unwrap_or_else(|_| vec![0.0; k])
+                })
+                .collect();
+            adam_step(&mut w, &g, start, &mut m, &mut v, t, lambda);
+        }
+        out.extend(w);
+    }
+    Ok(out)
 }
 
 fn main() -> retarget::Result<()> {
@@ -120,11 +108,18 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let iterations: usize = args[2].parse().map_err(|_| retarget::Error::Input("ITERATIONS".into()))?;
     let lambda: f32 = args[3].parse().map_err(|_| retarget::Error::Input("LAMBDA".into()))?;
-    let sigma: f32 = args[4].parse().map_err(|_| retarget::Error::Input("SIGMA".into()))?;
+    let through_decoder = match args[4].as_str() {
+        "pixels" => false,
+        "decoder" => true,
+        other => return Err(retarget::Error::Input(format!("mode `{other}`: pixels or decoder"))),
+    };
     let bundle = Bundle::open(&dir)?;
     let (_, source) = bundle.rig(Role::Source, None)?;
     let (_, target) = bundle.rig(Role::Target, None)?;
     let models = bundle.models();
+    let decoder_net = through_decoder
+        .then(|| autoenc::Reenactor::load(&bundle.models().reenact, &trainkit::training_device()))
+        .transpose()?;
     let nets = NetworkRetargeter::load(
         &source,
         &target,
@@ -143,7 +138,7 @@ fn main() -> retarget::Result<()> {
             .par_iter()
             .enumerate()
             .flat_map_iter(|(f, image)| {
-                refine(&target, &on_target, image, &starts[f * k..(f + 1) * k], iterations, lambda, sigma)
+                refine(&target, &on_target, image, &starts[f * k..(f + 1) * k], iterations, lambda)
             })
             .collect()
     };
@@ -154,14 +149,36 @@ fn main() -> retarget::Result<()> {
     let reenacted_neutral =
         nets.reenactor.translate_rgb(std::slice::from_ref(&source_neutral), Identity::Target)?;
     let neutral_plain = nets.neutral_weights()?;
-    let neutral_refined = refine_all(&reenacted_neutral, &neutral_plain);
+    // Ours is refined in the chosen mode; the bound (exact renders) always in pixels.
+    let refine_ours = |images: &[Vec<u8>], starts: &[f32]| -> retarget::Result<Vec<f32>> {
+        match &decoder_net {
+            Some(net) => refine_through_decoder(&target, &on_target, net, images, starts, iterations, lambda),
+            None => Ok(refine_all(images, starts)),
+        }
+    };
+    let neutral_refined = refine_ours(&reenacted_neutral, &neutral_plain)?;
     let bound_neutral = nets.target_bpnet.predict_rgb(std::slice::from_ref(&target_neutral))?.concat();
     let bound_neutral_refined = refine_all(&[target_neutral], &bound_neutral);
-    println!("take | neutral | ours | ours refined | bound | bound refined (mean vertex error; {iterations} iterations, λ {lambda})");
-    for take_path in &args[5..] {
+    println!("take | neutral | ours | ours refined | bound | bound refined (mean vertex error; {iterations} iterations, λ {lambda}, {})", args[4]);
+    // A folder is a suite: its takes plus the generated ones (seed 7, as `eval --suite`).
+    let (source_spec, _) = bundle.rig(Role::Source, None)?;
+    let space = source_spec.expression_space(&source)?;
+    let mut takes = Vec::new();
+    for arg in &args[5..] {
+        let path = Path::new(arg);
+        if path.is_dir() {
+            let found = retarget::suite::collect_takes(&[path.to_path_buf()], &source, &space, 60.0, 7)?;
+            takes.extend(found.takes.into_iter().map(|t| (t.name, t.animation)));
+        } else {
+            let take = retarget::read_take(path, 60.0, &source)?;
+            let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            takes.push((name, take.on_rig));
+        }
+    }
+    let mut removed = [0f64; 4];
+    let count = takes.len();
+    for (name, animation) in &takes {
         let started = std::time::Instant::now();
-        let take = retarget::read_take(Path::new(take_path), 60.0, &source)?;
-        let animation = &take.on_rig;
         let truth_anim =
             animation.map_to_rig(&truth.map, &target, (0.0, 1.0), blendshape::WeightPolicy::Clamp)?;
         let result = nets.run(animation)?;
@@ -172,7 +189,7 @@ fn main() -> retarget::Result<()> {
         };
         let uncal: Vec<f32> =
             (0..animation.frame_count()).flat_map(|f| result.uncalibrated.frame(f).to_vec()).collect();
-        let ours_refined = finish(refine_all(&result.reenacted, &uncal), &neutral_refined)?;
+        let ours_refined = finish(refine_ours(&result.reenacted, &uncal)?, &neutral_refined)?;
         let truth_renders = nets.render_target(&truth_anim)?;
         let mut bound_raw = Vec::new();
         for chunk in truth_renders.chunks(64) {
@@ -185,16 +202,27 @@ fn main() -> retarget::Result<()> {
         let e = |a: &blendshape::Animation| -> retarget::Result<f32> {
             Ok(score("m", &target, a, &truth_anim)?.mean_vertex_error)
         };
+        let errors = [e(&neutral)?, e(&result.animation)?, e(&ours_refined)?, e(&bound)?, e(&bound_refined)?];
+        for m in 0..4 {
+            removed[m] += (1.0 - errors[m + 1] / errors[0]) as f64 / count as f64;
+        }
         println!(
-            "{} | {:.5} | {:.5} | {:.5} | {:.5} | {:.5} ({:.0} s)",
-            Path::new(take_path).file_stem().map(|s| s.to_string_lossy()).unwrap_or_default(),
-            e(&neutral)?,
-            e(&result.animation)?,
-            e(&ours_refined)?,
-            e(&bound)?,
-            e(&bound_refined)?,
+            "{name} | {:.5} | {:.5} | {:.5} | {:.5} | {:.5} ({:.0} s)",
+            errors[0],
+            errors[1],
+            errors[2],
+            errors[3],
+            errors[4],
             started.elapsed().as_secs_f64()
         );
     }
+    println!(
+        "share of the neutral's error removed, mean over the takes: ours {:.1}%, refined {:.1}%, bound {:.1}%, \
+         bound refined {:.1}%",
+        100.0 * removed[0],
+        100.0 * removed[1],
+        100.0 * removed[2],
+        100.0 * removed[3]
+    );
     Ok(())
 }
