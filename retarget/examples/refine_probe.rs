@@ -34,7 +34,14 @@ fn adam_step(w: &mut [f32], g: &[f32], start: &[f32], m: &mut [f32], v: &mut [f3
 }
 
 /// Pixels: Adam on `mean |R(w) − I| + λ ‖w − w₀‖²`, one frame.
-fn refine(rig: &blendshape::Rig, view: &RigView, image: &[u8], start: &[f32], iterations: usize, lambda: f32) -> Vec<f32> {
+fn refine(
+    rig: &blendshape::Rig,
+    view: &RigView,
+    image: &[u8],
+    start: &[f32],
+    iterations: usize,
+    lambda: f32,
+) -> Vec<f32> {
     let mut w = start.to_vec();
     let (mut m, mut v) = (vec![0f32; w.len()], vec![0f32; w.len()]);
     for t in 1..=iterations {
@@ -63,7 +70,8 @@ fn refine_through_decoder(
     for (chunk, start) in images.chunks(64).zip(starts.chunks(64 * k)) {
         let b = chunk.len();
         let all: Vec<usize> = (0..b).collect();
-        let goal = trainkit::batch_tensor(&trainkit::InMemoryImages::new(side, chunk.to_vec())?, &all, &device)?;
+        let goal =
+            trainkit::batch_tensor(&trainkit::InMemoryImages::new(side, chunk.to_vec())?, &all, &device)?;
         let mut w = start.to_vec();
         let (mut m, mut v) = (vec![0f32; w.len()], vec![0f32; w.len()]);
         for t in 1..=iterations {
@@ -84,7 +92,9 @@ fn refine_through_decoder(
                 .flat_map_iter(|f| {
                     let gf = &gx[f * 3 * plane..(f + 1) * 3 * plane];
                     let pixel_grad = |_: &[glam::Vec3]| {
-                        let grad = (0..plane).map(|p| glam::Vec3::new(gf[p], gf[plane + p], gf[2 * plane + p])).collect();
+                        let grad = (0..plane)
+                            .map(|p| glam::Vec3::new(gf[p], gf[plane + p], gf[2 * plane + p]))
+                            .collect();
                         (0.0, grad)
                     };
                     render_loss_and_gradient(rig, view, None, &w[f * k..(f + 1) * k], pixel_grad)
