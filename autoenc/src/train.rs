@@ -164,6 +164,12 @@ pub struct ReenactTrainConfig {
     /// `None` (the default) warps every step.
     #[serde(default)]
     pub random_warp_steps: Option<u64>,
+    /// How many of the warp's grid sizes (half, a quarter, an eighth of the side, coarsest
+    /// first) it draws from, 1 to 3: 1 keeps only smooth face-wide deformations, like two rigs'
+    /// different proportions, and leaves small local motion to be coded. `None` (the default):
+    /// all three, DeepFaceLab's.
+    #[serde(default)]
+    pub random_warp_grids: Option<u32>,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -183,6 +189,7 @@ impl Default for ReenactTrainConfig {
             expression_focus: 0.0,
             random_warp: 0.0,
             random_warp_steps: None,
+            random_warp_grids: None,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -329,12 +336,8 @@ pub fn training_losses(
     focus: Option<&FocusMaps>,
     warp_seed: u64,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
-    let inputs = (config.random_warp > 0.0).then(|| {
-        [
-            warped(&source, config.random_warp, warp_seed ^ 0x5),
-            warped(&target, config.random_warp, warp_seed ^ 0x7),
-        ]
-    });
+    let inputs = (config.random_warp > 0.0)
+        .then(|| [warped(&source, config, warp_seed ^ 0x5), warped(&target, config, warp_seed ^ 0x7)]);
     let terms = reconstruction_terms(net, inputs, source, target, config.recon, focus);
     let (ls, lt) = (terms.source, terms.target);
     let recon = ls.clone() + lt.clone();
@@ -347,11 +350,12 @@ pub fn training_losses(
     }
 }
 
-/// `images` (`[B, 3, S, S]`) under [`crate::warp::warp_batch`].
-fn warped(images: &Tensor<4>, strength: f32, seed: u64) -> Tensor<4> {
+/// `images` (`[B, 3, S, S]`) under [`crate::warp::warp_batch`] with `config`'s warp.
+fn warped(images: &Tensor<4>, config: &ReenactTrainConfig, seed: u64) -> Tensor<4> {
     let dims = images.dims();
     let mut values: Vec<f32> = images.to_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
-    crate::warp::warp_batch(&mut values, dims[3], strength, seed);
+    let grids = config.random_warp_grids.unwrap_or(3);
+    crate::warp::warp_batch(&mut values, dims[3], config.random_warp, grids, seed);
     Tensor::from_data(burn::tensor::TensorData::new(values, dims), &images.device())
 }
 
@@ -405,6 +409,12 @@ impl<'a> ReenactTrainer<'a> {
             return Err(TrainError::Config(format!(
                 "the random-warp strength must be in [0, 1] (a share of the warp grid's cell), not {}",
                 config.random_warp
+            )));
+        }
+        if config.random_warp_grids.is_some_and(|g| !(1..=3).contains(&g)) {
+            return Err(TrainError::Config(format!(
+                "the random warp draws from 1 to 3 grid sizes, not {:?}",
+                config.random_warp_grids
             )));
         }
         if matches!(config.recon, ReconLoss::L1Dssim { .. })

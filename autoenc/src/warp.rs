@@ -34,15 +34,16 @@ impl WarpField {
     }
 
     /// A random field for `side`² images (DeepFaceLab's): the grid's cell is half, a quarter or
-    /// an eighth of the side (at least 2 pixels, equally likely), the border's control points
-    /// stay put and each inner one moves by a normal offset of standard deviation
-    /// `strength × cell` along each axis (DeepFaceLab's strength is 0.24).
-    pub fn random(side: usize, strength: f32, rng: &mut impl Rng) -> Self {
+    /// an eighth of the side (at least 2 pixels, equally likely; the first `grids` of these,
+    /// coarsest first, 1 to 3), the border's control points stay put and each inner one moves by
+    /// a normal offset of standard deviation `strength × cell` along each axis (DeepFaceLab's
+    /// strength is 0.24, over all three grids).
+    pub fn random(side: usize, strength: f32, grids: u32, rng: &mut impl Rng) -> Self {
         let mut field = Self::identity(side);
         if side < 4 || strength <= 0.0 {
             return field;
         }
-        let cell = (side >> rng.random_range(1..=3u32)).max(2);
+        let cell = (side >> rng.random_range(1..=grids.clamp(1, 3))).max(2);
         let cells = side.div_ceil(cell);
         let n = cells + 1;
         let sigma = strength * cell as f32;
@@ -107,14 +108,14 @@ fn normal(rng: &mut impl Rng) -> f32 {
 }
 
 /// Warps a planar batch (`batch × 3 × side × side` values) in place, image `b` by the
-/// [`WarpField::random`] of `strength` drawn from `(seed, b)`.
-pub fn warp_batch(values: &mut [f32], side: usize, strength: f32, seed: u64) {
+/// [`WarpField::random`] of `strength` and `grids` drawn from `(seed, b)`.
+pub fn warp_batch(values: &mut [f32], side: usize, strength: f32, grids: u32, seed: u64) {
     let len = 3 * side * side;
     let mut scratch = vec![0f32; len];
     for (b, image) in values.chunks_exact_mut(len).enumerate() {
         let mut rng =
             rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ (b as u64 + 1).wrapping_mul(0x2545_f491_4f6c_dd1d));
-        WarpField::random(side, strength, &mut rng).apply(image, &mut scratch);
+        WarpField::random(side, strength, grids, &mut rng).apply(image, &mut scratch);
         image.copy_from_slice(&scratch);
     }
 }
@@ -134,7 +135,7 @@ mod tests {
         let mut out = vec![0.0; image.len()];
         WarpField::identity(s).apply(&image, &mut out);
         assert_eq!(out, image);
-        WarpField::random(s, 0.0, &mut rng(3)).apply(&image, &mut out);
+        WarpField::random(s, 0.0, 3, &mut rng(3)).apply(&image, &mut out);
         assert_eq!(out, image);
     }
 
@@ -155,7 +156,7 @@ mod tests {
         }
         let mut checked = 0;
         for seed in 0..6 {
-            let field = WarpField::random(s, 0.24, &mut rng(seed));
+            let field = WarpField::random(s, 0.24, 3, &mut rng(seed));
             let mut out = vec![0f32; image.len()];
             field.apply(&image, &mut out);
             let mut moved = 0;
@@ -186,7 +187,7 @@ mod tests {
         let s = 64;
         let (mut sum, mut count) = (0f64, 0usize);
         for seed in 0..200 {
-            let field = WarpField::random(s, 0.24, &mut rng(seed));
+            let field = WarpField::random(s, 0.24, 3, &mut rng(seed));
             // The frame's corners are control points on the border: they stay put.
             for (u, v) in [(0, 0), (s - 1, 0), (0, s - 1), (s - 1, s - 1)] {
                 let [x, y] = field.position(u, v);
@@ -205,12 +206,31 @@ mod tests {
     }
 
     #[test]
+    fn one_grid_is_the_coarsest() {
+        // With the half-side grid only, a 64² field has one inner control point, at the centre:
+        // the shift falls off linearly to the border, so a quarter of the way in it is half the
+        // centre's.
+        for seed in 0..20 {
+            let field = WarpField::random(64, 0.24, 1, &mut rng(seed));
+            let shift = |u: usize, v: usize| {
+                let [x, y] = field.position(u, v);
+                [x - u as f32 - 0.5, y - v as f32 - 0.5]
+            };
+            let (centre, quarter) = (shift(31, 31), shift(15, 31));
+            for axis in 0..2 {
+                let want = centre[axis] * (15.5 / 31.5);
+                assert!((quarter[axis] - want).abs() < 1e-3 + 0.05 * centre[axis].abs(), "seed {seed}");
+            }
+        }
+    }
+
+    #[test]
     fn a_batch_warp_is_a_function_of_its_seed() {
         let s = 16;
         let batch: Vec<f32> = (0..2 * 3 * s * s).map(|i| ((i * 13) % 29) as f32 / 29.0).collect();
         let warped = |seed| {
             let mut b = batch.clone();
-            warp_batch(&mut b, s, 0.24, seed);
+            warp_batch(&mut b, s, 0.24, 3, seed);
             b
         };
         assert_eq!(warped(5), warped(5));

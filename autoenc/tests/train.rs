@@ -43,6 +43,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
         expression_focus: 0.0,
         random_warp: 0.0,
         random_warp_steps: None,
+        random_warp_grids: None,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -418,7 +419,7 @@ fn the_random_warp_reaches_the_encoder_only() {
     let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), &config, None, seed);
     let warp = |x: &Tensor<4>, seed: u64| {
         let mut values: Vec<f32> = x.to_data().iter::<f32>().collect();
-        autoenc::warp::warp_batch(&mut values, SIZE, 0.24, seed);
+        autoenc::warp::warp_batch(&mut values, SIZE, 0.24, 3, seed);
         Tensor::<4>::from_data(TensorData::new(values, x.dims()), &cpu)
     };
     let l1 = |a: Tensor<4>, b: Tensor<4>| -> f32 { (a - b).abs().mean().into_scalar() };

@@ -12,12 +12,13 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--warp S [--warp-steps N]] TAKE...`
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--warp S [--warp-steps N] [--warp-grids G]] TAKE...`
 //! (REGION: `mouth`, `left-eye` or `right-eye`, the face's own sides — its left eye is on the
 //! image's right — or `whole`, the bundle's own frames and datasets, to train the whole-face
 //! network with other settings; SIDE: patch pixels (ignored for `whole`);
 //! `--warp S` trains under the random warp of strength S (`ReenactTrainConfig::random_warp`),
-//! into `…-warpS`, with `--warp-steps N` for its first N steps only (`…-warpS-forN`);
+//! into `…-warpS`, with `--warp-steps N` for its first N steps only (`…-warpS-forN`), with `--warp-grids G` from
+//! its G coarsest grids only (`…-gridsG`);
 //! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
 //! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
@@ -37,7 +38,7 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let flag = |name: &str| args[4..].iter().any(|a| a == name);
     let (align, matched) = (!flag("--no-align"), flag("--matched"));
-    // Options with a value: `--warp S`, `--warp-steps N`.
+    // Options with a value: `--warp S`, `--warp-steps N`, `--warp-grids G`.
     let value_of = |name: &str| args[4..].iter().position(|a| a == name).map(|i| (i + 4, args.get(i + 5)));
     let parsed = |name: &str| -> retarget::Result<Option<f64>> {
         match value_of(name) {
@@ -50,8 +51,12 @@ fn main() -> retarget::Result<()> {
     };
     let warp = parsed("--warp")?.unwrap_or(0.0) as f32;
     let warp_steps = parsed("--warp-steps")?.map(|n| n as u64);
-    let values: Vec<usize> =
-        ["--warp", "--warp-steps"].iter().filter_map(|name| value_of(name)).map(|(i, _)| i + 1).collect();
+    let warp_grids = parsed("--warp-grids")?.map(|n| n as u32);
+    let values: Vec<usize> = ["--warp", "--warp-steps", "--warp-grids"]
+        .iter()
+        .filter_map(|name| value_of(name))
+        .map(|(i, _)| i + 1)
+        .collect();
     let takes: Vec<&String> = args
         .iter()
         .enumerate()
@@ -129,7 +134,7 @@ fn main() -> retarget::Result<()> {
             (true, Some(n)) => format!("-warp{warp}-for{n}"),
             (true, None) => format!("-warp{warp}"),
             _ => String::new(),
-        }
+        } + &warp_grids.map(|g| format!("-grids{g}")).unwrap_or_default()
     );
     let model = if whole {
         dir.join("models").join(format!("reenactnet-whole{suffix}"))
@@ -144,6 +149,7 @@ fn main() -> retarget::Result<()> {
         },
         random_warp: warp,
         random_warp_steps: warp_steps,
+        random_warp_grids: warp_grids,
         ..recipe.scale.reenact_config(seed)
     };
     let summary = train_reenact(&data_s, &data_t, config, recipe.reenact_steps, &model, &run)?;

@@ -316,6 +316,7 @@ impl Scale {
             expression_focus: 0.0,
             random_warp: 0.0,
             random_warp_steps: None,
+            random_warp_grids: None,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,
