@@ -199,7 +199,10 @@ fn main() -> retarget::Result<()> {
         };
         let uncal: Vec<f32> =
             (0..animation.frame_count()).flat_map(|f| result.uncalibrated.frame(f).to_vec()).collect();
-        let ours_refined = finish(refine_ours(&result.reenacted, &uncal)?, &neutral_refined)?;
+        let refined_raw = refine_ours(&result.reenacted, &uncal)?;
+        let ours_refined = finish(refined_raw.clone(), &neutral_refined)?;
+        let raw = |w: Vec<f32>| blendshape::Animation::new(names.clone(), rate, w);
+        let (uncal_ours, uncal_refined) = (raw(uncal.clone())?, raw(refined_raw)?);
         let truth_renders = nets.render_target(&truth_anim)?;
         let mut bound_raw = Vec::new();
         for chunk in truth_renders.chunks(64) {
@@ -213,6 +216,20 @@ fn main() -> retarget::Result<()> {
             Ok(score("m", &target, a, &truth_anim)?.mean_vertex_error)
         };
         let errors = [e(&neutral)?, e(&result.animation)?, e(&ours_refined)?, e(&bound)?, e(&bound_refined)?];
+        println!(
+            "  uncalibrated and unsmoothed: ours {:.5}, refined {:.5}",
+            e(&uncal_ours)?,
+            e(&uncal_refined)?
+        );
+        // The channels whose weight error the refinement raised most.
+        let (a, b) = (score("a", &target, &result.animation, &truth_anim)?, score("b", &target, &ours_refined, &truth_anim)?);
+        let mut worse: Vec<(f32, usize)> = (0..k).map(|j| (b.per_channel[j] - a.per_channel[j], j)).collect();
+        worse.sort_by(|x, y| y.0.total_cmp(&x.0));
+        let line: Vec<String> = worse[..5]
+            .iter()
+            .map(|&(d, j)| format!("{} {:.3}→{:.3}", names[j], a.per_channel[j], a.per_channel[j] + d))
+            .collect();
+        println!("  weight MAE raised most: {}", line.join(", "));
         for m in 0..4 {
             removed[m] += (1.0 - errors[m + 1] / errors[0]) as f64 / count as f64;
         }
