@@ -222,7 +222,10 @@ fn main() -> retarget::Result<()> {
             e(&uncal_refined)?
         );
         // The channels whose weight error the refinement raised most.
-        let (a, b) = (score("a", &target, &result.animation, &truth_anim)?, score("b", &target, &ours_refined, &truth_anim)?);
+        let (a, b) = (
+            score("a", &target, &result.animation, &truth_anim)?,
+            score("b", &target, &ours_refined, &truth_anim)?,
+        );
         let mut worse: Vec<(f32, usize)> = (0..k).map(|j| (b.per_channel[j] - a.per_channel[j], j)).collect();
         worse.sort_by(|x, y| y.0.total_cmp(&x.0));
         let line: Vec<String> = worse[..5]
