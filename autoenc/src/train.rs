@@ -326,18 +326,20 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
 /// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
 /// optimised total is `recon + latent_match · latent_gap`. With `focus` (the trainer builds it
 /// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
-/// With `config.random_warp > 0` the encoder sees the batches warped by the fields drawn from
-/// `warp_seed` ([`crate::warp::warp_batch`]; the trainer passes one per step).
+/// With `warp_seed` given and `config.random_warp > 0` the encoder sees the batches warped by
+/// the fields drawn from it ([`crate::warp::warp_batch`]; the trainer passes one per step while
+/// the warp runs).
 pub fn training_losses(
     net: &ReenactNet,
     source: Tensor<4>,
     target: Tensor<4>,
     config: &ReenactTrainConfig,
     focus: Option<&FocusMaps>,
-    warp_seed: u64,
+    warp_seed: Option<u64>,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
-    let inputs = (config.random_warp > 0.0)
-        .then(|| [warped(&source, config, warp_seed ^ 0x5), warped(&target, config, warp_seed ^ 0x7)]);
+    let inputs = warp_seed
+        .filter(|_| config.random_warp > 0.0)
+        .map(|seed| [warped(&source, config, seed ^ 0x5), warped(&target, config, seed ^ 0x7)]);
     let terms = reconstruction_terms(net, inputs, source, target, config.recon, focus);
     let (ls, lt) = (terms.source, terms.target);
     let recon = ls.clone() + lt.clone();
@@ -508,16 +510,13 @@ impl Trainable for ReenactTrainer<'_> {
         let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
         let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
         let model = self.model.take().expect("model present between steps");
-        let warp_seed = self.config.seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        let warping = self.config.random_warp_steps.is_none_or(|steps| step < steps);
-        let unwarped;
-        let config = if warping {
-            &self.config
-        } else {
-            unwarped = ReenactTrainConfig { random_warp: 0.0, ..self.config.clone() };
-            &unwarped
-        };
-        let (total, terms) = training_losses(&model, source, target, config, self.focus.as_ref(), warp_seed);
+        let warp_seed = self
+            .config
+            .random_warp_steps
+            .is_none_or(|steps| step < steps)
+            .then(|| self.config.seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let (total, terms) =
+            training_losses(&model, source, target, &self.config, self.focus.as_ref(), warp_seed);
         let grads = total.backward();
         let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {

@@ -416,7 +416,7 @@ fn the_random_warp_reaches_the_encoder_only() {
         trainkit::batch_tensor(&target, &all, &cpu).unwrap(),
     );
     let seed = 77;
-    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), &config, None, seed);
+    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), &config, None, Some(seed));
     let warp = |x: &Tensor<4>, seed: u64| {
         let mut values: Vec<f32> = x.to_data().iter::<f32>().collect();
         autoenc::warp::warp_batch(&mut values, SIZE, 0.24, 3, seed);
@@ -437,8 +437,7 @@ fn the_random_warp_reaches_the_encoder_only() {
     }
     // And the warp changes what the encoder sees: unwarped, the loss differs by more than the
     // tolerance above (the tiny decoders depend on their codes only weakly this early).
-    let (_, unwarped) =
-        autoenc::training_losses(&net, s, t, &ReenactTrainConfig { random_warp: 0.0, ..config }, None, seed);
+    let (_, unwarped) = autoenc::training_losses(&net, s, t, &config, None, None);
     let plain: f32 = unwarped[0].clone().into_scalar();
     assert!((plain - got[0]).abs() > 4e-6 * plain, "warped {} vs unwarped {plain}", got[0]);
 }

@@ -85,13 +85,15 @@ fn main() -> retarget::Result<()> {
         other => return Err(retarget::Error::Input(format!("region `{other}`"))),
     };
     let (rs, rt): (&Region, &Region) = (&regions_s[which], &regions_t[pairs[which]]);
-    println!(
-        "{} region: source box side {:.2}, target {:.2} (of the frame); {:.1} s",
-        args[2],
-        rs.bounds[2] - rs.bounds[0],
-        rt.bounds[2] - rt.bounds[0],
-        started.elapsed().as_secs_f64()
-    );
+    if !whole {
+        println!(
+            "{} region: source box side {:.2}, target {:.2} (of the frame); {:.1} s",
+            args[2],
+            rs.bounds[2] - rs.bounds[0],
+            rt.bounds[2] - rt.bounds[0],
+            started.elapsed().as_secs_f64()
+        );
+    }
     let (view_s, view_t) = if whole {
         (view, view)
     } else if matched {
