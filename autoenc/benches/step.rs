@@ -1,8 +1,11 @@
 //! One ReenactNet training step (16 source + 16 target images, L1, backward, Adam) at 64² and
-//! 128², and inference per image at 64². `cargo xtask bench-reenact` runs this next to the same
-//! network in PyTorch and prints the ratios.
+//! 128², the 64² step with a 64² patch branch (each image's patch too), and inference per image
+//! at 64². `cargo xtask bench-reenact` runs this next to the same networks in PyTorch and prints
+//! the ratios.
 
-use autoenc::{reconstruction_loss, Identity, ReenactNet, ReenactNetConfig};
+use autoenc::{
+    reconstruction_loss, training_losses, Identity, ReenactNet, ReenactNetConfig, ReenactTrainConfig,
+};
 use burn::optim::GradientsParams;
 use burn::tensor::{Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -39,6 +42,30 @@ fn train_step(c: &mut Criterion) {
             })
         });
     }
+    // The patch branch: two more decoders, their 64² patches against 16 + 16 patch images.
+    let device = trainkit::training_device();
+    let config = ReenactTrainConfig {
+        network: ReenactNetConfig { patch_size: Some(64), ..ReenactNetConfig::with_size(64) },
+        ..ReenactTrainConfig::default()
+    };
+    let mut net = Some(ReenactNet::new(&config.network, 0, &device).unwrap());
+    let mut optim = trainkit::fused_adam();
+    let image = || Tensor::<4>::random([16, 3, 64, 64], Distribution::Uniform(0.0, 1.0), &device);
+    let (source, target, patch_s, patch_t) = (image(), image(), image(), image());
+    group.bench_function("64_patch64", |b| {
+        b.iter(|| {
+            let model = net.take().unwrap();
+            let patches = Some([patch_s.clone(), patch_t.clone()]);
+            let (loss, _) = training_losses(&model, source.clone(), target.clone(), patches, &config, None);
+            let grads = loss.backward();
+            let value = loss.into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(grads, &model);
+            let model = optim.step(3e-4, model, grads);
+            let _ = model.encode(source.clone().narrow(0, 0, 1), Identity::Source).into_data();
+            net = Some(model);
+            value
+        })
+    });
     group.finish();
 }
 

@@ -8,7 +8,9 @@
 //!   and four stride-2 4×4 transposed convolutions 256→128→64→32→3 with a sigmoid) has
 //!   8,370,086 trained parameters and costs 0.115 GFLOP per image (encoder + one decoder) at
 //!   inference.
-//! - [`ReenactNet`]: `encode`, `decode`, `reenact`.
+//! - [`ReenactNet`]: `encode`, `decode`, `reenact`; with `ReenactNetConfig::patch_size`, a patch
+//!   branch (`decode_patch`) that draws each identity's region patch from the same shared code,
+//!   trained by [`ReenactTrainer::with_patches`].
 //! - [`ReenactTrainer`]: the training task for [`trainkit::train`] (checkpoints, resume, logs,
 //!   sample strips `source | D_s(E(s)) | D_t(E(s)) | target | D_t(E(t)) | D_s(E(t))`).
 //! - [`latent_gap`]: how far apart the two identities' latent codes lie (batch moments, scale
@@ -16,18 +18,14 @@
 //! - [`align`]: registers the source rig's renders onto the target's layout from where each
 //!   rig's images vary (no correspondences), applied inside the network when
 //!   `ReenactTrainConfig::align_source` is set.
-//! - [`warp`]: DeepFaceLab's random warp of the encoder's inputs, set by
-//!   `ReenactTrainConfig::random_warp`.
 //! - [`Reenactor`]: a trained network loaded from its checkpoint for inference.
-//! - [`layers`]: the network's layers as burn backend extensions with their own backward pass
-//!   (convolutions on NHWC maps, one batched GEMM per product, bias and LeakyReLU fused), over
-//!   2× faster per training step than burn's `Conv2d` / `ConvTranspose2d` / `Linear` here; the
-//!   network's parameters stay burn's modules.
+//! - The layers are [`trainkit::layers`] (shared with BPNet): over 2× faster per training step
+//!   than burn's `Conv2d` / `ConvTranspose2d` / `Linear` here.
 //!
 //! ```
 //! use autoenc::{ReenactNet, ReenactNetConfig};
 //! use burn::tensor::Tensor;
-//! let config = ReenactNetConfig { image_size: 16, channels: vec![4, 8], latent: 8, leaky_slope: 0.05, source_alignment: None };
+//! let config = ReenactNetConfig { image_size: 16, channels: vec![4, 8], latent: 8, leaky_slope: 0.05, source_alignment: None, patch_size: None };
 //! let device = trainkit::cpu_device();
 //! let net = ReenactNet::new(&config, 0, &device).unwrap();
 //! let out = net.reenact(Tensor::zeros([2, 3, 16, 16], &device));
@@ -35,13 +33,11 @@
 //! ```
 
 pub mod align;
-pub mod layers;
 mod model;
 mod train;
-pub mod warp;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
 pub use train::{
-    focus_map, gradient_difference, latent_gap, reconstruction_loss, reconstruction_loss_with,
+    focus_map, gradient_difference, latent_cycle, latent_gap, reconstruction_loss, reconstruction_loss_with,
     training_losses, FocusMaps, ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
 };

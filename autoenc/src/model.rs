@@ -1,13 +1,13 @@
 //! The network: encoder `E`, decoders `D_s` and `D_t`.
 
 use crate::align::Alignment;
-use crate::layers::{dense, down_conv, up_conv};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+use trainkit::layers::{dense, down_conv, up_conv};
 use trainkit::{SeededInit, TrainError};
 
 /// Shape of a ReenactNet.
@@ -26,6 +26,13 @@ pub struct ReenactNetConfig {
     /// from before it existed) uses the renders as they are.
     #[serde(default)]
     pub source_alignment: Option<Alignment>,
+    /// Side of the region patches the patch branch draws: a second decoder per identity that
+    /// decodes the same shared code into that identity's patch (each rig's own box of one
+    /// region, at this side), so the patch keeps the whole face's shared code. A multiple of
+    /// `2^channels.len()`; `None` (the default, and every checkpoint from before it existed)
+    /// has no patch branch.
+    #[serde(default)]
+    pub patch_size: Option<usize>,
 }
 
 impl Default for ReenactNetConfig {
@@ -37,6 +44,7 @@ impl Default for ReenactNetConfig {
             latent: 512,
             leaky_slope: 0.05,
             source_alignment: None,
+            patch_size: None,
         }
     }
 }
@@ -56,26 +64,37 @@ impl ReenactNetConfig {
             ));
         }
         let step = 1usize << levels;
-        if self.image_size < step || self.image_size % step != 0 {
-            return Err(TrainError::Config(format!(
-                "image size {} is not a multiple of {step} (2^{levels} for {levels} stride-2 layers)",
-                self.image_size
-            )));
+        for (what, size) in [("image", Some(self.image_size)), ("patch", self.patch_size)] {
+            let Some(size) = size else { continue };
+            if size < step || size % step != 0 {
+                return Err(TrainError::Config(format!(
+                    "{what} size {size} is not a multiple of {step} (2^{levels} for {levels} stride-2 layers)"
+                )));
+            }
         }
         // Sizes may come from a checkpoint: bound them before anything is allocated.
-        let (mut parameters, mut largest, mut cin, mut side) =
-            (0.0f64, 0.0f64, 3.0f64, self.image_size as f64);
+        let (mut convs, mut largest, mut cin, mut side) = (0.0f64, 0.0f64, 3.0f64, self.image_size as f64);
         for &c in &self.channels {
             let c = c as f64;
             side /= 2.0;
-            parameters += 3.0 * (cin * c * 16.0 + c); // the encoder's and both decoders' mirrors
+            convs += cin * c * 16.0 + c;
             largest = largest.max(c * side * side);
             cin = c;
         }
-        let flat = cin * side * side;
-        parameters += 3.0 * flat * self.latent as f64;
-        largest = largest.max(self.latent as f64).max(3.0 * (self.image_size as f64).powi(2));
-        trainkit::check_network_size("ReenactNet", self.image_size, parameters, largest)
+        let latent = self.latent as f64;
+        // The encoder's convolutions and both decoders' mirrors, and the three dense layers.
+        let mut parameters = 3.0 * convs + 3.0 * cin * side * side * latent;
+        largest = largest.max(latent).max(3.0 * (self.image_size as f64).powi(2));
+        let mut side_checked = self.image_size;
+        if let Some(patch) = self.patch_size {
+            // Two more decoders, at the patch's side.
+            let patch_side = (patch >> levels) as f64;
+            parameters += 2.0 * convs + 2.0 * cin * patch_side * patch_side * latent;
+            let first = self.channels[0] as f64;
+            largest = largest.max(3.0 * (patch as f64).powi(2)).max(first * (patch as f64 / 2.0).powi(2));
+            side_checked = side_checked.max(patch);
+        }
+        trainkit::check_network_size("ReenactNet", side_checked, parameters, largest)
     }
 
     /// Side of the innermost feature map.
@@ -83,7 +102,7 @@ impl ReenactNetConfig {
         self.image_size >> self.channels.len()
     }
 
-    /// Parameters of the whole network (encoder + both decoders).
+    /// Parameters of the whole network (encoder, both decoders, and the patch branch's two).
     pub fn parameter_count(&self) -> usize {
         let mut convs = 0;
         let mut cin = 3;
@@ -91,17 +110,22 @@ impl ReenactNetConfig {
             convs += cin * c * 16 + c;
             cin = c;
         }
-        let flat = cin * self.bottleneck_side().pow(2);
+        let deep = cin;
+        let flat = deep * self.bottleneck_side().pow(2);
         let encoder = convs + flat * self.latent + self.latent;
-        let mut decoder = self.latent * flat + flat;
-        let mut outs: Vec<usize> = self.channels.iter().rev().skip(1).copied().collect();
-        outs.push(3);
-        let mut cin = *self.channels.last().unwrap();
-        for c in outs {
-            decoder += cin * c * 16 + c;
-            cin = c;
-        }
-        encoder + 2 * decoder
+        let decoder = |flat: usize| {
+            let mut count = self.latent * flat + flat;
+            let mut outs: Vec<usize> = self.channels.iter().rev().skip(1).copied().collect();
+            outs.push(3);
+            let mut cin = deep;
+            for c in outs {
+                count += cin * c * 16 + c;
+                cin = c;
+            }
+            count
+        };
+        let patch = self.patch_size.map_or(0, |p| 2 * decoder(deep * (p >> self.channels.len()).pow(2)));
+        encoder + 2 * decoder(flat) + patch
     }
 
     /// Multiply-adds × 2 of one image through the encoder and one decoder (inference).
@@ -156,12 +180,26 @@ pub struct ReenactNet {
     encoder: Encoder,
     source_decoder: Decoder,
     target_decoder: Decoder,
+    /// The patch branch (see [`ReenactNetConfig::patch_size`]): each identity's patch decoder
+    /// and its prior, `logit(mean patch)`, as the whole-face decoders'.
+    source_patch_decoder: Option<Decoder>,
+    target_patch_decoder: Option<Decoder>,
+    source_patch_prior: Option<Param<Tensor<3>>>,
+    target_patch_prior: Option<Param<Tensor<3>>>,
     side: usize,
+    /// Side of the patch decoders' innermost map (0 without a patch branch).
+    patch_side: usize,
     deep_channels: usize,
     leaky_slope: f64,
     /// See [`ReenactNetConfig::source_alignment`] (rebuilt from the config, not saved).
     #[module(skip)]
     source_alignment: Option<Alignment>,
+}
+
+/// `log(m / (1 − m))` of a mean image, clamped away from 0 and 1.
+fn logit(m: Tensor<3>) -> Tensor<3> {
+    let m = m.clamp(1e-3, 1.0 - 1e-3);
+    (m.clone() / m.neg().add_scalar(1.0)).log()
 }
 
 /// Which decoder.
@@ -185,8 +223,8 @@ impl ReenactNet {
         let mut dense = LinearConfig::new(flat, config.latent).init(device);
         init.linear(&mut dense, device);
         let encoder = Encoder { convs, dense };
-        let mut decoder = || {
-            let mut dense = LinearConfig::new(config.latent, flat).init(device);
+        let mut decoder = |side: usize| {
+            let mut dense = LinearConfig::new(config.latent, cin * side * side).init(device);
             init.linear(&mut dense, device);
             let mut outs: Vec<usize> = config.channels.iter().rev().skip(1).copied().collect();
             outs.push(3);
@@ -205,21 +243,30 @@ impl ReenactNet {
                 .collect();
             Decoder { dense, deconvs }
         };
-        let source_decoder = decoder();
-        let target_decoder = decoder();
-        let fixed = || {
-            Param::from_tensor(Tensor::zeros([3, config.image_size, config.image_size], device))
-                .set_require_grad(false)
+        let source_decoder = decoder(side);
+        let target_decoder = decoder(side);
+        // Drawn after the rest, so a network without the branch starts as it always did.
+        let patch_side = config.patch_size.map_or(0, |p| p >> config.channels.len());
+        let (source_patch_decoder, target_patch_decoder) = match config.patch_size {
+            Some(_) => (Some(decoder(patch_side)), Some(decoder(patch_side))),
+            None => (None, None),
         };
+        let fixed =
+            |size: usize| Param::from_tensor(Tensor::zeros([3, size, size], device)).set_require_grad(false);
         Ok(Self {
-            source_mean: fixed(),
-            target_mean: fixed(),
-            source_prior: fixed(),
-            target_prior: fixed(),
+            source_mean: fixed(config.image_size),
+            target_mean: fixed(config.image_size),
+            source_prior: fixed(config.image_size),
+            target_prior: fixed(config.image_size),
             encoder,
             source_decoder,
             target_decoder,
+            source_patch_decoder,
+            target_patch_decoder,
+            source_patch_prior: config.patch_size.map(fixed),
+            target_patch_prior: config.patch_size.map(fixed),
             side,
+            patch_side,
             deep_channels: cin,
             leaky_slope: config.leaky_slope,
             source_alignment: config.source_alignment,
@@ -234,16 +281,28 @@ impl ReenactNet {
     /// (each decoder outputs its identity's average face whatever the latent); in our demo run
     /// the source reconstruction L1 stayed at 0.068–0.070 from step 500 to 1,250.
     pub fn with_identity_means(mut self, source_mean: Tensor<3>, target_mean: Tensor<3>) -> Self {
-        let logit = |m: Tensor<3>| {
-            let m = m.clamp(1e-3, 1.0 - 1e-3);
-            (m.clone() / m.neg().add_scalar(1.0)).log()
-        };
         let fixed = |t: Tensor<3>| Param::from_tensor(t).set_require_grad(false);
         self.source_prior = fixed(logit(source_mean.clone()));
         self.target_prior = fixed(logit(target_mean.clone()));
         self.source_mean = fixed(source_mean);
         self.target_mean = fixed(target_mean);
         self
+    }
+
+    /// Starts each patch decoder from its identity's mean training patch, as
+    /// [`ReenactNet::with_identity_means`] does the whole-face decoders. No change without a
+    /// patch branch.
+    pub fn with_patch_means(mut self, source_mean: Tensor<3>, target_mean: Tensor<3>) -> Self {
+        if self.source_patch_prior.is_some() {
+            self.source_patch_prior = Some(Param::from_tensor(logit(source_mean)).set_require_grad(false));
+            self.target_patch_prior = Some(Param::from_tensor(logit(target_mean)).set_require_grad(false));
+        }
+        self
+    }
+
+    /// Whether the network has a patch branch ([`ReenactNetConfig::patch_size`]).
+    pub fn has_patch_branch(&self) -> bool {
+        self.source_patch_decoder.is_some()
     }
 
     /// The mean image subtracted from `identity`'s inputs, `[1, 3, S, S]`.
@@ -298,10 +357,30 @@ impl ReenactNet {
             Identity::Source => (&self.source_decoder, &self.source_prior),
             Identity::Target => (&self.target_decoder, &self.target_prior),
         };
+        self.run_decoder(decoder, prior, self.side, latent)
+    }
+
+    /// The patch branch's `D^p(z)` of one identity: `[B, latent]` → `[B, 3, P, P]` in (0, 1),
+    /// that identity's region patch (its own box; no alignment). `None` without a patch branch.
+    pub fn decode_patch(&self, latent: Tensor<2>, identity: Identity) -> Option<Tensor<4>> {
+        let (decoder, prior) = match identity {
+            Identity::Source => (self.source_patch_decoder.as_ref()?, self.source_patch_prior.as_ref()?),
+            Identity::Target => (self.target_patch_decoder.as_ref()?, self.target_patch_prior.as_ref()?),
+        };
+        Some(self.run_decoder(decoder, prior, self.patch_side, latent))
+    }
+
+    /// Dense, reshape to `[B, C, side, side]`, the transposed convolutions, `+ prior`, sigmoid.
+    fn run_decoder(
+        &self,
+        decoder: &Decoder,
+        prior: &Param<Tensor<3>>,
+        side: usize,
+        latent: Tensor<2>,
+    ) -> Tensor<4> {
         let [b, _] = latent.dims();
-        let mut x = dense(latent, &decoder.dense)
-            .reshape([b, self.deep_channels, self.side, self.side])
-            .permute([0, 2, 3, 1]);
+        let mut x =
+            dense(latent, &decoder.dense).reshape([b, self.deep_channels, side, side]).permute([0, 2, 3, 1]);
         let last = decoder.deconvs.len() - 1;
         for (i, deconv) in decoder.deconvs.iter().enumerate() {
             // Slope 1: the last layer has no activation before the sigmoid.

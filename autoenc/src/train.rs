@@ -141,6 +141,11 @@ pub struct ReenactTrainConfig {
     /// it existed read as 0).
     #[serde(default)]
     pub latent_match: f32,
+    /// Weight of the latent cycle [`latent_cycle`]: a translated image must encode back to the
+    /// code it was drawn from, `E(D_t(z_s)) ≈ z_s` and `E(D_s(z_t)) ≈ z_t` (0, the paper's and the
+    /// default, leaves it out; checkpoints from before it existed read as 0).
+    #[serde(default)]
+    pub latent_cycle: f32,
     /// Register the source images onto the target's layout ([`crate::align::register`]) and
     /// train in that layout; the alignment found replaces `network.source_alignment` (without
     /// it, an alignment given there is used as it is).
@@ -153,23 +158,6 @@ pub struct ReenactTrainConfig {
     /// every pixel at weight 1.
     #[serde(default)]
     pub expression_focus: f32,
-    /// Strength of DeepFaceLab's random warp of the encoder's inputs ([`crate::warp`]): the
-    /// standard deviation of the warp grid's control-point shifts as a share of its cell
-    /// (DeepFaceLab's is 0.24). The decoders still reconstruct the unwarped images. 0 (the
-    /// paper's, the default, and what checkpoints from before it existed read as) warps nothing.
-    #[serde(default)]
-    pub random_warp: f32,
-    /// Steps the random warp runs for, after which the encoder sees the images as they are
-    /// (DeepFaceLab's workflow: warp to learn a shared code, then train unwarped to sharpen);
-    /// `None` (the default) warps every step.
-    #[serde(default)]
-    pub random_warp_steps: Option<u64>,
-    /// How many of the warp's grid sizes (half, a quarter, an eighth of the side, coarsest
-    /// first) it draws from, 1 to 3: 1 keeps only smooth face-wide deformations, like two rigs'
-    /// different proportions, and leaves small local motion to be coded. `None` (the default):
-    /// all three, DeepFaceLab's.
-    #[serde(default)]
-    pub random_warp_grids: Option<u32>,
     /// Images per identity per step (a step sees `batch` source and `batch` target images).
     pub batch: usize,
     /// Adam learning rate.
@@ -185,11 +173,9 @@ impl Default for ReenactTrainConfig {
             network: ReenactNetConfig::default(),
             recon: ReconLoss::L1,
             latent_match: 0.0,
+            latent_cycle: 0.0,
             align_source: false,
             expression_focus: 0.0,
-            random_warp: 0.0,
-            random_warp_steps: None,
-            random_warp_grids: None,
             batch: 16,
             learning_rate: 3e-4,
             seed: 0,
@@ -216,7 +202,7 @@ pub fn reconstruction_loss_with(
     target: Tensor<4>,
     loss: ReconLoss,
 ) -> [Tensor<1>; 3] {
-    let terms = reconstruction_terms(net, None, source, target, loss, None);
+    let terms = reconstruction_terms(net, source, target, None, loss, None);
     [terms.source.clone() + terms.target.clone(), terms.source, terms.target]
 }
 
@@ -256,32 +242,42 @@ impl FocusMaps {
 struct ReconstructionTerms {
     source: Tensor<1>,
     target: Tensor<1>,
+    /// The patch branch's source and target losses, when patches were given.
+    patches: Option<[Tensor<1>; 2]>,
     source_codes: Tensor<2>,
     target_codes: Tensor<2>,
 }
 
 /// One encoder pass over both batches (the encoder is shared, and a batch of 2B runs faster
-/// than two of B), each decoder's output against its batch in the network's layout. `inputs`
-/// are what the encoder sees in place of `source` and `target` (their random warps), when given.
+/// than two of B), each decoder's output against its batch in the network's layout. `patches` are the same frames' region patches, which the patch branch decodes from the same
+/// codes.
 fn reconstruction_terms(
     net: &ReenactNet,
-    inputs: Option<[Tensor<4>; 2]>,
     source: Tensor<4>,
     target: Tensor<4>,
+    patches: Option<[Tensor<4>; 2]>,
     loss: ReconLoss,
     focus: Option<&FocusMaps>,
 ) -> ReconstructionTerms {
     let b = source.dims()[0];
-    let [source_input, target_input] = inputs.unwrap_or_else(|| [source.clone(), target.clone()]);
     let source = net.to_network_layout(source, Identity::Source);
-    let source_input = net.to_network_layout(source_input, Identity::Source);
     let centred = Tensor::cat(
-        vec![source_input - net.mean_of(Identity::Source), target_input - net.mean_of(Identity::Target)],
+        vec![source.clone() - net.mean_of(Identity::Source), target.clone() - net.mean_of(Identity::Target)],
         0,
     );
     let latent = net.encode_centred(centred);
     let (zs, zt) = (latent.clone().narrow(0, 0, b), latent.narrow(0, b, b));
+    let patches = patches.map(|[patch_s, patch_t]| {
+        let decode = |z: &Tensor<2>, identity| {
+            net.decode_patch(z.clone(), identity).expect("checked: the network has a patch branch")
+        };
+        [
+            loss.apply(decode(&zs, Identity::Source), patch_s),
+            loss.apply(decode(&zt, Identity::Target), patch_t),
+        ]
+    });
     ReconstructionTerms {
+        patches,
         source: loss.apply_focused(
             net.decode_aligned(zs.clone(), Identity::Source),
             source,
@@ -322,43 +318,61 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
     gap / pooled
 }
 
+/// How far the codes of translated images lie from the codes they were drawn from:
+/// `mean_b ‖E(D_t(z_s)) − z_s‖² + mean_b ‖E(D_s(z_t)) − z_t‖²` (each translation encoded as an
+/// image of the identity it shows), over the codes' summed pooled batch variance, so the encoder
+/// cannot shrink it by scaling its codes.
+///
+/// Why: `D_t` only ever learns from target codes, and nothing else asks that what it draws
+/// from a source code keeps that code's expression; encoded back, a translation that dropped
+/// it lands elsewhere (the latent cycle of UNIT, Liu et al. 2017).
+pub fn latent_cycle(net: &ReenactNet, zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
+    let back =
+        |z: &Tensor<2>, to: Identity| net.encode_centred(net.decode_aligned(z.clone(), to) - net.mean_of(to));
+    let (cycled_s, cycled_t) = (back(&zs, Identity::Target), back(&zt, Identity::Source));
+    let b = zs.dims()[0] as f64;
+    let distance =
+        (cycled_s - zs.clone()).powi_scalar(2).sum() / b + (cycled_t - zt.clone()).powi_scalar(2).sum() / b;
+    let variance = |z: Tensor<2>| (z.clone() - z.mean_dim(0)).powi_scalar(2).mean_dim(0).sum();
+    distance / ((variance(zs) + variance(zt)) * 0.5 + 1e-8)
+}
+
 /// The losses of one training step: `[recon, recon_source, recon_target]` as
 /// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
-/// optimised total is `recon + latent_match · latent_gap`. With `focus` (the trainer builds it
+/// optimised total is `recon + latent_match · latent_gap`, then [`latent_cycle`] when
+/// `config.latent_cycle > 0`, weighted alike. With `focus` (the trainer builds it
 /// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
-/// With `warp_seed` given and `config.random_warp > 0` the encoder sees the batches warped by
-/// the fields drawn from it ([`crate::warp::warp_batch`]; the trainer passes one per step while
-/// the warp runs).
+/// With `patches` (the same frames' source and target region patches; the
+/// network must have a patch branch) the patch branch's two losses join the total (unwarped:
+/// they are the branch's outputs) and follow as the last two terms.
 pub fn training_losses(
     net: &ReenactNet,
     source: Tensor<4>,
     target: Tensor<4>,
+    patches: Option<[Tensor<4>; 2]>,
     config: &ReenactTrainConfig,
     focus: Option<&FocusMaps>,
-    warp_seed: Option<u64>,
 ) -> (Tensor<1>, Vec<Tensor<1>>) {
-    let inputs = warp_seed
-        .filter(|_| config.random_warp > 0.0)
-        .map(|seed| [warped(&source, config, seed ^ 0x5), warped(&target, config, seed ^ 0x7)]);
-    let terms = reconstruction_terms(net, inputs, source, target, config.recon, focus);
+    let terms = reconstruction_terms(net, source, target, patches, config.recon, focus);
     let (ls, lt) = (terms.source, terms.target);
-    let recon = ls.clone() + lt.clone();
-    if config.latent_match > 0.0 {
-        let gap = latent_gap(terms.source_codes, terms.target_codes);
-        let total = recon.clone() + gap.clone() * config.latent_match as f64;
-        (total, vec![recon, ls, lt, gap])
-    } else {
-        (recon.clone(), vec![recon, ls, lt])
+    let mut recon = ls.clone() + lt.clone();
+    if let Some([ps, pt]) = &terms.patches {
+        recon = recon + ps.clone() + pt.clone();
     }
-}
-
-/// `images` (`[B, 3, S, S]`) under [`crate::warp::warp_batch`] with `config`'s warp.
-fn warped(images: &Tensor<4>, config: &ReenactTrainConfig, seed: u64) -> Tensor<4> {
-    let dims = images.dims();
-    let mut values: Vec<f32> = images.to_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
-    let grids = config.random_warp_grids.unwrap_or(3);
-    crate::warp::warp_batch(&mut values, dims[3], config.random_warp, grids, seed);
-    Tensor::from_data(burn::tensor::TensorData::new(values, dims), &images.device())
+    let mut total = recon.clone();
+    let mut values = vec![recon, ls, lt];
+    if config.latent_match > 0.0 {
+        let gap = latent_gap(terms.source_codes.clone(), terms.target_codes.clone());
+        total = total + gap.clone() * config.latent_match as f64;
+        values.push(gap);
+    }
+    if config.latent_cycle > 0.0 {
+        let cycle = latent_cycle(net, terms.source_codes, terms.target_codes);
+        total = total + cycle.clone() * config.latent_cycle as f64;
+        values.push(cycle);
+    }
+    values.extend(terms.patches.into_iter().flatten());
+    (total, values)
 }
 
 /// A ReenactNet with its optimizer and data, for [`trainkit::train`].
@@ -368,6 +382,8 @@ pub struct ReenactTrainer<'a> {
     optimizer: ModuleOptimizer,
     source: &'a dyn ImageSet,
     target: &'a dyn ImageSet,
+    /// The same frames' source and target region patches, for the patch branch.
+    patches: Option<[&'a dyn ImageSet; 2]>,
     source_order: BatchOrder,
     target_order: BatchOrder,
     focus: Option<FocusMaps>,
@@ -382,6 +398,29 @@ impl<'a> ReenactTrainer<'a> {
         target: &'a dyn ImageSet,
         device: &Device,
     ) -> Result<Self, TrainError> {
+        Self::build(config, source, target, None, device)
+    }
+
+    /// [`ReenactTrainer::new`] for a network with a patch branch
+    /// ([`ReenactNetConfig::patch_size`]): `patches` are the source's and the target's region
+    /// patches of the same frames as `source` and `target`, image `i` of each.
+    pub fn with_patches(
+        config: ReenactTrainConfig,
+        source: &'a dyn ImageSet,
+        target: &'a dyn ImageSet,
+        patches: [&'a dyn ImageSet; 2],
+        device: &Device,
+    ) -> Result<Self, TrainError> {
+        Self::build(config, source, target, Some(patches), device)
+    }
+
+    fn build(
+        config: ReenactTrainConfig,
+        source: &'a dyn ImageSet,
+        target: &'a dyn ImageSet,
+        patches: Option<[&'a dyn ImageSet; 2]>,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
         for (name, set) in [("source", source), ("target", target)] {
             if set.is_empty() {
                 return Err(TrainError::Data(format!("the {name} image set is empty")));
@@ -394,6 +433,36 @@ impl<'a> ReenactTrainer<'a> {
                 )));
             }
         }
+        match (config.network.patch_size, patches) {
+            (None, None) => {}
+            (Some(size), Some([patch_s, patch_t])) => {
+                for (name, set, whole) in [("source", patch_s, source), ("target", patch_t, target)] {
+                    if set.len() != whole.len() {
+                        return Err(TrainError::Data(format!(
+                            "the {name} patches are {} images, its whole frames {}: they must be the same frames",
+                            set.len(),
+                            whole.len()
+                        )));
+                    }
+                    if set.size() != size {
+                        return Err(TrainError::Data(format!(
+                            "the {name} patches are {}², the patch branch draws {size}²",
+                            set.size()
+                        )));
+                    }
+                }
+            }
+            (Some(size), None) => {
+                return Err(TrainError::Config(format!(
+                    "the network has a {size}² patch branch: train it with its patches (ReenactTrainer::with_patches)"
+                )))
+            }
+            (None, Some(_)) => {
+                return Err(TrainError::Config(
+                    "patches were given to a network without a patch branch (ReenactNetConfig::patch_size)".into(),
+                ))
+            }
+        }
         trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
         if !(config.latent_match.is_finite() && config.latent_match >= 0.0) {
             return Err(TrainError::Config(format!(
@@ -401,22 +470,16 @@ impl<'a> ReenactTrainer<'a> {
                 config.latent_match
             )));
         }
+        if !(config.latent_cycle.is_finite() && config.latent_cycle >= 0.0) {
+            return Err(TrainError::Config(format!(
+                "the latent-cycle weight must be finite and ≥ 0, not {}",
+                config.latent_cycle
+            )));
+        }
         if !(config.expression_focus.is_finite() && config.expression_focus >= 0.0) {
             return Err(TrainError::Config(format!(
                 "the expression-focus weight must be finite and ≥ 0, not {}",
                 config.expression_focus
-            )));
-        }
-        if !(config.random_warp.is_finite() && (0.0..=1.0).contains(&config.random_warp)) {
-            return Err(TrainError::Config(format!(
-                "the random-warp strength must be in [0, 1] (a share of the warp grid's cell), not {}",
-                config.random_warp
-            )));
-        }
-        if config.random_warp_grids.is_some_and(|g| !(1..=3).contains(&g)) {
-            return Err(TrainError::Config(format!(
-                "the random warp draws from 1 to 3 grid sizes, not {:?}",
-                config.random_warp_grids
             )));
         }
         if matches!(config.recon, ReconLoss::L1Dssim { .. })
@@ -439,6 +502,13 @@ impl<'a> ReenactTrainer<'a> {
             .to_network_layout(trainkit::mean_image(source, device)?.unsqueeze::<4>(), Identity::Source)
             .squeeze::<3>();
         let model = model.with_identity_means(source_mean, trainkit::mean_image(target, device)?);
+        let model = match patches {
+            Some([patch_s, patch_t]) => model.with_patch_means(
+                trainkit::mean_image(patch_s, device)?,
+                trainkit::mean_image(patch_t, device)?,
+            ),
+            None => model,
+        };
         let focus = (config.expression_focus > 0.0)
             .then(|| FocusMaps::new(&model, source, target, config.expression_focus, device))
             .transpose()?;
@@ -450,6 +520,7 @@ impl<'a> ReenactTrainer<'a> {
             optimizer: trainkit::fused_adam(),
             source,
             target,
+            patches,
             source_order,
             target_order,
             focus,
@@ -474,7 +545,7 @@ impl Trainable for ReenactTrainer<'_> {
     }
 
     fn config(&self) -> serde_json::Value {
-        serde_json::json!({
+        let mut config = serde_json::json!({
             "train": self.config,
             "source_images": self.source.len(),
             "target_images": self.target.len(),
@@ -482,13 +553,24 @@ impl Trainable for ReenactTrainer<'_> {
             "target_rig": self.target.provenance(),
             "source_view": self.source.view(),
             "target_view": self.target.view(),
-        })
+        });
+        if let Some([patch_s, patch_t]) = self.patches {
+            config["source_patch_view"] = patch_s.view().into();
+            config["target_patch_view"] = patch_t.view().into();
+        }
+        config
     }
 
     fn loss_names(&self) -> Vec<String> {
         let mut names = vec!["recon".into(), "recon_source".into(), "recon_target".into()];
         if self.config.latent_match > 0.0 {
             names.push("latent_gap".into());
+        }
+        if self.config.latent_cycle > 0.0 {
+            names.push("latent_cycle".into());
+        }
+        if self.patches.is_some() {
+            names.extend(["recon_patch_source".into(), "recon_patch_target".into()]);
         }
         names
     }
@@ -507,16 +589,19 @@ impl Trainable for ReenactTrainer<'_> {
     }
 
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
-        let source = batch_tensor(self.source, &self.source_order.batch(step), &self.device)?;
-        let target = batch_tensor(self.target, &self.target_order.batch(step), &self.device)?;
+        let (source_batch, target_batch) = (self.source_order.batch(step), self.target_order.batch(step));
+        let source = batch_tensor(self.source, &source_batch, &self.device)?;
+        let target = batch_tensor(self.target, &target_batch, &self.device)?;
+        let patches = match self.patches {
+            Some([patch_s, patch_t]) => Some([
+                batch_tensor(patch_s, &source_batch, &self.device)?,
+                batch_tensor(patch_t, &target_batch, &self.device)?,
+            ]),
+            None => None,
+        };
         let model = self.model.take().expect("model present between steps");
-        let warp_seed = self
-            .config
-            .random_warp_steps
-            .is_none_or(|steps| step < steps)
-            .then(|| self.config.seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15));
         let (total, terms) =
-            training_losses(&model, source, target, &self.config, self.focus.as_ref(), warp_seed);
+            training_losses(&model, source, target, patches, &self.config, self.focus.as_ref());
         let grads = total.backward();
         let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         if let Err(e) = check_finite(step, &self.loss_names(), &values) {
@@ -551,15 +636,34 @@ impl Trainable for ReenactTrainer<'_> {
         let columns = [
             tensor_to_rgb(source),
             tensor_to_rgb(net.decode(zs.clone(), Identity::Source)),
-            tensor_to_rgb(net.decode(zs, Identity::Target)),
+            tensor_to_rgb(net.decode(zs.clone(), Identity::Target)),
             tensor_to_rgb(target),
             tensor_to_rgb(net.decode(zt.clone(), Identity::Target)),
-            tensor_to_rgb(net.decode(zt, Identity::Source)),
+            tensor_to_rgb(net.decode(zt.clone(), Identity::Source)),
         ];
         // One row per sample: source | D_s(E(source)) | D_t(E(source)) | target | D_t | D_s.
         let rows: Vec<Vec<Vec<u8>>> =
             (0..n).map(|i| columns.iter().map(|c| c[i].clone()).collect()).collect();
-        trainkit::write_grid(&rows, self.config.network.image_size, path)
+        trainkit::write_grid(&rows, self.config.network.image_size, path)?;
+        let (Some([patch_s, patch_t]), Some(size)) = (self.patches, self.config.network.patch_size) else {
+            return Ok(());
+        };
+        // The patch branch's strip beside it, the same columns: `…-patch.png`.
+        let patch = |z: &Tensor<2>, identity| {
+            tensor_to_rgb(net.decode_patch(z.clone(), identity).expect("the network has a patch branch"))
+        };
+        let columns = [
+            tensor_to_rgb(batch_tensor(patch_s, &indices, &device)?),
+            patch(&zs, Identity::Source),
+            patch(&zs, Identity::Target),
+            tensor_to_rgb(batch_tensor(patch_t, &indices, &device)?),
+            patch(&zt, Identity::Target),
+            patch(&zt, Identity::Source),
+        ];
+        let rows: Vec<Vec<Vec<u8>>> =
+            (0..n).map(|i| columns.iter().map(|c| c[i].clone()).collect()).collect();
+        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        trainkit::write_grid(&rows, size, &path.with_file_name(format!("{stem}-patch.png")))
     }
 }
 
@@ -574,6 +678,8 @@ pub struct Reenactor {
     trained_on: [Option<String>; 2],
     /// The views they were rendered in, when recorded.
     trained_views: [Option<String>; 2],
+    /// The views of the source and target patches the patch branch was trained on, if any.
+    trained_patch_views: [Option<String>; 2],
     device: Device,
 }
 
@@ -587,7 +693,8 @@ impl Reenactor {
         let rig = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);
         let trained_on = [rig("source_rig"), rig("target_rig")];
         let trained_views = [rig("source_view"), rig("target_view")];
-        Ok(Self { net, config, trained_on, trained_views, device: device.clone() })
+        let trained_patch_views = [rig("source_patch_view"), rig("target_patch_view")];
+        Ok(Self { net, config, trained_on, trained_views, trained_patch_views, device: device.clone() })
     }
 
     /// The image side the network takes.
@@ -607,6 +714,12 @@ impl Reenactor {
         [self.trained_views[0].as_deref(), self.trained_views[1].as_deref()]
     }
 
+    /// The [`trainkit::ImageSet::view`] of the source and target patches its patch branch was
+    /// trained on (`None` without a patch branch).
+    pub fn trained_patch_views(&self) -> [Option<&str>; 2] {
+        [self.trained_patch_views[0].as_deref(), self.trained_patch_views[1].as_deref()]
+    }
+
     /// Reenacts interleaved RGB byte images of the source rig into target-rig images.
     pub fn reenact_rgb(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<u8>>, TrainError> {
         let set = trainkit::InMemoryImages::new(self.image_size(), images.to_vec())?;
@@ -623,6 +736,43 @@ impl Reenactor {
     /// [`Reenactor::translate`] on interleaved RGB byte images (any number, 32 per batch).
     pub fn translate_rgb(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>, TrainError> {
         self.in_batches(images, |batch| tensor_to_rgb(self.net.translate(batch, to)))
+    }
+
+    /// The patch branch's translation `D^p_to(E(x))` of interleaved RGB byte whole-face images
+    /// of the other identity (32 per batch) into `to`'s region patches
+    /// ([`ReenactNetConfig::patch_size`]² each).
+    pub fn translate_patch_rgb(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>, TrainError> {
+        let from = match to {
+            Identity::Source => Identity::Target,
+            Identity::Target => Identity::Source,
+        };
+        self.patches_rgb(images, from, to)
+    }
+
+    /// The patch branch's reconstruction `D^p_id(E(x))` of interleaved RGB byte whole-face
+    /// images of `identity` (32 per batch): that identity's patches drawn from its own codes.
+    pub fn reconstruct_patch_rgb(
+        &self,
+        images: &[Vec<u8>],
+        identity: Identity,
+    ) -> Result<Vec<Vec<u8>>, TrainError> {
+        self.patches_rgb(images, identity, identity)
+    }
+
+    /// `D^p_to(E(x))` of whole-face images of `from`.
+    fn patches_rgb(
+        &self,
+        images: &[Vec<u8>],
+        from: Identity,
+        to: Identity,
+    ) -> Result<Vec<Vec<u8>>, TrainError> {
+        if !self.net.has_patch_branch() {
+            return Err(TrainError::Config("this ReenactNet has no patch branch".into()));
+        }
+        self.in_batches(images, |batch| {
+            let z = self.net.encode(batch, from);
+            tensor_to_rgb(self.net.decode_patch(z, to).expect("checked above"))
+        })
     }
 
     /// Reconstructions `D_id(E(x))` of interleaved RGB byte images of `identity` (32 per batch):
@@ -740,6 +890,7 @@ mod tests {
             latent: 8,
             leaky_slope: 0.05,
             source_alignment: None,
+            patch_size: None,
         };
         let net = ReenactNet::new(&config, 3, &device).unwrap();
         let image = |seed: u64| {

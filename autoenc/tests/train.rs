@@ -36,18 +36,38 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             latent: 32,
             leaky_slope: 0.05,
             source_alignment: None,
+            patch_size: None,
         },
         recon: autoenc::ReconLoss::L1,
         latent_match: 0.0,
+        latent_cycle: 0.0,
         align_source: false,
         expression_focus: 0.0,
-        random_warp: 0.0,
-        random_warp_steps: None,
-        random_warp_grids: None,
         batch: 8,
         learning_rate: 1e-3,
         seed,
     }
+}
+
+/// Stand-ins for region patches: each image's centre `side²`, one patch per frame.
+fn centre_patches(images: &InMemoryImages, side: usize) -> InMemoryImages {
+    use trainkit::ImageSet;
+    let offset = (SIZE - side) / 2;
+    let patches = (0..images.len())
+        .map(|i| {
+            let rgb = images.read_rgb(i).unwrap();
+            let mut patch = Vec::with_capacity(3 * side * side);
+            for y in offset..offset + side {
+                patch.extend_from_slice(&rgb[3 * (y * SIZE + offset)..3 * (y * SIZE + offset + side)]);
+            }
+            patch
+        })
+        .collect();
+    InMemoryImages::new(side, patches).unwrap()
+}
+
+fn with_patch_branch(config: ReenactTrainConfig, side: usize) -> ReenactTrainConfig {
+    ReenactTrainConfig { network: ReenactNetConfig { patch_size: Some(side), ..config.network }, ..config }
 }
 
 fn options(dir: &Path, steps: u64) -> LoopOptions {
@@ -89,63 +109,174 @@ fn resume_equals_an_uninterrupted_run() {
 }
 
 #[test]
-fn resume_under_the_random_warp_equals_an_uninterrupted_run() {
-    // The warp of each step is drawn from (seed, step), so a resumed run sees the same warps.
-    // The warp stops after step 9, after the resume point: both phases are covered.
-    resume_equals_an_uninterrupted_run_with(ReenactTrainConfig {
-        random_warp: 0.24,
-        random_warp_steps: Some(9),
-        ..tiny_config(9)
-    });
+fn resume_with_a_patch_branch_equals_an_uninterrupted_run() {
+    resume_equals_an_uninterrupted_run_with(with_patch_branch(tiny_config(9), 16));
 }
 
 #[test]
-fn the_warp_stops_after_its_steps() {
-    // Warped for its first 3 steps only: those losses differ from a plain run's, and a warp of
-    // 0 steps trains exactly as no warp.
-    let (source, target) = (renders("ada", 8, 1), renders("ben", 8, 2));
+fn the_patch_branch_learns_each_rigs_patches_from_the_shared_code() {
+    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
+    let (patch_s, patch_t) = (centre_patches(&source, 16), centre_patches(&target, 16));
+    let dir = tempfile::tempdir().unwrap();
     let device = trainkit::training_device();
-    let log = |config: ReenactTrainConfig| {
-        let dir = tempfile::tempdir().unwrap();
-        ReenactTrainer::new(config, &source, &target, &device).unwrap().run(&options(dir.path(), 6)).unwrap();
-        std::fs::read_to_string(dir.path().join("loss.csv")).unwrap()
+    let config = with_patch_branch(tiny_config(3), 16);
+    let mut trainer =
+        ReenactTrainer::with_patches(config, &source, &target, [&patch_s, &patch_t], &device).unwrap();
+    let summary = trainer.run(&options(dir.path(), 60)).unwrap();
+    let (first, last) = (summary.first_losses.unwrap(), summary.last_losses);
+    assert_eq!(first.len(), 5, "recon, its source and target terms, then the two patch terms");
+    // Each patch decoder starts at its identity's mean patch: what falls below it is what the
+    // shared code tells the patch branch.
+    for term in [3, 4] {
+        eprintln!("patch term {term}: first {:.4}, last {:.4}", first[term], last[term]);
+        assert!(
+            last[term] < 0.7 * first[term],
+            "term {term} fell only from {} to {}",
+            first[term],
+            last[term]
+        );
+    }
+    let total = last[1] + last[2] + last[3] + last[4];
+    assert!((last[0] - total).abs() < 1e-5 * total, "recon {} is not the sum of its terms {total}", last[0]);
+    for file in ["samples/step-0000060.png", "samples/step-0000060-patch.png"] {
+        assert!(dir.path().join(file).exists(), "{file} missing");
+    }
+
+    // Reloaded, it draws the patches the trained network draws, bit for bit.
+    let loaded = Reenactor::load(&dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    let images: Vec<Vec<u8>> = (0..4).map(|i| trainkit::ImageSet::read_rgb(&source, i).unwrap()).collect();
+    let from_file = loaded.translate_patch_rgb(&images, autoenc::Identity::Target).unwrap();
+    use burn::module::Module;
+    let net = trainer.model().valid();
+    let batch = trainkit::batch_tensor(&source, &[0, 1, 2, 3], &trainkit::cpu_device()).unwrap();
+    let code = net.encode(batch, autoenc::Identity::Source);
+    let direct = trainkit::tensor_to_rgb(net.decode_patch(code, autoenc::Identity::Target).unwrap());
+    assert_eq!(from_file, direct);
+    assert!(from_file.iter().all(|p| p.len() == 3 * 16 * 16));
+    let own = loaded.reconstruct_patch_rgb(&images, autoenc::Identity::Source).unwrap();
+    let code = net.encode(
+        trainkit::batch_tensor(&source, &[0, 1, 2, 3], &trainkit::cpu_device()).unwrap(),
+        autoenc::Identity::Source,
+    );
+    assert_eq!(own, trainkit::tensor_to_rgb(net.decode_patch(code, autoenc::Identity::Source).unwrap()));
+    // In-memory sets record no views; a plain network has no patch branch to draw with.
+    assert_eq!(loaded.trained_patch_views(), [None, None]);
+    let plain = ReenactTrainer::new(tiny_config(3), &source, &target, &device).unwrap();
+    let plain_dir = tempfile::tempdir().unwrap();
+    let mut plain = plain;
+    plain.run(&options(plain_dir.path(), 1)).unwrap();
+    let plain = Reenactor::load(&plain_dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    assert!(plain.translate_patch_rgb(&images, autoenc::Identity::Target).is_err());
+}
+
+#[test]
+fn a_patch_branch_leaves_the_whole_face_network_as_it_was_drawn() {
+    use burn::module::Module;
+    let device = trainkit::cpu_device();
+    let plain = tiny_config(5).network;
+    let patched = ReenactNetConfig { patch_size: Some(16), ..plain.clone() };
+    let (a, b) = (
+        autoenc::ReenactNet::new(&plain, 5, &device).unwrap(),
+        autoenc::ReenactNet::new(&patched, 5, &device).unwrap(),
+    );
+    // `num_params` also counts the fixed means and priors: four whole images, two patches.
+    assert_eq!(a.num_params(), plain.parameter_count() + 4 * 3 * SIZE * SIZE);
+    assert_eq!(b.num_params(), patched.parameter_count() + 4 * 3 * SIZE * SIZE + 2 * 3 * 16 * 16);
+    assert!(b.num_params() > a.num_params());
+    assert!(a
+        .decode_patch(burn::tensor::Tensor::zeros([1, 32], &device), autoenc::Identity::Target)
+        .is_none());
+    let images = trainkit::batch_tensor(&renders("ada", 3, 7), &[0, 1, 2], &device).unwrap();
+    let bytes = |net: &autoenc::ReenactNet| net.reenact(images.clone()).into_data().as_bytes().to_vec();
+    assert!(bytes(&a) == bytes(&b), "the patch branch changed the whole-face network's initial weights");
+    // Its patch decoders output the patch's side.
+    let code = b.encode(images.clone(), autoenc::Identity::Source);
+    assert_eq!(b.decode_patch(code, autoenc::Identity::Target).unwrap().dims(), [3, 3, 16, 16]);
+}
+
+#[test]
+fn patches_must_match_the_network_and_their_frames() {
+    let (source, target) = (renders("ada", 6, 1), renders("ben", 6, 2));
+    let (patch_s, patch_t) = (centre_patches(&source, 16), centre_patches(&target, 16));
+    let device = trainkit::training_device();
+    let patched = with_patch_branch(tiny_config(1), 16);
+    let message = |result: Result<ReenactTrainer, TrainError>| match result {
+        Ok(_) => panic!("accepted"),
+        Err(e) => e.to_string(),
     };
-    let warped = |steps| ReenactTrainConfig { random_warp: 0.24, random_warp_steps: steps, ..tiny_config(2) };
-    let plain = log(tiny_config(2));
-    assert_eq!(log(warped(Some(0))), plain);
-    let (three, always) = (log(warped(Some(3))), log(warped(None)));
-    let rows = |log: &str| log.lines().skip(1).map(str::to_string).collect::<Vec<_>>();
-    let (plain, three, always) = (rows(&plain), rows(&three), rows(&always));
-    assert_eq!(three[..3], always[..3], "the first three steps are warped alike");
-    assert!((0..3).all(|i| three[i] != plain[i]), "warped steps equal plain ones");
-    assert_ne!(three[3..], always[3..], "the warp did not stop");
+    let m = message(ReenactTrainer::new(patched.clone(), &source, &target, &device));
+    assert!(m.contains("patch branch"), "{m}");
+    let m = message(ReenactTrainer::with_patches(
+        tiny_config(1),
+        &source,
+        &target,
+        [&patch_s, &patch_t],
+        &device,
+    ));
+    assert!(m.contains("without a patch branch"), "{m}");
+    let fewer =
+        InMemoryImages::new(16, (0..5).map(|i| trainkit::ImageSet::read_rgb(&patch_t, i).unwrap()).collect())
+            .unwrap();
+    let m =
+        message(ReenactTrainer::with_patches(patched.clone(), &source, &target, [&patch_s, &fewer], &device));
+    assert!(m.contains("target patches are 5 images") && m.contains("same frames"), "{m}");
+    let wrong = with_patch_branch(tiny_config(1), 8);
+    let m = message(ReenactTrainer::with_patches(wrong, &source, &target, [&patch_s, &patch_t], &device));
+    assert!(m.contains("16²") && m.contains("8²"), "{m}");
+    let m = with_patch_branch(tiny_config(1), 12).network.validate().unwrap_err().to_string();
+    assert!(m.contains("patch size 12 is not a multiple of 8"), "{m}");
+}
+
+#[test]
+fn the_patch_terms_are_the_l1_of_each_identitys_patch_decoder() {
+    let device = trainkit::cpu_device();
+    let config = with_patch_branch(tiny_config(4), 16);
+    let net = autoenc::ReenactNet::new(&config.network, 4, &device).unwrap();
+    let (source, target) = (renders("ada", 4, 1), renders("ben", 4, 2));
+    let batch = |set: &InMemoryImages| trainkit::batch_tensor(set, &[0, 1, 2, 3], &device).unwrap();
+    let (s, t) = (batch(&source), batch(&target));
+    let (ps, pt) = (batch(&centre_patches(&source, 16)), batch(&centre_patches(&target, 16)));
+    let (total, terms) =
+        autoenc::training_losses(&net, s.clone(), t.clone(), Some([ps.clone(), pt.clone()]), &config, None);
+    let scalar = |x: burn::tensor::Tensor<1>| x.into_scalar::<f32>() as f64;
+    let values: Vec<f64> = terms.into_iter().map(scalar).collect();
+    use autoenc::Identity::{Source, Target};
+    let naive = |images: &burn::tensor::Tensor<4>, from, to, truth: &burn::tensor::Tensor<4>, patch: bool| {
+        let z = net.encode(images.clone(), from);
+        let drawn = if patch { net.decode_patch(z, to).unwrap() } else { net.decode(z, to) };
+        scalar((drawn - truth.clone()).abs().mean())
+    };
+    let expected = [
+        naive(&s, Source, Source, &s, false),
+        naive(&t, Target, Target, &t, false),
+        naive(&s, Source, Source, &ps, true),
+        naive(&t, Target, Target, &pt, true),
+    ];
+    for (value, want) in values[1..].iter().zip(expected) {
+        assert!((value - want).abs() < 1e-6, "{values:?} against {expected:?}");
+    }
+    assert!((scalar(total) - expected.iter().sum::<f64>()).abs() < 1e-5);
 }
 
 fn resume_equals_an_uninterrupted_run_with(config: ReenactTrainConfig) {
-    let tiny_config = |_| config.clone();
     let (source, target) = (renders("ada", 12, 4), renders("cleo", 10, 5));
+    let patches =
+        config.network.patch_size.map(|side| [centre_patches(&source, side), centre_patches(&target, side)]);
     let device = trainkit::training_device();
+    let trainer = || match &patches {
+        Some([ps, pt]) => ReenactTrainer::with_patches(config.clone(), &source, &target, [ps, pt], &device),
+        None => ReenactTrainer::new(config.clone(), &source, &target, &device),
+    };
     let straight = tempfile::tempdir().unwrap();
-    ReenactTrainer::new(tiny_config(9), &source, &target, &device)
-        .unwrap()
-        .run(&options(straight.path(), 14))
-        .unwrap();
+    trainer().unwrap().run(&options(straight.path(), 14)).unwrap();
 
     let resumed = tempfile::tempdir().unwrap();
-    ReenactTrainer::new(tiny_config(9), &source, &target, &device)
-        .unwrap()
-        .run(&options(resumed.path(), 7))
-        .unwrap();
+    trainer().unwrap().run(&options(resumed.path(), 7)).unwrap();
     // Without `resume` an existing checkpoint is never overwritten.
-    let err = ReenactTrainer::new(tiny_config(9), &source, &target, &device)
-        .unwrap()
-        .run(&options(resumed.path(), 14))
-        .unwrap_err();
+    let err = trainer().unwrap().run(&options(resumed.path(), 14)).unwrap_err();
     assert!(err.to_string().contains("resume"), "{err}");
-    let summary = ReenactTrainer::new(tiny_config(9), &source, &target, &device)
-        .unwrap()
-        .run(&LoopOptions { resume: true, ..options(resumed.path(), 14) })
-        .unwrap();
+    let summary =
+        trainer().unwrap().run(&LoopOptions { resume: true, ..options(resumed.path(), 14) }).unwrap();
     assert_eq!(summary.start_step, 7);
 
     let a = trainkit::Checkpoint::read(&straight.path().join("checkpoint.ckpt")).unwrap();
@@ -229,6 +360,7 @@ fn dssim_on_images_smaller_than_its_window_is_a_config_error() {
             latent: 8,
             leaky_slope: 0.05,
             source_alignment: None,
+            patch_size: None,
         },
         recon: autoenc::ReconLoss::L1Dssim { weight: 1.0 },
         ..tiny_config(0)
@@ -272,14 +404,73 @@ fn latent_matching_pulls_the_identities_codes_together() {
 }
 
 #[test]
+fn the_latent_cycle_is_its_naive_definition_and_training_lowers_it() {
+    use autoenc::Identity::{Source, Target};
+    use burn::module::Module;
+    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
+    let device = trainkit::training_device();
+    let cpu = trainkit::cpu_device();
+    let all: Vec<usize> = (0..24).collect();
+    let (s, t) = (
+        trainkit::batch_tensor(&source, &all, &cpu).unwrap(),
+        trainkit::batch_tensor(&target, &all, &cpu).unwrap(),
+    );
+    let cycle_after = |latent_cycle: f32| {
+        let dir = tempfile::tempdir().unwrap();
+        let config = ReenactTrainConfig { latent_cycle, ..tiny_config(4) };
+        let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
+        let summary = trainer.run(&options(dir.path(), 150)).unwrap();
+        let net = trainer.model().valid();
+        let (zs, zt) = (net.encode(s.clone(), Source), net.encode(t.clone(), Target));
+        let cycle = autoenc::latent_cycle(&net, zs.clone(), zt.clone()).into_scalar::<f32>() as f64;
+        // Naively, in f64: each translation encoded as an image of the identity it shows.
+        let rows = |x: burn::tensor::Tensor<2>| -> Vec<Vec<f64>> {
+            let width = x.dims()[1];
+            let v: Vec<f64> = x.into_data().iter::<f32>().map(f64::from).collect();
+            v.chunks(width).map(<[f64]>::to_vec).collect()
+        };
+        let back_s = rows(net.encode(net.decode(zs.clone(), Target), Target));
+        let back_t = rows(net.encode(net.decode(zt.clone(), Source), Source));
+        let (zs, zt) = (rows(zs), rows(zt));
+        let distance = |a: &[Vec<f64>], b: &[Vec<f64>]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).powi(2)).sum::<f64>())
+                .sum::<f64>()
+                / a.len() as f64
+        };
+        let variance = |z: &[Vec<f64>]| {
+            (0..z[0].len())
+                .map(|d| {
+                    let mean = z.iter().map(|r| r[d]).sum::<f64>() / z.len() as f64;
+                    z.iter().map(|r| (r[d] - mean).powi(2)).sum::<f64>() / z.len() as f64
+                })
+                .sum::<f64>()
+        };
+        let naive =
+            (distance(&back_s, &zs) + distance(&back_t, &zt)) / ((variance(&zs) + variance(&zt)) * 0.5);
+        // f32 against f64: the codes share a large offset, so their deviations lose digits.
+        assert!((cycle - naive).abs() < 2e-3 * naive, "latent_cycle {cycle} vs naive {naive}");
+        let log = std::fs::read_to_string(dir.path().join("loss.csv")).unwrap();
+        (cycle, summary.last_losses, log.lines().next().unwrap().to_string())
+    };
+    let (free, free_losses, _) = cycle_after(0.0);
+    let (cycled, cycled_losses, header) = cycle_after(0.05);
+    eprintln!("latent cycle over all 24 + 24 frames: free {free:.4}, trained with it {cycled:.4}");
+    assert_eq!(header, "step,recon,recon_source,recon_target,latent_cycle");
+    assert!(cycled < 0.85 * free, "the cycle stayed at {cycled} (free: {free})");
+    assert!(cycled_losses[0] < 1.25 * free_losses[0], "{cycled_losses:?} vs {free_losses:?}");
+}
+
+#[test]
 fn negative_or_nan_loss_weights_are_config_errors() {
     let images = InMemoryImages::new(SIZE, vec![vec![128u8; SIZE * SIZE * 3]; 4]).unwrap();
     let device = trainkit::training_device();
     for bad in [-1.0, f32::NAN, f32::INFINITY] {
         for (config, named) in [
             (ReenactTrainConfig { latent_match: bad, ..tiny_config(0) }, "latent-matching"),
+            (ReenactTrainConfig { latent_cycle: bad, ..tiny_config(0) }, "latent-cycle"),
             (ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) }, "expression-focus"),
-            (ReenactTrainConfig { random_warp: bad, ..tiny_config(0) }, "random-warp"),
         ] {
             let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
             assert!(matches!(&err, TrainError::Config(m) if m.contains(named)), "{err}");
@@ -390,17 +581,16 @@ fn expression_focus_lowers_the_error_where_the_images_vary() {
 }
 
 #[test]
-fn the_random_warp_reaches_the_encoder_only() {
-    // The training loss under the warp against its naive definition: the encoder sees each
-    // image warped in its own layout (before the source's alignment), and each decoder's output
-    // is compared with the unwarped image.
+fn the_training_loss_is_its_naive_definition_with_the_source_aligned() {
+    // Each decoder's output in the network's layout against its batch there: the source's
+    // resampled by its alignment, the target's as it is.
     use autoenc::align::{Alignment, AxisMap};
     use autoenc::Identity;
-    use burn::tensor::{Tensor, TensorData};
+    use burn::tensor::Tensor;
     let (source, target) = (renders("ada", 6, 1), renders("ben", 6, 2));
     let cpu = trainkit::cpu_device();
     let all: Vec<usize> = (0..6).collect();
-    let mut config = ReenactTrainConfig { random_warp: 0.24, ..tiny_config(4) };
+    let mut config = tiny_config(4);
     config.network.source_alignment = Some(Alignment {
         rows: AxisMap { scale: 0.9, offset: 1.5 },
         columns: AxisMap { scale: 1.1, offset: -2.0 },
@@ -415,31 +605,17 @@ fn the_random_warp_reaches_the_encoder_only() {
         trainkit::batch_tensor(&source, &all, &cpu).unwrap(),
         trainkit::batch_tensor(&target, &all, &cpu).unwrap(),
     );
-    let seed = 77;
-    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), &config, None, Some(seed));
-    let warp = |x: &Tensor<4>, seed: u64| {
-        let mut values: Vec<f32> = x.to_data().iter::<f32>().collect();
-        autoenc::warp::warp_batch(&mut values, SIZE, 0.24, 3, seed);
-        Tensor::<4>::from_data(TensorData::new(values, x.dims()), &cpu)
-    };
+    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), None, &config, None);
     let l1 = |a: Tensor<4>, b: Tensor<4>| -> f32 { (a - b).abs().mean().into_scalar() };
     let naive_s = l1(
-        net.decode_aligned(net.encode(warp(&s, seed ^ 0x5), Identity::Source), Identity::Source),
-        net.to_network_layout(s.clone(), Identity::Source),
+        net.decode_aligned(net.encode(s.clone(), Identity::Source), Identity::Source),
+        net.to_network_layout(s, Identity::Source),
     );
-    let naive_t = l1(
-        net.decode_aligned(net.encode(warp(&t, seed ^ 0x7), Identity::Target), Identity::Target),
-        t.clone(),
-    );
+    let naive_t = l1(net.decode_aligned(net.encode(t.clone(), Identity::Target), Identity::Target), t);
     let got: Vec<f32> = terms.iter().map(|x| x.clone().into_scalar()).collect();
     for (name, got, want) in [("source", got[1], naive_s), ("target", got[2], naive_t)] {
         assert!((got - want).abs() <= 1e-6 * want, "{name}: {got} vs naive {want}");
     }
-    // And the warp changes what the encoder sees: unwarped, the loss differs by more than the
-    // tolerance above (the tiny decoders depend on their codes only weakly this early).
-    let (_, unwarped) = autoenc::training_losses(&net, s, t, &config, None, None);
-    let plain: f32 = unwarped[0].clone().into_scalar();
-    assert!((plain - got[0]).abs() > 4e-6 * plain, "warped {} vs unwarped {plain}", got[0]);
 }
 
 #[test]

@@ -1,4 +1,5 @@
-//! The regressor: stride-2 4×4 convolutions with LeakyReLU, a dense hidden layer, a sigmoid head.
+//! The regressor: stride-2 4×4 convolutions with LeakyReLU, a dense hidden layer, a sigmoid head,
+//! on [`trainkit::layers`].
 
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
@@ -6,6 +7,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{leaky_relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+use trainkit::layers::{dense, down_conv};
 use trainkit::{SeededInit, TrainError};
 
 /// Shape of a BPNet.
@@ -158,6 +160,21 @@ impl BpNet {
 
     /// The head's pre-sigmoid values.
     pub fn forward_logits(&self, images: Tensor<4>) -> Tensor<2> {
+        // The convolutions run on NHWC maps ([`trainkit::layers`]): one layout change in, one
+        // out, flattened in NCHW order as the dense layer's weights always were.
+        let mut x = (images - self.input_mean.val().unsqueeze::<4>()).permute([0, 2, 3, 1]);
+        for conv in &self.convs {
+            x = down_conv(x, conv, self.leaky_slope as f32);
+        }
+        let [b, ..] = x.dims();
+        let flat = x.permute([0, 3, 1, 2]).reshape([b as i64, -1]);
+        let h = leaky_relu(dense(flat, &self.hidden), self.leaky_slope);
+        dense(h, &self.head)
+    }
+
+    /// [`BpNet::forward_logits`] through burn's own `Conv2d` / `Linear`: the reference the fast
+    /// layers are tested and benchmarked against.
+    pub fn forward_logits_with_burn_layers(&self, images: Tensor<4>) -> Tensor<2> {
         let mut x = images - self.input_mean.val().unsqueeze::<4>();
         for conv in &self.convs {
             x = leaky_relu(conv.forward(x), self.leaky_slope);
@@ -165,5 +182,66 @@ impl BpNet {
         let [b, ..] = x.dims();
         let h = leaky_relu(self.hidden.forward(x.reshape([b as i64, -1])), self.leaky_slope);
         self.head.forward(h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// Largest |a − b| over the elements, relative to the largest |b|.
+    fn relative_gap<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        let scale = b.clone().abs().max().into_scalar::<f32>().max(1e-12);
+        (a - b).abs().max().into_scalar::<f32>() / scale
+    }
+
+    #[test]
+    fn the_fast_layers_compute_burns_network_values_and_gradients() {
+        // Odd widths and a non-square batch, so no layout slip can hide.
+        let config = BpNetConfig {
+            image_size: 16,
+            channels: vec![5, 7, 3],
+            hidden: 11,
+            outputs: 4,
+            leaky_slope: 0.05,
+        };
+        let device = trainkit::training_device();
+        let net = BpNet::new(&config, 3, &device)
+            .unwrap()
+            .with_input_mean(Tensor::random([3, 16, 16], Distribution::Uniform(0.2, 0.6), &device))
+            .with_output_prior(&[0.1, 0.3, 0.5, 0.02]);
+        let images = Tensor::<4>::random([3, 3, 16, 16], Distribution::Uniform(0.0, 1.0), &device);
+        let fast = net.forward_logits(images.clone().require_grad());
+        let reference = net.forward_logits_with_burn_layers(images.clone().require_grad());
+        assert!(relative_gap(fast.clone(), reference.clone()) < 1e-5);
+        // A loss that weighs every output differently, so each output's gradient counts.
+        let weights = Tensor::<2>::random([3, 4], Distribution::Uniform(-1.0, 1.0), &device);
+        let (x_fast, x_reference) = (images.clone().require_grad(), images.require_grad());
+        let grads_fast = (net.forward_logits(x_fast.clone()) * weights.clone()).sum().backward();
+        let grads_reference =
+            (net.forward_logits_with_burn_layers(x_reference.clone()) * weights).sum().backward();
+        let gap = |a: Option<Tensor<4>>, b: Option<Tensor<4>>| relative_gap(a.unwrap(), b.unwrap());
+        assert!(gap(x_fast.grad(&grads_fast), x_reference.grad(&grads_reference)) < 1e-4, "input gradient");
+        let mut checked = 0;
+        for conv in &net.convs {
+            assert!(gap(conv.weight.grad(&grads_fast), conv.weight.grad(&grads_reference)) < 1e-4);
+            let bias = conv.bias.as_ref().unwrap();
+            assert!(
+                relative_gap(bias.grad(&grads_fast).unwrap(), bias.grad(&grads_reference).unwrap()) < 1e-4
+            );
+            checked += 2;
+        }
+        for linear in [&net.hidden, &net.head] {
+            let (a, b) =
+                (linear.weight.grad(&grads_fast).unwrap(), linear.weight.grad(&grads_reference).unwrap());
+            assert!(relative_gap(a, b) < 1e-4);
+            let bias = linear.bias.as_ref().unwrap();
+            assert!(
+                relative_gap(bias.grad(&grads_fast).unwrap(), bias.grad(&grads_reference).unwrap()) < 1e-4
+            );
+            checked += 2;
+        }
+        assert_eq!(checked, 10, "every trained parameter's gradient compared");
     }
 }

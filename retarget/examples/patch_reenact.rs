@@ -12,21 +12,20 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--warp S [--warp-steps N] [--warp-grids G]] TAKE...`
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--cycle W] TAKE...`
 //! (REGION: `mouth`, `left-eye` or `right-eye`, the face's own sides — its left eye is on the
 //! image's right — or `whole`, the bundle's own frames and datasets, to train the whole-face
 //! network with other settings; SIDE: patch pixels (ignored for `whole`);
-//! `--warp S` trains under the random warp of strength S (`ReenactTrainConfig::random_warp`),
-//! into `…-warpS`, with `--warp-steps N` for its first N steps only (`…-warpS-forN`), with `--warp-grids G` from
-//! its G coarsest grids only (`…-gridsG`);
 //! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
-//! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
+//! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box;
+//! `--cycle W` trains with the latent cycle of weight W (`ReenactTrainConfig::latent_cycle`),
+//! into `…-cycleW`).
 
 use autoenc::{Identity, Reenactor};
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::fit::{Bundle, Recipe, Role};
 use retarget::pipeline::{latent_agreement, train_reenact, RunOptions};
-use retarget::regions::{find_regions, pair_regions, Region};
+use retarget::regions::{find_regions, pair_regions, FacialPart, Region};
 use std::path::{Path, PathBuf};
 
 fn main() -> retarget::Result<()> {
@@ -38,30 +37,19 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let flag = |name: &str| args[4..].iter().any(|a| a == name);
     let (align, matched) = (!flag("--no-align"), flag("--matched"));
-    // Options with a value: `--warp S`, `--warp-steps N`, `--warp-grids G`.
-    let value_of = |name: &str| args[4..].iter().position(|a| a == name).map(|i| (i + 4, args.get(i + 5)));
-    let parsed = |name: &str| -> retarget::Result<Option<f64>> {
-        match value_of(name) {
-            None => Ok(None),
-            Some((_, value)) => value
-                .and_then(|v| v.parse().ok())
-                .map(Some)
-                .ok_or_else(|| retarget::Error::Input(format!("{name} needs a number"))),
-        }
+    let cycle_at = args.iter().position(|a| a == "--cycle");
+    let cycle: f32 = match cycle_at {
+        Some(i) => args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| retarget::Error::Input("--cycle needs a weight".into()))?,
+        None => 0.0,
     };
-    let warp = parsed("--warp")?.unwrap_or(0.0) as f32;
-    let warp_steps = parsed("--warp-steps")?.map(|n| n as u64);
-    let warp_grids = parsed("--warp-grids")?.map(|n| n as u32);
-    let values: Vec<usize> = ["--warp", "--warp-steps", "--warp-grids"]
-        .iter()
-        .filter_map(|name| value_of(name))
-        .map(|(i, _)| i + 1)
-        .collect();
     let takes: Vec<&String> = args
         .iter()
         .enumerate()
         .skip(4)
-        .filter(|&(i, a)| !a.starts_with("--") && !values.contains(&i))
+        .filter(|&(i, a)| !a.starts_with("--") && Some(i) != cycle_at.map(|c| c + 1))
         .map(|(_, a)| a)
         .collect();
     let whole = args[2] == "whole";
@@ -73,16 +61,9 @@ fn main() -> retarget::Result<()> {
     let started = std::time::Instant::now();
     let (regions_s, regions_t) = (find_regions(&source, &view, 3)?, find_regions(&target, &view, 3)?);
     let pairs = pair_regions(&regions_s, &regions_t)?;
-    // Regions come sorted top to bottom, then left to right in the image.
     let which = match args[2].as_str() {
-        "mouth" | "whole" => 2,
-        "right-eye" => {
-            (0..2).min_by(|&a, &b| regions_s[a].centre[0].total_cmp(&regions_s[b].centre[0])).unwrap()
-        }
-        "left-eye" => {
-            (0..2).max_by(|&a, &b| regions_s[a].centre[0].total_cmp(&regions_s[b].centre[0])).unwrap()
-        }
-        other => return Err(retarget::Error::Input(format!("region `{other}`"))),
+        "whole" => FacialPart::Mouth.find(&regions_s)?,
+        part => part.parse::<FacialPart>()?.find(&regions_s)?,
     };
     let (rs, rt): (&Region, &Region) = (&regions_s[which], &regions_t[pairs[which]]);
     if !whole {
@@ -132,11 +113,7 @@ fn main() -> retarget::Result<()> {
         "{}{}{}",
         if align { "" } else { "-no-align" },
         if matched { "-matched" } else { "" },
-        match (warp > 0.0, warp_steps) {
-            (true, Some(n)) => format!("-warp{warp}-for{n}"),
-            (true, None) => format!("-warp{warp}"),
-            _ => String::new(),
-        } + &warp_grids.map(|g| format!("-grids{g}")).unwrap_or_default()
+        if cycle > 0.0 { format!("-cycle{cycle}") } else { String::new() }
     );
     let model = if whole {
         dir.join("models").join(format!("reenactnet-whole{suffix}"))
@@ -149,9 +126,7 @@ fn main() -> retarget::Result<()> {
             image_size: view_s.size,
             ..recipe.scale.reenact_config(seed).network
         },
-        random_warp: warp,
-        random_warp_steps: warp_steps,
-        random_warp_grids: warp_grids,
+        latent_cycle: cycle,
         ..recipe.scale.reenact_config(seed)
     };
     let summary = train_reenact(&data_s, &data_t, config, recipe.reenact_steps, &model, &run)?;

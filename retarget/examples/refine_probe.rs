@@ -8,9 +8,12 @@
 //! ours, ours refined, BPNet on the ground-truth renders (the bound) and that refined (which
 //! should approach 0: a render is reproduced exactly by its own weights).
 //!
-//! `cargo run --release -p retarget --example refine_probe -- DIR ITERATIONS LAMBDA MODE TAKE|SUITE_DIR...`
+//! `cargo run --release -p retarget --example refine_probe -- DIR ITERATIONS LAMBDA MODE [--reenact CKPT] TAKE|SUITE_DIR...`
 //! (MODE `pixels`: the L1 between the render and the reenacted image; `decoder`: between the
-//! target decoder's reconstruction of the render, `D_t(E(R(w)))`, and the reenacted image).
+//! target decoder's reconstruction of the render, `D_t(E(R(w)))`, and the reenacted image;
+//! `patch`: `pixels` plus the L1 between the render of the patch branch's box, through its crop
+//! camera, and the patch branch's `D^p_t(E(I_s))`. `--reenact CKPT` reenacts with that
+//! ReenactNet instead of the bundle's, such as `context_reenact`'s patch-branch network).
 
 use autoenc::Identity;
 use rayon::prelude::*;
@@ -33,11 +36,13 @@ fn adam_step(w: &mut [f32], g: &[f32], start: &[f32], m: &mut [f32], v: &mut [f3
     }
 }
 
-/// Pixels: Adam on `mean |R(w) − I| + λ ‖w − w₀‖²`, one frame.
+/// Pixels: Adam on `mean |R(w) − I| + λ ‖w − w₀‖²`, one frame; with `patch` (the patch view
+/// and the frame's patch) plus `mean |R_p(w) − I_p|`.
 fn refine(
     rig: &blendshape::Rig,
     view: &RigView,
     image: &[u8],
+    patch: Option<(&RigView, &[u8])>,
     start: &[f32],
     iterations: usize,
     lambda: f32,
@@ -45,7 +50,11 @@ fn refine(
     let mut w = start.to_vec();
     let (mut m, mut v) = (vec![0f32; w.len()], vec![0f32; w.len()]);
     for t in 1..=iterations {
-        let Ok((_, g)) = render_l1_and_gradient(rig, view, None, image, &w) else { break };
+        let Ok((_, mut g)) = render_l1_and_gradient(rig, view, None, image, &w) else { break };
+        if let Some((patch_view, patch_image)) = patch {
+            let Ok((_, gp)) = render_l1_and_gradient(rig, patch_view, None, patch_image, &w) else { break };
+            g.iter_mut().zip(gp).for_each(|(a, b)| *a += b);
+        }
         adam_step(&mut w, &g, start, &mut m, &mut v, t, lambda);
     }
     w
@@ -118,15 +127,29 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let iterations: usize = args[2].parse().map_err(|_| retarget::Error::Input("ITERATIONS".into()))?;
     let lambda: f32 = args[3].parse().map_err(|_| retarget::Error::Input("LAMBDA".into()))?;
-    let through_decoder = match args[4].as_str() {
-        "pixels" => false,
-        "decoder" => true,
-        other => return Err(retarget::Error::Input(format!("mode `{other}`: pixels or decoder"))),
+    let (through_decoder, with_patch) = match args[4].as_str() {
+        "pixels" => (false, false),
+        "decoder" => (true, false),
+        "patch" => (false, true),
+        other => return Err(retarget::Error::Input(format!("mode `{other}`: pixels, decoder or patch"))),
+    };
+    let mut rest: Vec<String> = args[5..].to_vec();
+    let reenact_path = match rest.iter().position(|a| a == "--reenact") {
+        Some(i) if i + 1 < rest.len() => {
+            let path = PathBuf::from(rest.remove(i + 1));
+            rest.remove(i);
+            Some(path)
+        }
+        Some(_) => return Err(retarget::Error::Input("--reenact needs a checkpoint".into())),
+        None => None,
     };
     let bundle = Bundle::open(&dir)?;
     let (_, source) = bundle.rig(Role::Source, None)?;
     let (_, target) = bundle.rig(Role::Target, None)?;
-    let models = bundle.models();
+    let mut models = bundle.models();
+    if let Some(path) = reenact_path {
+        models.reenact = path;
+    }
     let decoder_net = through_decoder
         .then(|| autoenc::Reenactor::load(&bundle.models().reenact, &trainkit::training_device()))
         .transpose()?;
@@ -140,15 +163,40 @@ fn main() -> retarget::Result<()> {
     )?;
     let view: View = bundle.file.view.parse()?;
     let (on_source, on_target) = (view.on(&source), view.on(&target));
+    // The patch branch's target box, as its checkpoint recorded it.
+    let patch_view: Option<View> = match with_patch {
+        true => match nets.reenactor.trained_patch_views()[1] {
+            Some(text) => Some(text.parse()?),
+            None => {
+                return Err(retarget::Error::Input(
+                    "mode `patch` needs a ReenactNet with a patch branch (--reenact)".into(),
+                ))
+            }
+        },
+        false => None,
+    };
+    let on_patch = patch_view.map(|v| v.on(&target));
+    // The patch branch's reenacted patches of `frames` source weights.
+    let reenacted_patches = |frames: &[&[f32]]| -> retarget::Result<Vec<Vec<u8>>> {
+        if on_patch.is_none() {
+            return Ok(Vec::new());
+        }
+        let renders: Vec<Vec<u8>> = frames
+            .par_iter()
+            .map_init(raster::Renderer::new, |r, w| on_source.render(r, w, None))
+            .collect::<retarget::Result<_>>()?;
+        Ok(nets.reenactor.translate_patch_rgb(&renders, Identity::Target)?)
+    };
     let truth = GroundTruth::by_names(&source, &target);
     let names: Vec<String> = target.shape_names().map(str::to_string).collect();
     let k = target.shape_count();
-    let refine_all = |images: &[Vec<u8>], starts: &[f32]| -> Vec<f32> {
+    let refine_all = |images: &[Vec<u8>], patches: &[Vec<u8>], starts: &[f32]| -> Vec<f32> {
         images
             .par_iter()
             .enumerate()
             .flat_map_iter(|(f, image)| {
-                refine(&target, &on_target, image, &starts[f * k..(f + 1) * k], iterations, lambda)
+                let patch = on_patch.as_ref().zip(patches.get(f)).map(|(v, p)| (v, p.as_slice()));
+                refine(&target, &on_target, image, patch, &starts[f * k..(f + 1) * k], iterations, lambda)
             })
             .collect()
     };
@@ -160,21 +208,27 @@ fn main() -> retarget::Result<()> {
         nets.reenactor.translate_rgb(std::slice::from_ref(&source_neutral), Identity::Target)?;
     let neutral_plain = nets.neutral_weights()?;
     // Ours is refined in the chosen mode; the bound (exact renders) always in pixels.
-    let refine_ours = |images: &[Vec<u8>], starts: &[f32]| -> retarget::Result<Vec<f32>> {
+    let refine_ours = |images: &[Vec<u8>],
+                       patches: &[Vec<u8>],
+                       starts: &[f32]|
+     -> retarget::Result<Vec<f32>> {
         match &decoder_net {
             Some(net) => refine_through_decoder(&target, &on_target, net, images, starts, iterations, lambda),
-            None => Ok(refine_all(images, starts)),
+            None => Ok(refine_all(images, patches, starts)),
         }
     };
-    let neutral_refined = refine_ours(&reenacted_neutral, &neutral_plain)?;
+    let source_rest = vec![0.0; source.shape_count()];
+    let neutral_patches = reenacted_patches(&[&source_rest])?;
+    let neutral_refined = refine_ours(&reenacted_neutral, &neutral_patches, &neutral_plain)?;
     let bound_neutral = nets.target_bpnet.predict_rgb(std::slice::from_ref(&target_neutral))?.concat();
-    let bound_neutral_refined = refine_all(&[target_neutral], &bound_neutral);
+    // The bound refines against exact renders: the whole frame only, in every mode.
+    let bound_neutral_refined = refine_all(&[target_neutral], &[], &bound_neutral);
     println!("take | neutral | ours | ours refined | bound | bound refined (mean vertex error; {iterations} iterations, λ {lambda}, {})", args[4]);
     // A folder is a suite: its takes plus the generated ones (seed 7, as `eval --suite`).
     let (source_spec, _) = bundle.rig(Role::Source, None)?;
     let space = source_spec.expression_space(&source)?;
     let mut takes = Vec::new();
-    for arg in &args[5..] {
+    for arg in &rest {
         let path = Path::new(arg);
         if path.is_dir() {
             let found = retarget::suite::collect_takes(&[path.to_path_buf()], &source, &space, 60.0, 7)?;
@@ -199,7 +253,9 @@ fn main() -> retarget::Result<()> {
         };
         let uncal: Vec<f32> =
             (0..animation.frame_count()).flat_map(|f| result.uncalibrated.frame(f).to_vec()).collect();
-        let refined_raw = refine_ours(&result.reenacted, &uncal)?;
+        let frames: Vec<&[f32]> = (0..animation.frame_count()).map(|f| animation.frame(f)).collect();
+        let patches = reenacted_patches(&frames)?;
+        let refined_raw = refine_ours(&result.reenacted, &patches, &uncal)?;
         let ours_refined = finish(refined_raw.clone(), &neutral_refined)?;
         let raw = |w: Vec<f32>| blendshape::Animation::new(names.clone(), rate, w);
         let (uncal_ours, uncal_refined) = (raw(uncal.clone())?, raw(refined_raw)?);
@@ -209,7 +265,7 @@ fn main() -> retarget::Result<()> {
             bound_raw.extend(nets.target_bpnet.predict_rgb(chunk)?.concat());
         }
         let bound = finish(bound_raw.clone(), &bound_neutral)?;
-        let bound_refined = finish(refine_all(&truth_renders, &bound_raw), &bound_neutral_refined)?;
+        let bound_refined = finish(refine_all(&truth_renders, &[], &bound_raw), &bound_neutral_refined)?;
         let neutral =
             blendshape::Animation::new(names.clone(), rate, vec![0.0; k * animation.frame_count()])?;
         let e = |a: &blendshape::Animation| -> retarget::Result<f32> {

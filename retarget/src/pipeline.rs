@@ -309,14 +309,13 @@ impl Scale {
                 latent: self.reenact_latent,
                 leaky_slope: 0.05,
                 source_alignment: None,
+                patch_size: None,
             },
             recon: autoenc::ReconLoss::L1,
             latent_match: 0.0,
+            latent_cycle: 0.0,
             align_source: false,
             expression_focus: 0.0,
-            random_warp: 0.0,
-            random_warp_steps: None,
-            random_warp_grids: None,
             batch: self.reenact_batch,
             learning_rate: self.learning_rate,
             seed,
@@ -410,6 +409,61 @@ pub fn train_reenact(
     }
     let device = trainkit::training_device();
     let mut trainer = ReenactTrainer::new(config, source, target, &device)?;
+    Ok(trainer.run(&options)?)
+}
+
+/// [`train_reenact`] of a network with a patch branch (`config.network.patch_size`): `patches`
+/// are the source's and the target's patch datasets of one region (each rig's own box), built
+/// from the same poses, seed and frames as `source` and `target` — checked, since the patch
+/// branch learns frame `i`'s patch from frame `i`'s whole-face code.
+pub fn train_reenact_with_patches(
+    source: &Dataset,
+    target: &Dataset,
+    patches: [&Dataset; 2],
+    config: ReenactTrainConfig,
+    steps: u64,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<TrainSummary> {
+    let options = run.loop_options(dir, steps, "ReenactNet L1 reconstruction, whole face and patches")?;
+    let (s, t) = (source.view().unjittered(), target.view().unjittered());
+    if s != t || s.window.is_some() {
+        fail!(Mismatch, "the source dataset is {s}, the target's {t}: render both whole frames in one view");
+    }
+    for (name, whole, patch) in [("source", source, patches[0]), ("target", target, patches[1])] {
+        let (w, p) = (&whole.manifest, &patch.manifest);
+        if patch.view().window.is_none() {
+            fail!(Mismatch, "the {name} patch dataset is {}, not a patch of the frame", patch.view());
+        }
+        let same_frames = w.rig_hash == p.rig_hash
+            && w.frames == p.frames
+            && w.seed == p.seed
+            && w.source == p.source
+            && patch.view().whole() == View { size: p.view.size, ..w.view };
+        let last = w.frames.saturating_sub(1);
+        let same_poses = same_frames
+            && [0, last / 2, last].iter().try_fold(true, |same, &i| {
+                Ok::<_, crate::Error>(same && whole.weights(i)? == patch.weights(i)?)
+            })?;
+        if !same_poses {
+            fail!(
+                Mismatch,
+                "the {name} patches ({} frames of {}, seed {}, {}) are not the whole-face dataset's frames \
+                 ({} frames of {}, seed {}, {}): build both from one frame source and seed",
+                p.frames,
+                p.rig,
+                p.seed,
+                p.source,
+                w.frames,
+                w.rig,
+                w.seed,
+                w.source
+            );
+        }
+    }
+    let device = trainkit::training_device();
+    let mut trainer =
+        ReenactTrainer::with_patches(config, source, target, [patches[0], patches[1]], &device)?;
     Ok(trainer.run(&options)?)
 }
 

@@ -359,6 +359,54 @@ fn square_box(lo: [f32; 2], hi: [f32; 2]) -> [f32; 4] {
     [x0, y0, x0 + side, y0 + side]
 }
 
+/// A part of the face in the default three-region layout, found by where it lies in the frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FacialPart {
+    /// The mouth and jaw: the lowest region.
+    Mouth,
+    /// The face's own left eye and brow (on the image's right).
+    LeftEye,
+    /// The face's own right eye and brow (on the image's left).
+    RightEye,
+}
+
+impl std::str::FromStr for FacialPart {
+    type Err = crate::Error;
+    /// `mouth`, `left-eye` or `right-eye`.
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "mouth" => Ok(Self::Mouth),
+            "left-eye" => Ok(Self::LeftEye),
+            "right-eye" => Ok(Self::RightEye),
+            _ => fail!(Settings, "`{s}` is not a part of the face (mouth, left-eye or right-eye)"),
+        }
+    }
+}
+
+impl FacialPart {
+    /// The index of this part among three regions from [`find_regions`]: the mouth is the one
+    /// lowest in the frame, the eyes are the other two, the face's left on the image's right.
+    pub fn find(self, regions: &[Region]) -> Result<usize> {
+        if regions.len() != 3 {
+            fail!(
+                Settings,
+                "facial parts are named in the three-region layout, not among {} regions",
+                regions.len()
+            );
+        }
+        let by = |axis: usize| {
+            move |a: &usize, b: &usize| regions[*a].centre[axis].total_cmp(&regions[*b].centre[axis])
+        };
+        let mouth = (0..3).max_by(by(1)).expect("three regions");
+        let eyes = (0..3).filter(|&i| i != mouth);
+        Ok(match self {
+            Self::Mouth => mouth,
+            Self::LeftEye => eyes.max_by(by(0)).expect("two eyes"),
+            Self::RightEye => eyes.min_by(by(0)).expect("two eyes"),
+        })
+    }
+}
+
 /// For each region of `a`, the region of `b` it pairs with: the one-to-one assignment that
 /// best matches the regions' layouts (centres shifted to their mean and scaled by their spread,
 /// so rigs framed differently still pair eye with eye; every permutation is tried).

@@ -458,3 +458,52 @@ fn a_mixture_reads_its_parts_in_order_and_only_of_one_rig_and_view() {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
+
+#[test]
+fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
+    let (ada, ben) =
+        (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
+    let still = View::new(32, true);
+    let make = |rig: &blendshape::procedural::BuiltinRig, view: View, seed: u64, name: &str| {
+        let dir = temp_dir(name);
+        let spec = DatasetSpec { frames: 6, seed, view };
+        build(&rig.rig, &FrameSource::Sampled(rig.expression_space()), &spec, &dir, None, |_, _| {}).unwrap();
+        (Dataset::open(&dir).unwrap(), dir)
+    };
+    let (whole_a, da) = make(&ada, still, 3, "branch-a");
+    let (whole_b, db) = make(&ben, still, 3, "branch-b");
+    let (patch_a, dpa) = make(&ada, still.windowed([0.2, 0.5, 0.8, 1.0], 16), 3, "branch-pa");
+    let (patch_b, dpb) = make(&ben, still.windowed([0.1, 0.4, 0.9, 1.0], 16), 3, "branch-pb");
+    let (other_b, dob) = make(&ben, still.windowed([0.1, 0.4, 0.9, 1.0], 16), 4, "branch-ob");
+    let scale = retarget::pipeline::Scale::tiny();
+    let mut config = scale.reenact_config(1);
+    config.network.patch_size = Some(16);
+    let run = retarget::pipeline::RunOptions::default();
+    let out = temp_dir("branch-out");
+    let train = |patches: [&Dataset; 2]| {
+        retarget::pipeline::train_reenact_with_patches(
+            &whole_a,
+            &whole_b,
+            patches,
+            config.clone(),
+            2,
+            &out,
+            &run,
+        )
+    };
+    // Another seed's patches are other poses: refused before anything trains.
+    let err = train([&patch_a, &other_b]).unwrap_err();
+    assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
+    assert!(err.to_string().contains("target patches") && err.to_string().contains("seed 4"), "{err}");
+    let err = train([&patch_a, &whole_b]).unwrap_err();
+    assert!(err.to_string().contains("not a patch of the frame"), "{err}");
+    assert!(!out.join("checkpoint.ckpt").exists());
+    assert_eq!(train([&patch_a, &patch_b]).unwrap().steps, 2);
+    // The checkpoint records the patch views it was trained on.
+    let net = autoenc::Reenactor::load(&out.join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    let [_, target_patch] = net.trained_patch_views();
+    assert_eq!(target_patch.unwrap().parse::<View>().unwrap(), patch_b.view());
+    for dir in [da, db, dpa, dpb, dob, out] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

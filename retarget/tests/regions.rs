@@ -2,7 +2,7 @@
 
 use blendshape::{Delta, Rig, Shape};
 use retarget::dataset::View;
-use retarget::regions::{find_regions, pair_regions, write_regions_picture, Region};
+use retarget::regions::{find_regions, pair_regions, write_regions_picture, FacialPart, Region};
 
 fn shape(rig: &Rig, name: &str) -> usize {
     rig.shape_names().position(|n| n == name).unwrap_or_else(|| panic!("{} has no {name}", rig.name()))
@@ -46,6 +46,10 @@ fn the_mouth_region_holds_the_jaw_and_the_eyes_are_apart() {
     assert!(left != right && left != mouth && right != mouth, "{regions:?}");
     // The mouth region is below both eyes' (y grows downwards).
     assert!(regions[mouth].centre[1] > regions[left].centre[1].max(regions[right].centre[1]));
+    // Found again by layout alone: the face's left eye lies on the image's right.
+    let part = |name: &str| name.parse::<FacialPart>().unwrap().find(&regions).unwrap();
+    assert_eq!([part("mouth"), part("left-eye"), part("right-eye")], [mouth, left, right]);
+    assert!("nose".parse::<FacialPart>().is_err() && FacialPart::Mouth.find(&regions[..2]).is_err());
     // Every vertex the jaw moves projects into the mouth region's box, at rest and fully open.
     let on_rig = view.on(&ada);
     let scene = on_rig.scene(None);

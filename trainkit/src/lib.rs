@@ -17,6 +17,9 @@
 //! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator.
 //! - [`plot`]: loss curves and bar charts as PNG, with a built-in pixel font.
 //! - [`ssim`]: SSIM / DSSIM as a differentiable loss (Wang 2004, as `metrics` measures it).
+//! - [`layers`]: both networks' layers (stride-2 4×4 convolutions and their transposes on NHWC
+//!   maps, dense layers) as burn backend extensions with their own backward pass, one batched
+//!   GEMM per product, bias and LeakyReLU fused; their parameters stay burn's modules.
 //!
 //! The backend is a runtime [`burn::tensor::Device`] (burn 0.22 dispatches on the device rather
 //! than on a type parameter); [`cpu_device`] is the one we measured fastest on CPU.
@@ -33,6 +36,7 @@ mod checkpoint;
 mod error;
 mod images;
 mod init;
+pub mod layers;
 mod log;
 mod order;
 pub mod plot;

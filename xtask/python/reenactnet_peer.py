@@ -1,7 +1,8 @@
 """ReenactNet in PyTorch on CPU, the same architecture and step as autoenc's bench.
 
 Prints JSON: median seconds of a training step (16 source + 16 target images, L1, backward,
-Adam) at 64² and 128², and of inference at 64² with batch 1 and 16.
+Adam) at 64² and 128², of the 64² step with a 64² patch branch (two more decoders of the same
+code, each against its identity's 16 patches), and of inference at 64² with batch 1 and 16.
 """
 import json
 import statistics
@@ -72,6 +73,26 @@ for size, warmup, reps in [(64, 10, 30), (128, 5, 10)]:
         opt.step()
 
     out[f"train_step_{size}"] = median_time(step, warmup, reps)
+
+# The patch branch: per identity a second decoder of the shared code, against its patches.
+enc, ds, dt, ps, pt = encoder(64), Decoder(64), Decoder(64), Decoder(64), Decoder(64)
+params = [p for m in (enc, ds, dt, ps, pt) for p in m.parameters()]
+out["params_64_patch64"] = sum(p.numel() for p in params)
+opt = torch.optim.Adam(params, lr=3e-4)
+src, tgt, psrc, ptgt = (torch.rand(16, 3, 64, 64) for _ in range(4))
+
+
+def patch_step():
+    opt.zero_grad(set_to_none=True)
+    z = enc(torch.cat([src, tgt]))
+    zs, zt = z[:16], z[16:]
+    loss = (ds(zs) - src).abs().mean() + (dt(zt) - tgt).abs().mean()
+    loss = loss + (ps(zs) - psrc).abs().mean() + (pt(zt) - ptgt).abs().mean()
+    loss.backward()
+    opt.step()
+
+
+out["train_step_64_patch64"] = median_time(patch_step, 10, 30)
 
 enc, dt = encoder(64), Decoder(64)
 with torch.no_grad():

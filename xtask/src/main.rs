@@ -9,7 +9,7 @@
 //!   `raster/tests/golden/` (scenes from `golden.rs`, rendered by `xtask/python/golden.py` at
 //!   exact pixel centres with the `direct` integrator, `scalar_rgb`), in `target/xtask/venv-golden`.
 //!
-//! - `bench-reenact`: ReenactNet's training step and inference, ours (criterion,
+//! - `bench-reenact`: ReenactNet's training step (also with a patch branch) and inference, ours (criterion,
 //!   `autoenc/benches/step.rs`) and PyTorch's on the same architecture
 //!   (`xtask/python/reenactnet_peer.py`, `torch.set_num_threads` = ours) before and after ours in
 //!   one run, then a table of medians and ratios against the faster PyTorch run (also written to
@@ -121,6 +121,7 @@ fn bench_reenact() -> Result<()> {
     let rows = [
         ("train step 64² (16 + 16 images)", "reenactnet_train_step", "64", "train_step_64"),
         ("train step 128² (16 + 16 images)", "reenactnet_train_step", "128", "train_step_128"),
+        ("train step 64² + 64² patch branch", "reenactnet_train_step", "64_patch64", "train_step_64_patch64"),
         ("inference 64², batch 1", "reenactnet_inference", "64_batch1", "inference_64_batch1"),
         ("inference 64², batch 16", "reenactnet_inference", "64_batch16", "inference_64_batch16"),
     ];

@@ -1,6 +1,6 @@
-//! ReenactNet's layers — a stride-2 4×4 convolution with padding 1 and its transpose, each with
-//! bias and LeakyReLU, on NHWC feature maps, and the dense layers — each product one GEMM over the
-//! whole batch, with their own backward pass.
+//! The networks' layers (ReenactNet's and BPNet's) — a stride-2 4×4 convolution with padding 1
+//! and its transpose, each with bias and LeakyReLU, on NHWC feature maps, and the dense layers —
+//! each product one GEMM over the whole batch, with their own backward pass.
 //!
 //! Why not burn's `Conv2d` / `ConvTranspose2d`: burn-flex runs a convolution as one small GEMM per
 //! image and 512-pixel tile, and takes the weight gradient as a convolution whose "kernel" is the
@@ -758,7 +758,7 @@ mod tests {
     }
 
     fn device() -> Device {
-        trainkit::training_device()
+        crate::training_device()
     }
 
     /// Values and all three gradients of a loss `Σ r ⊙ y` against burn's `Conv2d` + LeakyReLU,
@@ -839,7 +839,7 @@ mod tests {
     /// bit for bit (every sum runs in a fixed order).
     #[test]
     fn inference_path_and_thread_counts_agree() {
-        let device = trainkit::cpu_device();
+        let device = crate::cpu_device();
         let conv = Conv2dConfig::new([4, 8], [4, 4])
             .with_stride([2, 2])
             .with_padding(burn::nn::PaddingConfig2d::Explicit(1, 1, 1, 1))
