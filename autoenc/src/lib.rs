@@ -38,6 +38,6 @@ mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
 pub use train::{
-    focus_map, gradient_difference, latent_cycle, latent_gap, reconstruction_loss, reconstruction_loss_with,
+    focus_map, gradient_difference, latent_gap, reconstruction_loss, reconstruction_loss_with,
     training_losses, FocusMaps, ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
 };

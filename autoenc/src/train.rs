@@ -141,11 +141,6 @@ pub struct ReenactTrainConfig {
     /// it existed read as 0).
     #[serde(default)]
     pub latent_match: f32,
-    /// Weight of the latent cycle [`latent_cycle`]: a translated image must encode back to the
-    /// code it was drawn from, `E(D_t(z_s)) ≈ z_s` and `E(D_s(z_t)) ≈ z_t` (0, the paper's and the
-    /// default, leaves it out; checkpoints from before it existed read as 0).
-    #[serde(default)]
-    pub latent_cycle: f32,
     /// Register the source images onto the target's layout ([`crate::align::register`]) and
     /// train in that layout; the alignment found replaces `network.source_alignment` (without
     /// it, an alignment given there is used as it is).
@@ -173,7 +168,6 @@ impl Default for ReenactTrainConfig {
             network: ReenactNetConfig::default(),
             recon: ReconLoss::L1,
             latent_match: 0.0,
-            latent_cycle: 0.0,
             align_source: false,
             expression_focus: 0.0,
             batch: 16,
@@ -318,33 +312,12 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
     gap / pooled
 }
 
-/// How far the codes of translated images lie from the codes they were drawn from:
-/// `mean_b ‖E(D_t(z_s)) − z_s‖² + mean_b ‖E(D_s(z_t)) − z_t‖²` (each translation encoded as an
-/// image of the identity it shows), over the codes' summed pooled batch variance, so the encoder
-/// cannot shrink it by scaling its codes.
-///
-/// Why: `D_t` only ever learns from target codes, and nothing else asks that what it draws
-/// from a source code keeps that code's expression; encoded back, a translation that dropped
-/// it lands elsewhere (the latent cycle of UNIT, Liu et al. 2017).
-pub fn latent_cycle(net: &ReenactNet, zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
-    let back =
-        |z: &Tensor<2>, to: Identity| net.encode_centred(net.decode_aligned(z.clone(), to) - net.mean_of(to));
-    let (cycled_s, cycled_t) = (back(&zs, Identity::Target), back(&zt, Identity::Source));
-    let b = zs.dims()[0] as f64;
-    let distance =
-        (cycled_s - zs.clone()).powi_scalar(2).sum() / b + (cycled_t - zt.clone()).powi_scalar(2).sum() / b;
-    let variance = |z: Tensor<2>| (z.clone() - z.mean_dim(0)).powi_scalar(2).mean_dim(0).sum();
-    distance / ((variance(zs) + variance(zt)) * 0.5 + 1e-8)
-}
-
 /// The losses of one training step: `[recon, recon_source, recon_target]` as
 /// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
-/// optimised total is `recon + latent_match · latent_gap`, then [`latent_cycle`] when
-/// `config.latent_cycle > 0`, weighted alike. With `focus` (the trainer builds it
+/// optimised total is `recon + latent_match · latent_gap`. With `focus` (the trainer builds it
 /// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
-/// With `patches` (the same frames' source and target region patches; the
-/// network must have a patch branch) the patch branch's two losses join the total (unwarped:
-/// they are the branch's outputs) and follow as the last two terms.
+/// With `patches` (the same frames' source and target region patches; the network must have a
+/// patch branch) the patch branch's two losses join the total and follow as the last two terms.
 pub fn training_losses(
     net: &ReenactNet,
     source: Tensor<4>,
@@ -362,14 +335,9 @@ pub fn training_losses(
     let mut total = recon.clone();
     let mut values = vec![recon, ls, lt];
     if config.latent_match > 0.0 {
-        let gap = latent_gap(terms.source_codes.clone(), terms.target_codes.clone());
+        let gap = latent_gap(terms.source_codes, terms.target_codes);
         total = total + gap.clone() * config.latent_match as f64;
         values.push(gap);
-    }
-    if config.latent_cycle > 0.0 {
-        let cycle = latent_cycle(net, terms.source_codes, terms.target_codes);
-        total = total + cycle.clone() * config.latent_cycle as f64;
-        values.push(cycle);
     }
     values.extend(terms.patches.into_iter().flatten());
     (total, values)
@@ -470,12 +438,6 @@ impl<'a> ReenactTrainer<'a> {
                 config.latent_match
             )));
         }
-        if !(config.latent_cycle.is_finite() && config.latent_cycle >= 0.0) {
-            return Err(TrainError::Config(format!(
-                "the latent-cycle weight must be finite and ≥ 0, not {}",
-                config.latent_cycle
-            )));
-        }
         if !(config.expression_focus.is_finite() && config.expression_focus >= 0.0) {
             return Err(TrainError::Config(format!(
                 "the expression-focus weight must be finite and ≥ 0, not {}",
@@ -565,9 +527,6 @@ impl Trainable for ReenactTrainer<'_> {
         let mut names = vec!["recon".into(), "recon_source".into(), "recon_target".into()];
         if self.config.latent_match > 0.0 {
             names.push("latent_gap".into());
-        }
-        if self.config.latent_cycle > 0.0 {
-            names.push("latent_cycle".into());
         }
         if self.patches.is_some() {
             names.extend(["recon_patch_source".into(), "recon_patch_target".into()]);

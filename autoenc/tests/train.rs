@@ -40,7 +40,6 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
         },
         recon: autoenc::ReconLoss::L1,
         latent_match: 0.0,
-        latent_cycle: 0.0,
         align_source: false,
         expression_focus: 0.0,
         batch: 8,
@@ -404,72 +403,12 @@ fn latent_matching_pulls_the_identities_codes_together() {
 }
 
 #[test]
-fn the_latent_cycle_is_its_naive_definition_and_training_lowers_it() {
-    use autoenc::Identity::{Source, Target};
-    use burn::module::Module;
-    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
-    let device = trainkit::training_device();
-    let cpu = trainkit::cpu_device();
-    let all: Vec<usize> = (0..24).collect();
-    let (s, t) = (
-        trainkit::batch_tensor(&source, &all, &cpu).unwrap(),
-        trainkit::batch_tensor(&target, &all, &cpu).unwrap(),
-    );
-    let cycle_after = |latent_cycle: f32| {
-        let dir = tempfile::tempdir().unwrap();
-        let config = ReenactTrainConfig { latent_cycle, ..tiny_config(4) };
-        let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
-        let summary = trainer.run(&options(dir.path(), 150)).unwrap();
-        let net = trainer.model().valid();
-        let (zs, zt) = (net.encode(s.clone(), Source), net.encode(t.clone(), Target));
-        let cycle = autoenc::latent_cycle(&net, zs.clone(), zt.clone()).into_scalar::<f32>() as f64;
-        // Naively, in f64: each translation encoded as an image of the identity it shows.
-        let rows = |x: burn::tensor::Tensor<2>| -> Vec<Vec<f64>> {
-            let width = x.dims()[1];
-            let v: Vec<f64> = x.into_data().iter::<f32>().map(f64::from).collect();
-            v.chunks(width).map(<[f64]>::to_vec).collect()
-        };
-        let back_s = rows(net.encode(net.decode(zs.clone(), Target), Target));
-        let back_t = rows(net.encode(net.decode(zt.clone(), Source), Source));
-        let (zs, zt) = (rows(zs), rows(zt));
-        let distance = |a: &[Vec<f64>], b: &[Vec<f64>]| {
-            a.iter()
-                .zip(b)
-                .map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).powi(2)).sum::<f64>())
-                .sum::<f64>()
-                / a.len() as f64
-        };
-        let variance = |z: &[Vec<f64>]| {
-            (0..z[0].len())
-                .map(|d| {
-                    let mean = z.iter().map(|r| r[d]).sum::<f64>() / z.len() as f64;
-                    z.iter().map(|r| (r[d] - mean).powi(2)).sum::<f64>() / z.len() as f64
-                })
-                .sum::<f64>()
-        };
-        let naive =
-            (distance(&back_s, &zs) + distance(&back_t, &zt)) / ((variance(&zs) + variance(&zt)) * 0.5);
-        // f32 against f64: the codes share a large offset, so their deviations lose digits.
-        assert!((cycle - naive).abs() < 2e-3 * naive, "latent_cycle {cycle} vs naive {naive}");
-        let log = std::fs::read_to_string(dir.path().join("loss.csv")).unwrap();
-        (cycle, summary.last_losses, log.lines().next().unwrap().to_string())
-    };
-    let (free, free_losses, _) = cycle_after(0.0);
-    let (cycled, cycled_losses, header) = cycle_after(0.05);
-    eprintln!("latent cycle over all 24 + 24 frames: free {free:.4}, trained with it {cycled:.4}");
-    assert_eq!(header, "step,recon,recon_source,recon_target,latent_cycle");
-    assert!(cycled < 0.85 * free, "the cycle stayed at {cycled} (free: {free})");
-    assert!(cycled_losses[0] < 1.25 * free_losses[0], "{cycled_losses:?} vs {free_losses:?}");
-}
-
-#[test]
 fn negative_or_nan_loss_weights_are_config_errors() {
     let images = InMemoryImages::new(SIZE, vec![vec![128u8; SIZE * SIZE * 3]; 4]).unwrap();
     let device = trainkit::training_device();
     for bad in [-1.0, f32::NAN, f32::INFINITY] {
         for (config, named) in [
             (ReenactTrainConfig { latent_match: bad, ..tiny_config(0) }, "latent-matching"),
-            (ReenactTrainConfig { latent_cycle: bad, ..tiny_config(0) }, "latent-cycle"),
             (ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) }, "expression-focus"),
         ] {
             let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");

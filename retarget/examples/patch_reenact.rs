@@ -12,14 +12,12 @@
 //! - the reenactment: `D_t(E(I_s))` against the ground-truth target render where the
 //!   expression shows (pixels differing from the target's neutral), beside the neutral render's.
 //!
-//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] [--cycle W] TAKE...`
+//! `cargo run --release -p retarget --example patch_reenact -- DIR REGION SIDE [--no-align] [--matched] TAKE...`
 //! (REGION: `mouth`, `left-eye` or `right-eye`, the face's own sides — its left eye is on the
 //! image's right — or `whole`, the bundle's own frames and datasets, to train the whole-face
 //! network with other settings; SIDE: patch pixels (ignored for `whole`);
 //! `--no-align` trains without `--align-source`, the paper's way, into `…-no-align`;
-//! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box;
-//! `--cycle W` trains with the latent cycle of weight W (`ReenactTrainConfig::latent_cycle`),
-//! into `…-cycleW`).
+//! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
 use autoenc::{Identity, Reenactor};
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
@@ -37,21 +35,7 @@ fn main() -> retarget::Result<()> {
     let dir = PathBuf::from(&args[1]);
     let flag = |name: &str| args[4..].iter().any(|a| a == name);
     let (align, matched) = (!flag("--no-align"), flag("--matched"));
-    let cycle_at = args.iter().position(|a| a == "--cycle");
-    let cycle: f32 = match cycle_at {
-        Some(i) => args
-            .get(i + 1)
-            .and_then(|v| v.parse().ok())
-            .ok_or_else(|| retarget::Error::Input("--cycle needs a weight".into()))?,
-        None => 0.0,
-    };
-    let takes: Vec<&String> = args
-        .iter()
-        .enumerate()
-        .skip(4)
-        .filter(|&(i, a)| !a.starts_with("--") && Some(i) != cycle_at.map(|c| c + 1))
-        .map(|(_, a)| a)
-        .collect();
+    let takes: Vec<&String> = args.iter().skip(4).filter(|a| !a.starts_with("--")).collect();
     let whole = args[2] == "whole";
     let side: usize = args[3].parse().map_err(|_| retarget::Error::Input(format!("side `{}`", args[3])))?;
     let bundle = Bundle::open(&dir)?;
@@ -109,12 +93,7 @@ fn main() -> retarget::Result<()> {
         )
     };
     println!("datasets: {:.0} s", started.elapsed().as_secs_f64());
-    let suffix = format!(
-        "{}{}{}",
-        if align { "" } else { "-no-align" },
-        if matched { "-matched" } else { "" },
-        if cycle > 0.0 { format!("-cycle{cycle}") } else { String::new() }
-    );
+    let suffix = format!("{}{}", if align { "" } else { "-no-align" }, if matched { "-matched" } else { "" });
     let model = if whole {
         dir.join("models").join(format!("reenactnet-whole{suffix}"))
     } else {
@@ -126,7 +105,6 @@ fn main() -> retarget::Result<()> {
             image_size: view_s.size,
             ..recipe.scale.reenact_config(seed).network
         },
-        latent_cycle: cycle,
         ..recipe.scale.reenact_config(seed)
     };
     let summary = train_reenact(&data_s, &data_t, config, recipe.reenact_steps, &model, &run)?;

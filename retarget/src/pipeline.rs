@@ -313,7 +313,6 @@ impl Scale {
             },
             recon: autoenc::ReconLoss::L1,
             latent_match: 0.0,
-            latent_cycle: 0.0,
             align_source: false,
             expression_focus: 0.0,
             batch: self.reenact_batch,
