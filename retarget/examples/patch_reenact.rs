@@ -26,6 +26,10 @@ use retarget::pipeline::{latent_agreement, train_reenact, RunOptions};
 use retarget::regions::{find_regions, pair_regions, FacialPart, Region};
 use std::path::{Path, PathBuf};
 
+#[path = "common/where_it_shows.rs"]
+mod where_it_shows;
+use where_it_shows::where_it_shows;
+
 fn main() -> retarget::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 5 {
@@ -145,29 +149,14 @@ fn main() -> retarget::Result<()> {
             let codes_t = net.encode_rgb(&images_t, Identity::Target)?;
             let latent = latent_agreement(&codes_s, &codes_t);
             let reenacted = net.translate_rgb(&images_s, Identity::Target)?;
-            let (mut ours, mut still, mut n) = (0.0f64, 0.0f64, 0usize);
-            for (truth, made) in images_t.iter().zip(&reenacted) {
-                for p in 0..truth.len() / 3 {
-                    let px = |img: &[u8]| [img[3 * p], img[3 * p + 1], img[3 * p + 2]];
-                    let (t, z) = (px(truth), px(&neutral));
-                    if t.iter().zip(&z).any(|(a, b)| a.abs_diff(*b) > 2) {
-                        let m = px(made);
-                        for c in 0..3 {
-                            ours += (t[c] as f64 - m[c] as f64).abs() / 255.0;
-                            still += (t[c] as f64 - z[c] as f64).abs() / 255.0;
-                        }
-                        n += 3;
-                    }
-                }
-            }
-            let n = n.max(1) as f64;
+            let (ours, still) = where_it_shows(&images_t, &reenacted, &neutral);
             println!(
                 "{} | {name} | {:.3} / {:.3} | {:.4} ({:.4})",
                 Path::new(take_path).file_stem().map(|s| s.to_string_lossy()).unwrap_or_default(),
                 latent.paired,
                 latent.unpaired,
-                ours / n,
-                still / n
+                ours,
+                still
             );
         }
     }
