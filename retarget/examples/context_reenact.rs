@@ -20,15 +20,15 @@
 //! `cargo run --release -p retarget --example context_reenact -- DIR mouth|left-eye|right-eye SIDE TAKE...`
 
 use autoenc::{Identity, Reenactor};
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
+use retarget::dataset::{Dataset, View};
 use retarget::fit::{Bundle, Recipe, Role};
 use retarget::pipeline::{latent_agreement, train_reenact_with_patches, RunOptions};
 use retarget::regions::{find_regions, pair_regions, FacialPart};
 use std::path::{Path, PathBuf};
 
-#[path = "common/where_it_shows.rs"]
-mod where_it_shows;
-use where_it_shows::where_it_shows;
+#[path = "common/patches.rs"]
+mod patches;
+use patches::{patch_dataset, where_it_shows};
 
 fn main() -> retarget::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -51,13 +51,9 @@ fn main() -> retarget::Result<()> {
         (regions_s[which].view(&view, side), regions_t[pairs[which]].view(&view, side));
     let recipe = Recipe::named(&bundle.file.recipe)?;
     let seed = bundle.file.seed;
-    let patch_data = |rig: &blendshape::Rig, spec: &retarget::RigSpec, patch: View, name: &str| {
-        let space = spec.expression_space(rig)?;
-        let spec = DatasetSpec { frames: recipe.frames, seed, view: patch };
-        let out = dir.join("data").join(format!("{name}-still-patch-{}-{side}", args[2]));
-        build(rig, &FrameSource::Mixture(space, recipe.poses), &spec, &out, None, |_, _| {})?;
-        Dataset::open(&out)
-    };
+    let kind = format!("{}-{side}", args[2]);
+    let patch_data =
+        |rig, spec, patch, name: &str| patch_dataset(&dir, &recipe, seed, (rig, spec), patch, name, &kind);
     let patches_s = patch_data(&source, &source_spec, patch_view_s, "source")?;
     let patches_t = patch_data(&target, &target_spec, patch_view_t, "target")?;
     let whole_s = Dataset::open(&dir.join("data").join("source-still"))?;

@@ -20,15 +20,15 @@
 //! `--matched` crops the pair's `regions::matched_boxes` instead of each region's own box).
 
 use autoenc::{Identity, Reenactor};
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
+use retarget::dataset::{Dataset, View};
 use retarget::fit::{Bundle, Recipe, Role};
 use retarget::pipeline::{latent_agreement, train_reenact, RunOptions};
 use retarget::regions::{find_regions, pair_regions, FacialPart, Region};
 use std::path::{Path, PathBuf};
 
-#[path = "common/where_it_shows.rs"]
-mod where_it_shows;
-use where_it_shows::where_it_shows;
+#[path = "common/patches.rs"]
+mod patches;
+use patches::{patch_dataset, where_it_shows};
 
 fn main() -> retarget::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -77,14 +77,9 @@ fn main() -> retarget::Result<()> {
     let recipe = Recipe::named(&bundle.file.recipe)?;
     let seed = bundle.file.seed;
     let run = RunOptions { resume: true, ..Default::default() };
-    let patch_data = |rig: &blendshape::Rig, spec: &retarget::RigSpec, patch: View, name: &str| {
-        let space = spec.expression_space(rig)?;
-        let spec = DatasetSpec { frames: recipe.frames, seed, view: patch };
-        let kind = if matched { "-matched" } else { "" };
-        let out = dir.join("data").join(format!("{name}-still-patch-{}-{side}{kind}", args[2]));
-        build(rig, &FrameSource::Mixture(space, recipe.poses), &spec, &out, None, |_, _| {})?;
-        Dataset::open(&out)
-    };
+    let kind = format!("{}-{side}{}", args[2], if matched { "-matched" } else { "" });
+    let patch_data =
+        |rig, spec, patch, name: &str| patch_dataset(&dir, &recipe, seed, (rig, spec), patch, name, &kind);
     let (data_s, data_t) = if whole {
         (
             Dataset::open(&dir.join("data").join("source-still"))?,
