@@ -15,10 +15,13 @@ fn inference(c: &mut Criterion) {
     for batch in [1usize, 64] {
         let x = Tensor::<4>::random([batch, 3, 64, 64], Distribution::Uniform(0.0, 1.0), &device);
         group.throughput(Throughput::Elements(batch as u64));
-        group.bench_function(format!("64_batch{batch}"), |b| b.iter(|| net.forward(x.clone()).into_data()));
+        group.bench_function(format!("64_batch{batch}"), |b| {
+            b.iter(|| net.forward(x.clone(), None).into_data())
+        });
         group.bench_function(format!("64_batch{batch}_burn_layers"), |b| {
             b.iter(|| {
-                burn::tensor::activation::sigmoid(net.forward_logits_with_burn_layers(x.clone())).into_data()
+                burn::tensor::activation::sigmoid(net.forward_logits_with_burn_layers(x.clone(), None))
+                    .into_data()
             })
         });
     }
@@ -38,14 +41,16 @@ fn weight_step(c: &mut Criterion) {
                 b.iter(|| {
                     let model = net.take().unwrap();
                     let predicted = if burn_layers {
-                        burn::tensor::activation::sigmoid(model.forward_logits_with_burn_layers(x.clone()))
+                        burn::tensor::activation::sigmoid(
+                            model.forward_logits_with_burn_layers(x.clone(), None),
+                        )
                     } else {
-                        model.forward(x.clone())
+                        model.forward(x.clone(), None)
                     };
                     let loss = WeightLoss::SmoothL1 { beta: 0.05 }.apply(predicted - w.clone());
                     let grads = GradientsParams::from_grads(loss.backward(), &model);
                     let model = optim.step(3e-4, model, grads);
-                    let _ = model.forward(x.clone().narrow(0, 0, 1)).into_data();
+                    let _ = model.forward(x.clone().narrow(0, 0, 1), None).into_data();
                     net = Some(model);
                 })
             });

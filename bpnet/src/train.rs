@@ -220,6 +220,18 @@ pub fn logit_barrier(logits: Tensor<2>, bound: f64) -> Tensor<1> {
     (excess.clone() * excess).mean()
 }
 
+/// The region patches a BPNet with a patch tower ([`BpNetConfig::patch_size`]) reads beside
+/// its training images.
+#[derive(Clone, Copy)]
+pub struct Patches<'a> {
+    /// Frame `i`'s patch with frame `i`'s weights (checked against the whole images' at the
+    /// first, middle and last frame).
+    pub images: &'a dyn LabelledImages,
+    /// `L_r` on the patch (rendered through its crop camera), added to the whole image's;
+    /// required when the mode renders.
+    pub rendering: Option<&'a dyn RenderingLoss>,
+}
+
 /// BPNet with its optimizer and data, for [`trainkit::train`].
 pub struct BpTrainer<'a> {
     config: BpTrainConfig,
@@ -227,6 +239,7 @@ pub struct BpTrainer<'a> {
     optimizer: ModuleOptimizer,
     data: &'a dyn LabelledImages,
     rendering: Option<&'a dyn RenderingLoss>,
+    patches: Option<Patches<'a>>,
     order: BatchOrder,
     device: Device,
 }
@@ -238,6 +251,27 @@ impl<'a> BpTrainer<'a> {
         config: BpTrainConfig,
         data: &'a dyn LabelledImages,
         rendering: Option<&'a dyn RenderingLoss>,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
+        Self::build(config, data, rendering, None, device)
+    }
+
+    /// [`Self::new`] for a network with a patch tower, reading `patches` beside `data`.
+    pub fn with_patches(
+        config: BpTrainConfig,
+        data: &'a dyn LabelledImages,
+        rendering: Option<&'a dyn RenderingLoss>,
+        patches: Patches<'a>,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
+        Self::build(config, data, rendering, Some(patches), device)
+    }
+
+    fn build(
+        config: BpTrainConfig,
+        data: &'a dyn LabelledImages,
+        rendering: Option<&'a dyn RenderingLoss>,
+        patches: Option<Patches<'a>>,
         device: &Device,
     ) -> Result<Self, TrainError> {
         if data.is_empty() {
@@ -264,6 +298,7 @@ impl<'a> BpTrainer<'a> {
                 config.mode.name()
             )));
         }
+        check_patches(&config, data, patches.as_ref())?;
         trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
         for (name, lambda) in [("lambda_w", config.lambda_w), ("lambda_r", config.lambda_r)] {
             if !(lambda.is_finite() && lambda >= 0.0) {
@@ -273,6 +308,10 @@ impl<'a> BpTrainer<'a> {
         let model = BpNet::new(&config.network, config.seed, device)?
             .with_input_mean(trainkit::mean_image(data, device)?)
             .with_output_prior(&mean_weights(data)?);
+        let model = match &patches {
+            Some(p) => model.with_patch_mean(trainkit::mean_image(p.images, device)?),
+            None => model,
+        };
         let order = BatchOrder { len: data.len(), batch: config.batch, seed: config.seed ^ 0xb9 };
         Ok(Self {
             config,
@@ -280,6 +319,7 @@ impl<'a> BpTrainer<'a> {
             optimizer: trainkit::fused_adam(),
             data,
             rendering,
+            patches,
             order,
             device: device.clone(),
         })
@@ -308,14 +348,36 @@ impl<'a> BpTrainer<'a> {
         Ok(Tensor::from_data(TensorData::new(values, [indices.len(), k]), &self.device))
     }
 
-    /// Mean `L_r` over the batch and `λ_r/B · dL_r/dw̄` per sample, rendered in parallel.
+    /// The batch's patches, for a network with a patch tower.
+    fn patch_batch(&self, indices: &[usize], device: &Device) -> Result<Option<Tensor<4>>, TrainError> {
+        self.patches.map(|p| batch_tensor(p.images, indices, device)).transpose()
+    }
+
+    /// Mean `L_r` over the batch and `λ_r/B · dL_r/dw̄` per sample, rendered in parallel (with
+    /// patches: the whole image's term plus the patch's).
     fn rendering_term(&self, indices: &[usize], predicted: &[f32]) -> Result<(f64, Vec<f32>), TrainError> {
-        let provider = self.rendering.expect("checked at construction");
+        let whole = self.rendering.expect("checked at construction");
+        let patch = self.patches.and_then(|p| p.rendering);
         let k = self.config.network.outputs;
         let results: Vec<(f64, Vec<f32>)> = indices
             .par_iter()
             .enumerate()
-            .map(|(b, &i)| provider.loss_and_gradient(i, &predicted[b * k..(b + 1) * k]))
+            .map(|(b, &i)| {
+                let w = &predicted[b * k..(b + 1) * k];
+                let (mut loss, mut gradient) = whole.loss_and_gradient(i, w)?;
+                if let Some(patch) = patch {
+                    let (l, g) = patch.loss_and_gradient(i, w)?;
+                    if g.len() != gradient.len() {
+                        return Err(TrainError::Data(format!(
+                            "the patch's rendering loss returned {} gradients for {k} weights",
+                            g.len()
+                        )));
+                    }
+                    loss += l;
+                    gradient.iter_mut().zip(g).for_each(|(a, b)| *a += b);
+                }
+                Ok((loss, gradient))
+            })
             .collect::<Result<_, _>>()?;
         let n = indices.len() as f64;
         let scale = (self.config.lambda_r / n) as f32;
@@ -339,12 +401,16 @@ impl Trainable for BpTrainer<'_> {
     }
 
     fn config(&self) -> serde_json::Value {
-        serde_json::json!({
+        let mut config = serde_json::json!({
             "train": self.config,
             "images": self.data.len(),
             "rig": self.data.provenance(),
             "view": self.data.view(),
-        })
+        });
+        if let Some(p) = &self.patches {
+            config["patch_view"] = serde_json::json!(p.images.view());
+        }
+        config
     }
 
     fn loss_names(&self) -> Vec<String> {
@@ -357,15 +423,16 @@ impl Trainable for BpTrainer<'_> {
 
     fn upgrade_config(&self, stored: serde_json::Value) -> serde_json::Value {
         let stored = trainkit::upgrade_train_config::<BpTrainConfig>(stored);
-        trainkit::upgrade_provenance(stored, &self.config(), &["rig", "view"])
+        trainkit::upgrade_provenance(stored, &self.config(), &["rig", "view", "patch_view"])
     }
 
     fn train_step(&mut self, step: u64) -> Result<Vec<f64>, TrainError> {
         let indices = self.order.batch(step);
         let images = batch_tensor(self.data, &indices, &self.device)?;
+        let patches = self.patch_batch(&indices, &self.device)?;
         let truth = self.weights_tensor(&indices)?;
         let model = self.model.take().expect("model present between steps");
-        let logits = model.forward_logits(images);
+        let logits = model.forward_logits(images, patches);
         let barrier = logit_barrier(logits.clone(), self.config.logit_bound);
         let predicted = burn::tensor::activation::sigmoid(logits);
         let l_w = self.config.weight_loss.apply(predicted.clone() - truth);
@@ -427,17 +494,30 @@ impl Trainable for BpTrainer<'_> {
         let indices: Vec<usize> = (0..n).collect();
         let net = self.model().valid();
         let cpu = trainkit::cpu_device();
-        let predicted = net.forward(batch_tensor(self.data, &indices, &cpu)?);
+        let predicted =
+            net.forward(batch_tensor(self.data, &indices, &cpu)?, self.patch_batch(&indices, &cpu)?);
         let k = self.config.network.outputs;
         let values: Vec<f32> =
             predicted.into_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
+        // A grid's cells are one size: patches of another side are left out of it.
+        let patch_in_grid = self
+            .patches
+            .filter(|p| p.images.size() == self.config.network.image_size)
+            .and_then(|p| p.rendering.map(|r| (p.images, r)));
         if let Some(provider) = self.rendering {
-            // One row per sample: input | render at the predicted weights.
+            // One row per sample: input | render at the predicted weights (| patch | its render).
             let mut rows = Vec::new();
             for (b, &i) in indices.iter().enumerate() {
+                let w = &values[b * k..(b + 1) * k];
                 let mut row = vec![self.data.read_rgb(i)?];
-                if let Some(img) = provider.preview(i, &values[b * k..(b + 1) * k])? {
+                if let Some(img) = provider.preview(i, w)? {
                     row.push(img);
+                }
+                if let Some((patches, render)) = patch_in_grid {
+                    row.push(patches.read_rgb(i)?);
+                    if let Some(img) = render.preview(i, w)? {
+                        row.push(img);
+                    }
                 }
                 rows.push(row);
             }
@@ -456,6 +536,57 @@ impl Trainable for BpTrainer<'_> {
     }
 }
 
+/// Errors unless `patches` is there exactly when the network has a patch tower, of its side,
+/// frame for frame `data`'s, with a rendering loss when the mode renders.
+fn check_patches(
+    config: &BpTrainConfig,
+    data: &dyn LabelledImages,
+    patches: Option<&Patches>,
+) -> Result<(), TrainError> {
+    let p = match (config.network.patch_size, patches) {
+        (None, None) => return Ok(()),
+        (Some(side), Some(p)) => {
+            if p.images.size() != side {
+                return Err(TrainError::Data(format!(
+                    "the patches are {}², the network's patch tower takes {side}²",
+                    p.images.size()
+                )));
+            }
+            p
+        }
+        (Some(side), None) => {
+            return Err(TrainError::Config(format!("the network reads {side}² patches and none were given")))
+        }
+        (None, Some(_)) => {
+            return Err(TrainError::Config("patches were given to a network without a patch tower".into()))
+        }
+    };
+    if p.images.len() != data.len() || p.images.shape_count() != data.shape_count() {
+        return Err(TrainError::Data(format!(
+            "{} patches with {} weights each for {} images with {}: the patches must be the images' frames",
+            p.images.len(),
+            p.images.shape_count(),
+            data.len(),
+            data.shape_count()
+        )));
+    }
+    let last = data.len() - 1;
+    for i in [0, last / 2, last] {
+        if p.images.weights(i)? != data.weights(i)? {
+            return Err(TrainError::Data(format!(
+                "patch {i}'s weights are not image {i}'s: the patches must be the images' frames"
+            )));
+        }
+    }
+    if config.mode.renders() && p.rendering.is_none() {
+        return Err(TrainError::Config(format!(
+            "loss mode {} needs a rendering loss for the patches too",
+            config.mode.name()
+        )));
+    }
+    Ok(())
+}
+
 /// A trained BPNet loaded for inference.
 #[derive(Debug)]
 pub struct WeightPredictor {
@@ -467,6 +598,8 @@ pub struct WeightPredictor {
     trained_on: Option<String>,
     /// The view they were rendered in, when recorded.
     trained_view: Option<String>,
+    /// The view of the patches it read beside them (networks with a patch tower).
+    trained_patch_view: Option<String>,
     device: Device,
 }
 
@@ -478,7 +611,19 @@ impl WeightPredictor {
             module_from_bytes(BpNet::new(&config.network, config.seed, device)?, &ckpt.model, checkpoint)?;
         let recorded = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);
         let (trained_on, trained_view) = (recorded("rig"), recorded("view"));
-        Ok(Self { net, config, trained_on, trained_view, device: device.clone() })
+        let trained_patch_view = recorded("patch_view");
+        Ok(Self { net, config, trained_on, trained_view, trained_patch_view, device: device.clone() })
+    }
+
+    /// The [`trainkit::ImageSet::view`] of the patches a network with a patch tower was
+    /// trained on (`None` without one).
+    pub fn trained_patch_view(&self) -> Option<&str> {
+        self.trained_patch_view.as_deref()
+    }
+
+    /// The side of the patches it reads beside each image (`None`: the image only).
+    pub fn patch_size(&self) -> Option<usize> {
+        self.config.network.patch_size
     }
 
     /// The [`trainkit::ImageSet::provenance`] of its training images, as the checkpoint recorded
@@ -524,26 +669,65 @@ impl WeightPredictor {
         self.config.network.image_size
     }
 
-    /// Predicts weights for interleaved RGB byte images.
-    pub fn predict_rgb(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<f32>>, TrainError> {
+    /// Predicts weights for interleaved RGB byte images (and, for a network with a patch tower,
+    /// the same frames' patches; an error if they are given to the wrong kind of network).
+    pub fn predict_rgb(
+        &self,
+        images: &[Vec<u8>],
+        patches: Option<&[Vec<u8>]>,
+    ) -> Result<Vec<Vec<f32>>, TrainError> {
         let set = trainkit::InMemoryImages::new(self.image_size(), images.to_vec())?;
+        let patches = match (patches, self.patch_size()) {
+            (Some(p), Some(side)) if p.len() == images.len() => {
+                Some(trainkit::InMemoryImages::new(side, p.to_vec())?)
+            }
+            (None, None) => None,
+            (p, side) => return Err(wrong_patches(p.map(<[_]>::len), images.len(), side)),
+        };
         let indices: Vec<usize> = (0..images.len()).collect();
         let batch = batch_tensor(&set, &indices, &self.device)?;
-        Ok(self.predict(batch))
+        let patches = patches.map(|p| batch_tensor(&p, &indices, &self.device)).transpose()?;
+        self.predict(batch, patches)
     }
 
-    /// Predicts weights for a `[B, 3, S, S]` batch.
-    pub fn predict(&self, images: Tensor<4>) -> Vec<Vec<f32>> {
+    /// Predicts weights for a `[B, 3, S, S]` batch (with a patch tower, and its `[B, 3, P, P]`
+    /// patches).
+    pub fn predict(
+        &self,
+        images: Tensor<4>,
+        patches: Option<Tensor<4>>,
+    ) -> Result<Vec<Vec<f32>>, TrainError> {
+        let [b, ..] = images.dims();
+        match (&patches, self.patch_size()) {
+            (Some(p), Some(side)) if p.dims() == [b, 3, side, side] => {}
+            (None, None) => {}
+            (p, side) => return Err(wrong_patches(p.as_ref().map(|p| p.dims()[0]), b, side)),
+        }
         let k = self.config.network.outputs;
         let values: Vec<f32> = self
             .net
-            .forward(images)
+            .forward(images, patches)
             .into_data()
             .convert::<f32>()
             .try_into_vec::<f32>()
             .expect("float tensor");
-        values.chunks(k).map(<[f32]>::to_vec).collect()
+        Ok(values.chunks(k).map(<[f32]>::to_vec).collect())
     }
+}
+
+/// The error for patches that do not fit the network: given to one without a patch tower,
+/// missing for one with it, or not one per image.
+fn wrong_patches(given: Option<usize>, images: usize, side: Option<usize>) -> TrainError {
+    TrainError::Data(match (given, side) {
+        (Some(n), None) => format!("{n} patches given to a BPNet that reads images only"),
+        (None, Some(side)) => {
+            format!("this BPNet reads a {side}² patch beside each image, and none were given")
+        }
+        (Some(n), Some(side)) => {
+            format!("{n} patches for {images} images (the BPNet reads one {side}² patch per image)")
+        }
+        (None, None) => unreachable!("no patches for a network without a patch tower is right"),
+    })
 }
 
 /// A predictor's weight error on held-out labelled images, beside the two constant predictors
@@ -569,11 +753,13 @@ impl HeldOut {
     }
 }
 
-/// Scores `predictor` on every image of `test` (in batches of 64) against `train_mean`, the
-/// training set's mean weights (see [`mean_weights`]).
+/// Scores `predictor` on every image of `test` (in batches of 64; with a patch tower, beside
+/// `patches`, the same frames' patches) against `train_mean`, the training set's mean weights
+/// (see [`mean_weights`]).
 pub fn held_out(
     predictor: &WeightPredictor,
     test: &dyn LabelledImages,
+    patches: Option<&dyn ImageSet>,
     train_mean: &[f32],
 ) -> Result<HeldOut, TrainError> {
     let k = predictor.config.network.outputs;
@@ -591,10 +777,14 @@ pub fn held_out(
             predictor.image_size()
         )));
     }
+    if let Some(p) = patches.filter(|p| p.len() != test.len()) {
+        return Err(wrong_patches(Some(p.len()), test.len(), predictor.patch_size()));
+    }
     let mut sums = vec![[0f64; 3]; k];
     for start in (0..test.len()).step_by(64) {
         let indices: Vec<usize> = (start..(start + 64).min(test.len())).collect();
-        let predicted = predictor.predict(batch_tensor(test, &indices, &predictor.device)?);
+        let patches = patches.map(|p| batch_tensor(p, &indices, &predictor.device)).transpose()?;
+        let predicted = predictor.predict(batch_tensor(test, &indices, &predictor.device)?, patches)?;
         for (&i, p) in indices.iter().zip(&predicted) {
             let truth = test.weights(i)?;
             for j in 0..k {

@@ -38,13 +38,19 @@ impl LabelledImages for Renders {
 }
 
 fn renders(frames: usize, seed: u64) -> (Renders, Vec<String>) {
+    renders_in(frames, seed, None)
+}
+
+/// [`renders`] through a crop camera: the `SIZE`² window at `(x, y)` of a `full`² frame.
+fn renders_in(frames: usize, seed: u64, crop: Option<(usize, i64, i64)>) -> (Renders, Vec<String>) {
     let built = blendshape::procedural::builtin("ben").unwrap();
     let rig = &built.rig;
     let k = rig.shape_count();
     let poses = built.expression_space().sample_poses(frames, seed);
     let (lo, hi) = rig.bounds();
     let scene = raster::Scene::framing(lo.into(), hi.into(), 0.5);
-    let settings = raster::RenderSettings::new(SIZE, SIZE);
+    let crop = crop.map(|(full, x, y)| raster::Crop { full_width: full, full_height: full, x, y });
+    let settings = raster::RenderSettings { crop, ..raster::RenderSettings::new(SIZE, SIZE) };
     let mut renderer = raster::Renderer::new();
     let mut images = Vec::new();
     for f in 0..frames {
@@ -65,6 +71,7 @@ fn tiny(shapes: Vec<String>) -> BpTrainConfig {
         hidden: 64,
         outputs: shapes.len(),
         leaky_slope: 0.05,
+        patch_size: None,
     };
     config.mode = LossMode::Weights;
     config.batch = 16;
@@ -99,10 +106,10 @@ fn held_out_weight_error_falls_well_below_the_mean_baseline() {
     let predictor =
         WeightPredictor::load(&dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
     predictor.check_shapes(shapes.iter().map(String::as_str), Path::new("x")).unwrap();
-    let predicted = predictor.predict_rgb(&test.images).unwrap();
+    let predicted = predictor.predict_rgb(&test.images, None).unwrap();
     let ours = mae(&predicted, &test.weights);
     // The library's held-out report agrees with this test's own arithmetic.
-    let report = bpnet::held_out(&predictor, &test, &mean).unwrap();
+    let report = bpnet::held_out(&predictor, &test, None, &mean).unwrap();
     assert_eq!(report.images, test.weights.len());
     assert!((report.mae - ours).abs() < 1e-5, "{} vs {ours}", report.mae);
     assert!((report.mean_mae - baseline).abs() < 1e-5, "{} vs {baseline}", report.mean_mae);
@@ -181,4 +188,55 @@ fn checkpoints_name_the_rig_they_fit() {
     config.mode = LossMode::Both;
     let err = BpTrainer::new(config, &fewer, None, &device).err().unwrap().to_string();
     assert!(err.contains("needs a rendering loss"), "{err}");
+}
+
+#[test]
+fn a_patch_tower_reads_what_the_whole_image_does_not_show() {
+    // The whole images are blank: whatever the network learns comes through the patch tower,
+    // which reads the lower middle of each frame at twice the pixels.
+    let (patches, shapes) = renders_in(800, 1, Some((2 * SIZE, SIZE as i64 / 2, SIZE as i64)));
+    let (test_patches, _) = renders_in(100, 99, Some((2 * SIZE, SIZE as i64 / 2, SIZE as i64)));
+    let blank = |r: &Renders| Renders {
+        images: vec![vec![128u8; 3 * SIZE * SIZE]; r.images.len()],
+        weights: r.weights.clone(),
+    };
+    let (train, test) = (blank(&patches), blank(&test_patches));
+    let mut config = tiny(shapes.clone());
+    config.network.patch_size = Some(SIZE);
+    let device = trainkit::training_device();
+    let with = bpnet::Patches { images: &patches, rendering: None };
+    let dir = tempfile::tempdir().unwrap();
+    BpTrainer::with_patches(config.clone(), &train, None, with, &device)
+        .unwrap()
+        .run(&LoopOptions::new(dir.path(), 1200))
+        .unwrap();
+    let predictor =
+        WeightPredictor::load(&dir.path().join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
+    assert_eq!(predictor.patch_size(), Some(SIZE));
+    let mean = bpnet::mean_weights(&train).unwrap();
+    let report = bpnet::held_out(&predictor, &test, Some(&test_patches), &mean).unwrap();
+    let predicted = predictor.predict_rgb(&test.images, Some(&test_patches.images)).unwrap();
+    assert!((mae(&predicted, &test.weights) - report.mae).abs() < 1e-6, "held_out reads the patches too");
+    eprintln!("held-out MAE through the patch alone {:.4}, mean pose {:.4}", report.mae, report.mean_mae);
+    assert!(report.mae < 0.7 * report.mean_mae, "{} vs {}", report.mae, report.mean_mae);
+
+    // Patches where none are read, none where they are, and another frame's patches: refused.
+    let err = predictor.predict_rgb(&test.images, None).unwrap_err().to_string();
+    assert!(err.contains("reads a 32² patch beside each image"), "{err}");
+    let err =
+        predictor.predict_rgb(&test.images[..3], Some(&test_patches.images[..2])).unwrap_err().to_string();
+    assert!(err.contains("2 patches for 3 images"), "{err}");
+    let err = BpTrainer::new(config.clone(), &train, None, &device).err().unwrap().to_string();
+    assert!(err.contains("reads 32² patches and none were given"), "{err}");
+    let other = bpnet::Patches { images: &test_patches, rendering: None };
+    let err =
+        BpTrainer::with_patches(config.clone(), &train, None, other, &device).err().unwrap().to_string();
+    assert!(err.contains("100 patches") && err.contains("800 images"), "{err}");
+    let few = Renders { images: train.images[..100].to_vec(), weights: train.weights[..100].to_vec() };
+    let err = BpTrainer::with_patches(config.clone(), &few, None, other, &device).err().unwrap().to_string();
+    assert!(err.contains("patch 0's weights are not image 0's"), "{err}");
+    let mut whole_only = tiny(shapes);
+    whole_only.network.patch_size = None;
+    let err = BpTrainer::with_patches(whole_only, &train, None, with, &device).err().unwrap().to_string();
+    assert!(err.contains("without a patch tower"), "{err}");
 }

@@ -52,8 +52,9 @@ fn main() -> retarget::Result<()> {
     let recipe = Recipe::named(&bundle.file.recipe)?;
     let seed = bundle.file.seed;
     let kind = format!("{}-{side}", args[2]);
-    let patch_data =
-        |rig, spec, patch, name: &str| patch_dataset(&dir, &recipe, seed, (rig, spec), patch, name, &kind);
+    let patch_data = |rig, spec, patch, name: &str| {
+        patch_dataset(&dir, &recipe, seed, (rig, spec), patch, &format!("{name}-still-patch-{kind}"))
+    };
     let patches_s = patch_data(&source, &source_spec, patch_view_s, "source")?;
     let patches_t = patch_data(&target, &target_spec, patch_view_t, "target")?;
     let whole_s = Dataset::open(&dir.join("data").join("source-still"))?;

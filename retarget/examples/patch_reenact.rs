@@ -78,8 +78,9 @@ fn main() -> retarget::Result<()> {
     let seed = bundle.file.seed;
     let run = RunOptions { resume: true, ..Default::default() };
     let kind = format!("{}-{side}{}", args[2], if matched { "-matched" } else { "" });
-    let patch_data =
-        |rig, spec, patch, name: &str| patch_dataset(&dir, &recipe, seed, (rig, spec), patch, name, &kind);
+    let patch_data = |rig, spec, patch, name: &str| {
+        patch_dataset(&dir, &recipe, seed, (rig, spec), patch, &format!("{name}-still-patch-{kind}"))
+    };
     let (data_s, data_t) = if whole {
         (
             Dataset::open(&dir.join("data").join("source-still"))?,

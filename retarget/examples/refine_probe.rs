@@ -220,7 +220,7 @@ fn main() -> retarget::Result<()> {
     let source_rest = vec![0.0; source.shape_count()];
     let neutral_patches = reenacted_patches(&[&source_rest])?;
     let neutral_refined = refine_ours(&reenacted_neutral, &neutral_patches, &neutral_plain)?;
-    let bound_neutral = nets.target_bpnet.predict_rgb(std::slice::from_ref(&target_neutral))?.concat();
+    let bound_neutral = nets.target_bpnet.predict_rgb(std::slice::from_ref(&target_neutral), None)?.concat();
     // The bound refines against exact renders: the whole frame only, in every mode.
     let bound_neutral_refined = refine_all(&[target_neutral], &[], &bound_neutral);
     println!("take | neutral | ours | ours refined | bound | bound refined (mean vertex error; {iterations} iterations, λ {lambda}, {})", args[4]);
@@ -262,7 +262,7 @@ fn main() -> retarget::Result<()> {
         let truth_renders = nets.render_target(&truth_anim)?;
         let mut bound_raw = Vec::new();
         for chunk in truth_renders.chunks(64) {
-            bound_raw.extend(nets.target_bpnet.predict_rgb(chunk)?.concat());
+            bound_raw.extend(nets.target_bpnet.predict_rgb(chunk, None)?.concat());
         }
         let bound = finish(bound_raw.clone(), &bound_neutral)?;
         let bound_refined = finish(refine_all(&truth_renders, &[], &bound_raw), &bound_neutral_refined)?;

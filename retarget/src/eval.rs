@@ -293,12 +293,25 @@ pub struct NetworkEval {
     /// neutral render]` against the ground-truth target renders (region: where the truth
     /// differs from the neutral).
     pub reenactment: Option<[Agreement; 2]>,
+    /// With a target BPNet that reads a patch: its view, and ReenactNet's patch branch against
+    /// the truth's patches as [`Self::reenactment`] (`[reenacted patches, the neutral patch]`).
+    pub patch: Option<PatchEval>,
     /// The shared latent on the same frames of both rigs, where the ground truth is known.
     pub latent: Option<crate::pipeline::LatentAgreement>,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
     pub ablation: Vec<(String, Agreement)>,
     /// Neutral in, neutral out: the networks on the rigs' rest poses.
     pub neutral: crate::pipeline::NeutralCheck,
+}
+
+/// The patch a target BPNet reads beside each image ([`NetworkEval::patch`]).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PatchEval {
+    /// The patch's view (its box of the frame, side and rendering).
+    pub view: String,
+    /// `[the patch branch's reenacted patches, the target's neutral patch]` against the truth's
+    /// patches, where the ground truth is known.
+    pub reenactment: Option<[Agreement; 2]>,
 }
 
 /// [`ImageAgreement`] as reports store it.
@@ -464,13 +477,21 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         let ablation = ablation(target, models)?;
         let predicted = nets.render_target(&result.animation)?;
         let truth_renders = truth.as_ref().map(|t| nets.render_target(t)).transpose()?;
+        let truth_patches = truth.as_ref().map(|t| nets.render_target_patches(t)).transpose()?.flatten();
         let neutral_check = nets.neutral_check()?;
         let (mut reenactment, mut latent) = (None, None);
+        let mut patch =
+            nets.target_patch_view().map(|v| PatchEval { view: v.to_string(), reenactment: None });
+        if let (Some(p), Some(truth_patches)) = (&mut patch, &truth_patches) {
+            p.reenactment = nets
+                .patch_reenactment_against_truth(&result, truth_patches)?
+                .map(|(ours, neutral)| [Agreement::from(ours), Agreement::from(neutral)]);
+        }
         if let (Some(t), Some(renders)) = (&truth, &truth_renders) {
             let (ours, neutral) = nets.reenactment_against_truth(&result, renders)?;
             reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
             latent = Some(nets.latent_against_truth(&result, renders)?);
-            let bound = nets.predict_from_target_renders(renders, t.frame_rate())?;
+            let bound = nets.predict_from_target_renders(renders, t)?;
             let calibrated = crate::pipeline::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
             methods.push((BPNET_ON_TRUTH.into(), spec.smoothing.apply(&calibrated)?));
             methods.push((BPNET_ON_TRUTH_UNCALIBRATED.into(), bound));
@@ -481,6 +502,13 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
                 let mut row =
                     vec![result.source_images[f].clone(), result.reenacted[f].clone(), predicted[f].clone()];
                 row.extend(truth_renders.as_ref().map(|t| t[f].clone()));
+                // The patch branch's patch and the truth's, at the grid's cell size.
+                let side = nets.target_patch_view().map_or(0, |v| v.size);
+                let cell = |image: &Vec<u8>| {
+                    crate::pipeline::nearest_resampled(image, side, nets.reenactor.image_size())
+                };
+                row.extend(result.reenacted_patches.as_ref().map(|p| cell(&p[f])));
+                row.extend(truth_patches.as_ref().map(|p| cell(&p[f])));
                 row
             })
             .collect();
@@ -491,6 +519,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             cycle_neutral: cycle_neutral.map(Agreement::from),
             retarget_fps: result.frames_per_second,
             reenactment,
+            patch,
             latent,
             ablation,
             neutral: neutral_check,
@@ -575,7 +604,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
                 data.manifest.view.size
             );
         }
-        let predicted = NetworkRetargeter::predict(&predictor, &truth)?;
+        let predicted = NetworkRetargeter::predict(&predictor, &truth, None)?;
         let renders: Vec<Vec<u8>> = predicted
             .par_iter()
             .enumerate()

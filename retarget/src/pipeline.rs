@@ -330,6 +330,7 @@ impl Scale {
             hidden: self.bpnet_hidden,
             outputs: rig.shape_count(),
             leaky_slope: 0.05,
+            patch_size: None,
         };
         config.mode = mode;
         config.seed = seed;
@@ -485,6 +486,56 @@ pub fn train_bpnet(
     Ok(trainer.run(&options)?)
 }
 
+/// [`train_bpnet`] of a network with a patch tower (`config.network.patch_size`): `patches` is
+/// `rig`'s dataset of one region's patch (its crop camera) of `dataset`'s frames — the same
+/// poses, seed and jitter, so patch `i` is a window of image `i`'s frame (checked: the trainer
+/// compares the weights too).
+pub fn train_bpnet_with_patches(
+    rig: &Rig,
+    dataset: &Dataset,
+    patches: &Dataset,
+    config: BpTrainConfig,
+    steps: u64,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<TrainSummary> {
+    let options =
+        run.loop_options(dir, steps, &format!("BPNet ({}, image and patch)", config.mode.name()))?;
+    dataset.check_rig(rig)?;
+    patches.check_rig(rig)?;
+    let (w, p) = (&dataset.manifest, &patches.manifest);
+    let (whole_view, patch_view) = (dataset.view(), patches.view());
+    if patch_view.window.is_none() {
+        fail!(Mismatch, "the patch dataset is {patch_view}, not a patch of the frame");
+    }
+    if w.seed != p.seed
+        || w.frames != p.frames
+        || w.source != p.source
+        || patch_view.whole() != (View { size: p.view.size, ..whole_view })
+    {
+        fail!(
+            Mismatch,
+            "the patches ({} frames of {}, seed {}, {patch_view}) are not windows of the dataset's frames              ({} frames, seed {}, {whole_view}): build both from one frame source, seed and jitter",
+            p.frames,
+            p.source,
+            p.seed,
+            w.frames,
+            w.seed
+        );
+    }
+    let device = trainkit::training_device();
+    let (rendering, patch_rendering) =
+        (RasterRenderingLoss::new(rig, dataset)?, RasterRenderingLoss::new(rig, patches)?);
+    let renders = config.mode.renders();
+    let provider = renders.then_some(&rendering as &dyn RenderingLoss);
+    let with = bpnet::Patches {
+        images: patches,
+        rendering: renders.then_some(&patch_rendering as &dyn RenderingLoss),
+    };
+    let mut trainer = BpTrainer::with_patches(config, dataset, provider, with, &device)?;
+    Ok(trainer.run(&options)?)
+}
+
 /// Trains BPNet for `rig` on several datasets of it read as one ([`DatasetMix`]), with the
 /// weight loss only (a mixture may hold images that are not renders, such as
 /// [`reconstructions`]).
@@ -620,7 +671,7 @@ pub fn score_bpnet_held_out(
 ) -> Result<bpnet::HeldOut> {
     test.check_rig(rig)?;
     let predictor = load_bpnet(&dir.join("checkpoint.ckpt"), rig)?;
-    let report = bpnet::held_out(&predictor, test, &bpnet::mean_weights(train)?)?;
+    let report = bpnet::held_out(&predictor, test, None, &bpnet::mean_weights(train)?)?;
     atomicfile::write(&dir.join("held-out.json"), &serde_json::to_vec_pretty(&report)?)?;
     Ok(report)
 }
@@ -672,6 +723,9 @@ pub struct NetworkRetargeter<'a> {
     pub profile: Profile,
     source_view: RigView<'a>,
     target_view: RigView<'a>,
+    /// The region patch the target BPNet reads beside each image, drawn by ReenactNet's patch
+    /// branch (`None`: the image only).
+    target_patch_view: Option<RigView<'a>>,
 }
 
 /// What [`NetworkRetargeter::run`] produced.
@@ -687,6 +741,9 @@ pub struct NetworkResult {
     pub source_images: Vec<Vec<u8>>,
     /// Reenacted target images `D_t(E(I_s))`.
     pub reenacted: Vec<Vec<u8>>,
+    /// The patch branch's reenacted target patches `D^p_t(E(I_s))`, when the target BPNet
+    /// reads them.
+    pub reenacted_patches: Option<Vec<Vec<u8>>>,
     /// Frames per second of the whole chain (render, reenact, predict), excluding file I/O.
     pub frames_per_second: f64,
 }
@@ -746,6 +803,30 @@ impl<'a> NetworkRetargeter<'a> {
             }
             None => None,
         };
+        // A BPNet that reads a patch reads the one ReenactNet's patch branch draws.
+        let target_patch_view = match (target_bpnet.trained_patch_view(), target_bpnet.patch_size()) {
+            (_, None) => None,
+            (Some(patch), Some(_)) => {
+                if reenactor.trained_patch_views()[1] != Some(patch) {
+                    fail!(
+                        Mismatch,
+                        "{} reads the patch {patch}, the ReenactNet {} draws {}",
+                        target_bpnet_path.display(),
+                        reenact.display(),
+                        reenactor.trained_patch_views()[1].unwrap_or("no patch")
+                    );
+                }
+                Some(
+                    patch
+                        .parse::<View>()
+                        .with_context(|| format!("{}", target_bpnet_path.display()))?
+                        .on(target),
+                )
+            }
+            (None, Some(_)) => {
+                fail!(Mismatch, "{} reads patches of an unrecorded view", target_bpnet_path.display())
+            }
+        };
         let (source_view, target_view) = (view.on(source), view.on(target));
         Ok(Self {
             source,
@@ -757,6 +838,7 @@ impl<'a> NetworkRetargeter<'a> {
             profile: Profile::default(),
             source_view,
             target_view,
+            target_patch_view,
         })
     }
 
@@ -768,13 +850,37 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(self.reenactor.translate_rgb(images, to)?)
     }
 
-    /// BPNet's weights for RGB byte images, in batches.
-    pub(crate) fn predict(bp: &WeightPredictor, images: &[Vec<u8>]) -> Result<Vec<Vec<f32>>> {
+    /// BPNet's weights for RGB byte images (and the same frames' patches, for a BPNet with a
+    /// patch tower), in batches.
+    pub(crate) fn predict(
+        bp: &WeightPredictor,
+        images: &[Vec<u8>],
+        patches: Option<&[Vec<u8>]>,
+    ) -> Result<Vec<Vec<f32>>> {
         let mut out = Vec::with_capacity(images.len());
-        for chunk in images.chunks(64) {
-            out.extend(bp.predict_rgb(chunk)?);
+        for (c, chunk) in images.chunks(64).enumerate() {
+            let patches = patches.map(|p| &p[(64 * c).min(p.len())..(64 * c + chunk.len()).min(p.len())]);
+            out.extend(bp.predict_rgb(chunk, patches)?);
         }
         Ok(out)
+    }
+
+    /// The patch branch's reenacted target patches of source renders, when the target BPNet
+    /// reads patches.
+    fn reenact_patches(&self, source_images: &[Vec<u8>]) -> Result<Option<Vec<Vec<u8>>>> {
+        match self.target_patch_view {
+            Some(_) => Ok(Some(self.reenactor.translate_patch_rgb(source_images, Identity::Target)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The target's renders of `animation` in the patch view the target BPNet reads (`None`
+    /// for a BPNet without a patch tower).
+    pub fn render_target_patches(&self, animation: &Animation) -> Result<Option<Vec<Vec<u8>>>> {
+        let Some(view) = &self.target_patch_view else { return Ok(None) };
+        let frames: Vec<Vec<f32>> =
+            (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
+        Ok(Some(Self::render_all(&frames, view)?))
     }
 
     /// Retargets `animation` (already on the source rig's channels), with the chain's
@@ -793,13 +899,22 @@ impl<'a> NetworkRetargeter<'a> {
             (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
         let source_images = Self::render_all(&frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
-        let weights = Self::predict(&self.target_bpnet, &reenacted)?.concat();
+        let reenacted_patches = self.reenact_patches(&source_images)?;
+        let weights = Self::predict(&self.target_bpnet, &reenacted, reenacted_patches.as_deref())?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
         let uncalibrated = animation.with_channels(names, weights)?;
         let (unsmoothed, animation) =
             post_process(&uncalibrated, &self.neutral_weights()?, &self.profile, self.smoothing)?;
         let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        Ok(NetworkResult { animation, unsmoothed, uncalibrated, source_images, reenacted, frames_per_second })
+        Ok(NetworkResult {
+            animation,
+            unsmoothed,
+            uncalibrated,
+            source_images,
+            reenacted,
+            reenacted_patches,
+            frames_per_second,
+        })
     }
 
     /// Target renders of a target animation in the retargeting view.
@@ -817,7 +932,7 @@ impl<'a> NetworkRetargeter<'a> {
         };
         let target_images = self.render_target(&forward.animation)?;
         let back = self.translate(&target_images, Identity::Source)?;
-        let weights = Self::predict(source_bp, &back)?;
+        let weights = Self::predict(source_bp, &back, None)?;
         let returned = Self::render_all(&weights, &self.source_view)?;
         let regions = self.expression_regions(&forward.source_images)?;
         image_agreement(&forward.source_images, &returned, self.reenactor.image_size(), Some(&regions))
@@ -858,6 +973,30 @@ impl<'a> NetworkRetargeter<'a> {
         Ok((ours, image_agreement(truth_renders, &neutrals, size, Some(&regions))?))
     }
 
+    /// [`Self::reenactment_against_truth`] for the patch the target BPNet reads: the patch
+    /// branch's `D^p_t(E(I_s))` and the target's neutral patch against the truth's patches
+    /// (`truth_patches`, from [`Self::render_target_patches`]); `None` without a patch.
+    pub fn patch_reenactment_against_truth(
+        &self,
+        forward: &NetworkResult,
+        truth_patches: &[Vec<u8>],
+    ) -> Result<Option<(ImageAgreement, ImageAgreement)>> {
+        let (Some(view), Some(reenacted)) = (&self.target_patch_view, &forward.reenacted_patches) else {
+            return Ok(None);
+        };
+        let neutral = Self::neutral_render(view)?;
+        let regions = differs_from(truth_patches, &neutral);
+        let size = view.view().size;
+        let ours = image_agreement(truth_patches, reenacted, size, Some(&regions))?;
+        let neutrals = vec![neutral; truth_patches.len()];
+        Ok(Some((ours, image_agreement(truth_patches, &neutrals, size, Some(&regions))?)))
+    }
+
+    /// The patch view the target BPNet reads beside each image, if it reads one.
+    pub fn target_patch_view(&self) -> Option<&View> {
+        self.target_patch_view.as_ref().map(RigView::view)
+    }
+
     /// `E`'s codes of the source renders and of the target's ground-truth renders of the same
     /// frames (from [`Self::render_target`]), compared: does the shared latent give one
     /// expression one code on both rigs?
@@ -871,25 +1010,28 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(latent_agreement(&source, &target))
     }
 
-    /// Target BPNet's weights read off the target's ground-truth renders (from
-    /// [`Self::render_target`]): the pipeline with a perfect ReenactNet, which bounds what the
-    /// networks can reach and separates BPNet's share of the error from ReenactNet's.
+    /// Target BPNet's weights read off the target's ground-truth renders of `truth`
+    /// (`truth_renders`, from [`Self::render_target`]; the patches, if BPNet reads them, are
+    /// rendered here): the pipeline with a perfect ReenactNet, which bounds what the networks
+    /// can reach and separates BPNet's share of the error from ReenactNet's.
     pub fn predict_from_target_renders(
         &self,
         truth_renders: &[Vec<u8>],
-        frame_rate: f32,
+        truth: &Animation,
     ) -> Result<Animation> {
-        let weights = Self::predict(&self.target_bpnet, truth_renders)?;
+        let patches = self.render_target_patches(truth)?;
+        let weights = Self::predict(&self.target_bpnet, truth_renders, patches.as_deref())?;
         let names = self.target.shape_names().map(str::to_string).collect();
-        Ok(Animation::new(names, frame_rate, weights.concat())?)
+        Ok(Animation::new(names, truth.frame_rate(), weights.concat())?)
     }
 }
 
 impl NetworkRetargeter<'_> {
     /// Writes a preview of `result` (from [`Self::run`] on `take`): a `.gif` / `.mp4` of the
     /// whole take (source | target, [`crate::ANIMATED_PREVIEW_SIZE`] per face), or a still strip
-    /// of the most active frames (source render | reenacted image | target at BPNet's weights,
-    /// network-sized). Returns the frames of an animated preview.
+    /// of the most active frames (source render | reenacted image | target at BPNet's weights |
+    /// the reenacted patch, if BPNet reads one; network-sized). Returns the frames of an
+    /// animated preview.
     pub fn write_preview(
         &self,
         take: &Animation,
@@ -901,9 +1043,20 @@ impl NetworkRetargeter<'_> {
             return Ok(Some(crate::write_take_animation(&columns, path)?));
         }
         let renders = self.render_target(&result.animation)?;
+        let side = self.target_patch_view().map_or(0, |v| v.size);
         let rows: Vec<Vec<Vec<u8>>> = crate::preview_frames(&result.animation, 8)
             .iter()
-            .map(|&f| vec![result.source_images[f].clone(), result.reenacted[f].clone(), renders[f].clone()])
+            .map(|&f| {
+                let mut row =
+                    vec![result.source_images[f].clone(), result.reenacted[f].clone(), renders[f].clone()];
+                row.extend(
+                    result
+                        .reenacted_patches
+                        .as_ref()
+                        .map(|p| nearest_resampled(&p[f], side, self.reenactor.image_size())),
+                );
+                row
+            })
             .collect();
         trainkit::write_grid(&rows, self.reenactor.image_size(), path)?;
         Ok(None)
@@ -918,6 +1071,22 @@ impl Retargeter for NetworkRetargeter<'_> {
     fn retarget(&self, take: &Animation) -> Result<Animation> {
         Ok(self.run(take)?.animation)
     }
+}
+
+/// A `from`² RGB image at `to`² by nearest neighbour (unchanged when the sides agree): a patch
+/// in a grid of network-sized cells.
+pub(crate) fn nearest_resampled(image: &[u8], from: usize, to: usize) -> Vec<u8> {
+    if from == to {
+        return image.to_vec();
+    }
+    let mut out = Vec::with_capacity(3 * to * to);
+    for y in 0..to {
+        for x in 0..to {
+            let at = 3 * ((y * from / to) * from + x * from / to);
+            out.extend_from_slice(&image[at..at + 3]);
+        }
+    }
+    out
 }
 
 /// Neutral calibration: `(w − n) / (1 − n)` per channel, clamped to `[0, 1]`, where `n` is what
@@ -989,7 +1158,15 @@ impl NetworkRetargeter<'_> {
         let target_neutral = Self::neutral_render(&self.target_view)?;
         let reenacted = self.translate(std::slice::from_ref(&source_neutral), Identity::Target)?;
         let both = [target_neutral.clone(), reenacted[0].clone()];
-        let weights = Self::predict(&self.target_bpnet, &both)?;
+        let patches = match &self.target_patch_view {
+            Some(view) => {
+                let reenacted =
+                    self.reenact_patches(std::slice::from_ref(&source_neutral))?.unwrap_or_default();
+                Some([vec![Self::neutral_render(view)?], reenacted].concat())
+            }
+            None => None,
+        };
+        let weights = Self::predict(&self.target_bpnet, &both, patches.as_deref())?;
         let names: Vec<&str> = self.target.shape_names().collect();
         let stats = |w: &[f32]| {
             let mean = w.iter().sum::<f32>() / w.len().max(1) as f32;

@@ -357,9 +357,29 @@ fn report_markdown(
              image D_t(E(I_s)), target rendered at BPNet's weights{}.\n\n- Retargeting: {:.1} frames/s \
              (render, reenact, predict).\n",
             n.image_size,
-            if spec.truth.is_some() { ", target ground truth" } else { "" },
+            match (spec.truth.is_some(), &n.patch) {
+                (true, Some(_)) => ", target ground truth, the patch branch's reenacted patch D^p_t(E(I_s)), \
+                                   the truth's patch"
+                    .to_string(),
+                (false, Some(_)) => ", the patch branch's reenacted patch D^p_t(E(I_s))".to_string(),
+                (true, None) => ", target ground truth".to_string(),
+                (false, None) => String::new(),
+            },
             n.retarget_fps
         ));
+        if let Some(p) = &n.patch {
+            md.push_str(&format!("- The target BPNet reads a patch beside each image: {}.\n", p.view));
+            if let Some([ours, neutral]) = p.reenactment {
+                md.push_str(&format!(
+                    "- The patch branch against the truth's patches: MAE where the expression shows {:.4} \
+                     (the neutral patch's {:.4}), SSIM {:.3} ({:.3}).\n",
+                    ours.region_mae.unwrap_or(f64::NAN),
+                    neutral.region_mae.unwrap_or(f64::NAN),
+                    ours.ssim,
+                    neutral.ssim
+                ));
+            }
+        }
         match (n.cycle, n.cycle_neutral) {
             (Some(c), Some(z)) => {
                 md.push_str(&format!(

@@ -140,7 +140,7 @@ fn load_checkpoint(bytes: &[u8]) {
     let device = trainkit::cpu_device();
     let _ = trainkit::Checkpoint::read(&path);
     if let Ok(p) = bpnet::WeightPredictor::load(&path, &device) {
-        let _ = p.predict_rgb(&[vec![128u8; 3 * p.image_size() * p.image_size()]]);
+        let _ = p.predict_rgb(&[vec![128u8; 3 * p.image_size() * p.image_size()]], None);
     }
     if let Ok(r) = autoenc::Reenactor::load(&path, &device) {
         let _ = r.reenact_rgb(&[vec![128u8; 3 * r.image_size() * r.image_size()]]);

@@ -5,22 +5,21 @@ use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::fit::Recipe;
 use std::path::Path;
 
-/// The bundle's patch dataset `DIR/data/NAME-still-patch-KIND` of `rig` in `patch`: the recipe's
-/// poses, frames and the bundle's seed, so frame `i` is the pose of the whole-face dataset's
-/// frame `i`. Built (resumably) unless complete; `KIND` names the region, side and box
-/// (`mouth-64`, `mouth-64-matched`).
+/// The bundle's patch dataset `DIR/data/FOLDER` of `rig` in `patch`: the recipe's poses, frames
+/// and the bundle's seed, so frame `i` is the pose of the whole-face datasets' frame `i` (and,
+/// with their jitter in `patch`, a window of its frame). Built (resumably) unless complete;
+/// `FOLDER` names the role, view, region, side and box (`target-still-patch-mouth-64`).
 pub fn patch_dataset(
     dir: &Path,
     recipe: &Recipe,
     seed: u64,
     (rig, spec): (&blendshape::Rig, &retarget::RigSpec),
     patch: View,
-    name: &str,
-    kind: &str,
+    folder: &str,
 ) -> retarget::Result<Dataset> {
     let space = spec.expression_space(rig)?;
     let dataset = DatasetSpec { frames: recipe.frames, seed, view: patch };
-    let out = dir.join("data").join(format!("{name}-still-patch-{kind}"));
+    let out = dir.join("data").join(folder);
     build(rig, &FrameSource::Mixture(space, recipe.poses), &dataset, &out, None, |_, _| {})?;
     Dataset::open(&out)
 }
