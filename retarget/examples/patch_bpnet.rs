@@ -11,11 +11,19 @@
 //! `faceretarget eval --reenact DIR/models/reenactnet-context-R-S/checkpoint.ckpt --bpnet
 //! DIR/models/bpnet-target-patch-R-S/checkpoint.ckpt …` retargets with it.
 //!
-//! `cargo run --release -p retarget --example patch_bpnet -- DIR mouth|left-eye|right-eye SIDE`
+//! With `--recon` it then trains a second one (`DIR/models/bpnet-target-patch-R-S-recon`) on
+//! those frames plus what it will read: the context network's reconstructions of the target's
+//! still frames, `D_t(E(I_t))` and the patch branch's `D^p_t(E(I_t))`, with their weights
+//! (`DIR/data/target-still-recon-context-R-S`, `DIR/data/target-still-patch-R-S-recon`).
+//!
+//! `cargo run --release -p retarget --example patch_bpnet -- DIR mouth|left-eye|right-eye SIDE [--recon]`
 
 use retarget::dataset::{Dataset, View};
 use retarget::fit::{Bundle, Recipe, Role};
-use retarget::pipeline::{load_bpnet, train_bpnet_with_patches, RunOptions};
+use retarget::pipeline::{
+    load_bpnet, patch_reconstructions, reconstructions, train_bpnet_on_mix_with_patches,
+    train_bpnet_with_patches, RunOptions,
+};
 use retarget::regions::{find_regions, pair_regions, FacialPart};
 use std::path::PathBuf;
 
@@ -26,8 +34,9 @@ use patches::patch_dataset;
 
 fn main() -> retarget::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    if args.len() != 4 {
-        eprintln!("usage: patch_bpnet BUNDLE_DIR mouth|left-eye|right-eye SIDE");
+    let recon = args.get(4).map(String::as_str) == Some("--recon");
+    if args.len() != 4 + recon as usize {
+        eprintln!("usage: patch_bpnet BUNDLE_DIR mouth|left-eye|right-eye SIDE [--recon]");
         std::process::exit(2);
     }
     let dir = PathBuf::from(&args[1]);
@@ -61,8 +70,15 @@ fn main() -> retarget::Result<()> {
     config.network.patch_size = Some(side);
     let model = dir.join("models").join(format!("bpnet-target-patch-{kind}"));
     let run = RunOptions { resume: true, ..Default::default() };
-    let summary =
-        train_bpnet_with_patches(&target, &whole, &patches, config, recipe.bpnet_steps, &model, &run)?;
+    let summary = train_bpnet_with_patches(
+        &target,
+        &whole,
+        &patches,
+        config.clone(),
+        recipe.bpnet_steps,
+        &model,
+        &run,
+    )?;
     println!(
         "BPNet with a {side}² {} patch: {} steps, {:.0} images/s; {:.0} s in all",
         args[2],
@@ -97,5 +113,33 @@ fn main() -> retarget::Result<()> {
         mae(&with_patch.predict_rgb(&images, Some(&patch_images))?),
         mae(&whole_only.predict_rgb(&images, None)?)
     );
+    if recon {
+        let reenact = dir.join("models").join(format!("reenactnet-context-{kind}")).join("checkpoint.ckpt");
+        let data = dir.join("data");
+        let recon_whole = reconstructions(
+            &reenact,
+            &still,
+            &data.join(format!("target-still-recon-context-{kind}")),
+            &run,
+        )?;
+        let recon_patches = patch_reconstructions(
+            &reenact,
+            &still,
+            &still_patches,
+            &data.join(format!("target-still-patch-{kind}-recon")),
+            &run,
+        )?;
+        let model = dir.join("models").join(format!("bpnet-target-patch-{kind}-recon"));
+        let parts = [(&whole, &patches), (&recon_whole, &recon_patches)];
+        let summary =
+            train_bpnet_on_mix_with_patches(&target, &parts, config, recipe.bpnet_steps, &model, &run)?;
+        let mixed = load_bpnet(&model.join("checkpoint.ckpt"), &target)?;
+        println!(
+            "BPNet on renders + reconstructions: {} steps, {:.0} s in all; weight MAE, still frames 0..{n}: {:.4}",
+            summary.steps,
+            started.elapsed().as_secs_f64(),
+            mae(&mixed.predict_rgb(&images, Some(&patch_images))?)
+        );
+    }
     Ok(())
 }

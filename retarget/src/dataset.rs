@@ -784,8 +784,8 @@ pub fn build(
 }
 
 /// Writes (or resumes) in `dir` a dataset with `from`'s frames — its weights and rendering
-/// parameters — and images made from its images by `transform` (called on chunks, in order;
-/// it returns one image of the same view per input). `how` names the transform in the
+/// parameters — and images made from its images by `transform` (called on chunks, in order,
+/// with the chunk's frame indices; it returns one image of the same view per input). `how` names the transform in the
 /// manifest's `source`, so a folder made by another transform is refused. `stop` and `progress`
 /// as in [`build`].
 pub fn derive(
@@ -794,7 +794,7 @@ pub fn derive(
     dir: &Path,
     stop: Option<&std::sync::atomic::AtomicBool>,
     mut progress: impl FnMut(usize, usize),
-    mut transform: impl FnMut(&[Vec<u8>]) -> Result<Vec<Vec<u8>>>,
+    mut transform: impl FnMut(&[usize], &[Vec<u8>]) -> Result<Vec<Vec<u8>>>,
 ) -> Result<DatasetManifest> {
     let mut manifest = DatasetManifest {
         frames_done: 0,
@@ -823,7 +823,7 @@ pub fn derive(
         let chunk: Vec<usize> =
             (manifest.frames_done..(manifest.frames_done + 8 * CHUNK).min(manifest.frames)).collect();
         let inputs: Vec<Vec<u8>> = chunk.iter().map(|&i| from.image(i)).collect::<Result<_>>()?;
-        let outputs = transform(&inputs)?;
+        let outputs = transform(&chunk, &inputs)?;
         if outputs.len() != inputs.len() || outputs.iter().any(|o| o.len() != record) {
             fail!(
                 Mismatch,

@@ -501,28 +501,7 @@ pub fn train_bpnet_with_patches(
 ) -> Result<TrainSummary> {
     let options =
         run.loop_options(dir, steps, &format!("BPNet ({}, image and patch)", config.mode.name()))?;
-    dataset.check_rig(rig)?;
-    patches.check_rig(rig)?;
-    let (w, p) = (&dataset.manifest, &patches.manifest);
-    let (whole_view, patch_view) = (dataset.view(), patches.view());
-    if patch_view.window.is_none() {
-        fail!(Mismatch, "the patch dataset is {patch_view}, not a patch of the frame");
-    }
-    if w.seed != p.seed
-        || w.frames != p.frames
-        || w.source != p.source
-        || patch_view.whole() != (View { size: p.view.size, ..whole_view })
-    {
-        fail!(
-            Mismatch,
-            "the patches ({} frames of {}, seed {}, {patch_view}) are not windows of the dataset's frames              ({} frames, seed {}, {whole_view}): build both from one frame source, seed and jitter",
-            p.frames,
-            p.source,
-            p.seed,
-            w.frames,
-            w.seed
-        );
-    }
+    check_patch_windows(rig, dataset, patches)?;
     let device = trainkit::training_device();
     let (rendering, patch_rendering) =
         (RasterRenderingLoss::new(rig, dataset)?, RasterRenderingLoss::new(rig, patches)?);
@@ -533,6 +512,72 @@ pub fn train_bpnet_with_patches(
         rendering: renders.then_some(&patch_rendering as &dyn RenderingLoss),
     };
     let mut trainer = BpTrainer::with_patches(config, dataset, provider, with, &device)?;
+    Ok(trainer.run(&options)?)
+}
+
+/// Errors unless `patches` holds, frame for frame, windows of `dataset`'s frames of `rig`: a
+/// patch view of the same view, the same seed and frame count, and at the first, middle and
+/// last frame the same pose and rendering parameters (so the same jitter).
+fn check_patch_windows(rig: &Rig, dataset: &Dataset, patches: &Dataset) -> Result<()> {
+    dataset.check_rig(rig)?;
+    patches.check_rig(rig)?;
+    let (w, p) = (&dataset.manifest, &patches.manifest);
+    let (whole_view, patch_view) = (dataset.view(), patches.view());
+    if patch_view.window.is_none() {
+        fail!(Mismatch, "the patch dataset is {patch_view}, not a patch of the frame");
+    }
+    let last = w.frames.saturating_sub(1);
+    let same_frames = w.seed == p.seed
+        && w.frames == p.frames
+        && patch_view.whole() == (View { size: p.view.size, ..whole_view })
+        && [0, last / 2, last].iter().try_fold(true, |same, &i| {
+            Ok::<_, crate::Error>(
+                same && dataset.weights(i)? == patches.weights(i)?
+                    && dataset.params(i)?.to_array() == patches.params(i)?.to_array(),
+            )
+        })?;
+    if !same_frames {
+        fail!(
+            Mismatch,
+            "the patches ({} frames of {}, seed {}, {patch_view}) are not windows of the dataset's frames \
+             ({} frames, seed {}, {whole_view}): build both from one frame source, seed and jitter",
+            p.frames,
+            p.source,
+            p.seed,
+            w.frames,
+            w.seed
+        );
+    }
+    Ok(())
+}
+
+/// [`train_bpnet_with_patches`] on several `(dataset, its patches)` pairs of `rig` read as one
+/// ([`DatasetMix`] each), with the weight loss only, as [`train_bpnet_on_mix`] (a pair may be
+/// [`reconstructions`] and [`patch_reconstructions`] of one dataset and its patches).
+pub fn train_bpnet_on_mix_with_patches(
+    rig: &Rig,
+    parts: &[(&Dataset, &Dataset)],
+    config: BpTrainConfig,
+    steps: u64,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<TrainSummary> {
+    if config.mode.renders() {
+        fail!(Settings, "a mixture of datasets trains BPNet with the weight loss only (--loss l_w)");
+    }
+    let options = run.loop_options(
+        dir,
+        steps,
+        &format!("BPNet ({}, image and patch, {} datasets)", config.mode.name(), parts.len()),
+    )?;
+    for (whole, patches) in parts {
+        check_patch_windows(rig, whole, patches)?;
+    }
+    let wholes: Vec<&Dataset> = parts.iter().map(|p| p.0).collect();
+    let patches: Vec<&Dataset> = parts.iter().map(|p| p.1).collect();
+    let (wholes, patches) = (DatasetMix::new(&wholes)?, DatasetMix::new(&patches)?);
+    let with = bpnet::Patches { images: &patches, rendering: None };
+    let mut trainer = BpTrainer::with_patches(config, &wholes, None, with, &trainkit::training_device())?;
     Ok(trainer.run(&options)?)
 }
 
@@ -654,7 +699,69 @@ pub fn reconstructions(reenact: &Path, dataset: &Dataset, dir: &Path, run: &RunO
         dir,
         run.stop.as_deref(),
         |done, _| bar.update(done as u64, ""),
-        |images| Ok(reenactor.reconstruct_rgb(images, Identity::Target)?),
+        |_, images| Ok(reenactor.reconstruct_rgb(images, Identity::Target)?),
+    )?;
+    drop(bar);
+    Dataset::open(dir)
+}
+
+/// The patch branch's reconstructions `D^p_t(E(I_t))` of `whole`'s frames (target images of
+/// the view `reenact` was trained in), stored as a dataset derived from `patches`, the same
+/// frames' patches in the branch's view: what a patch BPNet reads, with known weights.
+pub fn patch_reconstructions(
+    reenact: &Path,
+    whole: &Dataset,
+    patches: &Dataset,
+    dir: &Path,
+    run: &RunOptions,
+) -> Result<Dataset> {
+    let reenactor = Reenactor::load(reenact, &trainkit::cpu_device())
+        .with_context(|| format!("loading {}", reenact.display()))?;
+    let [_, trained_target] = reenactor.trained_on();
+    let recorded = rig_provenance(&whole.manifest.rig, &whole.manifest.rig_hash);
+    if trained_target.is_some_and(|t| t != recorded) {
+        fail!(
+            Mismatch,
+            "{} was trained on target rig {}, not on {recorded}",
+            reenact.display(),
+            trained_target.unwrap_or_default()
+        );
+    }
+    check_view(reenactor.trained_views()[1], &whole.view(), "target", reenact)?;
+    let patch_view = patches.view().to_string();
+    if reenactor.trained_patch_views()[1] != Some(patch_view.as_str()) {
+        fail!(
+            Mismatch,
+            "{} draws the patch {}, the patch dataset is {patch_view}",
+            reenact.display(),
+            reenactor.trained_patch_views()[1].unwrap_or("no patch")
+        );
+    }
+    let rig = whole.manifest.rig.clone();
+    let same_rig = patches.manifest.rig_hash == whole.manifest.rig_hash;
+    let last = whole.manifest.frames.saturating_sub(1);
+    let same_poses = same_rig
+        && whole.manifest.frames == patches.manifest.frames
+        && [0, last / 2, last].iter().try_fold(true, |same, &i| {
+            Ok::<_, crate::Error>(same && whole.weights(i)? == patches.weights(i)?)
+        })?;
+    if !same_poses {
+        fail!(Mismatch, "the patches are not the frames of the {rig} dataset they should reconstruct");
+    }
+    let bytes = std::fs::read(reenact).with_context(|| format!("reading {}", reenact.display()))?;
+    let how = format!("D^p_t(E(·)) through ReenactNet {}", crate::dataset::bytes_hash(&bytes));
+    let bar =
+        trainkit::Reporter::start(&run.progress, "patch reconstructions", patches.manifest.frames as u64, 0);
+    crate::dataset::derive(
+        patches,
+        &how,
+        dir,
+        run.stop.as_deref(),
+        |done, _| bar.update(done as u64, ""),
+        |indices, _| {
+            let images: Vec<Vec<u8>> = indices.iter().map(|&i| whole.image(i)).collect::<Result<_>>()?;
+            Ok(reenactor.reconstruct_patch_rgb(&images, Identity::Target)?)
+        },
     )?;
     drop(bar);
     Dataset::open(dir)

@@ -369,13 +369,19 @@ fn derived_datasets_keep_the_frames_and_resume() {
     let source = FrameSource::Sampled(ada.expression_space());
     build(&ada.rig, &source, &DatasetSpec { frames: 300, ..spec(6) }, &from, None, |_, _| {}).unwrap();
     let original = Dataset::open(&from).unwrap();
-    let invert = |images: &[Vec<u8>]| -> retarget::Result<Vec<Vec<u8>>> {
+    let invert = |_: &[usize], images: &[Vec<u8>]| -> retarget::Result<Vec<Vec<u8>>> {
         Ok(images.iter().map(|i| i.iter().map(|b| 255 - b).collect()).collect())
+    };
+    let mut indices = Vec::new();
+    let recording = |chunk: &[usize], images: &[Vec<u8>]| {
+        indices.extend_from_slice(chunk);
+        invert(chunk, images)
     };
     let mut calls = 0;
     let manifest =
-        retarget::dataset::derive(&original, "inverted", &to, None, |_, _| calls += 1, invert).unwrap();
+        retarget::dataset::derive(&original, "inverted", &to, None, |_, _| calls += 1, recording).unwrap();
     assert!(calls >= 2, "progress after each chunk");
+    assert_eq!(indices, (0..300).collect::<Vec<_>>(), "each chunk's frame indices, in order");
     assert!(manifest.source.starts_with("inverted of ("), "{}", manifest.source);
     let derived = Dataset::open(&to).unwrap();
     assert_eq!((derived.manifest.frames, derived.view()), (300, original.view()));
@@ -387,7 +393,7 @@ fn derived_datasets_keep_the_frames_and_resume() {
     }
     // The same call again finds it done; another transform into the folder is refused.
     let before = read_all(&to);
-    retarget::dataset::derive(&original, "inverted", &to, None, |_, _| {}, |_| panic!("nothing to redo"))
+    retarget::dataset::derive(&original, "inverted", &to, None, |_, _| {}, |_, _| panic!("nothing to redo"))
         .unwrap();
     assert_eq!(read_all(&to), before);
     let err = retarget::dataset::derive(&original, "blurred", &to, None, |_, _| {}, invert).unwrap_err();
@@ -400,7 +406,7 @@ fn derived_datasets_keep_the_frames_and_resume() {
         &short,
         None,
         |_, _| {},
-        |images| Ok(images[1..].to_vec()),
+        |_, images| Ok(images[1..].to_vec()),
     )
     .unwrap_err();
     assert!(err.to_string().contains("images for"), "{err}");

@@ -5,8 +5,8 @@
 use blendshape::procedural::BuiltinRig;
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
 use retarget::pipeline::{
-    train_bpnet_with_patches, train_reenact_with_patches, NetworkRetargeter, RasterRenderingLoss, RunOptions,
-    Scale,
+    patch_reconstructions, reconstructions, train_bpnet_on_mix_with_patches, train_bpnet_with_patches,
+    train_reenact_with_patches, NetworkRetargeter, RasterRenderingLoss, RunOptions, Scale,
 };
 use std::path::PathBuf;
 
@@ -152,6 +152,41 @@ fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through
     assert_eq!(train(&train_patch_b, &bpnet_dir).unwrap().steps, 2);
     assert_eq!(train(&other_box, &other_dir).unwrap().steps, 2);
 
+    // What the patch BPNet will read, with known weights: the patch branch's reconstructions of
+    // the target's frames, exactly as the network draws them, and only in the box it draws.
+    let reenact = reenact_dir.join("checkpoint.ckpt");
+    let (recon_dir, recon_patch_dir, mix_dir) = (temp_dir("recon"), temp_dir("recon-patch"), temp_dir("mix"));
+    let (bad_recon, crossed_dir) = (temp_dir("bad-recon"), temp_dir("crossed"));
+    let recon = reconstructions(&reenact, &whole_b, &recon_dir, &run).unwrap();
+    let recon_patches = patch_reconstructions(&reenact, &whole_b, &patch_b, &recon_patch_dir, &run).unwrap();
+    assert_eq!(recon_patches.view(), patch_b.view());
+    let net = autoenc::Reenactor::load(&reenact, &trainkit::cpu_device()).unwrap();
+    let images: Vec<Vec<u8>> = (0..frames).map(|i| whole_b.image(i).unwrap()).collect();
+    let drawn = net.reconstruct_patch_rgb(&images, autoenc::Identity::Target).unwrap();
+    for i in [0, frames - 1] {
+        assert_eq!(recon_patches.image(i).unwrap(), drawn[i], "frame {i}");
+        assert_eq!(
+            bpnet::LabelledImages::weights(&recon_patches, i).unwrap(),
+            bpnet::LabelledImages::weights(&whole_b, i).unwrap()
+        );
+    }
+    let err = patch_reconstructions(&reenact, &whole_b, &other_box, &bad_recon, &run).unwrap_err();
+    assert!(err.to_string().contains("draws the patch"), "{err}");
+    // BPNet on renders and reconstructions together, the weight loss only.
+    let mut l_w = config.clone();
+    l_w.mode = bpnet::LossMode::Weights;
+    let parts = [(&train_b, &train_patch_b), (&recon, &recon_patches)];
+    assert_eq!(
+        train_bpnet_on_mix_with_patches(&ben.rig, &parts, l_w.clone(), 2, &mix_dir, &run).unwrap().steps,
+        2
+    );
+    let err =
+        train_bpnet_on_mix_with_patches(&ben.rig, &parts, config.clone(), 2, &mix_dir, &run).unwrap_err();
+    assert!(err.to_string().contains("weight loss only"), "{err}");
+    let crossed = [(&train_b, &train_patch_b), (&recon, &other_box)];
+    let err = train_bpnet_on_mix_with_patches(&ben.rig, &crossed, l_w, 2, &crossed_dir, &run).unwrap_err();
+    assert!(err.to_string().contains("not windows of the dataset's frames"), "{err}");
+
     // Retargeting reads the patch branch's patches; a BPNet of another box is refused.
     let load = |bpnet: &PathBuf| {
         NetworkRetargeter::load(
@@ -186,7 +221,9 @@ fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through
     let bound = nets.predict_from_target_renders(&renders, &truth).unwrap();
     assert_eq!(bound.frame_count(), 9);
     assert_eq!(nets.neutral_check().unwrap().ours_weights.len(), ben.rig.shape_count());
-    for dir in [d1, d2, d3, d4, d5, d6, d7, reenact_dir, bpnet_dir, other_dir] {
+    for dir in
+        [d1, d2, d3, d4, d5, d6, d7, reenact_dir, bpnet_dir, other_dir, recon_dir, recon_patch_dir, mix_dir]
+    {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
