@@ -4,11 +4,14 @@
 //! steps as `fit`'s BPNet; writes `data/target-still-recon` and `models/bpnet-target-mix` in
 //! the bundle's folder (resumable).
 //!
-//! `cargo run --release -p retarget --example recon_mix -- out/fit/ict-mh-s1 [--control]`
+//! `cargo run --release -p retarget --example recon_mix -- out/fit/ict-mh-s1 [--control | --both | --from DATA]`
 //!
 //! `--control` mixes in the still frames as rendered instead of their reconstructions
 //! (`models/bpnet-target-still-mix`): what the view alone brings. `--both` mixes in both
 //! (`models/bpnet-target-both-mix`: jittered renders, still renders, reconstructions).
+//! `--from DATA` mixes in an existing reconstruction dataset of the bundle (`data/DATA`, such
+//! as `patch_bpnet --recon`'s `target-still-recon-context-mouth-64`, drawn by another
+//! ReenactNet) instead (`models/bpnet-target-mix-DATA`).
 
 use retarget::dataset::Dataset;
 use retarget::fit::{Bundle, Recipe, Role};
@@ -16,7 +19,7 @@ use retarget::pipeline::{reconstructions, train_bpnet_on_mix, RunOptions};
 
 fn main() -> retarget::Result<()> {
     let Some(dir) = std::env::args().nth(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: recon_mix BUNDLE_DIR [--control | --both]");
+        eprintln!("usage: recon_mix BUNDLE_DIR [--control | --both | --from DATA]");
         std::process::exit(2);
     };
     let mode = std::env::args().nth(2).unwrap_or_default();
@@ -26,7 +29,10 @@ fn main() -> retarget::Result<()> {
     let run = RunOptions { resume: true, ..Default::default() };
     let still = Dataset::open(&dir.join("data/target-still"))?;
     let started = std::time::Instant::now();
-    let recon = if control {
+    let from = (mode == "--from").then(|| std::env::args().nth(3)).flatten();
+    let recon = if let Some(name) = &from {
+        Dataset::open(&dir.join("data").join(name))?
+    } else if control {
         Dataset::open(&dir.join("data/target-still"))?
     } else {
         reconstructions(&bundle.models().reenact, &still, &dir.join("data/target-still-recon"), &run)?
@@ -36,7 +42,9 @@ fn main() -> retarget::Result<()> {
     let recipe = Recipe::recommended();
     let mut config = recipe.scale.bpnet_config(&target, recipe.bpnet_loss, bundle.file.seed);
     config.weight_loss = recipe.weight_loss;
+    let named = from.map(|name| format!("models/bpnet-target-mix-{name}"));
     let (out, parts) = match (control, both) {
+        _ if named.is_some() => (named.as_deref().unwrap_or_default(), vec![&jittered, &recon]),
         (true, _) => ("models/bpnet-target-still-mix", vec![&jittered, &recon]),
         (_, true) => ("models/bpnet-target-both-mix", vec![&jittered, &still, &recon]),
         _ => ("models/bpnet-target-mix", vec![&jittered, &recon]),
