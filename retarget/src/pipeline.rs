@@ -672,11 +672,9 @@ impl LabelledImages for DatasetMix<'_> {
     }
 }
 
-/// The target decoder's reconstructions `D_t(E(I))` of `dataset` (frames of the ReenactNet's
-/// target rig, in its view), written as a dataset in `dir` (resumable): the target's frames as
-/// the decoder draws them — the images BPNet reads when it retargets — with their known
-/// weights.
-pub fn reconstructions(reenact: &Path, dataset: &Dataset, dir: &Path, run: &RunOptions) -> Result<Dataset> {
+/// The ReenactNet `reenact`, checked to have been trained on `dataset`'s rig as its target and
+/// in its view, and the checkpoint's hash (which names the reconstructions it draws).
+fn reenactor_of_target(reenact: &Path, dataset: &Dataset) -> Result<(Reenactor, String)> {
     let reenactor = Reenactor::load(reenact, &trainkit::cpu_device())
         .with_context(|| format!("loading {}", reenact.display()))?;
     let [_, trained_target] = reenactor.trained_on();
@@ -691,7 +689,16 @@ pub fn reconstructions(reenact: &Path, dataset: &Dataset, dir: &Path, run: &RunO
     }
     check_view(reenactor.trained_views()[1], &dataset.view(), "target", reenact)?;
     let bytes = std::fs::read(reenact).with_context(|| format!("reading {}", reenact.display()))?;
-    let how = format!("D_t(E(·)) through ReenactNet {}", crate::dataset::bytes_hash(&bytes));
+    Ok((reenactor, crate::dataset::bytes_hash(&bytes)))
+}
+
+/// The target decoder's reconstructions `D_t(E(I))` of `dataset` (frames of the ReenactNet's
+/// target rig, in its view), written as a dataset in `dir` (resumable): the target's frames as
+/// the decoder draws them — the images BPNet reads when it retargets — with their known
+/// weights.
+pub fn reconstructions(reenact: &Path, dataset: &Dataset, dir: &Path, run: &RunOptions) -> Result<Dataset> {
+    let (reenactor, hash) = reenactor_of_target(reenact, dataset)?;
+    let how = format!("D_t(E(·)) through ReenactNet {hash}");
     let bar = trainkit::Reporter::start(&run.progress, "reconstructions", dataset.manifest.frames as u64, 0);
     crate::dataset::derive(
         dataset,
@@ -715,19 +722,7 @@ pub fn patch_reconstructions(
     dir: &Path,
     run: &RunOptions,
 ) -> Result<Dataset> {
-    let reenactor = Reenactor::load(reenact, &trainkit::cpu_device())
-        .with_context(|| format!("loading {}", reenact.display()))?;
-    let [_, trained_target] = reenactor.trained_on();
-    let recorded = rig_provenance(&whole.manifest.rig, &whole.manifest.rig_hash);
-    if trained_target.is_some_and(|t| t != recorded) {
-        fail!(
-            Mismatch,
-            "{} was trained on target rig {}, not on {recorded}",
-            reenact.display(),
-            trained_target.unwrap_or_default()
-        );
-    }
-    check_view(reenactor.trained_views()[1], &whole.view(), "target", reenact)?;
+    let (reenactor, hash) = reenactor_of_target(reenact, whole)?;
     let patch_view = patches.view().to_string();
     if reenactor.trained_patch_views()[1] != Some(patch_view.as_str()) {
         fail!(
@@ -748,8 +743,7 @@ pub fn patch_reconstructions(
     if !same_poses {
         fail!(Mismatch, "the patches are not the frames of the {rig} dataset they should reconstruct");
     }
-    let bytes = std::fs::read(reenact).with_context(|| format!("reading {}", reenact.display()))?;
-    let how = format!("D^p_t(E(·)) through ReenactNet {}", crate::dataset::bytes_hash(&bytes));
+    let how = format!("D^p_t(E(·)) through ReenactNet {hash}");
     let bar =
         trainkit::Reporter::start(&run.progress, "patch reconstructions", patches.manifest.frames as u64, 0);
     crate::dataset::derive(
