@@ -70,6 +70,13 @@ pub enum Command {
         /// `tiny` (32², a few steps: a smoke test).
         #[arg(long, default_value = "recommended")]
         quality: String,
+        /// Also read this part of the face (`mouth`, `left-eye` or `right-eye`, found from the
+        /// rigs) at a patch of the recipe's image side beside the whole face, and train the
+        /// target's BPNet on ReenactNet's own reconstructions too. Not the default: on the real
+        /// rigs `mouth` measured better on the speech take and worse on `dao.csv`
+        /// (docs/EXPERIMENTS.md).
+        #[arg(long)]
+        patch: Option<retarget::regions::FacialPart>,
         /// Seed of every dataset and network.
         #[arg(long, default_value_t = 1)]
         seed: u64,

@@ -200,8 +200,11 @@ fn run(args: Args) -> Result<()> {
     let force = args.force;
     match args.command {
         Command::Train(command) => train(command)?,
-        Command::Fit { source, target, quality, seed, out } => {
-            let recipe = retarget::fit::Recipe::named(&quality)?;
+        Command::Fit { source, target, quality, patch, seed, out } => {
+            let mut recipe = retarget::fit::Recipe::named(&quality)?;
+            if let Some(part) = patch {
+                recipe = recipe.with_patch(part);
+            }
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();
             let run = retarget::pipeline::RunOptions {

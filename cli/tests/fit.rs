@@ -330,3 +330,102 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     assert_eq!(retarget(&resumed), retarget(&whole), "resuming gives the uninterrupted networks");
     let _ = std::fs::remove_dir_all(root);
 }
+
+#[test]
+fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
+    use retarget::fit::PatchRecipe;
+    use retarget::regions::FacialPart;
+    let root = temp_dir("patch");
+    let dir = root.join("ada-ben");
+    let fit_patch = |patch: Option<&str>| {
+        let mut args = vec![
+            "fit",
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+            "--quality",
+            "tiny",
+            "--out",
+            s(&dir),
+        ];
+        args.extend(patch.map(|part| ["--patch", part]).into_iter().flatten());
+        bin(&args)
+    };
+    let stderr = failure(&fit_patch(Some("nose")));
+    assert!(stderr.contains("nose") && stderr.contains("mouth"), "an unknown part is refused: {stderr}");
+    let stdout = ok(&fit_patch(Some("mouth")));
+    for stage in 1..=12 {
+        assert!(stdout.contains(&format!("[{stage}/12]")), "{stdout}");
+    }
+    let bundle = Bundle::open(&dir).unwrap();
+    let recipe = Recipe::tiny().with_patch(FacialPart::Mouth);
+    assert_eq!(bundle.file.patch, Some(PatchRecipe { part: FacialPart::Mouth, side: recipe.scale.size }));
+    assert_eq!(bundle.recipe().unwrap().patch, recipe.patch);
+    let regions = image::open(dir.join("regions.png")).unwrap();
+    assert_eq!((regions.width(), regions.height()), (512, 256), "both rigs' neutral renders, regions drawn");
+
+    // Each patch dataset holds the frames of its whole-face dataset, seen through the region's
+    // box, with that dataset's jitter.
+    let open = |name: &str| retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
+    for (patch, whole) in [
+        ("source-still-patch", "source-still"),
+        ("target-still-patch", "target-still"),
+        ("target-patch", "target"),
+        ("target-still-recon", "target-still"),
+        ("target-still-patch-recon", "target-still"),
+    ] {
+        let (patch, whole_data) = (open(patch), open(whole));
+        assert_eq!(patch.manifest.frames, recipe.frames);
+        let last = recipe.frames - 1;
+        for i in [0, last] {
+            assert_eq!(patch.weights(i).unwrap(), whole_data.weights(i).unwrap(), "{whole}");
+        }
+        assert_eq!(patch.view().jitter, whole_data.view().jitter, "{whole}");
+    }
+    let (source_patch, target_patch) = (open("source-still-patch").view(), open("target-still-patch").view());
+    assert!(source_patch.window.is_some() && target_patch.window.is_some());
+    assert_ne!(source_patch.window, target_patch.window, "each rig's own box");
+
+    // ReenactNet draws the region, and the target's BPNet reads it: retarget and eval run the
+    // patch branch.
+    let models = bundle.models();
+    let reenact = trainkit::Checkpoint::read(&models.reenact).unwrap();
+    assert_eq!(reenact.meta.config["train"]["network"]["patch_size"], recipe.scale.size);
+    let (ada, ben) = (
+        blendshape::procedural::builtin("ada").unwrap().rig,
+        blendshape::procedural::builtin("ben").unwrap().rig,
+    );
+    let nets = retarget::pipeline::NetworkRetargeter::load(
+        &ada,
+        &ben,
+        &models.reenact,
+        &models.target_bpnet,
+        models.source_bpnet.as_deref(),
+        None,
+    )
+    .unwrap();
+    assert_eq!(nets.target_patch_view(), Some(&target_patch));
+    let take = root.join("take.csv");
+    ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "6", "--seed", "3", "--out", s(&take)]));
+    let result = nets.run(&Animation::read(&take, 30.0).unwrap()).unwrap();
+    assert_eq!(result.reenacted_patches.map(|p| p.len()), Some(6));
+    let retargeted = root.join("retargeted.csv");
+    ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&retargeted)]));
+    assert_eq!(Animation::read(&retargeted, 30.0).unwrap().frame_count(), 6);
+    let report = root.join("eval");
+    ok(&bin(&["eval", "--model", s(&dir), "--animation", s(&take), "--out", s(&report)]));
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("scores.json")).unwrap()).unwrap();
+    assert_eq!(scores["networks"]["patch"]["view"], target_patch.to_string(), "{scores}");
+
+    // Again: everything is found done. Without the patch: the ReenactNet's settings disagree,
+    // and the bundle is left as it was.
+    let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
+    ok(&fit_patch(Some("mouth")));
+    assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
+    let stderr = failure(&fit_patch(None));
+    assert!(stderr.contains("reenactnet"), "{stderr}");
+    assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
+    let _ = std::fs::remove_dir_all(root);
+}

@@ -21,7 +21,7 @@
 
 use autoenc::{Identity, Reenactor};
 use retarget::dataset::{Dataset, View};
-use retarget::fit::{Bundle, Recipe, Role};
+use retarget::fit::{Bundle, Role};
 use retarget::pipeline::{latent_agreement, train_reenact_with_patches, RunOptions};
 use retarget::regions::{find_regions, pair_regions, FacialPart};
 use std::path::{Path, PathBuf};
@@ -49,7 +49,7 @@ fn main() -> retarget::Result<()> {
     let which = part.find(&regions_s)?;
     let (patch_view_s, patch_view_t) =
         (regions_s[which].view(&view, side), regions_t[pairs[which]].view(&view, side));
-    let recipe = Recipe::named(&bundle.file.recipe)?;
+    let recipe = bundle.recipe()?;
     let seed = bundle.file.seed;
     let kind = format!("{}-{side}", args[2]);
     let patch_data = |rig, spec, patch, name: &str| {

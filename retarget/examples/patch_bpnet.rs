@@ -19,7 +19,7 @@
 //! `cargo run --release -p retarget --example patch_bpnet -- DIR mouth|left-eye|right-eye SIDE [--recon]`
 
 use retarget::dataset::{Dataset, View};
-use retarget::fit::{Bundle, Recipe, Role};
+use retarget::fit::{Bundle, Role};
 use retarget::pipeline::{
     load_bpnet, patch_reconstructions, reconstructions, train_bpnet_on_mix_with_patches,
     train_bpnet_with_patches, RunOptions,
@@ -50,7 +50,7 @@ fn main() -> retarget::Result<()> {
     let (regions_s, regions_t) = (find_regions(&source, &view, 3)?, find_regions(&target, &view, 3)?);
     let pairs = pair_regions(&regions_s, &regions_t)?;
     let patch_view = regions_t[pairs[part.find(&regions_s)?]].view(&view, side);
-    let recipe = Recipe::named(&bundle.file.recipe)?;
+    let recipe = bundle.recipe()?;
     let seed = bundle.file.seed;
     let kind = format!("{}-{side}", args[2]);
     let whole = Dataset::open(&dir.join("data/target"))?;

@@ -21,7 +21,7 @@
 
 use autoenc::{Identity, Reenactor};
 use retarget::dataset::{Dataset, View};
-use retarget::fit::{Bundle, Recipe, Role};
+use retarget::fit::{Bundle, Role};
 use retarget::pipeline::{latent_agreement, train_reenact, RunOptions};
 use retarget::regions::{find_regions, pair_regions, FacialPart, Region};
 use std::path::{Path, PathBuf};
@@ -74,7 +74,7 @@ fn main() -> retarget::Result<()> {
     };
     view_s.validate()?;
     view_t.validate()?;
-    let recipe = Recipe::named(&bundle.file.recipe)?;
+    let recipe = bundle.recipe()?;
     let seed = bundle.file.seed;
     let run = RunOptions { resume: true, ..Default::default() };
     let kind = format!("{}-{side}{}", args[2], if matched { "-matched" } else { "" });

@@ -10,12 +10,20 @@
 //!
 //! Folder layout (`DIR`): `data/{source-still,target-still,source,target}` (the ReenactNet pair
 //! in the retargeting view, and each rig under camera and light jitter for its BPNet),
-//! `models/{reenactnet,bpnet-target,bpnet-source}`, and `retargeter.json`.
+//! `models/{reenactnet,bpnet-target,bpnet-source}`, and `retargeter.json`. A recipe with a
+//! [`PatchRecipe`] adds the region's patches of the same frames
+//! (`data/{source-still-patch,target-still-patch,target-patch}`), the ReenactNet's
+//! reconstructions of the target's still frames (`data/{target-still-recon,
+//! target-still-patch-recon}`) and `regions.png`, the regions drawn on both rigs.
 
 use crate::dataset::{rig_hash, DatasetSpec, FrameSource, RelativeJitter, View};
 
 use crate::error::{fail, ResultExt};
-use crate::pipeline::{train_bpnet, train_reenact, RunOptions, Scale, TrainedModels};
+use crate::pipeline::{
+    patch_reconstructions, reconstructions, train_bpnet, train_bpnet_on_mix_with_patches, train_reenact,
+    train_reenact_with_patches, RunOptions, Scale, TrainedModels,
+};
+use crate::regions::{find_regions, pair_regions, write_regions_picture, FacialPart};
 use crate::RigSpec;
 use crate::{Error, Result};
 use blendshape::{PoseMixture, Rig};
@@ -53,6 +61,23 @@ pub struct Recipe {
     pub align_source: bool,
     /// The poses the datasets sample.
     pub poses: PoseMixture,
+    /// A region also read at a patch's resolution (none: the whole face only).
+    pub patch: Option<PatchRecipe>,
+}
+
+/// A region of the face read at a patch's resolution beside the whole face (issue #18).
+/// ReenactNet gains the region's patch branch (each rig's own box, found from the rigs and
+/// paired by layout), and the target's BPNet reads the branch's patch beside the whole face.
+/// That BPNet trains on the target's renders and on the network's own reconstructions of the
+/// target's still frames (`D_t(E(I_t))` and `D^p_t(E(I_t))`), so it learns to read images as
+/// the decoders draw them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PatchRecipe {
+    /// The region, by its place in the three-region layout.
+    pub part: FacialPart,
+    /// The patch's side in pixels.
+    pub side: usize,
 }
 
 impl Recipe {
@@ -80,7 +105,14 @@ impl Recipe {
             weight_loss: WeightLoss::L2,
             align_source: true,
             poses: PoseMixture::performance(),
+            patch: None,
         }
+    }
+
+    /// This recipe with `part` also read at a patch of the recipe's image side.
+    pub fn with_patch(self, part: FacialPart) -> Self {
+        let side = self.scale.size;
+        Self { patch: Some(PatchRecipe { part, side }), ..self }
     }
 
     /// The same recipe at 32², tiny networks and a few steps: seconds, for tests.
@@ -143,7 +175,7 @@ pub fn fit(
     run: &RunOptions,
     mut stage: impl FnMut(Stage),
 ) -> Result<Bundle> {
-    let count = 7;
+    let count = if recipe.patch.is_some() { 12 } else { 7 };
     let mut step = 0;
     let mut next = |name: &str| {
         step += 1;
@@ -151,47 +183,117 @@ pub fn fit(
     };
     let source_space = source.spec.expression_space(source.rig)?;
     let target_space = target.spec.expression_space(target.rig)?;
-    let dataset = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, jitter: f32| {
+    // The patch views of the recipe's region: each rig's own box, paired by layout.
+    let patch_views =
+        recipe.patch.map(|patch| patch_views(&source, &target, recipe, patch, dir)).transpose()?;
+    // Every dataset samples the same poses from one seed, so frame `i` of a rig's whole-face
+    // and patch datasets is one pose.
+    let dataset = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, view: View, jitter: f32| {
         let spec = DatasetSpec {
             frames: recipe.frames,
             seed,
-            view: recipe.view().with_jitter(RelativeJitter::default().scaled(jitter)),
+            view: view.with_jitter(RelativeJitter::default().scaled(jitter)),
         };
         let poses = FrameSource::Mixture(space.clone(), recipe.poses);
         run.build_dataset(rig, &poses, &spec, &dir.join("data").join(name), name)
     };
+    let whole = recipe.view();
     next("source dataset in the retargeting view");
-    let source_still = dataset(source.rig, &source_space, "source-still", 0.0)?;
+    let source_still = dataset(source.rig, &source_space, "source-still", whole, 0.0)?;
     next("target dataset in the retargeting view");
-    let target_still = dataset(target.rig, &target_space, "target-still", 0.0)?;
+    let target_still = dataset(target.rig, &target_space, "target-still", whole, 0.0)?;
     next("source dataset under camera and light jitter");
-    let source_jittered = dataset(source.rig, &source_space, "source", 1.0)?;
+    let source_jittered = dataset(source.rig, &source_space, "source", whole, 1.0)?;
     next("target dataset under camera and light jitter");
-    let target_jittered = dataset(target.rig, &target_space, "target", 1.0)?;
+    let target_jittered = dataset(target.rig, &target_space, "target", whole, 1.0)?;
+    let patches = match patch_views {
+        Some((source_view, target_view)) => {
+            next("source patches in the retargeting view");
+            let source_still = dataset(source.rig, &source_space, "source-still-patch", source_view, 0.0)?;
+            next("target patches in the retargeting view");
+            let target_still = dataset(target.rig, &target_space, "target-still-patch", target_view, 0.0)?;
+            next("target patches under camera and light jitter");
+            let target_jittered = dataset(target.rig, &target_space, "target-patch", target_view, 1.0)?;
+            Some((source_still, target_still, target_jittered))
+        }
+        None => None,
+    };
 
     let resume = RunOptions { resume: true, ..run.clone() };
     let models = dir.join("models");
     next("ReenactNet");
-    let config = autoenc::ReenactTrainConfig {
+    let mut config = autoenc::ReenactTrainConfig {
         align_source: recipe.align_source,
         ..recipe.scale.reenact_config(seed)
     };
-    train_reenact(
-        &source_still,
-        &target_still,
-        config,
-        recipe.reenact_steps,
-        &models.join("reenactnet"),
-        &resume,
-    )?;
-    for (rig, data, name) in
-        [(target.rig, &target_jittered, "target"), (source.rig, &source_jittered, "source")]
-    {
-        next(&format!("BPNet of the {name} rig"));
+    let reenact = models.join("reenactnet");
+    match (&patches, recipe.patch) {
+        (Some((source_patches, target_patches, _)), Some(patch)) => {
+            config.network.patch_size = Some(patch.side);
+            train_reenact_with_patches(
+                &source_still,
+                &target_still,
+                [source_patches, target_patches],
+                config,
+                recipe.reenact_steps,
+                &reenact,
+                &resume,
+            )?;
+        }
+        _ => {
+            train_reenact(&source_still, &target_still, config, recipe.reenact_steps, &reenact, &resume)?;
+        }
+    }
+    let bpnet_config = |rig: &Rig| {
         let mut config = recipe.scale.bpnet_config(rig, recipe.bpnet_loss, seed);
         config.weight_loss = recipe.weight_loss;
-        train_bpnet(rig, data, config, recipe.bpnet_steps, &models.join(format!("bpnet-{name}")), &resume)?;
+        config
+    };
+    let target_bpnet = models.join("bpnet-target");
+    match (&patches, recipe.patch) {
+        (Some((_, target_still_patches, target_patches)), Some(patch)) => {
+            let checkpoint = reenact.join("checkpoint.ckpt");
+            let data = dir.join("data");
+            next("ReenactNet's reconstructions of the target's frames");
+            let recon =
+                reconstructions(&checkpoint, &target_still, &data.join("target-still-recon"), &resume)?;
+            next("ReenactNet's reconstructions of the target's patches");
+            let recon_patches = patch_reconstructions(
+                &checkpoint,
+                &target_still,
+                target_still_patches,
+                &data.join("target-still-patch-recon"),
+                &resume,
+            )?;
+            next("BPNet of the target rig, whole face and patch");
+            let mut config = bpnet_config(target.rig);
+            config.network.patch_size = Some(patch.side);
+            let parts = [(&target_jittered, target_patches), (&recon, &recon_patches)];
+            train_bpnet_on_mix_with_patches(
+                target.rig,
+                &parts,
+                config,
+                recipe.bpnet_steps,
+                &target_bpnet,
+                &resume,
+            )?;
+        }
+        _ => {
+            next("BPNet of the target rig");
+            let config = bpnet_config(target.rig);
+            train_bpnet(target.rig, &target_jittered, config, recipe.bpnet_steps, &target_bpnet, &resume)?;
+        }
     }
+    next("BPNet of the source rig");
+    let config = bpnet_config(source.rig);
+    train_bpnet(
+        source.rig,
+        &source_jittered,
+        config,
+        recipe.bpnet_steps,
+        &models.join("bpnet-source"),
+        &resume,
+    )?;
     let file = BundleFile {
         format: BUNDLE_FORMAT.into(),
         version: BUNDLE_VERSION,
@@ -203,9 +305,34 @@ pub fn fit(
         reenact: PathBuf::from("models/reenactnet/checkpoint.ckpt"),
         target_bpnet: PathBuf::from("models/bpnet-target/checkpoint.ckpt"),
         source_bpnet: PathBuf::from("models/bpnet-source/checkpoint.ckpt"),
+        patch: recipe.patch,
     };
     atomicfile::write(&dir.join(BUNDLE_FILE), &serde_json::to_vec_pretty(&file)?)?;
     Bundle::open(dir)
+}
+
+/// Both rigs' patch views of `patch`'s region in the recipe's view — the source's region and
+/// the target's it pairs with by layout — after writing `dir/regions.png`.
+fn patch_views(
+    source: &FitRig,
+    target: &FitRig,
+    recipe: &Recipe,
+    patch: PatchRecipe,
+    dir: &Path,
+) -> Result<(View, View)> {
+    let view = recipe.view();
+    let regions = [find_regions(source.rig, &view, 3)?, find_regions(target.rig, &view, 3)?];
+    let pairs = pair_regions(&regions[0], &regions[1])?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    write_regions_picture(
+        [source.rig, target.rig],
+        [&regions[0], &regions[1]],
+        &pairs,
+        &view,
+        &dir.join("regions.png"),
+    )?;
+    let which = patch.part.find(&regions[0])?;
+    Ok((regions[0][which].view(&view, patch.side), regions[1][pairs[which]].view(&view, patch.side)))
 }
 
 /// A rig as a bundle records it.
@@ -259,6 +386,9 @@ pub struct BundleFile {
     pub target_bpnet: PathBuf,
     /// The source's BPNet (cycle consistency), relative to the folder.
     pub source_bpnet: PathBuf,
+    /// The region the networks also read at a patch's resolution, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patch: Option<PatchRecipe>,
 }
 
 /// A fitted retargeter: [`fit`]'s folder, opened.
@@ -374,6 +504,11 @@ impl Bundle {
             );
         }
         Ok(())
+    }
+
+    /// The recipe the bundle was fitted with (its region patch included).
+    pub fn recipe(&self) -> Result<Recipe> {
+        Ok(Recipe { patch: self.file.patch, ..Recipe::named(&self.file.recipe)? })
     }
 
     /// The checkpoints, for [`crate::eval`] and [`crate::pipeline::NetworkRetargeter::load`].

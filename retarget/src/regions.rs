@@ -360,7 +360,8 @@ fn square_box(lo: [f32; 2], hi: [f32; 2]) -> [f32; 4] {
 }
 
 /// A part of the face in the default three-region layout, found by where it lies in the frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum FacialPart {
     /// The mouth and jaw: the lowest region.
     Mouth,
