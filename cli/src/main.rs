@@ -221,8 +221,10 @@ fn run(args: Args) -> Result<()> {
                 &run,
                 |stage| println!("[{}/{}] {}", stage.index, stage.count, stage.name),
             )?;
+            let patch =
+                recipe.patch.map(|p| format!(", the {} read at {}²", p.part, p.side)).unwrap_or_default();
             println!(
-                "fitted {} → {} ({} recipe, seed {seed}) in {:.0} s: {}\n\
+                "fitted {} → {} ({} recipe{patch}, seed {seed}) in {:.0} s: {}\n\
                  retarget a take with: faceretarget retarget --model {} --animation TAKE.csv --out RESULT.csv",
                 source_rig.name(),
                 target_rig.name(),

@@ -358,6 +358,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     for stage in 1..=12 {
         assert!(stdout.contains(&format!("[{stage}/12]")), "{stdout}");
     }
+    assert!(stdout.contains("tiny recipe, the mouth read at 32²"), "{stdout}");
     let bundle = Bundle::open(&dir).unwrap();
     let recipe = Recipe::tiny().with_patch(FacialPart::Mouth);
     assert_eq!(bundle.file.patch, Some(PatchRecipe { part: FacialPart::Mouth, side: recipe.scale.size }));

@@ -384,6 +384,16 @@ impl std::str::FromStr for FacialPart {
     }
 }
 
+impl std::fmt::Display for FacialPart {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Mouth => "mouth",
+            Self::LeftEye => "left-eye",
+            Self::RightEye => "right-eye",
+        })
+    }
+}
+
 impl FacialPart {
     /// The index of this part among three regions from [`find_regions`]: the mouth is the one
     /// lowest in the frame, the eyes are the other two, the face's left on the image's right.
