@@ -72,9 +72,9 @@ pub enum Command {
         quality: String,
         /// Also read this part of the face (`mouth`, `left-eye` or `right-eye`, found from the
         /// rigs) at a patch of the recipe's image side beside the whole face, and train the
-        /// target's BPNet on ReenactNet's own reconstructions too. Not the default: on the real
-        /// rigs `mouth` measured better on the speech take and worse on `dao.csv`
-        /// (docs/EXPERIMENTS.md).
+        /// target's BPNet on ReenactNet's own reconstructions too. Not the default: `mouth`
+        /// measured better on the real rigs' speech take, worse on `dao.csv` and on the
+        /// built-in pair (docs/EXPERIMENTS.md).
         #[arg(long)]
         patch: Option<retarget::regions::FacialPart>,
         /// Seed of every dataset and network.
