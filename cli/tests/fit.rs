@@ -48,25 +48,21 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// `fit` of the built-in pair at tiny scale into `dir`, with `extra` flags.
+fn fit_tiny(dir: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--quality", "tiny"];
+    args.extend_from_slice(extra);
+    args.extend(["--out", s(dir)]);
+    bin(&args)
+}
+
 #[test]
 fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let root = temp_dir("bundle");
     let dir = root.join("ada-ben");
     let run = bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--quality", "tiny"]);
     assert!(failure(&run).contains("--out"), "the folder is required");
-    let fit_tiny = || {
-        bin(&[
-            "fit",
-            "--source",
-            "builtin:ada",
-            "--target",
-            "builtin:ben",
-            "--quality",
-            "tiny",
-            "--out",
-            s(&dir),
-        ])
-    };
+    let fit_tiny = || fit_tiny(&dir, &[]);
     let stdout = ok(&fit_tiny());
     for stage in 1..=7 {
         assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
@@ -337,20 +333,9 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     use retarget::regions::FacialPart;
     let root = temp_dir("patch");
     let dir = root.join("ada-ben");
-    let fit_patch = |patch: Option<&str>| {
-        let mut args = vec![
-            "fit",
-            "--source",
-            "builtin:ada",
-            "--target",
-            "builtin:ben",
-            "--quality",
-            "tiny",
-            "--out",
-            s(&dir),
-        ];
-        args.extend(patch.map(|part| ["--patch", part]).into_iter().flatten());
-        bin(&args)
+    let fit_patch = |patch: Option<&str>| match patch {
+        Some(part) => fit_tiny(&dir, &["--patch", part]),
+        None => fit_tiny(&dir, &[]),
     };
     let stderr = failure(&fit_patch(Some("nose")));
     assert!(stderr.contains("nose") && stderr.contains("mouth"), "an unknown part is refused: {stderr}");

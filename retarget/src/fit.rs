@@ -184,8 +184,10 @@ pub fn fit(
     let source_space = source.spec.expression_space(source.rig)?;
     let target_space = target.spec.expression_space(target.rig)?;
     // The patch views of the recipe's region: each rig's own box, paired by layout.
-    let patch_views =
-        recipe.patch.map(|patch| patch_views(&source, &target, recipe, patch, dir)).transpose()?;
+    let patch_views = recipe
+        .patch
+        .map(|patch| patch_views(&source, &target, recipe, patch, dir).map(|views| (patch, views)))
+        .transpose()?;
     // Every dataset samples the same poses from one seed, so frame `i` of a rig's whole-face
     // and patch datasets is one pose.
     let dataset = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, view: View, jitter: f32| {
@@ -207,14 +209,14 @@ pub fn fit(
     next("target dataset under camera and light jitter");
     let target_jittered = dataset(target.rig, &target_space, "target", whole, 1.0)?;
     let patches = match patch_views {
-        Some((source_view, target_view)) => {
+        Some((patch, (source_view, target_view))) => {
             next("source patches in the retargeting view");
             let source_still = dataset(source.rig, &source_space, "source-still-patch", source_view, 0.0)?;
             next("target patches in the retargeting view");
             let target_still = dataset(target.rig, &target_space, "target-still-patch", target_view, 0.0)?;
             next("target patches under camera and light jitter");
             let target_jittered = dataset(target.rig, &target_space, "target-patch", target_view, 1.0)?;
-            Some((source_still, target_still, target_jittered))
+            Some((patch, source_still, target_still, target_jittered))
         }
         None => None,
     };
@@ -227,8 +229,8 @@ pub fn fit(
         ..recipe.scale.reenact_config(seed)
     };
     let reenact = models.join("reenactnet");
-    match (&patches, recipe.patch) {
-        (Some((source_patches, target_patches, _)), Some(patch)) => {
+    match &patches {
+        Some((patch, source_patches, target_patches, _)) => {
             config.network.patch_size = Some(patch.side);
             train_reenact_with_patches(
                 &source_still,
@@ -240,7 +242,7 @@ pub fn fit(
                 &resume,
             )?;
         }
-        _ => {
+        None => {
             train_reenact(&source_still, &target_still, config, recipe.reenact_steps, &reenact, &resume)?;
         }
     }
@@ -250,8 +252,8 @@ pub fn fit(
         config
     };
     let target_bpnet = models.join("bpnet-target");
-    match (&patches, recipe.patch) {
-        (Some((_, target_still_patches, target_patches)), Some(patch)) => {
+    match &patches {
+        Some((patch, _, target_still_patches, target_patches)) => {
             let checkpoint = reenact.join("checkpoint.ckpt");
             let data = dir.join("data");
             next("ReenactNet's reconstructions of the target's frames");
@@ -278,7 +280,7 @@ pub fn fit(
                 &resume,
             )?;
         }
-        _ => {
+        None => {
             next("BPNet of the target rig");
             let config = bpnet_config(target.rig);
             train_bpnet(target.rig, &target_jittered, config, recipe.bpnet_steps, &target_bpnet, &resume)?;
