@@ -360,8 +360,9 @@ fn square_box(lo: [f32; 2], hi: [f32; 2]) -> [f32; 4] {
 }
 
 /// A part of the face in the default three-region layout, found by where it lies in the frame.
+/// Written and read (command line, bundles) by the names in [`FacialPart::NAMES`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[serde(try_from = "String", into = "String")]
 pub enum FacialPart {
     /// The mouth and jaw: the lowest region.
     Mouth,
@@ -371,26 +372,44 @@ pub enum FacialPart {
     RightEye,
 }
 
+impl FacialPart {
+    /// Every part and its name.
+    pub const NAMES: [(Self, &'static str); 3] =
+        [(Self::Mouth, "mouth"), (Self::LeftEye, "left-eye"), (Self::RightEye, "right-eye")];
+
+    /// Its name: `mouth`, `left-eye` or `right-eye`.
+    pub fn name(self) -> &'static str {
+        Self::NAMES.iter().find(|(part, _)| *part == self).map_or("", |(_, name)| name)
+    }
+}
+
 impl std::str::FromStr for FacialPart {
     type Err = crate::Error;
     /// `mouth`, `left-eye` or `right-eye`.
     fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "mouth" => Ok(Self::Mouth),
-            "left-eye" => Ok(Self::LeftEye),
-            "right-eye" => Ok(Self::RightEye),
-            _ => fail!(Settings, "`{s}` is not a part of the face (mouth, left-eye or right-eye)"),
+        match Self::NAMES.iter().find(|(_, name)| *name == s) {
+            Some((part, _)) => Ok(*part),
+            None => fail!(Settings, "`{s}` is not a part of the face (mouth, left-eye or right-eye)"),
         }
+    }
+}
+
+impl TryFrom<String> for FacialPart {
+    type Error = crate::Error;
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
+    }
+}
+
+impl From<FacialPart> for String {
+    fn from(part: FacialPart) -> Self {
+        part.name().into()
     }
 }
 
 impl std::fmt::Display for FacialPart {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Self::Mouth => "mouth",
-            Self::LeftEye => "left-eye",
-            Self::RightEye => "right-eye",
-        })
+        f.write_str(self.name())
     }
 }
 

@@ -50,6 +50,17 @@ fn the_mouth_region_holds_the_jaw_and_the_eyes_are_apart() {
     let part = |name: &str| name.parse::<FacialPart>().unwrap().find(&regions).unwrap();
     assert_eq!([part("mouth"), part("left-eye"), part("right-eye")], [mouth, left, right]);
     assert!("nose".parse::<FacialPart>().is_err() && FacialPart::Mouth.find(&regions[..2]).is_err());
+    // One spelling everywhere: the command line's, the printed one and the bundle's.
+    for (part, name) in FacialPart::NAMES {
+        assert_eq!((name.parse::<FacialPart>().unwrap(), part.to_string()), (part, name.to_string()));
+        let json = serde_json::to_string(&part).unwrap();
+        assert_eq!(
+            (json.as_str(), serde_json::from_str::<FacialPart>(&json).unwrap()),
+            (&*format!("\"{name}\""), part)
+        );
+    }
+    let err = serde_json::from_str::<FacialPart>("\"nose\"").unwrap_err().to_string();
+    assert!(err.contains("nose") && err.contains("mouth"), "{err}");
     // Every vertex the jaw moves projects into the mouth region's box, at rest and fully open.
     let on_rig = view.on(&ada);
     let scene = on_rig.scene(None);
