@@ -312,9 +312,10 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
     gap / pooled
 }
 
-/// The losses of one training step: `[recon, recon_source, recon_target]` as
-/// [`reconstruction_loss_with`], then [`latent_gap`] when `config.latent_match > 0`; the
-/// optimised total is `recon + latent_match · latent_gap`. With `focus` (the trainer builds it
+/// The optimised total of one training step and its terms: `[total, recon_source,
+/// recon_target]` (as [`reconstruction_loss_with`]), then [`latent_gap`] when
+/// `config.latent_match > 0`; the total is the reconstructions plus `latent_match ·
+/// latent_gap`. With `focus` (the trainer builds it
 /// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
 /// With `patches` (the same frames' source and target region patches; the network must have a
 /// patch branch) the patch branch's two losses join the total and follow as the last two terms.
@@ -332,13 +333,14 @@ pub fn training_losses(
     if let Some([ps, pt]) = &terms.patches {
         recon = recon + ps.clone() + pt.clone();
     }
-    let mut total = recon.clone();
-    let mut values = vec![recon, ls, lt];
-    if config.latent_match > 0.0 {
-        let gap = latent_gap(terms.source_codes, terms.target_codes);
+    let mut total = recon;
+    let gap = (config.latent_match > 0.0).then(|| latent_gap(terms.source_codes, terms.target_codes));
+    if let Some(gap) = &gap {
         total = total + gap.clone() * config.latent_match as f64;
-        values.push(gap);
     }
+    // The first value is the optimised total, as `Trainable::loss_names` promises.
+    let mut values = vec![total.clone(), ls, lt];
+    values.extend(gap);
     values.extend(terms.patches.into_iter().flatten());
     (total, values)
 }
@@ -524,7 +526,10 @@ impl Trainable for ReenactTrainer<'_> {
     }
 
     fn loss_names(&self) -> Vec<String> {
-        let mut names = vec!["recon".into(), "recon_source".into(), "recon_target".into()];
+        // The first column is the optimised total: the reconstructions alone unless the codes
+        // are matched too.
+        let first = if self.config.latent_match > 0.0 { "total" } else { "recon" };
+        let mut names = vec![first.into(), "recon_source".into(), "recon_target".into()];
         if self.config.latent_match > 0.0 {
             names.push("latent_gap".into());
         }

@@ -395,11 +395,15 @@ fn latent_matching_pulls_the_identities_codes_together() {
     let (matched, matched_losses, matched_header) = gap_after(2.0);
     eprintln!("latent gap over all 24 + 24 frames: free {free:.4}, matched {matched:.4}");
     assert_eq!(free_header, "step,recon,recon_source,recon_target");
-    assert_eq!(matched_header, "step,recon,recon_source,recon_target,latent_gap");
+    assert_eq!(matched_header, "step,total,recon_source,recon_target,latent_gap");
     assert_eq!((free_losses.len(), matched_losses.len()), (3, 4));
+    // The first column is what was optimised: the reconstructions plus the weighted gap.
+    let [total, source, target, gap_term] = matched_losses[..] else { unreachable!() };
+    assert!((total - (source + target + 2.0 * gap_term)).abs() < 1e-5 * total, "{matched_losses:?}");
+    assert!((free_losses[0] - (free_losses[1] + free_losses[2])).abs() < 1e-6, "{free_losses:?}");
     assert!(matched < 0.5 * free, "matching left the gap at {matched} (free: {free})");
     // And the networks still reconstruct: within a quarter of the free run's loss.
-    assert!(matched_losses[0] < 1.25 * free_losses[0], "{matched_losses:?} vs {free_losses:?}");
+    assert!(source + target < 1.25 * free_losses[0], "{matched_losses:?} vs {free_losses:?}");
 }
 
 #[test]

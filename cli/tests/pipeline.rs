@@ -410,7 +410,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(config.align_source && config.network.source_alignment.is_some(), "{config:?}");
     assert_eq!(config.expression_focus, 2.0);
     let log = std::fs::read_to_string(reenact_dir.join("loss.csv")).unwrap();
-    assert!(log.starts_with("step,recon,recon_source,recon_target,latent_gap\n"), "{log}");
+    assert!(log.starts_with("step,total,recon_source,recon_target,latent_gap\n"), "{log}");
     let run = reenact("l1+ssim", "0", &reenact_dir);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && stderr.contains("not a reconstruction loss"), "{stderr}");
