@@ -315,8 +315,8 @@ pub fn latent_gap(zs: Tensor<2>, zt: Tensor<2>) -> Tensor<1> {
 /// The optimised total of one training step and its terms: `[total, recon_source,
 /// recon_target]` (as [`reconstruction_loss_with`]), then [`latent_gap`] when
 /// `config.latent_match > 0`; the total is the reconstructions plus `latent_match ·
-/// latent_gap`. With `focus` (the trainer builds it
-/// when `config.expression_focus > 0`) each L1 term weights its pixels by that identity's map.
+/// latent_gap`. With `focus` (the trainer builds it when `config.expression_focus > 0`) each
+/// L1 term weights its pixels by that identity's map.
 /// With `patches` (the same frames' source and target region patches; the network must have a
 /// patch branch) the patch branch's two losses join the total and follow as the last two terms.
 pub fn training_losses(
