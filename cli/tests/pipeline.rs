@@ -98,7 +98,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let grid = image::open(out.join("networks.png")).unwrap();
     assert_eq!((grid.width(), grid.height()), (4 * 34 + 2, 6 * 34 + 2));
     for model in
-        ["reenactnet", "bpnet-target-both", "bpnet-source-both", "bpnet-target-l_w", "bpnet-target-l_r"]
+        ["reenactnet", "bpnet-target-l_w", "bpnet-source-l_w", "bpnet-target-both", "bpnet-target-l_r"]
     {
         let dir = out.join("models").join(model);
         let ckpt = trainkit::Checkpoint::read(&dir.join("checkpoint.ckpt")).unwrap();
@@ -134,8 +134,8 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
             "[eval]\nreenact = {:?}\nbpnet = {:?}\nsource-bpnet = {:?}\nablation = [{:?}, {:?}]\ntest-data = {:?}\n\
              rbf-poses = \"31,22\"\n",
             m("reenactnet"),
-            m("bpnet-target-both"),
-            m("bpnet-source-both"),
+            m("bpnet-target-l_w"),
+            m("bpnet-source-l_w"),
             m("bpnet-target-l_w"),
             m("bpnet-target-both"),
             out.join("data/target-test").display().to_string()

@@ -14,9 +14,10 @@ use crate::error::{fail, ResultExt};
 use crate::method::Retargeter;
 use crate::Result;
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
-use blendshape::{Animation, Profile, Rig, Smoothing};
+use blendshape::{Animation, PoseMixture, Profile, Rig, Smoothing};
 use bpnet::{
-    BpNetConfig, BpTrainConfig, BpTrainer, LabelledImages, LossMode, RenderingLoss, WeightPredictor,
+    BpNetConfig, BpTrainConfig, BpTrainer, LabelledImages, LossMode, RenderingLoss, WeightLoss,
+    WeightPredictor,
 };
 use raster::{Mesh, RenderParams, Renderer};
 use rayon::prelude::*;
@@ -211,8 +212,10 @@ pub struct Scale {
     pub name: String,
     /// Image side.
     pub size: usize,
-    /// Frames per training dataset.
+    /// Frames of ReenactNet's pair of datasets (sparse sampled poses).
     pub frames: usize,
+    /// Frames of the BPNets' datasets (performance-like poses, [`PoseMixture::performance`]).
+    pub bpnet_frames: usize,
     /// ReenactNet widths and latent.
     pub reenact_channels: Vec<usize>,
     /// ReenactNet bottleneck.
@@ -242,6 +245,7 @@ impl Scale {
             name: "tiny".into(),
             size: 32,
             frames: 64,
+            bpnet_frames: 64,
             reenact_channels: vec![8, 16, 32],
             reenact_latent: 32,
             reenact_steps: 6,
@@ -260,12 +264,13 @@ impl Scale {
             name: "demo".into(),
             size: 64,
             frames: 1500,
+            bpnet_frames: 5000,
             reenact_channels: vec![16, 32, 64, 128],
             reenact_latent: 256,
             reenact_steps: 1200,
             bpnet_channels: vec![16, 32, 64, 128],
             bpnet_hidden: 256,
-            bpnet_steps: 1200,
+            bpnet_steps: 2000,
             bpnet_batch: 16,
             reenact_batch: 16,
             learning_rate: 1e-3,
@@ -278,6 +283,7 @@ impl Scale {
             name: "paper".into(),
             size: 128,
             frames: 3000,
+            bpnet_frames: 3000,
             reenact_channels: vec![32, 64, 128, 256],
             reenact_latent: 512,
             reenact_steps: 16 * 3000 / 16,
@@ -1441,8 +1447,8 @@ impl TrainedNetworks {
     /// A Markdown section with the training figures.
     pub fn markdown(&self) -> String {
         let mut md = format!(
-            "\n### Training ({} scale, {}², {} frames per dataset)\n\n| network | first loss | last loss |\n|---|---|---|\n",
-            self.scale.name, self.scale.size, self.scale.frames
+            "\n### Training ({} scale, {}², {} frames per rig for ReenactNet, {} for the BPNets)\n\n| network | first loss | last loss |\n|---|---|---|\n",
+            self.scale.name, self.scale.size, self.scale.frames, self.scale.bpnet_frames
         );
         for (name, first, last) in &self.losses {
             md.push_str(&format!("| {name} | {first:.5} | {last:.5} |\n"));
@@ -1458,9 +1464,11 @@ impl TrainedNetworks {
 }
 
 /// Builds datasets for both rigs (and a held-out target set), trains ReenactNet, the target
-/// BPNet (both losses), the source BPNet (for the cycle) and the ablation BPNets. Everything
-/// goes under `out/data` and `out/models`; with `run.resume` a rerun reuses what is complete
-/// and finishes what is not.
+/// BPNet (`L_w`, the retargeting reader), the source BPNet (for the cycle) and the ablation's
+/// other two target BPNets. ReenactNet learns from a short run on each rig's sparse sampled
+/// poses under the same jitter, with the source registered onto the target's layout; the BPNets
+/// from the performance-like poses `fit` uses. Everything goes under `out/data` and
+/// `out/models`; with `run.resume` a rerun reuses what is complete and finishes what is not.
 pub fn train_networks(
     source: RigWithSpace,
     target: RigWithSpace,
@@ -1478,25 +1486,24 @@ pub fn train_networks(
     };
     let data = out.join("data");
     let models = out.join("models");
-    let spec = |frames: usize, seed: u64| DatasetSpec {
-        frames,
-        seed,
-        view: View::new(scale.size, true).with_jitter(Default::default()),
+    let make = |rig: &Rig, frames: &FrameSource, name: &str, count: usize, seed: u64| {
+        let spec = DatasetSpec {
+            frames: count,
+            seed,
+            view: View::new(scale.size, true).with_jitter(Default::default()),
+        };
+        run.build_dataset(rig, frames, &spec, &data.join(name), name)
     };
-    let make = |rig: &Rig, space: &blendshape::ExpressionSpace, name: &str, frames: usize, seed: u64| {
-        run.build_dataset(
-            rig,
-            &FrameSource::Sampled(space.clone()),
-            &spec(frames, seed),
-            &data.join(name),
-            name,
-        )
-    };
-    // One seed for both training sets: they share the camera and light jitter of each frame.
-    let source_data = make(source, source_space, "source", scale.frames, seed)?;
-    let target_data = make(target, target_space, "target", scale.frames, seed)?;
+    let sampled = |space: &blendshape::ExpressionSpace| FrameSource::Sampled(space.clone());
+    let performance =
+        |space: &blendshape::ExpressionSpace| FrameSource::Mixture(space.clone(), PoseMixture::performance());
+    // One seed for each pair of sets: they share the camera and light jitter of each frame.
+    let source_data = make(source, &sampled(source_space), "source", scale.frames, seed)?;
+    let target_data = make(target, &sampled(target_space), "target", scale.frames, seed)?;
     let test_frames = (scale.frames / 5).clamp(8, 200);
-    make(target, target_space, "target-test", test_frames, seed ^ 0x7e57)?;
+    make(target, &sampled(target_space), "target-test", test_frames, seed ^ 0x7e57)?;
+    let source_bp_data = make(source, &performance(source_space), "source-bpnet", scale.bpnet_frames, seed)?;
+    let target_bp_data = make(target, &performance(target_space), "target-bpnet", scale.bpnet_frames, seed)?;
     lap("datasets", &mut stages);
 
     let mut losses = Vec::new();
@@ -1506,46 +1513,36 @@ pub fn train_networks(
     };
     let resume = RunOptions { resume: true, ..run.clone() };
     let reenact_dir = models.join("reenactnet");
-    let s = train_reenact(
-        &source_data,
-        &target_data,
-        scale.reenact_config(seed),
-        scale.reenact_steps,
-        &reenact_dir,
-        &resume,
-    )?;
+    // Registered onto the target's layout, as `fit` trains it.
+    let config = ReenactTrainConfig { align_source: true, ..scale.reenact_config(seed) };
+    let s = train_reenact(&source_data, &target_data, config, scale.reenact_steps, &reenact_dir, &resume)?;
     record("ReenactNet", &s);
     lap("ReenactNet", &mut stages);
 
     let bp_dir = |rig: &str, mode: LossMode| models.join(format!("bpnet-{rig}-{}", mode.name()));
-    for (rig, data, name) in [(target, &target_data, "target"), (source, &source_data, "source")] {
-        let s = train_bpnet(
-            rig,
-            data,
-            scale.bpnet_config(rig, LossMode::Both, seed),
-            scale.bpnet_steps,
-            &bp_dir(name, LossMode::Both),
-            &resume,
-        )?;
-        record(&format!("BPNet {name} (both)"), &s);
-    }
-    for mode in [LossMode::Weights, LossMode::Render] {
-        let s = train_bpnet(
-            target,
-            &target_data,
-            scale.bpnet_config(target, mode, seed),
-            scale.bpnet_steps,
-            &bp_dir("target", mode),
-            &resume,
-        )?;
-        record(&format!("BPNet target ({})", mode.name()), &s);
+    let bp_config = |rig: &Rig, mode: LossMode| {
+        let mut config = scale.bpnet_config(rig, mode, seed);
+        config.weight_loss = WeightLoss::L2;
+        config
+    };
+    // `L_w` reads the takes (as `fit`'s); the other two losses are the ablation.
+    let runs = [
+        (source, &source_bp_data, "source", LossMode::Weights),
+        (target, &target_bp_data, "target", LossMode::Weights),
+        (target, &target_bp_data, "target", LossMode::Render),
+        (target, &target_bp_data, "target", LossMode::Both),
+    ];
+    for (rig, data, name, mode) in runs {
+        let s =
+            train_bpnet(rig, data, bp_config(rig, mode), scale.bpnet_steps, &bp_dir(name, mode), &resume)?;
+        record(&format!("BPNet {name} ({})", mode.name()), &s);
     }
     lap("BPNets", &mut stages);
     let checkpoint = |rig: &str, mode: LossMode| bp_dir(rig, mode).join("checkpoint.ckpt");
     let models = TrainedModels {
         reenact: reenact_dir.join("checkpoint.ckpt"),
-        target_bpnet: checkpoint("target", LossMode::Both),
-        source_bpnet: Some(checkpoint("source", LossMode::Both)),
+        target_bpnet: checkpoint("target", LossMode::Weights),
+        source_bpnet: Some(checkpoint("source", LossMode::Weights)),
         ablation: LossMode::ALL.iter().map(|&m| checkpoint("target", m)).collect(),
         test_data: Some(data.join("target-test")),
         shadows: None,
