@@ -105,6 +105,16 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         assert_eq!(ckpt.meta.step, 6, "{model}");
         assert_eq!(std::fs::read_to_string(dir.join("loss.csv")).unwrap().lines().count(), 7, "{model}");
         image::open(dir.join("loss.png")).unwrap();
+        let train = &ckpt.meta.config["train"];
+        if model == "reenactnet" {
+            // The demo registers the source onto the target's layout, as `fit` does.
+            let config: autoenc::ReenactTrainConfig = serde_json::from_value(train.clone()).unwrap();
+            assert!(config.align_source && config.network.source_alignment.is_some(), "{config:?}");
+        } else {
+            // The BPNets learn from their own performance-pose sets with `L_w`'s L2 form.
+            assert_eq!(train["weight_loss"], "l2", "{model}");
+            assert_eq!(ckpt.meta.config["images"], Scale::tiny().bpnet_frames, "{model}");
+        }
     }
 
     assert!(out.join("error-maps.png").is_file() && out.join("curves/reenactnet.png").is_file());

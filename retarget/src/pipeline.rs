@@ -245,7 +245,8 @@ impl Scale {
             name: "tiny".into(),
             size: 32,
             frames: 64,
-            bpnet_frames: 64,
+            // Unlike `frames`, so a checkpoint's image count tells which set it learned from.
+            bpnet_frames: 48,
             reenact_channels: vec![8, 16, 32],
             reenact_latent: 32,
             reenact_steps: 6,
