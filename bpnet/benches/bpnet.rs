@@ -47,7 +47,7 @@ fn weight_step(c: &mut Criterion) {
                     } else {
                         model.forward(x.clone(), None)
                     };
-                    let loss = WeightLoss::SmoothL1 { beta: 0.05 }.apply(predicted - w.clone());
+                    let loss = WeightLoss::SmoothL1 { beta: 0.05 }.of(predicted, w.clone(), None).unwrap();
                     let grads = GradientsParams::from_grads(loss.backward(), &model);
                     let model = optim.step(3e-4, model, grads);
                     let _ = model.forward(x.clone().narrow(0, 0, 1), None).into_data();

@@ -72,11 +72,15 @@ impl std::str::FromStr for WeightLoss {
     type Err = TrainError;
     /// `l1`, `l2`, `smooth-l1` (β = 0.05) or `smooth-l1:BETA`.
     fn from_str(s: &str) -> Result<Self, TrainError> {
-        let bad =
-            || TrainError::Config(format!("weight loss {s:?}: expected l1, l2, smooth-l1 or smooth-l1:BETA"));
+        let bad = || {
+            TrainError::Config(format!(
+                "weight loss {s:?}: expected l1, l2, smooth-l1, smooth-l1:BETA or vertex"
+            ))
+        };
         match s {
             "l1" => Ok(WeightLoss::L1),
             "l2" => Ok(WeightLoss::L2),
+            "vertex" => Ok(WeightLoss::Vertex),
             "smooth-l1" => Ok(WeightLoss::SmoothL1 { beta: 0.05 }),
             _ => match s.strip_prefix("smooth-l1:").map(str::parse::<f64>) {
                 Some(Ok(beta)) if beta.is_finite() && beta > 0.0 => Ok(WeightLoss::SmoothL1 { beta }),
@@ -124,12 +128,27 @@ pub enum WeightLoss {
     /// grows with the error, learns (jawOpen held-out MAE 0.044 against 0.195 for the mean,
     /// PyTorch, same network, 6,000 steps).
     L2,
+    /// `mean_b (r_b G r_bᵀ) / K`: the squared error of the vertices the residual `r` moves,
+    /// where `G` is the rig's shape metric (`G_ij` the mean over vertices of shape `i`'s
+    /// offsets dotted with shape `j`'s, scaled so its mean diagonal is 1: for orthonormal shapes
+    /// this is [`WeightLoss::L2`]). Given by [`BpTrainer::with_shape_metric`].
+    ///
+    /// Why: what a user sees, and what we score, is the mesh. Under L2 a false 0.05 on a shape
+    /// that moves the whole jaw costs what it costs on one that moves an eyelid a little.
+    Vertex,
 }
 
 impl WeightLoss {
-    /// The mean loss of the residuals `r = w̄ − w`.
-    pub fn apply(self, residual: Tensor<2>) -> Tensor<1> {
-        match self {
+    /// The mean loss of `predicted` against `truth` (`[B, K]`); `metric` is the `[K, K]` shape
+    /// metric [`WeightLoss::Vertex`] needs (a configuration error without it).
+    pub fn of(
+        self,
+        predicted: Tensor<2>,
+        truth: Tensor<2>,
+        metric: Option<&Tensor<2>>,
+    ) -> Result<Tensor<1>, TrainError> {
+        let residual = predicted - truth;
+        Ok(match self {
             WeightLoss::L1 => residual.abs().mean(),
             WeightLoss::L2 => (residual.clone() * residual).mean(),
             WeightLoss::SmoothL1 { beta } => {
@@ -137,7 +156,17 @@ impl WeightLoss {
                 let m = a.clone().clamp_max(beta);
                 (m.clone() * m.clone()).mul_scalar(0.5 / beta).add(a - m).mean()
             }
-        }
+            WeightLoss::Vertex => {
+                let Some(metric) = metric else {
+                    return Err(TrainError::Config(
+                        "the vertex weight loss needs the rig's shape metric (BpTrainer::with_shape_metric)"
+                            .into(),
+                    ));
+                };
+                let k = residual.dims()[1] as f64;
+                (residual.clone().matmul(metric.clone()) * residual).sum_dim(1).mean().div_scalar(k)
+            }
+        })
     }
 }
 
@@ -241,6 +270,8 @@ pub struct BpTrainer<'a> {
     rendering: Option<&'a dyn RenderingLoss>,
     patches: Option<Patches<'a>>,
     order: BatchOrder,
+    /// The `[K, K]` shape metric of [`WeightLoss::Vertex`].
+    metric: Option<Tensor<2>>,
     device: Device,
 }
 
@@ -321,8 +352,32 @@ impl<'a> BpTrainer<'a> {
             rendering,
             patches,
             order,
+            metric: None,
             device: device.clone(),
         })
+    }
+
+    /// Gives [`WeightLoss::Vertex`] its shape metric: `K × K` values, row-major, symmetric,
+    /// finite, with a positive diagonal.
+    pub fn with_shape_metric(mut self, metric: &[f32]) -> Result<Self, TrainError> {
+        let k = self.config.network.outputs;
+        if metric.len() != k * k {
+            return Err(TrainError::Config(format!(
+                "the shape metric has {} values, {k} shapes need {}",
+                metric.len(),
+                k * k
+            )));
+        }
+        let at = |i: usize, j: usize| metric[i * k + j];
+        let symmetric =
+            (0..k).all(|i| (0..k).all(|j| (at(i, j) - at(j, i)).abs() <= 1e-5 * at(i, i).abs().max(1.0)));
+        if !(metric.iter().all(|v| v.is_finite()) && symmetric && (0..k).all(|i| at(i, i) > 0.0)) {
+            return Err(TrainError::Config(
+                "the shape metric must be finite and symmetric with a positive diagonal".into(),
+            ));
+        }
+        self.metric = Some(Tensor::from_data(TensorData::new(metric.to_vec(), [k, k]), &self.device));
+        Ok(self)
     }
 
     /// The network being trained.
@@ -332,6 +387,11 @@ impl<'a> BpTrainer<'a> {
 
     /// Trains with `options` (see [`trainkit::train`]).
     pub fn run(&mut self, options: &LoopOptions) -> Result<TrainSummary, TrainError> {
+        if self.config.weight_loss == WeightLoss::Vertex && self.metric.is_none() {
+            return Err(TrainError::Config(
+                "the vertex weight loss needs the rig's shape metric (BpTrainer::with_shape_metric)".into(),
+            ));
+        }
         trainkit::train(self, options)
     }
 
@@ -435,7 +495,13 @@ impl Trainable for BpTrainer<'_> {
         let logits = model.forward_logits(images, patches);
         let barrier = logit_barrier(logits.clone(), self.config.logit_bound);
         let predicted = burn::tensor::activation::sigmoid(logits);
-        let l_w = self.config.weight_loss.apply(predicted.clone() - truth);
+        let l_w = match self.config.weight_loss.of(predicted.clone(), truth, self.metric.as_ref()) {
+            Ok(l_w) => l_w,
+            Err(e) => {
+                self.model = Some(model);
+                return Err(e);
+            }
+        };
         let mut objective = None;
         let mut l_r = f64::NAN;
         if self.config.mode.renders() {
@@ -829,12 +895,47 @@ mod tests {
         let device = trainkit::cpu_device();
         let r = [0.5f32, -0.02, 0.1, -1.0];
         let residual = Tensor::<2>::from_data(TensorData::new(r.to_vec(), [2, 2]), &device);
-        let value = |loss: WeightLoss| loss.apply(residual.clone()).into_scalar::<f32>() as f64;
+        let value = |loss: WeightLoss| {
+            loss.of(residual.clone(), residual.zeros_like(), None).unwrap().into_scalar::<f32>() as f64
+        };
         let mean = |f: &dyn Fn(f64) -> f64| r.iter().map(|&x| f(x as f64)).sum::<f64>() / 4.0;
         let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
         assert!(close(value(WeightLoss::L1), mean(&|x| x.abs())));
         assert!(close(value(WeightLoss::L2), mean(&|x| x * x)));
         let huber = |x: f64| if x.abs() < 0.2 { 0.5 * x * x / 0.2 } else { x.abs() - 0.1 };
         assert!(close(value(WeightLoss::SmoothL1 { beta: 0.2 }), mean(&huber)));
+    }
+
+    #[test]
+    fn the_vertex_loss_is_its_formula() {
+        assert_eq!("vertex".parse::<WeightLoss>().unwrap(), WeightLoss::Vertex);
+        let device = trainkit::cpu_device();
+        let tensor = |v: &[f32], shape: [usize; 2]| {
+            Tensor::<2>::from_data(TensorData::new(v.to_vec(), shape), &device)
+        };
+        let (p, t) = ([0.6f32, 0.02, 0.3, 0.9], [0.5f32, 0.0, 0.4, 1.0]);
+        let (predicted, truth) = (tensor(&p, [2, 2]), tensor(&t, [2, 2]));
+        // Two shapes that overlap: G = [[2, 0.5], [0.5, 1]].
+        let g = [2.0f32, 0.5, 0.5, 1.0];
+        let vertex = WeightLoss::Vertex
+            .of(predicted.clone(), truth.clone(), Some(&tensor(&g, [2, 2])))
+            .unwrap()
+            .into_scalar::<f32>() as f64;
+        let naive: f64 = (0..2)
+            .map(|b| {
+                let r = [(p[2 * b] - t[2 * b]) as f64, (p[2 * b + 1] - t[2 * b + 1]) as f64];
+                (r[0] * r[0] * 2.0 + 2.0 * r[0] * r[1] * 0.5 + r[1] * r[1]) / 2.0
+            })
+            .sum::<f64>()
+            / 2.0;
+        assert!((vertex - naive).abs() < 1e-7, "{vertex} vs {naive}");
+        // With the identity metric it is L2.
+        let identity = WeightLoss::Vertex
+            .of(predicted.clone(), truth.clone(), Some(&tensor(&[1.0, 0.0, 0.0, 1.0], [2, 2])))
+            .unwrap()
+            .into_scalar::<f32>();
+        let l2 = WeightLoss::L2.of(predicted.clone(), truth.clone(), None).unwrap().into_scalar::<f32>();
+        assert!(WeightLoss::Vertex.of(predicted, truth, None).is_err(), "no metric, no vertex loss");
+        assert!((identity - l2).abs() < 1e-7, "{identity} vs {l2}");
     }
 }

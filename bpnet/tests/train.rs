@@ -240,3 +240,28 @@ fn a_patch_tower_reads_what_the_whole_image_does_not_show() {
     let err = BpTrainer::with_patches(whole_only, &train, None, with, &device).err().unwrap().to_string();
     assert!(err.contains("without a patch tower"), "{err}");
 }
+
+#[test]
+fn the_vertex_loss_needs_a_valid_shape_metric() {
+    let (train, shapes) = renders(8, 1);
+    let device = trainkit::training_device();
+    let k = shapes.len();
+    let config = BpTrainConfig { weight_loss: bpnet::WeightLoss::Vertex, ..tiny(shapes) };
+    let dir = tempfile::tempdir().unwrap();
+    let options = LoopOptions { checkpoint_every: 0, sample_every: 0, ..LoopOptions::new(dir.path(), 2) };
+    let mut bare = BpTrainer::new(config.clone(), &train, None, &device).unwrap();
+    assert!(matches!(bare.run(&options), Err(TrainError::Config(m)) if m.contains("shape metric")));
+    let identity: Vec<f32> = (0..k * k).map(|i| if i % (k + 1) == 0 { 1.0 } else { 0.0 }).collect();
+    let mut asymmetric = identity.clone();
+    asymmetric[1] = 0.5;
+    let mut zero_diagonal = identity.clone();
+    zero_diagonal[0] = 0.0;
+    for bad in [identity[1..].to_vec(), asymmetric, zero_diagonal, vec![f32::NAN; k * k]] {
+        let trainer = BpTrainer::new(config.clone(), &train, None, &device).unwrap();
+        assert!(matches!(trainer.with_shape_metric(&bad), Err(TrainError::Config(_))));
+    }
+    let mut trainer =
+        BpTrainer::new(config, &train, None, &device).unwrap().with_shape_metric(&identity).unwrap();
+    let summary = trainer.run(&options).unwrap();
+    assert!(summary.last_losses[1].is_finite() && summary.last_losses[1] > 0.0, "{summary:?}");
+}

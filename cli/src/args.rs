@@ -396,9 +396,10 @@ pub enum Train {
         /// L_r, the paper's) or `l_r`.
         #[arg(long, default_value = "l_w")]
         loss: String,
-        /// Form of `L_w`: `l2` (`fit`'s), `l1` (the paper's), `smooth-l1` (β = 0.05) or
+        /// Form of `L_w`: `vertex` (the squared vertex error of the weights' error, through the
+        /// rig's shapes: `fit`'s), `l2`, `l1` (the paper's), `smooth-l1` (β = 0.05) or
         /// `smooth-l1:BETA`.
-        #[arg(long, default_value = "l2")]
+        #[arg(long, default_value = "vertex")]
         weight_loss: String,
         /// A held-out dataset of the same rig: after training, report the weight error there
         /// beside the mean pose and the neutral (and write `held-out.json`).

@@ -94,7 +94,7 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
             let train = &ckpt.meta.config["train"];
             assert_eq!(
                 (train["mode"].as_str(), train["weight_loss"].as_str()),
-                (Some("weights"), Some("l2"))
+                (Some("weights"), Some("vertex"))
             );
         } else {
             assert!(ckpt.meta.config["train"]["align_source"].as_bool().unwrap(), "{:?}", ckpt.meta.config);

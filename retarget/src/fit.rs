@@ -55,7 +55,8 @@ pub struct Recipe {
     pub bpnet_steps: u64,
     /// BPNet's loss: `L_w` alone measured best on the real rigs.
     pub bpnet_loss: LossMode,
-    /// The form of `L_w`.
+    /// The form of `L_w`: [`WeightLoss::Vertex`] (the squared vertex error the weights' error
+    /// causes) measured best on the real rigs.
     pub weight_loss: WeightLoss,
     /// Register the source images onto the target's layout before ReenactNet trains.
     pub align_source: bool,
@@ -93,7 +94,7 @@ impl Recipe {
     /// The settings that measured best on ICT-FaceKit → MakeHuman over the evaluation suite:
     /// 64², the demo's widths, 15,000 performance-like poses per dataset, ReenactNet on
     /// jitter-free pairs with the source aligned, 9,000 steps; BPNets on jittered renders with
-    /// an `L2` weight loss, 3,000 steps. About half an hour on 2 cores.
+    /// the vertex weight loss, 3,000 steps. About half an hour on 2 cores.
     pub fn recommended() -> Self {
         Self {
             name: "recommended".into(),
@@ -102,7 +103,7 @@ impl Recipe {
             reenact_steps: Self::REENACT_STEPS,
             bpnet_steps: Self::BPNET_STEPS,
             bpnet_loss: LossMode::Weights,
-            weight_loss: WeightLoss::L2,
+            weight_loss: WeightLoss::Vertex,
             align_source: true,
             poses: PoseMixture::performance(),
             patch: None,

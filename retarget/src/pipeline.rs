@@ -489,8 +489,62 @@ pub fn train_bpnet(
     let rendering = RasterRenderingLoss::new(rig, dataset)?;
     let provider: Option<&dyn RenderingLoss> =
         config.mode.renders().then_some(&rendering as &dyn RenderingLoss);
-    let mut trainer = BpTrainer::new(config, dataset, provider, &device)?;
+    let loss = config.weight_loss;
+    let mut trainer = with_metric_for(BpTrainer::new(config, dataset, provider, &device)?, rig, loss)?;
     Ok(trainer.run(&options)?)
+}
+
+/// The shape metric of [`WeightLoss::Vertex`]: `G_ij` = the mean over `rig`'s vertices of shape
+/// `i`'s offset dotted with shape `j`'s, scaled so the mean of its diagonal is 1 (row-major,
+/// `K × K`). Offsets are each shape at full weight against the neutral.
+pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
+    let k = rig.shape_count();
+    let neutral = rig.neutral();
+    let mut offsets = Vec::with_capacity(k);
+    let mut weights = vec![0.0; k];
+    for i in 0..k {
+        weights[i] = 1.0;
+        let moved = rig.evaluate(&weights)?;
+        weights[i] = 0.0;
+        offsets.push(
+            moved
+                .iter()
+                .zip(neutral)
+                .map(|(m, n)| [m[0] - n[0], m[1] - n[1], m[2] - n[2]])
+                .collect::<Vec<_>>(),
+        );
+    }
+    let v = rig.vertex_count().max(1) as f64;
+    let mut metric = vec![0f64; k * k];
+    for i in 0..k {
+        for j in i..k {
+            let dot: f64 = offsets[i]
+                .iter()
+                .zip(&offsets[j])
+                .map(|(a, b)| (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) as f64)
+                .sum();
+            metric[i * k + j] = dot / v;
+            metric[j * k + i] = dot / v;
+        }
+    }
+    let mean_diagonal = (0..k).map(|i| metric[i * k + i]).sum::<f64>() / k.max(1) as f64;
+    if mean_diagonal.is_nan() || mean_diagonal <= 0.0 {
+        fail!(Settings, "rig {} has no shape that moves a vertex", rig.name());
+    }
+    // A shape that moves nothing would leave its output free: give it a small floor.
+    let floor = 1e-3 * mean_diagonal;
+    for i in 0..k {
+        metric[i * k + i] = metric[i * k + i].max(floor);
+    }
+    Ok(metric.iter().map(|m| (m / mean_diagonal) as f32).collect())
+}
+
+/// `trainer` with `rig`'s [`shape_metric`] when its weight loss is [`WeightLoss::Vertex`].
+fn with_metric_for<'a>(trainer: BpTrainer<'a>, rig: &Rig, loss: WeightLoss) -> Result<BpTrainer<'a>> {
+    Ok(match loss {
+        WeightLoss::Vertex => trainer.with_shape_metric(&shape_metric(rig)?)?,
+        _ => trainer,
+    })
 }
 
 /// [`train_bpnet`] of a network with a patch tower (`config.network.patch_size`): `patches` is
@@ -518,7 +572,9 @@ pub fn train_bpnet_with_patches(
         images: patches,
         rendering: renders.then_some(&patch_rendering as &dyn RenderingLoss),
     };
-    let mut trainer = BpTrainer::with_patches(config, dataset, provider, with, &device)?;
+    let loss = config.weight_loss;
+    let mut trainer =
+        with_metric_for(BpTrainer::with_patches(config, dataset, provider, with, &device)?, rig, loss)?;
     Ok(trainer.run(&options)?)
 }
 
@@ -584,7 +640,9 @@ pub fn train_bpnet_on_mix_with_patches(
     let patches: Vec<&Dataset> = parts.iter().map(|p| p.1).collect();
     let (wholes, patches) = (DatasetMix::new(&wholes)?, DatasetMix::new(&patches)?);
     let with = bpnet::Patches { images: &patches, rendering: None };
-    let mut trainer = BpTrainer::with_patches(config, &wholes, None, with, &trainkit::training_device())?;
+    let loss = config.weight_loss;
+    let trainer = BpTrainer::with_patches(config, &wholes, None, with, &trainkit::training_device())?;
+    let mut trainer = with_metric_for(trainer, rig, loss)?;
     Ok(trainer.run(&options)?)
 }
 
@@ -608,7 +666,9 @@ pub fn train_bpnet_on_mix(
         part.check_rig(rig)?;
     }
     let mix = DatasetMix::new(parts)?;
-    let mut trainer = BpTrainer::new(config, &mix, None, &trainkit::training_device())?;
+    let loss = config.weight_loss;
+    let mut trainer =
+        with_metric_for(BpTrainer::new(config, &mix, None, &trainkit::training_device())?, rig, loss)?;
     Ok(trainer.run(&options)?)
 }
 
@@ -1523,6 +1583,7 @@ pub fn train_networks(
     let bp_dir = |rig: &str, mode: LossMode| models.join(format!("bpnet-{rig}-{}", mode.name()));
     let bp_config = |rig: &Rig, mode: LossMode| {
         let mut config = scale.bpnet_config(rig, mode, seed);
+        // Not `fit`'s vertex form: on this pair it read the reenacted images worse.
         config.weight_loss = WeightLoss::L2;
         config
     };
@@ -1611,5 +1672,45 @@ mod calibration_tests {
         let mut full = vec![1.0, 1.0, 1.0];
         calibrate_to_neutral(&mut full, &neutral);
         assert_eq!(full, [1.0, 1.0, 1.0]);
+    }
+}
+
+#[cfg(test)]
+mod shape_metric_tests {
+    use super::shape_metric;
+
+    #[test]
+    fn the_shape_metric_gives_the_mean_squared_vertex_offset_of_a_residual() {
+        let rig = blendshape::procedural::builtin("ben").unwrap().rig;
+        let k = rig.shape_count();
+        let metric = shape_metric(&rig).unwrap();
+        assert_eq!(metric.len(), k * k);
+        let diagonal = (0..k).map(|i| metric[i * k + i] as f64).sum::<f64>() / k as f64;
+        assert!((diagonal - 1.0).abs() < 1e-5, "mean diagonal {diagonal}");
+        // Naive: r's vertex offsets through the rig, squared and averaged, against rᵀ G r —
+        // both scaled by the same constant, so compare two residuals' ratio.
+        let neutral = rig.neutral().to_vec();
+        let naive = |r: &[f32]| {
+            let moved = rig.evaluate(r).unwrap();
+            moved
+                .iter()
+                .zip(&neutral)
+                .map(|(m, n)| (0..3).map(|c| ((m[c] - n[c]) as f64).powi(2)).sum::<f64>())
+                .sum::<f64>()
+                / neutral.len() as f64
+        };
+        let quadratic = |r: &[f32]| {
+            (0..k).map(|i| (0..k).map(|j| (r[i] * metric[i * k + j] * r[j]) as f64).sum::<f64>()).sum::<f64>()
+        };
+        let a: Vec<f32> = (0..k).map(|i| 0.05 * (i % 5) as f32).collect();
+        let b: Vec<f32> = (0..k).map(|i| if i % 3 == 0 { 0.4 } else { 0.0 }).collect();
+        let (ratio_a, ratio_b) = (naive(&a) / quadratic(&a), naive(&b) / quadratic(&b));
+        assert!(ratio_a > 0.0 && (ratio_a / ratio_b - 1.0).abs() < 1e-3, "{ratio_a} vs {ratio_b}");
+        // A shape that moves much gets more weight than one that moves little.
+        let size = |i: usize| rig.shapes()[i].delta.max_offset();
+        let (big, small) = (0..k).fold((0, 0), |(big, small), i| {
+            (if size(i) > size(big) { i } else { big }, if size(i) < size(small) { i } else { small })
+        });
+        assert!(metric[big * k + big] > metric[small * k + small]);
     }
 }
