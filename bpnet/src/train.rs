@@ -138,6 +138,9 @@ pub enum WeightLoss {
     Vertex,
 }
 
+const NO_SHAPE_METRIC: &str =
+    "the vertex weight loss needs the rig's shape metric (BpTrainer::with_shape_metric)";
+
 impl WeightLoss {
     /// The mean loss of `predicted` against `truth` (`[B, K]`); `metric` is the `[K, K]` shape
     /// metric [`WeightLoss::Vertex`] needs (a configuration error without it).
@@ -158,10 +161,7 @@ impl WeightLoss {
             }
             WeightLoss::Vertex => {
                 let Some(metric) = metric else {
-                    return Err(TrainError::Config(
-                        "the vertex weight loss needs the rig's shape metric (BpTrainer::with_shape_metric)"
-                            .into(),
-                    ));
+                    return Err(TrainError::Config(NO_SHAPE_METRIC.into()));
                 };
                 let k = residual.dims()[1] as f64;
                 (residual.clone().matmul(metric.clone()) * residual).sum_dim(1).mean().div_scalar(k)
@@ -380,6 +380,11 @@ impl<'a> BpTrainer<'a> {
         Ok(self)
     }
 
+    /// How it trains.
+    pub fn train_config(&self) -> &BpTrainConfig {
+        &self.config
+    }
+
     /// The network being trained.
     pub fn model(&self) -> &BpNet {
         self.model.as_ref().expect("model present between steps")
@@ -388,9 +393,7 @@ impl<'a> BpTrainer<'a> {
     /// Trains with `options` (see [`trainkit::train`]).
     pub fn run(&mut self, options: &LoopOptions) -> Result<TrainSummary, TrainError> {
         if self.config.weight_loss == WeightLoss::Vertex && self.metric.is_none() {
-            return Err(TrainError::Config(
-                "the vertex weight loss needs the rig's shape metric (BpTrainer::with_shape_metric)".into(),
-            ));
+            return Err(TrainError::Config(NO_SHAPE_METRIC.into()));
         }
         trainkit::train(self, options)
     }

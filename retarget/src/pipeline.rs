@@ -489,32 +489,25 @@ pub fn train_bpnet(
     let rendering = RasterRenderingLoss::new(rig, dataset)?;
     let provider: Option<&dyn RenderingLoss> =
         config.mode.renders().then_some(&rendering as &dyn RenderingLoss);
-    let loss = config.weight_loss;
-    let mut trainer = with_metric_for(BpTrainer::new(config, dataset, provider, &device)?, rig, loss)?;
+    let mut trainer = with_metric_for(BpTrainer::new(config, dataset, provider, &device)?, rig)?;
     Ok(trainer.run(&options)?)
 }
 
 /// The shape metric of [`WeightLoss::Vertex`]: `G_ij` = the mean over `rig`'s vertices of shape
 /// `i`'s offset dotted with shape `j`'s, scaled so the mean of its diagonal is 1 (row-major,
-/// `K × K`). Offsets are each shape at full weight against the neutral.
+/// `K × K`). Offsets are each shape at full weight against the neutral, as the rig evaluates it.
 pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
-    let k = rig.shape_count();
+    let (k, n) = (rig.shape_count(), rig.vertex_count());
     let neutral = rig.neutral();
-    let mut offsets = Vec::with_capacity(k);
     let mut weights = vec![0.0; k];
-    for i in 0..k {
-        weights[i] = 1.0;
-        let moved = rig.evaluate(&weights)?;
-        weights[i] = 0.0;
-        offsets.push(
-            moved
-                .iter()
-                .zip(neutral)
-                .map(|(m, n)| [m[0] - n[0], m[1] - n[1], m[2] - n[2]])
-                .collect::<Vec<_>>(),
-        );
-    }
-    let v = rig.vertex_count().max(1) as f64;
+    let offsets = (0..k)
+        .map(|i| {
+            weights[i] = 1.0;
+            let moved = rig.evaluate(&weights);
+            weights[i] = 0.0;
+            Ok(moved?.iter().zip(neutral).map(|(m, o)| [m[0] - o[0], m[1] - o[1], m[2] - o[2]]).collect())
+        })
+        .collect::<Result<Vec<Vec<[f32; 3]>>>>()?;
     let mut metric = vec![0f64; k * k];
     for i in 0..k {
         for j in i..k {
@@ -523,8 +516,8 @@ pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
                 .zip(&offsets[j])
                 .map(|(a, b)| (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) as f64)
                 .sum();
-            metric[i * k + j] = dot / v;
-            metric[j * k + i] = dot / v;
+            metric[i * k + j] = dot / n.max(1) as f64;
+            metric[j * k + i] = metric[i * k + j];
         }
     }
     let mean_diagonal = (0..k).map(|i| metric[i * k + i]).sum::<f64>() / k.max(1) as f64;
@@ -540,8 +533,8 @@ pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
 }
 
 /// `trainer` with `rig`'s [`shape_metric`] when its weight loss is [`WeightLoss::Vertex`].
-fn with_metric_for<'a>(trainer: BpTrainer<'a>, rig: &Rig, loss: WeightLoss) -> Result<BpTrainer<'a>> {
-    Ok(match loss {
+fn with_metric_for<'a>(trainer: BpTrainer<'a>, rig: &Rig) -> Result<BpTrainer<'a>> {
+    Ok(match trainer.train_config().weight_loss {
         WeightLoss::Vertex => trainer.with_shape_metric(&shape_metric(rig)?)?,
         _ => trainer,
     })
@@ -572,9 +565,8 @@ pub fn train_bpnet_with_patches(
         images: patches,
         rendering: renders.then_some(&patch_rendering as &dyn RenderingLoss),
     };
-    let loss = config.weight_loss;
     let mut trainer =
-        with_metric_for(BpTrainer::with_patches(config, dataset, provider, with, &device)?, rig, loss)?;
+        with_metric_for(BpTrainer::with_patches(config, dataset, provider, with, &device)?, rig)?;
     Ok(trainer.run(&options)?)
 }
 
@@ -640,9 +632,8 @@ pub fn train_bpnet_on_mix_with_patches(
     let patches: Vec<&Dataset> = parts.iter().map(|p| p.1).collect();
     let (wholes, patches) = (DatasetMix::new(&wholes)?, DatasetMix::new(&patches)?);
     let with = bpnet::Patches { images: &patches, rendering: None };
-    let loss = config.weight_loss;
     let trainer = BpTrainer::with_patches(config, &wholes, None, with, &trainkit::training_device())?;
-    let mut trainer = with_metric_for(trainer, rig, loss)?;
+    let mut trainer = with_metric_for(trainer, rig)?;
     Ok(trainer.run(&options)?)
 }
 
@@ -666,9 +657,8 @@ pub fn train_bpnet_on_mix(
         part.check_rig(rig)?;
     }
     let mix = DatasetMix::new(parts)?;
-    let loss = config.weight_loss;
     let mut trainer =
-        with_metric_for(BpTrainer::new(config, &mix, None, &trainkit::training_device())?, rig, loss)?;
+        with_metric_for(BpTrainer::new(config, &mix, None, &trainkit::training_device())?, rig)?;
     Ok(trainer.run(&options)?)
 }
 
