@@ -185,6 +185,12 @@ pub enum Command {
         jitter: f32,
         #[arg(long)]
         no_shadows: bool,
+        /// Render only this part of the face (`mouth`, `left-eye` or `right-eye`, found from the
+        /// rig as `fit --patch` finds it) through its box's crop camera at `--size`²: with the
+        /// same other flags, frame `i` is a window of the whole-face dataset's frame `i` (for
+        /// `train bpnet --patches`).
+        #[arg(long)]
+        patch: Option<retarget::regions::FacialPart>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -392,6 +398,11 @@ pub enum Train {
         rig: RigSpec,
         #[arg(long)]
         dataset: PathBuf,
+        /// A patch dataset of the same frames (`dataset --patch` with the dataset's other
+        /// flags): the network also reads the patch, and `L_r` renders it through the patch's
+        /// crop camera too. `--test-data` and `eval --ablation` render their frames' patches.
+        #[arg(long)]
+        patches: Option<PathBuf>,
         /// `l_w` (the weight loss alone: `fit`'s, best on the real rigs), `both` (λ_w L_w + λ_r
         /// L_r, the paper's) or `l_r`.
         #[arg(long, default_value = "l_w")]

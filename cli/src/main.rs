@@ -117,7 +117,17 @@ fn train(command: Train) -> Result<()> {
             )?;
             report_training("ReenactNet", &summary);
         }
-        Train::Bpnet { rig, dataset, loss, weight_loss, test_data, lambda_w, lambda_r, run: train_run } => {
+        Train::Bpnet {
+            rig,
+            dataset,
+            patches,
+            loss,
+            weight_loss,
+            test_data,
+            lambda_w,
+            lambda_r,
+            run: train_run,
+        } => {
             let rig = rig.load()?;
             let data = retarget::dataset::Dataset::open(&dataset)?;
             let scale = scale_for(&train_run.quality, data.manifest.view.size)?;
@@ -137,14 +147,22 @@ fn train(command: Train) -> Result<()> {
             if let Some(test) = &test {
                 test.check_rig(&rig)?;
             }
-            let summary = retarget::pipeline::train_bpnet(
-                &rig,
-                &data,
-                config,
-                steps,
-                &train_run.out,
-                &retarget::pipeline::RunOptions { resume: train_run.resume, ..run },
-            )?;
+            let run = retarget::pipeline::RunOptions { resume: train_run.resume, ..run };
+            let summary = match patches.as_deref().map(retarget::dataset::Dataset::open).transpose()? {
+                Some(patches) => {
+                    config.network.patch_size = Some(patches.manifest.view.size);
+                    retarget::pipeline::train_bpnet_with_patches(
+                        &rig,
+                        &data,
+                        &patches,
+                        config,
+                        steps,
+                        &train_run.out,
+                        &run,
+                    )?
+                }
+                None => retarget::pipeline::train_bpnet(&rig, &data, config, steps, &train_run.out, &run)?,
+            };
             report_training("BPNet", &summary);
             if let Some(test) = &test {
                 let report = retarget::pipeline::score_bpnet_held_out(&rig, &data, test, &train_run.out)?;
@@ -414,6 +432,7 @@ fn run(args: Args) -> Result<()> {
             poses,
             jitter,
             no_shadows,
+            patch,
             out,
         } => {
             if !(jitter.is_finite() && (0.0..=retarget::dataset::MAX_JITTER_SCALE).contains(&jitter)) {
@@ -432,7 +451,12 @@ fn run(args: Args) -> Result<()> {
                 None => retarget::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
             };
             let jitter = retarget::dataset::RelativeJitter::default().scaled(jitter);
-            let view = retarget::dataset::View::new(size, !no_shadows).with_jitter(jitter);
+            let mut view = retarget::dataset::View::new(size, !no_shadows);
+            if let Some(part) = patch {
+                let regions = retarget::regions::find_regions(&rig, &view, 3)?;
+                view = regions[part.find(&regions)?].view(&view, size);
+            }
+            let view = view.with_jitter(jitter);
             let options = retarget::dataset::DatasetSpec { frames, seed, view };
             let progress = TerminalBars::sink();
             let bar = trainkit::Reporter::start(&progress, "frames", frames as u64, 0);

@@ -394,7 +394,27 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert_eq!(nets.target_patch_view(), Some(&target_patch));
     let take = root.join("take.csv");
     ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "6", "--seed", "3", "--out", s(&take)]));
-    let result = nets.run(&Animation::read(&take, 30.0).unwrap()).unwrap();
+    let animation = Animation::read(&take, 30.0).unwrap();
+    let result = nets.run(&animation).unwrap();
+    // The cycle is scored in the source's box too: against the take rendered through the
+    // source's patch dataset's view, independently of the retargeter.
+    let (cycle, reference) = (
+        nets.cycle(&animation, &result).unwrap(),
+        nets.cycle_neutral_reference(&animation, &result).unwrap(),
+    );
+    let mut renderer = raster::Renderer::new();
+    let source_view = source_patch.on(&ada);
+    let mut render = |w: &[f32]| source_view.render(&mut renderer, w, None).unwrap();
+    let truth: Vec<Vec<u8>> = (0..6).map(|f| render(animation.frame(f))).collect();
+    let neutral = vec![render(&vec![0.0; ada.shape_count()]); 6];
+    let direct = retarget::pipeline::image_agreement(&truth, &neutral, source_patch.size, None).unwrap();
+    let (Some(patch), Some(patch_reference)) = (cycle.patch, reference.patch) else {
+        panic!("a patch model's cycle is scored on the patch: {cycle:?}")
+    };
+    assert_eq!((patch_reference.mae, patch_reference.ssim), (direct.mae, direct.ssim));
+    assert!(patch_reference.region_mae.unwrap() > 0.0, "the take moves the source's mouth");
+    assert!(patch.region_mae.is_some() && patch.mae.is_finite());
+    assert_ne!(patch.mae, cycle.whole.mae, "the patch is its own view");
     assert_eq!(result.reenacted_patches.map(|p| p.len()), Some(6));
     let retargeted = root.join("retargeted.csv");
     ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&retargeted)]));
@@ -404,6 +424,71 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("scores.json")).unwrap()).unwrap();
     assert_eq!(scores["networks"]["patch"]["view"], target_patch.to_string(), "{scores}");
+    let reported = scores["networks"]["patch"]["cycle"][1]["mae"].as_f64().unwrap();
+    assert!((reported - patch_reference.mae).abs() < 1e-12, "{reported} vs {patch_reference:?}");
+
+    // Step by step: `dataset --patch` renders fit's target patches byte for byte, and a BPNet
+    // trained on them with `L_r` through the crop camera is scored on held-out frames' patches
+    // rendered from the held-out dataset (as a patch dataset of those frames holds them).
+    let patches = root.join("target-patch");
+    let size = recipe.scale.size.to_string();
+    let dataset = |seed: &str, frames: &str, extra: &[&str], out: &Path| {
+        let mut args =
+            vec!["dataset", "--rig", "builtin:ben", "--size", &size, "--seed", seed, "--frames", frames];
+        args.extend_from_slice(extra);
+        args.extend(["--out", s(out)]);
+        ok(&bin(&args))
+    };
+    dataset("1", "64", &["--patch", "mouth"], &patches);
+    let fitted = dir.join("data/target-patch");
+    assert_eq!(open("target-patch").view(), retarget::dataset::Dataset::open(&patches).unwrap().view());
+    for file in ["images.u8", "weights.f32", "params.f32"] {
+        assert!(
+            std::fs::read(patches.join(file)).unwrap() == std::fs::read(fitted.join(file)).unwrap(),
+            "{file}"
+        );
+    }
+    let held_out = root.join("held-out");
+    dataset("9", "6", &[], &held_out);
+    let rendered = retarget::pipeline::patches_of(
+        &ben,
+        &retarget::dataset::Dataset::open(&dir.join("data/target")).unwrap(),
+        &target_patch,
+    )
+    .unwrap();
+    let fitted = retarget::dataset::Dataset::open(&fitted).unwrap();
+    assert_eq!(rendered.len(), 64);
+    assert!(
+        (0..64).step_by(21).all(|i| rendered[i] == fitted.image(i).unwrap()),
+        "patches_of = the patch dataset"
+    );
+    let err = retarget::pipeline::patches_of(&ben, &fitted, &target_patch).unwrap_err();
+    assert!(err.to_string().contains("not a window"), "{err}");
+    let bp = root.join("bp-both");
+    let train = |extra: &[&str]| {
+        let target_data = dir.join("data/target");
+        let mut args = vec!["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&target_data)];
+        args.extend_from_slice(&["--loss", "both", "--quality", "tiny", "--steps", "3"]);
+        args.extend_from_slice(extra);
+        args.extend(["--test-data", s(&held_out), "--out", s(&bp)]);
+        bin(&args)
+    };
+    let stderr = failure(&train(&["--patches", s(&held_out)]));
+    assert!(stderr.contains("not windows") || stderr.contains("not a patch"), "{stderr}");
+    let stdout = ok(&train(&["--patches", s(&patches)]));
+    assert!(stdout.contains("held-out weight MAE on 6 images"), "{stdout}");
+    let ablation = root.join("ablation");
+    let checkpoint = bp.join("checkpoint.ckpt");
+    let mut args = vec!["eval", "--model", s(&dir), "--animation", s(&take), "--ablation", s(&checkpoint)];
+    args.extend(["--test-data", s(&held_out), "--out", s(&ablation)]);
+    let stdout = ok(&bin(&args));
+    assert!(stdout.contains("in its patch PSNR"), "{stdout}");
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ablation.join("scores.json")).unwrap()).unwrap();
+    let row = &scores["networks"]["ablation"][0];
+    assert_eq!(row["loss"], "both", "{row}");
+    let (whole, patch) = (row["renders"]["psnr"].as_f64().unwrap(), row["patch"]["psnr"].as_f64().unwrap());
+    assert!(whole.is_finite() && patch.is_finite() && whole != patch, "{row}");
 
     // Again: everything is found done. Without the patch: the ReenactNet's settings disagree,
     // and the bundle is left as it was.

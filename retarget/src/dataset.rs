@@ -926,6 +926,11 @@ impl Dataset {
         self.manifest.view
     }
 
+    /// The folder it was opened from.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
     /// Errors unless the dataset was rendered from exactly `rig`.
     pub fn check_rig(&self, rig: &Rig) -> Result<()> {
         let hash = rig_hash(rig);

@@ -127,7 +127,11 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                 ),
                 reenactment_region: n.reenactment.and_then(|[r, z]| Some((r.region_mae?, z.region_mae?))),
                 retarget_fps: n.retarget_fps,
-                ablation: n.ablation.iter().map(|(m, a)| (m.clone(), a.psnr, a.ssim)).collect(),
+                ablation: n
+                    .ablation
+                    .iter()
+                    .map(|a| (a.loss.clone(), a.renders.psnr, a.renders.ssim))
+                    .collect(),
                 stage_seconds,
                 losses: t.losses,
             };

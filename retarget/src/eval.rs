@@ -299,9 +299,21 @@ pub struct NetworkEval {
     /// The shared latent on the same frames of both rigs, where the ground truth is known.
     pub latent: Option<crate::pipeline::LatentAgreement>,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
-    pub ablation: Vec<(String, Agreement)>,
+    pub ablation: Vec<Ablation>,
     /// Neutral in, neutral out: the networks on the rigs' rest poses.
     pub neutral: crate::pipeline::NeutralCheck,
+}
+
+/// One BPNet of the loss ablation ([`NetworkEval::ablation`]), on a held-out target dataset.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Ablation {
+    /// The loss it was trained with.
+    pub loss: String,
+    /// Its predictions re-rendered with each sample's rendering parameters, against the
+    /// held-out renders.
+    pub renders: Agreement,
+    /// The same in its patch view, for a BPNet that reads a patch.
+    pub patch: Option<Agreement>,
 }
 
 /// The patch a target BPNet reads beside each image ([`NetworkEval::patch`]).
@@ -312,6 +324,10 @@ pub struct PatchEval {
     /// `[the patch branch's reenacted patches, the target's neutral patch]` against the truth's
     /// patches, where the ground truth is known.
     pub reenactment: Option<[Agreement; 2]>,
+    /// The cycle in the source's box of the region, at the patch's resolution: `[the returned
+    /// weights' patches, the source's neutral patch]` against the source's patches (region MAE
+    /// where they differ from the neutral patch), when there is a source BPNet.
+    pub cycle: Option<[Agreement; 2]>,
 }
 
 /// [`ImageAgreement`] as reports store it.
@@ -471,7 +487,10 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         }
         let result = nets.run(animation)?;
         let (cycle, cycle_neutral) = match &nets.source_bpnet {
-            Some(_) => (Some(nets.cycle(&result)?), Some(nets.cycle_neutral_reference(&result)?)),
+            Some(_) => (
+                Some(nets.cycle(animation, &result)?),
+                Some(nets.cycle_neutral_reference(animation, &result)?),
+            ),
             None => (None, None),
         };
         let ablation = ablation(target, models)?;
@@ -480,8 +499,14 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         let truth_patches = truth.as_ref().map(|t| nets.render_target_patches(t)).transpose()?.flatten();
         let neutral_check = nets.neutral_check()?;
         let (mut reenactment, mut latent) = (None, None);
-        let mut patch =
-            nets.target_patch_view().map(|v| PatchEval { view: v.to_string(), reenactment: None });
+        let mut patch = nets.target_patch_view().map(|v| PatchEval {
+            view: v.to_string(),
+            reenactment: None,
+            cycle: match (cycle.and_then(|c| c.patch), cycle_neutral.and_then(|c| c.patch)) {
+                (Some(ours), Some(neutral)) => Some([Agreement::from(ours), Agreement::from(neutral)]),
+                _ => None,
+            },
+        });
         if let (Some(p), Some(truth_patches)) = (&mut patch, &truth_patches) {
             p.reenactment = nets
                 .patch_reenactment_against_truth(&result, truth_patches)?
@@ -515,8 +540,8 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         network_images = Some(rows);
         networks = Some(NetworkEval {
             image_size: nets.reenactor.image_size(),
-            cycle: cycle.map(Agreement::from),
-            cycle_neutral: cycle_neutral.map(Agreement::from),
+            cycle: cycle.map(|c| Agreement::from(c.whole)),
+            cycle_neutral: cycle_neutral.map(|c| Agreement::from(c.whole)),
             retarget_fps: result.frames_per_second,
             reenactment,
             patch,
@@ -579,8 +604,9 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
 }
 
 /// Each ablation BPNet's predictions on the held-out renders, re-rendered with each sample's
-/// own rendering parameters, against those renders.
-fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreement)>> {
+/// own rendering parameters, against those renders; a BPNet that reads a patch also in its
+/// patch view (the held-out frames' patches rendered through it, [`crate::pipeline::patches_of`]).
+fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
     if models.ablation.is_empty() {
         return Ok(Vec::new());
     }
@@ -604,14 +630,39 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<(String, Agreeme
                 data.manifest.view.size
             );
         }
-        let predicted = NetworkRetargeter::predict(&predictor, &truth, None)?;
+        let patch_view = match predictor.trained_patch_view().filter(|_| predictor.patch_size().is_some()) {
+            Some(view) => {
+                Some(view.parse::<crate::dataset::View>().with_context(|| format!("{}", path.display()))?)
+            }
+            None if predictor.patch_size().is_some() => {
+                fail!(Mismatch, "{} reads patches of an unrecorded view", path.display())
+            }
+            None => None,
+        };
+        let truth_patches = patch_view
+            .map(|view| crate::pipeline::patches_of(target, &data, &view))
+            .transpose()
+            .with_context(|| format!("the patches {} reads", path.display()))?;
+        let predicted = NetworkRetargeter::predict(&predictor, &truth, truth_patches.as_deref())?;
         let renders: Vec<Vec<u8>> = predicted
             .par_iter()
             .enumerate()
             .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
             .collect::<Result<_, trainkit::TrainError>>()?;
-        let agreement = image_agreement(&renders, &truth, data.manifest.view.size, None)?;
-        rows.push((predictor.config.mode.name().to_string(), agreement.into()));
+        let renders = image_agreement(&renders, &truth, data.manifest.view.size, None)?.into();
+        let patch = match (patch_view, &truth_patches) {
+            (Some(view), Some(truth_patches)) => {
+                let on = view.on(target);
+                let returned: Vec<Vec<u8>> = predicted
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, w)| crate::pipeline::render_in(&on, w, Some(&data.params(i)?)))
+                    .collect::<Result<_>>()?;
+                Some(image_agreement(&returned, truth_patches, view.size, None)?.into())
+            }
+            _ => None,
+        };
+        rows.push(Ablation { loss: predictor.config.mode.name().to_string(), renders, patch });
     }
     Ok(rows)
 }

@@ -828,10 +828,56 @@ pub fn score_bpnet_held_out(
     dir: &Path,
 ) -> Result<bpnet::HeldOut> {
     test.check_rig(rig)?;
-    let predictor = load_bpnet(&dir.join("checkpoint.ckpt"), rig)?;
-    let report = bpnet::held_out(&predictor, test, None, &bpnet::mean_weights(train)?)?;
+    let path = dir.join("checkpoint.ckpt");
+    let predictor = load_bpnet(&path, rig)?;
+    let patches = patches_for(&predictor, rig, test, &path)?
+        .map(|p| trainkit::InMemoryImages::new(predictor.patch_size().unwrap_or(0), p))
+        .transpose()?;
+    let patches = patches.as_ref().map(|p| p as &dyn ImageSet);
+    let report = bpnet::held_out(&predictor, test, patches, &bpnet::mean_weights(train)?)?;
     atomicfile::write(&dir.join("held-out.json"), &serde_json::to_vec_pretty(&report)?)?;
     Ok(report)
+}
+
+/// `dataset`'s frames of `rig` rendered through `patch_view`, each under its own rendering
+/// parameters: the patches a patch dataset of the same frames would hold. `patch_view` must be a
+/// window of the dataset's view (its jitter aside: the parameters are the dataset's).
+pub fn patches_of(rig: &Rig, dataset: &Dataset, patch_view: &View) -> Result<Vec<Vec<u8>>> {
+    dataset.check_rig(rig)?;
+    let whole = dataset.view();
+    let patch = View { jitter: whole.jitter, ..*patch_view };
+    if patch.window.is_none() || (View { size: whole.size, ..patch.whole() }) != whole {
+        fail!(
+            Mismatch,
+            "the patch {patch_view} is not a window of the view of {} ({whole})",
+            dataset.dir().display()
+        );
+    }
+    let view = patch.on(rig);
+    (0..dataset.manifest.frames)
+        .into_par_iter()
+        .map(|i| render_in(&view, &dataset.weights(i)?, Some(&dataset.params(i)?)))
+        .collect()
+}
+
+/// The patches a patch BPNet reads beside `dataset`'s frames ([`patches_of`] through the patch
+/// view it was trained on); `None` for a BPNet without a patch tower.
+fn patches_for(
+    predictor: &WeightPredictor,
+    rig: &Rig,
+    dataset: &Dataset,
+    path: &Path,
+) -> Result<Option<Vec<Vec<u8>>>> {
+    if predictor.patch_size().is_none() {
+        return Ok(None);
+    }
+    let Some(view) = predictor.trained_patch_view() else {
+        fail!(Mismatch, "{} reads patches of an unrecorded view", path.display())
+    };
+    let view = view.parse::<View>().with_context(|| format!("{}", path.display()))?;
+    Ok(Some(
+        patches_of(rig, dataset, &view).with_context(|| format!("the patches {} reads", path.display()))?,
+    ))
 }
 
 /// Loads a BPNet checkpoint and checks it predicts `rig`'s shapes; errors name the file.
@@ -884,6 +930,9 @@ pub struct NetworkRetargeter<'a> {
     /// The region patch the target BPNet reads beside each image, drawn by ReenactNet's patch
     /// branch (`None`: the image only).
     target_patch_view: Option<RigView<'a>>,
+    /// The source's box of the same region, the patch branch's source view (with
+    /// `target_patch_view`): where the cycle is also scored at the patch's resolution.
+    source_patch_view: Option<RigView<'a>>,
 }
 
 /// What [`NetworkRetargeter::run`] produced.
@@ -985,6 +1034,15 @@ impl<'a> NetworkRetargeter<'a> {
                 fail!(Mismatch, "{} reads patches of an unrecorded view", target_bpnet_path.display())
             }
         };
+        let source_patch_view = match (&target_patch_view, reenactor.trained_patch_views()[0]) {
+            (None, _) => None,
+            (Some(_), Some(patch)) => {
+                Some(patch.parse::<View>().with_context(|| format!("{}", reenact.display()))?.on(source))
+            }
+            (Some(_), None) => {
+                fail!(Mismatch, "{} draws a target patch but records no source patch view", reenact.display())
+            }
+        };
         let (source_view, target_view) = (view.on(source), view.on(target));
         Ok(Self {
             source,
@@ -997,6 +1055,7 @@ impl<'a> NetworkRetargeter<'a> {
             source_view,
             target_view,
             target_patch_view,
+            source_patch_view,
         })
     }
 
@@ -1036,8 +1095,7 @@ impl<'a> NetworkRetargeter<'a> {
     /// for a BPNet without a patch tower).
     pub fn render_target_patches(&self, animation: &Animation) -> Result<Option<Vec<Vec<u8>>>> {
         let Some(view) = &self.target_patch_view else { return Ok(None) };
-        let frames: Vec<Vec<f32>> =
-            (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
+        let frames = frames_of(animation);
         Ok(Some(Self::render_all(&frames, view)?))
     }
 
@@ -1053,8 +1111,7 @@ impl<'a> NetworkRetargeter<'a> {
             );
         }
         let started = std::time::Instant::now();
-        let frames: Vec<Vec<f32>> =
-            (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
+        let frames = frames_of(animation);
         let source_images = Self::render_all(&frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
         let reenacted_patches = self.reenact_patches(&source_images)?;
@@ -1077,14 +1134,15 @@ impl<'a> NetworkRetargeter<'a> {
 
     /// Target renders of a target animation in the retargeting view.
     pub fn render_target(&self, animation: &Animation) -> Result<Vec<Vec<u8>>> {
-        let frames: Vec<Vec<f32>> =
-            (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect();
+        let frames = frames_of(animation);
         Self::render_all(&frames, &self.target_view)
     }
 
     /// Cycle consistency source → target → source: MAE and SSIM (Wang 2004) of the source renders
-    /// against the renders of the weights that come back, averaged over frames.
-    pub fn cycle(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
+    /// of `animation` (`forward` is [`Self::run`] of it) against the renders of the weights that
+    /// come back, averaged over frames; region MAE where the source's expression shows. For a
+    /// patch model also in the source's patch view, at the patch's resolution.
+    pub fn cycle(&self, animation: &Animation, forward: &NetworkResult) -> Result<Cycle> {
         let Some(source_bp) = &self.source_bpnet else {
             fail!(Settings, "the cycle needs a BPNet for the source rig")
         };
@@ -1092,25 +1150,53 @@ impl<'a> NetworkRetargeter<'a> {
         let back = self.translate(&target_images, Identity::Source)?;
         let weights = Self::predict(source_bp, &back, None)?;
         let returned = Self::render_all(&weights, &self.source_view)?;
-        let regions = self.expression_regions(&forward.source_images)?;
-        image_agreement(&forward.source_images, &returned, self.reenactor.image_size(), Some(&regions))
+        let whole =
+            self.agreement_where_source_moves(&forward.source_images, &returned, &self.source_view)?;
+        let patch = match &self.source_patch_view {
+            Some(view) => {
+                let truth = Self::render_all(&frames_of(animation), view)?;
+                Some(self.agreement_where_source_moves(&truth, &Self::render_all(&weights, view)?, view)?)
+            }
+            None => None,
+        };
+        Ok(Cycle { whole, patch })
     }
 
-    fn expression_regions(&self, images: &[Vec<u8>]) -> Result<Vec<Vec<bool>>> {
-        Ok(differs_from(images, &Self::neutral_render(&self.source_view)?))
+    /// `returned` against the source's `renders` in `view`, region MAE where the renders differ
+    /// from the source's neutral render in that view.
+    fn agreement_where_source_moves(
+        &self,
+        renders: &[Vec<u8>],
+        returned: &[Vec<u8>],
+        view: &RigView,
+    ) -> Result<ImageAgreement> {
+        let regions = differs_from(renders, &Self::neutral_render(view)?);
+        image_agreement(renders, returned, view.view().size, Some(&regions))
     }
 
     fn neutral_render(view: &RigView) -> Result<Vec<u8>> {
         render_in(view, &vec![0.0; view.rig().shape_count()], None)
     }
 
-    /// The cycle's reference: the source renders against the source rig's neutral render, the
-    /// score a cycle that always came back to the neutral would get (a collapsed BPNet scores
-    /// near it).
-    pub fn cycle_neutral_reference(&self, forward: &NetworkResult) -> Result<ImageAgreement> {
-        let neutrals = vec![Self::neutral_render(&self.source_view)?; forward.source_images.len()];
-        let regions = self.expression_regions(&forward.source_images)?;
-        image_agreement(&forward.source_images, &neutrals, self.reenactor.image_size(), Some(&regions))
+    /// The cycle's reference ([`Self::cycle`]'s figures for a cycle that always came back to the
+    /// neutral pose; a collapsed BPNet scores near it).
+    pub fn cycle_neutral_reference(&self, animation: &Animation, forward: &NetworkResult) -> Result<Cycle> {
+        let neutrals = |view: &RigView| {
+            Ok::<_, crate::Error>(vec![Self::neutral_render(view)?; forward.source_images.len()])
+        };
+        let whole = self.agreement_where_source_moves(
+            &forward.source_images,
+            &neutrals(&self.source_view)?,
+            &self.source_view,
+        )?;
+        let patch = match &self.source_patch_view {
+            Some(view) => {
+                let truth = Self::render_all(&frames_of(animation), view)?;
+                Some(self.agreement_where_source_moves(&truth, &neutrals(view)?, view)?)
+            }
+            None => None,
+        };
+        Ok(Cycle { whole, patch })
     }
 
     /// ReenactNet alone, where the target's ground truth is known: the reenacted images
@@ -1401,6 +1487,20 @@ fn differs_from(images: &[Vec<u8>], neutral: &[u8]) -> Vec<Vec<bool>> {
                 .collect()
         })
         .collect()
+}
+
+/// What [`NetworkRetargeter::cycle`] measures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cycle {
+    /// On the whole face, in the retargeting view.
+    pub whole: ImageAgreement,
+    /// In the source's patch view, for a patch model.
+    pub patch: Option<ImageAgreement>,
+}
+
+/// An animation's frames as weight vectors.
+fn frames_of(animation: &Animation) -> Vec<Vec<f32>> {
+    (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect()
 }
 
 /// Frame-averaged agreement of paired RGB byte images (data range 1).

@@ -379,6 +379,17 @@ fn report_markdown(
                     neutral.ssim
                 ));
             }
+            if let Some([ours, neutral]) = p.cycle {
+                md.push_str(&format!(
+                    "- The cycle in the source's box of the same region, at the patch's resolution: MAE where \
+                     the expression shows {:.4} (a cycle that returned the neutral pose: {:.4}), SSIM {:.3} \
+                     ({:.3}).\n",
+                    ours.region_mae.unwrap_or(f64::NAN),
+                    neutral.region_mae.unwrap_or(f64::NAN),
+                    ours.ssim,
+                    neutral.ssim
+                ));
+            }
         }
         match (n.cycle, n.cycle_neutral) {
             (Some(c), Some(z)) => {
@@ -432,11 +443,23 @@ fn report_markdown(
             z.bpnet_mean, z.bpnet_max.0, z.bpnet_max.1, z.ours_mean, z.ours_max.0, z.ours_max.1, z.reenacted_mae
         ));
         if !n.ablation.is_empty() {
-            md.push_str(
-                "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM | MAE |\n|---|---|---|---|\n",
-            );
-            for (mode, a) in &n.ablation {
-                md.push_str(&format!("| {mode} | {:.2} | {:.4} | {:.4} |\n", a.psnr, a.ssim, a.mae));
+            let patches = n.ablation.iter().any(|a| a.patch.is_some());
+            md.push_str(if patches {
+                "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM | MAE | \
+                 patch PSNR (dB) | patch SSIM | patch MAE |\n|---|---|---|---|---|---|---|\n"
+            } else {
+                "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM | MAE |\n|---|---|---|---|\n"
+            });
+            for a in &n.ablation {
+                let r = a.renders;
+                md.push_str(&format!("| {} | {:.2} | {:.4} | {:.4} |", a.loss, r.psnr, r.ssim, r.mae));
+                match (patches, a.patch) {
+                    (true, Some(p)) => {
+                        md.push_str(&format!(" {:.2} | {:.4} | {:.4} |\n", p.psnr, p.ssim, p.mae))
+                    }
+                    (true, None) => md.push_str(" – | – | – |\n"),
+                    (false, _) => md.push('\n'),
+                }
             }
             md.push_str(
                 "\nPaper (Man B, 128²): L_r only 34.41 dB / 0.966, L_w only 37.66 / 0.973, both 38.65 / 0.977.\n",
@@ -503,6 +526,13 @@ pub fn text_summary(ev: &Evaluation, truth: Option<&GroundTruth>) -> String {
             ));
         }
     }
+    if let Some([c, z]) = n.patch.as_ref().and_then(|p| p.cycle) {
+        out.push_str(&format!(
+            "  in the source's patch, where the expression shows: cycle MAE {:.4}, neutral-pose reference {:.4}\n",
+            c.region_mae.unwrap_or(f64::NAN),
+            z.region_mae.unwrap_or(f64::NAN)
+        ));
+    }
     if let Some([r, z]) = n.reenactment {
         out.push_str(&format!(
             "ReenactNet alone against the ground-truth target renders, where the expression shows: MAE {:.4}, \
@@ -517,8 +547,15 @@ pub fn text_summary(ev: &Evaluation, truth: Option<&GroundTruth>) -> String {
          chain on the source's neutral {:.4} (max {:.3} {})\nretarget {:.1} frames/s\n",
         z.bpnet_mean, z.bpnet_max.0, z.bpnet_max.1, z.ours_mean, z.ours_max.0, z.ours_max.1, n.retarget_fps
     ));
-    for (mode, a) in &n.ablation {
-        out.push_str(&format!("BPNet ablation {mode:>5}: PSNR {:.2} dB, SSIM {:.4}\n", a.psnr, a.ssim));
+    for a in &n.ablation {
+        out.push_str(&format!(
+            "BPNet ablation {:>5}: PSNR {:.2} dB, SSIM {:.4}",
+            a.loss, a.renders.psnr, a.renders.ssim
+        ));
+        if let Some(p) = a.patch {
+            out.push_str(&format!("; in its patch PSNR {:.2} dB, SSIM {:.4}", p.psnr, p.ssim));
+        }
+        out.push('\n');
     }
     out
 }
