@@ -479,16 +479,25 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert!(stdout.contains("held-out weight MAE on 6 images"), "{stdout}");
     let ablation = root.join("ablation");
     let checkpoint = bp.join("checkpoint.ckpt");
+    // Beside a BPNet of the whole face, which is scored in the patch BPNet's view too.
+    let whole_face = root.join("bp-whole");
+    let target_data = dir.join("data/target");
+    let mut args = vec!["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&target_data)];
+    args.extend(["--quality", "tiny", "--steps", "3", "--out", s(&whole_face)]);
+    ok(&bin(&args));
+    let whole_face = whole_face.join("checkpoint.ckpt");
     let mut args = vec!["eval", "--model", s(&dir), "--animation", s(&take), "--ablation", s(&checkpoint)];
-    args.extend(["--test-data", s(&held_out), "--out", s(&ablation)]);
+    args.extend(["--ablation", s(&whole_face), "--test-data", s(&held_out), "--out", s(&ablation)]);
     let stdout = ok(&bin(&args));
-    assert!(stdout.contains("in its patch PSNR"), "{stdout}");
+    assert!(stdout.contains("in the patch PSNR"), "{stdout}");
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(ablation.join("scores.json")).unwrap()).unwrap();
-    let row = &scores["networks"]["ablation"][0];
-    assert_eq!(row["loss"], "both", "{row}");
-    let (whole, patch) = (row["renders"]["psnr"].as_f64().unwrap(), row["patch"]["psnr"].as_f64().unwrap());
-    assert!(whole.is_finite() && patch.is_finite() && whole != patch, "{row}");
+    let rows = &scores["networks"]["ablation"];
+    assert_eq!((&rows[0]["loss"], &rows[0]["reads_patch"]), (&"both".into(), &true.into()), "{rows}");
+    let (whole, patch) =
+        (rows[0]["renders"]["psnr"].as_f64().unwrap(), rows[0]["patch"]["psnr"].as_f64().unwrap());
+    assert!(whole.is_finite() && patch.is_finite() && whole != patch, "{rows}");
+    assert!(rows[1]["patch"]["psnr"].as_f64().unwrap().is_finite(), "{rows}");
 
     // Again: everything is found done. Without the patch: the ReenactNet's settings disagree,
     // and the bundle is left as it was.

@@ -309,10 +309,15 @@ pub struct NetworkEval {
 pub struct Ablation {
     /// The loss it was trained with.
     pub loss: String,
+    /// Whether it reads a patch beside the face.
+    pub reads_patch: bool,
+    /// Its checkpoint.
+    pub checkpoint: std::path::PathBuf,
     /// Its predictions re-rendered with each sample's rendering parameters, against the
     /// held-out renders.
     pub renders: Agreement,
-    /// The same in its patch view, for a BPNet that reads a patch.
+    /// The same in a patch view (its own, or for a BPNet of the whole face the first patch
+    /// BPNet's), when a BPNet of the ablation reads a patch.
     pub patch: Option<Agreement>,
 }
 
@@ -604,8 +609,10 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
 }
 
 /// Each ablation BPNet's predictions on the held-out renders, re-rendered with each sample's
-/// own rendering parameters, against those renders; a BPNet that reads a patch also in its
-/// patch view (the held-out frames' patches rendered through it, [`crate::pipeline::patches_of`]).
+/// own rendering parameters, against those renders. When a BPNet of the ablation reads a patch,
+/// every row is also scored in a patch view — its own, or for a BPNet of the whole face the
+/// first patch BPNet's, so both kinds compare on one region — against the held-out frames'
+/// patches rendered through it ([`crate::pipeline::patches_of`]).
 fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
     if models.ablation.is_empty() {
         return Ok(Vec::new());
@@ -617,7 +624,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
     let provider = RasterRenderingLoss::new(target, &data)
         .with_context(|| format!("held-out dataset {} vs target rig {}", test.display(), target.name()))?;
     let truth: Vec<Vec<u8>> = (0..data.manifest.frames).map(|i| data.image(i)).collect::<Result<_>>()?;
-    let mut rows = Vec::new();
+    let mut predictors = Vec::new();
     for path in &models.ablation {
         let predictor = crate::pipeline::load_bpnet(path, target)?;
         if predictor.image_size() != data.manifest.view.size {
@@ -630,27 +637,35 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
                 data.manifest.view.size
             );
         }
-        let patch_view = match predictor.trained_patch_view().filter(|_| predictor.patch_size().is_some()) {
-            Some(view) => {
+        let patch_view = match (predictor.patch_size(), predictor.trained_patch_view()) {
+            (None, _) => None,
+            (Some(_), Some(view)) => {
                 Some(view.parse::<crate::dataset::View>().with_context(|| format!("{}", path.display()))?)
             }
-            None if predictor.patch_size().is_some() => {
-                fail!(Mismatch, "{} reads patches of an unrecorded view", path.display())
-            }
-            None => None,
+            (Some(_), None) => fail!(Mismatch, "{} reads patches of an unrecorded view", path.display()),
         };
-        let truth_patches = patch_view
-            .map(|view| crate::pipeline::patches_of(target, &data, &view))
-            .transpose()
-            .with_context(|| format!("the patches {} reads", path.display()))?;
-        let predicted = NetworkRetargeter::predict(&predictor, &truth, truth_patches.as_deref())?;
+        predictors.push((path, predictor, patch_view));
+    }
+    let shared_view = predictors.iter().find_map(|p| p.2);
+    let mut patches: Vec<(crate::dataset::View, Vec<Vec<u8>>)> = Vec::new();
+    let mut rows = Vec::new();
+    for (path, predictor, own_view) in predictors {
+        let scored_in = own_view.or(shared_view);
+        if let Some(view) = scored_in.filter(|v| !patches.iter().any(|(w, _)| w == v)) {
+            let rendered = crate::pipeline::patches_of(target, &data, &view)
+                .with_context(|| format!("the patches {} is scored on", path.display()))?;
+            patches.push((view, rendered));
+        }
+        let truth_patches = scored_in.and_then(|v| patches.iter().find(|(w, _)| *w == v)).map(|p| &p.1);
+        let read = own_view.and(truth_patches).map(Vec::as_slice);
+        let predicted = NetworkRetargeter::predict(&predictor, &truth, read)?;
         let renders: Vec<Vec<u8>> = predicted
             .par_iter()
             .enumerate()
             .map(|(i, w)| Ok(provider.preview(i, w)?.expect("the raster provider always draws")))
             .collect::<Result<_, trainkit::TrainError>>()?;
         let renders = image_agreement(&renders, &truth, data.manifest.view.size, None)?.into();
-        let patch = match (patch_view, &truth_patches) {
+        let patch = match (scored_in, truth_patches) {
             (Some(view), Some(truth_patches)) => {
                 let on = view.on(target);
                 let returned: Vec<Vec<u8>> = predicted
@@ -662,7 +677,13 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
             }
             _ => None,
         };
-        rows.push(Ablation { loss: predictor.config.mode.name().to_string(), renders, patch });
+        rows.push(Ablation {
+            loss: predictor.config.mode.name().to_string(),
+            reads_patch: own_view.is_some(),
+            checkpoint: path.clone(),
+            renders,
+            patch,
+        });
     }
     Ok(rows)
 }

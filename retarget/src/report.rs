@@ -445,14 +445,19 @@ fn report_markdown(
         if !n.ablation.is_empty() {
             let patches = n.ablation.iter().any(|a| a.patch.is_some());
             md.push_str(if patches {
-                "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM | MAE | \
-                 patch PSNR (dB) | patch SSIM | patch MAE |\n|---|---|---|---|---|---|---|\n"
+                "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | reads | PSNR (dB) | SSIM | \
+                 MAE | patch PSNR (dB) | patch SSIM | patch MAE |\n|---|---|---|---|---|---|---|---|\n"
             } else {
                 "\n### BPNet loss ablation (held-out target renders)\n\n| training loss | PSNR (dB) | SSIM | MAE |\n|---|---|---|---|\n"
             });
             for a in &n.ablation {
                 let r = a.renders;
-                md.push_str(&format!("| {} | {:.2} | {:.4} | {:.4} |", a.loss, r.psnr, r.ssim, r.mae));
+                let reads = match (patches, a.reads_patch) {
+                    (false, _) => String::new(),
+                    (true, true) => " face and patch |".into(),
+                    (true, false) => " face |".into(),
+                };
+                md.push_str(&format!("| {} |{reads} {:.2} | {:.4} | {:.4} |", a.loss, r.psnr, r.ssim, r.mae));
                 match (patches, a.patch) {
                     (true, Some(p)) => {
                         md.push_str(&format!(" {:.2} | {:.4} | {:.4} |\n", p.psnr, p.ssim, p.mae))
@@ -553,7 +558,11 @@ pub fn text_summary(ev: &Evaluation, truth: Option<&GroundTruth>) -> String {
             a.loss, a.renders.psnr, a.renders.ssim
         ));
         if let Some(p) = a.patch {
-            out.push_str(&format!("; in its patch PSNR {:.2} dB, SSIM {:.4}", p.psnr, p.ssim));
+            let reads = if a.reads_patch { "face and patch" } else { "face" };
+            out.push_str(&format!(
+                "; in the patch PSNR {:.2} dB, SSIM {:.4} (reads the {reads})",
+                p.psnr, p.ssim
+            ));
         }
         out.push('\n');
     }
