@@ -637,13 +637,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
                 data.manifest.view.size
             );
         }
-        let patch_view = match (predictor.patch_size(), predictor.trained_patch_view()) {
-            (None, _) => None,
-            (Some(_), Some(view)) => {
-                Some(view.parse::<crate::dataset::View>().with_context(|| format!("{}", path.display()))?)
-            }
-            (Some(_), None) => fail!(Mismatch, "{} reads patches of an unrecorded view", path.display()),
-        };
+        let patch_view = crate::pipeline::patch_view_of(&predictor, path)?;
         predictors.push((path, predictor, patch_view));
     }
     let shared_view = predictors.iter().find_map(|p| p.2);

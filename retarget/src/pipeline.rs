@@ -860,6 +860,18 @@ pub fn patches_of(rig: &Rig, dataset: &Dataset, patch_view: &View) -> Result<Vec
         .collect()
 }
 
+/// The patch view a BPNet (loaded from `path`) reads beside each image; `None` for a BPNet
+/// without a patch tower.
+pub(crate) fn patch_view_of(predictor: &WeightPredictor, path: &Path) -> Result<Option<View>> {
+    match (predictor.patch_size(), predictor.trained_patch_view()) {
+        (None, _) => Ok(None),
+        (Some(_), Some(view)) => {
+            Ok(Some(view.parse::<View>().with_context(|| format!("{}", path.display()))?))
+        }
+        (Some(_), None) => fail!(Mismatch, "{} reads patches of an unrecorded view", path.display()),
+    }
+}
+
 /// The patches a patch BPNet reads beside `dataset`'s frames ([`patches_of`] through the patch
 /// view it was trained on); `None` for a BPNet without a patch tower.
 fn patches_for(
@@ -868,13 +880,7 @@ fn patches_for(
     dataset: &Dataset,
     path: &Path,
 ) -> Result<Option<Vec<Vec<u8>>>> {
-    if predictor.patch_size().is_none() {
-        return Ok(None);
-    }
-    let Some(view) = predictor.trained_patch_view() else {
-        fail!(Mismatch, "{} reads patches of an unrecorded view", path.display())
-    };
-    let view = view.parse::<View>().with_context(|| format!("{}", path.display()))?;
+    let Some(view) = patch_view_of(predictor, path)? else { return Ok(None) };
     Ok(Some(
         patches_of(rig, dataset, &view).with_context(|| format!("the patches {} reads", path.display()))?,
     ))
@@ -1011,10 +1017,10 @@ impl<'a> NetworkRetargeter<'a> {
             None => None,
         };
         // A BPNet that reads a patch reads the one ReenactNet's patch branch draws.
-        let target_patch_view = match (target_bpnet.trained_patch_view(), target_bpnet.patch_size()) {
-            (_, None) => None,
-            (Some(patch), Some(_)) => {
-                if reenactor.trained_patch_views()[1] != Some(patch) {
+        let target_patch_view = match patch_view_of(&target_bpnet, target_bpnet_path)? {
+            None => None,
+            Some(patch) => {
+                if reenactor.trained_patch_views()[1] != target_bpnet.trained_patch_view() {
                     fail!(
                         Mismatch,
                         "{} reads the patch {patch}, the ReenactNet {} draws {}",
@@ -1023,15 +1029,7 @@ impl<'a> NetworkRetargeter<'a> {
                         reenactor.trained_patch_views()[1].unwrap_or("no patch")
                     );
                 }
-                Some(
-                    patch
-                        .parse::<View>()
-                        .with_context(|| format!("{}", target_bpnet_path.display()))?
-                        .on(target),
-                )
-            }
-            (None, Some(_)) => {
-                fail!(Mismatch, "{} reads patches of an unrecorded view", target_bpnet_path.display())
+                Some(patch.on(target))
             }
         };
         let source_patch_view = match (&target_patch_view, reenactor.trained_patch_views()[0]) {
