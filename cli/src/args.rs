@@ -72,7 +72,7 @@ pub enum Command {
         quality: String,
         /// Also read this part of the face (`mouth`, `left-eye` or `right-eye`, found from the
         /// rigs) at a patch of the recipe's image side beside the whole face, and train the
-        /// target's BPNet on ReenactNet's own reconstructions too. Twice the time. Not the
+        /// target's BPNet on ReenactNet's own reconstructions too. Under twice the time. Not the
         /// default until it measures better than without over three seeds on each pair
         /// (docs/EXPERIMENTS.md).
         #[arg(long)]
