@@ -28,6 +28,15 @@ pub struct Args {
 /// measurements); the defaults are the paper's and off.
 pub const EXPERIMENTAL: &str = "Experimental (measured no gain; see docs/EXPERIMENTS.md)";
 
+/// What `fit` reads at a patch's resolution beside the whole face.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FitPatch {
+    /// The mouth and jaw.
+    Mouth,
+    /// Nothing: the whole face only.
+    None,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Policy {
     Clamp,
@@ -66,17 +75,16 @@ pub enum Command {
         /// The rig they are retargeted to.
         #[arg(long)]
         target: RigSpec,
-        /// `recommended` (the settings that measured best; about half an hour on 2 cores) or
-        /// `tiny` (32², a few steps: a smoke test).
+        /// `recommended` (the settings that measured best; under an hour on 2 cores) or `tiny`
+        /// (32², a few steps: a smoke test).
         #[arg(long, default_value = "recommended")]
         quality: String,
-        /// Also read this part of the face (`mouth`, `left-eye` or `right-eye`, found from the
-        /// rigs) at a patch of the recipe's image side beside the whole face, and train the
-        /// target's BPNet on ReenactNet's own reconstructions too. Under twice the time. Not the
-        /// default until it measures better than without over three seeds on each pair
-        /// (docs/EXPERIMENTS.md).
-        #[arg(long)]
-        patch: Option<retarget::regions::FacialPart>,
+        /// `mouth`: also read the mouth (found from the rigs) at a patch of the recipe's image
+        /// side beside the whole face, and train the target's BPNet on ReenactNet's own
+        /// reconstructions too — what measured best (docs/EXPERIMENTS.md). `none`: the whole
+        /// face only, in about 60% of the time; level or worse on every pair measured.
+        #[arg(long, value_enum, default_value = "mouth")]
+        patch: FitPatch,
         /// Seed of every dataset and network.
         #[arg(long, default_value_t = 1)]
         seed: u64,

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 mod args;
 mod config;
 
-use args::{Args, Command, Policy, Train};
+use args::{Args, Command, FitPatch, Policy, Train};
 
 // Training allocates and frees large tensors every step; glibc's malloc turns that into
 // mmap/munmap, page faults and TLB shootdowns (a ReenactNet step at 64² took 292 ms with it,
@@ -219,10 +219,10 @@ fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Train(command) => train(command)?,
         Command::Fit { source, target, quality, patch, seed, out } => {
-            let mut recipe = retarget::fit::Recipe::named(&quality)?;
-            if let Some(part) = patch {
-                recipe = recipe.with_patch(part);
-            }
+            let recipe = match (retarget::fit::Recipe::named(&quality)?, patch) {
+                (recipe, FitPatch::Mouth) => recipe.with_patch(retarget::regions::FacialPart::Mouth),
+                (recipe, FitPatch::None) => recipe.without_patch(),
+            };
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();
             let run = retarget::pipeline::RunOptions {

@@ -62,7 +62,8 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let dir = root.join("ada-ben");
     let run = bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--quality", "tiny"]);
     assert!(failure(&run).contains("--out"), "the folder is required");
-    let fit_tiny = || fit_tiny(&dir, &[]);
+    // The whole face only (`--patch none`); the default, with the mouth's patch, is below.
+    let fit_tiny = || fit_tiny(&dir, &["--patch", "none"]);
     let stdout = ok(&fit_tiny());
     for stage in 1..=7 {
         assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
@@ -70,7 +71,7 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(stdout.contains("retarget --model"), "{stdout}");
 
     // The folder: four datasets of the recipe's size and view, three checkpoints of its length.
-    let recipe = Recipe::tiny();
+    let recipe = Recipe::tiny().without_patch();
     for (name, jitter) in [("source-still", 0.0), ("target-still", 0.0), ("source", 0.08), ("target", 0.08)] {
         let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
         assert_eq!(
@@ -194,8 +195,17 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     ]));
     assert!(stderr.contains("32² images, shadows") && stderr.contains("32² images, no shadows"), "{stderr}");
     // The same folder fitted at another quality: its datasets disagree, and the first is named.
-    let stderr =
-        failure(&bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--out", s(&dir)]));
+    let stderr = failure(&bin(&[
+        "fit",
+        "--source",
+        "builtin:ada",
+        "--target",
+        "builtin:ben",
+        "--patch",
+        "none",
+        "--out",
+        s(&dir),
+    ]));
     assert!(stderr.contains("source-still") && stderr.contains("other settings"), "{stderr}");
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes, "the bundle is left as it was");
 
@@ -286,18 +296,21 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
 
     // Stopped in a dataset, then in a training run: each time an error saying so, no bundle.
     let dir = root.join("stopped");
-    for stop_at in [1, 6] {
+    assert!(recipe.patch.is_some(), "the default recipe, its patch included");
+    for (stop_at, expected) in [
+        ("target patches in the retargeting view", "stopped after 0 of"),
+        ("ReenactNet", "interrupted at step 0"),
+    ] {
         let stop = Arc::new(AtomicBool::new(false));
         let run = RunOptions { stop: Some(stop.clone()), ..RunOptions::default() };
         let (s1, t1) = rigs();
         let err = fit(s1, t1, &recipe, 5, &dir, &run, |stage| {
-            if stage.index == stop_at {
+            if stage.name == stop_at {
                 stop.store(true, Ordering::SeqCst);
             }
         })
         .unwrap_err();
         let msg = err.chain();
-        let expected = if stop_at == 1 { "stopped after 0 of" } else { "interrupted at step 0" };
         assert!(msg.contains(expected), "stage {stop_at}: {msg}");
         assert!(!dir.join(BUNDLE_FILE).exists());
     }
@@ -339,13 +352,14 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     };
     let stderr = failure(&fit_patch(Some("nose")));
     assert!(stderr.contains("nose") && stderr.contains("mouth"), "an unknown part is refused: {stderr}");
-    let stdout = ok(&fit_patch(Some("mouth")));
+    // The mouth's patch is the default.
+    let stdout = ok(&fit_patch(None));
     for stage in 1..=12 {
         assert!(stdout.contains(&format!("[{stage}/12]")), "{stdout}");
     }
     assert!(stdout.contains("tiny recipe, the mouth read at 32²"), "{stdout}");
     let bundle = Bundle::open(&dir).unwrap();
-    let recipe = Recipe::tiny().with_patch(FacialPart::Mouth);
+    let recipe = Recipe::tiny();
     assert_eq!(bundle.file.patch, Some(PatchRecipe { part: FacialPart::Mouth, side: recipe.scale.size }));
     assert_eq!(bundle.recipe().unwrap().patch, recipe.patch);
     let regions = image::open(dir.join("regions.png")).unwrap();
@@ -499,12 +513,12 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert!(whole.is_finite() && patch.is_finite() && whole != patch, "{rows}");
     assert!(rows[1]["patch"]["psnr"].as_f64().unwrap().is_finite(), "{rows}");
 
-    // Again: everything is found done. Without the patch: the ReenactNet's settings disagree,
-    // and the bundle is left as it was.
+    // Again, naming the patch: everything is found done. Without the patch: the ReenactNet's
+    // settings disagree, and the bundle is left as it was.
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
     ok(&fit_patch(Some("mouth")));
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
-    let stderr = failure(&fit_patch(None));
+    let stderr = failure(&fit_patch(Some("none")));
     assert!(stderr.contains("reenactnet"), "{stderr}");
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
     let _ = std::fs::remove_dir_all(root);

@@ -1,7 +1,7 @@
-//! Experiment (issue #18, step 6): `fit`'s recommended recipe at another image side — the
-//! paper's 128² whole face beside the 64² face and its patches. Every other setting (widths,
-//! frames, steps, poses, losses, alignment) is the recipe's, so the row differs from `fit`'s
-//! only in the pixels. The bundle it writes is read by `faceretarget eval --model DIR`
+//! Experiment (issue #18, step 6): `fit`'s recommended recipe, whole face only, at another
+//! image side — the paper's 128² whole face beside the 64² face and its mouth patch. Every
+//! other setting (widths, frames, steps, poses, losses, alignment) is the recipe's, so the row
+//! differs from `fit --patch none` only in the pixels. The bundle it writes is read by `faceretarget eval --model DIR`
 //! (the view travels with the bundle and its checkpoints).
 //!
 //! `cargo run --release -p retarget --example fit_at_side -- SOURCE TARGET SIDE SEED OUT_DIR`
@@ -25,7 +25,8 @@ fn main() -> retarget::Result<()> {
         |s: &str| s.parse::<usize>().map_err(|_| retarget::Error::Input(format!("`{s}` is not a number")));
     let (side, seed) = (number(&args[3])?, number(&args[4])? as u64);
     let out = PathBuf::from(&args[5]);
-    let recommended = Recipe::recommended();
+    // The whole face only: the paper's setting, without the mouth's patch.
+    let recommended = Recipe::recommended().without_patch();
     // Named apart, so the bundle does not claim the 64² recommended recipe.
     let recipe = Recipe {
         name: format!("recommended-{side}"),

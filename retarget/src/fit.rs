@@ -91,10 +91,12 @@ impl Recipe {
     /// BPNet steps of the recommended recipe (`train bpnet --steps`' default).
     pub const BPNET_STEPS: u64 = 3_000;
 
-    /// The settings that measured best on ICT-FaceKit → MakeHuman over the evaluation suite:
-    /// 64², the demo's widths, 15,000 performance-like poses per dataset, ReenactNet on
-    /// jitter-free pairs with the source aligned, 9,000 steps; BPNets on jittered renders with
-    /// the vertex weight loss, 3,000 steps. About half an hour on 2 cores.
+    /// The settings that measured best over the evaluation suite on ICT-FaceKit → MakeHuman,
+    /// ICT → another ICT identity and the built-in pair: 64², the demo's widths, 15,000
+    /// performance-like poses per dataset, ReenactNet on jitter-free pairs with the source
+    /// aligned and the mouth's patch branch, 9,000 steps; the target's BPNet reading the face
+    /// and the mouth's 64² patch, on jittered renders and ReenactNet's reconstructions, the
+    /// source's on jittered renders, both with the vertex weight loss, 3,000 steps.
     pub fn recommended() -> Self {
         Self {
             name: "recommended".into(),
@@ -108,6 +110,7 @@ impl Recipe {
             poses: PoseMixture::performance(),
             patch: None,
         }
+        .with_patch(FacialPart::Mouth)
     }
 
     /// This recipe with `part` also read at a patch of the recipe's image side.
@@ -116,16 +119,24 @@ impl Recipe {
         Self { patch: Some(PatchRecipe { part, side }), ..self }
     }
 
-    /// The same recipe at 32², tiny networks and a few steps: seconds, for tests.
+    /// This recipe reading the whole face only (no patch): faster, and measured worse.
+    pub fn without_patch(self) -> Self {
+        Self { patch: None, ..self }
+    }
+
+    /// The same recipe (its patch included) at 32², tiny networks and a few steps: seconds,
+    /// for tests.
     pub fn tiny() -> Self {
         let scale = Scale::tiny();
+        let recommended = Self::recommended();
         Self {
             name: "tiny".into(),
             frames: scale.frames,
             reenact_steps: scale.reenact_steps,
             bpnet_steps: scale.bpnet_steps,
+            patch: recommended.patch.map(|patch| PatchRecipe { side: scale.size, ..patch }),
             scale,
-            ..Self::recommended()
+            ..recommended
         }
     }
 
