@@ -29,7 +29,7 @@ pub struct Args {
 pub const EXPERIMENTAL: &str = "Experimental (measured no gain; see docs/EXPERIMENTS.md)";
 
 /// What `fit` reads at a patch's resolution beside the whole face.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Copy, ValueEnum)]
 pub enum FitPatch {
     /// The mouth and jaw.
     Mouth,

@@ -219,9 +219,10 @@ fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Train(command) => train(command)?,
         Command::Fit { source, target, quality, patch, seed, out } => {
-            let recipe = match (retarget::fit::Recipe::named(&quality)?, patch) {
-                (recipe, FitPatch::Mouth) => recipe.with_patch(retarget::regions::FacialPart::Mouth),
-                (recipe, FitPatch::None) => recipe.without_patch(),
+            let recipe = retarget::fit::Recipe::named(&quality)?;
+            let recipe = match patch {
+                FitPatch::Mouth => recipe.with_patch(retarget::regions::FacialPart::Mouth),
+                FitPatch::None => recipe.without_patch(),
             };
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();

@@ -1,8 +1,8 @@
 //! Experiment (issue #18, step 6): `fit`'s recommended recipe, whole face only, at another
 //! image side — the paper's 128² whole face beside the 64² face and its mouth patch. Every
 //! other setting (widths, frames, steps, poses, losses, alignment) is the recipe's, so the row
-//! differs from `fit --patch none` only in the pixels. The bundle it writes is read by `faceretarget eval --model DIR`
-//! (the view travels with the bundle and its checkpoints).
+//! differs from `fit --patch none` only in the pixels. The bundle it writes is read by
+//! `faceretarget eval --model DIR` (the view travels with the bundle and its checkpoints).
 //!
 //! `cargo run --release -p retarget --example fit_at_side -- SOURCE TARGET SIDE SEED OUT_DIR`
 //! (rigs as the CLI takes them: `builtin:ada` or a manifest path). Resumes what an earlier run
@@ -25,7 +25,7 @@ fn main() -> retarget::Result<()> {
         |s: &str| s.parse::<usize>().map_err(|_| retarget::Error::Input(format!("`{s}` is not a number")));
     let (side, seed) = (number(&args[3])?, number(&args[4])? as u64);
     let out = PathBuf::from(&args[5]);
-    // The whole face only: the paper's setting, without the mouth's patch.
+    // The paper's setting: the whole face only.
     let recommended = Recipe::recommended().without_patch();
     // Named apart, so the bundle does not claim the 64² recommended recipe.
     let recipe = Recipe {

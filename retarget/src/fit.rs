@@ -91,12 +91,13 @@ impl Recipe {
     /// BPNet steps of the recommended recipe (`train bpnet --steps`' default).
     pub const BPNET_STEPS: u64 = 3_000;
 
-    /// The settings that measured best over the evaluation suite on ICT-FaceKit → MakeHuman,
-    /// ICT → another ICT identity and the built-in pair: 64², the demo's widths, 15,000
-    /// performance-like poses per dataset, ReenactNet on jitter-free pairs with the source
-    /// aligned and the mouth's patch branch, 9,000 steps; the target's BPNet reading the face
-    /// and the mouth's 64² patch, on jittered renders and ReenactNet's reconstructions, the
-    /// source's on jittered renders, both with the vertex weight loss, 3,000 steps.
+    /// The settings that measured best over the evaluation suite (ICT-FaceKit → MakeHuman and
+    /// ICT → another ICT identity; level with the whole face on the built-in pair): 64², the
+    /// demo's widths, 15,000 performance-like poses per dataset, ReenactNet on jitter-free
+    /// pairs with the source aligned and the mouth's patch branch, 9,000 steps; the target's
+    /// BPNet reading the face and the mouth's 64² patch, on jittered renders and ReenactNet's
+    /// reconstructions, the source's on jittered renders, both with the vertex weight loss,
+    /// 3,000 steps.
     pub fn recommended() -> Self {
         Self {
             name: "recommended".into(),
@@ -119,7 +120,7 @@ impl Recipe {
         Self { patch: Some(PatchRecipe { part, side }), ..self }
     }
 
-    /// This recipe reading the whole face only (no patch): faster, and measured worse.
+    /// This recipe reading the whole face only (no patch): faster, and measured level or worse.
     pub fn without_patch(self) -> Self {
         Self { patch: None, ..self }
     }
