@@ -1,6 +1,8 @@
 //! Animation over time: the One-Euro filter (Casiez, Roussel and Vogel, CHI 2012) that smooths a
-//! retargeted take frame-to-frame jitter away while following fast motion, and the jitter measure
-//! (mean magnitude of the second difference over frames) that tells how much of it there is.
+//! retargeted take frame-to-frame jitter away while following fast motion — causally, as a live
+//! stream could, or forward and backward without lag, for a recorded take ([`Smoothing`]) — and
+//! the jitter measure (mean magnitude of the second difference over frames) that tells how much
+//! of it there is.
 //!
 //! ```
 //! use blendshape::temporal::{OneEuro, Smoothing};
@@ -33,9 +35,9 @@ pub struct OneEuro {
 }
 
 impl OneEuro {
-    /// The parameters retargeting uses ([`Smoothing::DEFAULT`]; chosen by measurement, see
-    /// docs/EXPERIMENTS.md).
-    pub const DEFAULT: OneEuro = OneEuro { min_cutoff_hz: 1.0, beta: 20.0, derivative_cutoff_hz: 1.0 };
+    /// The parameters retargeting uses, run both ways ([`Smoothing::DEFAULT`]; chosen by
+    /// measurement, see docs/EXPERIMENTS.md).
+    pub const DEFAULT: OneEuro = OneEuro { min_cutoff_hz: 1.0, beta: 10.0, derivative_cutoff_hz: 1.0 };
 
     /// Smoothing factor of one low-pass step at `cutoff_hz` for samples `period_s` apart:
     /// `1 / (1 + τ/T)` with `τ = 1/(2π f_c)`.
@@ -61,6 +63,20 @@ impl OneEuro {
         }
     }
 
+    /// Filters `samples` in place without lag, for a recorded take: the mean of a forward pass
+    /// ([`OneEuro::filter`]) and the same filter run from the last frame back. The backward pass
+    /// leads by what the forward one lags, so a sine comes out in phase (for β = 0 with gain
+    /// `Re H(ω)`, `H` the forward pass's response), and each output depends on frames on both
+    /// sides.
+    pub fn filter_two_way(&self, samples: &mut [f32], rate_hz: f64) {
+        let mut backward: Vec<f32> = samples.iter().rev().copied().collect();
+        self.filter(&mut backward, rate_hz);
+        self.filter(samples, rate_hz);
+        for (sample, b) in samples.iter_mut().zip(backward.iter().rev()) {
+            *sample = 0.5 * (*sample + *b);
+        }
+    }
+
     fn check(&self) -> Result<(), AnimationError> {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         if !(positive(self.min_cutoff_hz) && positive(self.derivative_cutoff_hz)) {
@@ -81,19 +97,27 @@ impl OneEuro {
 pub enum Smoothing {
     /// Every frame as it was read.
     Off,
-    /// Each channel through a [`OneEuro`] filter.
+    /// Each channel through a [`OneEuro`] filter, causally ([`OneEuro::filter`]): what a live
+    /// stream could do; it lags fast motion.
     OneEuro(OneEuro),
+    /// Each channel through a [`OneEuro`] filter forward and backward, averaged
+    /// ([`OneEuro::filter_two_way`]): no lag, for recorded takes (what retargeting uses).
+    OneEuroTwoWay(OneEuro),
 }
 
 impl Smoothing {
     /// The filter retargeting applies unless told otherwise (chosen by measurement: see
     /// docs/EXPERIMENTS.md).
-    pub const DEFAULT: Smoothing = Smoothing::OneEuro(OneEuro::DEFAULT);
+    pub const DEFAULT: Smoothing = Smoothing::OneEuroTwoWay(OneEuro::DEFAULT);
 
     /// `animation` with every channel filtered over its frames (at its frame rate); timecodes
     /// are kept.
     pub fn apply(&self, animation: &Animation) -> Result<Animation, AnimationError> {
-        let Smoothing::OneEuro(filter) = self else { return Ok(animation.clone()) };
+        let (filter, two_way) = match self {
+            Smoothing::Off => return Ok(animation.clone()),
+            Smoothing::OneEuro(filter) => (filter, false),
+            Smoothing::OneEuroTwoWay(filter) => (filter, true),
+        };
         filter.check()?;
         let (frames, channels) = (animation.frame_count(), animation.channels().len());
         let mut values = animation.values().to_vec();
@@ -102,7 +126,11 @@ impl Smoothing {
             for (f, v) in channel.iter_mut().enumerate() {
                 *v = values[f * channels + c];
             }
-            filter.filter(&mut channel, animation.frame_rate() as f64);
+            if two_way {
+                filter.filter_two_way(&mut channel, animation.frame_rate() as f64);
+            } else {
+                filter.filter(&mut channel, animation.frame_rate() as f64);
+            }
             for (f, v) in channel.iter().enumerate() {
                 values[f * channels + c] = *v;
             }
@@ -123,7 +151,12 @@ impl fmt::Display for Smoothing {
             Smoothing::Off => write!(f, "off"),
             Smoothing::OneEuro(p) => write!(
                 f,
-                "min-cutoff={},beta={},d-cutoff={}",
+                "causal,min-cutoff={},beta={},d-cutoff={}",
+                p.min_cutoff_hz, p.beta, p.derivative_cutoff_hz
+            ),
+            Smoothing::OneEuroTwoWay(p) => write!(
+                f,
+                "two-way,min-cutoff={},beta={},d-cutoff={}",
                 p.min_cutoff_hz, p.beta, p.derivative_cutoff_hz
             ),
         }
@@ -133,8 +166,9 @@ impl fmt::Display for Smoothing {
 impl FromStr for Smoothing {
     type Err = String;
 
-    /// `off`, `default`, or One-Euro parameters `min-cutoff=HZ,beta=B,d-cutoff=HZ` (any subset;
-    /// the rest are the default's).
+    /// `off`, `default`, or a One-Euro filter: `two-way` or `causal` and parameters
+    /// `min-cutoff=HZ,beta=B,d-cutoff=HZ`, comma-separated, any subset (the rest are the
+    /// default's: two-way, [`OneEuro::DEFAULT`]).
     fn from_str(s: &str) -> Result<Self, String> {
         match s.trim() {
             "off" => return Ok(Smoothing::Off),
@@ -142,9 +176,23 @@ impl FromStr for Smoothing {
             _ => {}
         }
         let mut p = OneEuro::DEFAULT;
+        let mut two_way = true;
         for part in s.split(',') {
+            match part.trim() {
+                "two-way" => {
+                    two_way = true;
+                    continue;
+                }
+                "causal" => {
+                    two_way = false;
+                    continue;
+                }
+                _ => {}
+            }
             let (key, value) = part.split_once('=').ok_or_else(|| {
-                format!("`{part}`: expected off, default or KEY=VALUE (min-cutoff, beta, d-cutoff)")
+                format!(
+                    "`{part}`: expected off, default, two-way, causal or KEY=VALUE (min-cutoff, beta, d-cutoff)"
+                )
             })?;
             let value: f64 = value.trim().parse().map_err(|e| format!("`{part}`: {e}"))?;
             match key.trim() {
@@ -157,7 +205,7 @@ impl FromStr for Smoothing {
             }
         }
         p.check().map_err(|e| e.to_string())?;
-        Ok(Smoothing::OneEuro(p))
+        Ok(if two_way { Smoothing::OneEuroTwoWay(p) } else { Smoothing::OneEuro(p) })
     }
 }
 
@@ -262,6 +310,53 @@ mod tests {
         assert!(gain < 0.5 && lag > 1.0, "the test exercises real attenuation ({gain}) and lag ({lag})");
     }
 
+    /// Forward and backward averaged: the response is `(H + H̄) / 2 = Re H` — a sine comes out
+    /// in phase, attenuated by `Re H(ω)`, where the causal filter lags (previous test).
+    #[test]
+    fn two_way_filtering_keeps_a_sine_in_phase_with_gain_re_h() {
+        let filter = low_pass(1.5);
+        let alpha = OneEuro::alpha(1.5, 1.0 / RATE);
+        let omega = 2.0 * PI * 3.0 / RATE;
+        let n = 3000;
+        let mut x: Vec<f32> = (0..n).map(|f| (omega * f as f64).sin() as f32).collect();
+        filter.filter_two_way(&mut x, RATE);
+        // H = α / (1 − (1 − α) e^{−iω}); Re H = α (1 − (1 − α) cos ω) / |1 − (1 − α) e^{−iω}|².
+        let (re, im) = (1.0 - (1.0 - alpha) * omega.cos(), (1.0 - alpha) * omega.sin());
+        let gain = alpha * re / (re * re + im * im);
+        // Away from both ends, where each pass has settled.
+        let middle = 1000..2000;
+        let (mut s, mut c) = (0.0, 0.0);
+        for f in middle.clone() {
+            s += x[f] as f64 * (omega * f as f64).sin();
+            c += x[f] as f64 * (omega * f as f64).cos();
+        }
+        let len = middle.len() as f64 / 2.0;
+        let (s, c) = (s / len, c / len);
+        let measured_gain = (s * s + c * c).sqrt();
+        let measured_lag = -c.atan2(s) / omega;
+        assert!((measured_gain - gain).abs() < 2e-3, "gain {measured_gain} vs {gain}");
+        assert!(measured_lag.abs() < 2e-2, "lag {measured_lag} frames");
+        assert!(gain < 0.5, "the test exercises real attenuation ({gain})");
+    }
+
+    /// On a symmetric bump the two-way filter's peak stays on the bump's centre frame, where
+    /// the causal filter's moves later.
+    #[test]
+    fn two_way_filtering_does_not_move_a_peak() {
+        let bump: Vec<f32> = (0..121).map(|f| (-((f as f32 - 60.0) / 8.0).powi(2)).exp()).collect();
+        let peak =
+            |x: &[f32]| x.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, _)| i).unwrap();
+        for filter in [low_pass(2.0), OneEuro::DEFAULT] {
+            let (mut causal, mut two_way) = (bump.clone(), bump.clone());
+            filter.filter(&mut causal, RATE);
+            filter.filter_two_way(&mut two_way, RATE);
+            assert_eq!(peak(&two_way), 60, "{filter:?}");
+            if filter.beta == 0.0 {
+                assert!(peak(&causal) > 62, "the causal peak at {} lags", peak(&causal));
+            }
+        }
+    }
+
     /// β raises the cutoff with speed: a fast ramp is followed more closely than with β = 0.
     #[test]
     fn beta_cuts_the_lag_on_fast_motion() {
@@ -287,13 +382,26 @@ mod tests {
 
     #[test]
     fn smoothing_parses_and_prints_back() {
-        for s in ["off", "min-cutoff=0.5,beta=2,d-cutoff=1"] {
+        for s in ["off", "causal,min-cutoff=0.5,beta=2,d-cutoff=1", "two-way,min-cutoff=1,beta=20,d-cutoff=1"]
+        {
             assert_eq!(s.parse::<Smoothing>().unwrap().to_string(), s);
         }
         assert_eq!("default".parse::<Smoothing>().unwrap(), Smoothing::DEFAULT);
-        let Smoothing::OneEuro(p) = "beta=3".parse::<Smoothing>().unwrap() else { panic!() };
-        assert_eq!(p.beta, 3.0);
-        for bad in ["", "beta", "beta=x", "gamma=1", "min-cutoff=0", "beta=-1", "min-cutoff=nan"] {
+        let Smoothing::OneEuroTwoWay(p) = "beta=3".parse::<Smoothing>().unwrap() else { panic!() };
+        assert_eq!(p, OneEuro { beta: 3.0, ..OneEuro::DEFAULT });
+        let Smoothing::OneEuro(p) = "beta=3, causal".parse::<Smoothing>().unwrap() else { panic!() };
+        assert_eq!(p, OneEuro { beta: 3.0, ..OneEuro::DEFAULT });
+        for bad in [
+            "",
+            "beta",
+            "beta=x",
+            "gamma=1",
+            "min-cutoff=0",
+            "beta=-1",
+            "min-cutoff=nan",
+            "two-way,beta=-1",
+            "two way",
+        ] {
             assert!(bad.parse::<Smoothing>().is_err(), "{bad:?} accepted");
         }
     }
@@ -307,6 +415,9 @@ mod tests {
         assert!(out.values().chunks(2).all(|f| f[1] == 0.25), "a constant channel stays constant");
         assert!(jitter(out.values(), 2) < 0.2 * jitter(take.values(), 2));
         assert_eq!(Smoothing::Off.apply(&take).unwrap(), take);
+        let both = Smoothing::OneEuroTwoWay(low_pass(1.0)).apply(&take).unwrap();
+        assert!(both.values().chunks(2).all(|f| (f[1] - 0.25).abs() < 1e-7));
+        assert!(jitter(both.values(), 2) < 0.2 * jitter(take.values(), 2));
         // The default follows a large fast swing (its cutoff rises with speed) but calms small
         // frame-to-frame noise around a held pose.
         let held: Vec<f32> = (0..120).map(|f| 0.4 + if f % 2 == 0 { 0.01 } else { -0.01 }).collect();

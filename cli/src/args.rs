@@ -235,8 +235,10 @@ pub enum Command {
         /// ffmpeg installed), the whole take animated, source beside target, 256² per face.
         #[arg(long)]
         preview: Option<PathBuf>,
-        /// Filter over time on the networks' weights: `default` (a One-Euro filter chosen by
-        /// measurement), `off`, or One-Euro parameters `min-cutoff=HZ,beta=B,d-cutoff=HZ`.
+        /// Filter over time on the networks' weights: `default` (a One-Euro filter run forward
+        /// and backward, so it does not lag; chosen by measurement), `off`, or a One-Euro filter
+        /// `[two-way|causal,]min-cutoff=HZ,beta=B,d-cutoff=HZ` (any subset; the rest are the
+        /// default's).
         #[arg(long, default_value = "default")]
         smooth: Smoothing,
         /// The target's calibration profile (TOML): per channel gain, offset, min and max, applied
