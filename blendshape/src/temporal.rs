@@ -255,6 +255,19 @@ mod tests {
         OneEuro { min_cutoff_hz, beta: 0.0, derivative_cutoff_hz: 1.0 }
     }
 
+    /// Amplitude and lag (frames) of `x` over `frames` against `sin(ω f)`: its projection onto
+    /// sin and cos.
+    fn gain_and_lag(x: &[f32], omega: f64, frames: std::ops::Range<usize>) -> (f64, f64) {
+        let (mut s, mut c) = (0.0, 0.0);
+        for f in frames.clone() {
+            s += x[f] as f64 * (omega * f as f64).sin();
+            c += x[f] as f64 * (omega * f as f64).cos();
+        }
+        let half = frames.len() as f64 / 2.0;
+        let (s, c) = (s / half, c / half);
+        ((s * s + c * c).sqrt(), -c.atan2(s) / omega)
+    }
+
     /// With β = 0 the filter is the exponential low-pass `y ← y + α (x − y)`: after a unit step
     /// at frame 10 the output at frame `10 + m` is `1 − (1 − α)^(m+1)`, so it crosses one half
     /// after `ceil(ln 0.5 / ln(1 − α)) − 1` frames.
@@ -294,17 +307,7 @@ mod tests {
         let (re, im) = (1.0 - (1.0 - alpha) * omega.cos(), (1.0 - alpha) * omega.sin());
         let gain = alpha / (re * re + im * im).sqrt();
         let lag = im.atan2(re) / omega;
-        // Project the tail onto sin/cos to read its amplitude and phase.
-        let tail = 1000..n;
-        let (mut s, mut c) = (0.0, 0.0);
-        for f in tail.clone() {
-            s += x[f] as f64 * (omega * f as f64).sin();
-            c += x[f] as f64 * (omega * f as f64).cos();
-        }
-        let len = tail.len() as f64 / 2.0;
-        let (s, c) = (s / len, c / len);
-        let measured_gain = (s * s + c * c).sqrt();
-        let measured_lag = -c.atan2(s) / omega;
+        let (measured_gain, measured_lag) = gain_and_lag(&x, omega, 1000..n);
         assert!((measured_gain - gain).abs() < 2e-3, "gain {measured_gain} vs {gain}");
         assert!((measured_lag - lag).abs() < 2e-2, "lag {measured_lag} vs {lag} frames");
         assert!(gain < 0.5 && lag > 1.0, "the test exercises real attenuation ({gain}) and lag ({lag})");
@@ -324,16 +327,7 @@ mod tests {
         let (re, im) = (1.0 - (1.0 - alpha) * omega.cos(), (1.0 - alpha) * omega.sin());
         let gain = alpha * re / (re * re + im * im);
         // Away from both ends, where each pass has settled.
-        let middle = 1000..2000;
-        let (mut s, mut c) = (0.0, 0.0);
-        for f in middle.clone() {
-            s += x[f] as f64 * (omega * f as f64).sin();
-            c += x[f] as f64 * (omega * f as f64).cos();
-        }
-        let len = middle.len() as f64 / 2.0;
-        let (s, c) = (s / len, c / len);
-        let measured_gain = (s * s + c * c).sqrt();
-        let measured_lag = -c.atan2(s) / omega;
+        let (measured_gain, measured_lag) = gain_and_lag(&x, omega, 1000..2000);
         assert!((measured_gain - gain).abs() < 2e-3, "gain {measured_gain} vs {gain}");
         assert!(measured_lag.abs() < 2e-2, "lag {measured_lag} frames");
         assert!(gain < 0.5, "the test exercises real attenuation ({gain})");
