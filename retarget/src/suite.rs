@@ -220,7 +220,9 @@ pub struct SuiteReport {
     pub markdown: String,
 }
 
-fn take_scores(scores: &[Score], truth_jitter: Option<Jitter>) -> Result<Vec<TakeScore>> {
+/// One take's rows from an evaluation's `scores` (which must hold the neutral's, what `removed`
+/// is measured against) and the ground truth's jitter.
+pub fn take_scores(scores: &[Score], truth_jitter: Option<Jitter>) -> Result<Vec<TakeScore>> {
     let Some(neutral) = scores.iter().find(|s| s.method == NEUTRAL) else {
         fail!("the evaluation has no neutral row to measure against");
     };
