@@ -64,6 +64,11 @@ pub enum Command {
         /// Skip ReenactNet and BPNet: baselines only.
         #[arg(long)]
         no_networks: bool,
+        /// `mouth`: also read the mouth (found from the rigs) at a patch of the image side
+        /// beside the whole face, as `fit` does — what measured best (docs/EXPERIMENTS.md).
+        /// `none`: the whole face only, in about half the time.
+        #[arg(long, value_enum, default_value = "mouth")]
+        patch: FitPatch,
     },
     /// Fit a retargeter for a source → target pair: the recommended recipe in one command
     /// (datasets, ReenactNet, both rigs' BPNets) into a folder that `retarget --model` and `eval

@@ -253,8 +253,12 @@ fn run(args: Args) -> Result<()> {
                 out.display()
             );
         }
-        Command::Demo { source, target, frames, seed, out, quality, no_networks } => {
+        Command::Demo { source, target, frames, seed, out, quality, no_networks, patch } => {
             let networks = if no_networks { None } else { Some(retarget::pipeline::Scale::named(&quality)?) };
+            let patch = match patch {
+                FitPatch::Mouth => Some(retarget::regions::FacialPart::Mouth),
+                FitPatch::None => None,
+            };
             let options = DemoOptions {
                 source,
                 target,
@@ -262,6 +266,7 @@ fn run(args: Args) -> Result<()> {
                 seed,
                 out,
                 networks,
+                patch,
                 progress: TerminalBars::sink(),
                 stop: Some(stop_flag()),
                 ..DemoOptions::default()

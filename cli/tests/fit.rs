@@ -342,8 +342,8 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
 
 #[test]
 fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
-    use retarget::fit::PatchRecipe;
     use retarget::regions::FacialPart;
+    use retarget::regions::PatchRecipe;
     let root = temp_dir("patch");
     let dir = root.join("ada-ben");
     let fit_patch = |patch: Option<&str>| match patch {

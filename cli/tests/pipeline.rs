@@ -65,6 +65,8 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         frames: 24,
         out: out.clone(),
         networks: Some(Scale::tiny()),
+        // The whole face alone; the patch has its own test below.
+        patch: None,
         ..retarget::DemoOptions::default()
     };
     let report = retarget::demo(&options).unwrap();
@@ -497,5 +499,55 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     )
     .unwrap();
     assert_eq!((done.start_step, done.steps), (0, 4));
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn the_demo_with_the_mouth_patch_trains_the_patch_branch_and_reads_it() {
+    use retarget::pipeline::Scale;
+    use retarget::regions::{FacialPart, PatchRecipe};
+    let out = temp_dir("demo-patch");
+    let options = retarget::DemoOptions {
+        frames: 12,
+        out: out.clone(),
+        networks: Some(Scale::tiny()),
+        ..retarget::DemoOptions::default()
+    };
+    assert_eq!(options.patch, Some(FacialPart::Mouth), "the default, as `fit`'s");
+    let report = retarget::demo(&options).unwrap();
+    let tiny = Scale::tiny();
+    let figures = report.networks.as_ref().unwrap();
+    assert_eq!(figures.patch, Some(PatchRecipe { part: FacialPart::Mouth, side: tiny.size }));
+    let ours = report.scores.iter().find(|s| s.method == retarget::OURS).expect("the networks' row");
+    assert!(ours.mean_vertex_error.is_finite() && ours.render_ssim.is_finite(), "{ours:?}");
+    // Both rigs' neutral renders side by side, 256² each, with their regions drawn.
+    let regions = out.join("regions.png");
+    assert!(report.files.contains(&regions), "{:?}", report.files);
+    let picture = image::open(&regions).unwrap();
+    assert_eq!((picture.width(), picture.height()), (2 * 256, 256));
+    let config = |model: &str| {
+        trainkit::Checkpoint::read(&out.join("models").join(model).join("checkpoint.ckpt"))
+            .unwrap()
+            .meta
+            .config
+    };
+    // ReenactNet draws each rig's own mouth box; every target BPNet reads the target's.
+    let reenact = config("reenactnet");
+    let [source_box, target_box] =
+        ["source_patch_view", "target_patch_view"].map(|k| reenact[k].as_str().unwrap().to_string());
+    assert!(source_box.contains("window") && target_box.contains("window") && source_box != target_box);
+    for model in ["bpnet-target-l_w", "bpnet-target-l_r", "bpnet-target-both", "bpnet-target-reader"] {
+        let bpnet = config(model);
+        assert_eq!(bpnet["patch_view"].as_str(), Some(target_box.as_str()), "{model}");
+        assert_eq!(bpnet["train"]["network"]["patch_size"], tiny.size, "{model}");
+        // The ablation learns from the renders; the reader from them and ReenactNet's
+        // reconstructions of its target frames.
+        let images =
+            if model == "bpnet-target-reader" { tiny.bpnet_frames + tiny.frames } else { tiny.bpnet_frames };
+        assert_eq!(bpnet["images"], images, "{model}");
+    }
+    assert!(config("bpnet-source-l_w")["patch_view"].is_null(), "the cycle's reader reads the face alone");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("The target BPNet reads a patch") && md.contains("mouth also read at a"), "{md}");
     let _ = std::fs::remove_dir_all(out);
 }

@@ -3,6 +3,7 @@
 use crate::error::{fail, ResultExt};
 use crate::eval::{self, Score};
 use crate::pipeline;
+use crate::regions::FacialPart;
 use crate::rigs::builtin;
 use crate::Result;
 use blendshape::AnimationStyle;
@@ -25,6 +26,9 @@ pub struct DemoOptions {
     pub out: PathBuf,
     /// Train and run ReenactNet + BPNet at this scale (`None`: baselines only).
     pub networks: Option<pipeline::Scale>,
+    /// A region the networks also read at a patch of the scale's image side (the mouth by
+    /// default, as `fit`; none: the whole face only).
+    pub patch: Option<FacialPart>,
     /// Where datasets and training report progress (none: silent).
     pub progress: trainkit::ProgressSink,
     /// Set on Ctrl-C: training stops after a checkpoint; rerunning the demo resumes.
@@ -41,6 +45,7 @@ impl Default for DemoOptions {
             seed: 7,
             out: "out/demo".into(),
             networks: Some(pipeline::Scale::demo()),
+            patch: Some(FacialPart::Mouth),
             progress: None,
             stop: None,
         }
@@ -93,6 +98,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                 pipeline::RigWithSpace { rig: &source.rig, space: &space },
                 pipeline::RigWithSpace { rig: &target.rig, space: &target_space },
                 scale,
+                options.patch,
                 options.seed,
                 out,
                 &run,
@@ -116,8 +122,10 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         (Some(t), Some(n)) => {
             let mut stage_seconds = t.stage_seconds;
             stage_seconds.push(("retarget + evaluation".into(), started.elapsed().as_secs_f64()));
+            files.extend(t.patch.map(|_| out.join("regions.png")));
             let figures = pipeline::NetworkFigures {
                 scale: t.scale,
+                patch: t.patch,
                 cycle_mae: n.cycle.map_or(f64::NAN, |c| c.mae),
                 cycle_ssim: n.cycle.map_or(f64::NAN, |c| c.ssim),
                 cycle_neutral: n.cycle_neutral.map_or((f64::NAN, f64::NAN), |c| (c.mae, c.ssim)),

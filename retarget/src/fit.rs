@@ -23,7 +23,7 @@ use crate::pipeline::{
     patch_reconstructions, reconstructions, train_bpnet, train_bpnet_on_mix_with_patches, train_reenact,
     train_reenact_with_patches, RunOptions, Scale, TrainedModels,
 };
-use crate::regions::{find_regions, pair_regions, write_regions_picture, FacialPart};
+use crate::regions::{FacialPart, PatchRecipe};
 use crate::RigSpec;
 use crate::{Error, Result};
 use blendshape::{PoseMixture, Rig};
@@ -62,23 +62,11 @@ pub struct Recipe {
     pub align_source: bool,
     /// The poses the datasets sample.
     pub poses: PoseMixture,
-    /// A region also read at a patch's resolution (none: the whole face only).
+    /// A region also read at a patch's resolution (none: the whole face only). The target's
+    /// BPNet then trains on its renders and on ReenactNet's own reconstructions of the target's
+    /// still frames (`D_t(E(I_t))` and `D^p_t(E(I_t))`), so it reads images as the decoders
+    /// draw them.
     pub patch: Option<PatchRecipe>,
-}
-
-/// A region of the face read at a patch's resolution beside the whole face (issue #18).
-/// ReenactNet gains the region's patch branch (each rig's own box, found from the rigs and
-/// paired by layout), and the target's BPNet reads the branch's patch beside the whole face.
-/// That BPNet trains on the target's renders and on the network's own reconstructions of the
-/// target's still frames (`D_t(E(I_t))` and `D^p_t(E(I_t))`), so it learns to read images as
-/// the decoders draw them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PatchRecipe {
-    /// The region, by its place in the three-region layout.
-    pub part: FacialPart,
-    /// The patch's side in pixels.
-    pub side: usize,
 }
 
 impl Recipe {
@@ -199,7 +187,11 @@ pub fn fit(
     // The patch views of the recipe's region: each rig's own box, paired by layout.
     let patch_views = recipe
         .patch
-        .map(|patch| patch_views(&source, &target, recipe, patch, dir).map(|views| (patch, views)))
+        .map(|patch| {
+            let views =
+                patch.paired_views([source.rig, target.rig], &recipe.view(), &dir.join("regions.png"));
+            views.map(|views| (patch, views))
+        })
         .transpose()?;
     // Every dataset samples the same poses from one seed, so frame `i` of a rig's whole-face
     // and patch datasets is one pose.
@@ -222,7 +214,7 @@ pub fn fit(
     next("target dataset under camera and light jitter");
     let target_jittered = dataset(target.rig, &target_space, "target", whole, 1.0)?;
     let patches = match patch_views {
-        Some((patch, (source_view, target_view))) => {
+        Some((patch, [source_view, target_view])) => {
             next("source patches in the retargeting view");
             let source_still = dataset(source.rig, &source_space, "source-still-patch", source_view, 0.0)?;
             next("target patches in the retargeting view");
@@ -324,30 +316,6 @@ pub fn fit(
     };
     atomicfile::write(&dir.join(BUNDLE_FILE), &serde_json::to_vec_pretty(&file)?)?;
     Bundle::open(dir)
-}
-
-/// Both rigs' patch views of `patch`'s region in the recipe's view — the source's region and
-/// the target's it pairs with by layout — after writing `dir/regions.png`.
-fn patch_views(
-    source: &FitRig,
-    target: &FitRig,
-    recipe: &Recipe,
-    patch: PatchRecipe,
-    dir: &Path,
-) -> Result<(View, View)> {
-    let view = recipe.view();
-    let regions = [find_regions(source.rig, &view, 3)?, find_regions(target.rig, &view, 3)?];
-    let pairs = pair_regions(&regions[0], &regions[1])?;
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    write_regions_picture(
-        [source.rig, target.rig],
-        [&regions[0], &regions[1]],
-        &pairs,
-        &view,
-        &dir.join("regions.png"),
-    )?;
-    let which = patch.part.find(&regions[0])?;
-    Ok((regions[0][which].view(&view, patch.side), regions[1][pairs[which]].view(&view, patch.side)))
 }
 
 /// A rig as a bundle records it.

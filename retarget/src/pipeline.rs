@@ -12,6 +12,7 @@
 use crate::dataset::{build, Dataset, DatasetSpec, FrameSource, RigView, View};
 use crate::error::{fail, ResultExt};
 use crate::method::Retargeter;
+use crate::regions::{FacialPart, PatchRecipe};
 use crate::Result;
 use autoenc::{Identity, ReenactNetConfig, ReenactTrainConfig, ReenactTrainer, Reenactor};
 use blendshape::{Animation, PoseMixture, Profile, Rig, Smoothing};
@@ -1550,6 +1551,9 @@ pub fn image_agreement(
 pub struct NetworkFigures {
     /// The scale used.
     pub scale: Scale,
+    /// The region also read at a patch's resolution, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub patch: Option<PatchRecipe>,
     /// Cycle consistency source → target → source: mean MAE of renders.
     pub cycle_mae: f64,
     /// Cycle consistency: mean SSIM of renders.
@@ -1586,6 +1590,8 @@ pub struct TrainedNetworks {
     pub models: TrainedModels,
     /// The scale trained at.
     pub scale: Scale,
+    /// The region also read at a patch's resolution, if any.
+    pub patch: Option<PatchRecipe>,
     /// Seconds spent per stage: datasets, ReenactNet, BPNets.
     pub stage_seconds: Vec<(String, f64)>,
     /// Training losses per network: `(name, first total, last total)`.
@@ -1596,8 +1602,12 @@ impl TrainedNetworks {
     /// A Markdown section with the training figures.
     pub fn markdown(&self) -> String {
         let mut md = format!(
-            "\n### Training ({} scale, {}², {} frames per rig for ReenactNet, {} for the BPNets)\n\n| network | first loss | last loss |\n|---|---|---|\n",
-            self.scale.name, self.scale.size, self.scale.frames, self.scale.bpnet_frames
+            "\n### Training ({} scale, {}², {} frames per rig for ReenactNet, {} for the BPNets{})\n\n| network | first loss | last loss |\n|---|---|---|\n",
+            self.scale.name,
+            self.scale.size,
+            self.scale.frames,
+            self.scale.bpnet_frames,
+            self.patch.map(|p| format!("; the {} also read at a {}² patch, `regions.png`", p.part, p.side)).unwrap_or_default()
         );
         for (name, first, last) in &self.losses {
             md.push_str(&format!("| {name} | {first:.5} | {last:.5} |\n"));
@@ -1616,12 +1626,18 @@ impl TrainedNetworks {
 /// BPNet (`L_w`, the retargeting reader), the source BPNet (for the cycle) and the ablation's
 /// other two target BPNets. ReenactNet learns from a short run on each rig's sparse sampled
 /// poses under the same jitter, with the source registered onto the target's layout; the BPNets
-/// from the performance-like poses `fit` uses. Everything goes under `out/data` and
-/// `out/models`; with `run.resume` a rerun reuses what is complete and finishes what is not.
+/// from the performance-like poses `fit` uses. With a `patch` (read at the scale's image side),
+/// every dataset but the source BPNet's and the held-out set also has the part's patches of the
+/// same frames (each rig's own box; `out/regions.png` draws them), ReenactNet gains the patch
+/// branch, the ablation's BPNets read the patch beside the face, and the takes are read by a
+/// sixth BPNet, trained as `fit`'s patch reader on the target's renders and on ReenactNet's
+/// reconstructions of its frames. Everything goes under `out/data` and `out/models`; with
+/// `run.resume` a rerun reuses what is complete and finishes what is not.
 pub fn train_networks(
     source: RigWithSpace,
     target: RigWithSpace,
     scale: &Scale,
+    patch: Option<FacialPart>,
     seed: u64,
     out: &Path,
     run: &RunOptions,
@@ -1635,24 +1651,43 @@ pub fn train_networks(
     };
     let data = out.join("data");
     let models = out.join("models");
-    let make = |rig: &Rig, frames: &FrameSource, name: &str, count: usize, seed: u64| {
-        let spec = DatasetSpec {
-            frames: count,
-            seed,
-            view: View::new(scale.size, true).with_jitter(Default::default()),
-        };
+    let whole = View::new(scale.size, true);
+    let patch = patch.map(|part| PatchRecipe { part, side: scale.size });
+    let patch_views =
+        patch.map(|p| p.paired_views([source, target], &whole, &out.join("regions.png"))).transpose()?;
+    let make_in = |view: View, rig: &Rig, frames: &FrameSource, name: &str, count: usize, seed: u64| {
+        let spec = DatasetSpec { frames: count, seed, view: view.with_jitter(Default::default()) };
         run.build_dataset(rig, frames, &spec, &data.join(name), name)
+    };
+    let make = |rig: &Rig, frames: &FrameSource, name: &str, count: usize, seed: u64| {
+        make_in(whole, rig, frames, name, count, seed)
     };
     let sampled = |space: &blendshape::ExpressionSpace| FrameSource::Sampled(space.clone());
     let performance =
         |space: &blendshape::ExpressionSpace| FrameSource::Mixture(space.clone(), PoseMixture::performance());
-    // One seed for each pair of sets: they share the camera and light jitter of each frame.
+    // One seed for each pair of sets: they share the camera and light jitter of each frame, and
+    // a patch set holds windows of its whole-frame set's frames.
     let source_data = make(source, &sampled(source_space), "source", scale.frames, seed)?;
     let target_data = make(target, &sampled(target_space), "target", scale.frames, seed)?;
     let test_frames = (scale.frames / 5).clamp(8, 200);
     make(target, &sampled(target_space), "target-test", test_frames, seed ^ 0x7e57)?;
     let source_bp_data = make(source, &performance(source_space), "source-bpnet", scale.bpnet_frames, seed)?;
     let target_bp_data = make(target, &performance(target_space), "target-bpnet", scale.bpnet_frames, seed)?;
+    let patches = match patch_views {
+        Some([source_view, target_view]) => Some([
+            make_in(source_view, source, &sampled(source_space), "source-patch", scale.frames, seed)?,
+            make_in(target_view, target, &sampled(target_space), "target-patch", scale.frames, seed)?,
+            make_in(
+                target_view,
+                target,
+                &performance(target_space),
+                "target-bpnet-patch",
+                scale.bpnet_frames,
+                seed,
+            )?,
+        ]),
+        None => None,
+    };
     lap("datasets", &mut stages);
 
     let mut losses = Vec::new();
@@ -1663,8 +1698,25 @@ pub fn train_networks(
     let resume = RunOptions { resume: true, ..run.clone() };
     let reenact_dir = models.join("reenactnet");
     // Registered onto the target's layout, as `fit` trains it.
-    let config = ReenactTrainConfig { align_source: true, ..scale.reenact_config(seed) };
-    let s = train_reenact(&source_data, &target_data, config, scale.reenact_steps, &reenact_dir, &resume)?;
+    let mut config = ReenactTrainConfig { align_source: true, ..scale.reenact_config(seed) };
+    let s = match &patches {
+        Some([source_patches, target_patches, _]) => {
+            config.network.patch_size = patch.map(|p| p.side);
+            let pair = [source_patches, target_patches];
+            train_reenact_with_patches(
+                &source_data,
+                &target_data,
+                pair,
+                config,
+                scale.reenact_steps,
+                &reenact_dir,
+                &resume,
+            )?
+        }
+        None => {
+            train_reenact(&source_data, &target_data, config, scale.reenact_steps, &reenact_dir, &resume)?
+        }
+    };
     record("ReenactNet", &s);
     lap("ReenactNet", &mut stages);
 
@@ -1675,29 +1727,72 @@ pub fn train_networks(
         config.weight_loss = WeightLoss::L2;
         config
     };
-    // `L_w` reads the takes (as `fit`'s); the other two losses are the ablation.
-    let runs = [
-        (source, &source_bp_data, "source", LossMode::Weights),
-        (target, &target_bp_data, "target", LossMode::Weights),
-        (target, &target_bp_data, "target", LossMode::Render),
-        (target, &target_bp_data, "target", LossMode::Both),
-    ];
-    for (rig, data, name, mode) in runs {
-        let s =
-            train_bpnet(rig, data, bp_config(rig, mode), scale.bpnet_steps, &bp_dir(name, mode), &resume)?;
-        record(&format!("BPNet {name} ({})", mode.name()), &s);
+    let s = train_bpnet(
+        source,
+        &source_bp_data,
+        bp_config(source, LossMode::Weights),
+        scale.bpnet_steps,
+        &bp_dir("source", LossMode::Weights),
+        &resume,
+    )?;
+    record(&format!("BPNet source ({})", LossMode::Weights.name()), &s);
+    // The ablation: each loss on the target's renders (and their patches).
+    for mode in LossMode::ALL {
+        let mut config = bp_config(target, mode);
+        let (steps, dir) = (scale.bpnet_steps, bp_dir("target", mode));
+        let s = match &patches {
+            Some([_, _, target_bp_patches]) => {
+                config.network.patch_size = patch.map(|p| p.side);
+                train_bpnet_with_patches(
+                    target,
+                    &target_bp_data,
+                    target_bp_patches,
+                    config,
+                    steps,
+                    &dir,
+                    &resume,
+                )?
+            }
+            None => train_bpnet(target, &target_bp_data, config, steps, &dir, &resume)?,
+        };
+        record(&format!("BPNet target ({})", mode.name()), &s);
     }
+    // The reader of the takes: the ablation's `L_w` network (as `fit`'s); with a patch, as
+    // `fit`'s patch reader, one trained on the renders and on ReenactNet's reconstructions of
+    // the target's frames and patches, so it reads images as the decoders draw them.
+    let checkpoint = |dir: PathBuf| dir.join("checkpoint.ckpt");
+    let target_bpnet = match &patches {
+        Some([_, target_patches, target_bp_patches]) => {
+            let reenact = checkpoint(reenact_dir.clone());
+            let recon = reconstructions(&reenact, &target_data, &data.join("target-recon"), &resume)?;
+            let recon_patches = patch_reconstructions(
+                &reenact,
+                &target_data,
+                target_patches,
+                &data.join("target-patch-recon"),
+                &resume,
+            )?;
+            let mut config = bp_config(target, LossMode::Weights);
+            config.network.patch_size = patch.map(|p| p.side);
+            let parts = [(&target_bp_data, target_bp_patches), (&recon, &recon_patches)];
+            let dir = models.join("bpnet-target-reader");
+            let s =
+                train_bpnet_on_mix_with_patches(target, &parts, config, scale.bpnet_steps, &dir, &resume)?;
+            record("BPNet target (l_w, renders and reconstructions)", &s);
+            checkpoint(dir)
+        }
+        None => checkpoint(bp_dir("target", LossMode::Weights)),
+    };
     lap("BPNets", &mut stages);
-    let checkpoint = |rig: &str, mode: LossMode| bp_dir(rig, mode).join("checkpoint.ckpt");
     let models = TrainedModels {
-        reenact: reenact_dir.join("checkpoint.ckpt"),
-        target_bpnet: checkpoint("target", LossMode::Weights),
-        source_bpnet: Some(checkpoint("source", LossMode::Weights)),
-        ablation: LossMode::ALL.iter().map(|&m| checkpoint("target", m)).collect(),
+        reenact: checkpoint(reenact_dir),
+        target_bpnet,
+        source_bpnet: Some(checkpoint(bp_dir("source", LossMode::Weights))),
+        ablation: LossMode::ALL.iter().map(|&m| checkpoint(bp_dir("target", m))).collect(),
         test_data: Some(data.join("target-test")),
         shadows: None,
     };
-    Ok(TrainedNetworks { models, scale: scale.clone(), stage_seconds: stages, losses })
+    Ok(TrainedNetworks { models, scale: scale.clone(), patch, stage_seconds: stages, losses })
 }
 
 #[cfg(test)]

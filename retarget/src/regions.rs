@@ -18,7 +18,7 @@
 //! ```
 
 use crate::dataset::View;
-use crate::error::fail;
+use crate::error::{fail, ResultExt};
 use crate::Result;
 use blendshape::Rig;
 use serde::{Deserialize, Serialize};
@@ -434,6 +434,35 @@ impl FacialPart {
             Self::LeftEye => eyes.max_by(by(0)).expect("two eyes"),
             Self::RightEye => eyes.min_by(by(0)).expect("two eyes"),
         })
+    }
+}
+
+/// A region of the face read at a patch's resolution beside the whole face (issue #18): with
+/// one, ReenactNet gains the region's patch branch (each rig's own box, found from the rigs and
+/// paired by layout, [`Self::paired_views`]), and the target's BPNet reads the branch's patch
+/// beside the whole face. `fit` and the demo take one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PatchRecipe {
+    /// The region, by its place in the three-region layout.
+    pub part: FacialPart,
+    /// The patch's side in pixels.
+    pub side: usize,
+}
+
+impl PatchRecipe {
+    /// Both rigs' patch views of this region in `view`: the first rig's box of the part and the
+    /// second's box it pairs with by layout, after writing `picture` (both rigs' regions drawn,
+    /// [`write_regions_picture`]).
+    pub fn paired_views(&self, rigs: [&Rig; 2], view: &View, picture: &std::path::Path) -> Result<[View; 2]> {
+        let regions = [find_regions(rigs[0], view, 3)?, find_regions(rigs[1], view, 3)?];
+        let pairs = pair_regions(&regions[0], &regions[1])?;
+        if let Some(dir) = picture.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        write_regions_picture(rigs, [&regions[0], &regions[1]], &pairs, view, picture)?;
+        let which = self.part.find(&regions[0])?;
+        Ok([regions[0][which].view(view, self.side), regions[1][pairs[which]].view(view, self.side)])
     }
 }
 
