@@ -1,14 +1,21 @@
-//! Experiment: other filters over time on a suite `eval` already ran, without running the
-//! networks again. Each take folder of an `eval --suite` report holds the networks' output
-//! after neutral calibration (`target-ours-without-smoothing.csv`) and the ground truth
-//! (`target-ground-truth.json`); this re-filters the first with each `--smooth` setting given
-//! and scores it as the suite does ([`retarget::eval::score`] beside the neutral pose's,
-//! [`retarget::suite::take_scores`]). No calibration profile is applied.
+//! Experiment: other filters over time, or neutral calibration as a plain subtraction, on a
+//! suite `eval` already ran, without running the networks again. Each take folder of an `eval
+//! --suite` report holds the networks' output before and after neutral calibration
+//! (`target-ours-without-neutral-calibration.csv`, `target-ours-without-smoothing.csv`) and the
+//! ground truth (`target-ground-truth.json`); this re-filters the calibrated output with each
+//! `--smooth` setting given and scores it as the suite does ([`retarget::eval::score`] beside
+//! the neutral pose's, [`retarget::suite::take_scores`]). No calibration profile is applied.
 //!
-//! `cargo run --release -p retarget --example rescore_smoothing -- TARGET SUITE_DIR SMOOTH…`
-//! (`TARGET` as the CLI takes it; `SMOOTH` as `eval --smooth`, e.g. `default` or
-//! `two-way,beta=5`). Prints, per setting, each take's share of the neutral's vertex error
-//! removed and its vertex jitter over the truth's, and the mean over the takes.
+//! A setting `subtract:SMOOTH` first replaces the calibration `(w − n) / (1 − n)` by `w − n`
+//! (both clamped to [0, 1]). The neutral's reading `n` is recovered per channel from the two
+//! files: `n = (w − c) / (1 − c)` at any frame whose calibrated weight `c` is inside (0, 1);
+//! a channel with none is at or below `n` on every frame, so both forms give 0 there.
+//!
+//! `cargo run --release -p retarget --example rescore_smoothing -- TARGET SUITE_DIR SETTING…`
+//! (`TARGET` as the CLI takes it; `SETTING` as `eval --smooth`, e.g. `default` or
+//! `two-way,beta=5`, optionally after `subtract:`). Prints, per setting, each take's share of
+//! the neutral's vertex error removed and its vertex jitter over the truth's, and the mean over
+//! the takes.
 
 use blendshape::{Animation, Smoothing};
 use retarget::eval::{score, Jitter};
@@ -24,6 +31,34 @@ struct Take {
     truth_jitter: Jitter,
     neutral: retarget::eval::Score,
     unsmoothed: Animation,
+    uncalibrated: Animation,
+}
+
+/// `unsmoothed` with the subtraction in place of the ratio, from `uncalibrated` (see the top).
+fn subtracted(
+    uncalibrated: &Animation,
+    unsmoothed: &Animation,
+) -> Result<Animation, Box<dyn std::error::Error>> {
+    let channels = uncalibrated.channels().len();
+    let (raw, calibrated) = (uncalibrated.values(), unsmoothed.values());
+    if calibrated.len() != raw.len() || unsmoothed.channels() != uncalibrated.channels() {
+        return Err("the calibrated and uncalibrated outputs differ in shape".into());
+    }
+    let mut neutral = vec![None; channels];
+    for (i, (&w, &c)) in raw.iter().zip(calibrated).enumerate() {
+        if c > 1e-4 && c < 1.0 - 1e-4 && neutral[i % channels].is_none() {
+            neutral[i % channels] = Some((w - c) / (1.0 - c));
+        }
+    }
+    let values = raw
+        .iter()
+        .enumerate()
+        .map(|(i, &w)| match neutral[i % channels] {
+            Some(n) => (w - n).clamp(0.0, 1.0),
+            None => 0.0,
+        })
+        .collect();
+    Ok(uncalibrated.with_values(values)?)
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -34,7 +69,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let rig = args[1].parse::<RigSpec>().map_err(retarget::Error::Input)?.load()?;
     let suite = Path::new(&args[2]);
-    let settings: Vec<Smoothing> = args[3..].iter().map(|s| s.parse()).collect::<Result<_, String>>()?;
+    let settings: Vec<(bool, Smoothing)> = args[3..]
+        .iter()
+        .map(|s| match s.strip_prefix("subtract:") {
+            Some(rest) => rest.parse().map(|f| (true, f)),
+            None => s.parse().map(|f| (false, f)),
+        })
+        .collect::<Result<_, String>>()?;
     let mut folders: Vec<_> = std::fs::read_dir(suite)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.join("target-ours-without-smoothing.csv").is_file())
@@ -49,8 +90,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .iter()
         .map(|folder| -> Result<Take, Box<dyn std::error::Error>> {
             let truth = Animation::read_json(&folder.join("target-ground-truth.json"))?;
-            let unsmoothed =
-                Animation::read_csv(&folder.join("target-ours-without-smoothing.csv"), truth.frame_rate())?;
+            let read = |name: &str| Animation::read_csv(&folder.join(name), truth.frame_rate());
+            let unsmoothed = read("target-ours-without-smoothing.csv")?;
+            let uncalibrated = read("target-ours-without-neutral-calibration.csv")?;
             let still = vec![0.0; truth.values().len()];
             let neutral = Animation::new(truth.channels().to_vec(), truth.frame_rate(), still)?;
             Ok(Take {
@@ -59,14 +101,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 neutral: score(NEUTRAL, &rig, &neutral, &truth)?,
                 truth,
                 unsmoothed,
+                uncalibrated,
             })
         })
         .collect::<Result<Vec<_>, _>>()?;
-    for smoothing in &settings {
-        println!("{smoothing}");
+    for (subtract, smoothing) in &settings {
+        println!("{}{smoothing}", if *subtract { "subtract:" } else { "" });
         let (mut removed_sum, mut jitter_sum) = (0.0f64, 0.0f64);
         for take in &takes {
-            let ours = score("ours", &rig, &smoothing.apply(&take.unsmoothed)?, &take.truth)?;
+            let calibrated = if *subtract {
+                subtracted(&take.uncalibrated, &take.unsmoothed)?
+            } else {
+                take.unsmoothed.clone()
+            };
+            let ours = score("ours", &rig, &smoothing.apply(&calibrated)?, &take.truth)?;
             let rows = retarget::suite::take_scores(&[take.neutral.clone(), ours], Some(take.truth_jitter))?;
             let ours = &rows[1];
             println!(
