@@ -1653,6 +1653,7 @@ pub fn train_networks(
     let models = out.join("models");
     let whole = View::new(scale.size, true);
     let patch = patch.map(|part| PatchRecipe { part, side: scale.size });
+    let patch_size = patch.map(|p| p.side);
     let patch_views =
         patch.map(|p| p.paired_views([source, target], &whole, &out.join("regions.png"))).transpose()?;
     let make_in = |view: View, rig: &Rig, frames: &FrameSource, name: &str, count: usize, seed: u64| {
@@ -1701,7 +1702,7 @@ pub fn train_networks(
     let mut config = ReenactTrainConfig { align_source: true, ..scale.reenact_config(seed) };
     let s = match &patches {
         Some([source_patches, target_patches, _]) => {
-            config.network.patch_size = patch.map(|p| p.side);
+            config.network.patch_size = patch_size;
             let pair = [source_patches, target_patches];
             train_reenact_with_patches(
                 &source_data,
@@ -1742,7 +1743,7 @@ pub fn train_networks(
         let (steps, dir) = (scale.bpnet_steps, bp_dir("target", mode));
         let s = match &patches {
             Some([_, _, target_bp_patches]) => {
-                config.network.patch_size = patch.map(|p| p.side);
+                config.network.patch_size = patch_size;
                 train_bpnet_with_patches(
                     target,
                     &target_bp_data,
@@ -1773,7 +1774,7 @@ pub fn train_networks(
                 &resume,
             )?;
             let mut config = bp_config(target, LossMode::Weights);
-            config.network.patch_size = patch.map(|p| p.side);
+            config.network.patch_size = patch_size;
             let parts = [(&target_bp_data, target_bp_patches), (&recon, &recon_patches)];
             let dir = models.join("bpnet-target-reader");
             let s =
