@@ -56,7 +56,7 @@ fn train_step(c: &mut Criterion) {
         b.iter(|| {
             let model = net.take().unwrap();
             let patches = Some([patch_s.clone(), patch_t.clone()]);
-            let (loss, _) = training_losses(&model, source.clone(), target.clone(), patches, &config, None);
+            let (loss, _) = training_losses(&model, source.clone(), target.clone(), patches);
             let grads = loss.backward();
             let value = loss.into_scalar::<f32>();
             let grads = GradientsParams::from_grads(grads, &model);

@@ -13,8 +13,6 @@
 //!   trained by [`ReenactTrainer::with_patches`].
 //! - [`ReenactTrainer`]: the training task for [`trainkit::train`] (checkpoints, resume, logs,
 //!   sample strips `source | D_s(E(s)) | D_t(E(s)) | target | D_t(E(t)) | D_s(E(t))`).
-//! - [`latent_gap`]: how far apart the two identities' latent codes lie (batch moments, scale
-//!   free); `ReenactTrainConfig::latent_match` adds it to the loss with that weight.
 //! - [`align`]: registers the source rig's renders onto the target's layout from where each
 //!   rig's images vary (no correspondences), applied inside the network when
 //!   `ReenactTrainConfig::align_source` is set.
@@ -37,7 +35,4 @@ mod model;
 mod train;
 
 pub use model::{Decoder, Encoder, Identity, ReenactNet, ReenactNetConfig};
-pub use train::{
-    focus_map, gradient_difference, latent_gap, reconstruction_loss, reconstruction_loss_with,
-    training_losses, FocusMaps, ReconLoss, ReenactTrainConfig, ReenactTrainer, Reenactor,
-};
+pub use train::{reconstruction_loss, training_losses, ReenactTrainConfig, ReenactTrainer, Reenactor};

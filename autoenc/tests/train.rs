@@ -38,10 +38,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             source_alignment: None,
             patch_size: None,
         },
-        recon: autoenc::ReconLoss::L1,
-        latent_match: 0.0,
         align_source: false,
-        expression_focus: 0.0,
         batch: 8,
         learning_rate: 1e-3,
         seed,
@@ -235,8 +232,7 @@ fn the_patch_terms_are_the_l1_of_each_identitys_patch_decoder() {
     let batch = |set: &InMemoryImages| trainkit::batch_tensor(set, &[0, 1, 2, 3], &device).unwrap();
     let (s, t) = (batch(&source), batch(&target));
     let (ps, pt) = (batch(&centre_patches(&source, 16)), batch(&centre_patches(&target, 16)));
-    let (total, terms) =
-        autoenc::training_losses(&net, s.clone(), t.clone(), Some([ps.clone(), pt.clone()]), &config, None);
+    let (total, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), Some([ps.clone(), pt.clone()]));
     let scalar = |x: burn::tensor::Tensor<1>| x.into_scalar::<f32>() as f64;
     let values: Vec<f64> = terms.into_iter().map(scalar).collect();
     use autoenc::Identity::{Source, Target};
@@ -350,78 +346,6 @@ fn a_diverging_run_stops_and_keeps_the_last_good_checkpoint() {
 }
 
 #[test]
-fn dssim_on_images_smaller_than_its_window_is_a_config_error() {
-    let images = InMemoryImages::new(8, vec![vec![128u8; 8 * 8 * 3]; 4]).unwrap();
-    let config = ReenactTrainConfig {
-        network: ReenactNetConfig {
-            image_size: 8,
-            channels: vec![4, 8],
-            latent: 8,
-            leaky_slope: 0.05,
-            source_alignment: None,
-            patch_size: None,
-        },
-        recon: autoenc::ReconLoss::L1Dssim { weight: 1.0 },
-        ..tiny_config(0)
-    };
-    let device = trainkit::training_device();
-    let err = ReenactTrainer::new(config.clone(), &images, &images, &device).err().expect("refused");
-    assert!(matches!(&err, TrainError::Config(m) if m.contains("at least 11×11")), "{err}");
-    // Plain L1 trains on them.
-    let plain = ReenactTrainConfig { recon: autoenc::ReconLoss::L1, ..config };
-    assert!(ReenactTrainer::new(plain, &images, &images, &device).is_ok());
-}
-
-#[test]
-fn latent_matching_pulls_the_identities_codes_together() {
-    use burn::module::Module;
-    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
-    let device = trainkit::training_device();
-    let cpu = trainkit::cpu_device();
-    let all: Vec<usize> = (0..24).collect();
-    let gap_after = |latent_match: f32| {
-        let dir = tempfile::tempdir().unwrap();
-        let config = ReenactTrainConfig { latent_match, ..tiny_config(4) };
-        let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
-        let summary = trainer.run(&options(dir.path(), 40)).unwrap();
-        let net = trainer.model().valid();
-        let zs = net.encode(trainkit::batch_tensor(&source, &all, &cpu).unwrap(), autoenc::Identity::Source);
-        let zt = net.encode(trainkit::batch_tensor(&target, &all, &cpu).unwrap(), autoenc::Identity::Target);
-        let gap = autoenc::latent_gap(zs, zt).into_scalar::<f32>();
-        let log = std::fs::read_to_string(dir.path().join("loss.csv")).unwrap();
-        (gap, summary.last_losses, log.lines().next().unwrap().to_string())
-    };
-    let (free, free_losses, free_header) = gap_after(0.0);
-    let (matched, matched_losses, matched_header) = gap_after(2.0);
-    eprintln!("latent gap over all 24 + 24 frames: free {free:.4}, matched {matched:.4}");
-    assert_eq!(free_header, "step,recon,recon_source,recon_target");
-    assert_eq!(matched_header, "step,total,recon_source,recon_target,latent_gap");
-    assert_eq!((free_losses.len(), matched_losses.len()), (3, 4));
-    // The first column is what was optimised: the reconstructions plus the weighted gap.
-    let [total, source, target, gap_term] = matched_losses[..] else { unreachable!() };
-    assert!((total - (source + target + 2.0 * gap_term)).abs() < 1e-5 * total, "{matched_losses:?}");
-    assert!((free_losses[0] - (free_losses[1] + free_losses[2])).abs() < 1e-6, "{free_losses:?}");
-    assert!(matched < 0.5 * free, "matching left the gap at {matched} (free: {free})");
-    // And the networks still reconstruct: within a quarter of the free run's loss.
-    assert!(source + target < 1.25 * free_losses[0], "{matched_losses:?} vs {free_losses:?}");
-}
-
-#[test]
-fn negative_or_nan_loss_weights_are_config_errors() {
-    let images = InMemoryImages::new(SIZE, vec![vec![128u8; SIZE * SIZE * 3]; 4]).unwrap();
-    let device = trainkit::training_device();
-    for bad in [-1.0, f32::NAN, f32::INFINITY] {
-        for (config, named) in [
-            (ReenactTrainConfig { latent_match: bad, ..tiny_config(0) }, "latent-matching"),
-            (ReenactTrainConfig { expression_focus: bad, ..tiny_config(0) }, "expression-focus"),
-        ] {
-            let err = ReenactTrainer::new(config, &images, &images, &device).err().expect("refused");
-            assert!(matches!(&err, TrainError::Config(m) if m.contains(named)), "{err}");
-        }
-    }
-}
-
-#[test]
 fn an_aligned_network_trains_and_reloads_with_its_alignment() {
     use burn::module::Module;
     let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
@@ -475,55 +399,6 @@ fn the_identity_alignment_changes_nothing() {
 }
 
 #[test]
-fn expression_focus_lowers_the_error_where_the_images_vary() {
-    use burn::module::Module;
-    let (source, target) = (renders("ada", 24, 1), renders("ben", 24, 2));
-    let device = trainkit::training_device();
-    let cpu = trainkit::cpu_device();
-    let all: Vec<usize> = (0..24).collect();
-    // The target's most varying pixels: the top tenth of its activity map.
-    let activity = autoenc::align::activity_map(&target).unwrap();
-    let mut sorted = activity.clone();
-    sorted.sort_by(f64::total_cmp);
-    let threshold = sorted[sorted.len() * 9 / 10];
-    let region: Vec<usize> = (0..activity.len()).filter(|&p| activity[p] > threshold).collect();
-    let plane = SIZE * SIZE;
-    const STEPS: u64 = 150;
-    let errors_after = |expression_focus: f32| {
-        let dir = tempfile::tempdir().unwrap();
-        let config = ReenactTrainConfig { expression_focus, ..tiny_config(6) };
-        let mut trainer = ReenactTrainer::new(config, &source, &target, &device).unwrap();
-        trainer.run(&options(dir.path(), STEPS)).unwrap();
-        let net = trainer.model().valid();
-        let images = trainkit::batch_tensor(&target, &all, &cpu).unwrap();
-        let decoded =
-            net.decode(net.encode(images.clone(), autoenc::Identity::Target), autoenc::Identity::Target);
-        let (d, t): (Vec<f32>, Vec<f32>) =
-            (decoded.into_data().iter::<f32>().collect(), images.into_data().iter::<f32>().collect());
-        let mean_error = |pixels: &mut dyn Iterator<Item = usize>| {
-            let (mut sum, mut n) = (0.0f64, 0usize);
-            for p in pixels {
-                for i in 0..24 {
-                    for c in 0..3 {
-                        let k = (i * 3 + c) * plane + p;
-                        sum += (d[k] - t[k]).abs() as f64;
-                        n += 1;
-                    }
-                }
-            }
-            sum / n as f64
-        };
-        (mean_error(&mut region.iter().copied()), mean_error(&mut (0..plane)))
-    };
-    let ((plain_region, plain_all), (focused_region, focused_all)) = (errors_after(0.0), errors_after(4.0));
-    eprintln!(
-        "target reconstruction MAE where the images vary / whole frame: plain {plain_region:.4} / \
-         {plain_all:.4}, focused {focused_region:.4} / {focused_all:.4}"
-    );
-    assert!(focused_region < 0.8 * plain_region, "focused {focused_region} vs plain {plain_region}");
-}
-
-#[test]
 fn the_training_loss_is_its_naive_definition_with_the_source_aligned() {
     // Each decoder's output in the network's layout against its batch there: the source's
     // resampled by its alignment, the target's as it is.
@@ -548,7 +423,7 @@ fn the_training_loss_is_its_naive_definition_with_the_source_aligned() {
         trainkit::batch_tensor(&source, &all, &cpu).unwrap(),
         trainkit::batch_tensor(&target, &all, &cpu).unwrap(),
     );
-    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), None, &config, None);
+    let (_, terms) = autoenc::training_losses(&net, s.clone(), t.clone(), None);
     let l1 = |a: Tensor<4>, b: Tensor<4>| -> f32 { (a - b).abs().mean().into_scalar() };
     let naive_s = l1(
         net.decode_aligned(net.encode(s.clone(), Identity::Source), Identity::Source),
@@ -562,13 +437,14 @@ fn the_training_loss_is_its_naive_definition_with_the_source_aligned() {
 }
 
 #[test]
-fn a_checkpoint_from_before_a_setting_existed_resumes() {
+fn a_checkpoint_that_records_the_removed_loss_settings_resumes_only_at_their_defaults() {
     let (source, target) = (renders("ada", 8, 1), renders("ben", 8, 2));
     let dir = tempfile::tempdir().unwrap();
     let device = trainkit::training_device();
     let mut trainer = ReenactTrainer::new(tiny_config(7), &source, &target, &device).unwrap();
     trainer.run(&options(dir.path(), 5)).unwrap();
-    // What an older build wrote: no `expression_focus` in the stored configuration.
+    // What an older build wrote: the reconstruction-loss, latent-matching and expression-focus
+    // settings that measured no gain, at their defaults.
     let path = dir.path().join("checkpoint.ckpt");
     let rewrite = |edit: &dyn Fn(&mut serde_json::Map<String, serde_json::Value>)| {
         let mut ckpt = trainkit::Checkpoint::read(&path).unwrap();
@@ -576,15 +452,17 @@ fn a_checkpoint_from_before_a_setting_existed_resumes() {
         ckpt.write(&path).unwrap();
     };
     rewrite(&|train| {
-        train.remove("expression_focus");
+        train.insert("recon".into(), serde_json::json!("L1"));
+        train.insert("latent_match".into(), serde_json::json!(0.0));
+        train.insert("expression_focus".into(), serde_json::json!(0.0));
     });
     let resume = |steps: u64| {
         let mut trainer = ReenactTrainer::new(tiny_config(7), &source, &target, &device).unwrap();
         trainer.run(&LoopOptions { resume: true, ..options(dir.path(), steps) })
     };
-    let summary = resume(8).expect("an older checkpoint resumes with the setting's default");
+    let summary = resume(8).expect("an older checkpoint at the defaults resumes");
     assert_eq!((summary.start_step, summary.steps), (5, 8));
-    // A setting that really differs is still refused, by name.
+    // One trained with such a setting on is another run: refused, by name.
     rewrite(&|train| {
         train.insert("expression_focus".into(), serde_json::json!(1.5));
     });

@@ -45,6 +45,7 @@ mod fsutil;
 pub mod gltf;
 #[doc(hidden)]
 pub mod kernels;
+pub mod layout;
 pub mod manifest;
 pub mod mixture;
 pub mod names;

@@ -18,7 +18,7 @@
 //! projected onto the [`ExpressionSpace`]'s ranges and constraints.
 //!
 //! Which shapes are lower-face is read off the rig's geometry, not its names
-//! ([`lower_face_shapes`]); blinks and sides come from the names (`eyeBlink…`, `…-closure`,
+//! ([`crate::layout::lower_face_shapes`]); blinks and sides come from the names (`eyeBlink…`, `…-closure`,
 //! `Left`/`_L`, …) and are simply absent where the names do not say.
 //!
 //! [`TakeStyle`]s (`blinks`, `speech`, `sparse`, `dense`) turn regimes into smooth animations for
@@ -26,8 +26,6 @@
 
 use crate::animation::Animation;
 use crate::error::AnimationError;
-use crate::names::{channel_key, Side};
-use crate::rig::{Delta, Rig};
 use crate::sampling::ExpressionSpace;
 use rand::Rng;
 use rand::SeedableRng;
@@ -73,7 +71,8 @@ impl Regime {
 
 /// A mixture of pose regimes: each pose comes from regime `r` with probability
 /// `weights[r] / Σ weights`; then left/right pairs get one value with probability `symmetry`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PoseMixture {
     /// Relative frequency of each regime, in [`Regime::ALL`] order.
     pub weights: [f32; 5],
@@ -250,67 +249,6 @@ fn blink(space: &ExpressionSpace, w: &mut [f32], p: f64, rng: &mut impl Rng, at:
     }
 }
 
-/// Whether each shape of `rig` is a lower-face shape: the centroid of the vertices it moves most
-/// (at least half its own largest displacement) lies in the lower half of the span between the
-/// lowest and the highest such centroid over the rig's shapes (y up). Mouth, jaw and cheek-puff
-/// shapes are; eye, brow and nose shapes are not; shapes that move nothing are not.
-pub fn lower_face_shapes(rig: &Rig) -> Vec<bool> {
-    let squared = |o: &[f32; 3]| o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
-    let overall = rig.shapes().iter().map(|s| s.delta.max_offset()).fold(0.0f32, f32::max);
-    let centroids: Vec<Option<f32>> = rig
-        .shapes()
-        .iter()
-        .map(|shape| {
-            let most = shape.delta.max_offset();
-            if most <= overall * 1e-2 || most == 0.0 {
-                return None;
-            }
-            let threshold = most * most * 0.25;
-            let (mut sum, mut n) = (0.0f64, 0usize);
-            let mut eat = |i: usize, o: &[f32; 3]| {
-                if squared(o) >= threshold {
-                    sum += rig.neutral()[i][1] as f64;
-                    n += 1;
-                }
-            };
-            match &shape.delta {
-                Delta::Dense(d) => d.iter().enumerate().for_each(|(i, o)| eat(i, o)),
-                Delta::Sparse { indices, offsets } => {
-                    indices.iter().zip(offsets).for_each(|(&i, o)| eat(i as usize, o))
-                }
-            }
-            (n > 0).then(|| (sum / n as f64) as f32)
-        })
-        .collect();
-    let (lo, hi) = centroids
-        .iter()
-        .flatten()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &y| (lo.min(y), hi.max(y)));
-    let middle = 0.5 * (lo + hi);
-    centroids.iter().map(|c| c.is_some_and(|y| y < middle)).collect()
-}
-
-/// Left/right pairs among `names` (same base, one `Left`, one `Right`), and the blink shapes
-/// (`eyeBlink…`, `…eye…closure…`, `…eye…close…` on a side or both).
-pub(crate) fn name_structure<S: AsRef<str>>(names: &[S]) -> (Vec<(usize, usize)>, Vec<usize>) {
-    let keys: Vec<_> = names.iter().map(|n| channel_key(n.as_ref())).collect();
-    let mut pairs = Vec::new();
-    for (i, a) in keys.iter().enumerate() {
-        if a.side == Side::Left {
-            if let Some(j) = keys.iter().position(|b| b.side == Side::Right && b.base == a.base) {
-                pairs.push((i, j));
-            }
-        }
-    }
-    let blinks = keys
-        .iter()
-        .enumerate()
-        .filter(|(_, k)| k.base.contains("blink") || (k.base.contains("eye") && k.base.contains("clos")))
-        .map(|(i, _)| i)
-        .collect();
-    (pairs, blinks)
-}
-
 /// How a generated take moves; see [`TakeStyle::sample`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TakeStyle {
@@ -417,6 +355,7 @@ impl std::str::FromStr for TakeStyle {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layout::lower_face_shapes;
     use crate::procedural;
 
     fn space() -> ExpressionSpace {

@@ -58,7 +58,7 @@ const EXCLUSIVE: &[(&str, &str)] = &[
 impl ExpressionSpace {
     /// Every weight in `[0, 1]`, no constraints.
     pub fn unconstrained<S: AsRef<str>>(names: &[S]) -> Self {
-        let (side_pairs, blinks) = crate::mixture::name_structure(names);
+        let (side_pairs, blinks) = crate::layout::name_structure(names);
         Self {
             names: names.iter().map(|s| s.as_ref().to_string()).collect(),
             ranges: vec![(0.0, 1.0); names.len()],
@@ -72,11 +72,11 @@ impl ExpressionSpace {
     }
 
     /// The same space, knowing which of `rig`'s shapes are lower-face
-    /// ([`crate::mixture::lower_face_shapes`]), so speech poses move only those. A rig with
+    /// ([`crate::layout::lower_face_shapes`]), so speech poses move only those. A rig with
     /// other shapes than the space is left without regions.
     pub fn with_face_regions(mut self, rig: &crate::Rig) -> Self {
         if rig.shape_names().eq(self.names.iter().map(String::as_str)) {
-            self.lower_face = Some(crate::mixture::lower_face_shapes(rig));
+            self.lower_face = Some(crate::layout::lower_face_shapes(rig));
         }
         self
     }

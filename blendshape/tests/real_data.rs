@@ -231,7 +231,7 @@ fn lower_face_shapes_of_the_real_rigs_are_mouth_and_jaw() {
     }
     for manifest in ["ict-face-mouth.toml", "makehuman-arkit.toml", "makehuman-expressions.toml"] {
         let rig = load(manifest);
-        let lower = blendshape::mixture::lower_face_shapes(&rig);
+        let lower = blendshape::layout::lower_face_shapes(&rig);
         let mut listed = Vec::new();
         for (name, &is_lower) in rig.shape_names().zip(&lower) {
             let key = blendshape::channel_key(name).base;

@@ -3,14 +3,13 @@
 
 use crate::model::{BpNet, BpNetConfig};
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use trainkit::{
-    batch_tensor, check_finite, module_from_bytes, module_to_bytes, BatchOrder, Checkpoint, ImageSet,
-    LoopOptions, TrainError, TrainSummary, Trainable,
+    batch_tensor, check_finite, module_from_bytes, BatchOrder, Checkpoint, ImageSet, LoopOptions, TrainError,
+    TrainSummary, Trainable,
 };
 
 /// Images of the target rig with the weights that produced them.
@@ -264,8 +263,7 @@ pub struct Patches<'a> {
 /// BPNet with its optimizer and data, for [`trainkit::train`].
 pub struct BpTrainer<'a> {
     config: BpTrainConfig,
-    model: Option<BpNet>,
-    optimizer: ModuleOptimizer,
+    network: trainkit::Network<BpNet>,
     data: &'a dyn LabelledImages,
     rendering: Option<&'a dyn RenderingLoss>,
     patches: Option<Patches<'a>>,
@@ -343,11 +341,11 @@ impl<'a> BpTrainer<'a> {
             Some(p) => model.with_patch_mean(trainkit::mean_image(p.images, device)?),
             None => model,
         };
+        let model = trainkit::numbered_params(model);
         let order = BatchOrder { len: data.len(), batch: config.batch, seed: config.seed ^ 0xb9 };
         Ok(Self {
             config,
-            model: Some(model),
-            optimizer: trainkit::fused_adam(),
+            network: trainkit::Network::new(model),
             data,
             rendering,
             patches,
@@ -387,7 +385,7 @@ impl<'a> BpTrainer<'a> {
 
     /// The network being trained.
     pub fn model(&self) -> &BpNet {
-        self.model.as_ref().expect("model present between steps")
+        self.network.model()
     }
 
     /// Trains with `options` (see [`trainkit::train`]).
@@ -494,29 +492,16 @@ impl Trainable for BpTrainer<'_> {
         let images = batch_tensor(self.data, &indices, &self.device)?;
         let patches = self.patch_batch(&indices, &self.device)?;
         let truth = self.weights_tensor(&indices)?;
-        let model = self.model.take().expect("model present between steps");
-        let logits = model.forward_logits(images, patches);
+        let logits = self.network.model().forward_logits(images, patches);
         let barrier = logit_barrier(logits.clone(), self.config.logit_bound);
         let predicted = burn::tensor::activation::sigmoid(logits);
-        let l_w = match self.config.weight_loss.of(predicted.clone(), truth, self.metric.as_ref()) {
-            Ok(l_w) => l_w,
-            Err(e) => {
-                self.model = Some(model);
-                return Err(e);
-            }
-        };
+        let l_w = self.config.weight_loss.of(predicted.clone(), truth, self.metric.as_ref())?;
         let mut objective = None;
         let mut l_r = f64::NAN;
         if self.config.mode.renders() {
             let values: Vec<f32> =
                 predicted.clone().into_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor");
-            let (loss, gradient) = match self.rendering_term(&indices, &values) {
-                Ok(r) => r,
-                Err(e) => {
-                    self.model = Some(model);
-                    return Err(e);
-                }
-            };
+            let (loss, gradient) = self.rendering_term(&indices, &values)?;
             l_r = loss;
             let g = Tensor::from_data(
                 TensorData::new(gradient, [indices.len(), self.config.network.outputs]),
@@ -538,24 +523,17 @@ impl Trainable for BpTrainer<'_> {
         };
         // `l_r` is not computed in the weights-only mode; log 0 there rather than NaN.
         let values = vec![total, l_w_value, if l_r.is_nan() { 0.0 } else { l_r }];
-        if let Err(e) = check_finite(step, &self.loss_names(), &values) {
-            self.model = Some(model);
-            return Err(e);
-        }
-        let grads = GradientsParams::from_grads(objective.backward(), &model);
-        self.model = Some(self.optimizer.step(self.config.learning_rate, model, grads));
+        check_finite(step, &self.loss_names(), &values)?;
+        self.network.step(self.config.learning_rate, objective.backward());
         Ok(values)
     }
 
     fn save_state(&self) -> Result<(Vec<u8>, Vec<u8>), TrainError> {
-        Ok((module_to_bytes(self.model())?, trainkit::optimizer_to_bytes(&self.optimizer)?))
+        self.network.to_bytes()
     }
 
     fn load_state(&mut self, model: &[u8], optimizer: &[u8], path: &Path) -> Result<(), TrainError> {
-        let current = self.model.take().expect("model present between steps");
-        self.model = Some(module_from_bytes(current, model, path)?);
-        self.optimizer = trainkit::adam_from_bytes(optimizer, path)?;
-        Ok(())
+        self.network.load(model, optimizer, path)
     }
 
     fn write_samples(&mut self, _step: u64, path: &Path) -> Result<(), TrainError> {

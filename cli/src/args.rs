@@ -24,10 +24,6 @@ pub struct Args {
     pub force: bool,
 }
 
-/// Where the experiment knobs that measured no gain are listed (`docs/EXPERIMENTS.md` has the
-/// measurements); the defaults are the paper's and off.
-pub const EXPERIMENTAL: &str = "Experimental (measured no gain; see docs/EXPERIMENTS.md)";
-
 /// What `fit` reads at a patch's resolution beside the whole face.
 #[derive(Clone, Copy, ValueEnum)]
 pub enum FitPatch {
@@ -57,8 +53,9 @@ pub enum Command {
         seed: u64,
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
-        /// `demo` (64², small nets, ≤ 15 min on 2 cores), `paper` (128², the paper's epochs) or
-        /// `tiny` (32², a smoke test).
+        /// The networks' recipe: `demo` (64², small nets, ≤ 10 min on 2 cores), `paper` (128²,
+        /// the paper's epochs), `tiny` (the demo at 32², a smoke test), or any preset `fit`
+        /// takes.
         #[arg(long, default_value = "demo")]
         quality: String,
         /// Skip ReenactNet and BPNet: baselines only.
@@ -66,9 +63,10 @@ pub enum Command {
         no_networks: bool,
         /// `mouth`: also read the mouth (found from the rigs) at a patch of the image side
         /// beside the whole face, as `fit` does — what measured best (docs/EXPERIMENTS.md).
-        /// `none`: the whole face only, in about half the time.
-        #[arg(long, value_enum, default_value = "mouth")]
-        patch: FitPatch,
+        /// `none`: the whole face only, in about half the time. Default: the recipe's (the
+        /// mouth for `demo`).
+        #[arg(long, value_enum)]
+        patch: Option<FitPatch>,
     },
     /// Fit a retargeter for a source → target pair: the recommended recipe in one command
     /// (datasets, ReenactNet, both rigs' BPNets) into a folder that `retarget --model` and `eval
@@ -80,22 +78,33 @@ pub enum Command {
         /// The rig they are retargeted to.
         #[arg(long)]
         target: RigSpec,
-        /// `recommended` (the settings that measured best; under an hour on 2 cores) or `tiny`
-        /// (32², a few steps: a smoke test).
-        #[arg(long, default_value = "recommended")]
+        /// A preset recipe: `recommended` (the settings that measured best; under an hour on 2
+        /// cores), `demo`, `paper`, or `tiny` (32², a few steps: a smoke test).
+        #[arg(long, default_value = "recommended", conflicts_with = "recipe")]
         quality: String,
+        /// A recipe of your own: a TOML file with every field of a preset (`faceretarget
+        /// recipe recommended` prints one to start from).
+        #[arg(long)]
+        recipe: Option<PathBuf>,
         /// `mouth`: also read the mouth (found from the rigs) at a patch of the recipe's image
         /// side beside the whole face, and train the target's BPNet on ReenactNet's own
         /// reconstructions too — what measured best (docs/EXPERIMENTS.md). `none`: the whole
         /// face only, in about 60% of the time; level or worse on every pair measured.
-        #[arg(long, value_enum, default_value = "mouth")]
-        patch: FitPatch,
-        /// Seed of every dataset and network.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
+        /// Default: the recipe's (the mouth for `recommended`).
+        #[arg(long, value_enum)]
+        patch: Option<FitPatch>,
+        /// Seed of every dataset and network (default: the recipe's, 1 for `recommended`).
+        #[arg(long)]
+        seed: Option<u64>,
         /// The retargeter's folder (datasets, checkpoints, `retargeter.json`).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Print a preset recipe as TOML (a starting point for `fit --recipe FILE`).
+    Recipe {
+        /// `recommended`, `demo`, `paper` or `tiny`.
+        #[arg(default_value = "recommended")]
+        name: String,
     },
     /// Train a network on rendered datasets (see `dataset`). Rerun with `--resume` to continue an
     /// interrupted run.
@@ -172,9 +181,9 @@ pub enum Command {
         rig: RigSpec,
         /// Frames to render (the default is `fit`'s). With `--animation` the take is looped to this
         /// many (each pass under fresh jitter); pass its frame count for one pass.
-        #[arg(long, default_value_t = retarget::fit::Recipe::FRAMES)]
+        #[arg(long, default_value_t = retarget::recipe::Recipe::FRAMES)]
         frames: usize,
-        #[arg(long, default_value_t = retarget::fit::Recipe::SIZE)]
+        #[arg(long, default_value_t = retarget::recipe::Recipe::SIZE)]
         size: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -345,9 +354,9 @@ pub enum Command {
 /// What every `train` command takes: preset, length, optimizer, seed, output.
 #[derive(clap::Args)]
 pub struct TrainRun {
-    /// Widths, batch and learning rate of this preset (`demo`: `fit`'s; `paper`: the paper's;
-    /// `tiny`: a smoke test); the image size is the data's.
-    #[arg(long, default_value = "demo")]
+    /// Widths, batch and learning rate of this recipe (`recommended`: `fit`'s, which the demo
+    /// shares; `paper`: the paper's; `tiny`: a smoke test); the image size is the data's.
+    #[arg(long, default_value = "recommended")]
     pub quality: String,
     /// Optimizer steps (default: `fit`'s, 9,000 for ReenactNet and 3,000 for BPNet).
     #[arg(long)]
@@ -389,21 +398,6 @@ pub enum Train {
         /// default (`fit`'s); `--align-source false` trains as the paper does.
         #[arg(long, default_value_t = true, num_args = 0..=1, default_missing_value = "true", action = clap::ArgAction::Set)]
         align_source: bool,
-        /// Reconstruction loss: `l1` (the paper's), `l1+dssim[:WEIGHT]` (plus the structural
-        /// dissimilarity (1 − SSIM) / 2) or `l1+grad[:WEIGHT]` (plus the L1 of the difference of
-        /// horizontal and vertical image gradients); weight 1 by default.
-        #[arg(long, default_value = "l1", help_heading = EXPERIMENTAL)]
-        recon_loss: autoenc::ReconLoss,
-        /// Weight of a latent moment-matching term: pulls the per-dimension mean and spread of
-        /// the source and target images' codes together in each batch (0: off, the paper's).
-        #[arg(long, default_value_t = 0.0, help_heading = EXPERIMENTAL)]
-        latent_match: f32,
-        /// Weight W of the expression focus: each identity's L1 term weights its pixels by
-        /// 1 + W × (how much that identity's training images vary there) / (its mean), scaled
-        /// to mean 1, so the decoders spend their capacity on eyes, brows and mouth (0: off,
-        /// the paper's plain mean). Meant for datasets rendered with `--jitter 0`.
-        #[arg(long, default_value_t = 0.0, help_heading = EXPERIMENTAL)]
-        expression_focus: f32,
         #[command(flatten)]
         run: TrainRun,
     },

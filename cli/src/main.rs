@@ -4,11 +4,14 @@
 use anyhow::{Context, Result};
 use blendshape::{Animation, AnimationStyle, ChannelMap, WeightPolicy};
 use clap::Parser;
+use retarget::recipe::Recipe;
+use retarget::train::{Images, RunOptions};
 use retarget::{demo, describe, DemoOptions};
 use std::path::PathBuf;
 
 mod args;
 mod config;
+mod setup;
 
 use args::{Args, Command, FitPatch, Policy, Train};
 
@@ -68,52 +71,43 @@ fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     flag
 }
 
-fn scale_for(quality: &str, size: usize) -> Result<retarget::pipeline::Scale> {
-    let mut scale = retarget::pipeline::Scale::named(quality)?;
-    scale.size = size;
-    Ok(scale)
+/// The preset `quality` with its image side replaced by the data's `size`.
+fn recipe_for(quality: &str, size: usize, seed: u64) -> Result<Recipe> {
+    Ok(Recipe { size, seed, ..Recipe::named(quality)? })
+}
+
+/// `recipe` with `--patch` and `--seed` applied when given.
+fn with_flags(recipe: Recipe, patch: Option<FitPatch>, seed: Option<u64>) -> Recipe {
+    let recipe = match patch {
+        Some(FitPatch::Mouth) => recipe.with_patch(retarget::regions::FacialPart::Mouth),
+        Some(FitPatch::None) => recipe.without_patch(),
+        None => recipe,
+    };
+    Recipe { seed: seed.unwrap_or(recipe.seed), ..recipe }
 }
 
 fn train(command: Train) -> Result<()> {
-    let run = retarget::pipeline::RunOptions {
-        resume: false,
-        progress: TerminalBars::sink(),
-        stop: Some(stop_flag()),
-    };
+    let run = RunOptions { resume: false, progress: TerminalBars::sink(), stop: Some(stop_flag()) };
     match command {
-        Train::Reenact {
-            source,
-            target,
-            recon_loss,
-            latent_match,
-            align_source,
-            expression_focus,
-            run: train_run,
-        } => {
+        Train::Reenact { source, target, align_source, run: train_run } => {
             let (s, t) =
                 (retarget::dataset::Dataset::open(&source)?, retarget::dataset::Dataset::open(&target)?);
-            let scale = scale_for(&train_run.quality, s.manifest.view.size)?;
-            let mut config = autoenc::ReenactTrainConfig {
-                recon: recon_loss,
-                latent_match,
-                align_source,
-                expression_focus,
-                ..scale.reenact_config(train_run.seed)
-            };
+            let recipe = recipe_for(&train_run.quality, s.manifest.view.size, train_run.seed)?;
+            let mut config = autoenc::ReenactTrainConfig { align_source, ..recipe.reenact_config() };
             config.batch = train_run.batch.unwrap_or(config.batch);
             config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
             let steps = match (train_run.steps, train_run.epochs) {
                 (Some(steps), _) => steps,
                 (None, Some(epochs)) => config.steps_for_epochs(epochs, s.manifest.frames, t.manifest.frames),
-                (None, None) => retarget::fit::Recipe::REENACT_STEPS,
+                (None, None) => Recipe::REENACT_STEPS,
             };
-            let summary = retarget::pipeline::train_reenact(
-                &s,
-                &t,
+            let summary = retarget::train::train_reenact(
+                Images::whole(&s),
+                Images::whole(&t),
                 config,
                 steps,
                 &train_run.out,
-                &retarget::pipeline::RunOptions { resume: train_run.resume, ..run },
+                &RunOptions { resume: train_run.resume, ..run },
             )?;
             report_training("ReenactNet", &summary);
         }
@@ -130,8 +124,9 @@ fn train(command: Train) -> Result<()> {
         } => {
             let rig = rig.load()?;
             let data = retarget::dataset::Dataset::open(&dataset)?;
-            let scale = scale_for(&train_run.quality, data.manifest.view.size)?;
-            let mut config = scale.bpnet_config(&rig, loss.parse()?, train_run.seed);
+            let recipe = recipe_for(&train_run.quality, data.manifest.view.size, train_run.seed)?;
+            let mut config = recipe.bpnet_config(&rig);
+            config.mode = loss.parse()?;
             config.weight_loss = weight_loss.parse()?;
             config.lambda_w = lambda_w;
             config.lambda_r = lambda_r;
@@ -140,32 +135,23 @@ fn train(command: Train) -> Result<()> {
             let steps = match (train_run.steps, train_run.epochs) {
                 (Some(steps), _) => steps,
                 (None, Some(epochs)) => config.steps_for_epochs(epochs, data.manifest.frames),
-                (None, None) => retarget::fit::Recipe::BPNET_STEPS,
+                (None, None) => Recipe::BPNET_STEPS,
             };
             // Open the test set before training, so a wrong path fails fast.
             let test = test_data.as_deref().map(retarget::dataset::Dataset::open).transpose()?;
             if let Some(test) = &test {
                 test.check_rig(&rig)?;
             }
-            let run = retarget::pipeline::RunOptions { resume: train_run.resume, ..run };
-            let summary = match patches.as_deref().map(retarget::dataset::Dataset::open).transpose()? {
-                Some(patches) => {
-                    config.network.patch_size = Some(patches.manifest.view.size);
-                    retarget::pipeline::train_bpnet_with_patches(
-                        &rig,
-                        &data,
-                        &patches,
-                        config,
-                        steps,
-                        &train_run.out,
-                        &run,
-                    )?
-                }
-                None => retarget::pipeline::train_bpnet(&rig, &data, config, steps, &train_run.out, &run)?,
+            let run = RunOptions { resume: train_run.resume, ..run };
+            let patches = patches.as_deref().map(retarget::dataset::Dataset::open).transpose()?;
+            let images = match &patches {
+                Some(patches) => Images::with_patch(&data, patches),
+                None => Images::whole(&data),
             };
+            let summary = retarget::train::train_bpnet(&rig, &[images], config, steps, &train_run.out, &run)?;
             report_training("BPNet", &summary);
             if let Some(test) = &test {
-                let report = retarget::pipeline::score_bpnet_held_out(&rig, &data, test, &train_run.out)?;
+                let report = retarget::train::score_bpnet_held_out(&rig, &data, test, &train_run.out)?;
                 println!(
                     "held-out weight MAE on {} images: BPNet {:.4}, mean pose {:.4}, neutral {:.4}; \
                      {} of {} shapes at most 0.8 × the better of the two",
@@ -218,47 +204,44 @@ fn run(args: Args) -> Result<()> {
     let force = args.force;
     match args.command {
         Command::Train(command) => train(command)?,
-        Command::Fit { source, target, quality, patch, seed, out } => {
-            let recipe = retarget::fit::Recipe::named(&quality)?;
-            let recipe = match patch {
-                FitPatch::Mouth => recipe.with_patch(retarget::regions::FacialPart::Mouth),
-                FitPatch::None => recipe.without_patch(),
+        Command::Recipe { name } => print!("{}", Recipe::named(&name)?.to_toml()?),
+        Command::Fit { source, target, quality, recipe, patch, seed, out } => {
+            let recipe = match recipe {
+                Some(path) => Recipe::read(&path)?,
+                None => Recipe::named(&quality)?,
             };
+            let recipe = with_flags(recipe, patch, seed);
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();
-            let run = retarget::pipeline::RunOptions {
-                resume: true,
-                progress: TerminalBars::sink(),
-                stop: Some(stop_flag()),
+            let run = RunOptions { resume: true, progress: TerminalBars::sink(), stop: Some(stop_flag()) };
+            let rigs = retarget::Pair {
+                source: retarget::fit::FitRig { spec: &source, rig: &source_rig },
+                target: retarget::fit::FitRig { spec: &target, rig: &target_rig },
             };
-            let bundle = retarget::fit::fit(
-                retarget::fit::FitRig { spec: &source, rig: &source_rig },
-                retarget::fit::FitRig { spec: &target, rig: &target_rig },
-                &recipe,
-                seed,
-                &out,
-                &run,
-                |stage| println!("[{}/{}] {}", stage.index, stage.count, stage.name),
-            )?;
+            let bundle = retarget::fit::fit(rigs, &recipe, &out, &run, |stage| {
+                println!("[{}/{}] {}", stage.index, stage.count, stage.name)
+            })?;
             let patch =
                 recipe.patch.map(|p| format!(", the {} read at {}²", p.part, p.side)).unwrap_or_default();
             println!(
-                "fitted {} → {} ({} recipe{patch}, seed {seed}) in {:.0} s: {}\n\
+                "fitted {} → {} ({} recipe{patch}, seed {}) in {:.0} s: {}\n\
                  retarget a take with: faceretarget retarget --model {} --animation TAKE.csv --out RESULT.csv",
                 source_rig.name(),
                 target_rig.name(),
                 recipe.name,
+                recipe.seed,
                 started.elapsed().as_secs_f32(),
                 bundle.dir.join(retarget::fit::BUNDLE_FILE).display(),
                 out.display()
             );
         }
         Command::Demo { source, target, frames, seed, out, quality, no_networks, patch } => {
-            let networks = if no_networks { None } else { Some(retarget::pipeline::Scale::named(&quality)?) };
-            let patch = match patch {
-                FitPatch::Mouth => Some(retarget::regions::FacialPart::Mouth),
-                FitPatch::None => None,
+            // `tiny` is the demo's own recipe at test scale.
+            let recipe = match quality.as_str() {
+                "tiny" => Recipe { name: "tiny".into(), ..Recipe::demo().at_test_scale() },
+                other => Recipe::named(other)?,
             };
+            let networks = (!no_networks).then(|| with_flags(recipe, patch, Some(seed)));
             let options = DemoOptions {
                 source,
                 target,
@@ -266,7 +249,6 @@ fn run(args: Args) -> Result<()> {
                 seed,
                 out,
                 networks,
-                patch,
                 progress: TerminalBars::sink(),
                 stop: Some(stop_flag()),
                 ..DemoOptions::default()
@@ -312,21 +294,17 @@ fn run(args: Args) -> Result<()> {
             let staged = retarget::StagedFolder::begin(&destination, force, &inputs)?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             let checkpoints =
-                reenact.zip(bpnet).map(|(reenact, target_bpnet)| retarget::pipeline::TrainedModels {
+                reenact.zip(bpnet).map(|(reenact, target_bpnet)| retarget::retargeter::TrainedModels {
                     reenact,
                     target_bpnet,
                     source_bpnet,
                     ..Default::default()
                 });
-            let setup = retarget::fit::resolve(
-                model.as_deref(),
-                source_spec.as_ref(),
-                target_spec.as_ref(),
-                checkpoints,
-            )?;
+            let setup =
+                setup::resolve(model.as_deref(), source_spec.as_ref(), target_spec.as_ref(), checkpoints)?;
             let ((source_spec, source), (target_spec, target)) =
                 (setup.source.context("--source")?, setup.target);
-            let models = setup.models.map(|m| retarget::pipeline::TrainedModels {
+            let models = setup.models.map(|m| retarget::retargeter::TrainedModels {
                 ablation,
                 test_data,
                 shadows: no_shadows.then_some(false),
@@ -441,10 +419,10 @@ fn run(args: Args) -> Result<()> {
             patch,
             out,
         } => {
-            if !(jitter.is_finite() && (0.0..=retarget::dataset::MAX_JITTER_SCALE).contains(&jitter)) {
+            if !(jitter.is_finite() && (0.0..=retarget::view::MAX_JITTER_SCALE).contains(&jitter)) {
                 anyhow::bail!(
                     "--jitter must be a scale in [0, {}], got {jitter}",
-                    retarget::dataset::MAX_JITTER_SCALE
+                    retarget::view::MAX_JITTER_SCALE
                 );
             }
             let rig = spec.load()?;
@@ -456,8 +434,8 @@ fn run(args: Args) -> Result<()> {
                 }
                 None => retarget::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
             };
-            let jitter = retarget::dataset::RelativeJitter::default().scaled(jitter);
-            let mut view = retarget::dataset::View::new(size, !no_shadows);
+            let jitter = retarget::view::RelativeJitter::default().scaled(jitter);
+            let mut view = retarget::view::View::new(size, !no_shadows);
             if let Some(part) = patch {
                 let regions = retarget::regions::find_regions(&rig, &view, 3)?;
                 view = regions[part.find(&regions)?].view(&view, size);
@@ -524,10 +502,9 @@ fn run(args: Args) -> Result<()> {
             profile,
         } => {
             let checkpoints = reenact.zip(bpnet).map(|(reenact, target_bpnet)| {
-                retarget::pipeline::TrainedModels { reenact, target_bpnet, ..Default::default() }
+                retarget::retargeter::TrainedModels { reenact, target_bpnet, ..Default::default() }
             });
-            let setup =
-                retarget::fit::resolve(model.as_deref(), source.as_ref(), target.as_ref(), checkpoints)?;
+            let setup = setup::resolve(model.as_deref(), source.as_ref(), target.as_ref(), checkpoints)?;
             let mut inputs = vec![animation.as_path()];
             inputs.extend(setup.models.iter().flat_map(|m| [m.reenact.as_path(), m.target_bpnet.as_path()]));
             inputs.extend(
@@ -547,16 +524,19 @@ fn run(args: Args) -> Result<()> {
                 (Some(models), Some((_, source))) => {
                     let mapped = retarget::read_take(&animation, fps, source)?;
                     print!("{}", mapped.report);
-                    let mut nets = retarget::pipeline::NetworkRetargeter::load(
+                    let options = retarget::retargeter::RetargetOptions {
+                        smoothing: smooth,
+                        profile: profile.clone().unwrap_or_default(),
+                    };
+                    let nets = retarget::retargeter::NetworkRetargeter::load(
                         source,
                         target,
                         &models.reenact,
                         &models.target_bpnet,
                         None,
                         None,
-                    )?;
-                    nets.smoothing = smooth;
-                    nets.profile = profile.clone().unwrap_or_default();
+                    )?
+                    .with_options(options)?;
                     let result = nets.run(&mapped.on_rig)?;
                     let shown = match &preview {
                         Some(path) => match nets.write_preview(&mapped.on_rig, &result, path)? {

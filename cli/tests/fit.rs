@@ -3,8 +3,10 @@
 //! tampered with.
 
 use blendshape::Animation;
-use retarget::fit::{fit, Bundle, FitRig, Recipe, Role, BUNDLE_FILE};
-use retarget::pipeline::RunOptions;
+use retarget::fit::{fit, Bundle, FitRig, Role, BUNDLE_FILE};
+use retarget::recipe::Recipe;
+use retarget::train::RunOptions;
+use retarget::Pair;
 use retarget::RigSpec;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -72,21 +74,21 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
 
     // The folder: four datasets of the recipe's size and view, three checkpoints of its length.
     let recipe = Recipe::tiny().without_patch();
-    for (name, jitter) in [("source-still", 0.0), ("target-still", 0.0), ("source", 0.08), ("target", 0.08)] {
+    let sets =
+        [("reenact-source", 0.0), ("reenact-target", 0.0), ("bpnet-source", 0.08), ("bpnet-target", 0.08)];
+    for (name, jitter) in sets {
         let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
-        assert_eq!(
-            (data.manifest.frames, data.manifest.view.size),
-            (recipe.frames, recipe.scale.size),
-            "{name}"
-        );
+        let frames =
+            if name.starts_with("reenact") { recipe.reenact.poses.frames } else { recipe.bpnet.poses.frames };
+        assert_eq!((data.manifest.frames, data.manifest.view.size), (frames, recipe.size), "{name}");
         assert_eq!(data.manifest.view.jitter.camera_angle, jitter, "{name}");
         assert_eq!(data.view().unjittered(), recipe.view(), "{name}");
         assert!(data.manifest.source.contains("poses neutral=0.1"), "performance-like poses: {name}");
     }
     for (model, steps) in [
-        ("reenactnet", recipe.reenact_steps),
-        ("bpnet-target", recipe.bpnet_steps),
-        ("bpnet-source", recipe.bpnet_steps),
+        ("reenactnet", recipe.reenact.steps),
+        ("bpnet-target", recipe.bpnet.steps),
+        ("bpnet-source", recipe.bpnet.steps),
     ] {
         let ckpt =
             trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
@@ -106,8 +108,50 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
         (bundle.file.source.spec.as_str(), bundle.file.target.spec.as_str()),
         ("builtin:ada", "builtin:ben")
     );
-    assert_eq!(bundle.file.view, "32² images, shadows, framing v2");
+    assert_eq!(bundle.recipe().view().to_string(), "32² images, shadows, framing v2");
+    assert_eq!(bundle.recipe(), &recipe, "the bundle records the recipe whole");
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
+
+    // A version 1 bundle (the recipe by preset name, seed and view beside it) opens as the
+    // same recipe; one whose view is not its preset's is refused.
+    let v2: serde_json::Value = serde_json::from_slice(&bundle_bytes).unwrap();
+    let v1_dir = root.join("v1");
+    copy_dir(&dir.join("models"), &v1_dir.join("models"));
+    let mut v1 = v2.clone();
+    v1["version"] = 1.into();
+    v1["recipe"] = "tiny".into();
+    v1["seed"] = 1.into();
+    v1["view"] = "32² images, shadows, framing v2".into();
+    std::fs::write(v1_dir.join(BUNDLE_FILE), v1.to_string()).unwrap();
+    assert_eq!(Bundle::open(&v1_dir).unwrap().recipe(), &recipe, "v1 upgraded");
+    v1["view"] = "64² images, shadows, framing v2".into();
+    std::fs::write(v1_dir.join(BUNDLE_FILE), v1.to_string()).unwrap();
+    let err = Bundle::open(&v1_dir).unwrap_err().chain();
+    assert!(err.contains("64² images") && err.contains("tiny"), "{err}");
+
+    // A recipe of one's own: `recipe` prints a preset, `fit --recipe` trains the edited file and
+    // the bundle records it whole.
+    let toml = ok(&bin(&["recipe", "tiny"]));
+    let custom = root.join("custom.toml");
+    std::fs::write(
+        &custom,
+        toml.replace("name = \"tiny\"", "name = \"mine\"").replace("steps = 6", "steps = 3"),
+    )
+    .unwrap();
+    let custom_dir = root.join("custom");
+    let args = ["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--patch", "none"];
+    let stdout = ok(&bin(&[&args[..], &["--recipe", s(&custom), "--out", s(&custom_dir)]].concat()));
+    assert!(stdout.contains("mine recipe"), "{stdout}");
+    let mine = Bundle::open(&custom_dir).unwrap();
+    assert_eq!(
+        (mine.recipe().name.as_str(), mine.recipe().reenact.steps, mine.recipe().bpnet.steps),
+        ("mine", 3, 3)
+    );
+    let ckpt = trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target/checkpoint.ckpt")).unwrap();
+    assert_eq!(ckpt.meta.step, 3);
+    std::fs::write(&custom, "name = \"broken\"\n").unwrap();
+    let stderr = failure(&bin(&[&args[..], &["--recipe", s(&custom), "--out", s(&custom_dir)]].concat()));
+    assert!(stderr.contains("custom.toml"), "{stderr}");
 
     // The same command again finds everything done and changes nothing.
     let checkpoint = dir.join("models/reenactnet/checkpoint.ckpt");
@@ -206,7 +250,7 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
         "--out",
         s(&dir),
     ]));
-    assert!(stderr.contains("source-still") && stderr.contains("other settings"), "{stderr}");
+    assert!(stderr.contains("reenact-source") && stderr.contains("other settings"), "{stderr}");
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes, "the bundle is left as it was");
 
     // A tampered bundle: every way is a clear error naming the file.
@@ -288,23 +332,21 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     let root = temp_dir("resume");
     let (ada, ben) = (RigSpec::Builtin("ada".into()), RigSpec::Builtin("ben".into()));
     let (ada_rig, ben_rig) = (ada.load().unwrap(), ben.load().unwrap());
-    let rigs = || (FitRig { spec: &ada, rig: &ada_rig }, FitRig { spec: &ben, rig: &ben_rig });
-    let recipe = Recipe::tiny();
+    let rigs =
+        Pair { source: FitRig { spec: &ada, rig: &ada_rig }, target: FitRig { spec: &ben, rig: &ben_rig } };
+    let recipe = Recipe { seed: 5, ..Recipe::tiny() };
     let quiet = RunOptions::default();
-    let (s1, t1) = rigs();
-    let whole = fit(s1, t1, &recipe, 5, &root.join("whole"), &quiet, |_| {}).unwrap();
+    let whole = fit(rigs, &recipe, &root.join("whole"), &quiet, |_| {}).unwrap();
 
     // Stopped in a dataset, then in a training run: each time an error saying so, no bundle.
     let dir = root.join("stopped");
     assert!(recipe.patch.is_some(), "the default recipe, its patch included");
-    for (stop_at, expected) in [
-        ("target patches in the retargeting view", "stopped after 0 of"),
-        ("ReenactNet", "interrupted at step 0"),
-    ] {
+    for (stop_at, expected) in
+        [("target patches for ReenactNet", "stopped after 0 of"), ("ReenactNet", "interrupted at step 0")]
+    {
         let stop = Arc::new(AtomicBool::new(false));
         let run = RunOptions { stop: Some(stop.clone()), ..RunOptions::default() };
-        let (s1, t1) = rigs();
-        let err = fit(s1, t1, &recipe, 5, &dir, &run, |stage| {
+        let err = fit(rigs, &recipe, &dir, &run, |stage| {
             if stage.name == stop_at {
                 stop.store(true, Ordering::SeqCst);
             }
@@ -314,8 +356,7 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
         assert!(msg.contains(expected), "stage {stop_at}: {msg}");
         assert!(!dir.join(BUNDLE_FILE).exists());
     }
-    let (s1, t1) = rigs();
-    let resumed = fit(s1, t1, &recipe, 5, &dir, &quiet, |_| {}).unwrap();
+    let resumed = fit(rigs, &recipe, &dir, &quiet, |_| {}).unwrap();
     assert_eq!(resumed.file, whole.file);
     for model in [&whole, &resumed].map(|b| b.models()) {
         assert!(model.reenact.is_file() && model.source_bpnet.as_ref().unwrap().is_file());
@@ -325,7 +366,7 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     let take = Animation::new(take, 30.0, frames).unwrap();
     let retarget = |bundle: &Bundle| {
         let models = bundle.models();
-        let nets = retarget::pipeline::NetworkRetargeter::load(
+        let nets = retarget::retargeter::NetworkRetargeter::load(
             &ada_rig,
             &ben_rig,
             &models.reenact,
@@ -337,6 +378,19 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
         nets.run(&take).unwrap().animation
     };
     assert_eq!(retarget(&resumed), retarget(&whole), "resuming gives the uninterrupted networks");
+    // The networks read weights in the source rig's order: the same channels in another order
+    // are refused, not read as the wrong shapes.
+    let nets = resumed.retargeter(Pair { source: &ada_rig, target: &ben_rig }, Default::default()).unwrap();
+    let mut reversed = take.channels().to_vec();
+    reversed.reverse();
+    let shuffled = Animation::new(reversed, 30.0, take.values().to_vec()).unwrap();
+    let err = nets.run(&shuffled).err().expect("refused");
+    assert_eq!(err.kind(), retarget::ErrorKind::Mismatch, "{err}");
+    assert!(err.to_string().contains("channel 0"), "{err}");
+    // And a bundle's networks are only handed out for the rigs it was fitted for.
+    let err =
+        resumed.retargeter(Pair { source: &ben_rig, target: &ben_rig }, Default::default()).err().unwrap();
+    assert_eq!(err.kind(), retarget::ErrorKind::Mismatch, "{err}");
     let _ = std::fs::remove_dir_all(root);
 }
 
@@ -360,8 +414,8 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert!(stdout.contains("tiny recipe, the mouth read at 32²"), "{stdout}");
     let bundle = Bundle::open(&dir).unwrap();
     let recipe = Recipe::tiny();
-    assert_eq!(bundle.file.patch, Some(PatchRecipe { part: FacialPart::Mouth, side: recipe.scale.size }));
-    assert_eq!(bundle.recipe().unwrap().patch, recipe.patch);
+    assert_eq!(bundle.recipe().patch, Some(PatchRecipe { part: FacialPart::Mouth, side: recipe.size }));
+    assert_eq!(bundle.recipe(), &recipe);
     let regions = image::open(dir.join("regions.png")).unwrap();
     assert_eq!((regions.width(), regions.height()), (512, 256), "both rigs' neutral renders, regions drawn");
 
@@ -369,21 +423,22 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     // box, with that dataset's jitter.
     let open = |name: &str| retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
     for (patch, whole) in [
-        ("source-still-patch", "source-still"),
-        ("target-still-patch", "target-still"),
-        ("target-patch", "target"),
-        ("target-still-recon", "target-still"),
-        ("target-still-patch-recon", "target-still"),
+        ("reenact-source-patch", "reenact-source"),
+        ("reenact-target-patch", "reenact-target"),
+        ("bpnet-target-patch", "bpnet-target"),
+        ("reenact-target-recon", "reenact-target"),
+        ("reenact-target-patch-recon", "reenact-target"),
     ] {
         let (patch, whole_data) = (open(patch), open(whole));
-        assert_eq!(patch.manifest.frames, recipe.frames);
-        let last = recipe.frames - 1;
+        assert_eq!(patch.manifest.frames, whole_data.manifest.frames);
+        let last = whole_data.manifest.frames - 1;
         for i in [0, last] {
             assert_eq!(patch.weights(i).unwrap(), whole_data.weights(i).unwrap(), "{whole}");
         }
         assert_eq!(patch.view().jitter, whole_data.view().jitter, "{whole}");
     }
-    let (source_patch, target_patch) = (open("source-still-patch").view(), open("target-still-patch").view());
+    let (source_patch, target_patch) =
+        (open("reenact-source-patch").view(), open("reenact-target-patch").view());
     assert!(source_patch.window.is_some() && target_patch.window.is_some());
     assert_ne!(source_patch.window, target_patch.window, "each rig's own box");
 
@@ -391,12 +446,12 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     // patch branch.
     let models = bundle.models();
     let reenact = trainkit::Checkpoint::read(&models.reenact).unwrap();
-    assert_eq!(reenact.meta.config["train"]["network"]["patch_size"], recipe.scale.size);
+    assert_eq!(reenact.meta.config["train"]["network"]["patch_size"], recipe.size);
     let (ada, ben) = (
         blendshape::procedural::builtin("ada").unwrap().rig,
         blendshape::procedural::builtin("ben").unwrap().rig,
     );
-    let nets = retarget::pipeline::NetworkRetargeter::load(
+    let nets = retarget::retargeter::NetworkRetargeter::load(
         &ada,
         &ben,
         &models.reenact,
@@ -421,7 +476,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     let mut render = |w: &[f32]| source_view.render(&mut renderer, w, None).unwrap();
     let truth: Vec<Vec<u8>> = (0..6).map(|f| render(animation.frame(f))).collect();
     let neutral = vec![render(&vec![0.0; ada.shape_count()]); 6];
-    let direct = retarget::pipeline::image_agreement(&truth, &neutral, source_patch.size, None).unwrap();
+    let direct = retarget::eval::image_agreement(&truth, &neutral, source_patch.size, None).unwrap();
     let (Some(patch), Some(patch_reference)) = (cycle.patch, reference.patch) else {
         panic!("a patch model's cycle is scored on the patch: {cycle:?}")
     };
@@ -445,7 +500,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     // trained on them with `L_r` through the crop camera is scored on held-out frames' patches
     // rendered from the held-out dataset (as a patch dataset of those frames holds them).
     let patches = root.join("target-patch");
-    let size = recipe.scale.size.to_string();
+    let size = recipe.size.to_string();
     let dataset = |seed: &str, frames: &str, extra: &[&str], out: &Path| {
         let mut args =
             vec!["dataset", "--rig", "builtin:ben", "--size", &size, "--seed", seed, "--frames", frames];
@@ -454,8 +509,8 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
         ok(&bin(&args))
     };
     dataset("1", "64", &["--patch", "mouth"], &patches);
-    let fitted = dir.join("data/target-patch");
-    assert_eq!(open("target-patch").view(), retarget::dataset::Dataset::open(&patches).unwrap().view());
+    let fitted = dir.join("data/bpnet-target-patch");
+    assert_eq!(open("bpnet-target-patch").view(), retarget::dataset::Dataset::open(&patches).unwrap().view());
     for file in ["images.u8", "weights.f32", "params.f32"] {
         assert!(
             std::fs::read(patches.join(file)).unwrap() == std::fs::read(fitted.join(file)).unwrap(),
@@ -464,9 +519,9 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     }
     let held_out = root.join("held-out");
     dataset("9", "6", &[], &held_out);
-    let rendered = retarget::pipeline::patches_of(
+    let rendered = retarget::train::patches_of(
         &ben,
-        &retarget::dataset::Dataset::open(&dir.join("data/target")).unwrap(),
+        &retarget::dataset::Dataset::open(&dir.join("data/bpnet-target")).unwrap(),
         &target_patch,
     )
     .unwrap();
@@ -476,11 +531,11 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
         (0..64).step_by(21).all(|i| rendered[i] == fitted.image(i).unwrap()),
         "patches_of = the patch dataset"
     );
-    let err = retarget::pipeline::patches_of(&ben, &fitted, &target_patch).unwrap_err();
+    let err = retarget::train::patches_of(&ben, &fitted, &target_patch).unwrap_err();
     assert!(err.to_string().contains("not a window"), "{err}");
     let bp = root.join("bp-both");
     let train = |extra: &[&str]| {
-        let target_data = dir.join("data/target");
+        let target_data = dir.join("data/bpnet-target");
         let mut args = vec!["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&target_data)];
         args.extend_from_slice(&["--loss", "both", "--quality", "tiny", "--steps", "3"]);
         args.extend_from_slice(extra);
@@ -495,7 +550,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     let checkpoint = bp.join("checkpoint.ckpt");
     // Beside a BPNet of the whole face, which is scored in the patch BPNet's view too.
     let whole_face = root.join("bp-whole");
-    let target_data = dir.join("data/target");
+    let target_data = dir.join("data/bpnet-target");
     let mut args = vec!["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&target_data)];
     args.extend(["--quality", "tiny", "--steps", "3", "--out", s(&whole_face)]);
     ok(&bin(&args));

@@ -1,8 +1,9 @@
 //! The learned pipeline across crates: BPNet's rendering-loss gradient against finite
 //! differences, and the whole chain end to end on tiny built-in rigs.
 
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
-use retarget::pipeline::RasterRenderingLoss;
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::render_loss::RasterRenderingLoss;
+use retarget::view::View;
 use std::path::{Path, PathBuf};
 
 fn rows_named(scores: &serde_json::Value, method: &str) -> bool {
@@ -59,14 +60,16 @@ fn rendering_loss_gradient_matches_finite_differences() {
 #[test]
 fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     use blendshape::Animation;
-    use retarget::pipeline::{NetworkRetargeter, RunOptions, Scale};
+    use retarget::recipe::Recipe;
+    use retarget::retargeter::NetworkRetargeter;
+    use retarget::train::{Images, RunOptions};
     let out = temp_dir("e2e");
+    // The whole face alone; the patch has its own test below.
+    let recipe = Recipe::demo().at_test_scale().without_patch();
     let options = retarget::DemoOptions {
         frames: 24,
         out: out.clone(),
-        networks: Some(Scale::tiny()),
-        // The whole face alone; the patch has its own test below.
-        patch: None,
+        networks: Some(recipe.clone()),
         ..retarget::DemoOptions::default()
     };
     let report = retarget::demo(&options).unwrap();
@@ -87,7 +90,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let ada = blendshape::procedural::builtin("ada").unwrap();
     assert_eq!(ours_csv.channels().len(), ben.rig.shape_count());
     let json: serde_json::Value = serde_json::from_str(&text("networks.json")).unwrap();
-    assert_eq!(json["scale"]["name"], "tiny");
+    assert_eq!(json["recipe"], "demo");
     // The built-in pair's ground truth is known, so ReenactNet alone is scored.
     let (reenacted, neutral) = figures.reenactment_region.expect("ReenactNet-alone scores");
     assert!(reenacted > 0.0 && reenacted < 1.0 && neutral > 0.0 && neutral < 1.0, "{figures:?}");
@@ -99,9 +102,9 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     );
     let grid = image::open(out.join("networks.png")).unwrap();
     assert_eq!((grid.width(), grid.height()), (4 * 34 + 2, 6 * 34 + 2));
-    for model in
-        ["reenactnet", "bpnet-target-l_w", "bpnet-source-l_w", "bpnet-target-both", "bpnet-target-l_r"]
-    {
+    // The ablation's `L_w` network would be the reader itself: it is.
+    assert!(!out.join("models/ablation-l_w").exists());
+    for model in ["reenactnet", "bpnet-target", "bpnet-source", "ablation-both", "ablation-l_r"] {
         let dir = out.join("models").join(model);
         let ckpt = trainkit::Checkpoint::read(&dir.join("checkpoint.ckpt")).unwrap();
         assert_eq!(ckpt.meta.step, 6, "{model}");
@@ -115,7 +118,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         } else {
             // The BPNets learn from their own performance-pose sets with `L_w`'s L2 form.
             assert_eq!(train["weight_loss"], "l2", "{model}");
-            assert_eq!(ckpt.meta.config["images"], Scale::tiny().bpnet_frames, "{model}");
+            assert_eq!(ckpt.meta.config["images"], recipe.bpnet.poses.frames, "{model}");
         }
     }
 
@@ -146,11 +149,11 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
             "[eval]\nreenact = {:?}\nbpnet = {:?}\nsource-bpnet = {:?}\nablation = [{:?}, {:?}]\ntest-data = {:?}\n\
              rbf-poses = \"31,22\"\n",
             m("reenactnet"),
-            m("bpnet-target-l_w"),
-            m("bpnet-source-l_w"),
-            m("bpnet-target-l_w"),
-            m("bpnet-target-both"),
-            out.join("data/target-test").display().to_string()
+            m("bpnet-target"),
+            m("bpnet-source"),
+            m("bpnet-target"),
+            m("ablation-both"),
+            out.join("data/test-target").display().to_string()
         ),
     )
     .unwrap();
@@ -228,7 +231,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let run_retarget = |extra: &[&str], csv: &Path| {
         std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
             .args(["retarget", "--source", "builtin:ada", "--target", "builtin:ben"])
-            .args(["--reenact", &m("reenactnet"), "--bpnet", &m("bpnet-target-both")])
+            .args(["--reenact", &m("reenactnet"), "--bpnet", &m("ablation-both")])
             .args(["--animation", rotating.to_str().unwrap(), "--out", csv.to_str().unwrap()])
             .args(extra)
             .output()
@@ -290,7 +293,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let suite_out = out.join("suite");
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
         .args(["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--reenact", &m("reenactnet")])
-        .args(["--bpnet", &m("bpnet-target-both"), "--suite", suite_dir.to_str().unwrap()])
+        .args(["--bpnet", &m("ablation-both"), "--suite", suite_dir.to_str().unwrap()])
         .args(["--out", suite_out.to_str().unwrap()])
         .output()
         .unwrap();
@@ -304,17 +307,38 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         names,
         ["take", "generated-blinks", "generated-speech", "generated-sparse", "generated-dense"]
     );
-    for name in &names {
-        let scores: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(suite_out.join(name).join("scores.json")).unwrap())
-                .unwrap();
-        assert!(scores["networks"]["neutral"]["bpnet_mean"].as_f64().unwrap() >= 0.0, "{name}");
-    }
+    // "Neutral in, neutral out" is a property of the networks, not of the take: every take's
+    // report gives the same figures, and its mean is the mean of the weights it lists.
+    let neutral_checks: Vec<serde_json::Value> = names
+        .iter()
+        .map(|name| {
+            let text = std::fs::read_to_string(suite_out.join(name).join("scores.json")).unwrap();
+            serde_json::from_str::<serde_json::Value>(&text).unwrap()["networks"]["neutral"].clone()
+        })
+        .collect();
+    assert!(neutral_checks.iter().all(|c| c == &neutral_checks[0]), "{neutral_checks:?}");
+    let weights: Vec<f64> =
+        neutral_checks[0]["bpnet_weights"].as_array().unwrap().iter().map(|w| w.as_f64().unwrap()).collect();
+    assert_eq!(weights.len(), ben.rig.shape_count());
+    let mean = weights.iter().sum::<f64>() / weights.len() as f64;
+    assert!((neutral_checks[0]["bpnet_mean"].as_f64().unwrap() - mean).abs() < 1e-6, "{neutral_checks:?}");
+    // The summary is the per-take figures combined: ours' mean and worst take are those of its
+    // per-take rows.
     let overall = summary["overall"].as_array().unwrap();
     let ours = overall.iter().find(|m| m["method"] == retarget::OURS).expect("ours in the summary");
     let neutral = overall.iter().find(|m| m["method"] == retarget::eval::NEUTRAL).unwrap();
     assert_eq!(neutral["mean_removed"].as_f64(), Some(0.0));
-    assert!(ours["mean_removed"].as_f64().unwrap().is_finite() && ours["worst_take"].is_string());
+    let per_take: Vec<(String, f64)> = takes
+        .iter()
+        .map(|t| {
+            let row = t["scores"].as_array().unwrap().iter().find(|s| s["method"] == retarget::OURS).unwrap();
+            (t["name"].as_str().unwrap().to_string(), row["removed"].as_f64().unwrap())
+        })
+        .collect();
+    let mean = per_take.iter().map(|(_, r)| r).sum::<f64>() / per_take.len() as f64;
+    let worst = per_take.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+    assert!((ours["mean_removed"].as_f64().unwrap() - mean).abs() < 1e-5, "{ours} vs {per_take:?}");
+    assert_eq!(ours["worst_take"].as_str(), Some(worst.0.as_str()), "{ours} vs {per_take:?}");
     assert!(overall.iter().any(|m| m["method"] == retarget::eval::BPNET_ON_TRUTH));
     let md = std::fs::read_to_string(suite_out.join("summary.md")).unwrap();
     assert!(md.contains("generated-speech") && md.contains("mean removed"), "{md}");
@@ -371,7 +395,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let bp_dir = out.join("models/bpnet-dense");
     let run = bin()
         .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
-        .args(["--test-data", out.join("data/target-test").to_str().unwrap(), "--quality", "demo"])
+        .args(["--test-data", out.join("data/test-target").to_str().unwrap(), "--quality", "demo"])
         .args(["--steps", "3", "--loss", "l_w", "--weight-loss", "l2", "--out", bp_dir.to_str().unwrap()])
         .output()
         .unwrap();
@@ -398,37 +422,34 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && stderr.contains("no shadows"), "{stderr}");
-    // ReenactNet with the DSSIM term, latent matching, alignment and expression focus: the
-    // checkpoint records them; a bad name is refused.
-    let (source_data, target_data) = (out.join("data/source"), out.join("data/target"));
-    let reenact_dir = out.join("models/reenact-dssim");
-    let reenact = |loss: &str, latent_match: &str, out: &Path| {
+    // ReenactNet step by step, with its batch, rate and alignment: the checkpoint records them;
+    // the settings that measured no gain are gone from the command.
+    let (source_data, target_data) = (out.join("data/reenact-source"), out.join("data/reenact-target"));
+    let reenact_dir = out.join("models/reenact-step");
+    let reenact = |extra: &[&str], out: &Path| {
         bin()
             .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
             .args(["--target", target_data.to_str().unwrap(), "--quality", "tiny", "--steps", "2"])
-            .args(["--recon-loss", loss, &format!("--latent-match={latent_match}")])
-            .args(["--lr", "0.002", "--batch", "3", "--align-source", "--expression-focus", "2"])
+            .args(["--lr", "0.002", "--batch", "3", "--align-source"])
+            .args(extra)
             .args(["--out", out.to_str().unwrap()])
             .output()
             .unwrap()
     };
-    let run = reenact("l1+dssim:0.5", "0.25", &reenact_dir);
+    let run = reenact(&[], &reenact_dir);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let ckpt = trainkit::Checkpoint::read(&reenact_dir.join("checkpoint.ckpt")).unwrap();
     let config: autoenc::ReenactTrainConfig =
         serde_json::from_value(ckpt.meta.config["train"].clone()).unwrap();
-    assert_eq!(config.recon, autoenc::ReconLoss::L1Dssim { weight: 0.5 });
-    assert_eq!((config.latent_match, config.learning_rate, config.batch), (0.25, 0.002, 3));
+    assert_eq!((config.learning_rate, config.batch), (0.002, 3));
     assert!(config.align_source && config.network.source_alignment.is_some(), "{config:?}");
-    assert_eq!(config.expression_focus, 2.0);
     let log = std::fs::read_to_string(reenact_dir.join("loss.csv")).unwrap();
-    assert!(log.starts_with("step,total,recon_source,recon_target,latent_gap\n"), "{log}");
-    let run = reenact("l1+ssim", "0", &reenact_dir);
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(!run.status.success() && stderr.contains("not a reconstruction loss"), "{stderr}");
-    let run = reenact("l1", "-1", &out.join("models/reenact-bad-match"));
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(!run.status.success() && stderr.contains("latent-matching weight"), "{stderr}");
+    assert!(log.starts_with("step,recon,recon_source,recon_target\n"), "{log}");
+    for removed in ["--recon-loss", "--latent-match", "--expression-focus"] {
+        let run = reenact(&[removed, "1"], &out.join("models/reenact-removed"));
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && stderr.contains(removed), "{stderr}");
+    }
 
     let run = bin()
         .args(["train", "bpnet", "--rig", "builtin:ben", "--dataset", dense.to_str().unwrap()])
@@ -441,16 +462,16 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // Bad input: models that do not fit the rigs, and a missing model, are named.
     let models = out.join("models");
     let reenact = models.join("reenactnet/checkpoint.ckpt");
-    let target_bp = models.join("bpnet-target-both/checkpoint.ckpt");
+    let target_bp = models.join("ablation-both/checkpoint.ckpt");
     // Checkpoints record the rigs their images came from: the ada → ben ReenactNet is refused
     // for another source rig, naming both, and so is the target BPNet for another target.
     let cleo = blendshape::procedural::builtin("cleo").unwrap();
     let err = NetworkRetargeter::load(&cleo.rig, &ben.rig, &reenact, &target_bp, None, None).err().unwrap();
     let msg = err.chain();
     assert!(msg.contains("trained on source rig ada@") && msg.contains("not on cleo"), "{msg}");
-    let err = retarget::pipeline::load_bpnet(&target_bp, &ada.rig).err().unwrap();
+    let err = retarget::train::load_bpnet(&target_bp, &ada.rig).err().unwrap();
     let msg = err.chain();
-    assert!(msg.contains("bpnet-target-both") && msg.contains("ben@") && msg.contains("not on ada"), "{msg}");
+    assert!(msg.contains("ablation-both") && msg.contains("ben@") && msg.contains("not on ada"), "{msg}");
     let ckpt = trainkit::Checkpoint::read(&reenact).unwrap();
     assert!(ckpt.meta.config["target_rig"].as_str().unwrap().starts_with("ben@"), "{:?}", ckpt.meta.config);
     // And the view their images were rendered in: retargeting without shadows, for networks
@@ -480,42 +501,36 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert_eq!(nets.run(&on_source).unwrap().animation.frame_count(), 2);
 
     // An interrupted training run leaves a checkpoint, and resuming finishes it.
-    let source = Dataset::open(&out.join("data/source")).unwrap();
-    let target = Dataset::open(&out.join("data/target")).unwrap();
+    let source = Dataset::open(&out.join("data/reenact-source")).unwrap();
+    let target = Dataset::open(&out.join("data/reenact-target")).unwrap();
     let dir = out.join("interrupted");
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
     let run = RunOptions { resume: false, progress: None, stop: Some(stop.clone()) };
-    let config = Scale::tiny().reenact_config(1);
-    let err = retarget::pipeline::train_reenact(&source, &target, config.clone(), 4, &dir, &run).unwrap_err();
+    let config = Recipe::tiny().reenact_config();
+    let (s, t) = (Images::whole(&source), Images::whole(&target));
+    let err = retarget::train::train_reenact(s, t, config.clone(), 4, &dir, &run).unwrap_err();
     assert!(err.chain().contains("interrupted at step 0 of 4"), "{}", err.chain());
     stop.store(false, std::sync::atomic::Ordering::SeqCst);
-    let done = retarget::pipeline::train_reenact(
-        &source,
-        &target,
-        config,
-        4,
-        &dir,
-        &RunOptions { resume: true, ..run },
-    )
-    .unwrap();
+    let done =
+        retarget::train::train_reenact(s, t, config, 4, &dir, &RunOptions { resume: true, ..run }).unwrap();
     assert_eq!((done.start_step, done.steps), (0, 4));
     let _ = std::fs::remove_dir_all(out);
 }
 
 #[test]
 fn the_demo_with_the_mouth_patch_trains_the_patch_branch_and_reads_it() {
-    use retarget::pipeline::Scale;
+    use retarget::recipe::Recipe;
     use retarget::regions::{FacialPart, PatchRecipe};
     let out = temp_dir("demo-patch");
+    let tiny = Recipe::demo().at_test_scale();
+    assert_eq!(tiny.patch.map(|p| p.part), Some(FacialPart::Mouth), "the default, as `fit`'s");
     let options = retarget::DemoOptions {
         frames: 12,
         out: out.clone(),
-        networks: Some(Scale::tiny()),
+        networks: Some(tiny.clone()),
         ..retarget::DemoOptions::default()
     };
-    assert_eq!(options.patch, Some(FacialPart::Mouth), "the default, as `fit`'s");
     let report = retarget::demo(&options).unwrap();
-    let tiny = Scale::tiny();
     let figures = report.networks.as_ref().unwrap();
     assert_eq!(figures.patch, Some(PatchRecipe { part: FacialPart::Mouth, side: tiny.size }));
     let ours = report.scores.iter().find(|s| s.method == retarget::OURS).expect("the networks' row");
@@ -536,17 +551,17 @@ fn the_demo_with_the_mouth_patch_trains_the_patch_branch_and_reads_it() {
     let [source_box, target_box] =
         ["source_patch_view", "target_patch_view"].map(|k| reenact[k].as_str().unwrap().to_string());
     assert!(source_box.contains("window") && target_box.contains("window") && source_box != target_box);
-    for model in ["bpnet-target-l_w", "bpnet-target-l_r", "bpnet-target-both", "bpnet-target-reader"] {
+    for model in ["ablation-l_w", "ablation-l_r", "ablation-both", "bpnet-target"] {
         let bpnet = config(model);
         assert_eq!(bpnet["patch_view"].as_str(), Some(target_box.as_str()), "{model}");
         assert_eq!(bpnet["train"]["network"]["patch_size"], tiny.size, "{model}");
         // The ablation learns from the renders; the reader from them and ReenactNet's
         // reconstructions of its target frames.
-        let images =
-            if model == "bpnet-target-reader" { tiny.bpnet_frames + tiny.frames } else { tiny.bpnet_frames };
+        let (bp_frames, reenact_frames) = (tiny.bpnet.poses.frames, tiny.reenact.poses.frames);
+        let images = if model == "bpnet-target" { bp_frames + reenact_frames } else { bp_frames };
         assert_eq!(bpnet["images"], images, "{model}");
     }
-    assert!(config("bpnet-source-l_w")["patch_view"].is_null(), "the cycle's reader reads the face alone");
+    assert!(config("bpnet-source")["patch_view"].is_null(), "the cycle's reader reads the face alone");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("The target BPNet reads a patch") && md.contains("mouth also read at a"), "{md}");
     let _ = std::fs::remove_dir_all(out);

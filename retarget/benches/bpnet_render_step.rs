@@ -4,8 +4,10 @@
 
 use bpnet::{BpTrainer, LossMode};
 use criterion::{criterion_group, criterion_main, Criterion};
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
-use retarget::pipeline::{RasterRenderingLoss, Scale};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::recipe::Recipe;
+use retarget::render_loss::RasterRenderingLoss;
+use retarget::view::View;
 use trainkit::Trainable;
 
 fn step(c: &mut Criterion) {
@@ -23,7 +25,7 @@ fn step(c: &mut Criterion) {
         let provider = RasterRenderingLoss::new(&built.rig, &data).unwrap();
         let device = trainkit::training_device();
         for mode in [LossMode::Weights, LossMode::Both] {
-            let config = Scale::demo().bpnet_config(&built.rig, mode, 0);
+            let config = bpnet::BpTrainConfig { mode, seed: 0, ..Recipe::demo().bpnet_config(&built.rig) };
             let mut trainer = BpTrainer::new(config, &data, Some(&provider), &device).unwrap();
             let mut s = 0u64;
             group.bench_function(format!("{rig_name}/{}", mode.name()), |b| {

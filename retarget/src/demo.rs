@@ -2,10 +2,11 @@
 
 use crate::error::{fail, ResultExt};
 use crate::eval::{self, Score};
-use crate::pipeline;
-use crate::regions::FacialPart;
+use crate::recipe::{Recipe, RigWithSpace, Trained};
+use crate::regions::PatchRecipe;
 use crate::rigs::builtin;
-use crate::Result;
+use crate::train::RunOptions;
+use crate::{Pair, Result};
 use blendshape::AnimationStyle;
 use std::path::PathBuf;
 
@@ -20,15 +21,13 @@ pub struct DemoOptions {
     pub frames: usize,
     /// Frames per second of that animation.
     pub frame_rate: f32,
-    /// Seed of every random choice.
+    /// Seed of the held-out take and the baselines (the networks' is the recipe's).
     pub seed: u64,
     /// Output folder.
     pub out: PathBuf,
-    /// Train and run ReenactNet + BPNet at this scale (`None`: baselines only).
-    pub networks: Option<pipeline::Scale>,
-    /// A region the networks also read at a patch of the scale's image side (the mouth by
-    /// default, as `fit`; none: the whole face only).
-    pub patch: Option<FacialPart>,
+    /// Train and run ReenactNet + BPNet with this recipe, and the BPNet loss ablation beside
+    /// it ([`Recipe::demo`] by default; `None`: baselines only).
+    pub networks: Option<Recipe>,
     /// Where datasets and training report progress (none: silent).
     pub progress: trainkit::ProgressSink,
     /// Set on Ctrl-C: training stops after a checkpoint; rerunning the demo resumes.
@@ -44,8 +43,7 @@ impl Default for DemoOptions {
             frame_rate: 30.0,
             seed: 7,
             out: "out/demo".into(),
-            networks: Some(pipeline::Scale::demo()),
-            patch: Some(FacialPart::Mouth),
+            networks: Some(Recipe::demo()),
             progress: None,
             stop: None,
         }
@@ -56,7 +54,7 @@ impl Default for DemoOptions {
 #[derive(Debug, Clone)]
 pub struct DemoReport {
     /// The learned pipeline's figures, when it ran.
-    pub networks: Option<pipeline::NetworkFigures>,
+    pub networks: Option<NetworkFigures>,
     /// One row per method against the ground truth.
     pub scores: Vec<Score>,
     /// How the source channels matched the target's names.
@@ -73,7 +71,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
     let source = builtin(&options.source)?;
     let target = builtin(&options.target)?;
     if options.frames == 0 {
-        fail!(Settings, "--frames must be at least 1");
+        fail!(Settings, "the demo's take needs at least one frame");
     }
     let out = &options.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -87,22 +85,17 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
     let truth = eval::GroundTruth::builtin(&source, &target);
 
     let trained = match &options.networks {
-        Some(scale) => {
-            let run = pipeline::RunOptions {
-                resume: true,
-                progress: options.progress.clone(),
-                stop: options.stop.clone(),
-            };
+        Some(recipe) => {
+            let run =
+                RunOptions { resume: true, progress: options.progress.clone(), stop: options.stop.clone() };
             let target_space = target.expression_space();
-            Some(pipeline::train_networks(
-                pipeline::RigWithSpace { rig: &source.rig, space: &space },
-                pipeline::RigWithSpace { rig: &target.rig, space: &target_space },
-                scale,
-                options.patch,
-                options.seed,
-                out,
-                &run,
-            )?)
+            let rigs = Pair {
+                source: RigWithSpace { rig: &source.rig, space: &space },
+                target: RigWithSpace { rig: &target.rig, space: &target_space },
+            };
+            let mut trained = recipe.train(rigs, out, &run, |_| {})?;
+            recipe.train_ablation(rigs, &mut trained, out, &run)?;
+            Some((recipe, trained))
         }
         None => None,
     };
@@ -112,20 +105,20 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         truth: Some(&truth),
         rbf_poses: vec![RBF_POSES],
         seed: options.seed,
-        models: trained.as_ref().map(|t| &t.models),
+        models: trained.as_ref().map(|(_, t)| &t.models),
         ..eval::EvalSpec::new(&title, &source.rig, &target.rig, &animation, &space)
     };
     let report = eval::evaluate(&spec)?;
-    let appendix = trained.as_ref().map(|t| t.markdown()).unwrap_or_default();
+    let appendix = trained.as_ref().map(|(recipe, t)| training_markdown(recipe, t)).unwrap_or_default();
     let mut files = crate::report::write(&spec, &report, out, &appendix)?.files;
     let networks = match (trained, report.networks) {
-        (Some(t), Some(n)) => {
+        (Some((recipe, t)), Some(n)) => {
             let mut stage_seconds = t.stage_seconds;
             stage_seconds.push(("retarget + evaluation".into(), started.elapsed().as_secs_f64()));
-            files.extend(t.patch.map(|_| out.join("regions.png")));
-            let figures = pipeline::NetworkFigures {
-                scale: t.scale,
-                patch: t.patch,
+            files.extend(recipe.patch.map(|_| out.join("regions.png")));
+            let figures = NetworkFigures {
+                recipe: recipe.name.clone(),
+                patch: recipe.patch,
                 cycle_mae: n.cycle.map_or(f64::NAN, |c| c.mae),
                 cycle_ssim: n.cycle.map_or(f64::NAN, |c| c.ssim),
                 cycle_neutral: n.cycle_neutral.map_or((f64::NAN, f64::NAN), |c| (c.mae, c.ssim)),
@@ -186,3 +179,58 @@ impl DemoReport {
 
 /// Paired poses of the demo's RBF cross-mapping baseline (the paper's k for its first pair).
 const RBF_POSES: usize = 31;
+
+/// Figures of the learned pipeline in one demo run (`networks.json`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct NetworkFigures {
+    /// The recipe's name.
+    pub recipe: String,
+    /// The region also read at a patch's resolution, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub patch: Option<PatchRecipe>,
+    /// Cycle consistency source → target → source: mean MAE of renders.
+    pub cycle_mae: f64,
+    /// Cycle consistency: mean SSIM of renders.
+    pub cycle_ssim: f64,
+    /// The cycle's neutral-pose reference `(MAE, SSIM)`: what always returning the neutral scores.
+    pub cycle_neutral: (f64, f64),
+    /// MAE where the source's expression shows `(cycle, neutral-pose reference)`.
+    pub cycle_region: (f64, f64),
+    /// ReenactNet alone where the target's expression shows `(reenacted images, the target's
+    /// neutral render)` against the ground-truth target renders; `None` without a ground truth.
+    pub reenactment_region: Option<(f64, f64)>,
+    /// Retargeting throughput (render + reenact + predict), frames/s.
+    pub retarget_fps: f64,
+    /// BPNet ablation on held-out target renders: `(mode, PSNR dB, SSIM)`.
+    pub ablation: Vec<(String, f64, f64)>,
+    /// Seconds spent per stage of training, then retargeting and evaluation.
+    pub stage_seconds: Vec<(String, f64)>,
+    /// Final training losses per network: `(name, first total, last total)`.
+    pub losses: Vec<(String, f64, f64)>,
+}
+
+/// The report's section on training: the recipe, each network's losses, each stage's time.
+fn training_markdown(recipe: &Recipe, trained: &Trained) -> String {
+    let mut md = format!(
+        "\n### Training (the {} recipe, {}², {} frames per rig for ReenactNet, {} for the BPNets{})\n\n\
+         | network | first loss | last loss |\n|---|---|---|\n",
+        recipe.name,
+        recipe.size,
+        recipe.reenact.poses.frames,
+        recipe.bpnet.poses.frames,
+        recipe
+            .patch
+            .map(|p| format!("; the {} also read at a {}² patch, `regions.png`", p.part, p.side))
+            .unwrap_or_default()
+    );
+    for (name, first, last) in &trained.losses {
+        md.push_str(&format!("| {name} | {first:.5} | {last:.5} |\n"));
+    }
+    md.push_str(
+        "\nCheckpoints, `loss.csv` and sample strips: `models/*/`.\n\n| stage | seconds |\n|---|---|\n",
+    );
+    for (stage, secs) in &trained.stage_seconds {
+        md.push_str(&format!("| {stage} | {secs:.1} |\n"));
+    }
+    md
+}

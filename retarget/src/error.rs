@@ -74,7 +74,61 @@ pub enum Error {
     },
 }
 
+/// What kind of failure an [`Error`] is, seen through any [`Error::Context`] around it
+/// ([`Error::kind`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ErrorKind {
+    /// [`Error::Input`].
+    Input,
+    /// [`Error::Settings`].
+    Settings,
+    /// [`Error::Mismatch`].
+    Mismatch,
+    /// [`Error::Output`].
+    Output,
+    /// [`Error::Stopped`].
+    Stopped,
+    /// [`Error::Io`] and [`Error::System`].
+    Io,
+    /// [`Error::Load`].
+    Load,
+    /// [`Error::Rig`].
+    Rig,
+    /// [`Error::Animation`].
+    Animation,
+    /// [`Error::Render`].
+    Render,
+    /// [`Error::Train`].
+    Train,
+    /// [`Error::Metric`].
+    Metric,
+    /// [`Error::Json`].
+    Json,
+}
+
 impl Error {
+    /// The kind of the innermost cause: what went wrong, whatever context was added on the way
+    /// up (a caller matches on this, not on the outer [`Error::Context`]).
+    pub fn kind(&self) -> ErrorKind {
+        match self {
+            Error::Context { source, .. } => source.kind(),
+            Error::Input(_) => ErrorKind::Input,
+            Error::Settings(_) => ErrorKind::Settings,
+            Error::Mismatch(_) => ErrorKind::Mismatch,
+            Error::Output(_) => ErrorKind::Output,
+            Error::Stopped(_) => ErrorKind::Stopped,
+            Error::Io { .. } | Error::System(_) => ErrorKind::Io,
+            Error::Load(_) => ErrorKind::Load,
+            Error::Rig(_) => ErrorKind::Rig,
+            Error::Animation(_) => ErrorKind::Animation,
+            Error::Render(_) => ErrorKind::Render,
+            Error::Train(_) => ErrorKind::Train,
+            Error::Metric(_) => ErrorKind::Metric,
+            Error::Json(_) => ErrorKind::Json,
+        }
+    }
+
     /// An I/O error on `path`, for `map_err`.
     pub fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
         move |source| Error::Io { path: path.to_path_buf(), source }
@@ -131,6 +185,10 @@ mod tests {
         assert_eq!(err.to_string(), "dataset out/data");
         assert_eq!(err.chain(), "dataset out/data: weights.f32 is short");
         assert!(matches!(err, Error::Context { ref source, .. } if matches!(**source, Error::Input(_))));
+        assert_eq!(err.kind(), ErrorKind::Input);
+        let deep: Result<()> = Err(Error::Mismatch("trained on another rig".into()));
+        let deep = deep.context("loading the bundle").context("retargeting").unwrap_err();
+        assert_eq!(deep.kind(), ErrorKind::Mismatch, "the kind is the innermost cause's");
         let io = std::fs::read("/no/such/file").map_err(Error::io(Path::new("/no/such/file"))).unwrap_err();
         assert!(io.to_string().starts_with("/no/such/file: "), "{io}");
     }

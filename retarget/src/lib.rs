@@ -4,18 +4,20 @@
 //!
 //! The main types:
 //! - [`RigSpec`]: `builtin:NAME`, a rig manifest, or a glTF file, loaded into a
-//!   [`blendshape::Rig`].
-//! - [`fit::fit`] and [`fit::Bundle`]: the recommended recipe for a source → target pair in one
-//!   call (datasets, ReenactNet, both rigs' BPNets), and the folder it leaves, opened again with
-//!   the check that it is used with the rigs it was fitted for.
+//!   [`blendshape::Rig`]; [`Pair`]: a source and a target of anything.
+//! - [`recipe::Recipe`]: one training plan as a value (view, poses, networks, losses, patch,
+//!   seed), and [`recipe::Recipe::train`], the one training run; [`fit::fit`] runs it for a
+//!   pair and writes the [`fit::Bundle`], opened again with the check that it is used with the
+//!   rigs it was fitted for.
 //! - [`method::Retargeter`]: a take on the source rig in, the same frames on the target out —
 //!   [`method::NameMatching`], [`method::RbfCrossMapping`], [`method::Neutral`] and
-//!   [`pipeline::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
+//!   [`retargeter::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
 //!   calibration → smoothing → the profile's channels; the cycle back).
-//! - [`dataset::View`]: how every image for the networks is made (size, framing, shadows,
+//! - [`view::View`]: how every image for the networks is made (size, framing, shadows,
 //!   supersampling, encoding, jitter), recorded with datasets and checkpoints; [`dataset`]:
-//!   rendered training datasets (building, resuming, reading); [`pipeline::RasterRenderingLoss`]:
-//!   BPNet's rendering loss through the differentiable rasterizer.
+//!   rendered training datasets (building, resuming, reading); [`train`]: the networks trained
+//!   on them; [`render_loss::RasterRenderingLoss`]: BPNet's rendering loss through the
+//!   differentiable rasterizer.
 //! - [`eval::evaluate`] → [`eval::Evaluation`], a plain value (ground truth, every method's
 //!   scores, cycle consistency, the BPNet ablation and bound), [`report::write`] its folder of
 //!   Markdown, figures and animations; [`suite`]: the same over a suite of takes.
@@ -24,27 +26,22 @@
 //! - [`Error`]: every failure, by kind ([`Error::Mismatch`] for networks used with the wrong
 //!   rigs or view, [`Error::Input`] for a file that is not what it should be, …).
 //!
-//! Retargeting a built-in pair at tiny scale (seconds; [`fit::Recipe::recommended`] is the
+//! Retargeting a built-in pair at test scale (seconds; [`recipe::Recipe::recommended`] is the
 //! real one):
 //!
 //! ```
-//! use retarget::fit::{fit, FitRig, Recipe};
-//! use retarget::pipeline::{NetworkRetargeter, RunOptions};
-//! use retarget::RigSpec;
+//! use retarget::fit::{fit, FitRig};
+//! use retarget::recipe::Recipe;
+//! use retarget::retargeter::NetworkRetargeter;
+//! use retarget::train::RunOptions;
+//! use retarget::{Pair, RigSpec};
 //!
 //! # fn main() -> retarget::Result<()> {
 //! let (ada, ben): (RigSpec, RigSpec) = ("builtin:ada".parse().unwrap(), "builtin:ben".parse().unwrap());
 //! let (source, target) = (ada.load()?, ben.load()?);
 //! let dir = std::env::temp_dir().join(format!("retarget-doc-{}", std::process::id()));
-//! let bundle = fit(
-//!     FitRig { spec: &ada, rig: &source },
-//!     FitRig { spec: &ben, rig: &target },
-//!     &Recipe::tiny(),
-//!     1,
-//!     &dir,
-//!     &RunOptions::default(),
-//!     |_| {},
-//! )?;
+//! let rigs = Pair { source: FitRig { spec: &ada, rig: &source }, target: FitRig { spec: &ben, rig: &target } };
+//! let bundle = fit(rigs, &Recipe::tiny(), &dir, &RunOptions::default(), |_| {})?;
 //! let models = bundle.models();
 //! let nets = NetworkRetargeter::load(&source, &target, &models.reenact, &models.target_bpnet, None, None)?;
 //! let take = ada.expression_space(&source)?.sample_animation(8, 30.0, Default::default(), 3)?;
@@ -63,17 +60,21 @@ pub mod eval;
 pub mod fit;
 pub mod method;
 mod output;
-pub mod pipeline;
 mod preview;
+pub mod recipe;
 pub mod regions;
+pub mod render_loss;
 pub mod report;
+pub mod retargeter;
 mod rigs;
 pub mod suite;
 mod take;
+pub mod train;
+pub mod view;
 
 pub use byname::{retarget_by_name, Retargeted};
-pub use demo::{demo, DemoOptions, DemoReport};
-pub use error::{Error, Result, ResultExt};
+pub use demo::{demo, DemoOptions, DemoReport, NetworkFigures};
+pub use error::{Error, ErrorKind, Result, ResultExt};
 pub use eval::{Score, OURS};
 pub use output::{check_output_is_new, check_output_is_not_an_input, write_take, StagedFolder};
 pub use preview::{
@@ -82,3 +83,25 @@ pub use preview::{
 };
 pub use rigs::{describe, describe_gltf, is_gltf_path, parse_weights, RigSpec};
 pub use take::{read_take, MappedTake};
+
+/// One value for each side of a retargeting: the source (where takes come from) and the target
+/// (what they are played on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Pair<T> {
+    /// The source's.
+    pub source: T,
+    /// The target's.
+    pub target: T,
+}
+
+impl<T> Pair<T> {
+    /// Both sides through `f`, source first.
+    pub fn map<U>(self, mut f: impl FnMut(T) -> U) -> Pair<U> {
+        Pair { source: f(self.source), target: f(self.target) }
+    }
+
+    /// Both sides by reference.
+    pub fn as_ref(&self) -> Pair<&T> {
+        Pair { source: &self.source, target: &self.target }
+    }
+}

@@ -4,7 +4,7 @@
 //! - [`NameMatching`]: channels by name (exact where the rigs share a naming scheme).
 //! - [`RbfCrossMapping`]: the classic hand-paired baseline, fitted on `k` pose pairs.
 //! - [`Neutral`]: the face that does not move — the reference every error is measured against.
-//! - [`crate::pipeline::NetworkRetargeter`]: ReenactNet + BPNet (ours).
+//! - [`crate::retargeter::NetworkRetargeter`]: ReenactNet + BPNet (ours).
 //!
 //! [`crate::eval::evaluate`] scores any of them, and any other [`Retargeter`] passed in
 //! [`crate::eval::EvalSpec::methods`], on the same frames against the same ground truth.
@@ -85,7 +85,7 @@ impl<'a> Neutral<'a> {
 /// The neutral's row.
 pub const NEUTRAL: &str = "neutral (all weights 0)";
 
-/// The networks' row ([`crate::pipeline::NetworkRetargeter`]).
+/// The networks' row ([`crate::retargeter::NetworkRetargeter`]).
 pub const OURS: &str = "ReenactNet + BPNet (ours)";
 
 impl Retargeter for Neutral<'_> {

@@ -5,7 +5,7 @@
 //! eye (issue #18, local-patch reenactment).
 //!
 //! ```
-//! use retarget::dataset::View;
+//! use retarget::view::View;
 //! use retarget::regions::{find_regions, pair_regions};
 //! # fn main() -> retarget::Result<()> {
 //! let ada = blendshape::procedural::builtin("ada").unwrap();
@@ -17,8 +17,8 @@
 //! # Ok(()) }
 //! ```
 
-use crate::dataset::View;
 use crate::error::{fail, ResultExt};
+use crate::view::View;
 use crate::Result;
 use blendshape::Rig;
 use serde::{Deserialize, Serialize};

@@ -12,7 +12,7 @@
 
 use crate::error::{fail, ResultExt};
 use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Score, NEUTRAL};
-use crate::pipeline::TrainedModels;
+use crate::retargeter::TrainedModels;
 use crate::Result;
 use blendshape::{Animation, ChannelMap, ExpressionSpace, Rig, Smoothing, TakeStyle, WeightPolicy};
 use serde::Serialize;

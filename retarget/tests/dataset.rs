@@ -1,6 +1,7 @@
 //! Datasets: format, determinism, resuming after an interruption, and mismatches.
 
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::view::View;
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -90,7 +91,7 @@ fn datasets_are_valid_deterministic_and_resumable() {
 #[test]
 fn framing_follows_what_the_shapes_move_and_old_datasets_are_refused() {
     use blendshape::{Delta, Rig, Shape};
-    use retarget::dataset::expressive_bounds;
+    use retarget::view::expressive_bounds;
     // A 5 × 5 vertex sheet; one shape lifts the 2 × 2 corner patch, another moves one vertex by
     // rounding noise only.
     let neutral: Vec<[f32; 3]> = (0..25).map(|i| [(i % 5) as f32, (i / 5) as f32, 0.0]).collect();
@@ -310,17 +311,15 @@ fn reenactnet_refuses_a_pair_rendered_in_two_views() {
     build(&ada.rig, &FrameSource::Sampled(ada.expression_space()), &spec(2), &a, None, |_, _| {}).unwrap();
     build(&ben.rig, &FrameSource::Sampled(ben.expression_space()), &shadowless, &b, None, |_, _| {}).unwrap();
     let (a_data, b_data) = (Dataset::open(&a).unwrap(), Dataset::open(&b).unwrap());
-    let scale = retarget::pipeline::Scale::tiny();
+    let config = autoenc::ReenactTrainConfig {
+        align_source: false,
+        ..retarget::recipe::Recipe::tiny().reenact_config()
+    };
     let out = temp_dir("pair-out");
-    let err = retarget::pipeline::train_reenact(
-        &a_data,
-        &b_data,
-        scale.reenact_config(1),
-        2,
-        &out,
-        &retarget::pipeline::RunOptions::default(),
-    )
-    .unwrap_err();
+    let run = retarget::train::RunOptions::default();
+    let whole = retarget::train::Images::whole;
+    let err = retarget::train::train_reenact(whole(&a_data), whole(&b_data), config.clone(), 2, &out, &run)
+        .unwrap_err();
     assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
     assert!(
         err.to_string().contains("24² images, shadows") && err.to_string().contains("no shadows"),
@@ -349,13 +348,11 @@ fn reenactnet_refuses_a_pair_rendered_in_two_views() {
     )
     .unwrap();
     let (pa_data, pb_data) = (Dataset::open(&pa).unwrap(), Dataset::open(&pb).unwrap());
-    let run = retarget::pipeline::RunOptions::default();
-    let err = retarget::pipeline::train_reenact(&a_data, &pb_data, scale.reenact_config(1), 2, &out, &run)
+    let err = retarget::train::train_reenact(whole(&a_data), whole(&pb_data), config.clone(), 2, &out, &run)
         .unwrap_err();
     assert!(matches!(err, retarget::Error::Mismatch(_)) && err.to_string().contains("window"), "{err}");
     let summary =
-        retarget::pipeline::train_reenact(&pa_data, &pb_data, scale.reenact_config(1), 2, &out, &run)
-            .unwrap();
+        retarget::train::train_reenact(whole(&pa_data), whole(&pb_data), config, 2, &out, &run).unwrap();
     assert_eq!(summary.steps, 2);
     for dir in [a, b, out, pa, pb] {
         let _ = std::fs::remove_dir_all(dir);
@@ -438,27 +435,24 @@ fn a_mixture_reads_its_parts_in_order_and_only_of_one_rig_and_view() {
     build(&ada.rig, &ada_source, &small, &dirs[3], None, |_, _| {}).unwrap();
     let open: Vec<Dataset> = dirs.iter().map(|d| Dataset::open(d).unwrap()).collect();
     // Jitter differs between the parts: still one view.
-    let mix = retarget::pipeline::DatasetMix::new(&[&open[0], &open[1]]).unwrap();
+    let mix = retarget::train::DatasetMix::new(&[&open[0], &open[1]]).unwrap();
     assert_eq!(mix.len(), 12);
     assert_eq!(mix.read_rgb(4).unwrap(), open[0].image(4).unwrap());
     assert_eq!(mix.read_rgb(5).unwrap(), open[1].image(0).unwrap());
     assert_eq!(bpnet::LabelledImages::weights(&mix, 11).unwrap(), open[1].weights(6).unwrap());
     for other in [&open[2], &open[3]] {
-        let err = retarget::pipeline::DatasetMix::new(&[&open[0], other]).err().expect("refused");
+        let err = retarget::train::DatasetMix::new(&[&open[0], other]).err().expect("refused");
         assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
     }
     // The rendering loss needs renders: a mixture trains with the weight loss only.
-    let config = retarget::pipeline::Scale::tiny().bpnet_config(&ada.rig, bpnet::LossMode::Both, 1);
+    let config = bpnet::BpTrainConfig {
+        mode: bpnet::LossMode::Both,
+        ..retarget::recipe::Recipe::tiny().bpnet_config(&ada.rig)
+    };
     let out = temp_dir("mix-out");
-    let err = retarget::pipeline::train_bpnet_on_mix(
-        &ada.rig,
-        &[&open[0], &open[1]],
-        config,
-        2,
-        &out,
-        &Default::default(),
-    )
-    .unwrap_err();
+    let parts = [retarget::train::Images::whole(&open[0]), retarget::train::Images::whole(&open[1])];
+    let err =
+        retarget::train::train_bpnet(&ada.rig, &parts, config, 2, &out, &Default::default()).unwrap_err();
     assert!(matches!(err, retarget::Error::Settings(_)), "{err}");
     for dir in dirs.into_iter().chain([out]) {
         let _ = std::fs::remove_dir_all(dir);
@@ -481,21 +475,16 @@ fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
     let (patch_a, dpa) = make(&ada, still.windowed([0.2, 0.5, 0.8, 1.0], 16), 3, "branch-pa");
     let (patch_b, dpb) = make(&ben, still.windowed([0.1, 0.4, 0.9, 1.0], 16), 3, "branch-pb");
     let (other_b, dob) = make(&ben, still.windowed([0.1, 0.4, 0.9, 1.0], 16), 4, "branch-ob");
-    let scale = retarget::pipeline::Scale::tiny();
-    let mut config = scale.reenact_config(1);
-    config.network.patch_size = Some(16);
-    let run = retarget::pipeline::RunOptions::default();
+    let config = autoenc::ReenactTrainConfig {
+        align_source: false,
+        ..retarget::recipe::Recipe::tiny().reenact_config()
+    };
+    let run = retarget::train::RunOptions::default();
     let out = temp_dir("branch-out");
     let train = |patches: [&Dataset; 2]| {
-        retarget::pipeline::train_reenact_with_patches(
-            &whole_a,
-            &whole_b,
-            patches,
-            config.clone(),
-            2,
-            &out,
-            &run,
-        )
+        let with_patch = retarget::train::Images::with_patch;
+        let (a, b) = (with_patch(&whole_a, patches[0]), with_patch(&whole_b, patches[1]));
+        retarget::train::train_reenact(a, b, config.clone(), 2, &out, &run)
     };
     // Another seed's patches are other poses: refused before anything trains.
     let err = train([&patch_a, &other_b]).unwrap_err();

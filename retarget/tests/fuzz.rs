@@ -6,8 +6,10 @@
 //! fuzz --minutes N` runs them long.
 
 use proptest::prelude::*;
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
-use retarget::pipeline::{train_bpnet, train_reenact, RunOptions, Scale};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::recipe::Recipe;
+use retarget::train::{train_bpnet, train_reenact, Images, RunOptions};
+use retarget::view::View;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use support::{mutate_bytes, Mutation};
@@ -55,11 +57,13 @@ fn seeds() -> &'static Seeds {
         }
         let (ben_data, ada_data) =
             (Dataset::open(&dir.join("ben")).unwrap(), Dataset::open(&dir.join("ada")).unwrap());
-        let scale = Scale::tiny();
+        let recipe = Recipe::tiny();
         let run = RunOptions::default();
-        let bp = scale.bpnet_config(&ben.rig, bpnet::LossMode::Weights, 1);
-        train_bpnet(&ben.rig, &ben_data, bp, 1, &dir.join("bp"), &run).unwrap();
-        train_reenact(&ada_data, &ben_data, scale.reenact_config(1), 1, &dir.join("re"), &run).unwrap();
+        let bp = recipe.bpnet_config(&ben.rig);
+        train_bpnet(&ben.rig, &[Images::whole(&ben_data)], bp, 1, &dir.join("bp"), &run).unwrap();
+        let (ada_images, ben_images) = (Images::whole(&ada_data), Images::whole(&ben_data));
+        let config = autoenc::ReenactTrainConfig { align_source: false, ..recipe.reenact_config() };
+        train_reenact(ada_images, ben_images, config, 1, &dir.join("re"), &run).unwrap();
         Seeds {
             manifest: std::fs::read_to_string(dir.join("ben/manifest.json")).unwrap(),
             reenact: std::fs::read(dir.join("re/checkpoint.ckpt")).unwrap(),

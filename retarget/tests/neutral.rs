@@ -1,12 +1,20 @@
-//! Neutral in, neutral out, at tiny scale on built-in rigs: trained on performance-like poses
-//! (which include rest frames), the target BPNet reads the target's neutral render as weights
-//! near 0, ReenactNet maps the source's neutral render near the target's, and the whole chain
-//! gives near-0 weights for the source's neutral frame. (Trained the same way on dense poses
-//! alone, BPNet reads expression into the neutral face and this test fails.)
+//! The chain at the smallest scale where it reliably works, on built-in rigs (32², 400
+//! performance-like poses per rig, 800 steps of each network, the source aligned as `fit` does):
+//! neutral in, neutral out — the target BPNet reads the target's neutral render as weights near
+//! 0, ReenactNet maps the source's neutral render near the target's, the whole chain gives
+//! near-0 weights for the source's neutral frame (trained on dense poses alone, BPNet reads
+//! expression into the neutral face and this fails) — and on a held-out take the chain removes
+//! a good share of the neutral pose's vertex error against the exact ground truth (52–61% over
+//! four seeds; 12% with 500 ReenactNet and 600 BPNet steps, 0% with 300 and 500: the test fails
+//! when the chain stops carrying the expression).
 
 use blendshape::PoseMixture;
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
-use retarget::pipeline::{train_bpnet, train_reenact, NetworkRetargeter, RunOptions, Scale};
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::eval::{EvalSpec, GroundTruth};
+use retarget::recipe::Recipe;
+use retarget::retargeter::{NetworkRetargeter, TrainedModels};
+use retarget::train::{train_bpnet, train_reenact, Images, RunOptions};
+use retarget::view::View;
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -16,12 +24,12 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 #[test]
-fn neutral_in_neutral_out() {
+fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     let (ada, ben) =
         (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
     let out = temp_dir("chain");
-    let scale = Scale::tiny();
-    let spec = DatasetSpec { frames: 400, seed: 3, view: View::new(scale.size, true) };
+    let recipe = Recipe::tiny();
+    let spec = DatasetSpec { frames: 400, seed: 3, view: View::new(recipe.size, true) };
     let make = |built: &blendshape::procedural::BuiltinRig, name: &str| {
         let dir = out.join(name);
         let source = FrameSource::Mixture(built.expression_space(), PoseMixture::performance());
@@ -31,13 +39,16 @@ fn neutral_in_neutral_out() {
     let (source_data, target_data) = (make(&ada, "ada"), make(&ben, "ben"));
     let run = RunOptions::default();
 
-    let mut bp = scale.bpnet_config(&ben.rig, bpnet::LossMode::Weights, 5);
+    let recipe = Recipe { seed: 5, ..recipe };
+    let mut bp = recipe.bpnet_config(&ben.rig);
     bp.weight_loss = "l2".parse().unwrap();
     bp.batch = 16;
-    train_bpnet(&ben.rig, &target_data, bp, 500, &out.join("bp"), &run).unwrap();
-    let mut reenact = scale.reenact_config(5);
+    train_bpnet(&ben.rig, &[Images::whole(&target_data)], bp, 800, &out.join("bp"), &run).unwrap();
+    let mut reenact = recipe.reenact_config();
     reenact.batch = 16;
-    train_reenact(&source_data, &target_data, reenact, 300, &out.join("reenact"), &run).unwrap();
+    assert!(reenact.align_source, "registered onto the target's layout, as the recipes train");
+    let (source_images, target_images) = (Images::whole(&source_data), Images::whole(&target_data));
+    train_reenact(source_images, target_images, reenact, 800, &out.join("reenact"), &run).unwrap();
 
     let nets = NetworkRetargeter::load(
         &ada.rig,
@@ -87,5 +98,29 @@ fn neutral_in_neutral_out() {
         "reenacted neutral {} vs spread {spread}",
         check.reenacted_mae
     );
+
+    // And the chain carries the expression: on a held-out take, ours is nearer the exact
+    // ground truth than the face that does not move.
+    let space = ada.expression_space();
+    let take = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
+    let truth = GroundTruth::builtin(&ada, &ben);
+    let models = TrainedModels {
+        reenact: out.join("reenact/checkpoint.ckpt"),
+        target_bpnet: out.join("bp/checkpoint.ckpt"),
+        ..TrainedModels::default()
+    };
+    let spec = EvalSpec {
+        truth: Some(&truth),
+        rbf_poses: Vec::new(),
+        models: Some(&models),
+        ..EvalSpec::new("the chain against the neutral", &ada.rig, &ben.rig, &take, &space)
+    };
+    let evaluation = retarget::eval::evaluate(&spec).unwrap();
+    let error = |method: &str| {
+        evaluation.scores.iter().find(|s| s.method == method).map(|s| s.mean_vertex_error).unwrap()
+    };
+    let removed = 1.0 - error(retarget::OURS) / error(retarget::eval::NEUTRAL);
+    eprintln!("ours removes {:.1}% of the neutral's vertex error", 100.0 * removed);
+    assert!(removed > 0.3, "the chain removes {:.1}% of the neutral's error", 100.0 * removed);
     let _ = std::fs::remove_dir_all(out);
 }

@@ -3,11 +3,14 @@
 //! retargeting through ReenactNet's patch branch.
 
 use blendshape::procedural::BuiltinRig;
-use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource, View};
-use retarget::pipeline::{
-    patch_reconstructions, reconstructions, train_bpnet_on_mix_with_patches, train_bpnet_with_patches,
-    train_reenact_with_patches, NetworkRetargeter, RasterRenderingLoss, RunOptions, Scale,
+use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
+use retarget::recipe::Recipe;
+use retarget::render_loss::RasterRenderingLoss;
+use retarget::retargeter::NetworkRetargeter;
+use retarget::train::{
+    patch_reconstructions, reconstructions, train_bpnet, train_reenact, Images, RunOptions,
 };
+use retarget::view::View;
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -32,7 +35,7 @@ const MOUTH: [f32; 4] = [0.2, 0.5, 0.8, 1.0];
 /// pixel, which the hard rasterizer's backward pass holds fixed.
 fn same_surface(
     renderer: &mut raster::Renderer,
-    view: &retarget::dataset::RigView,
+    view: &retarget::view::RigView,
     params: &raster::RenderParams,
     weights: &[f32],
     base: &(Vec<u32>, Vec<bool>),
@@ -114,12 +117,17 @@ fn the_patch_rendering_loss_gradient_matches_finite_differences() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// The recipe's ReenactNet settings, trained as the paper does (no registration of the source).
+fn unaligned(recipe: &Recipe) -> autoenc::ReenactTrainConfig {
+    autoenc::ReenactTrainConfig { align_source: false, ..recipe.reenact_config() }
+}
+
 #[test]
 fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through_the_patch_branch() {
     let (ada, ben) =
         (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
-    let scale = Scale::tiny();
-    let still = View::new(scale.size, true);
+    let recipe = Recipe::tiny();
+    let still = View::new(recipe.size, true);
     let jittered = still.with_jitter(Default::default());
     let (frames, seed) = (24, 3);
     let (whole_a, d1) = make(&ada, still, frames, seed, "whole-a");
@@ -131,15 +139,15 @@ fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through
     let (other_box, d7) = make(&ben, jittered.windowed([0.1, 0.4, 0.9, 1.0], 16), frames, seed, "other-box");
     let run = RunOptions::default();
     let (reenact_dir, bpnet_dir, other_dir) = (temp_dir("reenact"), temp_dir("bpnet"), temp_dir("other"));
-    let mut reenact = scale.reenact_config(1);
-    reenact.network.patch_size = Some(16);
-    train_reenact_with_patches(&whole_a, &whole_b, [&patch_a, &patch_b], reenact, 2, &reenact_dir, &run)
-        .unwrap();
+    let (a, b) = (Images::with_patch(&whole_a, &patch_a), Images::with_patch(&whole_b, &patch_b));
+    let summary = train_reenact(a, b, unaligned(&recipe), 2, &reenact_dir, &run).unwrap();
+    assert_eq!(summary.steps, 2);
+    let recorded = trainkit::Checkpoint::read(&reenact_dir.join("checkpoint.ckpt")).unwrap();
+    assert_eq!(recorded.meta.config["train"]["network"]["patch_size"], 16, "the patches' side");
 
-    let mut config = scale.bpnet_config(&ben.rig, bpnet::LossMode::Both, 1);
-    config.network.patch_size = Some(16);
+    let config = bpnet::BpTrainConfig { mode: bpnet::LossMode::Both, ..recipe.bpnet_config(&ben.rig) };
     let train = |patches: &Dataset, dir: &PathBuf| {
-        train_bpnet_with_patches(&ben.rig, &train_b, patches, config.clone(), 2, dir, &run)
+        train_bpnet(&ben.rig, &[Images::with_patch(&train_b, patches)], config.clone(), 2, dir, &run)
     };
     // Patches without the training frames' jitter are not windows of those frames.
     let err = train(&patch_b, &bpnet_dir).unwrap_err();
@@ -175,16 +183,15 @@ fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through
     // BPNet on renders and reconstructions together, the weight loss only.
     let mut l_w = config.clone();
     l_w.mode = bpnet::LossMode::Weights;
-    let parts = [(&train_b, &train_patch_b), (&recon, &recon_patches)];
-    assert_eq!(
-        train_bpnet_on_mix_with_patches(&ben.rig, &parts, l_w.clone(), 2, &mix_dir, &run).unwrap().steps,
-        2
-    );
-    let err =
-        train_bpnet_on_mix_with_patches(&ben.rig, &parts, config.clone(), 2, &mix_dir, &run).unwrap_err();
+    let parts = [Images::with_patch(&train_b, &train_patch_b), Images::with_patch(&recon, &recon_patches)];
+    assert_eq!(train_bpnet(&ben.rig, &parts, l_w.clone(), 2, &mix_dir, &run).unwrap().steps, 2);
+    let err = train_bpnet(&ben.rig, &parts, config.clone(), 2, &mix_dir, &run).unwrap_err();
     assert!(err.to_string().contains("weight loss only"), "{err}");
-    let crossed = [(&train_b, &train_patch_b), (&recon, &other_box)];
-    let err = train_bpnet_on_mix_with_patches(&ben.rig, &crossed, l_w, 2, &crossed_dir, &run).unwrap_err();
+    let unpatched = [Images::with_patch(&train_b, &train_patch_b), Images::whole(&recon)];
+    let err = train_bpnet(&ben.rig, &unpatched, l_w.clone(), 2, &crossed_dir, &run).unwrap_err();
+    assert!(err.to_string().contains("needs its patches"), "{err}");
+    let crossed = [Images::with_patch(&train_b, &train_patch_b), Images::with_patch(&recon, &other_box)];
+    let err = train_bpnet(&ben.rig, &crossed, l_w, 2, &crossed_dir, &run).unwrap_err();
     assert!(err.to_string().contains("not windows of the dataset's frames"), "{err}");
 
     // Retargeting reads the patch branch's patches; a BPNet of another box is refused.

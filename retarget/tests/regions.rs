@@ -1,8 +1,8 @@
 //! Regions found from the rigs themselves (issue #18's first step).
 
 use blendshape::{Delta, Rig, Shape};
-use retarget::dataset::View;
 use retarget::regions::{find_regions, pair_regions, write_regions_picture, FacialPart, Region};
+use retarget::view::View;
 
 fn shape(rig: &Rig, name: &str) -> usize {
     rig.shape_names().position(|n| n == name).unwrap_or_else(|| panic!("{} has no {name}", rig.name()))

@@ -89,3 +89,36 @@ impl SeededInit {
         }
     }
 }
+
+/// `module` with its parameters' ids numbered 1, 2, … in the order the module visits them.
+///
+/// Why: burn draws each parameter's id at random, and checkpoints store the ids (the optimizer's
+/// state is keyed by them), so two runs of one seed wrote different bytes. Numbered in a fixed
+/// order, the same seed and data give the same checkpoint, byte for byte. Call it once the
+/// module has every parameter it will train with.
+pub fn numbered_params<M: burn::module::Module>(module: M) -> M {
+    use burn::module::{ModuleMapper, ParamId};
+    use burn::tensor::{Bool, Int};
+    struct Numbered(u64);
+    impl Numbered {
+        fn next(&mut self) -> ParamId {
+            self.0 += 1;
+            ParamId::from(self.0)
+        }
+    }
+    impl ModuleMapper for Numbered {
+        fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            param.id = self.next();
+            param
+        }
+        fn map_int<const D: usize>(&mut self, mut param: Param<Tensor<D, Int>>) -> Param<Tensor<D, Int>> {
+            param.id = self.next();
+            param
+        }
+        fn map_bool<const D: usize>(&mut self, mut param: Param<Tensor<D, Bool>>) -> Param<Tensor<D, Bool>> {
+            param.id = self.next();
+            param
+        }
+    }
+    module.map(&mut Numbered(0))
+}

@@ -14,9 +14,11 @@
 //! - [`ImageSet`]: random access to RGB images streamed into `[B, 3, H, W]` tensors.
 //! - [`FusedAdam`] / [`fused_adam`]: burn's Adam arithmetic in one pass per parameter (~3.5× less
 //!   time in the optimizer on ReenactNet), with burn Adam's records.
-//! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator.
+//! - [`Network`]: a model between steps with its optimizer state (step, save, restore), as both
+//!   trainers hold it.
+//! - [`SeededInit`]: PyTorch-default initialisation from our own seeded generator;
+//!   [`numbered_params`]: parameter ids in a fixed order, so one seed writes one checkpoint.
 //! - [`plot`]: loss curves and bar charts as PNG, with a built-in pixel font.
-//! - [`ssim`]: SSIM / DSSIM as a differentiable loss (Wang 2004, as `metrics` measures it).
 //! - [`layers`]: both networks' layers (stride-2 4×4 convolutions and their transposes on NHWC
 //!   maps, dense layers) as burn backend extensions with their own backward pass, one batched
 //!   GEMM per product, bias and LeakyReLU fused; their parameters stay burn's modules.
@@ -38,11 +40,11 @@ mod images;
 mod init;
 pub mod layers;
 mod log;
+mod network;
 mod order;
 pub mod plot;
 mod progress;
 mod run;
-pub mod ssim;
 
 pub use adam::{fused_adam, AdamCoefficients, FusedAdam, FusedAdamBackend};
 pub use checkpoint::{
@@ -54,8 +56,9 @@ pub use images::{
     batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, upgrade_provenance, write_grid, ImageSet,
     InMemoryImages, PngFolder,
 };
-pub use init::SeededInit;
+pub use init::{numbered_params, SeededInit};
 pub use log::LossLog;
+pub use network::Network;
 pub use order::BatchOrder;
 pub use progress::{Progress, ProgressSink, Reporter};
 pub use run::{check_finite, train, upgrade_train_config, LoopOptions, TrainSummary, Trainable};

@@ -313,23 +313,21 @@ fn run_blender_check(dir: &Path, names: &[&str]) -> Result<()> {
 /// quality), `dao.csv` is retargeted into a copy of it, and Blender and the Khronos validator
 /// read the result.
 fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
-    use retarget::fit::{fit, FitRig, Recipe};
-    use retarget::pipeline::{NetworkRetargeter, RunOptions};
-    use retarget::RigSpec;
+    use retarget::fit::{fit, FitRig};
+    use retarget::recipe::Recipe;
+    use retarget::retargeter::NetworkRetargeter;
+    use retarget::train::RunOptions;
+    use retarget::{Pair, RigSpec};
     let source = RigSpec::Manifest(root().join("rigs/ict-face-mouth.toml"));
     let character = dir.join("character.glb");
     std::fs::copy(dir.join("makehuman-blender.glb"), &character)?;
     let target = RigSpec::Manifest(character.clone());
     let (source_rig, target_rig) = (source.load()?, target.load()?);
-    let bundle = fit(
-        FitRig { spec: &source, rig: &source_rig },
-        FitRig { spec: &target, rig: &target_rig },
-        &Recipe::tiny(),
-        1,
-        &dir.join("fit"),
-        &RunOptions::default(),
-        |_| {},
-    )?;
+    let rigs = Pair {
+        source: FitRig { spec: &source, rig: &source_rig },
+        target: FitRig { spec: &target, rig: &target_rig },
+    };
+    let bundle = fit(rigs, &Recipe::tiny(), &dir.join("fit"), &RunOptions::default(), |_| {})?;
     let take = blendshape::Animation::read(&root().join("../shared/data/livelink/dao.csv"), 60.0)?;
     let names: Vec<&str> = source_rig.shape_names().collect();
     let map = blendshape::ChannelMap::by_name(take.channels(), &names);

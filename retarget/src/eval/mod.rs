@@ -35,9 +35,8 @@
 
 use crate::error::{fail, ResultExt};
 use crate::method::{NameMatching, Neutral, RbfCrossMapping, Retargeter};
-use crate::pipeline::{
-    image_agreement, post_process, ImageAgreement, NetworkRetargeter, RasterRenderingLoss, TrainedModels,
-};
+use crate::render_loss::RasterRenderingLoss;
+use crate::retargeter::{post_process, NetworkRetargeter, RetargetOptions, TrainedModels};
 use crate::Result;
 use crate::{preview_frames, render_rig, RigSpec};
 use blendshape::procedural::BuiltinRig;
@@ -47,10 +46,13 @@ use blendshape::{
 use bpnet::RenderingLoss;
 use rayon::prelude::*;
 
+pub mod agreement;
+
 pub use crate::method::{rbf_label, NAME_MATCHING, NEUTRAL, OURS};
+pub use agreement::{image_agreement, latent_agreement, Cycle, ImageAgreement, LatentAgreement};
 
 /// The learned method's row after neutral calibration but before smoothing and the profile's
-/// channels ([`crate::pipeline::post_process`]).
+/// channels ([`crate::retargeter::post_process`]).
 pub const OURS_UNSMOOTHED: &str = "ours without smoothing";
 /// The networks' row with the default post-processing, when a calibration profile gives "ours".
 pub const OURS_WITHOUT_PROFILE: &str = "ours without the profile";
@@ -129,7 +131,7 @@ impl GroundTruth {
             TruthChoice::Names => Some(Self::by_names(source, target)),
             TruthChoice::Builtin => match builtins {
                 Some((s, t)) => Some(Self::builtin(&s, &t)),
-                None => fail!(Settings, "--truth builtin needs two built-in rigs (builtin:NAME)"),
+                None => fail!(Settings, "the built-in ground truth needs two built-in rigs (builtin:NAME)"),
             },
             TruthChoice::Auto => match builtins {
                 Some((s, t)) => Some(Self::builtin(&s, &t)),
@@ -297,11 +299,11 @@ pub struct NetworkEval {
     /// the truth's patches as [`Self::reenactment`] (`[reenacted patches, the neutral patch]`).
     pub patch: Option<PatchEval>,
     /// The shared latent on the same frames of both rigs, where the ground truth is known.
-    pub latent: Option<crate::pipeline::LatentAgreement>,
+    pub latent: Option<LatentAgreement>,
     /// The ablation: each BPNet's loss and its re-rendered agreement with held-out renders.
     pub ablation: Vec<Ablation>,
     /// Neutral in, neutral out: the networks on the rigs' rest poses.
-    pub neutral: crate::pipeline::NeutralCheck,
+    pub neutral: crate::retargeter::NeutralCheck,
 }
 
 /// One BPNet of the loss ablation ([`NetworkEval::ablation`]), on a held-out target dataset.
@@ -477,19 +479,17 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
     let frames = preview_frames(animation, PREVIEW_FRAMES);
     let (mut networks, mut network_images) = (None, None);
     if let Some(models) = spec.models {
-        let mut nets = NetworkRetargeter::load(
+        let options =
+            RetargetOptions { smoothing: spec.smoothing, profile: spec.profile.cloned().unwrap_or_default() };
+        let nets = NetworkRetargeter::load(
             source,
             target,
             &models.reenact,
             &models.target_bpnet,
             models.source_bpnet.as_deref(),
             models.shadows,
-        )?;
-        nets.smoothing = spec.smoothing;
-        if let Some(profile) = spec.profile {
-            profile.check_channels(&target.shape_names().collect::<Vec<_>>())?;
-            nets.profile = profile.clone();
-        }
+        )?
+        .with_options(options)?;
         let result = nets.run(animation)?;
         let (cycle, cycle_neutral) = match &nets.source_bpnet {
             Some(_) => (
@@ -522,7 +522,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
             latent = Some(nets.latent_against_truth(&result, renders)?);
             let bound = nets.predict_from_target_renders(renders, t)?;
-            let calibrated = crate::pipeline::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
+            let calibrated = crate::retargeter::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
             methods.push((BPNET_ON_TRUTH.into(), spec.smoothing.apply(&calibrated)?));
             methods.push((BPNET_ON_TRUTH_UNCALIBRATED.into(), bound));
         }
@@ -535,7 +535,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
                 // The patch branch's patch and the truth's, at the grid's cell size.
                 let side = nets.target_patch_view().map_or(0, |v| v.size);
                 let cell = |image: &Vec<u8>| {
-                    crate::pipeline::nearest_resampled(image, side, nets.reenactor.image_size())
+                    crate::retargeter::nearest_resampled(image, side, nets.reenactor.image_size())
                 };
                 row.extend(result.reenacted_patches.as_ref().map(|p| cell(&p[f])));
                 row.extend(truth_patches.as_ref().map(|p| cell(&p[f])));
@@ -612,7 +612,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
 /// own rendering parameters, against those renders. When a BPNet of the ablation reads a patch,
 /// every row is also scored in a patch view — its own, or for a BPNet of the whole face the
 /// first patch BPNet's, so both kinds compare on one region — against the held-out frames'
-/// patches rendered through it ([`crate::pipeline::patches_of`]).
+/// patches rendered through it ([`crate::train::patches_of`]).
 fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
     if models.ablation.is_empty() {
         return Ok(Vec::new());
@@ -626,7 +626,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
     let truth: Vec<Vec<u8>> = (0..data.manifest.frames).map(|i| data.image(i)).collect::<Result<_>>()?;
     let mut predictors = Vec::new();
     for path in &models.ablation {
-        let predictor = crate::pipeline::load_bpnet(path, target)?;
+        let predictor = crate::train::load_bpnet(path, target)?;
         if predictor.image_size() != data.manifest.view.size {
             fail!(
                 Mismatch,
@@ -637,16 +637,16 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
                 data.manifest.view.size
             );
         }
-        let patch_view = crate::pipeline::patch_view_of(&predictor, path)?;
+        let patch_view = crate::train::patch_view_of(&predictor, path)?;
         predictors.push((path, predictor, patch_view));
     }
     let shared_view = predictors.iter().find_map(|p| p.2);
-    let mut patches: Vec<(crate::dataset::View, Vec<Vec<u8>>)> = Vec::new();
+    let mut patches: Vec<(crate::view::View, Vec<Vec<u8>>)> = Vec::new();
     let mut rows = Vec::new();
     for (path, predictor, own_view) in predictors {
         let scored_in = own_view.or(shared_view);
         if let Some(view) = scored_in.filter(|v| !patches.iter().any(|(w, _)| w == v)) {
-            let rendered = crate::pipeline::patches_of(target, &data, &view)
+            let rendered = crate::train::patches_of(target, &data, &view)
                 .with_context(|| format!("the patches {} is scored on", path.display()))?;
             patches.push((view, rendered));
         }
@@ -665,7 +665,7 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
                 let returned: Vec<Vec<u8>> = predicted
                     .par_iter()
                     .enumerate()
-                    .map(|(i, w)| crate::pipeline::render_in(&on, w, Some(&data.params(i)?)))
+                    .map(|(i, w)| crate::render_loss::render_in(&on, w, Some(&data.params(i)?)))
                     .collect::<Result<_>>()?;
                 Some(image_agreement(&returned, truth_patches, view.size, None)?.into())
             }

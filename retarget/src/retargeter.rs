@@ -1,0 +1,623 @@
+//! The networks as a retargeter: source animation → source renders → `D_t(E(·))` → BPNet →
+//! neutral calibration → smoothing → the profile's channels, batched; the cycle back through
+//! `D_s` and the source BPNet; and the figures that separate ReenactNet's share of the error
+//! from BPNet's.
+//!
+//! - [`TrainedModels`]: the checkpoints of a trained pair.
+//! - [`NetworkRetargeter`]: loads them (checking rigs and views) and runs takes
+//!   ([`NetworkResult`]).
+//! - [`post_process`], [`calibrate_to_neutral`]: what happens to BPNet's weights afterwards.
+
+use crate::error::{fail, ResultExt};
+use crate::eval::agreement::{
+    differs_from, image_agreement, latent_agreement, Cycle, ImageAgreement, LatentAgreement,
+};
+use crate::method::Retargeter;
+use crate::render_loss::render_in;
+use crate::train::{check_trained_on, check_view, load_bpnet, patch_view_of};
+use crate::view::{RigView, View};
+use crate::Result;
+use autoenc::{Identity, Reenactor};
+use blendshape::{Animation, Profile, Rig, Smoothing};
+use bpnet::WeightPredictor;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Checkpoints of a trained pipeline (`train reenact`, `train bpnet`).
+#[derive(Debug, Clone, Default)]
+pub struct TrainedModels {
+    /// ReenactNet.
+    pub reenact: PathBuf,
+    /// BPNet of the target rig, the one retargeting uses.
+    pub target_bpnet: PathBuf,
+    /// BPNet of the source rig, for the cycle.
+    pub source_bpnet: Option<PathBuf>,
+    /// Target BPNets trained with other losses, for the ablation (each names its loss).
+    pub ablation: Vec<PathBuf>,
+    /// A held-out target dataset (`dataset`) the ablation is scored on.
+    pub test_data: Option<PathBuf>,
+    /// Whether the training datasets were rendered with shadows (retargeting renders match);
+    /// `None`: as the checkpoints recorded (shadows for checkpoints that predate it).
+    pub shadows: Option<bool>,
+}
+
+/// Trained networks and both rigs, ready to retarget.
+pub struct NetworkRetargeter<'a> {
+    /// Source rig.
+    pub source: &'a Rig,
+    /// Target rig.
+    pub target: &'a Rig,
+    /// ReenactNet.
+    pub reenactor: Reenactor,
+    /// BPNet of the target rig.
+    pub target_bpnet: WeightPredictor,
+    /// BPNet of the source rig (for the cycle), if trained.
+    pub source_bpnet: Option<WeightPredictor>,
+    /// What happens to BPNet's weights after calibration ([`Self::with_options`]).
+    options: RetargetOptions,
+    source_view: RigView<'a>,
+    target_view: RigView<'a>,
+    /// The region patch the target BPNet reads beside each image, drawn by ReenactNet's patch
+    /// branch (`None`: the image only).
+    target_patch_view: Option<RigView<'a>>,
+    /// The source's box of the same region, the patch branch's source view (with
+    /// `target_patch_view`): where the cycle is also scored at the patch's resolution.
+    source_patch_view: Option<RigView<'a>>,
+}
+
+/// How a [`NetworkRetargeter`] post-processes BPNet's weights, after neutral calibration.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RetargetOptions {
+    /// The filter over time ([`Smoothing::DEFAULT`]: two-way One-Euro).
+    pub smoothing: Smoothing,
+    /// The target's calibration (the default: neutral calibration only).
+    pub profile: Profile,
+}
+
+/// What [`NetworkRetargeter::run`] produced.
+pub struct NetworkResult {
+    /// The target animation (target channel names): BPNet's weights through [`post_process`]
+    /// with the retargeter's profile and smoothing.
+    pub animation: Animation,
+    /// The same after the neutral step only (before smoothing and the profile's channels).
+    pub unsmoothed: Animation,
+    /// The same before calibration: BPNet's weights as read off the reenacted images.
+    pub uncalibrated: Animation,
+    /// Source renders, one per frame.
+    pub source_images: Vec<Vec<u8>>,
+    /// Reenacted target images `D_t(E(I_s))`.
+    pub reenacted: Vec<Vec<u8>>,
+    /// The patch branch's reenacted target patches `D^p_t(E(I_s))`, when the target BPNet
+    /// reads them.
+    pub reenacted_patches: Option<Vec<Vec<u8>>>,
+    /// Frames per second of the whole chain (render, reenact, predict), excluding file I/O.
+    pub frames_per_second: f64,
+}
+
+impl<'a> NetworkRetargeter<'a> {
+    /// Loads the checkpoints and checks they fit the rigs and were trained on images of one
+    /// [`View`]; renders are made in it (without jitter). `shadows` overrides the view's shadows
+    /// for checkpoints that predate recorded views (for others it must agree with them).
+    pub fn load(
+        source: &'a Rig,
+        target: &'a Rig,
+        reenact: &Path,
+        target_bpnet: &Path,
+        source_bpnet: Option<&Path>,
+        shadows: Option<bool>,
+    ) -> Result<Self> {
+        let device = trainkit::cpu_device();
+        let reenactor =
+            Reenactor::load(reenact, &device).with_context(|| format!("loading {}", reenact.display()))?;
+        let [trained_source, trained_target] = reenactor.trained_on();
+        check_trained_on(trained_source, source, "source", reenact)?;
+        check_trained_on(trained_target, target, "target", reenact)?;
+        let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
+            let p = load_bpnet(path, rig)?;
+            if p.image_size() != reenactor.image_size() {
+                fail!(
+                    Mismatch,
+                    "{} takes {}² images, the ReenactNet {} makes {}²",
+                    path.display(),
+                    p.image_size(),
+                    reenact.display(),
+                    reenactor.image_size()
+                );
+            }
+            Ok(p)
+        };
+        // The view the ReenactNet recorded (checkpoints from before views were recorded: the
+        // one every build rendered then, with `shadows`), checked against every network.
+        let size = reenactor.image_size();
+        let recorded = reenactor.trained_views().into_iter().flatten().next();
+        let mut view = match recorded {
+            Some(text) => text.parse::<View>().with_context(|| format!("{}", reenact.display()))?,
+            None => View::new(size, true),
+        };
+        view.shadows = shadows.unwrap_or(view.shadows);
+        let [source_view, target_view] = reenactor.trained_views();
+        check_view(source_view, &view, "source", reenact)?;
+        check_view(target_view, &view, "target", reenact)?;
+        let target_bpnet_path = target_bpnet;
+        let target_bpnet = load_bp(target_bpnet, target)?;
+        check_view(target_bpnet.trained_view(), &view, "the target", target_bpnet_path)?;
+        let source_bpnet = match source_bpnet {
+            Some(path) => {
+                let p = load_bp(path, source)?;
+                check_view(p.trained_view(), &view, "the source", path)?;
+                Some(p)
+            }
+            None => None,
+        };
+        // A BPNet that reads a patch reads the one ReenactNet's patch branch draws.
+        let target_patch_view = match patch_view_of(&target_bpnet, target_bpnet_path)? {
+            None => None,
+            Some(patch) => {
+                if reenactor.trained_patch_views()[1] != target_bpnet.trained_patch_view() {
+                    fail!(
+                        Mismatch,
+                        "{} reads the patch {patch}, the ReenactNet {} draws {}",
+                        target_bpnet_path.display(),
+                        reenact.display(),
+                        reenactor.trained_patch_views()[1].unwrap_or("no patch")
+                    );
+                }
+                Some(patch.on(target))
+            }
+        };
+        let source_patch_view = match (&target_patch_view, reenactor.trained_patch_views()[0]) {
+            (None, _) => None,
+            (Some(_), Some(patch)) => {
+                Some(patch.parse::<View>().with_context(|| format!("{}", reenact.display()))?.on(source))
+            }
+            (Some(_), None) => {
+                fail!(Mismatch, "{} draws a target patch but records no source patch view", reenact.display())
+            }
+        };
+        let (source_view, target_view) = (view.on(source), view.on(target));
+        Ok(Self {
+            source,
+            target,
+            reenactor,
+            target_bpnet,
+            source_bpnet,
+            options: RetargetOptions::default(),
+            source_view,
+            target_view,
+            target_patch_view,
+            source_patch_view,
+        })
+    }
+
+    /// These networks post-processing with `options`; errors unless every channel the profile
+    /// names is a shape of the target rig.
+    pub fn with_options(mut self, options: RetargetOptions) -> Result<Self> {
+        options.profile.check_channels(&self.target.shape_names().collect::<Vec<_>>())?;
+        self.options = options;
+        Ok(self)
+    }
+
+    /// How the weights are post-processed.
+    pub fn options(&self) -> &RetargetOptions {
+        &self.options
+    }
+
+    fn render_all(frames: &[Vec<f32>], view: &RigView) -> Result<Vec<Vec<u8>>> {
+        frames.par_iter().map(|w| render_in(view, w, None)).collect()
+    }
+
+    fn translate(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>> {
+        Ok(self.reenactor.translate_rgb(images, to)?)
+    }
+
+    /// BPNet's weights for RGB byte images (and the same frames' patches, for a BPNet with a
+    /// patch tower), in batches.
+    pub(crate) fn predict(
+        bp: &WeightPredictor,
+        images: &[Vec<u8>],
+        patches: Option<&[Vec<u8>]>,
+    ) -> Result<Vec<Vec<f32>>> {
+        let mut out = Vec::with_capacity(images.len());
+        for (c, chunk) in images.chunks(64).enumerate() {
+            let patches = patches.map(|p| &p[(64 * c).min(p.len())..(64 * c + chunk.len()).min(p.len())]);
+            out.extend(bp.predict_rgb(chunk, patches)?);
+        }
+        Ok(out)
+    }
+
+    /// The patch branch's reenacted target patches of source renders, when the target BPNet
+    /// reads patches.
+    fn reenact_patches(&self, source_images: &[Vec<u8>]) -> Result<Option<Vec<Vec<u8>>>> {
+        match self.target_patch_view {
+            Some(_) => Ok(Some(self.reenactor.translate_patch_rgb(source_images, Identity::Target)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The target's renders of `animation` in the patch view the target BPNet reads (`None`
+    /// for a BPNet without a patch tower).
+    pub fn render_target_patches(&self, animation: &Animation) -> Result<Option<Vec<Vec<u8>>>> {
+        let Some(view) = &self.target_patch_view else { return Ok(None) };
+        let frames = frames_of(animation);
+        Ok(Some(Self::render_all(&frames, view)?))
+    }
+
+    /// Retargets `animation` (already on the source rig's channels), with the chain's
+    /// intermediate images and each post-processing stage ([`Retargeter::retarget`] is its
+    /// final animation).
+    pub fn run(&self, animation: &Animation) -> Result<NetworkResult> {
+        if animation.channels().len() != self.source.shape_count() {
+            fail!(
+                Mismatch,
+                "the animation has {} channels, the source rig {} shapes: map the take onto the rig first \
+                 (retarget::read_take)",
+                animation.channels().len(),
+                self.source.shape_count()
+            );
+        }
+        let shapes = self.source.shape_names();
+        if let Some((i, (channel, shape))) =
+            animation.channels().iter().zip(shapes).enumerate().find(|(_, (c, s))| c.as_str() != *s)
+        {
+            fail!(
+                Mismatch,
+                "the animation's channel {i} is {channel:?}, the source rig's shape {i} is {shape:?}: the \
+                 networks read weights in the rig's order (map the take onto the rig first: retarget::read_take)"
+            );
+        }
+        let started = std::time::Instant::now();
+        let frames = frames_of(animation);
+        let source_images = Self::render_all(&frames, &self.source_view)?;
+        let reenacted = self.translate(&source_images, Identity::Target)?;
+        let reenacted_patches = self.reenact_patches(&source_images)?;
+        let weights = Self::predict(&self.target_bpnet, &reenacted, reenacted_patches.as_deref())?.concat();
+        let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
+        let uncalibrated = animation.with_channels(names, weights)?;
+        let (unsmoothed, animation) = post_process(
+            &uncalibrated,
+            &self.neutral_weights()?,
+            &self.options.profile,
+            self.options.smoothing,
+        )?;
+        let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        Ok(NetworkResult {
+            animation,
+            unsmoothed,
+            uncalibrated,
+            source_images,
+            reenacted,
+            reenacted_patches,
+            frames_per_second,
+        })
+    }
+
+    /// Target renders of a target animation in the retargeting view.
+    pub fn render_target(&self, animation: &Animation) -> Result<Vec<Vec<u8>>> {
+        let frames = frames_of(animation);
+        Self::render_all(&frames, &self.target_view)
+    }
+
+    /// Cycle consistency source → target → source: MAE and SSIM (Wang 2004) of the source renders
+    /// of `animation` (`forward` is [`Self::run`] of it) against the renders of the weights that
+    /// come back, averaged over frames; region MAE where the source's expression shows. For a
+    /// patch model also in the source's patch view, at the patch's resolution.
+    pub fn cycle(&self, animation: &Animation, forward: &NetworkResult) -> Result<Cycle> {
+        let Some(source_bp) = &self.source_bpnet else {
+            fail!(Settings, "the cycle needs a BPNet for the source rig")
+        };
+        let target_images = self.render_target(&forward.animation)?;
+        let back = self.translate(&target_images, Identity::Source)?;
+        let weights = Self::predict(source_bp, &back, None)?;
+        let returned = Self::render_all(&weights, &self.source_view)?;
+        let whole =
+            self.agreement_where_source_moves(&forward.source_images, &returned, &self.source_view)?;
+        let patch = match &self.source_patch_view {
+            Some(view) => {
+                let truth = Self::render_all(&frames_of(animation), view)?;
+                Some(self.agreement_where_source_moves(&truth, &Self::render_all(&weights, view)?, view)?)
+            }
+            None => None,
+        };
+        Ok(Cycle { whole, patch })
+    }
+
+    /// `returned` against the source's `renders` in `view`, region MAE where the renders differ
+    /// from the source's neutral render in that view.
+    fn agreement_where_source_moves(
+        &self,
+        renders: &[Vec<u8>],
+        returned: &[Vec<u8>],
+        view: &RigView,
+    ) -> Result<ImageAgreement> {
+        let regions = differs_from(renders, &Self::neutral_render(view)?);
+        image_agreement(renders, returned, view.view().size, Some(&regions))
+    }
+
+    fn neutral_render(view: &RigView) -> Result<Vec<u8>> {
+        render_in(view, &vec![0.0; view.rig().shape_count()], None)
+    }
+
+    /// The cycle's reference ([`Self::cycle`]'s figures for a cycle that always came back to the
+    /// neutral pose; a collapsed BPNet scores near it).
+    pub fn cycle_neutral_reference(&self, animation: &Animation, forward: &NetworkResult) -> Result<Cycle> {
+        let neutrals = |view: &RigView| {
+            Ok::<_, crate::Error>(vec![Self::neutral_render(view)?; forward.source_images.len()])
+        };
+        let whole = self.agreement_where_source_moves(
+            &forward.source_images,
+            &neutrals(&self.source_view)?,
+            &self.source_view,
+        )?;
+        let patch = match &self.source_patch_view {
+            Some(view) => {
+                let truth = Self::render_all(&frames_of(animation), view)?;
+                Some(self.agreement_where_source_moves(&truth, &neutrals(view)?, view)?)
+            }
+            None => None,
+        };
+        Ok(Cycle { whole, patch })
+    }
+
+    /// ReenactNet alone, where the target's ground truth is known: the reenacted images
+    /// `D_t(E(I_s))` against the target rendered at the ground-truth weights (`truth_renders`,
+    /// from [`Self::render_target`]), and the same for the target's neutral render (what a
+    /// decoder that ignores the source's expression would score). Region MAE is over the pixels
+    /// where each truth render differs from the target's neutral one.
+    pub fn reenactment_against_truth(
+        &self,
+        forward: &NetworkResult,
+        truth_renders: &[Vec<u8>],
+    ) -> Result<(ImageAgreement, ImageAgreement)> {
+        let neutral = Self::neutral_render(&self.target_view)?;
+        let regions = differs_from(truth_renders, &neutral);
+        let size = self.reenactor.image_size();
+        let ours = image_agreement(truth_renders, &forward.reenacted, size, Some(&regions))?;
+        let neutrals = vec![neutral; truth_renders.len()];
+        Ok((ours, image_agreement(truth_renders, &neutrals, size, Some(&regions))?))
+    }
+
+    /// [`Self::reenactment_against_truth`] for the patch the target BPNet reads: the patch
+    /// branch's `D^p_t(E(I_s))` and the target's neutral patch against the truth's patches
+    /// (`truth_patches`, from [`Self::render_target_patches`]); `None` without a patch.
+    pub fn patch_reenactment_against_truth(
+        &self,
+        forward: &NetworkResult,
+        truth_patches: &[Vec<u8>],
+    ) -> Result<Option<(ImageAgreement, ImageAgreement)>> {
+        let (Some(view), Some(reenacted)) = (&self.target_patch_view, &forward.reenacted_patches) else {
+            return Ok(None);
+        };
+        let neutral = Self::neutral_render(view)?;
+        let regions = differs_from(truth_patches, &neutral);
+        let size = view.view().size;
+        let ours = image_agreement(truth_patches, reenacted, size, Some(&regions))?;
+        let neutrals = vec![neutral; truth_patches.len()];
+        Ok(Some((ours, image_agreement(truth_patches, &neutrals, size, Some(&regions))?)))
+    }
+
+    /// The patch view the target BPNet reads beside each image, if it reads one.
+    pub fn target_patch_view(&self) -> Option<&View> {
+        self.target_patch_view.as_ref().map(RigView::view)
+    }
+
+    /// `E`'s codes of the source renders and of the target's ground-truth renders of the same
+    /// frames (from [`Self::render_target`]), compared: does the shared latent give one
+    /// expression one code on both rigs?
+    pub fn latent_against_truth(
+        &self,
+        forward: &NetworkResult,
+        truth_renders: &[Vec<u8>],
+    ) -> Result<LatentAgreement> {
+        let source = self.reenactor.encode_rgb(&forward.source_images, Identity::Source)?;
+        let target = self.reenactor.encode_rgb(truth_renders, Identity::Target)?;
+        Ok(latent_agreement(&source, &target))
+    }
+
+    /// Target BPNet's weights read off the target's ground-truth renders of `truth`
+    /// (`truth_renders`, from [`Self::render_target`]; the patches, if BPNet reads them, are
+    /// rendered here): the pipeline with a perfect ReenactNet, which bounds what the networks
+    /// can reach and separates BPNet's share of the error from ReenactNet's.
+    pub fn predict_from_target_renders(
+        &self,
+        truth_renders: &[Vec<u8>],
+        truth: &Animation,
+    ) -> Result<Animation> {
+        let patches = self.render_target_patches(truth)?;
+        let weights = Self::predict(&self.target_bpnet, truth_renders, patches.as_deref())?;
+        let names = self.target.shape_names().map(str::to_string).collect();
+        Ok(Animation::new(names, truth.frame_rate(), weights.concat())?)
+    }
+}
+
+impl NetworkRetargeter<'_> {
+    /// Writes a preview of `result` (from [`Self::run`] on `take`): a `.gif` / `.mp4` of the
+    /// whole take (source | target, [`crate::ANIMATED_PREVIEW_SIZE`] per face), or a still strip
+    /// of the most active frames (source render | reenacted image | target at BPNet's weights |
+    /// the reenacted patch, if BPNet reads one; network-sized). Returns the frames of an
+    /// animated preview.
+    pub fn write_preview(
+        &self,
+        take: &Animation,
+        result: &NetworkResult,
+        path: &Path,
+    ) -> Result<Option<u64>> {
+        if crate::preview_is_animated(path)? {
+            let columns = [(self.source, take), (self.target, &result.animation)];
+            return Ok(Some(crate::write_take_animation(&columns, path)?));
+        }
+        let renders = self.render_target(&result.animation)?;
+        let side = self.target_patch_view().map_or(0, |v| v.size);
+        let rows: Vec<Vec<Vec<u8>>> = crate::preview_frames(&result.animation, 8)
+            .iter()
+            .map(|&f| {
+                let mut row =
+                    vec![result.source_images[f].clone(), result.reenacted[f].clone(), renders[f].clone()];
+                row.extend(
+                    result
+                        .reenacted_patches
+                        .as_ref()
+                        .map(|p| nearest_resampled(&p[f], side, self.reenactor.image_size())),
+                );
+                row
+            })
+            .collect();
+        trainkit::write_grid(&rows, self.reenactor.image_size(), path)?;
+        Ok(None)
+    }
+}
+
+impl Retargeter for NetworkRetargeter<'_> {
+    fn name(&self) -> String {
+        crate::method::OURS.into()
+    }
+
+    fn retarget(&self, take: &Animation) -> Result<Animation> {
+        Ok(self.run(take)?.animation)
+    }
+}
+
+/// A `from`² RGB image at `to`² by nearest neighbour (unchanged when the sides agree): a patch
+/// in a grid of network-sized cells.
+pub(crate) fn nearest_resampled(image: &[u8], from: usize, to: usize) -> Vec<u8> {
+    if from == to {
+        return image.to_vec();
+    }
+    let mut out = Vec::with_capacity(3 * to * to);
+    for y in 0..to {
+        for x in 0..to {
+            let at = 3 * ((y * from / to) * from + x * from / to);
+            out.extend_from_slice(&image[at..at + 3]);
+        }
+    }
+    out
+}
+
+/// Neutral calibration: `(w − n) / (1 − n)` per channel, clamped to `[0, 1]`, where `n` is what
+/// the chain gives for the source's neutral frame, so the neutral maps to the target's neutral
+/// and a full weight stays full (a channel the neutral already drives to 1 stays as it was).
+pub fn calibrate_to_neutral(weights: &mut [f32], neutral: &[f32]) {
+    for (w, chunk) in weights.iter_mut().zip(neutral.iter().cycle()) {
+        let n = chunk.clamp(0.0, 1.0);
+        if n < 1.0 {
+            *w = ((*w - n) / (1.0 - n)).clamp(0.0, 1.0);
+        }
+    }
+}
+
+/// What retargeting does to BPNet's weights `raw`, in order: [`calibrate_to_neutral`] against
+/// `neutral` (what the chain gives for the source's neutral frame) if the profile asks for it
+/// (the default does), the filter over time, then the profile's channel calibrations. Returns
+/// `(after the neutral step, the whole)`.
+pub fn post_process(
+    raw: &Animation,
+    neutral: &[f32],
+    profile: &Profile,
+    smoothing: Smoothing,
+) -> Result<(Animation, Animation)> {
+    let calibrated =
+        if profile.neutral_calibration { calibrated_to_neutral(raw, neutral)? } else { raw.clone() };
+    let done = profile.apply(&smoothing.apply(&calibrated)?)?;
+    Ok((calibrated, done))
+}
+
+/// `animation` through [`calibrate_to_neutral`] against `neutral` (one weight per channel).
+pub fn calibrated_to_neutral(animation: &Animation, neutral: &[f32]) -> Result<Animation> {
+    let mut values = animation.values().to_vec();
+    calibrate_to_neutral(&mut values, neutral);
+    Ok(animation.with_values(values)?)
+}
+
+/// Neutral in, neutral out: what the networks make of the rigs' rest poses (weights all 0 is
+/// the right answer for both predictions).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct NeutralCheck {
+    /// Target BPNet on the target's neutral render: mean of the predicted weights.
+    pub bpnet_mean: f32,
+    /// … their largest, and the shape it is on.
+    pub bpnet_max: (f32, String),
+    /// The whole chain (source neutral render → `D_t(E(·))` → BPNet): mean predicted weight.
+    pub ours_mean: f32,
+    /// … the largest, and its shape.
+    pub ours_max: (f32, String),
+    /// MAE between the reenacted source neutral `D_t(E(I_s(0)))` and the target's neutral
+    /// render (data range 1).
+    pub reenacted_mae: f64,
+    /// Target BPNet's weights on the target's neutral render.
+    pub bpnet_weights: Vec<f32>,
+    /// The chain's weights for the source's neutral frame ([`NetworkRetargeter::neutral_weights`]).
+    pub ours_weights: Vec<f32>,
+}
+
+impl NetworkRetargeter<'_> {
+    /// The chain's target weights for the source's neutral frame (all weights 0): what
+    /// [`Self::retarget`] calibrates against, so that the source's neutral maps to the target's.
+    pub fn neutral_weights(&self) -> Result<Vec<f32>> {
+        Ok(self.neutral_check()?.ours_weights)
+    }
+
+    /// [`NeutralCheck`] of these networks.
+    pub fn neutral_check(&self) -> Result<NeutralCheck> {
+        let source_neutral = Self::neutral_render(&self.source_view)?;
+        let target_neutral = Self::neutral_render(&self.target_view)?;
+        let reenacted = self.translate(std::slice::from_ref(&source_neutral), Identity::Target)?;
+        let both = [target_neutral.clone(), reenacted[0].clone()];
+        let patches = match &self.target_patch_view {
+            Some(view) => {
+                let reenacted =
+                    self.reenact_patches(std::slice::from_ref(&source_neutral))?.unwrap_or_default();
+                Some([vec![Self::neutral_render(view)?], reenacted].concat())
+            }
+            None => None,
+        };
+        let weights = Self::predict(&self.target_bpnet, &both, patches.as_deref())?;
+        let names: Vec<&str> = self.target.shape_names().collect();
+        let stats = |w: &[f32]| {
+            let mean = w.iter().sum::<f32>() / w.len().max(1) as f32;
+            let (i, max) =
+                w.iter().copied().enumerate().fold((0, 0.0f32), |a, (i, v)| if v > a.1 { (i, v) } else { a });
+            (mean, (max, names.get(i).map(|n| n.to_string()).unwrap_or_default()))
+        };
+        let (bpnet_mean, bpnet_max) = stats(&weights[0]);
+        let (ours_mean, ours_max) = stats(&weights[1]);
+        let reenacted_mae =
+            image_agreement(&reenacted, &[target_neutral], self.reenactor.image_size(), None)?.mae;
+        let [bpnet_weights, ours_weights]: [Vec<f32>; 2] = weights.try_into().expect("two predictions");
+        Ok(NeutralCheck {
+            bpnet_mean,
+            bpnet_max,
+            ours_mean,
+            ours_max,
+            reenacted_mae,
+            bpnet_weights,
+            ours_weights,
+        })
+    }
+}
+
+/// An animation's frames as weight vectors.
+fn frames_of(animation: &Animation) -> Vec<Vec<f32>> {
+    (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect()
+}
+
+#[cfg(test)]
+mod calibration_tests {
+    use super::calibrate_to_neutral;
+
+    #[test]
+    fn the_neutral_maps_to_zero_and_full_weights_stay_full() {
+        let neutral = [0.2, 0.0, 1.0];
+        // Two frames: the neutral itself, then other values.
+        let mut w = vec![0.2, 0.0, 1.0, 0.6, 0.5, 0.3];
+        calibrate_to_neutral(&mut w, &neutral);
+        assert_eq!(&w[..3], &[0.0, 0.0, 1.0]);
+        assert!((w[3] - 0.5).abs() < 1e-6, "(0.6 − 0.2) / 0.8 = 0.5, got {}", w[3]);
+        assert_eq!(w[4], 0.5);
+        assert_eq!(w[5], 0.3, "a channel the neutral drives to 1 is left alone");
+        let mut below = vec![0.1, 0.0, 0.0];
+        calibrate_to_neutral(&mut below, &neutral);
+        assert_eq!(below[0], 0.0, "under the neutral's value clamps to 0");
+        let mut full = vec![1.0, 1.0, 1.0];
+        calibrate_to_neutral(&mut full, &neutral);
+        assert_eq!(full, [1.0, 1.0, 1.0]);
+    }
+}
