@@ -476,13 +476,21 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     let mut render = |w: &[f32]| source_view.render(&mut renderer, w, None).unwrap();
     let truth: Vec<Vec<u8>> = (0..6).map(|f| render(animation.frame(f))).collect();
     let neutral = vec![render(&vec![0.0; ada.shape_count()]); 6];
+    use autoenc::Identity::Source;
     let direct = retarget::eval::image_agreement(&truth, &neutral, source_patch.size, None).unwrap();
     let (Some(patch), Some(patch_reference)) = (cycle.patch, reference.patch) else {
         panic!("a patch model's cycle is scored on the patch: {cycle:?}")
     };
     assert_eq!((patch_reference.mae, patch_reference.ssim), (direct.mae, direct.ssim));
     assert!(patch_reference.region_mae.unwrap() > 0.0, "the take moves the source's mouth");
-    assert!(patch.region_mae.is_some() && patch.mae.is_finite());
+    // The cycle's patch figures recomputed step by step: the target's renders of the result,
+    // back through D_s(E(·)), read by the source's BPNet, rendered in the source's box.
+    let back = nets.reenactor.translate_rgb(&nets.render_target(&result.animation).unwrap(), Source).unwrap();
+    let weights = nets.source_bpnet.as_ref().unwrap().predict_rgb(&back, None).unwrap();
+    let returned: Vec<Vec<u8>> = weights.iter().map(|w| render(w)).collect();
+    let naive = retarget::eval::image_agreement(&truth, &returned, source_patch.size, None).unwrap();
+    assert_eq!((patch.mae, patch.ssim), (naive.mae, naive.ssim), "the cycle in the source's box");
+    assert!(patch.region_mae.is_some());
     assert_ne!(patch.mae, cycle.whole.mae, "the patch is its own view");
     assert_eq!(result.reenacted_patches.map(|p| p.len()), Some(6));
     let retargeted = root.join("retargeted.csv");
@@ -565,8 +573,10 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert_eq!((&rows[0]["loss"], &rows[0]["reads_patch"]), (&"both".into(), &true.into()), "{rows}");
     let (whole, patch) =
         (rows[0]["renders"]["psnr"].as_f64().unwrap(), rows[0]["patch"]["psnr"].as_f64().unwrap());
-    assert!(whole.is_finite() && patch.is_finite() && whole != patch, "{rows}");
-    assert!(rows[1]["patch"]["psnr"].as_f64().unwrap().is_finite(), "{rows}");
+    // Renders at a trained BPNet's weights are far nearer the held-out frames than a blank
+    // image is (under 10 dB), in the face and in the patch, for both rows.
+    assert!(whole > 15.0 && patch > 15.0 && whole != patch, "{rows}");
+    assert!(rows[1]["patch"]["psnr"].as_f64().unwrap() > 15.0, "{rows}");
 
     // Again, naming the patch: everything is found done. Without the patch: the ReenactNet's
     // settings disagree, and the bundle is left as it was.

@@ -489,9 +489,7 @@ impl Recipe {
         let (reenact_poses, bp_poses, seed) = (&self.reenact.poses, &self.bpnet.poses, self.seed);
         let patch_views = self
             .patch
-            .map(|patch| {
-                patch.paired_views([rigs.source.rig, rigs.target.rig], &whole, &dir.join("regions.png"))
-            })
+            .map(|patch| patch.paired_views(rigs.map(|r| r.rig), &whole, &dir.join("regions.png")))
             .transpose()?;
         next("source dataset for ReenactNet", &mut trained);
         let reenact_source =
@@ -504,7 +502,7 @@ impl Recipe {
         next("target dataset for its BPNet", &mut trained);
         let bp_target = dataset(rigs.target, bp_poses, whole, seed, &data.join("bpnet-target"), run)?;
         let patches = match patch_views {
-            Some([source_view, target_view]) => {
+            Some(Pair { source: source_view, target: target_view }) => {
                 next("source patches for ReenactNet", &mut trained);
                 let source = dataset(
                     rigs.source,
@@ -637,11 +635,7 @@ impl Recipe {
             dataset(rigs.target, &self.bpnet.poses, whole, self.seed, &data.join("bpnet-target"), &resume)?;
         let patches = match self.patch {
             Some(patch) => {
-                let [_, view] = patch.paired_views(
-                    [rigs.source.rig, rigs.target.rig],
-                    &whole,
-                    &dir.join("regions.png"),
-                )?;
+                let view = patch.paired_views(rigs.map(|r| r.rig), &whole, &dir.join("regions.png"))?.target;
                 let name = "bpnet-target-patch";
                 Some(dataset(rigs.target, &self.bpnet.poses, view, self.seed, &data.join(name), &resume)?)
             }

@@ -19,7 +19,7 @@
 
 use crate::error::{fail, ResultExt};
 use crate::view::View;
-use crate::Result;
+use crate::{Pair, Result};
 use blendshape::Rig;
 use serde::{Deserialize, Serialize};
 
@@ -451,10 +451,16 @@ pub struct PatchRecipe {
 }
 
 impl PatchRecipe {
-    /// Both rigs' patch views of this region in `view`: the first rig's box of the part and the
-    /// second's box it pairs with by layout, after writing `picture` (both rigs' regions drawn,
+    /// Both rigs' patch views of this region in `view`: the source's box of the part and the
+    /// target's box it pairs with by layout, after writing `picture` (both rigs' regions drawn,
     /// [`write_regions_picture`]).
-    pub fn paired_views(&self, rigs: [&Rig; 2], view: &View, picture: &std::path::Path) -> Result<[View; 2]> {
+    pub fn paired_views(
+        &self,
+        rigs: Pair<&Rig>,
+        view: &View,
+        picture: &std::path::Path,
+    ) -> Result<Pair<View>> {
+        let rigs = [rigs.source, rigs.target];
         let regions = [find_regions(rigs[0], view, 3)?, find_regions(rigs[1], view, 3)?];
         let pairs = pair_regions(&regions[0], &regions[1])?;
         if let Some(dir) = picture.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -462,7 +468,10 @@ impl PatchRecipe {
         }
         write_regions_picture(rigs, [&regions[0], &regions[1]], &pairs, view, picture)?;
         let which = self.part.find(&regions[0])?;
-        Ok([regions[0][which].view(view, self.side), regions[1][pairs[which]].view(view, self.side)])
+        Ok(Pair {
+            source: regions[0][which].view(view, self.side),
+            target: regions[1][pairs[which]].view(view, self.side),
+        })
     }
 }
 

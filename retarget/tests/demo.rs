@@ -244,6 +244,26 @@ fn any_retargeter_is_scored_beside_the_baselines() {
     // Halving every weight lands between the full mapping and the neutral on the same frames.
     assert!(error(0) < error(3) && error(3) < error(2), "{:?}", report.scores);
     let wrong = Short(&ben.rig);
-    let err = evaluate(&EvalSpec { methods: vec![&wrong], ..spec }).unwrap_err();
+    let err = evaluate(&EvalSpec { methods: vec![&wrong], ..spec.clone() }).unwrap_err();
     assert!(matches!(err, retarget::Error::Mismatch(_)) && err.chain().contains("short"), "{}", err.chain());
+    // Rows are found by name: a method may not take the name of one of the evaluation's rows,
+    // nor two methods one name.
+    let ours = Renamed(&half, retarget::OURS);
+    let err = evaluate(&EvalSpec { methods: vec![&ours], ..spec.clone() }).unwrap_err();
+    assert_eq!(err.kind(), retarget::ErrorKind::Settings, "{err}");
+    assert!(err.to_string().contains("evaluation's own"), "{err}");
+    let err = evaluate(&EvalSpec { methods: vec![&half, &half], ..spec }).unwrap_err();
+    assert!(err.to_string().contains("another method"), "{err}");
+}
+
+/// A method under another name.
+struct Renamed<'a>(&'a dyn retarget::method::Retargeter, &'static str);
+
+impl retarget::method::Retargeter for Renamed<'_> {
+    fn name(&self) -> String {
+        self.1.into()
+    }
+    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+        self.0.retarget(take)
+    }
 }

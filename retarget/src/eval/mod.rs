@@ -175,6 +175,7 @@ impl std::str::FromStr for TruthChoice {
 }
 
 /// What to evaluate; [`EvalSpec::new`] fills the defaults.
+#[derive(Clone)]
 pub struct EvalSpec<'a> {
     /// Report title.
     pub title: String,
@@ -457,6 +458,35 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             )?));
         }
         baselines.push(Box::new(Neutral::new(target)));
+    }
+    // Rows are found by name: a caller's method may not take a name this evaluation gives its
+    // own rows, nor another's.
+    let reserved: Vec<String> = baselines
+        .iter()
+        .map(|b| b.name())
+        .chain(
+            [
+                OURS,
+                OURS_UNSMOOTHED,
+                OURS_WITHOUT_PROFILE,
+                OURS_UNCALIBRATED,
+                BPNET_ON_TRUTH,
+                BPNET_ON_TRUTH_UNCALIBRATED,
+            ]
+            .map(String::from),
+        )
+        .collect();
+    let mut taken = reserved.clone();
+    for method in &spec.methods {
+        let name = method.name();
+        if taken.contains(&name) {
+            fail!(
+                Settings,
+                "a method named {name:?} would share its row with {}: name it otherwise",
+                if reserved.contains(&name) { "one of the evaluation's own" } else { "another method" }
+            );
+        }
+        taken.push(name);
     }
     let mut methods: Vec<(String, Animation)> = Vec::new();
     for method in baselines.iter().map(|b| b.as_ref()).chain(spec.methods.iter().copied()) {
