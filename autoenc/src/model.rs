@@ -206,9 +206,9 @@ fn logit(m: Tensor<3>) -> Tensor<3> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Identity {
     /// The source rig's decoder `D_s`.
-    Source,
+    Source = 0,
     /// The target rig's decoder `D_t`.
-    Target,
+    Target = 1,
 }
 
 impl ReenactNet {

@@ -414,22 +414,22 @@ impl Reenactor {
         self.config.network.image_size
     }
 
-    /// The [`trainkit::ImageSet::provenance`] of its source and target training images, as the
-    /// checkpoint recorded them (`None` for checkpoints from before they were recorded).
-    pub fn trained_on(&self) -> [Option<&str>; 2] {
-        [self.trained_on[0].as_deref(), self.trained_on[1].as_deref()]
+    /// The [`trainkit::ImageSet::provenance`] of `identity`'s training images, as the
+    /// checkpoint recorded it (`None` for checkpoints from before it was recorded).
+    pub fn trained_on(&self, identity: Identity) -> Option<&str> {
+        self.trained_on[identity as usize].as_deref()
     }
 
-    /// The [`trainkit::ImageSet::view`] of its source and target training images, as recorded
-    /// (`None` for checkpoints from before views were recorded).
-    pub fn trained_views(&self) -> [Option<&str>; 2] {
-        [self.trained_views[0].as_deref(), self.trained_views[1].as_deref()]
+    /// The [`trainkit::ImageSet::view`] of `identity`'s training images, as recorded (`None`
+    /// for checkpoints from before views were recorded).
+    pub fn trained_view(&self, identity: Identity) -> Option<&str> {
+        self.trained_views[identity as usize].as_deref()
     }
 
-    /// The [`trainkit::ImageSet::view`] of the source and target patches its patch branch was
-    /// trained on (`None` without a patch branch).
-    pub fn trained_patch_views(&self) -> [Option<&str>; 2] {
-        [self.trained_patch_views[0].as_deref(), self.trained_patch_views[1].as_deref()]
+    /// The [`trainkit::ImageSet::view`] of `identity`'s patches the patch branch was trained
+    /// on (`None` without a patch branch).
+    pub fn trained_patch_view(&self, identity: Identity) -> Option<&str> {
+        self.trained_patch_views[identity as usize].as_deref()
     }
 
     /// Reenacts interleaved RGB byte images of the source rig into target-rig images.

@@ -156,7 +156,13 @@ fn the_patch_branch_learns_each_rigs_patches_from_the_shared_code() {
     );
     assert_eq!(own, trainkit::tensor_to_rgb(net.decode_patch(code, autoenc::Identity::Source).unwrap()));
     // In-memory sets record no views; a plain network has no patch branch to draw with.
-    assert_eq!(loaded.trained_patch_views(), [None, None]);
+    assert_eq!(
+        (
+            loaded.trained_patch_view(autoenc::Identity::Source),
+            loaded.trained_patch_view(autoenc::Identity::Target)
+        ),
+        (None, None)
+    );
     let plain = ReenactTrainer::new(tiny_config(3), &source, &target, &device).unwrap();
     let plain_dir = tempfile::tempdir().unwrap();
     let mut plain = plain;

@@ -194,7 +194,12 @@ fn main() -> std::process::ExitCode {
     match run(Args::parse_from(args)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // The library says an output exists; the command line says how to replace it.
+            let exists = e.chain().any(|c| {
+                c.downcast_ref::<retarget::Error>().is_some_and(|r| r.kind() == retarget::ErrorKind::Exists)
+            });
+            let hint = if exists { " (pass --force to replace it, or write elsewhere)" } else { "" };
+            eprintln!("error: {e:#}{hint}");
             std::process::ExitCode::FAILURE
         }
     }
@@ -337,7 +342,7 @@ fn run(args: Args) -> Result<()> {
                 };
                 let count = found.takes.len();
                 let report = retarget::suite::evaluate_suite(&spec, &found.takes, |i, take| {
-                    println!("[{}/{count}] {} ({} frames)", i + 1, take.name, take.animation.frame_count());
+                    println!("[{}/{count}] {} ({} frames)", i + 1, take.name, take.take.frame_count());
                 })?;
                 print!("{}", report.text_table());
                 report.files.len()
@@ -349,7 +354,10 @@ fn run(args: Args) -> Result<()> {
                         mapped.require_match(path, &source)?;
                         mapped.on_rig
                     }
-                    None => space.sample_animation(frames, 30.0, AnimationStyle::default(), seed)?,
+                    None => retarget::SourceTake::on_rig(
+                        space.sample_animation(frames, 30.0, AnimationStyle::default(), seed)?,
+                        &source,
+                    )?,
                 };
                 let title = format!("Evaluation: `{}` → `{}`", source.name(), target.name());
                 let spec = retarget::eval::EvalSpec {
@@ -394,7 +402,7 @@ fn run(args: Args) -> Result<()> {
                             take.frame_count()
                         );
                     }
-                    take.frame(frame).to_vec()
+                    take.weights().frame(frame).to_vec()
                 }
                 None => retarget::parse_weights(&rig, &weights)?,
             };
@@ -430,7 +438,7 @@ fn run(args: Args) -> Result<()> {
                 Some(path) => {
                     let mapped = retarget::read_take(&path, fps, &rig)?;
                     print!("{}", mapped.report);
-                    retarget::dataset::FrameSource::Animation(mapped.on_rig)
+                    retarget::dataset::FrameSource::Animation(mapped.on_rig.weights().clone())
                 }
                 None => retarget::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),
             };
@@ -554,11 +562,7 @@ fn run(args: Args) -> Result<()> {
                         );
                     }
                     let how = format!("through ReenactNet + BPNet, neutral-calibrated, smoothing {smooth}");
-                    (
-                        result.animation.with_rotations_of(&mapped.take)?,
-                        (result.frames_per_second, how),
-                        shown,
-                    )
+                    (mapped.on_rig.with_rotations(&result.animation)?, (result.frames_per_second, how), shown)
                 }
                 _ => {
                     let take = Animation::read(&animation, fps)?;
@@ -592,7 +596,7 @@ fn run(args: Args) -> Result<()> {
             let loaded = rig.load()?;
             let take =
                 animation.as_deref().map(|path| retarget::read_take(path, fps, &loaded)).transpose()?;
-            let take = take.map(|t| t.on_rig);
+            let take = take.map(|t| t.on_rig.weights().clone());
             blendshape::gltf::write_glb(&loaded, take.as_ref(), &out)?;
             println!(
                 "wrote {} ({} vertices, {} morph targets{})",
@@ -616,7 +620,7 @@ fn run(args: Args) -> Result<()> {
                 let path = out.join(format!("frame{f:05}.obj"));
                 blendshape::obj::write_obj(
                     &path,
-                    &rig.evaluate(mapped.frame(f))?,
+                    &rig.evaluate(mapped.weights().frame(f))?,
                     rig.triangles(),
                     rig.uvs(),
                 )?;

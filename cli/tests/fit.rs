@@ -202,7 +202,10 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(stdout.contains("cycle consistency"), "{stdout}");
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("scores.json")).unwrap()).unwrap();
-    assert!(scores["scores"].as_array().unwrap().iter().any(|r| r["method"] == retarget::OURS), "{scores}");
+    assert!(
+        scores["scores"].as_array().unwrap().iter().any(|r| r["method"] == retarget::OURS.label()),
+        "{scores}"
+    );
     assert!(scores["networks"]["cycle"]["mae"].as_f64().unwrap() > 0.0, "{scores}");
 
     // Used with another rig than it was fitted for: refused, naming both rigs.
@@ -363,7 +366,7 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     }
     let take = ada_rig.shape_names().map(str::to_string).collect::<Vec<_>>();
     let frames: Vec<f32> = (0..4 * take.len()).map(|i| ((i * 7) % 10) as f32 / 10.0).collect();
-    let take = Animation::new(take, 30.0, frames).unwrap();
+    let take = retarget::SourceTake::on_rig(Animation::new(take, 30.0, frames).unwrap(), &ada_rig).unwrap();
     let retarget = |bundle: &Bundle| {
         let models = bundle.models();
         let nets = retarget::retargeter::NetworkRetargeter::load(
@@ -379,14 +382,19 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     };
     assert_eq!(retarget(&resumed), retarget(&whole), "resuming gives the uninterrupted networks");
     // The networks read weights in the source rig's order: the same channels in another order
-    // are refused, not read as the wrong shapes.
-    let nets = resumed.retargeter(Pair { source: &ada_rig, target: &ben_rig }, Default::default()).unwrap();
-    let mut reversed = take.channels().to_vec();
+    // make no take of the rig, so they cannot be read as the wrong shapes.
+    let mut reversed = take.weights().channels().to_vec();
     reversed.reverse();
-    let shuffled = Animation::new(reversed, 30.0, take.values().to_vec()).unwrap();
-    let err = nets.run(&shuffled).err().expect("refused");
+    let shuffled = Animation::new(reversed, 30.0, take.weights().values().to_vec()).unwrap();
+    let err = retarget::SourceTake::on_rig(shuffled, &ada_rig).expect_err("refused");
     assert_eq!(err.kind(), retarget::ErrorKind::Mismatch, "{err}");
     assert!(err.to_string().contains("channel 0"), "{err}");
+    let nets = resumed.retargeter(Pair { source: &ada_rig, target: &ben_rig }, Default::default()).unwrap();
+    assert_eq!(
+        nets.run(&take).unwrap().animation,
+        retarget(&resumed),
+        "the bundle's retargeter is the same networks"
+    );
     // And a bundle's networks are only handed out for the rigs it was fitted for.
     let err =
         resumed.retargeter(Pair { source: &ben_rig, target: &ben_rig }, Default::default()).err().unwrap();
@@ -463,7 +471,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert_eq!(nets.target_patch_view(), Some(&target_patch));
     let take = root.join("take.csv");
     ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "6", "--seed", "3", "--out", s(&take)]));
-    let animation = Animation::read(&take, 30.0).unwrap();
+    let animation = retarget::read_take(&take, 30.0, &ada).unwrap().on_rig;
     let result = nets.run(&animation).unwrap();
     // The cycle is scored in the source's box too: against the take rendered through the
     // source's patch dataset's view, independently of the retargeter.
@@ -474,7 +482,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     let mut renderer = raster::Renderer::new();
     let source_view = source_patch.on(&ada);
     let mut render = |w: &[f32]| source_view.render(&mut renderer, w, None).unwrap();
-    let truth: Vec<Vec<u8>> = (0..6).map(|f| render(animation.frame(f))).collect();
+    let truth: Vec<Vec<u8>> = (0..6).map(|f| render(animation.weights().frame(f))).collect();
     let neutral = vec![render(&vec![0.0; ada.shape_count()]); 6];
     use autoenc::Identity::Source;
     let direct = retarget::eval::image_agreement(&truth, &neutral, source_patch.size, None).unwrap();

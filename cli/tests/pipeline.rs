@@ -97,7 +97,9 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert_eq!(json["reenactment_region"][0].as_f64(), Some(reenacted));
     let md = text("report.md");
     assert!(
-        md.contains(retarget::OURS) && md.contains("BPNet loss ablation") && md.contains("Cycle consistency"),
+        md.contains(&retarget::OURS.label())
+            && md.contains("BPNet loss ablation")
+            && md.contains("Cycle consistency"),
         "{md}"
     );
     let grid = image::open(out.join("networks.png")).unwrap();
@@ -128,7 +130,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let [raw_row, ours_row] = [&rows[rows.len() - 2], &rows[rows.len() - 1]];
     assert_eq!(
         (&raw_row["method"], &ours_row["method"]),
-        (&retarget::eval::OURS_UNCALIBRATED.into(), &retarget::OURS.into())
+        (&retarget::eval::OURS_UNCALIBRATED.label().into(), &retarget::OURS.label().into())
     );
     assert_eq!(ours_row["per_channel"].as_array().unwrap().len(), ben.rig.shape_count());
 
@@ -176,13 +178,15 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!(stdout.contains("NotAChannel") && stdout.contains("cycle consistency"), "{stdout}");
     let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(
-        md.contains("| l_w |") && md.contains("RBF cross-mapping (k = 22)") && md.contains(retarget::OURS),
+        md.contains("| l_w |")
+            && md.contains("RBF cross-mapping (k = 22)")
+            && md.contains(&retarget::OURS.label()),
         "{md}"
     );
     assert!(md.contains("always returned the neutral pose would score"), "{md}");
     // Ground truth is known for the built-in pair: ReenactNet alone is scored against it, and
     // BPNet on the ground-truth renders bounds the networks.
-    assert!(md.contains("ReenactNet alone") && md.contains(retarget::eval::BPNET_ON_TRUTH), "{md}");
+    assert!(md.contains("ReenactNet alone") && md.contains(&retarget::eval::BPNET_ON_TRUTH.label()), "{md}");
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report_dir.join("scores.json")).unwrap()).unwrap();
     let [reenacted, neutral] =
@@ -200,7 +204,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let ours = Animation::read(&report_dir.join("target-ours.csv"), 60.0).unwrap();
     assert_eq!((ours.frame_count(), ours.channels().len()), (3, ben.rig.shape_count()));
     assert!(scores["truth_jitter"]["vertices"].as_f64().unwrap() > 0.0, "{scores}");
-    assert!(rows_named(&scores, retarget::eval::OURS_UNSMOOTHED), "the unsmoothed row is scored");
+    assert!(rows_named(&scores, &retarget::eval::OURS_UNSMOOTHED.label()), "the unsmoothed row is scored");
     assert!(report_dir.join("over-time.png").is_file() && report_dir.join("preview.gif").is_file());
 
     // `retarget` through the networks: head and eye rotations pass through exactly, a profile
@@ -325,13 +329,18 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // The summary is the per-take figures combined: ours' mean and worst take are those of its
     // per-take rows.
     let overall = summary["overall"].as_array().unwrap();
-    let ours = overall.iter().find(|m| m["method"] == retarget::OURS).expect("ours in the summary");
-    let neutral = overall.iter().find(|m| m["method"] == retarget::eval::NEUTRAL).unwrap();
+    let ours = overall.iter().find(|m| m["method"] == retarget::OURS.label()).expect("ours in the summary");
+    let neutral = overall.iter().find(|m| m["method"] == retarget::eval::NEUTRAL.label()).unwrap();
     assert_eq!(neutral["mean_removed"].as_f64(), Some(0.0));
     let per_take: Vec<(String, f64)> = takes
         .iter()
         .map(|t| {
-            let row = t["scores"].as_array().unwrap().iter().find(|s| s["method"] == retarget::OURS).unwrap();
+            let row = t["scores"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|s| s["method"] == retarget::OURS.label())
+                .unwrap();
             (t["name"].as_str().unwrap().to_string(), row["removed"].as_f64().unwrap())
         })
         .collect();
@@ -339,7 +348,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let worst = per_take.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
     assert!((ours["mean_removed"].as_f64().unwrap() - mean).abs() < 1e-5, "{ours} vs {per_take:?}");
     assert_eq!(ours["worst_take"].as_str(), Some(worst.0.as_str()), "{ours} vs {per_take:?}");
-    assert!(overall.iter().any(|m| m["method"] == retarget::eval::BPNET_ON_TRUTH));
+    assert!(overall.iter().any(|m| m["method"] == retarget::eval::BPNET_ON_TRUTH.label()));
     let md = std::fs::read_to_string(suite_out.join("summary.md")).unwrap();
     assert!(md.contains("generated-speech") && md.contains("mean removed"), "{md}");
     image::open(suite_out.join("summary.png")).unwrap();
@@ -493,12 +502,15 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let mut names: Vec<String> = ada.rig.shape_names().map(str::to_string).collect();
     names.push("notAShape".into());
     let take = Animation::new(names, 30.0, vec![0.3; 2 * (ada.rig.shape_count() + 1)]).unwrap();
-    let source_names: Vec<&str> = ada.rig.shape_names().collect();
-    let map = blendshape::ChannelMap::by_name(take.channels(), &source_names);
-    assert!(map.report.to_string().contains("notAShape"), "{}", map.report);
-    let on_source = take.map_to_rig(&map, &ada.rig, (0.0, 1.0), blendshape::WeightPolicy::Clamp).unwrap();
+    let (on_source, report) = retarget::SourceTake::by_name(&take, &ada.rig).unwrap();
+    assert!(report.to_string().contains("notAShape"), "{report}");
     let nets = NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, None).unwrap();
     assert_eq!(nets.run(&on_source).unwrap().animation.frame_count(), 2);
+    // A take on another rig is refused, naming both.
+    let (on_ben, _) = retarget::SourceTake::by_name(&take, &ben.rig).unwrap();
+    let err = nets.run(&on_ben).err().expect("refused");
+    assert_eq!(err.kind(), retarget::ErrorKind::Mismatch, "{err}");
+    assert!(err.to_string().contains("ben@") && err.to_string().contains("not on ada@"), "{err}");
 
     // An interrupted training run leaves a checkpoint, and resuming finishes it.
     let source = Dataset::open(&out.join("data/reenact-source")).unwrap();

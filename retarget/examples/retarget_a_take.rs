@@ -26,7 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     mapped.require_match(Path::new(take), &source)?;
     print!("{}", mapped.report);
     let result = nets.run(&mapped.on_rig)?;
-    let animation = result.animation.with_rotations_of(&mapped.take)?;
+    let animation = mapped.on_rig.with_rotations(&result.animation)?;
     retarget::write_take(&animation, &target_spec, &target, &Default::default(), Path::new(out))?;
     println!(
         "{} frames onto {} at {:.0} frames/s: {out}",

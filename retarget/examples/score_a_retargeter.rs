@@ -12,6 +12,7 @@
 use blendshape::Animation;
 use retarget::eval::{self, EvalSpec, GroundTruth};
 use retarget::method::{NameMatching, Retargeter};
+use retarget::SourceTake;
 use std::path::Path;
 
 /// Name matching, then every weight times `gain` (clamped to [0, 1]).
@@ -25,7 +26,7 @@ impl Retargeter for DampedNames<'_> {
         format!("names × {}", self.gain)
     }
 
-    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+    fn retarget(&self, take: &SourceTake) -> retarget::Result<Animation> {
         let matched = self.names.retarget(take)?;
         let damped = matched.values().iter().map(|w| (w * self.gain).clamp(0.0, 1.0)).collect();
         Ok(matched.with_values(damped)?)
@@ -37,7 +38,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let builtin = |name: &str| blendshape::procedural::builtin(name).ok_or(format!("no built-in rig {name}"));
     let (ada, ben) = (builtin("ada")?, builtin("ben")?);
     let space = ada.expression_space();
-    let take = space.sample_animation(120, 30.0, Default::default(), 3)?;
+    let take = SourceTake::on_rig(space.sample_animation(120, 30.0, Default::default(), 3)?, &ada.rig)?;
     let truth = GroundTruth::builtin(&ada, &ben);
     let ours = DampedNames { names: NameMatching::new(&ben.rig), gain: 0.8 };
     let spec = EvalSpec {

@@ -1,6 +1,6 @@
 //! The baseline that needs no networks: channels matched by name.
 
-use crate::method::{NameMatching, Retargeter};
+use crate::method::NameMatching;
 use crate::preview::{
     preview_frames, preview_is_animated, render_rig, strip, write_take_animation, PREVIEW_FRAMES,
     PREVIEW_SIZE,
@@ -32,7 +32,7 @@ pub fn retarget_by_name(
     let started = std::time::Instant::now();
     let by_name = NameMatching::new(target);
     let report = by_name.map(take.channels()).report;
-    let mut animation = by_name.retarget(take)?;
+    let mut animation = by_name.map_take(take)?;
     if let Some(profile) = profile {
         animation = profile.apply(&animation)?;
     }

@@ -6,7 +6,7 @@ use crate::recipe::{Recipe, RigWithSpace, Trained};
 use crate::regions::PatchRecipe;
 use crate::rigs::builtin;
 use crate::train::RunOptions;
-use crate::{Pair, Result};
+use crate::{Pair, Result, SourceTake};
 use blendshape::AnimationStyle;
 use std::path::PathBuf;
 
@@ -76,12 +76,13 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
     let out = &options.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let space = source.expression_space();
-    let animation = space.sample_animation(
+    let sampled = space.sample_animation(
         options.frames,
         options.frame_rate,
         AnimationStyle::default(),
         options.seed,
     )?;
+    let take = SourceTake::on_rig(sampled, &source.rig)?;
     let truth = eval::GroundTruth::builtin(&source, &target);
 
     let trained = match &options.networks {
@@ -106,7 +107,7 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         rbf_poses: vec![RBF_POSES],
         seed: options.seed,
         models: trained.as_ref().map(|(_, t)| &t.models),
-        ..eval::EvalSpec::new(&title, &source.rig, &target.rig, &animation, &space)
+        ..eval::EvalSpec::new(&title, &source.rig, &target.rig, &take, &space)
     };
     let report = eval::evaluate(&spec)?;
     let appendix = trained.as_ref().map(|(recipe, t)| training_markdown(recipe, t)).unwrap_or_default();

@@ -25,9 +25,12 @@ pub enum Error {
     /// the message names both sides.
     #[error("{0}")]
     Mismatch(String),
-    /// An output that exists and was not to be replaced, or an output that is an input.
+    /// An output that is an input, or that cannot be written where it was asked for.
     #[error("{0}")]
     Output(String),
+    /// An output that exists and was not asked to be replaced (the message names it).
+    #[error("{0}")]
+    Exists(String),
     /// A long run stopped on request (Ctrl-C); what is on disk resumes.
     #[error("{0}")]
     Stopped(String),
@@ -87,6 +90,8 @@ pub enum ErrorKind {
     Mismatch,
     /// [`Error::Output`].
     Output,
+    /// [`Error::Exists`].
+    Exists,
     /// [`Error::Stopped`].
     Stopped,
     /// [`Error::Io`] and [`Error::System`].
@@ -117,6 +122,7 @@ impl Error {
             Error::Settings(_) => ErrorKind::Settings,
             Error::Mismatch(_) => ErrorKind::Mismatch,
             Error::Output(_) => ErrorKind::Output,
+            Error::Exists(_) => ErrorKind::Exists,
             Error::Stopped(_) => ErrorKind::Stopped,
             Error::Io { .. } | Error::System(_) => ErrorKind::Io,
             Error::Load(_) => ErrorKind::Load,
@@ -169,6 +175,7 @@ macro_rules! fail {
     (Settings, $($arg:tt)+) => { return Err($crate::Error::Settings(format!($($arg)+))) };
     (Mismatch, $($arg:tt)+) => { return Err($crate::Error::Mismatch(format!($($arg)+))) };
     (Output, $($arg:tt)+) => { return Err($crate::Error::Output(format!($($arg)+))) };
+    (Exists, $($arg:tt)+) => { return Err($crate::Error::Exists(format!($($arg)+))) };
     (Stopped, $($arg:tt)+) => { return Err($crate::Error::Stopped(format!($($arg)+))) };
     ($($arg:tt)+) => { return Err($crate::Error::Input(format!($($arg)+))) };
 }

@@ -9,6 +9,8 @@
 //!   seed), and [`recipe::Recipe::train`], the one training run; [`fit::fit`] runs it for a
 //!   pair and writes the [`fit::Bundle`], opened again with the check that it is used with the
 //!   rigs it was fitted for.
+//! - [`SourceTake`]: a take on a rig's shapes in the rig's order, with its head and eye
+//!   rotations ([`read_take`] reads one from a recording).
 //! - [`method::Retargeter`]: a take on the source rig in, the same frames on the target out —
 //!   [`method::NameMatching`], [`method::RbfCrossMapping`], [`method::Neutral`] and
 //!   [`retargeter::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
@@ -44,7 +46,8 @@
 //! let bundle = fit(rigs, &Recipe::tiny(), &dir, &RunOptions::default(), |_| {})?;
 //! let models = bundle.models();
 //! let nets = NetworkRetargeter::load(&source, &target, &models.reenact, &models.target_bpnet, None, None)?;
-//! let take = ada.expression_space(&source)?.sample_animation(8, 30.0, Default::default(), 3)?;
+//! let sampled = ada.expression_space(&source)?.sample_animation(8, 30.0, Default::default(), 3)?;
+//! let take = retarget::SourceTake::on_rig(sampled, &source)?;
 //! let on_target = nets.run(&take)?.animation;
 //! assert_eq!((on_target.frame_count(), on_target.channels().len()), (8, target.shape_count()));
 //! # std::fs::remove_dir_all(dir).ok();
@@ -82,7 +85,7 @@ pub use preview::{
     write_take_animation, write_take_animations, ANIMATED_PREVIEW_SIZE,
 };
 pub use rigs::{describe, describe_gltf, is_gltf_path, parse_weights, RigSpec};
-pub use take::{read_take, MappedTake};
+pub use take::{read_take, MappedTake, SourceTake};
 
 /// One value for each side of a retargeting: the source (where takes come from) and the target
 /// (what they are played on).

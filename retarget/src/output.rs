@@ -49,7 +49,11 @@ pub fn check_output_is_not_an_input(out: &std::path::Path, inputs: &[&std::path:
     let Some(target) = canonical(out) else { return Ok(()) };
     for input in inputs {
         if canonical(input).is_some_and(|c| c == target) {
-            fail!(Output, "--out {} is an input of this command: write the result elsewhere", out.display());
+            fail!(
+                Output,
+                "the output {} is an input of this command: write the result elsewhere",
+                out.display()
+            );
         }
     }
     Ok(())
@@ -59,7 +63,7 @@ pub fn check_output_is_not_an_input(out: &std::path::Path, inputs: &[&std::path:
 /// replaced only when asked (and then atomically, as every writer here writes).
 pub fn check_output_is_new(out: &std::path::Path, force: bool) -> Result<()> {
     if !force && std::fs::symlink_metadata(out).is_ok() {
-        fail!(Output, "{} exists: pass --force to replace it", out.display());
+        fail!(Exists, "{} exists", out.display());
     }
     Ok(())
 }
@@ -86,7 +90,7 @@ impl StagedFolder {
             {
                 fail!(
                     Output,
-                    "--out {} holds {}, an input of this command: write the results elsewhere",
+                    "the output folder {} holds {}, an input of this command: write the results elsewhere",
                     destination.display(),
                     input.display()
                 );
@@ -101,11 +105,7 @@ impl StagedFolder {
             Err(e) => return Err(e).with_context(|| format!("reading {}", destination.display())),
         };
         if occupied && !force {
-            fail!(
-                Output,
-                "{} exists and holds files: pass --force to replace it, or write elsewhere",
-                destination.display()
-            );
+            fail!(Exists, "{} exists and holds files", destination.display());
         }
         let name = destination
             .file_name()

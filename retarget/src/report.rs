@@ -12,7 +12,7 @@
 
 use crate::error::ResultExt;
 use crate::eval::{
-    rbf_label, EvalSpec, Evaluation, GroundTruth, Score, BPNET_ON_TRUTH, BPNET_ON_TRUTH_UNCALIBRATED,
+    EvalSpec, Evaluation, GroundTruth, Method, Score, BPNET_ON_TRUTH, BPNET_ON_TRUTH_UNCALIBRATED,
     NAME_MATCHING, NEUTRAL, OURS, OURS_UNCALIBRATED, OURS_UNSMOOTHED, OURS_WITHOUT_PROFILE,
 };
 use crate::strip;
@@ -35,7 +35,7 @@ pub struct Written {
 /// Writes the report of `ev` (evaluated from `spec`) into `out`; `appendix` is Markdown added
 /// at the end of `report.md` (the demo's training figures).
 pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Result<Written> {
-    let (source, target, animation) = (spec.source, spec.target, spec.animation);
+    let (source, target, animation) = (spec.source, spec.target, spec.take.weights());
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut files = Vec::new();
     let mut keep = |path: PathBuf| -> PathBuf {
@@ -45,8 +45,8 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     let target_names: Vec<String> = target.shape_names().map(str::to_string).collect();
     animation.write_csv(&keep(out.join("source.csv")))?;
     for (name, anim) in &ev.methods {
-        if name != NEUTRAL {
-            anim.write_csv(&keep(out.join(format!("target-{}.csv", slug(name)))))?;
+        if *name != NEUTRAL {
+            anim.write_csv(&keep(out.join(format!("target-{}.csv", name.slug()))))?;
         }
     }
     if let Some(t) = &ev.truth {
@@ -56,8 +56,8 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     let mesh_dir = out.join("meshes");
     std::fs::create_dir_all(&mesh_dir).with_context(|| format!("creating {}", mesh_dir.display()))?;
     let mut meshes: Vec<(String, &Rig, &[f32])> = vec![("source".into(), source, animation.frame(busiest))];
-    for (name, anim) in ev.methods.iter().filter(|(n, _)| n == NAME_MATCHING || n == OURS) {
-        meshes.push((format!("target-{}", slug(name)), target, anim.frame(busiest)));
+    for (name, anim) in ev.methods.iter().filter(|(n, _)| *n == NAME_MATCHING || *n == OURS) {
+        meshes.push((format!("target-{}", name.slug()), target, anim.frame(busiest)));
     }
     if let Some(t) = &ev.truth {
         meshes.push(("target-ground-truth".into(), target, t.frame(busiest)));
@@ -93,7 +93,7 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
             raster::ColorEncoding::Srgb,
         )?;
         let legend: Vec<String> =
-            ev.methods.iter().map(|(n, _)| n.as_str()).filter(|n| *n != NEUTRAL).map(short_label).collect();
+            ev.methods.iter().map(|(n, _)| n).filter(|n| **n != NEUTRAL).map(Method::short_label).collect();
         let legend: Vec<&str> = legend.iter().map(String::as_str).collect();
         let rows: Vec<(String, Vec<f64>)> = target_names
             .iter()
@@ -116,17 +116,17 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
         )?;
     }
     if let Some(t) = &ev.truth {
-        let shown: Vec<&(String, Animation)> = ev
+        let shown: Vec<&(Method, Animation)> = ev
             .methods
             .iter()
             .filter(|(n, _)| {
-                n == OURS
-                    || n == OURS_UNSMOOTHED
-                    || spec.rbf_poses.first().map(|&k| rbf_label(k)) == Some(n.clone())
+                *n == OURS
+                    || *n == OURS_UNSMOOTHED
+                    || spec.rbf_poses.first().map(|&poses| Method::Rbf { poses }).as_ref() == Some(n)
             })
             .collect();
         let mut legend = vec!["truth".to_string()];
-        legend.extend(shown.iter().map(|(n, _)| short_label(n)));
+        legend.extend(shown.iter().map(|(n, _)| n.short_label()));
         let legend: Vec<&str> = legend.iter().map(String::as_str).collect();
         let channel = |a: &Animation, j: usize| -> Vec<f64> {
             (0..a.frame_count()).map(|f| a.frame(f)[j] as f64).collect()
@@ -192,40 +192,6 @@ fn error_rows(ev: &Evaluation) -> Vec<Vec<raster::Frame>> {
         .collect()
 }
 
-/// A method's name in chart legends: `RBF cross-mapping (k = 31)` → `RBF k=31`.
-pub(crate) fn short_label(name: &str) -> String {
-    match name {
-        NAME_MATCHING => "names".into(),
-        OURS => "ours".into(),
-        OURS_UNCALIBRATED => "ours raw".into(),
-        OURS_UNSMOOTHED => "ours unsmoothed".into(),
-        OURS_WITHOUT_PROFILE => "ours default".into(),
-        BPNET_ON_TRUTH => "BPNet on truth".into(),
-        BPNET_ON_TRUTH_UNCALIBRATED => "bound raw".into(),
-        n => match n.strip_prefix("RBF cross-mapping (k = ").and_then(|k| k.strip_suffix(')')) {
-            Some(k) => format!("RBF k={k}"),
-            None => n.into(),
-        },
-    }
-}
-
-/// A file-name slug of a method name: `RBF cross-mapping (k = 31)` → `rbf-cross-mapping-k-31`,
-/// the networks' row → `ours`.
-fn slug(name: &str) -> String {
-    if name == OURS {
-        return "ours".into();
-    }
-    let mut out = String::new();
-    for c in name.chars() {
-        if c.is_ascii_alphanumeric() {
-            out.push(c.to_ascii_lowercase());
-        } else if !out.ends_with('-') && !out.is_empty() {
-            out.push('-');
-        }
-    }
-    out.trim_end_matches('-').to_string()
-}
-
 /// |a − b| per pixel (linear RGB composited over the strip background, mean over channels) as
 /// a black → red → yellow → white heat map, full scale at [`ERROR_MAP_FULL_SCALE`].
 fn error_map(a: &raster::Frame, b: &raster::Frame) -> raster::Frame {
@@ -244,11 +210,11 @@ fn error_map(a: &raster::Frame, b: &raster::Frame) -> raster::Frame {
 /// Whether the animated preview shows method `name` (source | each method | ground truth): not
 /// the neutral (it does not move), not the variants of ours or the bound without one of their
 /// steps, not name matching where it is the ground truth itself (its score is exact).
-fn animated_column(name: &str, score: Option<&Score>) -> bool {
+fn animated_column(name: &Method, score: Option<&Score>) -> bool {
     let variant =
         [NEUTRAL, OURS_UNCALIBRATED, OURS_UNSMOOTHED, OURS_WITHOUT_PROFILE, BPNET_ON_TRUTH_UNCALIBRATED]
-            .contains(&name);
-    let is_truth = name == NAME_MATCHING && score.is_some_and(|s| s.weight_mae == 0.0);
+            .contains(name);
+    let is_truth = *name == NAME_MATCHING && score.is_some_and(|s| s.weight_mae == 0.0);
     !variant && !is_truth
 }
 
@@ -282,8 +248,8 @@ fn report_markdown(
     let mut md = format!(
         "# {}\n\n{} frames at {} fps. Source `{}`: {} vertices, {} shapes. Target `{}`: {} vertices, {} shapes.\n\n",
         spec.title,
-        spec.animation.frame_count(),
-        spec.animation.frame_rate(),
+        spec.take.weights().frame_count(),
+        spec.take.weights().frame_rate(),
         source.name(),
         source.vertex_count(),
         source.shape_count(),
@@ -339,7 +305,7 @@ fn report_markdown(
                 scores
                     .iter()
                     .filter(|s| animated_column(&s.method, Some(s)))
-                    .map(|s| short_label(&s.method))
+                    .map(|s| s.method.short_label())
                     .collect::<Vec<_>>()
                     .join(", "),
                 ERROR_MAP_FULL_SCALE
@@ -572,14 +538,13 @@ pub fn text_summary(ev: &Evaluation, truth: Option<&GroundTruth>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::{rbf_label, NAME_MATCHING, OURS};
-
     #[test]
     fn slugs_are_file_names() {
-        assert_eq!(slug(&rbf_label(31)), "rbf-cross-mapping-k-31");
-        assert_eq!(slug(OURS), "ours");
-        assert_eq!(slug(NAME_MATCHING), "name-matching");
-        assert_eq!(short_label(&rbf_label(22)), "RBF k=22");
+        assert_eq!(Method::Rbf { poses: 31 }.slug(), "rbf-cross-mapping-k-31");
+        assert_eq!(OURS.slug(), "ours");
+        assert_eq!(NAME_MATCHING.slug(), "name-matching");
+        assert_eq!(Method::Other("Mine, v2!".into()).slug(), "mine-v2");
+        assert_eq!(Method::Rbf { poses: 22 }.short_label(), "RBF k=22");
     }
 
     #[test]

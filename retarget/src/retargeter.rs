@@ -16,7 +16,7 @@ use crate::method::Retargeter;
 use crate::render_loss::render_in;
 use crate::train::{check_trained_on, check_view, load_bpnet, patch_view_of};
 use crate::view::{RigView, View};
-use crate::Result;
+use crate::{Result, SourceTake};
 use autoenc::{Identity, Reenactor};
 use blendshape::{Animation, Profile, Rig, Smoothing};
 use bpnet::WeightPredictor;
@@ -109,7 +109,8 @@ impl<'a> NetworkRetargeter<'a> {
         let device = trainkit::cpu_device();
         let reenactor =
             Reenactor::load(reenact, &device).with_context(|| format!("loading {}", reenact.display()))?;
-        let [trained_source, trained_target] = reenactor.trained_on();
+        let (trained_source, trained_target) =
+            (reenactor.trained_on(Identity::Source), reenactor.trained_on(Identity::Target));
         check_trained_on(trained_source, source, "source", reenact)?;
         check_trained_on(trained_target, target, "target", reenact)?;
         let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
@@ -129,13 +130,14 @@ impl<'a> NetworkRetargeter<'a> {
         // The view the ReenactNet recorded (checkpoints from before views were recorded: the
         // one every build rendered then, with `shadows`), checked against every network.
         let size = reenactor.image_size();
-        let recorded = reenactor.trained_views().into_iter().flatten().next();
+        let recorded = reenactor.trained_view(Identity::Source).or(reenactor.trained_view(Identity::Target));
         let mut view = match recorded {
             Some(text) => text.parse::<View>().with_context(|| format!("{}", reenact.display()))?,
             None => View::new(size, true),
         };
         view.shadows = shadows.unwrap_or(view.shadows);
-        let [source_view, target_view] = reenactor.trained_views();
+        let (source_view, target_view) =
+            (reenactor.trained_view(Identity::Source), reenactor.trained_view(Identity::Target));
         check_view(source_view, &view, "source", reenact)?;
         check_view(target_view, &view, "target", reenact)?;
         let target_bpnet_path = target_bpnet;
@@ -153,19 +155,19 @@ impl<'a> NetworkRetargeter<'a> {
         let target_patch_view = match patch_view_of(&target_bpnet, target_bpnet_path)? {
             None => None,
             Some(patch) => {
-                if reenactor.trained_patch_views()[1] != target_bpnet.trained_patch_view() {
+                if reenactor.trained_patch_view(Identity::Target) != target_bpnet.trained_patch_view() {
                     fail!(
                         Mismatch,
                         "{} reads the patch {patch}, the ReenactNet {} draws {}",
                         target_bpnet_path.display(),
                         reenact.display(),
-                        reenactor.trained_patch_views()[1].unwrap_or("no patch")
+                        reenactor.trained_patch_view(Identity::Target).unwrap_or("no patch")
                     );
                 }
                 Some(patch.on(target))
             }
         };
-        let source_patch_view = match (&target_patch_view, reenactor.trained_patch_views()[0]) {
+        let source_patch_view = match (&target_patch_view, reenactor.trained_patch_view(Identity::Source)) {
             (None, _) => None,
             (Some(_), Some(patch)) => {
                 Some(patch.parse::<View>().with_context(|| format!("{}", reenact.display()))?.on(source))
@@ -242,29 +244,11 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(Some(Self::render_all(&frames, view)?))
     }
 
-    /// Retargets `animation` (already on the source rig's channels), with the chain's
-    /// intermediate images and each post-processing stage ([`Retargeter::retarget`] is its
-    /// final animation).
-    pub fn run(&self, animation: &Animation) -> Result<NetworkResult> {
-        if animation.channels().len() != self.source.shape_count() {
-            fail!(
-                Mismatch,
-                "the animation has {} channels, the source rig {} shapes: map the take onto the rig first \
-                 (retarget::read_take)",
-                animation.channels().len(),
-                self.source.shape_count()
-            );
-        }
-        let shapes = self.source.shape_names();
-        if let Some((i, (channel, shape))) =
-            animation.channels().iter().zip(shapes).enumerate().find(|(_, (c, s))| c.as_str() != *s)
-        {
-            fail!(
-                Mismatch,
-                "the animation's channel {i} is {channel:?}, the source rig's shape {i} is {shape:?}: the \
-                 networks read weights in the rig's order (map the take onto the rig first: retarget::read_take)"
-            );
-        }
+    /// Retargets `take` (a take on the source rig), with the chain's intermediate images and each
+    /// post-processing stage ([`Retargeter::retarget`] is its final animation).
+    pub fn run(&self, take: &SourceTake) -> Result<NetworkResult> {
+        take.check_rig(self.source)?;
+        let animation = take.weights();
         let started = std::time::Instant::now();
         let frames = frames_of(animation);
         let source_images = Self::render_all(&frames, &self.source_view)?;
@@ -301,7 +285,8 @@ impl<'a> NetworkRetargeter<'a> {
     /// of `animation` (`forward` is [`Self::run`] of it) against the renders of the weights that
     /// come back, averaged over frames; region MAE where the source's expression shows. For a
     /// patch model also in the source's patch view, at the patch's resolution.
-    pub fn cycle(&self, animation: &Animation, forward: &NetworkResult) -> Result<Cycle> {
+    pub fn cycle(&self, take: &SourceTake, forward: &NetworkResult) -> Result<Cycle> {
+        let animation = take.weights();
         let Some(source_bp) = &self.source_bpnet else {
             fail!(Settings, "the cycle needs a BPNet for the source rig")
         };
@@ -339,7 +324,8 @@ impl<'a> NetworkRetargeter<'a> {
 
     /// The cycle's reference ([`Self::cycle`]'s figures for a cycle that always came back to the
     /// neutral pose; a collapsed BPNet scores near it).
-    pub fn cycle_neutral_reference(&self, animation: &Animation, forward: &NetworkResult) -> Result<Cycle> {
+    pub fn cycle_neutral_reference(&self, take: &SourceTake, forward: &NetworkResult) -> Result<Cycle> {
+        let animation = take.weights();
         let neutrals = |view: &RigView| {
             Ok::<_, crate::Error>(vec![Self::neutral_render(view)?; forward.source_images.len()])
         };
@@ -437,12 +423,12 @@ impl NetworkRetargeter<'_> {
     /// animated preview.
     pub fn write_preview(
         &self,
-        take: &Animation,
+        take: &SourceTake,
         result: &NetworkResult,
         path: &Path,
     ) -> Result<Option<u64>> {
         if crate::preview_is_animated(path)? {
-            let columns = [(self.source, take), (self.target, &result.animation)];
+            let columns = [(self.source, take.weights()), (self.target, &result.animation)];
             return Ok(Some(crate::write_take_animation(&columns, path)?));
         }
         let renders = self.render_target(&result.animation)?;
@@ -468,10 +454,14 @@ impl NetworkRetargeter<'_> {
 
 impl Retargeter for NetworkRetargeter<'_> {
     fn name(&self) -> String {
-        crate::method::OURS.into()
+        crate::method::OURS.label()
     }
 
-    fn retarget(&self, take: &Animation) -> Result<Animation> {
+    fn method(&self) -> crate::method::Method {
+        crate::method::OURS
+    }
+
+    fn retarget(&self, take: &SourceTake) -> Result<Animation> {
         Ok(self.run(take)?.animation)
     }
 }

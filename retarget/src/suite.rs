@@ -11,10 +11,10 @@
 //! `summary.md` and `summary.png` beside them.
 
 use crate::error::{fail, ResultExt};
-use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Score, NEUTRAL};
+use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Method, Score, NEUTRAL};
 use crate::retargeter::TrainedModels;
-use crate::Result;
-use blendshape::{Animation, ChannelMap, ExpressionSpace, Rig, Smoothing, TakeStyle, WeightPolicy};
+use crate::{Result, SourceTake};
+use blendshape::{Animation, ExpressionSpace, Rig, Smoothing, TakeStyle};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -30,8 +30,8 @@ pub struct SuiteTake {
     pub name: String,
     /// Where it comes from (a path, or the generated style and seed).
     pub origin: String,
-    /// The take on the source rig's shapes.
-    pub animation: Animation,
+    /// The take on the source rig.
+    pub take: SourceTake,
 }
 
 /// What [`collect_takes`] found.
@@ -71,7 +71,6 @@ pub fn collect_takes(
     csv_fps: f32,
     seed: u64,
 ) -> Result<CollectedTakes> {
-    let names: Vec<&str> = source.shape_names().collect();
     let (mut takes, mut skipped) = (Vec::new(), Vec::new());
     for dir in dirs {
         let mut files = Vec::new();
@@ -89,8 +88,9 @@ pub fn collect_takes(
                 },
                 _ => continue,
             };
-            let map = ChannelMap::by_name(take.channels(), &names);
-            if map.report.matched.is_empty() {
+            let (on_source, report) = SourceTake::by_name(&take, source)
+                .with_context(|| format!("mapping {} onto {}", path.display(), source.name()))?;
+            if report.matched.is_empty() {
                 fail!(
                     "{}: none of its {} channels matches a shape of the source rig {}",
                     path.display(),
@@ -98,10 +98,7 @@ pub fn collect_takes(
                     source.name()
                 );
             }
-            let animation = take
-                .map_to_rig(&map, source, (0.0, 1.0), WeightPolicy::Clamp)
-                .with_context(|| format!("mapping {} onto {}", path.display(), source.name()))?;
-            if animation.frame_count() == 0 {
+            if on_source.frame_count() == 0 {
                 fail!("{}: the take has no frames", path.display());
             }
             let relative = path.strip_prefix(dir).unwrap_or(&path).with_extension("");
@@ -110,15 +107,15 @@ pub fn collect_takes(
                 .map(|c| c.as_os_str().to_string_lossy().into_owned())
                 .collect::<Vec<_>>()
                 .join("-");
-            takes.push(SuiteTake { name, origin: path.display().to_string(), animation });
+            takes.push(SuiteTake { name, origin: path.display().to_string(), take: on_source });
         }
     }
     for style in TakeStyle::ALL {
-        let animation = style.sample(space, GENERATED_FRAMES, GENERATED_FPS, seed)?;
+        let sampled = style.sample(space, GENERATED_FRAMES, GENERATED_FPS, seed)?;
         takes.push(SuiteTake {
             name: format!("generated-{}", style.name()),
             origin: format!("generated: `sample --style {} --seed {seed}`", style.name()),
-            animation,
+            take: SourceTake::on_rig(sampled, source)?,
         });
     }
     let mut seen = std::collections::HashSet::new();
@@ -155,8 +152,8 @@ pub struct SuiteSpec<'a> {
 /// One method on one take.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TakeScore {
-    /// Method name.
-    pub method: String,
+    /// Which method.
+    pub method: Method,
     /// Weight MAE against the ground truth.
     pub weight_mae: f32,
     /// Mean vertex error (target rig units).
@@ -189,8 +186,8 @@ pub struct TakeSummary {
 /// One method over the whole suite.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MethodSummary {
-    /// Method name.
-    pub method: String,
+    /// Which method.
+    pub method: Method,
     /// Mean over takes of the share of the neutral's error removed.
     pub mean_removed: f32,
     /// The worst take's share.
@@ -298,16 +295,16 @@ pub fn evaluate_suite(
             seed: spec.seed,
             smoothing: spec.smoothing,
             profile: spec.profile,
-            ..EvalSpec::new(&title, spec.source, spec.target, &take.animation, spec.pose_space)
+            ..EvalSpec::new(&title, spec.source, spec.target, &take.take, spec.pose_space)
         };
         let context = || format!("take {} ({})", take.name, take.origin);
         let report = evaluate(&eval).with_context(context)?;
         files.extend(crate::report::write(&eval, &report, &dir, "").with_context(context)?.files);
-        let values = take.animation.values();
+        let values = take.take.weights().values();
         summaries.push(TakeSummary {
             name: take.name.clone(),
             origin: take.origin.clone(),
-            frames: take.animation.frame_count(),
+            frames: take.take.frame_count(),
             mean_source_weight: values.iter().sum::<f32>() / values.len().max(1) as f32,
             scores: take_scores(&report.scores, report.truth_jitter)?,
         });
@@ -357,12 +354,8 @@ pub fn write_summary(spec: &SuiteSpec, report: &SuiteReport) -> Result<(Vec<Path
     let md = spec.out.join("summary.md");
     atomicfile::write(&md, markdown.as_bytes()).with_context(|| format!("writing {}", md.display()))?;
     let chart = spec.out.join("summary.png");
-    let legend: Vec<String> = report
-        .overall
-        .iter()
-        .filter(|m| m.method != NEUTRAL)
-        .map(|m| crate::report::short_label(&m.method))
-        .collect();
+    let legend: Vec<String> =
+        report.overall.iter().filter(|m| m.method != NEUTRAL).map(|m| m.method.short_label()).collect();
     let legend: Vec<&str> = legend.iter().map(String::as_str).collect();
     let rows: Vec<(String, Vec<f64>)> = report
         .takes
@@ -436,9 +429,9 @@ fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
 mod tests {
     use super::*;
 
-    fn score(method: &str, vertex: f32) -> TakeScore {
+    fn score(method: Method, vertex: f32) -> TakeScore {
         TakeScore {
-            method: method.into(),
+            method,
             weight_mae: vertex / 10.0,
             mean_vertex_error: vertex,
             worst_frame_vertex_error: 2.0 * vertex,
@@ -464,7 +457,7 @@ mod tests {
             frames: 1,
             mean_source_weight: 0.0,
             scores: take_scores(
-                &[as_score(&score("ours", ours)), as_score(&score(NEUTRAL, neutral))],
+                &[as_score(&score(crate::eval::OURS, ours)), as_score(&score(NEUTRAL, neutral))],
                 Some(Jitter { weights: 0.0, vertices: 2.0 }),
             )
             .unwrap(),
@@ -474,14 +467,14 @@ mod tests {
         assert_eq!(takes[1].scores[0].removed, -0.5);
         assert_eq!((takes[0].scores[0].jitter_vs_truth, takes[1].scores[0].jitter_vs_truth), (0.5, 1.5));
         let overall = summarise(&takes);
-        assert_eq!(overall[0].method, "ours");
+        assert_eq!(overall[0].method, crate::eval::OURS);
         assert!((overall[0].mean_removed - 0.125).abs() < 1e-6);
         assert_eq!((overall[0].worst_removed, overall[0].worst_take.as_str()), (-0.5, "b"));
         assert_eq!(overall[0].takes_better_than_neutral, 1);
         assert_eq!(overall[1].mean_removed, 0.0);
         assert_eq!(overall[1].takes_better_than_neutral, 0);
         assert!((overall[0].mean_jitter_vs_truth - 1.0).abs() < 1e-6);
-        assert!(take_scores(&[as_score(&score("ours", 1.0))], None).is_err());
+        assert!(take_scores(&[as_score(&score(crate::eval::OURS, 1.0))], None).is_err());
     }
 
     #[test]
@@ -500,10 +493,10 @@ mod tests {
             names,
             ["live-a", "generated-blinks", "generated-speech", "generated-sparse", "generated-dense"]
         );
-        assert_eq!(found.takes[0].animation.frame_count(), 30);
+        assert_eq!(found.takes[0].take.frame_count(), 30);
         assert_eq!(found.skipped.len(), 1);
         assert!(found.skipped[0].0.ends_with("notes.json"));
-        assert_eq!(found.takes[2].animation.frame_count(), GENERATED_FRAMES);
+        assert_eq!(found.takes[2].take.frame_count(), GENERATED_FRAMES);
         // A take none of whose channels match is an error naming it, not a neutral take.
         let other = Animation::new(vec!["HeadYaw".into()], 60.0, vec![0.1, 0.2]).unwrap();
         other.write_csv(&dir.path().join("live/b.csv")).unwrap();

@@ -488,7 +488,7 @@ impl LabelledImages for DatasetMix<'_> {
 fn reenactor_of_target(reenact: &Path, dataset: &Dataset) -> Result<(Reenactor, String)> {
     let reenactor = Reenactor::load(reenact, &trainkit::cpu_device())
         .with_context(|| format!("loading {}", reenact.display()))?;
-    let [_, trained_target] = reenactor.trained_on();
+    let trained_target = reenactor.trained_on(Identity::Target);
     let recorded = rig_provenance(&dataset.manifest.rig, &dataset.manifest.rig_hash);
     if trained_target.is_some_and(|t| t != recorded) {
         fail!(
@@ -498,7 +498,7 @@ fn reenactor_of_target(reenact: &Path, dataset: &Dataset) -> Result<(Reenactor, 
             trained_target.unwrap_or_default()
         );
     }
-    check_view(reenactor.trained_views()[1], &dataset.view(), "target", reenact)?;
+    check_view(reenactor.trained_view(Identity::Target), &dataset.view(), "target", reenact)?;
     // The weights name what draws the reconstructions (not the optimizer's state, which
     // burn lays out in hash-map order).
     let weights = trainkit::Checkpoint::read(reenact)?.model;
@@ -552,12 +552,12 @@ pub fn patch_reconstructions(
 ) -> Result<Dataset> {
     let (reenactor, hash) = reenactor_of_target(reenact, whole)?;
     let patch_view = patches.view().to_string();
-    if reenactor.trained_patch_views()[1] != Some(patch_view.as_str()) {
+    if reenactor.trained_patch_view(Identity::Target) != Some(patch_view.as_str()) {
         fail!(
             Mismatch,
             "{} draws the patch {}, the patch dataset is {patch_view}",
             reenact.display(),
-            reenactor.trained_patch_views()[1].unwrap_or("no patch")
+            reenactor.trained_patch_view(Identity::Target).unwrap_or("no patch")
         );
     }
     let rig = whole.manifest.rig.clone();

@@ -496,7 +496,7 @@ fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
     assert_eq!(train([&patch_a, &patch_b]).unwrap().steps, 2);
     // The checkpoint records the patch views it was trained on.
     let net = autoenc::Reenactor::load(&out.join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
-    let [_, target_patch] = net.trained_patch_views();
+    let target_patch = net.trained_patch_view(autoenc::Identity::Target);
     assert_eq!(target_patch.unwrap().parse::<View>().unwrap(), patch_b.view());
     for dir in [da, db, dpa, dpb, dob, out] {
         let _ = std::fs::remove_dir_all(dir);

@@ -1,6 +1,7 @@
 //! The demo and the commands' library paths, end to end on built-in rigs.
 
 use blendshape::{Animation, Manifest};
+use retarget::SourceTake;
 use retarget::{demo, DemoOptions, RigSpec};
 
 fn temp_dir(name: &str) -> std::path::PathBuf {
@@ -89,7 +90,8 @@ fn demo_writes_every_artefact_and_they_parse() {
     let rbf = &report.scores[1];
     let neutral = &report.scores[2];
     assert!(
-        rbf.method.starts_with("RBF") && rbf.mean_vertex_error < neutral.mean_vertex_error,
+        matches!(rbf.method, retarget::eval::Method::Rbf { .. })
+            && rbf.mean_vertex_error < neutral.mean_vertex_error,
         "{:?}",
         report.scores
     );
@@ -122,7 +124,8 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     // Names cover 2 of cleo's 31 shapes: `auto` finds no ground truth for a manifest pair.
     assert!(GroundTruth::choose(TruthChoice::Auto, &ada, &source, &cleo, &target).unwrap().is_none());
     let space = ada.expression_space(&source).unwrap();
-    let take = space.sample_animation(20, 30.0, Default::default(), 3).unwrap();
+    let take = SourceTake::on_rig(space.sample_animation(20, 30.0, Default::default(), 3).unwrap(), &source)
+        .unwrap();
     let out = temp_dir("eval-none");
     let spec = EvalSpec::new("ada → cleo", &source, &target, &take, &space);
     let report = evaluate(&spec).unwrap();
@@ -133,10 +136,14 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     let preview = image::open(out.join("preview.png")).unwrap();
     assert_eq!(preview.height(), 2 * 96); // source, name matching
     assert!(!out.join("error-maps.png").exists());
-    // An animation on the wrong channels is refused with both counts.
+    // An animation on the wrong channels makes no take of the rig, with both counts; a take on
+    // another rig is refused by the evaluation.
     let wrong = Animation::new(vec!["a".into()], 30.0, vec![0.5]).unwrap();
-    let err = evaluate(&EvalSpec::new("x", &source, &target, &wrong, &space)).unwrap_err();
+    let err = SourceTake::on_rig(wrong, &source).unwrap_err();
     assert!(err.chain().contains("1 channels") && err.chain().contains("51 shapes"), "{}", err.chain());
+    let (on_cleo, _) = SourceTake::by_name(take.weights(), &target).unwrap();
+    let err = evaluate(&EvalSpec::new("x", &source, &target, &on_cleo, &space)).unwrap_err();
+    assert_eq!(err.kind(), retarget::ErrorKind::Mismatch, "{err}");
 }
 
 #[test]
@@ -197,7 +204,7 @@ impl retarget::method::Retargeter for Damped<'_> {
     fn name(&self) -> String {
         format!("name matching × {}", self.1)
     }
-    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+    fn retarget(&self, take: &SourceTake) -> retarget::Result<Animation> {
         let full = self.0.retarget(take)?;
         let values = full.values().iter().map(|w| w * self.1).collect();
         Ok(full.with_channels(full.channels().to_vec(), values)?)
@@ -211,11 +218,11 @@ impl retarget::method::Retargeter for Short<'_> {
     fn name(&self) -> String {
         "short".into()
     }
-    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+    fn retarget(&self, take: &SourceTake) -> retarget::Result<Animation> {
         let names = self.0.shape_names().map(str::to_string).collect();
         Ok(Animation::new(
             names,
-            take.frame_rate(),
+            take.weights().frame_rate(),
             vec![0.0; (take.frame_count() - 1) * self.0.shape_count()],
         )?)
     }
@@ -228,7 +235,8 @@ fn any_retargeter_is_scored_beside_the_baselines() {
     let (ada, ben) =
         (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
     let space = ada.expression_space();
-    let take = space.sample_animation(30, 30.0, Default::default(), 5).unwrap();
+    let take = SourceTake::on_rig(space.sample_animation(30, 30.0, Default::default(), 5).unwrap(), &ada.rig)
+        .unwrap();
     let truth = GroundTruth::builtin(&ada, &ben);
     let half = Damped(NameMatching::new(&ben.rig), 0.5);
     let spec = EvalSpec {
@@ -238,8 +246,17 @@ fn any_retargeter_is_scored_beside_the_baselines() {
         ..EvalSpec::new("ada → ben", &ada.rig, &ben.rig, &take, &space)
     };
     let report = evaluate(&spec).unwrap();
-    let rows: Vec<&str> = report.scores.iter().map(|s| s.method.as_str()).collect();
-    assert_eq!(rows, [NAME_MATCHING, "RBF cross-mapping (k = 12)", NEUTRAL, "name matching × 0.5"]);
+    let rows: Vec<String> = report.scores.iter().map(|s| s.method.label()).collect();
+    assert_eq!(
+        rows,
+        [
+            NAME_MATCHING.label(),
+            "RBF cross-mapping (k = 12)".into(),
+            NEUTRAL.label(),
+            "name matching × 0.5".into()
+        ]
+    );
+    assert_eq!(report.scores[3].method, retarget::eval::Method::Other("name matching × 0.5".into()));
     let error = |i: usize| report.scores[i].mean_vertex_error;
     // Halving every weight lands between the full mapping and the neutral on the same frames.
     assert!(error(0) < error(3) && error(3) < error(2), "{:?}", report.scores);
@@ -248,7 +265,7 @@ fn any_retargeter_is_scored_beside_the_baselines() {
     assert!(matches!(err, retarget::Error::Mismatch(_)) && err.chain().contains("short"), "{}", err.chain());
     // Rows are found by name: a method may not take the name of one of the evaluation's rows,
     // nor two methods one name.
-    let ours = Renamed(&half, retarget::OURS);
+    let ours = Renamed(&half, retarget::OURS.label());
     let err = evaluate(&EvalSpec { methods: vec![&ours], ..spec.clone() }).unwrap_err();
     assert_eq!(err.kind(), retarget::ErrorKind::Settings, "{err}");
     assert!(err.to_string().contains("evaluation's own"), "{err}");
@@ -257,13 +274,13 @@ fn any_retargeter_is_scored_beside_the_baselines() {
 }
 
 /// A method under another name.
-struct Renamed<'a>(&'a dyn retarget::method::Retargeter, &'static str);
+struct Renamed<'a>(&'a dyn retarget::method::Retargeter, String);
 
 impl retarget::method::Retargeter for Renamed<'_> {
     fn name(&self) -> String {
-        self.1.into()
+        self.1.clone()
     }
-    fn retarget(&self, take: &Animation) -> retarget::Result<Animation> {
+    fn retarget(&self, take: &SourceTake) -> retarget::Result<Animation> {
         self.0.retarget(take)
     }
 }

@@ -102,7 +102,8 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     // And the chain carries the expression: on a held-out take, ours is nearer the exact
     // ground truth than the face that does not move.
     let space = ada.expression_space();
-    let take = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
+    let sampled = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
+    let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
     let truth = GroundTruth::builtin(&ada, &ben);
     let models = TrainedModels {
         reenact: out.join("reenact/checkpoint.ckpt"),
@@ -116,7 +117,7 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
         ..EvalSpec::new("the chain against the neutral", &ada.rig, &ben.rig, &take, &space)
     };
     let evaluation = retarget::eval::evaluate(&spec).unwrap();
-    let error = |method: &str| {
+    let error = |method: retarget::eval::Method| {
         evaluation.scores.iter().find(|s| s.method == method).map(|s| s.mean_vertex_error).unwrap()
     };
     let removed = 1.0 - error(retarget::OURS) / error(retarget::eval::NEUTRAL);

@@ -209,7 +209,8 @@ fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through
     assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
     assert!(err.to_string().contains("the ReenactNet") && err.to_string().contains("draws"), "{err}");
     let nets = load(&bpnet_dir).unwrap();
-    let take = ada.expression_space().sample_animation(9, 30.0, Default::default(), 5).unwrap();
+    let sampled = ada.expression_space().sample_animation(9, 30.0, Default::default(), 5).unwrap();
+    let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
     let result = nets.run(&take).unwrap();
     assert_eq!(result.animation.frame_count(), 9);
     let patches = result.reenacted_patches.as_ref().expect("the patch branch's patches");

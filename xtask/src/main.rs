@@ -315,7 +315,6 @@ fn run_blender_check(dir: &Path, names: &[&str]) -> Result<()> {
 fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
     use retarget::fit::{fit, FitRig};
     use retarget::recipe::Recipe;
-    use retarget::retargeter::NetworkRetargeter;
     use retarget::train::RunOptions;
     use retarget::{Pair, RigSpec};
     let source = RigSpec::Manifest(root().join("rigs/ict-face-mouth.toml"));
@@ -328,14 +327,9 @@ fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
         target: FitRig { spec: &target, rig: &target_rig },
     };
     let bundle = fit(rigs, &Recipe::tiny(), &dir.join("fit"), &RunOptions::default(), |_| {})?;
-    let take = blendshape::Animation::read(&root().join("../shared/data/livelink/dao.csv"), 60.0)?;
-    let names: Vec<&str> = source_rig.shape_names().collect();
-    let map = blendshape::ChannelMap::by_name(take.channels(), &names);
-    let on_source = take.map_to_rig(&map, &source_rig, (0.0, 1.0), blendshape::WeightPolicy::Clamp)?;
-    let models = bundle.models();
-    let nets =
-        NetworkRetargeter::load(&source_rig, &target_rig, &models.reenact, &models.target_bpnet, None, None)?;
-    let result = nets.run(&on_source)?.animation;
+    let take = retarget::read_take(&root().join("../shared/data/livelink/dao.csv"), 60.0, &source_rig)?;
+    let nets = bundle.retargeter(Pair { source: &source_rig, target: &target_rig }, Default::default())?;
+    let result = nets.run(&take.on_rig)?.animation;
     let animated = dir.join("character-take.glb");
     retarget::write_take(&result, &target, &target_rig, &Default::default(), &animated)?;
     write_expected(&result, &dir.join("character-take.json"))?;

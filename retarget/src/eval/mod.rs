@@ -1,6 +1,6 @@
 //! Evaluation of a retargeting, as the paper measures it and against baselines (Sec. 4.2–4.4).
 //!
-//! [`evaluate`] takes a source animation, both rigs, optionally the trained networks
+//! [`evaluate`] takes a take on the source rig ([`SourceTake`]), both rigs, optionally the trained networks
 //! ([`TrainedModels`]), any further [`Retargeter`]s to compare, and a [`GroundTruth`]
 //! correspondence where the rigs' channels share meaning, and returns an [`Evaluation`] — a
 //! plain value; [`crate::report`] writes it as a report folder:
@@ -22,7 +22,7 @@
 //! let ada = blendshape::procedural::builtin("ada").unwrap();
 //! let ben = blendshape::procedural::builtin("ben").unwrap();
 //! let space = ada.expression_space();
-//! let take = space.sample_animation(120, 30.0, Default::default(), 1)?;
+//! let take = retarget::SourceTake::on_rig(space.sample_animation(120, 30.0, Default::default(), 1)?, &ada.rig)?;
 //! let truth = GroundTruth::builtin(&ada, &ben);
 //! let spec = EvalSpec { truth: Some(&truth), ..EvalSpec::new("ada → ben", &ada.rig, &ben.rig, &take, &space) };
 //! let evaluation = evaluate(&spec)?;
@@ -37,8 +37,8 @@ use crate::error::{fail, ResultExt};
 use crate::method::{NameMatching, Neutral, RbfCrossMapping, Retargeter};
 use crate::render_loss::RasterRenderingLoss;
 use crate::retargeter::{post_process, NetworkRetargeter, RetargetOptions, TrainedModels};
-use crate::Result;
 use crate::{preview_frames, render_rig, RigSpec};
+use crate::{Result, SourceTake};
 use blendshape::procedural::BuiltinRig;
 use blendshape::{
     Animation, ChannelMap, ExpressionSpace, MatchReport, Profile, Rig, Smoothing, WeightPolicy,
@@ -48,22 +48,22 @@ use rayon::prelude::*;
 
 pub mod agreement;
 
-pub use crate::method::{rbf_label, NAME_MATCHING, NEUTRAL, OURS};
+pub use crate::method::{Method, NAME_MATCHING, NEUTRAL, OURS};
 pub use agreement::{image_agreement, latent_agreement, Cycle, ImageAgreement, LatentAgreement};
 
 /// The learned method's row after neutral calibration but before smoothing and the profile's
 /// channels ([`crate::retargeter::post_process`]).
-pub const OURS_UNSMOOTHED: &str = "ours without smoothing";
+pub const OURS_UNSMOOTHED: Method = Method::OursUnsmoothed;
 /// The networks' row with the default post-processing, when a calibration profile gives "ours".
-pub const OURS_WITHOUT_PROFILE: &str = "ours without the profile";
+pub const OURS_WITHOUT_PROFILE: Method = Method::OursWithoutProfile;
 /// The networks' row before neutral calibration (and smoothing): BPNet's weights as read.
-pub const OURS_UNCALIBRATED: &str = "ours without neutral calibration";
+pub const OURS_UNCALIBRATED: Method = Method::OursUncalibrated;
 /// The row of the target BPNet on the ground-truth target renders, neutral-calibrated against
 /// its reading of the target's neutral render: the networks with a perfect ReenactNet (a bound,
 /// not a method).
-pub const BPNET_ON_TRUTH: &str = "BPNet on ground-truth target renders (bound)";
+pub const BPNET_ON_TRUTH: Method = Method::Bound;
 /// The bound before neutral calibration.
-pub const BPNET_ON_TRUTH_UNCALIBRATED: &str = "bound without neutral calibration";
+pub const BPNET_ON_TRUTH_UNCALIBRATED: Method = Method::BoundUncalibrated;
 
 /// Frames shown in previews.
 pub const PREVIEW_FRAMES: usize = 6;
@@ -183,8 +183,8 @@ pub struct EvalSpec<'a> {
     pub source: &'a Rig,
     /// The rig it is retargeted to.
     pub target: &'a Rig,
-    /// The source animation, on the source rig's channels.
-    pub animation: &'a Animation,
+    /// The take on the source rig.
+    pub take: &'a SourceTake,
     /// The source rig's expression space: RBF's paired poses are sampled from it.
     pub pose_space: &'a ExpressionSpace,
     /// The correspondence that gives target ground truth, if the rigs have one.
@@ -213,14 +213,14 @@ impl<'a> EvalSpec<'a> {
         title: &str,
         source: &'a Rig,
         target: &'a Rig,
-        animation: &'a Animation,
+        take: &'a SourceTake,
         pose_space: &'a ExpressionSpace,
     ) -> Self {
         Self {
             title: title.into(),
             source,
             target,
-            animation,
+            take,
             pose_space,
             truth: None,
             rbf_poses: vec![31, 22],
@@ -236,8 +236,8 @@ impl<'a> EvalSpec<'a> {
 /// Figures of one retargeting method against the ground truth.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Score {
-    /// Method name.
-    pub method: String,
+    /// Which method.
+    pub method: Method,
     /// Mean absolute error of target weights over frames and shapes.
     pub weight_mae: f32,
     /// Mean distance between target vertices and the ground-truth target vertices (rig units).
@@ -371,7 +371,7 @@ pub struct Evaluation {
     /// Jitter of the ground-truth take (what a method's jitter is measured against).
     pub truth_jitter: Option<Jitter>,
     /// Each method's target animation, in row order.
-    pub methods: Vec<(String, Animation)>,
+    pub methods: Vec<(Method, Animation)>,
     /// The ground-truth target animation, when there is one.
     pub truth: Option<Animation>,
     /// The frames the previews and the render SSIM use.
@@ -385,7 +385,7 @@ pub struct Evaluation {
 
 /// Scores target animation `predicted` against `truth` (same rig, same frames); the render SSIM
 /// is left NaN for [`evaluate`] to fill.
-pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {
+pub fn score(method: &Method, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {
     if predicted.frame_count() != truth.frame_count() || predicted.channels() != truth.channels() {
         fail!("{method}: predicted and ground-truth animations differ in frames or channels");
     }
@@ -414,7 +414,7 @@ pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) 
         })
         .collect();
     Ok(Score {
-        method: method.into(),
+        method: method.clone(),
         weight_mae,
         mean_vertex_error: (errors.iter().map(|&e| e as f64).sum::<f64>() / frames as f64) as f32,
         worst_frame_vertex_error: errors.iter().copied().fold(0.0, f32::max),
@@ -426,7 +426,9 @@ pub fn score(method: &str, rig: &Rig, predicted: &Animation, truth: &Animation) 
 
 /// Runs the evaluation `spec` describes.
 pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
-    let (source, target, animation) = (spec.source, spec.target, spec.animation);
+    let (source, target, take) = (spec.source, spec.target, spec.take);
+    take.check_rig(source)?;
+    let animation = take.weights();
     if animation.channels().len() != source.shape_count() {
         fail!(
             "the animation has {} channels, the source rig {} {} shapes",
@@ -459,26 +461,20 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         }
         baselines.push(Box::new(Neutral::new(target)));
     }
-    // Rows are found by name: a caller's method may not take a name this evaluation gives its
-    // own rows, nor another's.
-    let reserved: Vec<String> = baselines
-        .iter()
-        .map(|b| b.name())
-        .chain(
-            [
-                OURS,
-                OURS_UNSMOOTHED,
-                OURS_WITHOUT_PROFILE,
-                OURS_UNCALIBRATED,
-                BPNET_ON_TRUTH,
-                BPNET_ON_TRUTH_UNCALIBRATED,
-            ]
-            .map(String::from),
-        )
-        .collect();
+    // A caller's method may not show under a name this evaluation gives its own rows, nor under
+    // another method's: a reader could not tell the rows apart.
+    let own = [
+        OURS,
+        OURS_UNSMOOTHED,
+        OURS_WITHOUT_PROFILE,
+        OURS_UNCALIBRATED,
+        BPNET_ON_TRUTH,
+        BPNET_ON_TRUTH_UNCALIBRATED,
+    ];
+    let reserved: Vec<String> = baselines.iter().map(|b| b.method()).chain(own).map(|m| m.label()).collect();
     let mut taken = reserved.clone();
     for method in &spec.methods {
-        let name = method.name();
+        let name = method.method().label();
         if taken.contains(&name) {
             fail!(
                 Settings,
@@ -488,10 +484,10 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         }
         taken.push(name);
     }
-    let mut methods: Vec<(String, Animation)> = Vec::new();
+    let mut methods: Vec<(Method, Animation)> = Vec::new();
     for method in baselines.iter().map(|b| b.as_ref()).chain(spec.methods.iter().copied()) {
-        let name = method.name();
-        let on_target = method.retarget(animation).with_context(|| format!("method {name}"))?;
+        let name = method.method();
+        let on_target = method.retarget(take).with_context(|| format!("method {name}"))?;
         if on_target.frame_count() != animation.frame_count()
             || on_target.channels().len() != target.shape_count()
         {
@@ -520,12 +516,9 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             models.shadows,
         )?
         .with_options(options)?;
-        let result = nets.run(animation)?;
+        let result = nets.run(take)?;
         let (cycle, cycle_neutral) = match &nets.source_bpnet {
-            Some(_) => (
-                Some(nets.cycle(animation, &result)?),
-                Some(nets.cycle_neutral_reference(animation, &result)?),
-            ),
+            Some(_) => (Some(nets.cycle(take, &result)?), Some(nets.cycle_neutral_reference(take, &result)?)),
             None => (None, None),
         };
         let ablation = ablation(target, models)?;
@@ -553,8 +546,8 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             latent = Some(nets.latent_against_truth(&result, renders)?);
             let bound = nets.predict_from_target_renders(renders, t)?;
             let calibrated = crate::retargeter::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
-            methods.push((BPNET_ON_TRUTH.into(), spec.smoothing.apply(&calibrated)?));
-            methods.push((BPNET_ON_TRUTH_UNCALIBRATED.into(), bound));
+            methods.push((BPNET_ON_TRUTH, spec.smoothing.apply(&calibrated)?));
+            methods.push((BPNET_ON_TRUTH_UNCALIBRATED, bound));
         }
         let rows = frames
             .iter()
@@ -588,13 +581,13 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             let neutral = nets.neutral_weights()?;
             let (_, default) =
                 post_process(&result.uncalibrated, &neutral, &Profile::default(), spec.smoothing)?;
-            methods.push((OURS_WITHOUT_PROFILE.into(), default));
+            methods.push((OURS_WITHOUT_PROFILE, default));
         }
         if spec.smoothing != Smoothing::Off {
-            methods.push((OURS_UNSMOOTHED.into(), result.unsmoothed));
+            methods.push((OURS_UNSMOOTHED, result.unsmoothed));
         }
-        methods.push((OURS_UNCALIBRATED.into(), result.uncalibrated));
-        methods.push((OURS.into(), result.animation));
+        methods.push((OURS_UNCALIBRATED, result.uncalibrated));
+        methods.push((OURS, result.animation));
     }
 
     // Scores against the ground truth, and SSIM of renders on the preview frames.
