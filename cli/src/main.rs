@@ -522,6 +522,12 @@ fn run(args: Args) -> Result<()> {
                 retarget::check_output_is_not_an_input(written, &inputs)?;
                 retarget::check_output_is_new(written, force)?;
             }
+            // One command, two outputs, one file: the second would replace the first.
+            if let Some(preview) = &preview {
+                if retarget::check_output_is_not_an_input(preview, &[out.as_path()]).is_err() {
+                    anyhow::bail!("--preview {} is --out: write the preview elsewhere", preview.display());
+                }
+            }
             preview.as_deref().map(retarget::preview_is_animated).transpose()?;
             let (target_spec, target) = &setup.target;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
@@ -573,7 +579,8 @@ fn run(args: Args) -> Result<()> {
                         target,
                         profile.as_ref(),
                         preview.as_deref(),
-                    )?;
+                    )
+                    .with_context(|| format!("{}", animation.display()))?;
                     print!("{}", result.report);
                     let shown = preview.map(|p| format!(", preview {}", p.display())).unwrap_or_default();
                     (result.animation, (result.frames_per_second, "by channel names".into()), shown)

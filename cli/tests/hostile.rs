@@ -204,6 +204,21 @@ fn outputs_never_replace_inputs() {
         "is an input",
     );
     assert_eq!(std::fs::read(&take).unwrap(), before, "the input was touched");
+    // Two outputs of one command that are one file: refused before anything is written.
+    let gif = dir.join("o.gif");
+    let both = ["retarget", "--animation", s(&take), "--target", "builtin:ben", "--out", s(&gif)];
+    fails_with(&run(&[&both[..], &["--preview", s(&gif)]].concat()), "--preview");
+    assert!(!gif.exists(), "nothing was written");
+    // A take with a header and no frames is named, not retargeted (a preview of it panicked).
+    let header_only = dir.join("header.csv");
+    std::fs::write(&header_only, "Timecode,BlendShapeCount,JawOpen\n").unwrap();
+    let mp4 = dir.join("o.mp4");
+    let empty =
+        ["retarget", "--animation", s(&header_only), "--target", "builtin:ben", "--source", "builtin:ada"];
+    fails_with(
+        &run(&[&empty[..], &["--out", s(&dir.join("e.csv")), "--preview", s(&mp4)]].concat()),
+        "no frames",
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
 

@@ -1,5 +1,6 @@
 //! The baseline that needs no networks: channels matched by name.
 
+use crate::error::fail;
 use crate::method::NameMatching;
 use crate::preview::{
     preview_frames, preview_is_animated, render_rig, strip, write_take_animation, PREVIEW_FRAMES,
@@ -29,6 +30,9 @@ pub fn retarget_by_name(
     profile: Option<&blendshape::Profile>,
     preview: Option<&std::path::Path>,
 ) -> Result<Retargeted> {
+    if take.frame_count() == 0 {
+        fail!("the take has no frames: nothing to retarget");
+    }
     let started = std::time::Instant::now();
     let by_name = NameMatching::new(target);
     let report = by_name.map(take.channels()).report;

@@ -115,6 +115,9 @@ pub struct MappedTake {
 /// and maps it onto `rig` by channel names.
 pub fn read_take(path: &Path, fps: f32, rig: &Rig) -> Result<MappedTake> {
     let take = Animation::read(path, fps)?;
+    if take.frame_count() == 0 {
+        fail!("{}: the take has no frames", path.display());
+    }
     let (on_rig, report) = SourceTake::by_name(&take, rig)?;
     Ok(MappedTake { take, on_rig, report })
 }
