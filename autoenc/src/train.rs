@@ -43,8 +43,9 @@ impl Default for ReenactTrainConfig {
 
 impl ReenactTrainConfig {
     /// Steps in `epochs` passes over the larger of the two sets.
-    pub fn steps_for_epochs(&self, epochs: u64, source_len: usize, target_len: usize) -> u64 {
-        epochs * source_len.max(target_len).div_ceil(self.batch.max(1)) as u64
+    /// `None` when that many steps would not fit a `u64`.
+    pub fn steps_for_epochs(&self, epochs: u64, source_len: usize, target_len: usize) -> Option<u64> {
+        epochs.checked_mul(source_len.max(target_len).div_ceil(self.batch.max(1)) as u64)
     }
 }
 

@@ -212,8 +212,9 @@ impl BpTrainConfig {
     }
 
     /// Steps in `epochs` passes over `len` images.
-    pub fn steps_for_epochs(&self, epochs: u64, len: usize) -> u64 {
-        epochs * len.div_ceil(self.batch.max(1)) as u64
+    /// `None` when that many steps would not fit a `u64`.
+    pub fn steps_for_epochs(&self, epochs: u64, len: usize) -> Option<u64> {
+        epochs.checked_mul(len.div_ceil(self.batch.max(1)) as u64)
     }
 }
 

@@ -25,6 +25,9 @@
 
 use std::path::PathBuf;
 
+/// The largest `--config` file read.
+const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// What can go wrong with a config file.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -114,8 +117,13 @@ pub fn expand(args: Vec<String>, command: &clap::Command) -> Result<Vec<String>,
             p
         }
     };
-    let text =
-        std::fs::read_to_string(&path).map_err(|source| ConfigError::Io { path: path.clone(), source })?;
+    // A config is a few lines: read at most MAX_CONFIG_BYTES (`/dev/zero` is an error, not a
+    // process that grows until it is killed).
+    let io = |source| ConfigError::Io { path: path.clone(), source };
+    let bytes =
+        std::fs::File::open(&path).and_then(|f| blendshape::read_limited(f, MAX_CONFIG_BYTES)).map_err(io)?;
+    let text = String::from_utf8(bytes)
+        .map_err(|_| io(std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text")))?;
     let root: toml::Table = text
         .parse()
         .map_err(|e: toml::de::Error| ConfigError::Parse { path: path.clone(), message: e.to_string() })?;

@@ -98,7 +98,9 @@ fn train(command: Train) -> Result<()> {
             config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
             let steps = match (train_run.steps, train_run.epochs) {
                 (Some(steps), _) => steps,
-                (None, Some(epochs)) => config.steps_for_epochs(epochs, s.manifest.frames, t.manifest.frames),
+                (None, Some(epochs)) => config
+                    .steps_for_epochs(epochs, s.manifest.frames, t.manifest.frames)
+                    .with_context(|| format!("--epochs {epochs}: more steps than can be counted"))?,
                 (None, None) => Recipe::REENACT_STEPS,
             };
             let summary = retarget::train::train_reenact(
@@ -134,7 +136,9 @@ fn train(command: Train) -> Result<()> {
             config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
             let steps = match (train_run.steps, train_run.epochs) {
                 (Some(steps), _) => steps,
-                (None, Some(epochs)) => config.steps_for_epochs(epochs, data.manifest.frames),
+                (None, Some(epochs)) => config
+                    .steps_for_epochs(epochs, data.manifest.frames)
+                    .with_context(|| format!("--epochs {epochs}: more steps than can be counted"))?,
                 (None, None) => Recipe::BPNET_STEPS,
             };
             // Open the test set before training, so a wrong path fails fast.
@@ -438,6 +442,7 @@ fn run(args: Args) -> Result<()> {
                 Some(path) => {
                     let mapped = retarget::read_take(&path, fps, &rig)?;
                     print!("{}", mapped.report);
+                    mapped.require_match(&path, &rig)?;
                     retarget::dataset::FrameSource::Animation(mapped.on_rig.weights().clone())
                 }
                 None => retarget::dataset::FrameSource::Mixture(spec.expression_space(&rig)?, poses),

@@ -344,3 +344,39 @@ fn training_and_evaluation_refuse_meaningless_settings() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn unbounded_and_overflowing_inputs_are_named() {
+    let dir = temp_dir("unbounded");
+    std::fs::create_dir_all(&dir).unwrap();
+    // A config read from an endless file stops at its limit.
+    fails_with(&run(&["--config", "/dev/zero", "sample", "--rig", "builtin:ada", "--out", "x.csv"]), "limit");
+    // Epochs whose steps do not fit a count are refused, not wrapped around.
+    let data = dir.join("data");
+    succeeds(&run(&["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "16", "--out", s(&data)]));
+    let train = ["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&data), "--quality", "tiny"];
+    let out = dir.join("bp");
+    fails_with(
+        &run(&[&train[..], &["--batch", "1", "--epochs", &u64::MAX.to_string(), "--out", s(&out)]].concat()),
+        "more steps than can be counted",
+    );
+    assert!(!out.join("checkpoint.ckpt").exists());
+    // A dataset of a take none of whose channels the rig has would be a dataset of neutral faces.
+    let take = dir.join("other.csv");
+    std::fs::write(&take, "Timecode,BlendShapeCount,NotAShape\n00:00:00:00.000,1,0.5\n").unwrap();
+    fails_with(
+        &run(&[
+            "dataset",
+            "--rig",
+            "builtin:ben",
+            "--animation",
+            s(&take),
+            "--size",
+            "16",
+            "--out",
+            s(&dir.join("d2")),
+        ]),
+        "none of its channels",
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
