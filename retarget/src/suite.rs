@@ -101,6 +101,11 @@ pub fn collect_takes(
             if on_source.frame_count() == 0 {
                 fail!("{}: the take has no frames", path.display());
             }
+            if on_source.weights().values().iter().all(|&w| w == 0.0) {
+                // Every method would score as exactly as the face that does not move.
+                skipped.push((path, "it does not move any shape of the source rig: nothing to score".into()));
+                continue;
+            }
             let relative = path.strip_prefix(dir).unwrap_or(&path).with_extension("");
             let name = relative
                 .components()
@@ -487,6 +492,8 @@ mod tests {
         take.write_csv(&dir.path().join("live/a.csv")).unwrap();
         std::fs::write(dir.path().join("notes.json"), "{\"landmarks\": [1, 2]}").unwrap();
         std::fs::write(dir.path().join("readme.txt"), "not a take").unwrap();
+        let still = Animation::new(vec!["jawOpen".into()], 60.0, vec![0.0; 3]).unwrap();
+        still.write_csv(&dir.path().join("still.csv")).unwrap();
         let found = collect_takes(&[dir.path().to_path_buf()], &ada.rig, &space, 60.0, 5).unwrap();
         let names: Vec<&str> = found.takes.iter().map(|t| t.name.as_str()).collect();
         assert_eq!(
@@ -494,8 +501,11 @@ mod tests {
             ["live-a", "generated-blinks", "generated-speech", "generated-sparse", "generated-dense"]
         );
         assert_eq!(found.takes[0].take.frame_count(), 30);
-        assert_eq!(found.skipped.len(), 1);
-        assert!(found.skipped[0].0.ends_with("notes.json"));
+        assert_eq!(found.skipped.len(), 2);
+        let skipped =
+            |name: &str| found.skipped.iter().find(|(p, _)| p.ends_with(name)).map(|(_, why)| why.clone());
+        assert!(skipped("notes.json").is_some());
+        assert!(skipped("still.csv").is_some_and(|why| why.contains("does not move")), "{:?}", found.skipped);
         assert_eq!(found.takes[2].take.frame_count(), GENERATED_FRAMES);
         // A take none of whose channels match is an error naming it, not a neutral take.
         let other = Animation::new(vec!["HeadYaw".into()], 60.0, vec![0.1, 0.2]).unwrap();

@@ -144,6 +144,11 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     let (on_cleo, _) = SourceTake::by_name(take.weights(), &target).unwrap();
     let err = evaluate(&EvalSpec::new("x", &source, &target, &on_cleo, &space)).unwrap_err();
     assert_eq!(err.kind(), retarget::ErrorKind::Mismatch, "{err}");
+    // A take that moves nothing would score every method as exactly as the neutral: refused.
+    let still = take.weights().with_values(vec![0.0; take.weights().values().len()]).unwrap();
+    let still = SourceTake::on_rig(still, &source).unwrap();
+    let err = evaluate(&EvalSpec::new("x", &source, &target, &still, &space)).unwrap_err();
+    assert!(err.to_string().contains("does not move"), "{err}");
 }
 
 #[test]

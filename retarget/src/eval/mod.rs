@@ -335,6 +335,10 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
     if animation.frame_count() == 0 {
         fail!("the source animation has no frames");
     }
+    if animation.values().iter().all(|&w| w == 0.0) {
+        // Every method would score as exactly as the face that does not move.
+        fail!("the take does not move any shape of the source rig (every weight is 0): there is nothing to score");
+    }
     let truth = spec
         .truth
         .map(|t| animation.map_to_rig(&t.map, target, (0.0, 1.0), WeightPolicy::Clamp))
