@@ -299,6 +299,7 @@ impl TakeStyle {
         frame_rate: f32,
         seed: u64,
     ) -> Result<Animation, AnimationError> {
+        crate::sampling::check_generated_frames(frames)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7a6e_0000 ^ self as u64);
         let ((gap_lo, gap_hi), mixture, blinks) = self.plan();
         if !(frame_rate.is_finite() && frame_rate > 0.0) {

@@ -256,6 +256,7 @@ impl ExpressionSpace {
         style: AnimationStyle,
         seed: u64,
     ) -> Result<Animation, AnimationError> {
+        check_generated_frames(frames)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let rest = self.rest();
         let (gap_lo, gap_hi) = (style.key_gap.0.max(1), style.key_gap.1.max(style.key_gap.0.max(1)));
@@ -300,6 +301,20 @@ impl ExpressionSpace {
         }
         values
     }
+}
+
+/// The most frames a generated take has: over four hours at 60 frames/s; more is a typo, not
+/// a take (and would be allocated before a frame is drawn).
+pub const MAX_GENERATED_FRAMES: usize = 1_000_000;
+
+/// Errors unless `frames` is at most [`MAX_GENERATED_FRAMES`].
+pub(crate) fn check_generated_frames(frames: usize) -> Result<(), AnimationError> {
+    if frames > MAX_GENERATED_FRAMES {
+        return Err(AnimationError::Invalid(format!(
+            "{frames} frames: a generated take has at most {MAX_GENERATED_FRAMES}"
+        )));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

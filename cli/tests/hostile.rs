@@ -248,7 +248,7 @@ fn existing_outputs_are_replaced_only_with_force_and_folders_whole() {
     std::fs::create_dir_all(&report).unwrap();
     std::fs::write(report.join("stale.txt"), "from before").unwrap();
     let eval = |extra: &[&str]| {
-        let mut args = vec!["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--frames", "8"];
+        let mut args = vec!["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--frames", "60"];
         args.extend_from_slice(&["--out", s(&report)]);
         args.extend_from_slice(extra);
         run(&args)
@@ -346,11 +346,16 @@ fn training_and_evaluation_refuse_meaningless_settings() {
 }
 
 #[test]
-fn unbounded_and_overflowing_inputs_are_named() {
-    let dir = temp_dir("unbounded");
+fn endless_configs_huge_takes_and_overflowing_epochs_are_named() {
+    let dir = temp_dir("limits");
     std::fs::create_dir_all(&dir).unwrap();
     // A config read from an endless file stops at its limit.
     fails_with(&run(&["--config", "/dev/zero", "sample", "--rig", "builtin:ada", "--out", "x.csv"]), "limit");
+    // A generated take of a hundred million frames is a typo, refused before it is allocated.
+    for command in [&["sample", "--rig", "builtin:ada"][..], &["demo", "--no-networks"][..]] {
+        let out = dir.join("huge");
+        fails_with(&run(&[command, &["--frames", "100000000", "--out", s(&out)]].concat()), "at most");
+    }
     // Epochs whose steps do not fit a count are refused, not wrapped around.
     let data = dir.join("data");
     succeeds(&run(&["dataset", "--rig", "builtin:ben", "--frames", "2", "--size", "16", "--out", s(&data)]));

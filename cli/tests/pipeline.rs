@@ -537,7 +537,7 @@ fn the_demo_with_the_mouth_patch_trains_the_patch_branch_and_reads_it() {
     let tiny = Recipe::demo().at_test_scale();
     assert_eq!(tiny.patch.map(|p| p.part), Some(FacialPart::Mouth), "the default, as `fit`'s");
     let options = retarget::DemoOptions {
-        frames: 12,
+        frames: 24,
         out: out.clone(),
         networks: Some(tiny.clone()),
         ..retarget::DemoOptions::default()

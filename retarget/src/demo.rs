@@ -83,6 +83,16 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
         options.seed,
     )?;
     let take = SourceTake::on_rig(sampled, &source.rig)?;
+    // Checked before the networks train, not after: a take that holds the rest pose has
+    // nothing to score (a short one may, its first key being the neutral).
+    if take.weights().values().iter().all(|&w| w == 0.0) {
+        fail!(
+            Settings,
+            "the demo's take of {} frames (seed {}) holds the rest pose throughout: ask for more frames",
+            options.frames,
+            options.seed
+        );
+    }
     let truth = eval::GroundTruth::builtin(&source, &target);
 
     let trained = match &options.networks {
