@@ -55,6 +55,8 @@ pub struct NetworkRetargeter<'a> {
     pub source_bpnet: Option<WeightPredictor>,
     /// What happens to BPNet's weights after calibration ([`Self::with_options`]).
     options: RetargetOptions,
+    /// [`crate::dataset::rig_hash`] of the source rig, which every take is checked against.
+    source_hash: String,
     source_view: RigView<'a>,
     target_view: RigView<'a>,
     /// The region patch the target BPNet reads beside each image, drawn by ReenactNet's patch
@@ -184,6 +186,7 @@ impl<'a> NetworkRetargeter<'a> {
             target_bpnet,
             source_bpnet,
             options: RetargetOptions::default(),
+            source_hash: crate::dataset::rig_hash(source),
             source_view,
             target_view,
             target_patch_view,
@@ -247,7 +250,7 @@ impl<'a> NetworkRetargeter<'a> {
     /// Retargets `take` (a take on the source rig), with the chain's intermediate images and each
     /// post-processing stage ([`Retargeter::retarget`] is its final animation).
     pub fn run(&self, take: &SourceTake) -> Result<NetworkResult> {
-        take.check_rig(self.source)?;
+        take.check_rig_hash(self.source, &self.source_hash)?;
         let animation = take.weights();
         let started = std::time::Instant::now();
         let frames = frames_of(animation);

@@ -76,7 +76,12 @@ impl SourceTake {
 
     /// Errors unless this is a take on `rig` (by [`rig_hash`]), naming both.
     pub fn check_rig(&self, rig: &Rig) -> Result<()> {
-        let hash = rig_hash(rig);
+        self.check_rig_hash(rig, &rig_hash(rig))
+    }
+
+    /// [`Self::check_rig`] with `rig`'s hash already computed (it reads every vertex of every
+    /// shape: a retargeter computes it once, not per take).
+    pub(crate) fn check_rig_hash(&self, rig: &Rig, hash: &str) -> Result<()> {
         if hash != self.rig_hash {
             fail!(
                 Mismatch,

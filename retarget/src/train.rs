@@ -206,7 +206,7 @@ pub fn train_reenact(
             for (name, whole, patch) in
                 [("source", source.whole, source_patches), ("target", target.whole, target_patches)]
             {
-                check_same_frames(name, whole, patch)?;
+                check_windows(name, whole, patch)?;
             }
             config.network.patch_size = Some(source_patches.manifest.view.size);
             let mut trainer = ReenactTrainer::with_patches(
@@ -222,28 +222,32 @@ pub fn train_reenact(
     }
 }
 
-/// Errors unless `patch` is a patch dataset of `whole`'s frames: one rig, frame count, seed and
-/// frame source, and at the first, middle and last frame the same pose.
-fn check_same_frames(name: &str, whole: &Dataset, patch: &Dataset) -> Result<()> {
+/// Errors unless `patch` holds, frame for frame, windows of `whole`'s frames (`name` says
+/// whose, in errors): a patch view of the same view, one rig, frame count and seed, and at the
+/// first, middle and last frame the same pose and rendering parameters (so the same jitter; a
+/// derived set, such as reconstructions, names its source otherwise). What the patch branch and a patch tower learn frame `i`'s patch from.
+fn check_windows(name: &str, whole: &Dataset, patch: &Dataset) -> Result<()> {
     let (w, p) = (&whole.manifest, &patch.manifest);
-    if patch.view().window.is_none() {
-        fail!(Mismatch, "the {name} patch dataset is {}, not a patch of the frame", patch.view());
+    let (whole_view, patch_view) = (whole.view(), patch.view());
+    if patch_view.window.is_none() {
+        fail!(Mismatch, "the {name} patch dataset is {patch_view}, not a patch of the frame");
     }
-    let same_frames = w.rig_hash == p.rig_hash
-        && w.frames == p.frames
-        && w.seed == p.seed
-        && w.source == p.source
-        && patch.view().whole() == View { size: p.view.size, ..w.view };
     let last = w.frames.saturating_sub(1);
-    let same_poses = same_frames
+    let same_frames = w.rig_hash == p.rig_hash
+        && w.seed == p.seed
+        && w.frames == p.frames
+        && patch_view.whole() == (View { size: p.view.size, ..whole_view })
         && [0, last / 2, last].iter().try_fold(true, |same, &i| {
-            Ok::<_, crate::Error>(same && whole.weights(i)? == patch.weights(i)?)
+            Ok::<_, crate::Error>(
+                same && whole.weights(i)? == patch.weights(i)?
+                    && whole.params(i)?.to_array() == patch.params(i)?.to_array(),
+            )
         })?;
-    if !same_poses {
+    if !same_frames {
         fail!(
             Mismatch,
-            "the {name} patches ({} frames of {}, seed {}, {}) are not the whole-face dataset's frames \
-             ({} frames of {}, seed {}, {}): build both from one frame source and seed",
+            "the {name} patches ({} frames of {}, seed {}, {}, {patch_view}) are not windows of the dataset's \
+             frames ({} frames of {}, seed {}, {}, {whole_view}): build both from one frame source, seed and jitter",
             p.frames,
             p.rig,
             p.seed,
@@ -289,7 +293,10 @@ pub fn train_bpnet(
     let options = run.loop_options(dir, steps, &title)?;
     for part in parts {
         match part.patch {
-            Some(patch) => check_patch_windows(rig, part.whole, patch)?,
+            Some(patch) => {
+                part.whole.check_rig(rig)?;
+                check_windows(rig.name(), part.whole, patch)?
+            }
             None => part.whole.check_rig(rig)?,
         }
     }
@@ -378,42 +385,6 @@ fn with_metric_for<'a>(trainer: BpTrainer<'a>, rig: &Rig) -> Result<BpTrainer<'a
         WeightLoss::Vertex => trainer.with_shape_metric(&shape_metric(rig)?)?,
         _ => trainer,
     })
-}
-
-/// Errors unless `patches` holds, frame for frame, windows of `dataset`'s frames of `rig`: a
-/// patch view of the same view, the same seed and frame count, and at the first, middle and
-/// last frame the same pose and rendering parameters (so the same jitter).
-fn check_patch_windows(rig: &Rig, dataset: &Dataset, patches: &Dataset) -> Result<()> {
-    dataset.check_rig(rig)?;
-    patches.check_rig(rig)?;
-    let (w, p) = (&dataset.manifest, &patches.manifest);
-    let (whole_view, patch_view) = (dataset.view(), patches.view());
-    if patch_view.window.is_none() {
-        fail!(Mismatch, "the patch dataset is {patch_view}, not a patch of the frame");
-    }
-    let last = w.frames.saturating_sub(1);
-    let same_frames = w.seed == p.seed
-        && w.frames == p.frames
-        && patch_view.whole() == (View { size: p.view.size, ..whole_view })
-        && [0, last / 2, last].iter().try_fold(true, |same, &i| {
-            Ok::<_, crate::Error>(
-                same && dataset.weights(i)? == patches.weights(i)?
-                    && dataset.params(i)?.to_array() == patches.params(i)?.to_array(),
-            )
-        })?;
-    if !same_frames {
-        fail!(
-            Mismatch,
-            "the patches ({} frames of {}, seed {}, {patch_view}) are not windows of the dataset's frames \
-             ({} frames, seed {}, {whole_view}): build both from one frame source, seed and jitter",
-            p.frames,
-            p.source,
-            p.seed,
-            w.frames,
-            w.seed
-        );
-    }
-    Ok(())
 }
 
 /// Datasets of one rig in one view read as one: indices run through the parts in order.
@@ -560,17 +531,7 @@ pub fn patch_reconstructions(
             reenactor.trained_patch_view(Identity::Target).unwrap_or("no patch")
         );
     }
-    let rig = whole.manifest.rig.clone();
-    let same_rig = patches.manifest.rig_hash == whole.manifest.rig_hash;
-    let last = whole.manifest.frames.saturating_sub(1);
-    let same_poses = same_rig
-        && whole.manifest.frames == patches.manifest.frames
-        && [0, last / 2, last].iter().try_fold(true, |same, &i| {
-            Ok::<_, crate::Error>(same && whole.weights(i)? == patches.weights(i)?)
-        })?;
-    if !same_poses {
-        fail!(Mismatch, "the patches are not the frames of the {rig} dataset they should reconstruct");
-    }
+    check_windows("target", whole, patches)?;
     let how = format!("D^p_t(E(·)) through ReenactNet {hash}");
     derive_reporting(patches, &how, "patch reconstructions", dir, run, |indices, _| {
         let images: Vec<Vec<u8>> = indices.iter().map(|&i| whole.image(i)).collect::<Result<_>>()?;

@@ -324,14 +324,6 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
     let (source, target, take) = (spec.source, spec.target, spec.take);
     take.check_rig(source)?;
     let animation = take.weights();
-    if animation.channels().len() != source.shape_count() {
-        fail!(
-            "the animation has {} channels, the source rig {} {} shapes",
-            animation.channels().len(),
-            source.name(),
-            source.shape_count()
-        );
-    }
     if animation.frame_count() == 0 {
         fail!("the source animation has no frames");
     }
