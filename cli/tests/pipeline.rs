@@ -349,10 +349,38 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     assert!((ours["mean_removed"].as_f64().unwrap() - mean).abs() < 1e-5, "{ours} vs {per_take:?}");
     assert_eq!(ours["worst_take"].as_str(), Some(worst.0.as_str()), "{ours} vs {per_take:?}");
     assert!(overall.iter().any(|m| m["method"] == retarget::eval::BPNET_ON_TRUTH.label()));
+    // The headline is the mean over every part of every take that moves it: ours' equals the
+    // mean of its per-take part figures that are shares removed (still parts left out).
+    let parts = summary["parts"].as_array().expect("the target's face parts");
+    assert_eq!(parts.len(), 5, "{parts:?}");
+    let part_shares: Vec<f64> = takes
+        .iter()
+        .flat_map(|t| {
+            let row = t["scores"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|s| s["method"] == retarget::OURS.label())
+                .unwrap();
+            row["parts"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter_map(|p| p["figure"]["removed"].as_f64())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    assert!(!part_shares.is_empty());
+    let parts_mean = part_shares.iter().sum::<f64>() / part_shares.len() as f64;
+    assert!((ours["mean_removed_over_parts"].as_f64().unwrap() - parts_mean).abs() < 1e-5, "{ours}");
     let md = std::fs::read_to_string(suite_out.join("summary.md")).unwrap();
-    assert!(md.contains("generated-speech") && md.contains("mean removed"), "{md}");
+    assert!(
+        md.contains("generated-speech") && md.contains("mean removed") && md.contains("left brow"),
+        "{md}"
+    );
     image::open(suite_out.join("summary.png")).unwrap();
-    assert!(stdout.contains("share of the neutral's vertex error removed"), "{stdout}");
+    image::open(suite_out.join("parts.png")).unwrap();
+    assert!(stdout.contains("share of the neutral's error removed") && stdout.contains("L brow"), "{stdout}");
     // A suite needs a ground truth; `--suite` and `--animation` exclude each other.
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
         .args(["eval", "--source", "builtin:ada", "--target", "builtin:ben", "--truth", "none"])

@@ -63,6 +63,7 @@ pub mod eval;
 pub mod fit;
 pub mod method;
 mod output;
+pub mod parts;
 mod preview;
 pub mod recipe;
 pub mod regions;

@@ -15,6 +15,7 @@ use crate::eval::{
     EvalSpec, Evaluation, GroundTruth, Method, Score, BPNET_ON_TRUTH, BPNET_ON_TRUTH_UNCALIBRATED,
     NAME_MATCHING, NEUTRAL, OURS, OURS_UNCALIBRATED, OURS_UNSMOOTHED, OURS_WITHOUT_PROFILE,
 };
+use crate::parts::{PartFigure, PartKind};
 use crate::strip;
 use crate::Result;
 use blendshape::{Animation, Rig};
@@ -171,10 +172,76 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     }
     let markdown = report_markdown(spec, ev, busiest, &curves, appendix);
     atomicfile::write(&keep(out.join("report.md")), markdown.as_bytes())?;
-    let scores =
-        serde_json::json!({ "scores": ev.scores, "networks": ev.networks, "truth_jitter": ev.truth_jitter });
+    let part_figures = part_rows(ev).map(|rows| {
+        rows.into_iter()
+            .map(|(method, figures)| serde_json::json!({ "method": method, "parts": figures }))
+            .collect::<Vec<_>>()
+    });
+    let scores = serde_json::json!({
+        "scores": ev.scores,
+        "part_figures": part_figures,
+        "networks": ev.networks,
+        "truth_jitter": ev.truth_jitter
+    });
     atomicfile::write(&keep(out.join("scores.json")), serde_json::to_string_pretty(&scores)?.as_bytes())?;
     Ok(Written { files, markdown })
+}
+
+/// A method and its figure in each part of the face.
+type PartRow<'a> = (&'a Method, Vec<(PartKind, PartFigure)>);
+
+/// Each method's figure in each part of the face ([`crate::eval::part_figures`]), where the
+/// evaluation has parts and a neutral row to measure them against.
+fn part_rows(ev: &Evaluation) -> Option<Vec<PartRow<'_>>> {
+    let parts = ev.parts.as_ref().ok()?;
+    let figures = crate::eval::part_figures(&ev.scores, parts).ok()?;
+    Some(
+        ev.scores
+            .iter()
+            .zip(figures)
+            .map(|(s, f)| (&s.method, parts.parts().iter().map(|p| p.kind).zip(f).collect()))
+            .collect(),
+    )
+}
+
+/// The per-part table as Markdown (empty without parts).
+fn part_markdown(ev: &Evaluation) -> String {
+    let Some(rows) = part_rows(ev) else {
+        return match &ev.parts {
+            Err(e) if !ev.scores.is_empty() => {
+                format!("\nNo per-part scores: the target's face parts were not found ({e}).\n")
+            }
+            _ => String::new(),
+        };
+    };
+    let Some((_, first)) = rows.first() else { return String::new() };
+    let listed: Vec<String> = ev
+        .parts
+        .iter()
+        .flat_map(|p| p.parts())
+        .map(|p| format!("{} ({} vertices)", p.kind, p.vertices.len()))
+        .collect();
+    let mut md = format!(
+        "\n### Per part of the face\n\nThe share of the neutral pose's error each method removes in each part of \
+         the target's face — {}, found from its shapes (the vertices each region's shapes move by at least {:.0}% \
+         of their largest offset); where this take holds a part still (the neutral's error there under {:.0}% of \
+         its range of motion), the error a method adds there as a share of that range.\n\n| method |",
+        listed.join(", "),
+        100.0 * crate::parts::PART_FRACTION,
+        100.0 * crate::parts::STILL_FRACTION
+    );
+    for (kind, _) in first {
+        md.push_str(&format!(" {kind} |"));
+    }
+    md.push_str(&format!("\n|---|{}\n", "---|".repeat(first.len())));
+    for (method, figures) in &rows {
+        md.push_str(&format!("| {method} |"));
+        for (_, f) in figures {
+            md.push_str(&format!(" {f} |"));
+        }
+        md.push('\n');
+    }
+    md
 }
 
 /// The frame of the take with the most source weight (its meshes go in the report).
@@ -278,13 +345,16 @@ fn report_markdown(
                 ));
             }
             if let Some(j) = truth_jitter {
+                md.push_str(&format!("| ground truth | | | | | {:.2e} (1×) |\n", j.vertices));
+            }
+            md.push_str(&part_markdown(ev));
+            if let Some(j) = truth_jitter {
                 md.push_str(&format!(
-                    "| ground truth | | | | | {:.2e} (1×) |\n\nJitter: mean length of each vertex's second \
+                    "\nJitter: mean length of each vertex's second \
                      difference over frames, `p[f+1] − 2p[f] + p[f−1]`, in rig units per frame²; the \
                      ground truth's weights jitter {:.4} per frame², ours {}.\n\n\
                      ![channels over time](over-time.png)\n\nThe target channels that move most in the \
                      ground truth, over the take.\n",
-                    j.vertices,
                     j.weights,
                     scores
                         .iter()
@@ -457,12 +527,12 @@ pub fn score_table(scores: &[Score]) -> String {
         return String::new();
     }
     let mut out = format!(
-        "{:<28} {:>10} {:>14} {:>12} {:>12} {:>14}\n",
+        "{:<44} {:>10} {:>14} {:>12} {:>12} {:>14}\n",
         "method", "weight MAE", "vertex error", "worst frame", "render SSIM", "vertex jitter"
     );
     for s in scores {
         out.push_str(&format!(
-            "{:<28} {:>10.4} {:>14.4} {:>12.4} {:>12.4} {:>14.3e}\n",
+            "{:<44} {:>10.4} {:>14.4} {:>12.4} {:>12.4} {:>14.3e}\n",
             s.method,
             s.weight_mae,
             s.mean_vertex_error,
@@ -483,7 +553,23 @@ pub fn text_summary(ev: &Evaluation, truth: Option<&GroundTruth>) -> String {
     };
     out.push_str(&score_table(&ev.scores));
     if let Some(j) = ev.truth_jitter {
-        out.push_str(&format!("{:<28} {:>63.3e}\n", "ground truth", j.vertices));
+        out.push_str(&format!("{:<44} {:>63.3e}\n", "ground truth", j.vertices));
+    }
+    if let Some(rows) = part_rows(ev) {
+        if let Some((_, first)) = rows.first() {
+            out.push_str(&format!("{:<44}", "per part (neutral's error removed)"));
+            for (kind, _) in first {
+                out.push_str(&format!(" {:>13}", kind.short()));
+            }
+            out.push('\n');
+            for (method, figures) in &rows {
+                out.push_str(&format!("{method:<44}"));
+                for (_, f) in figures {
+                    out.push_str(&format!(" {:>13}", f.to_string()));
+                }
+                out.push('\n');
+            }
+        }
     }
     let Some(n) = &ev.networks else { return out };
     if let (Some(c), Some(z)) = (n.cycle, n.cycle_neutral) {

@@ -8,10 +8,15 @@
 //! reported as skipped), mapped onto the source rig by name, plus one generated take of each
 //! [`TakeStyle`] from the source's expression space. [`evaluate_suite`] writes each take's full
 //! report into its own folder (`scores.json`, `report.md`, previews) and `summary.json`,
-//! `summary.md` and `summary.png` beside them.
+//! `summary.md`, `summary.png` and `parts.png` beside them.
+//!
+//! Every score is also taken in each part of the target's face ([`crate::parts`]: the mouth
+//! and jaw, each eye, each brow): the whole-mesh error is dominated by the jaw, so the headline
+//! is the mean over every part of every take that moves it.
 
 use crate::error::{fail, ResultExt};
-use crate::eval::{evaluate, EvalSpec, GroundTruth, Jitter, Method, Score, NEUTRAL};
+use crate::eval::{evaluate, part_figures, EvalSpec, GroundTruth, Jitter, Method, Score, NEUTRAL};
+use crate::parts::{FaceParts, PartFigure, PartKind};
 use crate::retargeter::TrainedModels;
 use crate::{Result, SourceTake};
 use blendshape::{Animation, ExpressionSpace, Rig, Smoothing, TakeStyle};
@@ -171,6 +176,22 @@ pub struct TakeScore {
     /// Vertex jitter over the ground truth's ([`crate::eval::Jitter`]; 1 = as smooth as the
     /// truth, the neutral's 0).
     pub jitter_vs_truth: f32,
+    /// Its figures in each part of the target's face (empty where the parts were not found).
+    pub parts: Vec<TakePartScore>,
+}
+
+/// One method in one part of the face on one take.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TakePartScore {
+    /// Which part.
+    pub part: PartKind,
+    /// Mean vertex error there (target rig units).
+    pub mean_vertex_error: f32,
+    /// Mean weight error over its shapes.
+    pub weight_mae: f32,
+    /// The share of the neutral's error there removed, or, where the take holds the part still,
+    /// the error over the part's range of motion.
+    pub figure: PartFigure,
 }
 
 /// One take's figures.
@@ -205,6 +226,51 @@ pub struct MethodSummary {
     pub mean_weight_mae: f32,
     /// Mean over takes of the vertex jitter over the ground truth's.
     pub mean_jitter_vs_truth: f32,
+    /// The headline: the mean share of the neutral's error removed over every part of every
+    /// take that moves it (a method cannot win by the jaw alone); NaN without face parts.
+    pub mean_removed_over_parts: f32,
+    /// The worst of those, and which take and part.
+    pub worst_part: Option<(f32, String)>,
+    /// Per part of the face, over the takes.
+    pub parts: Vec<PartSummary>,
+}
+
+/// One method in one part of the face over the suite.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PartSummary {
+    /// Which part.
+    pub part: PartKind,
+    /// Mean share of the neutral's error removed over the takes that move it (NaN when none).
+    pub mean_removed: f32,
+    /// Takes that move it.
+    pub takes_moving: usize,
+    /// The largest error over the part's range of motion on a take that holds it still.
+    pub worst_still_error: Option<f32>,
+}
+
+/// One part of the target's face as the summary names it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PartDescription {
+    /// Which part.
+    pub part: PartKind,
+    /// How many vertices it holds.
+    pub vertices: usize,
+    /// Its range of motion (target rig units, [`crate::parts::FacePart::range`]).
+    pub range: f32,
+    /// Its shapes' names.
+    pub shapes: Vec<String>,
+}
+
+impl PartDescription {
+    fn of(part: &crate::parts::FacePart, rig: &Rig) -> Self {
+        let names: Vec<&str> = rig.shape_names().collect();
+        Self {
+            part: part.kind,
+            vertices: part.vertices.len(),
+            range: part.range,
+            shapes: part.shapes.iter().map(|&s| names[s].to_string()).collect(),
+        }
+    }
 }
 
 /// What [`evaluate_suite`] produced.
@@ -214,6 +280,10 @@ pub struct SuiteReport {
     pub takes: Vec<TakeSummary>,
     /// Per method, in the order of the takes' rows.
     pub overall: Vec<MethodSummary>,
+    /// The target's face parts the scores break down by (empty when they were not found).
+    pub parts: Vec<PartDescription>,
+    /// Why the target's face parts were not found, when they were not.
+    pub parts_not_found: Option<String>,
     /// Files written (each take's report files and the summary).
     #[serde(skip)]
     pub files: Vec<PathBuf>,
@@ -223,15 +293,21 @@ pub struct SuiteReport {
 }
 
 /// One take's rows from an evaluation's `scores` (which must hold the neutral's, what `removed`
-/// is measured against) and the ground truth's jitter.
-pub fn take_scores(scores: &[Score], truth_jitter: Option<Jitter>) -> Result<Vec<TakeScore>> {
+/// is measured against), the ground truth's jitter and the face parts the scores break down by.
+pub fn take_scores(
+    scores: &[Score],
+    truth_jitter: Option<Jitter>,
+    parts: Option<&FaceParts>,
+) -> Result<Vec<TakeScore>> {
     let Some(neutral) = scores.iter().find(|s| s.method == NEUTRAL) else {
         fail!("the evaluation has no neutral row to measure against");
     };
     let reference = neutral.mean_vertex_error;
+    let figures = parts.map(|p| part_figures(scores, p)).transpose()?;
     Ok(scores
         .iter()
-        .map(|s| TakeScore {
+        .enumerate()
+        .map(|(row, s)| TakeScore {
             method: s.method.clone(),
             weight_mae: s.weight_mae,
             mean_vertex_error: s.mean_vertex_error,
@@ -241,8 +317,29 @@ pub fn take_scores(scores: &[Score], truth_jitter: Option<Jitter>) -> Result<Vec
             removed: 1.0 - s.mean_vertex_error / reference.max(f32::MIN_POSITIVE),
             jitter_vs_truth: truth_jitter
                 .map_or(f32::NAN, |t| (s.jitter.vertices / t.vertices.max(f64::MIN_POSITIVE)) as f32),
+            parts: figures.as_ref().map_or_else(Vec::new, |f| {
+                s.parts
+                    .iter()
+                    .zip(&f[row])
+                    .map(|(p, &figure)| TakePartScore {
+                        part: p.part,
+                        mean_vertex_error: p.mean_vertex_error,
+                        weight_mae: p.weight_mae,
+                        figure,
+                    })
+                    .collect()
+            }),
         })
         .collect())
+}
+
+/// The mean of `values`, NaN for none.
+fn mean(values: &[f32]) -> f32 {
+    if values.is_empty() {
+        f32::NAN
+    } else {
+        values.iter().sum::<f32>() / values.len() as f32
+    }
 }
 
 /// Per-method figures over `takes` (methods as in the first take's rows).
@@ -264,7 +361,41 @@ pub fn summarise(takes: &[TakeSummary]) -> Vec<MethodSummary> {
                 .min_by(|a, b| a.1.removed.total_cmp(&b.1.removed))
                 .map(|(t, s)| (t.to_string(), s.removed))
                 .unwrap_or_default();
+            let moving: Vec<(String, f32)> = of_method
+                .iter()
+                .flat_map(|(t, s)| {
+                    s.parts
+                        .iter()
+                        .filter_map(move |p| p.figure.removed().map(|r| (format!("{t}: {}", p.part), r)))
+                })
+                .collect();
+            let parts = row
+                .parts
+                .iter()
+                .map(|p| {
+                    let figures: Vec<PartFigure> = of_method
+                        .iter()
+                        .filter_map(|(_, s)| s.parts.iter().find(|q| q.part == p.part).map(|q| q.figure))
+                        .collect();
+                    let removed: Vec<f32> = figures.iter().filter_map(|f| f.removed()).collect();
+                    PartSummary {
+                        part: p.part,
+                        mean_removed: mean(&removed),
+                        takes_moving: removed.len(),
+                        worst_still_error: figures
+                            .iter()
+                            .filter_map(|f| match f {
+                                PartFigure::StillError(e) => Some(*e),
+                                PartFigure::Removed(_) => None,
+                            })
+                            .reduce(f32::max),
+                    }
+                })
+                .collect();
             MethodSummary {
+                mean_removed_over_parts: mean(&moving.iter().map(|m| m.1).collect::<Vec<_>>()),
+                worst_part: moving.iter().min_by(|a, b| a.1.total_cmp(&b.1)).map(|(n, r)| (*r, n.clone())),
+                parts,
                 method: row.method.clone(),
                 mean_removed: of_method.iter().map(|(_, s)| s.removed).sum::<f32>() / n,
                 worst_removed: worst,
@@ -289,6 +420,7 @@ pub fn evaluate_suite(
     std::fs::create_dir_all(spec.out).with_context(|| format!("creating {}", spec.out.display()))?;
     let models = spec.models.map(|m| TrainedModels { ablation: Vec::new(), test_data: None, ..m.clone() });
     let (mut summaries, mut files) = (Vec::new(), Vec::new());
+    let parts = FaceParts::of(spec.target).map_err(|e| e.to_string());
     for (i, take) in takes.iter().enumerate() {
         progress(i, take);
         let dir = spec.out.join(&take.name);
@@ -300,6 +432,7 @@ pub fn evaluate_suite(
             seed: spec.seed,
             smoothing: spec.smoothing,
             profile: spec.profile,
+            parts: parts.as_ref().ok(),
             ..EvalSpec::new(&title, spec.source, spec.target, &take.take, spec.pose_space)
         };
         let context = || format!("take {} ({})", take.name, take.origin);
@@ -311,11 +444,16 @@ pub fn evaluate_suite(
             origin: take.origin.clone(),
             frames: take.take.frame_count(),
             mean_source_weight: values.iter().sum::<f32>() / values.len().max(1) as f32,
-            scores: take_scores(&report.scores, report.truth_jitter)?,
+            scores: take_scores(&report.scores, report.truth_jitter, parts.as_ref().ok())?,
         });
     }
     let overall = summarise(&summaries);
-    let mut report = SuiteReport { takes: summaries, overall, files, markdown: String::new() };
+    let (parts, parts_not_found) = match &parts {
+        Ok(parts) => (parts.parts().iter().map(|p| PartDescription::of(p, spec.target)).collect(), None),
+        Err(e) => (Vec::new(), Some(e.clone())),
+    };
+    let mut report =
+        SuiteReport { takes: summaries, overall, parts, parts_not_found, files, markdown: String::new() };
     let (written, markdown) = write_summary(spec, &report)?;
     report.files.extend(written);
     report.markdown = markdown;
@@ -323,34 +461,54 @@ pub fn evaluate_suite(
 }
 
 impl SuiteReport {
-    /// Each method over the suite as a fixed-width table (mean and worst share of the neutral's
-    /// error removed, the worst take, takes better than the neutral).
+    /// Each method over the suite as a fixed-width table: the mean share of the neutral's error
+    /// removed over the parts of the face the takes move (the headline), over the whole mesh,
+    /// the worst take, takes better than the neutral, and each part's mean.
     pub fn text_table(&self) -> String {
+        let part_columns: Vec<String> = self.parts.iter().map(|p| p.part.short()).collect();
         let mut out = format!(
-            "{:<48} {:>8} {:>10} {:>12} {:>10}\n",
-            "method (share of the neutral's vertex error removed)",
-            "mean",
+            "{:<44} {:>7} {:>7} {:>7} {:>12} {:>9}",
+            "method (share of the neutral's error removed)",
+            "parts",
+            "face",
             "worst",
             "worst take",
             "≥ neutral"
         );
+        for c in &part_columns {
+            out.push_str(&format!(" {c:>10}"));
+        }
+        out.push('\n');
         for m in &self.overall {
             out.push_str(&format!(
-                "{:<48} {:>7.1}% {:>9.1}% {:>12} {:>7} of {}\n",
+                "{:<44} {:>6.1}% {:>6.1}% {:>6.1}% {:>12} {:>6} of {}",
                 m.method,
+                100.0 * m.mean_removed_over_parts,
                 100.0 * m.mean_removed,
                 100.0 * m.worst_removed,
                 m.worst_take.chars().take(12).collect::<String>(),
                 m.takes_better_than_neutral,
                 self.takes.len()
             ));
+            for p in &m.parts {
+                out.push_str(&format!(" {:>9.1}%", 100.0 * p.mean_removed));
+            }
+            out.push('\n');
+        }
+        match &self.parts_not_found {
+            None => out.push_str(
+                "parts: the mean over every part of the face on every take that moves it; a part a take holds \
+                 still is scored apart (summary.md)\n",
+            ),
+            Some(e) => out.push_str(&format!("no face parts (whole mesh only): {e}\n")),
         }
         out
     }
 }
 
-/// Writes the suite's `summary.json`, `summary.md` and `summary.png` (each method's error over
-/// the neutral's, per take) into `spec.out`; returns the files and the Markdown.
+/// Writes the suite's `summary.json`, `summary.md`, `summary.png` (each method's error over
+/// the neutral's, per take) and `parts.png` (the same per part of the face, over the takes)
+/// into `spec.out`; returns the files and the Markdown.
 pub fn write_summary(spec: &SuiteSpec, report: &SuiteReport) -> Result<(Vec<PathBuf>, String)> {
     let markdown = summary_markdown(spec, report);
     let json = spec.out.join("summary.json");
@@ -377,17 +535,44 @@ pub fn write_summary(spec: &SuiteSpec, report: &SuiteReport) -> Result<(Vec<Path
         &rows,
         &chart,
     )?;
-    Ok((vec![json, md, chart], markdown))
+    let mut files = vec![json, md, chart];
+    if !report.parts.is_empty() {
+        let parts = &report.parts;
+        let chart = spec.out.join("parts.png");
+        let rows: Vec<(String, Vec<f64>)> = parts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let values = report
+                    .overall
+                    .iter()
+                    .filter(|m| m.method != NEUTRAL)
+                    .map(|m| m.parts.get(i).map_or(f64::NAN, |q| (1.0 - q.mean_removed) as f64))
+                    .collect();
+                (p.part.to_string(), values)
+            })
+            .collect();
+        trainkit::plot::bar_chart(
+            "per part of the face, over the takes that move it: vertex error / the neutral's",
+            &legend,
+            &rows,
+            &chart,
+        )?;
+        files.push(chart);
+    }
+    Ok((files, markdown))
 }
 
 fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
     let (takes, overall) = (&report.takes, &report.overall);
     let mut md = format!(
         "# Suite: `{}` → `{}`\n\nGround truth: {}. \"Removed\" is the share of the neutral pose's mean vertex \
-         error a method removes (1 = exact, 0 = no better than a face that does not move, negative = worse). \
-         Vertex errors in the target rig's units ({:?}).\n\n## Over all {} takes\n\n\
-         | method | mean removed | worst take (removed) | takes better than neutral | mean weight MAE | \
-         vertex jitter × truth |\n|---|---|---|---|---|---|\n",
+         error a method removes (1 = exact, 0 = no better than a face that does not move, negative = worse), \
+         over the whole mesh (\"face\") and in each part of the face (\"parts\": the mean over every part of \
+         every take that moves it, so a method cannot win by the jaw alone). Vertex errors in the target \
+         rig's units ({:?}).\n\n## Over all {} takes\n\n\
+         | method | parts: mean removed | worst part | face: mean removed | worst take (removed) | takes better \
+         than neutral | mean weight MAE | vertex jitter × truth |\n|---|---|---|---|---|---|---|---|\n",
         spec.source.name(),
         spec.target.name(),
         spec.truth.description,
@@ -396,8 +581,10 @@ fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
     );
     for m in overall {
         md.push_str(&format!(
-            "| {} | {:.1}% | {} ({:.1}%) | {} of {} | {:.4} | {:.2} |\n",
+            "| {} | {:.1}% | {} | {:.1}% | {} ({:.1}%) | {} of {} | {:.4} | {:.2} |\n",
             m.method,
+            100.0 * m.mean_removed_over_parts,
+            m.worst_part.as_ref().map_or("–".into(), |(r, at)| format!("{at} ({:.1}%)", 100.0 * r)),
             100.0 * m.mean_removed,
             m.worst_take,
             100.0 * m.worst_removed,
@@ -407,17 +594,64 @@ fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
             m.mean_jitter_vs_truth
         ));
     }
+    match &report.parts_not_found {
+        None => {
+            let parts = &report.parts;
+            md.push_str(&format!(
+                "\n### Per part of the face\n\nParts found on `{}` from its shapes (the vertices each region's \
+                 shapes move by at least {:.0}% of their largest offset; no shape names are used):\n\n",
+                spec.target.name(),
+                100.0 * crate::parts::PART_FRACTION
+            ));
+            for p in parts {
+                md.push_str(&format!(
+                    "- **{}**: {} vertices, range of motion {:.4}; {}\n",
+                    p.part,
+                    p.vertices,
+                    p.range,
+                    p.shapes.join(", ")
+                ));
+            }
+            md.push_str(&format!(
+                "\nEach cell: the mean share of the neutral's error removed over the takes that move the part (how \
+                 many), and where a take holds it still (the neutral's error there under {:.0}% of its range of \
+                 motion) the largest error a method adds there, as a share of that range.\n\n| method |",
+                100.0 * crate::parts::STILL_FRACTION
+            ));
+            for p in parts {
+                md.push_str(&format!(" {} |", p.part));
+            }
+            md.push_str(&format!("\n|---|{}\n", "---|".repeat(parts.len())));
+            for m in overall {
+                md.push_str(&format!("| {} |", m.method));
+                for p in &m.parts {
+                    let still =
+                        p.worst_still_error.map_or(String::new(), |e| format!("; still +{:.1}%", 100.0 * e));
+                    md.push_str(&format!(" {:.1}% ({}){} |", 100.0 * p.mean_removed, p.takes_moving, still));
+                }
+                md.push('\n');
+            }
+        }
+        Some(e) => {
+            md.push_str(&format!("\nNo per-part scores: the target's face parts were not found ({e}).\n"))
+        }
+    }
     md.push_str("\n![vertex error over the neutral's, per take](summary.png)\n\n## Per take\n");
     for t in takes {
         md.push_str(&format!(
             "\n### [{}]({}/report.md)\n\n{} frames, mean source weight {:.3}; {}.\n\n\
-             | method | weight MAE | mean vertex error | worst frame | removed | vertex jitter × truth |\n\
-             |---|---|---|---|---|---|\n",
+             | method | weight MAE | mean vertex error | worst frame | removed | vertex jitter × truth |",
             t.name, t.name, t.frames, t.mean_source_weight, t.origin
         ));
+        let part_names: Vec<PartKind> =
+            t.scores.first().map_or_else(Vec::new, |s| s.parts.iter().map(|p| p.part).collect());
+        for p in &part_names {
+            md.push_str(&format!(" {p} |"));
+        }
+        md.push_str(&format!("\n|---|---|---|---|---|---|{}\n", "---|".repeat(part_names.len())));
         for s in &t.scores {
             md.push_str(&format!(
-                "| {} | {:.4} | {:.5} | {:.5} | {:.1}% | {:.2} |\n",
+                "| {} | {:.4} | {:.5} | {:.5} | {:.1}% | {:.2} |",
                 s.method,
                 s.weight_mae,
                 s.mean_vertex_error,
@@ -425,6 +659,10 @@ fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
                 100.0 * s.removed,
                 s.jitter_vs_truth
             ));
+            for p in &s.parts {
+                md.push_str(&format!(" {} |", p.figure));
+            }
+            md.push('\n');
         }
     }
     md
@@ -442,6 +680,7 @@ mod tests {
             worst_frame_vertex_error: 2.0 * vertex,
             removed: 0.0,
             jitter_vs_truth: 0.0,
+            parts: Vec::new(),
         }
     }
 
@@ -455,6 +694,7 @@ mod tests {
             render_ssim: 1.0,
             jitter: Jitter { weights: 0.0, vertices: t.mean_vertex_error as f64 },
             per_channel: Vec::new(),
+            parts: Vec::new(),
         };
         let take = |name: &str, ours: f32, neutral: f32| TakeSummary {
             name: name.into(),
@@ -464,6 +704,7 @@ mod tests {
             scores: take_scores(
                 &[as_score(&score(crate::eval::OURS, ours)), as_score(&score(NEUTRAL, neutral))],
                 Some(Jitter { weights: 0.0, vertices: 2.0 }),
+                None,
             )
             .unwrap(),
         };
@@ -479,7 +720,69 @@ mod tests {
         assert_eq!(overall[1].mean_removed, 0.0);
         assert_eq!(overall[1].takes_better_than_neutral, 0);
         assert!((overall[0].mean_jitter_vs_truth - 1.0).abs() < 1e-6);
-        assert!(take_scores(&[as_score(&score(crate::eval::OURS, 1.0))], None).is_err());
+        assert!(take_scores(&[as_score(&score(crate::eval::OURS, 1.0))], None, None).is_err());
+        assert!(overall[0].mean_removed_over_parts.is_nan() && overall[0].parts.is_empty());
+    }
+
+    #[test]
+    fn part_figures_and_their_summary_by_hand() {
+        let ada = blendshape::procedural::builtin("ada").unwrap();
+        let parts = FaceParts::of(&ada.rig).unwrap();
+        let n = parts.parts().len();
+        let row = |method: Method, errors: &[f32]| Score {
+            method,
+            weight_mae: 0.0,
+            mean_vertex_error: errors.iter().sum::<f32>() / n as f32,
+            worst_frame_vertex_error: 0.0,
+            render_ssim: 1.0,
+            jitter: Jitter { weights: 0.0, vertices: 1.0 },
+            per_channel: Vec::new(),
+            parts: parts
+                .parts()
+                .iter()
+                .zip(errors)
+                .map(|(p, &e)| crate::eval::PartScore {
+                    part: p.kind,
+                    mean_vertex_error: e,
+                    weight_mae: e / 10.0,
+                })
+                .collect(),
+        };
+        // Take a holds the last part still; take b moves every part.
+        let mut still = vec![4.0; n];
+        still[n - 1] = 0.0;
+        let take = |name: &str, ours: f32, neutral: &[f32]| TakeSummary {
+            name: name.into(),
+            origin: String::new(),
+            frames: 1,
+            mean_source_weight: 0.0,
+            scores: take_scores(
+                &[row(crate::eval::OURS, &vec![ours; n]), row(NEUTRAL, neutral)],
+                None,
+                Some(&parts),
+            )
+            .unwrap(),
+        };
+        let takes = [take("a", 1.0, &still), take("b", 3.0, &vec![2.0; n])];
+        let last = &parts.parts()[n - 1];
+        assert_eq!(takes[0].scores[0].parts[0].figure, PartFigure::Removed(0.75));
+        assert_eq!(takes[0].scores[0].parts[n - 1].figure, PartFigure::StillError(1.0 / last.range));
+        assert_eq!(takes[0].scores[1].parts[n - 1].figure, PartFigure::StillError(0.0));
+        assert_eq!(takes[1].scores[0].parts[n - 1].figure, PartFigure::Removed(-0.5));
+        let overall = summarise(&takes);
+        let expected = ((n - 1) as f32 * 0.75 - n as f32 * 0.5) / (2 * n - 1) as f32;
+        assert!((overall[0].mean_removed_over_parts - expected).abs() < 1e-6);
+        assert_eq!(overall[0].worst_part, Some((-0.5, format!("b: {}", parts.parts()[0].kind))));
+        let (first, end) = (&overall[0].parts[0], &overall[0].parts[n - 1]);
+        assert_eq!((first.mean_removed, first.takes_moving, first.worst_still_error), (0.125, 2, None));
+        assert_eq!(
+            (end.mean_removed, end.takes_moving, end.worst_still_error),
+            (-0.5, 1, Some(1.0 / last.range))
+        );
+        // Rows of other parts are refused, not matched by position.
+        let mut other = row(crate::eval::OURS, &vec![1.0; n]);
+        other.parts.swap(0, 1);
+        assert!(take_scores(&[other, row(NEUTRAL, &still)], None, Some(&parts)).is_err());
     }
 
     #[test]

@@ -35,6 +35,7 @@
 
 use crate::error::{fail, ResultExt};
 use crate::method::{NameMatching, Neutral, RbfCrossMapping, Retargeter};
+use crate::parts::{FaceParts, PartFigure, PartKind};
 use crate::render_loss::RasterRenderingLoss;
 use crate::retargeter::{post_process, NetworkRetargeter, RetargetOptions, TrainedModels};
 use crate::{preview_frames, render_rig};
@@ -99,6 +100,9 @@ pub struct EvalSpec<'a> {
     /// A calibration profile for the networks' output; the evaluation then scores "ours" with
     /// it and without it.
     pub profile: Option<&'a Profile>,
+    /// The target's face parts, found once by a caller scoring many takes; [`evaluate`] finds
+    /// them when this is `None`.
+    pub parts: Option<&'a FaceParts>,
 }
 
 impl<'a> EvalSpec<'a> {
@@ -124,6 +128,7 @@ impl<'a> EvalSpec<'a> {
             seed: 0,
             smoothing: Smoothing::DEFAULT,
             profile: None,
+            parts: None,
         }
     }
 }
@@ -146,6 +151,20 @@ pub struct Score {
     pub jitter: Jitter,
     /// Weight MAE per target channel.
     pub per_channel: Vec<f32>,
+    /// The same figures in each part of the target's face ([`FaceParts`]), in its order; empty
+    /// where the parts were not found.
+    pub parts: Vec<PartScore>,
+}
+
+/// A method's figures in one part of the target's face.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PartScore {
+    /// Which part.
+    pub part: PartKind,
+    /// Mean distance between its vertices and the ground truth's (rig units).
+    pub mean_vertex_error: f32,
+    /// Mean absolute weight error over its shapes.
+    pub weight_mae: f32,
 }
 
 /// Temporal jitter of a take on a rig ([`blendshape::temporal`]): the mean magnitude of the
@@ -259,6 +278,9 @@ impl From<ImageAgreement> for Agreement {
 pub struct Evaluation {
     /// One row per method (empty without ground truth).
     pub scores: Vec<Score>,
+    /// The target's face parts the scores are broken down by, or why they were not found (the
+    /// scores then cover the whole mesh only).
+    pub parts: std::result::Result<FaceParts, String>,
     /// The learned pipeline's figures, when it ran.
     pub networks: Option<NetworkEval>,
     /// How the animation's channels matched the target's names.
@@ -278,11 +300,26 @@ pub struct Evaluation {
     pub network_images: Option<Vec<Vec<Vec<u8>>>>,
 }
 
-/// Scores target animation `predicted` against `truth` (same rig, same frames); the render SSIM
-/// is left NaN for [`evaluate`] to fill.
-pub fn score(method: &Method, rig: &Rig, predicted: &Animation, truth: &Animation) -> Result<Score> {
+/// Scores target animation `predicted` against `truth` (same rig, same frames), over the whole
+/// mesh and in each of `parts` (the rig's); the render SSIM is left NaN for [`evaluate`] to fill.
+pub fn score(
+    method: &Method,
+    rig: &Rig,
+    predicted: &Animation,
+    truth: &Animation,
+    parts: Option<&FaceParts>,
+) -> Result<Score> {
     if predicted.frame_count() != truth.frame_count() || predicted.channels() != truth.channels() {
         fail!("{method}: predicted and ground-truth animations differ in frames or channels");
+    }
+    if let Some(parts) = parts.filter(|p| p.vertex_count() != rig.vertex_count()) {
+        fail!(
+            Mismatch,
+            "{method}: face parts found on a rig of {} vertices, scored on {} of {}",
+            parts.vertex_count(),
+            rig.name(),
+            rig.vertex_count()
+        );
     }
     let frames = truth.frame_count().max(1);
     let k = rig.shape_count();
@@ -297,17 +334,35 @@ pub fn score(method: &Method, rig: &Rig, predicted: &Animation, truth: &Animatio
         (0..a.frame_count()).into_par_iter().map(|f| Ok(rig.evaluate(a.frame(f))?)).collect()
     };
     let (ours, truth_meshes) = (meshes(predicted)?, meshes(truth)?);
-    let errors: Vec<f32> = ours
+    // Per frame: the mean vertex error, and each part's.
+    let per_frame: Vec<(f32, Vec<f32>)> = ours
         .par_iter()
         .zip(&truth_meshes)
         .map(|(a, b)| {
-            a.iter()
+            let distances: Vec<f32> = a
+                .iter()
                 .zip(b)
                 .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
-                .sum::<f32>()
-                / a.len().max(1) as f32
+                .collect();
+            let mean = distances.iter().sum::<f32>() / a.len().max(1) as f32;
+            (mean, parts.map(|p| p.means(&distances)).unwrap_or_default())
         })
         .collect();
+    let errors: Vec<f32> = per_frame.iter().map(|f| f.0).collect();
+    let part_scores = parts.map_or_else(Vec::new, |parts| {
+        parts
+            .parts()
+            .iter()
+            .enumerate()
+            .map(|(i, part)| PartScore {
+                part: part.kind,
+                mean_vertex_error: (per_frame.iter().map(|f| f.1[i] as f64).sum::<f64>() / frames as f64)
+                    as f32,
+                weight_mae: (part.shapes.iter().map(|&j| per_channel[j]).sum::<f64>()
+                    / (frames * part.shapes.len().max(1)) as f64) as f32,
+            })
+            .collect()
+    });
     Ok(Score {
         method: method.clone(),
         weight_mae,
@@ -316,7 +371,35 @@ pub fn score(method: &Method, rig: &Rig, predicted: &Animation, truth: &Animatio
         render_ssim: f64::NAN,
         jitter: Jitter::of_meshes(predicted, &ours),
         per_channel: per_channel.iter().map(|&e| (e / frames as f64) as f32).collect(),
+        parts: part_scores,
     })
+}
+
+/// Each row's figure in each part of the face ([`crate::parts::FacePart::figure`]), against the
+/// neutral row's error there; rows in `scores`' order, parts in `parts`' order.
+pub fn part_figures(scores: &[Score], parts: &FaceParts) -> Result<Vec<Vec<PartFigure>>> {
+    let Some(neutral) = scores.iter().find(|s| s.method == NEUTRAL) else {
+        fail!("the evaluation has no neutral row to measure the parts against");
+    };
+    let rows_fit = |s: &Score| {
+        s.parts.len() == parts.parts().len()
+            && s.parts.iter().zip(parts.parts()).all(|(a, b)| a.part == b.kind)
+    };
+    if let Some(s) = scores.iter().find(|s| !rows_fit(s)) {
+        fail!(Mismatch, "{}: its scores are not of these face parts", s.method);
+    }
+    Ok(scores
+        .iter()
+        .map(|s| {
+            parts
+                .parts()
+                .iter()
+                .zip(&s.parts)
+                .zip(&neutral.parts)
+                .map(|((part, ours), zero)| part.figure(ours.mean_vertex_error, zero.mean_vertex_error))
+                .collect()
+        })
+        .collect())
 }
 
 /// Runs the evaluation `spec` describes.
@@ -484,9 +567,14 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
     // Scores against the ground truth, and SSIM of renders on the preview frames.
     let mut scores = Vec::new();
     let truth_jitter = truth.as_ref().map(|t| Jitter::of(target, t)).transpose()?;
+    let parts = match spec.parts {
+        Some(parts) => Ok(parts.clone()),
+        None if truth.is_some() => FaceParts::of(target).map_err(|e| e.to_string()),
+        None => Err("there is no ground truth to score".into()),
+    };
     if let Some(truth) = &truth {
         for (name, anim) in &methods {
-            scores.push(Score { render_ssim: 0.0, ..score(name, target, anim, truth)? });
+            scores.push(Score { render_ssim: 0.0, ..score(name, target, anim, truth, parts.as_ref().ok())? });
         }
     }
     let mut preview_renders = vec![Vec::new(); methods.len() + 1 + truth.is_some() as usize];
@@ -511,6 +599,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
     }
     Ok(Evaluation {
         scores,
+        parts,
         networks,
         match_report,
         truth_jitter,
@@ -594,4 +683,57 @@ fn ablation(target: &Rig, models: &TrainedModels) -> Result<Vec<Ablation>> {
         });
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Per-part errors against a naive loop, and a method wrong only in the jaw is wrong only
+    /// where the jaw moves.
+    #[test]
+    fn part_scores_match_a_naive_loop_and_stay_where_the_error_is() {
+        let ada = blendshape::procedural::builtin("ada").unwrap();
+        let rig = &ada.rig;
+        let parts = FaceParts::of(rig).unwrap();
+        let truth = ada.expression_space().sample_animation(12, 30.0, Default::default(), 4).unwrap();
+        let jaw = rig.shape_index("jawOpen").unwrap();
+        let mut values = truth.values().to_vec();
+        for frame in values.chunks_mut(rig.shape_count()) {
+            frame[jaw] = (frame[jaw] + 0.5).min(1.0);
+        }
+        let predicted = Animation::new(truth.channels().to_vec(), truth.frame_rate(), values).unwrap();
+        let score = score(&OURS, rig, &predicted, &truth, Some(&parts)).unwrap();
+        assert_eq!(score.parts.len(), parts.parts().len());
+        let jaw_moves: std::collections::HashSet<u32> = match &rig.shapes()[jaw].delta {
+            blendshape::Delta::Dense(d) => {
+                (0..d.len() as u32).filter(|&v| d[v as usize] != [0.0; 3]).collect()
+            }
+            blendshape::Delta::Sparse { indices, .. } => indices.iter().copied().collect(),
+        };
+        for (part, got) in parts.parts().iter().zip(&score.parts) {
+            let mut naive = 0.0f64;
+            for f in 0..truth.frame_count() {
+                let (a, b) =
+                    (rig.evaluate(predicted.frame(f)).unwrap(), rig.evaluate(truth.frame(f)).unwrap());
+                for &v in &part.vertices {
+                    let (p, q) = (a[v as usize], b[v as usize]);
+                    naive += (((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)) as f64)
+                        .sqrt();
+                }
+            }
+            naive /= (truth.frame_count() * part.vertices.len()) as f64;
+            assert!((got.mean_vertex_error as f64 - naive).abs() <= 1e-6 * naive.max(1e-3), "{}", part.kind);
+            let touched = part.vertices.iter().any(|v| jaw_moves.contains(v));
+            assert_eq!(got.mean_vertex_error > 0.0, touched, "{}: {}", part.kind, got.mean_vertex_error);
+            let expected_weights = if part.shapes.contains(&jaw) {
+                score.per_channel[jaw] / part.shapes.len() as f32
+            } else {
+                0.0
+            };
+            assert!((got.weight_mae - expected_weights).abs() < 1e-6, "{}", part.kind);
+        }
+        assert!(score.parts[0].part == PartKind::MouthAndJaw && score.parts[0].mean_vertex_error > 0.0);
+        assert!(score.parts.iter().any(|p| p.part.is_upper() && p.mean_vertex_error == 0.0));
+    }
 }
