@@ -10,6 +10,10 @@
 //!   library, an external program such as `ffmpeg`). [`AtomicFile::commit`] publishes it;
 //!   dropping it uncommitted removes the temporary file.
 //!
+//! [`remove_stale`] removes what a killed writer left beside a destination (a kill between
+//! creating the temporary file and publishing it leaves the temporary file, never a part at the
+//! destination); [`process_is_gone`] is the test it uses.
+//!
 //! Both write a hidden temporary file beside the destination (same folder, so the rename never
 //! crosses file systems; its name keeps the destination's extension last, for writers that pick
 //! a format by extension), flush it to disk, rename it over the destination and flush the
@@ -40,6 +44,48 @@ pub fn write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let mut file = AtomicFile::create(path)?;
     file.write_all(bytes)?;
     file.commit()
+}
+
+/// Whether process `pid` is known to have ended: on Linux, no `/proc/PID` (the process
+/// table, which every process can read); elsewhere never known, so nothing is taken for stale.
+pub fn process_is_gone(pid: u32) -> bool {
+    if pid == std::process::id() {
+        return false;
+    }
+    cfg!(target_os = "linux")
+        && Path::new("/proc/self").exists()
+        && !Path::new("/proc").join(pid.to_string()).exists()
+}
+
+/// Removes the temporary files that writers of `destination` left behind when their process was
+/// killed before publishing ([`process_is_gone`]); returns how many it removed. Temporary files of
+/// running processes (this one included) are left alone.
+pub fn remove_stale(destination: &Path) -> std::io::Result<usize> {
+    let Some(name) = destination.file_name() else { return Ok(0) };
+    let prefix = format!(".{}.", name.to_string_lossy());
+    let entries = match std::fs::read_dir(folder_of(destination)) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e),
+    };
+    let mut removed = 0;
+    for entry in entries {
+        let entry = entry?;
+        let file_name = entry.file_name();
+        let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else { continue };
+        // `{pid}-{n}.tmp[.ext]`, as `AtomicFile::create` names them.
+        let Some((pid, tail)) = rest.split_once('-') else { continue };
+        let Some((count, suffix)) = tail.split_once(".tmp") else { continue };
+        let ours = suffix.is_empty() || suffix.starts_with('.');
+        let (Ok(pid), true, true) = (pid.parse::<u32>(), count.parse::<u64>().is_ok(), ours) else {
+            continue;
+        };
+        if process_is_gone(pid) && entry.file_type()?.is_file() {
+            std::fs::remove_file(entry.path())?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 /// A file being written beside its destination, published by [`AtomicFile::commit`].
@@ -144,6 +190,31 @@ fn folder_of(path: &Path) -> &Path {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stale_temporaries_of_ended_processes_are_removed_and_others_kept() {
+        let dir = scratch("stale");
+        let path = dir.join("checkpoint.ckpt");
+        write(&path, b"whole").unwrap();
+        // pid_max is at most 2^22 on Linux: this process never ran.
+        let gone = 4_000_000_000u32;
+        let stale = dir.join(format!(".checkpoint.ckpt.{gone}-0.tmp.ckpt"));
+        let running = dir.join(format!(".checkpoint.ckpt.{}-7.tmp.ckpt", std::process::id()));
+        let other = dir.join(format!(".other.ckpt.{gone}-0.tmp.ckpt"));
+        let unrelated = dir.join(format!(".checkpoint.ckpt.{gone}-x.tmp"));
+        for p in [&stale, &running, &other, &unrelated] {
+            std::fs::write(p, b"part").unwrap();
+        }
+        let removed = remove_stale(&path).unwrap();
+        if cfg!(target_os = "linux") {
+            assert_eq!(removed, 1);
+            assert!(!stale.exists());
+        }
+        assert!(running.exists() && other.exists() && unrelated.exists());
+        assert_eq!(std::fs::read(&path).unwrap(), b"whole");
+        assert!(!process_is_gone(std::process::id()));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 
     fn scratch(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("atomicfile-{name}-{}", std::process::id()));

@@ -345,7 +345,7 @@ fn run(args: Args) -> Result<()> {
                     out: staged.path(),
                 };
                 let count = found.takes.len();
-                let report = retarget::suite::evaluate_suite(&spec, &found.takes, |i, take| {
+                let report = retarget::suite::evaluate_suite(&spec, &found, |i, take| {
                     println!("[{}/{count}] {} ({} frames)", i + 1, take.name, take.take.frame_count());
                 })?;
                 print!("{}", report.text_table());

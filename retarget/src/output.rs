@@ -117,6 +117,7 @@ impl StagedFolder {
             _ => PathBuf::from("."),
         };
         std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
+        remove_stale_staging(&parent, &name)?;
         let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&staging);
         std::fs::create_dir(&staging).with_context(|| format!("creating {}", staging.display()))?;
@@ -153,10 +154,59 @@ impl StagedFolder {
     }
 }
 
+/// Removes the staging folders (and folders moved aside) that runs into `parent/name` left when
+/// they were killed ([`atomicfile::process_is_gone`]).
+fn remove_stale_staging(parent: &std::path::Path, name: &str) -> Result<()> {
+    let prefix = format!(".{name}.partial-");
+    let entries = std::fs::read_dir(parent).with_context(|| format!("reading {}", parent.display()))?;
+    for entry in entries {
+        let entry = entry.with_context(|| format!("reading {}", parent.display()))?;
+        let file_name = entry.file_name();
+        let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else { continue };
+        let pid = rest.strip_suffix(".old").unwrap_or(rest);
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if pid.parse::<u32>().is_ok_and(atomicfile::process_is_gone) && is_dir {
+            std::fs::remove_dir_all(entry.path()).with_context(|| {
+                format!("removing {}, left by a run that was stopped", entry.path().display())
+            })?;
+        }
+    }
+    Ok(())
+}
+
 impl Drop for StagedFolder {
     fn drop(&mut self) {
         if !self.committed {
             let _ = std::fs::remove_dir_all(&self.staging);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_new_run_removes_what_killed_runs_left_and_keeps_the_rest() {
+        let dir = tempfile::tempdir().unwrap();
+        let destination = dir.path().join("report");
+        // pid_max is at most 2^22 on Linux: these processes never ran.
+        let stale = dir.path().join(".report.partial-4000000000");
+        let stale_old = dir.path().join(".report.partial-4000000001.old");
+        let running = dir.path().join(format!(".report.partial-{}", std::process::id()));
+        let other = dir.path().join(".other.partial-4000000000");
+        for d in [&stale, &stale_old, &other] {
+            std::fs::create_dir_all(d.join("frames")).unwrap();
+            std::fs::write(d.join("frames/0.png"), b"part").unwrap();
+        }
+        let staged = StagedFolder::begin(&destination, false, &[]).unwrap();
+        assert_eq!(staged.path(), running);
+        if cfg!(target_os = "linux") {
+            assert!(!stale.exists() && !stale_old.exists());
+        }
+        assert!(other.exists(), "another destination's staging is not this run's to remove");
+        std::fs::write(staged.path().join("report.md"), b"# report").unwrap();
+        staged.commit().unwrap();
+        assert_eq!(std::fs::read(destination.join("report.md")).unwrap(), b"# report");
     }
 }

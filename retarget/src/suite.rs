@@ -48,7 +48,21 @@ pub struct CollectedTakes {
     pub skipped: Vec<(PathBuf, String)>,
 }
 
-fn files_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+/// The files under `dir` (recursively, in path order) that could be takes: only regular files
+/// (a FIFO named `take.csv` would block the read forever), each folder and file once however
+/// many symlinks reach it (a symlink loop ends). What is passed over goes to `skipped`.
+fn files_under(
+    dir: &Path,
+    seen: &mut std::collections::HashSet<PathBuf>,
+    out: &mut Vec<PathBuf>,
+    skipped: &mut Vec<(PathBuf, String)>,
+) -> Result<()> {
+    let canonical = dir.canonicalize().with_context(|| format!("reading suite folder {}", dir.display()))?;
+    if !seen.insert(canonical) {
+        skipped
+            .push((dir.to_path_buf(), "a folder already read through another path (a symlink loop?)".into()));
+        return Ok(());
+    }
     let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading suite folder {}", dir.display()))?
         .map(|e| e.map(|e| e.path()))
@@ -56,19 +70,48 @@ fn files_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
         .with_context(|| format!("reading suite folder {}", dir.display()))?;
     entries.sort();
     for path in entries {
-        if path.is_dir() {
-            files_under(&path, out)?;
-        } else {
-            out.push(path);
+        // Through symlinks: a link to a take is a take.
+        let metadata = match std::fs::metadata(&path) {
+            Ok(m) => m,
+            Err(e) => {
+                skipped.push((path, format!("cannot be read ({e})")));
+                continue;
+            }
+        };
+        if metadata.is_dir() {
+            files_under(&path, seen, out, skipped)?;
+            continue;
+        }
+        if !is_take_file(&path) {
+            continue;
+        }
+        if !metadata.is_file() {
+            skipped.push((path, "not a regular file".into()));
+            continue;
+        }
+        match path.canonicalize() {
+            Ok(canonical) if seen.insert(canonical.clone()) => out.push(path),
+            Ok(canonical) => {
+                skipped.push((path, format!("the same file as {} read before", canonical.display())))
+            }
+            Err(e) => skipped.push((path, format!("cannot be read ({e})"))),
         }
     }
     Ok(())
 }
 
+/// Whether `path` names a take by its extension (`.csv`, `.json`).
+fn is_take_file(path: &Path) -> bool {
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    matches!(ext.as_deref(), Some("csv" | "json"))
+}
+
 /// The suite's takes: every animation under `dirs` and one generated take per [`TakeStyle`]
-/// (`GENERATED_FRAMES` frames, seeded by `seed`). A CSV that does not read, or a take none of
-/// whose channels match a source shape, is an error naming the file (it would score as a
-/// neutral take, silently).
+/// (`GENERATED_FRAMES` frames, seeded by `seed`). One policy for every file that is not a take
+/// of this rig — a CSV or JSON that does not read as an animation, one none of whose channels
+/// matches a source shape, one with no frames or no motion, a FIFO, a second path to a file
+/// already read — it is passed over and listed in [`CollectedTakes::skipped`] with the reason
+/// (the suite's summary lists them too); a folder that cannot be read is an error.
 pub fn collect_takes(
     dirs: &[PathBuf],
     source: &Rig,
@@ -77,38 +120,41 @@ pub fn collect_takes(
     seed: u64,
 ) -> Result<CollectedTakes> {
     let (mut takes, mut skipped) = (Vec::new(), Vec::new());
+    let mut seen = std::collections::HashSet::new();
     for dir in dirs {
         let mut files = Vec::new();
-        files_under(dir, &mut files)?;
+        files_under(dir, &mut seen, &mut files, &mut skipped)?;
         for path in files {
-            let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-            let take = match ext.as_deref() {
-                Some("csv") => Animation::read(&path, csv_fps)?,
-                Some("json") => match Animation::read(&path, csv_fps) {
-                    Ok(take) => take,
-                    Err(e) => {
-                        skipped.push((path, format!("not an animation ({e})")));
-                        continue;
-                    }
-                },
-                _ => continue,
+            let take = match Animation::read(&path, csv_fps) {
+                Ok(take) => take,
+                Err(e) => {
+                    skipped.push((path, format!("not an animation ({e})")));
+                    continue;
+                }
             };
-            let (on_source, report) = SourceTake::by_name(&take, source)
-                .with_context(|| format!("mapping {} onto {}", path.display(), source.name()))?;
-            if report.matched.is_empty() {
-                fail!(
-                    "{}: none of its {} channels matches a shape of the source rig {}",
-                    path.display(),
+            let (on_source, report) = match SourceTake::by_name(&take, source) {
+                Ok(mapped) => mapped,
+                Err(e) => {
+                    skipped.push((path, format!("does not map onto {} ({e})", source.name())));
+                    continue;
+                }
+            };
+            let why = if report.matched.is_empty() {
+                Some(format!(
+                    "none of its {} channels matches a shape of the source rig {}",
                     take.channels().len(),
                     source.name()
-                );
-            }
-            if on_source.frame_count() == 0 {
-                fail!("{}: the take has no frames", path.display());
-            }
-            if on_source.weights().values().iter().all(|&w| w == 0.0) {
+                ))
+            } else if on_source.frame_count() == 0 {
+                Some("the take has no frames".into())
+            } else if on_source.weights().values().iter().all(|&w| w == 0.0) {
                 // Every method would score as exactly as the face that does not move.
-                skipped.push((path, "it does not move any shape of the source rig: nothing to score".into()));
+                Some("it does not move any shape of the source rig: nothing to score".into())
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                skipped.push((path, why));
                 continue;
             }
             let relative = path.strip_prefix(dir).unwrap_or(&path).with_extension("");
@@ -128,8 +174,8 @@ pub fn collect_takes(
             take: SourceTake::on_rig(sampled, source)?,
         });
     }
-    let mut seen = std::collections::HashSet::new();
-    if let Some(dup) = takes.iter().find(|t| !seen.insert(t.name.clone())) {
+    let mut names = std::collections::HashSet::new();
+    if let Some(dup) = takes.iter().find(|t| !names.insert(t.name.clone())) {
         fail!("two takes are named `{}` (one is {}): give them distinct file names", dup.name, dup.origin);
     }
     Ok(CollectedTakes { takes, skipped })
@@ -284,6 +330,8 @@ pub struct SuiteReport {
     pub parts: Vec<PartDescription>,
     /// Why the target's face parts were not found, when they were not.
     pub parts_not_found: Option<String>,
+    /// The files under the suite's folders passed over, with the reason.
+    pub skipped: Vec<(String, String)>,
     /// Files written (each take's report files and the summary).
     #[serde(skip)]
     pub files: Vec<PathBuf>,
@@ -408,12 +456,14 @@ pub fn summarise(takes: &[TakeSummary]) -> Vec<MethodSummary> {
         .collect()
 }
 
-/// Evaluates every take of `takes` as `spec` says and writes the summary.
+/// Evaluates every take [`collect_takes`] found as `spec` says and writes the summary (which
+/// lists the files it passed over, too).
 pub fn evaluate_suite(
     spec: &SuiteSpec,
-    takes: &[SuiteTake],
+    found: &CollectedTakes,
     mut progress: impl FnMut(usize, &SuiteTake),
 ) -> Result<SuiteReport> {
+    let takes = &found.takes;
     if takes.is_empty() {
         fail!(Settings, "the suite has no takes");
     }
@@ -452,8 +502,16 @@ pub fn evaluate_suite(
         Ok(parts) => (parts.parts().iter().map(|p| PartDescription::of(p, spec.target)).collect(), None),
         Err(e) => (Vec::new(), Some(e.clone())),
     };
-    let mut report =
-        SuiteReport { takes: summaries, overall, parts, parts_not_found, files, markdown: String::new() };
+    let skipped = found.skipped.iter().map(|(p, why)| (p.display().to_string(), why.clone())).collect();
+    let mut report = SuiteReport {
+        takes: summaries,
+        overall,
+        parts,
+        parts_not_found,
+        skipped,
+        files,
+        markdown: String::new(),
+    };
     let (written, markdown) = write_summary(spec, &report)?;
     report.files.extend(written);
     report.markdown = markdown;
@@ -636,6 +694,12 @@ fn summary_markdown(spec: &SuiteSpec, report: &SuiteReport) -> String {
             md.push_str(&format!("\nNo per-part scores: the target's face parts were not found ({e}).\n"))
         }
     }
+    if !report.skipped.is_empty() {
+        md.push_str(&format!("\n### Files passed over ({})\n\n", report.skipped.len()));
+        for (path, why) in &report.skipped {
+            md.push_str(&format!("- `{path}`: {why}\n"));
+        }
+    }
     md.push_str("\n![vertex error over the neutral's, per take](summary.png)\n\n## Per take\n");
     for t in takes {
         md.push_str(&format!(
@@ -785,6 +849,10 @@ mod tests {
         assert!(take_scores(&[other, row(NEUTRAL, &still)], None, Some(&parts)).is_err());
     }
 
+    fn skipped_in(found: &CollectedTakes, name: &str) -> Option<String> {
+        found.skipped.iter().find(|(p, _)| p.ends_with(name)).map(|(_, why)| why.clone())
+    }
+
     #[test]
     fn takes_come_from_folders_and_styles_and_bad_ones_are_named() {
         let ada = blendshape::procedural::builtin("ada").unwrap();
@@ -810,14 +878,38 @@ mod tests {
         assert!(skipped("notes.json").is_some());
         assert!(skipped("still.csv").is_some_and(|why| why.contains("does not move")), "{:?}", found.skipped);
         assert_eq!(found.takes[2].take.frame_count(), GENERATED_FRAMES);
-        // A take none of whose channels match is an error naming it, not a neutral take.
+        // One policy for every file that is not a take of this rig, CSV or JSON: passed over
+        // with the reason, never a neutral take and never the whole suite's failure.
         let other = Animation::new(vec!["HeadYaw".into()], 60.0, vec![0.1, 0.2]).unwrap();
         other.write_csv(&dir.path().join("live/b.csv")).unwrap();
-        let err = collect_takes(&[dir.path().to_path_buf()], &ada.rig, &space, 60.0, 5).unwrap_err();
-        assert!(format!("{err:#}").contains("b.csv"), "{err:#}");
-        std::fs::write(dir.path().join("live/b.csv"), "Timecode,BlendShapeCount,JawOpen\n00:00,1,zero\n")
+        std::fs::write(dir.path().join("live/c.csv"), "Timecode,BlendShapeCount,JawOpen\n00:00,1,zero\n")
             .unwrap();
-        let err = collect_takes(&[dir.path().to_path_buf()], &ada.rig, &space, 60.0, 5).unwrap_err();
-        assert!(format!("{err:#}").contains("b.csv"), "{err:#}");
+        let found = collect_takes(&[dir.path().to_path_buf()], &ada.rig, &space, 60.0, 5).unwrap();
+        assert!(
+            skipped_in(&found, "b.csv").is_some_and(|why| why.contains("none of its")),
+            "{:?}",
+            found.skipped
+        );
+        assert!(skipped_in(&found, "c.csv").is_some_and(|why| why.contains("not an animation")));
+        assert_eq!(found.takes.len(), 5);
+        #[cfg(unix)]
+        {
+            // A FIFO named like a take is not opened (it would block forever), a symlink loop
+            // ends, and a take reached through a second path is scored once.
+            let fifo = dir.path().join("live/pipe.csv");
+            assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+            std::os::unix::fs::symlink(dir.path(), dir.path().join("live/loop")).unwrap();
+            std::os::unix::fs::symlink(dir.path().join("live/a.csv"), dir.path().join("again.csv")).unwrap();
+            let found = collect_takes(&[dir.path().to_path_buf()], &ada.rig, &space, 60.0, 5).unwrap();
+            assert!(
+                skipped_in(&found, "pipe.csv").is_some_and(|why| why.contains("regular")),
+                "{:?}",
+                found.skipped
+            );
+            assert!(skipped_in(&found, "loop").is_some_and(|why| why.contains("already read")));
+            let again = skipped_in(&found, "again.csv").or_else(|| skipped_in(&found, "a.csv"));
+            assert!(again.is_some_and(|why| why.contains("same file")), "{:?}", found.skipped);
+            assert_eq!(found.takes.len(), 5, "{:?}", found.takes.iter().map(|t| &t.name).collect::<Vec<_>>());
+        }
     }
 }

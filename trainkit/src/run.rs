@@ -130,6 +130,8 @@ pub struct TrainSummary {
 pub fn train(trainable: &mut impl Trainable, options: &LoopOptions) -> Result<TrainSummary, TrainError> {
     std::fs::create_dir_all(&options.dir).map_err(TrainError::io(&options.dir))?;
     let ckpt_path = options.checkpoint_path();
+    // A run killed while writing its checkpoint left the temporary copy beside it.
+    atomicfile::remove_stale(&ckpt_path).map_err(TrainError::io(&ckpt_path))?;
     let names = trainable.loss_names();
     let config = trainable.config();
     let mut start = 0;
