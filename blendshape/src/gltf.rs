@@ -221,6 +221,25 @@ fn check_accessor(
         };
         inside(sparse.indices().view(), sparse.indices().offset(), n, index_size)?;
         inside(sparse.values().view(), sparse.values().offset(), n, element)?;
+        // The spec asks for strictly increasing indices inside the accessor; a reader would drop
+        // or repeat the others silently, moving the wrong vertices.
+        let view = sparse.indices().view();
+        let start = view.offset() + sparse.indices().offset();
+        let bytes = &doc.buffers[view.buffer().index()][start..start + n * index_size];
+        let mut previous: Option<u64> = None;
+        for (i, chunk) in bytes.chunks_exact(index_size).enumerate() {
+            let index = chunk.iter().rev().fold(0u64, |v, &b| (v << 8) | b as u64);
+            if index >= count as u64 {
+                return Err(bad(format!("sparse index {i} is {index}, past its {count} elements")));
+            }
+            if previous.is_some_and(|p| index <= p) {
+                return Err(bad(format!(
+                    "sparse index {i} is {index} after {}: sparse indices must increase strictly",
+                    previous.unwrap_or_default()
+                )));
+            }
+            previous = Some(index);
+        }
     }
     Ok(())
 }

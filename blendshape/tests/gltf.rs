@@ -258,6 +258,43 @@ fn bad_files_name_the_file_mesh_and_accessor() {
     assert!(m.contains("primitive 1") && m.contains("morph targets"), "{m}");
     let m = broken("nan", &|_, b| b[0..4].copy_from_slice(&f32::NAN.to_le_bytes()));
     assert!(m.contains("not finite") && m.contains("accessor 0"), "{m}");
+    // Sparse indices out of range, repeated or out of order would move the wrong vertices.
+    let sparse = json["accessors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["sparse"]["count"].as_u64().is_some_and(|n| n >= 2))
+        .expect("ben's GLB holds a sparse target")
+        .clone();
+    let indices = &sparse["sparse"]["indices"];
+    let size = match indices["componentType"].as_u64().unwrap() {
+        5121 => 1,
+        5123 => 2,
+        _ => 4,
+    };
+    let view = &json["bufferViews"][indices["bufferView"].as_u64().unwrap() as usize];
+    let start = view["byteOffset"].as_u64().unwrap_or(0) as usize
+        + indices["byteOffset"].as_u64().unwrap_or(0) as usize;
+    let read = |b: &[u8], i: usize| {
+        b[start + i * size..start + (i + 1) * size].iter().rev().fold(0u64, |v, &x| (v << 8) | x as u64)
+    };
+    let write = |b: &mut Vec<u8>, i: usize, value: u64| {
+        b[start + i * size..start + (i + 1) * size].copy_from_slice(&value.to_le_bytes()[..size]);
+    };
+    let count = sparse["count"].as_u64().unwrap();
+    let m = broken("sparse-range", &|_, b| write(b, 1, count.min((1u64 << (8 * size)) - 1)));
+    assert!(m.contains("sparse index 1") && m.contains("past its"), "{m}");
+    let m = broken("sparse-repeated", &|_, b| {
+        let first = read(b, 0);
+        write(b, 1, first)
+    });
+    assert!(m.contains("sparse index 1") && m.contains("increase strictly"), "{m}");
+    let m = broken("sparse-order", &|_, b| {
+        let (first, second) = (read(b, 0), read(b, 1));
+        write(b, 0, second);
+        write(b, 1, first);
+    });
+    assert!(m.contains("sparse index 1") && m.contains("increase strictly"), "{m}");
     let m = broken("truncated", &|_, b| b.truncate(64));
     assert!(m.contains("buffer 0") || m.contains("truncated"), "{m}");
     assert!(load_gltf(&good, Some("nobody")).unwrap_err().to_string().contains("meshes: ben"));

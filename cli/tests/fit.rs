@@ -129,6 +129,22 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let err = Bundle::open(&v1_dir).unwrap_err().chain();
     assert!(err.contains("64² images") && err.contains("tiny"), "{err}");
 
+    // A symlink in a bundle leading out of it is refused; one inside it is followed.
+    #[cfg(unix)]
+    {
+        let linked = root.join("linked");
+        copy_dir(&dir.join("models"), &linked.join("models"));
+        std::fs::write(linked.join(BUNDLE_FILE), &bundle_bytes).unwrap();
+        let inner = linked.join("models/bpnet-source/checkpoint.ckpt");
+        std::fs::remove_file(&inner).unwrap();
+        std::os::unix::fs::symlink(linked.join("models/bpnet-target/checkpoint.ckpt"), &inner).unwrap();
+        Bundle::open(&linked).unwrap();
+        std::fs::remove_file(&inner).unwrap();
+        std::os::unix::fs::symlink(dir.join("models/bpnet-source/checkpoint.ckpt"), &inner).unwrap();
+        let err = Bundle::open(&linked).unwrap_err().chain();
+        assert!(err.contains("leads out of the bundle"), "{err}");
+    }
+
     // A recipe of one's own: `recipe` prints a preset, `fit --recipe` trains the edited file and
     // the bundle records it whole.
     let toml = ok(&bin(&["recipe", "tiny"]));

@@ -254,6 +254,18 @@ impl Bundle {
             if !dir.join(relative).is_file() {
                 fail!("{}: {what} names {}, which is missing", path.display(), dir.join(relative).display());
             }
+            // A symlink in the bundle may not lead out of it: the bundle is what was fitted.
+            let folder = dir.canonicalize().with_context(|| format!("reading {}", dir.display()))?;
+            let file = dir.join(relative);
+            let resolved = file.canonicalize().with_context(|| format!("reading {}", file.display()))?;
+            if !resolved.starts_with(&folder) {
+                fail!(
+                    "{}: {what} = {} leads out of the bundle's folder, to {}: a bundle holds its own networks",
+                    path.display(),
+                    relative.display(),
+                    resolved.display()
+                );
+            }
         }
         Ok(Self { dir: dir.to_path_buf(), file })
     }

@@ -50,14 +50,25 @@ pub fn rig_provenance(name: &str, hash: &str) -> String {
     format!("{name}@{hash}")
 }
 
-/// Errors unless `recorded` (a checkpoint's provenance, if it has one) is `rig`.
+/// Errors unless `recorded` (a checkpoint's provenance) is `rig`. A checkpoint that records no
+/// rig is refused too: nothing says which rig it reads, and a check that passes on a missing
+/// record can be bypassed by deleting it.
 pub(crate) fn check_trained_on(
     recorded: Option<&str>,
     rig: &Rig,
     what: &str,
     checkpoint: &Path,
 ) -> Result<()> {
-    let Some(recorded) = recorded else { return Ok(()) };
+    let Some(recorded) = recorded else {
+        let role = if what == "the" { String::new() } else { format!("{what} ") };
+        fail!(
+            Mismatch,
+            "{} does not record the {role}rig it was trained on, so it cannot be checked against {}: train it \
+             again for these rigs (`fit` reuses the datasets it finds)",
+            checkpoint.display(),
+            rig.name()
+        )
+    };
     let hash = crate::dataset::rig_hash(rig);
     if recorded.rsplit('@').next() != Some(hash.as_str()) {
         fail!(

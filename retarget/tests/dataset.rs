@@ -498,6 +498,23 @@ fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
     let net = autoenc::Reenactor::load(&out.join("checkpoint.ckpt"), &trainkit::cpu_device()).unwrap();
     let target_patch = net.trained_patch_view(autoenc::Identity::Target);
     assert_eq!(target_patch.unwrap().parse::<View>().unwrap(), patch_b.view());
+    // A checkpoint whose rig record was taken out (checksum recomputed) is refused for every
+    // pair, not accepted for any: a missing record fails the check.
+    for key in ["source_rig", "target_rig"] {
+        let mut ckpt = trainkit::Checkpoint::read(&out.join("checkpoint.ckpt")).unwrap();
+        ckpt.meta.config.as_object_mut().unwrap().remove(key);
+        let stripped = out.join(format!("no-{key}.ckpt"));
+        ckpt.write(&stripped).unwrap();
+        let missing = out.join("no-bpnet.ckpt");
+        let err = retarget::retargeter::NetworkRetargeter::load(
+            &ada.rig, &ben.rig, &stripped, &missing, None, None,
+        )
+        .err()
+        .expect("refused");
+        let what = key.trim_end_matches("_rig");
+        assert!(matches!(err, retarget::Error::Mismatch(_)), "{err}");
+        assert!(err.to_string().contains(&format!("does not record the {what} rig")), "{err}");
+    }
     for dir in [da, db, dpa, dpb, dob, out] {
         let _ = std::fs::remove_dir_all(dir);
     }
