@@ -149,15 +149,32 @@ fn mesh_name(mesh: &gltf::Mesh) -> String {
     mesh.name().map(str::to_string).unwrap_or_else(|| format!("mesh_{}", mesh.index()))
 }
 
-fn target_names(mesh: &gltf::Mesh, count: usize) -> Vec<String> {
-    let from_extras = mesh
-        .extras()
-        .as_ref()
-        .and_then(|raw| serde_json::from_str::<Value>(raw.get()).ok())
-        .and_then(|v| v.get("targetNames").cloned())
-        .and_then(|v| serde_json::from_value::<Vec<String>>(v).ok())
-        .filter(|names| names.len() == count);
-    from_extras.unwrap_or_else(|| (0..count).map(|i| format!("target_{i}")).collect())
+/// A mesh's morph target names: `mesh.extras.targetNames` (Blender, three.js, VRM), else the
+/// first primitive's `extras.targetNames` (some exporters put them there); `target_N` when
+/// neither names them. A list that does not name every target, one for one, is an error: its
+/// names could not be matched to the targets they belong to.
+fn target_names(path: &Path, mesh: &gltf::Mesh, count: usize) -> Result<Vec<String>, LoadError> {
+    let listed = |extras: &gltf::json::Extras| -> Option<Value> {
+        extras
+            .as_ref()
+            .and_then(|raw| serde_json::from_str::<Value>(raw.get()).ok())
+            .and_then(|v| v.get("targetNames").cloned())
+    };
+    let found = listed(mesh.extras()).map(|names| (names, "extras.targetNames".to_string())).or_else(|| {
+        mesh.primitives().find_map(|p| {
+            listed(p.extras()).map(|names| (names, format!("primitive {} extras.targetNames", p.index())))
+        })
+    });
+    let Some((names, at)) = found else {
+        return Ok((0..count).map(|i| format!("target_{i}")).collect());
+    };
+    let bad = |what: String| err(path, format!("mesh `{}`: {at} {what}", mesh_name(mesh)));
+    let names: Vec<String> =
+        serde_json::from_value(names).map_err(|_| bad("is not a list of names".to_string()))?;
+    if names.len() != count {
+        return Err(bad(format!("names {} morph targets, the mesh has {count}", names.len())));
+    }
+    Ok(names)
 }
 
 /// Checks that `accessor` (and its sparse parts) lies inside its buffer views and buffers, so
@@ -247,16 +264,15 @@ fn check_accessor(
 /// The meshes of a glTF file, with their vertex counts and morph target names.
 pub fn list_meshes(path: &Path) -> Result<Vec<GltfMesh>, LoadError> {
     let doc = open(path)?;
-    Ok(doc
-        .gltf
+    doc.gltf
         .meshes()
         .map(|mesh| {
             let targets = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
             let vertices =
                 mesh.primitives().filter_map(|p| p.get(&gltf::Semantic::Positions).map(|a| a.count())).sum();
-            GltfMesh { name: mesh_name(&mesh), vertices, targets: target_names(&mesh, targets) }
+            Ok(GltfMesh { name: mesh_name(&mesh), vertices, targets: target_names(path, &mesh, targets)? })
         })
-        .collect())
+        .collect()
 }
 
 /// World transforms of the nodes, found by walking every scene from its roots.
@@ -443,7 +459,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
             offsets[t].extend(deltas.iter().map(|&d| (linear * glam::Vec3::from(d)).to_array()));
         }
     }
-    let names = target_names(mesh, target_count);
+    let names = target_names(path, mesh, target_count)?;
     let shapes: Vec<Shape> = names
         .into_iter()
         .zip(offsets)
@@ -730,7 +746,8 @@ pub fn add_animation_to_glb(
         .meshes()
         .find(|m| mesh_name(m) == rig_mesh.name())
         .ok_or_else(|| err(original, format!("mesh `{}` vanished", rig_mesh.name())))?;
-    let targets = target_names(&mesh, mesh.primitives().next().map_or(0, |p| p.morph_targets().len()));
+    let targets =
+        target_names(original, &mesh, mesh.primitives().next().map_or(0, |p| p.morph_targets().len()))?;
     let nodes: Vec<usize> = doc
         .gltf
         .nodes()

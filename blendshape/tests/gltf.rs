@@ -295,6 +295,25 @@ fn bad_files_name_the_file_mesh_and_accessor() {
         write(b, 1, first);
     });
     assert!(m.contains("sparse index 1") && m.contains("increase strictly"), "{m}");
+    // Target names where some exporters put them, and a list that does not name every target.
+    let names: Vec<&str> = ben.shape_names().collect();
+    let moved = dir.join("primitive-names.glb");
+    let mut j = json.clone();
+    let listed = j["meshes"][0]["extras"]["targetNames"].take();
+    j["meshes"][0]["extras"] = json!({});
+    j["meshes"][0]["primitives"][0]["extras"] = json!({ "targetNames": listed });
+    std::fs::write(&moved, pack(&j, &bin)).unwrap();
+    let read = load_gltf(&moved, None).unwrap();
+    assert_eq!(read.shape_names().collect::<Vec<_>>(), names);
+    let m = broken("short-names", &|j, _| {
+        j["meshes"][0]["extras"]["targetNames"].as_array_mut().unwrap().pop();
+    });
+    assert!(
+        m.contains("mesh `ben`") && m.contains(&format!("names {} morph targets", names.len() - 1)),
+        "{m}"
+    );
+    let m = broken("number-names", &|j, _| j["meshes"][0]["extras"]["targetNames"][0] = json!(7));
+    assert!(m.contains("not a list of names"), "{m}");
     let m = broken("truncated", &|_, b| b.truncate(64));
     assert!(m.contains("buffer 0") || m.contains("truncated"), "{m}");
     assert!(load_gltf(&good, Some("nobody")).unwrap_err().to_string().contains("meshes: ben"));

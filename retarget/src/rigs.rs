@@ -49,17 +49,60 @@ impl RigSpec {
         }
     }
 
-    /// Whether the rig is a glTF file itself (`.glb` / `.gltf`) rather than a manifest.
+    /// Whether the rig is a glTF file itself rather than a manifest ([`is_gltf_path`]).
     pub fn is_gltf(&self) -> bool {
         self.path().is_some_and(is_gltf_path)
     }
 }
 
-/// Whether `path` names a glTF file (`.glb` or `.gltf`).
+/// Whether `path` is a glTF file: named `.gltf`, `.glb` or `.vrm` (a VRM avatar is a GLB), or
+/// whatever its name, a file that opens with the GLB magic `glTF` — the content decides, not
+/// only the extension.
 pub fn is_gltf_path(path: &std::path::Path) -> bool {
-    path.extension()
+    let named = path
+        .extension()
         .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("glb") || e.eq_ignore_ascii_case("gltf"))
+        .is_some_and(|e| ["glb", "gltf", "vrm"].iter().any(|g| e.eq_ignore_ascii_case(g)));
+    named || starts_with_glb_magic(path)
+}
+
+fn starts_with_glb_magic(path: &std::path::Path) -> bool {
+    use std::io::Read;
+    // Only a regular file is opened: a FIFO would block the read.
+    if !std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        return false;
+    }
+    let mut magic = [0u8; 4];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut magic)).is_ok() && &magic == b"glTF"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_glb_is_read_as_one_whatever_its_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let ben = procedural::builtin("ben").unwrap().rig;
+        let glb = dir.path().join("ben.glb");
+        blendshape::gltf::write_glb(&ben, None, &glb).unwrap();
+        for name in ["avatar.vrm", "avatar.VRM", "head.bin", "head"] {
+            let renamed = dir.path().join(name);
+            std::fs::copy(&glb, &renamed).unwrap();
+            let spec = RigSpec::Manifest(renamed);
+            assert!(spec.is_gltf(), "{name}");
+            let rig = spec.load().unwrap();
+            assert_eq!(
+                (rig.vertex_count(), rig.shape_count()),
+                (ben.vertex_count(), ben.shape_count()),
+                "{name}"
+            );
+        }
+        // A manifest stays a manifest.
+        let toml = dir.path().join("rig.toml");
+        std::fs::write(&toml, "name = \"x\"\n").unwrap();
+        assert!(!RigSpec::Manifest(toml).is_gltf());
+    }
 }
 
 /// `inspect` on a glTF file: its meshes with their vertex and morph target counts.
