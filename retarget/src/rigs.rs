@@ -76,35 +76,6 @@ fn starts_with_glb_magic(path: &std::path::Path) -> bool {
     std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut magic)).is_ok() && &magic == b"glTF"
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_glb_is_read_as_one_whatever_its_name() {
-        let dir = tempfile::tempdir().unwrap();
-        let ben = procedural::builtin("ben").unwrap().rig;
-        let glb = dir.path().join("ben.glb");
-        blendshape::gltf::write_glb(&ben, None, &glb).unwrap();
-        for name in ["avatar.vrm", "avatar.VRM", "head.bin", "head"] {
-            let renamed = dir.path().join(name);
-            std::fs::copy(&glb, &renamed).unwrap();
-            let spec = RigSpec::Manifest(renamed);
-            assert!(spec.is_gltf(), "{name}");
-            let rig = spec.load().unwrap();
-            assert_eq!(
-                (rig.vertex_count(), rig.shape_count()),
-                (ben.vertex_count(), ben.shape_count()),
-                "{name}"
-            );
-        }
-        // A manifest stays a manifest.
-        let toml = dir.path().join("rig.toml");
-        std::fs::write(&toml, "name = \"x\"\n").unwrap();
-        assert!(!RigSpec::Manifest(toml).is_gltf());
-    }
-}
-
 /// `inspect` on a glTF file: its meshes with their vertex and morph target counts.
 pub fn describe_gltf(path: &std::path::Path) -> Result<String> {
     let meshes =
@@ -188,4 +159,33 @@ pub fn describe(rig: &Rig) -> String {
         units,
         names.join(", ")
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_glb_is_read_as_one_whatever_its_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let ben = procedural::builtin("ben").unwrap().rig;
+        let glb = dir.path().join("ben.glb");
+        blendshape::gltf::write_glb(&ben, None, &glb).unwrap();
+        for name in ["avatar.vrm", "avatar.VRM", "head.bin", "head"] {
+            let renamed = dir.path().join(name);
+            std::fs::copy(&glb, &renamed).unwrap();
+            let spec = RigSpec::Manifest(renamed);
+            assert!(spec.is_gltf(), "{name}");
+            let rig = spec.load().unwrap();
+            assert_eq!(
+                (rig.vertex_count(), rig.shape_count()),
+                (ben.vertex_count(), ben.shape_count()),
+                "{name}"
+            );
+        }
+        // A manifest stays a manifest.
+        let toml = dir.path().join("rig.toml");
+        std::fs::write(&toml, "name = \"x\"\n").unwrap();
+        assert!(!RigSpec::Manifest(toml).is_gltf());
+    }
 }
