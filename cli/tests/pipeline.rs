@@ -332,17 +332,13 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let ours = overall.iter().find(|m| m["method"] == retarget::OURS.label()).expect("ours in the summary");
     let neutral = overall.iter().find(|m| m["method"] == retarget::eval::NEUTRAL.label()).unwrap();
     assert_eq!(neutral["mean_removed"].as_f64(), Some(0.0));
+    let ours_row = |take: &serde_json::Value| -> serde_json::Value {
+        let rows = take["scores"].as_array().unwrap();
+        rows.iter().find(|s| s["method"] == retarget::OURS.label()).unwrap().clone()
+    };
     let per_take: Vec<(String, f64)> = takes
         .iter()
-        .map(|t| {
-            let row = t["scores"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|s| s["method"] == retarget::OURS.label())
-                .unwrap();
-            (t["name"].as_str().unwrap().to_string(), row["removed"].as_f64().unwrap())
-        })
+        .map(|t| (t["name"].as_str().unwrap().to_string(), ours_row(t)["removed"].as_f64().unwrap()))
         .collect();
     let mean = per_take.iter().map(|(_, r)| r).sum::<f64>() / per_take.len() as f64;
     let worst = per_take.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
@@ -356,18 +352,8 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let part_shares: Vec<f64> = takes
         .iter()
         .flat_map(|t| {
-            let row = t["scores"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .find(|s| s["method"] == retarget::OURS.label())
-                .unwrap();
-            row["parts"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .filter_map(|p| p["figure"]["removed"].as_f64())
-                .collect::<Vec<_>>()
+            let parts = ours_row(t)["parts"].as_array().unwrap().clone();
+            parts.iter().filter_map(|p| p["figure"]["removed"].as_f64()).collect::<Vec<_>>()
         })
         .collect();
     assert!(!part_shares.is_empty());
