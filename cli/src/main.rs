@@ -534,6 +534,9 @@ fn run(args: Args) -> Result<()> {
                 }
             }
             preview.as_deref().map(retarget::preview_is_animated).transpose()?;
+            for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
+                retarget::check_output_is_writable(written)?;
+            }
             let (target_spec, target) = &setup.target;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             if let Some(p) = &profile {

@@ -209,6 +209,12 @@ fn outputs_never_replace_inputs() {
     let both = ["retarget", "--animation", s(&take), "--target", "builtin:ben", "--out", s(&gif)];
     fails_with(&run(&[&both[..], &["--preview", s(&gif)]].concat()), "--preview");
     assert!(!gif.exists(), "nothing was written");
+    // An output that cannot be written is found before the work, not after it.
+    let nowhere = dir.join("missing-folder/p.gif");
+    let csv = dir.join("o.csv");
+    let to_csv = ["retarget", "--animation", s(&take), "--target", "builtin:ben", "--out", s(&csv)];
+    fails_with(&run(&[&to_csv[..], &["--preview", s(&nowhere)]].concat()), "cannot write");
+    assert!(!csv.exists(), "nothing was written");
     // A take with a header and no frames is named, not retargeted (a preview of it panicked).
     let header_only = dir.join("header.csv");
     std::fs::write(&header_only, "Timecode,BlendShapeCount,JawOpen\n").unwrap();

@@ -80,7 +80,9 @@ pub use byname::{retarget_by_name, Retargeted};
 pub use demo::{demo, DemoOptions, DemoReport, NetworkFigures};
 pub use error::{Error, ErrorKind, Result, ResultExt};
 pub use eval::{Score, OURS};
-pub use output::{check_output_is_new, check_output_is_not_an_input, write_take, StagedFolder};
+pub use output::{
+    check_output_is_new, check_output_is_not_an_input, check_output_is_writable, write_take, StagedFolder,
+};
 pub use preview::{
     ffmpeg_available, preview_frames, preview_is_animated, render_rig, render_rig_with, strip,
     write_take_animation, write_take_animations, ANIMATED_PREVIEW_SIZE,

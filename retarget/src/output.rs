@@ -59,6 +59,20 @@ pub fn check_output_is_not_an_input(out: &std::path::Path, inputs: &[&std::path:
     Ok(())
 }
 
+/// Errors unless a file can be written at `out` (its folder exists and takes a new file),
+/// checked by creating and removing the temporary file a write would use: a command finds out
+/// before its work, not after it.
+pub fn check_output_is_writable(out: &std::path::Path) -> Result<()> {
+    match atomicfile::AtomicFile::create(out) {
+        // Dropped uncommitted: the temporary file is removed.
+        Ok(probe) => {
+            drop(probe);
+            Ok(())
+        }
+        Err(e) => fail!(Output, "cannot write {}: {e}", out.display()),
+    }
+}
+
 /// Errors when the output file `out` exists and `force` is not given: an existing result is
 /// replaced only when asked (and then atomically, as every writer here writes).
 pub fn check_output_is_new(out: &std::path::Path, force: bool) -> Result<()> {
