@@ -553,6 +553,7 @@ impl Bin {
     fn animation(
         &mut self,
         take: &Animation,
+        name: &str,
         targets: &[String],
         node: usize,
         path: &Path,
@@ -580,7 +581,7 @@ impl Bin {
         }));
         let output = self.accessors.len() - 1;
         Ok(json!({
-            "name": "retargeted",
+            "name": name,
             "samplers": [{ "input": input, "output": output, "interpolation": "LINEAR" }],
             "channels": [{ "sampler": 0, "target": { "node": node, "path": "weights" } }]
         }))
@@ -702,7 +703,7 @@ pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(),
         "meshes": [mesh],
     });
     if let Some(take) = take {
-        let animation = bin.animation(take, &names, 0, path)?;
+        let animation = bin.animation(take, "retargeted", &names, 0, path)?;
         document["animations"] = json!([animation]);
     }
     document["accessors"] = json!(bin.accessors);
@@ -711,10 +712,11 @@ pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(),
     write(path, &glb_bytes(&document, &bin.bytes))
 }
 
-/// Writes to `out` the GLB `original` with `take` added as a morph-weight animation of mesh
-/// `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
-/// everything else in the file is kept as it was. The file must be a GLB whose buffer 0 is its
-/// binary chunk (what Blender and most exporters write).
+/// Writes to `out` the GLB `original` with `take` added as a morph-weight animation `name` of
+/// mesh `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
+/// everything else in the file is kept as it was, except an animation of the same name, which
+/// the new one replaces (retargeting a take again into a character that has it). The file must be
+/// a GLB whose buffer 0 is its binary chunk (what Blender and most exporters write).
 ///
 /// With `rotation_nodes`, the take's head and eye angles (radians; Live Link's `HeadYaw` …
 /// `RightEyeRoll`) turn the named nodes: each frame's rotation is the node's rest rotation times
@@ -723,6 +725,7 @@ pub fn add_animation_to_glb(
     original: &Path,
     mesh_name_wanted: Option<&str>,
     take: &Animation,
+    name: &str,
     rotation_nodes: &crate::RotationNodes,
     out: &Path,
 ) -> Result<(), LoadError> {
@@ -760,7 +763,7 @@ pub fn add_animation_to_glb(
     let mut bin = Bin { bytes: glb.bin.map(|b| b.to_vec()).unwrap_or_default(), ..Bin::default() };
     let first_view = json["bufferViews"].as_array().map_or(0, Vec::len);
     let first_accessor = json["accessors"].as_array().map_or(0, Vec::len);
-    let mut animation = bin.animation(take, &targets, nodes[0], original)?;
+    let mut animation = bin.animation(take, name, &targets, nodes[0], original)?;
     let sampler = animation["channels"][0]["sampler"].clone();
     let mut channels: Vec<Value> = nodes
         .iter()
@@ -831,6 +834,10 @@ pub fn add_animation_to_glb(
     };
     push(&mut json, "bufferViews", bin.views);
     push(&mut json, "accessors", bin.accessors);
+    // The animation it replaces leaves its accessors behind, unused (valid glTF).
+    if let Some(animations) = json["animations"].as_array_mut() {
+        animations.retain(|a| a["name"].as_str() != Some(name));
+    }
     push(&mut json, "animations", vec![animation]);
     if !json["buffers"].is_array() || json["buffers"].as_array().is_some_and(Vec::is_empty) {
         json["buffers"] = json!([{}]);

@@ -146,7 +146,7 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     let out = dir.join("character-take.glb");
     let mut scaled = take.clone();
     scaled = scaled.with_values(scaled.values().iter().map(|v| v * 0.5).collect()).unwrap();
-    add_animation_to_glb(&character, None, &scaled, &Default::default(), &out).unwrap();
+    add_animation_to_glb(&character, None, &scaled, "take", &Default::default(), &out).unwrap();
     let (json, bin) = chunks(&out);
     for key in ["materials", "nodes", "scenes", "meshes", "asset"] {
         assert_eq!(json[key], original[key], "{key} kept");
@@ -162,6 +162,26 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     let moved = load_gltf(&out, Some("ben")).unwrap();
     let d = moved.neutral()[0][1] - load_gltf(&path, None).unwrap().neutral()[0][1];
     assert!((d - 1.5).abs() < 1e-5, "translated by {d}");
+    // Into its own output again: another take adds a second animation, named after it; the same
+    // take's name again replaces that one instead of adding a namesake.
+    let twice = dir.join("character-two.glb");
+    add_animation_to_glb(&out, None, &take, "other", &Default::default(), &twice).unwrap();
+    let again = dir.join("character-again.glb");
+    add_animation_to_glb(&twice, None, &take, "take", &Default::default(), &again).unwrap();
+    let names = |path: &Path| -> Vec<String> {
+        let (json, _) = chunks(path);
+        json["animations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["name"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(names(&twice), ["take", "other"]);
+    assert_eq!(names(&again), ["other", "take"]);
+    let (json, bin) = chunks(&again);
+    let output = json["animations"][1]["samplers"][0]["output"].as_u64().unwrap() as usize;
+    assert_eq!(&floats(&bin, &json, output)[..k], take.frame(0), "the new take, not the replaced one");
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -192,7 +212,7 @@ fn head_and_eye_angles_turn_the_nodes_a_profile_names() {
     let take = Animation::new(names, 30.0, values).unwrap();
     let nodes = blendshape::RotationNodes { head: Some("Head".into()), ..Default::default() };
     let out = dir.join("turned.glb");
-    add_animation_to_glb(&character, None, &take, &nodes, &out).unwrap();
+    add_animation_to_glb(&character, None, &take, "take", &nodes, &out).unwrap();
     let (json, bin) = chunks(&out);
     let animation = &json["animations"][0];
     let channel =
@@ -217,7 +237,7 @@ fn head_and_eye_angles_turn_the_nodes_a_profile_names() {
     }
     // A node the file lacks, or a take without the angles, is named.
     let missing = blendshape::RotationNodes { left_eye: Some("EyeL".into()), ..Default::default() };
-    let e = add_animation_to_glb(&character, None, &take, &missing, &out).unwrap_err().to_string();
+    let e = add_animation_to_glb(&character, None, &take, "take", &missing, &out).unwrap_err().to_string();
     assert!(e.contains("EyeL") && e.contains("nodes: Head"), "{e}");
     let still = Animation::new(
         ben.rig.shape_names().map(str::to_string).collect(),
@@ -225,7 +245,7 @@ fn head_and_eye_angles_turn_the_nodes_a_profile_names() {
         vec![0.0; ben.rig.shape_count()],
     )
     .unwrap();
-    let e = add_animation_to_glb(&character, None, &still, &nodes, &out).unwrap_err().to_string();
+    let e = add_animation_to_glb(&character, None, &still, "take", &nodes, &out).unwrap_err().to_string();
     assert!(e.contains("HeadYaw"), "{e}");
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -363,14 +383,14 @@ fn the_khronos_validator_finds_no_error_in_what_we_write() {
     let animated = dir.join("ben-take.glb");
     write_glb(&ben.rig, Some(&take), &animated).unwrap();
     let joined = dir.join("ben-joined.glb");
-    add_animation_to_glb(&files[1], None, &take, &Default::default(), &joined).unwrap();
+    add_animation_to_glb(&files[1], None, &take, "take", &Default::default(), &joined).unwrap();
     // With the head's angles turning the node (rotation keys beside the weights).
     let angles: Vec<f32> = (0..8).flat_map(|f| [0.05 * f as f32, -0.02 * f as f32, 0.01]).collect();
     let angles =
         take.with_channels(["HeadYaw", "HeadPitch", "HeadRoll"].map(String::from).to_vec(), angles).unwrap();
     let turned = dir.join("ben-turned.glb");
     let nodes = blendshape::RotationNodes { head: Some("ben".into()), ..Default::default() };
-    add_animation_to_glb(&files[1], None, &take.appended(&angles).unwrap(), &nodes, &turned).unwrap();
+    add_animation_to_glb(&files[1], None, &take.appended(&angles).unwrap(), "take", &nodes, &turned).unwrap();
     files.extend([animated, joined, turned]);
     let (modules, script) = validator();
     let run = std::process::Command::new("node")

@@ -595,7 +595,14 @@ fn run(args: Args) -> Result<()> {
                 }
             };
             let nodes = profile.map(|p| p.nodes).unwrap_or_default();
-            retarget::write_take(&output, target_spec, target, &nodes, &out)?;
+            retarget::write_take(
+                &output,
+                &retarget::take_name_of(&animation),
+                target_spec,
+                target,
+                &nodes,
+                &out,
+            )?;
             println!(
                 "wrote {} frames to {} ({:.0} frames/s {}){shown}",
                 output.frame_count(),

@@ -27,7 +27,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     print!("{}", mapped.report);
     let result = nets.run(&mapped.on_rig)?;
     let animation = mapped.on_rig.with_rotations(&result.animation)?;
-    retarget::write_take(&animation, &target_spec, &target, &Default::default(), Path::new(out))?;
+    let name = retarget::take_name_of(Path::new(take));
+    retarget::write_take(&animation, &name, &target_spec, &target, &Default::default(), Path::new(out))?;
     println!(
         "{} frames onto {} at {:.0} frames/s: {out}",
         animation.frame_count(),

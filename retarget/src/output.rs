@@ -6,14 +6,22 @@ use crate::{Error, Result, RigSpec};
 use blendshape::{Animation, Rig};
 use std::path::PathBuf;
 
+/// The name a take read from `path` goes by in the files it is written into (a GLB's animation
+/// name): the file's name without its extension, `take` when there is none.
+pub fn take_name_of(path: &std::path::Path) -> String {
+    path.file_stem().map_or_else(|| "take".to_string(), |s| s.to_string_lossy().into_owned())
+}
+
 /// Writes a take on `target` to `out`: Live Link CSV or JSON by extension, or a `.glb` with the
-/// take as a morph-weight animation — added to the target's own GLB (everything else in it kept)
-/// when the target is one, else the target rig written whole.
+/// take as a morph-weight animation named `take_name` — added to a copy of the target's own GLB
+/// (everything else in it kept; an animation of that name replaced) when the target is one (a
+/// `.vrm` too), else the target rig written whole.
 ///
 /// `nodes` (a profile's `[nodes]`) names the GLB's nodes that the take's head and eye angles
 /// turn; they need a `.glb` target (a rig written whole has no such nodes).
 pub fn write_take(
     take: &Animation,
+    take_name: &str,
     target: &RigSpec,
     rig: &Rig,
     nodes: &blendshape::RotationNodes,
@@ -21,8 +29,8 @@ pub fn write_take(
 ) -> Result<()> {
     let glb = out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("glb"));
     match target.path() {
-        Some(original) if glb && original.extension().is_some_and(|e| e.eq_ignore_ascii_case("glb")) => {
-            blendshape::gltf::add_animation_to_glb(original, None, take, nodes, out)?
+        Some(original) if glb && crate::rigs::is_glb(original) => {
+            blendshape::gltf::add_animation_to_glb(original, None, take, take_name, nodes, out)?
         }
         _ if glb && !nodes.named().is_empty() => {
             fail!(Settings, "the profile's [nodes] name nodes of a .glb target; {} is not one", rig.name())

@@ -331,7 +331,7 @@ fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
     let nets = bundle.retargeter(Pair { source: &source_rig, target: &target_rig }, Default::default())?;
     let result = nets.run(&take.on_rig)?.animation;
     let animated = dir.join("character-take.glb");
-    retarget::write_take(&result, &target, &target_rig, &Default::default(), &animated)?;
+    retarget::write_take(&result, "dao", &target, &target_rig, &Default::default(), &animated)?;
     write_expected(&result, &dir.join("character-take.json"))?;
     run_blender_check(dir, &["character"])?;
     let modules = root().join("target/gltf-validator/node_modules");
