@@ -241,6 +241,18 @@ fn part_markdown(ev: &Evaluation) -> String {
         }
         md.push('\n');
     }
+    md.push_str("\nMean absolute weight error over each part's shapes:\n\n| method |");
+    for (kind, _) in first {
+        md.push_str(&format!(" {kind} |"));
+    }
+    md.push_str(&format!("\n|---|{}\n", "---|".repeat(first.len())));
+    for s in &ev.scores {
+        md.push_str(&format!("| {} |", s.method));
+        for p in &s.parts {
+            md.push_str(&format!(" {:.4} |", p.weight_mae));
+        }
+        md.push('\n');
+    }
     md
 }
 
