@@ -490,6 +490,7 @@ fn run(args: Args) -> Result<()> {
             let names: Vec<&str> = rig.shape_names().collect();
             let map = ChannelMap::by_name(take.channels(), &names);
             print!("{}", map.report);
+            retarget::require_name_match(&map.report, &animation, &rig)?;
             let policy = match policy {
                 Policy::Clamp => WeightPolicy::Clamp,
                 Policy::Reject => WeightPolicy::Reject,

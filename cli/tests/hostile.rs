@@ -391,3 +391,30 @@ fn endless_configs_huge_takes_and_overflowing_epochs_are_named() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn a_take_that_matches_no_target_name_is_refused_not_written_as_zeros() {
+    let dir = temp_dir("nonames");
+    let take = dir.join("take.csv");
+    succeeds(&run(&["sample", "--rig", "builtin:ada", "--frames", "5", "--out", s(&take)]));
+    // A character whose file names none of its morph targets reads them as `target_N`.
+    let ben = blendshape::procedural::builtin("ben").unwrap().rig;
+    let shapes = ben
+        .shapes()
+        .iter()
+        .enumerate()
+        .map(|(i, shape)| blendshape::Shape { name: format!("target_{i}"), delta: shape.delta.clone() })
+        .collect();
+    let unnamed =
+        blendshape::Rig::new("unnamed", ben.neutral().to_vec(), ben.triangles().to_vec(), shapes).unwrap();
+    let glb = dir.join("unnamed.glb");
+    blendshape::gltf::write_glb(&unnamed, None, &glb).unwrap();
+    let out = dir.join("out.csv");
+    fails_with(
+        &run(&["retarget", "--animation", s(&take), "--target", s(&glb), "--out", s(&out)]),
+        "matches a shape of the rig unnamed by name (target_0",
+    );
+    fails_with(&run(&["map", "--animation", s(&take), "--rig", s(&glb), "--out", s(&out)]), "take.csv");
+    assert!(!out.exists(), "nothing was written");
+    let _ = std::fs::remove_dir_all(dir);
+}

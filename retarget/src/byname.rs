@@ -36,6 +36,9 @@ pub fn retarget_by_name(
     let started = std::time::Instant::now();
     let by_name = NameMatching::new(target);
     let report = by_name.map(take.channels()).report;
+    if report.matched.is_empty() {
+        fail!("{}", crate::take::nothing_matches(target));
+    }
     let mut animation = by_name.map_take(take)?;
     if let Some(profile) = profile {
         animation = profile.apply(&animation)?;

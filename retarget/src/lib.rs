@@ -89,7 +89,7 @@ pub use preview::{
     write_take_animation, write_take_animations, ANIMATED_PREVIEW_SIZE,
 };
 pub use rigs::{describe, describe_gltf, is_gltf_path, parse_weights, RigSpec};
-pub use take::{read_take, MappedTake, SourceTake};
+pub use take::{read_take, require_name_match, MappedTake, SourceTake};
 
 /// One value for each side of a retargeting: the source (where takes come from) and the target
 /// (what they are played on).

@@ -131,13 +131,28 @@ impl MappedTake {
     /// Errors unless some channel of the take (read from `path`) drives a shape of `rig`: a
     /// take on nothing of the rig has nothing to evaluate or learn from.
     pub fn require_match(&self, path: &Path, rig: &Rig) -> Result<()> {
-        if self.report.matched.is_empty() {
-            fail!(
-                "{}: none of its channels matches a shape of the rig {}: nothing to evaluate",
-                path.display(),
-                rig.name()
-            );
-        }
-        Ok(())
+        require_name_match(&self.report, path, rig)
     }
+}
+
+/// Errors unless name matching found some shape of `rig` for a channel of the take read from
+/// `path`: a take that drives nothing would be written or scored as a face that does not move.
+/// The error shows a few of the rig's names (a file that names none of its targets reads as
+/// `target_0`, `target_1`, …).
+pub fn require_name_match(report: &blendshape::MatchReport, path: &Path, rig: &Rig) -> Result<()> {
+    if report.matched.is_empty() {
+        fail!("{}: {}", path.display(), nothing_matches(rig));
+    }
+    Ok(())
+}
+
+/// "none of the take's channels matches a shape of RIG by name (its first names): …".
+pub(crate) fn nothing_matches(rig: &Rig) -> String {
+    let names: Vec<&str> = rig.shape_names().take(4).collect();
+    format!(
+        "none of the take's channels matches a shape of the rig {} by name ({}{}): the result would not move",
+        rig.name(),
+        names.join(", "),
+        if rig.shape_count() > names.len() { ", …" } else { "" }
+    )
 }
