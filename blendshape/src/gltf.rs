@@ -348,6 +348,17 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
             .get(&gltf::Semantic::Positions)
             .ok_or_else(|| err(path, format!("{at}: no POSITION")))?;
         check_accessor(path, &doc, &positions, &format!("{at}, POSITION"), VEC3_F32)?;
+        // The mesh's size is read from its positions: they must be stored, so a file cannot
+        // declare millions of vertices it does not hold (its morph targets' counts follow it).
+        if positions.view().is_none() {
+            return Err(err(
+                path,
+                format!(
+                    "{at}: POSITION accessor {} has no bufferView: a mesh's positions must be stored",
+                    positions.index()
+                ),
+            ));
+        }
         let reader = primitive.reader(buffers);
         let base = neutral.len();
         let read: Vec<[f32; 3]> = reader

@@ -334,6 +334,17 @@ fn bad_files_name_the_file_mesh_and_accessor() {
     );
     let m = broken("number-names", &|j, _| j["meshes"][0]["extras"]["targetNames"][0] = json!(7));
     assert!(m.contains("not a list of names"), "{m}");
+    // Positions with no bufferView (sparse values over zeros) are refused: the mesh's size
+    // would be a count the file does not hold.
+    let position = json["meshes"][0]["primitives"][0]["attributes"]["POSITION"].as_u64().unwrap() as usize;
+    let m = broken("unstored-positions", &|j, _| {
+        let accessor = j["accessors"][position].as_object_mut().unwrap();
+        accessor.remove("bufferView");
+        let mut values = sparse["sparse"].clone();
+        values["count"] = json!(1);
+        accessor.insert("sparse".into(), values);
+    });
+    assert!(m.contains("must be stored"), "{m}");
     let m = broken("truncated", &|_, b| b.truncate(64));
     assert!(m.contains("buffer 0") || m.contains("truncated"), "{m}");
     assert!(load_gltf(&good, Some("nobody")).unwrap_err().to_string().contains("meshes: ben"));
