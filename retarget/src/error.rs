@@ -63,8 +63,9 @@ pub enum Error {
     /// An image metric on bad images.
     #[error(transparent)]
     Metric(#[from] metrics::MetricError),
-    /// JSON that we write could not be encoded.
-    #[error("encoding JSON: {0}")]
+    /// JSON that does not read as what it should be (or, rarely, a value that cannot be
+    /// written as JSON): serde's message names the line and column.
+    #[error("JSON: {0}")]
     Json(#[from] serde_json::Error),
     /// What was being done when the cause (its source) happened.
     #[error("{context}")]
