@@ -63,9 +63,19 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     if let Some(t) = &ev.truth {
         meshes.push(("target-ground-truth".into(), target, t.frame(busiest)));
     }
+    let mut written = Vec::new();
     for (label, rig, weights) in meshes {
         let path = keep(mesh_dir.join(format!("{label}-frame{busiest:04}.obj")));
         blendshape::obj::write_obj(&path, &rig.evaluate(weights)?, rig.triangles(), rig.uvs())?;
+        written.push(path);
+    }
+    // A report written again into its folder (the demo's) on another take has another busiest
+    // frame: the meshes of the earlier one would be left beside these as if they were its.
+    for entry in std::fs::read_dir(&mesh_dir).with_context(|| format!("reading {}", mesh_dir.display()))? {
+        let path = entry.with_context(|| format!("reading {}", mesh_dir.display()))?.path();
+        if path.extension().is_some_and(|e| e == "obj") && !written.contains(&path) {
+            std::fs::remove_file(&path).with_context(|| format!("removing the stale {}", path.display()))?;
+        }
     }
     raster::write_png(
         &strip(&ev.preview_renders),

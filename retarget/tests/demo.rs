@@ -136,6 +136,30 @@ fn eval_without_ground_truth_or_networks_still_previews_and_reports() {
     let preview = image::open(out.join("preview.png")).unwrap();
     assert_eq!(preview.height(), 2 * 96); // source, name matching
     assert!(!out.join("error-maps.png").exists());
+    // Written again into the same folder on another take (another busiest frame): only that
+    // take's meshes are left.
+    let meshes = |dir: &std::path::Path| -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir.join("meshes"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    let first = meshes(&out);
+    let other = SourceTake::on_rig(space.sample_animation(16, 30.0, Default::default(), 8).unwrap(), &source)
+        .unwrap();
+    let spec = EvalSpec::new("ada → cleo", &source, &target, &other, &space);
+    let second = retarget::report::write(&spec, &evaluate(&spec).unwrap(), &out, "").unwrap();
+    let mut expected: Vec<String> = second
+        .files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "obj"))
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    expected.sort();
+    assert_ne!(first, expected, "the takes' busiest frames differ");
+    assert_eq!(meshes(&out), expected);
     // An animation on the wrong channels makes no take of the rig, with both counts; a take on
     // another rig is refused by the evaluation.
     let wrong = Animation::new(vec!["a".into()], 30.0, vec![0.5]).unwrap();
