@@ -146,11 +146,11 @@ pub fn require_name_match(report: &blendshape::MatchReport, path: &Path, rig: &R
     Ok(())
 }
 
-/// "none of the take's channels matches a shape of RIG by name (its first names): …".
+/// "none of its channels matches a shape of the rig RIG by name (its first names): …".
 pub(crate) fn nothing_matches(rig: &Rig) -> String {
     let names: Vec<&str> = rig.shape_names().take(4).collect();
     format!(
-        "none of the take's channels matches a shape of the rig {} by name ({}{}): the result would not move",
+        "none of its channels matches a shape of the rig {} by name ({}{}): the result would not move",
         rig.name(),
         names.join(", "),
         if rig.shape_count() > names.len() { ", …" } else { "" }
