@@ -68,4 +68,4 @@ pub use profile::{ChannelCalibration, Profile, RotationNodes};
 pub use rbf::RbfMap;
 pub use rig::{Delta, Rig, Shape, Units, Uvs, WeightPolicy};
 pub use sampling::{AnimationStyle, ExpressionSpace};
-pub use temporal::{OneEuro, Smoothing};
+pub use temporal::{OneEuro, Smoothing, StreamSmoother};

@@ -47,20 +47,29 @@ impl OneEuro {
     }
 
     /// Filters `samples` (one channel, in frame order, `rate_hz` frames per second) in place,
-    /// causally: each output depends on that frame and the ones before it, as it would live.
+    /// causally: each output depends on that frame and the ones before it, as it would live
+    /// (the same as feeding them one at a time to [`OneEuro::step`]).
     pub fn filter(&self, samples: &mut [f32], rate_hz: f64) {
         let period = 1.0 / rate_hz;
-        let Some(&first) = samples.first() else { return };
-        let (mut previous, mut speed) = (first as f64, 0.0f64);
-        let derivative_alpha = Self::alpha(self.derivative_cutoff_hz, period);
-        for sample in samples.iter_mut().skip(1) {
-            let x = *sample as f64;
-            let raw_speed = (x - previous) / period;
-            speed += derivative_alpha * (raw_speed - speed);
-            let cutoff = self.min_cutoff_hz + self.beta * speed.abs();
-            previous += Self::alpha(cutoff, period) * (x - previous);
-            *sample = previous as f32;
+        let mut state = OneEuroState::default();
+        for sample in samples.iter_mut() {
+            *sample = self.step(&mut state, *sample, period);
         }
+    }
+
+    /// One sample of a causal filter fed a sample at a time (a live stream), `period_s` after
+    /// the one before; returns the filtered value. The first sample passes unchanged.
+    pub fn step(&self, state: &mut OneEuroState, sample: f32, period_s: f64) -> f32 {
+        let x = sample as f64;
+        let Some((previous, speed)) = state.last.as_mut() else {
+            state.last = Some((x, 0.0));
+            return sample;
+        };
+        let raw_speed = (x - *previous) / period_s;
+        *speed += Self::alpha(self.derivative_cutoff_hz, period_s) * (raw_speed - *speed);
+        let cutoff = self.min_cutoff_hz + self.beta * speed.abs();
+        *previous += Self::alpha(cutoff, period_s) * (x - *previous);
+        *previous as f32
     }
 
     /// Filters `samples` in place without lag, for a recorded take: the mean of a forward pass
@@ -89,6 +98,35 @@ impl OneEuro {
             return Err(AnimationError::Invalid(format!("One-Euro beta must be ≥ 0, got {}", self.beta)));
         }
         Ok(())
+    }
+}
+
+/// One channel's memory of a causal [`OneEuro`] filter ([`OneEuro::step`]): the last filtered
+/// value and speed; empty before the first sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct OneEuroState {
+    last: Option<(f64, f64)>,
+}
+
+/// A causal [`Smoothing`] run one frame at a time over every channel of a stream (live
+/// retargeting): the same numbers [`Smoothing::apply`] gives the whole take.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamSmoother {
+    filter: Option<OneEuro>,
+    states: Vec<OneEuroState>,
+}
+
+impl StreamSmoother {
+    /// Filters one frame (every channel, in a fixed order) in place, `period_s` after the frame
+    /// before.
+    pub fn push(&mut self, frame: &mut [f32], period_s: f64) {
+        let Some(filter) = self.filter else { return };
+        if self.states.len() != frame.len() {
+            self.states = vec![OneEuroState::default(); frame.len()];
+        }
+        for (value, state) in frame.iter_mut().zip(&mut self.states) {
+            *value = filter.step(state, *value, period_s);
+        }
     }
 }
 
@@ -136,6 +174,26 @@ impl Smoothing {
             }
         }
         animation.with_values(values)
+    }
+
+    /// This smoothing run live, one frame at a time ([`StreamSmoother::push`]); errors for the
+    /// two-way filter, which needs the frames after each one.
+    pub fn stream(&self) -> Result<StreamSmoother, AnimationError> {
+        let filter = match self {
+            Smoothing::Off => None,
+            Smoothing::OneEuro(filter) => {
+                filter.check()?;
+                Some(*filter)
+            }
+            Smoothing::OneEuroTwoWay(_) => {
+                return Err(AnimationError::Invalid(
+                    "the two-way filter needs the frames after each one and cannot run live: \
+                     use `causal[,min-cutoff=HZ,beta=B,d-cutoff=HZ]` or `off`"
+                        .into(),
+                ))
+            }
+        };
+        Ok(StreamSmoother { filter, states: Vec::new() })
     }
 }
 
@@ -418,5 +476,66 @@ mod tests {
         let held = Animation::new(vec!["a".into()], 60.0, held).unwrap();
         let calmed = Smoothing::DEFAULT.apply(&held).unwrap();
         assert!(jitter(calmed.values(), 1) < 0.25 * jitter(held.values(), 1));
+    }
+
+    /// Casiez et al.'s filter as the paper writes it, on one channel: the reference the
+    /// take-at-once and frame-at-a-time paths are checked against.
+    fn one_euro_by_the_paper(filter: &OneEuro, x: &[f32], rate: f64) -> Vec<f32> {
+        let te = 1.0 / rate;
+        let smoothing = |cutoff: f64| {
+            let r = 2.0 * PI * cutoff * te;
+            r / (r + 1.0)
+        };
+        let mut out = vec![x[0]];
+        let (mut x_hat, mut dx_hat) = (x[0] as f64, 0.0);
+        for &sample in &x[1..] {
+            let dx = (sample as f64 - x_hat) * rate;
+            dx_hat = dx_hat + smoothing(filter.derivative_cutoff_hz) * (dx - dx_hat);
+            let cutoff = filter.min_cutoff_hz + filter.beta * dx_hat.abs();
+            x_hat = x_hat + smoothing(cutoff) * (sample as f64 - x_hat);
+            out.push(x_hat as f32);
+        }
+        out
+    }
+
+    #[test]
+    fn the_causal_filter_take_at_once_and_frame_by_frame_is_the_papers() {
+        let (frames, channels) = (240, 3);
+        let values: Vec<f32> = (0..frames * channels)
+            .map(|i| {
+                let (f, c) = ((i / channels) as f64, i % channels);
+                let step = if f > 100.0 { 0.8 } else { 0.1 };
+                (step + 0.05 * ((f * 1.7 + c as f64).sin()) + 0.02 * ((f * 13.1).cos())) as f32
+            })
+            .collect();
+        let take = Animation::new(vec!["a".into(), "b".into(), "c".into()], 60.0, values.clone()).unwrap();
+        let smoothing = Smoothing::OneEuro(OneEuro::DEFAULT);
+        let at_once = smoothing.apply(&take).unwrap();
+        let mut stream = smoothing.stream().unwrap();
+        let mut by_frame = Vec::new();
+        for f in 0..frames {
+            let mut frame = take.frame(f).to_vec();
+            stream.push(&mut frame, 1.0 / 60.0);
+            by_frame.extend(frame);
+        }
+        assert_eq!(by_frame, at_once.values(), "frame by frame must be the take at once, exactly");
+        let mut compared = 0;
+        for c in 0..channels {
+            let channel: Vec<f32> = (0..frames).map(|f| values[f * channels + c]).collect();
+            let reference = one_euro_by_the_paper(&OneEuro::DEFAULT, &channel, 60.0);
+            for (f, want) in reference.iter().enumerate() {
+                let got = at_once.frame(f)[c];
+                assert!((got - want).abs() < 1e-6, "channel {c} frame {f}: {got} vs {want}");
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, frames * channels);
+        // The filter did something: the step at frame 100 is followed with a lag.
+        assert!((at_once.frame(101)[0] - values[101 * channels]).abs() > 0.01);
+        assert!(Smoothing::DEFAULT.stream().unwrap_err().to_string().contains("cannot run live"));
+        let mut off = Smoothing::Off.stream().unwrap();
+        let mut frame = vec![0.3, 0.7];
+        off.push(&mut frame, 1.0 / 60.0);
+        assert_eq!(frame, [0.3, 0.7]);
     }
 }

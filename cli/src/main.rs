@@ -11,6 +11,7 @@ use std::path::PathBuf;
 
 mod args;
 mod config;
+mod live;
 mod setup;
 
 use args::{Args, Command, FitPatch, Policy, Train};
@@ -612,6 +613,30 @@ fn run(args: Args) -> Result<()> {
                 speed.1
             );
         }
+        Command::Live {
+            model,
+            target,
+            listen,
+            listen_vmc,
+            send_livelink,
+            subject,
+            send_vmc,
+            record,
+            smooth,
+            profile,
+        } => live::run(live::LiveArgs {
+            model,
+            target,
+            listen,
+            listen_vmc,
+            send_livelink,
+            subject,
+            send_vmc,
+            record,
+            smooth,
+            profile,
+            force,
+        })?,
         Command::Export { rig, animation, fps, out, .. } if out.extension().is_some_and(|e| e == "glb") => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
             retarget::check_output_is_not_an_input(&out, &inputs)?;

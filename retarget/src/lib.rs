@@ -23,6 +23,8 @@
 //! - [`eval::evaluate`] → [`eval::Evaluation`], a plain value (ground truth, every method's
 //!   scores, cycle consistency, the BPNet ablation and bound), [`report::write`] its folder of
 //!   Markdown, figures and animations; [`suite`]: the same over a suite of takes.
+//! - [`stream::LiveRetargeter`]: one frame at a time, causally, for the live loop of the
+//!   [`live`] crate.
 //! - [`read_take`], [`retarget_by_name`] (with previews); [`demo()`]: the end-to-end job on
 //!   built-in rigs.
 //! - [`Error`]: every failure, by kind ([`Error::Mismatch`] for networks used with the wrong
@@ -71,6 +73,7 @@ pub mod render_loss;
 pub mod report;
 pub mod retargeter;
 mod rigs;
+pub mod stream;
 pub mod suite;
 mod take;
 pub mod train;

@@ -65,6 +65,8 @@ pub struct NetworkRetargeter<'a> {
     /// The source's box of the same region, the patch branch's source view (with
     /// `target_patch_view`): where the cycle is also scored at the patch's resolution.
     source_patch_view: Option<RigView<'a>>,
+    /// [`Self::neutral_weights`], computed once (it renders and runs both networks).
+    neutral: std::sync::OnceLock<Vec<f32>>,
 }
 
 /// How a [`NetworkRetargeter`] post-processes BPNet's weights, after neutral calibration.
@@ -191,6 +193,7 @@ impl<'a> NetworkRetargeter<'a> {
             target_view,
             target_patch_view,
             source_patch_view,
+            neutral: std::sync::OnceLock::new(),
         })
     }
 
@@ -545,7 +548,11 @@ impl NetworkRetargeter<'_> {
     /// The chain's target weights for the source's neutral frame (all weights 0): what
     /// [`Self::retarget`] calibrates against, so that the source's neutral maps to the target's.
     pub fn neutral_weights(&self) -> Result<Vec<f32>> {
-        Ok(self.neutral_check()?.ours_weights)
+        if let Some(neutral) = self.neutral.get() {
+            return Ok(neutral.clone());
+        }
+        let neutral = self.neutral_check()?.ours_weights;
+        Ok(self.neutral.get_or_init(|| neutral).clone())
     }
 
     /// [`NeutralCheck`] of these networks.

@@ -15,6 +15,11 @@
 //!   one run, then a table of medians and ratios against the faster PyTorch run (also written to
 //!   `target/xtask/bench-reenact.md`). Uses the `fixtures` venv (it pins torch).
 //!
+//! - `bench-live --model DIR [--minutes N]`: `faceretarget live` fed the recorded Live Link
+//!   Face packets at 60 fps over loopback, then an N-minute stream (default 10): latency p50 /
+//!   p99 / max from arrival to send, frames back, CPU share, memory after a minute and at the
+//!   end (`bench_live.rs`; also written to `target/xtask/bench-live.md`).
+//!
 //! - `blender`: Blender (Debian's `blender`) as a client of our GLBs (`xtask/blender_check.py`):
 //!   it imports them with our shape key names and their animation's keys equal to the take's to
 //!   1e-4, and a GLB Blender exports from one reads back into a rig whose `V(w)` equals ours to
@@ -30,6 +35,7 @@
 //!
 //! Tests read the committed fixtures and goldens and never run Python.
 
+mod bench_live;
 mod golden;
 
 use anyhow::{bail, Context, Result};
@@ -365,8 +371,9 @@ fn main() -> Result<()> {
         Some("fixtures") => fixtures(),
         Some("golden") => golden(),
         Some("bench-reenact") => bench_reenact(),
+        Some("bench-live") => bench_live::bench_live(&root()),
         Some("fuzz") => fuzz(),
         Some("blender") => blender(),
-        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact|fuzz [--minutes N]|blender"),
+        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact|bench-live --model DIR [--minutes N]|fuzz [--minutes N]|blender"),
     }
 }

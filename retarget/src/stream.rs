@@ -1,0 +1,108 @@
+//! Retargeting one frame at a time, causally, for `faceretarget live`: [`LiveRetargeter`] is
+//! the [`::live::FrameHandler`] the live loop runs per received frame.
+//!
+//! A frame goes the way a recorded take goes through [`NetworkRetargeter::run`] — onto the
+//! source rig by channel names, rendered, translated, read by BPNet, neutral-calibrated — then
+//! through a causal filter ([`Smoothing::stream`], one per subject) and the profile's channel
+//! calibrations: the same numbers `retarget --smooth causal…` gives the whole take.
+//! Without networks, a frame is matched onto the target by names, as `retarget --target` does.
+
+use crate::error::fail;
+use crate::method::NameMatching;
+use crate::retargeter::NetworkRetargeter;
+use crate::{Result, SourceTake};
+use ::live::InputFrame;
+use blendshape::{Animation, Profile, Rig, Smoothing, StreamSmoother};
+
+/// What turns a source frame into target weights.
+enum Chain<'a> {
+    /// ReenactNet + BPNet between two rigs.
+    Networks(Box<NetworkRetargeter<'a>>),
+    /// The target's shapes by the channels' names.
+    ByName(&'a Rig),
+}
+
+/// Retargets frames as they arrive, keeping each subject's filter apart.
+pub struct LiveRetargeter<'a> {
+    chain: Chain<'a>,
+    target_channels: Vec<String>,
+    profile: Profile,
+    smoothing: Smoothing,
+    /// One causal filter per subject, made at its first frame.
+    smoothers: Vec<StreamSmoother>,
+}
+
+impl<'a> LiveRetargeter<'a> {
+    /// Through trained networks (their profile applies; their own smoothing is replaced by
+    /// `smoothing`, which must be causal or off).
+    pub fn networks(nets: NetworkRetargeter<'a>, smoothing: Smoothing) -> Result<Self> {
+        smoothing.stream()?;
+        let profile = nets.options().profile.clone();
+        let options =
+            crate::retargeter::RetargetOptions { smoothing: Smoothing::Off, profile: profile.clone() };
+        let nets = nets.with_options(options)?;
+        // The neutral calibration renders and runs both networks once: before the first frame.
+        nets.neutral_weights()?;
+        let target_channels = nets.target.shape_names().map(str::to_string).collect();
+        Ok(LiveRetargeter {
+            chain: Chain::Networks(Box::new(nets)),
+            target_channels,
+            profile,
+            smoothing,
+            smoothers: Vec::new(),
+        })
+    }
+
+    /// By channel names onto `target`, through `profile`, unfiltered (as `retarget --target`).
+    pub fn by_name(target: &'a Rig, profile: Profile) -> Result<Self> {
+        profile.check_channels(&target.shape_names().collect::<Vec<_>>())?;
+        let target_channels = target.shape_names().map(str::to_string).collect();
+        Ok(LiveRetargeter {
+            chain: Chain::ByName(target),
+            target_channels,
+            profile,
+            smoothing: Smoothing::Off,
+            smoothers: Vec::new(),
+        })
+    }
+
+    /// The rig incoming channels are matched onto by name (the source rig, or the target).
+    pub fn input_rig(&self) -> &Rig {
+        match &self.chain {
+            Chain::Networks(nets) => nets.source,
+            Chain::ByName(target) => target,
+        }
+    }
+
+    /// The target's weights for `frame`.
+    pub fn retarget(&mut self, frame: &InputFrame) -> Result<Vec<f32>> {
+        let rate = (1.0 / frame.period_s) as f32;
+        let take = Animation::new(frame.channels.to_vec(), rate, frame.values.clone())?;
+        let mut weights = match &self.chain {
+            Chain::Networks(nets) => {
+                let (on_source, report) = SourceTake::by_name(&take, nets.source)?;
+                if report.matched.is_empty() {
+                    fail!("none of the frame's channels matches a shape of the rig {}", nets.source.name());
+                }
+                nets.run(&on_source)?.unsmoothed.values().to_vec()
+            }
+            Chain::ByName(target) => NameMatching::new(target).map_take(&take)?.values().to_vec(),
+        };
+        while self.smoothers.len() <= frame.subject {
+            self.smoothers.push(self.smoothing.stream()?);
+        }
+        self.smoothers[frame.subject].push(&mut weights, frame.period_s);
+        let one = Animation::new(self.target_channels.clone(), rate, weights)?;
+        Ok(self.profile.apply(&one)?.values().to_vec())
+    }
+}
+
+impl ::live::FrameHandler for LiveRetargeter<'_> {
+    fn channels(&self) -> &[String] {
+        &self.target_channels
+    }
+
+    fn frame(&mut self, input: &InputFrame) -> std::result::Result<Vec<f32>, String> {
+        self.retarget(input).map_err(|e| e.to_string())
+    }
+}
