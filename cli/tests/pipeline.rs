@@ -264,7 +264,8 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         }
     }
     let mut decoder = gif::DecodeOptions::new().read_info(std::fs::File::open(&gif).unwrap()).unwrap();
-    assert_eq!((decoder.width(), decoder.height()), (512, 256), "source | target at 256²");
+    // Source | target at 256², under an 18-pixel band of labels, over one of the frame and time.
+    assert_eq!((decoder.width(), decoder.height()), (512, 18 + 256 + 18), "source | target at 256²");
     let mut frames = 0;
     while decoder.read_next_frame().unwrap().is_some() {
         frames += 1;

@@ -88,12 +88,16 @@ pub fn gif_stride(frame_rate: f32) -> usize {
 
 /// An animated GIF written frame by frame (a long take never sits in memory), looping, with one
 /// palette for the whole animation (learned by NeuQuant from sample frames) so colours do not
-/// flicker from frame to frame. Frames are composited over the preview grey and sRGB-encoded;
-/// the file appears at its path only when [`GifWriter::finish`] succeeds.
+/// flicker from frame to frame. Frames are composited over the preview grey and sRGB-encoded.
+/// After the first, each frame stores only the rectangle of pixels whose colour changed, the
+/// unchanged ones inside it transparent, over the frame before: a face that moves only its mouth
+/// costs the mouth. The file appears at its path only when [`GifWriter::finish`] succeeds.
 pub struct GifWriter {
     /// `None` once finished; a writer dropped unfinished removes its temporary file.
     encoder: Option<gif::Encoder<std::io::BufWriter<atomicfile::AtomicFile>>>,
     palette: color_quant::NeuQuant,
+    /// Palette indices of the frame shown last (empty before the first).
+    shown: Vec<u8>,
     path: std::path::PathBuf,
     width: usize,
     height: usize,
@@ -104,6 +108,9 @@ pub struct GifWriter {
 
 /// Background the frames are composited over (the preview strips' grey, linear).
 const GIF_BACKGROUND: f32 = 0.15;
+
+/// The palette index kept transparent: pixels of a frame that did not change since the one before.
+const GIF_UNCHANGED: u8 = 255;
 
 fn gif_rgba(frame: &Frame) -> Vec<u8> {
     let to8 = |v: f32| crate::render::unit_to_u8(srgb(v.max(0.0)));
@@ -135,19 +142,18 @@ impl GifWriter {
             return Err(err(format!("a GIF plays at up to {MAX_GIF_FPS} frames/s, not {frames_per_second}")));
         }
         let pixels: Vec<u8> = samples.iter().flat_map(gif_rgba).collect();
-        let palette = color_quant::NeuQuant::new(10, 256, &pixels);
+        let palette = color_quant::NeuQuant::new(10, GIF_UNCHANGED as usize, &pixels);
+        let mut colours = palette.color_map_rgb();
+        colours.extend_from_slice(&[0, 0, 0]);
         let file = atomicfile::AtomicFile::create(path).map_err(|e| err(e.to_string()))?;
-        let mut encoder = gif::Encoder::new(
-            std::io::BufWriter::new(file),
-            width as u16,
-            height as u16,
-            &palette.color_map_rgb(),
-        )
-        .map_err(|e| err(e.to_string()))?;
+        let mut encoder =
+            gif::Encoder::new(std::io::BufWriter::new(file), width as u16, height as u16, &colours)
+                .map_err(|e| err(e.to_string()))?;
         encoder.set_repeat(gif::Repeat::Infinite).map_err(|e| err(e.to_string()))?;
         Ok(Self {
             encoder: Some(encoder),
             palette,
+            shown: Vec::new(),
             path: path.to_path_buf(),
             width,
             height,
@@ -173,11 +179,53 @@ impl GifWriter {
         let until = (self.written as f64 * 100.0 / self.frames_per_second as f64).round() as u64;
         let delay = (until - self.shown_centiseconds).max(1);
         self.shown_centiseconds += delay;
-        let mut out = gif::Frame::from_indexed_pixels(self.width as u16, self.height as u16, indices, None);
+        let mut out = self.changes(indices);
         out.delay = delay.min(u16::MAX as u64) as u16;
         let encoder =
             self.encoder.as_mut().expect("only finish takes the encoder, and it consumes the writer");
-        encoder.write_frame(&out).map_err(|e| err(e.to_string()))
+        encoder
+            .write_frame(&out)
+            .map_err(|e| RenderError::Write { path: self.path.clone(), message: e.to_string() })
+    }
+
+    /// The frame that turns what is shown into `indices` (the whole frame, first), and
+    /// remembers `indices` as shown.
+    fn changes(&mut self, indices: Vec<u8>) -> gif::Frame<'static> {
+        let w = self.width;
+        if self.shown.is_empty() {
+            let frame = gif::Frame::from_indexed_pixels(w as u16, self.height as u16, indices.clone(), None);
+            self.shown = indices;
+            return frame;
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (w, self.height, 0, 0);
+        for (i, (a, b)) in indices.iter().zip(&self.shown).enumerate() {
+            if a != b {
+                let (x, y) = (i % w, i / w);
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+            }
+        }
+        // Nothing changed: one transparent pixel keeps the frame's time.
+        if x1 == 0 {
+            (x0, y0, x1, y1) = (0, 0, 1, 1);
+        }
+        let mut buffer = Vec::with_capacity((x1 - x0) * (y1 - y0));
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let i = y * w + x;
+                buffer.push(if indices[i] == self.shown[i] { GIF_UNCHANGED } else { indices[i] });
+            }
+        }
+        self.shown = indices;
+        gif::Frame {
+            left: x0 as u16,
+            top: y0 as u16,
+            width: (x1 - x0) as u16,
+            height: (y1 - y0) as u16,
+            transparent: Some(GIF_UNCHANGED),
+            dispose: gif::DisposalMethod::Keep,
+            buffer: std::borrow::Cow::Owned(buffer),
+            ..gif::Frame::default()
+        }
     }
 
     /// Frames pushed so far.

@@ -32,31 +32,77 @@ fn a_gif_reads_back_with_its_frames_timing_and_colours() {
     assert!(!path.exists(), "nothing at the path before finish");
     writer.finish().unwrap();
 
-    let mut options = gif::DecodeOptions::new();
-    options.set_color_output(gif::ColorOutput::RGBA);
-    let mut decoder = options.read_info(std::fs::File::open(&path).unwrap()).unwrap();
-    assert_eq!((decoder.width(), decoder.height()), (40, 24));
-    let mut delays = Vec::new();
-    let mut index = 0;
-    while let Some(read) = decoder.read_next_frame().unwrap() {
-        delays.push(read.delay);
+    let shown_frames = played(&path);
+    assert_eq!(shown_frames.len(), shown.len(), "every pushed frame is in the file");
+    for (index, (canvas, _, _)) in shown_frames.iter().enumerate() {
         let expected = frame(shown[index]);
         // The square's pixels and the background's, within the palette's error.
         let srgb = |v: f32| {
             let e = if v <= 0.003_130_8 { 12.92 * v } else { 1.055 * v.powf(1.0 / 2.4) - 0.055 };
             (e * 255.0).round()
         };
-        for (p, want) in read.buffer.chunks_exact(4).zip(&expected.color) {
+        for (p, want) in canvas.chunks_exact(4).zip(&expected.color) {
             for (got, want) in p[..3].iter().zip([want.x, want.y, want.z]) {
                 assert!((*got as f32 - srgb(want)).abs() <= 6.0, "frame {index}: {got} vs {}", srgb(want));
             }
         }
-        index += 1;
     }
-    assert_eq!(index, shown.len(), "every pushed frame is in the file");
     // 10 frames at 30 frames/s: 3 or 4 hundredths each, 33 in all (one third of a second).
+    let delays: Vec<u16> = shown_frames.iter().map(|(_, delay, _)| *delay).collect();
     assert!(delays.iter().all(|&d| d == 3 || d == 4), "{delays:?}");
     assert_eq!(delays.iter().map(|&d| d as u32).sum::<u32>(), 33);
+    // After the first, a frame stores what moved: the square's old and new columns, not the
+    // whole 40 × 24.
+    let stored: Vec<usize> = shown_frames.iter().map(|(_, _, area)| *area).collect();
+    assert_eq!(stored[0], 40 * 24);
+    assert!(stored[1..].iter().all(|&a| a <= 10 * 12), "{stored:?}");
+}
+
+/// Each frame of the GIF at `path` as a viewer shows it — RGBA composited over the frames before
+/// (every frame keeps what it does not cover; transparent pixels show what was there) — with its
+/// delay and the pixels it stores.
+fn played(path: &std::path::Path) -> Vec<(Vec<u8>, u16, usize)> {
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(std::fs::File::open(path).unwrap()).unwrap();
+    let (w, h) = (decoder.width() as usize, decoder.height() as usize);
+    let mut canvas = vec![0u8; w * h * 4];
+    let mut out = Vec::new();
+    while let Some(read) = decoder.read_next_frame().unwrap() {
+        assert_eq!(read.dispose, gif::DisposalMethod::Keep);
+        let (left, top, fw, fh) =
+            (read.left as usize, read.top as usize, read.width as usize, read.height as usize);
+        assert!(left + fw <= w && top + fh <= h, "a frame inside the canvas");
+        for y in 0..fh {
+            for x in 0..fw {
+                let p = &read.buffer[4 * (y * fw + x)..4 * (y * fw + x) + 4];
+                if p[3] != 0 {
+                    let at = 4 * ((top + y) * w + left + x);
+                    canvas[at..at + 4].copy_from_slice(p);
+                }
+            }
+        }
+        out.push((canvas.clone(), read.delay, fw * fh));
+    }
+    out
+}
+
+#[test]
+fn a_frame_that_changes_nothing_or_goes_back_shows_exactly_what_it_should() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("back.gif");
+    let mut writer = GifWriter::create(&path, &[frame(0), frame(20)], 25.0).unwrap();
+    for x in [0, 0, 20, 0] {
+        writer.push(&frame(x)).unwrap();
+    }
+    writer.finish().unwrap();
+    let shown = played(&path);
+    assert_eq!(shown.len(), 4);
+    assert_eq!(shown[1].0, shown[0].0, "a repeated frame is the same picture");
+    assert_eq!(shown[1].2, 1, "and stores one transparent pixel");
+    assert_ne!(shown[2].0, shown[0].0);
+    assert_eq!(shown[3].0, shown[0].0, "back where it was, to the byte");
+    assert!(shown.iter().all(|(canvas, _, _)| canvas.chunks_exact(4).all(|p| p[3] == 255)), "no hole");
 }
 
 #[test]

@@ -3,8 +3,8 @@
 use crate::error::fail;
 use crate::method::NameMatching;
 use crate::preview::{
-    preview_frames, preview_is_animated, render_rig, strip, write_take_animation, PREVIEW_FRAMES,
-    PREVIEW_SIZE,
+    preview_frames, preview_is_animated, render_rig, strip_with_row_labels, write_take_animation,
+    PreviewColumn, PREVIEW_FRAMES, PREVIEW_SIZE,
 };
 use crate::Result;
 use blendshape::{Animation, ChannelMap, Rig, WeightPolicy};
@@ -52,22 +52,26 @@ pub fn retarget_by_name(
                 take.map_to_rig(&to_source, source, (0.0, 1.0), WeightPolicy::Clamp).map(|a| (source, a))
             })
             .transpose()?;
+        let columns: Vec<PreviewColumn> = on_source
+            .iter()
+            .map(|(rig, a)| PreviewColumn { label: "source", rig, animation: a })
+            .chain([PreviewColumn { label: "target by name", rig: target, animation: &animation }])
+            .collect();
         if preview_is_animated(path)? {
-            let mut columns: Vec<(&Rig, &Animation)> = on_source.iter().map(|(r, a)| (*r, a)).collect();
-            columns.push((target, &animation));
             write_take_animation(&columns, path)?;
         } else {
             let frames = preview_frames(&animation, PREVIEW_FRAMES);
             let mut rows = Vec::new();
-            for (rig, a) in on_source.iter().map(|(r, a)| (*r, a)).chain([(target, &animation)]) {
+            for c in &columns {
                 rows.push(
                     frames
                         .iter()
-                        .map(|&f| render_rig(rig, a.frame(f), PREVIEW_SIZE))
+                        .map(|&f| render_rig(c.rig, c.animation.frame(f), PREVIEW_SIZE))
                         .collect::<Result<_>>()?,
                 );
             }
-            raster::write_png(&strip(&rows), path, raster::ColorEncoding::Srgb)?;
+            let labels: Vec<&str> = columns.iter().map(|c| c.label).collect();
+            raster::write_png(&strip_with_row_labels(&rows, &labels), path, raster::ColorEncoding::Srgb)?;
         }
     }
     let animation = animation.with_rotations_of(take)?;

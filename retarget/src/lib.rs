@@ -89,7 +89,8 @@ pub use output::{
 };
 pub use preview::{
     ffmpeg_available, preview_frames, preview_is_animated, render_rig, render_rig_with, strip,
-    write_take_animation, write_take_animations, ANIMATED_PREVIEW_SIZE,
+    strip_with_row_labels, with_column_labels, write_take_animation, write_take_animations, PreviewColumn,
+    ANIMATED_PREVIEW_SIZE,
 };
 pub use rigs::{describe, describe_gltf, is_gltf_path, parse_weights, RigSpec};
 pub use take::{read_take, require_name_match, MappedTake, SourceTake};

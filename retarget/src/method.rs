@@ -87,7 +87,8 @@ impl Method {
             Method::OursWithoutProfile => "ours default".into(),
             Method::Bound => "BPNet on truth".into(),
             Method::BoundUncalibrated => "bound raw".into(),
-            Method::Neutral | Method::Other(_) => self.label(),
+            Method::Neutral => "neutral".into(),
+            Method::Other(_) => self.label(),
         }
     }
 

@@ -16,10 +16,15 @@ use crate::eval::{
     NAME_MATCHING, NEUTRAL, OURS, OURS_UNCALIBRATED, OURS_UNSMOOTHED, OURS_WITHOUT_PROFILE,
 };
 use crate::parts::{PartFigure, PartKind};
-use crate::strip;
 use crate::Result;
+use crate::{strip_with_row_labels, PreviewColumn};
 use blendshape::{Animation, Rig};
 use std::path::{Path, PathBuf};
+
+/// The label of the source's column or row in previews.
+const SOURCE_LABEL: &str = "source";
+/// The label of the ground truth's column or row in previews.
+const TRUTH_LABEL: &str = "ground truth";
 
 /// Per-pixel error (linear RGB, mean over channels) drawn at full scale in error maps.
 const ERROR_MAP_FULL_SCALE: f32 = 0.1;
@@ -77,19 +82,23 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
             std::fs::remove_file(&path).with_context(|| format!("removing the stale {}", path.display()))?;
         }
     }
+    let method_labels: Vec<String> = ev.methods.iter().map(|(n, _)| n.short_label()).collect();
+    let mut row_labels: Vec<&str> = vec![SOURCE_LABEL];
+    row_labels.extend(method_labels.iter().map(String::as_str));
+    row_labels.extend(ev.truth.as_ref().map(|_| TRUTH_LABEL));
     raster::write_png(
-        &strip(&ev.preview_renders),
+        &strip_with_row_labels(&ev.preview_renders, &row_labels),
         &keep(out.join("preview.png")),
         raster::ColorEncoding::Srgb,
     )?;
-    let mut columns: Vec<(&Rig, &Animation)> = vec![(source, animation)];
+    let mut columns = vec![PreviewColumn { label: SOURCE_LABEL, rig: source, animation }];
     for (m, (name, anim)) in ev.methods.iter().enumerate() {
         if animated_column(name, ev.scores.get(m)) {
-            columns.push((target, anim));
+            columns.push(PreviewColumn { label: &method_labels[m], rig: target, animation: anim });
         }
     }
     if let Some(t) = &ev.truth {
-        columns.push((target, t));
+        columns.push(PreviewColumn { label: TRUTH_LABEL, rig: target, animation: t });
     }
     // The whole take animated: a GIF always, an MP4 too where ffmpeg is installed.
     let mut animated = vec![keep(out.join("preview.gif"))];
@@ -98,8 +107,9 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     }
     crate::write_take_animations(&columns, &animated.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
     if ev.truth.is_some() {
+        let error_labels: Vec<&str> = row_labels[1..row_labels.len() - 1].to_vec();
         raster::write_png(
-            &strip(&error_rows(ev)),
+            &strip_with_row_labels(&error_rows(ev), &error_labels),
             &keep(out.join("error-maps.png")),
             raster::ColorEncoding::Srgb,
         )?;

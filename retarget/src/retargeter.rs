@@ -250,6 +250,11 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(Some(Self::render_all(&frames, view)?))
     }
 
+    /// The source rig's [`crate::dataset::rig_hash`], computed once.
+    pub(crate) fn source_hash(&self) -> &str {
+        &self.source_hash
+    }
+
     /// Retargets `take` (a take on the source rig), with the chain's intermediate images and each
     /// post-processing stage ([`Retargeter::retarget`] is its final animation).
     pub fn run(&self, take: &SourceTake) -> Result<NetworkResult> {
@@ -423,9 +428,10 @@ impl<'a> NetworkRetargeter<'a> {
 
 impl NetworkRetargeter<'_> {
     /// Writes a preview of `result` (from [`Self::run`] on `take`): a `.gif` / `.mp4` of the
-    /// whole take (source | target, [`crate::ANIMATED_PREVIEW_SIZE`] per face), or a still strip
-    /// of the most active frames (source render | reenacted image | target at BPNet's weights |
-    /// the reenacted patch, if BPNet reads one; network-sized). Returns the frames of an
+    /// whole take (source | target, [`crate::ANIMATED_PREVIEW_SIZE`] per face, labelled, the
+    /// frame and time below), or a still strip of the most active frames under column labels
+    /// (source render | reenacted image | target at BPNet's weights | the reenacted patch, if
+    /// BPNet reads one; network-sized). Returns the frames of an
     /// animated preview.
     pub fn write_preview(
         &self,
@@ -434,7 +440,10 @@ impl NetworkRetargeter<'_> {
         path: &Path,
     ) -> Result<Option<u64>> {
         if crate::preview_is_animated(path)? {
-            let columns = [(self.source, take.weights()), (self.target, &result.animation)];
+            let columns = [
+                crate::PreviewColumn { label: "source", rig: self.source, animation: take.weights() },
+                crate::PreviewColumn { label: "ours", rig: self.target, animation: &result.animation },
+            ];
             return Ok(Some(crate::write_take_animation(&columns, path)?));
         }
         let renders = self.render_target(&result.animation)?;
@@ -453,7 +462,9 @@ impl NetworkRetargeter<'_> {
                 row
             })
             .collect();
-        trainkit::write_grid(&rows, self.reenactor.image_size(), path)?;
+        let mut labels = vec!["source", "translated", "target at its weights"];
+        labels.extend(result.reenacted_patches.as_ref().map(|_| "translated patch"));
+        trainkit::write_labelled_grid(&labels, &rows, self.reenactor.image_size(), path)?;
         Ok(None)
     }
 }

@@ -8,11 +8,10 @@
 //! Without networks, a frame is matched onto the target by names, as `retarget --target` does.
 
 use crate::error::fail;
-use crate::method::NameMatching;
 use crate::retargeter::NetworkRetargeter;
 use crate::{Result, SourceTake};
 use ::live::InputFrame;
-use blendshape::{Animation, Profile, Rig, Smoothing, StreamSmoother};
+use blendshape::{Animation, ChannelMap, Profile, Rig, Smoothing, StreamSmoother, WeightPolicy};
 
 /// What turns a source frame into target weights.
 enum Chain<'a> {
@@ -30,6 +29,9 @@ pub struct LiveRetargeter<'a> {
     smoothing: Smoothing,
     /// One causal filter per subject, made at its first frame.
     smoothers: Vec<StreamSmoother>,
+    /// The last channel list seen and its map onto the input rig: a performer's channels stay
+    /// the same from frame to frame, and matching names is not free.
+    mapped: Option<(Vec<String>, ChannelMap)>,
 }
 
 impl<'a> LiveRetargeter<'a> {
@@ -50,6 +52,7 @@ impl<'a> LiveRetargeter<'a> {
             profile,
             smoothing,
             smoothers: Vec::new(),
+            mapped: None,
         })
     }
 
@@ -63,6 +66,7 @@ impl<'a> LiveRetargeter<'a> {
             profile,
             smoothing: Smoothing::Off,
             smoothers: Vec::new(),
+            mapped: None,
         })
     }
 
@@ -78,15 +82,26 @@ impl<'a> LiveRetargeter<'a> {
     pub fn retarget(&mut self, frame: &InputFrame) -> Result<Vec<f32>> {
         let rate = (1.0 / frame.period_s) as f32;
         let take = Animation::new(frame.channels.to_vec(), rate, frame.values.clone())?;
+        let rig: &'a Rig = match &self.chain {
+            Chain::Networks(nets) => nets.source,
+            Chain::ByName(target) => target,
+        };
+        if self.mapped.as_ref().is_none_or(|(channels, _)| channels.as_slice() != frame.channels.as_slice()) {
+            let names: Vec<&str> = rig.shape_names().collect();
+            let map = ChannelMap::by_name(frame.channels.as_slice(), &names);
+            if map.report.matched.is_empty() {
+                fail!("none of the frame's channels matches a shape of the rig {}", rig.name());
+            }
+            self.mapped = Some((frame.channels.to_vec(), map));
+        }
+        let (_, map) = self.mapped.as_ref().expect("mapped just above");
+        let on_rig = take.map_to_rig(map, rig, (0.0, 1.0), WeightPolicy::Clamp)?;
         let mut weights = match &self.chain {
             Chain::Networks(nets) => {
-                let (on_source, report) = SourceTake::by_name(&take, nets.source)?;
-                if report.matched.is_empty() {
-                    fail!("none of the frame's channels matches a shape of the rig {}", nets.source.name());
-                }
+                let on_source = SourceTake::on_rig_hashed(on_rig, nets.source, nets.source_hash())?;
                 nets.run(&on_source)?.unsmoothed.values().to_vec()
             }
-            Chain::ByName(target) => NameMatching::new(target).map_take(&take)?.values().to_vec(),
+            Chain::ByName(_) => on_rig.values().to_vec(),
         };
         while self.smoothers.len() <= frame.subject {
             self.smoothers.push(self.smoothing.stream()?);

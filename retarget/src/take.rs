@@ -25,6 +25,12 @@ pub struct SourceTake {
 impl SourceTake {
     /// `weights` as a take on `rig`: its channels must be the rig's shape names, in order.
     pub fn on_rig(weights: Animation, rig: &Rig) -> Result<Self> {
+        Self::on_rig_hashed(weights, rig, &rig_hash(rig))
+    }
+
+    /// [`Self::on_rig`] with `rig`'s [`rig_hash`] already computed (it reads every vertex of
+    /// every shape: a live stream's frames must not).
+    pub(crate) fn on_rig_hashed(weights: Animation, rig: &Rig, hash: &str) -> Result<Self> {
         if weights.channels().len() != rig.shape_count() {
             fail!(
                 Mismatch,
@@ -45,7 +51,7 @@ impl SourceTake {
                 rig.name()
             );
         }
-        Ok(Self { weights, rotations: None, rig: rig.name().into(), rig_hash: rig_hash(rig) })
+        Ok(Self { weights, rotations: None, rig: rig.name().into(), rig_hash: hash.to_string() })
     }
 
     /// `take` (any channels, a recording's) mapped onto `rig` by channel names, weights clamped

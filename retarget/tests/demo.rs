@@ -28,10 +28,17 @@ fn demo_writes_every_artefact_and_they_parse() {
         if file.extension().is_some_and(|e| e == "png") {
             let png = image::open(file).unwrap();
             match name {
-                // 6 frames of 96² in 5 rows: source, three methods, ground truth.
-                "preview.png" => assert_eq!((png.width(), png.height()), (6 * 96, 5 * 96)),
+                // 6 frames of 96² in 5 rows: source, three methods, ground truth; each row's
+                // label in a band to its left.
+                "preview.png" => {
+                    assert_eq!(png.height(), 5 * 96);
+                    assert!((6 * 96 + 40..6 * 96 + 200).contains(&png.width()), "{}", png.width());
+                }
                 // One row per method.
-                "error-maps.png" => assert_eq!((png.width(), png.height()), (6 * 96, 3 * 96)),
+                "error-maps.png" => {
+                    assert_eq!(png.height(), 3 * 96);
+                    assert!((6 * 96 + 20..6 * 96 + 200).contains(&png.width()), "{}", png.width());
+                }
                 "channels.png" => assert!(png.height() > 20 * 10, "{}", png.height()),
                 // Four panels of the most active channels over time.
                 "over-time.png" => assert!(png.height() > 4 * 100, "{}", png.height()),
@@ -55,9 +62,9 @@ fn demo_writes_every_artefact_and_they_parse() {
         }
         if name == "preview.gif" {
             // The whole take: source | each method that moves and is not the truth itself | the
-            // ground truth, 256² each.
+            // ground truth, 256² each, labelled above, the frame and time below (18 pixels each).
             let mut gif = gif::DecodeOptions::new().read_info(std::fs::File::open(file).unwrap()).unwrap();
-            assert_eq!((gif.width() as usize, gif.height()), (columns * 256, 256));
+            assert_eq!((gif.width() as usize, gif.height()), (columns * 256, 18 + 256 + 18));
             let mut frames = 0;
             while gif.read_next_frame().unwrap().is_some() {
                 frames += 1;
@@ -222,8 +229,17 @@ fn retarget_by_name_reports_unknown_channels_and_retargets_the_rest() {
     // jawOpen 1.4 is clamped; eyeBlink is the mean of the sided sources (only the left exists).
     assert_eq!(result.animation.frame(1)[jaw], 1.0);
     assert_eq!(result.animation.frame(1)[blink], 0.9);
-    let strip = image::open(&preview).unwrap();
-    assert_eq!((strip.width(), strip.height()), (2 * 96, 2 * 96));
+    // Two frames of 96² per row, source and target, each row named in a band to its left: the
+    // longer name, "target by name", 14 characters of 8 pixels and two 4-pixel margins.
+    let strip = image::open(&preview).unwrap().to_rgb8();
+    assert_eq!((strip.width(), strip.height()), (120 + 2 * 96, 2 * 96));
+    for row in 0..2 {
+        let lettered = (0..120)
+            .flat_map(|x| (row * 96..(row + 1) * 96).map(move |y| (x, y)))
+            .filter(|&(x, y)| strip.get_pixel(x, y).0[0] > 200)
+            .count();
+        assert!(lettered > 50, "row {row}'s label: {lettered} pixels");
+    }
 }
 
 /// A method of the caller's, scored beside the baselines through the `Retargeter` trait.

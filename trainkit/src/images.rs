@@ -197,12 +197,31 @@ pub fn tensor_to_rgb(images: Tensor<4>) -> Vec<Vec<u8>> {
 
 /// A grid of square RGB images (`rows[r][c]`, each `size²`) with 2-pixel white gutters, as PNG.
 pub fn write_grid(rows: &[Vec<Vec<u8>>], size: usize, path: &Path) -> Result<(), TrainError> {
+    write_labelled_grid(&[], rows, size, path)
+}
+
+/// [`write_grid`] with each column's label in a band above it (none when `columns` is empty),
+/// in the 3×5 font at the largest scale (up to 2) at which every label fits its column.
+pub fn write_labelled_grid(
+    columns: &[&str],
+    rows: &[Vec<Vec<u8>>],
+    size: usize,
+    path: &Path,
+) -> Result<(), TrainError> {
+    use crate::plot::{text_height, text_width};
     let cols = rows.iter().map(Vec::len).max().unwrap_or(0);
     let gap = 2;
-    let mut canvas = crate::plot::Canvas::new(cols * (size + gap) + gap, rows.len() * (size + gap) + gap);
+    let widest = columns.iter().map(|l| text_width(l, 1)).max().unwrap_or(0);
+    let scale = if 2 * widest <= size as i64 { 2 } else { 1 };
+    let top = if columns.is_empty() { 0 } else { text_height(scale) as usize + 2 * gap };
+    let mut canvas =
+        crate::plot::Canvas::new(cols * (size + gap) + gap, top + rows.len() * (size + gap) + gap);
+    for (c, label) in columns.iter().enumerate() {
+        canvas.text((gap + c * (size + gap)) as i64, gap as i64, label, scale, [60; 3]);
+    }
     for (r, row) in rows.iter().enumerate() {
         for (c, img) in row.iter().enumerate() {
-            canvas.paste(gap + c * (size + gap), gap + r * (size + gap), size, size, img);
+            canvas.paste(gap + c * (size + gap), top + gap + r * (size + gap), size, size, img);
         }
     }
     canvas.write_png(path)

@@ -53,8 +53,8 @@ pub use checkpoint::{
 };
 pub use error::TrainError;
 pub use images::{
-    batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, upgrade_provenance, write_grid, ImageSet,
-    InMemoryImages, PngFolder,
+    batch_tensor, mean_image, rgb_to_chw, tensor_to_rgb, upgrade_provenance, write_grid, write_labelled_grid,
+    ImageSet, InMemoryImages, PngFolder,
 };
 pub use init::{numbered_params, SeededInit};
 pub use log::LossLog;

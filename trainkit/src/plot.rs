@@ -56,25 +56,8 @@ impl Canvas {
 
     /// Text in the 3×5 font scaled by `scale`, top-left at `(x, y)`; returns the end x.
     pub fn text(&mut self, x: i64, y: i64, text: &str, scale: i64, rgb: [u8; 3]) -> i64 {
-        let mut cx = x;
-        for ch in text.chars() {
-            let bits = glyph(ch);
-            for row in 0..5 {
-                for col in 0..3 {
-                    if bits >> (14 - (row * 3 + col)) & 1 == 1 {
-                        self.fill(
-                            cx + col * scale,
-                            y + row * scale,
-                            cx + (col + 1) * scale,
-                            y + (row + 1) * scale,
-                            rgb,
-                        );
-                    }
-                }
-            }
-            cx += 4 * scale;
-        }
-        cx
+        text_pixels(text, scale, |px, py| self.put(x + px, y + py, rgb));
+        x + text_width(text, scale)
     }
 
     /// Pastes an RGB image with its top-left at `(x, y)`.
@@ -95,6 +78,37 @@ impl Canvas {
             .write_image(&self.pixels, self.width as u32, self.height as u32, image::ExtendedColorType::Rgb8)
             .map_err(|e| TrainError::Io { path: path.to_path_buf(), source: std::io::Error::other(e) })?;
         crate::checkpoint::write_output(path, &bytes)
+    }
+}
+
+/// Height of a line of text in the 3×5 font at `scale`, pixels.
+pub fn text_height(scale: i64) -> i64 {
+    5 * scale
+}
+
+/// Width `text` takes in the 3×5 font at `scale` (each character 3 pixels and a 1-pixel gap,
+/// scaled), pixels.
+pub fn text_width(text: &str, scale: i64) -> i64 {
+    4 * scale * text.chars().count() as i64
+}
+
+/// Calls `put(x, y)` for each lit pixel of `text` in the 3×5 font at `scale`, relative to the
+/// text's top-left: the one font every figure and preview is labelled in, whatever its pixels are.
+pub fn text_pixels(text: &str, scale: i64, mut put: impl FnMut(i64, i64)) {
+    for (i, ch) in text.chars().enumerate() {
+        let bits = glyph(ch);
+        let left = 4 * scale * i as i64;
+        for row in 0..5 {
+            for col in 0..3 {
+                if bits >> (14 - (row * 3 + col)) & 1 == 1 {
+                    for dy in 0..scale {
+                        for dx in 0..scale {
+                            put(left + col * scale + dx, row * scale + dy);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -149,6 +163,11 @@ fn glyph(c: char) -> u16 {
         ')' => 0b010_001_001_001_010,
         '%' => 0b101_001_010_100_101,
         '|' => 0b010_010_010_010_010,
+        '?' => 0b111_001_010_000_010,
+        '\'' => 0b010_010_000_000_000,
+        '<' => 0b001_010_100_010_001,
+        '>' => 0b100_010_001_010_100,
+        '*' => 0b000_101_010_101_000,
         _ => 0,
     }
 }
@@ -321,10 +340,27 @@ mod tests {
 
     #[test]
     fn every_drawn_character_has_a_glyph() {
-        for ch in "0123456789abcdefghijklmnopqrstuvwxyz.,-+_:/=()%|".chars() {
+        for ch in "0123456789abcdefghijklmnopqrstuvwxyz.,-+_:/=()%|?'<>*".chars() {
             assert_ne!(glyph(ch), 0, "{ch}");
         }
         assert_eq!(glyph(' '), 0);
+    }
+
+    #[test]
+    fn text_lights_each_glyph_bit_as_a_scale_square_and_advances_by_its_width() {
+        let mut lit = Vec::new();
+        text_pixels("1.", 3, |x, y| lit.push((x, y)));
+        let bits = (glyph('1').count_ones() + glyph('.').count_ones()) as usize;
+        assert_eq!(lit.len(), bits * 9);
+        assert!(lit
+            .iter()
+            .all(|&(x, y)| (0..text_width("1.", 3)).contains(&x) && (0..text_height(3)).contains(&y)));
+        // The '.' (bottom middle) starts one advance to the right.
+        assert!(lit.contains(&(12 + 3, 12)) && !lit.contains(&(12, 12)));
+        let mut canvas = Canvas::new(30, 20);
+        assert_eq!(canvas.text(2, 1, "1.", 3, [0; 3]), 2 + 24);
+        let dark = canvas.pixels.chunks_exact(3).filter(|p| p[0] == 0).count();
+        assert_eq!(dark, lit.len());
     }
 
     #[test]

@@ -20,6 +20,11 @@
 //!   p99 / max from arrival to send, frames back, CPU share, memory after a minute and at the
 //!   end (`bench_live.rs`; also written to `target/xtask/bench-live.md`).
 //!
+//! - `rescore-smoothing TARGET SUITE_DIR SETTING…`: other `--smooth` settings on a suite `eval`
+//!   already ran (each take folder's unsmoothed output, scored as the suite scores it, per part
+//!   and over the mesh, with the jitter and the lag in frames), without running the networks
+//!   again (`rescore_smoothing.rs`; also written to `target/xtask/rescore-smoothing.md`).
+//!
 //! - `blender`: Blender (Debian's `blender`) as a client of our GLBs (`xtask/blender_check.py`):
 //!   it imports them with our shape key names and their animation's keys equal to the take's to
 //!   1e-4, and a GLB Blender exports from one reads back into a rig whose `V(w)` equals ours to
@@ -37,6 +42,7 @@
 
 mod bench_live;
 mod golden;
+mod rescore_smoothing;
 
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -372,8 +378,12 @@ fn main() -> Result<()> {
         Some("golden") => golden(),
         Some("bench-reenact") => bench_reenact(),
         Some("bench-live") => bench_live::bench_live(&root()),
+        Some("rescore-smoothing") => rescore_smoothing::rescore_smoothing(&root()),
         Some("fuzz") => fuzz(),
         Some("blender") => blender(),
-        _ => bail!("usage: cargo xtask fixtures|golden|bench-reenact|bench-live --model DIR [--minutes N]|fuzz [--minutes N]|blender"),
+        _ => bail!(
+            "usage: cargo xtask fixtures|golden|bench-reenact|bench-live --model DIR [--minutes N]|\
+             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender"
+        ),
     }
 }
