@@ -39,6 +39,20 @@ pub const MAX_GLTF_ELEMENTS: usize = 1 << 24;
 
 /// Element types read: float positions and offsets, unsigned indices, UVs as the spec allows.
 const VEC3_F32: &[(DataType, Dimensions)] = &[(DataType::F32, Dimensions::Vec3)];
+/// What positions and morph target offsets may be stored as in a file that requires
+/// `KHR_mesh_quantization`: floats, or 8- or 16-bit integers (normalized or not).
+const VEC3_QUANTIZED: &[(DataType, Dimensions)] = &[
+    (DataType::F32, Dimensions::Vec3),
+    (DataType::I8, Dimensions::Vec3),
+    (DataType::U8, Dimensions::Vec3),
+    (DataType::I16, Dimensions::Vec3),
+    (DataType::U16, Dimensions::Vec3),
+];
+/// The extension that lets positions, offsets and texture coordinates be stored as integers:
+/// this reader reads it.
+const QUANTIZATION: &str = "KHR_mesh_quantization";
+/// Mesh compression a file may require, which this reader does not decode.
+const COMPRESSIONS: &[&str] = &["KHR_draco_mesh_compression", "EXT_meshopt_compression"];
 const INDICES: &[(DataType, Dimensions)] = &[
     (DataType::U8, Dimensions::Scalar),
     (DataType::U16, Dimensions::Scalar),
@@ -66,15 +80,43 @@ pub struct GltfMesh {
 struct Document {
     gltf: gltf::Document,
     buffers: Vec<Vec<u8>>,
+    /// Whether the file requires `KHR_mesh_quantization` (integer positions and offsets).
+    quantized: bool,
+}
+
+/// The glTF validation errors of `document`, less the one `gltf` reports for an extension it
+/// does not know but this reader reads ([`QUANTIZATION`]).
+fn validation_errors(document: &gltf::Document) -> Vec<(gltf::json::Path, gltf::json::validation::Error)> {
+    use gltf::json::validation::{Error, Validate};
+    let json = document.as_json();
+    let mut errors = Vec::new();
+    json.validate(json, gltf::json::Path::new, &mut |path, error| {
+        let path = path();
+        let read_here = matches!(error, Error::Unsupported)
+            && path.as_str().starts_with("extensionsRequired")
+            && path.as_str().contains(QUANTIZATION);
+        if !read_here {
+            errors.push((path, error));
+        }
+    });
+    errors
 }
 
 fn open(path: &Path) -> Result<Document, LoadError> {
     let bytes = crate::fsutil::read_file(path)
         .map_err(|source| LoadError::Io { at: Location::file(path), source })?;
-    check_position_indices(path, &bytes)?;
+    let quantized = check_json(path, &bytes)?;
     // The parser's validation is third-party code: a panic left in it is this file's error too.
-    let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(&bytes))
-        .map_err(|_| err(path, "the glTF parser failed on this file (malformed JSON structure)"))?;
+    let parsed = std::panic::catch_unwind(|| {
+        let gltf = gltf::Gltf::from_slice_without_validation(&bytes)?;
+        let errors = validation_errors(&gltf.document);
+        if errors.is_empty() {
+            Ok(gltf)
+        } else {
+            Err(gltf::Error::Validation(errors))
+        }
+    })
+    .map_err(|_| err(path, "the glTF parser failed on this file (malformed JSON structure)"))?;
     let gltf::Gltf { document, blob } =
         parsed.map_err(|e| err(path, format!("not a valid glTF 2.0 file: {e}")))?;
     let base = path.parent().unwrap_or(Path::new("."));
@@ -115,21 +157,35 @@ fn open(path: &Path) -> Result<Document, LoadError> {
         }
         buffers.push(data);
     }
-    Ok(Document { gltf: document, buffers })
+    Ok(Document { gltf: document, buffers, quantized })
 }
 
-/// `gltf-json` 1.4 indexes a primitive's POSITION accessor before checking that it exists
-/// (found by fuzzing): check it first.
-fn check_position_indices(path: &Path, bytes: &[u8]) -> Result<(), LoadError> {
+/// What must be checked in a file's JSON before the parser sees it; returns whether the file
+/// requires [`QUANTIZATION`]. Compressed meshes are refused by name (the parser would report
+/// every compressed accessor's missing data first), and `gltf-json` 1.4 indexes a primitive's
+/// POSITION accessor before checking that it exists (found by fuzzing).
+fn check_json(path: &Path, bytes: &[u8]) -> Result<bool, LoadError> {
     let json = if bytes.starts_with(b"glTF") {
         match gltf::binary::Glb::from_slice(bytes) {
             Ok(glb) => glb.json.into_owned(),
-            Err(_) => return Ok(()), // the parser reports the container's fault
+            Err(_) => return Ok(false), // the parser reports the container's fault
         }
     } else {
         bytes.to_vec()
     };
-    let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok(()) };
+    let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok(false) };
+    let required: Vec<&str> =
+        root["extensionsRequired"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
+    if let Some(compression) = required.iter().find(|e| COMPRESSIONS.contains(e)) {
+        return Err(err(
+            path,
+            format!(
+                "its meshes are compressed with {compression}, which this reader does not decode: \
+                 export the character again without mesh compression (quantized, \
+                 {QUANTIZATION}, is read)"
+            ),
+        ));
+    }
     let accessors = root["accessors"].as_array().map_or(0, Vec::len);
     for (m, mesh) in root["meshes"].as_array().into_iter().flatten().enumerate() {
         for (p, primitive) in mesh["primitives"].as_array().into_iter().flatten().enumerate() {
@@ -142,7 +198,7 @@ fn check_position_indices(path: &Path, bytes: &[u8]) -> Result<(), LoadError> {
             }
         }
     }
-    Ok(())
+    Ok(required.contains(&QUANTIZATION))
 }
 
 fn mesh_name(mesh: &gltf::Mesh) -> String {
@@ -261,6 +317,38 @@ fn check_accessor(
     Ok(())
 }
 
+/// The elements of a checked 3-component accessor as floats: stored as floats, or, under
+/// [`QUANTIZATION`], as 8- or 16-bit integers, normalized to [-1, 1] / [0, 1] where the
+/// accessor says so and taken as they are where it does not (the node's transform scales them).
+fn read_vec3<'a, 's, F>(accessor: &gltf::Accessor<'a>, buffers: F) -> Option<Vec<[f32; 3]>>
+where
+    F: Clone + Fn(gltf::Buffer<'a>) -> Option<&'s [u8]>,
+{
+    fn read<'a, 's, T, F>(
+        accessor: &gltf::Accessor<'a>,
+        buffers: F,
+        to: impl Fn(T) -> f32,
+    ) -> Option<Vec<[f32; 3]>>
+    where
+        T: Copy,
+        [T; 3]: gltf::accessor::Item,
+        F: Clone + Fn(gltf::Buffer<'a>) -> Option<&'s [u8]>,
+    {
+        Some(gltf::accessor::Iter::<[T; 3]>::new(accessor.clone(), buffers)?.map(|v| v.map(&to)).collect())
+    }
+    let normalized = accessor.normalized();
+    // The spec's decoding of normalized integers (signed ones clamp at -1).
+    let scale = |c: f32, max: f32| if normalized { (c / max).max(-1.0) } else { c };
+    match accessor.data_type() {
+        DataType::F32 => read::<f32, _>(accessor, buffers, |c| c),
+        DataType::I8 => read::<i8, _>(accessor, buffers, |c| scale(c as f32, 127.0)),
+        DataType::U8 => read::<u8, _>(accessor, buffers, |c| scale(c as f32, 255.0)),
+        DataType::I16 => read::<i16, _>(accessor, buffers, |c| scale(c as f32, 32767.0)),
+        DataType::U16 => read::<u16, _>(accessor, buffers, |c| scale(c as f32, 65535.0)),
+        DataType::U32 => None,
+    }
+}
+
 /// The meshes of a glTF file, with their vertex counts and morph target names.
 pub fn list_meshes(path: &Path) -> Result<Vec<GltfMesh>, LoadError> {
     let doc = open(path)?;
@@ -347,7 +435,8 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         let positions = primitive
             .get(&gltf::Semantic::Positions)
             .ok_or_else(|| err(path, format!("{at}: no POSITION")))?;
-        check_accessor(path, &doc, &positions, &format!("{at}, POSITION"), VEC3_F32)?;
+        let vec3 = if doc.quantized { VEC3_QUANTIZED } else { VEC3_F32 };
+        check_accessor(path, &doc, &positions, &format!("{at}, POSITION"), vec3)?;
         // The mesh's size is read from its positions: they must be stored, so a file cannot
         // declare millions of vertices it does not hold (its morph targets' counts follow it).
         if positions.view().is_none() {
@@ -361,10 +450,9 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         }
         let reader = primitive.reader(buffers);
         let base = neutral.len();
-        let read: Vec<[f32; 3]> = reader
-            .read_positions()
-            .ok_or_else(|| err(path, format!("{at}: POSITION is not readable floats")))?
-            .collect();
+        let read = read_vec3(&positions, buffers).ok_or_else(|| {
+            err(path, format!("{at}: POSITION accessor {} is not readable", positions.index()))
+        })?;
         if read.len() != positions.count() {
             return Err(err(path, format!("{at}: POSITION accessor {} is not readable", positions.index())));
         }
@@ -408,7 +496,15 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         triangles.extend(
             indices.chunks_exact(3).map(|t| [t[0] + base as u32, t[1] + base as u32, t[2] + base as u32]),
         );
+        // Quantized texture coordinates may be signed or unnormalized, scaled by a texture
+        // transform this reader does not apply: such a file's UVs are left out, not misread.
+        let readable_uvs = |a: &gltf::Accessor| match a.data_type() {
+            DataType::F32 => true,
+            DataType::U8 | DataType::U16 => a.normalized(),
+            _ => false,
+        };
         match (uvs.as_mut(), primitive.get(&gltf::Semantic::TexCoords(0))) {
+            (Some(_), Some(accessor)) if doc.quantized && !readable_uvs(&accessor) => uvs = None,
             (Some(list), Some(accessor)) => {
                 check_accessor(path, &doc, &accessor, &format!("{at}, TEXCOORD_0"), TEXCOORDS)?;
                 let coords: Vec<[f32; 2]> = reader
@@ -426,13 +522,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         for (t, target) in primitive.morph_targets().enumerate() {
             let deltas: Vec<[f32; 3]> = match target.positions() {
                 Some(accessor) => {
-                    check_accessor(
-                        path,
-                        &doc,
-                        &accessor,
-                        &format!("{at}, morph target {t} POSITION"),
-                        VEC3_F32,
-                    )?;
+                    check_accessor(path, &doc, &accessor, &format!("{at}, morph target {t} POSITION"), vec3)?;
                     if accessor.count() != n {
                         return Err(err(
                             path,
@@ -442,18 +532,12 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
                             ),
                         ));
                     }
-                    let read: Vec<[f32; 3]> =
-                        gltf::accessor::Iter::<[f32; 3]>::new(accessor.clone(), buffers)
-                            .ok_or_else(|| {
-                                err(
-                                    path,
-                                    format!(
-                                        "{at}: morph target {t}: accessor {} is not readable floats",
-                                        accessor.index()
-                                    ),
-                                )
-                            })?
-                            .collect();
+                    let read = read_vec3(&accessor, buffers).ok_or_else(|| {
+                        err(
+                            path,
+                            format!("{at}: morph target {t}: accessor {} is not readable", accessor.index()),
+                        )
+                    })?;
                     if read.len() != n || read.iter().flatten().any(|c| !c.is_finite()) {
                         return Err(err(
                             path,

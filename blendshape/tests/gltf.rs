@@ -431,3 +431,148 @@ fn a_take_with_no_matching_channel_is_an_error() {
     assert!(!dir.join("x.glb").exists());
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// `rig` as gltfpack writes characters (`KHR_mesh_quantization`): positions as unnormalized
+/// 16-bit integers on a grid, offsets as signed 16-bit integers on the same grid, the node's
+/// translation and scale turning the grid back into the rig's units. Returns the GLB and the
+/// grid's step.
+fn quantized_glb(rig: &Rig) -> (Vec<u8>, f32) {
+    let neutral = rig.neutral();
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in neutral {
+        for i in 0..3 {
+            (lo[i], hi[i]) = (lo[i].min(p[i]), hi[i].max(p[i]));
+        }
+    }
+    let step = (0..3).map(|i| hi[i] - lo[i]).fold(0.0, f32::max) / 65535.0;
+    let mut bin = Vec::new();
+    let mut views = Vec::new();
+    let mut accessors = Vec::new();
+    // Three 16-bit components padded to 8 bytes: vertex attributes align to 4.
+    let mut vec3_i16 = |bin: &mut Vec<u8>, values: Vec<[i32; 3]>, unsigned: bool| {
+        let offset = bin.len();
+        for v in &values {
+            for c in v {
+                bin.extend_from_slice(&if unsigned {
+                    (*c as u16).to_le_bytes()
+                } else {
+                    (*c as i16).to_le_bytes()
+                });
+            }
+            bin.extend_from_slice(&[0, 0]);
+        }
+        views.push(json!({ "buffer": 0, "byteOffset": offset, "byteLength": 8 * values.len(), "byteStride": 8, "target": 34962 }));
+        let (min, max) = (0..3).fold((vec![i32::MAX; 3], vec![i32::MIN; 3]), |(mut mn, mut mx), i| {
+            for v in &values {
+                (mn[i], mx[i]) = (mn[i].min(v[i]), mx[i].max(v[i]));
+            }
+            (mn, mx)
+        });
+        accessors.push(json!({
+            "bufferView": views.len() - 1, "componentType": if unsigned { 5123 } else { 5122 },
+            "count": values.len(), "type": "VEC3", "min": min, "max": max,
+        }));
+        accessors.len() - 1
+    };
+    let grid: Vec<[i32; 3]> =
+        neutral.iter().map(|p| std::array::from_fn(|i| ((p[i] - lo[i]) / step).round() as i32)).collect();
+    let position = vec3_i16(&mut bin, grid, true);
+    let mut targets = Vec::new();
+    for shape in rig.shapes() {
+        let deltas: Vec<[i32; 3]> = shape
+            .delta
+            .to_dense(rig.vertex_count())
+            .iter()
+            .map(|d| std::array::from_fn(|i| (d[i] / step).round() as i32))
+            .collect();
+        assert!(deltas.iter().flatten().all(|&c| c.abs() < 32768), "the offsets fit 16 bits");
+        targets.push(json!({ "POSITION": vec3_i16(&mut bin, deltas, false) }));
+    }
+    let offset = bin.len();
+    for t in rig.triangles() {
+        for i in t {
+            bin.extend_from_slice(&i.to_le_bytes());
+        }
+    }
+    views.push(
+        json!({ "buffer": 0, "byteOffset": offset, "byteLength": bin.len() - offset, "target": 34963 }),
+    );
+    accessors.push(json!({
+        "bufferView": views.len() - 1, "componentType": 5125, "count": 3 * rig.triangles().len(), "type": "SCALAR",
+    }));
+    let names: Vec<&str> = rig.shape_names().collect();
+    let json = json!({
+        "asset": { "version": "2.0" },
+        "extensionsUsed": ["KHR_mesh_quantization"],
+        "extensionsRequired": ["KHR_mesh_quantization"],
+        "scene": 0,
+        "scenes": [{ "nodes": [0] }],
+        "nodes": [{ "mesh": 0, "name": "head", "translation": lo, "scale": [step, step, step] }],
+        "meshes": [{
+            "name": "head",
+            "primitives": [{ "attributes": { "POSITION": position }, "indices": accessors.len() - 1, "targets": targets }],
+            "weights": vec![0.0; names.len()],
+            "extras": { "targetNames": names },
+        }],
+        "buffers": [{ "byteLength": bin.len() }],
+        "bufferViews": views,
+        "accessors": accessors,
+    });
+    (pack(&json, &bin), step)
+}
+
+#[test]
+fn a_quantized_character_reads_as_its_float_original_and_compressed_ones_are_refused_by_name() {
+    let dir = temp_dir("quantized");
+    let ada = procedural::builtin("ada").unwrap().rig;
+    let (bytes, step) = quantized_glb(&ada);
+    let path = dir.join("ada-quantized.glb");
+    std::fs::write(&path, &bytes).unwrap();
+    // The file is what the extension allows, as the Khronos validator reads it.
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .arg(&path)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(
+        (report["numErrors"].as_u64(), report["numWarnings"].as_u64()),
+        (Some(0), Some(0)),
+        "{report}"
+    );
+    let read = load_gltf(&path, None).unwrap();
+    assert_eq!(read.vertex_count(), ada.vertex_count());
+    assert_eq!(read.shape_names().collect::<Vec<_>>(), ada.shape_names().collect::<Vec<_>>());
+    // Each coordinate is off by at most half a grid step, each offset too.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..3 {
+        let w: Vec<f32> = (0..ada.shape_count()).map(|_| rng.random::<f32>()).collect();
+        let bound = 0.5 * step * (1.0 + w.iter().sum::<f32>()) * 1.001;
+        let (a, b) = (ada.evaluate(&w).unwrap(), read.evaluate(&w).unwrap());
+        let worst =
+            a.iter().zip(&b).flat_map(|(p, q)| (0..3).map(move |i| (p[i] - q[i]).abs())).fold(0.0, f32::max);
+        assert!(worst <= bound, "off by {worst}, the grid allows {bound}");
+        assert!(worst > 0.0, "the grid rounds: an exact match would mean the float file was read");
+    }
+    // Compression the reader does not decode is named, before any accessor's missing data.
+    let (mut json, bin) = chunks(&path);
+    for compression in ["KHR_draco_mesh_compression", "EXT_meshopt_compression"] {
+        json["extensionsUsed"] = json!(["KHR_mesh_quantization", compression]);
+        json["extensionsRequired"] = json!(["KHR_mesh_quantization", compression]);
+        let compressed = dir.join(format!("{compression}.glb"));
+        std::fs::write(&compressed, pack(&json, &bin)).unwrap();
+        let message = load_gltf(&compressed, None).unwrap_err().to_string();
+        assert!(message.contains(compression) && message.contains("does not decode"), "{message}");
+        assert!(message.contains(&format!("{compression}.glb")), "names the file: {message}");
+    }
+    // A file that stores integer positions without requiring the extension is not valid glTF.
+    json["extensionsUsed"] = json!([]);
+    json["extensionsRequired"] = json!([]);
+    let undeclared = dir.join("undeclared.glb");
+    std::fs::write(&undeclared, pack(&json, &bin)).unwrap();
+    let message = load_gltf(&undeclared, None).unwrap_err().to_string();
+    assert!(message.contains("POSITION") && message.contains("U16"), "{message}");
+    let _ = std::fs::remove_dir_all(dir);
+}
