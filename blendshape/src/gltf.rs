@@ -5,7 +5,9 @@
 //!
 //! Reading: one mesh (by name, or the one with the most morph targets), all its primitives merged
 //! with their index spaces offset, the world transform of the first node that uses it applied
-//! (positions as points, morph offsets as vectors), morph-target POSITION offsets from dense or
+//! (positions as points, morph offsets as vectors) — or, for a skinned node, whose own transform
+//! the spec says is ignored, its skin at the scene's pose (each vertex through its joints'
+//! world transforms and inverse bind matrices, by its weights) — morph-target POSITION offsets from dense or
 //! sparse accessors, target names from `mesh.extras.targetNames` (Blender's, three.js's and VRM's
 //! convention; `target_N` otherwise), triangles from indexed or non-indexed primitives, UVs
 //! (set 0, flipped to the bottom-up v the OBJ reader gives) when every primitive has them.
@@ -58,6 +60,11 @@ const INDICES: &[(DataType, Dimensions)] = &[
     (DataType::U16, Dimensions::Scalar),
     (DataType::U32, Dimensions::Scalar),
 ];
+const MAT4_F32: &[(DataType, Dimensions)] = &[(DataType::F32, Dimensions::Mat4)];
+const JOINTS: &[(DataType, Dimensions)] =
+    &[(DataType::U8, Dimensions::Vec4), (DataType::U16, Dimensions::Vec4)];
+const WEIGHTS: &[(DataType, Dimensions)] =
+    &[(DataType::F32, Dimensions::Vec4), (DataType::U8, Dimensions::Vec4), (DataType::U16, Dimensions::Vec4)];
 const TEXCOORDS: &[(DataType, Dimensions)] =
     &[(DataType::F32, Dimensions::Vec2), (DataType::U8, Dimensions::Vec2), (DataType::U16, Dimensions::Vec2)];
 
@@ -384,6 +391,128 @@ fn world_transforms(doc: &gltf::Document) -> Vec<Option<glam::Mat4>> {
     out
 }
 
+/// A skin's joint matrices at the scene's pose: each joint's world transform times its inverse
+/// bind matrix (identity where the skin gives none).
+fn joint_matrices(
+    path: &Path,
+    doc: &Document,
+    skin: &gltf::Skin,
+    transforms: &[Option<glam::Mat4>],
+) -> Result<Vec<glam::Mat4>, LoadError> {
+    let at = format!("skin {}", skin.index());
+    let joints: Vec<gltf::Node> = skin.joints().collect();
+    if joints.is_empty() || joints.len() > MAX_GLTF_ELEMENTS {
+        return Err(err(path, format!("{at}: {} joints", joints.len())));
+    }
+    let inverse_binds: Vec<glam::Mat4> = match skin.inverse_bind_matrices() {
+        Some(accessor) => {
+            check_accessor(path, doc, &accessor, &format!("{at}, inverseBindMatrices"), MAT4_F32)?;
+            if accessor.count() < joints.len() {
+                return Err(err(
+                    path,
+                    format!("{at}: {} inverse bind matrices for {} joints", accessor.count(), joints.len()),
+                ));
+            }
+            let buffers = |b: gltf::Buffer| doc.buffers.get(b.index()).map(Vec::as_slice);
+            gltf::accessor::Iter::<[[f32; 4]; 4]>::new(accessor.clone(), buffers)
+                .ok_or_else(|| {
+                    err(
+                        path,
+                        format!("{at}: inverseBindMatrices accessor {} is not readable", accessor.index()),
+                    )
+                })?
+                .map(|m| glam::Mat4::from_cols_array_2d(&m))
+                .collect()
+        }
+        None => vec![glam::Mat4::IDENTITY; joints.len()],
+    };
+    joints
+        .iter()
+        .zip(&inverse_binds)
+        .map(|(joint, inverse_bind)| {
+            let world = transforms[joint.index()]
+                .ok_or_else(|| err(path, format!("{at}: joint node {} is in no scene", joint.index())))?;
+            let m = world * *inverse_bind;
+            if !m.is_finite() {
+                return Err(err(
+                    path,
+                    format!("{at}: joint node {} has a non-finite transform", joint.index()),
+                ));
+            }
+            Ok(m)
+        })
+        .collect()
+}
+
+/// Each of a skinned primitive's `n` vertices' transforms: its joints' matrices (`joints`)
+/// blended by its weights (every `JOINTS_n` / `WEIGHTS_n` set the primitive has; the weights
+/// divided by their sum).
+fn skinned(
+    path: &Path,
+    doc: &Document,
+    primitive: &gltf::Primitive,
+    at: &str,
+    joints: &[glam::Mat4],
+    n: usize,
+) -> Result<Vec<glam::Mat4>, LoadError> {
+    let buffers = |b: gltf::Buffer| doc.buffers.get(b.index()).map(Vec::as_slice);
+    let reader = primitive.reader(buffers);
+    let mut blended = vec![glam::Mat4::ZERO; n];
+    let mut sums = vec![0.0f32; n];
+    let mut set = 0;
+    while let (Some(joint_accessor), Some(weight_accessor)) =
+        (primitive.get(&gltf::Semantic::Joints(set)), primitive.get(&gltf::Semantic::Weights(set)))
+    {
+        check_accessor(path, doc, &joint_accessor, &format!("{at}, JOINTS_{set}"), JOINTS)?;
+        check_accessor(path, doc, &weight_accessor, &format!("{at}, WEIGHTS_{set}"), WEIGHTS)?;
+        let ids: Vec<[u16; 4]> = reader.read_joints(set).map(|j| j.into_u16().collect()).unwrap_or_default();
+        let weights: Vec<[f32; 4]> =
+            reader.read_weights(set).map(|w| w.into_f32().collect()).unwrap_or_default();
+        if ids.len() != n || weights.len() != n {
+            return Err(err(
+                path,
+                format!("{at}: JOINTS_{set} / WEIGHTS_{set} do not give one entry per vertex"),
+            ));
+        }
+        for (v, (ids, weights)) in ids.iter().zip(&weights).enumerate() {
+            for (&j, &w) in ids.iter().zip(weights) {
+                if !(w.is_finite() && w >= 0.0) {
+                    return Err(err(path, format!("{at}: WEIGHTS_{set}: vertex {v} has weight {w}")));
+                }
+                if w > 0.0 {
+                    let m = joints.get(j as usize).ok_or_else(|| {
+                        err(
+                            path,
+                            format!("{at}: JOINTS_{set}: vertex {v} names joint {j} of {}", joints.len()),
+                        )
+                    })?;
+                    blended[v] += *m * w;
+                    sums[v] += w;
+                }
+            }
+        }
+        set += 1;
+    }
+    if set == 0 {
+        return Err(err(
+            path,
+            format!("{at}: the node has a skin but the primitive no JOINTS_0 / WEIGHTS_0"),
+        ));
+    }
+    blended
+        .into_iter()
+        .zip(sums)
+        .enumerate()
+        .map(|(v, (m, sum))| {
+            if sum > 0.0 {
+                Ok(m * (1.0 / sum))
+            } else {
+                Err(err(path, format!("{at}: vertex {v} has no joint weight")))
+            }
+        })
+        .collect()
+}
+
 /// Reads mesh `mesh_name` of a glTF file (`.gltf` with its buffers, or `.glb`) as a rig; without
 /// a name, the mesh with the most morph targets. See the module docs for what is read.
 pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, LoadError> {
@@ -403,13 +532,10 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
     };
     let name = mesh_name(mesh);
     let transforms = world_transforms(&doc.gltf);
-    let world = doc
-        .gltf
-        .nodes()
-        .find(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()))
-        .and_then(|n| transforms[n.index()])
-        .unwrap_or(glam::Mat4::IDENTITY);
-    let linear = glam::Mat3::from_mat4(world);
+    let node = doc.gltf.nodes().find(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()));
+    let world = node.as_ref().and_then(|n| transforms[n.index()]).unwrap_or(glam::Mat4::IDENTITY);
+    let skin =
+        node.and_then(|n| n.skin()).map(|skin| joint_matrices(path, &doc, &skin, &transforms)).transpose()?;
     let buffers = |b: gltf::Buffer| doc.buffers.get(b.index()).map(Vec::as_slice);
 
     let target_count = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
@@ -466,7 +592,14 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         if base + n > MAX_GLTF_ELEMENTS {
             return Err(err(path, format!("mesh `{name}`: more than {MAX_GLTF_ELEMENTS} vertices")));
         }
-        neutral.extend(read.iter().map(|&p| world.transform_point3(glam::Vec3::from(p)).to_array()));
+        // Each vertex's transform: the node's, or its joints' blended by its weights.
+        let placed: Vec<glam::Mat4> = match &skin {
+            Some(joints) => skinned(path, &doc, &primitive, &at, joints, n)?,
+            None => vec![world; n],
+        };
+        neutral.extend(
+            read.iter().zip(&placed).map(|(&p, m)| m.transform_point3(glam::Vec3::from(p)).to_array()),
+        );
         let indices: Vec<u32> = match primitive.indices() {
             Some(accessor) => {
                 check_accessor(path, &doc, &accessor, &format!("{at}, indices"), INDICES)?;
@@ -551,7 +684,9 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
                 }
                 None => vec![[0.0; 3]; n],
             };
-            offsets[t].extend(deltas.iter().map(|&d| (linear * glam::Vec3::from(d)).to_array()));
+            offsets[t].extend(
+                deltas.iter().zip(&placed).map(|(&d, m)| m.transform_vector3(glam::Vec3::from(d)).to_array()),
+            );
         }
     }
     let names = target_names(path, mesh, target_count)?;

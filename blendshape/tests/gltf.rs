@@ -576,3 +576,164 @@ fn a_quantized_character_reads_as_its_float_original_and_compressed_ones_are_ref
     assert!(message.contains("POSITION") && message.contains("U16"), "{message}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// `rig` skinned as rigged avatars are: its mesh node under a scaled armature, with a transform
+/// of its own (both of which the spec says a skinned mesh ignores), and two joints — a root bone
+/// and a jaw bone above it — whose inverse bind matrices were taken with the jaw at `bind_y`,
+/// while the scene holds it at `pose_y`. Each vertex weighs the jaw by its height in the mesh
+/// (0 at the bottom, 1 at the top). Returns the GLB and each vertex's jaw weight.
+fn skinned_glb(rig: &Rig, bind_y: f32, pose_y: f32) -> (Vec<u8>, Vec<f32>) {
+    use glam::{Mat4, Vec3};
+    let neutral = rig.neutral();
+    let (lo, hi) = neutral.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| (lo.min(p[1]), hi.max(p[1])));
+    let jaw: Vec<f32> = neutral.iter().map(|p| ((p[1] - lo) / (hi - lo)).clamp(0.0, 1.0)).collect();
+    let mut bin: Vec<u8> = Vec::new();
+    let (mut views, mut accessors) = (Vec::new(), Vec::new());
+    let mut add = |bin: &mut Vec<u8>, bytes: Vec<u8>, accessor: Value, target: Option<u32>| {
+        let offset = bin.len();
+        bin.extend_from_slice(&bytes);
+        let mut view = json!({ "buffer": 0, "byteOffset": offset, "byteLength": bytes.len() });
+        if let Some(t) = target {
+            view["target"] = json!(t);
+        }
+        views.push(view);
+        let mut accessor = accessor;
+        accessor["bufferView"] = json!(views.len() - 1);
+        accessors.push(accessor);
+        accessors.len() - 1
+    };
+    let f32s = |values: &mut dyn Iterator<Item = f32>| values.flat_map(f32::to_le_bytes).collect::<Vec<u8>>();
+    let bounds = |points: &[[f32; 3]]| {
+        let min: Vec<f32> = (0..3).map(|i| points.iter().map(|p| p[i]).fold(f32::MAX, f32::min)).collect();
+        let max: Vec<f32> = (0..3).map(|i| points.iter().map(|p| p[i]).fold(f32::MIN, f32::max)).collect();
+        (min, max)
+    };
+    let n = neutral.len();
+    let (min, max) = bounds(neutral);
+    let position = add(
+        &mut bin,
+        f32s(&mut neutral.iter().flatten().copied()),
+        json!({ "componentType": 5126, "count": n, "type": "VEC3", "min": min, "max": max }),
+        Some(34962),
+    );
+    let joints = add(
+        &mut bin,
+        (0..n).flat_map(|_| [0u8, 1, 0, 0]).collect(),
+        json!({ "componentType": 5121, "count": n, "type": "VEC4" }),
+        Some(34962),
+    );
+    let weights = add(
+        &mut bin,
+        f32s(&mut jaw.iter().flat_map(|&w| [1.0 - w, w, 0.0, 0.0])),
+        json!({ "componentType": 5126, "count": n, "type": "VEC4" }),
+        Some(34962),
+    );
+    let mut targets = Vec::new();
+    for shape in rig.shapes() {
+        let deltas = shape.delta.to_dense(n);
+        let (min, max) = bounds(&deltas);
+        targets.push(json!({ "POSITION": add(
+            &mut bin,
+            f32s(&mut deltas.iter().flatten().copied()),
+            json!({ "componentType": 5126, "count": n, "type": "VEC3", "min": min, "max": max }),
+            Some(34962),
+        ) }));
+    }
+    let indices = add(
+        &mut bin,
+        rig.triangles().iter().flatten().flat_map(|i| i.to_le_bytes()).collect(),
+        json!({ "componentType": 5125, "count": 3 * rig.triangles().len(), "type": "SCALAR" }),
+        Some(34963),
+    );
+    // The armature scales by a half; the bones' world transforms at bind time, inverted.
+    let armature = Mat4::from_scale(Vec3::splat(0.5));
+    let root_bind = armature;
+    let jaw_bind = armature * Mat4::from_translation(Vec3::new(0.0, bind_y, 0.0));
+    let inverse_binds = add(
+        &mut bin,
+        f32s(&mut [root_bind.inverse(), jaw_bind.inverse()].iter().flat_map(|m| m.to_cols_array())),
+        json!({ "componentType": 5126, "count": 2, "type": "MAT4" }),
+        None,
+    );
+    let names: Vec<&str> = rig.shape_names().collect();
+    let json = json!({
+        "asset": { "version": "2.0" },
+        "scene": 0,
+        "scenes": [{ "nodes": [0] }],
+        "nodes": [
+            { "name": "armature", "scale": [0.5, 0.5, 0.5], "children": [1, 2] },
+            { "name": "head", "mesh": 0, "skin": 0, "scale": [3.0, 3.0, 3.0] },
+            { "name": "root", "children": [3] },
+            { "name": "jaw", "translation": [0.0, pose_y, 0.0] },
+        ],
+        "skins": [{ "joints": [2, 3], "inverseBindMatrices": inverse_binds, "skeleton": 2 }],
+        "meshes": [{
+            "name": "head",
+            "primitives": [{
+                "attributes": { "POSITION": position, "JOINTS_0": joints, "WEIGHTS_0": weights },
+                "indices": indices,
+                "targets": targets,
+            }],
+            "weights": vec![0.0; names.len()],
+            "extras": { "targetNames": names },
+        }],
+        "buffers": [{ "byteLength": bin.len() }],
+        "bufferViews": views,
+        "accessors": accessors,
+    });
+    (pack(&json, &bin), jaw)
+}
+
+#[test]
+fn a_skinned_head_is_read_at_its_skins_pose_not_its_nodes_transform() {
+    let dir = temp_dir("skinned");
+    let ben = procedural::builtin("ben").unwrap().rig;
+    let (rest, _) = skinned_glb(&ben, 0.2, 0.2);
+    let (posed, jaw) = skinned_glb(&ben, 0.2, 0.3);
+    let (rest_path, posed_path) = (dir.join("rest.glb"), dir.join("posed.glb"));
+    std::fs::write(&rest_path, &rest).unwrap();
+    std::fs::write(&posed_path, &posed).unwrap();
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .args([&rest_path, &posed_path])
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert_eq!(stdout.lines().count(), 2, "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    for line in stdout.lines() {
+        let report: Value = serde_json::from_str(line).unwrap();
+        assert_eq!(report["numErrors"], 0, "{line}");
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let w: Vec<f32> = (0..ben.shape_count()).map(|_| rng.random::<f32>()).collect();
+    let truth = ben.evaluate(&w).unwrap();
+    // At the bind pose the skin gives the mesh as stored: the armature's half and the node's
+    // threefold scale do not apply.
+    let at_rest = load_gltf(&rest_path, None).unwrap().evaluate(&w).unwrap();
+    for (v, (p, q)) in truth.iter().zip(&at_rest).enumerate() {
+        assert!((0..3).all(|i| (p[i] - q[i]).abs() < 1e-5), "vertex {v}: {q:?}, stored {p:?}");
+    }
+    // The jaw raised by 0.1 under the half-scale armature moves each vertex by 0.05 times its
+    // jaw weight, and the offsets with it (blends of translations leave vectors as they are).
+    let raised = load_gltf(&posed_path, None).unwrap().evaluate(&w).unwrap();
+    for (v, (p, q)) in truth.iter().zip(&raised).enumerate() {
+        let expected = [p[0], p[1] + 0.05 * jaw[v], p[2]];
+        assert!(
+            (0..3).all(|i| (expected[i] - q[i]).abs() < 1e-5),
+            "vertex {v}: {q:?}, expected {expected:?}"
+        );
+    }
+    assert!(jaw.iter().any(|&j| j > 0.5), "some vertices follow the jaw");
+    // A skin naming a joint it does not have is an error naming the primitive.
+    let (mut json, bin) = chunks(&posed_path);
+    json["skins"][0]["joints"] = json!([2]);
+    let inverse_binds = json["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+    json["accessors"][inverse_binds]["count"] = json!(1);
+    let bad = dir.join("bad.glb");
+    std::fs::write(&bad, pack(&json, &bin)).unwrap();
+    let message = load_gltf(&bad, None).unwrap_err().to_string();
+    assert!(message.contains("JOINTS_0") && message.contains("joint 1 of 1"), "{message}");
+    let _ = std::fs::remove_dir_all(dir);
+}
