@@ -945,8 +945,10 @@ pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(),
 /// Writes to `out` the GLB `original` with `take` added as a morph-weight animation `name` of
 /// mesh `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
 /// everything else in the file is kept as it was, except an animation of the same name, which
-/// the new one replaces (retargeting a take again into a character that has it). The file must be
-/// a GLB whose buffer 0 is its binary chunk (what Blender and most exporters write).
+/// the new one replaces (retargeting a take again into a character that has it). The character's
+/// other meshes whose morph targets share names with the take's channels (a head's teeth, tongue,
+/// eyes and lashes) are animated with it, by name. The file must be a GLB whose buffer 0 is its
+/// binary chunk (what Blender and most exporters write).
 ///
 /// With `rotation_nodes`, the take's head and eye angles (radians; Live Link's `HeadYaw` …
 /// `RightEyeRoll`) turn the named nodes: each frame's rotation is the node's rest rotation times
@@ -1000,6 +1002,42 @@ pub fn add_animation_to_glb(
         .map(|&node| json!({ "sampler": sampler, "target": { "node": node, "path": "weights" } }))
         .collect();
     let input = animation["samplers"][0]["input"].clone();
+    // The character's other meshes that share shape names with the take (teeth, tongue, eyes,
+    // lashes) follow it: each a weights channel with its own targets' values by name, 0 where
+    // the take has none.
+    for other in doc.gltf.meshes().filter(|m| m.index() != mesh.index()) {
+        let count = other.primitives().next().map_or(0, |p| p.morph_targets().len());
+        let shown: Vec<usize> = doc
+            .gltf
+            .nodes()
+            .filter(|n| n.mesh().is_some_and(|m| m.index() == other.index()))
+            .map(|n| n.index())
+            .collect();
+        if count == 0 || shown.is_empty() {
+            continue;
+        }
+        let columns: Vec<Option<usize>> =
+            target_names(original, &other, count)?.iter().map(|t| take.channel_index(t)).collect();
+        if columns.iter().all(Option::is_none) {
+            continue;
+        }
+        let values = (0..take.frame_count())
+            .flat_map(|f| columns.iter().map(move |c| c.map_or(0.0, |c| take.frame(f)[c])));
+        let view = bin.view(&Bin::floats(values), None);
+        bin.accessors.push(json!({
+            "bufferView": view, "componentType": 5126, "count": take.frame_count() * count, "type": "SCALAR"
+        }));
+        let output = bin.accessors.len() - 1;
+        animation["samplers"].as_array_mut().expect("the animation has samplers").push(json!({
+            "input": input, "output": output, "interpolation": "LINEAR"
+        }));
+        let sampler = animation["samplers"].as_array().map_or(0, Vec::len) - 1;
+        channels.extend(
+            shown
+                .iter()
+                .map(|&node| json!({ "sampler": sampler, "target": { "node": node, "path": "weights" } })),
+        );
+    }
     for (name, angles) in rotation_nodes.named() {
         let node = doc.gltf.nodes().find(|n| n.name() == Some(name)).ok_or_else(|| {
             let names: Vec<&str> = doc.gltf.nodes().filter_map(|n| n.name()).collect();

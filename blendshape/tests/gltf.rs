@@ -737,3 +737,71 @@ fn a_skinned_head_is_read_at_its_skins_pose_not_its_nodes_transform() {
     assert!(message.contains("JOINTS_0") && message.contains("joint 1 of 1"), "{message}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
+    let dir = temp_dir("meshes");
+    let ben = procedural::builtin("ben").unwrap();
+    let take = ben.expression_space().sample_animation(6, 30.0, Default::default(), 4).unwrap();
+    let head = dir.join("head.glb");
+    write_glb(&ben.rig, None, &head).unwrap();
+    // A teeth mesh beside the head (sharing its accessors, as valid glTF allows) whose targets
+    // are `jawOpen`, which the take drives, and `tongueOut`, which it does not; and a mesh of
+    // one target no channel names, which gets no channel.
+    let (mut json, bin) = chunks(&head);
+    let jaw = ben.rig.shape_index("jawOpen").unwrap();
+    let mut teeth = json["meshes"][0].clone();
+    teeth["name"] = json!("teeth");
+    let jaw_target = teeth["primitives"][0]["targets"][jaw].clone();
+    teeth["primitives"][0]["targets"] = json!([jaw_target, jaw_target]);
+    teeth["weights"] = json!([0.0, 0.0]);
+    teeth["extras"] = json!({ "targetNames": ["jawOpen", "tongueOut"] });
+    let mut lashes = teeth.clone();
+    lashes["name"] = json!("lashes");
+    lashes["primitives"][0]["targets"] = json!([jaw_target]);
+    lashes["weights"] = json!([0.0]);
+    lashes["extras"] = json!({ "targetNames": ["lashCurl"] });
+    json["meshes"].as_array_mut().unwrap().extend([teeth, lashes]);
+    json["nodes"]
+        .as_array_mut()
+        .unwrap()
+        .extend([json!({ "name": "teeth", "mesh": 1 }), json!({ "name": "lashes", "mesh": 2 })]);
+    json["scenes"][0]["nodes"].as_array_mut().unwrap().extend([json!(1), json!(2)]);
+    let character = dir.join("character.glb");
+    std::fs::write(&character, pack(&json, &bin)).unwrap();
+    assert_eq!(
+        load_gltf(&character, None).unwrap().shape_count(),
+        ben.rig.shape_count(),
+        "the head is the rig"
+    );
+    let out = dir.join("character-take.glb");
+    add_animation_to_glb(&character, None, &take, "take", &Default::default(), &out).unwrap();
+    let (json, bin) = chunks(&out);
+    let animation = &json["animations"][0];
+    let channel_of =
+        |node: u64| animation["channels"].as_array().unwrap().iter().find(|c| c["target"]["node"] == node);
+    assert!(channel_of(2).is_none(), "no channel names the lashes' shape");
+    let teeth = channel_of(1).expect("the teeth follow the take");
+    assert_eq!(teeth["target"]["path"], "weights");
+    let sampler = &animation["samplers"][teeth["sampler"].as_u64().unwrap() as usize];
+    assert_eq!(sampler["input"], animation["samplers"][0]["input"], "on the head's times");
+    let values = floats(&bin, &json, sampler["output"].as_u64().unwrap() as usize);
+    assert_eq!(values.len(), 2 * 6);
+    for f in 0..6 {
+        assert_eq!(
+            values[2 * f..2 * f + 2],
+            [take.frame(f)[jaw], 0.0],
+            "frame {f}: jawOpen, and tongueOut at 0"
+        );
+    }
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .arg(&out)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(report["numErrors"], 0, "{report}");
+    let _ = std::fs::remove_dir_all(dir);
+}
