@@ -263,43 +263,7 @@ pub enum Command {
     /// Retarget a performer live: Live Link Face packets (or VMC) in, the character's weights
     /// out as Live Link Face packets (Unreal) and VMC (VTuber apps), frame by frame with a
     /// causal filter; head and eye angles pass through. Ctrl-C stops (and writes `--record`).
-    Live {
-        /// A retargeter fitted by `fit` (its folder); without it, `--target` by channel names.
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// The character, for retargeting by channel names (or to check `--model`'s).
-        #[arg(long, required_unless_present = "model")]
-        target: Option<RigSpec>,
-        /// Where Live Link Face packets arrive (`PORT` or `ADDRESS:PORT`; the app sends to
-        /// 11111); `none` to listen for VMC only.
-        #[arg(long, default_value = "11111")]
-        listen: String,
-        /// Also receive VMC (`/VMC/Ext/Blend/Val` and `Apply`) here (`PORT` or `ADDRESS:PORT`).
-        #[arg(long)]
-        listen_vmc: Option<String>,
-        /// Send Live Link Face packets to Unreal's Live Link here (`HOST:PORT`): the character's
-        /// shapes whose names are ARKit's, the rest as 0.
-        #[arg(long)]
-        send_livelink: Option<String>,
-        /// Subject name of the packets sent (default: the performer's subject name).
-        #[arg(long)]
-        subject: Option<String>,
-        /// Send VMC to a VTuber app here (`HOST[:PORT]`, port 39539 by default): the
-        /// character's own expression names, and the head and eyes as bones.
-        #[arg(long)]
-        send_vmc: Option<String>,
-        /// On Ctrl-C, write what was sent as a take (`.csv`, `.json` or `.glb`); a second
-        /// performer's take goes beside it, named after its subject.
-        #[arg(long)]
-        record: Option<PathBuf>,
-        /// Filter over time on the networks' weights: `causal` (the default: a One-Euro filter
-        /// that sees only the frames so far), `off`, or `causal,min-cutoff=HZ,beta=B,d-cutoff=HZ`.
-        #[arg(long, default_value = "causal")]
-        smooth: Smoothing,
-        /// The target's calibration profile (TOML), as for `retarget`.
-        #[arg(long)]
-        profile: Option<PathBuf>,
-    },
+    Live(LiveArgs),
     /// Evaluate a retargeting: weights and vertices against the ground truth (where the rigs'
     /// channels share meaning), baselines (name matching, RBF cross-mapping, neutral) on the
     /// same frames, the networks' cycle consistency and the BPNet loss ablation; writes
@@ -392,6 +356,46 @@ pub enum Command {
 }
 
 /// What every `train` command takes: preset, length, optimizer, seed, output.
+/// `faceretarget live`'s arguments.
+#[derive(clap::Args)]
+pub struct LiveArgs {
+    /// A retargeter fitted by `fit` (its folder); without it, `--target` by channel names.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The character, for retargeting by channel names (or to check `--model`'s).
+    #[arg(long, required_unless_present = "model")]
+    pub target: Option<RigSpec>,
+    /// Where Live Link Face packets arrive (`PORT` or `ADDRESS:PORT`; the app sends to
+    /// 11111); `none` to listen for VMC only.
+    #[arg(long, default_value = "11111")]
+    pub listen: String,
+    /// Also receive VMC (`/VMC/Ext/Blend/Val` and `Apply`) here (`PORT` or `ADDRESS:PORT`).
+    #[arg(long)]
+    pub listen_vmc: Option<String>,
+    /// Send Live Link Face packets to Unreal's Live Link here (`HOST:PORT`): the character's
+    /// shapes whose names are ARKit's, the rest as 0.
+    #[arg(long)]
+    pub send_livelink: Option<String>,
+    /// Subject name of the packets sent (default: the performer's subject name).
+    #[arg(long)]
+    pub subject: Option<String>,
+    /// Send VMC to a VTuber app here (`HOST[:PORT]`, port 39539 by default): the
+    /// character's own expression names, and the head and eyes as bones.
+    #[arg(long)]
+    pub send_vmc: Option<String>,
+    /// On Ctrl-C, write what was sent as a take (`.csv`, `.json` or `.glb`); a second
+    /// performer's take goes beside it, named after its subject.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Filter over time on the networks' weights: `causal` (the default: a One-Euro filter
+    /// that sees only the frames so far), `off`, or `causal,min-cutoff=HZ,beta=B,d-cutoff=HZ`.
+    #[arg(long, default_value = "causal")]
+    pub smooth: Smoothing,
+    /// The target's calibration profile (TOML), as for `retarget`.
+    #[arg(long)]
+    pub profile: Option<PathBuf>,
+}
+
 #[derive(clap::Args)]
 pub struct TrainRun {
     /// Widths, batch and learning rate of this recipe (`recommended`: `fit`'s, which the demo

@@ -1,6 +1,7 @@
 //! `faceretarget live`: the arguments resolved into a [`live::Server`] and a
 //! [`retarget::stream::LiveRetargeter`], the status line, and the recorded takes.
 
+use crate::args::LiveArgs;
 use crate::setup;
 use anyhow::{bail, Context, Result};
 use blendshape::{Animation, ChannelMap, Smoothing};
@@ -8,25 +9,9 @@ use live::packet::{ANGLES, SHAPES};
 use live::{Server, ServerOptions};
 use retarget::retargeter::{NetworkRetargeter, RetargetOptions};
 use retarget::stream::LiveRetargeter;
-use retarget::RigSpec;
 use std::io::Write;
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::{Path, PathBuf};
-
-/// What `live` was given.
-pub struct LiveArgs {
-    pub model: Option<PathBuf>,
-    pub target: Option<RigSpec>,
-    pub listen: String,
-    pub listen_vmc: Option<String>,
-    pub send_livelink: Option<String>,
-    pub subject: Option<String>,
-    pub send_vmc: Option<String>,
-    pub record: Option<PathBuf>,
-    pub smooth: Smoothing,
-    pub profile: Option<PathBuf>,
-    pub force: bool,
-}
 
 /// `PORT` (every interface) or `ADDRESS:PORT`, to listen on.
 fn listen_address(text: &str, flag: &str) -> Result<SocketAddr> {
@@ -62,7 +47,7 @@ fn record_path(record: &Path, index: usize, subject: &str) -> PathBuf {
     record.with_file_name(format!("{stem}.{index}-{clean}{extension}"))
 }
 
-pub fn run(args: LiveArgs) -> Result<()> {
+pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     let listen = match args.listen.as_str() {
         "none" => None,
         text => Some(listen_address(text, "--listen")?),
@@ -79,7 +64,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
         let inputs: Vec<&Path> =
             args.model.iter().map(PathBuf::as_path).chain(args.profile.as_deref()).collect();
         retarget::check_output_is_not_an_input(record, &inputs)?;
-        retarget::check_output_is_new(record, args.force)?;
+        retarget::check_output_is_new(record, force)?;
         retarget::check_output_is_writable(record)?;
     }
     let setup = setup::resolve(args.model.as_deref(), None, args.target.as_ref(), None)?;
@@ -180,7 +165,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
         };
         let path = record_path(record, i, subject);
         if i > 0 {
-            retarget::check_output_is_new(&path, args.force)?;
+            retarget::check_output_is_new(&path, force)?;
         }
         retarget::write_take(&take, subject, target_spec, target, &profile.nodes, &path)?;
         println!("wrote {} frames of {subject} to {}", take.frame_count(), path.display());

@@ -613,30 +613,7 @@ fn run(args: Args) -> Result<()> {
                 speed.1
             );
         }
-        Command::Live {
-            model,
-            target,
-            listen,
-            listen_vmc,
-            send_livelink,
-            subject,
-            send_vmc,
-            record,
-            smooth,
-            profile,
-        } => live::run(live::LiveArgs {
-            model,
-            target,
-            listen,
-            listen_vmc,
-            send_livelink,
-            subject,
-            send_vmc,
-            record,
-            smooth,
-            profile,
-            force,
-        })?,
+        Command::Live(args) => live::run(args, force)?,
         Command::Export { rig, animation, fps, out, .. } if out.extension().is_some_and(|e| e == "glb") => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
             retarget::check_output_is_not_an_input(&out, &inputs)?;

@@ -74,18 +74,9 @@ pub const SHAPES: [&str; 52] = [
     "TongueOut",
 ];
 
-/// The head and eye angles after the shapes, radians.
-pub const ANGLES: [&str; 9] = [
-    "HeadYaw",
-    "HeadPitch",
-    "HeadRoll",
-    "LeftEyeYaw",
-    "LeftEyePitch",
-    "LeftEyeRoll",
-    "RightEyeYaw",
-    "RightEyePitch",
-    "RightEyeRoll",
-];
+/// The head and eye angles after the shapes, radians: Live Link's rotation channels, as its
+/// CSV names them.
+pub use blendshape::animation::LIVE_LINK_ROTATIONS as ANGLES;
 
 /// Values a packet carries: [`SHAPES`] then [`ANGLES`].
 pub const VALUE_COUNT: usize = SHAPES.len() + ANGLES.len();
