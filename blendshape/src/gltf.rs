@@ -89,6 +89,8 @@ struct Document {
     buffers: Vec<Vec<u8>>,
     /// Whether the file requires `KHR_mesh_quantization` (integer positions and offsets).
     quantized: bool,
+    /// The file's JSON as written (the `gltf` crate keeps no extension it does not know).
+    json: Value,
 }
 
 /// The glTF validation errors of `document`, less the one `gltf` reports for an extension it
@@ -112,7 +114,7 @@ fn validation_errors(document: &gltf::Document) -> Vec<(gltf::json::Path, gltf::
 fn open(path: &Path) -> Result<Document, LoadError> {
     let bytes = crate::fsutil::read_file(path)
         .map_err(|source| LoadError::Io { at: Location::file(path), source })?;
-    let quantized = check_json(path, &bytes)?;
+    let (quantized, json) = check_json(path, &bytes)?;
     // The parser's validation is third-party code: a panic left in it is this file's error too.
     let parsed = std::panic::catch_unwind(|| {
         let gltf = gltf::Gltf::from_slice_without_validation(&bytes)?;
@@ -164,23 +166,23 @@ fn open(path: &Path) -> Result<Document, LoadError> {
         }
         buffers.push(data);
     }
-    Ok(Document { gltf: document, buffers, quantized })
+    Ok(Document { gltf: document, buffers, quantized, json })
 }
 
 /// What must be checked in a file's JSON before the parser sees it; returns whether the file
 /// requires [`QUANTIZATION`]. Compressed meshes are refused by name (the parser would report
 /// every compressed accessor's missing data first), and `gltf-json` 1.4 indexes a primitive's
 /// POSITION accessor before checking that it exists (found by fuzzing).
-fn check_json(path: &Path, bytes: &[u8]) -> Result<bool, LoadError> {
+fn check_json(path: &Path, bytes: &[u8]) -> Result<(bool, Value), LoadError> {
     let json = if bytes.starts_with(b"glTF") {
         match gltf::binary::Glb::from_slice(bytes) {
             Ok(glb) => glb.json.into_owned(),
-            Err(_) => return Ok(false), // the parser reports the container's fault
+            Err(_) => return Ok((false, Value::Null)), // the parser reports the container's fault
         }
     } else {
         bytes.to_vec()
     };
-    let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok(false) };
+    let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok((false, Value::Null)) };
     let required: Vec<&str> =
         root["extensionsRequired"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
     if let Some(compression) = required.iter().find(|e| COMPRESSIONS.contains(e)) {
@@ -205,7 +207,19 @@ fn check_json(path: &Path, bytes: &[u8]) -> Result<bool, LoadError> {
             }
         }
     }
-    Ok(required.contains(&QUANTIZATION))
+    let quantized = required.contains(&QUANTIZATION);
+    Ok((quantized, root))
+}
+
+/// The VRM expressions of a parsed file, `None` if it is not a VRM.
+fn vrm_expressions(path: &Path, doc: &Document) -> Result<Option<crate::vrm::Expressions>, LoadError> {
+    let meshes: Vec<gltf::Mesh> = doc.gltf.meshes().collect();
+    crate::vrm::Expressions::of_json(
+        &doc.json,
+        |node| doc.gltf.nodes().nth(node).and_then(|n| n.mesh()).map(|m| m.index()),
+        |mesh| meshes.get(mesh).map(|m| m.primitives().next().map_or(0, |p| p.morph_targets().len())),
+    )
+    .map_err(|message| err(path, message))
 }
 
 fn mesh_name(mesh: &gltf::Mesh) -> String {
@@ -689,12 +703,34 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
             );
         }
     }
-    let names = target_names(path, mesh, target_count)?;
-    let shapes: Vec<Shape> = names
-        .into_iter()
-        .zip(offsets)
-        .map(|(name, offsets)| Shape { name, delta: Delta::auto(offsets) })
-        .collect();
+    let shapes: Vec<Shape> = match vrm_expressions(path, &doc)? {
+        // A VRM avatar's shapes are its expressions: each the mix of its binds on this mesh.
+        Some(vrm) => vrm
+            .list
+            .iter()
+            .filter_map(|e| {
+                let mut mix = vec![[0.0f32; 3]; neutral.len()];
+                for b in e.binds.iter().filter(|b| b.mesh == mesh.index()) {
+                    for (m, d) in mix.iter_mut().zip(&offsets[b.target]) {
+                        for i in 0..3 {
+                            m[i] += b.weight * d[i];
+                        }
+                    }
+                }
+                // An expression that moves no vertex of this mesh (`neutral`, one of only other
+                // meshes or materials) is no shape of it.
+                mix.iter()
+                    .flatten()
+                    .any(|&c| c != 0.0)
+                    .then(|| Shape { name: e.name.clone(), delta: Delta::auto(mix) })
+            })
+            .collect(),
+        None => target_names(path, mesh, target_count)?
+            .into_iter()
+            .zip(offsets)
+            .map(|(name, offsets)| Shape { name, delta: Delta::auto(offsets) })
+            .collect(),
+    };
     let corner_triangles = triangles.clone();
     let rig = Rig::new(name, neutral, triangles, shapes)?.with_units(Units::Meters);
     match uvs {
@@ -780,18 +816,17 @@ impl Bin {
 
     /// A morph-weight animation of `take` (whose channels are `targets`' names, in any order,
     /// plus others that are ignored) on node `node`: times, weights, a LINEAR sampler.
+    /// A morph-weight animation `name` of `node`: `weights` (frame-major, `targets` per frame)
+    /// at `take`'s frame times.
     fn animation(
         &mut self,
         take: &Animation,
         name: &str,
-        targets: &[String],
+        weights: Vec<f32>,
+        targets: usize,
         node: usize,
         path: &Path,
     ) -> Result<Value, LoadError> {
-        let columns: Vec<Option<usize>> = targets.iter().map(|t| take.channel_index(t)).collect();
-        if columns.iter().all(Option::is_none) {
-            return Err(err(path, "the take drives none of the mesh's morph targets (names are exact)"));
-        }
         let frames = take.frame_count();
         if frames == 0 {
             return Err(err(path, "the take has no frames"));
@@ -803,11 +838,9 @@ impl Bin {
             "min": [times[0]], "max": [times[frames - 1]]
         }));
         let input = self.accessors.len() - 1;
-        let weights =
-            (0..frames).flat_map(|f| columns.iter().map(move |c| c.map_or(0.0, |c| take.frame(f)[c])));
         let weight_view = self.view(&Self::floats(weights), None);
         self.accessors.push(json!({
-            "bufferView": weight_view, "componentType": 5126, "count": frames * targets.len(), "type": "SCALAR"
+            "bufferView": weight_view, "componentType": 5126, "count": frames * targets, "type": "SCALAR"
         }));
         let output = self.accessors.len() - 1;
         Ok(json!({
@@ -815,6 +848,52 @@ impl Bin {
             "samplers": [{ "input": input, "output": output, "interpolation": "LINEAR" }],
             "channels": [{ "sampler": 0, "target": { "node": node, "path": "weights" } }]
         }))
+    }
+}
+
+/// How a take's channels become a mesh's morph weights: by the targets' names, or, for a VRM
+/// avatar (whose takes are on its expressions), through its expressions' binds.
+enum Drive<'a> {
+    ByName,
+    Vrm(&'a crate::vrm::Expressions),
+}
+
+impl Drive<'_> {
+    /// The weights of glTF mesh `mesh` (its `targets`, named) over the take, frame-major; `None`
+    /// when the take moves none of them.
+    fn weights(&self, take: &Animation, mesh: usize, targets: &[String]) -> Option<Vec<f32>> {
+        match self {
+            Drive::ByName => {
+                let columns: Vec<Option<usize>> = targets.iter().map(|t| take.channel_index(t)).collect();
+                if columns.iter().all(Option::is_none) {
+                    return None;
+                }
+                Some(
+                    (0..take.frame_count())
+                        .flat_map(|f| columns.iter().map(move |c| c.map_or(0.0, |c| take.frame(f)[c])))
+                        .collect(),
+                )
+            }
+            Drive::Vrm(vrm) => {
+                if !vrm.list.iter().any(|e| e.binds.iter().any(|b| b.mesh == mesh)) {
+                    return None;
+                }
+                let columns: Vec<Option<usize>> =
+                    vrm.list.iter().map(|e| take.channel_index(&e.name)).collect();
+                if columns.iter().all(Option::is_none) {
+                    return None;
+                }
+                Some(
+                    (0..take.frame_count())
+                        .flat_map(|f| {
+                            let expressions: Vec<f32> =
+                                columns.iter().map(|c| c.map_or(0.0, |c| take.frame(f)[c])).collect();
+                            vrm.morph_weights(&expressions, mesh, targets.len())
+                        })
+                        .collect(),
+                )
+            }
+        }
     }
 }
 
@@ -933,7 +1012,10 @@ pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(),
         "meshes": [mesh],
     });
     if let Some(take) = take {
-        let animation = bin.animation(take, "retargeted", &names, 0, path)?;
+        let weights = Drive::ByName
+            .weights(take, 0, &names)
+            .ok_or_else(|| err(path, "the take drives none of the mesh's morph targets (names are exact)"))?;
+        let animation = bin.animation(take, "retargeted", weights, names.len(), 0, path)?;
         document["animations"] = json!([animation]);
     }
     document["accessors"] = json!(bin.accessors);
@@ -995,7 +1077,18 @@ pub fn add_animation_to_glb(
     let mut bin = Bin { bytes: glb.bin.map(|b| b.to_vec()).unwrap_or_default(), ..Bin::default() };
     let first_view = json["bufferViews"].as_array().map_or(0, Vec::len);
     let first_accessor = json["accessors"].as_array().map_or(0, Vec::len);
-    let mut animation = bin.animation(take, name, &targets, nodes[0], original)?;
+    let vrm = vrm_expressions(original, &doc)?;
+    let drive = vrm.as_ref().map_or(Drive::ByName, Drive::Vrm);
+    let weights = drive.weights(take, mesh.index(), &targets).ok_or_else(|| {
+        err(
+            original,
+            match vrm {
+                Some(_) => "the take drives none of the avatar's expressions (names are exact)",
+                None => "the take drives none of the mesh's morph targets (names are exact)",
+            },
+        )
+    })?;
+    let mut animation = bin.animation(take, name, weights, targets.len(), nodes[0], original)?;
     let sampler = animation["channels"][0]["sampler"].clone();
     let mut channels: Vec<Value> = nodes
         .iter()
@@ -1016,13 +1109,9 @@ pub fn add_animation_to_glb(
         if count == 0 || shown.is_empty() {
             continue;
         }
-        let columns: Vec<Option<usize>> =
-            target_names(original, &other, count)?.iter().map(|t| take.channel_index(t)).collect();
-        if columns.iter().all(Option::is_none) {
+        let Some(values) = drive.weights(take, other.index(), &target_names(original, &other, count)?) else {
             continue;
-        }
-        let values = (0..take.frame_count())
-            .flat_map(|f| columns.iter().map(move |c| c.map_or(0.0, |c| take.frame(f)[c])));
+        };
         let view = bin.view(&Bin::floats(values), None);
         bin.accessors.push(json!({
             "bufferView": view, "componentType": 5126, "count": take.frame_count() * count, "type": "SCALAR"

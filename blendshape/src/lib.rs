@@ -7,8 +7,8 @@
 //!   transpose `dL/dw_k = Σ_v <dL/dV_v, Δ_kv>`, which carries a rendering loss back to weights.
 //! - Loaders: [`Manifest`] (a small TOML file naming the files, the region to keep and the
 //!   shapes), [`load_obj_set`] (ICT-FaceKit: one full OBJ per shape), [`load_makehuman`]
-//!   (MakeHuman base OBJ + sparse `.target` files), and [`procedural`] built-in faces that need
-//!   no files.
+//!   (MakeHuman base OBJ + sparse `.target` files), [`gltf`] characters (a VRM avatar's shapes
+//!   are its expressions, [`vrm`]), and [`procedural`] built-in faces that need no files.
 //! - [`Animation`]: channels × frames at a frame rate, read and written as Live Link Face CSV or
 //!   JSON; [`ChannelMap`] matches channel names across conventions (`eyeBlinkLeft`,
 //!   `EyeBlinkLeft`, `eyeBlink_L`) and reports what did not match.
@@ -57,6 +57,7 @@ pub mod rig;
 pub mod sampling;
 pub mod target;
 pub mod temporal;
+pub mod vrm;
 
 pub use animation::Animation;
 pub use error::{AnimationError, LoadError, Location, RigError};

@@ -805,3 +805,89 @@ fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
     assert_eq!(report["numErrors"], 0, "{report}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_targets() {
+    let dir = temp_dir("vrm");
+    let ben = procedural::builtin("ben").unwrap().rig;
+    let head = dir.join("head.glb");
+    write_glb(&ben, None, &head).unwrap();
+    let (jaw, blink) = (ben.shape_index("jawOpen").unwrap(), ben.shape_index("eyeBlink").unwrap());
+    let other = (0..ben.shape_count()).find(|&i| i != jaw && i != blink).unwrap();
+    // A VRM 1.0 avatar: `aa` opens the jaw, `blink` blinks, `happy` moves another shape and
+    // blends the mouth out while it shows, `neutral` moves nothing; custom `yawn` is half a jaw.
+    let (mut json, bin) = chunks(&head);
+    json["extensionsUsed"] = json!(["VRMC_vrm"]);
+    json["extensions"] = json!({ "VRMC_vrm": {
+        "specVersion": "1.0",
+        "meta": { "name": "ben", "licenseUrl": "https://vrm.dev/licenses/1.0/", "authors": ["test"] },
+        "humanoid": { "humanBones": {} },
+        "expressions": {
+            "preset": {
+                "aa": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 1.0 }] },
+                "blink": { "morphTargetBinds": [{ "node": 0, "index": blink, "weight": 1.0 }] },
+                "happy": { "morphTargetBinds": [{ "node": 0, "index": other, "weight": 0.8 }], "overrideMouth": "blend" },
+                "neutral": {},
+            },
+            "custom": { "yawn": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 0.5 }] } },
+        },
+    } });
+    let avatar = dir.join("ben.vrm");
+    std::fs::write(&avatar, pack(&json, &bin)).unwrap();
+    let rig = load_gltf(&avatar, None).unwrap();
+    assert_eq!(
+        rig.shape_names().collect::<Vec<_>>(),
+        ["aa", "blink", "happy", "yawn"],
+        "`neutral` moves nothing"
+    );
+    let on = |rig: &Rig, i: usize, w: f32| {
+        let mut weights = vec![0.0; rig.shape_count()];
+        weights[i] = w;
+        rig.evaluate(&weights).unwrap()
+    };
+    // Against the same GLB read without its expressions (in metres, its vertices split by UVs).
+    let plain = load_gltf(&head, None).unwrap();
+    for (expression, shape, weight) in [(0, jaw, 1.0), (2, other, 0.8), (3, jaw, 0.5)] {
+        let (a, b) = (on(&rig, expression, 1.0), on(&plain, shape, weight));
+        assert!(
+            a.iter().zip(&b).all(|(p, q)| (0..3).all(|i| (p[i] - q[i]).abs() < 1e-7)),
+            "expression {expression}"
+        );
+    }
+    // A take on the expressions becomes morph weights as a VRM runtime mixes them.
+    let take = Animation::new(
+        ["aa", "blink", "happy", "yawn"].map(String::from).to_vec(),
+        30.0,
+        vec![0.5, 1.0, 0.0, 0.0, /* frame 1 */ 0.5, 0.0, 0.3, 0.4],
+    )
+    .unwrap();
+    let out = dir.join("ben-take.vrm");
+    add_animation_to_glb(&avatar, None, &take, "take", &Default::default(), &out).unwrap();
+    let (written, bin) = chunks(&out);
+    assert_eq!(written["extensions"], json["extensions"], "the avatar stays a VRM");
+    let sampler = &written["animations"][0]["samplers"][0];
+    let weights = floats(&bin, &written, sampler["output"].as_u64().unwrap() as usize);
+    let k = ben.shape_count();
+    let frame = |f: usize| &weights[f * k..(f + 1) * k];
+    assert_eq!((frame(0)[jaw], frame(0)[blink], frame(0)[other]), (0.5, 1.0, 0.0));
+    // Frame 1: happy at 0.3 blends `aa` to 0.7 of 0.5; `yawn` adds half of 0.4 (no override).
+    let expected_jaw = 0.5 * 0.7 + 0.5 * 0.4;
+    assert!((frame(1)[jaw] - expected_jaw).abs() < 1e-6, "{} vs {expected_jaw}", frame(1)[jaw]);
+    assert!((frame(1)[other] - 0.24).abs() < 1e-6 && frame(1)[blink] == 0.0);
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .arg(&out)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(report["numErrors"], 0, "{report}");
+    // A bind to a target the mesh lacks is an error naming the expression.
+    json["extensions"]["VRMC_vrm"]["expressions"]["preset"]["aa"]["morphTargetBinds"][0]["index"] =
+        json!(999);
+    std::fs::write(&avatar, pack(&json, &bin)).unwrap();
+    let message = load_gltf(&avatar, None).unwrap_err().to_string();
+    assert!(message.contains("`aa`") && message.contains("999"), "{message}");
+    let _ = std::fs::remove_dir_all(dir);
+}

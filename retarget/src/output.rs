@@ -15,7 +15,8 @@ pub fn take_name_of(path: &std::path::Path) -> String {
 /// Writes a take on `target` to `out`: Live Link CSV or JSON by extension, or a `.glb` with the
 /// take as a morph-weight animation named `take_name` — added to a copy of the target's own GLB
 /// (everything else in it kept; an animation of that name replaced) when the target is one (a
-/// `.vrm` too), else the target rig written whole.
+/// `.vrm` too: a take on a VRM avatar's expressions drives its morph targets through their binds,
+/// and `--out take.vrm` writes the avatar with it), else the target rig written whole.
 ///
 /// `nodes` (a profile's `[nodes]`) names the GLB's nodes that the take's head and eye angles
 /// turn; they need a `.glb` target (a rig written whole has no such nodes).
@@ -27,7 +28,16 @@ pub fn write_take(
     nodes: &blendshape::RotationNodes,
     out: &std::path::Path,
 ) -> Result<()> {
-    let glb = out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+    let extension = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let glb = matches!(extension.as_deref(), Some("glb" | "vrm"));
+    if extension.as_deref() == Some("vrm") && !target.path().is_some_and(crate::rigs::is_glb) {
+        fail!(
+            Settings,
+            "{}: a .vrm output is the target avatar with the take; {} is not one",
+            out.display(),
+            rig.name()
+        );
+    }
     match target.path() {
         Some(original) if glb && crate::rigs::is_glb(original) => {
             blendshape::gltf::add_animation_to_glb(original, None, take, take_name, nodes, out)?

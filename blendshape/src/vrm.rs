@@ -1,0 +1,295 @@
+//! VRM avatars' expressions: VRM 1.0's `VRMC_vrm` (presets `aa ih ou ee oh`, `blink …`,
+//! `happy …`, `lookUp …`, `neutral`, and custom ones) and VRM 0.x's `blendShapeMaster` groups.
+//! Each expression is a named mix of morph targets ([`Bind`]s, on any of the avatar's meshes),
+//! maybe binary, maybe overriding the blink, look-at or mouth expressions while it shows.
+//!
+//! A VRM read as a rig ([`crate::gltf::load_gltf`]) has one shape per expression — the linear
+//! mix of its binds on the face mesh — so a performance is retargeted onto the avatar's own
+//! expression set; written back ([`crate::gltf::add_animation_to_glb`]), the expression weights
+//! become each mesh's morph weights as a VRM runtime computes them ([`Expressions::morph_weights`]:
+//! binary expressions rounded, overrides applied, binds summed; the rules of three-vrm's
+//! expression manager).
+
+use serde_json::Value;
+
+/// One morph target an expression moves, and by how much at full weight.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bind {
+    /// The glTF mesh whose target it is.
+    pub mesh: usize,
+    /// The morph target's index in that mesh.
+    pub target: usize,
+    /// Its weight at full expression weight (VRM 0.x's percentages divided by 100).
+    pub weight: f32,
+}
+
+/// What an expression does to a group of others while it shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Override {
+    /// Nothing.
+    #[default]
+    None,
+    /// The group is off whenever this expression is on at all.
+    Block,
+    /// The group is scaled by one minus this expression's weight.
+    Blend,
+}
+
+/// One expression of the avatar.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Expression {
+    /// Its name: the preset's (`aa`, `blinkLeft`, `happy`) or the custom one's.
+    pub name: String,
+    /// The morph targets it moves.
+    pub binds: Vec<Bind>,
+    /// Whether it is all or nothing (weights round at 0.5).
+    pub is_binary: bool,
+    /// Its effect on the blink expressions.
+    pub override_blink: Override,
+    /// Its effect on the look-at expressions.
+    pub override_look_at: Override,
+    /// Its effect on the mouth expressions.
+    pub override_mouth: Override,
+}
+
+/// The expressions of a VRM avatar, in the file's order (presets, then custom ones).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Expressions {
+    /// Each expression.
+    pub list: Vec<Expression>,
+}
+
+/// The expressions the blink, look-at and mouth overrides act on.
+const BLINK: [&str; 3] = ["blink", "blinkLeft", "blinkRight"];
+const LOOK_AT: [&str; 4] = ["lookUp", "lookDown", "lookLeft", "lookRight"];
+const MOUTH: [&str; 5] = ["aa", "ih", "ou", "ee", "oh"];
+
+/// VRM 0.x preset names and the VRM 1.0 names they became.
+const PRESETS_0X: [(&str, &str); 18] = [
+    ("a", "aa"),
+    ("i", "ih"),
+    ("u", "ou"),
+    ("e", "ee"),
+    ("o", "oh"),
+    ("blink", "blink"),
+    ("blink_l", "blinkLeft"),
+    ("blink_r", "blinkRight"),
+    ("joy", "happy"),
+    ("angry", "angry"),
+    ("sorrow", "sad"),
+    ("fun", "relaxed"),
+    ("lookup", "lookUp"),
+    ("lookdown", "lookDown"),
+    ("lookleft", "lookLeft"),
+    ("lookright", "lookRight"),
+    ("neutral", "neutral"),
+    ("surprised", "surprised"),
+];
+
+impl Expressions {
+    /// The expressions of a glTF file's JSON, `None` if it is not a VRM. `node_mesh` gives the
+    /// mesh a node shows (VRM 1.0 binds name nodes); `target_count` a mesh's morph targets. An
+    /// expression naming a node without a mesh, a mesh or target the file lacks, or a
+    /// non-finite weight is an error saying which.
+    pub fn of_json(
+        root: &Value,
+        node_mesh: impl Fn(usize) -> Option<usize>,
+        target_count: impl Fn(usize) -> Option<usize>,
+    ) -> Result<Option<Self>, String> {
+        let extensions = &root["extensions"];
+        let mut list = Vec::new();
+        let bind = |at: &str, mesh: Option<usize>, target: Option<u64>, weight: Option<f64>| {
+            let mesh = mesh.ok_or_else(|| format!("{at}: names no mesh the file has"))?;
+            let target = target.ok_or_else(|| format!("{at}: no morph target index"))? as usize;
+            let count = target_count(mesh).ok_or_else(|| format!("{at}: mesh {mesh} does not exist"))?;
+            if target >= count {
+                return Err(format!("{at}: morph target {target} of mesh {mesh}, which has {count}"));
+            }
+            let weight = weight.unwrap_or(1.0) as f32;
+            if !weight.is_finite() {
+                return Err(format!("{at}: weight {weight}"));
+            }
+            Ok(Bind { mesh, target, weight })
+        };
+        let overridden = |v: &Value| match v.as_str() {
+            Some("block") => Override::Block,
+            Some("blend") => Override::Blend,
+            _ => Override::None,
+        };
+        if let Some(vrm) = extensions["VRMC_vrm"].as_object() {
+            let expressions = &vrm.get("expressions").cloned().unwrap_or(Value::Null);
+            for group in ["preset", "custom"] {
+                for (name, e) in expressions[group].as_object().into_iter().flatten() {
+                    let at = |i: usize| format!("VRM expression `{name}`, morph target bind {i}");
+                    let binds = e["morphTargetBinds"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .enumerate()
+                        .map(|(i, b)| {
+                            let mesh = b["node"].as_u64().and_then(|n| node_mesh(n as usize));
+                            bind(&at(i), mesh, b["index"].as_u64(), b["weight"].as_f64())
+                        })
+                        .collect::<Result<_, _>>()?;
+                    list.push(Expression {
+                        name: name.clone(),
+                        binds,
+                        is_binary: e["isBinary"].as_bool().unwrap_or(false),
+                        override_blink: overridden(&e["overrideBlink"]),
+                        override_look_at: overridden(&e["overrideLookAt"]),
+                        override_mouth: overridden(&e["overrideMouth"]),
+                    });
+                }
+            }
+        } else if let Some(groups) = extensions["VRM"]["blendShapeMaster"]["blendShapeGroups"].as_array() {
+            for (g, group) in groups.iter().enumerate() {
+                let preset = group["presetName"].as_str().unwrap_or("unknown").to_ascii_lowercase();
+                let name = PRESETS_0X
+                    .iter()
+                    .find(|(old, _)| *old == preset)
+                    .map(|(_, new)| new.to_string())
+                    .or_else(|| group["name"].as_str().map(str::to_string))
+                    .unwrap_or_else(|| format!("expression_{g}"));
+                let at = |i: usize| format!("VRM blend shape group `{name}`, bind {i}");
+                let binds = group["binds"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .enumerate()
+                    .map(|(i, b)| {
+                        let mesh = b["mesh"].as_u64().map(|m| m as usize);
+                        bind(&at(i), mesh, b["index"].as_u64(), b["weight"].as_f64().map(|w| w / 100.0))
+                    })
+                    .collect::<Result<_, _>>()?;
+                list.push(Expression {
+                    name,
+                    binds,
+                    is_binary: group["isBinary"].as_bool().unwrap_or(false),
+                    override_blink: Override::None,
+                    override_look_at: Override::None,
+                    override_mouth: Override::None,
+                });
+            }
+        } else {
+            return Ok(None);
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(twice) = list.iter().find(|e| !seen.insert(e.name.clone())) {
+            return Err(format!("VRM expression `{}` is defined twice", twice.name));
+        }
+        Ok(Some(Self { list }))
+    }
+
+    /// The morph weights of mesh `mesh` (`targets` of them) for expression weights `weights`
+    /// (one per expression, in [`Self::list`]'s order): each expression's weight rounded if it
+    /// is binary, scaled by the overrides of the others that show (block: off while any shows;
+    /// blend: times one minus its weight), then its binds' weights added up.
+    pub fn morph_weights(&self, weights: &[f32], mesh: usize, targets: usize) -> Vec<f32> {
+        let output: Vec<f32> = self
+            .list
+            .iter()
+            .zip(weights)
+            .map(|(e, &w)| {
+                if e.is_binary {
+                    if w > 0.5 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                } else {
+                    w
+                }
+            })
+            .collect();
+        let (mut blink, mut look_at, mut mouth) = (1.0f32, 1.0f32, 1.0f32);
+        let amount = |o: Override, w: f32| match o {
+            Override::None => 0.0,
+            Override::Block => (w > 0.0) as u8 as f32,
+            Override::Blend => w,
+        };
+        for (e, &w) in self.list.iter().zip(&output) {
+            blink *= 1.0 - amount(e.override_blink, w);
+            look_at *= 1.0 - amount(e.override_look_at, w);
+            mouth *= 1.0 - amount(e.override_mouth, w);
+        }
+        let mut out = vec![0.0; targets];
+        for (e, &w) in self.list.iter().zip(&output) {
+            let name = e.name.as_str();
+            let mut applied = w;
+            if BLINK.contains(&name) {
+                applied *= blink;
+            }
+            if LOOK_AT.contains(&name) {
+                applied *= look_at;
+            }
+            if MOUTH.contains(&name) {
+                applied *= mouth;
+            }
+            for b in e.binds.iter().filter(|b| b.mesh == mesh && b.target < targets) {
+                out[b.target] += applied * b.weight;
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn avatar() -> Expressions {
+        let root = json!({ "extensions": { "VRMC_vrm": { "expressions": {
+            "preset": {
+                "aa": { "morphTargetBinds": [{ "node": 0, "index": 0, "weight": 1.0 }] },
+                "blink": { "morphTargetBinds": [{ "node": 0, "index": 1, "weight": 1.0 }, { "node": 1, "index": 0, "weight": 0.5 }] },
+                "happy": { "morphTargetBinds": [{ "node": 0, "index": 2, "weight": 0.8 }], "overrideBlink": "block", "overrideMouth": "blend" },
+            },
+            "custom": { "wink": { "morphTargetBinds": [{ "node": 0, "index": 1, "weight": 1.0 }], "isBinary": true } },
+        } } } });
+        Expressions::of_json(
+            &root,
+            |n| [Some(0), Some(3)].get(n).copied().flatten(),
+            |m| [Some(3), None, None, Some(1)][m],
+        )
+        .unwrap()
+        .unwrap()
+    }
+
+    #[test]
+    fn expressions_mix_their_binds_round_binary_ones_and_apply_overrides() {
+        let vrm = avatar();
+        let names: Vec<&str> = vrm.list.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["aa", "blink", "happy", "wink"]);
+        assert_eq!(vrm.list[1].binds[1], Bind { mesh: 3, target: 0, weight: 0.5 });
+        // Nothing overriding: binds add up; the binary wink rounds 0.4 down.
+        assert_eq!(vrm.morph_weights(&[0.5, 0.6, 0.0, 0.4], 0, 3), [0.5, 0.6, 0.0]);
+        assert_eq!(vrm.morph_weights(&[0.5, 0.6, 0.0, 0.6], 0, 3), [0.5, 1.6, 0.0]);
+        // Happy at 0.25 blocks the blink (face and its other mesh) and blends the mouth to 0.75.
+        assert_eq!(vrm.morph_weights(&[0.5, 0.6, 0.25, 0.0], 0, 3), [0.375, 0.0, 0.2]);
+        assert_eq!(vrm.morph_weights(&[0.5, 0.6, 0.25, 0.0], 3, 1), [0.0]);
+        assert_eq!(vrm.morph_weights(&[0.5, 0.6, 0.0, 0.0], 3, 1), [0.3]);
+    }
+
+    #[test]
+    fn vrm_0x_groups_take_the_new_names_and_bad_binds_are_named() {
+        let root = json!({ "extensions": { "VRM": { "blendShapeMaster": { "blendShapeGroups": [
+            { "name": "A", "presetName": "a", "binds": [{ "mesh": 0, "index": 1, "weight": 100 }] },
+            { "name": "Joy", "presetName": "joy", "binds": [{ "mesh": 0, "index": 0, "weight": 50 }] },
+            { "name": "Smirk", "presetName": "unknown", "binds": [] },
+        ] } } } });
+        let vrm = Expressions::of_json(&root, |_| None, |m| (m == 0).then_some(2)).unwrap().unwrap();
+        let names: Vec<&str> = vrm.list.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["aa", "happy", "Smirk"]);
+        assert_eq!(vrm.list[1].binds, [Bind { mesh: 0, target: 0, weight: 0.5 }]);
+        assert!(Expressions::of_json(&json!({}), |_| None, |_| None).unwrap().is_none(), "not a VRM");
+        let bad = json!({ "extensions": { "VRM": { "blendShapeMaster": { "blendShapeGroups": [
+            { "presetName": "a", "binds": [{ "mesh": 0, "index": 5, "weight": 100 }] },
+        ] } } } });
+        let message = Expressions::of_json(&bad, |_| None, |m| (m == 0).then_some(2)).unwrap_err();
+        assert!(
+            message.contains("`aa`") && message.contains("morph target 5") && message.contains("has 2"),
+            "{message}"
+        );
+    }
+}
