@@ -364,6 +364,26 @@ fn bad_files_name_the_file_mesh_and_accessor() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// three.js and three-vrm (npm), installed under `target/three-vrm` on first use, and our script
+/// that reads a VRM with them, copied beside them (ES modules resolve packages from the
+/// script's folder). Returns the folder and the script.
+fn three_vrm() -> (PathBuf, PathBuf) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let prefix = root.join("target/three-vrm");
+    if !prefix.join("node_modules/@pixiv/three-vrm").is_dir() {
+        let status = std::process::Command::new("npm")
+            .args(["install", "--no-audit", "--no-fund", "--prefix"])
+            .arg(&prefix)
+            .args(["three@0.182.0", "@pixiv/three-vrm@3.5.5"])
+            .status()
+            .expect("the VRM check needs Node.js and npm; `npm` did not run");
+        assert!(status.success(), "npm install three @pixiv/three-vrm failed");
+    }
+    let script = prefix.join("three-vrm.mjs");
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/three-vrm.mjs"), &script).unwrap();
+    (prefix, script)
+}
+
 /// The Khronos glTF-Validator, installed under `target/gltf-validator` on first use (npm).
 fn validator() -> (PathBuf, PathBuf) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
@@ -832,6 +852,36 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
             "custom": { "yawn": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 0.5 }] } },
         },
     } });
+    // The skeleton VRM 1.0 requires, as bare nodes under the hips, so three-vrm takes the avatar.
+    let bones = [
+        "hips",
+        "spine",
+        "head",
+        "leftUpperLeg",
+        "leftLowerLeg",
+        "leftFoot",
+        "rightUpperLeg",
+        "rightLowerLeg",
+        "rightFoot",
+        "leftUpperArm",
+        "leftLowerArm",
+        "leftHand",
+        "rightUpperArm",
+        "rightLowerArm",
+        "rightHand",
+    ];
+    let first = json["nodes"].as_array().unwrap().len();
+    let mut human_bones = serde_json::Map::new();
+    for (i, bone) in bones.iter().enumerate() {
+        let mut node = json!({ "name": bone });
+        if i == 0 {
+            node["children"] = json!((first + 1..first + bones.len()).collect::<Vec<_>>());
+        }
+        json["nodes"].as_array_mut().unwrap().push(node);
+        human_bones.insert(bone.to_string(), json!({ "node": first + i }));
+    }
+    json["scenes"][0]["nodes"].as_array_mut().unwrap().push(json!(first));
+    json["extensions"]["VRMC_vrm"]["humanoid"]["humanBones"] = Value::Object(human_bones);
     let avatar = dir.join("ben.vrm");
     std::fs::write(&avatar, pack(&json, &bin)).unwrap();
     let rig = load_gltf(&avatar, None).unwrap();
@@ -883,6 +933,32 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
         .unwrap();
     let report: Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(report["numErrors"], 0, "{report}");
+    // three-vrm, as a browser app runs it, reads the avatar we wrote with the same expressions
+    // and mixes each frame's expression weights into the morph weights our animation holds.
+    let (prefix, script) = three_vrm();
+    for f in 0..2 {
+        let values: serde_json::Map<String, Value> =
+            take.channels().iter().zip(take.frame(f)).map(|(c, &v)| (c.clone(), json!(v))).collect();
+        let run = std::process::Command::new("node")
+            .arg(&script)
+            .arg(&out)
+            .arg(Value::Object(values).to_string())
+            .current_dir(&prefix)
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let read: Value = serde_json::from_slice(&run.stdout).unwrap();
+        let mut expressions: Vec<&str> =
+            read["expressions"].as_array().unwrap().iter().filter_map(Value::as_str).collect();
+        expressions.sort();
+        assert_eq!(expressions, ["aa", "blink", "happy", "neutral", "yawn"]);
+        let influences: Vec<f32> =
+            read["meshes"]["ben"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+        assert_eq!(influences.len(), k);
+        for (t, (ours, theirs)) in frame(f).iter().zip(&influences).enumerate() {
+            assert!((ours - theirs).abs() < 1e-6, "frame {f}, target {t}: ours {ours}, three-vrm {theirs}");
+        }
+    }
     // A bind to a target the mesh lacks is an error naming the expression.
     json["extensions"]["VRMC_vrm"]["expressions"]["preset"]["aa"]["morphTargetBinds"][0]["index"] =
         json!(999);
