@@ -1024,13 +1024,90 @@ pub fn write_glb(rig: &Rig, take: Option<&Animation>, path: &Path) -> Result<(),
     write(path, &glb_bytes(&document, &bin.bytes))
 }
 
+/// A `.gltf` file's JSON and the binary chunk of the self-contained GLB it becomes: every buffer
+/// (already loaded and checked in `doc`) joined into one, each 4-byte aligned, its views moved
+/// with it; every image stored in a URI (a file beside it or a data URI) moved into a view of
+/// its own, with its MIME type.
+fn self_contained(path: &Path, doc: &Document) -> Result<(Value, Vec<u8>), LoadError> {
+    let mut json = doc.json.clone();
+    let mut chunk = Vec::new();
+    let mut starts = Vec::new();
+    for data in &doc.buffers {
+        starts.push(chunk.len());
+        chunk.extend_from_slice(data);
+        chunk.resize(chunk.len().next_multiple_of(4), 0);
+    }
+    for view in json["bufferViews"].as_array_mut().into_iter().flatten() {
+        let buffer = view["buffer"].as_u64().unwrap_or(0) as usize;
+        let offset = view["byteOffset"].as_u64().unwrap_or(0) as usize;
+        view["buffer"] = json!(0);
+        view["byteOffset"] = json!(starts.get(buffer).copied().unwrap_or(0) + offset);
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut views = json["bufferViews"].as_array().map_or(0, Vec::len);
+    let mut new_views = Vec::new();
+    for (i, image) in json["images"].as_array_mut().into_iter().flatten().enumerate() {
+        let Some(uri) = image["uri"].as_str().map(str::to_string) else { continue };
+        let at = || format!("image {i}");
+        let (data, mime) = if let Some(rest) = uri.strip_prefix("data:") {
+            let (mime, data) = rest
+                .split_once(";base64,")
+                .ok_or_else(|| err(path, format!("{}: a data URI must be base64", at())))?;
+            let data = base64::engine::general_purpose::STANDARD
+                .decode(data)
+                .map_err(|e| err(path, format!("{}: bad base64 data: {e}", at())))?;
+            (data, mime.to_string())
+        } else {
+            if uri.contains("://") || uri.starts_with('/') || uri.split(['/', '\\']).any(|p| p == "..") {
+                return Err(err(path, format!("{}: `{uri}` is not a file beside the glTF", at())));
+            }
+            let file = base.join(uri.replace("%20", " "));
+            let data = crate::fsutil::read_file(&file)
+                .map_err(|source| LoadError::Io { at: Location::file(&file), source })?;
+            let extension = file.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+            let mime = match extension.as_deref() {
+                Some("png") => "image/png",
+                Some("jpg" | "jpeg") => "image/jpeg",
+                Some("webp") => "image/webp",
+                Some("ktx2") => "image/ktx2",
+                _ => {
+                    return Err(err(
+                        path,
+                        format!("{}: `{uri}` is not a PNG, JPEG, WebP or KTX2 image", at()),
+                    ))
+                }
+            };
+            (data, mime.to_string())
+        };
+        let offset = chunk.len();
+        chunk.extend_from_slice(&data);
+        chunk.resize(chunk.len().next_multiple_of(4), 0);
+        new_views.push(json!({ "buffer": 0, "byteOffset": offset, "byteLength": data.len() }));
+        let object = image.as_object_mut().expect("an image is an object");
+        object.remove("uri");
+        object.insert("bufferView".into(), json!(views));
+        object.insert("mimeType".into(), json!(mime));
+        views += 1;
+    }
+    if !new_views.is_empty() {
+        if !json["bufferViews"].is_array() {
+            json["bufferViews"] = json!([]);
+        }
+        json["bufferViews"].as_array_mut().expect("just made an array").extend(new_views);
+    }
+    json["buffers"] = if chunk.is_empty() { json!([]) } else { json!([{ "byteLength": chunk.len() }]) };
+    Ok((json, chunk))
+}
+
 /// Writes to `out` the GLB `original` with `take` added as a morph-weight animation `name` of
 /// mesh `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
 /// everything else in the file is kept as it was, except an animation of the same name, which
 /// the new one replaces (retargeting a take again into a character that has it). The character's
 /// other meshes whose morph targets share names with the take's channels (a head's teeth, tongue,
-/// eyes and lashes) are animated with it, by name. The file must be a GLB whose buffer 0 is its
-/// binary chunk (what Blender and most exporters write).
+/// eyes and lashes) are animated with it, by name. A GLB must hold its data in its binary chunk
+/// (what Blender and most exporters write); a `.gltf` with its buffers and images in files
+/// beside it (or data URIs) becomes a self-contained GLB: its buffers joined into the binary
+/// chunk, its images stored in it.
 ///
 /// With `rotation_nodes`, the take's head and eye angles (radians; Live Link's `HeadYaw` …
 /// `RightEyeRoll`) turn the named nodes: each frame's rotation is the node's rest rotation times
@@ -1046,17 +1123,22 @@ pub fn add_animation_to_glb(
     let doc = open(original)?;
     let bytes = crate::fsutil::read_file(original)
         .map_err(|source| LoadError::Io { at: Location::file(original), source })?;
-    let glb = gltf::binary::Glb::from_slice(&bytes)
-        .map_err(|e| err(original, format!("a take is added to a .glb file ({e})")))?;
-    let mut json: Value = serde_json::from_slice(&glb.json).map_err(|e| err(original, e.to_string()))?;
-    let has_bin_buffer =
-        doc.gltf.buffers().next().is_some_and(|b| matches!(b.source(), gltf::buffer::Source::Bin));
-    if doc.gltf.buffers().len() > 0 && !has_bin_buffer {
-        return Err(err(
-            original,
-            "buffer 0 is not the GLB's binary chunk: re-export it as a self-contained .glb",
-        ));
-    }
+    let (mut json, chunk): (Value, Vec<u8>) = if bytes.starts_with(b"glTF") {
+        let glb = gltf::binary::Glb::from_slice(&bytes)
+            .map_err(|e| err(original, format!("a take is added to a .glb file ({e})")))?;
+        let has_bin_buffer =
+            doc.gltf.buffers().next().is_some_and(|b| matches!(b.source(), gltf::buffer::Source::Bin));
+        if doc.gltf.buffers().len() > 1 || (doc.gltf.buffers().len() == 1 && !has_bin_buffer) {
+            return Err(err(
+                original,
+                "its data is not all in the GLB's binary chunk: re-export it as a self-contained .glb",
+            ));
+        }
+        let json = serde_json::from_slice(&glb.json).map_err(|e| err(original, e.to_string()))?;
+        (json, glb.bin.map(|b| b.to_vec()).unwrap_or_default())
+    } else {
+        self_contained(original, &doc)?
+    };
     let rig_mesh = load_gltf(original, mesh_name_wanted)?;
     let mesh = doc
         .gltf
@@ -1074,7 +1156,7 @@ pub fn add_animation_to_glb(
     if nodes.is_empty() {
         return Err(err(original, format!("no node shows mesh `{}`", rig_mesh.name())));
     }
-    let mut bin = Bin { bytes: glb.bin.map(|b| b.to_vec()).unwrap_or_default(), ..Bin::default() };
+    let mut bin = Bin { bytes: chunk, ..Bin::default() };
     let first_view = json["bufferViews"].as_array().map_or(0, Vec::len);
     let first_accessor = json["accessors"].as_array().map_or(0, Vec::len);
     let vrm = vrm_expressions(original, &doc)?;

@@ -967,3 +967,70 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
     assert!(message.contains("`aa`") && message.contains("999"), "{message}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn a_gltf_character_becomes_a_self_contained_glb_with_the_take_and_everything_it_had() {
+    let dir = temp_dir("gltf-target");
+    let ben = procedural::builtin("ben").unwrap();
+    let take = ben.expression_space().sample_animation(5, 30.0, Default::default(), 6).unwrap();
+    let glb = dir.join("ben.glb");
+    write_glb(&ben.rig, None, &glb).unwrap();
+    // As exporters write .gltf: the buffer in a .bin beside it, a texture in a PNG beside it, a
+    // material, a parent node's transform and an animation of its own.
+    let (mut json, bin) = chunks(&glb);
+    std::fs::write(dir.join("ben.bin"), &bin).unwrap();
+    json["buffers"] = json!([{ "uri": "ben.bin", "byteLength": bin.len() }]);
+    let png = {
+        use base64::Engine;
+        // A 1×1 PNG.
+        let text = "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNkYPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==";
+        base64::engine::general_purpose::STANDARD.decode(text).unwrap()
+    };
+    std::fs::write(dir.join("skin.png"), &png).unwrap();
+    json["images"] = json!([{ "uri": "skin.png" }]);
+    json["textures"] = json!([{ "source": 0 }]);
+    json["materials"] =
+        json!([{ "name": "skin", "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }]);
+    json["meshes"][0]["primitives"][0]["material"] = json!(0);
+    json["nodes"] = json!([{ "name": "root", "children": [1], "translation": [0.0, 1.5, 0.0] }, { "name": "ben", "mesh": 0 }]);
+    json["scenes"] = json!([{ "nodes": [0] }]);
+    let character = dir.join("ben.gltf");
+    std::fs::write(&character, serde_json::to_vec_pretty(&json).unwrap()).unwrap();
+    let first = dir.join("first.glb");
+    add_animation_to_glb(&character, None, &take, "idle", &Default::default(), &first).unwrap();
+    let out = dir.join("ben-take.glb");
+    add_animation_to_glb(&first, None, &take, "take", &Default::default(), &out).unwrap();
+    let (written, chunk) = chunks(&out);
+    for key in ["materials", "textures", "nodes", "scenes", "meshes"] {
+        assert_eq!(written[key], json[key], "{key} kept");
+    }
+    let names: Vec<&str> =
+        written["animations"].as_array().unwrap().iter().filter_map(|a| a["name"].as_str()).collect();
+    assert_eq!(names, ["idle", "take"], "the earlier animation kept");
+    // The texture is in the binary chunk now, byte for byte, and nothing points outside the file.
+    let image = &written["images"][0];
+    assert!(image.get("uri").is_none() && image["mimeType"] == "image/png", "{image}");
+    let view = &written["bufferViews"][image["bufferView"].as_u64().unwrap() as usize];
+    let start = view["byteOffset"].as_u64().unwrap() as usize;
+    assert_eq!(&chunk[start..start + png.len()], &png[..]);
+    assert!(written["buffers"][0].get("uri").is_none());
+    std::fs::remove_file(dir.join("ben.bin")).unwrap();
+    std::fs::remove_file(dir.join("skin.png")).unwrap();
+    // It reads back as the character did, moved by its parent node, and the validator passes it.
+    let (a, b) = (load_gltf(&out, None).unwrap(), load_gltf(&glb, None).unwrap());
+    assert!(a
+        .neutral()
+        .iter()
+        .zip(b.neutral())
+        .all(|(p, q)| (p[1] - q[1] - 1.5).abs() < 1e-5 && p[0] == q[0]));
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .arg(&out)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(report["numErrors"], 0, "{report}");
+    let _ = std::fs::remove_dir_all(dir);
+}

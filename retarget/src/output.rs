@@ -13,8 +13,9 @@ pub fn take_name_of(path: &std::path::Path) -> String {
 }
 
 /// Writes a take on `target` to `out`: Live Link CSV or JSON by extension, or a `.glb` with the
-/// take as a morph-weight animation named `take_name` — added to a copy of the target's own GLB
-/// (everything else in it kept; an animation of that name replaced) when the target is one (a
+/// take as a morph-weight animation named `take_name` — added to a copy of the target's own glTF
+/// (everything else in it kept; an animation of that name replaced; a `.gltf` made a
+/// self-contained GLB) when the target is one (a
 /// `.vrm` too: a take on a VRM avatar's expressions drives its morph targets through their binds,
 /// and `--out take.vrm` writes the avatar with it), else the target rig written whole.
 ///
@@ -30,7 +31,7 @@ pub fn write_take(
 ) -> Result<()> {
     let extension = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let glb = matches!(extension.as_deref(), Some("glb" | "vrm"));
-    if extension.as_deref() == Some("vrm") && !target.path().is_some_and(crate::rigs::is_glb) {
+    if extension.as_deref() == Some("vrm") && !target.path().is_some_and(crate::rigs::is_gltf_path) {
         fail!(
             Settings,
             "{}: a .vrm output is the target avatar with the take; {} is not one",
@@ -39,7 +40,7 @@ pub fn write_take(
         );
     }
     match target.path() {
-        Some(original) if glb && crate::rigs::is_glb(original) => {
+        Some(original) if glb && crate::rigs::is_gltf_path(original) => {
             blendshape::gltf::add_animation_to_glb(original, None, take, take_name, nodes, out)?
         }
         _ if glb && !nodes.named().is_empty() => {

@@ -66,11 +66,6 @@ pub fn is_gltf_path(path: &std::path::Path) -> bool {
     named || starts_with_glb_magic(path)
 }
 
-/// Whether `path` is a binary glTF (a GLB, or a VRM, which is one): it opens with the magic.
-pub(crate) fn is_glb(path: &std::path::Path) -> bool {
-    starts_with_glb_magic(path)
-}
-
 fn starts_with_glb_magic(path: &std::path::Path) -> bool {
     use std::io::Read;
     // Only a regular file is opened: a FIFO would block the read.
