@@ -851,6 +851,37 @@ impl Bin {
     }
 }
 
+/// The head and eye bones a VRM avatar's humanoid names (VRM 1.0 `humanBones.head` …, VRM 0.x
+/// `humanBones[]`) as [`crate::RotationNodes`], each only where the take has its angles and the
+/// node a name no other node has (the nodes are looked up by name).
+fn vrm_rotation_nodes(doc: &Document, take: &Animation) -> crate::RotationNodes {
+    let vrm1 = &doc.json["extensions"]["VRMC_vrm"]["humanoid"]["humanBones"];
+    let vrm0 = doc.json["extensions"]["VRM"]["humanoid"]["humanBones"].as_array();
+    let node_of = |bone: &str| -> Option<usize> {
+        vrm1[bone]["node"]
+            .as_u64()
+            .or_else(|| {
+                vrm0.into_iter()
+                    .flatten()
+                    .find(|b| b["bone"].as_str() == Some(bone))
+                    .and_then(|b| b["node"].as_u64())
+            })
+            .map(|n| n as usize)
+    };
+    let names: Vec<Option<&str>> = doc.gltf.nodes().map(|n| n.name()).collect();
+    let named = |bone: &str, channels: [&str; 3]| -> Option<String> {
+        let name = (*names.get(node_of(bone)?)?)?;
+        let unique = names.iter().filter(|n| **n == Some(name)).count() == 1;
+        let has_angles = channels.iter().all(|c| take.channel_index(c).is_some());
+        (unique && has_angles).then(|| name.to_string())
+    };
+    crate::RotationNodes {
+        head: named("head", ["HeadYaw", "HeadPitch", "HeadRoll"]),
+        left_eye: named("leftEye", ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"]),
+        right_eye: named("rightEye", ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"]),
+    }
+}
+
 /// How a take's channels become a mesh's morph weights: by the targets' names, or, for a VRM
 /// avatar (whose takes are on its expressions), through its expressions' binds.
 enum Drive<'a> {
@@ -1177,6 +1208,15 @@ pub fn add_animation_to_glb(
         .map(|&node| json!({ "sampler": sampler, "target": { "node": node, "path": "weights" } }))
         .collect();
     let input = animation["samplers"][0]["input"].clone();
+    // A VRM avatar names its head and eye bones: the take's angles turn them unless a profile
+    // names other nodes.
+    let from_vrm;
+    let rotation_nodes = if rotation_nodes.named().is_empty() && vrm.is_some() {
+        from_vrm = vrm_rotation_nodes(&doc, take);
+        &from_vrm
+    } else {
+        rotation_nodes
+    };
     // The character's other meshes that share shape names with the take (teeth, tongue, eyes,
     // lashes) follow it: each a weights channel with its own targets' values by name, 0 where
     // the take has none.

@@ -42,6 +42,7 @@ fn floats(bin: &[u8], json: &Value, accessor: usize) -> Vec<f32> {
         "SCALAR" => 1,
         "VEC2" => 2,
         "VEC3" => 3,
+        "VEC4" => 4,
         t => panic!("{t}"),
     };
     let n = a["count"].as_u64().unwrap() as usize * per;
@@ -959,6 +960,24 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
             assert!((ours - theirs).abs() < 1e-6, "frame {f}, target {t}: ours {ours}, three-vrm {theirs}");
         }
     }
+    // The humanoid's head bone turns with the take's head angles, with no profile naming it.
+    let channels = ["aa", "HeadYaw", "HeadPitch", "HeadRoll"].map(String::from).to_vec();
+    let turning = Animation::new(channels, 30.0, vec![0.2, 0.3, 0.0, 0.0, 0.2, -0.3, 0.1, 0.0]).unwrap();
+    let turned = dir.join("ben-turned.vrm");
+    add_animation_to_glb(&avatar, None, &turning, "take", &Default::default(), &turned).unwrap();
+    let (written, bin) = chunks(&turned);
+    let head = written["nodes"].as_array().unwrap().iter().position(|n| n["name"] == "head").unwrap();
+    let animation = &written["animations"][0];
+    let channel = animation["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["target"] == json!({ "node": head, "path": "rotation" }))
+        .expect("the head bone turns");
+    let sampler = &animation["samplers"][channel["sampler"].as_u64().unwrap() as usize];
+    let quaternions = floats(&bin, &written, sampler["output"].as_u64().unwrap() as usize);
+    let expected = blendshape::gltf::rotation_of(-0.3, 0.1, 0.0).to_array();
+    assert!(quaternions[4..8].iter().zip(expected).all(|(q, e)| (q - e).abs() < 1e-6), "{quaternions:?}");
     // A bind to a target the mesh lacks is an error naming the expression.
     json["extensions"]["VRMC_vrm"]["expressions"]["preset"]["aa"]["morphTargetBinds"][0]["index"] =
         json!(999);
