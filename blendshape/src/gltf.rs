@@ -1130,6 +1130,64 @@ fn self_contained(path: &Path, doc: &Document) -> Result<(Value, Vec<u8>), LoadE
     Ok((json, chunk))
 }
 
+/// The VRM expressions of the glTF file at `path`, `None` if it is not a VRM avatar.
+pub fn read_vrm_expressions(path: &Path) -> Result<Option<crate::vrm::Expressions>, LoadError> {
+    vrm_expressions(path, &open(path)?)
+}
+
+/// Writes `take` — weights of a VRM avatar's expressions, one channel per expression (head and
+/// eye angles are left out) — as a VRM Animation (`.vrma`, `VRMC_vrm_animation` 1.0): one node
+/// per expression, preset or custom by its name, whose translation's x is the expression's weight
+/// over the take's frame times, as VRM runtimes (three-vrm's `VRMAnimationLoaderPlugin`) read it.
+pub fn write_vrma(take: &Animation, path: &Path) -> Result<(), LoadError> {
+    let expressions: Vec<(usize, &String)> = take
+        .channels()
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| !crate::animation::LIVE_LINK_ROTATIONS.iter().any(|r| r.eq_ignore_ascii_case(c)))
+        .collect();
+    let frames = take.frame_count();
+    if expressions.is_empty() || frames == 0 {
+        return Err(err(path, "a VRM Animation needs a take with frames and expression channels"));
+    }
+    let mut bin = Bin::default();
+    let times: Vec<f32> = (0..frames).map(|f| f as f32 / take.frame_rate()).collect();
+    let time_view = bin.view(&Bin::floats(times.iter().copied()), None);
+    bin.accessors.push(json!({
+        "bufferView": time_view, "componentType": 5126, "count": frames, "type": "SCALAR",
+        "min": [times[0]], "max": [times[frames - 1]]
+    }));
+    let (mut nodes, mut samplers, mut channels) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut preset, mut custom) = (serde_json::Map::new(), serde_json::Map::new());
+    for (i, &(c, name)) in expressions.iter().enumerate() {
+        let values = (0..frames).flat_map(|f| [take.frame(f)[c], 0.0, 0.0]);
+        let view = bin.view(&Bin::floats(values), None);
+        bin.accessors
+            .push(json!({ "bufferView": view, "componentType": 5126, "count": frames, "type": "VEC3" }));
+        samplers.push(json!({ "input": 0, "output": bin.accessors.len() - 1, "interpolation": "LINEAR" }));
+        channels.push(json!({ "sampler": i, "target": { "node": i, "path": "translation" } }));
+        nodes.push(json!({ "name": name }));
+        let group = if crate::vrm::PRESETS.contains(&name.as_str()) { &mut preset } else { &mut custom };
+        group.insert(name.clone(), json!({ "node": i }));
+    }
+    let document = json!({
+        "asset": { "version": "2.0", "generator": "faceretarget" },
+        "extensionsUsed": ["VRMC_vrm_animation"],
+        "extensions": { "VRMC_vrm_animation": {
+            "specVersion": "1.0",
+            "expressions": { "preset": preset, "custom": custom },
+        } },
+        "scene": 0,
+        "scenes": [{ "nodes": (0..nodes.len()).collect::<Vec<_>>() }],
+        "nodes": nodes,
+        "animations": [{ "name": "take", "samplers": samplers, "channels": channels }],
+        "accessors": bin.accessors,
+        "bufferViews": bin.views,
+        "buffers": [{ "byteLength": bin.bytes.len().div_ceil(4) * 4 }],
+    });
+    write(path, &glb_bytes(&document, &bin.bytes))
+}
+
 /// Writes to `out` the GLB `original` with `take` added as a morph-weight animation `name` of
 /// mesh `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
 /// everything else in the file is kept as it was, except an animation of the same name, which

@@ -59,6 +59,28 @@ pub struct Expressions {
     pub list: Vec<Expression>,
 }
 
+/// VRM 1.0's preset expression names (any other name is a custom expression).
+pub const PRESETS: [&str; 18] = [
+    "aa",
+    "ih",
+    "ou",
+    "ee",
+    "oh",
+    "blink",
+    "blinkLeft",
+    "blinkRight",
+    "happy",
+    "angry",
+    "sad",
+    "relaxed",
+    "surprised",
+    "lookUp",
+    "lookDown",
+    "lookLeft",
+    "lookRight",
+    "neutral",
+];
+
 /// The expressions the blink, look-at and mouth overrides act on.
 const BLINK: [&str; 3] = ["blink", "blinkLeft", "blinkRight"];
 const LOOK_AT: [&str; 4] = ["lookUp", "lookDown", "lookLeft", "lookRight"];

@@ -371,14 +371,14 @@ fn bad_files_name_the_file_mesh_and_accessor() {
 fn three_vrm() -> (PathBuf, PathBuf) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let prefix = root.join("target/three-vrm");
-    if !prefix.join("node_modules/@pixiv/three-vrm").is_dir() {
+    if !prefix.join("node_modules/@pixiv/three-vrm-animation").is_dir() {
         let status = std::process::Command::new("npm")
             .args(["install", "--no-audit", "--no-fund", "--prefix"])
             .arg(&prefix)
-            .args(["three@0.182.0", "@pixiv/three-vrm@3.5.5"])
+            .args(["three@0.182.0", "@pixiv/three-vrm@3.5.5", "@pixiv/three-vrm-animation@3.5.5"])
             .status()
             .expect("the VRM check needs Node.js and npm; `npm` did not run");
-        assert!(status.success(), "npm install three @pixiv/three-vrm failed");
+        assert!(status.success(), "npm install three @pixiv/three-vrm @pixiv/three-vrm-animation failed");
     }
     let script = prefix.join("three-vrm.mjs");
     std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/three-vrm.mjs"), &script).unwrap();
@@ -958,6 +958,41 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
         assert_eq!(influences.len(), k);
         for (t, (ours, theirs)) in frame(f).iter().zip(&influences).enumerate() {
             assert!((ours - theirs).abs() < 1e-6, "frame {f}, target {t}: ours {ours}, three-vrm {theirs}");
+        }
+    }
+    // As a VRM Animation, the take plays on the avatar in three-vrm with the take's weights.
+    let vrma = dir.join("take.vrma");
+    blendshape::gltf::write_vrma(&take, &vrma).unwrap();
+    let run = std::process::Command::new("node")
+        .arg(&validator().1)
+        .arg(&vrma)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(report["numErrors"], 0, "{report}");
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .arg(&avatar)
+        .args([
+            std::ffi::OsStr::new("--vrma"),
+            vrma.as_os_str(),
+            "0".as_ref(),
+            (1.0f32 / 30.0).to_string().as_ref(),
+        ])
+        .current_dir(&prefix)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let played: Value = serde_json::from_slice(&run.stdout).unwrap();
+    for f in 0..2 {
+        for (c, name) in take.channels().iter().enumerate() {
+            let theirs = played["frames"][f][name].as_f64().unwrap() as f32;
+            assert!(
+                (theirs - take.frame(f)[c]).abs() < 1e-5,
+                "frame {f}, {name}: three-vrm {theirs}, take {}",
+                take.frame(f)[c]
+            );
         }
     }
     // The humanoid's head bone turns with the take's head angles, with no profile naming it.

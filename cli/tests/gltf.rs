@@ -122,3 +122,99 @@ fn characters_in_and_out_as_glb() {
     assert!(described.contains("7 shapes") && described.contains("shapes: blink, eyeWide"), "{described}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// A GLB's JSON and binary chunks.
+fn glb_chunks(path: &Path) -> (serde_json::Value, Vec<u8>) {
+    let bytes = std::fs::read(path).unwrap();
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let json = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    let bin = if bytes.len() > 20 + json_len { bytes[28 + json_len..].to_vec() } else { Vec::new() };
+    (json, bin)
+}
+
+/// A GLB from JSON and a binary chunk.
+fn glb(json: &serde_json::Value, bin: &[u8]) -> Vec<u8> {
+    let mut text = serde_json::to_vec(json).unwrap();
+    text.resize(text.len().next_multiple_of(4), b' ');
+    let mut bin = bin.to_vec();
+    bin.resize(bin.len().next_multiple_of(4), 0);
+    let total = 12 + 8 + text.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&text);
+    if !bin.is_empty() {
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(&bin);
+    }
+    out
+}
+
+#[test]
+fn a_performance_is_fitted_onto_a_vrm_avatars_expressions_and_written_for_vrm_apps() {
+    let dir = temp_dir("vrm");
+    // `ben` as a VRM 1.0 avatar whose expressions are `aa` (its jaw), `blink` and a custom
+    // `smirk` half a blink and half a jaw.
+    let head = dir.join("ben.glb");
+    run(&["export", "--rig", "builtin:ben", "--out", s(&head)]);
+    let (mut json, bin) = glb_chunks(&head);
+    let names: Vec<String> =
+        serde_json::from_value(json["meshes"][0]["extras"]["targetNames"].clone()).unwrap();
+    let index = |name: &str| names.iter().position(|n| n == name).unwrap();
+    let (jaw, blink) = (index("jawOpen"), index("eyeBlink"));
+    json["extensionsUsed"] = serde_json::json!(["VRMC_vrm"]);
+    json["extensions"] = serde_json::json!({ "VRMC_vrm": { "specVersion": "1.0", "expressions": {
+        "preset": {
+            "aa": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 1.0 }] },
+            "blink": { "morphTargetBinds": [{ "node": 0, "index": blink, "weight": 1.0 }] },
+        },
+        "custom": { "smirk": { "morphTargetBinds": [
+            { "node": 0, "index": jaw, "weight": 0.5 }, { "node": 0, "index": blink, "weight": 0.5 },
+        ] } },
+    } } });
+    let avatar = dir.join("ben.vrm");
+    std::fs::write(&avatar, glb(&json, &bin)).unwrap();
+    let listed = String::from_utf8(run(&["inspect", s(&avatar)]).stdout).unwrap();
+    assert!(listed.contains("aa") && listed.contains("smirk"), "{listed}");
+    // ARKit performer → the avatar's expressions: no names, no correspondences.
+    let model = dir.join("ada-on-ben-vrm");
+    run(&["fit", "--source", "builtin:ada", "--target", s(&avatar), "--quality", "tiny", "--out", s(&model)]);
+    let take = dir.join("take.csv");
+    run(&["sample", "--rig", "builtin:ada", "--frames", "12", "--fps", "30", "--out", s(&take)]);
+    let vrma = dir.join("take.vrma");
+    run(&["retarget", "--model", s(&model), "--animation", s(&take), "--out", s(&vrma)]);
+    let (animation, _) = glb_chunks(&vrma);
+    let expressions = &animation["extensions"]["VRMC_vrm_animation"]["expressions"];
+    assert_eq!(expressions["preset"].as_object().unwrap().keys().collect::<Vec<_>>(), ["aa", "blink"]);
+    assert!(expressions["custom"]["smirk"]["node"].is_u64(), "{expressions}");
+    assert_eq!(animation["accessors"][0]["count"], 12, "every frame");
+    // The avatar with the take on its morph targets; a .vrma needs a VRM target.
+    let baked = dir.join("take.vrm");
+    run(&["retarget", "--model", s(&model), "--animation", s(&take), "--out", s(&baked)]);
+    let (baked, _) = glb_chunks(&baked);
+    assert_eq!(baked["extensions"], json["extensions"]);
+    assert_eq!(baked["animations"][0]["name"], "take");
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_faceretarget"))
+        .args([
+            "retarget",
+            "--target",
+            "builtin:ben",
+            "--animation",
+            s(&take),
+            "--out",
+            s(&dir.join("no.vrma")),
+        ])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("not a VRM avatar"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -17,7 +17,8 @@ pub fn take_name_of(path: &std::path::Path) -> String {
 /// (everything else in it kept; an animation of that name replaced; a `.gltf` made a
 /// self-contained GLB) when the target is one (a
 /// `.vrm` too: a take on a VRM avatar's expressions drives its morph targets through their binds,
-/// and `--out take.vrm` writes the avatar with it), else the target rig written whole.
+/// and `--out take.vrm` writes the avatar with it), else the target rig written whole; or, for
+/// a VRM target, a `.vrma` VRM Animation of its expression weights.
 ///
 /// `nodes` (a profile's `[nodes]`) names the GLB's nodes that the take's head and eye angles
 /// turn; they need a `.glb` target (a rig written whole has no such nodes).
@@ -38,6 +39,24 @@ pub fn write_take(
             out.display(),
             rig.name()
         );
+    }
+    if extension.as_deref() == Some("vrma") {
+        let is_vrm = match target.path() {
+            Some(original) if crate::rigs::is_gltf_path(original) => {
+                blendshape::gltf::read_vrm_expressions(original)?.is_some()
+            }
+            _ => false,
+        };
+        if !is_vrm {
+            fail!(
+                Settings,
+                "{}: a .vrma carries a VRM avatar's expression weights; {} is not a VRM avatar",
+                out.display(),
+                rig.name()
+            );
+        }
+        blendshape::gltf::write_vrma(take, out)?;
+        return Ok(());
     }
     match target.path() {
         Some(original) if glb && crate::rigs::is_gltf_path(original) => {
