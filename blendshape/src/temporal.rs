@@ -148,6 +148,10 @@ impl Smoothing {
     /// docs/EXPERIMENTS.md).
     pub const DEFAULT: Smoothing = Smoothing::OneEuroTwoWay(OneEuro::DEFAULT);
 
+    /// The filter a live stream runs unless told otherwise: causal, as smooth as [`Self::DEFAULT`]
+    /// is on recorded takes (chosen by measurement: see docs/EXPERIMENTS.md).
+    pub const LIVE: Smoothing = Smoothing::OneEuro(OneEuro { beta: 5.0, ..OneEuro::DEFAULT });
+
     /// `animation` with every channel filtered over its frames (at its frame rate); timecodes
     /// are kept.
     pub fn apply(&self, animation: &Animation) -> Result<Animation, AnimationError> {

@@ -387,9 +387,10 @@ pub struct LiveArgs {
     /// performer's take goes beside it, named after its subject.
     #[arg(long)]
     pub record: Option<PathBuf>,
-    /// Filter over time on the networks' weights: `causal` (the default: a One-Euro filter
-    /// that sees only the frames so far), `off`, or `causal,min-cutoff=HZ,beta=B,d-cutoff=HZ`.
-    #[arg(long, default_value = "causal")]
+    /// Filter over time on the networks' weights: a One-Euro filter that sees only the frames
+    /// so far (`causal,min-cutoff=HZ,beta=B,d-cutoff=HZ`, any subset; default β 5, as smooth
+    /// live as `retarget`'s filter is on recorded takes), or `off`.
+    #[arg(long, default_value_t = Smoothing::LIVE)]
     pub smooth: Smoothing,
     /// The target's calibration profile (TOML), as for `retarget`.
     #[arg(long)]

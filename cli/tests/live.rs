@@ -1,5 +1,5 @@
 //! `faceretarget live` end to end over loopback UDP: the real recording's packets through a
-//! fitted retargeter give what `retarget --smooth causal` gives the recorded take; clients
+//! fitted retargeter give what `retarget --smooth` with live's filter gives the recorded take; clients
 //! nobody here wrote (PyLiveLinkFace, python-osc) talk to it; hostile packets are counted and
 //! the session goes on.
 
@@ -117,7 +117,7 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
         "--animation",
         s(&dao),
         "--smooth",
-        "causal",
+        &blendshape::Smoothing::LIVE.to_string(),
         "--out",
         s(&offline),
     ]));
