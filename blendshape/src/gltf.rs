@@ -933,8 +933,9 @@ pub fn rotation_of(yaw: f32, pitch: f32, roll: f32) -> glam::Quat {
     glam::Quat::from_rotation_y(yaw) * glam::Quat::from_rotation_x(pitch) * glam::Quat::from_rotation_z(roll)
 }
 
-/// The GLB container: JSON chunk (space-padded) and BIN chunk (zero-padded).
-fn glb_bytes(json: &Value, bin: &[u8]) -> Vec<u8> {
+/// The GLB container of `json` and `bin`: the JSON chunk (space-padded), then the BIN chunk
+/// (zero-padded) unless it is empty.
+pub fn glb_bytes(json: &Value, bin: &[u8]) -> Vec<u8> {
     let mut text = serde_json::to_vec(json).expect("glTF JSON serialises");
     while text.len() % 4 != 0 {
         text.push(b' ');

@@ -385,6 +385,20 @@ fn three_vrm() -> (PathBuf, PathBuf) {
     (prefix, script)
 }
 
+/// The Khronos validator's report on one file (its JSON line).
+fn validator_report(path: &Path) -> Value {
+    let (modules, script) = validator();
+    let run = std::process::Command::new("node")
+        .arg(&script)
+        .arg(path)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    serde_json::from_slice(&run.stdout).unwrap_or_else(|e| {
+        panic!("{e}: {}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr))
+    })
+}
+
 /// The Khronos glTF-Validator, installed under `target/gltf-validator` on first use (npm).
 fn validator() -> (PathBuf, PathBuf) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
@@ -550,14 +564,7 @@ fn a_quantized_character_reads_as_its_float_original_and_compressed_ones_are_ref
     let path = dir.join("ada-quantized.glb");
     std::fs::write(&path, &bytes).unwrap();
     // The file is what the extension allows, as the Khronos validator reads it.
-    let (modules, script) = validator();
-    let run = std::process::Command::new("node")
-        .arg(&script)
-        .arg(&path)
-        .env("NODE_PATH", &modules)
-        .output()
-        .unwrap();
-    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let report = validator_report(&path);
     assert_eq!(
         (report["numErrors"].as_u64(), report["numWarnings"].as_u64()),
         (Some(0), Some(0)),
@@ -815,14 +822,7 @@ fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
             "frame {f}: jawOpen, and tongueOut at 0"
         );
     }
-    let (modules, script) = validator();
-    let run = std::process::Command::new("node")
-        .arg(&script)
-        .arg(&out)
-        .env("NODE_PATH", &modules)
-        .output()
-        .unwrap();
-    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let report = validator_report(&out);
     assert_eq!(report["numErrors"], 0, "{report}");
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -925,14 +925,7 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
     let expected_jaw = 0.5 * 0.7 + 0.5 * 0.4;
     assert!((frame(1)[jaw] - expected_jaw).abs() < 1e-6, "{} vs {expected_jaw}", frame(1)[jaw]);
     assert!((frame(1)[other] - 0.24).abs() < 1e-6 && frame(1)[blink] == 0.0);
-    let (modules, script) = validator();
-    let run = std::process::Command::new("node")
-        .arg(&script)
-        .arg(&out)
-        .env("NODE_PATH", &modules)
-        .output()
-        .unwrap();
-    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let report = validator_report(&out);
     assert_eq!(report["numErrors"], 0, "{report}");
     // three-vrm, as a browser app runs it, reads the avatar we wrote with the same expressions
     // and mixes each frame's expression weights into the morph weights our animation holds.
@@ -963,13 +956,7 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
     // As a VRM Animation, the take plays on the avatar in three-vrm with the take's weights.
     let vrma = dir.join("take.vrma");
     blendshape::gltf::write_vrma(&take, &vrma).unwrap();
-    let run = std::process::Command::new("node")
-        .arg(&validator().1)
-        .arg(&vrma)
-        .env("NODE_PATH", &modules)
-        .output()
-        .unwrap();
-    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let report = validator_report(&vrma);
     assert_eq!(report["numErrors"], 0, "{report}");
     let run = std::process::Command::new("node")
         .arg(&script)
@@ -1077,14 +1064,7 @@ fn a_gltf_character_becomes_a_self_contained_glb_with_the_take_and_everything_it
         .iter()
         .zip(b.neutral())
         .all(|(p, q)| (p[1] - q[1] - 1.5).abs() < 1e-5 && p[0] == q[0]));
-    let (modules, script) = validator();
-    let run = std::process::Command::new("node")
-        .arg(&script)
-        .arg(&out)
-        .env("NODE_PATH", &modules)
-        .output()
-        .unwrap();
-    let report: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let report = validator_report(&out);
     assert_eq!(report["numErrors"], 0, "{report}");
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -132,28 +132,6 @@ fn glb_chunks(path: &Path) -> (serde_json::Value, Vec<u8>) {
     (json, bin)
 }
 
-/// A GLB from JSON and a binary chunk.
-fn glb(json: &serde_json::Value, bin: &[u8]) -> Vec<u8> {
-    let mut text = serde_json::to_vec(json).unwrap();
-    text.resize(text.len().next_multiple_of(4), b' ');
-    let mut bin = bin.to_vec();
-    bin.resize(bin.len().next_multiple_of(4), 0);
-    let total = 12 + 8 + text.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
-    let mut out = Vec::new();
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&text);
-    if !bin.is_empty() {
-        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        out.extend_from_slice(b"BIN\0");
-        out.extend_from_slice(&bin);
-    }
-    out
-}
-
 #[test]
 fn a_performance_is_fitted_onto_a_vrm_avatars_expressions_and_written_for_vrm_apps() {
     let dir = temp_dir("vrm");
@@ -177,7 +155,7 @@ fn a_performance_is_fitted_onto_a_vrm_avatars_expressions_and_written_for_vrm_ap
         ] } },
     } } });
     let avatar = dir.join("ben.vrm");
-    std::fs::write(&avatar, glb(&json, &bin)).unwrap();
+    std::fs::write(&avatar, blendshape::gltf::glb_bytes(&json, &bin)).unwrap();
     let listed = String::from_utf8(run(&["inspect", s(&avatar)]).stdout).unwrap();
     assert!(listed.contains("aa") && listed.contains("smirk"), "{listed}");
     // ARKit performer → the avatar's expressions: no names, no correspondences.
