@@ -70,6 +70,9 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     let setup = setup::resolve(args.model.as_deref(), None, args.target.as_ref(), None)?;
     let profile = args.profile.as_deref().map(blendshape::Profile::read).transpose()?.unwrap_or_default();
     let (target_spec, target) = &setup.target;
+    if let Some(record) = &args.record {
+        retarget::check_take_output(record, target_spec, target)?;
+    }
     let mut retargeter = match (&setup.models, &setup.source) {
         (Some(models), Some((_, source))) => {
             let nets =

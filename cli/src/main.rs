@@ -540,6 +540,7 @@ fn run(args: Args) -> Result<()> {
                 retarget::check_output_is_writable(written)?;
             }
             let (target_spec, target) = &setup.target;
+            retarget::check_take_output(&out, target_spec, target)?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             if let Some(p) = &profile {
                 p.check_channels(&target.shape_names().collect::<Vec<_>>())?;

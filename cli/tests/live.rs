@@ -186,6 +186,16 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
     let refused = bin(&["live", "--model", s(&model), "--listen", "127.0.0.1:0", "--smooth", "default"]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("cannot run live"));
+    // A record the session could not write is refused before it starts, not after it ends.
+    let vrma = dir.join("live.vrma");
+    let refused = bin(&["live", "--model", s(&model), "--listen", "127.0.0.1:0", "--record", s(&vrma)]);
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("not a VRM avatar"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    assert!(!vrma.exists());
 }
 
 /// A Python with PyLiveLinkFace and python-osc under `target/` (installed on first use).

@@ -84,8 +84,8 @@ pub use demo::{demo, DemoOptions, DemoReport, NetworkFigures};
 pub use error::{Error, ErrorKind, Result, ResultExt};
 pub use eval::{Score, OURS};
 pub use output::{
-    check_output_is_new, check_output_is_not_an_input, check_output_is_writable, take_name_of, write_take,
-    StagedFolder,
+    check_output_is_new, check_output_is_not_an_input, check_output_is_writable, check_take_output,
+    take_name_of, write_take, StagedFolder,
 };
 pub use preview::{
     ffmpeg_available, preview_frames, preview_is_animated, render_rig, render_rig_with, strip,

@@ -30,31 +30,10 @@ pub fn write_take(
     nodes: &blendshape::RotationNodes,
     out: &std::path::Path,
 ) -> Result<()> {
+    check_take_output(out, target, rig)?;
     let extension = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let glb = matches!(extension.as_deref(), Some("glb" | "vrm"));
-    if extension.as_deref() == Some("vrm") && !target.path().is_some_and(crate::rigs::is_gltf_path) {
-        fail!(
-            Settings,
-            "{}: a .vrm output is the target avatar with the take; {} is not one",
-            out.display(),
-            rig.name()
-        );
-    }
     if extension.as_deref() == Some("vrma") {
-        let is_vrm = match target.path() {
-            Some(original) if crate::rigs::is_gltf_path(original) => {
-                blendshape::gltf::read_vrm_expressions(original)?.is_some()
-            }
-            _ => false,
-        };
-        if !is_vrm {
-            fail!(
-                Settings,
-                "{}: a .vrma carries a VRM avatar's expression weights; {} is not a VRM avatar",
-                out.display(),
-                rig.name()
-            );
-        }
         blendshape::gltf::write_vrma(take, out)?;
         return Ok(());
     }
@@ -69,6 +48,42 @@ pub fn write_take(
         _ => take.write(out)?,
     }
     Ok(())
+}
+
+/// Errors unless [`write_take`] can write a take on `target` (loaded as `rig`) to `out`: a
+/// `.csv`, `.json`, `.glb` or `.vrm` / `.vrma` (these two for a VRM avatar only). Commands check
+/// it before their work, so a long run (a live session) is not lost to its output's format.
+pub fn check_take_output(out: &std::path::Path, target: &RigSpec, rig: &Rig) -> Result<()> {
+    let extension = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let is_vrm = || -> Result<bool> {
+        Ok(match target.path() {
+            Some(original) if crate::rigs::is_gltf_path(original) => {
+                blendshape::gltf::read_vrm_expressions(original)?.is_some()
+            }
+            _ => false,
+        })
+    };
+    match extension.as_deref() {
+        Some("csv" | "json" | "glb") => Ok(()),
+        Some("vrm" | "vrma") if is_vrm()? => Ok(()),
+        Some("vrm") => fail!(
+            Settings,
+            "{}: a .vrm output is the target avatar with the take; {} is not a VRM avatar",
+            out.display(),
+            rig.name()
+        ),
+        Some("vrma") => fail!(
+            Settings,
+            "{}: a .vrma carries a VRM avatar's expression weights; {} is not a VRM avatar",
+            out.display(),
+            rig.name()
+        ),
+        _ => fail!(
+            Settings,
+            "{}: a take is written as .csv (Live Link), .json, .glb, or for a VRM avatar .vrm / .vrma",
+            out.display()
+        ),
+    }
 }
 
 /// Errors when `out` is one of `inputs` (the same file, by canonical path): a command must never
@@ -237,6 +252,23 @@ impl Drop for StagedFolder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_takes_format_is_checked_against_its_target_before_any_work() {
+        let ben: RigSpec = "builtin:ben".parse().unwrap();
+        let rig = ben.load().unwrap();
+        for ok in ["take.csv", "take.JSON", "take.glb"] {
+            check_take_output(std::path::Path::new(ok), &ben, &rig).unwrap();
+        }
+        for (bad, says) in [
+            ("take.vrma", "not a VRM avatar"),
+            ("take.vrm", "not a VRM avatar"),
+            ("take.txt", ".csv (Live Link)"),
+        ] {
+            let message = check_take_output(std::path::Path::new(bad), &ben, &rig).unwrap_err().to_string();
+            assert!(message.contains(says) && message.contains(bad), "{message}");
+        }
+    }
 
     #[test]
     fn a_new_run_removes_what_killed_runs_left_and_keeps_the_rest() {
