@@ -851,6 +851,13 @@ impl Bin {
     }
 }
 
+/// Appends a linear sampler of `output` over `input` to `animation`; returns its index.
+fn add_sampler(animation: &mut Value, input: &Value, output: usize) -> usize {
+    let samplers = animation["samplers"].as_array_mut().expect("the animation has samplers");
+    samplers.push(json!({ "input": input, "output": output, "interpolation": "LINEAR" }));
+    samplers.len() - 1
+}
+
 /// The head and eye bones a VRM avatar's humanoid names (VRM 1.0 `humanBones.head` …, VRM 0.x
 /// `humanBones[]`) as [`crate::RotationNodes`], each only where the take has its angles and the
 /// node a name no other node has (the nodes are looked up by name).
@@ -1237,12 +1244,10 @@ pub fn add_animation_to_glb(
         .ok_or_else(|| err(original, format!("mesh `{}` vanished", rig_mesh.name())))?;
     let targets =
         target_names(original, &mesh, mesh.primitives().next().map_or(0, |p| p.morph_targets().len()))?;
-    let nodes: Vec<usize> = doc
-        .gltf
-        .nodes()
-        .filter(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()))
-        .map(|n| n.index())
-        .collect();
+    let nodes_showing = |mesh: usize| -> Vec<usize> {
+        doc.gltf.nodes().filter(|n| n.mesh().is_some_and(|m| m.index() == mesh)).map(|n| n.index()).collect()
+    };
+    let nodes = nodes_showing(mesh.index());
     if nodes.is_empty() {
         return Err(err(original, format!("no node shows mesh `{}`", rig_mesh.name())));
     }
@@ -1281,12 +1286,7 @@ pub fn add_animation_to_glb(
     // the take has none.
     for other in doc.gltf.meshes().filter(|m| m.index() != mesh.index()) {
         let count = other.primitives().next().map_or(0, |p| p.morph_targets().len());
-        let shown: Vec<usize> = doc
-            .gltf
-            .nodes()
-            .filter(|n| n.mesh().is_some_and(|m| m.index() == other.index()))
-            .map(|n| n.index())
-            .collect();
+        let shown = nodes_showing(other.index());
         if count == 0 || shown.is_empty() {
             continue;
         }
@@ -1297,11 +1297,7 @@ pub fn add_animation_to_glb(
         bin.accessors.push(json!({
             "bufferView": view, "componentType": 5126, "count": take.frame_count() * count, "type": "SCALAR"
         }));
-        let output = bin.accessors.len() - 1;
-        animation["samplers"].as_array_mut().expect("the animation has samplers").push(json!({
-            "input": input, "output": output, "interpolation": "LINEAR"
-        }));
-        let sampler = animation["samplers"].as_array().map_or(0, Vec::len) - 1;
+        let sampler = add_sampler(&mut animation, &input, bin.accessors.len() - 1);
         channels.extend(
             shown
                 .iter()
@@ -1342,11 +1338,7 @@ pub fn add_animation_to_glb(
         bin.accessors.push(
             json!({ "bufferView": view, "componentType": 5126, "count": take.frame_count(), "type": "VEC4" }),
         );
-        let output = bin.accessors.len() - 1;
-        animation["samplers"].as_array_mut().expect("the animation has samplers").push(json!({
-            "input": input, "output": output, "interpolation": "LINEAR"
-        }));
-        let sampler = animation["samplers"].as_array().map_or(0, Vec::len) - 1;
+        let sampler = add_sampler(&mut animation, &input, bin.accessors.len() - 1);
         channels.push(json!({ "sampler": sampler, "target": { "node": node.index(), "path": "rotation" } }));
     }
     animation["channels"] = json!(channels);

@@ -139,7 +139,7 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     std::io::stdout().flush()?;
     let stop = crate::stop_flag();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let session = server.run(&mut retargeter, stop, &mut |stats| {
+    let served = server.run(&mut retargeter, stop, &mut |stats| {
         if terminal {
             eprint!("\r{stats}\x1b[K");
         }
@@ -147,15 +147,15 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     if terminal {
         eprintln!();
     }
-    println!("{}", session.stats);
+    println!("{}", served.stats);
     let Some(record) = &args.record else { return Ok(()) };
-    if session.recorded.is_empty() {
+    if served.recorded.is_empty() {
         println!("nothing was sent: {} not written", record.display());
         return Ok(());
     }
     let channels: Vec<String> =
         target.shape_names().map(str::to_string).chain(ANGLES.iter().map(|a| a.to_string())).collect();
-    for (i, recorded) in session.recorded.iter().enumerate() {
+    for (i, recorded) in served.recorded.iter().enumerate() {
         let subject = recorded.subject.as_ref().map(|s| s.name.as_str()).unwrap_or("subject");
         let with_angles = recorded.angles.len() == recorded.frames.len();
         let take = if with_angles {

@@ -1,7 +1,7 @@
 //! `faceretarget live` end to end over loopback UDP: the real recording's packets through a
 //! fitted retargeter give what `retarget --smooth` with live's filter gives the recorded take; clients
 //! nobody here wrote (PyLiveLinkFace, python-osc) talk to it; hostile packets are counted and
-//! the session goes on.
+//! the stream goes on.
 
 use blendshape::Animation;
 use live::packet::{Packet, SHAPES};
@@ -186,7 +186,7 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
     let refused = bin(&["live", "--model", s(&model), "--listen", "127.0.0.1:0", "--smooth", "default"]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("cannot run live"));
-    // A record the session could not write is refused before it starts, not after it ends.
+    // A record the run could not write is refused before it starts, not after it ends.
     let vrma = dir.join("live.vrma");
     let refused = bin(&["live", "--model", s(&model), "--listen", "127.0.0.1:0", "--record", s(&vrma)]);
     assert!(!refused.status.success());

@@ -28,5 +28,5 @@ pub mod vmc;
 
 pub use packet::{Packet, PacketError};
 pub use recording::{Recording, RecordingError};
-pub use server::{FrameHandler, InputFrame, Recorded, ServeError, Server, ServerOptions, Session, Subject};
+pub use server::{FrameHandler, InputFrame, Recorded, ServeError, Served, Server, ServerOptions, Subject};
 pub use stats::{Latency, Stats};

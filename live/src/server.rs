@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-/// The most subjects (performers) one session keeps apart; frames of further ones are dropped.
+/// The most subjects (performers) one server keeps apart; frames of further ones are dropped.
 pub const MAX_SUBJECTS: usize = 16;
 
 /// The Live Link Face app's default port.
@@ -89,11 +89,11 @@ pub struct ServerOptions {
     /// For each of [`SHAPES`], the target channels sent in its place, `(channel, weight)`
     /// summed (empty: sent as 0).
     pub livelink_channels: Vec<Vec<(usize, f32)>>,
-    /// Keep every frame sent, per subject ([`Session::recorded`]).
+    /// Keep every frame sent, per subject ([`Served::recorded`]).
     pub record: bool,
 }
 
-/// Why a session could not start.
+/// Why the server could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
     /// A socket could not be bound.
@@ -125,9 +125,9 @@ pub struct Recorded {
     pub angles: Vec<[f32; 9]>,
 }
 
-/// What a finished session leaves.
+/// What a finished run of the server leaves.
 #[derive(Debug, Clone, Default)]
-pub struct Session {
+pub struct Served {
     /// The counts.
     pub stats: Stats,
     /// Per subject (in the order they came), what was sent, if [`ServerOptions::record`].
@@ -287,7 +287,7 @@ fn receive_vmc(socket: UdpSocket, shared: Arc<Shared>, stop: Arc<AtomicBool>) {
     }
 }
 
-/// A session's sockets, bound: [`Server::bind`] then [`Server::run`].
+/// The server's sockets, bound: [`Server::bind`] then [`Server::run`].
 pub struct Server {
     options: ServerOptions,
     livelink: Option<UdpSocket>,
@@ -322,14 +322,14 @@ impl Server {
         self.vmc.as_ref().and_then(|s| s.local_addr().ok())
     }
 
-    /// Runs the session until `stop` is set: receives, retargets with `handler`, sends, and
+    /// Runs the server until `stop` is set: receives, retargets with `handler`, sends, and
     /// calls `status` with the counts about once a second and once at the end.
     pub fn run(
         self,
         handler: &mut dyn FrameHandler,
         stop: Arc<AtomicBool>,
         status: &mut dyn FnMut(&Stats),
-    ) -> Session {
+    ) -> Served {
         let Server { options, livelink, vmc, out } = self;
         let shared = Arc::new(Shared { inbox: Mutex::new(Inbox::default()), ready: Condvar::new() });
         let mut threads = Vec::new();
@@ -406,7 +406,7 @@ impl Server {
         let stats = merged(&shared.inbox().stats, &sent_stats);
         status(&stats);
         recorded.retain(|r| r.subject.is_some());
-        Session { stats, recorded }
+        Served { stats, recorded }
     }
 }
 

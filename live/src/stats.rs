@@ -1,6 +1,6 @@
-//! What a live session counts: packets in, dropped and why, frames out, and the latency from a
+//! What a live stream counts: packets in, dropped and why, frames out, and the latency from a
 //! packet's arrival to its frame's send, in a fixed-size histogram (memory stays flat however
-//! long the session runs).
+//! long the stream runs).
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -86,7 +86,7 @@ impl fmt::Display for Latency {
     }
 }
 
-/// A live session's counts.
+/// A live stream's counts.
 #[derive(Debug, Clone, Default)]
 pub struct Stats {
     /// Datagrams received.

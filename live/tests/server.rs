@@ -46,7 +46,7 @@ struct Running {
     address: SocketAddr,
     vmc_address: SocketAddr,
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<live::Session>,
+    thread: std::thread::JoinHandle<live::Served>,
     seen: Arc<Mutex<Vec<(usize, f32)>>>,
 }
 
@@ -147,8 +147,8 @@ fn frames_go_through_and_hostile_datagrams_are_counted() {
     }
     std::thread::sleep(Duration::from_millis(1500));
     run.stop.store(true, Ordering::Relaxed);
-    let session = run.thread.join().unwrap();
-    let stats = &session.stats;
+    let served = run.thread.join().unwrap();
+    let stats = &served.stats;
     eprintln!("{stats}");
     for reason in [
         "truncated",
@@ -169,10 +169,10 @@ fn frames_go_through_and_hostile_datagrams_are_counted() {
     let seen = run.seen.lock().unwrap();
     let subjects: std::collections::BTreeSet<usize> = seen.iter().map(|(s, _)| *s).collect();
     assert_eq!(subjects.len(), 16, "{subjects:?}");
-    assert_eq!(session.recorded.len(), 16);
-    assert_eq!(session.recorded[0].subject.as_ref().unwrap().name, "iPhone");
-    assert!((session.recorded[0].rate_hz - 60.0).abs() < 1e-9);
-    assert_eq!(session.recorded[1].frames.len(), 1);
-    assert!((session.recorded[1].frames[0][17] - 0.0).abs() < 1e-6);
+    assert_eq!(served.recorded.len(), 16);
+    assert_eq!(served.recorded[0].subject.as_ref().unwrap().name, "iPhone");
+    assert!((served.recorded[0].rate_hz - 60.0).abs() < 1e-9);
+    assert_eq!(served.recorded[1].frames.len(), 1);
+    assert!((served.recorded[1].frames[0][17] - 0.0).abs() < 1e-6);
     assert!(stats.latency.count() == stats.frames_out);
 }

@@ -52,7 +52,7 @@ pub fn write_take(
 
 /// Errors unless [`write_take`] can write a take on `target` (loaded as `rig`) to `out`: a
 /// `.csv`, `.json`, `.glb` or `.vrm` / `.vrma` (these two for a VRM avatar only). Commands check
-/// it before their work, so a long run (a live session) is not lost to its output's format.
+/// it before their work, so a long run (a live stream) is not lost to its output's format.
 pub fn check_take_output(out: &std::path::Path, target: &RigSpec, rig: &Rig) -> Result<()> {
     let extension = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let is_vrm = || -> Result<bool> {
