@@ -1196,6 +1196,120 @@ pub fn write_vrma(take: &Animation, path: &Path) -> Result<(), LoadError> {
     write(path, &glb_bytes(&document, &bin.bytes))
 }
 
+/// Keys a morph-weight animation may have before it is resampled.
+const MAX_ANIMATION_KEYS: usize = 1 << 20;
+
+/// The take a glTF character plays: the morph-target weights that its first animation with a
+/// weights channel gives the mesh [`load_gltf`] reads as the rig (`mesh_name_wanted`, or the
+/// one it picks), one channel per target by name, sampled at the keys' own rate (the median
+/// spacing) with the sampler's interpolation. Node rotations are not read. What `retarget
+/// --out take.glb` writes reads back frame for frame.
+pub fn read_morph_animation(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Animation, LoadError> {
+    let doc = open(path)?;
+    if vrm_expressions(path, &doc)?.is_some() {
+        return Err(err(
+            path,
+            "a VRM avatar's animation is of its morph targets, not of its expressions (the rig's shapes): \
+             give the take as CSV or JSON",
+        ));
+    }
+    let rig = load_gltf(path, mesh_name_wanted)?;
+    let mesh = doc
+        .gltf
+        .meshes()
+        .find(|m| mesh_name(m) == rig.name())
+        .ok_or_else(|| err(path, format!("mesh `{}` vanished", rig.name())))?;
+    let count = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
+    let names = target_names(path, &mesh, count)?;
+    let shows = |node: &gltf::Node| node.mesh().is_some_and(|m| m.index() == mesh.index());
+    let found = doc.gltf.animations().find_map(|a| {
+        a.channels()
+            .find(|c| {
+                c.target().property() == gltf::animation::Property::MorphTargetWeights
+                    && shows(&c.target().node())
+            })
+            .map(|c| (a.name().unwrap_or("animation").to_string(), c))
+    });
+    let Some((animation, channel)) = found else {
+        return Err(err(path, format!("no animation moves the morph targets of mesh `{}`", rig.name())));
+    };
+    let sampler = channel.sampler();
+    let at = format!("animation `{animation}`");
+    check_accessor(
+        path,
+        &doc,
+        &sampler.input(),
+        &format!("{at} key times"),
+        &[(DataType::F32, Dimensions::Scalar)],
+    )?;
+    check_accessor(
+        path,
+        &doc,
+        &sampler.output(),
+        &format!("{at} weights"),
+        &[
+            (DataType::F32, Dimensions::Scalar),
+            (DataType::U8, Dimensions::Scalar),
+            (DataType::U16, Dimensions::Scalar),
+            (DataType::I8, Dimensions::Scalar),
+            (DataType::I16, Dimensions::Scalar),
+        ],
+    )?;
+    let reader = channel.reader(|b| doc.buffers.get(b.index()).map(Vec::as_slice));
+    let times: Vec<f32> =
+        reader.read_inputs().ok_or_else(|| err(path, format!("{at}: no key times")))?.collect();
+    let outputs: Vec<f32> = match reader.read_outputs() {
+        Some(gltf::animation::util::ReadOutputs::MorphTargetWeights(w)) => w.into_f32().collect(),
+        _ => return Err(err(path, format!("{at}: its weights cannot be read"))),
+    };
+    let keys = times.len();
+    if keys > MAX_ANIMATION_KEYS {
+        return Err(err(path, format!("{at}: {keys} keys (at most {MAX_ANIMATION_KEYS} are read)")));
+    }
+    if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] <= w[0]) {
+        return Err(err(path, format!("{at}: key times are not finite and increasing")));
+    }
+    let cubic = sampler.interpolation() == gltf::animation::Interpolation::CubicSpline;
+    let per_key = if cubic { 3 * count } else { count };
+    if count == 0 || outputs.len() != keys * per_key {
+        return Err(err(
+            path,
+            format!("{at}: {} weights for {keys} keys of {count} morph targets", outputs.len()),
+        ));
+    }
+    if let Some(i) = outputs.iter().position(|v| !v.is_finite()) {
+        return Err(err(path, format!("{at}: weight {i} is not finite")));
+    }
+    // A cubic spline's key holds in-tangents, values, out-tangents: its values are sampled
+    // linearly between keys.
+    let value = |key: usize, target: usize| outputs[key * per_key + if cubic { count } else { 0 } + target];
+    let mut spacing: Vec<f32> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    spacing.sort_by(f32::total_cmp);
+    let rate = spacing.get(spacing.len() / 2).map_or(30.0, |dt| 1.0 / dt);
+    let duration = times[keys - 1] - times[0];
+    let frames = (duration * rate).round() as usize + 1;
+    if frames > MAX_ANIMATION_KEYS {
+        return Err(err(path, format!("{at}: {frames} frames at {rate} fps (at most {MAX_ANIMATION_KEYS})")));
+    }
+    let step = sampler.interpolation() == gltf::animation::Interpolation::Step;
+    let mut values = Vec::with_capacity(frames * count);
+    let mut key = 0;
+    for f in 0..frames {
+        let t = times[0] + f as f32 / rate;
+        while key + 1 < keys && times[key + 1] <= t {
+            key += 1;
+        }
+        let next = (key + 1).min(keys - 1);
+        let along = if next == key || step {
+            0.0
+        } else {
+            ((t - times[key]) / (times[next] - times[key])).clamp(0.0, 1.0)
+        };
+        values.extend((0..count).map(|k| value(key, k) + along * (value(next, k) - value(key, k))));
+    }
+    Animation::new(names, rate, values).map_err(|e| err(path, format!("{at}: {e}")))
+}
+
 /// Writes to `out` the GLB `original` with `take` added as a morph-weight animation `name` of
 /// mesh `mesh_name` (or the one [`load_gltf`] picks without a name), on every node that uses it;
 /// everything else in the file is kept as it was, except an animation of the same name, which

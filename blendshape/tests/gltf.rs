@@ -132,6 +132,14 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     for f in 0..12 {
         assert_eq!(&weights[f * k..(f + 1) * k], take.frame(f), "frame {f}");
     }
+    // Read back as a take (`view take.glb`): the same frames, rate and channels.
+    let back = blendshape::gltf::read_morph_animation(&path, None).unwrap();
+    assert_eq!(back.channels(), take.channels());
+    assert!((back.frame_rate() - 30.0).abs() < 1e-3, "{}", back.frame_rate());
+    assert_eq!(back.frame_count(), 12);
+    for (a, b) in back.values().iter().zip(take.values()) {
+        assert!((a - b).abs() < 1e-5, "{a} read back as {b}");
+    }
 
     // Added to a GLB that has more in it (another node, a material): all of that stays, the
     // new animation drives the mesh's node, and the rig reads back the same.
@@ -159,6 +167,11 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     assert_eq!(channel["target"], json!({ "node": 1, "path": "weights" }));
     let output = json["animations"][0]["samplers"][0]["output"].as_u64().unwrap() as usize;
     assert_eq!(&floats(&bin, &json, output)[..k], scaled.frame(0));
+    let back = blendshape::gltf::read_morph_animation(&out, None).unwrap();
+    assert_eq!(back.frame_count(), scaled.frame_count());
+    assert!(back.values().iter().zip(scaled.values()).all(|(a, b)| (a - b).abs() < 1e-5));
+    let still = blendshape::gltf::read_morph_animation(&character, None).unwrap_err().to_string();
+    assert!(still.contains("character.glb") && still.contains("no animation moves"), "{still}");
     // The node's world transform (the parent's translation) is applied to the rig read back.
     let moved = load_gltf(&out, Some("ben")).unwrap();
     let d = moved.neutral()[0][1] - load_gltf(&path, None).unwrap().neutral()[0][1];

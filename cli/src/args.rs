@@ -264,6 +264,11 @@ pub enum Command {
     /// out as Live Link Face packets (Unreal) and VMC (VTuber apps), frame by frame with a
     /// causal filter; head and eye angles pass through. Ctrl-C stops (and writes `--record`).
     Live(LiveArgs),
+    /// Show a take in the browser: an eval report folder (the source, each method and the
+    /// ground truth side by side), a character GLB with its take (`retarget --out take.glb`),
+    /// or a CSV / JSON take on `--target`'s or `--model`'s rig; with the channels' curves,
+    /// play, pause and seek. Ctrl-C stops.
+    View(ViewArgs),
     /// Evaluate a retargeting: weights and vertices against the ground truth (where the rigs'
     /// channels share meaning), baselines (name matching, RBF cross-mapping, neutral) on the
     /// same frames, the networks' cycle consistency and the BPNet loss ablation; writes
@@ -395,6 +400,32 @@ pub struct LiveArgs {
     /// The target's calibration profile (TOML), as for `retarget`.
     #[arg(long)]
     pub profile: Option<PathBuf>,
+    /// Serve a page showing the performer and the character side by side, live, with the
+    /// channels' curves (`PORT` on this machine, or `ADDRESS:PORT`).
+    #[arg(long)]
+    pub view: Option<String>,
+}
+
+/// `faceretarget view`'s arguments.
+#[derive(clap::Args)]
+pub struct ViewArgs {
+    /// An eval report folder, a character `.glb` with its take, or a `.csv` / `.json` take.
+    pub path: PathBuf,
+    /// The fitted retargeter whose rigs the report or take is of.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The source rig of a report (without `--model`).
+    #[arg(long)]
+    pub source: Option<RigSpec>,
+    /// The target rig of a report or a take (without `--model`).
+    #[arg(long)]
+    pub target: Option<RigSpec>,
+    /// Frame rate of a CSV take.
+    #[arg(long, default_value_t = 60.0)]
+    pub fps: f32,
+    /// Where to serve the page (`PORT` on this machine, or `ADDRESS:PORT`).
+    #[arg(long, default_value = "8080")]
+    pub listen: String,
 }
 
 #[derive(clap::Args)]

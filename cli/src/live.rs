@@ -82,6 +82,21 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
         }
         _ => LiveRetargeter::by_name(target, profile.clone())?,
     };
+    let view = match &args.view {
+        Some(text) => {
+            let address = crate::view::view_address(text, "--view")?;
+            let input = retargeter.input_rig();
+            let performer = if setup.models.is_some() { "performer" } else { "performer, by name" };
+            let heads = vec![webview::Head::new(performer, input), webview::Head::new("character", target)];
+            let title = format!("live: {} → {}", input.name(), target.name());
+            let names: Vec<String> = input.shape_names().map(str::to_string).collect();
+            Some((
+                webview::ViewServer::start(address, webview::Scene { title, heads, plotted: 1 }, None)?,
+                names,
+            ))
+        }
+        None => None,
+    };
     let shapes: Vec<String> = SHAPES.iter().map(|s| s.to_string()).collect();
     if listen.is_some() {
         let report = retarget::method::NameMatching::new(retargeter.input_rig()).map(&shapes).report;
@@ -132,6 +147,9 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     if let Some(at) = server.vmc_address() {
         println!("listening for VMC on {at}");
     }
+    if let Some((view, _)) = &view {
+        println!("view: open {}", view.url());
+    }
     println!(
         "Ctrl-C stops{}",
         args.record.as_ref().map(|r| format!(" and writes {}", r.display())).unwrap_or_default()
@@ -139,15 +157,38 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     std::io::stdout().flush()?;
     let stop = crate::stop_flag();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let served = server.run(&mut retargeter, stop, &mut |stats| {
-        if terminal {
-            eprint!("\r{stats}\x1b[K");
+    let status_line = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let served = match &view {
+        Some((view, names)) => {
+            let mut viewed = Viewed {
+                retargeter: &mut retargeter,
+                view,
+                input_names: names,
+                input_map: None,
+                started: std::time::Instant::now(),
+                frames: 0,
+                status: status_line.clone(),
+            };
+            server.run(&mut viewed, stop, &mut |stats| {
+                *status_line.lock().unwrap_or_else(|e| e.into_inner()) = stats.to_string();
+                if terminal {
+                    eprint!("\r{stats} · {}\x1b[K", view.stats());
+                }
+            })
         }
-    });
+        None => server.run(&mut retargeter, stop, &mut |stats| {
+            if terminal {
+                eprint!("\r{stats}\x1b[K");
+            }
+        }),
+    };
     if terminal {
         eprintln!();
     }
     println!("{}", served.stats);
+    if let Some((view, _)) = &view {
+        println!("{}", view.stats());
+    }
     let Some(record) = &args.record else { return Ok(()) };
     if served.recorded.is_empty() {
         println!("nothing was sent: {} not written", record.display());
@@ -174,4 +215,50 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
         println!("wrote {} frames of {subject} to {}", take.frame_count(), path.display());
     }
     Ok(())
+}
+
+/// The retargeter, with every frame also shown in the browser: the performer's channels on the
+/// input rig by name beside the character's retargeted weights.
+struct Viewed<'a, 'r> {
+    retargeter: &'a mut LiveRetargeter<'r>,
+    view: &'a webview::ViewServer,
+    /// The input rig's shape names.
+    input_names: &'a [String],
+    /// The last channel list seen and its map onto the input rig.
+    input_map: Option<(Vec<String>, ChannelMap)>,
+    started: std::time::Instant,
+    frames: u64,
+    /// The loop's latest status line, for the page.
+    status: std::sync::Arc<std::sync::Mutex<String>>,
+}
+
+impl live::FrameHandler for Viewed<'_, '_> {
+    fn channels(&self) -> &[String] {
+        live::FrameHandler::channels(self.retargeter)
+    }
+
+    fn frame(&mut self, input: &live::InputFrame) -> std::result::Result<Vec<f32>, String> {
+        let weights = live::FrameHandler::frame(self.retargeter, input)?;
+        if self.input_map.as_ref().is_none_or(|(c, _)| c.as_slice() != input.channels.as_slice()) {
+            let map = ChannelMap::by_name(input.channels.as_slice(), self.input_names);
+            self.input_map = Some((input.channels.to_vec(), map));
+        }
+        let (_, map) = self.input_map.as_ref().expect("mapped just above");
+        let performer: Vec<f32> = map
+            .rows()
+            .iter()
+            .map(|row| row.iter().map(|&(c, w)| w * input.values[c]).sum::<f32>().clamp(0.0, 1.0))
+            .collect();
+        let frame = webview::Frame {
+            index: self.frames,
+            time_s: self.started.elapsed().as_secs_f64(),
+            weights: vec![performer, weights.clone()],
+            angles: input.angles,
+            status: self.status.lock().unwrap_or_else(|e| e.into_inner()).clone(),
+        };
+        self.frames += 1;
+        // A frame the page cannot show (not finite) is not sent anywhere else either.
+        self.view.publish(&frame).map_err(|e| format!("view: {e}"))?;
+        Ok(weights)
+    }
 }

@@ -13,6 +13,7 @@ mod args;
 mod config;
 mod live;
 mod setup;
+mod view;
 
 use args::{Args, Command, FitPatch, Policy, Train};
 
@@ -615,6 +616,7 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Live(args) => live::run(args, force)?,
+        Command::View(args) => view::run(args)?,
         Command::Export { rig, animation, fps, out, .. } if out.extension().is_some_and(|e| e == "glb") => {
             let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
             retarget::check_output_is_not_an_input(&out, &inputs)?;

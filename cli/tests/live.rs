@@ -79,6 +79,17 @@ fn start_live(args: &[&str]) -> Live {
 }
 
 impl Live {
+    /// The rest of the first line it prints that starts with `prefix`.
+    fn line_after(&mut self, prefix: &str) -> String {
+        loop {
+            let mut line = String::new();
+            assert!(self.stdout.read_line(&mut line).unwrap() > 0, "live never printed {prefix:?}");
+            if let Some(rest) = line.trim().strip_prefix(prefix) {
+                return rest.split_whitespace().next().unwrap_or_default().to_string();
+            }
+        }
+    }
+
     /// Ctrl-C, as a user stops it; returns everything it printed after listening.
     fn interrupt(mut self) -> String {
         let status = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status().unwrap();
@@ -125,7 +136,7 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
 
     let (livelink_in, vmc_in) = (receiver(), receiver());
     let record = dir.join("live.csv");
-    let live = start_live(&[
+    let mut live = start_live(&[
         "--model",
         s(&model),
         "--listen",
@@ -138,7 +149,16 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
         &vmc_in.local_addr().unwrap().to_string(),
         "--record",
         s(&record),
+        "--view",
+        "127.0.0.1:0",
     ]);
+    // The browser view's stream, read as a page reads it.
+    let view_url = live.line_after("view: open ");
+    let ws_url = view_url.replace("http://", "ws://") + "ws";
+    let stream =
+        std::net::TcpStream::connect(view_url.trim_start_matches("http://").trim_end_matches('/')).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut page = tungstenite::client(ws_url, stream).unwrap().0;
     let recording = Recording::read(&shared("dao.gesichter")).unwrap();
     let send = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut buffer = vec![0u8; 65_536];
@@ -146,6 +166,7 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
     let channel =
         |name: &str| offline.channel_index(name).unwrap_or_else(|| panic!("{name} not in the take"));
     let mut compared = 0;
+    let mut performer_moved = false;
     // Garbage between the frames: dropped and counted, the stream unharmed.
     let garbage: [&[u8]; 3] = [b"\x06\x00\x00", &[0xff; 320], b""];
     for (f, datagram) in recording.datagrams.iter().enumerate() {
@@ -168,11 +189,34 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
         // ben's `jawOpen` is ARKit's: it goes out in JawOpen's place.
         let jaw = packet.value("JawOpen").unwrap();
         assert!((jaw - offline.frame(f)[channel("jawOpen")]).abs() <= 1e-6);
+        // The view shows the same frame: the performer on the source rig, the character's
+        // weights as sent.
+        let shown: serde_json::Value = match page.read().unwrap() {
+            tungstenite::Message::Text(t) => serde_json::from_str(&t).unwrap(),
+            other => panic!("frame {f}: the view sent {other:?}"),
+        };
+        assert_eq!(shown["index"], f);
+        let character = shown["weights"][1].as_array().unwrap();
+        assert_eq!(character.len(), offline.channels().len() - 9);
+        for (k, value) in character.iter().enumerate() {
+            let (value, want) = (value.as_f64().unwrap(), offline.frame(f)[k] as f64);
+            assert!((value - want).abs() <= 1e-6, "frame {f} channel {k}: view {value}, retarget {want}");
+        }
+        let angles: Vec<f32> =
+            shown["angles"].as_array().unwrap().iter().map(|a| a.as_f64().unwrap() as f32).collect();
+        assert_eq!(angles, sent.values[52..]);
+        performer_moved |= shown["weights"][0].as_array().unwrap().iter().any(|w| w.as_f64().unwrap() > 0.05);
     }
+    assert!(performer_moved, "the view's performer never moved");
     assert_eq!(compared, 180 * (offline.channels().len() - 9));
     let printed = live.interrupt();
     assert!(printed.contains("180 frames out"), "{printed}");
     assert!(printed.contains("truncated") && printed.contains("wrong version"), "{printed}");
+    assert!(
+        printed.contains("view: 0 pages, 180 frames sent")
+            || printed.contains("view: 1 page, 180 frames sent"),
+        "{printed}"
+    );
     let recorded = Animation::read(&record, 60.0).unwrap();
     assert_eq!(recorded.channels(), offline.channels());
     assert_eq!(recorded.frame_count(), 180);

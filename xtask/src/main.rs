@@ -38,6 +38,9 @@
 //!   cases per property), until N minutes (default 10) have passed; prints the inputs run per
 //!   target. The test suite runs the same properties with a few cases and a fixed seed.
 //!
+//! - `vendor-three`: three.js from npm (`webview::assets::THREE_VERSION`) into
+//!   `webview/assets/vendor/three`, which the view's page is built with.
+//!
 //! Tests read the committed fixtures and goldens and never run Python.
 
 mod bench_live;
@@ -371,6 +374,39 @@ fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Vendors three.js from npm into `webview/assets/vendor/three` (its module build, the core
+/// it imports, and its licence) at the version `webview::assets::THREE_VERSION` names; the
+/// page's binary embeds these files, so nothing is fetched when it runs.
+fn vendor_three() -> Result<()> {
+    let version = webview::assets::THREE_VERSION;
+    let prefix = root().join("target/xtask/vendor-three");
+    let status = Command::new("npm")
+        .args(["install", "--no-audit", "--no-fund", "--prefix"])
+        .arg(&prefix)
+        .arg(format!("three@{version}"))
+        .status()
+        .context("running npm (Node.js is needed)")?;
+    if !status.success() {
+        bail!("npm install three@{version} failed");
+    }
+    let package = prefix.join("node_modules/three");
+    let manifest: serde_json::Value = serde_json::from_slice(&std::fs::read(package.join("package.json"))?)?;
+    if manifest["version"] != version {
+        bail!("npm installed three {} where {version} was asked for", manifest["version"]);
+    }
+    let out = root().join("webview/assets/vendor/three");
+    std::fs::create_dir_all(&out)?;
+    for (from, to) in [
+        ("build/three.module.min.js", "three.module.min.js"),
+        ("build/three.core.min.js", "three.core.min.js"),
+        ("LICENSE", "LICENSE"),
+    ] {
+        std::fs::copy(package.join(from), out.join(to)).with_context(|| format!("copying {from}"))?;
+    }
+    println!("vendor-three: three {version} in {}", out.display());
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let task = std::env::args().nth(1);
     match task.as_deref() {
@@ -381,9 +417,10 @@ fn main() -> Result<()> {
         Some("rescore-smoothing") => rescore_smoothing::rescore_smoothing(&root()),
         Some("fuzz") => fuzz(),
         Some("blender") => blender(),
+        Some("vendor-three") => vendor_three(),
         _ => bail!(
             "usage: cargo xtask fixtures|golden|bench-reenact|bench-live --model DIR [--minutes N]|\
-             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender"
+             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender|vendor-three"
         ),
     }
 }
