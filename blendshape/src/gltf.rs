@@ -1286,6 +1286,8 @@ pub fn read_morph_animation(path: &Path, mesh_name_wanted: Option<&str>) -> Resu
     let mut spacing: Vec<f32> = times.windows(2).map(|w| w[1] - w[0]).collect();
     spacing.sort_by(f32::total_cmp);
     let rate = spacing.get(spacing.len() / 2).map_or(30.0, |dt| 1.0 / dt);
+    // Key times stored as f32 seconds put 60 fps at 60.00006: a whole rate within that is meant.
+    let rate = if (rate - rate.round()).abs() <= 1e-4 * rate { rate.round() } else { rate };
     let duration = times[keys - 1] - times[0];
     let frames = (duration * rate).round() as usize + 1;
     if frames > MAX_ANIMATION_KEYS {

@@ -115,6 +115,58 @@ fn rigs_round_trip_through_glb() {
 }
 
 #[test]
+fn a_morph_animation_that_cannot_be_read_as_a_take_is_refused_with_the_reason() {
+    use blendshape::gltf::read_morph_animation;
+    let dir = temp_dir("bad-animation");
+    let ben = procedural::builtin("ben").unwrap();
+    let take = ben.expression_space().sample_animation(12, 30.0, Default::default(), 3).unwrap();
+    let path = dir.join("take.glb");
+    write_glb(&ben.rig, Some(&take), &path).unwrap();
+    let (json, bin) = chunks(&path);
+    let variant = |name: &str, edit: &dyn Fn(&mut Value, &mut Vec<u8>)| -> String {
+        let (mut json, mut bin) = (json.clone(), bin.clone());
+        edit(&mut json, &mut bin);
+        let file = dir.join(format!("{name}.glb"));
+        std::fs::write(&file, pack(&json, &bin)).unwrap();
+        read_morph_animation(&file, None).map(|_| String::new()).unwrap_or_else(|e| e.to_string())
+    };
+    let output_at = |json: &Value| -> usize {
+        let a = &json["accessors"][json["animations"][0]["samplers"][0]["output"].as_u64().unwrap() as usize];
+        let view = &json["bufferViews"][a["bufferView"].as_u64().unwrap() as usize];
+        view["byteOffset"].as_u64().unwrap_or(0) as usize + a["byteOffset"].as_u64().unwrap_or(0) as usize
+    };
+    // The key times as the weights: one value per key, not one per key and target.
+    let short = variant("short", &|json, _| {
+        json["animations"][0]["samplers"][0]["output"] =
+            json["animations"][0]["samplers"][0]["input"].clone();
+    });
+    assert!(
+        short.contains("short.glb") && short.contains("12 weights for 12 keys of 20 morph targets"),
+        "{short}"
+    );
+    let nan = variant("nan", &|json, bin| {
+        let at = output_at(json);
+        bin[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    });
+    assert!(nan.contains("weight 0 is not finite"), "{nan}");
+    let backwards = variant("backwards", &|json, bin| {
+        let a = &json["accessors"][json["animations"][0]["samplers"][0]["input"].as_u64().unwrap() as usize];
+        let view = &json["bufferViews"][a["bufferView"].as_u64().unwrap() as usize];
+        let at = view["byteOffset"].as_u64().unwrap_or(0) as usize + 4;
+        bin[at..at + 4].copy_from_slice(&(-1.0f32).to_le_bytes());
+    });
+    assert!(backwards.contains("not finite and increasing"), "{backwards}");
+    // Step keys hold each value until the next key.
+    let step = dir.join("step.glb");
+    let mut stepped = json.clone();
+    stepped["animations"][0]["samplers"][0]["interpolation"] = json!("STEP");
+    std::fs::write(&step, pack(&stepped, &bin)).unwrap();
+    let back = read_morph_animation(&step, None).unwrap();
+    assert!(back.values().iter().zip(take.values()).all(|(a, b)| (a - b).abs() < 1e-6));
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     let dir = temp_dir("animation");
     let ben = procedural::builtin("ben").unwrap();
@@ -135,7 +187,7 @@ fn takes_become_morph_weight_animations_and_join_an_existing_glb() {
     // Read back as a take (`view take.glb`): the same frames, rate and channels.
     let back = blendshape::gltf::read_morph_animation(&path, None).unwrap();
     assert_eq!(back.channels(), take.channels());
-    assert!((back.frame_rate() - 30.0).abs() < 1e-3, "{}", back.frame_rate());
+    assert_eq!(back.frame_rate(), 30.0);
     assert_eq!(back.frame_count(), 12);
     for (a, b) in back.values().iter().zip(take.values()) {
         assert!((a - b).abs() < 1e-5, "{a} read back as {b}");

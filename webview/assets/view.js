@@ -218,7 +218,7 @@ async function play(scene) {
   const counter = document.getElementById('counter');
   controls.style.display = 'flex';
   seek.max = String(take.frames - 1);
-  document.getElementById('status').textContent = `${take.frames} frames at ${take.fps} fps`;
+  document.getElementById('status').textContent = `${take.frames} frames at ${+take.fps.toFixed(2)} fps`;
   let playing = true, start = performance.now(), from = 0;
   const show = (f) => {
     const { weights, angles } = frameAt(f);

@@ -3,13 +3,16 @@
 //! an N-minute stream of the same frames looped (default 10) — with its latency from a packet's
 //! arrival to its frame's send (p50 / p99 / max, as `live` counts them), frames out against
 //! frames in, its CPU share and resident memory after the first minute and at the end. Prints
-//! a Markdown table (also `target/xtask/bench-live.md`).
+//! a Markdown table (also `target/xtask/bench-live.md`). Each input runs twice, side by side:
+//! alone, and with `--view` and a page (a WebSocket client) reading every frame.
 
 use anyhow::{bail, Context, Result};
 use std::io::{BufRead, BufReader, Read};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Clock ticks per second of `/proc/PID/stat`'s times (Linux's `USER_HZ`).
@@ -19,27 +22,65 @@ struct Running {
     child: Child,
     stdout: BufReader<std::process::ChildStdout>,
     address: SocketAddr,
+    /// With `--view`: frames the page has read so far.
+    page_frames: Option<Arc<AtomicU64>>,
 }
 
-fn start(binary: &Path, model: &Path, back: SocketAddr) -> Result<Running> {
-    let mut child = Command::new(binary)
-        .args(["live", "--model"])
-        .arg(model)
-        .args(["--listen", "127.0.0.1:0", "--send-livelink", &back.to_string()])
+/// Reads `live`'s stdout up to the line starting with `prefix`; returns the rest of it.
+fn line_after(
+    stdout: &mut BufReader<std::process::ChildStdout>,
+    child: &mut Child,
+    prefix: &str,
+) -> Result<String> {
+    loop {
+        let mut line = String::new();
+        if stdout.read_line(&mut line)? == 0 {
+            bail!("live ended ({}) before it printed {prefix:?}", child.wait()?);
+        }
+        if let Some(rest) = line.trim().strip_prefix(prefix) {
+            return Ok(rest.to_string());
+        }
+    }
+}
+
+/// A page reading the view's stream: a WebSocket client counting the frames it reads.
+fn page(url: &str) -> Result<Arc<AtomicU64>> {
+    let at = url.trim_start_matches("http://").trim_end_matches('/');
+    let stream = std::net::TcpStream::connect(at)?;
+    let (mut socket, _) = tungstenite::client(format!("ws://{at}/ws"), stream)?;
+    let frames = Arc::new(AtomicU64::new(0));
+    let counted = frames.clone();
+    std::thread::spawn(move || {
+        while let Ok(message) = socket.read() {
+            if message.is_text() {
+                counted.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    });
+    Ok(frames)
+}
+
+fn start(binary: &Path, model: &Path, back: SocketAddr, view: bool) -> Result<Running> {
+    let mut command = Command::new(binary);
+    command.args(["live", "--model"]).arg(model).args([
+        "--listen",
+        "127.0.0.1:0",
+        "--send-livelink",
+        &back.to_string(),
+    ]);
+    if view {
+        command.args(["--view", "127.0.0.1:0"]);
+    }
+    let mut child = command
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .with_context(|| format!("starting {}", binary.display()))?;
     let mut stdout = BufReader::new(child.stdout.take().context("live's stdout")?);
-    loop {
-        let mut line = String::new();
-        if stdout.read_line(&mut line)? == 0 {
-            bail!("live ended ({}) before it listened", child.wait()?);
-        }
-        if let Some(at) = line.trim().strip_prefix("listening for Live Link Face on ") {
-            return Ok(Running { address: at.parse()?, child, stdout });
-        }
-    }
+    let address = line_after(&mut stdout, &mut child, "listening for Live Link Face on ")?.parse()?;
+    let page_frames =
+        if view { Some(page(&line_after(&mut stdout, &mut child, "view: open ")?)?) } else { None };
+    Ok(Running { address, child, stdout, page_frames })
 }
 
 /// `(CPU seconds so far, resident MiB)` of a process.
@@ -65,6 +106,8 @@ struct Phase {
     label: String,
     sent: u64,
     received: u64,
+    /// With `--view`: frames the page read.
+    page: Option<u64>,
     stats: String,
     cpu_share: f64,
     rss_first_minute: Option<f64>,
@@ -72,10 +115,17 @@ struct Phase {
 }
 
 /// Sends `frames` of `datagrams` (looped) at 60 fps to a fresh `live`, counting what comes back.
-fn phase(binary: &Path, model: &Path, datagrams: &[Vec<u8>], frames: u64, label: String) -> Result<Phase> {
+fn phase(
+    binary: &Path,
+    model: &Path,
+    datagrams: &[Vec<u8>],
+    frames: u64,
+    label: &str,
+    view: bool,
+) -> Result<Phase> {
     let back = UdpSocket::bind("127.0.0.1:0")?;
     back.set_read_timeout(Some(Duration::from_millis(20)))?;
-    let mut live = start(binary, model, back.local_addr()?)?;
+    let mut live = start(binary, model, back.local_addr()?, view)?;
     let pid = live.child.id();
     let send = UdpSocket::bind("127.0.0.1:0")?;
     let period = Duration::from_secs_f64(1.0 / 60.0);
@@ -115,10 +165,13 @@ fn phase(binary: &Path, model: &Path, datagrams: &[Vec<u8>], frames: u64, label:
     live.stdout.read_to_string(&mut rest)?;
     live.child.wait()?;
     let stats = rest.lines().find(|l| l.contains("packets in")).unwrap_or("").to_string();
+    let page = live.page_frames.as_ref().map(|f| f.load(Ordering::Relaxed));
+    let label = if view { format!("{label}, `--view` with a page reading") } else { label.to_string() };
     Ok(Phase {
         label,
         sent: frames,
         received,
+        page,
         stats,
         cpu_share: (cpu_end - cpu_start) / wall,
         rss_first_minute,
@@ -151,33 +204,29 @@ pub fn bench_live(root: &Path) -> Result<()> {
         })
         .unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
-    let phases = [
-        phase(
-            &binary,
-            &model,
-            &recording.datagrams,
-            recording.datagrams.len() as u64,
-            "`dao.gesichter`, 180 frames".into(),
-        )?,
-        phase(
-            &binary,
-            &model,
-            &recording.datagrams,
-            (minutes * 60.0 * 60.0) as u64,
-            format!("{minutes} min stream (the recording looped)"),
-        )?,
+    let stream = format!("{minutes} min stream (the recording looped)");
+    let inputs = [
+        (recording.datagrams.len() as u64, "`dao.gesichter`, 180 frames"),
+        ((minutes * 3600.0) as u64, &stream),
     ];
+    let mut phases = Vec::new();
+    for (frames, label) in inputs {
+        for view in [false, true] {
+            phases.push(phase(&binary, &model, &recording.datagrams, frames, label, view)?);
+        }
+    }
     let mut table = format!(
         "`live --model {}` on {cpu} ({cores} cores), packets at 60 fps over loopback\n\n\
-         | input | frames sent / back | as `live` counts them | CPU share | memory after 1 min / at the end |\n|---|---|---|---|---|\n",
+         | input | frames sent / back (/ read by the page) | as `live` counts them | CPU share | memory after 1 min / at the end |\n|---|---|---|---|---|\n",
         model.display()
     );
     for p in &phases {
         table.push_str(&format!(
-            "| {} | {} / {} | {} | {:.0}% | {} / {:.0} MiB |\n",
+            "| {} | {} / {}{} | {} | {:.0}% | {} / {:.0} MiB |\n",
             p.label,
             p.sent,
             p.received,
+            p.page.map_or(String::new(), |n| format!(" / {n}")),
             p.stats,
             100.0 * p.cpu_share,
             p.rss_first_minute.map_or("–".to_string(), |r| format!("{r:.0} MiB")),
