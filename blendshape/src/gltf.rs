@@ -53,8 +53,8 @@ const VEC3_QUANTIZED: &[(DataType, Dimensions)] = &[
 /// The extension that lets positions, offsets and texture coordinates be stored as integers:
 /// this reader reads it.
 const QUANTIZATION: &str = "KHR_mesh_quantization";
-/// Mesh compression a file may require, which this reader does not decode.
-const COMPRESSIONS: &[&str] = &["KHR_draco_mesh_compression", "EXT_meshopt_compression"];
+/// Mesh compression this reader does not decode (meshopt's, [`crate::meshopt`], it does).
+const DRACO: &str = "KHR_draco_mesh_compression";
 const INDICES: &[(DataType, Dimensions)] = &[
     (DataType::U8, Dimensions::Scalar),
     (DataType::U16, Dimensions::Scalar),
@@ -103,7 +103,7 @@ fn validation_errors(document: &gltf::Document) -> Vec<(gltf::json::Path, gltf::
         let path = path();
         let read_here = matches!(error, Error::Unsupported)
             && path.as_str().starts_with("extensionsRequired")
-            && path.as_str().contains(QUANTIZATION);
+            && (path.as_str().contains(QUANTIZATION) || path.as_str().contains(crate::meshopt::EXTENSION));
         if !read_here {
             errors.push((path, error));
         }
@@ -132,6 +132,11 @@ fn open(path: &Path) -> Result<Document, LoadError> {
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let at = || format!("buffer {}", buffer.index());
+        // A meshopt fallback buffer holds no data: its views are decoded into it below.
+        if crate::meshopt::is_fallback(&json, buffer.index()) {
+            buffers.push(Vec::new());
+            continue;
+        }
         let data = match buffer.source() {
             gltf::buffer::Source::Bin => blob
                 .clone()
@@ -166,6 +171,7 @@ fn open(path: &Path) -> Result<Document, LoadError> {
         }
         buffers.push(data);
     }
+    crate::meshopt::decode_views(&json, &mut buffers).map_err(|message| err(path, message))?;
     Ok(Document { gltf: document, buffers, quantized, json })
 }
 
@@ -185,13 +191,13 @@ fn check_json(path: &Path, bytes: &[u8]) -> Result<(bool, Value), LoadError> {
     let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok((false, Value::Null)) };
     let required: Vec<&str> =
         root["extensionsRequired"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
-    if let Some(compression) = required.iter().find(|e| COMPRESSIONS.contains(e)) {
+    if required.contains(&DRACO) {
         return Err(err(
             path,
             format!(
-                "its meshes are compressed with {compression}, which this reader does not decode: \
-                 export the character again without mesh compression (quantized, \
-                 {QUANTIZATION}, is read)"
+                "its meshes are compressed with {DRACO}, which this reader does not decode: export it \
+                 again without Draco, or convert it to meshopt compression, which is read \
+                 (`npx @gltf-transform/cli meshopt IN.glb OUT.glb`)"
             ),
         ));
     }

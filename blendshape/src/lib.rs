@@ -47,6 +47,7 @@ pub mod gltf;
 pub mod kernels;
 pub mod layout;
 pub mod manifest;
+pub mod meshopt;
 pub mod mixture;
 pub mod names;
 pub mod obj;

@@ -92,6 +92,19 @@ fn glb_seed() -> &'static (String, Vec<u8>) {
     })
 }
 
+/// gltfpack's meshopt-compressed `ben` (a committed fixture), as JSON text and binary chunk.
+fn meshopt_seed() -> &'static (String, Vec<u8>) {
+    static SEED: std::sync::OnceLock<(String, Vec<u8>)> = std::sync::OnceLock::new();
+    SEED.get_or_init(|| {
+        let bytes = std::fs::read(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ben-meshopt-float.glb"),
+        )
+        .unwrap();
+        let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        (String::from_utf8(bytes[20..20 + json_len].to_vec()).unwrap(), bytes[28 + json_len..].to_vec())
+    })
+}
+
 fn scratch() -> PathBuf {
     let dir = std::env::temp_dir().join(format!("blendshape-fuzz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -167,6 +180,25 @@ proptest! {
             prop_assert!(rig.neutral().iter().flatten().all(|c| c.is_finite()));
         }
         let _ = blendshape::gltf::list_meshes(&path);
+    }
+
+    #[test]
+    fn mutated_meshopt_gltf_never_panics(
+        edits in proptest::collection::vec(mutation(), 1..6),
+        raw in any::<bool>(),
+    ) {
+        // gltfpack's meshopt-compressed file: its JSON (the views' extension fields) or its
+        // bytes (the compressed streams meshoptimizer decodes) edited.
+        let (json, bin) = meshopt_seed();
+        let bytes = if raw {
+            mutate_bytes(&glb(json.as_bytes(), bin), &edits)
+        } else {
+            glb(&mutate(json, &edits), bin)
+        };
+        let path = written("fuzz-meshopt.glb", &bytes);
+        if let Ok(rig) = blendshape::gltf::load_gltf(&path, None) {
+            prop_assert!(rig.neutral().iter().flatten().all(|c| c.is_finite()));
+        }
     }
 
     #[test]

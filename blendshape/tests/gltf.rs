@@ -649,17 +649,18 @@ fn a_quantized_character_reads_as_its_float_original_and_compressed_ones_are_ref
         assert!(worst <= bound, "off by {worst}, the grid allows {bound}");
         assert!(worst > 0.0, "the grid rounds: an exact match would mean the float file was read");
     }
-    // Compression the reader does not decode is named, before any accessor's missing data.
+    // Draco, which the reader does not decode, is named before any accessor's missing data,
+    // with the way to a file it reads.
     let (mut json, bin) = chunks(&path);
-    for compression in ["KHR_draco_mesh_compression", "EXT_meshopt_compression"] {
-        json["extensionsUsed"] = json!(["KHR_mesh_quantization", compression]);
-        json["extensionsRequired"] = json!(["KHR_mesh_quantization", compression]);
-        let compressed = dir.join(format!("{compression}.glb"));
-        std::fs::write(&compressed, pack(&json, &bin)).unwrap();
-        let message = load_gltf(&compressed, None).unwrap_err().to_string();
-        assert!(message.contains(compression) && message.contains("does not decode"), "{message}");
-        assert!(message.contains(&format!("{compression}.glb")), "names the file: {message}");
-    }
+    let compression = "KHR_draco_mesh_compression";
+    json["extensionsUsed"] = json!(["KHR_mesh_quantization", compression]);
+    json["extensionsRequired"] = json!(["KHR_mesh_quantization", compression]);
+    let compressed = dir.join(format!("{compression}.glb"));
+    std::fs::write(&compressed, pack(&json, &bin)).unwrap();
+    let message = load_gltf(&compressed, None).unwrap_err().to_string();
+    assert!(message.contains(compression) && message.contains("does not decode"), "{message}");
+    assert!(message.contains("gltf-transform") && message.contains("meshopt"), "{message}");
+    assert!(message.contains(&format!("{compression}.glb")), "names the file: {message}");
     // A file that stores integer positions without requiring the extension is not valid glTF.
     json["extensionsUsed"] = json!([]);
     json["extensionsRequired"] = json!([]);
@@ -667,6 +668,125 @@ fn a_quantized_character_reads_as_its_float_original_and_compressed_ones_are_ref
     std::fs::write(&undeclared, pack(&json, &bin)).unwrap();
     let message = load_gltf(&undeclared, None).unwrap_err().to_string();
     assert!(message.contains("POSITION") && message.contains("U16"), "{message}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// gltfpack's meshopt-compressed copies of the built-in `ben` (`cargo xtask gltf-fixtures`):
+/// lossless floats (`-cc -noq`), quantized (`-cc`, with `KHR_mesh_quantization`) and
+/// floats through the exponential filter (`-cc -vpf`). gltfpack reorders and welds vertices,
+/// so each vertex read is matched to the original's nearest one; its position and every
+/// shape's offset there must agree within the variant's quantization step.
+#[test]
+fn meshopt_compressed_characters_read_as_their_originals() {
+    // The original as the fixtures were made from it (GLBs are in metres).
+    let dir = temp_dir("meshopt");
+    let original = dir.join("ben.glb");
+    write_glb(&procedural::builtin("ben").unwrap().rig, None, &original).unwrap();
+    let ben = load_gltf(&original, None).unwrap();
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let (lo, hi) = ben.bounds();
+    let extent = (0..3).map(|i| hi[i] - lo[i]).fold(0.0, f32::max);
+    for (file, tolerance) in [
+        ("ben-meshopt.glb", 1e-7),
+        ("ben-meshopt-quantized.glb", extent / 8192.0),
+        ("ben-meshopt-float.glb", extent / 8192.0),
+    ] {
+        let read = load_gltf(&fixtures.join(file), None).unwrap_or_else(|e| panic!("{file}: {e}"));
+        assert_eq!(read.shape_names().collect::<Vec<_>>(), ben.shape_names().collect::<Vec<_>>(), "{file}");
+        assert!(
+            read.vertex_count() > ben.vertex_count() * 9 / 10,
+            "{file}: {} vertices",
+            read.vertex_count()
+        );
+        assert_eq!(read.triangles().len(), ben.triangles().len(), "{file}");
+        let dense: Vec<Vec<[f32; 3]>> =
+            ben.shapes().iter().map(|s| s.delta.to_dense(ben.vertex_count())).collect();
+        let dense_read: Vec<Vec<[f32; 3]>> =
+            read.shapes().iter().map(|s| s.delta.to_dense(read.vertex_count())).collect();
+        let distance = |a: [f32; 3], b: [f32; 3]| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0, f32::max);
+        let mut worst = (0.0f32, 0.0f32);
+        // Closed lips put vertices at one position that move apart: among the nearest, the
+        // one whose offsets agree.
+        let offsets_off = |u: usize, v: usize| {
+            (0..ben.shape_count()).map(|k| distance(dense[k][u], dense_read[k][v])).fold(0.0, f32::max)
+        };
+        for (v, p) in read.neutral().iter().enumerate() {
+            let nearest =
+                (0..ben.vertex_count()).map(|u| distance(ben.neutral()[u], *p)).fold(f32::INFINITY, f32::min);
+            let u = (0..ben.vertex_count())
+                .filter(|&u| distance(ben.neutral()[u], *p) <= nearest + tolerance)
+                .min_by(|&a, &b| offsets_off(a, v).total_cmp(&offsets_off(b, v)))
+                .unwrap();
+            worst.0 = worst.0.max(distance(ben.neutral()[u], *p));
+            worst.1 = worst.1.max(offsets_off(u, v));
+        }
+        assert!(
+            worst.0 <= tolerance && worst.1 <= tolerance,
+            "{file}: positions off by {}, offsets by {}",
+            worst.0,
+            worst.1
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Compressed views that would make meshoptimizer write past its output, read past its input,
+/// or decode to more than a file may claim are refused, naming the view.
+#[test]
+fn meshopt_views_that_do_not_fit_are_refused_before_decoding() {
+    let dir = temp_dir("meshopt-hostile");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ben-meshopt.glb");
+    let (json, bin) = chunks(&fixture);
+    /// A case's name, its edit of the file's JSON, and what the error must say.
+    type Case<'a> = (&'a str, &'a dyn Fn(&mut Value), &'a str);
+    let cases: [Case; 6] = [
+        (
+            "stride",
+            &|j| j["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]["byteStride"] = json!(13),
+            "byte stride 13",
+        ),
+        (
+            "count",
+            &|j| j["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]["count"] = json!(1u64 << 40),
+            "more than",
+        ),
+        (
+            "source",
+            &|j| {
+                j["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]["byteLength"] = json!(1u64 << 33)
+            },
+            "run past buffer 0",
+        ),
+        (
+            "mode",
+            &|j| j["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]["mode"] = json!("ZIP"),
+            "mode",
+        ),
+        (
+            "filter",
+            &|j| j["bufferViews"][1]["extensions"]["EXT_meshopt_compression"]["filter"] = json!("OCTAHEDRAL"),
+            "filter",
+        ),
+        ("length", &|j| j["bufferViews"][0]["byteLength"] = json!(12), "decodes to"),
+    ];
+    for (name, edit, expected) in cases {
+        let mut broken = json.clone();
+        edit(&mut broken);
+        let path = dir.join(format!("{name}.glb"));
+        std::fs::write(&path, pack(&broken, &bin)).unwrap();
+        let message = load_gltf(&path, None).unwrap_err().to_string();
+        assert!(message.contains(expected) && message.contains("buffer view"), "{name}: {message}");
+        assert!(message.contains(&format!("{name}.glb")), "{name}: {message}");
+    }
+    // Corrupt compressed bytes: the decoder's own error, not garbage read as a face.
+    let mut corrupt = bin.clone();
+    for b in corrupt.iter_mut().take(64) {
+        *b = 0xff;
+    }
+    let path = dir.join("corrupt.glb");
+    std::fs::write(&path, pack(&json, &corrupt)).unwrap();
+    let message = load_gltf(&path, None).unwrap_err().to_string();
+    assert!(message.contains("could not decode"), "{message}");
     let _ = std::fs::remove_dir_all(dir);
 }
 

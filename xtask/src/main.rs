@@ -38,6 +38,9 @@
 //!   cases per property), until N minutes (default 10) have passed; prints the inputs run per
 //!   target. The test suite runs the same properties with a few cases and a fixed seed.
 //!
+//! - `gltf-fixtures`: gltfpack's (npm) meshopt-compressed copies of the built-in `ben`
+//!   (lossless, quantized, exponential-filtered floats) into `blendshape/tests/fixtures`.
+//!
 //! - `vendor-three`: three.js from npm (`webview::assets::THREE_VERSION`) into
 //!   `webview/assets/vendor/three`, which the view's page is built with.
 //!
@@ -374,6 +377,40 @@ fn retarget_onto_blender_character(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// gltfpack's (npm) meshopt-compressed copies of the built-in `ben` into
+/// `blendshape/tests/fixtures`, which the glTF tests read back against the original.
+fn gltf_fixtures() -> Result<()> {
+    const GLTFPACK: &str = "gltfpack@1.3.0";
+    let work = root().join("target/xtask/gltf-fixtures");
+    std::fs::create_dir_all(&work)?;
+    run(Command::new("npm")
+        .args(["install", "--no-audit", "--no-fund", "--prefix"])
+        .arg(&work)
+        .arg(GLTFPACK))?;
+    let original = work.join("ben.glb");
+    blendshape::gltf::write_glb(
+        &blendshape::procedural::builtin("ben").expect("built-in rig").rig,
+        None,
+        &original,
+    )?;
+    let out = root().join("blendshape/tests/fixtures");
+    std::fs::create_dir_all(&out)?;
+    for (file, flags) in [
+        ("ben-meshopt.glb", &["-cc", "-noq"][..]),
+        ("ben-meshopt-quantized.glb", &["-cc"][..]),
+        ("ben-meshopt-float.glb", &["-cc", "-vpf"][..]),
+    ] {
+        run(Command::new(work.join("node_modules/.bin/gltfpack"))
+            .arg("-i")
+            .arg(&original)
+            .arg("-o")
+            .arg(out.join(file))
+            .args(flags))?;
+    }
+    println!("gltf-fixtures: {GLTFPACK}'s copies of ben in {}", out.display());
+    Ok(())
+}
+
 /// Vendors three.js from npm into `webview/assets/vendor/three` (its module build, the core
 /// it imports, and its licence) at the version `webview::assets::THREE_VERSION` names; the
 /// page's binary embeds these files, so nothing is fetched when it runs.
@@ -418,9 +455,10 @@ fn main() -> Result<()> {
         Some("fuzz") => fuzz(),
         Some("blender") => blender(),
         Some("vendor-three") => vendor_three(),
+        Some("gltf-fixtures") => gltf_fixtures(),
         _ => bail!(
             "usage: cargo xtask fixtures|golden|bench-reenact|bench-live --model DIR [--minutes N]|\
-             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender|vendor-three"
+             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender|vendor-three|gltf-fixtures"
         ),
     }
 }
