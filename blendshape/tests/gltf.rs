@@ -464,6 +464,69 @@ fn validator_report(path: &Path) -> Value {
     })
 }
 
+/// glTF-Transform (npm, with meshoptimizer's decoder), installed under `target/gltf-transform`
+/// on first use, reading `paths`: our script's JSON summary of each, keyed by path.
+fn gltf_transform(paths: &[&Path]) -> Value {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let prefix = root.join("target/gltf-transform");
+    if !prefix.join("node_modules/@gltf-transform/extensions").is_dir() {
+        let status = std::process::Command::new("npm")
+            .args(["install", "--no-audit", "--no-fund", "--prefix"])
+            .arg(&prefix)
+            .args(["@gltf-transform/core@4.5.1", "@gltf-transform/extensions@4.5.1", "meshoptimizer@0.25.0"])
+            .status()
+            .expect("the glTF checks need Node.js and npm; `npm` did not run");
+        assert!(
+            status.success(),
+            "npm install @gltf-transform/core @gltf-transform/extensions meshoptimizer failed"
+        );
+    }
+    let script = prefix.join("gltf-transform.mjs");
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/gltf-transform.mjs"), &script).unwrap();
+    let run =
+        std::process::Command::new("node").arg(&script).args(paths).current_dir(&prefix).output().unwrap();
+    assert!(run.status.success(), "glTF-Transform: {}", String::from_utf8_lossy(&run.stderr));
+    serde_json::from_slice(&run.stdout).unwrap()
+}
+
+/// glTF-Transform reads what we write as we meant it: the morph targets with their names, the
+/// take's keys and weights, into a character copy as into a fresh file; and it decodes
+/// gltfpack's meshopt file to the positions our decoder gives.
+#[test]
+fn gltf_transform_reads_what_we_write_and_decodes_meshopt_as_we_do() {
+    let dir = temp_dir("gltf-transform");
+    let ben = procedural::builtin("ben").unwrap();
+    let take = ben.expression_space().sample_animation(10, 30.0, Default::default(), 5).unwrap();
+    let (fresh, head, character) = (dir.join("take.glb"), dir.join("head.glb"), dir.join("character.glb"));
+    write_glb(&ben.rig, Some(&take), &fresh).unwrap();
+    write_glb(&ben.rig, None, &head).unwrap();
+    add_animation_to_glb(&head, None, &take, "take", &Default::default(), &character).unwrap();
+    let meshopt = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ben-meshopt.glb");
+    let read = gltf_transform(&[&fresh, &character, &meshopt]);
+    let names: Vec<&str> = ben.rig.shape_names().collect();
+    for path in [&fresh, &character] {
+        let file = &read[path.to_str().unwrap()];
+        let mesh = &file["meshes"][0];
+        assert_eq!(mesh["targetNames"], json!(names), "{}", path.display());
+        assert_eq!(mesh["primitives"][0]["targets"], ben.rig.shape_count());
+        let channel = &file["animations"][0]["channels"][0];
+        assert_eq!((channel["path"].as_str(), channel["keys"].as_u64()), (Some("weights"), Some(10)));
+        let output: Vec<f32> =
+            channel["output"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+        assert_eq!(output, take.values(), "{}", path.display());
+    }
+    // Meshopt decoded by meshoptimizer's JavaScript decoder: the positions ours gives, vertex
+    // for vertex.
+    let theirs = &read[meshopt.to_str().unwrap()]["meshes"][0]["primitives"][0];
+    assert_eq!(theirs["normalized"], false);
+    let theirs: Vec<f32> =
+        theirs["position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+    let ours = load_gltf(&meshopt, None).unwrap();
+    assert_eq!(theirs.len(), 3 * ours.vertex_count());
+    assert_eq!(theirs, ours.neutral().iter().flatten().copied().collect::<Vec<_>>());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 /// The Khronos glTF-Validator, installed under `target/gltf-validator` on first use (npm).
 fn validator() -> (PathBuf, PathBuf) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
@@ -1143,6 +1206,15 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
     blendshape::gltf::write_vrma(&take, &vrma).unwrap();
     let report = validator_report(&vrma);
     assert_eq!(report["numErrors"], 0, "{report}");
+    // glTF-Transform reads both: the baked avatar's weights are ours, the animation's keys the
+    // take's frames.
+    let read = gltf_transform(&[&out, &vrma]);
+    let baked = &read[out.to_str().unwrap()]["animations"][0]["channels"][0];
+    let baked: Vec<f32> =
+        baked["output"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+    assert_eq!(baked, weights);
+    let channels = read[vrma.to_str().unwrap()]["animations"][0]["channels"].as_array().unwrap();
+    assert!(!channels.is_empty() && channels.iter().all(|c| c["keys"] == 2), "{channels:?}");
     let run = std::process::Command::new("node")
         .arg(&script)
         .arg(&avatar)
