@@ -28,7 +28,10 @@
 //! - `blender`: Blender (Debian's `blender`) as a client of our GLBs (`xtask/blender_check.py`):
 //!   it imports them with our shape key names and their animation's keys equal to the take's to
 //!   1e-4, and a GLB Blender exports from one reads back into a rig whose `V(w)` equals ours to
-//!   1e-5 m; with `../shared/data`, the MakeHuman head too, and Blender's export of it becomes
+//!   1e-5 m; a character Blender builds as rigged avatars are (`xtask/blender_character.py`: a
+//!   head and a teeth mesh with shape keys of its own, skinned under a scaled, moved armature)
+//!   reads back at the positions Blender shows (1e-5 m) and a take added to it animates both
+//!   meshes as Blender imports them; with `../shared/data`, the MakeHuman head too, and Blender's export of it becomes
 //!   `fit`'s target (tiny scale), `dao.csv` is retargeted into it, and Blender and the Khronos
 //!   validator read the result.
 //! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
@@ -291,8 +294,94 @@ fn blender() -> Result<()> {
         }
     }
     println!("blender: imports keep names and animation, and Blender's export reads back equal");
+    blender_character(&dir)?;
     if shared {
         retarget_onto_blender_character(&dir)?;
+    }
+    Ok(())
+}
+
+/// Runs `blender_character.py` in `mode` on `dir`; returns its JSON report line.
+fn run_blender_character(mode: &str, dir: &Path) -> Result<serde_json::Value> {
+    let output = Command::new("blender")
+        .args(["--background", "--factory-startup", "--python"])
+        .arg(root().join("xtask/blender_character.py"))
+        .args(["--", mode])
+        .arg(dir)
+        .output()
+        .context("running blender (Debian: apt-get install blender)")?;
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let line = stdout.lines().find(|l| l.starts_with("{\"check\"")).filter(|_| output.status.success());
+    let Some(line) = line else {
+        bail!("blender_character.py {mode} failed:\n{stdout}\n{}", String::from_utf8_lossy(&output.stderr))
+    };
+    Ok(serde_json::from_str(line)?)
+}
+
+/// A character made as rigged avatars are — the head and a teeth mesh with shape keys of its
+/// own, skinned under a scaled, moved armature — by Blender: each mesh reads back at the
+/// positions Blender shows it at (within 1e-5 m, whatever vertex splits its exporter makes), and
+/// a take added to it animates the teeth by name, as Blender imports it.
+fn blender_character(dir: &Path) -> Result<()> {
+    use blendshape::gltf;
+    run_blender_character("build", dir)?;
+    let world: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("avatar-blender.json"))?)?;
+    let avatar = dir.join("avatar.glb");
+    let gap = |p: &[f32; 3], q: &[f32; 3]| (0..3).map(|c| (p[c] - q[c]).abs()).fold(0.0f32, f32::max);
+    for (mesh, wanted) in [("Head", None), ("Teeth", Some("Teeth"))] {
+        let rig = gltf::load_gltf(&avatar, wanted)?;
+        if rig.name() != mesh {
+            bail!("avatar.glb: read mesh {} where {mesh} was meant", rig.name());
+        }
+        let blender: Vec<[f32; 3]> = serde_json::from_value(world[mesh].clone())?;
+        let nearest =
+            |p: &[f32; 3], among: &[[f32; 3]]| among.iter().map(|q| gap(p, q)).fold(f32::INFINITY, f32::min);
+        let ours_to_blender = rig.neutral().iter().map(|p| nearest(p, &blender)).fold(0.0f32, f32::max);
+        let blender_to_ours = blender.iter().map(|p| nearest(p, rig.neutral())).fold(0.0f32, f32::max);
+        println!(
+            "avatar.glb: {mesh} ({} vertices read, {} in Blender) within {:.2e} m of Blender's skinned \
+             positions both ways",
+            rig.vertex_count(),
+            blender.len(),
+            ours_to_blender.max(blender_to_ours)
+        );
+        if ours_to_blender.max(blender_to_ours) > 1e-5 {
+            bail!("avatar.glb: {mesh} is read {ours_to_blender} / {blender_to_ours} m from where Blender shows it");
+        }
+    }
+    let ben = blendshape::procedural::builtin("ben").expect("built-in rig");
+    // Every channel moving, the teeth's two among them.
+    let channels: Vec<String> = ben.rig.shape_names().map(str::to_string).collect();
+    let values = (0..12 * channels.len()).map(|i| ((i % 7) as f32) / 7.0).collect();
+    let take = blendshape::Animation::new(channels, 30.0, values)?;
+    gltf::add_animation_to_glb(
+        &avatar,
+        None,
+        &take,
+        "take",
+        &Default::default(),
+        &dir.join("avatar-take.glb"),
+    )?;
+    let read = run_blender_character("read", dir)?;
+    let mut worst = 0.0f32;
+    for (mesh, shapes) in
+        [("Head", take.channels().to_vec()), ("Teeth", vec!["jawOpen".into(), "mouthSmile".into()])]
+    {
+        for shape in &shapes {
+            let column = take.channel_index(shape).context("a take channel")?;
+            let keys: Vec<f32> = serde_json::from_value(read["animated"][mesh][shape].clone())
+                .with_context(|| format!("Blender finds no animation of {mesh}'s {shape}: {read}"))?;
+            if keys.len() != take.frame_count() {
+                bail!("{mesh}'s {shape}: Blender imports {} keys of {}", keys.len(), take.frame_count());
+            }
+            for (f, key) in keys.iter().enumerate() {
+                worst = worst.max((key - take.frame(f)[column]).abs());
+            }
+        }
+    }
+    println!("avatar-take.glb: Blender imports the head's and the teeth's shape keys animated, within {worst:.1e} of the take");
+    if worst > 1e-4 {
+        bail!("avatar-take.glb: Blender's keys differ from the take by {worst}");
     }
     Ok(())
 }
