@@ -128,7 +128,6 @@ fn open(path: &Path) -> Result<Document, LoadError> {
     .map_err(|_| err(path, "the glTF parser failed on this file (malformed JSON structure)"))?;
     let gltf::Gltf { document, blob } =
         parsed.map_err(|e| err(path, format!("not a valid glTF 2.0 file: {e}")))?;
-    let base = path.parent().unwrap_or(Path::new("."));
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let at = || format!("buffer {}", buffer.index());
@@ -150,10 +149,7 @@ fn open(path: &Path) -> Result<Document, LoadError> {
                     .map_err(|e| err(path, format!("{}: bad base64 data: {e}", at())))?
             }
             gltf::buffer::Source::Uri(uri) => {
-                if uri.contains("://") || uri.starts_with('/') || uri.split(['/', '\\']).any(|p| p == "..") {
-                    return Err(err(path, format!("{}: `{uri}` is not a file beside the glTF", at())));
-                }
-                let file = base.join(uri);
+                let file = file_beside(path, uri, &at())?;
                 crate::fsutil::read_file(&file)
                     .map_err(|source| LoadError::Io { at: Location::file(&file), source })?
             }
@@ -173,6 +169,32 @@ fn open(path: &Path) -> Result<Document, LoadError> {
     }
     crate::meshopt::decode_views(&json, &mut buffers).map_err(|message| err(path, message))?;
     Ok(Document { gltf: document, buffers, quantized, json })
+}
+
+/// The file a glTF at `path` names by `uri` (`what` says which buffer or image): one beside it
+/// or below its folder, never a URL, an absolute path or one that climbs out.
+fn file_beside(path: &Path, uri: &str, what: &str) -> Result<std::path::PathBuf, LoadError> {
+    if uri.contains("://") || uri.starts_with('/') || uri.split(['/', '\\']).any(|p| p == "..") {
+        return Err(err(path, format!("{what}: `{uri}` is not a file beside the glTF")));
+    }
+    Ok(path.parent().unwrap_or(Path::new(".")).join(uri.replace("%20", " ")))
+}
+
+/// Every file that reading `path` as a glTF reads: the file itself, and the buffers and images
+/// it keeps in files beside it (a command must not write over any of them).
+pub fn input_files(path: &Path) -> Result<Vec<std::path::PathBuf>, LoadError> {
+    let bytes = crate::fsutil::read_file(path)
+        .map_err(|source| LoadError::Io { at: Location::file(path), source })?;
+    let (_, json) = check_json(path, &bytes)?;
+    let mut files = vec![path.to_path_buf()];
+    for (kind, list) in [("buffer", &json["buffers"]), ("image", &json["images"])] {
+        for (i, item) in list.as_array().into_iter().flatten().enumerate() {
+            if let Some(uri) = item["uri"].as_str().filter(|u| !u.starts_with("data:")) {
+                files.push(file_beside(path, uri, &format!("{kind} {i}"))?);
+            }
+        }
+    }
+    Ok(files)
 }
 
 /// What must be checked in a file's JSON before the parser sees it; returns whether the file
@@ -1088,7 +1110,6 @@ fn self_contained(path: &Path, doc: &Document) -> Result<(Value, Vec<u8>), LoadE
         view["buffer"] = json!(0);
         view["byteOffset"] = json!(starts.get(buffer).copied().unwrap_or(0) + offset);
     }
-    let base = path.parent().unwrap_or(Path::new("."));
     let mut views = json["bufferViews"].as_array().map_or(0, Vec::len);
     let mut new_views = Vec::new();
     for (i, image) in json["images"].as_array_mut().into_iter().flatten().enumerate() {
@@ -1103,10 +1124,7 @@ fn self_contained(path: &Path, doc: &Document) -> Result<(Value, Vec<u8>), LoadE
                 .map_err(|e| err(path, format!("{}: bad base64 data: {e}", at())))?;
             (data, mime.to_string())
         } else {
-            if uri.contains("://") || uri.starts_with('/') || uri.split(['/', '\\']).any(|p| p == "..") {
-                return Err(err(path, format!("{}: `{uri}` is not a file beside the glTF", at())));
-            }
-            let file = base.join(uri.replace("%20", " "));
+            let file = file_beside(path, &uri, &at())?;
             let data = crate::fsutil::read_file(&file)
                 .map_err(|source| LoadError::Io { at: Location::file(&file), source })?;
             let extension = file.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);

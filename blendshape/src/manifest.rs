@@ -246,13 +246,41 @@ impl Manifest {
     /// Loads the rig the manifest at `path` describes.
     pub fn load(path: &Path) -> Result<Rig, LoadError> {
         let manifest = Self::read(path)?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        let root = match &manifest.root {
-            Some(r) => base.join(r),
-            None => base.to_path_buf(),
-        };
+        let root = manifest.root_of(path);
         let default_name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
         manifest.load_from(&root, default_name.as_deref().unwrap_or("rig"), path)
+    }
+
+    /// The folder this manifest's paths are relative to, when it is read from `path`.
+    fn root_of(&self, path: &Path) -> PathBuf {
+        let base = path.parent().unwrap_or(Path::new("."));
+        match &self.root {
+            Some(r) => base.join(r),
+            None => base.to_path_buf(),
+        }
+    }
+
+    /// Every file loading the manifest at `path` reads: itself, the mesh (a glTF's buffers and
+    /// images too), the shape files it picks (by the same rules [`Manifest::load`] picks them)
+    /// and the identity files — what a command must not write over.
+    pub fn input_files(path: &Path) -> Result<Vec<PathBuf>, LoadError> {
+        let manifest = Self::read(path)?;
+        let root = manifest.root_of(path);
+        let mut files = vec![path.to_path_buf()];
+        match (&manifest.mesh.obj, &manifest.mesh.gltf) {
+            (Some(obj), _) => files.push(root.join(obj)),
+            (None, Some(gltf)) => files.extend(crate::gltf::input_files(&root.join(gltf))?),
+            (None, None) => {}
+        }
+        for source in manifest.shapes.iter().filter(|s| s.format != ShapeFormat::Gltf) {
+            files.extend(list_shape_files(&root, source, path)?.into_iter().map(|(_, file)| file));
+        }
+        if let Some(identity) = &manifest.identity {
+            files.extend(
+                identity.weights.keys().map(|stem| root.join(&identity.dir).join(format!("{stem}.obj"))),
+            );
+        }
+        Ok(files)
     }
 
     /// Loads the rig with paths resolved against `root`; `manifest_path` names the manifest in

@@ -61,9 +61,15 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
         .map(|t| send_address(t, "--send-vmc", Some(live::vmc::DEFAULT_PORT)))
         .transpose()?;
     if let Some(record) = &args.record {
-        let inputs: Vec<&Path> =
-            args.model.iter().map(PathBuf::as_path).chain(args.profile.as_deref()).collect();
-        retarget::check_output_is_not_an_input(record, &inputs)?;
+        let inputs = setup::inputs(
+            &args.profile.as_deref().into_iter().collect::<Vec<_>>(),
+            &args.target.iter().collect::<Vec<_>>(),
+            args.model.as_deref(),
+        )?;
+        retarget::check_output_is_not_an_input(
+            record,
+            &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        )?;
         retarget::check_output_is_new(record, force)?;
         retarget::check_output_is_writable(record)?;
     }

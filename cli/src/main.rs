@@ -295,13 +295,15 @@ fn run(args: Args) -> Result<()> {
             profile,
             out: destination,
         } => {
-            let mut inputs: Vec<&std::path::Path> =
-                [&model, &animation, &reenact, &bpnet, &source_bpnet, &test_data, &profile]
+            let files: Vec<&std::path::Path> =
+                [&animation, &reenact, &bpnet, &source_bpnet, &test_data, &profile]
                     .into_iter()
                     .filter_map(|p| p.as_deref())
                     .chain(suite.iter().chain(&ablation).map(PathBuf::as_path))
                     .collect();
-            inputs.extend(source_spec.iter().chain(&target_spec).filter_map(|s| s.path()));
+            let rigs: Vec<&retarget::RigSpec> = source_spec.iter().chain(&target_spec).collect();
+            let inputs = setup::inputs(&files, &rigs, model.as_deref())?;
+            let inputs: Vec<&std::path::Path> = inputs.iter().map(PathBuf::as_path).collect();
             let staged = retarget::StagedFolder::begin(&destination, force, &inputs)?;
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             let checkpoints =
@@ -394,8 +396,11 @@ fn run(args: Args) -> Result<()> {
             println!("{}", describe(&rig.load()?));
         }
         Command::Render { rig, weights, animation, frame, fps, size, supersample, no_shadows, out } => {
-            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
-            retarget::check_output_is_not_an_input(&out, &inputs)?;
+            let inputs = setup::inputs(&animation.as_deref().into_iter().collect::<Vec<_>>(), &[&rig], None)?;
+            retarget::check_output_is_not_an_input(
+                &out,
+                &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+            )?;
             retarget::check_output_is_new(&out, force)?;
             let rig = rig.load()?;
             let w = match animation {
@@ -472,7 +477,11 @@ fn run(args: Args) -> Result<()> {
             );
         }
         Command::Sample { rig: spec, frames, fps, seed, style, out } => {
-            retarget::check_output_is_not_an_input(&out, &spec.path().into_iter().collect::<Vec<_>>())?;
+            let inputs = setup::inputs(&[], &[&spec], None)?;
+            retarget::check_output_is_not_an_input(
+                &out,
+                &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+            )?;
             retarget::check_output_is_new(&out, force)?;
             let rig = spec.load()?;
             let space = spec.expression_space(&rig)?;
@@ -484,8 +493,11 @@ fn run(args: Args) -> Result<()> {
             println!("wrote {} frames of {} channels to {}", frames, rig.shape_count(), out.display());
         }
         Command::Map { animation, rig, fps, policy, out } => {
-            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
-            retarget::check_output_is_not_an_input(&out, &inputs)?;
+            let inputs = setup::inputs(&[animation.as_path()], &[&rig], None)?;
+            retarget::check_output_is_not_an_input(
+                &out,
+                &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+            )?;
             retarget::check_output_is_new(&out, force)?;
             let rig = rig.load()?;
             let take = Animation::read(&animation, fps)?;
@@ -521,11 +533,13 @@ fn run(args: Args) -> Result<()> {
                 retarget::retargeter::TrainedModels { reenact, target_bpnet, ..Default::default() }
             });
             let setup = setup::resolve(model.as_deref(), source.as_ref(), target.as_ref(), checkpoints)?;
-            let mut inputs = vec![animation.as_path()];
-            inputs.extend(setup.models.iter().flat_map(|m| [m.reenact.as_path(), m.target_bpnet.as_path()]));
-            inputs.extend(
-                profile.as_deref().into_iter().chain(source.iter().chain(&target).filter_map(|s| s.path())),
-            );
+            let mut files = vec![animation.as_path()];
+            files.extend(setup.models.iter().flat_map(|m| [m.reenact.as_path(), m.target_bpnet.as_path()]));
+            files.extend(profile.as_deref());
+            let rigs: Vec<&retarget::RigSpec> =
+                setup.source.iter().map(|(spec, _)| spec).chain([&setup.target.0]).collect();
+            let inputs = setup::inputs(&files, &rigs, model.as_deref())?;
+            let inputs: Vec<&std::path::Path> = inputs.iter().map(PathBuf::as_path).collect();
             for written in [Some(&out), preview.as_ref()].into_iter().flatten() {
                 retarget::check_output_is_not_an_input(written, &inputs)?;
                 retarget::check_output_is_new(written, force)?;
@@ -618,8 +632,11 @@ fn run(args: Args) -> Result<()> {
         Command::Live(args) => live::run(args, force)?,
         Command::View(args) => view::run(args)?,
         Command::Export { rig, animation, fps, out, .. } if out.extension().is_some_and(|e| e == "glb") => {
-            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain(animation.as_deref()).collect();
-            retarget::check_output_is_not_an_input(&out, &inputs)?;
+            let inputs = setup::inputs(&animation.as_deref().into_iter().collect::<Vec<_>>(), &[&rig], None)?;
+            retarget::check_output_is_not_an_input(
+                &out,
+                &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+            )?;
             retarget::check_output_is_new(&out, force)?;
             let loaded = rig.load()?;
             let take =
@@ -638,8 +655,12 @@ fn run(args: Args) -> Result<()> {
             let Some(animation) = animation else {
                 anyhow::bail!("exporting OBJ frames needs --animation (or --out FILE.glb to write the rig)")
             };
-            let inputs: Vec<&std::path::Path> = rig.path().into_iter().chain([animation.as_path()]).collect();
-            let staged = retarget::StagedFolder::begin(&destination, force, &inputs)?;
+            let inputs = setup::inputs(&[animation.as_path()], &[&rig], None)?;
+            let staged = retarget::StagedFolder::begin(
+                &destination,
+                force,
+                &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+            )?;
             let out = staged.path().to_path_buf();
             let rig = rig.load()?;
             let mapped = retarget::read_take(&animation, fps, &rig)?.on_rig;

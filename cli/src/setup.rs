@@ -47,3 +47,27 @@ pub fn resolve(
         }
     }
 }
+
+/// Every file and folder a command reads, for the checks that no output replaces an input:
+/// `files` as given, every file of each rig in `rigs` (a manifest and the meshes and shapes it
+/// names, a glTF and its buffers and images), and a fitted bundle's folder with the rigs it
+/// recorded.
+pub fn inputs(files: &[&Path], rigs: &[&RigSpec], model: Option<&Path>) -> Result<Vec<std::path::PathBuf>> {
+    let mut all: Vec<std::path::PathBuf> = files.iter().map(|p| p.to_path_buf()).collect();
+    for rig in rigs {
+        all.extend(rig.input_files()?);
+    }
+    if let Some(dir) = model {
+        all.push(dir.to_path_buf());
+        // The rigs the bundle recorded are read when the command is not given them; a rig
+        // that cannot be listed cannot be loaded either, and the command fails before writing.
+        if let Ok(bundle) = Bundle::open(dir) {
+            for recorded in [&bundle.file.source.spec, &bundle.file.target.spec] {
+                if let Ok(spec) = recorded.parse::<RigSpec>() {
+                    all.extend(spec.input_files().unwrap_or_default());
+                }
+            }
+        }
+    }
+    Ok(all)
+}

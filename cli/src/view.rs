@@ -88,14 +88,8 @@ fn report_scene(dir: &Path, args: &ViewArgs) -> Result<(Scene, Take)> {
 }
 
 fn take_scene(path: &Path, args: &ViewArgs) -> Result<(Scene, Take)> {
-    // A GLB by its content (`.vrm` is one too), a `.gltf` by its name.
-    let mut magic = [0u8; 4];
-    let glb = std::fs::File::open(path)
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
-        .is_ok_and(|()| &magic == b"glTF");
-    let is_glb = glb || path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gltf"));
     let label = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let (rig, take) = if is_glb {
+    let (rig, take) = if retarget::is_gltf_path(path) {
         let rig = blendshape::gltf::load_gltf(path, None)?;
         let take = blendshape::gltf::read_morph_animation(path, None)?;
         (rig, take)

@@ -418,3 +418,133 @@ fn a_take_that_matches_no_target_name_is_refused_not_written_as_zeros() {
     assert!(!out.exists(), "nothing was written");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Every file a command reads through a bundle, a manifest or a glTF's buffers is an input
+/// too: an output that is one of them, or a folder holding one, is refused, `--force` or not,
+/// and the file is left as it was.
+#[test]
+fn outputs_never_replace_what_bundles_manifests_and_gltf_buffers_read() {
+    let dir = temp_dir("indirect-inputs");
+    let take = dir.join("take.csv");
+    succeeds(&run(&["sample", "--rig", "builtin:ada", "--frames", "4", "--out", s(&take)]));
+    // A character GLB in a folder of its own, and a bundle fitted onto it.
+    let character_dir = dir.join("character");
+    std::fs::create_dir_all(&character_dir).unwrap();
+    let ben_glb = character_dir.join("ben.glb");
+    succeeds(&run(&["export", "--rig", "builtin:ben", "--out", s(&ben_glb)]));
+    let bundle = dir.join("bundle");
+    succeeds(&run(&[
+        "fit",
+        "--source",
+        "builtin:ada",
+        "--target",
+        s(&ben_glb),
+        "--quality",
+        "tiny",
+        "--out",
+        s(&bundle),
+    ]));
+    let kept: Vec<(PathBuf, Vec<u8>)> = [bundle.join("retargeter.json"), ben_glb.clone()]
+        .into_iter()
+        .map(|p| {
+            let bytes = std::fs::read(&p).unwrap();
+            (p, bytes)
+        })
+        .collect();
+    let retarget = ["retarget", "--model", s(&bundle), "--animation", s(&take), "--force", "--out"];
+    let bundle_file = bundle.join("retargeter.json");
+    fails_with(&run(&[&retarget[..], &[s(&bundle_file)]].concat()), "an input of this command");
+    fails_with(&run(&[&retarget[..], &[s(&ben_glb)]].concat()), "is an input");
+    fails_with(
+        &run(&["eval", "--model", s(&bundle), "--frames", "4", "--force", "--out", s(&character_dir)]),
+        "an input of this command",
+    );
+    fails_with(
+        &run(&[
+            "eval",
+            "--model",
+            s(&bundle),
+            "--frames",
+            "4",
+            "--force",
+            "--out",
+            s(&bundle.join("report")),
+        ]),
+        "an input of this command",
+    );
+    for (path, bytes) in &kept {
+        assert_eq!(&std::fs::read(path).unwrap(), bytes, "{} was touched", path.display());
+    }
+
+    // A manifest's meshes and shape files, and its root folder.
+    let rig_dir = dir.join("rig");
+    std::fs::create_dir_all(rig_dir.join("shapes")).unwrap();
+    let ben = blendshape::procedural::builtin("ben").unwrap().rig;
+    let neutral = rig_dir.join("neutral.obj");
+    blendshape::obj::write_obj(&neutral, ben.neutral(), ben.triangles(), None).unwrap();
+    let mut one = vec![0.0; ben.shape_count()];
+    one[ben.shape_index("jawOpen").unwrap()] = 1.0;
+    let jaw = rig_dir.join("shapes/jawOpen.obj");
+    blendshape::obj::write_obj(&jaw, &ben.evaluate(&one).unwrap(), ben.triangles(), None).unwrap();
+    let manifest = rig_dir.join("r.toml");
+    std::fs::write(
+        &manifest,
+        "[mesh]\nobj = \"neutral.obj\"\n\n[[shapes]]\nformat = \"obj\"\ndir = \"shapes\"\n",
+    )
+    .unwrap();
+    let before = (std::fs::read(&neutral).unwrap(), std::fs::read(&jaw).unwrap());
+    for out in [&neutral, &jaw] {
+        fails_with(
+            &run(&["map", "--animation", s(&take), "--rig", s(&manifest), "--force", "--out", s(out)]),
+            "is an input",
+        );
+    }
+    fails_with(
+        &run(&[
+            "eval",
+            "--source",
+            s(&manifest),
+            "--target",
+            "builtin:ben",
+            "--frames",
+            "4",
+            "--force",
+            "--out",
+            s(&rig_dir),
+        ]),
+        "an input of this command",
+    );
+    assert_eq!((std::fs::read(&neutral).unwrap(), std::fs::read(&jaw).unwrap()), before);
+
+    // A .gltf's buffer in a file beside it.
+    let (json, bin) = {
+        let bytes = std::fs::read(&ben_glb).unwrap();
+        let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+        (json, bytes[28 + json_len..].to_vec())
+    };
+    let mut json = json;
+    json["buffers"][0]["uri"] = serde_json::json!("ben.bin");
+    let gltf = dir.join("ben.gltf");
+    let buffer = dir.join("ben.bin");
+    std::fs::write(&gltf, serde_json::to_vec(&json).unwrap()).unwrap();
+    std::fs::write(&buffer, &bin[..json["buffers"][0]["byteLength"].as_u64().unwrap() as usize]).unwrap();
+    succeeds(&run(&["inspect", s(&gltf)]));
+    let before = std::fs::read(&buffer).unwrap();
+    fails_with(
+        &run(&["sample", "--rig", s(&gltf), "--frames", "3", "--force", "--out", s(&buffer)]),
+        "is an input",
+    );
+    assert_eq!(std::fs::read(&buffer).unwrap(), before);
+
+    // The same file by a hard link.
+    let link = dir.join("link.csv");
+    std::fs::hard_link(&take, &link).unwrap();
+    let before = std::fs::read(&take).unwrap();
+    fails_with(
+        &run(&["map", "--animation", s(&take), "--rig", "builtin:ben", "--force", "--out", s(&link)]),
+        "is an input",
+    );
+    assert_eq!(std::fs::read(&take).unwrap(), before);
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -101,15 +101,42 @@ pub fn check_output_is_not_an_input(out: &std::path::Path, inputs: &[&std::path:
     };
     let Some(target) = canonical(out) else { return Ok(()) };
     for input in inputs {
-        if canonical(input).is_some_and(|c| c == target) {
+        let Some(input_path) = canonical(input) else { continue };
+        if input_path == target || same_file(out, input) {
             fail!(
                 Output,
                 "the output {} is an input of this command: write the result elsewhere",
                 out.display()
             );
         }
+        // An input folder (a fitted bundle) is read whole: nothing is written inside it.
+        if input_path.is_dir() && target.starts_with(&input_path) {
+            fail!(
+                Output,
+                "the output {} is inside {}, an input of this command: write the result elsewhere",
+                out.display(),
+                input.display()
+            );
+        }
     }
     Ok(())
+}
+
+/// Whether `a` and `b` are one file by two names (a hard link): the same device and inode.
+fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        match (std::fs::metadata(a), std::fs::metadata(b)) {
+            (Ok(a), Ok(b)) => a.is_file() && a.dev() == b.dev() && a.ino() == b.ino(),
+            _ => false,
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = (a, b);
+        false
+    }
 }
 
 /// Errors unless a file can be written at `out` (its folder exists and takes a new file),
@@ -151,6 +178,11 @@ impl StagedFolder {
     /// Prepares to write `destination`; errors if one of the command's `inputs` lies inside it
     /// (replacing the folder would delete what the command reads).
     pub fn begin(destination: &std::path::Path, force: bool, inputs: &[&std::path::Path]) -> Result<Self> {
+        // A folder inside an input folder (a bundle) would be written into what is read.
+        check_output_is_not_an_input(
+            destination,
+            &inputs.iter().copied().filter(|i| i.is_dir()).collect::<Vec<_>>(),
+        )?;
         if let Ok(folder) = destination.canonicalize() {
             if let Some(input) =
                 inputs.iter().find(|i| i.canonicalize().is_ok_and(|c| c.starts_with(&folder)))

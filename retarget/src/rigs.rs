@@ -49,6 +49,20 @@ impl RigSpec {
         }
     }
 
+    /// Every file loading the rig reads (none for a built-in one): a manifest and what it
+    /// names, or a glTF file and its buffers and images.
+    pub fn input_files(&self) -> Result<Vec<std::path::PathBuf>> {
+        match self {
+            RigSpec::Builtin(_) => Ok(Vec::new()),
+            RigSpec::Manifest(path) if self.is_gltf() => {
+                blendshape::gltf::input_files(path).with_context(|| format!("reading rig {}", path.display()))
+            }
+            RigSpec::Manifest(path) => {
+                Manifest::input_files(path).with_context(|| format!("reading rig {}", path.display()))
+            }
+        }
+    }
+
     /// Whether the rig is a glTF file itself rather than a manifest ([`is_gltf_path`]).
     pub fn is_gltf(&self) -> bool {
         self.path().is_some_and(is_gltf_path)
