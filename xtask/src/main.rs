@@ -39,7 +39,10 @@
 //!   files; `retarget/tests/fuzz.rs`: dataset manifests and both networks' checkpoints, re-checksummed
 //!   after mutation) in release, round after round with a fresh seed (`FUZZ_TARGETS` gives the
 //!   cases per property), until N minutes (default 10) have passed; prints the inputs run per
-//!   target. The test suite runs the same properties with a few cases and a fixed seed.
+//!   target. The test suite runs the same properties with a few cases and a fixed seed. Each
+//!   round also runs the `commands` target (`fuzz_commands.rs`): the release binary's commands on
+//!   mutated bundles, manifests, GLBs, takes, profiles and configs under a 4 GiB address-space
+//!   limit and a time limit, each run a result or a typed error with every input unchanged.
 //!
 //! - `gltf-fixtures`: gltfpack's (npm) meshopt-compressed copies of the built-in `ben`
 //!   (lossless, quantized, exponential-filtered floats) into `blendshape/tests/fixtures`.
@@ -50,6 +53,7 @@
 //! Tests read the committed fixtures and goldens and never run Python.
 
 mod bench_live;
+mod fuzz_commands;
 mod golden;
 mod rescore_smoothing;
 
@@ -171,11 +175,14 @@ fn bench_reenact() -> Result<()> {
 
 /// The fuzz targets: package, test file, its properties, and cases of each per round.
 const FUZZ_TARGETS: [(&str, &str, u64, u64); 2] = [
-    // CSV, JSON, OBJ, `.target`(`.gz`), rig manifest, calibration profile, glTF.
-    ("blendshape", "fuzz", 4, 5000),
+    // CSV, JSON, OBJ, `.target`(`.gz`), rig manifest, calibration profile, glTF, meshopt glTF.
+    ("blendshape", "fuzz", 5, 5000),
     // Dataset manifest, ReenactNet and BPNet checkpoints (each case loads networks).
     ("retarget", "fuzz", 2, 2000),
 ];
+
+/// Mutated command runs of the `commands` target per round.
+const COMMAND_RUNS_PER_ROUND: usize = 40;
 
 fn fuzz() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(2).collect();
@@ -184,11 +191,24 @@ fn fuzz() -> Result<()> {
         [flag, n] if flag == "--minutes" => n.parse().with_context(|| format!("--minutes {n}"))?,
         _ => bail!("usage: cargo xtask fuzz [--minutes N]"),
     };
+    run(Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["build", "--release", "-p", "cli"])
+        .current_dir(root()))?;
     let started = std::time::Instant::now();
     let mut inputs = [0u64; FUZZ_TARGETS.len()];
+    let mut commands: std::collections::BTreeMap<&str, (u64, u64)> = Default::default();
     let mut round = 0u64;
     while started.elapsed().as_secs_f64() < minutes * 60.0 {
         round += 1;
+        let found = fuzz_commands::round(&root(), round, COMMAND_RUNS_PER_ROUND)?;
+        for (case, (results, errors)) in found.outcomes {
+            let total = commands.entry(case).or_default();
+            total.0 += results;
+            total.1 += errors;
+        }
+        if !found.failures.is_empty() {
+            bail!("fuzz round {round} of the commands found failures:\n{}", found.failures.join("\n"));
+        }
         for (i, (package, test, properties, cases)) in FUZZ_TARGETS.iter().enumerate() {
             let mut command = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
             command
@@ -205,6 +225,9 @@ fn fuzz() -> Result<()> {
             "round {round}: {inputs:?} inputs so far, {:.1} min",
             started.elapsed().as_secs_f64() / 60.0
         );
+    }
+    for (case, (results, errors)) in &commands {
+        println!("fuzz commands `{case}`: {results} results and {errors} typed errors, no failure");
     }
     for ((package, test, properties, cases), n) in FUZZ_TARGETS.iter().zip(inputs) {
         println!(
