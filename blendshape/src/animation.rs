@@ -39,6 +39,34 @@ struct AnimationJson {
     timecodes: Option<Vec<String>>,
 }
 
+/// [`AnimationJson`] as written, borrowing the animation.
+#[derive(Serialize)]
+struct AnimationJsonView<'a> {
+    frame_rate: f32,
+    channels: &'a [String],
+    frames: FramesView<'a>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    timecodes: Option<&'a Vec<String>>,
+}
+
+/// Frame-major values serialised as a list of frames.
+struct FramesView<'a> {
+    values: &'a [f32],
+    width: usize,
+}
+
+impl Serialize for FramesView<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        let frames = if self.width == 0 { 0 } else { self.values.len() / self.width };
+        let mut seq = serializer.serialize_seq(Some(frames))?;
+        for frame in self.values.chunks(self.width.max(1)).take(frames) {
+            seq.serialize_element(frame)?;
+        }
+        seq.end()
+    }
+}
+
 impl Animation {
     /// Builds an animation; `values` is `frames × channels.len()`, all finite, names unique.
     pub fn new(channels: Vec<String>, frame_rate: f32, values: Vec<f32>) -> Result<Self, AnimationError> {
@@ -208,47 +236,31 @@ impl Animation {
     /// Parses CSV text (RFC 4180: a field in double quotes may hold commas, line breaks and
     /// doubled quotes; unquoted fields are trimmed); `path` names the source in errors.
     pub fn parse_csv(text: &str, path: &Path, frame_rate: f32) -> Result<Self, AnimationError> {
-        let records = csv_records(text, path)?;
-        let mut lines = records.iter().filter(|(_, r)| !(r.len() == 1 && r[0].is_empty()));
-        let (_, header) = lines.next().ok_or_else(|| AnimationError::Parse {
-            at: Location::file(path),
-            message: "empty file: expected a header line".into(),
-        })?;
-        let header: Vec<&str> = header.iter().map(String::as_str).collect();
-        let has_timecode = header.first().is_some_and(|h| h.eq_ignore_ascii_case("timecode"));
-        let first_channel = has_timecode as usize
-            + header.get(has_timecode as usize).is_some_and(|h| h.eq_ignore_ascii_case("blendshapecount"))
-                as usize;
-        let channels: Vec<String> = header[first_channel..].iter().map(|s| s.to_string()).collect();
-        if channels.is_empty() || channels.iter().any(|c| c.is_empty()) {
-            return Err(AnimationError::Parse {
-                at: Location::line(path, 1),
-                message: "header names no channel (or has an empty column name)".into(),
-            });
-        }
-        let mut seen = std::collections::HashSet::new();
-        if let Some(dup) = channels.iter().find(|c| !seen.insert(c.as_str())) {
-            return Err(AnimationError::DuplicateChannel {
-                at: Location::line(path, 1),
-                channel: dup.clone(),
-            });
-        }
+        // Records are handled as they are read: memory follows the frames kept, not the lines
+        // or fields a file holds (blank lines and runs of commas cost nothing).
+        let mut header: Option<(Vec<String>, usize, bool)> = None;
         let mut values = Vec::new();
         let mut timecodes = Vec::new();
-        for (line, record) in lines {
-            let at = || Location::line(path, *line);
-            let fields: Vec<&str> = record.iter().map(String::as_str).collect();
-            if fields.len() != header.len() {
+        csv_records(text, path, |line, record| {
+            if record.len() == 1 && record[0].is_empty() {
+                return Ok(());
+            }
+            let Some((channels, first_channel, has_timecode)) = &header else {
+                header = Some(csv_header(record, path)?);
+                return Ok(());
+            };
+            let at = || Location::line(path, line);
+            if record.len() != first_channel + channels.len() {
                 return Err(AnimationError::RowWidth {
                     at: at(),
-                    found: fields.len(),
-                    expected: header.len(),
+                    found: record.len(),
+                    expected: first_channel + channels.len(),
                 });
             }
-            if has_timecode {
-                timecodes.push(fields[0].to_string());
+            if *has_timecode {
+                timecodes.push(record[0].clone());
             }
-            for (text, channel) in fields[first_channel..].iter().zip(&channels) {
+            for (text, channel) in record[*first_channel..].iter().zip(channels) {
                 let value: f32 = text.parse().map_err(|_| AnimationError::BadNumber {
                     at: at(),
                     channel: channel.clone(),
@@ -259,7 +271,14 @@ impl Animation {
                 }
                 values.push(value);
             }
-        }
+            Ok(())
+        })?;
+        let Some((channels, _, has_timecode)) = header else {
+            return Err(AnimationError::Parse {
+                at: Location::file(path),
+                message: "empty file: expected a header line".into(),
+            });
+        };
         let mut animation = Self::new(channels, frame_rate, values)?;
         animation.set_timecodes(has_timecode.then_some(timecodes));
         Ok(animation)
@@ -270,47 +289,77 @@ impl Animation {
     /// Channel names and timecodes are quoted where RFC 4180 needs it (commas, quotes, line
     /// breaks) and where the reader would otherwise trim or drop them.
     pub fn to_csv(&self) -> String {
-        let mut out = String::from("Timecode,BlendShapeCount");
-        for c in &self.channels {
-            out.push(',');
-            push_csv_field(&mut out, c);
-        }
-        out.push('\n');
-        for f in 0..self.frame_count() {
-            match &self.timecodes {
-                Some(t) => push_csv_field(&mut out, &t[f]),
-                None => out.push_str(&timecode(f, self.frame_rate)),
-            }
-            out.push_str(&format!(",{}", self.channels.len()));
-            for v in self.frame(f) {
-                out.push_str(&format!(",{v}"));
-            }
-            out.push('\n');
-        }
-        out
+        let mut out = Vec::new();
+        self.csv_to(&mut out).expect("writing to memory");
+        String::from_utf8(out).expect("CSV of UTF-8 names is UTF-8")
     }
 
-    /// Writes [`Animation::to_csv`] atomically.
+    /// [`Animation::to_csv`] into `out`, a row at a time.
+    fn csv_to(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        let mut line = String::from("Timecode,BlendShapeCount");
+        for c in &self.channels {
+            line.push(',');
+            push_csv_field(&mut line, c);
+        }
+        line.push('\n');
+        out.write_all(line.as_bytes())?;
+        for f in 0..self.frame_count() {
+            line.clear();
+            match &self.timecodes {
+                Some(t) => push_csv_field(&mut line, &t[f]),
+                None => line.push_str(&timecode(f, self.frame_rate)),
+            }
+            line.push_str(&format!(",{}", self.channels.len()));
+            for v in self.frame(f) {
+                line.push_str(&format!(",{v}"));
+            }
+            line.push('\n');
+            out.write_all(line.as_bytes())?;
+        }
+        Ok(())
+    }
+
+    /// Writes [`Animation::to_csv`] atomically, streamed (memory does not grow with the take).
     pub fn write_csv(&self, path: &Path) -> Result<(), AnimationError> {
-        atomicfile::write(path, self.to_csv().as_bytes())
-            .map_err(|source| AnimationError::Io { at: Location::file(path), source })
+        self.write_streamed(path, |out| self.csv_to(out))
+    }
+
+    /// Writes through `write` into an atomic file at `path`.
+    fn write_streamed(
+        &self,
+        path: &Path,
+        write: impl FnOnce(&mut std::io::BufWriter<&mut atomicfile::AtomicFile>) -> std::io::Result<()>,
+    ) -> Result<(), AnimationError> {
+        let io = |source| AnimationError::Io { at: Location::file(path), source };
+        let mut file = atomicfile::AtomicFile::create(path).map_err(io)?;
+        {
+            let mut out = std::io::BufWriter::new(&mut file);
+            write(&mut out).map_err(io)?;
+            std::io::Write::flush(&mut out).map_err(io)?;
+        }
+        file.commit().map_err(io)
+    }
+
+    /// The JSON form, borrowing the animation's values.
+    fn json_view(&self) -> AnimationJsonView<'_> {
+        AnimationJsonView {
+            frame_rate: self.frame_rate,
+            channels: &self.channels,
+            frames: FramesView { values: &self.values, width: self.channels.len() },
+            timecodes: self.timecodes.as_ref(),
+        }
     }
 
     /// JSON text: `{"frame_rate", "channels", "frames": [[…], …], "timecodes"?}`.
     pub fn to_json(&self) -> String {
-        let json = AnimationJson {
-            frame_rate: self.frame_rate,
-            channels: self.channels.clone(),
-            frames: (0..self.frame_count()).map(|f| self.frame(f).to_vec()).collect(),
-            timecodes: self.timecodes.clone(),
-        };
-        serde_json::to_string_pretty(&json).expect("animation JSON serialises")
+        serde_json::to_string_pretty(&self.json_view()).expect("animation JSON serialises")
     }
 
-    /// Writes [`Animation::to_json`] atomically.
+    /// Writes [`Animation::to_json`] atomically, streamed.
     pub fn write_json(&self, path: &Path) -> Result<(), AnimationError> {
-        atomicfile::write(path, self.to_json().as_bytes())
-            .map_err(|source| AnimationError::Io { at: Location::file(path), source })
+        self.write_streamed(path, |out| {
+            serde_json::to_writer_pretty(out, &self.json_view()).map_err(std::io::Error::other)
+        })
     }
 
     /// Parses JSON text; `path` names the source in errors.
@@ -423,9 +472,36 @@ fn push_csv_field(out: &mut String, field: &str) {
 /// The records of CSV `text` (RFC 4180), each with the 1-based line it starts on. Unquoted
 /// fields are trimmed; a quoted field is kept exactly (`""` is one quote); text between a
 /// closing quote and the next comma, or an unclosed quote, is an error naming the line.
-fn csv_records(text: &str, path: &Path) -> Result<Vec<(usize, Vec<String>)>, AnimationError> {
+/// The most fields one CSV record may have (a take with more channels than this is not a take).
+pub const MAX_CSV_FIELDS: usize = 1 << 16;
+
+/// The header record: its channels, the column of the first, and whether it has a timecode.
+fn csv_header(header: Vec<String>, path: &Path) -> Result<(Vec<String>, usize, bool), AnimationError> {
+    let has_timecode = header.first().is_some_and(|h| h.eq_ignore_ascii_case("timecode"));
+    let first_channel = has_timecode as usize
+        + header.get(has_timecode as usize).is_some_and(|h| h.eq_ignore_ascii_case("blendshapecount"))
+            as usize;
+    let channels: Vec<String> = header.into_iter().skip(first_channel).collect();
+    if channels.is_empty() || channels.iter().any(|c| c.is_empty()) {
+        return Err(AnimationError::Parse {
+            at: Location::line(path, 1),
+            message: "header names no channel (or has an empty column name)".into(),
+        });
+    }
+    let mut seen = std::collections::HashSet::new();
+    if let Some(dup) = channels.iter().find(|c| !seen.insert(c.as_str())) {
+        return Err(AnimationError::DuplicateChannel { at: Location::line(path, 1), channel: dup.clone() });
+    }
+    Ok((channels, first_channel, has_timecode))
+}
+
+/// Calls `each` with every record of `text` (its first line and its fields) as it is read.
+fn csv_records(
+    text: &str,
+    path: &Path,
+    mut each: impl FnMut(usize, Vec<String>) -> Result<(), AnimationError>,
+) -> Result<(), AnimationError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut records = Vec::new();
     let (mut record, mut field) = (Vec::new(), String::new());
     let (mut line, mut start_line) = (1usize, 1usize);
     let mut quoted = false; // the current field was quoted (and its quotes are closed)
@@ -456,6 +532,9 @@ fn csv_records(text: &str, path: &Path) -> Result<Vec<(usize, Vec<String>)>, Ani
                 quoted = true;
             }
             ',' => {
+                if record.len() + 1 >= MAX_CSV_FIELDS {
+                    return Err(bad(start_line, &format!("more than {MAX_CSV_FIELDS} fields in one record")));
+                }
                 record.push(if quoted { std::mem::take(&mut field) } else { field.trim().to_string() });
                 field.clear();
                 quoted = false;
@@ -465,7 +544,7 @@ fn csv_records(text: &str, path: &Path) -> Result<Vec<(usize, Vec<String>)>, Ani
                     chars.next();
                 }
                 record.push(if quoted { std::mem::take(&mut field) } else { field.trim().to_string() });
-                records.push((start_line, std::mem::take(&mut record)));
+                each(start_line, std::mem::take(&mut record))?;
                 field.clear();
                 quoted = false;
                 line += 1;
@@ -480,9 +559,9 @@ fn csv_records(text: &str, path: &Path) -> Result<Vec<(usize, Vec<String>)>, Ani
     }
     if quoted || !field.is_empty() || !record.is_empty() {
         record.push(if quoted { field } else { field.trim().to_string() });
-        records.push((start_line, record));
+        each(start_line, record)?;
     }
-    Ok(records)
+    Ok(())
 }
 
 /// `HH:MM:SS:FF.mmm` for frame `f` at `rate` frames per second.

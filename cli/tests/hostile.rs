@@ -548,3 +548,49 @@ fn outputs_never_replace_what_bundles_manifests_and_gltf_buffers_read() {
     assert_eq!(std::fs::read(&take).unwrap(), before);
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Runs the binary with `args` under an address-space limit of `mib` MiB (`prlimit`, as a
+/// small machine would): a run that aborts or is killed for memory fails the test.
+fn run_limited(mib: u64, args: &[&str]) -> Output {
+    let output = std::process::Command::new("prlimit")
+        .arg(format!("--as={}", mib << 20))
+        .arg("--")
+        .arg(env!("CARGO_BIN_EXE_faceretarget"))
+        .args(args)
+        .output()
+        .expect("prlimit (util-linux) runs the command under the limit");
+    assert!(
+        output.status.code().is_some(),
+        "`{}` was killed ({}) under {mib} MiB: {}",
+        args.join(" "),
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    output
+}
+
+/// What a file holds, not what it could hold, sizes the memory a take costs: blank lines and a
+/// line of commas are not records to keep, and a long take is written back as it streams.
+#[test]
+fn large_and_degenerate_takes_stay_within_a_small_memory() {
+    let dir = temp_dir("memory");
+    let blank = dir.join("blank.csv");
+    std::fs::write(&blank, format!("Timecode,BlendShapeCount,JawOpen\n{}", "\n".repeat(32 << 20))).unwrap();
+    let commas = dir.join("commas.csv");
+    std::fs::write(&commas, format!("Timecode,BlendShapeCount,JawOpen\n{}", ",".repeat(40 << 20))).unwrap();
+    let long = dir.join("long.json");
+    let frames = vec!["[0.5]"; 2_000_000].join(",");
+    std::fs::write(&long, format!("{{\"channels\":[\"jawOpen\"],\"frame_rate\":60,\"frames\":[{frames}]}}"))
+        .unwrap();
+    let map = |take: &Path, out: &Path| {
+        run_limited(1024, &["map", "--animation", s(take), "--rig", "builtin:ben", "--out", s(out)])
+    };
+    let out = map(&blank, &dir.join("blank-out.csv"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+    fails_with(&map(&commas, &dir.join("commas-out.csv")), "fields in one record");
+    succeeds(&map(&long, &dir.join("long-out.json")));
+    succeeds(&map(&long, &dir.join("long-out.csv")));
+    let back = blendshape::Animation::read(&dir.join("long-out.csv"), 60.0).unwrap();
+    assert_eq!(back.frame_count(), 2_000_000);
+    let _ = std::fs::remove_dir_all(dir);
+}
