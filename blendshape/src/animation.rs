@@ -58,7 +58,7 @@ struct FramesView<'a> {
 impl Serialize for FramesView<'_> {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeSeq;
-        let frames = if self.width == 0 { 0 } else { self.values.len() / self.width };
+        let frames = self.values.len().checked_div(self.width).unwrap_or(0);
         let mut seq = serializer.serialize_seq(Some(frames))?;
         for frame in self.values.chunks(self.width.max(1)).take(frames) {
             seq.serialize_element(frame)?;
