@@ -89,12 +89,22 @@ fn report_scene(dir: &Path, args: &ViewArgs) -> Result<(Scene, Take)> {
 
 fn take_scene(path: &Path, args: &ViewArgs) -> Result<(Scene, Take)> {
     let label = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut angles = None;
     let (rig, take) = if retarget::is_gltf_path(path) {
         let rig = blendshape::gltf::load_gltf(path, None)?;
         let take = blendshape::gltf::read_morph_animation(path, None)?;
         (rig, take)
     } else {
         let take = Animation::read(path, args.fps).with_context(|| format!("reading {}", path.display()))?;
+        // A take that carries the head and eye rotations (Live Link's nine) turns the head.
+        angles = take.rotations().and_then(|r| {
+            let columns: Option<Vec<usize>> = blendshape::animation::LIVE_LINK_ROTATIONS
+                .iter()
+                .map(|name| r.channels().iter().position(|c| c.eq_ignore_ascii_case(name)))
+                .collect();
+            let columns = columns?;
+            Some((0..r.frame_count()).map(|f| std::array::from_fn(|i| r.frame(f)[columns[i]])).collect())
+        });
         let setup = setup::resolve(args.model.as_deref(), args.source.as_ref(), args.target.as_ref(), None)?;
         // The take is shown on whichever rig its channels name more of.
         let mut rigs = vec![setup.target.1];
@@ -117,7 +127,7 @@ fn take_scene(path: &Path, args: &ViewArgs) -> Result<(Scene, Take)> {
     };
     let title = format!("{label} on {}", rig.name());
     let scene = Scene { title, heads: vec![Head::new(label, &rig)], plotted: 0 };
-    let view = Take::new(&scene, take.frame_rate(), take.frame_count(), vec![take.values().to_vec()], None)?;
+    let view = Take::new(&scene, take.frame_rate(), take.frame_count(), vec![take.values().to_vec()], angles)?;
     Ok((scene, view))
 }
 
