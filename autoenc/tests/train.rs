@@ -39,6 +39,7 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             patch_size: None,
         },
         align_source: false,
+        schedule: trainkit::Schedule::Constant,
         batch: 8,
         learning_rate: 1e-3,
         seed,
