@@ -24,9 +24,6 @@ pub struct ReenactTrainConfig {
     pub batch: usize,
     /// Adam learning rate.
     pub learning_rate: f64,
-    /// How the rate moves over the run (constant in checkpoints written before it existed).
-    #[serde(default)]
-    pub schedule: trainkit::Schedule,
     /// Seed of the initial weights and the batch order.
     pub seed: u64,
 }
@@ -39,7 +36,6 @@ impl Default for ReenactTrainConfig {
             align_source: false,
             batch: 16,
             learning_rate: 3e-4,
-            schedule: trainkit::Schedule::Constant,
             seed: 0,
         }
     }
@@ -220,7 +216,6 @@ impl<'a> ReenactTrainer<'a> {
             }
         }
         trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
-        config.schedule.check()?;
         let mut config = config;
         if config.align_source {
             config.network.source_alignment = Some(crate::align::register(source, target)?);
@@ -330,7 +325,7 @@ impl Trainable for ReenactTrainer<'_> {
         let grads = total.backward();
         let values: Vec<f64> = terms.into_iter().map(|t| t.into_scalar::<f32>() as f64).collect();
         check_finite(step, &self.loss_names(), &values)?;
-        self.network.step(self.config.schedule.rate(self.config.learning_rate, step), grads);
+        self.network.step(self.config.learning_rate, grads);
         Ok(values)
     }
 

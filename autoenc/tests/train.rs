@@ -39,7 +39,6 @@ fn tiny_config(seed: u64) -> ReenactTrainConfig {
             patch_size: None,
         },
         align_source: false,
-        schedule: trainkit::Schedule::Constant,
         batch: 8,
         learning_rate: 1e-3,
         seed,

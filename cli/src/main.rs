@@ -105,8 +105,6 @@ fn train(command: Train) -> Result<()> {
                     .with_context(|| format!("--epochs {epochs}: more steps than can be counted"))?,
                 (None, None) => Recipe::REENACT_STEPS,
             };
-            // The preset's decay spans the steps this run takes.
-            config.schedule = recipe.reenact.decay.schedule(steps);
             let summary = retarget::train::train_reenact(
                 Images::whole(&s),
                 Images::whole(&t),

@@ -62,35 +62,6 @@ pub struct Poses {
     pub jitter: f32,
 }
 
-/// How a plan's learning rate moves over its steps.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", deny_unknown_fields)]
-pub enum Decay {
-    /// The plan's rate every step.
-    #[default]
-    Constant,
-    /// A linear warm-up over `warmup` steps, then half a cosine down to `floor` × the rate at
-    /// the plan's last step.
-    WarmupCosine {
-        /// Steps of the warm-up.
-        warmup: u64,
-        /// The last step's share of the rate.
-        floor: f64,
-    },
-}
-
-impl Decay {
-    /// The schedule over a plan of `steps` steps.
-    pub fn schedule(self, steps: u64) -> trainkit::Schedule {
-        match self {
-            Decay::Constant => trainkit::Schedule::Constant,
-            Decay::WarmupCosine { warmup, floor } => {
-                trainkit::Schedule::WarmupCosine { warmup, steps, floor }
-            }
-        }
-    }
-}
-
 /// How ReenactNet learns: its pair of datasets, network and optimizer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -107,9 +78,6 @@ pub struct ReenactPlan {
     pub batch: usize,
     /// Adam's learning rate.
     pub learning_rate: f64,
-    /// How the rate moves over the steps.
-    #[serde(default)]
-    pub decay: Decay,
     /// Register the source images onto the target's layout before training.
     pub align_source: bool,
 }
@@ -255,7 +223,6 @@ impl Recipe {
                 batch: 16,
                 learning_rate: 1e-3,
                 align_source: true,
-                decay: Decay::Constant,
             },
             bpnet: BpNetPlan {
                 poses: poses(1.0),
@@ -453,7 +420,6 @@ impl Recipe {
             align_source: plan.align_source,
             batch: plan.batch,
             learning_rate: plan.learning_rate,
-            schedule: plan.decay.schedule(plan.steps),
             seed: self.seed,
         }
     }

@@ -45,7 +45,6 @@ mod order;
 pub mod plot;
 mod progress;
 mod run;
-mod schedule;
 
 pub use adam::{fused_adam, AdamCoefficients, FusedAdam, FusedAdamBackend};
 pub use checkpoint::{
@@ -63,7 +62,6 @@ pub use network::Network;
 pub use order::BatchOrder;
 pub use progress::{Progress, ProgressSink, Reporter};
 pub use run::{check_finite, train, upgrade_train_config, LoopOptions, TrainSummary, Trainable};
-pub use schedule::Schedule;
 
 /// The largest network either model builds (parameters), so a configuration read from a
 /// checkpoint cannot ask for more memory than a machine has.
