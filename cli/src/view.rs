@@ -127,7 +127,8 @@ fn take_scene(path: &Path, args: &ViewArgs) -> Result<(Scene, Take)> {
     };
     let title = format!("{label} on {}", rig.name());
     let scene = Scene { title, heads: vec![Head::new(label, &rig)], plotted: 0 };
-    let view = Take::new(&scene, take.frame_rate(), take.frame_count(), vec![take.values().to_vec()], angles)?;
+    let view =
+        Take::new(&scene, take.frame_rate(), take.frame_count(), vec![take.values().to_vec()], angles)?;
     Ok((scene, view))
 }
 
