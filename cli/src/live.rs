@@ -95,11 +95,7 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
             let performer = if setup.models.is_some() { "performer" } else { "performer, by name" };
             let heads = vec![webview::Head::new(performer, input), webview::Head::new("character", target)];
             let title = format!("live: {} → {}", input.name(), target.name());
-            let names: Vec<String> = input.shape_names().map(str::to_string).collect();
-            Some((
-                webview::ViewServer::start(address, webview::Scene { title, heads, plotted: 1 }, None)?,
-                names,
-            ))
+            Some(webview::ViewServer::start(address, webview::Scene { title, heads, plotted: 1 }, None)?)
         }
         None => None,
     };
@@ -153,7 +149,7 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     if let Some(at) = server.vmc_address() {
         println!("listening for VMC on {at}");
     }
-    if let Some((view, _)) = &view {
+    if let Some(view) = &view {
         println!("view: open {}", view.url());
     }
     println!(
@@ -165,12 +161,10 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let status_line = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
     let served = match &view {
-        Some((view, names)) => {
+        Some(view) => {
             let mut viewed = Viewed {
                 retargeter: &mut retargeter,
                 view,
-                input_names: names,
-                input_map: None,
                 started: std::time::Instant::now(),
                 frames: 0,
                 status: status_line.clone(),
@@ -192,7 +186,7 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
         eprintln!();
     }
     println!("{}", served.stats);
-    if let Some((view, _)) = &view {
+    if let Some(view) = &view {
         println!("{}", view.stats());
     }
     let Some(record) = &args.record else { return Ok(()) };
@@ -228,10 +222,6 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
 struct Viewed<'a, 'r> {
     retargeter: &'a mut LiveRetargeter<'r>,
     view: &'a webview::ViewServer,
-    /// The input rig's shape names.
-    input_names: &'a [String],
-    /// The last channel list seen and its map onto the input rig.
-    input_map: Option<(Vec<String>, ChannelMap)>,
     started: std::time::Instant,
     frames: u64,
     /// The loop's latest status line, for the page.
@@ -245,16 +235,7 @@ impl live::FrameHandler for Viewed<'_, '_> {
 
     fn frame(&mut self, input: &live::InputFrame) -> std::result::Result<Vec<f32>, String> {
         let weights = live::FrameHandler::frame(self.retargeter, input)?;
-        if self.input_map.as_ref().is_none_or(|(c, _)| c.as_slice() != input.channels.as_slice()) {
-            let map = ChannelMap::by_name(input.channels.as_slice(), self.input_names);
-            self.input_map = Some((input.channels.to_vec(), map));
-        }
-        let (_, map) = self.input_map.as_ref().expect("mapped just above");
-        let performer: Vec<f32> = map
-            .rows()
-            .iter()
-            .map(|row| row.iter().map(|&(c, w)| w * input.values[c]).sum::<f32>().clamp(0.0, 1.0))
-            .collect();
+        let performer = self.retargeter.last_input_weights().to_vec();
         let frame = webview::Frame {
             index: self.frames,
             time_s: self.started.elapsed().as_secs_f64(),

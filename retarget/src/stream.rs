@@ -32,6 +32,8 @@ pub struct LiveRetargeter<'a> {
     /// The last channel list seen and its map onto the input rig: a performer's channels stay
     /// the same from frame to frame, and matching names is not free.
     mapped: Option<(Vec<String>, ChannelMap)>,
+    /// The last frame's weights on the input rig (by name, clamped), as the chain read them.
+    last_input: Vec<f32>,
 }
 
 impl<'a> LiveRetargeter<'a> {
@@ -53,6 +55,7 @@ impl<'a> LiveRetargeter<'a> {
             smoothing,
             smoothers: Vec::new(),
             mapped: None,
+            last_input: Vec::new(),
         })
     }
 
@@ -67,6 +70,7 @@ impl<'a> LiveRetargeter<'a> {
             smoothing: Smoothing::Off,
             smoothers: Vec::new(),
             mapped: None,
+            last_input: Vec::new(),
         })
     }
 
@@ -76,6 +80,12 @@ impl<'a> LiveRetargeter<'a> {
             Chain::Networks(nets) => nets.source,
             Chain::ByName(target) => target,
         }
+    }
+
+    /// The weights on [`LiveRetargeter::input_rig`] of the frame [`LiveRetargeter::retarget`]
+    /// last read (its channels by name, clamped to [0, 1]): what the performer did, on that rig.
+    pub fn last_input_weights(&self) -> &[f32] {
+        &self.last_input
     }
 
     /// The target's weights for `frame`.
@@ -96,6 +106,8 @@ impl<'a> LiveRetargeter<'a> {
         }
         let (_, map) = self.mapped.as_ref().expect("mapped just above");
         let on_rig = take.map_to_rig(map, rig, (0.0, 1.0), WeightPolicy::Clamp)?;
+        self.last_input.clear();
+        self.last_input.extend_from_slice(on_rig.values());
         let mut weights = match &self.chain {
             Chain::Networks(nets) => {
                 let on_source = SourceTake::on_rig_hashed(on_rig, nets.source, nets.source_hash())?;
