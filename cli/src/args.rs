@@ -69,8 +69,9 @@ pub enum Command {
         patch: Option<FitPatch>,
     },
     /// Fit a retargeter for a source → target pair: the recommended recipe in one command
-    /// (datasets, ReenactNet, both rigs' BPNets) into a folder that `retarget --model` and `eval
-    /// --model` take. Ctrl-C stops after a checkpoint; the same command again resumes.
+    /// (each rig's motion images and BPNet; ReenactNet too for the `reenactnet`, `demo` and
+    /// `paper` recipes) into a folder that `retarget --model` and `eval --model` take. Ctrl-C
+    /// stops after a checkpoint; the same command again resumes.
     Fit {
         /// The rig takes come from.
         #[arg(long)]
@@ -78,21 +79,16 @@ pub enum Command {
         /// The rig they are retargeted to.
         #[arg(long)]
         target: RigSpec,
-        /// A preset recipe: `recommended` (the settings that measured best; under an hour on 2
-        /// cores), `demo`, `paper`, or `tiny` (32², a few steps: a smoke test).
+        /// A preset recipe: `recommended` (the settings that measured best: motion images, no
+        /// ReenactNet; minutes on 2 cores), `reenactnet` (the paper's chain on shaded renders
+        /// with the mouth's patch branch, as it measured best; under half an hour), `demo`,
+        /// `paper`, or `tiny` (`recommended` at 32², a few steps: a smoke test).
         #[arg(long, default_value = "recommended", conflicts_with = "recipe")]
         quality: String,
         /// A recipe of your own: a TOML file with every field of a preset (`faceretarget
         /// recipe recommended` prints one to start from).
         #[arg(long)]
         recipe: Option<PathBuf>,
-        /// `mouth`: also read the mouth (found from the rigs) at a patch of the recipe's image
-        /// side beside the whole face, and train the target's BPNet on ReenactNet's own
-        /// reconstructions too — what measured best (docs/EXPERIMENTS.md). `none`: the whole
-        /// face only, in about 60% of the time; level or worse on every pair measured.
-        /// Default: the recipe's (the mouth for `recommended`).
-        #[arg(long, value_enum)]
-        patch: Option<FitPatch>,
         /// Seed of every dataset and network (default: the recipe's, 1 for `recommended`).
         #[arg(long)]
         seed: Option<u64>,
@@ -430,9 +426,10 @@ pub struct ViewArgs {
 
 #[derive(clap::Args)]
 pub struct TrainRun {
-    /// Widths, batch and learning rate of this recipe (`recommended`: `fit`'s, which the demo
-    /// shares; `paper`: the paper's; `tiny`: a smoke test); the image size is the data's.
-    #[arg(long, default_value = "recommended")]
+    /// Widths, batch and learning rate of this recipe (`reenactnet`: the paper's chain as it
+    /// measured best, whose BPNets are `fit`'s; `demo`; `paper`: the paper's; `tiny`: a smoke
+    /// test of `fit`'s, which trains no ReenactNet); the image size is the data's.
+    #[arg(long, default_value = "reenactnet")]
     pub quality: String,
     /// Optimizer steps (default: `fit`'s, 9,000 for ReenactNet and 3,000 for BPNet).
     #[arg(long)]

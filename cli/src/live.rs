@@ -79,11 +79,12 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
     if let Some(record) = &args.record {
         retarget::check_take_output(record, target_spec, target)?;
     }
+    let mut chain = "";
     let mut retargeter = match (&setup.models, &setup.source) {
         (Some(models), Some((_, source))) => {
-            let nets =
-                NetworkRetargeter::load(source, target, &models.reenact, &models.target_bpnet, None, None)?
-                    .with_options(RetargetOptions { smoothing: Smoothing::Off, profile: profile.clone() })?;
+            let nets = NetworkRetargeter::from_models(source, target, models)?
+                .with_options(RetargetOptions { smoothing: Smoothing::Off, profile: profile.clone() })?;
+            chain = nets.chain();
             LiveRetargeter::networks(nets, args.smooth)?
         }
         _ => LiveRetargeter::by_name(target, profile.clone())?,
@@ -130,7 +131,7 @@ pub fn run(args: LiveArgs, force: bool) -> Result<()> {
         record: args.record.is_some(),
     })?;
     let how = match &setup.models {
-        Some(_) => format!("through ReenactNet + BPNet, neutral-calibrated, smoothing {}", args.smooth),
+        Some(_) => format!("through {chain}, neutral-calibrated, smoothing {}", args.smooth),
         None => "by channel names".to_string(),
     };
     println!("retargeting onto {} ({} shapes) {how}", target.name(), target.shape_count());

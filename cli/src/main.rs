@@ -95,7 +95,7 @@ fn train(command: Train) -> Result<()> {
             let (s, t) =
                 (retarget::dataset::Dataset::open(&source)?, retarget::dataset::Dataset::open(&target)?);
             let recipe = recipe_for(&train_run.quality, s.manifest.view.size, train_run.seed)?;
-            let mut config = autoenc::ReenactTrainConfig { align_source, ..recipe.reenact_config() };
+            let mut config = autoenc::ReenactTrainConfig { align_source, ..recipe.reenact_config()? };
             config.batch = train_run.batch.unwrap_or(config.batch);
             config.learning_rate = train_run.lr.unwrap_or(config.learning_rate);
             let steps = match (train_run.steps, train_run.epochs) {
@@ -216,12 +216,12 @@ fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Train(command) => train(command)?,
         Command::Recipe { name } => print!("{}", Recipe::named(&name)?.to_toml()?),
-        Command::Fit { source, target, quality, recipe, patch, seed, out } => {
+        Command::Fit { source, target, quality, recipe, seed, out } => {
             let recipe = match recipe {
                 Some(path) => Recipe::read(&path)?,
                 None => Recipe::named(&quality)?,
             };
-            let recipe = with_flags(recipe, patch, seed);
+            let recipe = with_flags(recipe, None, seed);
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();
             let run = RunOptions { resume: true, progress: TerminalBars::sink(), stop: Some(stop_flag()) };
@@ -308,7 +308,7 @@ fn run(args: Args) -> Result<()> {
             let profile = profile.as_deref().map(blendshape::Profile::read).transpose()?;
             let checkpoints =
                 reenact.zip(bpnet).map(|(reenact, target_bpnet)| retarget::retargeter::TrainedModels {
-                    reenact,
+                    reenact: Some(reenact),
                     target_bpnet,
                     source_bpnet,
                     ..Default::default()
@@ -343,6 +343,7 @@ fn run(args: Args) -> Result<()> {
                     truth,
                     rbf_poses,
                     models: models.as_ref(),
+                    methods: Vec::new(),
                     seed,
                     smoothing: smooth,
                     profile: profile.as_ref(),
@@ -529,12 +530,17 @@ fn run(args: Args) -> Result<()> {
             smooth,
             profile,
         } => {
-            let checkpoints = reenact.zip(bpnet).map(|(reenact, target_bpnet)| {
-                retarget::retargeter::TrainedModels { reenact, target_bpnet, ..Default::default() }
-            });
+            let checkpoints =
+                reenact.zip(bpnet).map(|(reenact, target_bpnet)| retarget::retargeter::TrainedModels {
+                    reenact: Some(reenact),
+                    target_bpnet,
+                    ..Default::default()
+                });
             let setup = setup::resolve(model.as_deref(), source.as_ref(), target.as_ref(), checkpoints)?;
             let mut files = vec![animation.as_path()];
-            files.extend(setup.models.iter().flat_map(|m| [m.reenact.as_path(), m.target_bpnet.as_path()]));
+            files.extend(setup.models.iter().flat_map(|m| {
+                m.reenact.iter().chain([&m.target_bpnet]).chain(&m.source_bpnet).map(PathBuf::as_path)
+            }));
             files.extend(profile.as_deref());
             let rigs: Vec<&retarget::RigSpec> =
                 setup.source.iter().map(|(spec, _)| spec).chain([&setup.target.0]).collect();
@@ -568,15 +574,8 @@ fn run(args: Args) -> Result<()> {
                         smoothing: smooth,
                         profile: profile.clone().unwrap_or_default(),
                     };
-                    let nets = retarget::retargeter::NetworkRetargeter::load(
-                        source,
-                        target,
-                        &models.reenact,
-                        &models.target_bpnet,
-                        None,
-                        None,
-                    )?
-                    .with_options(options)?;
+                    let nets = retarget::retargeter::NetworkRetargeter::from_models(source, target, models)?
+                        .with_options(options)?;
                     let result = nets.run(&mapped.on_rig)?;
                     let shown = match &preview {
                         Some(path) => match nets.write_preview(&mapped.on_rig, &result, path)? {
@@ -593,7 +592,7 @@ fn run(args: Args) -> Result<()> {
                             rotations.channels().len()
                         );
                     }
-                    let how = format!("through ReenactNet + BPNet, neutral-calibrated, smoothing {smooth}");
+                    let how = format!("through {}, neutral-calibrated, smoothing {smooth}", nets.chain());
                     (mapped.on_rig.with_rotations(&result.animation)?, (result.frames_per_second, how), shown)
                 }
                 _ => {

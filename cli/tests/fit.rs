@@ -64,70 +64,57 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let dir = root.join("ada-ben");
     let run = bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--quality", "tiny"]);
     assert!(failure(&run).contains("--out"), "the folder is required");
-    // The whole face only (`--patch none`); the default, with the mouth's patch, is below.
-    let fit_tiny = || fit_tiny(&dir, &["--patch", "none"]);
+    let fit_tiny = || fit_tiny(&dir, &[]);
     let stdout = ok(&fit_tiny());
-    for stage in 1..=7 {
-        assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
+    for stage in 1..=4 {
+        assert!(stdout.contains(&format!("[{stage}/4]")), "{stdout}");
     }
     assert!(stdout.contains("retarget --model"), "{stdout}");
 
-    // The folder: four datasets of the recipe's size and view, three checkpoints of its length.
+    // The folder: each rig's BPNet set of the recipe's size and motion view, both BPNets of
+    // its length, and no ReenactNet.
     let recipe = Recipe::tiny().without_patch();
-    let sets =
-        [("reenact-source", 0.0), ("reenact-target", 0.0), ("bpnet-source", 0.08), ("bpnet-target", 0.08)];
-    for (name, jitter) in sets {
+    for name in ["bpnet-source", "bpnet-target"] {
         let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
-        let frames =
-            if name.starts_with("reenact") { recipe.reenact.poses.frames } else { recipe.bpnet.poses.frames };
-        assert_eq!((data.manifest.frames, data.manifest.view.size), (frames, recipe.size), "{name}");
-        assert_eq!(data.manifest.view.jitter.camera_angle, jitter, "{name}");
+        assert_eq!((data.manifest.frames, data.manifest.view.size), (recipe.bpnet.poses.frames, recipe.size));
+        assert_eq!(data.manifest.view.jitter.camera_angle, 0.08, "{name}");
         assert_eq!(data.view().unjittered(), recipe.view(), "{name}");
         assert!(data.manifest.source.contains("poses neutral=0.1"), "performance-like poses: {name}");
     }
-    for (model, steps) in [
-        ("reenactnet", recipe.reenact.steps),
-        ("bpnet-target", recipe.bpnet.steps),
-        ("bpnet-source", recipe.bpnet.steps),
-    ] {
+    assert!(!dir.join("models/reenactnet").exists() && !dir.join("data/reenact-source").exists());
+    for model in ["bpnet-target", "bpnet-source"] {
         let ckpt =
             trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
-        assert_eq!(ckpt.meta.step, steps, "{model}");
-        if model.starts_with("bpnet") {
-            let train = &ckpt.meta.config["train"];
-            assert_eq!(
-                (train["mode"].as_str(), train["weight_loss"].as_str()),
-                (Some("weights"), Some("vertex"))
-            );
-        } else {
-            assert!(ckpt.meta.config["train"]["align_source"].as_bool().unwrap(), "{:?}", ckpt.meta.config);
-        }
+        assert_eq!(ckpt.meta.step, recipe.bpnet.steps, "{model}");
+        let train = &ckpt.meta.config["train"];
+        assert_eq!(
+            (train["mode"].as_str(), train["weight_loss"].as_str()),
+            (Some("weights"), Some("vertex"))
+        );
     }
     let bundle = Bundle::open(&dir).unwrap();
     assert_eq!(
         (bundle.file.source.spec.as_str(), bundle.file.target.spec.as_str()),
         ("builtin:ada", "builtin:ben")
     );
-    assert_eq!(bundle.recipe().view().to_string(), "32² images, shadows, framing v2");
+    assert_eq!(bundle.recipe().view().to_string(), "32² images, shadows, framing v2, motion");
     assert_eq!(bundle.recipe(), &recipe, "the bundle records the recipe whole");
+    assert_eq!(bundle.file.reenact, None);
+    // The source's motion is registered onto the target's layout by their datasets' activity,
+    // and the target's BPNet reads the source's images so registered.
+    let open = |name: &str| retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
+    let alignment = autoenc::align::register(&open("bpnet-source"), &open("bpnet-target")).unwrap();
+    assert_eq!(bundle.file.source_alignment, Some(alignment));
+    let (ada, ben) =
+        (RigSpec::Builtin("ada".into()).load().unwrap(), RigSpec::Builtin("ben".into()).load().unwrap());
+    let nets = bundle.retargeter(Pair { source: &ada, target: &ben }, Default::default()).unwrap();
+    let sampled = blendshape::procedural::builtin("ada").unwrap().expression_space();
+    let sampled = sampled.sample_animation(5, 30.0, Default::default(), 2).unwrap();
+    let result = nets.run(&retarget::SourceTake::on_rig(sampled, &ada).unwrap()).unwrap();
+    for (read, rendered) in result.reenacted.iter().zip(&result.source_images) {
+        assert_eq!(read, &retarget::view::align_motion(rendered, recipe.size, &alignment));
+    }
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
-
-    // A version 1 bundle (the recipe by preset name, seed and view beside it) opens as the
-    // same recipe; one whose view is not its preset's is refused.
-    let v2: serde_json::Value = serde_json::from_slice(&bundle_bytes).unwrap();
-    let v1_dir = root.join("v1");
-    copy_dir(&dir.join("models"), &v1_dir.join("models"));
-    let mut v1 = v2.clone();
-    v1["version"] = 1.into();
-    v1["recipe"] = "tiny".into();
-    v1["seed"] = 1.into();
-    v1["view"] = "32² images, shadows, framing v2".into();
-    std::fs::write(v1_dir.join(BUNDLE_FILE), v1.to_string()).unwrap();
-    assert_eq!(Bundle::open(&v1_dir).unwrap().recipe(), &recipe, "v1 upgraded");
-    v1["view"] = "64² images, shadows, framing v2".into();
-    std::fs::write(v1_dir.join(BUNDLE_FILE), v1.to_string()).unwrap();
-    let err = Bundle::open(&v1_dir).unwrap_err().chain();
-    assert!(err.contains("64² images") && err.contains("tiny"), "{err}");
 
     // A symlink in a bundle leading out of it is refused; one inside it is followed.
     #[cfg(unix)]
@@ -155,14 +142,11 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     )
     .unwrap();
     let custom_dir = root.join("custom");
-    let args = ["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--patch", "none"];
+    let args = ["fit", "--source", "builtin:ada", "--target", "builtin:ben"];
     let stdout = ok(&bin(&[&args[..], &["--recipe", s(&custom), "--out", s(&custom_dir)]].concat()));
     assert!(stdout.contains("mine recipe"), "{stdout}");
     let mine = Bundle::open(&custom_dir).unwrap();
-    assert_eq!(
-        (mine.recipe().name.as_str(), mine.recipe().reenact.steps, mine.recipe().bpnet.steps),
-        ("mine", 3, 3)
-    );
+    assert_eq!((mine.recipe().name.as_str(), mine.recipe().bpnet.steps), ("mine", 3));
     let ckpt = trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target/checkpoint.ckpt")).unwrap();
     assert_eq!(ckpt.meta.step, 3);
     std::fs::write(&custom, "name = \"broken\"\n").unwrap();
@@ -170,37 +154,18 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(stderr.contains("custom.toml"), "{stderr}");
 
     // The same command again finds everything done and changes nothing.
-    let checkpoint = dir.join("models/reenactnet/checkpoint.ckpt");
+    let checkpoint = dir.join("models/bpnet-target/checkpoint.ckpt");
     let before = std::fs::read(&checkpoint).unwrap();
     ok(&fit_tiny());
     assert_eq!(std::fs::read(&checkpoint).unwrap(), before);
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
 
-    // `retarget --model` alone (rigs from the bundle) gives exactly what the separate
-    // checkpoints give.
+    // `retarget --model` alone (rigs from the bundle).
     let take = root.join("take.csv");
     ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "12", "--seed", "3", "--out", s(&take)]));
     let by_model = root.join("by-model.csv");
     ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&by_model)]));
-    let by_flags = root.join("by-flags.csv");
-    let m = |name: &str| dir.join("models").join(name).join("checkpoint.ckpt");
-    ok(&bin(&[
-        "retarget",
-        "--source",
-        "builtin:ada",
-        "--target",
-        "builtin:ben",
-        "--reenact",
-        s(&m("reenactnet")),
-        "--bpnet",
-        s(&m("bpnet-target")),
-        "--animation",
-        s(&take),
-        "--out",
-        s(&by_flags),
-    ]));
     let result = Animation::read(&by_model, 30.0).unwrap();
-    assert_eq!(result, Animation::read(&by_flags, 30.0).unwrap());
     let ben = blendshape::procedural::builtin("ben").unwrap().rig;
     assert_eq!((result.frame_count(), result.channels().len()), (12, ben.shape_count()));
 
@@ -258,18 +223,9 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     ]));
     assert!(stderr.contains("32² images, shadows") && stderr.contains("32² images, no shadows"), "{stderr}");
     // The same folder fitted at another quality: its datasets disagree, and the first is named.
-    let stderr = failure(&bin(&[
-        "fit",
-        "--source",
-        "builtin:ada",
-        "--target",
-        "builtin:ben",
-        "--patch",
-        "none",
-        "--out",
-        s(&dir),
-    ]));
-    assert!(stderr.contains("reenact-source") && stderr.contains("other settings"), "{stderr}");
+    let stderr =
+        failure(&bin(&["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--out", s(&dir)]));
+    assert!(stderr.contains("bpnet-source") && stderr.contains("other settings"), "{stderr}");
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes, "the bundle is left as it was");
 
     // A tampered bundle: every way is a clear error naming the file.
@@ -290,8 +246,10 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
         s(&root.join("copy.csv")),
     ]));
     let original: serde_json::Value = serde_json::from_slice(&bundle_bytes).unwrap();
-    let cases: [(&str, serde_json::Value, &str); 5] = [
-        ("reenact", "../ada-ben/models/reenactnet/checkpoint.ckpt".into(), "inside the bundle's folder"),
+    let stretch = |scale: f64| serde_json::json!({"rows": {"scale": scale, "offset": 0.0}, "columns": {"scale": 1.0, "offset": 0.0}});
+    let cases: [(&str, serde_json::Value, &str); 6] = [
+        ("reenact", "models/bpnet-target/checkpoint.ckpt".into(), "trains no ReenactNet"),
+        ("source_alignment", stretch(-1.0), "not a stretch and shift"),
         ("target_bpnet", "/etc/passwd".into(), "inside the bundle's folder"),
         ("source_bpnet", "models/none.ckpt".into(), "missing"),
         ("version", 99.into(), "version 99"),
@@ -309,6 +267,93 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let stderr =
         failure(&bin(&["retarget", "--model", s(&tampered), "--animation", s(&take), "--out", "x.csv"]));
     assert!(stderr.contains("at most"), "{stderr}");
+    let _ = std::fs::remove_dir_all(root);
+}
+
+#[test]
+fn a_reenactnet_fit_is_read_by_its_checkpoints_and_as_a_version_1_bundle() {
+    let root = temp_dir("reenactnet");
+    let dir = root.join("ada-ben");
+    std::fs::create_dir_all(&root).unwrap();
+    let recipe =
+        Recipe { name: "tiny-reenactnet".into(), ..Recipe::reenactnet().at_test_scale().without_patch() };
+    let file = root.join("recipe.toml");
+    std::fs::write(&file, recipe.to_toml().unwrap()).unwrap();
+    let args = ["fit", "--source", "builtin:ada", "--target", "builtin:ben", "--recipe", s(&file)];
+    let stdout = ok(&bin(&[&args[..], &["--out", s(&dir)]].concat()));
+    for stage in 1..=7 {
+        assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
+    }
+    // Four datasets of the recipe's size and shaded view, three checkpoints of its length.
+    let plan = recipe.reenact.clone().unwrap();
+    let sets =
+        [("reenact-source", 0.0), ("reenact-target", 0.0), ("bpnet-source", 0.08), ("bpnet-target", 0.08)];
+    for (name, jitter) in sets {
+        let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
+        let frames = if name.starts_with("reenact") { plan.poses.frames } else { recipe.bpnet.poses.frames };
+        assert_eq!((data.manifest.frames, data.manifest.view.size), (frames, recipe.size), "{name}");
+        assert_eq!(data.manifest.view.jitter.camera_angle, jitter, "{name}");
+        assert_eq!(data.view().unjittered(), recipe.view(), "{name}");
+    }
+    for (model, steps) in [
+        ("reenactnet", plan.steps),
+        ("bpnet-target", recipe.bpnet.steps),
+        ("bpnet-source", recipe.bpnet.steps),
+    ] {
+        let ckpt =
+            trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
+        assert_eq!(ckpt.meta.step, steps, "{model}");
+        if model == "reenactnet" {
+            assert!(ckpt.meta.config["train"]["align_source"].as_bool().unwrap(), "{:?}", ckpt.meta.config);
+        }
+    }
+    let bundle = Bundle::open(&dir).unwrap();
+    assert_eq!(bundle.recipe().view().to_string(), "32² images, shadows, framing v2");
+    assert_eq!(bundle.recipe(), &recipe, "the bundle records the recipe whole");
+    let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
+
+    // A version 1 bundle (the recipe by preset name, seed and view beside it; every one was
+    // fitted with ReenactNet) opens as that chain's recipe; one whose view is not its preset's
+    // is refused.
+    let v2: serde_json::Value = serde_json::from_slice(&bundle_bytes).unwrap();
+    let v1_dir = root.join("v1");
+    copy_dir(&dir.join("models"), &v1_dir.join("models"));
+    let mut v1 = v2.clone();
+    v1["version"] = 1.into();
+    v1["recipe"] = "tiny".into();
+    v1["seed"] = 1.into();
+    v1["view"] = "32² images, shadows, framing v2".into();
+    std::fs::write(v1_dir.join(BUNDLE_FILE), v1.to_string()).unwrap();
+    let upgraded = Recipe { name: "tiny".into(), ..recipe.clone() };
+    assert_eq!(Bundle::open(&v1_dir).unwrap().recipe(), &upgraded, "v1 upgraded");
+    v1["view"] = "64² images, shadows, framing v2".into();
+    std::fs::write(v1_dir.join(BUNDLE_FILE), v1.to_string()).unwrap();
+    let err = Bundle::open(&v1_dir).unwrap_err().chain();
+    assert!(err.contains("64² images") && err.contains("tiny"), "{err}");
+
+    // `retarget --model` gives exactly what the separate checkpoints give.
+    let take = root.join("take.csv");
+    ok(&bin(&["sample", "--rig", "builtin:ada", "--frames", "12", "--seed", "3", "--out", s(&take)]));
+    let by_model = root.join("by-model.csv");
+    ok(&bin(&["retarget", "--model", s(&dir), "--animation", s(&take), "--out", s(&by_model)]));
+    let by_flags = root.join("by-flags.csv");
+    let m = |name: &str| dir.join("models").join(name).join("checkpoint.ckpt");
+    ok(&bin(&[
+        "retarget",
+        "--source",
+        "builtin:ada",
+        "--target",
+        "builtin:ben",
+        "--reenact",
+        s(&m("reenactnet")),
+        "--bpnet",
+        s(&m("bpnet-target")),
+        "--animation",
+        s(&take),
+        "--out",
+        s(&by_flags),
+    ]));
+    assert_eq!(Animation::read(&by_model, 30.0).unwrap(), Animation::read(&by_flags, 30.0).unwrap());
     let _ = std::fs::remove_dir_all(root);
 }
 
@@ -359,10 +404,11 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
 
     // Stopped in a dataset, then in a training run: each time an error saying so, no bundle.
     let dir = root.join("stopped");
-    assert!(recipe.patch.is_some(), "the default recipe, its patch included");
-    for (stop_at, expected) in
-        [("target patches for ReenactNet", "stopped after 0 of"), ("ReenactNet", "interrupted at step 0")]
-    {
+    assert!(recipe.reenact.is_none() && recipe.patch.is_none(), "the default recipe");
+    for (stop_at, expected) in [
+        ("target dataset for its BPNet", "stopped after 0 of"),
+        ("BPNet of the target rig", "interrupted at step 0"),
+    ] {
         let stop = Arc::new(AtomicBool::new(false));
         let run = RunOptions { stop: Some(stop.clone()), ..RunOptions::default() };
         let err = fit(rigs, &recipe, &dir, &run, |stage| {
@@ -378,22 +424,15 @@ fn an_interrupted_fit_resumes_to_what_an_uninterrupted_one_gives() {
     let resumed = fit(rigs, &recipe, &dir, &quiet, |_| {}).unwrap();
     assert_eq!(resumed.file, whole.file);
     for model in [&whole, &resumed].map(|b| b.models()) {
-        assert!(model.reenact.is_file() && model.source_bpnet.as_ref().unwrap().is_file());
+        assert!(model.target_bpnet.is_file() && model.source_bpnet.as_ref().unwrap().is_file());
     }
     let take = ada_rig.shape_names().map(str::to_string).collect::<Vec<_>>();
     let frames: Vec<f32> = (0..4 * take.len()).map(|i| ((i * 7) % 10) as f32 / 10.0).collect();
     let take = retarget::SourceTake::on_rig(Animation::new(take, 30.0, frames).unwrap(), &ada_rig).unwrap();
     let retarget = |bundle: &Bundle| {
         let models = bundle.models();
-        let nets = retarget::retargeter::NetworkRetargeter::load(
-            &ada_rig,
-            &ben_rig,
-            &models.reenact,
-            &models.target_bpnet,
-            models.source_bpnet.as_deref(),
-            None,
-        )
-        .unwrap();
+        assert!(models.source_alignment.is_some(), "fitted with the source's motion registered");
+        let nets = retarget::retargeter::NetworkRetargeter::from_models(&ada_rig, &ben_rig, &models).unwrap();
         nets.run(&take).unwrap().animation
     };
     assert_eq!(retarget(&resumed), retarget(&whole), "resuming gives the uninterrupted networks");
@@ -424,20 +463,35 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     use retarget::regions::PatchRecipe;
     let root = temp_dir("patch");
     let dir = root.join("ada-ben");
-    let fit_patch = |patch: Option<&str>| match patch {
-        Some(part) => fit_tiny(&dir, &["--patch", part]),
-        None => fit_tiny(&dir, &[]),
+    // The paper's chain, where the patch is ReenactNet's patch branch.
+    let recipe = Recipe { name: "tiny-reenactnet".into(), ..Recipe::reenactnet().at_test_scale() };
+    std::fs::create_dir_all(&root).unwrap();
+    let file = root.join("recipe.toml");
+    let fit_patch = |toml: &str| {
+        std::fs::write(&file, toml).unwrap();
+        bin(&[
+            "fit",
+            "--source",
+            "builtin:ada",
+            "--target",
+            "builtin:ben",
+            "--recipe",
+            s(&file),
+            "--out",
+            s(&dir),
+        ])
     };
-    let stderr = failure(&fit_patch(Some("nose")));
+    let toml = recipe.to_toml().unwrap();
+    assert!(toml.contains("part = \"mouth\""), "{toml}");
+    let stderr = failure(&fit_patch(&toml.replace("part = \"mouth\"", "part = \"nose\"")));
     assert!(stderr.contains("nose") && stderr.contains("mouth"), "an unknown part is refused: {stderr}");
-    // The mouth's patch is the default.
-    let stdout = ok(&fit_patch(None));
+    // The mouth's patch is the chain's default.
+    let stdout = ok(&fit_patch(&toml));
     for stage in 1..=12 {
         assert!(stdout.contains(&format!("[{stage}/12]")), "{stdout}");
     }
-    assert!(stdout.contains("tiny recipe, the mouth read at 32²"), "{stdout}");
+    assert!(stdout.contains("tiny-reenactnet recipe, the mouth read at 32²"), "{stdout}");
     let bundle = Bundle::open(&dir).unwrap();
-    let recipe = Recipe::tiny();
     assert_eq!(bundle.recipe().patch, Some(PatchRecipe { part: FacialPart::Mouth, side: recipe.size }));
     assert_eq!(bundle.recipe(), &recipe);
     let regions = image::open(dir.join("regions.png")).unwrap();
@@ -469,7 +523,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     // ReenactNet draws the region, and the target's BPNet reads it: retarget and eval run the
     // patch branch.
     let models = bundle.models();
-    let reenact = trainkit::Checkpoint::read(&models.reenact).unwrap();
+    let reenact = trainkit::Checkpoint::read(models.reenact.as_ref().unwrap()).unwrap();
     assert_eq!(reenact.meta.config["train"]["network"]["patch_size"], recipe.size);
     let (ada, ben) = (
         blendshape::procedural::builtin("ada").unwrap().rig,
@@ -478,7 +532,7 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     let nets = retarget::retargeter::NetworkRetargeter::load(
         &ada,
         &ben,
-        &models.reenact,
+        models.reenact.as_deref(),
         &models.target_bpnet,
         models.source_bpnet.as_deref(),
         None,
@@ -509,7 +563,12 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert!(patch_reference.region_mae.unwrap() > 0.0, "the take moves the source's mouth");
     // The cycle's patch figures recomputed step by step: the target's renders of the result,
     // back through D_s(E(·)), read by the source's BPNet, rendered in the source's box.
-    let back = nets.reenactor.translate_rgb(&nets.render_target(&result.animation).unwrap(), Source).unwrap();
+    let back = nets
+        .reenactor
+        .as_ref()
+        .unwrap()
+        .translate_rgb(&nets.render_target(&result.animation).unwrap(), Source)
+        .unwrap();
     let weights = nets.source_bpnet.as_ref().unwrap().predict_rgb(&back, None).unwrap();
     let returned: Vec<Vec<u8>> = weights.iter().map(|w| render(w)).collect();
     let naive = retarget::eval::image_agreement(&truth, &returned, source_patch.size, None).unwrap();
@@ -602,12 +661,12 @@ fn a_patch_fit_trains_the_region_and_retarget_and_eval_read_it() {
     assert!(whole > 15.0 && patch > 15.0 && whole != patch, "{rows}");
     assert!(rows[1]["patch"]["psnr"].as_f64().unwrap() > 15.0, "{rows}");
 
-    // Again, naming the patch: everything is found done. Without the patch: the ReenactNet's
+    // Again: everything is found done. Without the patch: the ReenactNet's
     // settings disagree, and the bundle is left as it was.
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
-    ok(&fit_patch(Some("mouth")));
+    ok(&fit_patch(&toml));
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
-    let stderr = failure(&fit_patch(Some("none")));
+    let stderr = failure(&fit_patch(&recipe.clone().without_patch().to_toml().unwrap()));
     assert!(stderr.contains("reenactnet"), "{stderr}");
     assert_eq!(std::fs::read(dir.join(BUNDLE_FILE)).unwrap(), bundle_bytes);
     let _ = std::fs::remove_dir_all(root);

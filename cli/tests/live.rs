@@ -104,6 +104,10 @@ impl Live {
     }
 }
 
+/// How far live (one frame per inference) and `retarget` (frames in batches) may differ: the
+/// networks' matrix products round differently at another batch size.
+const BATCH_ROUNDING: f32 = 1e-5;
+
 #[test]
 fn the_recorded_packets_live_give_the_take_retargeted_causally() {
     let dir = temp_dir("model");
@@ -183,12 +187,15 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
         assert_eq!(frames.len(), 1);
         for (name, value) in &frames[0] {
             let want = offline.frame(f)[channel(name)];
-            assert!((value - want).abs() <= 1e-6, "frame {f} {name}: live {value}, retarget {want}");
+            assert!(
+                (value - want).abs() <= BATCH_ROUNDING,
+                "frame {f} {name}: live {value}, retarget {want}"
+            );
             compared += 1;
         }
         // ben's `jawOpen` is ARKit's: it goes out in JawOpen's place.
         let jaw = packet.value("JawOpen").unwrap();
-        assert!((jaw - offline.frame(f)[channel("jawOpen")]).abs() <= 1e-6);
+        assert!((jaw - offline.frame(f)[channel("jawOpen")]).abs() <= BATCH_ROUNDING);
         // The view shows the same frame: the performer on the source rig, the character's
         // weights as sent.
         let shown: serde_json::Value = match page.read().unwrap() {
@@ -200,7 +207,10 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
         assert_eq!(character.len(), offline.channels().len() - 9);
         for (k, value) in character.iter().enumerate() {
             let (value, want) = (value.as_f64().unwrap(), offline.frame(f)[k] as f64);
-            assert!((value - want).abs() <= 1e-6, "frame {f} channel {k}: view {value}, retarget {want}");
+            assert!(
+                (value - want).abs() <= BATCH_ROUNDING as f64,
+                "frame {f} channel {k}: view {value}, retarget {want}"
+            );
         }
         let angles: Vec<f32> =
             shown["angles"].as_array().unwrap().iter().map(|a| a.as_f64().unwrap() as f32).collect();
@@ -221,7 +231,7 @@ fn the_recorded_packets_live_give_the_take_retargeted_causally() {
     assert_eq!(recorded.channels(), offline.channels());
     assert_eq!(recorded.frame_count(), 180);
     for (a, b) in recorded.values().iter().zip(offline.values()) {
-        assert!((a - b).abs() <= 1e-6, "recorded {a}, retarget {b}");
+        assert!((a - b).abs() <= BATCH_ROUNDING, "recorded {a}, retarget {b}");
     }
     // Some weight moved: the comparison is not of two neutral takes.
     assert!(recorded.values().iter().any(|v| *v > 0.05));

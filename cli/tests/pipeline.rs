@@ -453,7 +453,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let reenact = |extra: &[&str], out: &Path| {
         bin()
             .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
-            .args(["--target", target_data.to_str().unwrap(), "--quality", "tiny", "--steps", "2"])
+            .args(["--target", target_data.to_str().unwrap(), "--quality", "demo", "--steps", "2"])
             .args(["--lr", "0.002", "--batch", "3", "--align-source"])
             .args(extra)
             .args(["--out", out.to_str().unwrap()])
@@ -490,7 +490,8 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // Checkpoints record the rigs their images came from: the ada → ben ReenactNet is refused
     // for another source rig, naming both, and so is the target BPNet for another target.
     let cleo = blendshape::procedural::builtin("cleo").unwrap();
-    let err = NetworkRetargeter::load(&cleo.rig, &ben.rig, &reenact, &target_bp, None, None).err().unwrap();
+    let err =
+        NetworkRetargeter::load(&cleo.rig, &ben.rig, Some(&reenact), &target_bp, None, None).err().unwrap();
     let msg = err.chain();
     assert!(msg.contains("trained on source rig ada@") && msg.contains("not on cleo"), "{msg}");
     let err = retarget::train::load_bpnet(&target_bp, &ada.rig).err().unwrap();
@@ -502,15 +503,17 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     // trained with them, is refused naming both views.
     let view = ckpt.meta.config["target_view"].as_str().unwrap().to_string();
     assert_eq!(view, "32² images, shadows, framing v2");
-    let err =
-        NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, Some(false)).err().unwrap();
+    let err = NetworkRetargeter::load(&ada.rig, &ben.rig, Some(&reenact), &target_bp, None, Some(false))
+        .err()
+        .unwrap();
     let msg = err.chain();
     assert!(msg.contains(&view) && msg.contains("32² images, no shadows, framing v2"), "{msg}");
     let bp = trainkit::Checkpoint::read(&target_bp).unwrap();
     assert_eq!(bp.meta.config["view"].as_str(), Some(view.as_str()));
-    let err = NetworkRetargeter::load(&ada.rig, &ben.rig, &models.join("nope.ckpt"), &target_bp, None, None)
-        .err()
-        .unwrap();
+    let err =
+        NetworkRetargeter::load(&ada.rig, &ben.rig, Some(&models.join("nope.ckpt")), &target_bp, None, None)
+            .err()
+            .unwrap();
     assert!(err.chain().contains("nope.ckpt"), "{}", err.chain());
 
     // An animation with a channel no rig has: reported, the rest retargeted.
@@ -519,7 +522,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let take = Animation::new(names, 30.0, vec![0.3; 2 * (ada.rig.shape_count() + 1)]).unwrap();
     let (on_source, report) = retarget::SourceTake::by_name(&take, &ada.rig).unwrap();
     assert!(report.to_string().contains("notAShape"), "{report}");
-    let nets = NetworkRetargeter::load(&ada.rig, &ben.rig, &reenact, &target_bp, None, None).unwrap();
+    let nets = NetworkRetargeter::load(&ada.rig, &ben.rig, Some(&reenact), &target_bp, None, None).unwrap();
     assert_eq!(nets.run(&on_source).unwrap().animation.frame_count(), 2);
     // A take on another rig is refused, naming both.
     let (on_ben, _) = retarget::SourceTake::by_name(&take, &ben.rig).unwrap();
@@ -533,7 +536,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let dir = out.join("interrupted");
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
     let run = RunOptions { resume: false, progress: None, stop: Some(stop.clone()) };
-    let config = Recipe::tiny().reenact_config();
+    let config = Recipe::reenactnet().at_test_scale().reenact_config().unwrap();
     let (s, t) = (Images::whole(&source), Images::whole(&target));
     let err = retarget::train::train_reenact(s, t, config.clone(), 4, &dir, &run).unwrap_err();
     assert!(err.chain().contains("interrupted at step 0 of 4"), "{}", err.chain());
@@ -584,7 +587,8 @@ fn the_demo_with_the_mouth_patch_trains_the_patch_branch_and_reads_it() {
         assert_eq!(bpnet["train"]["network"]["patch_size"], tiny.size, "{model}");
         // The ablation learns from the renders; the reader from them and ReenactNet's
         // reconstructions of its target frames.
-        let (bp_frames, reenact_frames) = (tiny.bpnet.poses.frames, tiny.reenact.poses.frames);
+        let (bp_frames, reenact_frames) =
+            (tiny.bpnet.poses.frames, tiny.reenact.as_ref().unwrap().poses.frames);
         let images = if model == "bpnet-target" { bp_frames + reenact_frames } else { bp_frames };
         assert_eq!(bpnet["images"], images, "{model}");
     }

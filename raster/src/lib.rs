@@ -18,6 +18,8 @@
 //!   buffer and shadow mask, world positions and normals) whose [`Tape::backward`] gives
 //!   [`Gradients`] with visibility and shadows held fixed (PyTorch3D's hard rasterizer with
 //!   blur 0), bit-identical for any thread count, and refuses any mesh but the one rendered.
+//! - [`Renderer::render_motion`]: a [`MotionFrame`], where each visible surface point of a posed
+//!   mesh moved on screen from its place on the same mesh at rest (image units, depth beside).
 //! - [`Frame`]: linear RGB + coverage, written as PNG ([`write_png`]) or EXR ([`write_exr`]; [`write_image`] picks by extension).
 //!
 //! ```
@@ -45,6 +47,7 @@
 //! vertex normals are area-weighted (`vertex_normals`) and differentiated in the backward pass.
 
 mod image_io;
+mod motion;
 mod render;
 mod scene;
 mod shadow;
@@ -53,6 +56,7 @@ pub mod visibility;
 pub use image_io::{
     gif_stride, write_exr, write_image, write_png, ColorEncoding, GifWriter, Mp4Writer, MAX_GIF_FPS,
 };
+pub use motion::MotionFrame;
 pub use render::{
     naive_visibility, ray_visibility, vertex_normals, vertex_normals_backward, Frame, Gradients, Renderer,
     Tape,

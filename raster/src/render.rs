@@ -107,7 +107,7 @@ pub fn vertex_normals_backward(
 pub struct Renderer {
     bvh: TriangleBvh,
     shadow_grid: crate::shadow::ShadowGrid,
-    frags: Vec<Fragment>,
+    pub(crate) frags: Vec<Fragment>,
     lit: Vec<bool>,
 }
 
@@ -156,7 +156,7 @@ struct PixelForward {
     uv: Vec2,
 }
 
-fn check_inputs(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> Result<(), RenderError> {
+pub(crate) fn check_inputs(mesh: &Mesh, scene: &Scene, settings: &RenderSettings) -> Result<(), RenderError> {
     if settings.width == 0 || settings.height == 0 || settings.supersample == 0 {
         return Err(RenderError::EmptyImage {
             width: settings.width,
@@ -454,24 +454,8 @@ impl Renderer {
         let world = world_positions(mesh, scene);
         let (normals, normal_sums) = vertex_normals(&world, mesh.triangles);
         let plane = ImagePlane::sampled(settings, s);
-        let projected: Projected = visibility::project(
-            &world,
-            mesh.triangles,
-            &scene.camera,
-            plane,
-            (w, h),
-            settings.cull_backfaces,
-        );
         let mut frags = std::mem::take(&mut self.frags);
-        // Tiles exist for parallelism: on one thread, drawing in index order into the whole frame
-        // gives the same buffer (each pixel sees the same triangles in the same order) without
-        // binning.
-        if rayon::current_num_threads() > 1 {
-            let bins = visibility::bin(&projected, mesh.triangles);
-            visibility::rasterize_tiled(&projected, mesh.triangles, &bins, &mut frags);
-        } else {
-            visibility::rasterize_in_order(&projected, mesh.triangles, &mut frags);
-        }
+        rasterize(&world, mesh.triangles, scene, settings, &mut frags);
         let light = Vec3A::from(scene.light.position);
         // Shadow rays through the light-space grid unless asked for the BVH or the grid declines.
         let use_grid = settings.shadows
@@ -717,7 +701,36 @@ impl Tape {
     }
 }
 
-fn world_positions(mesh: &Mesh, scene: &Scene) -> Vec<Vec3A> {
+/// The visibility buffer of `world` (the scene's world positions) at the supersampled
+/// resolution of `settings`, into `frags`.
+pub(crate) fn rasterize(
+    world: &[Vec3A],
+    triangles: &[[u32; 3]],
+    scene: &Scene,
+    settings: &RenderSettings,
+    frags: &mut Vec<Fragment>,
+) {
+    let s = settings.supersample;
+    let projected: Projected = visibility::project(
+        world,
+        triangles,
+        &scene.camera,
+        ImagePlane::sampled(settings, s),
+        (settings.width * s, settings.height * s),
+        settings.cull_backfaces,
+    );
+    // Tiles exist for parallelism: on one thread, drawing in index order into the whole frame
+    // gives the same buffer (each pixel sees the same triangles in the same order) without
+    // binning.
+    if rayon::current_num_threads() > 1 {
+        let bins = visibility::bin(&projected, triangles);
+        visibility::rasterize_tiled(&projected, triangles, &bins, frags);
+    } else {
+        visibility::rasterize_in_order(&projected, triangles, frags);
+    }
+}
+
+pub(crate) fn world_positions(mesh: &Mesh, scene: &Scene) -> Vec<Vec3A> {
     let m = &scene.model;
     mesh.positions.iter().map(|p| Vec3A::from(m.position) + Vec3A::from(*p) * m.scale).collect()
 }

@@ -105,7 +105,10 @@ pub fn demo(options: &DemoOptions) -> Result<DemoReport> {
                 target: RigWithSpace { rig: &target.rig, space: &target_space },
             };
             let mut trained = recipe.train(rigs, out, &run, |_| {})?;
-            recipe.train_ablation(rigs, &mut trained, out, &run)?;
+            // The ablation compares the rendering loss, which compares shaded renders.
+            if recipe.images.is_shaded() {
+                recipe.train_ablation(rigs, &mut trained, out, &run)?;
+            }
             Some((recipe, trained))
         }
         None => None,
@@ -223,11 +226,15 @@ pub struct NetworkFigures {
 /// The report's section on training: the recipe, each network's losses, each stage's time.
 fn training_markdown(recipe: &Recipe, trained: &Trained) -> String {
     let mut md = format!(
-        "\n### Training (the {} recipe, {}², {} frames per rig for ReenactNet, {} for the BPNets{})\n\n\
+        "\n### Training (the {} recipe, {}², {}{} for the BPNets{})\n\n\
          | network | first loss | last loss |\n|---|---|---|\n",
         recipe.name,
         recipe.size,
-        recipe.reenact.poses.frames,
+        recipe
+            .reenact
+            .as_ref()
+            .map(|r| format!("{} frames per rig for ReenactNet, ", r.poses.frames))
+            .unwrap_or_else(|| "motion images, no ReenactNet, ".into()),
         recipe.bpnet.poses.frames,
         recipe
             .patch

@@ -71,9 +71,10 @@ pub fn fit(
         recipe: recipe.clone(),
         source: BundleRig::of(&rigs.source)?,
         target: BundleRig::of(&rigs.target)?,
-        reenact: relative(&models.reenact)?,
+        reenact: models.reenact.as_deref().map(relative).transpose()?,
         target_bpnet: relative(&models.target_bpnet)?,
         source_bpnet: relative(source_bpnet)?,
+        source_alignment: models.source_alignment,
     };
     atomicfile::write(&dir.join(BUNDLE_FILE), &serde_json::to_vec_pretty(&file)?)?;
     Bundle::open(dir)
@@ -121,12 +122,18 @@ pub struct BundleFile {
     pub source: BundleRig,
     /// The rig they are retargeted to.
     pub target: BundleRig,
-    /// ReenactNet's checkpoint, relative to the bundle's folder.
-    pub reenact: PathBuf,
+    /// ReenactNet's checkpoint, relative to the bundle's folder (none: the recipe has no
+    /// ReenactNet).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reenact: Option<PathBuf>,
     /// The target's BPNet, relative to the folder.
     pub target_bpnet: PathBuf,
     /// The source's BPNet (cycle consistency), relative to the folder.
     pub source_bpnet: PathBuf,
+    /// Without a ReenactNet: how the source's motion images are registered onto the target's
+    /// layout ([`TrainedModels::source_alignment`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_alignment: Option<autoenc::align::Alignment>,
 }
 
 /// Version 1 of `retargeter.json`: the recipe by preset name, the seed and patch beside it.
@@ -152,8 +159,13 @@ impl BundleFileV1 {
     /// The same bundle as version 2: its preset with the seed and patch it recorded, checked
     /// against the view it recorded.
     fn upgraded(self, path: &Path) -> Result<BundleFile> {
-        let preset =
-            Recipe::named(&self.recipe).with_context(|| format!("{} (version 1)", path.display()))?;
+        // Version 1 bundles were all fitted with ReenactNet: `recommended` then named its chain,
+        // and `tiny` that chain at test scale.
+        let preset = match self.recipe.as_str() {
+            "recommended" => Recipe::reenactnet(),
+            "tiny" => Recipe { name: "tiny".into(), ..Recipe::reenactnet().at_test_scale() },
+            name => Recipe::named(name).with_context(|| format!("{} (version 1)", path.display()))?,
+        };
         let recipe = Recipe { seed: self.seed, patch: self.patch, ..preset };
         if recipe.view().to_string() != self.view {
             fail!(
@@ -170,9 +182,10 @@ impl BundleFileV1 {
             recipe,
             source: self.source,
             target: self.target,
-            reenact: self.reenact,
+            reenact: Some(self.reenact),
             target_bpnet: self.target_bpnet,
             source_bpnet: self.source_bpnet,
+            source_alignment: None,
         })
     }
 }
@@ -238,11 +251,25 @@ impl Bundle {
                 .with_context(|| format!("{} is not a retargeter bundle", path.display()))?,
         };
         file.recipe.check().with_context(|| format!("{}", path.display()))?;
+        if let Some(alignment) = &file.source_alignment {
+            crate::retargeter::check_alignment(alignment).with_context(|| format!("{}", path.display()))?;
+        }
+        if file.reenact.is_some() != file.recipe.reenact.is_some() {
+            fail!(
+                "{}: the recipe trains {}, the bundle names {}",
+                path.display(),
+                if file.recipe.reenact.is_some() { "a ReenactNet" } else { "no ReenactNet" },
+                if file.reenact.is_some() { "one" } else { "none" }
+            );
+        }
         for (what, relative) in [
-            ("reenact", &file.reenact),
-            ("target_bpnet", &file.target_bpnet),
-            ("source_bpnet", &file.source_bpnet),
-        ] {
+            ("reenact", file.reenact.as_ref()),
+            ("target_bpnet", Some(&file.target_bpnet)),
+            ("source_bpnet", Some(&file.source_bpnet)),
+        ]
+        .into_iter()
+        .filter_map(|(what, relative)| relative.map(|r| (what, r)))
+        {
             let inside = relative.components().all(|c| matches!(c, std::path::Component::Normal(_)));
             if !inside || relative.as_os_str().is_empty() {
                 fail!(
@@ -332,24 +359,17 @@ impl Bundle {
         self.check_rig(Role::Source, rigs.source)?;
         self.check_rig(Role::Target, rigs.target)?;
         let models = self.models();
-        let source_bpnet = models.source_bpnet.as_deref();
-        NetworkRetargeter::load(
-            rigs.source,
-            rigs.target,
-            &models.reenact,
-            &models.target_bpnet,
-            source_bpnet,
-            None,
-        )?
-        .with_options(options)
+        NetworkRetargeter::from_models(rigs.source, rigs.target, &models)?.with_options(options)
     }
 
-    /// The checkpoints, for [`crate::eval`] and [`crate::retargeter::NetworkRetargeter::load`].
+    /// The checkpoints and the source alignment, for [`crate::eval`] and
+    /// [`NetworkRetargeter::from_models`].
     pub fn models(&self) -> TrainedModels {
         TrainedModels {
-            reenact: self.dir.join(&self.file.reenact),
+            reenact: self.file.reenact.as_ref().map(|r| self.dir.join(r)),
             target_bpnet: self.dir.join(&self.file.target_bpnet),
             source_bpnet: Some(self.dir.join(&self.file.source_bpnet)),
+            source_alignment: self.file.source_alignment,
             ..TrainedModels::default()
         }
     }

@@ -46,8 +46,7 @@
 //! let dir = std::env::temp_dir().join(format!("retarget-doc-{}", std::process::id()));
 //! let rigs = Pair { source: FitRig { spec: &ada, rig: &source }, target: FitRig { spec: &ben, rig: &target } };
 //! let bundle = fit(rigs, &Recipe::tiny(), &dir, &RunOptions::default(), |_| {})?;
-//! let models = bundle.models();
-//! let nets = NetworkRetargeter::load(&source, &target, &models.reenact, &models.target_bpnet, None, None)?;
+//! let nets = NetworkRetargeter::from_models(&source, &target, &bundle.models())?;
 //! let sampled = ada.expression_space(&source)?.sample_animation(8, 30.0, Default::default(), 3)?;
 //! let take = retarget::SourceTake::on_rig(sampled, &source)?;
 //! let on_target = nets.run(&take)?.animation;

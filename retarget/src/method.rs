@@ -4,7 +4,8 @@
 //! - [`NameMatching`]: channels by name (exact where the rigs share a naming scheme).
 //! - [`RbfCrossMapping`]: the classic hand-paired baseline, fitted on `k` pose pairs.
 //! - [`Neutral`]: the face that does not move — the reference every error is measured against.
-//! - [`crate::retargeter::NetworkRetargeter`]: ReenactNet + BPNet (ours).
+//! - [`crate::retargeter::NetworkRetargeter`]: the networks (ours): the target's BPNet on the
+//!   source's motion images, or ReenactNet + BPNet.
 //!
 //! [`crate::eval::evaluate`] scores any of them, and any other [`Retargeter`] passed in
 //! [`crate::eval::EvalSpec::methods`], on the same frames against the same ground truth.
@@ -66,7 +67,7 @@ impl Method {
             Method::NameMatching => "name matching".into(),
             Method::Rbf { poses } => format!("RBF cross-mapping (k = {poses})"),
             Method::Neutral => "neutral (all weights 0)".into(),
-            Method::Ours => "ReenactNet + BPNet (ours)".into(),
+            Method::Ours => "ours (the networks)".into(),
             Method::OursUnsmoothed => "ours without smoothing".into(),
             Method::OursWithoutProfile => "ours without the profile".into(),
             Method::OursUncalibrated => "ours without neutral calibration".into(),

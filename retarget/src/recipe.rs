@@ -2,21 +2,23 @@
 //! poses, widths, steps and optimizer, the losses, the region read at a patch, the seed — as one
 //! value that `fit`'s bundle stores whole and `fit --recipe FILE.toml` reads.
 //!
-//! - [`Recipe::train`]: datasets, ReenactNet, both rigs' BPNets for a [`Pair`] of rigs, under
-//!   one folder, resuming whatever an earlier run left ([`Trained`]). `fit` is this plus the
-//!   bundle file; the demo is this plus [`Recipe::train_ablation`].
-//! - Presets: [`Recipe::recommended`] (what measured best on the real rigs), [`Recipe::demo`]
-//!   (the README's demo), [`Recipe::paper`] (the paper's 128² settings), [`Recipe::tiny`] (any
-//!   of them at test scale: [`Recipe::at_test_scale`]).
+//! - [`Recipe::train`]: datasets, ReenactNet (when the recipe has one), both rigs' BPNets for a
+//!   [`Pair`] of rigs, under one folder, resuming whatever an earlier run left ([`Trained`]).
+//!   `fit` is this plus the bundle file; the demo is this plus [`Recipe::train_ablation`].
+//! - Presets: [`Recipe::recommended`] (what measured best on the real rigs: motion images, no
+//!   ReenactNet), [`Recipe::reenactnet`] (the paper's chain on shaded renders, as it measured
+//!   best), [`Recipe::demo`] (the README's demo), [`Recipe::paper`] (the paper's 128²
+//!   settings), [`Recipe::tiny`] (any of them at test scale: [`Recipe::at_test_scale`]).
 //!
-//! Folder layout (`DIR`): `data/reenact-{source,target}` (ReenactNet's pair, the
-//! [`ReenactPlan`]'s poses), `data/bpnet-{source,target}` (the BPNets', the [`BpNetPlan`]'s) and
-//! `models/{reenactnet,bpnet-target,bpnet-source}`. A recipe with a [`PatchRecipe`] adds the
-//! region's patches of the same frames (`data/reenact-{source,target}-patch`,
-//! `data/bpnet-target-patch`), ReenactNet's reconstructions of its target set
-//! (`data/reenact-target-recon`, `data/reenact-target-patch-recon`) and `regions.png`, the
-//! regions drawn on both rigs. The ablation adds `data/test-target` and
-//! `models/ablation-{l_w,l_r,both}`.
+//! Folder layout (`DIR`): `data/bpnet-{source,target}` (the BPNets' sets, the [`BpNetPlan`]'s
+//! poses) and `models/{bpnet-target,bpnet-source}`; with a [`PatchRecipe`], each rig's patches
+//! of the same frames (`data/bpnet-{source,target}-patch`) and `regions.png`, the regions drawn
+//! on both rigs. A recipe with ReenactNet adds `data/reenact-{source,target}` (its pair, the
+//! [`ReenactPlan`]'s poses) and `models/reenactnet`, and with a patch
+//! `data/reenact-{source,target}-patch`, `data/bpnet-target-patch` (no source patches: the
+//! source's BPNet reads the face only) and ReenactNet's reconstructions of its target set
+//! (`data/reenact-target-recon`, `data/reenact-target-patch-recon`). The ablation adds
+//! `data/test-target` and `models/ablation-{l_w,l_r,both}`.
 //!
 //! Invariant: every dataset of one plan samples the same poses from the recipe's seed, so frame
 //! `i` of a rig's whole-face and patch datasets is one pose under one jitter.
@@ -26,7 +28,7 @@ use crate::error::{fail, ResultExt};
 use crate::regions::{FacialPart, PatchRecipe};
 use crate::retargeter::TrainedModels;
 use crate::train::{patch_reconstructions, reconstructions, train_bpnet, train_reenact, Images, RunOptions};
-use crate::view::{RelativeJitter, View};
+use crate::view::{ImageEncoding, RelativeJitter, View};
 use crate::{Pair, Result};
 use autoenc::{ReenactNetConfig, ReenactTrainConfig};
 use blendshape::{ExpressionSpace, PoseMixture, Rig};
@@ -114,8 +116,15 @@ pub struct Recipe {
     pub size: usize,
     /// Seed of every dataset and network.
     pub seed: u64,
-    /// ReenactNet.
-    pub reenact: ReenactPlan,
+    /// What every image shows: shaded renders, or each rig's motion from its own neutral
+    /// ([`ImageEncoding::Motion`]).
+    #[serde(default)]
+    pub images: ImageEncoding,
+    /// ReenactNet, translating the source's images into the target's; none: the target's BPNet
+    /// reads the source's motion images as they are (each rig's motion measured against its
+    /// own rest pose needs no translation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reenact: Option<ReenactPlan>,
     /// Both BPNets.
     pub bpnet: BpNetPlan,
     /// A region also read at a patch's resolution (none: the whole face only). ReenactNet then
@@ -198,24 +207,38 @@ impl Recipe {
     /// BPNet steps of the recommended recipe (`train bpnet --steps`' default).
     pub const BPNET_STEPS: u64 = 3_000;
 
-    /// The settings that measured best over the evaluation suite (ICT-FaceKit → MakeHuman and
-    /// ICT → another ICT identity; level with the whole face on the built-in pair;
-    /// docs/EXPERIMENTS.md): 64², 15,000 performance-like poses per dataset, ReenactNet on
-    /// jitter-free pairs with the source aligned and the mouth's patch branch, 9,000 steps; the
-    /// target's BPNet reading the face and the mouth's 64² patch, on jittered renders and
-    /// ReenactNet's reconstructions, the source's on jittered renders, both with the vertex
-    /// weight loss, 3,000 steps.
+    /// The settings that measured best over the evaluation suite (docs/EXPERIMENTS.md): 64²
+    /// motion images and no ReenactNet — each rig's BPNet learns its own rig's motion images of
+    /// the whole face (15,000 performance-like poses under jitter, the vertex weight loss,
+    /// 3,000 steps), and the target's reads the source's.
     pub fn recommended() -> Self {
+        let reenactnet = Self::reenactnet();
+        Self {
+            name: "recommended".into(),
+            images: ImageEncoding::Motion,
+            reenact: None,
+            patch: None,
+            ..reenactnet
+        }
+    }
+
+    /// The paper's chain as it measured best on shaded renders: 64², 15,000 performance-like
+    /// poses per dataset, ReenactNet on jitter-free pairs with the source aligned and the
+    /// mouth's patch branch, 9,000 steps; the target's BPNet reading the face and the mouth's
+    /// 64² patch, on jittered renders and ReenactNet's reconstructions, the source's on
+    /// jittered renders, both with the vertex weight loss, 3,000 steps.
+    pub fn reenactnet() -> Self {
         let poses = |jitter| Poses {
             from: PoseSource::Mixture(PoseMixture::performance()),
             frames: Self::FRAMES,
             jitter,
         };
         Self {
-            name: "recommended".into(),
+            name: "reenactnet".into(),
             size: Self::SIZE,
             seed: 1,
-            reenact: ReenactPlan {
+            images: ImageEncoding::LinearRgb8,
+            reenact: Some(ReenactPlan {
                 poses: poses(0.0),
                 channels: vec![16, 32, 64, 128],
                 latent: 256,
@@ -223,7 +246,7 @@ impl Recipe {
                 batch: 16,
                 learning_rate: 1e-3,
                 align_source: true,
-            },
+            }),
             bpnet: BpNetPlan {
                 poses: poses(1.0),
                 channels: vec![16, 32, 64, 128],
@@ -244,22 +267,22 @@ impl Recipe {
     /// 5,000 performance-like poses with the squared weight loss (on the built-in pair the
     /// vertex form read the reenacted images worse), the mouth read at a 64² patch.
     pub fn demo() -> Self {
-        let recommended = Self::recommended();
+        let reenactnet = Self::reenactnet();
         Self {
             name: "demo".into(),
             seed: 7,
-            reenact: ReenactPlan {
+            reenact: reenactnet.reenact.clone().map(|plan| ReenactPlan {
                 poses: Poses { from: PoseSource::Sampled, frames: 1500, jitter: 1.0 },
                 steps: 1200,
-                ..recommended.reenact
-            },
+                ..plan
+            }),
             bpnet: BpNetPlan {
-                poses: Poses { frames: 5000, ..recommended.bpnet.poses },
+                poses: Poses { frames: 5000, ..reenactnet.bpnet.poses },
                 steps: 2000,
                 weight_loss: WeightLoss::L2,
-                ..recommended.bpnet
+                ..reenactnet.bpnet
             },
-            ..recommended
+            ..reenactnet
         }
     }
 
@@ -271,14 +294,14 @@ impl Recipe {
         Self {
             name: "paper".into(),
             size: 128,
-            reenact: ReenactPlan {
-                poses: Poses { frames: 3000, ..demo.reenact.poses },
+            reenact: demo.reenact.clone().map(|plan| ReenactPlan {
+                poses: Poses { frames: 3000, ..plan.poses },
                 channels: widths.clone(),
                 latent: 512,
                 steps: 16 * 3000 / 16,
                 learning_rate: 3e-4,
-                ..demo.reenact
-            },
+                ..plan
+            }),
             bpnet: BpNetPlan {
                 poses: Poses { frames: 3000, ..demo.bpnet.poses },
                 channels: widths,
@@ -301,19 +324,22 @@ impl Recipe {
     /// ReenactNet set; the BPNets' sets 48 frames when their plan's count differs from
     /// ReenactNet's (so a checkpoint's image count tells which set it learned from), else 64.
     pub fn at_test_scale(self) -> Self {
-        let bpnet_frames = if self.bpnet.poses.frames == self.reenact.poses.frames { 64 } else { 48 };
+        let bpnet_frames = match &self.reenact {
+            Some(plan) if plan.poses.frames != self.bpnet.poses.frames => 48,
+            _ => 64,
+        };
         let size = 32;
         Self {
             size,
-            reenact: ReenactPlan {
-                poses: Poses { frames: 64, ..self.reenact.poses },
+            reenact: self.reenact.clone().map(|plan| ReenactPlan {
+                poses: Poses { frames: 64, ..plan.poses },
                 channels: vec![8, 16, 32],
                 latent: 32,
                 steps: 6,
                 batch: 8,
                 learning_rate: 1e-3,
-                ..self.reenact
-            },
+                ..plan
+            }),
             bpnet: BpNetPlan {
                 poses: Poses { frames: bpnet_frames, ..self.bpnet.poses },
                 channels: vec![8, 16, 32],
@@ -328,14 +354,17 @@ impl Recipe {
         }
     }
 
-    /// A preset by name: `recommended`, `demo`, `paper` or `tiny`.
+    /// A preset by name: `recommended`, `reenactnet`, `demo`, `paper` or `tiny`.
     pub fn named(name: &str) -> Result<Self> {
         match name {
             "recommended" => Ok(Self::recommended()),
+            "reenactnet" => Ok(Self::reenactnet()),
             "demo" => Ok(Self::demo()),
             "paper" => Ok(Self::paper()),
             "tiny" => Ok(Self::tiny()),
-            other => fail!(Settings, "recipe {other:?}: expected recommended, demo, paper or tiny"),
+            other => {
+                fail!(Settings, "recipe {other:?}: expected recommended, reenactnet, demo, paper or tiny")
+            }
         }
     }
 
@@ -359,16 +388,10 @@ impl Recipe {
 
     /// Errors unless every count and rate can train.
     pub fn check(&self) -> Result<()> {
-        let plans = [
-            (
-                "reenact",
-                &self.reenact.poses,
-                self.reenact.steps,
-                self.reenact.batch,
-                self.reenact.learning_rate,
-            ),
-            ("bpnet", &self.bpnet.poses, self.bpnet.steps, self.bpnet.batch, self.bpnet.learning_rate),
-        ];
+        let reenact = self.reenact.iter().map(|r| ("reenact", &r.poses, r.steps, r.batch, r.learning_rate));
+        let bpnet =
+            ("bpnet", &self.bpnet.poses, self.bpnet.steps, self.bpnet.batch, self.bpnet.learning_rate);
+        let plans: Vec<_> = reenact.chain([bpnet]).collect();
         if !(8..=1024).contains(&self.size) {
             fail!(Settings, "size = {}: expected 8 to 1024 pixels", self.size);
         }
@@ -382,8 +405,15 @@ impl Recipe {
                 fail!(Settings, "{what}: the learning rate must be positive and the jitter at least 0");
             }
         }
-        if self.reenact.channels.is_empty() || self.bpnet.channels.is_empty() {
+        if self.reenact.as_ref().is_some_and(|r| r.channels.is_empty()) || self.bpnet.channels.is_empty() {
             fail!(Settings, "a network needs at least one convolution width");
+        }
+        if self.reenact.is_none() && self.images.is_shaded() {
+            fail!(
+                Settings,
+                "a recipe without ReenactNet reads the source's images with the target's BPNet, which \
+                 needs images that mean the same on both rigs: images = \"motion\""
+            );
         }
         Ok(())
     }
@@ -401,14 +431,21 @@ impl Recipe {
 
     /// The view every whole-face dataset and network of this recipe shares.
     pub fn view(&self) -> View {
-        View::new(self.size, true)
+        View { encoding: self.images, ..View::new(self.size, true) }
     }
 
     /// ReenactNet's training settings (a patch branch is added by [`train_reenact`] when it is
     /// given patches).
-    pub fn reenact_config(&self) -> ReenactTrainConfig {
-        let plan = &self.reenact;
-        ReenactTrainConfig {
+    pub fn reenact_config(&self) -> Result<ReenactTrainConfig> {
+        let Some(plan) = &self.reenact else {
+            fail!(
+                Settings,
+                "the {} recipe trains no ReenactNet (its BPNets read motion images directly); \
+                 reenactnet, demo and paper do",
+                self.name
+            )
+        };
+        Ok(ReenactTrainConfig {
             network: ReenactNetConfig {
                 image_size: self.size,
                 channels: plan.channels.clone(),
@@ -421,7 +458,7 @@ impl Recipe {
             batch: plan.batch,
             learning_rate: plan.learning_rate,
             seed: self.seed,
-        }
+        })
     }
 
     /// A BPNet's training settings for `rig` with the plan's loss terms.
@@ -450,10 +487,11 @@ impl Recipe {
 
     /// The number of stages [`Self::train`] reports.
     pub fn stage_count(&self) -> usize {
-        if self.patch.is_some() {
-            12
-        } else {
-            7
+        match (self.reenact.is_some(), self.patch.is_some()) {
+            (true, true) => 12,
+            (true, false) => 7,
+            (false, true) => 6,
+            (false, false) => 4,
         }
     }
 
@@ -486,11 +524,62 @@ impl Recipe {
             stage(Stage { index: step, count, name });
         };
         let (whole, data) = (self.view(), dir.join("data"));
-        let (reenact_poses, bp_poses, seed) = (&self.reenact.poses, &self.bpnet.poses, self.seed);
         let patch_views = self
             .patch
             .map(|patch| patch.paired_views(rigs.map(|r| r.rig), &whole, &dir.join("regions.png")))
             .transpose()?;
+        let (bp_poses, seed) = (&self.bpnet.poses, self.seed);
+        let resume = RunOptions { resume: true, ..run.clone() };
+        let models = dir.join("models");
+        let checkpoint = |name: &str| models.join(name).join("checkpoint.ckpt");
+        let bp_steps = self.bpnet.steps;
+        let Some(reenact_plan) = &self.reenact else {
+            // No translation: each rig's BPNet learns its own rig's images (and patches, each
+            // rig's own box of the part), and the target's reads the source's.
+            let mut sets = Vec::new();
+            for (role, rig) in [("source", rigs.source), ("target", rigs.target)] {
+                next(&format!("{role} dataset for its BPNet"), &mut trained);
+                sets.push(dataset(rig, bp_poses, whole, seed, &data.join(format!("bpnet-{role}")), run)?);
+            }
+            // Where each rig's face moves in its frame: the source's motion registered onto
+            // the target's layout, so the target's BPNet sees its features where it learnt them.
+            let source_alignment = autoenc::align::register(&sets[0], &sets[1])?;
+            let mut patch_sets = Vec::new();
+            if let Some(views) = patch_views {
+                for (role, rig, view) in
+                    [("source", rigs.source, views.source), ("target", rigs.target, views.target)]
+                {
+                    next(&format!("{role} patches for its BPNet"), &mut trained);
+                    let dir = data.join(format!("bpnet-{role}-patch"));
+                    patch_sets.push(dataset(rig, bp_poses, view, seed, &dir, run)?);
+                }
+            }
+            for (i, (role, rig)) in [("target", rigs.target), ("source", rigs.source)].into_iter().enumerate()
+            {
+                let which = 1 - i;
+                let images = match patch_sets.get(which) {
+                    Some(patches) => Images::with_patch(&sets[which], patches),
+                    None => Images::whole(&sets[which]),
+                };
+                let with = if patch_sets.is_empty() { "" } else { ", whole face and patch" };
+                next(&format!("BPNet of the {role} rig{with}"), &mut trained);
+                let config = self.bpnet_config(rig.rig);
+                let out = models.join(format!("bpnet-{role}"));
+                let s = train_bpnet(rig.rig, &[images], config, bp_steps, &out, &resume)?;
+                trained.record(&format!("BPNet {role} ({})", self.bpnet.loss.name()), &s);
+            }
+            let last = trained.stage_seconds.len();
+            trained.stage_seconds[last - 1].1 = clock.elapsed().as_secs_f64();
+            trained.models = TrainedModels {
+                reenact: None,
+                target_bpnet: checkpoint("bpnet-target"),
+                source_bpnet: Some(checkpoint("bpnet-source")),
+                source_alignment: Some(source_alignment),
+                ..TrainedModels::default()
+            };
+            return Ok(trained);
+        };
+        let reenact_poses = &reenact_plan.poses;
         next("source dataset for ReenactNet", &mut trained);
         let reenact_source =
             dataset(rigs.source, reenact_poses, whole, seed, &data.join("reenact-source"), run)?;
@@ -529,9 +618,6 @@ impl Recipe {
             None => None,
         };
 
-        let resume = RunOptions { resume: true, ..run.clone() };
-        let models = dir.join("models");
-        let checkpoint = |name: &str| models.join(name).join("checkpoint.ckpt");
         next("ReenactNet", &mut trained);
         let (source_images, target_images) = match &patches {
             Some((source, target, _)) => {
@@ -539,8 +625,8 @@ impl Recipe {
             }
             None => (Images::whole(&reenact_source), Images::whole(&reenact_target)),
         };
-        let reenact_config = self.reenact_config();
-        let steps = self.reenact.steps;
+        let reenact_config = self.reenact_config()?;
+        let steps = reenact_plan.steps;
         let s = train_reenact(
             source_images,
             target_images,
@@ -552,7 +638,6 @@ impl Recipe {
         trained.record("ReenactNet", &s);
         let reenact = checkpoint("reenactnet");
 
-        let bp_steps = self.bpnet.steps;
         let target_dir = models.join("bpnet-target");
         let s = match &patches {
             Some((_, target_patches, bp_target_patches)) => {
@@ -603,7 +688,7 @@ impl Recipe {
         let last = trained.stage_seconds.len();
         trained.stage_seconds[last - 1].1 = clock.elapsed().as_secs_f64();
         trained.models = TrainedModels {
-            reenact,
+            reenact: Some(reenact),
             target_bpnet: checkpoint("bpnet-target"),
             source_bpnet: Some(checkpoint("bpnet-source")),
             ..TrainedModels::default()
@@ -624,11 +709,18 @@ impl Recipe {
         dir: &Path,
         run: &RunOptions,
     ) -> Result<()> {
+        if !self.images.is_shaded() {
+            fail!(
+                Settings,
+                "the loss ablation compares L_r, a loss on shaded renders; the {} recipe's images are motion",
+                self.name
+            );
+        }
         let started = std::time::Instant::now();
         let resume = RunOptions { resume: true, ..run.clone() };
         let (whole, data) = (self.view(), dir.join("data"));
-        let test_poses =
-            Poses { frames: (self.reenact.poses.frames / 5).clamp(8, 200), ..self.reenact.poses };
+        let poses = self.reenact.as_ref().map_or(&self.bpnet.poses, |r| &r.poses);
+        let test_poses = Poses { frames: (poses.frames / 5).clamp(8, 200), ..*poses };
         let test = "test-target";
         dataset(rigs.target, &test_poses, whole, self.seed ^ 0x7e57, &data.join(test), &resume)?;
         let bp_target =
@@ -670,7 +762,7 @@ mod tests {
 
     #[test]
     fn every_preset_reads_back_from_its_toml_and_a_bad_field_is_named() {
-        for name in ["recommended", "demo", "paper", "tiny"] {
+        for name in ["recommended", "reenactnet", "demo", "paper", "tiny"] {
             let recipe = Recipe::named(name).unwrap();
             recipe.check().unwrap();
             let text = recipe.to_toml().unwrap();
@@ -694,9 +786,12 @@ mod tests {
     #[test]
     fn test_scale_keeps_whether_the_plans_share_a_frame_count() {
         let (tiny, demo) = (Recipe::tiny(), Recipe::demo().at_test_scale());
-        assert_eq!((tiny.reenact.poses.frames, tiny.bpnet.poses.frames), (64, 64));
-        assert_eq!((demo.reenact.poses.frames, demo.bpnet.poses.frames), (64, 48));
-        assert_eq!(tiny.patch.map(|p| p.side), Some(32));
+        assert_eq!((tiny.reenact.as_ref().map(|r| r.poses.frames), tiny.bpnet.poses.frames), (None, 64));
+        assert_eq!((demo.reenact.as_ref().map(|r| r.poses.frames), demo.bpnet.poses.frames), (Some(64), 48));
+        let reenactnet = Recipe::reenactnet().at_test_scale();
+        assert_eq!(reenactnet.reenact.map(|r| r.poses.frames), Some(64));
+        assert_eq!(tiny.patch, None);
+        assert_eq!(demo.patch.map(|p| p.side), Some(32));
         assert_eq!(demo.bpnet.weight_loss, WeightLoss::L2);
         assert_eq!(tiny.bpnet.weight_loss, WeightLoss::Vertex);
     }

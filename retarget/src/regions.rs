@@ -77,7 +77,8 @@ pub fn find_regions(rig: &Rig, view: &View, count: usize) -> Result<Vec<Region>>
         fail!(Settings, "regions: 1 to {MAX_REGIONS}, not {count}");
     }
     let side = ANALYSIS_SIDE;
-    let analysis = View { size: side, ..view.unjittered() };
+    // Regions are where shapes change the shaded image, whatever images `view` makes.
+    let analysis = View { size: side, encoding: crate::view::ImageEncoding::LinearRgb8, ..view.unjittered() };
     analysis.validate()?;
     let on_rig = analysis.on(rig);
     let mut renderer = raster::Renderer::new();
@@ -600,7 +601,7 @@ pub fn write_regions_picture(
     view: &View,
     path: &std::path::Path,
 ) -> Result<()> {
-    let shown = View { size: 256, ..view.unjittered() };
+    let shown = View { size: 256, encoding: crate::view::ImageEncoding::LinearRgb8, ..view.unjittered() };
     let mut renderer = raster::Renderer::new();
     let mut row = Vec::new();
     for (side, (rig, regions)) in rigs.iter().zip(regions).enumerate() {

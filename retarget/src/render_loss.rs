@@ -73,6 +73,9 @@ pub fn render_l1_and_gradient(
         );
     }
     let encoding = view.view().encoding;
+    if !encoding.is_shaded() {
+        fail!(Settings, "the rendering loss compares shaded renders; {} images are not", view.view());
+    }
     render_loss_and_gradient(rig, view, params, weights, |color| {
         let n = (color.len() * 3) as f64;
         let mut loss = 0.0f64;

@@ -172,7 +172,7 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     if let (Some(models), Some(grid), Some(n)) = (spec.models, &ev.network_images, &ev.networks) {
         trainkit::write_grid(grid, n.image_size, &keep(out.join("networks.png")))?;
         let curve_dir = out.join("curves");
-        let all = [Some(&models.reenact), Some(&models.target_bpnet), models.source_bpnet.as_ref()];
+        let all = [models.reenact.as_ref(), Some(&models.target_bpnet), models.source_bpnet.as_ref()];
         for checkpoint in all.into_iter().flatten().chain(&models.ablation) {
             let Some(dir) = checkpoint.parent() else { continue };
             let curve = dir.join("loss.png");
@@ -421,14 +421,16 @@ fn report_markdown(
     }
     if let Some(n) = &ev.networks {
         md.push_str(&format!(
-            "\n## ReenactNet + BPNet ({}²)\n\n![networks](networks.png)\n\nColumns: source render, reenacted \
-             image D_t(E(I_s)), target rendered at BPNet's weights{}.\n\n- Retargeting: {:.1} frames/s \
-             (render, reenact, predict).\n",
+            "\n## The networks: {} ({}²)\n\n![networks](networks.png)\n\nColumns: source render, the image \
+             the target's BPNet reads (D_t(E(I_s)), or without ReenactNet the source's own), target rendered \
+             at BPNet's weights{}.\n\n- Retargeting: {:.1} frames/s (render, translate, predict).\n",
+            n.chain,
             n.image_size,
             match (spec.truth.is_some(), &n.patch) {
-                (true, Some(_)) => ", target ground truth, the patch branch's reenacted patch D^p_t(E(I_s)), \
+                (true, Some(_)) =>
+                    ", target ground truth, the patch branch's reenacted patch D^p_t(E(I_s)), \
                                    the truth's patch"
-                    .to_string(),
+                        .to_string(),
                 (false, Some(_)) => ", the patch branch's reenacted patch D^p_t(E(I_s))".to_string(),
                 (true, None) => ", target ground truth".to_string(),
                 (false, None) => String::new(),

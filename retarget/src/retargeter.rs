@@ -17,6 +17,7 @@ use crate::render_loss::render_in;
 use crate::train::{check_trained_on, check_view, load_bpnet, patch_view_of};
 use crate::view::{RigView, View};
 use crate::{Result, SourceTake};
+use autoenc::align::Alignment;
 use autoenc::{Identity, Reenactor};
 use blendshape::{Animation, Profile, Rig, Smoothing};
 use bpnet::WeightPredictor;
@@ -26,8 +27,9 @@ use std::path::{Path, PathBuf};
 /// Checkpoints of a trained pipeline (`train reenact`, `train bpnet`).
 #[derive(Debug, Clone, Default)]
 pub struct TrainedModels {
-    /// ReenactNet.
-    pub reenact: PathBuf,
+    /// ReenactNet; none: the target's BPNet reads the source's images as they are (motion
+    /// images, [`crate::view::ImageEncoding::Motion`]).
+    pub reenact: Option<PathBuf>,
     /// BPNet of the target rig, the one retargeting uses.
     pub target_bpnet: PathBuf,
     /// BPNet of the source rig, for the cycle.
@@ -39,6 +41,10 @@ pub struct TrainedModels {
     /// Whether the training datasets were rendered with shadows (retargeting renders match);
     /// `None`: as the checkpoints recorded (shadows for checkpoints that predate it).
     pub shadows: Option<bool>,
+    /// Without a ReenactNet: the registration of the source's motion images onto the target's
+    /// layout ([`crate::view::align_motion`]) that the pair was fitted with; `None`: read as
+    /// rendered.
+    pub source_alignment: Option<Alignment>,
 }
 
 /// Trained networks and both rigs, ready to retarget.
@@ -47,8 +53,8 @@ pub struct NetworkRetargeter<'a> {
     pub source: &'a Rig,
     /// Target rig.
     pub target: &'a Rig,
-    /// ReenactNet.
-    pub reenactor: Reenactor,
+    /// ReenactNet; none: the source's images are read as they are.
+    pub reenactor: Option<Reenactor>,
     /// BPNet of the target rig.
     pub target_bpnet: WeightPredictor,
     /// BPNet of the source rig (for the cycle), if trained.
@@ -62,8 +68,12 @@ pub struct NetworkRetargeter<'a> {
     /// The region patch the target BPNet reads beside each image, drawn by ReenactNet's patch
     /// branch (`None`: the image only).
     target_patch_view: Option<RigView<'a>>,
-    /// The source's box of the same region, the patch branch's source view (with
-    /// `target_patch_view`): where the cycle is also scored at the patch's resolution.
+    /// Without a ReenactNet, how the source's motion images are registered onto the target's
+    /// layout (and, inverted, the target's onto the source's for the cycle).
+    source_alignment: Option<Alignment>,
+    /// The source's box of the same region (with `target_patch_view`): the patch branch's
+    /// source view, or without ReenactNet the patch the target's BPNet reads of the source;
+    /// where the cycle is also scored at the patch's resolution.
     source_patch_view: Option<RigView<'a>>,
     /// [`Self::neutral_weights`], computed once (it renders and runs both networks).
     neutral: std::sync::OnceLock<Vec<f32>>,
@@ -101,100 +111,167 @@ pub struct NetworkResult {
 impl<'a> NetworkRetargeter<'a> {
     /// Loads the checkpoints and checks they fit the rigs and were trained on images of one
     /// [`View`]; renders are made in it (without jitter). `shadows` overrides the view's shadows
-    /// for checkpoints that predate recorded views (for others it must agree with them).
+    /// for checkpoints that predate recorded views (for others it must agree with them). Without
+    /// a ReenactNet, the target's BPNet reads the source's images, in the view it recorded.
     pub fn load(
         source: &'a Rig,
         target: &'a Rig,
-        reenact: &Path,
+        reenact: Option<&Path>,
         target_bpnet: &Path,
         source_bpnet: Option<&Path>,
         shadows: Option<bool>,
     ) -> Result<Self> {
         let device = trainkit::cpu_device();
-        let reenactor =
-            Reenactor::load(reenact, &device).with_context(|| format!("loading {}", reenact.display()))?;
-        let (trained_source, trained_target) =
-            (reenactor.trained_on(Identity::Source), reenactor.trained_on(Identity::Target));
-        check_trained_on(trained_source, source, "source", reenact)?;
-        check_trained_on(trained_target, target, "target", reenact)?;
+        let reenactor = match reenact {
+            Some(path) => {
+                let reenactor =
+                    Reenactor::load(path, &device).with_context(|| format!("loading {}", path.display()))?;
+                let (trained_source, trained_target) =
+                    (reenactor.trained_on(Identity::Source), reenactor.trained_on(Identity::Target));
+                check_trained_on(trained_source, source, "source", path)?;
+                check_trained_on(trained_target, target, "target", path)?;
+                Some((reenactor, path))
+            }
+            None => None,
+        };
+        let target_bpnet_path = target_bpnet;
+        let target_bpnet = load_bpnet(target_bpnet, target)?;
+        // The view the ReenactNet recorded, or without one the target BPNet's (checkpoints from
+        // before views were recorded: the one every build rendered then, with `shadows`),
+        // checked against every network.
+        let (recorded, size, recorder) = match &reenactor {
+            Some((r, path)) => {
+                (r.trained_view(Identity::Source).or(r.trained_view(Identity::Target)), r.image_size(), *path)
+            }
+            None => (target_bpnet.trained_view(), target_bpnet.image_size(), target_bpnet_path),
+        };
+        let mut view = match recorded {
+            Some(text) => text.parse::<View>().with_context(|| format!("{}", recorder.display()))?,
+            None => View::new(size, true),
+        };
+        view.shadows = shadows.unwrap_or(view.shadows);
+        if let Some((r, path)) = &reenactor {
+            check_view(r.trained_view(Identity::Source), &view, "source", path)?;
+            check_view(r.trained_view(Identity::Target), &view, "target", path)?;
+        } else if view.encoding.is_shaded() {
+            fail!(
+                Mismatch,
+                "{} reads shaded {view}: without a ReenactNet the source's images are read as they are, \
+                 which needs motion images",
+                target_bpnet_path.display()
+            );
+        }
         let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
             let p = load_bpnet(path, rig)?;
-            if p.image_size() != reenactor.image_size() {
+            if p.image_size() != size {
                 fail!(
                     Mismatch,
-                    "{} takes {}² images, the ReenactNet {} makes {}²",
+                    "{} takes {}² images, the chain makes {size}²",
                     path.display(),
-                    p.image_size(),
-                    reenact.display(),
-                    reenactor.image_size()
+                    p.image_size()
                 );
             }
             Ok(p)
         };
-        // The view the ReenactNet recorded (checkpoints from before views were recorded: the
-        // one every build rendered then, with `shadows`), checked against every network.
-        let size = reenactor.image_size();
-        let recorded = reenactor.trained_view(Identity::Source).or(reenactor.trained_view(Identity::Target));
-        let mut view = match recorded {
-            Some(text) => text.parse::<View>().with_context(|| format!("{}", reenact.display()))?,
-            None => View::new(size, true),
+        let target_bpnet = {
+            check_view(target_bpnet.trained_view(), &view, "the target", target_bpnet_path)?;
+            load_bp(target_bpnet_path, target)?
         };
-        view.shadows = shadows.unwrap_or(view.shadows);
-        let (source_view, target_view) =
-            (reenactor.trained_view(Identity::Source), reenactor.trained_view(Identity::Target));
-        check_view(source_view, &view, "source", reenact)?;
-        check_view(target_view, &view, "target", reenact)?;
-        let target_bpnet_path = target_bpnet;
-        let target_bpnet = load_bp(target_bpnet, target)?;
-        check_view(target_bpnet.trained_view(), &view, "the target", target_bpnet_path)?;
         let source_bpnet = match source_bpnet {
             Some(path) => {
                 let p = load_bp(path, source)?;
                 check_view(p.trained_view(), &view, "the source", path)?;
-                Some(p)
+                Some((p, path))
             }
             None => None,
         };
-        // A BPNet that reads a patch reads the one ReenactNet's patch branch draws.
+        // A BPNet that reads a patch reads the one ReenactNet's patch branch draws, or without
+        // one the source's own box of the part, which the source's BPNet learnt to read.
         let target_patch_view = match patch_view_of(&target_bpnet, target_bpnet_path)? {
             None => None,
             Some(patch) => {
-                if reenactor.trained_patch_view(Identity::Target) != target_bpnet.trained_patch_view() {
-                    fail!(
-                        Mismatch,
-                        "{} reads the patch {patch}, the ReenactNet {} draws {}",
-                        target_bpnet_path.display(),
-                        reenact.display(),
-                        reenactor.trained_patch_view(Identity::Target).unwrap_or("no patch")
-                    );
+                if let Some((r, path)) = &reenactor {
+                    if r.trained_patch_view(Identity::Target) != target_bpnet.trained_patch_view() {
+                        fail!(
+                            Mismatch,
+                            "{} reads the patch {patch}, the ReenactNet {} draws {}",
+                            target_bpnet_path.display(),
+                            path.display(),
+                            r.trained_patch_view(Identity::Target).unwrap_or("no patch")
+                        );
+                    }
                 }
                 Some(patch.on(target))
             }
         };
-        let source_patch_view = match (&target_patch_view, reenactor.trained_patch_view(Identity::Source)) {
-            (None, _) => None,
-            (Some(_), Some(patch)) => {
-                Some(patch.parse::<View>().with_context(|| format!("{}", reenact.display()))?.on(source))
-            }
-            (Some(_), None) => {
-                fail!(Mismatch, "{} draws a target patch but records no source patch view", reenact.display())
-            }
+        let source_patch_view = match (&target_patch_view, &reenactor, &source_bpnet) {
+            (None, _, _) => None,
+            (Some(_), Some((r, path)), _) => match r.trained_patch_view(Identity::Source) {
+                Some(patch) => {
+                    Some(patch.parse::<View>().with_context(|| format!("{}", path.display()))?.on(source))
+                }
+                None => fail!(
+                    Mismatch,
+                    "{} draws a target patch but records no source patch view",
+                    path.display()
+                ),
+            },
+            (Some(_), None, Some((bp, path))) => match patch_view_of(bp, path)? {
+                Some(patch) => Some(patch.on(source)),
+                None => fail!(
+                    Mismatch,
+                    "{} reads a patch beside the face, the source's BPNet {} none: without a ReenactNet the \
+                     source's BPNet records the source's box of the part",
+                    target_bpnet_path.display(),
+                    path.display()
+                ),
+            },
+            (Some(_), None, None) => fail!(
+                Settings,
+                "{} reads a patch beside the face: without a ReenactNet the source's BPNet, which records \
+                 the source's box of the part, is needed too",
+                target_bpnet_path.display()
+            ),
         };
         let (source_view, target_view) = (view.on(source), view.on(target));
         Ok(Self {
             source,
             target,
-            reenactor,
+            reenactor: reenactor.map(|(r, _)| r),
             target_bpnet,
-            source_bpnet,
+            source_bpnet: source_bpnet.map(|(p, _)| p),
             options: RetargetOptions::default(),
             source_hash: crate::dataset::rig_hash(source),
             source_view,
             target_view,
             target_patch_view,
             source_patch_view,
+            source_alignment: None,
             neutral: std::sync::OnceLock::new(),
         })
+    }
+
+    /// [`Self::load`] of `models`' checkpoints, with the source alignment they record.
+    pub fn from_models(source: &'a Rig, target: &'a Rig, models: &TrainedModels) -> Result<Self> {
+        let mut nets = Self::load(
+            source,
+            target,
+            models.reenact.as_deref(),
+            &models.target_bpnet,
+            models.source_bpnet.as_deref(),
+            models.shadows,
+        )?;
+        if let Some(alignment) = models.source_alignment {
+            if nets.reenactor.is_some() {
+                fail!(
+                    Mismatch,
+                    "a source alignment of motion images is given beside a ReenactNet, which aligns its own"
+                );
+            }
+            check_alignment(&alignment)?;
+            nets.source_alignment = Some(alignment);
+        }
+        Ok(nets)
     }
 
     /// These networks post-processing with `options`; errors unless every channel the profile
@@ -214,8 +291,31 @@ impl<'a> NetworkRetargeter<'a> {
         frames.par_iter().map(|w| render_in(view, w, None)).collect()
     }
 
+    /// `D_to(E(·))` of `images`; without a ReenactNet, the images registered onto the other
+    /// rig's layout by the source alignment (as they are without one).
     fn translate(&self, images: &[Vec<u8>], to: Identity) -> Result<Vec<Vec<u8>>> {
-        Ok(self.reenactor.translate_rgb(images, to)?)
+        let alignment = match (&self.reenactor, self.source_alignment, to) {
+            (Some(r), _, _) => return Ok(r.translate_rgb(images, to)?),
+            (None, None, _) => return Ok(images.to_vec()),
+            (None, Some(a), Identity::Target) => a,
+            (None, Some(a), Identity::Source) => a.inverse(),
+        };
+        let side = self.image_size();
+        Ok(images.par_iter().map(|image| crate::view::align_motion(image, side, &alignment)).collect())
+    }
+
+    /// What the chain is, for reports: `ReenactNet + BPNet`, or the target's BPNet reading the
+    /// source's motion images.
+    pub fn chain(&self) -> &'static str {
+        match self.reenactor {
+            Some(_) => "ReenactNet + BPNet",
+            None => "the target's BPNet on the source's motion images",
+        }
+    }
+
+    /// The image side of every network of the chain.
+    pub fn image_size(&self) -> usize {
+        self.target_view.view().size
     }
 
     /// BPNet's weights for RGB byte images (and the same frames' patches, for a BPNet with a
@@ -233,12 +333,21 @@ impl<'a> NetworkRetargeter<'a> {
         Ok(out)
     }
 
-    /// The patch branch's reenacted target patches of source renders, when the target BPNet
-    /// reads patches.
-    fn reenact_patches(&self, source_images: &[Vec<u8>]) -> Result<Option<Vec<Vec<u8>>>> {
-        match self.target_patch_view {
-            Some(_) => Ok(Some(self.reenactor.translate_patch_rgb(source_images, Identity::Target)?)),
-            None => Ok(None),
+    /// The patches the target BPNet reads of source frames `frames` (rendered as
+    /// `source_images`), when it reads patches: the patch branch's reenacted target patches, or
+    /// without a ReenactNet the source's own patches.
+    fn reenact_patches(
+        &self,
+        frames: &[Vec<f32>],
+        source_images: &[Vec<u8>],
+    ) -> Result<Option<Vec<Vec<u8>>>> {
+        if self.target_patch_view.is_none() {
+            return Ok(None);
+        }
+        match (&self.reenactor, &self.source_patch_view) {
+            (Some(r), _) => Ok(Some(r.translate_patch_rgb(source_images, Identity::Target)?)),
+            (None, Some(view)) => Ok(Some(Self::render_all(frames, view)?)),
+            (None, None) => fail!(Mismatch, "the target's BPNet reads a patch the chain has no view of"),
         }
     }
 
@@ -264,7 +373,7 @@ impl<'a> NetworkRetargeter<'a> {
         let frames = frames_of(animation);
         let source_images = Self::render_all(&frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
-        let reenacted_patches = self.reenact_patches(&source_images)?;
+        let reenacted_patches = self.reenact_patches(&frames, &source_images)?;
         let weights = Self::predict(&self.target_bpnet, &reenacted, reenacted_patches.as_deref())?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
         let uncalibrated = animation.with_channels(names, weights)?;
@@ -303,7 +412,12 @@ impl<'a> NetworkRetargeter<'a> {
         };
         let target_images = self.render_target(&forward.animation)?;
         let back = self.translate(&target_images, Identity::Source)?;
-        let weights = Self::predict(source_bp, &back, None)?;
+        // Without a ReenactNet the source's BPNet reads the target's images and patches as they are.
+        let back_patches = match (&self.reenactor, source_bp.patch_size()) {
+            (None, Some(_)) => self.render_target_patches(&forward.animation)?,
+            _ => None,
+        };
+        let weights = Self::predict(source_bp, &back, back_patches.as_deref())?;
         let returned = Self::render_all(&weights, &self.source_view)?;
         let whole =
             self.agreement_where_source_moves(&forward.source_images, &returned, &self.source_view)?;
@@ -367,7 +481,7 @@ impl<'a> NetworkRetargeter<'a> {
     ) -> Result<(ImageAgreement, ImageAgreement)> {
         let neutral = Self::neutral_render(&self.target_view)?;
         let regions = differs_from(truth_renders, &neutral);
-        let size = self.reenactor.image_size();
+        let size = self.image_size();
         let ours = image_agreement(truth_renders, &forward.reenacted, size, Some(&regions))?;
         let neutrals = vec![neutral; truth_renders.len()];
         Ok((ours, image_agreement(truth_renders, &neutrals, size, Some(&regions))?))
@@ -399,15 +513,16 @@ impl<'a> NetworkRetargeter<'a> {
 
     /// `E`'s codes of the source renders and of the target's ground-truth renders of the same
     /// frames (from [`Self::render_target`]), compared: does the shared latent give one
-    /// expression one code on both rigs?
+    /// expression one code on both rigs? `None` without a ReenactNet.
     pub fn latent_against_truth(
         &self,
         forward: &NetworkResult,
         truth_renders: &[Vec<u8>],
-    ) -> Result<LatentAgreement> {
-        let source = self.reenactor.encode_rgb(&forward.source_images, Identity::Source)?;
-        let target = self.reenactor.encode_rgb(truth_renders, Identity::Target)?;
-        Ok(latent_agreement(&source, &target))
+    ) -> Result<Option<LatentAgreement>> {
+        let Some(reenactor) = &self.reenactor else { return Ok(None) };
+        let source = reenactor.encode_rgb(&forward.source_images, Identity::Source)?;
+        let target = reenactor.encode_rgb(truth_renders, Identity::Target)?;
+        Ok(Some(latent_agreement(&source, &target)))
     }
 
     /// Target BPNet's weights read off the target's ground-truth renders of `truth`
@@ -457,14 +572,14 @@ impl NetworkRetargeter<'_> {
                     result
                         .reenacted_patches
                         .as_ref()
-                        .map(|p| nearest_resampled(&p[f], side, self.reenactor.image_size())),
+                        .map(|p| nearest_resampled(&p[f], side, self.image_size())),
                 );
                 row
             })
             .collect();
         let mut labels = vec!["source", "translated", "target at its weights"];
         labels.extend(result.reenacted_patches.as_ref().map(|_| "translated patch"));
-        trainkit::write_labelled_grid(&labels, &rows, self.reenactor.image_size(), path)?;
+        trainkit::write_labelled_grid(&labels, &rows, self.image_size(), path)?;
         Ok(None)
     }
 }
@@ -574,8 +689,10 @@ impl NetworkRetargeter<'_> {
         let both = [target_neutral.clone(), reenacted[0].clone()];
         let patches = match &self.target_patch_view {
             Some(view) => {
-                let reenacted =
-                    self.reenact_patches(std::slice::from_ref(&source_neutral))?.unwrap_or_default();
+                let neutral = vec![0.0; self.source.shape_count()];
+                let reenacted = self
+                    .reenact_patches(std::slice::from_ref(&neutral), std::slice::from_ref(&source_neutral))?
+                    .unwrap_or_default();
                 Some([vec![Self::neutral_render(view)?], reenacted].concat())
             }
             None => None,
@@ -590,8 +707,7 @@ impl NetworkRetargeter<'_> {
         };
         let (bpnet_mean, bpnet_max) = stats(&weights[0]);
         let (ours_mean, ours_max) = stats(&weights[1]);
-        let reenacted_mae =
-            image_agreement(&reenacted, &[target_neutral], self.reenactor.image_size(), None)?.mae;
+        let reenacted_mae = image_agreement(&reenacted, &[target_neutral], self.image_size(), None)?.mae;
         let [bpnet_weights, ours_weights]: [Vec<f32>; 2] = weights.try_into().expect("two predictions");
         Ok(NeutralCheck {
             bpnet_mean,
@@ -603,6 +719,17 @@ impl NetworkRetargeter<'_> {
             ours_weights,
         })
     }
+}
+
+/// Errors unless `alignment` is a stretch and shift of each axis (finite, positive scales).
+pub fn check_alignment(alignment: &Alignment) -> Result<()> {
+    let fine = [alignment.rows, alignment.columns]
+        .iter()
+        .all(|a| a.scale.is_finite() && a.scale > 0.0 && a.offset.is_finite());
+    if !fine {
+        fail!("the source alignment {alignment:?} is not a stretch and shift of each axis");
+    }
+    Ok(())
 }
 
 /// An animation's frames as weight vectors.

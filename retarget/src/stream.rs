@@ -15,7 +15,7 @@ use blendshape::{Animation, ChannelMap, Profile, Rig, Smoothing, StreamSmoother,
 
 /// What turns a source frame into target weights.
 enum Chain<'a> {
-    /// ReenactNet + BPNet between two rigs.
+    /// The networks between two rigs.
     Networks(Box<NetworkRetargeter<'a>>),
     /// The target's shapes by the channels' names.
     ByName(&'a Rig),

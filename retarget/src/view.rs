@@ -59,6 +59,63 @@ pub enum ImageEncoding {
     /// Linear RGB × 255, rounded and clamped ([`raster::Frame::rgb8`]), 3 bytes per pixel.
     #[default]
     LinearRgb8,
+    /// No shading: each pixel's motion from the rig's own neutral ([`raster::MotionFrame`]:
+    /// x, y and depth in units of the image), as [`encode_motion`] bytes, 3 per pixel. Every rig
+    /// is measured against its own rest pose, so the same expression on two heads gives
+    /// similar images.
+    Motion,
+}
+
+/// The motion [`ImageEncoding::Motion`] encodes at full scale, in units of the image.
+pub const MOTION_RANGE: f32 = 0.25;
+
+/// A motion component as a byte: 128 for none, a signed square root of its share of
+/// [`MOTION_RANGE`] (clamped) otherwise, so a brow's few-hundredths move takes tens of levels
+/// beside the jaw's tenths.
+pub fn encode_motion(m: f32) -> u8 {
+    let share = (m.abs() / MOTION_RANGE).min(1.0).sqrt().copysign(m);
+    (127.5 + 127.5 * share).round().clamp(0.0, 255.0) as u8
+}
+
+/// The motion an [`encode_motion`] byte stands for (the byte's centre).
+pub fn decode_motion(byte: u8) -> f32 {
+    let share = (byte as f32 - 127.5) / 127.5;
+    share * share.abs() * MOTION_RANGE
+}
+
+/// A `side`² motion image ([`ImageEncoding::Motion`] bytes) registered onto another layout by
+/// `alignment` ([`autoenc::align::register`] of two rigs' motion images): each aligned pixel
+/// samples the original bilinearly (still outside it), and its motion is rescaled into the
+/// aligned image's units (x and depth by the columns' stretch, y by the rows').
+pub fn align_motion(image: &[u8], side: usize, alignment: &autoenc::align::Alignment) -> Vec<u8> {
+    let decoded: Vec<f32> = image.iter().map(|&b| decode_motion(b)).collect();
+    let at = |x: i64, y: i64, c: usize| -> f32 {
+        if x < 0 || y < 0 || x >= side as i64 || y >= side as i64 {
+            return 0.0;
+        }
+        decoded[(y as usize * side + x as usize) * 3 + c]
+    };
+    let (columns, rows) = (alignment.columns, alignment.rows);
+    let mut out = vec![0u8; image.len()];
+    for v in 0..side {
+        // Pixel centres: aligned `u + 0.5` samples the original at `scale (u + 0.5) + offset`.
+        let y = rows.scale * (v as f32 + 0.5) + rows.offset - 0.5;
+        let (y0, fy) = (y.floor(), y - y.floor());
+        for u in 0..side {
+            let x = columns.scale * (u as f32 + 0.5) + columns.offset - 0.5;
+            let (x0, fx) = (x.floor(), x - x.floor());
+            let (x0, y0) = (x0 as i64, y0 as i64);
+            for c in 0..3 {
+                let m = at(x0, y0, c) * (1.0 - fx) * (1.0 - fy)
+                    + at(x0 + 1, y0, c) * fx * (1.0 - fy)
+                    + at(x0, y0 + 1, c) * (1.0 - fx) * fy
+                    + at(x0 + 1, y0 + 1, c) * fx * fy;
+                let stretch = if c == 1 { rows.scale } else { columns.scale };
+                out[(v * side + u) * 3 + c] = encode_motion(m / stretch);
+            }
+        }
+    }
+    out
 }
 
 impl ImageEncoding {
@@ -67,14 +124,19 @@ impl ImageEncoding {
         3
     }
 
-    /// A rendered frame's bytes.
+    /// A rendered frame's bytes (shaded encodings only).
     pub fn encode(self, frame: &raster::Frame) -> Vec<u8> {
         frame.rgb8()
     }
 
-    /// The linear value a byte stands for.
+    /// The linear value a byte stands for (shaded encodings only).
     pub fn decode(self, byte: u8) -> f32 {
         byte as f32 / 255.0
+    }
+
+    /// Whether images are shaded renders (what the rendering loss compares).
+    pub fn is_shaded(self) -> bool {
+        self == Self::LinearRgb8
     }
 }
 
@@ -235,6 +297,7 @@ impl std::fmt::Display for View {
         }
         match self.encoding {
             ImageEncoding::LinearRgb8 => Ok(()),
+            ImageEncoding::Motion => write!(f, ", motion"),
         }
     }
 }
@@ -260,17 +323,32 @@ impl std::str::FromStr for View {
         let (Some(size), Some(shadows), Some(framing)) = (size, shadows, framing) else { return Err(bad()) };
         let mut view = Self { framing, ..Self::new(size, shadows) };
         for part in parts {
+            if part == "motion" && view.encoding == ImageEncoding::LinearRgb8 {
+                view.encoding = ImageEncoding::Motion;
+                continue;
+            }
             if let Some(bounds) = part.strip_prefix("window ") {
                 let values: Vec<f32> =
                     bounds.split(' ').map(str::parse).collect::<Result<_, _>>().map_err(|_| bad())?;
                 match values[..] {
-                    [x0, y0, x1, y1] if view.window.is_none() => view.window = Some([x0, y0, x1, y1]),
+                    [x0, y0, x1, y1]
+                        if view.window.is_none() && view.encoding == ImageEncoding::LinearRgb8 =>
+                    {
+                        view.window = Some([x0, y0, x1, y1])
+                    }
                     _ => return Err(bad()),
                 }
                 continue;
             }
             match part.strip_suffix("× supersampling").and_then(|n| n.parse().ok()) {
-                Some(n) if view.supersample == 1 && view.window.is_none() && n != 1 => view.supersample = n,
+                Some(n)
+                    if view.supersample == 1
+                        && view.window.is_none()
+                        && view.encoding == ImageEncoding::LinearRgb8
+                        && n != 1 =>
+                {
+                    view.supersample = n
+                }
                 _ => return Err(bad()),
             }
         }
@@ -329,12 +407,18 @@ impl RigView<'_> {
         params: Option<&RenderParams>,
     ) -> Result<Vec<u8>> {
         let positions = self.rig.evaluate(weights)?;
-        let frame = renderer.render(
-            &Mesh::new(&positions, self.rig.triangles()),
-            &self.scene(params),
-            &self.settings,
-        )?;
-        Ok(self.view.encoding.encode(&frame))
+        let mesh = Mesh::new(&positions, self.rig.triangles());
+        match self.view.encoding {
+            ImageEncoding::LinearRgb8 => {
+                let frame = renderer.render(&mesh, &self.scene(params), &self.settings)?;
+                Ok(self.view.encoding.encode(&frame))
+            }
+            ImageEncoding::Motion => {
+                let frame =
+                    renderer.render_motion(&mesh, self.rig.neutral(), &self.scene(params), &self.settings)?;
+                Ok(frame.motion.iter().flat_map(|m| m.to_array()).map(encode_motion).collect())
+            }
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! Datasets: format, determinism, resuming after an interruption, and mismatches.
 
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
-use retarget::view::View;
+use retarget::view::{ImageEncoding, View};
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -180,6 +180,10 @@ fn a_view_reads_back_from_its_text_and_old_texts_read_as_they_were_made() {
     let other = View { supersample: 2, ..View::new(48, false) };
     assert_eq!(other.to_string(), "48² images, no shadows, framing v2, 2× supersampling");
     assert_eq!(other.to_string().parse::<View>().unwrap(), other);
+    let motion =
+        View { encoding: ImageEncoding::Motion, ..View::new(64, true).windowed([0.1, 0.2, 0.5, 0.6], 32) };
+    assert_eq!(motion.to_string(), "32² images, shadows, framing v2, window 0.1 0.2 0.5 0.6, motion");
+    assert_eq!(motion.to_string().parse::<View>().unwrap(), motion);
     // The text carries what a reader must match, not the training jitter.
     let jittered = view.with_jitter(Default::default());
     assert_eq!(jittered.to_string(), view.to_string());
@@ -200,6 +204,8 @@ fn a_view_reads_back_from_its_text_and_old_texts_read_as_they_were_made() {
         "64² images, shadows, framing v2, window 0.1 0.2 0.5 9",
         "64² images, shadows, framing v2, window 0.1 0.2 0.5 0.6, window 0.1 0.2 0.5 0.6",
         "64² images, shadows, framing v2, window 0.1 0.2 0.5 0.6, 2× supersampling",
+        "64² images, shadows, framing v2, motion, motion",
+        "64² images, shadows, framing v2, motion, window 0.1 0.2 0.5 0.6",
     ] {
         assert!(bad.parse::<View>().is_err(), "{bad:?} parsed");
     }
@@ -313,7 +319,7 @@ fn reenactnet_refuses_a_pair_rendered_in_two_views() {
     let (a_data, b_data) = (Dataset::open(&a).unwrap(), Dataset::open(&b).unwrap());
     let config = autoenc::ReenactTrainConfig {
         align_source: false,
-        ..retarget::recipe::Recipe::tiny().reenact_config()
+        ..retarget::recipe::Recipe::reenactnet().at_test_scale().reenact_config().unwrap()
     };
     let out = temp_dir("pair-out");
     let run = retarget::train::RunOptions::default();
@@ -477,7 +483,7 @@ fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
     let (other_b, dob) = make(&ben, still.windowed([0.1, 0.4, 0.9, 1.0], 16), 4, "branch-ob");
     let config = autoenc::ReenactTrainConfig {
         align_source: false,
-        ..retarget::recipe::Recipe::tiny().reenact_config()
+        ..retarget::recipe::Recipe::reenactnet().at_test_scale().reenact_config().unwrap()
     };
     let run = retarget::train::RunOptions::default();
     let out = temp_dir("branch-out");
@@ -507,7 +513,12 @@ fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
         ckpt.write(&stripped).unwrap();
         let missing = out.join("no-bpnet.ckpt");
         let err = retarget::retargeter::NetworkRetargeter::load(
-            &ada.rig, &ben.rig, &stripped, &missing, None, None,
+            &ada.rig,
+            &ben.rig,
+            Some(&stripped),
+            &missing,
+            None,
+            None,
         )
         .err()
         .expect("refused");
@@ -518,4 +529,69 @@ fn the_patch_branch_trains_only_on_patches_of_the_whole_datasets_frames() {
     for dir in [da, db, dpa, dpb, dob, out] {
         let _ = std::fs::remove_dir_all(dir);
     }
+}
+
+#[test]
+fn a_motion_view_shows_each_rig_against_its_own_neutral() {
+    let view = View { encoding: ImageEncoding::Motion, ..View::new(48, true) };
+    for name in ["ada", "ben"] {
+        let rig = blendshape::procedural::builtin(name).unwrap().rig;
+        let on = view.on(&rig);
+        let mut renderer = raster::Renderer::new();
+        let mut weights = vec![0.0; rig.shape_count()];
+        let neutral = on.render(&mut renderer, &weights, None).unwrap();
+        assert_eq!(neutral.len(), view.image_bytes());
+        assert!(neutral.iter().all(|&b| b == 128), "{name}: the neutral moves nowhere");
+        weights[rig.shape_index("jawOpen").unwrap()] = 1.0;
+        let open = on.render(&mut renderer, &weights, None).unwrap();
+        // The chin goes down (y grows downward): the lower half's pixels move down, the upper
+        // half's stay.
+        let down = |rows: std::ops::Range<usize>| {
+            rows.flat_map(|y| (0..48).map(move |x| (y * 48 + x) * 3 + 1)).filter(|&i| open[i] > 140).count()
+        };
+        let (upper, lower) = (down(0..16), down(32..48));
+        assert!(
+            lower > 100 && upper < lower / 10,
+            "{name}: {upper} pixels move down in the upper third, {lower} in the lower"
+        );
+        // Shading plays no part: a shadowless view gives the same image.
+        let flat = View { shadows: false, ..view }.on(&rig).render(&mut renderer, &weights, None).unwrap();
+        assert_eq!(flat, open);
+    }
+}
+
+#[test]
+fn aligning_a_motion_image_moves_its_pixels_and_rescales_its_motion() {
+    use autoenc::align::{Alignment, AxisMap};
+    use retarget::view::{align_motion, decode_motion, encode_motion};
+    // Every byte decodes to the motion it encodes (to the byte's precision).
+    for byte in 0..=255u8 {
+        assert_eq!(encode_motion(decode_motion(byte)), byte);
+    }
+    let side = 16;
+    let mut image = vec![128u8; side * side * 3];
+    let at = |x: usize, y: usize, c: usize| (y * side + x) * 3 + c;
+    // One pixel moving right and down.
+    let (mx, my) = (0.01, 0.04);
+    image[at(5, 7, 0)] = encode_motion(mx);
+    image[at(5, 7, 1)] = encode_motion(my);
+    assert_eq!(align_motion(&image, side, &Alignment::default()), image, "the identity keeps the image");
+    // A shift of two pixels right and one up: the pixel lands there, its motion unchanged.
+    let shifted = Alignment {
+        columns: AxisMap { scale: 1.0, offset: -2.0 },
+        rows: AxisMap { scale: 1.0, offset: 1.0 },
+    };
+    let out = align_motion(&image, side, &shifted);
+    assert_eq!((out[at(7, 6, 0)], out[at(7, 6, 1)]), (image[at(5, 7, 0)], image[at(5, 7, 1)]));
+    assert_eq!(out.iter().filter(|&&b| b != 128).count(), 2, "nothing else moves");
+    // Stretched twice as wide (aligned column u samples original column u / 2): a motion of a
+    // share of the original's width is twice that share of the aligned image's (to the output
+    // byte's precision).
+    let wide = Alignment { columns: AxisMap { scale: 0.5, offset: 0.25 }, rows: AxisMap::IDENTITY };
+    let out = align_motion(&image, side, &wide);
+    let x = decode_motion(out[at(10, 7, 0)]);
+    assert!((x - 2.0 * decode_motion(image[at(5, 7, 0)])).abs() < 1e-3, "{x}");
+    assert!((decode_motion(out[at(10, 7, 1)]) - decode_motion(image[at(5, 7, 1)])).abs() < 1e-3);
+    // Half-way between two original pixels, half the motion.
+    assert!((decode_motion(out[at(11, 7, 1)]) - decode_motion(image[at(5, 7, 1)]) / 2.0).abs() < 1e-3);
 }

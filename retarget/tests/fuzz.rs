@@ -57,12 +57,12 @@ fn seeds() -> &'static Seeds {
         }
         let (ben_data, ada_data) =
             (Dataset::open(&dir.join("ben")).unwrap(), Dataset::open(&dir.join("ada")).unwrap());
-        let recipe = Recipe::tiny();
+        let recipe = Recipe::reenactnet().at_test_scale();
         let run = RunOptions::default();
         let bp = recipe.bpnet_config(&ben.rig);
         train_bpnet(&ben.rig, &[Images::whole(&ben_data)], bp, 1, &dir.join("bp"), &run).unwrap();
         let (ada_images, ben_images) = (Images::whole(&ada_data), Images::whole(&ben_data));
-        let config = autoenc::ReenactTrainConfig { align_source: false, ..recipe.reenact_config() };
+        let config = autoenc::ReenactTrainConfig { align_source: false, ..recipe.reenact_config().unwrap() };
         train_reenact(ada_images, ben_images, config, 1, &dir.join("re"), &run).unwrap();
         Seeds {
             manifest: std::fs::read_to_string(dir.join("ben/manifest.json")).unwrap(),

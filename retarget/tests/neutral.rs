@@ -1,4 +1,5 @@
-//! The chain at the smallest scale where it reliably works, on built-in rigs (32², 400
+//! Both chains at small scale on built-in rigs. ReenactNet + BPNet at the smallest scale where
+//! it reliably works (32², 400
 //! performance-like poses per rig, 800 steps of each network, the source aligned as `fit` does):
 //! neutral in, neutral out — the target BPNet reads the target's neutral render as weights near
 //! 0, ReenactNet maps the source's neutral render near the target's, the whole chain gives
@@ -6,7 +7,8 @@
 //! expression into the neutral face and this fails) — and on a held-out take the chain removes
 //! a good share of the neutral pose's vertex error against the exact ground truth (52–61% over
 //! four seeds; 12% with 500 ReenactNet and 600 BPNet steps, 0% with 300 and 500: the test fails
-//! when the chain stops carrying the expression).
+//! when the chain stops carrying the expression). The default motion chain at the same poses
+//! and BPNet steps (seconds: no ReenactNet) the same way.
 
 use blendshape::PoseMixture;
 use retarget::dataset::{build, Dataset, DatasetSpec, FrameSource};
@@ -28,7 +30,7 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     let (ada, ben) =
         (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
     let out = temp_dir("chain");
-    let recipe = Recipe::tiny();
+    let recipe = Recipe::reenactnet().at_test_scale();
     let spec = DatasetSpec { frames: 400, seed: 3, view: View::new(recipe.size, true) };
     let make = |built: &blendshape::procedural::BuiltinRig, name: &str| {
         let dir = out.join(name);
@@ -44,7 +46,7 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     bp.weight_loss = "l2".parse().unwrap();
     bp.batch = 16;
     train_bpnet(&ben.rig, &[Images::whole(&target_data)], bp, 800, &out.join("bp"), &run).unwrap();
-    let mut reenact = recipe.reenact_config();
+    let mut reenact = recipe.reenact_config().unwrap();
     reenact.batch = 16;
     assert!(reenact.align_source, "registered onto the target's layout, as the recipes train");
     let (source_images, target_images) = (Images::whole(&source_data), Images::whole(&target_data));
@@ -53,7 +55,7 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     let nets = NetworkRetargeter::load(
         &ada.rig,
         &ben.rig,
-        &out.join("reenact/checkpoint.ckpt"),
+        Some(&out.join("reenact/checkpoint.ckpt")),
         &out.join("bp/checkpoint.ckpt"),
         None,
         None,
@@ -106,7 +108,7 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
     let truth = GroundTruth::builtin(&ada, &ben);
     let models = TrainedModels {
-        reenact: out.join("reenact/checkpoint.ckpt"),
+        reenact: Some(out.join("reenact/checkpoint.ckpt")),
         target_bpnet: out.join("bp/checkpoint.ckpt"),
         ..TrainedModels::default()
     };
@@ -115,6 +117,59 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
         rbf_poses: Vec::new(),
         models: Some(&models),
         ..EvalSpec::new("the chain against the neutral", &ada.rig, &ben.rig, &take, &space)
+    };
+    let evaluation = retarget::eval::evaluate(&spec).unwrap();
+    let error = |method: retarget::eval::Method| {
+        evaluation.scores.iter().find(|s| s.method == method).map(|s| s.mean_vertex_error).unwrap()
+    };
+    let removed = 1.0 - error(retarget::OURS) / error(retarget::eval::NEUTRAL);
+    eprintln!("ours removes {:.1}% of the neutral's vertex error", 100.0 * removed);
+    assert!(removed > 0.3, "the chain removes {:.1}% of the neutral's error", 100.0 * removed);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+/// The default chain — no ReenactNet, the target's BPNet reading the source's motion images
+/// registered onto its layout — at the same small scale through [`retarget::fit::fit`]: neutral
+/// in, neutral out, and on a held-out take against the exact ground truth it removes a good
+/// share of the neutral pose's vertex error.
+#[test]
+fn the_motion_chain_reads_the_neutral_as_neutral_and_beats_the_neutral() {
+    use retarget::fit::{fit, FitRig};
+    use retarget::recipe::{BpNetPlan, Poses};
+    use retarget::{Pair, RigSpec};
+    let out = temp_dir("motion");
+    let tiny = Recipe::tiny();
+    let recipe = Recipe {
+        seed: 5,
+        bpnet: BpNetPlan { poses: Poses { frames: 400, ..tiny.bpnet.poses }, steps: 800, ..tiny.bpnet },
+        ..tiny
+    };
+    assert!(recipe.reenact.is_none() && recipe.patch.is_none(), "the default chain");
+    let (ada_spec, ben_spec) = (RigSpec::Builtin("ada".into()), RigSpec::Builtin("ben".into()));
+    let (ada, ben) =
+        (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
+    let rigs = Pair {
+        source: FitRig { spec: &ada_spec, rig: &ada.rig },
+        target: FitRig { spec: &ben_spec, rig: &ben.rig },
+    };
+    let bundle = fit(rigs, &recipe, &out, &RunOptions::default(), |_| {}).unwrap();
+    let nets = bundle.retargeter(Pair { source: &ada.rig, target: &ben.rig }, Default::default()).unwrap();
+    let check = nets.neutral_check().unwrap();
+    eprintln!("{check:?}");
+    // Both rigs at rest move nowhere: the two neutral motion images are the same image.
+    assert_eq!(check.reenacted_mae, 0.0, "{check:?}");
+    assert!(check.bpnet_max.0 < 0.15 && check.ours_max.0 < 0.15, "the neutral read as neutral: {check:?}");
+
+    let space = ada.expression_space();
+    let sampled = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
+    let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
+    let truth = GroundTruth::builtin(&ada, &ben);
+    let models = bundle.models();
+    let spec = EvalSpec {
+        truth: Some(&truth),
+        rbf_poses: Vec::new(),
+        models: Some(&models),
+        ..EvalSpec::new("the motion chain against the neutral", &ada.rig, &ben.rig, &take, &space)
     };
     let evaluation = retarget::eval::evaluate(&spec).unwrap();
     let error = |method: retarget::eval::Method| {

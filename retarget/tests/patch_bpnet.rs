@@ -119,14 +119,14 @@ fn the_patch_rendering_loss_gradient_matches_finite_differences() {
 
 /// The recipe's ReenactNet settings, trained as the paper does (no registration of the source).
 fn unaligned(recipe: &Recipe) -> autoenc::ReenactTrainConfig {
-    autoenc::ReenactTrainConfig { align_source: false, ..recipe.reenact_config() }
+    autoenc::ReenactTrainConfig { align_source: false, ..recipe.reenact_config().unwrap() }
 }
 
 #[test]
 fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through_the_patch_branch() {
     let (ada, ben) =
         (blendshape::procedural::builtin("ada").unwrap(), blendshape::procedural::builtin("ben").unwrap());
-    let recipe = Recipe::tiny();
+    let recipe = Recipe::reenactnet().at_test_scale();
     let still = View::new(recipe.size, true);
     let jittered = still.with_jitter(Default::default());
     let (frames, seed) = (24, 3);
@@ -199,7 +199,7 @@ fn a_bpnet_with_a_patch_tower_trains_on_its_frames_patches_and_retargets_through
         NetworkRetargeter::load(
             &ada.rig,
             &ben.rig,
-            &reenact_dir.join("checkpoint.ckpt"),
+            Some(&reenact_dir.join("checkpoint.ckpt")),
             &bpnet.join("checkpoint.ckpt"),
             None,
             None,

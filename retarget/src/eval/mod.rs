@@ -198,6 +198,8 @@ impl Jitter {
 /// The learned pipeline's figures.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct NetworkEval {
+    /// What the chain is ([`NetworkRetargeter::chain`]).
+    pub chain: String,
     /// Side of the networks' images.
     pub image_size: usize,
     /// Cycle consistency source → target → source on renders (needs the source BPNet).
@@ -481,15 +483,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
     if let Some(models) = spec.models {
         let options =
             RetargetOptions { smoothing: spec.smoothing, profile: spec.profile.cloned().unwrap_or_default() };
-        let nets = NetworkRetargeter::load(
-            source,
-            target,
-            &models.reenact,
-            &models.target_bpnet,
-            models.source_bpnet.as_deref(),
-            models.shadows,
-        )?
-        .with_options(options)?;
+        let nets = NetworkRetargeter::from_models(source, target, models)?.with_options(options)?;
         let result = nets.run(take)?;
         let (cycle, cycle_neutral) = match &nets.source_bpnet {
             Some(_) => (Some(nets.cycle(take, &result)?), Some(nets.cycle_neutral_reference(take, &result)?)),
@@ -517,7 +511,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
         if let (Some(t), Some(renders)) = (&truth, &truth_renders) {
             let (ours, neutral) = nets.reenactment_against_truth(&result, renders)?;
             reenactment = Some([Agreement::from(ours), Agreement::from(neutral)]);
-            latent = Some(nets.latent_against_truth(&result, renders)?);
+            latent = nets.latent_against_truth(&result, renders)?;
             let bound = nets.predict_from_target_renders(renders, t)?;
             let calibrated = crate::retargeter::calibrated_to_neutral(&bound, &neutral_check.bpnet_weights)?;
             methods.push((BPNET_ON_TRUTH, spec.smoothing.apply(&calibrated)?));
@@ -531,9 +525,8 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
                 row.extend(truth_renders.as_ref().map(|t| t[f].clone()));
                 // The patch branch's patch and the truth's, at the grid's cell size.
                 let side = nets.target_patch_view().map_or(0, |v| v.size);
-                let cell = |image: &Vec<u8>| {
-                    crate::retargeter::nearest_resampled(image, side, nets.reenactor.image_size())
-                };
+                let cell =
+                    |image: &Vec<u8>| crate::retargeter::nearest_resampled(image, side, nets.image_size());
                 row.extend(result.reenacted_patches.as_ref().map(|p| cell(&p[f])));
                 row.extend(truth_patches.as_ref().map(|p| cell(&p[f])));
                 row
@@ -541,7 +534,8 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             .collect();
         network_images = Some(rows);
         networks = Some(NetworkEval {
-            image_size: nets.reenactor.image_size(),
+            chain: nets.chain().into(),
+            image_size: nets.image_size(),
             cycle: cycle.map(|c| Agreement::from(c.whole)),
             cycle_neutral: cycle_neutral.map(|c| Agreement::from(c.whole)),
             retarget_fps: result.frames_per_second,
