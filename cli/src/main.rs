@@ -343,7 +343,6 @@ fn run(args: Args) -> Result<()> {
                     truth,
                     rbf_poses,
                     models: models.as_ref(),
-                    methods: Vec::new(),
                     seed,
                     smoothing: smooth,
                     profile: profile.as_ref(),
@@ -582,7 +581,9 @@ fn run(args: Args) -> Result<()> {
                             Some(frames) => {
                                 format!(", preview {} ({frames} frames, source | target)", path.display())
                             }
-                            None => format!(", preview {} (source | reenacted | target)", path.display()),
+                            None => {
+                                format!(", preview {} (source | the image read | target)", path.display())
+                            }
                         },
                         None => String::new(),
                     };

@@ -195,8 +195,6 @@ pub struct SuiteSpec<'a> {
     pub rbf_poses: Vec<usize>,
     /// The learned pipeline, if trained (its ablation is not repeated per take).
     pub models: Option<&'a TrainedModels>,
-    /// Further methods scored on every take beside the baselines ([`EvalSpec::methods`]).
-    pub methods: Vec<&'a dyn crate::method::Retargeter>,
     /// Seed of RBF's poses.
     pub seed: u64,
     /// The filter over time on the networks' output.
@@ -481,7 +479,6 @@ pub fn evaluate_suite(
             truth: Some(spec.truth),
             rbf_poses: spec.rbf_poses.clone(),
             models: models.as_ref(),
-            methods: spec.methods.clone(),
             seed: spec.seed,
             smoothing: spec.smoothing,
             profile: spec.profile,
