@@ -24,15 +24,6 @@ pub struct Args {
     pub force: bool,
 }
 
-/// What `fit` reads at a patch's resolution beside the whole face.
-#[derive(Clone, Copy, ValueEnum)]
-pub enum FitPatch {
-    /// The mouth and jaw.
-    Mouth,
-    /// Nothing: the whole face only.
-    None,
-}
-
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Policy {
     Clamp,
@@ -53,20 +44,14 @@ pub enum Command {
         seed: u64,
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
-        /// The networks' recipe: `demo` (64², small nets, ≤ 10 min on 2 cores), `paper` (128²,
-        /// the paper's epochs), `tiny` (the demo at 32², a smoke test), or any preset `fit`
-        /// takes.
+        /// The networks' recipe: `demo` (`fit`'s, a minute or two on 2 cores), `reenactnet`
+        /// (the paper's chain with its BPNet loss ablation), `paper` (the paper's 128² settings
+        /// on that chain), `tiny` (the demo at 32², a smoke test), or any preset `fit` takes.
         #[arg(long, default_value = "demo")]
         quality: String,
-        /// Skip ReenactNet and BPNet: baselines only.
+        /// Skip the networks: baselines only.
         #[arg(long)]
         no_networks: bool,
-        /// `mouth`: also read the mouth (found from the rigs) at a patch of the image side
-        /// beside the whole face, as `fit` does — what measured best (docs/EXPERIMENTS.md).
-        /// `none`: the whole face only, in about half the time. Default: the recipe's (the
-        /// mouth for `demo`).
-        #[arg(long, value_enum)]
-        patch: Option<FitPatch>,
     },
     /// Fit a retargeter for a source → target pair: the recommended recipe in one command
     /// (each rig's motion images and BPNet; ReenactNet too for the `reenactnet`, `demo` and

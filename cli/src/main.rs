@@ -15,7 +15,7 @@ mod live;
 mod setup;
 mod view;
 
-use args::{Args, Command, FitPatch, Policy, Train};
+use args::{Args, Command, Policy, Train};
 
 // Training allocates and frees large tensors every step; glibc's malloc turns that into
 // mmap/munmap, page faults and TLB shootdowns (a ReenactNet step at 64² took 292 ms with it,
@@ -78,13 +78,8 @@ fn recipe_for(quality: &str, size: usize, seed: u64) -> Result<Recipe> {
     Ok(Recipe { size, seed, ..Recipe::named(quality)? })
 }
 
-/// `recipe` with `--patch` and `--seed` applied when given.
-fn with_flags(recipe: Recipe, patch: Option<FitPatch>, seed: Option<u64>) -> Recipe {
-    let recipe = match patch {
-        Some(FitPatch::Mouth) => recipe.with_patch(retarget::regions::FacialPart::Mouth),
-        Some(FitPatch::None) => recipe.without_patch(),
-        None => recipe,
-    };
+/// `recipe` with `--seed` applied when given.
+fn with_seed(recipe: Recipe, seed: Option<u64>) -> Recipe {
     Recipe { seed: seed.unwrap_or(recipe.seed), ..recipe }
 }
 
@@ -221,7 +216,7 @@ fn run(args: Args) -> Result<()> {
                 Some(path) => Recipe::read(&path)?,
                 None => Recipe::named(&quality)?,
             };
-            let recipe = with_flags(recipe, None, seed);
+            let recipe = with_seed(recipe, seed);
             let (source_rig, target_rig) = (source.load()?, target.load()?);
             let started = std::time::Instant::now();
             let run = RunOptions { resume: true, progress: TerminalBars::sink(), stop: Some(stop_flag()) };
@@ -246,13 +241,13 @@ fn run(args: Args) -> Result<()> {
                 out.display()
             );
         }
-        Command::Demo { source, target, frames, seed, out, quality, no_networks, patch } => {
+        Command::Demo { source, target, frames, seed, out, quality, no_networks } => {
             // `tiny` is the demo's own recipe at test scale.
             let recipe = match quality.as_str() {
                 "tiny" => Recipe { name: "tiny".into(), ..Recipe::demo().at_test_scale() },
                 other => Recipe::named(other)?,
             };
-            let networks = (!no_networks).then(|| with_flags(recipe, patch, Some(seed)));
+            let networks = (!no_networks).then(|| with_seed(recipe, Some(seed)));
             let options = DemoOptions {
                 source,
                 target,

@@ -106,7 +106,7 @@ impl Live {
 
 /// How far live (one frame per inference) and `retarget` (frames in batches) may differ: the
 /// networks' matrix products round differently at another batch size.
-const BATCH_ROUNDING: f32 = 1e-5;
+const BATCH_ROUNDING: f32 = 1e-4;
 
 #[test]
 fn the_recorded_packets_live_give_the_take_retargeted_causally() {

@@ -64,8 +64,10 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     use retarget::retargeter::NetworkRetargeter;
     use retarget::train::{Images, RunOptions};
     let out = temp_dir("e2e");
-    // The whole face alone; the patch has its own test below.
-    let recipe = Recipe::demo().at_test_scale().without_patch();
+    // ReenactNet's chain with the loss ablation, the whole face alone (the paper's settings at
+    // test scale); the patch has its own test below, the default chain `fit`'s tests.
+    let recipe = Recipe::paper().at_test_scale();
+    assert!(recipe.reenact.is_some() && recipe.patch.is_none());
     let options = retarget::DemoOptions {
         frames: 24,
         out: out.clone(),
@@ -90,7 +92,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let ada = blendshape::procedural::builtin("ada").unwrap();
     assert_eq!(ours_csv.channels().len(), ben.rig.shape_count());
     let json: serde_json::Value = serde_json::from_str(&text("networks.json")).unwrap();
-    assert_eq!(json["recipe"], "demo");
+    assert_eq!(json["recipe"], "paper");
     // The built-in pair's ground truth is known, so ReenactNet alone is scored.
     let (reenacted, neutral) = figures.reenactment_region.expect("ReenactNet-alone scores");
     assert!(reenacted > 0.0 && reenacted < 1.0 && neutral > 0.0 && neutral < 1.0, "{figures:?}");
@@ -184,9 +186,12 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
         "{md}"
     );
     assert!(md.contains("always returned the neutral pose would score"), "{md}");
-    // Ground truth is known for the built-in pair: ReenactNet alone is scored against it, and
-    // BPNet on the ground-truth renders bounds the networks.
-    assert!(md.contains("ReenactNet alone") && md.contains(&retarget::eval::BPNET_ON_TRUTH.label()), "{md}");
+    // Ground truth is known for the built-in pair: the translation alone is scored against it,
+    // and BPNet on the ground-truth renders bounds the networks.
+    assert!(
+        md.contains("The translation alone") && md.contains(&retarget::eval::BPNET_ON_TRUTH.label()),
+        "{md}"
+    );
     let scores: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report_dir.join("scores.json")).unwrap()).unwrap();
     let [reenacted, neutral] =
@@ -195,7 +200,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let [paired, unpaired] =
         ["paired", "unpaired"].map(|k| scores["networks"]["latent"][k].as_f64().unwrap());
     assert!(paired.is_finite() && unpaired > 0.0 && md.contains("Shared latent"), "{paired} {unpaired}");
-    assert!(stdout.contains("ReenactNet alone against the ground-truth target renders"), "{stdout}");
+    assert!(stdout.contains("the translation alone (the images the target's BPNet reads)"), "{stdout}");
     assert!(stdout.contains("neutral-pose reference"), "{stdout}");
     assert!(
         stdout.contains("where the expression shows") && md.contains("where the source's expression shows"),
@@ -453,7 +458,7 @@ fn the_whole_chain_runs_end_to_end_on_tiny_rigs() {
     let reenact = |extra: &[&str], out: &Path| {
         bin()
             .args(["train", "reenact", "--source", source_data.to_str().unwrap()])
-            .args(["--target", target_data.to_str().unwrap(), "--quality", "demo", "--steps", "2"])
+            .args(["--target", target_data.to_str().unwrap(), "--quality", "paper", "--steps", "2"])
             .args(["--lr", "0.002", "--batch", "3", "--align-source"])
             .args(extra)
             .args(["--out", out.to_str().unwrap()])
@@ -552,8 +557,8 @@ fn the_demo_with_the_mouth_patch_trains_the_patch_branch_and_reads_it() {
     use retarget::recipe::Recipe;
     use retarget::regions::{FacialPart, PatchRecipe};
     let out = temp_dir("demo-patch");
-    let tiny = Recipe::demo().at_test_scale();
-    assert_eq!(tiny.patch.map(|p| p.part), Some(FacialPart::Mouth), "the default, as `fit`'s");
+    let tiny = Recipe::reenactnet().at_test_scale();
+    assert_eq!(tiny.patch.map(|p| p.part), Some(FacialPart::Mouth), "the chain's default");
     let options = retarget::DemoOptions {
         frames: 24,
         out: out.clone(),

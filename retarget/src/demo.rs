@@ -25,7 +25,7 @@ pub struct DemoOptions {
     pub seed: u64,
     /// Output folder.
     pub out: PathBuf,
-    /// Train and run ReenactNet + BPNet with this recipe, and the BPNet loss ablation beside
+    /// Train and run the networks with this recipe, and (for shaded renders) the BPNet loss ablation beside
     /// it ([`Recipe::demo`] by default; `None`: baselines only).
     pub networks: Option<Recipe>,
     /// Where datasets and training report progress (none: silent).
@@ -179,8 +179,8 @@ impl DemoReport {
             ));
             if let Some((reenacted, neutral)) = n.reenactment_region {
                 out.push_str(&format!(
-                    "ReenactNet alone against the ground-truth target renders, where the expression shows: MAE \
-                     {reenacted:.4}, the target's neutral render {neutral:.4}\n"
+                    "the translation alone (the images the target's BPNet reads) against the ground truth's, \
+                     where the expression shows: MAE {reenacted:.4}, the target's neutral image {neutral:.4}\n"
                 ));
             }
             for (mode, psnr, ssim) in &n.ablation {

@@ -4,7 +4,8 @@
 //!
 //! - [`Recipe::train`]: datasets, ReenactNet (when the recipe has one), both rigs' BPNets for a
 //!   [`Pair`] of rigs, under one folder, resuming whatever an earlier run left ([`Trained`]).
-//!   `fit` is this plus the bundle file; the demo is this plus [`Recipe::train_ablation`].
+//!   `fit` is this plus the bundle file; the demo is this plus, for a recipe of shaded
+//!   renders, [`Recipe::train_ablation`].
 //! - Presets: [`Recipe::recommended`] (what measured best on the real rigs: motion images, no
 //!   ReenactNet), [`Recipe::reenactnet`] (the paper's chain on shaded renders, as it measured
 //!   best), [`Recipe::demo`] (the README's demo), [`Recipe::paper`] (the paper's 128²
@@ -262,56 +263,42 @@ impl Recipe {
         .with_patch(FacialPart::Mouth)
     }
 
-    /// The README's demo on built-in rigs (≤ 10 minutes on 2 cores): 64², ReenactNet 1,200
-    /// steps on 1,500 sparse sampled poses per rig under jitter, the BPNets 2,000 steps on
-    /// 5,000 performance-like poses with the squared weight loss (on the built-in pair the
-    /// vertex form read the reenacted images worse), the mouth read at a 64² patch.
+    /// The README's demo on built-in rigs: the recommended recipe with the demo take's seed.
     pub fn demo() -> Self {
-        let reenactnet = Self::reenactnet();
-        Self {
-            name: "demo".into(),
-            seed: 7,
-            reenact: reenactnet.reenact.clone().map(|plan| ReenactPlan {
-                poses: Poses { from: PoseSource::Sampled, frames: 1500, jitter: 1.0 },
-                steps: 1200,
-                ..plan
-            }),
-            bpnet: BpNetPlan {
-                poses: Poses { frames: 5000, ..reenactnet.bpnet.poses },
-                steps: 2000,
-                weight_loss: WeightLoss::L2,
-                ..reenactnet.bpnet
-            },
-            ..reenactnet
-        }
+        Self { name: "demo".into(), seed: 7, ..Self::recommended() }
     }
 
-    /// The paper's settings as the demo runs them: 128², its ReenactNet widths, 16 epochs over
-    /// 3,000 frames, BPNet 8 epochs at batch 5, learning rate 3e-4, the whole face only.
+    /// The paper's settings as the demo ran them on ReenactNet's chain: 128², its ReenactNet
+    /// widths, 16 epochs over 3,000 sparse sampled poses per rig under jitter, BPNet 8 epochs at
+    /// batch 5 over 3,000 performance-like poses with the squared weight loss, learning rate
+    /// 3e-4, the whole face only, seed 7.
     pub fn paper() -> Self {
-        let demo = Self::demo();
+        let reenactnet = Self::reenactnet();
         let widths = vec![32, 64, 128, 256];
         Self {
             name: "paper".into(),
             size: 128,
-            reenact: demo.reenact.clone().map(|plan| ReenactPlan {
-                poses: Poses { frames: 3000, ..plan.poses },
+            seed: 7,
+            images: ImageEncoding::LinearRgb8,
+            reenact: Some(ReenactPlan {
+                poses: Poses { from: PoseSource::Sampled, frames: 3000, jitter: 1.0 },
                 channels: widths.clone(),
                 latent: 512,
                 steps: 16 * 3000 / 16,
+                batch: 16,
                 learning_rate: 3e-4,
-                ..plan
+                align_source: true,
             }),
             bpnet: BpNetPlan {
-                poses: Poses { frames: 3000, ..demo.bpnet.poses },
+                poses: Poses { frames: 3000, ..reenactnet.bpnet.poses },
                 channels: widths,
                 steps: 8 * 3000 / 5,
                 batch: 5,
                 learning_rate: 3e-4,
-                ..demo.bpnet
+                weight_loss: WeightLoss::L2,
+                ..reenactnet.bpnet
             },
             patch: None,
-            ..demo
         }
     }
 
@@ -441,7 +428,7 @@ impl Recipe {
             fail!(
                 Settings,
                 "the {} recipe trains no ReenactNet (its BPNets read motion images directly); \
-                 reenactnet, demo and paper do",
+                 reenactnet and paper do",
                 self.name
             )
         };
@@ -785,14 +772,24 @@ mod tests {
 
     #[test]
     fn test_scale_keeps_whether_the_plans_share_a_frame_count() {
-        let (tiny, demo) = (Recipe::tiny(), Recipe::demo().at_test_scale());
+        let (tiny, reenactnet) = (Recipe::tiny(), Recipe::reenactnet().at_test_scale());
         assert_eq!((tiny.reenact.as_ref().map(|r| r.poses.frames), tiny.bpnet.poses.frames), (None, 64));
-        assert_eq!((demo.reenact.as_ref().map(|r| r.poses.frames), demo.bpnet.poses.frames), (Some(64), 48));
-        let reenactnet = Recipe::reenactnet().at_test_scale();
-        assert_eq!(reenactnet.reenact.map(|r| r.poses.frames), Some(64));
+        assert_eq!(
+            (reenactnet.reenact.as_ref().map(|r| r.poses.frames), reenactnet.bpnet.poses.frames),
+            (Some(64), 64)
+        );
+        let shorter = Recipe {
+            reenact: reenactnet
+                .reenact
+                .clone()
+                .map(|r| ReenactPlan { poses: Poses { frames: 1500, ..r.poses }, ..r }),
+            ..Recipe::reenactnet()
+        };
+        assert_eq!(shorter.at_test_scale().bpnet.poses.frames, 48, "a ReenactNet set of another size");
         assert_eq!(tiny.patch, None);
-        assert_eq!(demo.patch.map(|p| p.side), Some(32));
-        assert_eq!(demo.bpnet.weight_loss, WeightLoss::L2);
+        assert_eq!(reenactnet.patch.map(|p| p.side), Some(32));
+        assert_eq!(Recipe::paper().bpnet.weight_loss, WeightLoss::L2);
         assert_eq!(tiny.bpnet.weight_loss, WeightLoss::Vertex);
+        assert_eq!(Recipe::demo(), Recipe { name: "demo".into(), seed: 7, ..Recipe::recommended() });
     }
 }

@@ -481,11 +481,13 @@ fn report_markdown(
         }
         if let Some([r, z]) = n.reenactment {
             md.push_str(&format!(
-                "- ReenactNet alone: reenacted images against the target rendered at the ground truth, \
-                 MAE {:.4}, SSIM {:.4}; where the expression shows (pixels where the truth differs from \
-                 the target's neutral render) MAE {:.4}, the neutral render's {:.4} (lower is better; \
-                 equal means the reenactment carries no expression). The row \"{BPNET_ON_TRUTH}\" above \
-                 is BPNet on those ground-truth renders: the gap between it and ours is ReenactNet's.\n",
+                "- The translation alone: the images the target's BPNet reads (ReenactNet's, or without it \
+                 the source's own motion images on the target's layout) against the target's images of the \
+                 ground truth, MAE {:.4}, SSIM {:.4}; where the expression shows (pixels where the truth \
+                 differs from the target's neutral image) MAE {:.4}, the neutral image's {:.4} (lower is \
+                 better; equal means the images carry no expression). The row \"{BPNET_ON_TRUTH}\" above \
+                 is BPNet on the target's images of the truth: the gap between it and ours is the \
+                 translation's.\n",
                 r.mae,
                 r.ssim,
                 r.region_mae.unwrap_or(f64::NAN),
@@ -626,8 +628,8 @@ pub fn text_summary(ev: &Evaluation, truth: Option<&GroundTruth>) -> String {
     }
     if let Some([r, z]) = n.reenactment {
         out.push_str(&format!(
-            "ReenactNet alone against the ground-truth target renders, where the expression shows: MAE {:.4}, \
-             the target's neutral render {:.4}\n",
+            "the translation alone (the images the target's BPNet reads) against the ground truth's, where the \
+             expression shows: MAE {:.4}, the target's neutral image {:.4}\n",
             r.region_mae.unwrap_or(f64::NAN),
             z.region_mae.unwrap_or(f64::NAN)
         ));

@@ -329,3 +329,25 @@ impl retarget::method::Retargeter for Renamed<'_> {
         self.0.retarget(take)
     }
 }
+
+#[test]
+fn the_default_demo_reads_motion_images_and_skips_the_shaded_ablation() {
+    let out = temp_dir("demo-motion");
+    let recipe = retarget::recipe::Recipe::demo().at_test_scale();
+    assert!(recipe.reenact.is_none(), "the demo runs fit's chain");
+    let options =
+        DemoOptions { frames: 24, out: out.clone(), networks: Some(recipe), ..DemoOptions::default() };
+    let report = demo(&options).unwrap();
+    let ours = report.scores.iter().find(|s| s.method == retarget::OURS).expect("the networks' row");
+    assert!(ours.mean_vertex_error.is_finite() && ours.render_ssim.is_finite(), "{ours:?}");
+    let figures = report.networks.as_ref().unwrap();
+    assert!(figures.ablation.is_empty(), "the loss ablation compares shaded renders");
+    assert!(figures.cycle_mae.is_finite(), "{figures:?}");
+    for model in ["bpnet-target", "bpnet-source"] {
+        assert!(out.join("models").join(model).join("checkpoint.ckpt").is_file(), "{model}");
+    }
+    assert!(!out.join("models/reenactnet").exists() && !out.join("models/ablation-l_r").exists());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("motion images, no ReenactNet"), "{md}");
+    let _ = std::fs::remove_dir_all(out);
+}
