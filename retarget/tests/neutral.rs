@@ -103,19 +103,30 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
 
     // And the chain carries the expression: on a held-out take, ours is nearer the exact
     // ground truth than the face that does not move.
-    let space = ada.expression_space();
-    let sampled = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
-    let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
-    let truth = GroundTruth::builtin(&ada, &ben);
     let models = TrainedModels {
         reenact: Some(out.join("reenact/checkpoint.ckpt")),
         target_bpnet: out.join("bp/checkpoint.ckpt"),
         ..TrainedModels::default()
     };
+    assert_removes_over_a_third(&ada, &ben, &models);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+/// On a held-out take, `models` are nearer the exact ground truth than the face that does not
+/// move, by over a third of the neutral's vertex error.
+fn assert_removes_over_a_third(
+    ada: &blendshape::procedural::BuiltinRig,
+    ben: &blendshape::procedural::BuiltinRig,
+    models: &TrainedModels,
+) {
+    let space = ada.expression_space();
+    let sampled = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
+    let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
+    let truth = GroundTruth::builtin(ada, ben);
     let spec = EvalSpec {
         truth: Some(&truth),
         rbf_poses: Vec::new(),
-        models: Some(&models),
+        models: Some(models),
         ..EvalSpec::new("the chain against the neutral", &ada.rig, &ben.rig, &take, &space)
     };
     let evaluation = retarget::eval::evaluate(&spec).unwrap();
@@ -125,7 +136,6 @@ fn neutral_in_neutral_out_and_the_chain_beats_the_neutral() {
     let removed = 1.0 - error(retarget::OURS) / error(retarget::eval::NEUTRAL);
     eprintln!("ours removes {:.1}% of the neutral's vertex error", 100.0 * removed);
     assert!(removed > 0.3, "the chain removes {:.1}% of the neutral's error", 100.0 * removed);
-    let _ = std::fs::remove_dir_all(out);
 }
 
 /// The default chain — no ReenactNet, the target's BPNet reading the source's motion images
@@ -159,24 +169,6 @@ fn the_motion_chain_reads_the_neutral_as_neutral_and_beats_the_neutral() {
     // Both rigs at rest move nowhere: the two neutral motion images are the same image.
     assert_eq!(check.reenacted_mae, 0.0, "{check:?}");
     assert!(check.bpnet_max.0 < 0.15 && check.ours_max.0 < 0.15, "the neutral read as neutral: {check:?}");
-
-    let space = ada.expression_space();
-    let sampled = space.sample_animation(90, 30.0, Default::default(), 11).unwrap();
-    let take = retarget::SourceTake::on_rig(sampled, &ada.rig).unwrap();
-    let truth = GroundTruth::builtin(&ada, &ben);
-    let models = bundle.models();
-    let spec = EvalSpec {
-        truth: Some(&truth),
-        rbf_poses: Vec::new(),
-        models: Some(&models),
-        ..EvalSpec::new("the motion chain against the neutral", &ada.rig, &ben.rig, &take, &space)
-    };
-    let evaluation = retarget::eval::evaluate(&spec).unwrap();
-    let error = |method: retarget::eval::Method| {
-        evaluation.scores.iter().find(|s| s.method == method).map(|s| s.mean_vertex_error).unwrap()
-    };
-    let removed = 1.0 - error(retarget::OURS) / error(retarget::eval::NEUTRAL);
-    eprintln!("ours removes {:.1}% of the neutral's vertex error", 100.0 * removed);
-    assert!(removed > 0.3, "the chain removes {:.1}% of the neutral's error", 100.0 * removed);
+    assert_removes_over_a_third(&ada, &ben, &bundle.models());
     let _ = std::fs::remove_dir_all(out);
 }
