@@ -83,7 +83,7 @@ pub enum Command {
     },
     /// Print a preset recipe as TOML (a starting point for `fit --recipe FILE`).
     Recipe {
-        /// `recommended`, `demo`, `paper` or `tiny`.
+        /// `recommended`, `reenactnet`, `demo`, `paper` or `tiny`.
         #[arg(default_value = "recommended")]
         name: String,
     },
