@@ -161,8 +161,7 @@ impl<'a> NetworkRetargeter<'a> {
                 target_bpnet_path.display()
             );
         }
-        let load_bp = |path: &Path, rig: &Rig| -> Result<WeightPredictor> {
-            let p = load_bpnet(path, rig)?;
+        let check_size = |p: WeightPredictor, path: &Path| -> Result<WeightPredictor> {
             if p.image_size() != size {
                 fail!(
                     Mismatch,
@@ -173,13 +172,11 @@ impl<'a> NetworkRetargeter<'a> {
             }
             Ok(p)
         };
-        let target_bpnet = {
-            check_view(target_bpnet.trained_view(), &view, "the target", target_bpnet_path)?;
-            load_bp(target_bpnet_path, target)?
-        };
+        check_view(target_bpnet.trained_view(), &view, "the target", target_bpnet_path)?;
+        let target_bpnet = check_size(target_bpnet, target_bpnet_path)?;
         let source_bpnet = match source_bpnet {
             Some(path) => {
-                let p = load_bp(path, source)?;
+                let p = check_size(load_bpnet(path, source)?, path)?;
                 check_view(p.trained_view(), &view, "the source", path)?;
                 Some((p, path))
             }
