@@ -541,9 +541,8 @@ impl Recipe {
                     patch_sets.push(dataset(rig, bp_poses, view, seed, &dir, run)?);
                 }
             }
-            for (i, (role, rig)) in [("target", rigs.target), ("source", rigs.source)].into_iter().enumerate()
-            {
-                let which = 1 - i;
+            // The target's reader first, then the source's (sets are in source, target order).
+            for (which, role, rig) in [(1, "target", rigs.target), (0, "source", rigs.source)] {
                 let images = match patch_sets.get(which) {
                     Some(patches) => Images::with_patch(&sets[which], patches),
                     None => Images::whole(&sets[which]),
