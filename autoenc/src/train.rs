@@ -401,6 +401,9 @@ impl Reenactor {
     pub fn load(checkpoint: &Path, device: &Device) -> Result<Self, TrainError> {
         let (ckpt, config): (Checkpoint, ReenactTrainConfig) =
             Checkpoint::read_trained(checkpoint, "reenactnet")?;
+        config.network.validate()?;
+        let parameters = config.network.parameter_count();
+        trainkit::check_record_holds("ReenactNet", parameters, ckpt.model.len(), checkpoint)?;
         let net = ReenactNet::new(&config.network, config.seed, device)?;
         let net = module_from_bytes(net, &ckpt.model, checkpoint)?;
         let rig = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);

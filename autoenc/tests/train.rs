@@ -320,6 +320,15 @@ fn bad_checkpoints_are_clear_errors() {
     assert!(matches!(err, TrainError::Mismatch { .. }), "{err}");
     assert!(err.to_string().contains("train.network.latent: checkpoint 32, this run 16"), "{err}");
 
+    // A configuration whose network its own record cannot hold (a latent of 2¹⁹: hundreds of
+    // millions of parameters, within the size limits) is refused before the network is built.
+    let huge_path = dir.path().join("huge.ckpt");
+    let mut huge = trainkit::Checkpoint::read(&ckpt).unwrap();
+    huge.meta.config["train"]["network"]["latent"] = serde_json::json!(1 << 19);
+    huge.write(&huge_path).unwrap();
+    let err = Reenactor::load(&huge_path, &trainkit::cpu_device()).unwrap_err();
+    assert!(err.to_string().contains("cannot hold them") && err.to_string().contains("huge.ckpt"), "{err}");
+
     // A truncated file.
     let bytes = std::fs::read(&ckpt).unwrap();
     std::fs::write(&ckpt, &bytes[..bytes.len() / 2]).unwrap();

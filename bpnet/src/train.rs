@@ -655,6 +655,13 @@ impl WeightPredictor {
     /// Loads `checkpoint` on `device`.
     pub fn load(checkpoint: &Path, device: &Device) -> Result<Self, TrainError> {
         let (ckpt, config): (Checkpoint, BpTrainConfig) = Checkpoint::read_trained(checkpoint, "bpnet")?;
+        config.network.validate()?;
+        trainkit::check_record_holds(
+            "BPNet",
+            config.network.parameter_count(),
+            ckpt.model.len(),
+            checkpoint,
+        )?;
         let net =
             module_from_bytes(BpNet::new(&config.network, config.seed, device)?, &ckpt.model, checkpoint)?;
         let recorded = |key: &str| ckpt.meta.config.get(key).and_then(|v| v.as_str()).map(str::to_string);

@@ -183,6 +183,13 @@ fn checkpoints_name_the_rig_they_fit() {
     other.write(&bad).unwrap();
     let err = WeightPredictor::load(&bad, &trainkit::cpu_device()).unwrap_err().to_string();
     assert!(err.contains("expected bpnet"), "{err}");
+    // A configuration that declares a network its own record cannot hold (a 32² network with a
+    // hidden layer of 10⁶, within the size limits: gigabytes) is refused before it is built.
+    let mut huge = trainkit::Checkpoint::read(&ckpt).unwrap();
+    huge.meta.config["train"]["network"]["hidden"] = serde_json::json!(1_000_000);
+    huge.write(&bad).unwrap();
+    let err = WeightPredictor::load(&bad, &trainkit::cpu_device()).unwrap_err().to_string();
+    assert!(err.contains("cannot hold them") && err.contains("other.ckpt"), "{err}");
     // Rendering modes need a provider.
     let mut config = tiny(shapes[..19].to_vec());
     config.mode = LossMode::Both;

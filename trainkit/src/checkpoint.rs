@@ -215,6 +215,28 @@ pub fn module_from_bytes<M: Module>(module: M, bytes: &[u8], path: &Path) -> Res
     module.try_load_record(record).map_err(corrupt)
 }
 
+/// Errors unless a model record of `bytes` can hold `parameters` values (two bytes each at the
+/// least), so a configuration read from a checkpoint allocates no more than its own record could
+/// fill: a small file that declares a huge network is refused before the network is built. Call
+/// it after the configuration's own size check, which bounds `parameters`.
+pub fn check_record_holds(
+    what: &str,
+    parameters: usize,
+    bytes: usize,
+    path: &Path,
+) -> Result<(), TrainError> {
+    if parameters.saturating_mul(2) > bytes {
+        return Err(TrainError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            reason: format!(
+                "its configuration declares a {what} of {parameters} parameters; its model record of {bytes} \
+                 bytes cannot hold them"
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Writes one of training's outputs (checkpoint, log, plot) atomically ([`atomicfile`]),
 /// creating its folder first: a run's output folder appears with its first file.
 pub(crate) fn write_output(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {

@@ -48,8 +48,8 @@ mod run;
 
 pub use adam::{fused_adam, AdamCoefficients, FusedAdam, FusedAdamBackend};
 pub use checkpoint::{
-    adam_from_bytes, module_from_bytes, module_to_bytes, optimizer_to_bytes, Checkpoint, CheckpointMeta,
-    MAX_CHECKPOINT_BYTES,
+    adam_from_bytes, check_record_holds, module_from_bytes, module_to_bytes, optimizer_to_bytes, Checkpoint,
+    CheckpointMeta, MAX_CHECKPOINT_BYTES,
 };
 pub use error::TrainError;
 pub use images::{
