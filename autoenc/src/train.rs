@@ -216,6 +216,8 @@ impl<'a> ReenactTrainer<'a> {
             }
         }
         trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
+        config.network.validate()?;
+        trainkit::check_step_memory("ReenactNet", config.network.training_step_bytes(config.batch))?;
         let mut config = config;
         if config.align_source {
             config.network.source_alignment = Some(crate::align::register(source, target)?);

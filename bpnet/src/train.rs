@@ -330,6 +330,8 @@ impl<'a> BpTrainer<'a> {
         }
         check_patches(&config, data, patches.as_ref())?;
         trainkit::check_batch_and_rate(config.batch, config.learning_rate)?;
+        config.network.validate()?;
+        trainkit::check_step_memory("BPNet", config.network.training_step_bytes(config.batch))?;
         for (name, lambda) in [("lambda_w", config.lambda_w), ("lambda_r", config.lambda_r)] {
             if !(lambda.is_finite() && lambda >= 0.0) {
                 return Err(TrainError::Config(format!("{name} must be finite and ≥ 0, got {lambda}")));

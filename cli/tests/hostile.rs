@@ -594,3 +594,29 @@ fn large_and_degenerate_takes_stay_within_a_small_memory() {
     assert_eq!(back.frame_count(), 2_000_000);
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// A dataset's image side sizes a training step: one too large for the process's memory is
+/// refused before the network is built, naming what it needs, instead of aborting mid-step.
+#[test]
+fn training_steps_larger_than_the_memory_limit_are_refused_up_front() {
+    let dir = temp_dir("step-memory");
+    let (data, out) = (dir.join("d1024"), dir.join("bp"));
+    succeeds(&run(&[
+        "dataset",
+        "--rig",
+        "builtin:ben",
+        "--size",
+        "1024",
+        "--frames",
+        "1",
+        "--out",
+        s(&data),
+    ]));
+    let output = run_limited(
+        1536,
+        &["train", "bpnet", "--rig", "builtin:ben", "--dataset", s(&data), "--steps", "1", "--out", s(&out)],
+    );
+    fails_with(&output, "needs about 7.7 GiB, past the 1.1 GiB this process may use");
+    assert!(!out.join("checkpoint.ckpt").exists());
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -40,6 +40,7 @@ mod images;
 mod init;
 pub mod layers;
 mod log;
+mod memory;
 mod network;
 mod order;
 pub mod plot;
@@ -58,6 +59,7 @@ pub use images::{
 };
 pub use init::{numbered_params, SeededInit};
 pub use log::LossLog;
+pub use memory::{check_step_memory, memory_budget};
 pub use network::Network;
 pub use order::BatchOrder;
 pub use progress::{Progress, ProgressSink, Reporter};
