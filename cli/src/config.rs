@@ -167,13 +167,36 @@ pub fn expand(args: Vec<String>, command: &clap::Command) -> Result<Vec<String>,
         }
         let takes_value = arg.get_action().takes_values();
         let scalar = |v: &toml::Value| -> Result<String, ConfigError> {
-            match v {
-                toml::Value::String(s) => Ok(s.clone()),
-                toml::Value::Integer(i) => Ok(i.to_string()),
-                toml::Value::Float(f) => Ok(f.to_string()),
-                toml::Value::Boolean(b) => Ok(b.to_string()),
-                other => Err(setting(format!("`{key}` = {other}: expected a string, number or boolean"))),
+            let text = match v {
+                toml::Value::String(s) => s.clone(),
+                toml::Value::Integer(i) => i.to_string(),
+                toml::Value::Float(f) => f.to_string(),
+                toml::Value::Boolean(b) => b.to_string(),
+                other => {
+                    return Err(setting(format!("`{key}` = {other}: expected a string, number or boolean")))
+                }
+            };
+            // Parsed here as the flag parses it, so a bad value names the file and key, not a
+            // flag the user never typed.
+            // Only the value's own errors: what it requires or conflicts with is the whole command
+            // line's to judge.
+            let alone = clap::Command::new("config")
+                .no_binary_name(true)
+                .args(current.get_arguments().cloned())
+                .groups(current.get_groups().cloned());
+            if let Err(e) = alone.try_get_matches_from([format!("--{flag}"), text.clone()]) {
+                use clap::error::ErrorKind;
+                if matches!(
+                    e.kind(),
+                    ErrorKind::InvalidValue | ErrorKind::ValueValidation | ErrorKind::InvalidUtf8
+                ) {
+                    let why = e.to_string();
+                    let why =
+                        why.lines().next().unwrap_or_default().trim_start_matches("error: ").to_string();
+                    return Err(setting(format!("`{key}` = {v}: {why}")));
+                }
             }
+            Ok(text)
         };
         match value {
             toml::Value::Boolean(on) if !takes_value => {
@@ -277,5 +300,34 @@ mod tests {
             expand(vec!["faceretarget".into(), "--config".into(), "/nonexistent/c.toml".into()], &program())
                 .unwrap_err();
         assert!(missing.to_string().contains("/nonexistent/c.toml"), "{missing}");
+    }
+
+    #[test]
+    fn values_the_flag_cannot_take_name_the_file_and_key() {
+        // The real command line: `--fps` takes a number.
+        let real = <crate::args::Args as clap::CommandFactory>::command();
+        let dir = std::env::temp_dir().join(format!("faceretarget-config-typed-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.toml");
+        std::fs::write(&path, "[sample]\nfps = \"fast\"\nframes = 4\n").unwrap();
+        let line = |rest: &[&str]| -> Vec<String> {
+            ["faceretarget", "--config", path.to_str().unwrap()]
+                .iter()
+                .chain(rest)
+                .map(|s| s.to_string())
+                .collect()
+        };
+        let err = expand(line(&["sample", "--rig", "builtin:ada"]), &real).unwrap_err().to_string();
+        assert!(
+            err.contains("c.toml") && err.contains("[sample]") && err.contains("`fps` = \"fast\""),
+            "{err}"
+        );
+        assert!(err.contains("invalid"), "{err}");
+        // Given on the command line, the file's value is not read.
+        assert!(expand(line(&["sample", "--rig", "builtin:ada", "--fps", "30"]), &real).is_ok());
+        // A flag that needs another is checked for its value alone: the other may come later.
+        std::fs::write(&path, "[retarget]\nreenact = \"r.ckpt\"\n").unwrap();
+        assert!(expand(line(&["retarget", "--bpnet", "b.ckpt"]), &real).is_ok());
+        let _ = std::fs::remove_dir_all(dir);
     }
 }

@@ -5,6 +5,12 @@
 //! a result (exit 0) or a typed error (exit 1, no panic) and every file that was there before it
 //! is byte for byte as it was; anything else (a panic, an abort, a kill, a hang, an input
 //! changed) is kept under `target/xtask/fuzz-commands/failures/` with its command line.
+//!
+//! Byte edits mostly stop at the parser. Half the runs on a JSON or TOML file edit values
+//! instead and write the file back valid ([`mutate_values`]): a number made huge, negative or
+//! fractional, a string made empty, long or a path elsewhere, a key removed, a value of another
+//! type, an array emptied or grown — so the checks behind the parser (sizes, provenance, the
+//! bundle's records against what they describe) are what the run reaches.
 
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
@@ -31,7 +37,7 @@ const CASES: &[Case] = &[
     Case {
         name: "retarget --model",
         args: &["retarget", "--model", "bundle", "--animation", "take.csv", "--out", "{out}/o.csv"],
-        mutated: &["bundle/retargeter.json", "bundle/models/reenactnet/checkpoint.ckpt", "take.csv"],
+        mutated: &["bundle/retargeter.json", "bundle/models/bpnet-source/checkpoint.ckpt", "take.csv"],
     },
     Case {
         name: "eval --model",
@@ -117,10 +123,12 @@ const TOKENS: &[&str] = &[
     "\r\n",
 ];
 
-/// Makes the seed folder once: a tiny bundle, a manifest rig of OBJ files, a character GLB,
-/// takes, a profile and a config.
+/// Makes the seed folder: a tiny bundle, a manifest rig of OBJ files, a character GLB, takes, a
+/// profile and a config — again whenever the binary changed, whose bundles and files may differ.
 fn seeds(binary: &Path, dir: &Path) -> Result<()> {
-    if dir.join("ready").exists() {
+    let built = std::fs::metadata(binary).with_context(|| format!("{}", binary.display()))?;
+    let stamp = format!("{} bytes, modified {:?}", built.len(), built.modified()?);
+    if std::fs::read_to_string(dir.join("ready")).is_ok_and(|ready| ready == stamp) {
         return Ok(());
     }
     let _ = std::fs::remove_dir_all(dir);
@@ -167,7 +175,7 @@ fn seeds(binary: &Path, dir: &Path) -> Result<()> {
         "neutral_calibration = false\n[channels.jawOpen]\ngain = 1.5\noffset = -0.1\n[channels.eyeBlink]\nmin = 0.2\nmax = 0.8\n",
     )?;
     std::fs::write(dir.join("config.toml"), "[sample]\nframes = 4\nfps = 30\nseed = 3\n")?;
-    std::fs::write(dir.join("ready"), "")?;
+    std::fs::write(dir.join("ready"), stamp)?;
     Ok(())
 }
 
@@ -205,6 +213,148 @@ fn mutate(bytes: &[u8], text: bool, rng: &mut ChaCha8Rng) -> Vec<u8> {
         }
     }
     out
+}
+
+/// `bytes` (a JSON or TOML file, by `name`'s extension) with one to three values edited and
+/// written back in the same format; `None` for other files or ones that do not parse.
+fn mutate_values(bytes: &[u8], name: &str, rng: &mut ChaCha8Rng) -> Option<Vec<u8>> {
+    let text = std::str::from_utf8(bytes).ok()?;
+    let toml_file = name.ends_with(".toml");
+    let mut value: serde_json::Value = if toml_file {
+        serde_json::to_value(text.parse::<toml::Table>().ok()?).ok()?
+    } else if name.ends_with(".json") {
+        serde_json::from_str(text).ok()?
+    } else {
+        return None;
+    };
+    for _ in 0..rng.random_range(1..=3) {
+        let mut paths = Vec::new();
+        value_paths(&value, &mut Vec::new(), &mut paths);
+        if paths.is_empty() {
+            break;
+        }
+        let path = paths[rng.random_range(0..paths.len())].clone();
+        edit_value(&mut value, &path, toml_file, rng);
+    }
+    if toml_file {
+        // TOML has no null: an edit that made one leaves the key out.
+        strip_nulls(&mut value);
+        toml::to_string(&value).ok().map(String::into_bytes)
+    } else {
+        serde_json::to_vec_pretty(&value).ok()
+    }
+}
+
+/// One step into a JSON value: an object's key or an array's index.
+#[derive(Clone)]
+enum Step {
+    Key(String),
+    Index(usize),
+}
+
+/// Every node under `value` (the root excluded), as the steps that reach it.
+fn value_paths(value: &serde_json::Value, at: &mut Vec<Step>, out: &mut Vec<Vec<Step>>) {
+    let children: Vec<(Step, &serde_json::Value)> = match value {
+        serde_json::Value::Object(map) => map.iter().map(|(k, v)| (Step::Key(k.clone()), v)).collect(),
+        serde_json::Value::Array(items) => {
+            items.iter().enumerate().map(|(i, v)| (Step::Index(i), v)).collect()
+        }
+        _ => return,
+    };
+    for (step, child) in children {
+        at.push(step);
+        out.push(at.clone());
+        value_paths(child, at, out);
+        at.pop();
+    }
+}
+
+/// Hostile numbers a value may become.
+fn hostile_number(rng: &mut ChaCha8Rng) -> serde_json::Value {
+    use serde_json::json;
+    let numbers = [
+        json!(0),
+        json!(-1),
+        json!(1),
+        json!(4294967296u64),
+        json!(u64::MAX),
+        json!(-1e300),
+        json!(1e300),
+        json!(0.5),
+    ];
+    numbers[rng.random_range(0..numbers.len())].clone()
+}
+
+/// Replaces, removes or reshapes the node at `path`.
+fn edit_value(root: &mut serde_json::Value, path: &[Step], toml_file: bool, rng: &mut ChaCha8Rng) {
+    use serde_json::{json, Value};
+    let Some((last, parent_path)) = path.split_last() else { return };
+    let mut parent = &mut *root;
+    for step in parent_path {
+        parent = match (step, parent) {
+            (Step::Key(k), Value::Object(map)) => map.get_mut(k).expect("a path found in this value"),
+            (Step::Index(i), Value::Array(items)) => &mut items[*i],
+            _ => return,
+        };
+    }
+    if rng.random_range(0..6) == 0 {
+        // Removed.
+        match (last, parent) {
+            (Step::Key(k), Value::Object(map)) => {
+                map.remove(k);
+            }
+            (Step::Index(i), Value::Array(items)) => {
+                items.remove(*i);
+            }
+            _ => {}
+        }
+        return;
+    }
+    let node = match (last, parent) {
+        (Step::Key(k), Value::Object(map)) => map.get_mut(k),
+        (Step::Index(i), Value::Array(items)) => items.get_mut(*i),
+        _ => None,
+    };
+    let Some(node) = node else { return };
+    let strings = ["", "../../../etc/passwd", "/dev/zero", "take.csv", "bundle", "\u{0}", "ö̈🙂", "NaN"];
+    *node = match rng.random_range(0..5) {
+        0 => hostile_number(rng),
+        1 => Value::String(strings[rng.random_range(0..strings.len())].to_string()),
+        2 => Value::String("x".repeat(rng.random_range(1..200_000))),
+        3 => match node {
+            Value::Array(items) if !items.is_empty() => {
+                // Grown by repeating its first element, or emptied.
+                if rng.random_bool(0.5) {
+                    let first = items[0].clone();
+                    let extra = rng.random_range(1..10_000);
+                    items.extend(std::iter::repeat_n(first, extra));
+                } else {
+                    items.clear();
+                }
+                return;
+            }
+            Value::Number(n) => json!(n.as_f64().map_or(0.0, |v| -v)),
+            _ => json!([]),
+        },
+        _ => [json!(true), json!({}), json!([0]), if toml_file { json!("") } else { Value::Null }]
+            [rng.random_range(0..4)]
+        .clone(),
+    };
+}
+
+/// `value` with every null object entry and array element removed.
+fn strip_nulls(value: &mut serde_json::Value) {
+    match value {
+        serde_json::Value::Object(map) => {
+            map.retain(|_, v| !v.is_null());
+            map.values_mut().for_each(strip_nulls);
+        }
+        serde_json::Value::Array(items) => {
+            items.retain(|v| !v.is_null());
+            items.iter_mut().for_each(strip_nulls);
+        }
+        _ => {}
+    }
 }
 
 fn copy_tree(from: &Path, to: &Path) -> Result<()> {
@@ -262,7 +412,9 @@ pub fn round(root: &Path, seed: u64, runs: usize) -> Result<Round> {
         let file = case.mutated[rng.random_range(0..case.mutated.len())];
         let path = scratch.join(file);
         let text = !file.ends_with(".ckpt") && !file.ends_with(".glb");
-        std::fs::write(&path, mutate(&std::fs::read(&path)?, text, &mut rng))?;
+        let bytes = std::fs::read(&path)?;
+        let structured = if rng.random_bool(0.5) { mutate_values(&bytes, file, &mut rng) } else { None };
+        std::fs::write(&path, structured.unwrap_or_else(|| mutate(&bytes, text, &mut rng)))?;
         let mut before = BTreeMap::new();
         snapshot(&scratch, &mut before)?;
         let out = scratch.join("out");
@@ -299,6 +451,7 @@ pub fn round(root: &Path, seed: u64, runs: usize) -> Result<Round> {
             (Some(why), _) => {
                 let kept = work.join(format!("failures/seed{seed}-run{run}"));
                 let _ = std::fs::remove_dir_all(&kept);
+                std::fs::create_dir_all(work.join("failures"))?;
                 std::fs::rename(&scratch, &kept)?;
                 std::fs::write(
                     kept.join("command.txt"),
