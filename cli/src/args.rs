@@ -411,12 +411,13 @@ pub struct ViewArgs {
 
 #[derive(clap::Args)]
 pub struct TrainRun {
-    /// Widths, batch and learning rate of this recipe (`reenactnet`: the paper's chain as it
-    /// measured best, whose BPNets are `fit`'s; `demo`; `paper`: the paper's; `tiny`: a smoke
-    /// test of `fit`'s, which trains no ReenactNet); the image size is the data's.
+    /// Widths, batch, learning rate and steps of this recipe (`reenactnet`: the paper's chain as
+    /// it measured best, on shaded renders; `demo`; `paper`: the paper's; `tiny`: a smoke test of
+    /// `fit`'s, which trains no ReenactNet); the image size is the data's.
     #[arg(long, default_value = "reenactnet")]
     pub quality: String,
-    /// Optimizer steps (default: `fit`'s, 9,000 for ReenactNet and 3,000 for BPNet).
+    /// Optimizer steps (default: the `--quality` recipe's; `reenactnet`: 9,000 for ReenactNet
+    /// and 3,000 for BPNet).
     #[arg(long)]
     pub steps: Option<u64>,
     /// Passes over the (larger) dataset instead of `--steps`.

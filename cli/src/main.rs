@@ -98,7 +98,7 @@ fn train(command: Train) -> Result<()> {
                 (None, Some(epochs)) => config
                     .steps_for_epochs(epochs, s.manifest.frames, t.manifest.frames)
                     .with_context(|| format!("--epochs {epochs}: more steps than can be counted"))?,
-                (None, None) => Recipe::REENACT_STEPS,
+                (None, None) => recipe.reenact.as_ref().map_or(Recipe::REENACT_STEPS, |plan| plan.steps),
             };
             let summary = retarget::train::train_reenact(
                 Images::whole(&s),
@@ -136,7 +136,7 @@ fn train(command: Train) -> Result<()> {
                 (None, Some(epochs)) => config
                     .steps_for_epochs(epochs, data.manifest.frames)
                     .with_context(|| format!("--epochs {epochs}: more steps than can be counted"))?,
-                (None, None) => Recipe::BPNET_STEPS,
+                (None, None) => recipe.bpnet.steps,
             };
             // Open the test set before training, so a wrong path fails fast.
             let test = test_data.as_deref().map(retarget::dataset::Dataset::open).transpose()?;

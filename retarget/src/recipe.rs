@@ -205,13 +205,13 @@ impl Recipe {
     pub const SIZE: usize = 64;
     /// ReenactNet steps of the recommended recipe (`train reenact --steps`' default).
     pub const REENACT_STEPS: u64 = 9_000;
-    /// BPNet steps of the recommended recipe (`train bpnet --steps`' default).
-    pub const BPNET_STEPS: u64 = 3_000;
+    /// BPNet steps of the recommended recipe.
+    pub const BPNET_STEPS: u64 = 9_000;
 
     /// The settings that measured best over the evaluation suite (docs/EXPERIMENTS.md): 64²
     /// motion images and no ReenactNet — each rig's BPNet learns its own rig's motion images of
     /// the whole face (15,000 performance-like poses under jitter, the vertex weight loss,
-    /// 3,000 steps), and the target's reads the source's.
+    /// 9,000 steps), and the target's reads the source's.
     pub fn recommended() -> Self {
         let reenactnet = Self::reenactnet();
         Self {
@@ -219,6 +219,7 @@ impl Recipe {
             images: ImageEncoding::Motion,
             reenact: None,
             patch: None,
+            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, ..reenactnet.bpnet },
             ..reenactnet
         }
     }
@@ -252,7 +253,7 @@ impl Recipe {
                 poses: poses(1.0),
                 channels: vec![16, 32, 64, 128],
                 hidden: 256,
-                steps: Self::BPNET_STEPS,
+                steps: 3_000,
                 batch: 16,
                 learning_rate: 1e-3,
                 loss: LossMode::Weights,
