@@ -184,7 +184,7 @@ pub fn expand(args: Vec<String>, command: &clap::Command) -> Result<Vec<String>,
                 .no_binary_name(true)
                 .args(current.get_arguments().cloned())
                 .groups(current.get_groups().cloned());
-            if let Err(e) = alone.try_get_matches_from([format!("--{flag}"), text.clone()]) {
+            if let Err(e) = alone.try_get_matches_from([format!("--{flag}={text}")]) {
                 use clap::error::ErrorKind;
                 if matches!(
                     e.kind(),
@@ -206,13 +206,14 @@ pub fn expand(args: Vec<String>, command: &clap::Command) -> Result<Vec<String>,
             }
             toml::Value::Array(items) => {
                 for item in items {
-                    added.extend([format!("--{flag}"), scalar(item)?]);
+                    // `--flag=value`, so a value that starts with `-` is not read as a flag.
+                    added.push(format!("--{flag}={}", scalar(item)?));
                 }
             }
             _ if !takes_value => {
                 return Err(setting(format!("`{key}` is a switch: give it `true` or `false`")));
             }
-            v => added.extend([format!("--{flag}"), scalar(v)?]),
+            v => added.push(format!("--{flag}={}", scalar(v)?)),
         }
     }
     args.splice(end..end, added);
@@ -261,12 +262,9 @@ mod tests {
                 "faceretarget",
                 "train",
                 "bpnet",
-                "--ablation",
-                "a",
-                "--ablation",
-                "b",
-                "--lambda-w",
-                "0.5",
+                "--ablation=a",
+                "--ablation=b",
+                "--lambda-w=0.5",
                 "--resume",
                 "--steps",
                 "9"
@@ -325,6 +323,10 @@ mod tests {
         assert!(err.contains("invalid"), "{err}");
         // Given on the command line, the file's value is not read.
         assert!(expand(line(&["sample", "--rig", "builtin:ada", "--fps", "30"]), &real).is_ok());
+        // A negative number is a value the flag refuses, not a flag.
+        std::fs::write(&path, "[sample]\nframes = -4\n").unwrap();
+        let err = expand(line(&["sample", "--rig", "builtin:ada"]), &real).unwrap_err().to_string();
+        assert!(err.contains("`frames` = -4") && err.contains("invalid"), "{err}");
         // A flag that needs another is checked for its value alone: the other may come later.
         std::fs::write(&path, "[retarget]\nreenact = \"r.ckpt\"\n").unwrap();
         assert!(expand(line(&["retarget", "--bpnet", "b.ckpt"]), &real).is_ok());
