@@ -128,25 +128,13 @@ impl ReenactNetConfig {
         encoder + 2 * decoder(flat) + patch
     }
 
-    /// About the peak bytes of one training step at `batch` images per identity: the parameters
-    /// with their gradients and Adam's two moments, and per image the encoder's and a decoder's
-    /// activations (each layer's output before and after its activation and its unfolded
-    /// input, the decoder's as the encoder's), half again for the backward pass (f32; figured in
-    /// `f64`). The patch branch counts as a second image of its side.
+    /// About the peak bytes of one training step at `batch` images per identity
+    /// ([`trainkit::training_step_bytes`]): per image the encoder's activations and a decoder's,
+    /// counted as the encoder's; the patch branch as a second image of its side.
     pub fn training_step_bytes(&self, batch: usize) -> f64 {
-        let per_image = |size: usize| {
-            let (mut side, mut cin) = (size as f64, 3.0);
-            let mut values = 2.0 * cin * side * side;
-            for &c in &self.channels {
-                side /= 2.0;
-                let pixels = side * side;
-                values += 2.0 * c as f64 * pixels + 16.0 * cin * pixels;
-                cin = c as f64;
-            }
-            2.0 * values
-        };
+        let per_image = |size: usize| 2.0 * trainkit::strided_conv_activations(size, &self.channels);
         let images = per_image(self.image_size) + self.patch_size.map_or(0.0, per_image);
-        4.0 * (4.0 * self.parameter_count() as f64 + 1.5 * 2.0 * batch as f64 * images)
+        trainkit::training_step_bytes(self.parameter_count(), 2.0 * batch as f64 * images)
     }
 
     /// Multiply-adds × 2 of one image through the encoder and one decoder (inference).

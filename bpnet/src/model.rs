@@ -109,23 +109,12 @@ impl BpNetConfig {
         n + self.flat() * self.hidden + self.hidden + self.hidden * self.outputs + self.outputs
     }
 
-    /// About the peak bytes of one training step at `batch`: the parameters with their
-    /// gradients and Adam's two moments, and per image the input, each convolution's output
-    /// before and after its activation and its unfolded input, half again for the backward
-    /// pass (f32 throughout; figured in `f64`, so no size can overflow on the way).
+    /// About the peak bytes of one training step at `batch` ([`trainkit::training_step_bytes`]
+    /// of each tower's convolutions).
     pub fn training_step_bytes(&self, batch: usize) -> f64 {
-        let mut per_image = 0.0;
-        for size in self.towers() {
-            let (mut side, mut cin) = (size as f64, 3.0);
-            per_image += 2.0 * cin * side * side;
-            for &c in &self.channels {
-                side /= 2.0;
-                let pixels = side * side;
-                per_image += 2.0 * c as f64 * pixels + 16.0 * cin * pixels;
-                cin = c as f64;
-            }
-        }
-        4.0 * (4.0 * self.parameter_count() as f64 + 1.5 * batch as f64 * per_image)
+        let per_image: f64 =
+            self.towers().map(|size| trainkit::strided_conv_activations(size, &self.channels)).sum();
+        trainkit::training_step_bytes(self.parameter_count(), batch as f64 * per_image)
     }
 
     /// Multiply-adds × 2 of one input (the image and, with a patch tower, its patch).

@@ -177,9 +177,8 @@ pub fn expand(args: Vec<String>, command: &clap::Command) -> Result<Vec<String>,
                 }
             };
             // Parsed here as the flag parses it, so a bad value names the file and key, not a
-            // flag the user never typed.
-            // Only the value's own errors: what it requires or conflicts with is the whole command
-            // line's to judge.
+            // flag the user never typed; only the value's own errors count (what it requires or
+            // conflicts with is the whole command line's to judge).
             let alone = clap::Command::new("config")
                 .no_binary_name(true)
                 .args(current.get_arguments().cloned())

@@ -59,7 +59,7 @@ pub use images::{
 };
 pub use init::{numbered_params, SeededInit};
 pub use log::LossLog;
-pub use memory::{check_step_memory, memory_budget};
+pub use memory::{check_step_memory, memory_budget, strided_conv_activations, training_step_bytes};
 pub use network::Network;
 pub use order::BatchOrder;
 pub use progress::{Progress, ProgressSink, Reporter};

@@ -29,6 +29,29 @@ fn memory_total(meminfo: &str) -> Option<u64> {
     kib.checked_mul(1024)
 }
 
+/// Values one image of side `size` leaves for the backward pass through stride-2 4×4
+/// convolutions of `channels`: the input (and its gradient), and each layer's output before and
+/// after its activation and its unfolded input.
+pub fn strided_conv_activations(size: usize, channels: &[usize]) -> f64 {
+    let (mut side, mut cin) = (size as f64, 3.0);
+    let mut values = 2.0 * cin * side * side;
+    for &c in channels {
+        side /= 2.0;
+        let pixels = side * side;
+        values += 2.0 * c as f64 * pixels + 16.0 * cin * pixels;
+        cin = c as f64;
+    }
+    values
+}
+
+/// About the peak bytes of one training step of a network of `parameters` whose step keeps
+/// `activations` values (the batch's, e.g. from [`strided_conv_activations`]): the parameters
+/// with their gradients and Adam's two moments, the activations half again for the backward
+/// pass, f32 throughout (figured in `f64`, so no size can overflow on the way).
+pub fn training_step_bytes(parameters: usize, activations: f64) -> f64 {
+    4.0 * (4.0 * parameters as f64 + 1.5 * activations)
+}
+
 /// The share of the budget a step may take: the rest is the process's own (the binary, the
 /// datasets' buffers, the allocator's slack, what address-space limits count beside the heap).
 const STEP_SHARE: f64 = 0.75;
