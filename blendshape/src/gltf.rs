@@ -150,8 +150,9 @@ fn open(path: &Path) -> Result<Document, LoadError> {
             }
             gltf::buffer::Source::Uri(uri) => {
                 let file = file_beside(path, uri, &at())?;
-                crate::fsutil::read_file(&file)
-                    .map_err(|source| LoadError::Io { at: Location::file(&file), source })?
+                crate::fsutil::read_file(&file).map_err(|e| {
+                    err(path, format!("{} is the file {}, which cannot be read: {e}", at(), file.display()))
+                })?
             }
         };
         if data.len() < buffer.length() {
@@ -202,6 +203,18 @@ pub fn input_files(path: &Path) -> Result<Vec<std::path::PathBuf>, LoadError> {
 /// every compressed accessor's missing data first), and `gltf-json` 1.4 indexes a primitive's
 /// POSITION accessor before checking that it exists (found by fuzzing).
 fn check_json(path: &Path, bytes: &[u8]) -> Result<(bool, Value), LoadError> {
+    let version_1 = |what: &str| {
+        err(
+            path,
+            format!(
+                "{what}: a glTF 1.0 file, which this reader does not read (glTF 2.0 replaced it in 2017): \
+                 convert it to glTF 2.0 first (Blender's glTF import and export, or `assimp export IN OUT.glb`)"
+            ),
+        )
+    };
+    if bytes.starts_with(b"glTF") && bytes.get(4..8) == Some(&1u32.to_le_bytes()[..]) {
+        return Err(version_1("GLB container version 1"));
+    }
     let json = if bytes.starts_with(b"glTF") {
         match gltf::binary::Glb::from_slice(bytes) {
             Ok(glb) => glb.json.into_owned(),
@@ -211,6 +224,11 @@ fn check_json(path: &Path, bytes: &[u8]) -> Result<(bool, Value), LoadError> {
         bytes.to_vec()
     };
     let Ok(root) = serde_json::from_slice::<Value>(&json) else { return Ok((false, Value::Null)) };
+    let version = &root["asset"]["version"];
+    let major = version.as_str().and_then(|v| v.split('.').next()?.parse::<u64>().ok()).or(version.as_u64());
+    if major == Some(1) {
+        return Err(version_1(&format!("asset.version {version}")));
+    }
     let required: Vec<&str> =
         root["extensionsRequired"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
     if required.contains(&DRACO) {
@@ -890,30 +908,18 @@ fn add_sampler(animation: &mut Value, input: &Value, output: usize) -> usize {
 /// `humanBones[]`) as [`crate::RotationNodes`], each only where the take has its angles and the
 /// node a name no other node has (the nodes are looked up by name).
 fn vrm_rotation_nodes(doc: &Document, take: &Animation) -> crate::RotationNodes {
-    let vrm1 = &doc.json["extensions"]["VRMC_vrm"]["humanoid"]["humanBones"];
-    let vrm0 = doc.json["extensions"]["VRM"]["humanoid"]["humanBones"].as_array();
-    let node_of = |bone: &str| -> Option<usize> {
-        vrm1[bone]["node"]
-            .as_u64()
-            .or_else(|| {
-                vrm0.into_iter()
-                    .flatten()
-                    .find(|b| b["bone"].as_str() == Some(bone))
-                    .and_then(|b| b["node"].as_u64())
-            })
-            .map(|n| n as usize)
-    };
+    let bones = crate::vrm::HeadBones::of_json(&doc.json);
     let names: Vec<Option<&str>> = doc.gltf.nodes().map(|n| n.name()).collect();
-    let named = |bone: &str, channels: [&str; 3]| -> Option<String> {
-        let name = (*names.get(node_of(bone)?)?)?;
+    let named = |node: Option<usize>, channels: [&str; 3]| -> Option<String> {
+        let name = (*names.get(node?)?)?;
         let unique = names.iter().filter(|n| **n == Some(name)).count() == 1;
         let has_angles = channels.iter().all(|c| take.channel_index(c).is_some());
         (unique && has_angles).then(|| name.to_string())
     };
     crate::RotationNodes {
-        head: named("head", ["HeadYaw", "HeadPitch", "HeadRoll"]),
-        left_eye: named("leftEye", ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"]),
-        right_eye: named("rightEye", ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"]),
+        head: named(bones.head, ["HeadYaw", "HeadPitch", "HeadRoll"]),
+        left_eye: named(bones.left_eye, ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"]),
+        right_eye: named(bones.right_eye, ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"]),
     }
 }
 

@@ -8,9 +8,14 @@
 //! expression set; written back ([`crate::gltf::add_animation_to_glb`]), the expression weights
 //! become each mesh's morph weights as a VRM runtime computes them ([`Expressions::morph_weights`]:
 //! binary expressions rounded, overrides applied, binds summed; the rules of three-vrm's
-//! expression manager).
+//! expression manager). [`HeadBones`]: the humanoid's head and eye nodes, which a take's angles
+//! turn. Both are read through `serde_vrm`'s types for the two versions' schemas.
 
+use serde::Deserialize;
 use serde_json::Value;
+use serde_vrm::vrm0 as v0;
+use serde_vrm::vrm1::vrmc_vrm::expressions as v1;
+use std::collections::BTreeMap;
 
 /// One morph target an expression moves, and by how much at full weight.
 #[derive(Debug, Clone, PartialEq)]
@@ -86,107 +91,120 @@ const BLINK: [&str; 3] = ["blink", "blinkLeft", "blinkRight"];
 const LOOK_AT: [&str; 4] = ["lookUp", "lookDown", "lookLeft", "lookRight"];
 const MOUTH: [&str; 5] = ["aa", "ih", "ou", "ee", "oh"];
 
-/// VRM 0.x preset names and the VRM 1.0 names they became.
-const PRESETS_0X: [(&str, &str); 18] = [
-    ("a", "aa"),
-    ("i", "ih"),
-    ("u", "ou"),
-    ("e", "ee"),
-    ("o", "oh"),
-    ("blink", "blink"),
-    ("blink_l", "blinkLeft"),
-    ("blink_r", "blinkRight"),
-    ("joy", "happy"),
-    ("angry", "angry"),
-    ("sorrow", "sad"),
-    ("fun", "relaxed"),
-    ("lookup", "lookUp"),
-    ("lookdown", "lookDown"),
-    ("lookleft", "lookLeft"),
-    ("lookright", "lookRight"),
-    ("neutral", "neutral"),
-    ("surprised", "surprised"),
-];
+/// The VRM 1.0 name a VRM 0.x preset became (`None` for `unknown`: the group's own name).
+fn preset_of_0x(preset: &v0::PresetName) -> Option<&'static str> {
+    use v0::PresetName as P;
+    Some(match preset {
+        P::Unknown => return None,
+        P::Neutral => "neutral",
+        P::A => "aa",
+        P::I => "ih",
+        P::U => "ou",
+        P::E => "ee",
+        P::O => "oh",
+        P::Blink => "blink",
+        P::BlinkLeft => "blinkLeft",
+        P::BlinkRight => "blinkRight",
+        P::Joy => "happy",
+        P::Angry => "angry",
+        P::Sorrow => "sad",
+        P::Fun => "relaxed",
+        P::LookUp => "lookUp",
+        P::LookDown => "lookDown",
+        P::LookLeft => "lookLeft",
+        P::LookRight => "lookRight",
+    })
+}
 
 impl Expressions {
-    /// The expressions of a glTF file's JSON, `None` if it is not a VRM. `node_mesh` gives the
-    /// mesh a node shows (VRM 1.0 binds name nodes); `target_count` a mesh's morph targets. An
-    /// expression naming a node without a mesh, a mesh or target the file lacks, or a
-    /// non-finite weight is an error saying which.
+    /// The expressions of a glTF file's JSON, `None` if it is not a VRM, read through
+    /// `serde_vrm`'s VRM 1.0 and 0.x schema types. `node_mesh` gives the mesh a node shows
+    /// (VRM 1.0 binds name nodes); `target_count` a mesh's morph targets. An expression that does
+    /// not follow the schema, names a node without a mesh, a mesh or target the file lacks, or
+    /// has a non-finite weight is an error saying which. Each group's expressions come in name
+    /// order (presets, then custom ones).
     pub fn of_json(
         root: &Value,
         node_mesh: impl Fn(usize) -> Option<usize>,
         target_count: impl Fn(usize) -> Option<usize>,
     ) -> Result<Option<Self>, String> {
         let extensions = &root["extensions"];
-        let mut list = Vec::new();
-        let bind = |at: &str, mesh: Option<usize>, target: Option<u64>, weight: Option<f64>| {
+        let bind = |at: &str, mesh: Option<usize>, target: Option<u32>, weight: Option<f32>| {
             let mesh = mesh.ok_or_else(|| format!("{at}: names no mesh the file has"))?;
             let target = target.ok_or_else(|| format!("{at}: no morph target index"))? as usize;
             let count = target_count(mesh).ok_or_else(|| format!("{at}: mesh {mesh} does not exist"))?;
             if target >= count {
                 return Err(format!("{at}: morph target {target} of mesh {mesh}, which has {count}"));
             }
-            let weight = weight.unwrap_or(1.0) as f32;
+            let weight = weight.unwrap_or(1.0);
             if !weight.is_finite() {
                 return Err(format!("{at}: weight {weight}"));
             }
             Ok(Bind { mesh, target, weight })
         };
-        let overridden = |v: &Value| match v.as_str() {
-            Some("block") => Override::Block,
-            Some("blend") => Override::Blend,
-            _ => Override::None,
+        let overridden = |o: v1::ExpressionOverride| match o {
+            v1::ExpressionOverride::None => Override::None,
+            v1::ExpressionOverride::Block => Override::Block,
+            v1::ExpressionOverride::Blend => Override::Blend,
         };
-        if let Some(vrm) = extensions["VRMC_vrm"].as_object() {
-            let expressions = &vrm.get("expressions").cloned().unwrap_or(Value::Null);
-            for group in ["preset", "custom"] {
-                for (name, e) in expressions[group].as_object().into_iter().flatten() {
-                    let at = |i: usize| format!("VRM expression `{name}`, morph target bind {i}");
-                    let binds = e["morphTargetBinds"]
-                        .as_array()
-                        .into_iter()
-                        .flatten()
-                        .enumerate()
-                        .map(|(i, b)| {
-                            let mesh = b["node"].as_u64().and_then(|n| node_mesh(n as usize));
-                            bind(&at(i), mesh, b["index"].as_u64(), b["weight"].as_f64())
-                        })
-                        .collect::<Result<_, _>>()?;
-                    list.push(Expression {
-                        name: name.clone(),
-                        binds,
-                        is_binary: e["isBinary"].as_bool().unwrap_or(false),
-                        override_blink: overridden(&e["overrideBlink"]),
-                        override_look_at: overridden(&e["overrideLookAt"]),
-                        override_mouth: overridden(&e["overrideMouth"]),
-                    });
-                }
+        let mut list = Vec::new();
+        if let Some(vrm) = extensions.get("VRMC_vrm") {
+            #[derive(serde::Deserialize, Default)]
+            struct Groups {
+                #[serde(default)]
+                preset: BTreeMap<String, Value>,
+                #[serde(default)]
+                custom: BTreeMap<String, Value>,
             }
-        } else if let Some(groups) = extensions["VRM"]["blendShapeMaster"]["blendShapeGroups"].as_array() {
-            for (g, group) in groups.iter().enumerate() {
-                let preset = group["presetName"].as_str().unwrap_or("unknown").to_ascii_lowercase();
-                let name = PRESETS_0X
+            let groups: Groups = match vrm.get("expressions") {
+                Some(e) => Groups::deserialize(e).map_err(|e| format!("VRMC_vrm expressions: {e}"))?,
+                None => Groups::default(),
+            };
+            for (name, e) in groups.preset.iter().chain(&groups.custom) {
+                let e =
+                    v1::Expression::deserialize(e).map_err(|e| format!("VRM expression `{name}`: {e}"))?;
+                let binds = e
+                    .morph_target_binds
                     .iter()
-                    .find(|(old, _)| *old == preset)
-                    .map(|(_, new)| new.to_string())
-                    .or_else(|| group["name"].as_str().map(str::to_string))
-                    .unwrap_or_else(|| format!("expression_{g}"));
-                let at = |i: usize| format!("VRM blend shape group `{name}`, bind {i}");
-                let binds = group["binds"]
-                    .as_array()
-                    .into_iter()
+                    .enumerate()
+                    .map(|(i, b)| {
+                        let at = format!("VRM expression `{name}`, morph target bind {i}");
+                        bind(&at, node_mesh(b.node as usize), Some(b.index), Some(b.weight))
+                    })
+                    .collect::<Result<_, _>>()?;
+                list.push(Expression {
+                    name: name.clone(),
+                    binds,
+                    is_binary: e.is_binary,
+                    override_blink: overridden(e.override_blink),
+                    override_look_at: overridden(e.override_look_at),
+                    override_mouth: overridden(e.override_mouth),
+                });
+            }
+        } else if let Some(master) = extensions.get("VRM").and_then(|v| v.get("blendShapeMaster")) {
+            let groups = v0::BlendShapeMaster::deserialize(master)
+                .map_err(|e| format!("VRM blendShapeMaster: {e}"))?
+                .blend_shape_groups
+                .unwrap_or_default();
+            for (g, group) in groups.into_iter().enumerate() {
+                let name = match group.preset_name.as_ref().and_then(preset_of_0x) {
+                    Some(preset) => preset.to_string(),
+                    None => group.name.clone().unwrap_or_else(|| format!("expression_{g}")),
+                };
+                let binds = group
+                    .binds
+                    .iter()
                     .flatten()
                     .enumerate()
                     .map(|(i, b)| {
-                        let mesh = b["mesh"].as_u64().map(|m| m as usize);
-                        bind(&at(i), mesh, b["index"].as_u64(), b["weight"].as_f64().map(|w| w / 100.0))
+                        let at = format!("VRM blend shape group `{name}`, bind {i}");
+                        bind(&at, b.mesh.map(|m| m as usize), b.index, b.weight.map(|w| w / 100.0))
                     })
                     .collect::<Result<_, _>>()?;
                 list.push(Expression {
                     name,
                     binds,
-                    is_binary: group["isBinary"].as_bool().unwrap_or(false),
+                    is_binary: group.is_binary.unwrap_or(false),
                     override_blink: Override::None,
                     override_look_at: Override::None,
                     override_mouth: Override::None,
@@ -255,6 +273,42 @@ impl Expressions {
     }
 }
 
+/// The nodes a VRM avatar's humanoid names as its head and eyes (VRM 1.0's `humanBones`, VRM
+/// 0.x's `humanBones[]`), read through `serde_vrm`'s schema types. A humanoid that does not
+/// follow the schema names none: the bones only place the take's optional head and eye angles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct HeadBones {
+    /// The `head` bone's node.
+    pub head: Option<usize>,
+    /// The `leftEye` bone's node.
+    pub left_eye: Option<usize>,
+    /// The `rightEye` bone's node.
+    pub right_eye: Option<usize>,
+}
+
+impl HeadBones {
+    /// The bones of a glTF file's JSON (none for a file that is not a VRM).
+    pub fn of_json(root: &Value) -> Self {
+        let extensions = &root["extensions"];
+        if let Some(humanoid) = extensions.get("VRMC_vrm").and_then(|v| v.get("humanoid")) {
+            use serde_vrm::vrm1::vrmc_vrm::humanoid::{HumanBoneName as B, Humanoid};
+            let Ok(humanoid) = Humanoid::deserialize(humanoid) else { return Self::default() };
+            let node = |bone: B| humanoid.human_bones.get(&bone).map(|b| b.node as usize);
+            return Self { head: node(B::Head), left_eye: node(B::LeftEye), right_eye: node(B::RightEye) };
+        }
+        if let Some(humanoid) = extensions.get("VRM").and_then(|v| v.get("humanoid")) {
+            use v0::BoneName as B;
+            let Ok(humanoid) = v0::Humanoid::deserialize(humanoid) else { return Self::default() };
+            let bones = humanoid.human_bones.unwrap_or_default();
+            let node = |bone: B| {
+                bones.iter().find(|b| b.bone == Some(bone)).and_then(|b| b.node).map(|n| n as usize)
+            };
+            return Self { head: node(B::Head), left_eye: node(B::LeftEye), right_eye: node(B::RightEye) };
+        }
+        Self::default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -313,5 +367,40 @@ mod tests {
             message.contains("`aa`") && message.contains("morph target 5") && message.contains("has 2"),
             "{message}"
         );
+    }
+
+    #[test]
+    fn expressions_off_the_schema_are_named_and_head_bones_are_found_in_both_versions() {
+        let missing_weight = json!({ "extensions": { "VRMC_vrm": { "expressions": { "preset": {
+            "aa": { "morphTargetBinds": [{ "node": 0, "index": 0 }] },
+        } } } } });
+        let message = Expressions::of_json(&missing_weight, |_| Some(0), |_| Some(1)).unwrap_err();
+        assert!(message.contains("`aa`") && message.contains("weight"), "{message}");
+        let bad_override = json!({ "extensions": { "VRMC_vrm": { "expressions": { "custom": {
+            "smirk": { "morphTargetBinds": [], "overrideBlink": "sometimes" },
+        } } } } });
+        let message = Expressions::of_json(&bad_override, |_| Some(0), |_| Some(1)).unwrap_err();
+        assert!(message.contains("`smirk`") && message.contains("sometimes"), "{message}");
+        let bad_preset = json!({ "extensions": { "VRM": { "blendShapeMaster": { "blendShapeGroups": [
+            { "presetName": "grin", "binds": [] },
+        ] } } } });
+        let message = Expressions::of_json(&bad_preset, |_| None, |_| None).unwrap_err();
+        assert!(message.contains("blendShapeMaster") && message.contains("grin"), "{message}");
+
+        let vrm1 = json!({ "extensions": { "VRMC_vrm": { "humanoid": { "humanBones": {
+            "hips": { "node": 0 }, "head": { "node": 4 }, "leftEye": { "node": 5 },
+        } } } } });
+        assert_eq!(
+            HeadBones::of_json(&vrm1),
+            HeadBones { head: Some(4), left_eye: Some(5), right_eye: None }
+        );
+        let vrm0 = json!({ "extensions": { "VRM": { "humanoid": { "humanBones": [
+            { "bone": "head", "node": 2 }, { "bone": "rightEye", "node": 3 }, { "bone": "hips", "node": 0 },
+        ] } } } });
+        assert_eq!(
+            HeadBones::of_json(&vrm0),
+            HeadBones { head: Some(2), left_eye: None, right_eye: Some(3) }
+        );
+        assert_eq!(HeadBones::of_json(&json!({})), HeadBones::default());
     }
 }
