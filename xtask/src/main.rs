@@ -30,7 +30,8 @@
 //!   1e-4, and a GLB Blender exports from one reads back into a rig whose `V(w)` equals ours to
 //!   1e-5 m; a character Blender builds as rigged avatars are (`xtask/blender_character.py`: a
 //!   head and a teeth mesh with shape keys of its own, skinned under a scaled, moved armature)
-//!   reads back at the positions Blender shows (1e-5 m) and a take added to it animates both
+//!   reads back at the positions Blender shows (1e-5 m), with the same target names when they are
+//!   moved to its primitives' extras (where UniVRM writes them), and a take added to it animates both
 //!   meshes as Blender imports them; with `../shared/data`, the MakeHuman head too, and Blender's export of it becomes
 //!   `fit`'s target (tiny scale), `dao.csv` is retargeted into it, and Blender and the Khronos
 //!   validator read the result.
@@ -47,6 +48,12 @@
 //! - `gltf-fixtures`: gltfpack's (npm) meshopt-compressed copies of the built-in `ben`
 //!   (lossless, quantized, exponential-filtered floats) into `blendshape/tests/fixtures`.
 //!
+//! - `vrm-accuracy [--seeds 1,2,3]`: an ARKit performance fitted onto a VRM avatar's expressions
+//!   (the MakeHuman ARKit head with eighteen presets made of its ARKit shapes; `fit` per seed), every
+//!   suite take scored against the mesh the take gives the same head by names, beside the neutral,
+//!   RBF and the best expression weights (`vrm_accuracy.rs`; also written to
+//!   `target/xtask/vrm-accuracy/vrm-accuracy.md`).
+//!
 //! - `vendor-three`: three.js from npm (`webview::assets::THREE_VERSION`) into
 //!   `webview/assets/vendor/three`, which the view's page is built with.
 //!
@@ -56,6 +63,7 @@ mod bench_live;
 mod fuzz_commands;
 mod golden;
 mod rescore_smoothing;
+mod vrm_accuracy;
 
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -372,6 +380,34 @@ fn blender_character(dir: &Path) -> Result<()> {
             bail!("avatar.glb: {mesh} is read {ours_to_blender} / {blender_to_ours} m from where Blender shows it");
         }
     }
+    // Blender writes the target names in each mesh's extras; UniVRM and other exporters write
+    // them in each primitive's. The same character with its names moved there reads the same.
+    let (mut json, bin) = vrm_accuracy::glb_chunks(&std::fs::read(&avatar)?)?;
+    for mesh in json["meshes"].as_array_mut().context("avatar.glb has meshes")? {
+        let names = mesh["extras"]["targetNames"].take();
+        if names.is_null() {
+            continue;
+        }
+        mesh["extras"].as_object_mut().context("mesh extras")?.remove("targetNames");
+        for primitive in mesh["primitives"].as_array_mut().context("a mesh's primitives")? {
+            primitive["extras"] = serde_json::json!({ "targetNames": names.clone() });
+        }
+    }
+    let moved = dir.join("avatar-primitive-names.glb");
+    std::fs::write(&moved, gltf::glb_bytes(&json, &bin))?;
+    for mesh in ["Head", "Teeth"] {
+        let blender: Vec<String> =
+            gltf::load_gltf(&avatar, Some(mesh))?.shape_names().map(str::to_string).collect();
+        let primitive: Vec<String> =
+            gltf::load_gltf(&moved, Some(mesh))?.shape_names().map(str::to_string).collect();
+        if blender != primitive || blender.iter().any(|n| n.starts_with("target_")) {
+            bail!("{mesh}: names {primitive:?} from the primitives' extras, {blender:?} from the mesh's");
+        }
+        println!(
+            "avatar-primitive-names.glb: {mesh}'s {} target names read from its primitives' extras",
+            primitive.len()
+        );
+    }
     let ben = blendshape::procedural::builtin("ben").expect("built-in rig");
     // Every channel moving, the teeth's two among them.
     let channels: Vec<String> = ben.rig.shape_names().map(str::to_string).collect();
@@ -568,9 +604,11 @@ fn main() -> Result<()> {
         Some("blender") => blender(),
         Some("vendor-three") => vendor_three(),
         Some("gltf-fixtures") => gltf_fixtures(),
+        Some("vrm-accuracy") => vrm_accuracy::vrm_accuracy(&root()),
         _ => bail!(
             "usage: cargo xtask fixtures|golden|bench-reenact|bench-live --model DIR [--minutes N]|\
-             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender|vendor-three|gltf-fixtures"
+             rescore-smoothing TARGET SUITE_DIR SETTING…|fuzz [--minutes N]|blender|vendor-three|gltf-fixtures|\
+             vrm-accuracy [--seeds 1,2,3]"
         ),
     }
 }
