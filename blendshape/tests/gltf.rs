@@ -10,6 +10,9 @@ use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
 mod support;
+#[path = "support/three_vrm.rs"]
+mod three_vrm;
+use three_vrm::{add_required_skeleton, play_vrma, three_vrm};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("blendshape-gltf-{name}-{}", std::process::id()));
@@ -428,26 +431,6 @@ fn bad_files_name_the_file_mesh_and_accessor() {
         0.0,
     );
     let _ = std::fs::remove_dir_all(dir);
-}
-
-/// three.js and three-vrm (npm), installed under `target/three-vrm` on first use, and our script
-/// that reads a VRM with them, copied beside them (ES modules resolve packages from the
-/// script's folder). Returns the folder and the script.
-fn three_vrm() -> (PathBuf, PathBuf) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let prefix = root.join("target/three-vrm");
-    if !prefix.join("node_modules/@pixiv/three-vrm-animation").is_dir() {
-        let status = std::process::Command::new("npm")
-            .args(["install", "--no-audit", "--no-fund", "--prefix"])
-            .arg(&prefix)
-            .args(["three@0.182.0", "@pixiv/three-vrm@3.5.5", "@pixiv/three-vrm-animation@3.5.5"])
-            .status()
-            .expect("the VRM check needs Node.js and npm; `npm` did not run");
-        assert!(status.success(), "npm install three @pixiv/three-vrm @pixiv/three-vrm-animation failed");
-    }
-    let script = prefix.join("three-vrm.mjs");
-    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/three-vrm.mjs"), &script).unwrap();
-    (prefix, script)
 }
 
 /// The Khronos validator's report on one file (its JSON line).
@@ -1101,36 +1084,7 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
             "custom": { "yawn": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 0.5 }] } },
         },
     } });
-    // The skeleton VRM 1.0 requires, as bare nodes under the hips, so three-vrm takes the avatar.
-    let bones = [
-        "hips",
-        "spine",
-        "head",
-        "leftUpperLeg",
-        "leftLowerLeg",
-        "leftFoot",
-        "rightUpperLeg",
-        "rightLowerLeg",
-        "rightFoot",
-        "leftUpperArm",
-        "leftLowerArm",
-        "leftHand",
-        "rightUpperArm",
-        "rightLowerArm",
-        "rightHand",
-    ];
-    let first = json["nodes"].as_array().unwrap().len();
-    let mut human_bones = serde_json::Map::new();
-    for (i, bone) in bones.iter().enumerate() {
-        let mut node = json!({ "name": bone });
-        if i == 0 {
-            node["children"] = json!((first + 1..first + bones.len()).collect::<Vec<_>>());
-        }
-        json["nodes"].as_array_mut().unwrap().push(node);
-        human_bones.insert(bone.to_string(), json!({ "node": first + i }));
-    }
-    json["scenes"][0]["nodes"].as_array_mut().unwrap().push(json!(first));
-    json["extensions"]["VRMC_vrm"]["humanoid"]["humanBones"] = Value::Object(human_bones);
+    add_required_skeleton(&mut json);
     let avatar = dir.join("ben.vrm");
     std::fs::write(&avatar, pack(&json, &bin)).unwrap();
     let rig = load_gltf(&avatar, None).unwrap();
@@ -1215,23 +1169,10 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
     assert_eq!(baked, weights);
     let channels = read[vrma.to_str().unwrap()]["animations"][0]["channels"].as_array().unwrap();
     assert!(!channels.is_empty() && channels.iter().all(|c| c["keys"] == 2), "{channels:?}");
-    let run = std::process::Command::new("node")
-        .arg(&script)
-        .arg(&avatar)
-        .args([
-            std::ffi::OsStr::new("--vrma"),
-            vrma.as_os_str(),
-            "0".as_ref(),
-            (1.0f32 / 30.0).to_string().as_ref(),
-        ])
-        .current_dir(&prefix)
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    let played: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let played = play_vrma(&avatar, &vrma, &[0.0, 1.0 / 30.0]);
     for f in 0..2 {
         for (c, name) in take.channels().iter().enumerate() {
-            let theirs = played["frames"][f][name].as_f64().unwrap() as f32;
+            let theirs = played[f][name].as_f64().unwrap() as f32;
             assert!(
                 (theirs - take.frame(f)[c]).abs() < 1e-5,
                 "frame {f}, {name}: three-vrm {theirs}, take {}",

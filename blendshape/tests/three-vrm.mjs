@@ -12,7 +12,7 @@
 // Run from a folder whose node_modules holds three, @pixiv/three-vrm and
 // @pixiv/three-vrm-animation.
 import { readFileSync } from 'node:fs';
-import { AnimationMixer } from 'three';
+import { AnimationMixer, LoopOnce } from 'three';
 import { GLTFLoader } from 'three/examples/jsm/loaders/GLTFLoader.js';
 import { VRMLoaderPlugin } from '@pixiv/three-vrm';
 import { VRMAnimationLoaderPlugin, createVRMAnimationClip } from '@pixiv/three-vrm-animation';
@@ -41,7 +41,12 @@ if (rest[0] === '--vrma') {
     process.exit(1);
   }
   const mixer = new AnimationMixer(vrm.scene);
-  mixer.clipAction(createVRMAnimationClip(animation, vrm)).play();
+  // Played once and held at its end, so a time at the last key reads the last frame (a looping
+  // action wraps it to the first).
+  const action = mixer.clipAction(createVRMAnimationClip(animation, vrm));
+  action.setLoop(LoopOnce, 1);
+  action.clampWhenFinished = true;
+  action.play();
   const frames = rest.slice(2).map((t) => {
     mixer.setTime(Number(t));
     return Object.fromEntries(expressions.map((name) => [name, vrm.expressionManager.getValue(name)]));

@@ -5,6 +5,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
+#[path = "../../blendshape/tests/support/three_vrm.rs"]
+mod three_vrm;
+use three_vrm::{add_required_skeleton, play_vrma};
+
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("faceretarget-gltf-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -145,7 +149,9 @@ fn a_performance_is_fitted_onto_a_vrm_avatars_expressions_and_written_for_vrm_ap
     let index = |name: &str| names.iter().position(|n| n == name).unwrap();
     let (jaw, blink) = (index("jawOpen"), index("eyeBlink"));
     json["extensionsUsed"] = serde_json::json!(["VRMC_vrm"]);
-    json["extensions"] = serde_json::json!({ "VRMC_vrm": { "specVersion": "1.0", "expressions": {
+    json["extensions"] = serde_json::json!({ "VRMC_vrm": { "specVersion": "1.0",
+        "meta": { "name": "ben", "licenseUrl": "https://vrm.dev/licenses/1.0/", "authors": ["test"] },
+        "expressions": {
         "preset": {
             "aa": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 1.0 }] },
             "blink": { "morphTargetBinds": [{ "node": 0, "index": blink, "weight": 1.0 }] },
@@ -154,6 +160,7 @@ fn a_performance_is_fitted_onto_a_vrm_avatars_expressions_and_written_for_vrm_ap
             { "node": 0, "index": jaw, "weight": 0.5 }, { "node": 0, "index": blink, "weight": 0.5 },
         ] } },
     } } });
+    add_required_skeleton(&mut json);
     let avatar = dir.join("ben.vrm");
     std::fs::write(&avatar, blendshape::gltf::glb_bytes(&json, &bin)).unwrap();
     let listed = String::from_utf8(run(&["inspect", s(&avatar)]).stdout).unwrap();
@@ -170,6 +177,20 @@ fn a_performance_is_fitted_onto_a_vrm_avatars_expressions_and_written_for_vrm_ap
     assert_eq!(expressions["preset"].as_object().unwrap().keys().collect::<Vec<_>>(), ["aa", "blink"]);
     assert!(expressions["custom"]["smirk"]["node"].is_u64(), "{expressions}");
     assert_eq!(animation["accessors"][0]["count"], 12, "every frame");
+    // three-vrm plays the VRM Animation on the avatar with the weights `retarget` gives the take.
+    let weights = dir.join("take.json");
+    run(&["retarget", "--model", s(&model), "--animation", s(&take), "--out", s(&weights)]);
+    let weights = blendshape::Animation::read(&weights, 60.0).unwrap();
+    assert_eq!(weights.frame_count(), 12);
+    // A CSV take carries no frame rate: it is read at `--fps`, 60 by default, and so written.
+    let times: Vec<f32> = (0..12).map(|f| f as f32 / weights.frame_rate()).collect();
+    let played = play_vrma(&avatar, &vrma, &times);
+    for (f, frame) in played.iter().enumerate() {
+        for (c, name) in weights.channels().iter().enumerate() {
+            let (ours, theirs) = (weights.frame(f)[c], frame[name].as_f64().unwrap() as f32);
+            assert!((ours - theirs).abs() < 1e-5, "frame {f}, {name}: retarget {ours}, three-vrm {theirs}");
+        }
+    }
     // The avatar with the take on its morph targets; a .vrma needs a VRM target.
     let baked = dir.join("take.vrm");
     run(&["retarget", "--model", s(&model), "--animation", s(&take), "--out", s(&baked)]);
