@@ -1170,9 +1170,10 @@ fn a_vrm_avatars_shapes_are_its_expressions_and_a_take_on_them_drives_its_morph_
     let channels = read[vrma.to_str().unwrap()]["animations"][0]["channels"].as_array().unwrap();
     assert!(!channels.is_empty() && channels.iter().all(|c| c["keys"] == 2), "{channels:?}");
     let played = play_vrma(&avatar, &vrma, &[0.0, 1.0 / 30.0]);
-    for f in 0..2 {
+    assert_eq!(played.len(), 2);
+    for (f, frame) in played.iter().enumerate() {
         for (c, name) in take.channels().iter().enumerate() {
-            let theirs = played[f][name].as_f64().unwrap() as f32;
+            let theirs = frame[name].as_f64().unwrap() as f32;
             assert!(
                 (theirs - take.frame(f)[c]).abs() < 1e-5,
                 "frame {f}, {name}: three-vrm {theirs}, take {}",
