@@ -3,13 +3,15 @@
 //! ([`write_glb`]), and a take added to an existing GLB with everything else in it kept
 //! ([`add_animation_to_glb`]).
 //!
-//! Reading: one mesh (by name, or the one with the most morph targets), all its primitives merged
+//! Reading: one mesh by name, or the one with the most morph targets with every other mesh that
+//! moves with it (targets of the same names; in a VRM avatar, meshes its expressions bind) after
+//! it, a shape of one name moving each mesh that has it; each mesh's primitives merged
 //! with their index spaces offset, the world transform of the first node that uses it applied
 //! (positions as points, morph offsets as vectors) — or, for a skinned node, whose own transform
 //! the spec says is ignored, its skin at the scene's pose (each vertex through its joints'
 //! world transforms and inverse bind matrices, by its weights) — morph-target POSITION offsets from dense or
 //! sparse accessors, target names from `mesh.extras.targetNames` (Blender's, three.js's and VRM's
-//! convention; `target_N` otherwise), triangles from indexed or non-indexed primitives, UVs
+//! convention) or the first primitive's (UniVRM's; `target_N` otherwise), triangles from indexed or non-indexed primitives, UVs
 //! (set 0, flipped to the bottom-up v the OBJ reader gives) when every primitive has them.
 //! Every accessor is bounds-checked against its buffer before it is read; glTF's unit is the
 //! metre.
@@ -573,29 +575,145 @@ fn skinned(
         .collect()
 }
 
-/// Reads mesh `mesh_name` of a glTF file (`.gltf` with its buffers, or `.glb`) as a rig; without
-/// a name, the mesh with the most morph targets. See the module docs for what is read.
+/// One glTF mesh as read: its primitives merged, placed in the world (or at its skin's pose).
+struct MeshData {
+    /// The glTF mesh's index.
+    index: usize,
+    name: String,
+    neutral: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+    /// Per-vertex texture coordinates, when every primitive has readable ones.
+    uvs: Option<Vec<[f32; 2]>>,
+    /// Each morph target's offsets, per vertex.
+    offsets: Vec<Vec<[f32; 3]>>,
+}
+
+/// Reads a glTF file (`.gltf` with its buffers, or `.glb`) as a rig: mesh `mesh_name_wanted`
+/// alone, or without a name the mesh with the most morph targets merged with every other mesh
+/// that moves with it — one with morph targets of the same names (teeth, tongue, lashes), or, in
+/// a VRM avatar, one its expressions bind. Shapes of one name across meshes are one shape. See
+/// the module docs for what is read.
 pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, LoadError> {
     let doc = open(path)?;
     let meshes: Vec<gltf::Mesh> = doc.gltf.meshes().collect();
-    let mesh = match mesh_name_wanted {
+    let targets_of = |m: &gltf::Mesh| m.primitives().next().map_or(0, |p| p.morph_targets().len());
+    let main = match mesh_name_wanted {
         Some(name) => meshes.iter().find(|m| mesh_name(m) == name).ok_or_else(|| {
             let names: Vec<String> = meshes.iter().map(mesh_name).collect();
             err(path, format!("no mesh `{name}` (meshes: {})", names.join(", ")))
         })?,
         None => meshes
             .iter()
-            .max_by_key(|m| {
-                (m.primitives().next().map_or(0, |p| p.morph_targets().len()), std::cmp::Reverse(m.index()))
-            })
+            .max_by_key(|m| (targets_of(m), std::cmp::Reverse(m.index())))
             .ok_or_else(|| err(path, "the file has no mesh"))?,
     };
-    let name = mesh_name(mesh);
     let transforms = world_transforms(&doc.gltf);
+    let vrm = vrm_expressions(path, &doc)?;
+    let main_names = target_names(path, main, targets_of(main))?;
+    let mut parts = vec![(read_mesh(path, &doc, main, &transforms)?, main_names.clone())];
+    if mesh_name_wanted.is_none() {
+        for mesh in meshes.iter().filter(|m| m.index() != main.index() && targets_of(m) > 0) {
+            let names = target_names(path, mesh, targets_of(mesh))?;
+            let moves_with_the_face = match &vrm {
+                Some(vrm) => vrm.list.iter().flat_map(|e| &e.binds).any(|b| b.mesh == mesh.index()),
+                None => names.iter().any(|n| main_names.contains(n)),
+            };
+            if moves_with_the_face {
+                parts.push((read_mesh(path, &doc, mesh, &transforms)?, names));
+            }
+        }
+    }
+    let total: usize = parts.iter().map(|(m, _)| m.neutral.len()).sum();
+    if total > MAX_GLTF_ELEMENTS {
+        return Err(err(path, format!("its face's meshes have more than {MAX_GLTF_ELEMENTS} vertices")));
+    }
+    // The meshes one after another: each one's vertices from `base`.
+    let (mut neutral, mut triangles, mut uvs) = (Vec::new(), Vec::new(), Some(Vec::new()));
+    let mut bases = Vec::new();
+    for (mesh, _) in &parts {
+        let base = neutral.len();
+        bases.push(base);
+        neutral.extend_from_slice(&mesh.neutral);
+        triangles.extend(mesh.triangles.iter().map(|t| t.map(|i| i + base as u32)));
+        uvs = match (uvs, &mesh.uvs) {
+            (Some(mut list), Some(coords)) => {
+                list.extend_from_slice(coords);
+                Some(list)
+            }
+            _ => None,
+        };
+    }
+    // `offsets` of one mesh's target added into a shape over every merged vertex.
+    let add = |mix: &mut [[f32; 3]], part: usize, offsets: &[[f32; 3]], weight: f32| {
+        for (m, d) in mix[bases[part]..].iter_mut().zip(offsets) {
+            for i in 0..3 {
+                m[i] += weight * d[i];
+            }
+        }
+    };
+    let shapes: Vec<Shape> = match &vrm {
+        // A VRM avatar's shapes are its expressions: each the mix of its binds on these meshes.
+        Some(vrm) => vrm
+            .list
+            .iter()
+            .filter_map(|e| {
+                let mut mix = vec![[0.0f32; 3]; neutral.len()];
+                for b in &e.binds {
+                    if let Some(part) = parts.iter().position(|(m, _)| m.index == b.mesh) {
+                        add(&mut mix, part, &parts[part].0.offsets[b.target], b.weight);
+                    }
+                }
+                // An expression that moves no vertex of these meshes (`neutral`, one of only
+                // other meshes or materials) is no shape.
+                mix.iter()
+                    .flatten()
+                    .any(|&c| c != 0.0)
+                    .then(|| Shape { name: e.name.clone(), delta: Delta::auto(mix) })
+            })
+            .collect(),
+        None => {
+            // The main mesh's names in its order, then the others' new ones in theirs.
+            let mut names: Vec<&String> = Vec::new();
+            for name in parts.iter().flat_map(|(_, n)| n) {
+                if !names.contains(&name) {
+                    names.push(name);
+                }
+            }
+            names
+                .into_iter()
+                .map(|name| {
+                    let mut mix = vec![[0.0f32; 3]; neutral.len()];
+                    for (part, (mesh, mesh_names)) in parts.iter().enumerate() {
+                        if let Some(t) = mesh_names.iter().position(|n| n == name) {
+                            add(&mut mix, part, &mesh.offsets[t], 1.0);
+                        }
+                    }
+                    Shape { name: name.clone(), delta: Delta::auto(mix) }
+                })
+                .collect()
+        }
+    };
+    let corner_triangles = triangles.clone();
+    let rig = Rig::new(parts[0].0.name.clone(), neutral, triangles, shapes)?.with_units(Units::Meters);
+    match uvs {
+        Some(coords) if !coords.is_empty() => Ok(rig.with_uvs(Uvs { coords, triangles: corner_triangles })?),
+        _ => Ok(rig),
+    }
+}
+
+/// Reads one mesh: its primitives merged with their index spaces offset, at the world transform
+/// of the first node that uses it or, for a skinned node, at its skin's pose.
+fn read_mesh(
+    path: &Path,
+    doc: &Document,
+    mesh: &gltf::Mesh,
+    transforms: &[Option<glam::Mat4>],
+) -> Result<MeshData, LoadError> {
+    let name = mesh_name(mesh);
     let node = doc.gltf.nodes().find(|n| n.mesh().is_some_and(|m| m.index() == mesh.index()));
     let world = node.as_ref().and_then(|n| transforms[n.index()]).unwrap_or(glam::Mat4::IDENTITY);
     let skin =
-        node.and_then(|n| n.skin()).map(|skin| joint_matrices(path, &doc, &skin, &transforms)).transpose()?;
+        node.and_then(|n| n.skin()).map(|skin| joint_matrices(path, doc, &skin, transforms)).transpose()?;
     let buffers = |b: gltf::Buffer| doc.buffers.get(b.index()).map(Vec::as_slice);
 
     let target_count = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
@@ -622,7 +740,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
             .get(&gltf::Semantic::Positions)
             .ok_or_else(|| err(path, format!("{at}: no POSITION")))?;
         let vec3 = if doc.quantized { VEC3_QUANTIZED } else { VEC3_F32 };
-        check_accessor(path, &doc, &positions, &format!("{at}, POSITION"), vec3)?;
+        check_accessor(path, doc, &positions, &format!("{at}, POSITION"), vec3)?;
         // The mesh's size is read from its positions: they must be stored, so a file cannot
         // declare millions of vertices it does not hold (its morph targets' counts follow it).
         if positions.view().is_none() {
@@ -654,7 +772,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         }
         // Each vertex's transform: the node's, or its joints' blended by its weights.
         let placed: Vec<glam::Mat4> = match &skin {
-            Some(joints) => skinned(path, &doc, &primitive, &at, joints, n)?,
+            Some(joints) => skinned(path, doc, &primitive, &at, joints, n)?,
             None => vec![world; n],
         };
         neutral.extend(
@@ -662,7 +780,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         );
         let indices: Vec<u32> = match primitive.indices() {
             Some(accessor) => {
-                check_accessor(path, &doc, &accessor, &format!("{at}, indices"), INDICES)?;
+                check_accessor(path, doc, &accessor, &format!("{at}, indices"), INDICES)?;
                 let indices: Vec<u32> = reader
                     .read_indices()
                     .ok_or_else(|| {
@@ -699,7 +817,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         match (uvs.as_mut(), primitive.get(&gltf::Semantic::TexCoords(0))) {
             (Some(_), Some(accessor)) if doc.quantized && !readable_uvs(&accessor) => uvs = None,
             (Some(list), Some(accessor)) => {
-                check_accessor(path, &doc, &accessor, &format!("{at}, TEXCOORD_0"), TEXCOORDS)?;
+                check_accessor(path, doc, &accessor, &format!("{at}, TEXCOORD_0"), TEXCOORDS)?;
                 let coords: Vec<[f32; 2]> = reader
                     .read_tex_coords(0)
                     .map(|c| c.into_f32().map(|[u, v]| [u, 1.0 - v]).collect())
@@ -715,7 +833,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         for (t, target) in primitive.morph_targets().enumerate() {
             let deltas: Vec<[f32; 3]> = match target.positions() {
                 Some(accessor) => {
-                    check_accessor(path, &doc, &accessor, &format!("{at}, morph target {t} POSITION"), vec3)?;
+                    check_accessor(path, doc, &accessor, &format!("{at}, morph target {t} POSITION"), vec3)?;
                     if accessor.count() != n {
                         return Err(err(
                             path,
@@ -749,40 +867,7 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
             );
         }
     }
-    let shapes: Vec<Shape> = match vrm_expressions(path, &doc)? {
-        // A VRM avatar's shapes are its expressions: each the mix of its binds on this mesh.
-        Some(vrm) => vrm
-            .list
-            .iter()
-            .filter_map(|e| {
-                let mut mix = vec![[0.0f32; 3]; neutral.len()];
-                for b in e.binds.iter().filter(|b| b.mesh == mesh.index()) {
-                    for (m, d) in mix.iter_mut().zip(&offsets[b.target]) {
-                        for i in 0..3 {
-                            m[i] += b.weight * d[i];
-                        }
-                    }
-                }
-                // An expression that moves no vertex of this mesh (`neutral`, one of only other
-                // meshes or materials) is no shape of it.
-                mix.iter()
-                    .flatten()
-                    .any(|&c| c != 0.0)
-                    .then(|| Shape { name: e.name.clone(), delta: Delta::auto(mix) })
-            })
-            .collect(),
-        None => target_names(path, mesh, target_count)?
-            .into_iter()
-            .zip(offsets)
-            .map(|(name, offsets)| Shape { name, delta: Delta::auto(offsets) })
-            .collect(),
-    };
-    let corner_triangles = triangles.clone();
-    let rig = Rig::new(name, neutral, triangles, shapes)?.with_units(Units::Meters);
-    match uvs {
-        Some(coords) if !coords.is_empty() => Ok(rig.with_uvs(Uvs { coords, triangles: corner_triangles })?),
-        _ => Ok(rig),
-    }
+    Ok(MeshData { index: mesh.index(), name, neutral, triangles, uvs, offsets })
 }
 
 /// Binary data of a GLB being written, each piece 4-byte aligned.

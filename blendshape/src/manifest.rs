@@ -12,7 +12,7 @@
 //! # or a glTF character whose mesh carries the shapes as morph targets (no [[shapes]] then;
 //! # [region] takes vertices, min and max; units default to glTF's metres):
 //! # gltf = "avatar.glb"
-//! # mesh = "Head"                         # default: the mesh with the most morph targets
+//! # mesh = "Head"                         # read alone; default: the face (`gltf::load_gltf`)
 //! # [[shapes]]                            # optional: pick and rename its morph targets
 //! # format = "gltf"                       # include, exclude, names, rename as below; no dir
 //!
@@ -111,7 +111,8 @@ pub struct MeshSpec {
     pub obj: Option<PathBuf>,
     /// glTF (`.gltf` or `.glb`) file ([`crate::gltf::load_gltf`]).
     pub gltf: Option<PathBuf>,
-    /// The glTF mesh to read (default: the one with the most morph targets).
+    /// The glTF mesh to read, alone (default: the one with the most morph targets, with the
+    /// meshes that move with it, [`crate::gltf::load_gltf`]).
     pub mesh: Option<String>,
 }
 

@@ -1028,11 +1028,30 @@ fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
     json["scenes"][0]["nodes"].as_array_mut().unwrap().extend([json!(1), json!(2)]);
     let character = dir.join("character.glb");
     std::fs::write(&character, pack(&json, &bin)).unwrap();
-    assert_eq!(
-        load_gltf(&character, None).unwrap().shape_count(),
-        ben.rig.shape_count(),
-        "the head is the rig"
-    );
+    // The rig is the head with the teeth, which share a shape name with it; the lashes, which
+    // share none, are no part of the face. `jawOpen` moves both meshes, `tongueOut` the teeth.
+    let rig = load_gltf(&character, None).unwrap();
+    let head_alone = load_gltf(&character, Some(ben.rig.name())).unwrap();
+    assert_eq!(head_alone.shape_count(), ben.rig.shape_count(), "a mesh named is read alone");
+    let n = head_alone.vertex_count();
+    assert_eq!(rig.vertex_count(), 2 * n, "the head and the teeth");
+    assert_eq!(rig.shape_count(), ben.rig.shape_count() + 1);
+    assert_eq!(rig.shape_names().last(), Some("tongueOut"));
+    let mut w = vec![0.0; rig.shape_count()];
+    w[rig.shape_index("jawOpen").unwrap()] = 1.0;
+    let opened = rig.evaluate(&w).unwrap();
+    let mut alone = vec![0.0; ben.rig.shape_count()];
+    alone[jaw] = 1.0;
+    let head_opened = head_alone.evaluate(&alone).unwrap();
+    for (v, p) in opened.iter().enumerate() {
+        let q = head_opened[v % n];
+        assert!((0..3).all(|i| (p[i] - q[i]).abs() < 1e-6), "vertex {v}: {p:?}, the head's jaw {q:?}");
+    }
+    w.fill(0.0);
+    w[rig.shape_index("tongueOut").unwrap()] = 1.0;
+    let tongue = rig.evaluate(&w).unwrap();
+    assert!(tongue[..n].iter().zip(rig.neutral()).all(|(p, q)| p == q), "the tongue moves no head vertex");
+    assert!(tongue[n..].iter().zip(&rig.neutral()[n..]).any(|(p, q)| p != q), "it moves the teeth");
     let out = dir.join("character-take.glb");
     add_animation_to_glb(&character, None, &take, "take", &Default::default(), &out).unwrap();
     let (json, bin) = chunks(&out);
@@ -1055,6 +1074,30 @@ fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
     }
     let report = validator_report(&out);
     assert_eq!(report["numErrors"], 0, "{report}");
+    // As a VRM avatar the meshes its expressions bind are its face: `aa` opens the head's jaw
+    // and the teeth's half as far, `curl` moves only the lashes.
+    let (mut json, bin) = chunks(&character);
+    json["extensionsUsed"] = json!(["VRMC_vrm"]);
+    json["extensions"] = json!({ "VRMC_vrm": { "specVersion": "1.0", "expressions": { "custom": {
+        "aa": { "morphTargetBinds": [{ "node": 0, "index": jaw, "weight": 1.0 }, { "node": 1, "index": 0, "weight": 0.5 }] },
+        "curl": { "morphTargetBinds": [{ "node": 2, "index": 0, "weight": 1.0 }] },
+    } } } });
+    let avatar = dir.join("character.vrm");
+    std::fs::write(&avatar, pack(&json, &bin)).unwrap();
+    let rig = load_gltf(&avatar, None).unwrap();
+    assert_eq!(rig.vertex_count(), 3 * n, "the head, the teeth and the lashes");
+    assert_eq!(rig.shape_names().collect::<Vec<_>>(), ["aa", "curl"]);
+    let posed = |w: [f32; 2]| rig.evaluate(&w).unwrap();
+    let (aa, curl) = (posed([1.0, 0.0]), posed([0.0, 1.0]));
+    for v in 0..n {
+        let (rest, open) = (head_alone.neutral()[v], head_opened[v]);
+        for i in 0..3 {
+            assert!((aa[v][i] - open[i]).abs() < 1e-6, "head vertex {v}");
+            assert!((aa[n + v][i] - (rest[i] + 0.5 * (open[i] - rest[i]))).abs() < 1e-6, "teeth vertex {v}");
+            assert!((aa[2 * n + v][i] - rest[i]).abs() < 1e-6, "lashes vertex {v} stays");
+            assert!((curl[v][i] - rest[i]).abs() < 1e-6 && (curl[2 * n + v][i] - open[i]).abs() < 1e-6);
+        }
+    }
     let _ = std::fs::remove_dir_all(dir);
 }
 

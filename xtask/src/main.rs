@@ -351,20 +351,29 @@ fn run_blender_character(mode: &str, dir: &Path) -> Result<serde_json::Value> {
 
 /// A character made as rigged avatars are — the head and a teeth mesh with shape keys of its
 /// own, skinned under a scaled, moved armature — by Blender: each mesh reads back at the
-/// positions Blender shows it at (within 1e-5 m, whatever vertex splits its exporter makes), and
-/// a take added to it animates the teeth by name, as Blender imports it.
+/// positions Blender shows it at (within 1e-5 m, whatever vertex splits its exporter makes), so
+/// does the whole face (both meshes, as one rig), and a take added to it animates the teeth by
+/// name, as Blender imports it.
 fn blender_character(dir: &Path) -> Result<()> {
     use blendshape::gltf;
     run_blender_character("build", dir)?;
     let world: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("avatar-blender.json"))?)?;
     let avatar = dir.join("avatar.glb");
     let gap = |p: &[f32; 3], q: &[f32; 3]| (0..3).map(|c| (p[c] - q[c]).abs()).fold(0.0f32, f32::max);
-    for (mesh, wanted) in [("Head", None), ("Teeth", Some("Teeth"))] {
+    // Each mesh by name, and the character as `fit` reads it: the head with the teeth, which
+    // share its shape names.
+    let both = |mesh: &str| -> Result<Vec<[f32; 3]>> { Ok(serde_json::from_value(world[mesh].clone())?) };
+    let whole: Vec<[f32; 3]> = [both("Head")?, both("Teeth")?].concat();
+    for (mesh, wanted, blender) in [
+        ("Head", Some("Head"), both("Head")?),
+        ("Teeth", Some("Teeth"), both("Teeth")?),
+        ("Head", None, whole),
+    ] {
         let rig = gltf::load_gltf(&avatar, wanted)?;
         if rig.name() != mesh {
             bail!("avatar.glb: read mesh {} where {mesh} was meant", rig.name());
         }
-        let blender: Vec<[f32; 3]> = serde_json::from_value(world[mesh].clone())?;
+        let mesh = if wanted.is_some() { mesh } else { "Head and Teeth" };
         let nearest =
             |p: &[f32; 3], among: &[[f32; 3]]| among.iter().map(|q| gap(p, q)).fold(f32::INFINITY, f32::min);
         let ours_to_blender = rig.neutral().iter().map(|p| nearest(p, &blender)).fold(0.0f32, f32::max);
