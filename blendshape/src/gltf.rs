@@ -1008,6 +1008,47 @@ fn vrm_rotation_nodes(doc: &Document, take: &Animation) -> crate::RotationNodes 
     }
 }
 
+/// The head and eye joints of a skinned character's skeleton, found by their names as rigging
+/// tools write them (`Head`, `mixamorig:Head`, `Bip01 Head`; `LeftEye`, `eye.L`, `Eye_L`, `L_Eye`,
+/// and the right ones) as [`crate::RotationNodes`]: a role only where exactly one joint has such
+/// a name, no other node shares it, and the take has its angles.
+fn skeleton_rotation_nodes(doc: &Document, take: &Animation) -> crate::RotationNodes {
+    let joints: std::collections::BTreeSet<usize> =
+        doc.gltf.skins().flat_map(|s| s.joints().map(|j| j.index()).collect::<Vec<_>>()).collect();
+    let names: Vec<Option<&str>> = doc.gltf.nodes().map(|n| n.name()).collect();
+    // Lower case, letters and digits only: `mixamorig:LeftEye` → `mixamoriglefteye`.
+    let key = |name: &str| -> String {
+        name.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase()
+    };
+    let role = |endings: &[&str], not: &[&str], channels: [&str; 3]| -> Option<String> {
+        let matching: Vec<&str> = joints
+            .iter()
+            .filter_map(|&j| names.get(j).copied().flatten())
+            .filter(|n| {
+                let k = key(n);
+                endings.iter().any(|e| k.ends_with(e)) && !not.iter().any(|e| k.ends_with(e))
+            })
+            .collect();
+        let [name] = matching[..] else { return None };
+        let unique = names.iter().filter(|n| **n == Some(name)).count() == 1;
+        let has_angles = channels.iter().all(|c| take.channel_index(c).is_some());
+        (unique && has_angles).then(|| name.to_string())
+    };
+    crate::RotationNodes {
+        head: role(&["head"], &["forehead"], ["HeadYaw", "HeadPitch", "HeadRoll"]),
+        left_eye: role(
+            &["lefteye", "eyeleft", "eyel", "leye"],
+            &[],
+            ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"],
+        ),
+        right_eye: role(
+            &["righteye", "eyeright", "eyer", "reye"],
+            &[],
+            ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"],
+        ),
+    }
+}
+
 /// How a take's channels become a mesh's morph weights: by the targets' names, or, for a VRM
 /// avatar (whose takes are on its expressions), through its expressions' binds.
 enum Drive<'a> {
@@ -1505,10 +1546,14 @@ pub fn add_animation_to_glb(
     let input = animation["samplers"][0]["input"].clone();
     // A VRM avatar names its head and eye bones: the take's angles turn them unless a profile
     // names other nodes.
-    let from_vrm;
-    let rotation_nodes = if rotation_nodes.named().is_empty() && vrm.is_some() {
-        from_vrm = vrm_rotation_nodes(&doc, take);
-        &from_vrm
+    // A skinned character's skeleton names them too ([`skeleton_rotation_nodes`]).
+    let found;
+    let rotation_nodes = if rotation_nodes.named().is_empty() {
+        found = match vrm {
+            Some(_) => vrm_rotation_nodes(&doc, take),
+            None => skeleton_rotation_nodes(&doc, take),
+        };
+        &found
     } else {
         rotation_nodes
     };

@@ -944,6 +944,57 @@ fn skinned_glb(rig: &Rig, bind_y: f32, pose_y: f32) -> (Vec<u8>, Vec<f32>) {
 }
 
 #[test]
+fn a_skinned_characters_head_and_eye_joints_turn_with_the_take_without_a_profile() {
+    let dir = temp_dir("skeleton-turns");
+    let ben = procedural::builtin("ben").unwrap().rig;
+    let (glb, _) = skinned_glb(&ben, 0.2, 0.2);
+    let (mut json, bin) = {
+        let path = dir.join("rest.glb");
+        std::fs::write(&path, &glb).unwrap();
+        chunks(&path)
+    };
+    // Mixamo's names for the head; two eye joints named as Blender's rigs name them.
+    json["nodes"][3]["name"] = json!("mixamorig:Head");
+    let eyes = json["nodes"].as_array().unwrap().len();
+    json["nodes"].as_array_mut().unwrap().extend([json!({ "name": "eye.L" }), json!({ "name": "eye.R" })]);
+    json["nodes"][3]["children"] = json!([eyes, eyes + 1]);
+    json["skins"][0]["joints"] = json!([2, 3, eyes, eyes + 1]);
+    let inverse_binds = json["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+    let view = json["accessors"][inverse_binds]["bufferView"].as_u64().unwrap() as usize;
+    let mut bin = bin;
+    let offset = bin.len();
+    let identity = glam::Mat4::IDENTITY.to_cols_array();
+    let mut matrices: Vec<u8> =
+        bin[json["bufferViews"][view]["byteOffset"].as_u64().unwrap() as usize..][..128].to_vec();
+    matrices.extend(identity.iter().chain(&identity).flat_map(|f| f.to_le_bytes()));
+    bin.extend_from_slice(&matrices);
+    json["bufferViews"][view]["byteOffset"] = json!(offset);
+    json["bufferViews"][view]["byteLength"] = json!(matrices.len());
+    json["accessors"][inverse_binds]["count"] = json!(4);
+    json["buffers"][0]["byteLength"] = json!(bin.len());
+    let character = dir.join("character.glb");
+    std::fs::write(&character, pack(&json, &bin)).unwrap();
+    let angles = ["HeadYaw", "HeadPitch", "HeadRoll", "LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"];
+    let mut channels = vec!["jawOpen".to_string()];
+    channels.extend(angles.iter().map(|c| c.to_string()));
+    let take = Animation::new(channels, 30.0, vec![0.5, 0.2, -0.1, 0.0, 0.3, 0.0, 0.0]).unwrap();
+    let out = dir.join("turned.glb");
+    add_animation_to_glb(&character, None, &take, "take", &Default::default(), &out).unwrap();
+    let (written, _) = chunks(&out);
+    let turned: Vec<u64> = written["animations"][0]["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["target"]["path"] == "rotation")
+        .map(|c| c["target"]["node"].as_u64().unwrap())
+        .collect();
+    // The head and the left eye, whose angles the take has; not the right eye, whose it lacks.
+    assert_eq!(turned, [3, eyes as u64], "{}", written["animations"][0]);
+    assert_eq!(validator_report(&out)["numErrors"], 0);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn a_skinned_head_is_read_at_its_skins_pose_not_its_nodes_transform() {
     let dir = temp_dir("skinned");
     let ben = procedural::builtin("ben").unwrap().rig;
