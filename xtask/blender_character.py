@@ -3,8 +3,8 @@
 # mesh with its own `jawOpen` and `mouthSmile` shape keys, both skinned (armature modifier,
 # parented) under an armature that is scaled non-uniformly and moved — writes every mesh's
 # world-space vertices as Blender evaluates them (DIR/avatar-blender.json, glTF's Y-up axes)
-# and exports DIR/avatar.glb. MODE `read`: imports DIR/avatar-take.glb (the character
-# with a take we added) and prints each mesh's shape-key animation as JSON.
+# and exports DIR/avatar.glb. MODE `read` [FILE]: imports DIR/FILE (default avatar-take.glb, the
+# character with a take we added) and prints each mesh's shape-key animation as JSON.
 import json
 import sys
 
@@ -16,7 +16,8 @@ import numpy
 if not hasattr(numpy, "bool"):
     numpy.bool = bool
 
-mode, folder = sys.argv[sys.argv.index("--") + 1:][:2]
+args = sys.argv[sys.argv.index("--") + 1:]
+mode, folder = args[:2]
 bpy.ops.wm.read_factory_settings(use_empty=True)
 
 if mode == "build":
@@ -66,7 +67,7 @@ if mode == "build":
     print(json.dumps({"check": "avatar", "file": f"{folder}/avatar.glb",
                       "meshes": {k: len(v) for k, v in world.items()}}), flush=True)
 elif mode == "read":
-    bpy.ops.import_scene.gltf(filepath=f"{folder}/avatar-take.glb")
+    bpy.ops.import_scene.gltf(filepath=f"{folder}/{args[2] if len(args) > 2 else 'avatar-take.glb'}")
     animated = {}
     for mesh in [o for o in bpy.context.scene.objects if o.type == "MESH"]:
         keys = mesh.data.shape_keys

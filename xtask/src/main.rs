@@ -32,7 +32,8 @@
 //!   head and a teeth mesh with shape keys of its own, skinned under a scaled, moved armature)
 //!   reads back at the positions Blender shows (1e-5 m), with the same target names when they are
 //!   moved to its primitives' extras (where UniVRM writes them), and a take added to it animates both
-//!   meshes as Blender imports them; with `../shared/data`, the MakeHuman head too, and Blender's export of it becomes
+//!   meshes as Blender imports them, as does a take on its expressions baked into it made a VRM
+//!   avatar (each mesh's shape keys the expressions' mix); with `../shared/data`, the MakeHuman head too, and Blender's export of it becomes
 //!   `fit`'s target (tiny scale), `dao.csv` is retargeted into it, and Blender and the Khronos
 //!   validator read the result.
 //! - `fuzz [--minutes N]`: the readers' fuzz properties (`blendshape/tests/fuzz.rs`: arbitrary
@@ -333,12 +334,13 @@ fn blender() -> Result<()> {
 }
 
 /// Runs `blender_character.py` in `mode` on `dir`; returns its JSON report line.
-fn run_blender_character(mode: &str, dir: &Path) -> Result<serde_json::Value> {
+fn run_blender_character(mode: &str, dir: &Path, file: Option<&str>) -> Result<serde_json::Value> {
     let output = Command::new("blender")
         .args(["--background", "--factory-startup", "--python"])
         .arg(root().join("xtask/blender_character.py"))
         .args(["--", mode])
         .arg(dir)
+        .args(file)
         .output()
         .context("running blender (Debian: apt-get install blender)")?;
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -356,7 +358,7 @@ fn run_blender_character(mode: &str, dir: &Path) -> Result<serde_json::Value> {
 /// name, as Blender imports it.
 fn blender_character(dir: &Path) -> Result<()> {
     use blendshape::gltf;
-    run_blender_character("build", dir)?;
+    run_blender_character("build", dir, None)?;
     let world: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("avatar-blender.json"))?)?;
     let avatar = dir.join("avatar.glb");
     let gap = |p: &[f32; 3], q: &[f32; 3]| (0..3).map(|c| (p[c] - q[c]).abs()).fold(0.0f32, f32::max);
@@ -430,7 +432,7 @@ fn blender_character(dir: &Path) -> Result<()> {
         &Default::default(),
         &dir.join("avatar-take.glb"),
     )?;
-    let read = run_blender_character("read", dir)?;
+    let read = run_blender_character("read", dir, None)?;
     let mut worst = 0.0f32;
     for (mesh, shapes) in
         [("Head", take.channels().to_vec()), ("Teeth", vec!["jawOpen".into(), "mouthSmile".into()])]
@@ -450,6 +452,75 @@ fn blender_character(dir: &Path) -> Result<()> {
     println!("avatar-take.glb: Blender imports the head's and the teeth's shape keys animated, within {worst:.1e} of the take");
     if worst > 1e-4 {
         bail!("avatar-take.glb: Blender's keys differ from the take by {worst}");
+    }
+    blender_vrm(dir, &avatar)
+}
+
+/// The Blender-made character as a VRM 1.0 avatar (`aa` opens both meshes' jaws, `happy` smiles
+/// with the head and half as much with the teeth, `blink` blinks), a take on its expressions
+/// baked into it as `retarget --out take.vrm` writes it: Blender imports both meshes' shape keys
+/// animated with the morph weights the expressions mix to.
+fn blender_vrm(dir: &Path, avatar: &Path) -> Result<()> {
+    use blendshape::gltf;
+    let (mut json, bin) = vrm_accuracy::glb_chunks(&std::fs::read(avatar)?)?;
+    let node_of = |json: &serde_json::Value, mesh: &str| -> Result<(usize, Vec<String>)> {
+        let meshes = json["meshes"].as_array().context("meshes")?;
+        let index =
+            meshes.iter().position(|m| m["name"] == mesh).with_context(|| format!("no mesh {mesh}"))?;
+        let node = json["nodes"]
+            .as_array()
+            .context("nodes")?
+            .iter()
+            .position(|n| n["mesh"] == index)
+            .with_context(|| format!("no node shows {mesh}"))?;
+        Ok((node, serde_json::from_value(meshes[index]["extras"]["targetNames"].clone())?))
+    };
+    let (head, head_names) = node_of(&json, "Head")?;
+    let (teeth, teeth_names) = node_of(&json, "Teeth")?;
+    let bind = |node: usize, names: &[String], shape: &str, weight: f32| -> Result<serde_json::Value> {
+        let index = names.iter().position(|n| n == shape).with_context(|| format!("no {shape}"))?;
+        Ok(serde_json::json!({ "node": node, "index": index, "weight": weight }))
+    };
+    json["extensionsUsed"] = serde_json::json!(["VRMC_vrm"]);
+    json["extensions"] = serde_json::json!({ "VRMC_vrm": {
+        "specVersion": "1.0",
+        "meta": { "name": "Blender's character", "licenseUrl": "https://vrm.dev/licenses/1.0/", "authors": ["xtask"] },
+        "humanoid": { "humanBones": {} },
+        "expressions": { "preset": {
+            "aa": { "morphTargetBinds": [bind(head, &head_names, "jawOpen", 1.0)?, bind(teeth, &teeth_names, "jawOpen", 1.0)?] },
+            "happy": { "morphTargetBinds": [bind(head, &head_names, "mouthSmile", 1.0)?, bind(teeth, &teeth_names, "mouthSmile", 0.5)?] },
+            "blink": { "morphTargetBinds": [bind(head, &head_names, "eyeBlink", 1.0)?] },
+        } },
+    } });
+    let vrm = dir.join("avatar.vrm");
+    std::fs::write(&vrm, gltf::glb_bytes(&json, &bin))?;
+    let expressions = ["aa", "blink", "happy"].map(String::from).to_vec();
+    let values = (0..12 * 3).map(|i| ((i % 5) as f32) / 5.0).collect();
+    let take = blendshape::Animation::new(expressions, 30.0, values)?;
+    gltf::add_animation_to_glb(&vrm, None, &take, "take", &Default::default(), &dir.join("avatar-take.vrm"))?;
+    let read = run_blender_character("read", dir, Some("avatar-take.vrm"))?;
+    let at = |f: usize, e: &str| take.frame(f)[take.channel_index(e).expect("an expression")];
+    let expected: [(&str, &str, f32, &str); 5] = [
+        ("Head", "jawOpen", 1.0, "aa"),
+        ("Head", "mouthSmile", 1.0, "happy"),
+        ("Head", "eyeBlink", 1.0, "blink"),
+        ("Teeth", "jawOpen", 1.0, "aa"),
+        ("Teeth", "mouthSmile", 0.5, "happy"),
+    ];
+    let mut worst = 0.0f32;
+    for (mesh, shape, weight, expression) in expected {
+        let keys: Vec<f32> = serde_json::from_value(read["animated"][mesh][shape].clone())
+            .with_context(|| format!("Blender finds no animation of {mesh}'s {shape}: {read}"))?;
+        if keys.len() != take.frame_count() {
+            bail!("{mesh}'s {shape}: Blender imports {} keys of {}", keys.len(), take.frame_count());
+        }
+        for (f, key) in keys.iter().enumerate() {
+            worst = worst.max((key - weight * at(f, expression)).abs());
+        }
+    }
+    println!("avatar-take.vrm: Blender imports the VRM avatar's baked take, both meshes' shape keys within {worst:.1e} of the expressions' mix");
+    if worst > 1e-4 {
+        bail!("avatar-take.vrm: Blender's keys differ from the expressions' mix by {worst}");
     }
     Ok(())
 }
