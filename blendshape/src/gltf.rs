@@ -274,23 +274,28 @@ fn mesh_name(mesh: &gltf::Mesh) -> String {
     mesh.name().map(str::to_string).unwrap_or_else(|| format!("mesh_{}", mesh.index()))
 }
 
-/// A mesh's morph target names: `mesh.extras.targetNames` (Blender, three.js, VRM), else the
-/// first primitive's `extras.targetNames` (some exporters put them there); `target_N` when
-/// neither names them. A list that does not name every target, one for one, is an error: its
-/// names could not be matched to the targets they belong to.
-fn target_names(path: &Path, mesh: &gltf::Mesh, count: usize) -> Result<Vec<String>, LoadError> {
+/// The target names list a mesh carries, and where: its `extras.targetNames`, else its first
+/// primitive's that has one.
+fn listed_target_names(mesh: &gltf::Mesh) -> Option<(Value, String)> {
     let listed = |extras: &gltf::json::Extras| -> Option<Value> {
         extras
             .as_ref()
             .and_then(|raw| serde_json::from_str::<Value>(raw.get()).ok())
             .and_then(|v| v.get("targetNames").cloned())
     };
-    let found = listed(mesh.extras()).map(|names| (names, "extras.targetNames".to_string())).or_else(|| {
+    listed(mesh.extras()).map(|names| (names, "extras.targetNames".to_string())).or_else(|| {
         mesh.primitives().find_map(|p| {
             listed(p.extras()).map(|names| (names, format!("primitive {} extras.targetNames", p.index())))
         })
-    });
-    let Some((names, at)) = found else {
+    })
+}
+
+/// A mesh's morph target names: `mesh.extras.targetNames` (Blender, three.js, VRM), else the
+/// first primitive's `extras.targetNames` (some exporters put them there); `target_N` when
+/// neither names them. A list that does not name every target, one for one, is an error: its
+/// names could not be matched to the targets they belong to.
+fn target_names(path: &Path, mesh: &gltf::Mesh, count: usize) -> Result<Vec<String>, LoadError> {
+    let Some((names, at)) = listed_target_names(mesh) else {
         return Ok((0..count).map(|i| format!("target_{i}")).collect());
     };
     let bad = |what: String| err(path, format!("mesh `{}`: {at} {what}", mesh_name(mesh)));
@@ -614,9 +619,12 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
     if mesh_name_wanted.is_none() {
         for mesh in meshes.iter().filter(|m| m.index() != main.index() && targets_of(m) > 0) {
             let names = target_names(path, mesh, targets_of(mesh))?;
+            // Only names a file lists say what a target does (`target_0` of two meshes is not
+            // one motion).
+            let listed = listed_target_names(main).is_some() && listed_target_names(mesh).is_some();
             let moves_with_the_face = match &vrm {
                 Some(vrm) => vrm.list.iter().flat_map(|e| &e.binds).any(|b| b.mesh == mesh.index()),
-                None => names.iter().any(|n| main_names.contains(n)),
+                None => listed && names.iter().any(|n| main_names.contains(n)),
             };
             if moves_with_the_face {
                 parts.push((read_mesh(path, &doc, mesh, &transforms)?, names));

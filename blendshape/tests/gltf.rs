@@ -1103,6 +1103,14 @@ fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
     let tongue = rig.evaluate(&w).unwrap();
     assert!(tongue[..n].iter().zip(rig.neutral()).all(|(p, q)| p == q), "the tongue moves no head vertex");
     assert!(tongue[n..].iter().zip(&rig.neutral()[n..]).any(|(p, q)| p != q), "it moves the teeth");
+    // Unnamed targets (`target_0` …) say nothing of what they do: no mesh joins the head by them.
+    let (mut unnamed, unnamed_bin) = chunks(&character);
+    for mesh in unnamed["meshes"].as_array_mut().unwrap() {
+        mesh.as_object_mut().unwrap().remove("extras");
+    }
+    let unnamed_path = dir.join("unnamed.glb");
+    std::fs::write(&unnamed_path, pack(&unnamed, &unnamed_bin)).unwrap();
+    assert_eq!(load_gltf(&unnamed_path, None).unwrap().vertex_count(), n, "the head alone");
     let out = dir.join("character-take.glb");
     add_animation_to_glb(&character, None, &take, "take", &Default::default(), &out).unwrap();
     let (json, bin) = chunks(&out);
