@@ -83,6 +83,8 @@ pub struct GltfMesh {
     pub vertices: usize,
     /// Its morph targets' names.
     pub targets: Vec<String>,
+    /// Whether it is part of the rig the file reads as ([`load_gltf`] without a mesh named).
+    pub in_rig: bool,
 }
 
 /// A parsed glTF file with its buffers loaded.
@@ -426,13 +428,23 @@ where
 /// The meshes of a glTF file, with their vertex counts and morph target names.
 pub fn list_meshes(path: &Path) -> Result<Vec<GltfMesh>, LoadError> {
     let doc = open(path)?;
+    let vrm = vrm_expressions(path, &doc)?;
+    let in_rig: Vec<usize> = match doc.gltf.meshes().next() {
+        Some(_) => rig_meshes(path, &doc, None, vrm.as_ref())?.iter().map(|(m, _)| m.index()).collect(),
+        None => Vec::new(),
+    };
     doc.gltf
         .meshes()
         .map(|mesh| {
             let targets = mesh.primitives().next().map_or(0, |p| p.morph_targets().len());
             let vertices =
                 mesh.primitives().filter_map(|p| p.get(&gltf::Semantic::Positions).map(|a| a.count())).sum();
-            Ok(GltfMesh { name: mesh_name(&mesh), vertices, targets: target_names(path, &mesh, targets)? })
+            Ok(GltfMesh {
+                name: mesh_name(&mesh),
+                vertices,
+                targets: target_names(path, &mesh, targets)?,
+                in_rig: in_rig.contains(&mesh.index()),
+            })
         })
         .collect()
 }
@@ -600,37 +612,12 @@ struct MeshData {
 /// the module docs for what is read.
 pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, LoadError> {
     let doc = open(path)?;
-    let meshes: Vec<gltf::Mesh> = doc.gltf.meshes().collect();
-    let targets_of = |m: &gltf::Mesh| m.primitives().next().map_or(0, |p| p.morph_targets().len());
-    let main = match mesh_name_wanted {
-        Some(name) => meshes.iter().find(|m| mesh_name(m) == name).ok_or_else(|| {
-            let names: Vec<String> = meshes.iter().map(mesh_name).collect();
-            err(path, format!("no mesh `{name}` (meshes: {})", names.join(", ")))
-        })?,
-        None => meshes
-            .iter()
-            .max_by_key(|m| (targets_of(m), std::cmp::Reverse(m.index())))
-            .ok_or_else(|| err(path, "the file has no mesh"))?,
-    };
     let transforms = world_transforms(&doc.gltf);
     let vrm = vrm_expressions(path, &doc)?;
-    let main_names = target_names(path, main, targets_of(main))?;
-    let mut parts = vec![(read_mesh(path, &doc, main, &transforms)?, main_names.clone())];
-    if mesh_name_wanted.is_none() {
-        for mesh in meshes.iter().filter(|m| m.index() != main.index() && targets_of(m) > 0) {
-            let names = target_names(path, mesh, targets_of(mesh))?;
-            // Only names a file lists say what a target does (`target_0` of two meshes is not
-            // one motion).
-            let listed = listed_target_names(main).is_some() && listed_target_names(mesh).is_some();
-            let moves_with_the_face = match &vrm {
-                Some(vrm) => vrm.list.iter().flat_map(|e| &e.binds).any(|b| b.mesh == mesh.index()),
-                None => listed && names.iter().any(|n| main_names.contains(n)),
-            };
-            if moves_with_the_face {
-                parts.push((read_mesh(path, &doc, mesh, &transforms)?, names));
-            }
-        }
-    }
+    let parts = rig_meshes(path, &doc, mesh_name_wanted, vrm.as_ref())?
+        .into_iter()
+        .map(|(mesh, names)| Ok((read_mesh(path, &doc, &mesh, &transforms)?, names)))
+        .collect::<Result<Vec<_>, LoadError>>()?;
     let total: usize = parts.iter().map(|(m, _)| m.neutral.len()).sum();
     if total > MAX_GLTF_ELEMENTS {
         return Err(err(path, format!("its face's meshes have more than {MAX_GLTF_ELEMENTS} vertices")));
@@ -707,6 +694,47 @@ pub fn load_gltf(path: &Path, mesh_name_wanted: Option<&str>) -> Result<Rig, Loa
         Some(coords) if !coords.is_empty() => Ok(rig.with_uvs(Uvs { coords, triangles: corner_triangles })?),
         _ => Ok(rig),
     }
+}
+
+/// The meshes [`load_gltf`] reads as the rig, each with its target names: mesh `wanted` alone,
+/// or the mesh with the most morph targets first and after it every other that moves with it.
+fn rig_meshes<'a>(
+    path: &Path,
+    doc: &'a Document,
+    wanted: Option<&str>,
+    vrm: Option<&crate::vrm::Expressions>,
+) -> Result<Vec<(gltf::Mesh<'a>, Vec<String>)>, LoadError> {
+    let meshes: Vec<gltf::Mesh> = doc.gltf.meshes().collect();
+    let targets_of = |m: &gltf::Mesh| m.primitives().next().map_or(0, |p| p.morph_targets().len());
+    let main = match wanted {
+        Some(name) => meshes.iter().find(|m| mesh_name(m) == name).ok_or_else(|| {
+            let names: Vec<String> = meshes.iter().map(mesh_name).collect();
+            err(path, format!("no mesh `{name}` (meshes: {})", names.join(", ")))
+        })?,
+        None => meshes
+            .iter()
+            .max_by_key(|m| (targets_of(m), std::cmp::Reverse(m.index())))
+            .ok_or_else(|| err(path, "the file has no mesh"))?,
+    };
+    let main_names = target_names(path, main, targets_of(main))?;
+    let mut parts = vec![(main.clone(), main_names.clone())];
+    if wanted.is_some() {
+        return Ok(parts);
+    }
+    for mesh in meshes.iter().filter(|m| m.index() != main.index() && targets_of(m) > 0) {
+        let names = target_names(path, mesh, targets_of(mesh))?;
+        // Only names a file lists say what a target does (`target_0` of two meshes is not one
+        // motion).
+        let listed = listed_target_names(main).is_some() && listed_target_names(mesh).is_some();
+        let moves_with_the_face = match vrm {
+            Some(vrm) => vrm.list.iter().flat_map(|e| &e.binds).any(|b| b.mesh == mesh.index()),
+            None => listed && names.iter().any(|n| main_names.contains(n)),
+        };
+        if moves_with_the_face {
+            parts.push((mesh.clone(), names));
+        }
+    }
+    Ok(parts)
 }
 
 /// Reads one mesh: its primitives merged with their index spaces offset, at the world transform

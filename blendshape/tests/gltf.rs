@@ -1088,6 +1088,9 @@ fn a_characters_other_meshes_follow_the_take_by_their_shape_names() {
     assert_eq!(rig.vertex_count(), 2 * n, "the head and the teeth");
     assert_eq!(rig.shape_count(), ben.rig.shape_count() + 1);
     assert_eq!(rig.shape_names().last(), Some("tongueOut"));
+    let in_rig: Vec<(String, bool)> =
+        list_meshes(&character).unwrap().into_iter().map(|m| (m.name, m.in_rig)).collect();
+    assert_eq!(in_rig[1..], [("teeth".into(), true), ("lashes".into(), false)], "{in_rig:?}");
     let mut w = vec![0.0; rig.shape_count()];
     w[rig.shape_index("jawOpen").unwrap()] = 1.0;
     let opened = rig.evaluate(&w).unwrap();

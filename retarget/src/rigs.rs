@@ -98,8 +98,9 @@ pub fn describe_gltf(path: &std::path::Path) -> Result<String> {
     for m in meshes {
         let shown: Vec<&str> = m.targets.iter().take(12).map(String::as_str).collect();
         out.push_str(&format!(
-            "  mesh `{}`: {} vertices, {} morph targets{}{}\n",
+            "  mesh `{}`{}: {} vertices, {} morph targets{}{}\n",
             m.name,
+            if m.in_rig { " (the rig)" } else { "" },
             m.vertices,
             m.targets.len(),
             if shown.is_empty() { String::new() } else { format!(": {}", shown.join(", ")) },
