@@ -108,7 +108,12 @@ fn validation_errors(document: &gltf::Document) -> Vec<(gltf::json::Path, gltf::
         let read_here = matches!(error, Error::Unsupported)
             && path.as_str().starts_with("extensionsRequired")
             && (path.as_str().contains(QUANTIZATION) || path.as_str().contains(crate::meshopt::EXTENSION));
-        if !read_here {
+        // An accessor with neither a buffer view nor sparse values is all zeros, as the spec
+        // says (`read_vec3`); the crate's validation calls its view missing.
+        let zeros = matches!(error, Error::Missing)
+            && path.as_str().starts_with("accessors[")
+            && path.as_str().ends_with("].bufferView");
+        if !read_here && !zeros {
             errors.push((path, error));
         }
     });
@@ -411,6 +416,10 @@ where
         F: Clone + Fn(gltf::Buffer<'a>) -> Option<&'s [u8]>,
     {
         Some(gltf::accessor::Iter::<[T; 3]>::new(accessor.clone(), buffers)?.map(|v| v.map(&to)).collect())
+    }
+    if accessor.view().is_none() && accessor.sparse().is_none() {
+        // The spec's zeros (its count was checked against the elements the file holds).
+        return Some(vec![[0.0; 3]; accessor.count()]);
     }
     let normalized = accessor.normalized();
     // The spec's decoding of normalized integers (signed ones clamp at -1).

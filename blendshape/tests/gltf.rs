@@ -414,6 +414,25 @@ fn bad_files_name_the_file_mesh_and_accessor() {
         accessor.insert("sparse".into(), values);
     });
     assert!(m.contains("must be stored"), "{m}");
+    // A morph target whose accessor has neither a view nor sparse values is all zeros, as the
+    // spec says (the validator accepts it): that shape moves nothing, the others are as written.
+    let (mut j, b) = (json.clone(), bin.clone());
+    let target = j["meshes"][0]["primitives"][0]["targets"][0]["POSITION"].as_u64().unwrap() as usize;
+    let accessor = j["accessors"][target].as_object_mut().unwrap();
+    for key in ["bufferView", "byteOffset", "sparse"] {
+        accessor.remove(key);
+    }
+    let zeros = dir.join("zero-target.glb");
+    std::fs::write(&zeros, pack(&j, &b)).unwrap();
+    assert_eq!(validator_report(&zeros)["numErrors"], 0);
+    let read = load_gltf(&zeros, None).unwrap();
+    let original = load_gltf(&good, None).unwrap();
+    let mut w = vec![0.0; read.shape_count()];
+    w[0] = 1.0;
+    assert_eq!(read.evaluate(&w).unwrap(), read.neutral(), "the zero target moves nothing");
+    w.fill(0.5);
+    w[0] = 0.0;
+    assert_eq!(read.evaluate(&w).unwrap(), original.evaluate(&w).unwrap(), "the others as written");
     let m = broken("truncated", &|_, b| b.truncate(64));
     assert!(m.contains("buffer 0") || m.contains("truncated"), "{m}");
     assert!(load_gltf(&good, Some("nobody")).unwrap_err().to_string().contains("meshes: ben"));
