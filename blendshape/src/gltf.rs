@@ -730,11 +730,11 @@ fn rig_meshes<'a>(
     if wanted.is_some() {
         return Ok(parts);
     }
+    // Only names a file lists say what a target does (`target_0` of two meshes is not one motion).
+    let main_listed = listed_target_names(main).is_some();
     for mesh in meshes.iter().filter(|m| m.index() != main.index() && targets_of(m) > 0) {
         let names = target_names(path, mesh, targets_of(mesh))?;
-        // Only names a file lists say what a target does (`target_0` of two meshes is not one
-        // motion).
-        let listed = listed_target_names(main).is_some() && listed_target_names(mesh).is_some();
+        let listed = main_listed && listed_target_names(mesh).is_some();
         let moves_with_the_face = match vrm {
             Some(vrm) => vrm.list.iter().flat_map(|e| &e.binds).any(|b| b.mesh == mesh.index()),
             None => listed && names.iter().any(|n| main_names.contains(n)),
@@ -1034,64 +1034,59 @@ fn add_sampler(animation: &mut Value, input: &Value, output: usize) -> usize {
     samplers.len() - 1
 }
 
-/// The head and eye bones a VRM avatar's humanoid names (VRM 1.0 `humanBones.head` …, VRM 0.x
-/// `humanBones[]`) as [`crate::RotationNodes`], each only where the take has its angles and the
-/// node a name no other node has (the nodes are looked up by name).
-fn vrm_rotation_nodes(doc: &Document, take: &Animation) -> crate::RotationNodes {
-    let bones = crate::vrm::HeadBones::of_json(&doc.json);
+/// The head and eye nodes a character names without a profile, as [`crate::RotationNodes`]: a
+/// VRM avatar's humanoid bones (VRM 1.0 `humanBones.head` …, VRM 0.x `humanBones[]`), else a
+/// skinned character's joints by the names rigging tools give them ([`skeleton_joints`]); each
+/// only where the take has its angles and the node a name no other node has (the nodes are
+/// looked up by name).
+fn found_rotation_nodes(doc: &Document, vrm: bool, take: &Animation) -> crate::RotationNodes {
     let names: Vec<Option<&str>> = doc.gltf.nodes().map(|n| n.name()).collect();
-    let named = |node: Option<usize>, channels: [&str; 3]| -> Option<String> {
-        let name = (*names.get(node?)?)?;
-        let unique = names.iter().filter(|n| **n == Some(name)).count() == 1;
-        let has_angles = channels.iter().all(|c| take.channel_index(c).is_some());
-        (unique && has_angles).then(|| name.to_string())
+    let nodes = if vrm {
+        let bones = crate::vrm::HeadBones::of_json(&doc.json);
+        [bones.head, bones.left_eye, bones.right_eye]
+    } else {
+        skeleton_joints(doc, &names)
     };
-    crate::RotationNodes {
-        head: named(bones.head, ["HeadYaw", "HeadPitch", "HeadRoll"]),
-        left_eye: named(bones.left_eye, ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"]),
-        right_eye: named(bones.right_eye, ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"]),
-    }
+    let [head, left_eye, right_eye] = std::array::from_fn(|role| {
+        let name = (*names.get(nodes[role]?)?)?;
+        let unique = names.iter().filter(|n| **n == Some(name)).count() == 1;
+        let has_angles = crate::RotationNodes::CHANNELS[role].iter().all(|c| take.channel_index(c).is_some());
+        (unique && has_angles).then(|| name.to_string())
+    });
+    crate::RotationNodes { head, left_eye, right_eye }
 }
 
-/// The head and eye joints of a skinned character's skeleton, found by their names as rigging
-/// tools write them (`Head`, `mixamorig:Head`, `Bip01 Head`; `LeftEye`, `eye.L`, `Eye_L`, `L_Eye`,
-/// and the right ones) as [`crate::RotationNodes`]: a role only where exactly one joint has such
-/// a name, no other node shares it, and the take has its angles.
-fn skeleton_rotation_nodes(doc: &Document, take: &Animation) -> crate::RotationNodes {
+/// The head, left-eye and right-eye joints of the file's skins, by their names as rigging tools
+/// write them (`Head`, `mixamorig:Head`, `Bip01 Head`; `LeftEye`, `eye.L`, `Eye_L`, `L_Eye`, and
+/// the right ones): a role only where exactly one joint has such a name.
+fn skeleton_joints(doc: &Document, names: &[Option<&str>]) -> [Option<usize>; 3] {
     let joints: std::collections::BTreeSet<usize> =
         doc.gltf.skins().flat_map(|s| s.joints().map(|j| j.index()).collect::<Vec<_>>()).collect();
-    let names: Vec<Option<&str>> = doc.gltf.nodes().map(|n| n.name()).collect();
     // Lower case, letters and digits only: `mixamorig:LeftEye` → `mixamoriglefteye`.
     let key = |name: &str| -> String {
         name.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase()
     };
-    let role = |endings: &[&str], not: &[&str], channels: [&str; 3]| -> Option<String> {
-        let matching: Vec<&str> = joints
+    let role = |endings: &[&str], not: &[&str]| -> Option<usize> {
+        let matching: Vec<usize> = joints
             .iter()
-            .filter_map(|&j| names.get(j).copied().flatten())
-            .filter(|n| {
-                let k = key(n);
-                endings.iter().any(|e| k.ends_with(e)) && !not.iter().any(|e| k.ends_with(e))
+            .copied()
+            .filter(|&j| {
+                names.get(j).copied().flatten().is_some_and(|n| {
+                    let k = key(n);
+                    endings.iter().any(|e| k.ends_with(e)) && !not.iter().any(|e| k.ends_with(e))
+                })
             })
             .collect();
-        let [name] = matching[..] else { return None };
-        let unique = names.iter().filter(|n| **n == Some(name)).count() == 1;
-        let has_angles = channels.iter().all(|c| take.channel_index(c).is_some());
-        (unique && has_angles).then(|| name.to_string())
+        match matching[..] {
+            [joint] => Some(joint),
+            _ => None,
+        }
     };
-    crate::RotationNodes {
-        head: role(&["head"], &["forehead"], ["HeadYaw", "HeadPitch", "HeadRoll"]),
-        left_eye: role(
-            &["lefteye", "eyeleft", "eyel", "leye"],
-            &[],
-            ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"],
-        ),
-        right_eye: role(
-            &["righteye", "eyeright", "eyer", "reye"],
-            &[],
-            ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"],
-        ),
-    }
+    [
+        role(&["head"], &["forehead"]),
+        role(&["lefteye", "eyeleft", "eyel", "leye"], &[]),
+        role(&["righteye", "eyeright", "eyer", "reye"], &[]),
+    ]
 }
 
 /// How a take's channels become a mesh's morph weights: by the targets' names, or, for a VRM
@@ -1589,15 +1584,11 @@ pub fn add_animation_to_glb(
         .map(|&node| json!({ "sampler": sampler, "target": { "node": node, "path": "weights" } }))
         .collect();
     let input = animation["samplers"][0]["input"].clone();
-    // A VRM avatar names its head and eye bones: the take's angles turn them unless a profile
-    // names other nodes.
-    // A skinned character's skeleton names them too ([`skeleton_rotation_nodes`]).
+    // A VRM avatar's humanoid or a skinned character's skeleton names its head and eye bones:
+    // the take's angles turn them unless a profile names other nodes.
     let found;
     let rotation_nodes = if rotation_nodes.named().is_empty() {
-        found = match vrm {
-            Some(_) => vrm_rotation_nodes(&doc, take),
-            None => skeleton_rotation_nodes(&doc, take),
-        };
+        found = found_rotation_nodes(&doc, vrm.is_some(), take);
         &found
     } else {
         rotation_nodes

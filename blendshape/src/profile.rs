@@ -82,16 +82,20 @@ pub struct RotationNodes {
 }
 
 impl RotationNodes {
+    /// The take's yaw, pitch and roll channels of the head, the left eye and the right eye.
+    pub const CHANNELS: [[&'static str; 3]; 3] = [
+        ["HeadYaw", "HeadPitch", "HeadRoll"],
+        ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"],
+        ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"],
+    ];
+
     /// `(node name, the take's yaw, pitch and roll channels)` for each named node.
     pub fn named(&self) -> Vec<(&str, [&'static str; 3])> {
-        [
-            (&self.head, ["HeadYaw", "HeadPitch", "HeadRoll"]),
-            (&self.left_eye, ["LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll"]),
-            (&self.right_eye, ["RightEyeYaw", "RightEyePitch", "RightEyeRoll"]),
-        ]
-        .into_iter()
-        .filter_map(|(node, channels)| node.as_deref().map(|n| (n, channels)))
-        .collect()
+        [&self.head, &self.left_eye, &self.right_eye]
+            .into_iter()
+            .zip(Self::CHANNELS)
+            .filter_map(|(node, channels)| node.as_deref().map(|n| (n, channels)))
+            .collect()
     }
 }
 

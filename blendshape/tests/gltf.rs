@@ -9,10 +9,10 @@ use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
+#[path = "support/npm.rs"]
+mod npm;
 mod support;
-#[path = "support/three_vrm.rs"]
-mod three_vrm;
-use three_vrm::{add_required_skeleton, play_vrma, three_vrm};
+use npm::{add_required_skeleton, npm_installed, play_vrma, three_vrm};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("blendshape-gltf-{name}-{}", std::process::id()));
@@ -469,20 +469,10 @@ fn validator_report(path: &Path) -> Value {
 /// glTF-Transform (npm, with meshoptimizer's decoder), installed under `target/gltf-transform`
 /// on first use, reading `paths`: our script's JSON summary of each, keyed by path.
 fn gltf_transform(paths: &[&Path]) -> Value {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let prefix = root.join("target/gltf-transform");
-    if !prefix.join("node_modules/@gltf-transform/extensions").is_dir() {
-        let status = std::process::Command::new("npm")
-            .args(["install", "--no-audit", "--no-fund", "--prefix"])
-            .arg(&prefix)
-            .args(["@gltf-transform/core@4.5.1", "@gltf-transform/extensions@4.5.1", "meshoptimizer@0.25.0"])
-            .status()
-            .expect("the glTF checks need Node.js and npm; `npm` did not run");
-        assert!(
-            status.success(),
-            "npm install @gltf-transform/core @gltf-transform/extensions meshoptimizer failed"
-        );
-    }
+    let prefix = npm_installed(
+        "gltf-transform",
+        &["@gltf-transform/core@4.5.1", "@gltf-transform/extensions@4.5.1", "meshoptimizer@0.25.0"],
+    );
     let script = prefix.join("gltf-transform.mjs");
     std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/gltf-transform.mjs"), &script).unwrap();
     let run =
@@ -531,17 +521,7 @@ fn gltf_transform_reads_what_we_write_and_decodes_meshopt_as_we_do() {
 
 /// The Khronos glTF-Validator, installed under `target/gltf-validator` on first use (npm).
 fn validator() -> (PathBuf, PathBuf) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let prefix = root.join("target/gltf-validator");
-    if !prefix.join("node_modules/gltf-validator").is_dir() {
-        let status = std::process::Command::new("npm")
-            .args(["install", "--no-audit", "--no-fund", "--prefix"])
-            .arg(&prefix)
-            .arg("gltf-validator@2.0.0-dev.3.10")
-            .status()
-            .expect("the glTF checks need Node.js and npm (https://nodejs.org); `npm` did not run");
-        assert!(status.success(), "npm install gltf-validator failed");
-    }
+    let prefix = npm_installed("gltf-validator", &["gltf-validator@2.0.0-dev.3.10"]);
     (prefix.join("node_modules"), Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/validate-gltf.js"))
 }
 

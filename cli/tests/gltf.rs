@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-#[path = "../../blendshape/tests/support/three_vrm.rs"]
-mod three_vrm;
-use three_vrm::{add_required_skeleton, play_vrma};
+#[path = "../../blendshape/tests/support/npm.rs"]
+mod npm;
+use npm::{add_required_skeleton, play_vrma};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("faceretarget-gltf-{name}-{}", std::process::id()));

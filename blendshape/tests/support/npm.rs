@@ -1,25 +1,38 @@
-//! three.js and three-vrm (npm), the VRM runtime our avatars and VRM Animations are read by;
-//! shared by `blendshape/tests/gltf.rs` and `cli/tests/gltf.rs`.
+//! The npm readers of what we write (the Khronos validator, glTF-Transform, three.js with
+//! three-vrm), installed under `target/` on first use; shared by `blendshape/tests/gltf.rs` and
+//! `cli/tests/gltf.rs`.
 #![allow(dead_code)]
 
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
-/// three.js and three-vrm installed under `target/three-vrm` on first use, and our script that
-/// reads a VRM with them (`three-vrm.mjs`) written beside them (ES modules resolve packages from
-/// the script's folder). Returns the folder and the script.
-pub fn three_vrm() -> (PathBuf, PathBuf) {
+/// `packages` (pinned `name@version`, as `.ci/run` installs them) under `target/FOLDER`, installed
+/// on first use (when `node_modules/` lacks the last package); returns the folder.
+pub fn npm_installed(folder: &str, packages: &[&str]) -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let prefix = root.join("target/three-vrm");
-    if !prefix.join("node_modules/@pixiv/three-vrm-animation").is_dir() {
+    let prefix = root.join("target").join(folder);
+    let last = packages.last().expect("a package");
+    let name = &last[..last[1..].find('@').map_or(last.len(), |at| at + 1)];
+    if !prefix.join("node_modules").join(name).is_dir() {
         let status = std::process::Command::new("npm")
             .args(["install", "--no-audit", "--no-fund", "--prefix"])
             .arg(&prefix)
-            .args(["three@0.182.0", "@pixiv/three-vrm@3.5.5", "@pixiv/three-vrm-animation@3.5.5"])
+            .args(packages)
             .status()
-            .expect("the VRM check needs Node.js and npm; `npm` did not run");
-        assert!(status.success(), "npm install three @pixiv/three-vrm @pixiv/three-vrm-animation failed");
+            .expect("the glTF checks need Node.js and npm (https://nodejs.org); `npm` did not run");
+        assert!(status.success(), "npm install {} failed", packages.join(" "));
     }
+    prefix
+}
+
+/// three.js and three-vrm, and our script that reads a VRM with them (`three-vrm.mjs`) written
+/// beside them (ES modules resolve packages from the script's folder). Returns the folder and
+/// the script.
+pub fn three_vrm() -> (PathBuf, PathBuf) {
+    let prefix = npm_installed(
+        "three-vrm",
+        &["three@0.182.0", "@pixiv/three-vrm@3.5.5", "@pixiv/three-vrm-animation@3.5.5"],
+    );
     let script = prefix.join("three-vrm.mjs");
     std::fs::write(&script, include_str!("../three-vrm.mjs")).unwrap();
     (prefix, script)
