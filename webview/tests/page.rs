@@ -9,20 +9,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use webview::{Frame, Head, Scene, Take, ViewServer};
 
+#[path = "../../blendshape/tests/support/npm.rs"]
+mod npm;
+
 /// Playwright's driver (npm), installed under `target/playwright` on first use, and our script
 /// copied beside it (ES modules resolve packages from the script's folder).
 fn playwright() -> PathBuf {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let prefix = root.join("target/playwright");
-    if !prefix.join("node_modules/playwright-core").is_dir() {
-        let status = std::process::Command::new("npm")
-            .args(["install", "--no-audit", "--no-fund", "--prefix"])
-            .arg(&prefix)
-            .arg("playwright-core@1.57.0")
-            .status()
-            .expect("the page check needs Node.js and npm; `npm` did not run");
-        assert!(status.success(), "npm install playwright-core failed");
-    }
+    let prefix = npm::npm_installed("playwright", &["playwright-core@1.57.0"]);
     let script = prefix.join("page.mjs");
     std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/page.mjs"), &script).unwrap();
     script

@@ -1,6 +1,6 @@
 //! The npm readers of what we write (the Khronos validator, glTF-Transform, three.js with
-//! three-vrm), installed under `target/` on first use; shared by `blendshape/tests/gltf.rs` and
-//! `cli/tests/gltf.rs`.
+//! three-vrm, Playwright's driver), installed under `target/` on first use; shared by
+//! `blendshape/tests/gltf.rs`, `cli/tests/gltf.rs` and `webview/tests/page.rs`.
 #![allow(dead_code)]
 
 use serde_json::{json, Value};
@@ -19,7 +19,7 @@ pub fn npm_installed(folder: &str, packages: &[&str]) -> PathBuf {
             .arg(&prefix)
             .args(packages)
             .status()
-            .expect("the glTF checks need Node.js and npm (https://nodejs.org); `npm` did not run");
+            .expect("these checks need Node.js and npm (https://nodejs.org); `npm` did not run");
         assert!(status.success(), "npm install {} failed", packages.join(" "));
     }
     prefix
