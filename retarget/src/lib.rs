@@ -63,6 +63,7 @@ mod error;
 pub mod eval;
 pub mod fit;
 pub mod method;
+pub mod motion_fit;
 mod output;
 pub mod parts;
 mod preview;
