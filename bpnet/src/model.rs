@@ -133,11 +133,6 @@ impl BpNetConfig {
     }
 }
 
-/// Screening: a linear head (clamped to [0, 1] when predicting) instead of the sigmoid.
-pub fn linear_head() -> bool {
-    std::env::var("FR_HEAD").is_ok_and(|v| v == "linear")
-}
-
 /// BPNet: image (and, with a patch tower, a region's patch) → blendshape weights in (0, 1), each
 /// weight independent (a sigmoid, not a softmax).
 #[derive(Module, Debug)]
@@ -208,9 +203,6 @@ impl BpNet {
             let logits: Vec<f32> = mean_weights
                 .iter()
                 .map(|&m| {
-                    if linear_head() {
-                        return m;
-                    }
                     let m = m.clamp(0.01, 0.99);
                     (m / (1.0 - m)).ln()
                 })
@@ -232,9 +224,6 @@ impl BpNet {
     /// (callers holding user data check [`Self::has_patch_tower`] first, as
     /// [`crate::WeightPredictor`] does).
     pub fn forward(&self, images: Tensor<4>, patches: Option<Tensor<4>>) -> Tensor<2> {
-        if linear_head() {
-            return self.forward_logits(images, patches).clamp(0.0, 1.0);
-        }
         sigmoid(self.forward_logits(images, patches))
     }
 

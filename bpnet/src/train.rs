@@ -497,8 +497,7 @@ impl Trainable for BpTrainer<'_> {
         let truth = self.weights_tensor(&indices)?;
         let logits = self.network.model().forward_logits(images, patches);
         let barrier = logit_barrier(logits.clone(), self.config.logit_bound);
-        let predicted =
-            if crate::model::linear_head() { logits } else { burn::tensor::activation::sigmoid(logits) };
+        let predicted = burn::tensor::activation::sigmoid(logits);
         let l_w = self.config.weight_loss.of(predicted.clone(), truth, self.metric.as_ref())?;
         let mut objective = None;
         let mut l_r = f64::NAN;

@@ -63,7 +63,6 @@ mod error;
 pub mod eval;
 pub mod fit;
 pub mod method;
-pub mod motion_fit;
 mod output;
 pub mod parts;
 mod preview;

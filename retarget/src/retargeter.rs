@@ -374,24 +374,12 @@ impl<'a> NetworkRetargeter<'a> {
         let weights = Self::predict(&self.target_bpnet, &reenacted, reenacted_patches.as_deref())?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
         let uncalibrated = animation.with_channels(names, weights)?;
-        let (unsmoothed, animation) = match std::env::var("FR_MOTION_FIT") {
-            Ok(_) => {
-                let calibrated = if self.options.profile.neutral_calibration {
-                    calibrated_to_neutral(&uncalibrated, &self.neutral_weights()?)?
-                } else {
-                    uncalibrated.clone()
-                };
-                let fitted = self.env_fit(&reenacted, reenacted_patches.as_deref(), &calibrated)?;
-                let profile = Profile { neutral_calibration: false, ..self.options.profile.clone() };
-                post_process(&fitted, &[], &profile, self.options.smoothing)?
-            }
-            Err(_) => post_process(
-                &uncalibrated,
-                &self.neutral_weights()?,
-                &self.options.profile,
-                self.options.smoothing,
-            )?,
-        };
+        let (unsmoothed, animation) = post_process(
+            &uncalibrated,
+            &self.neutral_weights()?,
+            &self.options.profile,
+            self.options.smoothing,
+        )?;
         let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
         Ok(NetworkResult {
             animation,
@@ -546,82 +534,7 @@ impl<'a> NetworkRetargeter<'a> {
         let patches = self.render_target_patches(truth)?;
         let weights = Self::predict(&self.target_bpnet, truth_renders, patches.as_deref())?;
         let names = self.target.shape_names().map(str::to_string).collect();
-        let prior = Animation::new(names, truth.frame_rate(), weights.concat())?;
-        if std::env::var("FR_MOTION_FIT_BOUND").is_ok() {
-            return self.env_fit(truth_renders, patches.as_deref(), &prior);
-        }
-        Ok(prior)
-    }
-
-    fn env_free(&self, mode: f32) -> Result<Vec<bool>> {
-        let n = self.target.shape_count();
-        if mode == 0.0 {
-            return Ok(vec![true; n]);
-        }
-        let parts = crate::parts::FaceParts::of(self.target)?;
-        let mut free = vec![false; n];
-        let names: Vec<&str> = self.target.shape_names().collect();
-        for p in parts.parts() {
-            eprintln!("part {} shapes {:?}", p.kind, p.shapes.iter().map(|&k| names[k]).collect::<Vec<_>>());
-        }
-        for p in parts.parts() {
-            let take = match mode as i32 {
-                2 => matches!(p.kind, crate::parts::PartKind::Brow(_)),
-                _ => p.kind.is_upper(),
-            };
-            if take {
-                for &k in &p.shapes {
-                    free[k] = true;
-                }
-            }
-        }
-        for p in parts.parts() {
-            if !p.kind.is_upper() {
-                for &k in &p.shapes {
-                    free[k] = false;
-                }
-            }
-        }
-        if let Ok(fixed) = std::env::var("FR_MOTION_FIX") {
-            for (k, name) in names.iter().enumerate() {
-                if fixed.split(',').any(|f| name.contains(f)) {
-                    free[k] = false;
-                }
-            }
-        }
-        eprintln!("motion fit frees {:?}", (0..n).filter(|&k| free[k]).map(|k| names[k]).collect::<Vec<_>>());
-        Ok(free)
-    }
-
-    fn env_fit(
-        &self,
-        images: &[Vec<u8>],
-        patches: Option<&[Vec<u8>]>,
-        prior: &Animation,
-    ) -> Result<Animation> {
-        let spec = std::env::var("FR_MOTION_FIT").unwrap();
-        let v: Vec<f32> = spec.split(',').map(|x| x.parse().unwrap()).collect();
-        let (lambda, amplitude, patch_share) = (v[0], v[1], v[2]);
-        let mut views = vec![(&self.target_view, 1.0)];
-        if let Some(p) = &self.target_patch_view {
-            if patch_share > 0.0 {
-                views.push((p, patch_share));
-            }
-        }
-        let basis = crate::motion_fit::MotionBasis::new(&views, amplitude)?;
-        let n = self.target.shape_count();
-        let free = self.env_free(v.get(3).copied().unwrap_or(0.0))?;
-        let fitted: Vec<Vec<f32>> = (0..images.len())
-            .into_par_iter()
-            .map(|i| {
-                let mut im: Vec<&[u8]> = vec![&images[i]];
-                if views.len() > 1 {
-                    im.push(&patches.unwrap()[i]);
-                }
-                basis.fit(&im, &prior.values()[i * n..(i + 1) * n], lambda, &free)
-            })
-            .collect::<Result<_>>()?;
-        Ok(prior.with_values(fitted.concat())?)
+        Ok(Animation::new(names, truth.frame_rate(), weights.concat())?)
     }
 }
 
