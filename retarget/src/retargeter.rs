@@ -315,6 +315,39 @@ impl<'a> NetworkRetargeter<'a> {
         self.target_view.view().size
     }
 
+    /// Screening: the target BPNet's weights, the brows' channels read by a second reader
+    /// (`FR_UPPER_READER`, a checkpoint) where one is named.
+    fn read_target(&self, images: &[Vec<u8>], patches: Option<&[Vec<u8>]>) -> Result<Vec<Vec<f32>>> {
+        let mut weights = Self::predict(&self.target_bpnet, images, patches)?;
+        let Ok(path) = std::env::var("FR_UPPER_READER") else { return Ok(weights) };
+        let upper = load_bpnet(Path::new(&path), self.target)?;
+        let parts = crate::parts::FaceParts::of(self.target)?;
+        let mut brows = vec![false; self.target.shape_count()];
+        for p in parts.parts() {
+            if matches!(p.kind, crate::parts::PartKind::Brow(_)) {
+                for &k in &p.shapes {
+                    brows[k] = true;
+                }
+            }
+        }
+        for p in parts.parts() {
+            if !p.kind.is_upper() {
+                for &k in &p.shapes {
+                    brows[k] = false;
+                }
+            }
+        }
+        let read = Self::predict(&upper, images, patches)?;
+        for (w, u) in weights.iter_mut().zip(&read) {
+            for k in 0..w.len() {
+                if brows[k] {
+                    w[k] = u[k];
+                }
+            }
+        }
+        Ok(weights)
+    }
+
     /// BPNet's weights for RGB byte images (and the same frames' patches, for a BPNet with a
     /// patch tower), in batches.
     pub(crate) fn predict(
@@ -371,7 +404,7 @@ impl<'a> NetworkRetargeter<'a> {
         let source_images = Self::render_all(&frames, &self.source_view)?;
         let reenacted = self.translate(&source_images, Identity::Target)?;
         let reenacted_patches = self.reenact_patches(&frames, &source_images)?;
-        let weights = Self::predict(&self.target_bpnet, &reenacted, reenacted_patches.as_deref())?.concat();
+        let weights = self.read_target(&reenacted, reenacted_patches.as_deref())?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
         let uncalibrated = animation.with_channels(names, weights)?;
         let (unsmoothed, animation) = post_process(
@@ -532,7 +565,7 @@ impl<'a> NetworkRetargeter<'a> {
         truth: &Animation,
     ) -> Result<Animation> {
         let patches = self.render_target_patches(truth)?;
-        let weights = Self::predict(&self.target_bpnet, truth_renders, patches.as_deref())?;
+        let weights = self.read_target(truth_renders, patches.as_deref())?;
         let names = self.target.shape_names().map(str::to_string).collect();
         Ok(Animation::new(names, truth.frame_rate(), weights.concat())?)
     }
@@ -694,7 +727,7 @@ impl NetworkRetargeter<'_> {
             }
             None => None,
         };
-        let weights = Self::predict(&self.target_bpnet, &both, patches.as_deref())?;
+        let weights = self.read_target(&both, patches.as_deref())?;
         let names: Vec<&str> = self.target.shape_names().collect();
         let stats = |w: &[f32]| {
             let mean = w.iter().sum::<f32>() / w.len().max(1) as f32;

@@ -387,7 +387,38 @@ pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
     for i in 0..k {
         metric[i * k + i] = metric[i * k + i].max(floor);
     }
-    Ok(metric.iter().map(|m| (m / mean_diagonal) as f32).collect())
+    let mut metric: Vec<f64> = metric.iter().map(|m| m / mean_diagonal).collect();
+    if std::env::var("FR_BROW_LOSS").is_ok() {
+        // Screening: `G + Σ_brows G_p / s_p`, each brow's metric over its own vertices scaled so
+        // its mean diagonal over its own shapes is 1.
+        let parts = crate::parts::FaceParts::of(rig)?;
+        for part in parts.parts().iter().filter(|p| matches!(p.kind, crate::parts::PartKind::Brow(_))) {
+            let m = part.vertices.len().max(1) as f64;
+            let mut g = vec![0f64; k * k];
+            for i in 0..k {
+                for j in i..k {
+                    let dot: f64 = part
+                        .vertices
+                        .iter()
+                        .map(|&v| {
+                            let (a, b) = (offsets[i][v as usize], offsets[j][v as usize]);
+                            (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) as f64
+                        })
+                        .sum();
+                    g[i * k + j] = dot / m;
+                    g[j * k + i] = g[i * k + j];
+                }
+            }
+            let s = part.shapes.iter().map(|&i| g[i * k + i]).sum::<f64>() / part.shapes.len().max(1) as f64;
+            if s > 0.0 {
+                for (t, x) in metric.iter_mut().zip(&g) {
+                    *t += x / s;
+                }
+            }
+        }
+        eprintln!("brow-balanced shape metric");
+    }
+    Ok(metric.iter().map(|&m| m as f32).collect())
 }
 
 /// `trainer` with `rig`'s [`shape_metric`] when its weight loss is [`WeightLoss::Vertex`].
