@@ -73,13 +73,14 @@ impl std::str::FromStr for WeightLoss {
     fn from_str(s: &str) -> Result<Self, TrainError> {
         let bad = || {
             TrainError::Config(format!(
-                "weight loss {s:?}: expected l1, l2, smooth-l1, smooth-l1:BETA or vertex"
+                "weight loss {s:?}: expected l1, l2, smooth-l1, smooth-l1:BETA, vertex or brow-vertex"
             ))
         };
         match s {
             "l1" => Ok(WeightLoss::L1),
             "l2" => Ok(WeightLoss::L2),
             "vertex" => Ok(WeightLoss::Vertex),
+            "brow-vertex" => Ok(WeightLoss::BrowVertex),
             "smooth-l1" => Ok(WeightLoss::SmoothL1 { beta: 0.05 }),
             _ => match s.strip_prefix("smooth-l1:").map(str::parse::<f64>) {
                 Some(Ok(beta)) if beta.is_finite() && beta > 0.0 => Ok(WeightLoss::SmoothL1 { beta }),
@@ -135,12 +136,24 @@ pub enum WeightLoss {
     /// Why: what a user sees, and what we score, is the mesh. Under L2 a false 0.05 on a shape
     /// that moves the whole jaw costs what it costs on one that moves an eyelid a little.
     Vertex,
+    /// [`WeightLoss::Vertex`] under a metric that also counts each brow's vertices as heavily
+    /// as the whole mesh's (the caller's metric, [`BpTrainer::with_shape_metric`], as for
+    /// `Vertex`).
+    ///
+    /// Why: a brow moves a few hundredths of what the jaw does, so under the mesh's metric a
+    /// reader that leaves the brows still loses almost nothing, and learns to.
+    BrowVertex,
 }
 
 const NO_SHAPE_METRIC: &str =
     "the vertex weight loss needs the rig's shape metric (BpTrainer::with_shape_metric)";
 
 impl WeightLoss {
+    /// Whether the loss is a form `r G rᵀ` that needs a shape metric.
+    pub fn needs_metric(self) -> bool {
+        matches!(self, WeightLoss::Vertex | WeightLoss::BrowVertex)
+    }
+
     /// The mean loss of `predicted` against `truth` (`[B, K]`); `metric` is the `[K, K]` shape
     /// metric [`WeightLoss::Vertex`] needs (a configuration error without it).
     pub fn of(
@@ -158,7 +171,7 @@ impl WeightLoss {
                 let m = a.clone().clamp_max(beta);
                 (m.clone() * m.clone()).mul_scalar(0.5 / beta).add(a - m).mean()
             }
-            WeightLoss::Vertex => {
+            WeightLoss::Vertex | WeightLoss::BrowVertex => {
                 let Some(metric) = metric else {
                     return Err(TrainError::Config(NO_SHAPE_METRIC.into()));
                 };
@@ -269,7 +282,7 @@ pub struct BpTrainer<'a> {
     rendering: Option<&'a dyn RenderingLoss>,
     patches: Option<Patches<'a>>,
     order: BatchOrder,
-    /// The `[K, K]` shape metric of [`WeightLoss::Vertex`].
+    /// The `[K, K]` shape metric of [`WeightLoss::Vertex`] and [`WeightLoss::BrowVertex`].
     metric: Option<Tensor<2>>,
     device: Device,
 }
@@ -393,7 +406,7 @@ impl<'a> BpTrainer<'a> {
 
     /// Trains with `options` (see [`trainkit::train`]).
     pub fn run(&mut self, options: &LoopOptions) -> Result<TrainSummary, TrainError> {
-        if self.config.weight_loss == WeightLoss::Vertex && self.metric.is_none() {
+        if self.config.weight_loss.needs_metric() && self.metric.is_none() {
             return Err(TrainError::Config(NO_SHAPE_METRIC.into()));
         }
         trainkit::train(self, options)
@@ -676,6 +689,11 @@ impl WeightPredictor {
     /// trained on (`None` without one).
     pub fn trained_patch_view(&self) -> Option<&str> {
         self.trained_patch_view.as_deref()
+    }
+
+    /// The form of `L_w` it was trained with.
+    pub fn weight_loss(&self) -> WeightLoss {
+        self.config.weight_loss
     }
 
     /// The side of the patches it reads beside each image (`None`: the image only).

@@ -533,7 +533,12 @@ fn run(args: Args) -> Result<()> {
             let setup = setup::resolve(model.as_deref(), source.as_ref(), target.as_ref(), checkpoints)?;
             let mut files = vec![animation.as_path()];
             files.extend(setup.models.iter().flat_map(|m| {
-                m.reenact.iter().chain([&m.target_bpnet]).chain(&m.source_bpnet).map(PathBuf::as_path)
+                m.reenact
+                    .iter()
+                    .chain([&m.target_bpnet])
+                    .chain(&m.target_brow_bpnet)
+                    .chain(&m.source_bpnet)
+                    .map(PathBuf::as_path)
             }));
             files.extend(profile.as_deref());
             let rigs: Vec<&retarget::RigSpec> =

@@ -66,8 +66,8 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(failure(&run).contains("--out"), "the folder is required");
     let fit_tiny = || fit_tiny(&dir, &[]);
     let stdout = ok(&fit_tiny());
-    for stage in 1..=4 {
-        assert!(stdout.contains(&format!("[{stage}/4]")), "{stdout}");
+    for stage in 1..=5 {
+        assert!(stdout.contains(&format!("[{stage}/5]")), "{stdout}");
     }
     assert!(stdout.contains("retarget --model"), "{stdout}");
 
@@ -82,15 +82,14 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
         assert!(data.manifest.source.contains("poses neutral=0.1"), "performance-like poses: {name}");
     }
     assert!(!dir.join("models/reenactnet").exists() && !dir.join("data/reenact-source").exists());
-    for model in ["bpnet-target", "bpnet-source"] {
+    for (model, loss) in
+        [("bpnet-target", "vertex"), ("bpnet-source", "vertex"), ("bpnet-target-brows", "brow_vertex")]
+    {
         let ckpt =
             trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
         assert_eq!(ckpt.meta.step, recipe.bpnet.steps, "{model}");
         let train = &ckpt.meta.config["train"];
-        assert_eq!(
-            (train["mode"].as_str(), train["weight_loss"].as_str()),
-            (Some("weights"), Some("vertex"))
-        );
+        assert_eq!((train["mode"].as_str(), train["weight_loss"].as_str()), (Some("weights"), Some(loss)));
     }
     let bundle = Bundle::open(&dir).unwrap();
     assert_eq!(
@@ -114,6 +113,30 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     for (read, rendered) in result.reenacted.iter().zip(&result.source_images) {
         assert_eq!(read, &retarget::view::align_motion(rendered, recipe.size, &alignment));
     }
+    // The brows' channels are the brow reader's reading, every other channel the target BPNet's.
+    assert_eq!(
+        bundle.file.target_brow_bpnet.as_deref(),
+        Some(std::path::Path::new("models/bpnet-target-brows/checkpoint.ckpt"))
+    );
+    let brows = nets.brow_reader.as_ref().expect("ben's brows are parts of their own");
+    let k = ben.shape_count();
+    assert!(!brows.channels.is_empty() && brows.channels.len() < k, "{:?}", brows.channels);
+    let main = nets.target_bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let brow = brows.bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let read = result.uncalibrated.values();
+    for (f, (m, b)) in main.iter().zip(&brow).enumerate() {
+        for c in 0..k {
+            assert_eq!(
+                read[f * k + c],
+                if brows.channels.contains(&c) { b[c] } else { m[c] },
+                "frame {f}, {c}"
+            );
+        }
+    }
+    assert!(
+        main.iter().zip(&brow).any(|(m, b)| brows.channels.iter().any(|&c| m[c] != b[c])),
+        "the two readers read the brows differently"
+    );
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
 
     // A symlink in a bundle leading out of it is refused; one inside it is followed.

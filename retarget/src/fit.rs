@@ -73,6 +73,7 @@ pub fn fit(
         target: BundleRig::of(&rigs.target)?,
         reenact: models.reenact.as_deref().map(relative).transpose()?,
         target_bpnet: relative(&models.target_bpnet)?,
+        target_brow_bpnet: models.target_brow_bpnet.as_deref().map(relative).transpose()?,
         source_bpnet: relative(source_bpnet)?,
         source_alignment: models.source_alignment,
     };
@@ -128,6 +129,10 @@ pub struct BundleFile {
     pub reenact: Option<PathBuf>,
     /// The target's BPNet, relative to the folder.
     pub target_bpnet: PathBuf,
+    /// The target's brow reader ([`crate::retargeter::BrowReader`]), relative to the folder,
+    /// where the recipe trained one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_brow_bpnet: Option<PathBuf>,
     /// The source's BPNet (cycle consistency), relative to the folder.
     pub source_bpnet: PathBuf,
     /// Without a ReenactNet: how the source's motion images are registered onto the target's
@@ -184,6 +189,7 @@ impl BundleFileV1 {
             target: self.target,
             reenact: Some(self.reenact),
             target_bpnet: self.target_bpnet,
+            target_brow_bpnet: None,
             source_bpnet: self.source_bpnet,
             source_alignment: None,
         })
@@ -265,6 +271,7 @@ impl Bundle {
         for (what, relative) in [
             ("reenact", file.reenact.as_ref()),
             ("target_bpnet", Some(&file.target_bpnet)),
+            ("target_brow_bpnet", file.target_brow_bpnet.as_ref()),
             ("source_bpnet", Some(&file.source_bpnet)),
         ]
         .into_iter()
@@ -368,6 +375,7 @@ impl Bundle {
         TrainedModels {
             reenact: self.file.reenact.as_ref().map(|r| self.dir.join(r)),
             target_bpnet: self.dir.join(&self.file.target_bpnet),
+            target_brow_bpnet: self.file.target_brow_bpnet.as_ref().map(|p| self.dir.join(p)),
             source_bpnet: Some(self.dir.join(&self.file.source_bpnet)),
             source_alignment: self.file.source_alignment,
             ..TrainedModels::default()

@@ -12,7 +12,8 @@
 //!   settings), [`Recipe::tiny`] (any of them at test scale: [`Recipe::at_test_scale`]).
 //!
 //! Folder layout (`DIR`): `data/bpnet-{source,target}` (the BPNets' sets, the [`BpNetPlan`]'s
-//! poses) and `models/{bpnet-target,bpnet-source}`; with a [`PatchRecipe`], each rig's patches
+//! poses) and `models/{bpnet-target,bpnet-source}` (with a brow reader also
+//! `models/bpnet-target-brows`); with a [`PatchRecipe`], each rig's patches
 //! of the same frames (`data/bpnet-{source,target}-patch`) and `regions.png`, the regions drawn
 //! on both rigs. A recipe with ReenactNet adds `data/reenact-{source,target}` (its pair, the
 //! [`ReenactPlan`]'s poses) and `models/reenactnet`, and with a patch
@@ -105,6 +106,11 @@ pub struct BpNetPlan {
     pub loss: LossMode,
     /// The form of `L_w`.
     pub weight_loss: WeightLoss,
+    /// Without ReenactNet: a second target BPNet learns the same set under
+    /// [`WeightLoss::BrowVertex`], and retargeting reads the brows' channels from it
+    /// ([`crate::retargeter::BrowReader`]); skipped for a target whose brows go with its eyes.
+    #[serde(default)]
+    pub brow_reader: bool,
 }
 
 /// What a training run trains, on which frames, and for how long.
@@ -219,7 +225,7 @@ impl Recipe {
             images: ImageEncoding::Motion,
             reenact: None,
             patch: None,
-            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, ..reenactnet.bpnet },
+            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, brow_reader: true, ..reenactnet.bpnet },
             ..reenactnet
         }
     }
@@ -258,6 +264,7 @@ impl Recipe {
                 learning_rate: 1e-3,
                 loss: LossMode::Weights,
                 weight_loss: WeightLoss::Vertex,
+                brow_reader: false,
             },
             patch: None,
         }
@@ -396,6 +403,13 @@ impl Recipe {
         if self.reenact.as_ref().is_some_and(|r| r.channels.is_empty()) || self.bpnet.channels.is_empty() {
             fail!(Settings, "a network needs at least one convolution width");
         }
+        if self.reenact.is_some() && self.bpnet.brow_reader {
+            fail!(
+                Settings,
+                "brow_reader reads the source's motion images with a second target BPNet: a recipe \
+                 with ReenactNet has none"
+            );
+        }
         if self.reenact.is_none() && self.images.is_shaded() {
             fail!(
                 Settings,
@@ -478,8 +492,8 @@ impl Recipe {
         match (self.reenact.is_some(), self.patch.is_some()) {
             (true, true) => 12,
             (true, false) => 7,
-            (false, true) => 6,
-            (false, false) => 4,
+            (false, true) => 6 + self.bpnet.brow_reader as usize,
+            (false, false) => 4 + self.bpnet.brow_reader as usize,
         }
     }
 
@@ -555,11 +569,30 @@ impl Recipe {
                 let s = train_bpnet(rig.rig, &[images], config, bp_steps, &out, &resume)?;
                 trained.record(&format!("BPNet {role} ({})", self.bpnet.loss.name()), &s);
             }
+            let mut target_brow_bpnet = None;
+            if self.bpnet.brow_reader {
+                next("BPNet of the target rig's brows", &mut trained);
+                if !crate::retargeter::brow_channels(rigs.target.rig)?.is_empty() {
+                    let images = match patch_sets.get(1) {
+                        Some(patches) => Images::with_patch(&sets[1], patches),
+                        None => Images::whole(&sets[1]),
+                    };
+                    let config = BpTrainConfig {
+                        weight_loss: WeightLoss::BrowVertex,
+                        ..self.bpnet_config(rigs.target.rig)
+                    };
+                    let out = models.join("bpnet-target-brows");
+                    let s = train_bpnet(rigs.target.rig, &[images], config, bp_steps, &out, &resume)?;
+                    trained.record(&format!("BPNet target brows ({})", self.bpnet.loss.name()), &s);
+                    target_brow_bpnet = Some(checkpoint("bpnet-target-brows"));
+                }
+            }
             let last = trained.stage_seconds.len();
             trained.stage_seconds[last - 1].1 = clock.elapsed().as_secs_f64();
             trained.models = TrainedModels {
                 reenact: None,
                 target_bpnet: checkpoint("bpnet-target"),
+                target_brow_bpnet,
                 source_bpnet: Some(checkpoint("bpnet-source")),
                 source_alignment: Some(source_alignment),
                 ..TrainedModels::default()
@@ -791,5 +824,23 @@ mod tests {
         assert_eq!(Recipe::paper().bpnet.weight_loss, WeightLoss::L2);
         assert_eq!(tiny.bpnet.weight_loss, WeightLoss::Vertex);
         assert_eq!(Recipe::demo(), Recipe { name: "demo".into(), seed: 7, ..Recipe::recommended() });
+    }
+
+    #[test]
+    fn the_brow_reader_is_a_stage_of_the_motion_chain_only() {
+        let (recommended, reenactnet) = (Recipe::recommended(), Recipe::reenactnet());
+        assert!(recommended.bpnet.brow_reader && !reenactnet.bpnet.brow_reader);
+        assert_eq!(recommended.stage_count(), 5);
+        let without =
+            Recipe { bpnet: BpNetPlan { brow_reader: false, ..recommended.bpnet.clone() }, ..recommended };
+        assert_eq!(without.stage_count(), 4);
+        let both =
+            Recipe { bpnet: BpNetPlan { brow_reader: true, ..reenactnet.bpnet.clone() }, ..reenactnet };
+        let err = both.check().unwrap_err().to_string();
+        assert!(err.contains("brow_reader") && err.contains("ReenactNet"), "{err}");
+        // A recipe written before the field reads as one without the reader.
+        let text = without.to_toml().unwrap().replace("brow_reader = false\n", "");
+        assert!(!text.contains("brow_reader"));
+        assert_eq!(toml::from_str::<Recipe>(&text).unwrap(), without);
     }
 }

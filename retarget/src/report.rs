@@ -172,7 +172,12 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
     if let (Some(models), Some(grid), Some(n)) = (spec.models, &ev.network_images, &ev.networks) {
         trainkit::write_grid(grid, n.image_size, &keep(out.join("networks.png")))?;
         let curve_dir = out.join("curves");
-        let all = [models.reenact.as_ref(), Some(&models.target_bpnet), models.source_bpnet.as_ref()];
+        let all = [
+            models.reenact.as_ref(),
+            Some(&models.target_bpnet),
+            models.target_brow_bpnet.as_ref(),
+            models.source_bpnet.as_ref(),
+        ];
         for checkpoint in all.into_iter().flatten().chain(&models.ablation) {
             let Some(dir) = checkpoint.parent() else { continue };
             let curve = dir.join("loss.png");

@@ -32,6 +32,8 @@ pub struct TrainedModels {
     pub reenact: Option<PathBuf>,
     /// BPNet of the target rig, the one retargeting uses.
     pub target_bpnet: PathBuf,
+    /// The target's [`BrowReader`]'s BPNet, if the recipe trained one.
+    pub target_brow_bpnet: Option<PathBuf>,
     /// BPNet of the source rig, for the cycle.
     pub source_bpnet: Option<PathBuf>,
     /// Target BPNets trained with other losses, for the ablation (each names its loss).
@@ -47,6 +49,79 @@ pub struct TrainedModels {
     pub source_alignment: Option<Alignment>,
 }
 
+/// A second reader of the target's brows (the recipe's `brow_reader`): a target BPNet learnt on
+/// the same images under [`bpnet::WeightLoss::BrowVertex`], whose readings of the brows' channels
+/// ([`brow_channels`]) replace the main reader's. Under the mesh's vertex loss a reader leaves
+/// the brows nearly still (they move a few hundredths of what the jaw does); one that weighs
+/// them fully reads them but gives up some of the mouth, so each reads its own part.
+pub struct BrowReader {
+    /// The network.
+    pub bpnet: WeightPredictor,
+    /// The target channels taken from it.
+    pub channels: Vec<usize>,
+}
+
+impl BrowReader {
+    /// Loads `path` for `target` and checks that it was trained as a brow reader on the images
+    /// `main` (loaded from `main_path`) reads.
+    pub fn load(path: &Path, target: &Rig, main: &WeightPredictor, main_path: &Path) -> Result<Self> {
+        let bpnet = load_bpnet(path, target)?;
+        if bpnet.weight_loss() != bpnet::WeightLoss::BrowVertex {
+            fail!(
+                Mismatch,
+                "{} was trained with the {:?} weight loss, not as a brow reader (brow_vertex)",
+                path.display(),
+                bpnet.weight_loss()
+            );
+        }
+        if bpnet.trained_view() != main.trained_view()
+            || bpnet.trained_patch_view() != main.trained_patch_view()
+        {
+            fail!(
+                Mismatch,
+                "the brow reader {} was trained on other images ({:?}, patches {:?}) than the target's BPNet {} ({:?}, patches {:?})",
+                path.display(),
+                bpnet.trained_view(),
+                bpnet.trained_patch_view(),
+                main_path.display(),
+                main.trained_view(),
+                main.trained_patch_view()
+            );
+        }
+        let channels = brow_channels(target)?;
+        if channels.is_empty() {
+            fail!(
+                Mismatch,
+                "{} is a brow reader for {}, whose brows go with its eyes",
+                path.display(),
+                target.name()
+            );
+        }
+        Ok(Self { bpnet, channels })
+    }
+}
+
+/// The channels a [`BrowReader`] reads: the shapes of `rig`'s brows ([`crate::parts::FaceParts`]),
+/// less any the mouth and jaw share; none where the brows are no part of their own.
+pub fn brow_channels(rig: &Rig) -> Result<Vec<usize>> {
+    use crate::parts::{FaceParts, PartKind};
+    let parts = FaceParts::of(rig)?;
+    let mut brows = vec![false; rig.shape_count()];
+    for part in parts.parts() {
+        if matches!(part.kind, PartKind::Brow(_)) {
+            for &k in &part.shapes {
+                brows[k] = true;
+            }
+        }
+    }
+    for part in parts.parts().iter().filter(|p| !p.kind.is_upper()) {
+        for &k in &part.shapes {
+            brows[k] = false;
+        }
+    }
+    Ok((0..brows.len()).filter(|&k| brows[k]).collect())
+}
+
 /// Trained networks and both rigs, ready to retarget.
 pub struct NetworkRetargeter<'a> {
     /// Source rig.
@@ -57,6 +132,8 @@ pub struct NetworkRetargeter<'a> {
     pub reenactor: Option<Reenactor>,
     /// BPNet of the target rig.
     pub target_bpnet: WeightPredictor,
+    /// The second reader of the target's brows, if the bundle has one.
+    pub brow_reader: Option<BrowReader>,
     /// BPNet of the source rig (for the cycle), if trained.
     pub source_bpnet: Option<WeightPredictor>,
     /// What happens to BPNet's weights after calibration ([`Self::with_options`]).
@@ -237,6 +314,7 @@ impl<'a> NetworkRetargeter<'a> {
             reenactor: reenactor.map(|(r, _)| r),
             target_bpnet,
             source_bpnet: source_bpnet.map(|(p, _)| p),
+            brow_reader: None,
             options: RetargetOptions::default(),
             source_hash: crate::dataset::rig_hash(source),
             source_view,
@@ -267,6 +345,10 @@ impl<'a> NetworkRetargeter<'a> {
             }
             check_alignment(&alignment)?;
             nets.source_alignment = Some(alignment);
+        }
+        if let Some(path) = &models.target_brow_bpnet {
+            nets.brow_reader =
+                Some(BrowReader::load(path, target, &nets.target_bpnet, &models.target_bpnet)?);
         }
         Ok(nets)
     }
@@ -315,33 +397,15 @@ impl<'a> NetworkRetargeter<'a> {
         self.target_view.view().size
     }
 
-    /// Screening: the target BPNet's weights, the brows' channels read by a second reader
-    /// (`FR_UPPER_READER`, a checkpoint) where one is named.
+    /// The target's reading of `images` (and their patches): its BPNet's weights, the brows'
+    /// channels from the [`BrowReader`] where there is one.
     fn read_target(&self, images: &[Vec<u8>], patches: Option<&[Vec<u8>]>) -> Result<Vec<Vec<f32>>> {
         let mut weights = Self::predict(&self.target_bpnet, images, patches)?;
-        let Ok(path) = std::env::var("FR_UPPER_READER") else { return Ok(weights) };
-        let upper = load_bpnet(Path::new(&path), self.target)?;
-        let parts = crate::parts::FaceParts::of(self.target)?;
-        let mut brows = vec![false; self.target.shape_count()];
-        for p in parts.parts() {
-            if matches!(p.kind, crate::parts::PartKind::Brow(_)) {
-                for &k in &p.shapes {
-                    brows[k] = true;
-                }
-            }
-        }
-        for p in parts.parts() {
-            if !p.kind.is_upper() {
-                for &k in &p.shapes {
-                    brows[k] = false;
-                }
-            }
-        }
-        let read = Self::predict(&upper, images, patches)?;
-        for (w, u) in weights.iter_mut().zip(&read) {
-            for k in 0..w.len() {
-                if brows[k] {
-                    w[k] = u[k];
+        if let Some(brows) = &self.brow_reader {
+            let read = Self::predict(&brows.bpnet, images, patches)?;
+            for (w, b) in weights.iter_mut().zip(&read) {
+                for &k in &brows.channels {
+                    w[k] = b[k];
                 }
             }
         }

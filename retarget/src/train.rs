@@ -14,6 +14,7 @@
 
 use crate::dataset::{build, Dataset, DatasetSpec, FrameSource};
 use crate::error::{fail, ResultExt};
+use crate::parts::{FaceParts, PartKind};
 use crate::render_loss::{render_in, RasterRenderingLoss};
 use crate::view::View;
 use crate::Result;
@@ -355,29 +356,76 @@ pub fn train_bpnet(
 /// `i`'s offset dotted with shape `j`'s, scaled so the mean of its diagonal is 1 (row-major,
 /// `K × K`). Offsets are each shape at full weight against the neutral, as the rig evaluates it.
 pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
-    let (k, n) = (rig.shape_count(), rig.vertex_count());
+    let offsets = shape_offsets(rig)?;
+    Ok(mesh_metric(rig, &offsets)?.iter().map(|&m| m as f32).collect())
+}
+
+/// The shape metric of [`WeightLoss::BrowVertex`]: [`shape_metric`] plus, for each brow of
+/// [`FaceParts::of`] `rig`, the same form over the brow's vertices scaled so that its mean
+/// diagonal over the brow's own shapes is 1 — a brow left still costs what the jaw left still
+/// does. Fails for a rig whose face has no brow apart from its eyes.
+pub fn brow_shape_metric(rig: &Rig) -> Result<Vec<f32>> {
+    let offsets = shape_offsets(rig)?;
+    let mut metric = mesh_metric(rig, &offsets)?;
+    let k = rig.shape_count();
+    let parts = FaceParts::of(rig)?;
+    let brows: Vec<_> = parts.parts().iter().filter(|p| matches!(p.kind, PartKind::Brow(_))).collect();
+    if brows.is_empty() {
+        fail!(Settings, "rig {} has no brow apart from its eyes for the brow-vertex loss", rig.name());
+    }
+    for brow in brows {
+        let part = gram(&offsets, &brow.vertices);
+        let scale =
+            brow.shapes.iter().map(|&i| part[i * k + i]).sum::<f64>() / brow.shapes.len().max(1) as f64;
+        if scale > 0.0 {
+            for (m, p) in metric.iter_mut().zip(&part) {
+                *m += p / scale;
+            }
+        }
+    }
+    Ok(metric.iter().map(|&m| m as f32).collect())
+}
+
+/// Each shape's offset from the neutral at full weight, per vertex.
+fn shape_offsets(rig: &Rig) -> Result<Vec<Vec<[f32; 3]>>> {
+    let k = rig.shape_count();
     let neutral = rig.neutral();
     let mut weights = vec![0.0; k];
-    let offsets = (0..k)
+    (0..k)
         .map(|i| {
             weights[i] = 1.0;
             let moved = rig.evaluate(&weights);
             weights[i] = 0.0;
             Ok(moved?.iter().zip(neutral).map(|(m, o)| [m[0] - o[0], m[1] - o[1], m[2] - o[2]]).collect())
         })
-        .collect::<Result<Vec<Vec<[f32; 3]>>>>()?;
+        .collect()
+}
+
+/// `G_ij` = the mean over `vertices` of shape `i`'s offset dotted with shape `j`'s.
+fn gram(offsets: &[Vec<[f32; 3]>], vertices: &[u32]) -> Vec<f64> {
+    let k = offsets.len();
     let mut metric = vec![0f64; k * k];
     for i in 0..k {
         for j in i..k {
-            let dot: f64 = offsets[i]
+            let dot: f64 = vertices
                 .iter()
-                .zip(&offsets[j])
-                .map(|(a, b)| (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) as f64)
+                .map(|&v| {
+                    let (a, b) = (offsets[i][v as usize], offsets[j][v as usize]);
+                    (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) as f64
+                })
                 .sum();
-            metric[i * k + j] = dot / n.max(1) as f64;
+            metric[i * k + j] = dot / vertices.len().max(1) as f64;
             metric[j * k + i] = metric[i * k + j];
         }
     }
+    metric
+}
+
+/// The mesh's [`gram`], its diagonal floored and the whole scaled to a mean diagonal of 1.
+fn mesh_metric(rig: &Rig, offsets: &[Vec<[f32; 3]>]) -> Result<Vec<f64>> {
+    let k = rig.shape_count();
+    let every: Vec<u32> = (0..rig.vertex_count() as u32).collect();
+    let mut metric = gram(offsets, &every);
     let mean_diagonal = (0..k).map(|i| metric[i * k + i]).sum::<f64>() / k.max(1) as f64;
     if mean_diagonal.is_nan() || mean_diagonal <= 0.0 {
         fail!(Settings, "rig {} has no shape that moves a vertex", rig.name());
@@ -387,44 +435,14 @@ pub fn shape_metric(rig: &Rig) -> Result<Vec<f32>> {
     for i in 0..k {
         metric[i * k + i] = metric[i * k + i].max(floor);
     }
-    let mut metric: Vec<f64> = metric.iter().map(|m| m / mean_diagonal).collect();
-    if std::env::var("FR_BROW_LOSS").is_ok() {
-        // Screening: `G + Σ_brows G_p / s_p`, each brow's metric over its own vertices scaled so
-        // its mean diagonal over its own shapes is 1.
-        let parts = crate::parts::FaceParts::of(rig)?;
-        for part in parts.parts().iter().filter(|p| matches!(p.kind, crate::parts::PartKind::Brow(_))) {
-            let m = part.vertices.len().max(1) as f64;
-            let mut g = vec![0f64; k * k];
-            for i in 0..k {
-                for j in i..k {
-                    let dot: f64 = part
-                        .vertices
-                        .iter()
-                        .map(|&v| {
-                            let (a, b) = (offsets[i][v as usize], offsets[j][v as usize]);
-                            (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) as f64
-                        })
-                        .sum();
-                    g[i * k + j] = dot / m;
-                    g[j * k + i] = g[i * k + j];
-                }
-            }
-            let s = part.shapes.iter().map(|&i| g[i * k + i]).sum::<f64>() / part.shapes.len().max(1) as f64;
-            if s > 0.0 {
-                for (t, x) in metric.iter_mut().zip(&g) {
-                    *t += x / s;
-                }
-            }
-        }
-        eprintln!("brow-balanced shape metric");
-    }
-    Ok(metric.iter().map(|&m| m as f32).collect())
+    Ok(metric.iter().map(|m| m / mean_diagonal).collect())
 }
 
-/// `trainer` with `rig`'s [`shape_metric`] when its weight loss is [`WeightLoss::Vertex`].
+/// `trainer` with `rig`'s [`shape_metric`] or [`brow_shape_metric`], as its weight loss needs.
 fn with_metric_for<'a>(trainer: BpTrainer<'a>, rig: &Rig) -> Result<BpTrainer<'a>> {
     Ok(match trainer.train_config().weight_loss {
         WeightLoss::Vertex => trainer.with_shape_metric(&shape_metric(rig)?)?,
+        WeightLoss::BrowVertex => trainer.with_shape_metric(&brow_shape_metric(rig)?)?,
         _ => trainer,
     })
 }
@@ -661,7 +679,62 @@ pub fn load_bpnet(path: &Path, rig: &Rig) -> Result<WeightPredictor> {
 
 #[cfg(test)]
 mod shape_metric_tests {
-    use super::shape_metric;
+    use super::{brow_shape_metric, shape_metric};
+    use crate::parts::{FaceParts, PartKind};
+
+    /// `rᵀ G r`.
+    fn quadratic(metric: &[f32], r: &[f32]) -> f64 {
+        let k = r.len();
+        (0..k).map(|i| (0..k).map(|j| (r[i] * metric[i * k + j] * r[j]) as f64).sum::<f64>()).sum()
+    }
+
+    #[test]
+    fn the_brow_metric_adds_each_brows_squared_offsets_over_its_own_shapes_scale() {
+        let rig = blendshape::procedural::builtin("ada").unwrap().rig;
+        let k = rig.shape_count();
+        let (mesh, brow) = (shape_metric(&rig).unwrap(), brow_shape_metric(&rig).unwrap());
+        let parts = FaceParts::of(&rig).unwrap();
+        let brows: Vec<_> = parts.parts().iter().filter(|p| matches!(p.kind, PartKind::Brow(_))).collect();
+        assert_eq!(brows.len(), 2, "ada's brows are parts of their own");
+        // Naive, through the rig: the mean squared offset over some vertices of a pose.
+        let neutral = rig.neutral().to_vec();
+        let squared = |w: &[f32], vertices: &[u32]| {
+            let moved = rig.evaluate(w).unwrap();
+            vertices
+                .iter()
+                .map(|&v| {
+                    (0..3)
+                        .map(|c| ((moved[v as usize][c] - neutral[v as usize][c]) as f64).powi(2))
+                        .sum::<f64>()
+                })
+                .sum::<f64>()
+                / vertices.len() as f64
+        };
+        let every: Vec<u32> = (0..neutral.len() as u32).collect();
+        let unit = |i: usize| (0..k).map(|j| if j == i { 1.0 } else { 0.0 }).collect::<Vec<f32>>();
+        // The mesh's scale: its metric's mean diagonal is 1.
+        let mesh_scale = (0..k).map(|i| squared(&unit(i), &every)).sum::<f64>() / k as f64;
+        let brow_scale = |p: &crate::parts::FacePart| {
+            p.shapes.iter().map(|&i| squared(&unit(i), &p.vertices)).sum::<f64>() / p.shapes.len() as f64
+        };
+        let mut checked = 0;
+        for r in [
+            (0..k).map(|i| 0.05 * (i % 5) as f32).collect::<Vec<f32>>(),
+            (0..k).map(|i| if i % 3 == 0 { 0.4 } else { 0.0 }).collect(),
+            (0..k).map(|i| if brows[0].shapes.contains(&i) { 0.7 } else { 0.0 }).collect(),
+        ] {
+            let naive = squared(&r, &every) / mesh_scale
+                + brows.iter().map(|p| squared(&r, &p.vertices) / brow_scale(p)).sum::<f64>();
+            let form = quadratic(&brow, &r);
+            assert!((form / naive - 1.0).abs() < 1e-3, "{form} vs the rig's {naive}");
+            assert!(form > quadratic(&mesh, &r), "the brows' terms only add");
+            checked += 1;
+        }
+        assert_eq!(checked, 3);
+        // A pose of the brows alone weighs far more than under the mesh's metric.
+        let lone: Vec<f32> = (0..k).map(|i| if brows[0].shapes.contains(&i) { 0.5 } else { 0.0 }).collect();
+        assert!(quadratic(&brow, &lone) > 3.0 * quadratic(&mesh, &lone));
+    }
 
     #[test]
     fn the_shape_metric_gives_the_mean_squared_vertex_offset_of_a_residual() {
