@@ -66,8 +66,8 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(failure(&run).contains("--out"), "the folder is required");
     let fit_tiny = || fit_tiny(&dir, &[]);
     let stdout = ok(&fit_tiny());
-    for stage in 1..=5 {
-        assert!(stdout.contains(&format!("[{stage}/5]")), "{stdout}");
+    for stage in 1..=4 {
+        assert!(stdout.contains(&format!("[{stage}/4]")), "{stdout}");
     }
     assert!(stdout.contains("retarget --model"), "{stdout}");
 
@@ -82,9 +82,8 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
         assert!(data.manifest.source.contains("poses neutral=0.1"), "performance-like poses: {name}");
     }
     assert!(!dir.join("models/reenactnet").exists() && !dir.join("data/reenact-source").exists());
-    for (model, loss) in
-        [("bpnet-target", "vertex"), ("bpnet-source", "vertex"), ("bpnet-target-brows", "brow_vertex")]
-    {
+    assert!(!dir.join("models/bpnet-target-brows").exists(), "no brow reader by default");
+    for (model, loss) in [("bpnet-target", "vertex"), ("bpnet-source", "vertex")] {
         let ckpt =
             trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
         assert_eq!(ckpt.meta.step, recipe.bpnet.steps, "{model}");
@@ -109,34 +108,11 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let nets = bundle.retargeter(Pair { source: &ada, target: &ben }, Default::default()).unwrap();
     let sampled = blendshape::procedural::builtin("ada").unwrap().expression_space();
     let sampled = sampled.sample_animation(5, 30.0, Default::default(), 2).unwrap();
-    let result = nets.run(&retarget::SourceTake::on_rig(sampled, &ada).unwrap()).unwrap();
+    let result = nets.run(&retarget::SourceTake::on_rig(sampled.clone(), &ada).unwrap()).unwrap();
     for (read, rendered) in result.reenacted.iter().zip(&result.source_images) {
         assert_eq!(read, &retarget::view::align_motion(rendered, recipe.size, &alignment));
     }
-    // The brows' channels are the brow reader's reading, every other channel the target BPNet's.
-    assert_eq!(
-        bundle.file.target_brow_bpnet.as_deref(),
-        Some(std::path::Path::new("models/bpnet-target-brows/checkpoint.ckpt"))
-    );
-    let brows = nets.brow_reader.as_ref().expect("ben's brows are parts of their own");
-    let k = ben.shape_count();
-    assert!(!brows.channels.is_empty() && brows.channels.len() < k, "{:?}", brows.channels);
-    let main = nets.target_bpnet.predict_rgb(&result.reenacted, None).unwrap();
-    let brow = brows.bpnet.predict_rgb(&result.reenacted, None).unwrap();
-    let read = result.uncalibrated.values();
-    for (f, (m, b)) in main.iter().zip(&brow).enumerate() {
-        for c in 0..k {
-            assert_eq!(
-                read[f * k + c],
-                if brows.channels.contains(&c) { b[c] } else { m[c] },
-                "frame {f}, {c}"
-            );
-        }
-    }
-    assert!(
-        main.iter().zip(&brow).any(|(m, b)| brows.channels.iter().any(|&c| m[c] != b[c])),
-        "the two readers read the brows differently"
-    );
+
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
 
     // A symlink in a bundle leading out of it is refused; one inside it is followed.
@@ -161,7 +137,9 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let custom = root.join("custom.toml");
     std::fs::write(
         &custom,
-        toml.replace("name = \"tiny\"", "name = \"mine\"").replace("steps = 6", "steps = 3"),
+        toml.replace("name = \"tiny\"", "name = \"mine\"")
+            .replace("steps = 6", "steps = 3")
+            .replace("brow_reader = false", "brow_reader = true"),
     )
     .unwrap();
     let custom_dir = root.join("custom");
@@ -172,6 +150,37 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert_eq!((mine.recipe().name.as_str(), mine.recipe().bpnet.steps), ("mine", 3));
     let ckpt = trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target/checkpoint.ckpt")).unwrap();
     assert_eq!(ckpt.meta.step, 3);
+    // With `brow_reader`, a fifth stage trains the brow reader; the brows' channels are its
+    // reading, every other channel the target BPNet's.
+    assert!(stdout.contains("[5/5] BPNet of the target rig's brows"), "{stdout}");
+    let brow_ckpt =
+        trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target-brows/checkpoint.ckpt")).unwrap();
+    assert_eq!(brow_ckpt.meta.config["train"]["weight_loss"].as_str(), Some("brow_vertex"));
+    assert_eq!(
+        mine.file.target_brow_bpnet.as_deref(),
+        Some(std::path::Path::new("models/bpnet-target-brows/checkpoint.ckpt"))
+    );
+    let nets = mine.retargeter(Pair { source: &ada, target: &ben }, Default::default()).unwrap();
+    let result = nets.run(&retarget::SourceTake::on_rig(sampled.clone(), &ada).unwrap()).unwrap();
+    let brows = nets.brow_reader.as_ref().expect("ben's brows are parts of their own");
+    let k = ben.shape_count();
+    assert!(!brows.channels.is_empty() && brows.channels.len() < k, "{:?}", brows.channels);
+    let main = nets.target_bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let brow = brows.bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let read = result.uncalibrated.values();
+    for (f, (m, b)) in main.iter().zip(&brow).enumerate() {
+        for c in 0..k {
+            assert_eq!(
+                read[f * k + c],
+                if brows.channels.contains(&c) { b[c] } else { m[c] },
+                "frame {f}, {c}"
+            );
+        }
+    }
+    assert!(
+        main.iter().zip(&brow).any(|(m, b)| brows.channels.iter().any(|&c| m[c] != b[c])),
+        "the two readers read the brows differently"
+    );
     std::fs::write(&custom, "name = \"broken\"\n").unwrap();
     let stderr = failure(&bin(&[&args[..], &["--recipe", s(&custom), "--out", s(&custom_dir)]].concat()));
     assert!(stderr.contains("custom.toml"), "{stderr}");

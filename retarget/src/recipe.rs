@@ -225,7 +225,7 @@ impl Recipe {
             images: ImageEncoding::Motion,
             reenact: None,
             patch: None,
-            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, brow_reader: true, ..reenactnet.bpnet },
+            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, ..reenactnet.bpnet },
             ..reenactnet
         }
     }
@@ -498,10 +498,10 @@ impl Recipe {
     }
 
     /// Trains this recipe for `rigs` into `dir` (layout in the module docs): the datasets,
-    /// ReenactNet, the target's BPNet (the reader of takes) and the source's (cycle
-    /// consistency). Every stage resumes what an earlier run in `dir` left; a folder made with
-    /// other rigs or another recipe is refused by the first stage that disagrees. `stage` is
-    /// called before each stage.
+    /// ReenactNet, the target's BPNet (the reader of takes), the source's (cycle consistency)
+    /// and, with `bpnet.brow_reader`, the target's brow reader. Every stage resumes what an
+    /// earlier run in `dir` left; a folder made with other rigs or another recipe is refused by
+    /// the first stage that disagrees. `stage` is called before each stage.
     pub fn train(
         &self,
         rigs: Pair<RigWithSpace>,
@@ -829,11 +829,12 @@ mod tests {
     #[test]
     fn the_brow_reader_is_a_stage_of_the_motion_chain_only() {
         let (recommended, reenactnet) = (Recipe::recommended(), Recipe::reenactnet());
-        assert!(recommended.bpnet.brow_reader && !reenactnet.bpnet.brow_reader);
-        assert_eq!(recommended.stage_count(), 5);
-        let without =
-            Recipe { bpnet: BpNetPlan { brow_reader: false, ..recommended.bpnet.clone() }, ..recommended };
-        assert_eq!(without.stage_count(), 4);
+        assert!(!recommended.bpnet.brow_reader && !reenactnet.bpnet.brow_reader);
+        assert_eq!(recommended.stage_count(), 4);
+        let with =
+            Recipe { bpnet: BpNetPlan { brow_reader: true, ..recommended.bpnet.clone() }, ..recommended };
+        assert_eq!(with.stage_count(), 5);
+        let without = Recipe { bpnet: BpNetPlan { brow_reader: false, ..with.bpnet.clone() }, ..with };
         let both =
             Recipe { bpnet: BpNetPlan { brow_reader: true, ..reenactnet.bpnet.clone() }, ..reenactnet };
         let err = both.check().unwrap_err().to_string();
