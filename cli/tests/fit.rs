@@ -112,7 +112,6 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     for (read, rendered) in result.reenacted.iter().zip(&result.source_images) {
         assert_eq!(read, &retarget::view::align_motion(rendered, recipe.size, &alignment));
     }
-
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
 
     // A symlink in a bundle leading out of it is refused; one inside it is followed.

@@ -556,12 +556,13 @@ impl Recipe {
                     patch_sets.push(dataset(rig, bp_poses, view, seed, &dir, run)?);
                 }
             }
+            let images_of = |which: usize| match patch_sets.get(which) {
+                Some(patches) => Images::with_patch(&sets[which], patches),
+                None => Images::whole(&sets[which]),
+            };
             // The target's reader first, then the source's (sets are in source, target order).
             for (which, role, rig) in [(1, "target", rigs.target), (0, "source", rigs.source)] {
-                let images = match patch_sets.get(which) {
-                    Some(patches) => Images::with_patch(&sets[which], patches),
-                    None => Images::whole(&sets[which]),
-                };
+                let images = images_of(which);
                 let with = if patch_sets.is_empty() { "" } else { ", whole face and patch" };
                 next(&format!("BPNet of the {role} rig{with}"), &mut trained);
                 let config = self.bpnet_config(rig.rig);
@@ -573,10 +574,7 @@ impl Recipe {
             if self.bpnet.brow_reader {
                 next("BPNet of the target rig's brows", &mut trained);
                 if !crate::retargeter::brow_channels(rigs.target.rig)?.is_empty() {
-                    let images = match patch_sets.get(1) {
-                        Some(patches) => Images::with_patch(&sets[1], patches),
-                        None => Images::whole(&sets[1]),
-                    };
+                    let images = images_of(1);
                     let config = BpTrainConfig {
                         weight_loss: WeightLoss::BrowVertex,
                         ..self.bpnet_config(rigs.target.rig)
