@@ -536,6 +536,7 @@ fn run(args: Args) -> Result<()> {
                 m.reenact
                     .iter()
                     .chain([&m.target_bpnet])
+                    .chain(&m.more_target_bpnets)
                     .chain(&m.target_brow_bpnet)
                     .chain(&m.source_bpnet)
                     .map(PathBuf::as_path)

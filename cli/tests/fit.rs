@@ -66,15 +66,17 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(failure(&run).contains("--out"), "the folder is required");
     let fit_tiny = || fit_tiny(&dir, &[]);
     let stdout = ok(&fit_tiny());
-    for stage in 1..=4 {
-        assert!(stdout.contains(&format!("[{stage}/4]")), "{stdout}");
+    for stage in 1..=6 {
+        assert!(stdout.contains(&format!("[{stage}/6]")), "{stdout}");
     }
+    assert!(stdout.contains("[6/6] BPNet of the target rig (reader 2 of 2)"), "{stdout}");
     assert!(stdout.contains("retarget --model"), "{stdout}");
 
-    // The folder: each rig's BPNet set of the recipe's size and motion view, both BPNets of
-    // its length, and no ReenactNet.
+    // The folder: each rig's BPNet set of the recipe's size and motion view (the target's
+    // second reader's its own), the BPNets of its length, and no ReenactNet.
     let recipe = Recipe::tiny().without_patch();
-    for name in ["bpnet-source", "bpnet-target"] {
+    assert_eq!(recipe.bpnet.target_readers, 2);
+    for name in ["bpnet-source", "bpnet-target", "bpnet-target-2"] {
         let data = retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
         assert_eq!((data.manifest.frames, data.manifest.view.size), (recipe.bpnet.poses.frames, recipe.size));
         assert_eq!(data.manifest.view.jitter.camera_angle, 0.08, "{name}");
@@ -83,12 +85,26 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     }
     assert!(!dir.join("models/reenactnet").exists() && !dir.join("data/reenact-source").exists());
     assert!(!dir.join("models/bpnet-target-brows").exists(), "no brow reader by default");
-    for (model, loss) in [("bpnet-target", "vertex"), ("bpnet-source", "vertex")] {
+    let open = |name: &str| retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
+    let (first, second) = (open("bpnet-target"), open("bpnet-target-2"));
+    assert_eq!((first.manifest.seed, second.manifest.seed), (recipe.seed, recipe.seed + 1));
+    assert_ne!(
+        first.weights(0).unwrap(),
+        second.weights(0).unwrap(),
+        "each reader learns its own draw of poses"
+    );
+    for (model, seed) in
+        [("bpnet-target", recipe.seed), ("bpnet-target-2", recipe.seed + 1), ("bpnet-source", recipe.seed)]
+    {
         let ckpt =
             trainkit::Checkpoint::read(&dir.join("models").join(model).join("checkpoint.ckpt")).unwrap();
         assert_eq!(ckpt.meta.step, recipe.bpnet.steps, "{model}");
         let train = &ckpt.meta.config["train"];
-        assert_eq!((train["mode"].as_str(), train["weight_loss"].as_str()), (Some("weights"), Some(loss)));
+        assert_eq!(
+            (train["mode"].as_str(), train["weight_loss"].as_str()),
+            (Some("weights"), Some("vertex"))
+        );
+        assert_eq!(train["seed"].as_u64(), Some(seed), "{model}");
     }
     let bundle = Bundle::open(&dir).unwrap();
     assert_eq!(
@@ -98,9 +114,9 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert_eq!(bundle.recipe().view().to_string(), "32² images, shadows, framing v2, motion");
     assert_eq!(bundle.recipe(), &recipe, "the bundle records the recipe whole");
     assert_eq!(bundle.file.reenact, None);
+    assert_eq!(bundle.file.more_target_bpnets, [Path::new("models/bpnet-target-2/checkpoint.ckpt")]);
     // The source's motion is registered onto the target's layout by their datasets' activity,
     // and the target's BPNet reads the source's images so registered.
-    let open = |name: &str| retarget::dataset::Dataset::open(&dir.join("data").join(name)).unwrap();
     let alignment = autoenc::align::register(&open("bpnet-source"), &open("bpnet-target")).unwrap();
     assert_eq!(bundle.file.source_alignment, Some(alignment));
     let (ada, ben) =
@@ -111,6 +127,18 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let result = nets.run(&retarget::SourceTake::on_rig(sampled.clone(), &ada).unwrap()).unwrap();
     for (read, rendered) in result.reenacted.iter().zip(&result.source_images) {
         assert_eq!(read, &retarget::view::align_motion(rendered, recipe.size, &alignment));
+    }
+    // A take's weights are the mean of the two readers' (which differ, so this can fail).
+    assert_eq!(nets.more_target_bpnets.len(), 1);
+    let k = ben.shape_count();
+    let first = nets.target_bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let second = nets.more_target_bpnets[0].predict_rgb(&result.reenacted, None).unwrap();
+    assert!(first.iter().zip(&second).any(|(a, b)| a != b), "the readers differ");
+    let read = result.uncalibrated.values();
+    for (f, (a, b)) in first.iter().zip(&second).enumerate() {
+        for c in 0..k {
+            assert_eq!(read[f * k + c], (a[c] + b[c]) / 2.0, "frame {f}, channel {c}");
+        }
     }
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
 
@@ -149,9 +177,9 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert_eq!((mine.recipe().name.as_str(), mine.recipe().bpnet.steps), ("mine", 3));
     let ckpt = trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target/checkpoint.ckpt")).unwrap();
     assert_eq!(ckpt.meta.step, 3);
-    // With `brow_reader`, a fifth stage trains the brow reader; the brows' channels are its
-    // reading, every other channel the target BPNet's.
-    assert!(stdout.contains("[5/5] BPNet of the target rig's brows"), "{stdout}");
+    // With `brow_reader`, a last stage trains the brow reader; the brows' channels are its
+    // reading, every other channel the mean of the target's readers'.
+    assert!(stdout.contains("[7/7] BPNet of the target rig's brows"), "{stdout}");
     let brow_ckpt =
         trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target-brows/checkpoint.ckpt")).unwrap();
     assert_eq!(brow_ckpt.meta.config["train"]["weight_loss"].as_str(), Some("brow_vertex"));
@@ -162,9 +190,14 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     let nets = mine.retargeter(Pair { source: &ada, target: &ben }, Default::default()).unwrap();
     let result = nets.run(&retarget::SourceTake::on_rig(sampled.clone(), &ada).unwrap()).unwrap();
     let brows = nets.brow_reader.as_ref().expect("ben's brows are parts of their own");
-    let k = ben.shape_count();
     assert!(!brows.channels.is_empty() && brows.channels.len() < k, "{:?}", brows.channels);
-    let main = nets.target_bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let first = nets.target_bpnet.predict_rgb(&result.reenacted, None).unwrap();
+    let second = nets.more_target_bpnets[0].predict_rgb(&result.reenacted, None).unwrap();
+    let main: Vec<Vec<f32>> = first
+        .iter()
+        .zip(&second)
+        .map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a + b) / 2.0).collect())
+        .collect();
     let brow = brows.bpnet.predict_rgb(&result.reenacted, None).unwrap();
     let read = result.uncalibrated.values();
     for (f, (m, b)) in main.iter().zip(&brow).enumerate() {
@@ -278,8 +311,10 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     ]));
     let original: serde_json::Value = serde_json::from_slice(&bundle_bytes).unwrap();
     let stretch = |scale: f64| serde_json::json!({"rows": {"scale": scale, "offset": 0.0}, "columns": {"scale": 1.0, "offset": 0.0}});
-    let cases: [(&str, serde_json::Value, &str); 6] = [
+    let cases: [(&str, serde_json::Value, &str); 8] = [
         ("reenact", "models/bpnet-target/checkpoint.ckpt".into(), "trains no ReenactNet"),
+        ("more_target_bpnets", serde_json::json!([]), "trains 2 target readers, the bundle names 1"),
+        ("more_target_bpnets", serde_json::json!(["../x.ckpt"]), "inside the bundle's folder"),
         ("source_alignment", stretch(-1.0), "not a stretch and shift"),
         ("target_bpnet", "/etc/passwd".into(), "inside the bundle's folder"),
         ("source_bpnet", "models/none.ckpt".into(), "missing"),

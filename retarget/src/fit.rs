@@ -73,6 +73,7 @@ pub fn fit(
         target: BundleRig::of(&rigs.target)?,
         reenact: models.reenact.as_deref().map(relative).transpose()?,
         target_bpnet: relative(&models.target_bpnet)?,
+        more_target_bpnets: models.more_target_bpnets.iter().map(|p| relative(p)).collect::<Result<_>>()?,
         target_brow_bpnet: models.target_brow_bpnet.as_deref().map(relative).transpose()?,
         source_bpnet: relative(source_bpnet)?,
         source_alignment: models.source_alignment,
@@ -129,6 +130,9 @@ pub struct BundleFile {
     pub reenact: Option<PathBuf>,
     /// The target's BPNet, relative to the folder.
     pub target_bpnet: PathBuf,
+    /// The target's further readers (the recipe's `target_readers`), relative to the folder.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub more_target_bpnets: Vec<PathBuf>,
     /// The target's brow reader ([`crate::retargeter::BrowReader`]), relative to the folder,
     /// where the recipe trained one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -189,6 +193,7 @@ impl BundleFileV1 {
             target: self.target,
             reenact: Some(self.reenact),
             target_bpnet: self.target_bpnet,
+            more_target_bpnets: Vec::new(),
             target_brow_bpnet: None,
             source_bpnet: self.source_bpnet,
             source_alignment: None,
@@ -268,6 +273,14 @@ impl Bundle {
                 if file.reenact.is_some() { "one" } else { "none" }
             );
         }
+        if file.more_target_bpnets.len() + 1 != file.recipe.bpnet.target_readers {
+            fail!(
+                "{}: the recipe trains {} target readers, the bundle names {}",
+                path.display(),
+                file.recipe.bpnet.target_readers,
+                file.more_target_bpnets.len() + 1
+            );
+        }
         for (what, relative) in [
             ("reenact", file.reenact.as_ref()),
             ("target_bpnet", Some(&file.target_bpnet)),
@@ -275,6 +288,7 @@ impl Bundle {
             ("source_bpnet", Some(&file.source_bpnet)),
         ]
         .into_iter()
+        .chain(file.more_target_bpnets.iter().map(|p| ("more_target_bpnets", Some(p))))
         .filter_map(|(what, relative)| relative.map(|r| (what, r)))
         {
             let inside = relative.components().all(|c| matches!(c, std::path::Component::Normal(_)));
@@ -375,6 +389,7 @@ impl Bundle {
         TrainedModels {
             reenact: self.file.reenact.as_ref().map(|r| self.dir.join(r)),
             target_bpnet: self.dir.join(&self.file.target_bpnet),
+            more_target_bpnets: self.file.more_target_bpnets.iter().map(|p| self.dir.join(p)).collect(),
             target_brow_bpnet: self.file.target_brow_bpnet.as_ref().map(|p| self.dir.join(p)),
             source_bpnet: Some(self.dir.join(&self.file.source_bpnet)),
             source_alignment: self.file.source_alignment,

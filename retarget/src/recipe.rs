@@ -12,7 +12,8 @@
 //!   settings), [`Recipe::tiny`] (any of them at test scale: [`Recipe::at_test_scale`]).
 //!
 //! Folder layout (`DIR`): `data/bpnet-{source,target}` (the BPNets' sets, the [`BpNetPlan`]'s
-//! poses) and `models/{bpnet-target,bpnet-source}` (with a brow reader also
+//! poses) and `models/{bpnet-target,bpnet-source}` (with further target readers also
+//! `data/bpnet-target-N` and `models/bpnet-target-N`, N from 2; with a brow reader
 //! `models/bpnet-target-brows`); with a [`PatchRecipe`], each rig's patches
 //! of the same frames (`data/bpnet-{source,target}-patch`) and `regions.png`, the regions drawn
 //! on both rigs. A recipe with ReenactNet adds `data/reenact-{source,target}` (its pair, the
@@ -22,8 +23,9 @@
 //! (`data/reenact-target-recon`, `data/reenact-target-patch-recon`). The ablation adds
 //! `data/test-target` and `models/ablation-{l_w,l_r,both}`.
 //!
-//! Invariant: every dataset of one plan samples the same poses from the recipe's seed, so frame
-//! `i` of a rig's whole-face and patch datasets is one pose under one jitter.
+//! Invariant: every dataset of one plan samples the same poses from the recipe's seed (a further
+//! target reader's from its own), so frame `i` of a rig's whole-face and patch datasets is one
+//! pose under one jitter.
 
 use crate::dataset::{Dataset, DatasetSpec, FrameSource};
 use crate::error::{fail, ResultExt};
@@ -111,6 +113,15 @@ pub struct BpNetPlan {
     /// ([`crate::retargeter::BrowReader`]); skipped for a target whose brows go with its eyes.
     #[serde(default)]
     pub brow_reader: bool,
+    /// Without ReenactNet: how many target BPNets read a take. Reader `i` (from 0) learns its
+    /// own set of the plan's poses, drawn with the recipe's seed + `i`, and retargeting averages
+    /// the readers' weights ([`crate::retargeter::NetworkRetargeter::more_target_bpnets`]).
+    #[serde(default = "one_reader")]
+    pub target_readers: usize,
+}
+
+fn one_reader() -> usize {
+    1
 }
 
 /// What a training run trains, on which frames, and for how long.
@@ -217,7 +228,8 @@ impl Recipe {
     /// The settings that measured best over the evaluation suite (docs/EXPERIMENTS.md): 64²
     /// motion images and no ReenactNet — each rig's BPNet learns its own rig's motion images of
     /// the whole face (15,000 performance-like poses under jitter, the vertex weight loss,
-    /// 9,000 steps), and the target's reads the source's.
+    /// 9,000 steps), and the target's two readers, each on its own draw of poses, read the
+    /// source's (their weights averaged).
     pub fn recommended() -> Self {
         let reenactnet = Self::reenactnet();
         Self {
@@ -225,7 +237,7 @@ impl Recipe {
             images: ImageEncoding::Motion,
             reenact: None,
             patch: None,
-            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, ..reenactnet.bpnet },
+            bpnet: BpNetPlan { steps: Self::BPNET_STEPS, target_readers: 2, ..reenactnet.bpnet },
             ..reenactnet
         }
     }
@@ -265,6 +277,7 @@ impl Recipe {
                 loss: LossMode::Weights,
                 weight_loss: WeightLoss::Vertex,
                 brow_reader: false,
+                target_readers: 1,
             },
             patch: None,
         }
@@ -403,6 +416,16 @@ impl Recipe {
         if self.reenact.as_ref().is_some_and(|r| r.channels.is_empty()) || self.bpnet.channels.is_empty() {
             fail!(Settings, "a network needs at least one convolution width");
         }
+        if self.bpnet.target_readers == 0 {
+            fail!(Settings, "target_readers: the target needs at least one reader");
+        }
+        if self.reenact.is_some() && self.bpnet.target_readers > 1 {
+            fail!(
+                Settings,
+                "target_readers reads the source's motion images with several target BPNets: a recipe \
+                 with ReenactNet has one reader of its translations"
+            );
+        }
         if self.reenact.is_some() && self.bpnet.brow_reader {
             fail!(
                 Settings,
@@ -492,14 +515,18 @@ impl Recipe {
         match (self.reenact.is_some(), self.patch.is_some()) {
             (true, true) => 12,
             (true, false) => 7,
-            (false, true) => 6 + self.bpnet.brow_reader as usize,
-            (false, false) => 4 + self.bpnet.brow_reader as usize,
+            (false, patch) => {
+                // A dataset, its patches and a BPNet for the source and for each target reader.
+                let per_reader = 2 + patch as usize;
+                (1 + self.bpnet.target_readers) * per_reader + self.bpnet.brow_reader as usize
+            }
         }
     }
 
     /// Trains this recipe for `rigs` into `dir` (layout in the module docs): the datasets,
     /// ReenactNet, the target's BPNet (the reader of takes), the source's (cycle consistency)
-    /// and, with `bpnet.brow_reader`, the target's brow reader. Every stage resumes what an
+    /// the target's further readers (`bpnet.target_readers`) and, with `bpnet.brow_reader`, the
+    /// target's brow reader. Every stage resumes what an
     /// earlier run in `dir` left; a folder made with other rigs or another recipe is refused by
     /// the first stage that disagrees. `stage` is called before each stage.
     pub fn train(
@@ -547,7 +574,7 @@ impl Recipe {
             // the target's layout, so the target's BPNet sees its features where it learnt them.
             let source_alignment = autoenc::align::register(&sets[0], &sets[1])?;
             let mut patch_sets = Vec::new();
-            if let Some(views) = patch_views {
+            if let Some(views) = &patch_views {
                 for (role, rig, view) in
                     [("source", rigs.source, views.source), ("target", rigs.target, views.target)]
                 {
@@ -570,6 +597,44 @@ impl Recipe {
                 let s = train_bpnet(rig.rig, &[images], config, bp_steps, &out, &resume)?;
                 trained.record(&format!("BPNet {role} ({})", self.bpnet.loss.name()), &s);
             }
+            // Each further reader learns its own draw of the poses (and patches of the same
+            // frames), seeded apart from the first's.
+            let mut more_target_bpnets = Vec::new();
+            let readers = self.bpnet.target_readers;
+            for i in 1..readers {
+                let (reader, reader_seed) = (i + 1, seed.wrapping_add(i as u64));
+                next(&format!("target dataset for its BPNet (reader {reader} of {readers})"), &mut trained);
+                let set = dataset(
+                    rigs.target,
+                    bp_poses,
+                    whole,
+                    reader_seed,
+                    &data.join(format!("bpnet-target-{reader}")),
+                    run,
+                )?;
+                let patches = match &patch_views {
+                    Some(views) => {
+                        next(
+                            &format!("target patches for its BPNet (reader {reader} of {readers})"),
+                            &mut trained,
+                        );
+                        let dir = data.join(format!("bpnet-target-patch-{reader}"));
+                        Some(dataset(rigs.target, bp_poses, views.target, reader_seed, &dir, run)?)
+                    }
+                    None => None,
+                };
+                let images = match &patches {
+                    Some(patches) => Images::with_patch(&set, patches),
+                    None => Images::whole(&set),
+                };
+                next(&format!("BPNet of the target rig (reader {reader} of {readers})"), &mut trained);
+                let config = BpTrainConfig { seed: reader_seed, ..self.bpnet_config(rigs.target.rig) };
+                let name = format!("bpnet-target-{reader}");
+                let s =
+                    train_bpnet(rigs.target.rig, &[images], config, bp_steps, &models.join(&name), &resume)?;
+                trained.record(&format!("BPNet target, reader {reader} ({})", self.bpnet.loss.name()), &s);
+                more_target_bpnets.push(checkpoint(&name));
+            }
             let mut target_brow_bpnet = None;
             if self.bpnet.brow_reader {
                 next("BPNet of the target rig's brows", &mut trained);
@@ -590,6 +655,7 @@ impl Recipe {
             trained.models = TrainedModels {
                 reenact: None,
                 target_bpnet: checkpoint("bpnet-target"),
+                more_target_bpnets,
                 target_brow_bpnet,
                 source_bpnet: Some(checkpoint("bpnet-source")),
                 source_alignment: Some(source_alignment),
@@ -825,21 +891,39 @@ mod tests {
     }
 
     #[test]
-    fn the_brow_reader_is_a_stage_of_the_motion_chain_only() {
+    fn further_readers_and_the_brow_reader_are_stages_of_the_motion_chain_only() {
         let (recommended, reenactnet) = (Recipe::recommended(), Recipe::reenactnet());
         assert!(!recommended.bpnet.brow_reader && !reenactnet.bpnet.brow_reader);
-        assert_eq!(recommended.stage_count(), 4);
-        let with =
-            Recipe { bpnet: BpNetPlan { brow_reader: true, ..recommended.bpnet.clone() }, ..recommended };
-        assert_eq!(with.stage_count(), 5);
-        let without = Recipe { bpnet: BpNetPlan { brow_reader: false, ..with.bpnet.clone() }, ..with };
-        let both =
-            Recipe { bpnet: BpNetPlan { brow_reader: true, ..reenactnet.bpnet.clone() }, ..reenactnet };
-        let err = both.check().unwrap_err().to_string();
-        assert!(err.contains("brow_reader") && err.contains("ReenactNet"), "{err}");
-        // A recipe written before the field reads as one without the reader.
-        let text = without.to_toml().unwrap().replace("brow_reader = false\n", "");
-        assert!(!text.contains("brow_reader"));
-        assert_eq!(toml::from_str::<Recipe>(&text).unwrap(), without);
+        assert_eq!((recommended.bpnet.target_readers, reenactnet.bpnet.target_readers), (2, 1));
+        let plan = |readers, brows| BpNetPlan {
+            target_readers: readers,
+            brow_reader: brows,
+            ..recommended.bpnet.clone()
+        };
+        // Per reader of either rig a dataset and a BPNet, with a patch also its patches.
+        for (readers, brows, stages, with_patch) in
+            [(1, false, 4, 6), (2, false, 6, 9), (3, false, 8, 12), (2, true, 7, 10), (1, true, 5, 7)]
+        {
+            let recipe = Recipe { bpnet: plan(readers, brows), ..recommended.clone() };
+            assert_eq!(recipe.stage_count(), stages, "{readers} readers, brows {brows}");
+            let patched = recipe.clone().with_patch(FacialPart::Mouth);
+            assert_eq!(patched.stage_count(), with_patch, "{readers} readers, brows {brows}, a patch");
+            recipe.check().unwrap();
+        }
+        for (bpnet, needle) in [
+            (BpNetPlan { brow_reader: true, ..reenactnet.bpnet.clone() }, "brow_reader"),
+            (BpNetPlan { target_readers: 2, ..reenactnet.bpnet.clone() }, "target_readers"),
+        ] {
+            let err = Recipe { bpnet, ..reenactnet.clone() }.check().unwrap_err().to_string();
+            assert!(err.contains(needle) && err.contains("ReenactNet"), "{err}");
+        }
+        let none = Recipe { bpnet: plan(0, false), ..recommended.clone() };
+        assert!(none.check().unwrap_err().to_string().contains("at least one reader"));
+        // A recipe written before the fields reads as one reader without a brow reader.
+        let one = Recipe { bpnet: plan(1, false), ..recommended };
+        let text =
+            one.to_toml().unwrap().replace("brow_reader = false\n", "").replace("target_readers = 1\n", "");
+        assert!(!text.contains("brow_reader") && !text.contains("target_readers"));
+        assert_eq!(toml::from_str::<Recipe>(&text).unwrap(), one);
     }
 }

@@ -178,7 +178,8 @@ pub fn write(spec: &EvalSpec, ev: &Evaluation, out: &Path, appendix: &str) -> Re
             models.target_brow_bpnet.as_ref(),
             models.source_bpnet.as_ref(),
         ];
-        for checkpoint in all.into_iter().flatten().chain(&models.ablation) {
+        for checkpoint in all.into_iter().flatten().chain(&models.more_target_bpnets).chain(&models.ablation)
+        {
             let Some(dir) = checkpoint.parent() else { continue };
             let curve = dir.join("loss.png");
             if curve.is_file() {

@@ -32,6 +32,9 @@ pub struct TrainedModels {
     pub reenact: Option<PathBuf>,
     /// BPNet of the target rig, the one retargeting uses.
     pub target_bpnet: PathBuf,
+    /// Further readers of the target (the recipe's `target_readers`), each trained on its own
+    /// draw of poses; retargeting averages their weights with `target_bpnet`'s.
+    pub more_target_bpnets: Vec<PathBuf>,
     /// The target's [`BrowReader`]'s BPNet, if the recipe trained one.
     pub target_brow_bpnet: Option<PathBuf>,
     /// BPNet of the source rig, for the cycle.
@@ -65,27 +68,13 @@ impl BrowReader {
     /// Loads `path` for `target` and checks that it was trained as a brow reader on the images
     /// `main` (loaded from `main_path`) reads.
     pub fn load(path: &Path, target: &Rig, main: &WeightPredictor, main_path: &Path) -> Result<Self> {
-        let bpnet = load_bpnet(path, target)?;
+        let bpnet = load_companion(path, target, main, main_path)?;
         if bpnet.weight_loss() != bpnet::WeightLoss::BrowVertex {
             fail!(
                 Mismatch,
                 "{} was trained with the {:?} weight loss, not as a brow reader (brow_vertex)",
                 path.display(),
                 bpnet.weight_loss()
-            );
-        }
-        if bpnet.trained_view() != main.trained_view()
-            || bpnet.trained_patch_view() != main.trained_patch_view()
-        {
-            fail!(
-                Mismatch,
-                "the brow reader {} was trained on other images ({:?}, patches {:?}) than the target's BPNet {} ({:?}, patches {:?})",
-                path.display(),
-                bpnet.trained_view(),
-                bpnet.trained_patch_view(),
-                main_path.display(),
-                main.trained_view(),
-                main.trained_patch_view()
             );
         }
         let channels = brow_channels(target)?;
@@ -99,6 +88,31 @@ impl BrowReader {
         }
         Ok(Self { bpnet, channels })
     }
+}
+
+/// A target BPNet that reads beside `main` (loaded from `main_path`): `path` for `target`,
+/// checked to read the images and patches `main` reads.
+fn load_companion(
+    path: &Path,
+    target: &Rig,
+    main: &WeightPredictor,
+    main_path: &Path,
+) -> Result<WeightPredictor> {
+    let bpnet = load_bpnet(path, target)?;
+    if bpnet.trained_view() != main.trained_view() || bpnet.trained_patch_view() != main.trained_patch_view()
+    {
+        fail!(
+                Mismatch,
+                "the reader {} was trained on other images ({:?}, patches {:?}) than the target's BPNet {} ({:?}, patches {:?})",
+                path.display(),
+                bpnet.trained_view(),
+                bpnet.trained_patch_view(),
+                main_path.display(),
+                main.trained_view(),
+                main.trained_patch_view()
+            );
+    }
+    Ok(bpnet)
 }
 
 /// The channels a [`BrowReader`] reads: the shapes of `rig`'s brows ([`crate::parts::FaceParts`]),
@@ -132,6 +146,10 @@ pub struct NetworkRetargeter<'a> {
     pub reenactor: Option<Reenactor>,
     /// BPNet of the target rig.
     pub target_bpnet: WeightPredictor,
+    /// Further readers of the target, trained on their own draws of poses: a take's weights
+    /// are the mean of every reader's (one network's reading of another rig's images scatters
+    /// from seed to seed by more than the mean of several does).
+    pub more_target_bpnets: Vec<WeightPredictor>,
     /// The second reader of the target's brows, if the bundle has one.
     pub brow_reader: Option<BrowReader>,
     /// BPNet of the source rig (for the cycle), if trained.
@@ -313,6 +331,7 @@ impl<'a> NetworkRetargeter<'a> {
             target,
             reenactor: reenactor.map(|(r, _)| r),
             target_bpnet,
+            more_target_bpnets: Vec::new(),
             source_bpnet: source_bpnet.map(|(p, _)| p),
             brow_reader: None,
             options: RetargetOptions::default(),
@@ -345,6 +364,20 @@ impl<'a> NetworkRetargeter<'a> {
             }
             check_alignment(&alignment)?;
             nets.source_alignment = Some(alignment);
+        }
+        for path in &models.more_target_bpnets {
+            let reader = load_companion(path, target, &nets.target_bpnet, &models.target_bpnet)?;
+            if reader.weight_loss() != nets.target_bpnet.weight_loss() {
+                fail!(
+                    Mismatch,
+                    "the reader {} was trained with the {:?} weight loss, the target's BPNet {} with {:?}",
+                    path.display(),
+                    reader.weight_loss(),
+                    models.target_bpnet.display(),
+                    nets.target_bpnet.weight_loss()
+                );
+            }
+            nets.more_target_bpnets.push(reader);
         }
         if let Some(path) = &models.target_brow_bpnet {
             nets.brow_reader =
@@ -397,10 +430,26 @@ impl<'a> NetworkRetargeter<'a> {
         self.target_view.view().size
     }
 
-    /// The target's reading of `images` (and their patches): its BPNet's weights, the brows'
-    /// channels from the [`BrowReader`] where there is one.
+    /// The target's reading of `images` (and their patches): the mean of its readers' weights,
+    /// the brows' channels from the [`BrowReader`] where there is one.
     fn read_target(&self, images: &[Vec<u8>], patches: Option<&[Vec<u8>]>) -> Result<Vec<Vec<f32>>> {
         let mut weights = Self::predict(&self.target_bpnet, images, patches)?;
+        if !self.more_target_bpnets.is_empty() {
+            for reader in &self.more_target_bpnets {
+                let read = Self::predict(reader, images, patches)?;
+                for (w, r) in weights.iter_mut().zip(&read) {
+                    for (a, b) in w.iter_mut().zip(r) {
+                        *a += b;
+                    }
+                }
+            }
+            let readers = (1 + self.more_target_bpnets.len()) as f32;
+            for w in &mut weights {
+                for a in w.iter_mut() {
+                    *a /= readers;
+                }
+            }
+        }
         if let Some(brows) = &self.brow_reader {
             let read = Self::predict(&brows.bpnet, images, patches)?;
             for (w, b) in weights.iter_mut().zip(&read) {

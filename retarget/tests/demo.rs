@@ -343,7 +343,7 @@ fn the_default_demo_reads_motion_images_and_skips_the_shaded_ablation() {
     let figures = report.networks.as_ref().unwrap();
     assert!(figures.ablation.is_empty(), "the loss ablation compares shaded renders");
     assert!(figures.cycle_mae.is_finite(), "{figures:?}");
-    for model in ["bpnet-target", "bpnet-source"] {
+    for model in ["bpnet-target", "bpnet-target-2", "bpnet-source"] {
         assert!(out.join("models").join(model).join("checkpoint.ckpt").is_file(), "{model}");
     }
     assert!(!out.join("models/reenactnet").exists() && !out.join("models/ablation-l_r").exists());
