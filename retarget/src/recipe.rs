@@ -108,7 +108,7 @@ pub struct BpNetPlan {
     pub loss: LossMode,
     /// The form of `L_w`.
     pub weight_loss: WeightLoss,
-    /// Without ReenactNet: a second target BPNet learns the same set under
+    /// Without ReenactNet: another target BPNet learns the first reader's set under
     /// [`WeightLoss::BrowVertex`], and retargeting reads the brows' channels from it
     /// ([`crate::retargeter::BrowReader`]); skipped for a target whose brows go with its eyes.
     #[serde(default)]
@@ -524,7 +524,7 @@ impl Recipe {
     }
 
     /// Trains this recipe for `rigs` into `dir` (layout in the module docs): the datasets,
-    /// ReenactNet, the target's BPNet (the reader of takes), the source's (cycle consistency)
+    /// ReenactNet, the target's BPNet (the reader of takes), the source's (cycle consistency),
     /// the target's further readers (`bpnet.target_readers`) and, with `bpnet.brow_reader`, the
     /// target's brow reader. Every stage resumes what an
     /// earlier run in `dir` left; a folder made with other rigs or another recipe is refused by
@@ -583,10 +583,7 @@ impl Recipe {
                     patch_sets.push(dataset(rig, bp_poses, view, seed, &dir, run)?);
                 }
             }
-            let images_of = |which: usize| match patch_sets.get(which) {
-                Some(patches) => Images::with_patch(&sets[which], patches),
-                None => Images::whole(&sets[which]),
-            };
+            let images_of = |which: usize| Images { whole: &sets[which], patch: patch_sets.get(which) };
             // The target's reader first, then the source's (sets are in source, target order).
             for (which, role, rig) in [(1, "target", rigs.target), (0, "source", rigs.source)] {
                 let images = images_of(which);
@@ -623,10 +620,7 @@ impl Recipe {
                     }
                     None => None,
                 };
-                let images = match &patches {
-                    Some(patches) => Images::with_patch(&set, patches),
-                    None => Images::whole(&set),
-                };
+                let images = Images { whole: &set, patch: patches.as_ref() };
                 next(&format!("BPNet of the target rig (reader {reader} of {readers})"), &mut trained);
                 let config = BpTrainConfig { seed: reader_seed, ..self.bpnet_config(rigs.target.rig) };
                 let name = format!("bpnet-target-{reader}");

@@ -52,8 +52,8 @@ pub struct TrainedModels {
     pub source_alignment: Option<Alignment>,
 }
 
-/// A second reader of the target's brows (the recipe's `brow_reader`): a target BPNet learnt on
-/// the same images under [`bpnet::WeightLoss::BrowVertex`], whose readings of the brows' channels
+/// A reader of the target's brows (the recipe's `brow_reader`): a target BPNet learnt on the
+/// first reader's images under [`bpnet::WeightLoss::BrowVertex`], whose readings of the brows' channels
 /// ([`brow_channels`]) replace the main reader's. Under the mesh's vertex loss a reader leaves
 /// the brows nearly still (they move a few hundredths of what the jaw does); one that weighs
 /// them fully reads them but gives up some of the mouth, so each reads its own part.
@@ -147,8 +147,8 @@ pub struct NetworkRetargeter<'a> {
     /// BPNet of the target rig.
     pub target_bpnet: WeightPredictor,
     /// Further readers of the target, trained on their own draws of poses: a take's weights
-    /// are the mean of every reader's (one network's reading of another rig's images scatters
-    /// from seed to seed by more than the mean of several does).
+    /// are the mean of every reader's (each reads another rig's images a little differently,
+    /// and the mean keeps what they read alike).
     pub more_target_bpnets: Vec<WeightPredictor>,
     /// The second reader of the target's brows, if the bundle has one.
     pub brow_reader: Option<BrowReader>,
@@ -434,21 +434,15 @@ impl<'a> NetworkRetargeter<'a> {
     /// the brows' channels from the [`BrowReader`] where there is one.
     fn read_target(&self, images: &[Vec<u8>], patches: Option<&[Vec<u8>]>) -> Result<Vec<Vec<f32>>> {
         let mut weights = Self::predict(&self.target_bpnet, images, patches)?;
-        if !self.more_target_bpnets.is_empty() {
-            for reader in &self.more_target_bpnets {
-                let read = Self::predict(reader, images, patches)?;
-                for (w, r) in weights.iter_mut().zip(&read) {
-                    for (a, b) in w.iter_mut().zip(r) {
-                        *a += b;
-                    }
-                }
+        for reader in &self.more_target_bpnets {
+            let read = Self::predict(reader, images, patches)?;
+            for (a, b) in weights.iter_mut().flatten().zip(read.iter().flatten()) {
+                *a += b;
             }
-            let readers = (1 + self.more_target_bpnets.len()) as f32;
-            for w in &mut weights {
-                for a in w.iter_mut() {
-                    *a /= readers;
-                }
-            }
+        }
+        let readers = (1 + self.more_target_bpnets.len()) as f32;
+        for a in weights.iter_mut().flatten() {
+            *a /= readers;
         }
         if let Some(brows) = &self.brow_reader {
             let read = Self::predict(&brows.bpnet, images, patches)?;
