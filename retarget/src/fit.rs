@@ -393,6 +393,7 @@ impl Bundle {
             target_brow_bpnet: self.file.target_brow_bpnet.as_ref().map(|p| self.dir.join(p)),
             source_bpnet: Some(self.dir.join(&self.file.source_bpnet)),
             source_alignment: self.file.source_alignment,
+            mouth_fit: self.file.recipe.mouth_fit,
             ..TrainedModels::default()
         }
     }

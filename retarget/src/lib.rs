@@ -14,7 +14,8 @@
 //! - [`method::Retargeter`]: a take on the source rig in, the same frames on the target out —
 //!   [`method::NameMatching`], [`method::RbfCrossMapping`], [`method::Neutral`] and
 //!   [`retargeter::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
-//!   calibration → smoothing → the profile's channels; the cycle back).
+//!   calibration → the mouth fit, [`refine::MouthFit`] → smoothing → the profile's channels;
+//!   the cycle back).
 //! - [`view::View`]: how every image for the networks is made (size, framing, shadows,
 //!   supersampling, encoding, jitter), recorded with datasets and checkpoints; [`dataset`]:
 //!   rendered training datasets (building, resuming, reading); [`train`]: the networks trained
@@ -67,6 +68,7 @@ mod output;
 pub mod parts;
 mod preview;
 pub mod recipe;
+pub mod refine;
 pub mod regions;
 pub mod render_loss;
 pub mod report;

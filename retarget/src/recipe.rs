@@ -151,6 +151,11 @@ pub struct Recipe {
     /// (`D_t(E(I_t))` and `D^p_t(E(I_t))`), so it reads images as the decoders draw them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub patch: Option<PatchRecipe>,
+    /// Without ReenactNet: after the readers, retargeting fits the target's mouth and jaw
+    /// shapes to the source's motion registered onto the target's layout
+    /// ([`crate::refine::MouthFit`]; no training), the readers' weights kept elsewhere.
+    #[serde(default)]
+    pub mouth_fit: bool,
 }
 
 /// A rig and the expression space its training poses are sampled from.
@@ -238,6 +243,7 @@ impl Recipe {
             reenact: None,
             patch: None,
             bpnet: BpNetPlan { steps: Self::BPNET_STEPS, target_readers: 2, ..reenactnet.bpnet },
+            mouth_fit: true,
             ..reenactnet
         }
     }
@@ -280,6 +286,7 @@ impl Recipe {
                 target_readers: 1,
             },
             patch: None,
+            mouth_fit: false,
         }
         .with_patch(FacialPart::Mouth)
     }
@@ -320,6 +327,7 @@ impl Recipe {
                 ..reenactnet.bpnet
             },
             patch: None,
+            mouth_fit: false,
         }
     }
 
@@ -424,6 +432,13 @@ impl Recipe {
                 Settings,
                 "target_readers reads the source's motion images with several target BPNets: a recipe \
                  with ReenactNet has one reader of its translations"
+            );
+        }
+        if self.reenact.is_some() && self.mouth_fit {
+            fail!(
+                Settings,
+                "mouth_fit fits the target's mouth to the source's motion images: a recipe with \
+                 ReenactNet has none"
             );
         }
         if self.reenact.is_some() && self.bpnet.brow_reader {
@@ -653,6 +668,7 @@ impl Recipe {
                 target_brow_bpnet,
                 source_bpnet: Some(checkpoint("bpnet-source")),
                 source_alignment: Some(source_alignment),
+                mouth_fit: self.mouth_fit,
                 ..TrainedModels::default()
             };
             return Ok(trained);

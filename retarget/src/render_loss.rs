@@ -17,7 +17,7 @@ use std::cell::RefCell;
 use trainkit::{ImageSet, TrainError};
 
 thread_local! {
-    static RENDERER: RefCell<Renderer> = RefCell::new(Renderer::new());
+    pub(crate) static RENDERER: RefCell<Renderer> = RefCell::new(Renderer::new());
 }
 
 /// Renders through `view` with this thread's renderer (one per worker, reused).

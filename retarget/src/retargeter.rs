@@ -6,14 +6,16 @@
 //! - [`TrainedModels`]: the checkpoints of a trained pair.
 //! - [`NetworkRetargeter`]: loads them (checking rigs and views) and runs takes
 //!   ([`NetworkResult`]).
-//! - [`post_process`], [`calibrate_to_neutral`]: what happens to BPNet's weights afterwards.
+//! - [`NetworkRetargeter::post_process`], [`calibrate_to_neutral`]: what happens to BPNet's
+//!   weights afterwards.
 
 use crate::error::{fail, ResultExt};
 use crate::eval::agreement::{
     differs_from, image_agreement, latent_agreement, Cycle, ImageAgreement, LatentAgreement,
 };
 use crate::method::Retargeter;
-use crate::render_loss::render_in;
+use crate::refine::MouthFit;
+use crate::render_loss::{render_in, RENDERER};
 use crate::train::{check_trained_on, check_view, load_bpnet, patch_view_of};
 use crate::view::{RigView, View};
 use crate::{Result, SourceTake};
@@ -50,6 +52,9 @@ pub struct TrainedModels {
     /// layout ([`crate::view::align_motion`]) that the pair was fitted with; `None`: read as
     /// rendered.
     pub source_alignment: Option<Alignment>,
+    /// Without a ReenactNet: the target's mouth and jaw fitted to the source's motion after the
+    /// readers ([`MouthFit`], the recipe's `mouth_fit`).
+    pub mouth_fit: bool,
 }
 
 /// A reader of the target's brows (the recipe's `brow_reader`): a target BPNet learnt on the
@@ -170,6 +175,9 @@ pub struct NetworkRetargeter<'a> {
     /// source view, or without ReenactNet the patch the target's BPNet reads of the source;
     /// where the cycle is also scored at the patch's resolution.
     source_patch_view: Option<RigView<'a>>,
+    /// The mouth's shapes fitted to the source's motion after the readers (the recipe's
+    /// `mouth_fit`).
+    mouth_fit: Option<MouthFit>,
     /// [`Self::neutral_weights`], computed once (it renders and runs both networks).
     neutral: std::sync::OnceLock<Vec<f32>>,
 }
@@ -185,10 +193,11 @@ pub struct RetargetOptions {
 
 /// What [`NetworkRetargeter::run`] produced.
 pub struct NetworkResult {
-    /// The target animation (target channel names): BPNet's weights through [`post_process`]
-    /// with the retargeter's profile and smoothing.
+    /// The target animation (target channel names): BPNet's weights through
+    /// [`NetworkRetargeter::post_process`] with the retargeter's profile and smoothing.
     pub animation: Animation,
-    /// The same after the neutral step only (before smoothing and the profile's channels).
+    /// The same after the neutral step and the mouth fit only (before smoothing and the
+    /// profile's channels).
     pub unsmoothed: Animation,
     /// The same before calibration: BPNet's weights as read off the reenacted images.
     pub uncalibrated: Animation,
@@ -341,6 +350,7 @@ impl<'a> NetworkRetargeter<'a> {
             target_patch_view,
             source_patch_view,
             source_alignment: None,
+            mouth_fit: None,
             neutral: std::sync::OnceLock::new(),
         })
     }
@@ -383,6 +393,15 @@ impl<'a> NetworkRetargeter<'a> {
             nets.brow_reader =
                 Some(BrowReader::load(path, target, &nets.target_bpnet, &models.target_bpnet)?);
         }
+        if models.mouth_fit {
+            if nets.reenactor.is_some() {
+                fail!(
+                    Mismatch,
+                    "the mouth fit reads the source's motion images: a chain with ReenactNet has none"
+                );
+            }
+            nets.mouth_fit = Some(MouthFit::mouth(&nets.target_view)?);
+        }
         Ok(nets)
     }
 
@@ -397,6 +416,59 @@ impl<'a> NetworkRetargeter<'a> {
     /// How the weights are post-processed.
     pub fn options(&self) -> &RetargetOptions {
         &self.options
+    }
+
+    /// What retargeting does to BPNet's weights `raw` of the source frames `frames`, in order:
+    /// [`calibrate_to_neutral`] against [`Self::neutral_weights`] if `profile` asks for it (the
+    /// default does), the mouth fit where the bundle has one ([`MouthFit`]: the mouth's shapes
+    /// fitted to the source's motion), the filter over time, then the profile's channel
+    /// calibrations. Returns `(before the filter, the whole)`.
+    pub fn post_process(
+        &self,
+        raw: &Animation,
+        frames: &[Vec<f32>],
+        profile: &Profile,
+        smoothing: Smoothing,
+    ) -> Result<(Animation, Animation)> {
+        let calibrated = if profile.neutral_calibration {
+            calibrated_to_neutral(raw, &self.neutral_weights()?)?
+        } else {
+            raw.clone()
+        };
+        let fitted = match &self.mouth_fit {
+            Some(fit) => self.fit_mouth(fit, &calibrated, frames)?,
+            None => calibrated,
+        };
+        let done = profile.apply(&smoothing.apply(&fitted)?)?;
+        Ok((fitted, done))
+    }
+
+    /// `weights` (one row per frame of `frames`) with the mouth's shapes fitted to each source
+    /// frame's motion, registered onto the target's layout.
+    fn fit_mouth(&self, fit: &MouthFit, weights: &Animation, frames: &[Vec<f32>]) -> Result<Animation> {
+        let k = self.target.shape_count();
+        if weights.values().len() != frames.len() * k {
+            fail!(
+                Mismatch,
+                "{} frames of weights for {} source frames",
+                weights.values().len() / k.max(1),
+                frames.len()
+            );
+        }
+        let fitted: Vec<Vec<f32>> = weights
+            .values()
+            .par_chunks(k)
+            .zip(frames)
+            .map(|(read, source)| {
+                let moved = RENDERER.with(|r| self.source_view.rest_motion(&mut r.borrow_mut(), source))?;
+                let image = match &self.source_alignment {
+                    Some(a) => crate::view::align_motion_values(&moved, self.image_size(), a),
+                    None => moved,
+                };
+                fit.fit(&image, read, crate::refine::READERS_PRIOR)
+            })
+            .collect::<Result<_>>()?;
+        Ok(weights.with_values(fitted.concat())?)
     }
 
     fn render_all(frames: &[Vec<f32>], view: &RigView) -> Result<Vec<Vec<u8>>> {
@@ -514,12 +586,8 @@ impl<'a> NetworkRetargeter<'a> {
         let weights = self.read_target(&reenacted, reenacted_patches.as_deref())?.concat();
         let names: Vec<String> = self.target.shape_names().map(str::to_string).collect();
         let uncalibrated = animation.with_channels(names, weights)?;
-        let (unsmoothed, animation) = post_process(
-            &uncalibrated,
-            &self.neutral_weights()?,
-            &self.options.profile,
-            self.options.smoothing,
-        )?;
+        let (unsmoothed, animation) =
+            self.post_process(&uncalibrated, &frames, &self.options.profile, self.options.smoothing)?;
         let frames_per_second = frames.len() as f64 / started.elapsed().as_secs_f64().max(1e-9);
         Ok(NetworkResult {
             animation,
@@ -763,22 +831,6 @@ pub fn calibrate_to_neutral(weights: &mut [f32], neutral: &[f32]) {
     }
 }
 
-/// What retargeting does to BPNet's weights `raw`, in order: [`calibrate_to_neutral`] against
-/// `neutral` (what the chain gives for the source's neutral frame) if the profile asks for it
-/// (the default does), the filter over time, then the profile's channel calibrations. Returns
-/// `(after the neutral step, the whole)`.
-pub fn post_process(
-    raw: &Animation,
-    neutral: &[f32],
-    profile: &Profile,
-    smoothing: Smoothing,
-) -> Result<(Animation, Animation)> {
-    let calibrated =
-        if profile.neutral_calibration { calibrated_to_neutral(raw, neutral)? } else { raw.clone() };
-    let done = profile.apply(&smoothing.apply(&calibrated)?)?;
-    Ok((calibrated, done))
-}
-
 /// `animation` through [`calibrate_to_neutral`] against `neutral` (one weight per channel).
 pub fn calibrated_to_neutral(animation: &Animation, neutral: &[f32]) -> Result<Animation> {
     let mut values = animation.values().to_vec();
@@ -870,7 +922,7 @@ pub fn check_alignment(alignment: &Alignment) -> Result<()> {
 }
 
 /// An animation's frames as weight vectors.
-fn frames_of(animation: &Animation) -> Vec<Vec<f32>> {
+pub(crate) fn frames_of(animation: &Animation) -> Vec<Vec<f32>> {
     (0..animation.frame_count()).map(|f| animation.frame(f).to_vec()).collect()
 }
 

@@ -89,6 +89,11 @@ pub fn decode_motion(byte: u8) -> f32 {
 /// aligned image's units (x and depth by the columns' stretch, y by the rows').
 pub fn align_motion(image: &[u8], side: usize, alignment: &autoenc::align::Alignment) -> Vec<u8> {
     let decoded: Vec<f32> = image.iter().map(|&b| decode_motion(b)).collect();
+    align_motion_values(&decoded, side, alignment).into_iter().map(encode_motion).collect()
+}
+
+/// [`align_motion`] on decoded motion components (3 per pixel).
+pub fn align_motion_values(decoded: &[f32], side: usize, alignment: &autoenc::align::Alignment) -> Vec<f32> {
     let at = |x: i64, y: i64, c: usize| -> f32 {
         if x < 0 || y < 0 || x >= side as i64 || y >= side as i64 {
             return 0.0;
@@ -96,7 +101,7 @@ pub fn align_motion(image: &[u8], side: usize, alignment: &autoenc::align::Align
         decoded[(y as usize * side + x as usize) * 3 + c]
     };
     let (columns, rows) = (alignment.columns, alignment.rows);
-    let mut out = vec![0u8; image.len()];
+    let mut out = vec![0.0f32; decoded.len()];
     for v in 0..side {
         // Pixel centres: aligned `u + 0.5` samples the original at `scale (u + 0.5) + offset`.
         let y = rows.scale * (v as f32 + 0.5) + rows.offset - 0.5;
@@ -111,7 +116,7 @@ pub fn align_motion(image: &[u8], side: usize, alignment: &autoenc::align::Align
                     + at(x0, y0 + 1, c) * (1.0 - fx) * fy
                     + at(x0 + 1, y0 + 1, c) * fx * fy;
                 let stretch = if c == 1 { rows.scale } else { columns.scale };
-                out[(v * side + u) * 3 + c] = encode_motion(m / stretch);
+                out[(v * side + u) * 3 + c] = m / stretch;
             }
         }
     }
@@ -397,6 +402,16 @@ impl RigView<'_> {
     /// The render settings.
     pub fn settings(&self) -> &RenderSettings {
         &self.settings
+    }
+
+    /// Where each surface point seen at rest moves at `weights` (the base view, no encoding):
+    /// per pixel the decoded units of [`ImageEncoding::Motion`], x, y and depth, but rasterized
+    /// at rest, so the image is linear in the rig's weights up to the projection.
+    pub fn rest_motion(&self, renderer: &mut Renderer, weights: &[f32]) -> Result<Vec<f32>> {
+        let positions = self.rig.evaluate(weights)?;
+        let rest = Mesh::new(self.rig.neutral(), self.rig.triangles());
+        let frame = renderer.render_motion(&rest, &positions, &self.scene(None), &self.settings)?;
+        Ok(frame.motion.iter().flat_map(|m| (-*m).to_array()).collect())
     }
 
     /// The rig at `weights` under `params` (the base view for `None`), encoded.

@@ -37,7 +37,7 @@ use crate::error::{fail, ResultExt};
 use crate::method::{NameMatching, Neutral, RbfCrossMapping, Retargeter};
 use crate::parts::{FaceParts, PartFigure, PartKind};
 use crate::render_loss::RasterRenderingLoss;
-use crate::retargeter::{post_process, NetworkRetargeter, RetargetOptions, TrainedModels};
+use crate::retargeter::{NetworkRetargeter, RetargetOptions, TrainedModels};
 use crate::{preview_frames, render_rig};
 use crate::{Result, SourceTake};
 use blendshape::{Animation, ExpressionSpace, MatchReport, Profile, Rig, Smoothing, WeightPolicy};
@@ -52,7 +52,7 @@ pub use agreement::{image_agreement, latent_agreement, Cycle, ImageAgreement, La
 pub use truth::{GroundTruth, TruthChoice};
 
 /// The learned method's row after neutral calibration but before smoothing and the profile's
-/// channels ([`crate::retargeter::post_process`]).
+/// channels ([`crate::retargeter::NetworkRetargeter::post_process`]).
 pub const OURS_UNSMOOTHED: Method = Method::OursUnsmoothed;
 /// The networks' row with the default post-processing, when a calibration profile gives "ours".
 pub const OURS_WITHOUT_PROFILE: Method = Method::OursWithoutProfile;
@@ -546,9 +546,9 @@ pub fn evaluate(spec: &EvalSpec) -> Result<Evaluation> {
             neutral: neutral_check,
         });
         if spec.profile.is_some() {
-            let neutral = nets.neutral_weights()?;
+            let frames = crate::retargeter::frames_of(spec.take.weights());
             let (_, default) =
-                post_process(&result.uncalibrated, &neutral, &Profile::default(), spec.smoothing)?;
+                nets.post_process(&result.uncalibrated, &frames, &Profile::default(), spec.smoothing)?;
             methods.push((OURS_WITHOUT_PROFILE, default));
         }
         if spec.smoothing != Smoothing::Off {

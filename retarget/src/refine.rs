@@ -1,0 +1,220 @@
+//! Analysis by synthesis of the mouth on motion images (the recipe's `mouth_fit`): the target
+//! weights of the mouth and jaw whose motion matches the source's, registered onto the target's
+//! layout, with the readers' weights for the rest of the face.
+//!
+//! [`MouthFit`] holds the target's motion basis — each shape's [`RigView::rest_motion`] at full
+//! weight, a linear image of its weights because it is rasterized at rest — and its Gram
+//! matrix; [`MouthFit::fit`] solves the box-constrained least squares over the free shapes by
+//! projected coordinate descent, the other shapes held at the readers' weights.
+//!
+//! Why only the mouth: over the whole face the least squares makes up eye and brow motion out
+//! of whatever shapes move there (the rigs' shapes move the upper face differently, and a
+//! near-still take's small residuals spread over many shapes), while the readers keep the upper
+//! face still where the source is; at the mouth, the large motion the jaw and lips make is
+//! what the image pins down best (docs/EXPERIMENTS.md).
+
+use crate::error::fail;
+use crate::parts::{FaceParts, PartKind};
+use crate::render_loss::RENDERER;
+use crate::view::{ImageEncoding, RigView};
+use crate::Result;
+
+/// Coordinate-descent sweeps at most; the fit stops earlier once no weight moves by more
+/// than [`SETTLED`].
+const SWEEPS: usize = 500;
+/// A weight change small enough to stop at.
+const SETTLED: f64 = 1e-6;
+/// How strongly a free shape is held to the readers' weight, as a share of its own curvature
+/// `Bᵀ B` in the least squares: the image's evidence and the readers' share the answer, and a
+/// shape the image barely sees stays near what the readers read.
+pub const READERS_PRIOR: f64 = 0.3;
+
+/// The target's motion basis and the shapes fitted to an image.
+pub struct MouthFit {
+    /// `shapes × components`: the rest-rasterized motion of each shape at full weight.
+    basis: Vec<Vec<f32>>,
+    /// `shapes × shapes`: `Bᵀ B`.
+    gram: Vec<f64>,
+    /// The shapes the fit moves; the others keep the weights it starts from.
+    free: Vec<bool>,
+}
+
+impl MouthFit {
+    /// The fit of `view`'s rig (a motion view) over its mouth and jaw: the shapes of its
+    /// [`PartKind::MouthAndJaw`] part that no eye or brow part holds.
+    pub fn mouth(view: &RigView) -> Result<Self> {
+        let parts = FaceParts::of(view.rig())?;
+        let mut free = vec![false; view.rig().shape_count()];
+        for (kind, shapes) in parts.parts().iter().map(|p| (p.kind, &p.shapes)) {
+            for &s in shapes {
+                free[s] = kind == PartKind::MouthAndJaw;
+            }
+        }
+        for part in parts.parts().iter().filter(|p| p.kind != PartKind::MouthAndJaw) {
+            for &s in &part.shapes {
+                free[s] = false;
+            }
+        }
+        Self::new(view, free)
+    }
+
+    /// The fit of `view`'s rig (a motion view) moving the shapes `free` marks.
+    pub fn new(view: &RigView, free: Vec<bool>) -> Result<Self> {
+        use rayon::prelude::*;
+        if view.view().encoding != ImageEncoding::Motion {
+            fail!(Mismatch, "the mouth fit reads motion images, not a view of {}", view.view());
+        }
+        let k = view.rig().shape_count();
+        if free.len() != k {
+            fail!(Mismatch, "{} shapes marked free of a rig with {k}", free.len());
+        }
+        let basis: Vec<Vec<f32>> = (0..k)
+            .into_par_iter()
+            .map(|s| {
+                let mut w = vec![0.0; k];
+                w[s] = 1.0;
+                RENDERER.with(|r| view.rest_motion(&mut r.borrow_mut(), &w))
+            })
+            .collect::<Result<_>>()?;
+        let gram: Vec<f64> = (0..k * k)
+            .into_par_iter()
+            .map(|i| basis[i / k].iter().zip(&basis[i % k]).map(|(x, y)| *x as f64 * *y as f64).sum())
+            .collect();
+        Ok(Self { basis, gram, free })
+    }
+
+    /// The shapes the fit moves.
+    pub fn free(&self) -> &[bool] {
+        &self.free
+    }
+
+    /// The weights in `[0, 1]` minimising `|B w − image|² + λ Σ_free H_kk (w_k − start_k)²`
+    /// (`image`: rest-rasterized motion in the basis's layout, [`RigView::rest_motion`];
+    /// `H = Bᵀ B`; `λ` = `prior`, [`READERS_PRIOR`] in retargeting) over the free shapes, the
+    /// others kept at `start`'s.
+    pub fn fit(&self, image: &[f32], start: &[f32], prior: f64) -> Result<Vec<f32>> {
+        let k = self.basis.len();
+        let components = self.basis.first().map_or(0, Vec::len);
+        if start.len() != k || image.len() != components {
+            fail!(
+                Mismatch,
+                "a fit of {k} shapes and {components} motion components was given {} weights and {} components",
+                start.len(),
+                image.len()
+            );
+        }
+        if let Some(i) = image.iter().chain(start).position(|v| !v.is_finite()) {
+            fail!("the mouth fit was given a non-finite value (at {i} of image and weights)");
+        }
+        if !(prior.is_finite() && prior >= 0.0) {
+            fail!(Settings, "the readers' prior must be at least 0, not {prior}");
+        }
+        // Bᵀ image + Λ start: the right-hand side of the normal equations.
+        let held: Vec<f64> = (0..k).map(|a| prior * self.gram[a * k + a]).collect();
+        let rhs: Vec<f64> = (0..k)
+            .map(|a| match self.free[a] {
+                true => {
+                    self.basis[a].iter().zip(image).map(|(b, t)| *b as f64 * *t as f64).sum::<f64>()
+                        + held[a] * start[a].clamp(0.0, 1.0) as f64
+                }
+                false => 0.0,
+            })
+            .collect();
+        let mut w: Vec<f64> = start.iter().map(|x| x.clamp(0.0, 1.0) as f64).collect();
+        for _ in 0..SWEEPS {
+            let mut moved = 0.0f64;
+            for a in (0..k).filter(|&a| self.free[a] && self.gram[a * k + a] > 0.0) {
+                let row = &self.gram[a * k..(a + 1) * k];
+                let grad = row.iter().zip(&w).map(|(g, x)| g * x).sum::<f64>() + held[a] * w[a] - rhs[a];
+                let next = (w[a] - grad / (row[a] + held[a])).clamp(0.0, 1.0);
+                moved = moved.max((next - w[a]).abs());
+                w[a] = next;
+            }
+            if moved < SETTLED {
+                break;
+            }
+        }
+        Ok(w.into_iter().map(|x| x as f32).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::view::View;
+
+    fn ada() -> blendshape::Rig {
+        blendshape::procedural::builtin("ada").unwrap().rig
+    }
+
+    fn motion_view() -> View {
+        View { encoding: ImageEncoding::Motion, ..View::new(48, true) }
+    }
+
+    fn pose(rig: &blendshape::Rig, shapes: &[(&str, f32)]) -> Vec<f32> {
+        let mut w = vec![0.0; rig.shape_count()];
+        for (name, v) in shapes {
+            w[rig.shape_index(name).unwrap()] = *v;
+        }
+        w
+    }
+
+    #[test]
+    fn rest_motion_is_linear_in_the_weights() {
+        let rig = ada();
+        let on = motion_view().on(&rig);
+        let mut r = raster::Renderer::new();
+        let (a, b) =
+            (pose(&rig, &[("jawOpen", 0.5)]), pose(&rig, &[("mouthSmileLeft", 0.7), ("browInnerUp", 0.4)]));
+        let both: Vec<f32> = a.iter().zip(&b).map(|(x, y)| x + y).collect();
+        let (ma, mb, mab) = (
+            on.rest_motion(&mut r, &a).unwrap(),
+            on.rest_motion(&mut r, &b).unwrap(),
+            on.rest_motion(&mut r, &both).unwrap(),
+        );
+        let scale = mab.iter().map(|m| m.abs()).fold(0.0, f32::max);
+        assert!(scale > 0.01, "the pose moves the image: {scale}");
+        let worst = ma.iter().zip(&mb).zip(&mab).map(|((x, y), z)| (x + y - z).abs()).fold(0.0, f32::max);
+        assert!(worst < 0.02 * scale, "superposition off by {worst} of {scale}");
+    }
+
+    #[test]
+    fn the_fit_recovers_a_pose_from_the_rigs_own_motion() {
+        let rig = ada();
+        let on = motion_view().on(&rig);
+        let k = rig.shape_count();
+        let truth = pose(&rig, &[("jawOpen", 0.4), ("browInnerUp", 0.6), ("eyeBlinkLeft", 0.7)]);
+        let image = on.rest_motion(&mut raster::Renderer::new(), &truth).unwrap();
+        let fit = MouthFit::new(&on, vec![true; k]).unwrap();
+        let got = fit.fit(&image, &vec![0.0; k], 0.0).unwrap();
+        for (s, (g, w)) in got.iter().zip(&truth).enumerate() {
+            assert!((g - w).abs() < 0.05, "shape {s}: {g} for {w}");
+        }
+    }
+
+    #[test]
+    fn only_the_mouth_moves_and_the_rest_keeps_its_start() {
+        let rig = ada();
+        let on = motion_view().on(&rig);
+        let fit = MouthFit::mouth(&on).unwrap();
+        let (jaw, brow, blink) =
+            ["jawOpen", "browInnerUp", "eyeBlinkLeft"].map(|n| rig.shape_index(n).unwrap()).into();
+        assert!(fit.free()[jaw] && !fit.free()[brow] && !fit.free()[blink]);
+        let truth = pose(&rig, &[("jawOpen", 0.4), ("mouthSmileLeft", 0.5), ("browInnerUp", 0.6)]);
+        let image = on.rest_motion(&mut raster::Renderer::new(), &truth).unwrap();
+        // The readers' brow is off and their mouth is shut: the brow stays as read, the mouth
+        // is found.
+        let start = pose(&rig, &[("browInnerUp", 0.3), ("eyeBlinkLeft", 0.2)]);
+        let got = fit.fit(&image, &start, 0.0).unwrap();
+        assert_eq!((got[brow], got[blink]), (0.3, 0.2));
+        for name in ["jawOpen", "mouthSmileLeft"] {
+            let s = rig.shape_index(name).unwrap();
+            assert!((got[s] - truth[s]).abs() < 0.08, "{name}: {} for {}", got[s], truth[s]);
+        }
+        // Held hard to the readers, the free shapes keep their start too.
+        let held = fit.fit(&image, &start, 1e9).unwrap();
+        assert!(held.iter().zip(&start).all(|(h, s)| (h - s).abs() < 1e-3), "{held:?}");
+        let nan = vec![f32::NAN; image.len()];
+        assert!(matches!(fit.fit(&nan, &start, 0.0), Err(crate::Error::Input(_))));
+    }
+}
