@@ -234,7 +234,8 @@ impl Recipe {
     /// motion images and no ReenactNet — each rig's BPNet learns its own rig's motion images of
     /// the whole face (15,000 performance-like poses under jitter, the vertex weight loss,
     /// 9,000 steps), and the target's two readers, each on its own draw of poses, read the
-    /// source's (their weights averaged).
+    /// source's (their weights averaged); the mouth and jaw are then fitted to the source's
+    /// motion (`mouth_fit`).
     pub fn recommended() -> Self {
         let reenactnet = Self::reenactnet();
         Self {
