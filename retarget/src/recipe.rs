@@ -928,13 +928,23 @@ mod tests {
             let err = Recipe { bpnet, ..reenactnet.clone() }.check().unwrap_err().to_string();
             assert!(err.contains(needle) && err.contains("ReenactNet"), "{err}");
         }
+        let err = Recipe { mouth_fit: true, ..reenactnet.clone() }.check().unwrap_err().to_string();
+        assert!(err.contains("mouth_fit") && err.contains("ReenactNet"), "{err}");
+        assert!(recommended.mouth_fit && !reenactnet.mouth_fit);
         let none = Recipe { bpnet: plan(0, false), ..recommended.clone() };
         assert!(none.check().unwrap_err().to_string().contains("at least one reader"));
-        // A recipe written before the fields reads as one reader without a brow reader.
-        let one = Recipe { bpnet: plan(1, false), ..recommended };
-        let text =
-            one.to_toml().unwrap().replace("brow_reader = false\n", "").replace("target_readers = 1\n", "");
-        assert!(!text.contains("brow_reader") && !text.contains("target_readers"));
+        // A recipe written before the fields reads as one reader without a brow reader or the
+        // mouth fit.
+        let one = Recipe { bpnet: plan(1, false), mouth_fit: false, ..recommended };
+        let text = one
+            .to_toml()
+            .unwrap()
+            .replace("brow_reader = false\n", "")
+            .replace("target_readers = 1\n", "")
+            .replace("mouth_fit = false\n", "");
+        assert!(
+            !text.contains("brow_reader") && !text.contains("target_readers") && !text.contains("mouth_fit")
+        );
         assert_eq!(toml::from_str::<Recipe>(&text).unwrap(), one);
     }
 }

@@ -45,14 +45,11 @@ impl MouthFit {
     pub fn mouth(view: &RigView) -> Result<Self> {
         let parts = FaceParts::of(view.rig())?;
         let mut free = vec![false; view.rig().shape_count()];
-        for (kind, shapes) in parts.parts().iter().map(|p| (p.kind, &p.shapes)) {
-            for &s in shapes {
-                free[s] = kind == PartKind::MouthAndJaw;
-            }
-        }
-        for part in parts.parts().iter().filter(|p| p.kind != PartKind::MouthAndJaw) {
+        let (mouth, upper): (Vec<_>, Vec<_>) =
+            parts.parts().iter().partition(|p| p.kind == PartKind::MouthAndJaw);
+        for (part, moves) in mouth.iter().map(|p| (p, true)).chain(upper.iter().map(|p| (p, false))) {
             for &s in &part.shapes {
-                free[s] = false;
+                free[s] = moves;
             }
         }
         Self::new(view, free)
