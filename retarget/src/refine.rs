@@ -5,7 +5,9 @@
 //! [`MouthFit`] holds the target's motion basis — each shape's [`RigView::rest_motion`] at full
 //! weight, a linear image of its weights because it is rasterized at rest — and its Gram
 //! matrix; [`MouthFit::fit`] solves the box-constrained least squares over the free shapes by
-//! projected coordinate descent, the other shapes held at the readers' weights.
+//! projected coordinate descent, the other shapes held at the readers' weights. Where the
+//! source's mouth barely moves ([`STILL`]) the readers' weights stand: a small residual there
+//! is read by the least squares as motion of shapes the two rigs design differently.
 //!
 //! Why only the mouth: over the whole face the least squares makes up eye and brow motion out
 //! of whatever shapes move there (the rigs' shapes move the upper face differently, and a
@@ -28,6 +30,13 @@ const SETTLED: f64 = 1e-6;
 /// `Bᵀ B` in the least squares: the image's evidence and the readers' share the answer, and a
 /// shape the image barely sees stays near what the readers read.
 pub const READERS_PRIOR: f64 = 0.3;
+/// Where the source's mouth is still the fit has nothing to read: below the first share of the
+/// mouth's range ([`MouthFit::activity`]) the readers' weights are kept, from the second on the
+/// fit's, and in between the two blend linearly.
+pub const STILL: (f32, f32) = (0.02, 0.04);
+/// A pixel belongs to the mouth when a free shape moves it by at least this share of that
+/// shape's largest motion (squared lengths: 1% is a tenth of the length).
+const MOUTH_PIXEL: f32 = 0.01;
 
 /// The target's motion basis and the shapes fitted to an image.
 pub struct MouthFit {
@@ -37,6 +46,10 @@ pub struct MouthFit {
     gram: Vec<f64>,
     /// The shapes the fit moves; the others keep the weights it starts from.
     free: Vec<bool>,
+    /// Per pixel: whether a free shape moves it ([`MOUTH_PIXEL`]).
+    mouth_pixels: Vec<bool>,
+    /// The largest RMS motion over the mouth's pixels any free shape makes at full weight.
+    range: f32,
 }
 
 impl MouthFit {
@@ -77,7 +90,45 @@ impl MouthFit {
             .into_par_iter()
             .map(|i| basis[i / k].iter().zip(&basis[i % k]).map(|(x, y)| *x as f64 * *y as f64).sum())
             .collect();
-        Ok(Self { basis, gram, free })
+        let squared = |b: &[f32], p: usize| b[3 * p..3 * p + 3].iter().map(|x| x * x).sum::<f32>();
+        let pixels = basis.first().map_or(0, Vec::len) / 3;
+        let mut mouth_pixels = vec![false; pixels];
+        for b in basis.iter().zip(&free).filter(|(_, f)| **f).map(|(b, _)| b) {
+            let peak = (0..pixels).map(|p| squared(b, p)).fold(0.0, f32::max);
+            for (p, m) in mouth_pixels.iter_mut().enumerate() {
+                *m |= peak > 0.0 && squared(b, p) >= MOUTH_PIXEL * peak;
+            }
+        }
+        let mut fit = Self { basis, gram, free, mouth_pixels, range: 0.0 };
+        fit.range = fit
+            .basis
+            .iter()
+            .zip(&fit.free)
+            .filter(|(_, f)| **f)
+            .map(|(b, _)| fit.mouth_rms(b))
+            .fold(0.0, f32::max);
+        Ok(fit)
+    }
+
+    /// The RMS motion of `image` over the mouth's pixels.
+    fn mouth_rms(&self, image: &[f32]) -> f32 {
+        let (sum, n) = self.mouth_pixels.iter().enumerate().filter(|(_, m)| **m).fold(
+            (0.0f64, 0usize),
+            |(sum, n), (p, _)| {
+                (sum + image[3 * p..3 * p + 3].iter().map(|x| (*x as f64).powi(2)).sum::<f64>(), n + 1)
+            },
+        );
+        (sum / n.max(1) as f64).sqrt() as f32
+    }
+
+    /// How much `image` (rest motion in the basis's layout) moves the mouth: its RMS motion
+    /// over the pixels the free shapes move, as a share of the largest any of them makes there
+    /// at full weight (0 where the fit has no free shape that moves anything).
+    pub fn activity(&self, image: &[f32]) -> f32 {
+        match self.range > 0.0 && image.len() == 3 * self.mouth_pixels.len() {
+            true => self.mouth_rms(image) / self.range,
+            false => 0.0,
+        }
     }
 
     /// The shapes the fit moves.
@@ -88,7 +139,8 @@ impl MouthFit {
     /// The weights in `[0, 1]` minimising `|B w − image|² + λ Σ_free H_kk (w_k − start_k)²`
     /// (`image`: rest-rasterized motion in the basis's layout, [`RigView::rest_motion`];
     /// `H = Bᵀ B`; `λ` = `prior`, [`READERS_PRIOR`] in retargeting) over the free shapes, the
-    /// others kept at `start`'s.
+    /// others kept at `start`'s; where the image's mouth is still ([`STILL`]), blended back to
+    /// `start`'s.
     pub fn fit(&self, image: &[f32], start: &[f32], prior: f64) -> Result<Vec<f32>> {
         let k = self.basis.len();
         let components = self.basis.first().map_or(0, Vec::len);
@@ -118,6 +170,13 @@ impl MouthFit {
             })
             .collect();
         let mut w: Vec<f64> = start.iter().map(|x| x.clamp(0.0, 1.0) as f64).collect();
+        // A still mouth has nothing to fit: the readers' weights stand.
+        let (quiet, moving) = STILL;
+        let t = ((self.activity(image) - quiet) / (moving - quiet)).clamp(0.0, 1.0) as f64;
+        if t == 0.0 {
+            return Ok(w.into_iter().map(|x| x as f32).collect());
+        }
+        let read = w.clone();
         for _ in 0..SWEEPS {
             let mut moved = 0.0f64;
             for a in (0..k).filter(|&a| self.free[a] && self.gram[a * k + a] > 0.0) {
@@ -131,7 +190,7 @@ impl MouthFit {
                 break;
             }
         }
-        Ok(w.into_iter().map(|x| x as f32).collect())
+        Ok(w.iter().zip(&read).map(|(x, r)| (r + t * (x - r)) as f32).collect())
     }
 }
 
@@ -211,6 +270,16 @@ mod tests {
         // Held hard to the readers, the free shapes keep their start too.
         let held = fit.fit(&image, &start, 1e9).unwrap();
         assert!(held.iter().zip(&start).all(|(h, s)| (h - s).abs() < 1e-3), "{held:?}");
+        // A mouth moving under 2% of its range is left as read; past 4% it is fitted.
+        let jaw = rig.shape_index("jawOpen").unwrap();
+        let moved =
+            |w: f32| on.rest_motion(&mut raster::Renderer::new(), &pose(&rig, &[("jawOpen", w)])).unwrap();
+        let (still, open) = (moved(0.002), moved(0.5));
+        assert!(fit.activity(&still) < STILL.0 && fit.activity(&open) > STILL.1);
+        assert!(fit.activity(&moved(1.0)) <= 1.0 + 1e-4, "no free shape moves more than the range");
+        let read = pose(&rig, &[("jawOpen", 0.3), ("mouthSmileLeft", 0.2)]);
+        assert_eq!(fit.fit(&still, &read, 0.0).unwrap(), read);
+        assert!((fit.fit(&open, &read, 0.0).unwrap()[jaw] - 0.5).abs() < 0.08);
         let nan = vec![f32::NAN; image.len()];
         assert!(matches!(fit.fit(&nan, &start, 0.0), Err(crate::Error::Input(_))));
     }
