@@ -90,35 +90,16 @@ impl MouthFit {
             .into_par_iter()
             .map(|i| basis[i / k].iter().zip(&basis[i % k]).map(|(x, y)| *x as f64 * *y as f64).sum())
             .collect();
-        let squared = |b: &[f32], p: usize| b[3 * p..3 * p + 3].iter().map(|x| x * x).sum::<f32>();
-        let pixels = basis.first().map_or(0, Vec::len) / 3;
-        let mut mouth_pixels = vec![false; pixels];
-        for b in basis.iter().zip(&free).filter(|(_, f)| **f).map(|(b, _)| b) {
-            let peak = (0..pixels).map(|p| squared(b, p)).fold(0.0, f32::max);
+        let free_basis = || basis.iter().zip(&free).filter(|(_, f)| **f).map(|(b, _)| b);
+        let mut mouth_pixels = vec![false; basis.first().map_or(0, Vec::len) / 3];
+        for b in free_basis() {
+            let peak = (0..mouth_pixels.len()).map(|p| squared_at(b, p)).fold(0.0, f32::max);
             for (p, m) in mouth_pixels.iter_mut().enumerate() {
-                *m |= peak > 0.0 && squared(b, p) >= MOUTH_PIXEL * peak;
+                *m |= peak > 0.0 && squared_at(b, p) >= MOUTH_PIXEL * peak;
             }
         }
-        let mut fit = Self { basis, gram, free, mouth_pixels, range: 0.0 };
-        fit.range = fit
-            .basis
-            .iter()
-            .zip(&fit.free)
-            .filter(|(_, f)| **f)
-            .map(|(b, _)| fit.mouth_rms(b))
-            .fold(0.0, f32::max);
-        Ok(fit)
-    }
-
-    /// The RMS motion of `image` over the mouth's pixels.
-    fn mouth_rms(&self, image: &[f32]) -> f32 {
-        let (sum, n) = self.mouth_pixels.iter().enumerate().filter(|(_, m)| **m).fold(
-            (0.0f64, 0usize),
-            |(sum, n), (p, _)| {
-                (sum + image[3 * p..3 * p + 3].iter().map(|x| (*x as f64).powi(2)).sum::<f64>(), n + 1)
-            },
-        );
-        (sum / n.max(1) as f64).sqrt() as f32
+        let range = free_basis().map(|b| rms_over(&mouth_pixels, b)).fold(0.0, f32::max);
+        Ok(Self { basis, gram, free, mouth_pixels, range })
     }
 
     /// How much `image` (rest motion in the basis's layout) moves the mouth: its RMS motion
@@ -126,7 +107,7 @@ impl MouthFit {
     /// at full weight (0 where the fit has no free shape that moves anything).
     pub fn activity(&self, image: &[f32]) -> f32 {
         match self.range > 0.0 && image.len() == 3 * self.mouth_pixels.len() {
-            true => self.mouth_rms(image) / self.range,
+            true => rms_over(&self.mouth_pixels, image) / self.range,
             false => 0.0,
         }
     }
@@ -158,17 +139,6 @@ impl MouthFit {
         if !(prior.is_finite() && prior >= 0.0) {
             fail!(Settings, "the readers' prior must be at least 0, not {prior}");
         }
-        // Bᵀ image + Λ start: the right-hand side of the normal equations.
-        let held: Vec<f64> = (0..k).map(|a| prior * self.gram[a * k + a]).collect();
-        let rhs: Vec<f64> = (0..k)
-            .map(|a| match self.free[a] {
-                true => {
-                    self.basis[a].iter().zip(image).map(|(b, t)| *b as f64 * *t as f64).sum::<f64>()
-                        + held[a] * start[a].clamp(0.0, 1.0) as f64
-                }
-                false => 0.0,
-            })
-            .collect();
         let mut w: Vec<f64> = start.iter().map(|x| x.clamp(0.0, 1.0) as f64).collect();
         // A still mouth has nothing to fit: the readers' weights stand.
         let (quiet, moving) = STILL;
@@ -177,6 +147,17 @@ impl MouthFit {
             return Ok(w.into_iter().map(|x| x as f32).collect());
         }
         let read = w.clone();
+        // Bᵀ image + Λ start: the right-hand side of the normal equations.
+        let held: Vec<f64> = (0..k).map(|a| prior * self.gram[a * k + a]).collect();
+        let rhs: Vec<f64> = (0..k)
+            .map(|a| match self.free[a] {
+                true => {
+                    self.basis[a].iter().zip(image).map(|(b, v)| *b as f64 * *v as f64).sum::<f64>()
+                        + held[a] * read[a]
+                }
+                false => 0.0,
+            })
+            .collect();
         for _ in 0..SWEEPS {
             let mut moved = 0.0f64;
             for a in (0..k).filter(|&a| self.free[a] && self.gram[a * k + a] > 0.0) {
@@ -192,6 +173,21 @@ impl MouthFit {
         }
         Ok(w.iter().zip(&read).map(|(x, r)| (r + t * (x - r)) as f32).collect())
     }
+}
+
+/// The squared length of pixel `p`'s motion in `image` (3 components per pixel).
+fn squared_at(image: &[f32], p: usize) -> f32 {
+    image[3 * p..3 * p + 3].iter().map(|x| x * x).sum()
+}
+
+/// The RMS motion of `image` over the pixels `mask` marks.
+fn rms_over(mask: &[bool], image: &[f32]) -> f32 {
+    let (sum, n) = mask
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| **m)
+        .fold((0.0f64, 0usize), |(sum, n), (p, _)| (sum + squared_at(image, p) as f64, n + 1));
+    (sum / n.max(1) as f64).sqrt() as f32
 }
 
 #[cfg(test)]
