@@ -267,7 +267,6 @@ mod tests {
         let held = fit.fit(&image, &start, 1e9).unwrap();
         assert!(held.iter().zip(&start).all(|(h, s)| (h - s).abs() < 1e-3), "{held:?}");
         // A mouth moving under 2% of its range is left as read; past 4% it is fitted.
-        let jaw = rig.shape_index("jawOpen").unwrap();
         let moved =
             |w: f32| on.rest_motion(&mut raster::Renderer::new(), &pose(&rig, &[("jawOpen", w)])).unwrap();
         let (still, open) = (moved(0.002), moved(0.5));
