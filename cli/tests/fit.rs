@@ -140,6 +140,25 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
             assert_eq!(read[f * k + c], (a[c] + b[c]) / 2.0, "frame {f}, channel {c}");
         }
     }
+    // The brow fit (`brow_fit`, off in this recipe) changes the brows' channels and no other,
+    // after the same readers and mouth fit.
+    assert!(recipe.mouth_fit && !recipe.brow_fit && !bundle.models().brow_fit);
+    let with_brows = retarget::retargeter::TrainedModels { brow_fit: true, ..bundle.models() };
+    let fitted = retarget::retargeter::NetworkRetargeter::from_models(&ada, &ben, &with_brows)
+        .unwrap()
+        .run(&retarget::SourceTake::on_rig(sampled.clone(), &ada).unwrap())
+        .unwrap();
+    let brows = retarget::retargeter::brow_channels(&ben).unwrap();
+    let (before, after) = (result.unsmoothed.values(), fitted.unsmoothed.values());
+    assert_eq!(fitted.uncalibrated.values(), read, "the same readers");
+    let mut moved = 0;
+    for (i, (b, a)) in before.iter().zip(after).enumerate() {
+        match brows.contains(&(i % k)) {
+            true => moved += usize::from(a != b),
+            false => assert_eq!(a, b, "frame {}, channel {} is not a brow's", i / k, i % k),
+        }
+    }
+    assert!(moved > 0, "the brow fit moves the brows of a sampled take");
     let bundle_bytes = std::fs::read(dir.join(BUNDLE_FILE)).unwrap();
 
     // A symlink in a bundle leading out of it is refused; one inside it is followed.

@@ -394,6 +394,7 @@ impl Bundle {
             source_bpnet: Some(self.dir.join(&self.file.source_bpnet)),
             source_alignment: self.file.source_alignment,
             mouth_fit: self.file.recipe.mouth_fit,
+            brow_fit: self.file.recipe.brow_fit,
             ..TrainedModels::default()
         }
     }

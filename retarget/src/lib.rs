@@ -14,7 +14,7 @@
 //! - [`method::Retargeter`]: a take on the source rig in, the same frames on the target out —
 //!   [`method::NameMatching`], [`method::RbfCrossMapping`], [`method::Neutral`] and
 //!   [`retargeter::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
-//!   calibration → the mouth fit, [`refine::MouthFit`] → smoothing → the profile's channels;
+//!   calibration → the mouth and brow fits, [`refine::PartFit`] → smoothing → the profile's channels;
 //!   the cycle back).
 //! - [`view::View`]: how every image for the networks is made (size, framing, shadows,
 //!   supersampling, encoding, jitter), recorded with datasets and checkpoints; [`dataset`]:

@@ -153,9 +153,16 @@ pub struct Recipe {
     pub patch: Option<PatchRecipe>,
     /// Without ReenactNet: after the readers, retargeting fits the target's mouth and jaw
     /// shapes to the source's motion registered onto the target's layout
-    /// ([`crate::refine::MouthFit`]; no training), the readers' weights kept elsewhere.
+    /// ([`crate::refine::PartFit::mouth`]; no training), the readers' weights kept elsewhere.
     #[serde(default)]
     pub mouth_fit: bool,
+    /// Without ReenactNet: after the readers (and the mouth fit), retargeting fits the target's
+    /// brow shapes, beside its eye shapes, to the source's motion registered onto the target's
+    /// layout ([`crate::refine::PartFit::brows`]; no training), the readers' eyes kept. Off in
+    /// the recommended recipe: ahead on the built-in pair and between ICT heads, mixed on the
+    /// real pair (docs/EXPERIMENTS.md).
+    #[serde(default)]
+    pub brow_fit: bool,
 }
 
 /// A rig and the expression space its training poses are sampled from.
@@ -288,6 +295,7 @@ impl Recipe {
             },
             patch: None,
             mouth_fit: false,
+            brow_fit: false,
         }
         .with_patch(FacialPart::Mouth)
     }
@@ -329,6 +337,7 @@ impl Recipe {
             },
             patch: None,
             mouth_fit: false,
+            brow_fit: false,
         }
     }
 
@@ -439,6 +448,13 @@ impl Recipe {
             fail!(
                 Settings,
                 "mouth_fit fits the target's mouth to the source's motion images: a recipe with \
+                 ReenactNet has none"
+            );
+        }
+        if self.reenact.is_some() && self.brow_fit {
+            fail!(
+                Settings,
+                "brow_fit fits the target's brows to the source's motion images: a recipe with \
                  ReenactNet has none"
             );
         }
@@ -670,6 +686,7 @@ impl Recipe {
                 source_bpnet: Some(checkpoint("bpnet-source")),
                 source_alignment: Some(source_alignment),
                 mouth_fit: self.mouth_fit,
+                brow_fit: self.brow_fit,
                 ..TrainedModels::default()
             };
             return Ok(trained);
@@ -930,21 +947,23 @@ mod tests {
         }
         let err = Recipe { mouth_fit: true, ..reenactnet.clone() }.check().unwrap_err().to_string();
         assert!(err.contains("mouth_fit") && err.contains("ReenactNet"), "{err}");
+        let err = Recipe { brow_fit: true, ..reenactnet.clone() }.check().unwrap_err().to_string();
+        assert!(err.contains("brow_fit") && err.contains("ReenactNet"), "{err}");
         assert!(recommended.mouth_fit && !reenactnet.mouth_fit);
+        assert!(!recommended.brow_fit && !reenactnet.brow_fit);
         let none = Recipe { bpnet: plan(0, false), ..recommended.clone() };
         assert!(none.check().unwrap_err().to_string().contains("at least one reader"));
         // A recipe written before the fields reads as one reader without a brow reader or the
-        // mouth fit.
-        let one = Recipe { bpnet: plan(1, false), mouth_fit: false, ..recommended };
+        // part fits.
+        let one = Recipe { bpnet: plan(1, false), mouth_fit: false, brow_fit: false, ..recommended };
         let text = one
             .to_toml()
             .unwrap()
             .replace("brow_reader = false\n", "")
             .replace("target_readers = 1\n", "")
-            .replace("mouth_fit = false\n", "");
-        assert!(
-            !text.contains("brow_reader") && !text.contains("target_readers") && !text.contains("mouth_fit")
-        );
+            .replace("mouth_fit = false\n", "")
+            .replace("brow_fit = false\n", "");
+        assert!(["brow_reader", "target_readers", "mouth_fit", "brow_fit"].iter().all(|f| !text.contains(f)));
         assert_eq!(toml::from_str::<Recipe>(&text).unwrap(), one);
     }
 }

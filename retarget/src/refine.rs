@@ -1,19 +1,25 @@
-//! Analysis by synthesis of the mouth on motion images (the recipe's `mouth_fit`): the target
-//! weights of the mouth and jaw whose motion matches the source's, registered onto the target's
-//! layout, with the readers' weights for the rest of the face.
+//! Analysis by synthesis of parts of the face on motion images (the recipe's `mouth_fit` and
+//! `brow_fit`): the target weights of a part whose motion matches the source's, registered
+//! onto the target's layout, with the readers' weights for the rest of the face.
 //!
-//! [`MouthFit`] holds the target's motion basis — each shape's [`RigView::rest_motion`] at full
+//! [`PartFit`] holds the target's motion basis — each shape's [`RigView::rest_motion`] at full
 //! weight, a linear image of its weights because it is rasterized at rest — and its Gram
-//! matrix; [`MouthFit::fit`] solves the box-constrained least squares over the free shapes by
+//! matrix; [`PartFit::fit`] solves the box-constrained least squares over the free shapes by
 //! projected coordinate descent, the other shapes held at the readers' weights. Where the
-//! source's mouth barely moves ([`STILL`]) the readers' weights stand: a small residual there
+//! source's part barely moves ([`STILL`]) the readers' weights stand: a small residual there
 //! is read by the least squares as motion of shapes the two rigs design differently.
 //!
-//! Why only the mouth: over the whole face the least squares makes up eye and brow motion out
-//! of whatever shapes move there (the rigs' shapes move the upper face differently, and a
-//! near-still take's small residuals spread over many shapes), while the readers keep the upper
-//! face still where the source is; at the mouth, the large motion the jaw and lips make is
-//! what the image pins down best (docs/EXPERIMENTS.md).
+//! Two fits run in retargeting, one after the other on the same image:
+//! - [`PartFit::mouth`]: the mouth and jaw. Over the whole face the least squares makes up eye
+//!   and brow motion out of whatever shapes move there (the rigs' shapes move the upper face
+//!   differently, and a near-still take's small residuals spread over many shapes), while the
+//!   readers keep the upper face still where the source is; at the mouth, the large motion the
+//!   jaw and lips make is what the image pins down best.
+//! - [`PartFit::brows`]: the brows, with the eyes' shapes fitted beside them and not returned.
+//!   A rig's brow shapes reach the upper lids, so a brow fit with the eyes held at the readers'
+//!   weights reads every difference between the two rigs' blinks as brow motion; fitted beside
+//!   the brows with no pull to the readers, the eyes' shapes take the lids' motion, and the
+//!   readers keep the eyes (docs/EXPERIMENTS.md).
 
 use crate::error::fail;
 use crate::parts::{FaceParts, PartKind};
@@ -30,54 +36,78 @@ const SETTLED: f64 = 1e-6;
 /// `Bᵀ B` in the least squares: the image's evidence and the readers' share the answer, and a
 /// shape the image barely sees stays near what the readers read.
 pub const READERS_PRIOR: f64 = 0.3;
-/// Where the source's mouth is still the fit has nothing to read: below the first share of the
-/// mouth's range ([`MouthFit::activity`]) the readers' weights are kept, from the second on the
+/// Where the source's part is still the fit has nothing to read: below the first share of the
+/// part's range ([`PartFit::activity`]) the readers' weights are kept, from the second on the
 /// fit's, and in between the two blend linearly.
 pub const STILL: (f32, f32) = (0.02, 0.04);
-/// A pixel belongs to the mouth when a free shape moves it by at least this share of that
-/// shape's largest motion (squared lengths: 1% is a tenth of the length).
-const MOUTH_PIXEL: f32 = 0.01;
+/// A pixel belongs to the fitted part when a reported shape moves it by at least this share of
+/// that shape's largest motion (squared lengths: 1% is a tenth of the length).
+const PART_PIXEL: f32 = 0.01;
 
 /// The target's motion basis and the shapes fitted to an image.
-pub struct MouthFit {
+pub struct PartFit {
     /// `shapes × components`: the rest-rasterized motion of each shape at full weight.
     basis: Vec<Vec<f32>>,
     /// `shapes × shapes`: `Bᵀ B`.
     gram: Vec<f64>,
     /// The shapes the fit moves; the others keep the weights it starts from.
     free: Vec<bool>,
-    /// Per pixel: whether a free shape moves it ([`MOUTH_PIXEL`]).
-    mouth_pixels: Vec<bool>,
-    /// The largest RMS motion over the mouth's pixels any free shape makes at full weight.
+    /// The free shapes whose fitted weights the fit returns, held to the readers' by the prior.
+    /// The other free shapes are fitted beside them with no prior, so that the motion they
+    /// explain best is not read as the reported shapes', and returned at the weights the fit
+    /// starts from.
+    reported: Vec<bool>,
+    /// Per pixel: whether a reported shape moves it ([`PART_PIXEL`]).
+    part_pixels: Vec<bool>,
+    /// The largest RMS motion over the part's pixels any reported shape makes at full weight.
     range: f32,
 }
 
-impl MouthFit {
+impl PartFit {
     /// The fit of `view`'s rig (a motion view) over its mouth and jaw: the shapes of its
     /// [`PartKind::MouthAndJaw`] part that no eye or brow part holds.
     pub fn mouth(view: &RigView) -> Result<Self> {
-        let parts = FaceParts::of(view.rig())?;
-        let mut free = vec![false; view.rig().shape_count()];
-        let (mouth, upper): (Vec<_>, Vec<_>) =
-            parts.parts().iter().partition(|p| p.kind == PartKind::MouthAndJaw);
-        for (part, moves) in mouth.iter().map(|p| (p, true)).chain(upper.iter().map(|p| (p, false))) {
-            for &s in &part.shapes {
-                free[s] = moves;
-            }
-        }
+        let marked = PartShapes::of(view)?;
+        let free: Vec<bool> = (0..marked.mouth.len()).map(|s| marked.mouth[s] && !marked.upper[s]).collect();
         Self::new(view, free)
     }
 
-    /// The fit of `view`'s rig (a motion view) moving the shapes `free` marks.
+    /// The fit of `view`'s rig (a motion view) over its brows: the shapes of its
+    /// [`PartKind::Brow`] parts that no eye or mouth part holds, fitted beside the shapes of its
+    /// [`PartKind::Eye`] parts that the mouth does not hold, and only the brows' returned.
+    /// A rig whose brows and eyes are one part ([`PartKind::EyeAndBrow`]) has no brow of its
+    /// own: its fit returns every weight as it starts.
+    pub fn brows(view: &RigView) -> Result<Self> {
+        let marked = PartShapes::of(view)?;
+        let k = marked.mouth.len();
+        let free: Vec<bool> = (0..k).map(|s| (marked.brow[s] || marked.eye[s]) && !marked.mouth[s]).collect();
+        let reported: Vec<bool> = (0..k).map(|s| free[s] && marked.brow[s] && !marked.eye[s]).collect();
+        Self::reporting(view, free, reported)
+    }
+
+    /// The fit of `view`'s rig (a motion view) moving and returning the shapes `free` marks.
     pub fn new(view: &RigView, free: Vec<bool>) -> Result<Self> {
+        let reported = free.clone();
+        Self::reporting(view, free, reported)
+    }
+
+    /// The fit of `view`'s rig (a motion view) moving the shapes `free` marks and returning
+    /// those of them `reported` marks.
+    pub fn reporting(view: &RigView, free: Vec<bool>, reported: Vec<bool>) -> Result<Self> {
         use rayon::prelude::*;
         if view.view().encoding != ImageEncoding::Motion {
-            fail!(Mismatch, "the mouth fit reads motion images, not a view of {}", view.view());
+            fail!(Mismatch, "the part fit reads motion images, not a view of {}", view.view());
         }
         let k = view.rig().shape_count();
-        if free.len() != k {
-            fail!(Mismatch, "{} shapes marked free of a rig with {k}", free.len());
+        if free.len() != k || reported.len() != k {
+            fail!(
+                Mismatch,
+                "{} shapes marked free and {} reported of a rig with {k}",
+                free.len(),
+                reported.len()
+            );
         }
+        let reported: Vec<bool> = reported.iter().zip(&free).map(|(r, f)| *r && *f).collect();
         let basis: Vec<Vec<f32>> = (0..k)
             .into_par_iter()
             .map(|s| {
@@ -90,24 +120,24 @@ impl MouthFit {
             .into_par_iter()
             .map(|i| basis[i / k].iter().zip(&basis[i % k]).map(|(x, y)| *x as f64 * *y as f64).sum())
             .collect();
-        let free_basis = || basis.iter().zip(&free).filter(|(_, f)| **f).map(|(b, _)| b);
-        let mut mouth_pixels = vec![false; basis.first().map_or(0, Vec::len) / 3];
-        for b in free_basis() {
-            let peak = (0..mouth_pixels.len()).map(|p| squared_at(b, p)).fold(0.0, f32::max);
-            for (p, m) in mouth_pixels.iter_mut().enumerate() {
-                *m |= peak > 0.0 && squared_at(b, p) >= MOUTH_PIXEL * peak;
+        let reported_basis = || basis.iter().zip(&reported).filter(|(_, r)| **r).map(|(b, _)| b);
+        let mut part_pixels = vec![false; basis.first().map_or(0, Vec::len) / 3];
+        for b in reported_basis() {
+            let peak = (0..part_pixels.len()).map(|p| squared_at(b, p)).fold(0.0, f32::max);
+            for (p, m) in part_pixels.iter_mut().enumerate() {
+                *m |= peak > 0.0 && squared_at(b, p) >= PART_PIXEL * peak;
             }
         }
-        let range = free_basis().map(|b| rms_over(&mouth_pixels, b)).fold(0.0, f32::max);
-        Ok(Self { basis, gram, free, mouth_pixels, range })
+        let range = reported_basis().map(|b| rms_over(&part_pixels, b)).fold(0.0, f32::max);
+        Ok(Self { basis, gram, free, reported, part_pixels, range })
     }
 
-    /// How much `image` (rest motion in the basis's layout) moves the mouth: its RMS motion
-    /// over the pixels the free shapes move, as a share of the largest any of them makes there
-    /// at full weight (0 where the fit has no free shape that moves anything).
+    /// How much `image` (rest motion in the basis's layout) moves the part: its RMS motion
+    /// over the pixels the reported shapes move, as a share of the largest any of them makes
+    /// there at full weight (0 where the fit reports no shape that moves anything).
     pub fn activity(&self, image: &[f32]) -> f32 {
-        match self.range > 0.0 && image.len() == 3 * self.mouth_pixels.len() {
-            true => rms_over(&self.mouth_pixels, image) / self.range,
+        match self.range > 0.0 && image.len() == 3 * self.part_pixels.len() {
+            true => rms_over(&self.part_pixels, image) / self.range,
             false => 0.0,
         }
     }
@@ -117,11 +147,16 @@ impl MouthFit {
         &self.free
     }
 
-    /// The weights in `[0, 1]` minimising `|B w − image|² + λ Σ_free H_kk (w_k − start_k)²`
+    /// The free shapes whose fitted weights the fit returns.
+    pub fn reported(&self) -> &[bool] {
+        &self.reported
+    }
+
+    /// The weights in `[0, 1]` minimising `|B w − image|² + λ Σ_reported H_kk (w_k − start_k)²`
     /// (`image`: rest-rasterized motion in the basis's layout, [`RigView::rest_motion`];
     /// `H = Bᵀ B`; `λ` = `prior`, [`READERS_PRIOR`] in retargeting) over the free shapes, the
-    /// others kept at `start`'s; where the image's mouth is still ([`STILL`]), blended back to
-    /// `start`'s.
+    /// others kept at `start`'s; the reported shapes' weights, the others' as `start` has them,
+    /// and where the image's part is still ([`STILL`]) blended back to `start`'s.
     pub fn fit(&self, image: &[f32], start: &[f32], prior: f64) -> Result<Vec<f32>> {
         let k = self.basis.len();
         let components = self.basis.first().map_or(0, Vec::len);
@@ -134,13 +169,13 @@ impl MouthFit {
             );
         }
         if let Some(i) = image.iter().chain(start).position(|v| !v.is_finite()) {
-            fail!("the mouth fit was given a non-finite value (at {i} of image and weights)");
+            fail!("the part fit was given a non-finite value (at {i} of image and weights)");
         }
         if !(prior.is_finite() && prior >= 0.0) {
             fail!(Settings, "the readers' prior must be at least 0, not {prior}");
         }
         let mut w: Vec<f64> = start.iter().map(|x| x.clamp(0.0, 1.0) as f64).collect();
-        // A still mouth has nothing to fit: the readers' weights stand.
+        // A still part has nothing to fit: the readers' weights stand.
         let (quiet, moving) = STILL;
         let t = ((self.activity(image) - quiet) / (moving - quiet)).clamp(0.0, 1.0) as f64;
         if t == 0.0 {
@@ -148,7 +183,8 @@ impl MouthFit {
         }
         let read = w.clone();
         // Bᵀ image + Λ start: the right-hand side of the normal equations.
-        let held: Vec<f64> = (0..k).map(|a| prior * self.gram[a * k + a]).collect();
+        let held: Vec<f64> =
+            (0..k).map(|a| if self.reported[a] { prior * self.gram[a * k + a] } else { 0.0 }).collect();
         let rhs: Vec<f64> = (0..k)
             .map(|a| match self.free[a] {
                 true => {
@@ -171,7 +207,45 @@ impl MouthFit {
                 break;
             }
         }
-        Ok(w.iter().zip(&read).map(|(x, r)| (r + t * (x - r)) as f32).collect())
+        Ok(w.iter()
+            .zip(&read)
+            .zip(&self.reported)
+            .map(|((x, r), reported)| match reported {
+                true => (r + t * (x - r)) as f32,
+                false => *r as f32,
+            })
+            .collect())
+    }
+}
+
+/// Which shapes of a rig each kind of part holds ([`FaceParts::of`]).
+struct PartShapes {
+    mouth: Vec<bool>,
+    brow: Vec<bool>,
+    eye: Vec<bool>,
+    /// In any eye or brow part, or in one of both.
+    upper: Vec<bool>,
+}
+
+impl PartShapes {
+    fn of(view: &RigView) -> Result<Self> {
+        let parts = FaceParts::of(view.rig())?;
+        let k = view.rig().shape_count();
+        let marked = |pick: &dyn Fn(PartKind) -> bool| {
+            let mut marked = vec![false; k];
+            for part in parts.parts().iter().filter(|p| pick(p.kind)) {
+                for &s in &part.shapes {
+                    marked[s] = true;
+                }
+            }
+            marked
+        };
+        Ok(Self {
+            mouth: marked(&|p| p == PartKind::MouthAndJaw),
+            brow: marked(&|p| matches!(p, PartKind::Brow(_))),
+            eye: marked(&|p| matches!(p, PartKind::Eye(_))),
+            upper: marked(&|p| p.is_upper()),
+        })
     }
 }
 
@@ -237,7 +311,7 @@ mod tests {
         let k = rig.shape_count();
         let truth = pose(&rig, &[("jawOpen", 0.4), ("browInnerUp", 0.6), ("eyeBlinkLeft", 0.7)]);
         let image = on.rest_motion(&mut raster::Renderer::new(), &truth).unwrap();
-        let fit = MouthFit::new(&on, vec![true; k]).unwrap();
+        let fit = PartFit::new(&on, vec![true; k]).unwrap();
         let got = fit.fit(&image, &vec![0.0; k], 0.0).unwrap();
         for (s, (g, w)) in got.iter().zip(&truth).enumerate() {
             assert!((g - w).abs() < 0.05, "shape {s}: {g} for {w}");
@@ -245,10 +319,53 @@ mod tests {
     }
 
     #[test]
+    fn the_brows_are_fitted_beside_the_eyes_and_a_blink_is_not_read_as_brow_motion() {
+        let rig = ada();
+        let on = motion_view().on(&rig);
+        let fit = PartFit::brows(&on).unwrap();
+        let index = |n: &str| rig.shape_index(n).unwrap();
+        let (jaw, inner, blink) = (index("jawOpen"), index("browInnerUp"), index("eyeBlinkLeft"));
+        assert!(fit.free()[inner] && fit.reported()[inner], "the brows are fitted and returned");
+        assert!(fit.free()[blink] && !fit.reported()[blink], "the eyes are fitted beside them");
+        assert!(!fit.free()[jaw], "the mouth is not the brows' fit's");
+        // The source blinks harder than the readers read and raises its brows, which the
+        // readers miss.
+        let truth = pose(&rig, &[("eyeBlinkLeft", 0.9), ("eyeBlinkRight", 0.9), ("browInnerUp", 0.5)]);
+        let image = on.rest_motion(&mut raster::Renderer::new(), &truth).unwrap();
+        let start = pose(&rig, &[("eyeBlinkLeft", 0.3), ("eyeBlinkRight", 0.3), ("jawOpen", 0.2)]);
+        let got = fit.fit(&image, &start, READERS_PRIOR).unwrap();
+        for s in (0..rig.shape_count()).filter(|&s| !fit.reported()[s]) {
+            assert_eq!(got[s], start[s], "shape {s} is not the brows' and keeps its start");
+        }
+        let brows: Vec<usize> = (0..rig.shape_count()).filter(|&s| fit.reported()[s]).collect();
+        assert!(brows.len() >= 4, "{brows:?}");
+        let error = |w: &[f32]| brows.iter().map(|&s| (w[s] - truth[s]).abs()).fold(0.0, f32::max);
+        // Without a prior the brows are what the image shows; the readers' prior pulls them
+        // part of the way back to their (zero) start and no further.
+        let free = fit.fit(&image, &start, 0.0).unwrap();
+        assert!(error(&free) < 0.05, "brows {:?}", brows.iter().map(|&s| free[s]).collect::<Vec<_>>());
+        assert!(
+            got[inner] > 0.25 && got[inner] <= free[inner] + 1e-4,
+            "{} against {}",
+            got[inner],
+            free[inner]
+        );
+        // The same brows fitted with the eyes held at the readers' weights read the missed
+        // blink as brow motion.
+        let held = PartFit::new(&on, fit.reported().to_vec()).unwrap().fit(&image, &start, 0.0).unwrap();
+        assert!(error(&held) > 2.0 * error(&free) + 0.02, "held {} beside {}", error(&held), error(&free));
+        // Brows the image holds still are left as read.
+        let jaw_only =
+            on.rest_motion(&mut raster::Renderer::new(), &pose(&rig, &[("jawOpen", 0.6)])).unwrap();
+        assert!(fit.activity(&jaw_only) < STILL.0, "{}", fit.activity(&jaw_only));
+        assert_eq!(fit.fit(&jaw_only, &start, READERS_PRIOR).unwrap(), start);
+    }
+
+    #[test]
     fn only_the_mouth_moves_and_the_rest_keeps_its_start() {
         let rig = ada();
         let on = motion_view().on(&rig);
-        let fit = MouthFit::mouth(&on).unwrap();
+        let fit = PartFit::mouth(&on).unwrap();
         let (jaw, brow, blink) =
             ["jawOpen", "browInnerUp", "eyeBlinkLeft"].map(|n| rig.shape_index(n).unwrap()).into();
         assert!(fit.free()[jaw] && !fit.free()[brow] && !fit.free()[blink]);

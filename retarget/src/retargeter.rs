@@ -14,7 +14,7 @@ use crate::eval::agreement::{
     differs_from, image_agreement, latent_agreement, Cycle, ImageAgreement, LatentAgreement,
 };
 use crate::method::Retargeter;
-use crate::refine::MouthFit;
+use crate::refine::PartFit;
 use crate::render_loss::{render_in, RENDERER};
 use crate::train::{check_trained_on, check_view, load_bpnet, patch_view_of};
 use crate::view::{RigView, View};
@@ -53,8 +53,11 @@ pub struct TrainedModels {
     /// rendered.
     pub source_alignment: Option<Alignment>,
     /// Without a ReenactNet: the target's mouth and jaw fitted to the source's motion after the
-    /// readers ([`MouthFit`], the recipe's `mouth_fit`).
+    /// readers ([`PartFit::mouth`], the recipe's `mouth_fit`).
     pub mouth_fit: bool,
+    /// Without a ReenactNet: the target's brows fitted to the source's motion after the readers
+    /// and the mouth fit ([`PartFit::brows`], the recipe's `brow_fit`).
+    pub brow_fit: bool,
 }
 
 /// A reader of the target's brows (the recipe's `brow_reader`): a target BPNet learnt on the
@@ -175,9 +178,9 @@ pub struct NetworkRetargeter<'a> {
     /// source view, or without ReenactNet the patch the target's BPNet reads of the source;
     /// where the cycle is also scored at the patch's resolution.
     source_patch_view: Option<RigView<'a>>,
-    /// The mouth's shapes fitted to the source's motion after the readers (the recipe's
-    /// `mouth_fit`).
-    mouth_fit: Option<MouthFit>,
+    /// The parts fitted to the source's motion after the readers, in order, each from the
+    /// weights the one before left (the recipe's `mouth_fit`, then its `brow_fit`).
+    part_fits: Vec<PartFit>,
     /// [`Self::neutral_weights`], computed once (it renders and runs both networks).
     neutral: std::sync::OnceLock<Vec<f32>>,
 }
@@ -350,7 +353,7 @@ impl<'a> NetworkRetargeter<'a> {
             target_patch_view,
             source_patch_view,
             source_alignment: None,
-            mouth_fit: None,
+            part_fits: Vec::new(),
             neutral: std::sync::OnceLock::new(),
         })
     }
@@ -393,14 +396,17 @@ impl<'a> NetworkRetargeter<'a> {
             nets.brow_reader =
                 Some(BrowReader::load(path, target, &nets.target_bpnet, &models.target_bpnet)?);
         }
+        if (models.mouth_fit || models.brow_fit) && nets.reenactor.is_some() {
+            fail!(
+                Mismatch,
+                "the mouth and brow fits read the source's motion images: a chain with ReenactNet has none"
+            );
+        }
         if models.mouth_fit {
-            if nets.reenactor.is_some() {
-                fail!(
-                    Mismatch,
-                    "the mouth fit reads the source's motion images: a chain with ReenactNet has none"
-                );
-            }
-            nets.mouth_fit = Some(MouthFit::mouth(&nets.target_view)?);
+            nets.part_fits.push(PartFit::mouth(&nets.target_view)?);
+        }
+        if models.brow_fit {
+            nets.part_fits.push(PartFit::brows(&nets.target_view)?);
         }
         Ok(nets)
     }
@@ -420,8 +426,8 @@ impl<'a> NetworkRetargeter<'a> {
 
     /// What retargeting does to BPNet's weights `raw` of the source frames `frames`, in order:
     /// [`calibrate_to_neutral`] against [`Self::neutral_weights`] if `profile` asks for it (the
-    /// default does), the mouth fit where the bundle has one ([`MouthFit`]: the mouth's shapes
-    /// fitted to the source's motion), the filter over time, then the profile's channel
+    /// default does), the part fits the bundle has ([`PartFit`]: the mouth's, then the brows'
+    /// shapes fitted to the source's motion), the filter over time, then the profile's channel
     /// calibrations. Returns `(before the filter, the whole)`.
     pub fn post_process(
         &self,
@@ -435,17 +441,17 @@ impl<'a> NetworkRetargeter<'a> {
         } else {
             raw.clone()
         };
-        let fitted = match &self.mouth_fit {
-            Some(fit) => self.fit_mouth(fit, &calibrated, frames)?,
-            None => calibrated,
+        let fitted = match self.part_fits.is_empty() {
+            true => calibrated,
+            false => self.fit_parts(&calibrated, frames)?,
         };
         let done = profile.apply(&smoothing.apply(&fitted)?)?;
         Ok((fitted, done))
     }
 
-    /// `weights` (one row per frame of `frames`) with the mouth's shapes fitted to each source
-    /// frame's motion, registered onto the target's layout.
-    fn fit_mouth(&self, fit: &MouthFit, weights: &Animation, frames: &[Vec<f32>]) -> Result<Animation> {
+    /// `weights` (one row per frame of `frames`) with each part fit's shapes fitted to each
+    /// source frame's motion, registered onto the target's layout.
+    fn fit_parts(&self, weights: &Animation, frames: &[Vec<f32>]) -> Result<Animation> {
         let k = self.target.shape_count();
         if weights.values().len() != frames.len() * k {
             fail!(
@@ -465,7 +471,9 @@ impl<'a> NetworkRetargeter<'a> {
                     Some(a) => crate::view::align_motion_values(&moved, self.image_size(), a),
                     None => moved,
                 };
-                fit.fit(&image, read, crate::refine::READERS_PRIOR)
+                self.part_fits
+                    .iter()
+                    .try_fold(read.to_vec(), |w, fit| fit.fit(&image, &w, crate::refine::READERS_PRIOR))
             })
             .collect::<Result<_>>()?;
         Ok(weights.with_values(fitted.concat())?)
