@@ -211,6 +211,18 @@ impl FaceParts {
         &self.parts
     }
 
+    /// Per shape of a rig of `shape_count` shapes: whether a part whose kind `pick` chooses
+    /// holds it.
+    pub fn shapes_in(&self, shape_count: usize, pick: impl Fn(PartKind) -> bool) -> Vec<bool> {
+        let mut marked = vec![false; shape_count];
+        for part in self.parts.iter().filter(|p| pick(p.kind)) {
+            for &s in &part.shapes {
+                marked[s] = true;
+            }
+        }
+        marked
+    }
+
     /// The vertex count of the rig they were found on.
     pub fn vertex_count(&self) -> usize {
         self.vertex_count

@@ -218,7 +218,7 @@ impl PartFit {
     }
 }
 
-/// Which shapes of a rig each kind of part holds ([`FaceParts::of`]).
+/// Which shapes of a rig each kind of part holds ([`FaceParts::shapes_in`]).
 struct PartShapes {
     mouth: Vec<bool>,
     brow: Vec<bool>,
@@ -231,20 +231,11 @@ impl PartShapes {
     fn of(view: &RigView) -> Result<Self> {
         let parts = FaceParts::of(view.rig())?;
         let k = view.rig().shape_count();
-        let marked = |pick: &dyn Fn(PartKind) -> bool| {
-            let mut marked = vec![false; k];
-            for part in parts.parts().iter().filter(|p| pick(p.kind)) {
-                for &s in &part.shapes {
-                    marked[s] = true;
-                }
-            }
-            marked
-        };
         Ok(Self {
-            mouth: marked(&|p| p == PartKind::MouthAndJaw),
-            brow: marked(&|p| matches!(p, PartKind::Brow(_))),
-            eye: marked(&|p| matches!(p, PartKind::Eye(_))),
-            upper: marked(&|p| p.is_upper()),
+            mouth: parts.shapes_in(k, |p| p == PartKind::MouthAndJaw),
+            brow: parts.shapes_in(k, |p| matches!(p, PartKind::Brow(_))),
+            eye: parts.shapes_in(k, |p| matches!(p, PartKind::Eye(_))),
+            upper: parts.shapes_in(k, PartKind::is_upper),
         })
     }
 }

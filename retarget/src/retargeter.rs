@@ -128,20 +128,10 @@ fn load_companion(
 pub fn brow_channels(rig: &Rig) -> Result<Vec<usize>> {
     use crate::parts::{FaceParts, PartKind};
     let parts = FaceParts::of(rig)?;
-    let mut brows = vec![false; rig.shape_count()];
-    for part in parts.parts() {
-        if matches!(part.kind, PartKind::Brow(_)) {
-            for &k in &part.shapes {
-                brows[k] = true;
-            }
-        }
-    }
-    for part in parts.parts().iter().filter(|p| !p.kind.is_upper()) {
-        for &k in &part.shapes {
-            brows[k] = false;
-        }
-    }
-    Ok((0..brows.len()).filter(|&k| brows[k]).collect())
+    let k = rig.shape_count();
+    let brows = parts.shapes_in(k, |p| matches!(p, PartKind::Brow(_)));
+    let mouth = parts.shapes_in(k, |p| !p.is_upper());
+    Ok((0..k).filter(|&s| brows[s] && !mouth[s]).collect())
 }
 
 /// Trained networks and both rigs, ready to retarget.
