@@ -66,10 +66,11 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(failure(&run).contains("--out"), "the folder is required");
     let fit_tiny = || fit_tiny(&dir, &[]);
     let stdout = ok(&fit_tiny());
-    for stage in 1..=6 {
-        assert!(stdout.contains(&format!("[{stage}/6]")), "{stdout}");
+    for stage in 1..=7 {
+        assert!(stdout.contains(&format!("[{stage}/7]")), "{stdout}");
     }
-    assert!(stdout.contains("[6/6] BPNet of the target rig (reader 2 of 2)"), "{stdout}");
+    assert!(stdout.contains("[3/7] registering the source's motion"), "{stdout}");
+    assert!(stdout.contains("[7/7] BPNet of the target rig (reader 2 of 2)"), "{stdout}");
     assert!(stdout.contains("retarget --model"), "{stdout}");
 
     // The folder: each rig's BPNet set of the recipe's size and motion view (the target's
@@ -185,7 +186,8 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
         &custom,
         toml.replace("name = \"tiny\"", "name = \"mine\"")
             .replace("steps = 6", "steps = 3")
-            .replace("brow_reader = false", "brow_reader = true"),
+            .replace("brow_reader = false", "brow_reader = true")
+            .replace("registration = \"activity\"", "registration = \"shapes\""),
     )
     .unwrap();
     let custom_dir = root.join("custom");
@@ -194,11 +196,16 @@ fn fit_writes_a_bundle_that_retarget_and_eval_use_and_check() {
     assert!(stdout.contains("mine recipe"), "{stdout}");
     let mine = Bundle::open(&custom_dir).unwrap();
     assert_eq!((mine.recipe().name.as_str(), mine.recipe().bpnet.steps), ("mine", 3));
+    // Registered by the rigs' shapes, as the recipe asks.
+    let view = mine.recipe().view();
+    let by_shapes = retarget::registration::register_by_shapes(&view.on(&ada), &view.on(&ben)).unwrap();
+    assert_eq!(mine.file.source_alignment, Some(by_shapes));
+    assert_ne!(by_shapes, alignment, "the two registrations differ, so the check can fail");
     let ckpt = trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target/checkpoint.ckpt")).unwrap();
     assert_eq!(ckpt.meta.step, 3);
     // With `brow_reader`, a last stage trains the brow reader; the brows' channels are its
     // reading, every other channel the mean of the target's readers'.
-    assert!(stdout.contains("[7/7] BPNet of the target rig's brows"), "{stdout}");
+    assert!(stdout.contains("[8/8] BPNet of the target rig's brows"), "{stdout}");
     let brow_ckpt =
         trainkit::Checkpoint::read(&custom_dir.join("models/bpnet-target-brows/checkpoint.ckpt")).unwrap();
     assert_eq!(brow_ckpt.meta.config["train"]["weight_loss"].as_str(), Some("brow_vertex"));

@@ -16,6 +16,9 @@
 //!   [`retargeter::NetworkRetargeter`] (source renders → ReenactNet → BPNet → neutral
 //!   calibration → the mouth and brow fits, [`refine::PartFit`] → smoothing → the profile's channels;
 //!   the cycle back).
+//! - [`registration::register_by_shapes`]: the source's motion images registered onto the
+//!   target's layout by the rigs' shapes (the recipe's `registration = "shapes"`; by default the
+//!   datasets' activity, `autoenc::align::register`).
 //! - [`view::View`]: how every image for the networks is made (size, framing, shadows,
 //!   supersampling, encoding, jitter), recorded with datasets and checkpoints; [`dataset`]:
 //!   rendered training datasets (building, resuming, reading); [`train`]: the networks trained
@@ -70,6 +73,7 @@ mod preview;
 pub mod recipe;
 pub mod refine;
 pub mod regions;
+pub mod registration;
 pub mod render_loss;
 pub mod report;
 pub mod retargeter;

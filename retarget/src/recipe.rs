@@ -163,6 +163,23 @@ pub struct Recipe {
     /// real pair (docs/EXPERIMENTS.md).
     #[serde(default)]
     pub brow_fit: bool,
+    /// Without ReenactNet: how the source's motion is registered onto the target's layout.
+    #[serde(default)]
+    pub registration: Registration,
+}
+
+/// How the motion chain registers the source's motion images onto the target's layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Registration {
+    /// Where the two rigs' datasets vary, overlaid by row and column profiles
+    /// ([`autoenc::align::register`]); the answer follows the seed's draw of poses.
+    #[default]
+    Activity,
+    /// The alignment under which the target's shapes best explain the source's
+    /// ([`crate::registration::register_by_shapes`]); no draw. Ahead on the real pair, behind
+    /// between ICT heads and on the built-in pair's blinks (docs/EXPERIMENTS.md).
+    Shapes,
 }
 
 /// A rig and the expression space its training poses are sampled from.
@@ -296,6 +313,7 @@ impl Recipe {
             patch: None,
             mouth_fit: false,
             brow_fit: false,
+            registration: Registration::Activity,
         }
         .with_patch(FacialPart::Mouth)
     }
@@ -338,6 +356,7 @@ impl Recipe {
             patch: None,
             mouth_fit: false,
             brow_fit: false,
+            registration: Registration::Activity,
         }
     }
 
@@ -458,6 +477,13 @@ impl Recipe {
                  ReenactNet has none"
             );
         }
+        if self.reenact.is_some() && self.registration != Registration::Activity {
+            fail!(
+                Settings,
+                "registration registers the source's motion images: a recipe with ReenactNet \
+                 registers its shaded renders (reenact.align_source)"
+            );
+        }
         if self.reenact.is_some() && self.bpnet.brow_reader {
             fail!(
                 Settings,
@@ -548,9 +574,10 @@ impl Recipe {
             (true, true) => 12,
             (true, false) => 7,
             (false, patch) => {
-                // A dataset, its patches and a BPNet for the source and for each target reader.
+                // A dataset, its patches and a BPNet for the source and for each target reader,
+                // and the registration.
                 let per_reader = 2 + patch as usize;
-                (1 + self.bpnet.target_readers) * per_reader + self.bpnet.brow_reader as usize
+                (1 + self.bpnet.target_readers) * per_reader + self.bpnet.brow_reader as usize + 1
             }
         }
     }
@@ -604,7 +631,14 @@ impl Recipe {
             }
             // Where each rig's face moves in its frame: the source's motion registered onto
             // the target's layout, so the target's BPNet sees its features where it learnt them.
-            let source_alignment = autoenc::align::register(&sets[0], &sets[1])?;
+            next("registering the source's motion onto the target's layout", &mut trained);
+            let source_alignment = match self.registration {
+                Registration::Activity => autoenc::align::register(&sets[0], &sets[1])?,
+                Registration::Shapes => crate::registration::register_by_shapes(
+                    &whole.on(rigs.source.rig),
+                    &whole.on(rigs.target.rig),
+                )?,
+            };
             let mut patch_sets = Vec::new();
             if let Some(views) = &patch_views {
                 for (role, rig, view) in
@@ -928,9 +962,10 @@ mod tests {
             brow_reader: brows,
             ..recommended.bpnet.clone()
         };
-        // Per reader of either rig a dataset and a BPNet, with a patch also its patches.
+        // Per reader of either rig a dataset and a BPNet, with a patch also its patches; and
+        // the registration.
         for (readers, brows, stages, with_patch) in
-            [(1, false, 4, 6), (2, false, 6, 9), (3, false, 8, 12), (2, true, 7, 10), (1, true, 5, 7)]
+            [(1, false, 5, 7), (2, false, 7, 10), (3, false, 9, 13), (2, true, 8, 11), (1, true, 6, 8)]
         {
             let recipe = Recipe { bpnet: plan(readers, brows), ..recommended.clone() };
             assert_eq!(recipe.stage_count(), stages, "{readers} readers, brows {brows}");
@@ -949,12 +984,16 @@ mod tests {
         assert!(err.contains("mouth_fit") && err.contains("ReenactNet"), "{err}");
         let err = Recipe { brow_fit: true, ..reenactnet.clone() }.check().unwrap_err().to_string();
         assert!(err.contains("brow_fit") && err.contains("ReenactNet"), "{err}");
+        let shapes = Registration::Shapes;
+        let err = Recipe { registration: shapes, ..reenactnet.clone() }.check().unwrap_err().to_string();
+        assert!(err.contains("registration") && err.contains("ReenactNet"), "{err}");
+        Recipe { registration: shapes, ..recommended.clone() }.check().unwrap();
         assert!(recommended.mouth_fit && !reenactnet.mouth_fit);
         assert!(!recommended.brow_fit && !reenactnet.brow_fit);
         let none = Recipe { bpnet: plan(0, false), ..recommended.clone() };
         assert!(none.check().unwrap_err().to_string().contains("at least one reader"));
         // A recipe written before the fields reads as one reader without a brow reader or the
-        // part fits.
+        // part fits, registered by activity.
         let one = Recipe { bpnet: plan(1, false), mouth_fit: false, brow_fit: false, ..recommended };
         let text = one
             .to_toml()
@@ -962,8 +1001,10 @@ mod tests {
             .replace("brow_reader = false\n", "")
             .replace("target_readers = 1\n", "")
             .replace("mouth_fit = false\n", "")
-            .replace("brow_fit = false\n", "");
-        assert!(["brow_reader", "target_readers", "mouth_fit", "brow_fit"].iter().all(|f| !text.contains(f)));
+            .replace("brow_fit = false\n", "")
+            .replace("registration = \"activity\"\n", "");
+        let fields = ["brow_reader", "target_readers", "mouth_fit", "brow_fit", "registration"];
+        assert!(fields.iter().all(|f| !text.contains(f)), "{text}");
         assert_eq!(toml::from_str::<Recipe>(&text).unwrap(), one);
     }
 }

@@ -2,10 +2,12 @@
 //! `brow_fit`): the target weights of a part whose motion matches the source's, registered
 //! onto the target's layout, with the readers' weights for the rest of the face.
 //!
-//! [`PartFit`] holds the target's motion basis — each shape's [`RigView::rest_motion`] at full
+//! [`MotionBasis`] is a rig's motion basis — each shape's [`RigView::rest_motion`] at full
 //! weight, a linear image of its weights because it is rasterized at rest — and its Gram
-//! matrix; [`PartFit::fit`] solves the box-constrained least squares over the free shapes by
-//! projected coordinate descent, the other shapes held at the readers' weights. Where the
+//! matrix, with the box-constrained least squares (projected coordinate descent) that fits
+//! weights to a motion image; the registration ([`crate::registration`]) scores alignments by
+//! what it leaves unexplained. [`PartFit`] holds the target's basis; [`PartFit::fit`] solves the
+//! least squares over the free shapes, the other shapes held at the readers' weights. Where the
 //! source's part barely moves ([`STILL`]) the readers' weights stand: a small residual there
 //! is read by the least squares as motion of shapes the two rigs design differently.
 //!
@@ -32,6 +34,9 @@ use crate::Result;
 const SWEEPS: usize = 500;
 /// A weight change small enough to stop at.
 const SETTLED: f64 = 1e-6;
+/// The same for [`MotionBasis::unexplained`], which only needs the residual: a weight off by
+/// this leaves the share unexplained off by far less than the differences it ranks.
+const SETTLED_FOR_RESIDUAL: f64 = 1e-4;
 /// How strongly a free shape is held to the readers' weight, as a share of its own curvature
 /// `Bᵀ B` in the least squares: the image's evidence and the readers' share the answer, and a
 /// shape the image barely sees stays near what the readers read.
@@ -44,12 +49,109 @@ pub const STILL: (f32, f32) = (0.02, 0.04);
 /// that shape's largest motion (squared lengths: 1% is a tenth of the length).
 const PART_PIXEL: f32 = 0.01;
 
-/// The target's motion basis and the shapes fitted to an image.
-pub struct PartFit {
+/// A rig's motion basis: each shape's [`RigView::rest_motion`] at full weight (a linear image
+/// of the weights, because it is rasterized at rest) and its Gram matrix, with the
+/// box-constrained least squares that fits weights to a motion image.
+pub struct MotionBasis {
     /// `shapes × components`: the rest-rasterized motion of each shape at full weight.
-    basis: Vec<Vec<f32>>,
+    shapes: Vec<Vec<f32>>,
     /// `shapes × shapes`: `Bᵀ B`.
     gram: Vec<f64>,
+}
+
+impl MotionBasis {
+    /// The basis of `view`'s rig (a motion view).
+    pub fn of(view: &RigView) -> Result<Self> {
+        use rayon::prelude::*;
+        if view.view().encoding != ImageEncoding::Motion {
+            fail!(Mismatch, "a motion basis is made of motion images, not a view of {}", view.view());
+        }
+        let k = view.rig().shape_count();
+        let shapes: Vec<Vec<f32>> = (0..k)
+            .into_par_iter()
+            .map(|s| {
+                let mut w = vec![0.0; k];
+                w[s] = 1.0;
+                RENDERER.with(|r| view.rest_motion(&mut r.borrow_mut(), &w))
+            })
+            .collect::<Result<_>>()?;
+        let gram: Vec<f64> = (0..k * k)
+            .into_par_iter()
+            .map(|i| shapes[i / k].iter().zip(&shapes[i % k]).map(|(x, y)| *x as f64 * *y as f64).sum())
+            .collect();
+        Ok(Self { shapes, gram })
+    }
+
+    /// Each shape's motion image at full weight, in shape order.
+    pub fn shapes(&self) -> &[Vec<f32>] {
+        &self.shapes
+    }
+
+    /// Motion components per image (3 per pixel).
+    pub fn components(&self) -> usize {
+        self.shapes.first().map_or(0, Vec::len)
+    }
+
+    /// `Bᵀ image`.
+    fn project(&self, image: &[f32]) -> Vec<f64> {
+        self.shapes.iter().map(|b| b.iter().zip(image).map(|(x, v)| *x as f64 * *v as f64).sum()).collect()
+    }
+
+    /// Minimises `|B w − image|² + Σ held_a (w_a − anchor_a)²` over the `free` shapes' weights
+    /// in `[0, 1]` by projected coordinate descent from `w`, the others kept, until no weight
+    /// moves by more than `settled`; `projected` is `Bᵀ image` ([`MotionBasis::project`]).
+    fn solve(
+        &self,
+        projected: &[f64],
+        free: &[bool],
+        held: &[f64],
+        anchor: &[f64],
+        w: &mut [f64],
+        settled: f64,
+    ) {
+        let k = self.shapes.len();
+        let rhs: Vec<f64> =
+            (0..k).map(|a| if free[a] { projected[a] + held[a] * anchor[a] } else { 0.0 }).collect();
+        for _ in 0..SWEEPS {
+            let mut moved = 0.0f64;
+            for a in (0..k).filter(|&a| free[a] && self.gram[a * k + a] > 0.0) {
+                let row = &self.gram[a * k..(a + 1) * k];
+                let grad =
+                    row.iter().zip(w.iter()).map(|(g, x)| g * x).sum::<f64>() + held[a] * w[a] - rhs[a];
+                let next = (w[a] - grad / (row[a] + held[a])).clamp(0.0, 1.0);
+                moved = moved.max((next - w[a]).abs());
+                w[a] = next;
+            }
+            if moved < settled {
+                break;
+            }
+        }
+    }
+
+    /// The share of `image`'s squared motion that no weights in `[0, 1]` of the rig's shapes
+    /// explain: `min_w |B w − image|² / |image|²` (`None` for an image that does not move, is not
+    /// finite or is not of the basis's size).
+    pub fn unexplained(&self, image: &[f32]) -> Option<f64> {
+        let k = self.shapes.len();
+        let energy: f64 = image.iter().map(|v| *v as f64 * *v as f64).sum();
+        if image.len() != self.components() || !energy.is_finite() || energy <= 0.0 {
+            return None;
+        }
+        let projected = self.project(image);
+        let mut w = vec![0.0; k];
+        self.solve(&projected, &vec![true; k], &vec![0.0; k], &vec![0.0; k], &mut w, SETTLED_FOR_RESIDUAL);
+        let fitted: f64 = (0..k)
+            .map(|a| w[a] * self.gram[a * k..(a + 1) * k].iter().zip(&w).map(|(g, x)| g * x).sum::<f64>())
+            .sum();
+        let along: f64 = w.iter().zip(&projected).map(|(x, p)| x * p).sum();
+        Some(((energy - 2.0 * along + fitted) / energy).clamp(0.0, 1.0))
+    }
+}
+
+/// The target's motion basis and the shapes fitted to an image.
+pub struct PartFit {
+    /// The target's motion basis.
+    basis: MotionBasis,
     /// The shapes the fit moves; the others keep the weights it starts from.
     free: Vec<bool>,
     /// The free shapes whose fitted weights the fit returns, held to the readers' by the prior.
@@ -94,11 +196,8 @@ impl PartFit {
     /// The fit of `view`'s rig (a motion view) moving the shapes `free` marks and returning
     /// those of them `reported` marks.
     pub fn reporting(view: &RigView, free: Vec<bool>, reported: Vec<bool>) -> Result<Self> {
-        use rayon::prelude::*;
-        if view.view().encoding != ImageEncoding::Motion {
-            fail!(Mismatch, "the part fit reads motion images, not a view of {}", view.view());
-        }
-        let k = view.rig().shape_count();
+        let basis = MotionBasis::of(view)?;
+        let k = basis.shapes.len();
         if free.len() != k || reported.len() != k {
             fail!(
                 Mismatch,
@@ -108,20 +207,8 @@ impl PartFit {
             );
         }
         let reported: Vec<bool> = reported.iter().zip(&free).map(|(r, f)| *r && *f).collect();
-        let basis: Vec<Vec<f32>> = (0..k)
-            .into_par_iter()
-            .map(|s| {
-                let mut w = vec![0.0; k];
-                w[s] = 1.0;
-                RENDERER.with(|r| view.rest_motion(&mut r.borrow_mut(), &w))
-            })
-            .collect::<Result<_>>()?;
-        let gram: Vec<f64> = (0..k * k)
-            .into_par_iter()
-            .map(|i| basis[i / k].iter().zip(&basis[i % k]).map(|(x, y)| *x as f64 * *y as f64).sum())
-            .collect();
-        let reported_basis = || basis.iter().zip(&reported).filter(|(_, r)| **r).map(|(b, _)| b);
-        let mut part_pixels = vec![false; basis.first().map_or(0, Vec::len) / 3];
+        let reported_basis = || basis.shapes.iter().zip(&reported).filter(|(_, r)| **r).map(|(b, _)| b);
+        let mut part_pixels = vec![false; basis.components() / 3];
         for b in reported_basis() {
             let peak = (0..part_pixels.len()).map(|p| squared_at(b, p)).fold(0.0, f32::max);
             for (p, m) in part_pixels.iter_mut().enumerate() {
@@ -129,7 +216,7 @@ impl PartFit {
             }
         }
         let range = reported_basis().map(|b| rms_over(&part_pixels, b)).fold(0.0, f32::max);
-        Ok(Self { basis, gram, free, reported, part_pixels, range })
+        Ok(Self { basis, free, reported, part_pixels, range })
     }
 
     /// How much `image` (rest motion in the basis's layout) moves the part: its RMS motion
@@ -158,8 +245,7 @@ impl PartFit {
     /// others kept at `start`'s; the reported shapes' weights, the others' as `start` has them,
     /// and where the image's part is still ([`STILL`]) blended back to `start`'s.
     pub fn fit(&self, image: &[f32], start: &[f32], prior: f64) -> Result<Vec<f32>> {
-        let k = self.basis.len();
-        let components = self.basis.first().map_or(0, Vec::len);
+        let (k, components) = (self.basis.shapes.len(), self.basis.components());
         if start.len() != k || image.len() != components {
             fail!(
                 Mismatch,
@@ -182,31 +268,9 @@ impl PartFit {
             return Ok(w.into_iter().map(|x| x as f32).collect());
         }
         let read = w.clone();
-        // Bᵀ image + Λ start: the right-hand side of the normal equations.
         let held: Vec<f64> =
-            (0..k).map(|a| if self.reported[a] { prior * self.gram[a * k + a] } else { 0.0 }).collect();
-        let rhs: Vec<f64> = (0..k)
-            .map(|a| match self.free[a] {
-                true => {
-                    self.basis[a].iter().zip(image).map(|(b, v)| *b as f64 * *v as f64).sum::<f64>()
-                        + held[a] * read[a]
-                }
-                false => 0.0,
-            })
-            .collect();
-        for _ in 0..SWEEPS {
-            let mut moved = 0.0f64;
-            for a in (0..k).filter(|&a| self.free[a] && self.gram[a * k + a] > 0.0) {
-                let row = &self.gram[a * k..(a + 1) * k];
-                let grad = row.iter().zip(&w).map(|(g, x)| g * x).sum::<f64>() + held[a] * w[a] - rhs[a];
-                let next = (w[a] - grad / (row[a] + held[a])).clamp(0.0, 1.0);
-                moved = moved.max((next - w[a]).abs());
-                w[a] = next;
-            }
-            if moved < SETTLED {
-                break;
-            }
-        }
+            (0..k).map(|a| if self.reported[a] { prior * self.basis.gram[a * k + a] } else { 0.0 }).collect();
+        self.basis.solve(&self.basis.project(image), &self.free, &held, &read, &mut w, SETTLED);
         Ok(w.iter()
             .zip(&read)
             .zip(&self.reported)
