@@ -92,14 +92,22 @@ impl MotionBasis {
         self.shapes.first().map_or(0, Vec::len)
     }
 
-    /// `Bᵀ image`.
-    fn project(&self, image: &[f32]) -> Vec<f64> {
-        self.shapes.iter().map(|b| b.iter().zip(image).map(|(x, v)| *x as f64 * *v as f64).sum()).collect()
+    /// `Bᵀ image` over the shapes `pick` marks (0 for the others, which the fit does not move).
+    fn project(&self, image: &[f32], pick: &[bool]) -> Vec<f64> {
+        self.shapes
+            .iter()
+            .zip(pick)
+            .map(|(b, &p)| match p {
+                true => b.iter().zip(image).map(|(x, v)| *x as f64 * *v as f64).sum(),
+                false => 0.0,
+            })
+            .collect()
     }
 
     /// Minimises `|B w − image|² + Σ held_a (w_a − anchor_a)²` over the `free` shapes' weights
     /// in `[0, 1]` by projected coordinate descent from `w`, the others kept, until no weight
-    /// moves by more than `settled`; `projected` is `Bᵀ image` ([`MotionBasis::project`]).
+    /// moves by more than `settled`; `projected` is `Bᵀ image` over the free shapes
+    /// ([`MotionBasis::project`]).
     fn solve(
         &self,
         projected: &[f64],
@@ -137,9 +145,10 @@ impl MotionBasis {
         if image.len() != self.components() || !energy.is_finite() || energy <= 0.0 {
             return None;
         }
-        let projected = self.project(image);
+        let all = vec![true; k];
+        let projected = self.project(image, &all);
         let mut w = vec![0.0; k];
-        self.solve(&projected, &vec![true; k], &vec![0.0; k], &vec![0.0; k], &mut w, SETTLED_FOR_RESIDUAL);
+        self.solve(&projected, &all, &vec![0.0; k], &vec![0.0; k], &mut w, SETTLED_FOR_RESIDUAL);
         let fitted: f64 = (0..k)
             .map(|a| w[a] * self.gram[a * k..(a + 1) * k].iter().zip(&w).map(|(g, x)| g * x).sum::<f64>())
             .sum();
@@ -270,7 +279,7 @@ impl PartFit {
         let read = w.clone();
         let held: Vec<f64> =
             (0..k).map(|a| if self.reported[a] { prior * self.basis.gram[a * k + a] } else { 0.0 }).collect();
-        self.basis.solve(&self.basis.project(image), &self.free, &held, &read, &mut w, SETTLED);
+        self.basis.solve(&self.basis.project(image, &self.free), &self.free, &held, &read, &mut w, SETTLED);
         Ok(w.iter()
             .zip(&read)
             .zip(&self.reported)
